@@ -1,0 +1,64 @@
+"""supply_env: heterogeneous supply-constrained coverage as an RL environment.
+
+Implements Coffey & Pierson, "Heterogeneous Coverage and Multi-Resource Allocation in
+Supply-Constrained Teams": robots carrying several resource types deploy to several demand
+locations through per-demand Voronoi partitions, a position-dependent density and a
+minimum-energy QP controller.
+
+Layers (data flows one way, top to bottom):
+
+* ``supply_env.scenario`` / ``supply_env.scenarios`` -- the problem data (`Scenario`).
+* ``supply_env.geometry``, ``supply_env.density``, ``supply_env.quadrature``,
+  ``supply_env.coverage`` -- the maths as pure functions on arrays.
+* ``supply_env.controllers`` / ``supply_env.simulation`` -- the paper's QP controller,
+  baselines and a simulator.
+* ``supply_env.env`` / ``supply_env.policies`` -- the PettingZoo / Gymnasium environments and
+  scripted policies.
+
+Heavier modules are imported lazily so ``import supply_env`` stays cheap; the Gymnasium and
+PettingZoo ids are registered on import (string entry points, nothing is built).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from supply_env import scenarios
+from supply_env.scenario import Scenario
+
+__version__ = "0.1.0"
+
+# public name -> module that defines it (imported on first access)
+_LAZY = {
+    "coverage": "supply_env.coverage",
+    "controllers": "supply_env.controllers",
+    "policies": "supply_env.policies",
+    "simulate": "supply_env.simulation",
+    "Trajectory": "supply_env.simulation",
+    "parallel_env": "supply_env.env",
+    "SupplyCoverageParallelEnv": "supply_env.env",
+}
+
+__all__ = ["Scenario", "scenarios", "__version__", *_LAZY]
+
+
+def __getattr__(name: str) -> Any:
+    module_name = _LAZY.get(name)
+    if module_name is None:
+        raise AttributeError(f"module 'supply_env' has no attribute {name!r}")
+    module = importlib.import_module(module_name)
+    value = module if module_name.endswith("." + name) else getattr(module, name)
+    globals()[name] = value
+    return value
+
+
+def _register_envs() -> None:
+    try:
+        from supply_env import registration
+    except ImportError:  # registration module not written yet
+        return
+    registration.register_all()
+
+
+_register_envs()
