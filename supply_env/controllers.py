@@ -1,0 +1,507 @@
+"""Controllers: the paper's minimum-energy QP controller (eq. 10) and scripted baselines.
+
+Every controller maps a scenario, the current robot positions and the velocities the robots
+moved with during the previous step to one planar velocity per robot::
+
+    u = controller.velocities(scenario, positions, previous_velocities)   # (N, 2)
+
+Controllers are stateless except `RandomController`, whose generator `reset(seed)` rewinds.
+Robots that belong to no partition (eq. 5) always get ``u = 0``.
+
+Controllers here:
+
+* `QPController` -- eq. (10): per robot, ``min |u|^2  s.t.  a_i^T u >= b_i`` with
+  ``a_i = -sum_j dJ_i^j/dp_i`` and ``b_i = sum_j (cbrt(J_i^j) + dJ_i^j/dt)`` over the
+  partitions ``j`` that contain robot ``i``; closed form (default) or OSQP; Euclidean speed
+  limit (default) or box limit; optional eq. (12) slack; optional collision avoidance
+  (`supply_env.safety.CollisionAvoidance`). ``hidden_capacity=True`` is the paper's Hidden
+  Capacity baseline (section IV).
+* `LloydController` -- classic move-to-centroid, mass-weighted over the robot's partitions.
+* `StationaryController` -- ``u = 0``.
+* `RandomController` -- uniform in the speed disc, from an explicit seed or Generator.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from supply_env.coverage import Coverage, evaluate
+
+if TYPE_CHECKING:
+    from supply_env.safety import CollisionAvoidance
+    from supply_env.scenario import Scenario
+
+__all__ = [
+    "Controller",
+    "ControlOutput",
+    "CoverageConstraint",
+    "QPController",
+    "LloydController",
+    "StationaryController",
+    "RandomController",
+    "solve_halfspace_qp",
+    "solve_halfspace_qp_osqp",
+]
+
+SPEED_LIMITS = ("euclidean", "box")
+BACKENDS = ("closed_form", "osqp")
+
+
+# --------------------------------------------------------------------------------------------
+# Input checking shared by all controllers
+# --------------------------------------------------------------------------------------------
+def _as_planar(name: str, value, num_robots: int) -> np.ndarray:
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != (num_robots, 2):
+        raise ValueError(f"{name} must have shape ({num_robots}, 2), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got {array!r}")
+    return array
+
+
+def _check_inputs(scenario: Scenario, positions, previous_velocities):
+    n = scenario.num_robots
+    positions = _as_planar("positions", positions, n)
+    if previous_velocities is None:
+        previous_velocities = np.zeros((n, 2))
+    else:
+        previous_velocities = _as_planar("previous_velocities", previous_velocities, n)
+    return positions, previous_velocities
+
+
+def _check_tau(tau):
+    if tau is not None and not (np.isfinite(tau) and tau > 0):
+        raise ValueError(f"tau must be a positive number or None, got {tau!r}")
+    return None if tau is None else float(tau)
+
+
+def _check_v_max(v_max):
+    if v_max is not None and not (np.isfinite(v_max) and v_max > 0):
+        raise ValueError(f"v_max must be a positive number or None, got {v_max!r}")
+    return None if v_max is None else float(v_max)
+
+
+def _assigned(scenario: Scenario) -> np.ndarray:
+    """(N,) bool: robot belongs to at least one partition (eq. 5)."""
+    return np.asarray(scenario.membership, dtype=bool).any(axis=0)
+
+
+def limit_speed(velocities: np.ndarray, v_max: float) -> np.ndarray:
+    """Scale each row of ``velocities`` (N, 2) down to Euclidean norm at most ``v_max``."""
+    speed = np.linalg.norm(velocities, axis=-1, keepdims=True)
+    scale = np.minimum(1.0, v_max / np.maximum(speed, np.finfo(float).tiny))
+    return velocities * scale
+
+
+# --------------------------------------------------------------------------------------------
+# The per-robot QP  min |u|^2 (+ kappa delta)  s.t.  a^T u (+ delta) >= b, speed limit
+# --------------------------------------------------------------------------------------------
+def solve_halfspace_qp(
+    a: np.ndarray,
+    b: np.ndarray,
+    v_max: float,
+    *,
+    speed_limit: str = "euclidean",
+    slack_weight: float | None = None,
+) -> np.ndarray:
+    """Closed-form solution of ``min |u|^2 (+ kappa delta)  s.t.  a^T u (+ delta) >= b``, batched.
+
+    Args:
+        a: (N, 2) constraint normals.
+        b: (N,) right-hand sides.
+        v_max: speed limit.
+        speed_limit: ``"euclidean"`` (``|u|_2 <= v_max``) or ``"box"`` (``|u|_inf <= v_max``).
+        slack_weight: kappa of eq. (12) (``delta >= 0`` with cost ``kappa * delta``);
+            None for the hard constraint of eq. (10).
+
+    Returns:
+        (N, 2) velocities. Per robot, with ``t = max(b, 0) / |a|^2`` (SPEC section 5):
+
+        * Euclidean: ``u = t a`` scaled to ``|u| <= v_max`` -- exact when ``t |a| <= v_max``,
+          otherwise the least-violation point of the (then infeasible) constraint.
+        * Box: ``u = clip(mu a, -v, v)`` with ``a^T u = b`` (solved exactly: in 2-D at most one
+          component saturates before the other); ``u = v sign(a)`` if ``v |a|_1 < b``.
+        * Slack (eq. 12): the multiplier is capped, ``t -> min(t, kappa / 2)``; with the box
+          limit ``mu -> min(mu, kappa / 2)``. Both are the exact minimisers.
+        * ``a = 0``: ``u = 0`` (the constraint is either void or infeasible).
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if speed_limit not in SPEED_LIMITS:
+        raise ValueError(f"speed_limit must be one of {SPEED_LIMITS}, got {speed_limit!r}")
+    a_sq = np.einsum("nk,nk->n", a, a)
+    nonzero = a_sq > 0
+    demand = np.maximum(b, 0.0)
+    cap = np.inf if slack_weight is None else 0.5 * slack_weight
+    if speed_limit == "euclidean":
+        t = np.where(nonzero, demand / np.where(nonzero, a_sq, 1.0), 0.0)
+        t = np.minimum(t, cap)
+        return limit_speed(t[:, None] * a, v_max)
+    return _box_solution(a, demand, v_max, cap)
+
+
+def _box_solution(a: np.ndarray, demand: np.ndarray, v: float, cap: float) -> np.ndarray:
+    """Exact minimiser under the box limit: ``u = sign(a) min(mu |a|, v)`` componentwise.
+
+    ``g(mu) = sum_k |a_k| min(mu |a_k|, v)`` is piecewise linear and increasing; with
+    ``|a_big| >= |a_small|`` its first segment is ``mu |a|^2`` (nothing saturated) and its
+    second ``v |a_big| + mu a_small^2`` (the larger component saturated). The multiplier is
+    ``mu = g^{-1}(demand)`` (infinite when ``v |a|_1 < demand``), capped at ``cap`` (eq. 12).
+    """
+    abs_a = np.abs(a)
+    a_big, a_small = abs_a.max(axis=1), abs_a.min(axis=1)
+    a_sq = a_big**2 + a_small**2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mu_first = demand / a_sq
+        mu_second = (demand - v * a_big) / a_small**2
+    in_first = mu_first * a_big <= v
+    in_second = (a_small > 0) & (demand <= v * (a_big + a_small))
+    mu = np.where(in_first, mu_first, np.where(in_second, mu_second, np.inf))
+    mu = np.minimum(mu, cap)
+    with np.errstate(invalid="ignore"):
+        magnitude = np.minimum(mu[:, None] * abs_a, v)
+    magnitude = np.where(abs_a > 0, magnitude, 0.0)  # inf * 0 and a = 0
+    return np.sign(a) * magnitude
+
+
+def solve_halfspace_qp_osqp(
+    a: np.ndarray,
+    b: np.ndarray,
+    v_max: float,
+    *,
+    speed_limit: str = "euclidean",
+    slack_weight: float | None = None,
+    eps: float = 1e-12,
+) -> np.ndarray:
+    """The same QP as `solve_halfspace_qp`, solved robot by robot with OSQP.
+
+    The box limit is a set of linear constraints of the QP. The Euclidean limit is not linear;
+    as in the closed form it is applied after solving (``u`` scaled down to ``v_max``), which is
+    exact whenever the speed-limited problem is feasible. An infeasible box problem (OSQP
+    reports primal infeasibility) falls back to the least-violation answer ``v sign(a)``.
+    The constraint is normalised (``a / |a|``) so OSQP's tolerances are relative to speed.
+    """
+    import osqp
+    import scipy.sparse as sp
+
+    if speed_limit not in SPEED_LIMITS:
+        raise ValueError(f"speed_limit must be one of {SPEED_LIMITS}, got {speed_limit!r}")
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    out = np.zeros_like(a)
+    settings = dict(verbose=False, eps_abs=eps, eps_rel=eps, polishing=True, max_iter=20000)
+    for i in range(len(a)):
+        norm = float(np.linalg.norm(a[i]))
+        if norm == 0.0 or b[i] <= 0.0 and slack_weight is None and speed_limit == "euclidean":
+            continue  # u = 0 is optimal (void constraint) or the convention (a = 0)
+        a_hat, b_hat = a[i] / norm, b[i] / norm
+        rows = [np.r_[a_hat, 0.0] if slack_weight is not None else a_hat]
+        lower, upper = [b_hat], [np.inf]
+        if slack_weight is not None:
+            # variables (u, delta'), delta = norm * delta' so a^T u + delta >= b normalises to
+            # a_hat^T u + delta' >= b_hat with cost kappa * norm * delta'
+            rows[0] = np.r_[a_hat, 1.0]
+            rows.append(np.array([0.0, 0.0, 1.0]))
+            lower.append(0.0)
+            upper.append(np.inf)
+        n_var = 3 if slack_weight is not None else 2
+        if speed_limit == "box":
+            for k in range(2):
+                row = np.zeros(n_var)
+                row[k] = 1.0
+                rows.append(row)
+                lower.append(-v_max)
+                upper.append(v_max)
+        P = sp.csc_matrix(np.diag([2.0, 2.0, 0.0][:n_var]))
+        q = np.zeros(n_var)
+        if slack_weight is not None:
+            q[2] = slack_weight * norm
+        solver = osqp.OSQP()
+        solver.setup(P, q, sp.csc_matrix(np.array(rows)), np.array(lower), np.array(upper),
+                     **settings)
+        result = solver.solve()
+        if result.info.status_val in (1, 2):  # solved (accurately or not)
+            out[i] = result.x[:2]
+        elif speed_limit == "box":  # infeasible under the box: least violation
+            out[i] = v_max * np.sign(a[i])
+        else:
+            raise RuntimeError(f"OSQP failed for robot {i}: {result.info.status}")
+    if speed_limit == "euclidean":
+        out = limit_speed(out, v_max)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Controller classes
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ControlOutput:
+    """What a controller computed for one step.
+
+    Attributes:
+        velocities: (N, 2) commanded velocities.
+        coverage: the coverage of the *true* scenario at the given positions if the controller
+            computed it as a by-product (None otherwise); `simulate` reuses its ``total_cost``
+            instead of evaluating again when it was computed with the same ``tau``.
+        tau: quadrature accuracy ``coverage`` was computed with.
+    """
+
+    velocities: np.ndarray
+    coverage: Coverage | None = None
+    tau: float | None = None
+
+
+@dataclass(frozen=True)
+class CoverageConstraint:
+    """The half-space of eq. (10) for every robot: ``a[i]^T u_i >= b[i]``.
+
+    Attributes:
+        a: (N, 2) ``-sum_j dJ_i^j/dp_i`` over the partitions containing robot i.
+        b: (N,) ``sum_j (cbrt(J_i^j) + dJ_i^j/dt)``.
+        assigned: (N,) bool, robot belongs to at least one partition.
+        coverage: the evaluation the constraint was built from (on the scenario the controller
+            sees: the hidden-capacity copy for the baseline).
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    assigned: np.ndarray
+    coverage: Coverage
+
+
+class Controller:
+    """Base class: subclasses implement `compute`; `velocities` returns its velocities."""
+
+    def compute(self, scenario: Scenario, positions, previous_velocities=None) -> ControlOutput:
+        """Velocities for one step, plus any coverage computed on the way."""
+        raise NotImplementedError
+
+    def velocities(self, scenario: Scenario, positions, previous_velocities=None) -> np.ndarray:
+        """(N, 2) commanded velocities at ``positions`` (N, 2).
+
+        ``previous_velocities`` (N, 2) are the velocities the robots moved with during the
+        previous step (None: zeros); controllers that model the motion of the other robots
+        (the QP's time derivatives) use them.
+        """
+        return self.compute(scenario, positions, previous_velocities).velocities
+
+    def reset(self, seed=None) -> None:
+        """Rewind any internal randomness (no-op for deterministic controllers)."""
+
+
+class QPController(Controller):
+    """The paper's minimum-energy coverage controller, eq. (10).
+
+    Per robot ``i`` (SPEC section 5), summing over the partitions ``j`` containing it::
+
+        a_i = -sum_j dJ_i^j/dp_i
+        b_i =  sum_j (cbrt(J_i^j) + dJ_i^j/dt)          # -alpha(-J) with alpha = cbrt
+        u_i = argmin |u|^2  s.t.  a_i^T u >= b_i,  speed limit
+
+    The time derivatives ``dJ_i^j/dt`` come from the other robots' previous-step velocities.
+
+    Args:
+        hidden_capacity: the paper's Hidden Capacity baseline (section IV): the controller sees
+            ``scenario.hidden()`` (``s -> 1[s > 0]``, ``d -> 1[d > 0]``); partitions are the
+            same and any cost reported elsewhere still uses the true capacities.
+        time_mode: passed to `supply_env.coverage.evaluate` (``"paper"``, ``"full"``,
+            ``"none"``, ...).
+        tau: quadrature accuracy passed to ``evaluate`` (None: its default).
+        speed_limit: ``"euclidean"`` (``|u| <= v_max``, the paper's) or ``"box"``.
+        v_max: speed limit; None uses ``scenario.v_max``.
+        slack_weight: kappa of eq. (12) (soft constraint, cost ``kappa * delta``); None (the
+            default) keeps eq. (10)'s hard constraint.
+        backend: ``"closed_form"`` (default, vectorised) or ``"osqp"`` (same QP, per robot).
+        collision_avoidance: a `supply_env.safety.CollisionAvoidance` to add pairwise barrier
+            constraints across partitions (off by default: the paper has none).
+    """
+
+    def __init__(
+        self,
+        hidden_capacity: bool = False,
+        *,
+        time_mode: str = "paper",
+        tau: float | None = None,
+        speed_limit: str = "euclidean",
+        v_max: float | None = None,
+        slack_weight: float | None = None,
+        backend: str = "closed_form",
+        collision_avoidance: CollisionAvoidance | None = None,
+    ) -> None:
+        if not isinstance(hidden_capacity, (bool, np.bool_)):
+            raise ValueError(f"hidden_capacity must be a bool, got {hidden_capacity!r}")
+        if not isinstance(time_mode, str):
+            raise ValueError(f"time_mode must be a string, got {time_mode!r}")
+        if speed_limit not in SPEED_LIMITS:
+            raise ValueError(f"speed_limit must be one of {SPEED_LIMITS}, got {speed_limit!r}")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if slack_weight is not None and not (np.isfinite(slack_weight) and slack_weight > 0):
+            raise ValueError(f"slack_weight must be a positive number or None, got {slack_weight!r}")
+        if collision_avoidance is not None:
+            from supply_env.safety import CollisionAvoidance
+
+            if not isinstance(collision_avoidance, CollisionAvoidance):
+                raise ValueError(
+                    "collision_avoidance must be a supply_env.safety.CollisionAvoidance or None, "
+                    f"got {collision_avoidance!r}"
+                )
+        self.hidden_capacity = bool(hidden_capacity)
+        self.time_mode = time_mode
+        self.tau = _check_tau(tau)
+        self.speed_limit = speed_limit
+        self.v_max = _check_v_max(v_max)
+        self.slack_weight = None if slack_weight is None else float(slack_weight)
+        self.backend = backend
+        self.collision_avoidance = collision_avoidance
+
+    def __repr__(self) -> str:
+        return (
+            f"QPController(hidden_capacity={self.hidden_capacity}, time_mode={self.time_mode!r}, "
+            f"tau={self.tau}, speed_limit={self.speed_limit!r}, v_max={self.v_max}, "
+            f"slack_weight={self.slack_weight}, backend={self.backend!r}, "
+            f"collision_avoidance={self.collision_avoidance!r})"
+        )
+
+    def constraint(self, scenario: Scenario, positions, previous_velocities=None) -> CoverageConstraint:
+        """The half-space ``a_i^T u >= b_i`` of eq. (10) for every robot (no speed limit)."""
+        positions, previous_velocities = _check_inputs(scenario, positions, previous_velocities)
+        seen = scenario.hidden() if self.hidden_capacity else scenario
+        cov = evaluate(seen, positions, previous_velocities, derivatives=True,
+                       time_mode=self.time_mode, tau=self.tau)
+        member = cov.member[:, :, None]
+        # eq. (10) left side: -sum_j dJ_i^j/dp_i, i.e. minus the gradient of J_i (SPEC section 5)
+        a = -np.sum(np.where(member, cov.dcost_dp, 0.0), axis=0)
+        # eq. (10) right side: sum_j -alpha(-J_i^j) + dJ_i^j/dt with alpha = cbrt (odd, so
+        # -cbrt(-J) = cbrt(J)); np.cbrt because J ** (1/3) is NaN for J < 0
+        b = np.sum(np.where(cov.member, np.cbrt(cov.cost) + cov.dcost_dt, 0.0), axis=0)
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            bad = np.flatnonzero(~(np.isfinite(a).all(axis=1) & np.isfinite(b)))
+            raise FloatingPointError(f"non-finite QP constraint for robots {bad.tolist()}")
+        assigned = cov.member.any(axis=0)
+        return CoverageConstraint(a=a, b=b, assigned=assigned, coverage=cov)
+
+    def compute(self, scenario: Scenario, positions, previous_velocities=None) -> ControlOutput:
+        """Solve eq. (10) for every robot; see the class docstring."""
+        positions, previous_velocities = _check_inputs(scenario, positions, previous_velocities)
+        con = self.constraint(scenario, positions, previous_velocities)
+        v_max = scenario.v_max if self.v_max is None else self.v_max
+        if self.collision_avoidance is not None:
+            u = self.collision_avoidance.solve(
+                positions, con.a, con.b, v_max=v_max, dt=scenario.dt,
+                speed_limit=self.speed_limit, slack_weight=self.slack_weight,
+            )
+        else:
+            solve = solve_halfspace_qp if self.backend == "closed_form" else solve_halfspace_qp_osqp
+            u = solve(con.a, con.b, v_max, speed_limit=self.speed_limit,
+                      slack_weight=self.slack_weight)
+        u = np.where(con.assigned[:, None], u, 0.0)
+        true_coverage = None if self.hidden_capacity else con.coverage
+        return ControlOutput(velocities=u, coverage=true_coverage, tau=self.tau)
+
+
+class LloydController(Controller):
+    """Classic Lloyd-style move-to-centroid, mass-weighted over the robot's partitions.
+
+    Target of robot i: ``c_i = sum_j m_i^j c_i^j / sum_j m_i^j`` over its partitions; command
+    ``u_i = gain (c_i - p_i)`` with the Euclidean speed limit. The default gain ``1 / dt`` is
+    Lloyd's algorithm (jump to the centroid) whenever the centroid is within one step's reach.
+    Robots whose cells all have zero mass stay put.
+
+    Args:
+        hidden_capacity: compute centroids on ``scenario.hidden()`` (as for `QPController`).
+        tau: quadrature accuracy passed to ``evaluate``.
+        gain: proportional gain in 1/s; None uses ``1 / scenario.dt``.
+        v_max: speed limit; None uses ``scenario.v_max``.
+    """
+
+    def __init__(self, hidden_capacity: bool = False, *, tau: float | None = None,
+                 gain: float | None = None, v_max: float | None = None) -> None:
+        if not isinstance(hidden_capacity, (bool, np.bool_)):
+            raise ValueError(f"hidden_capacity must be a bool, got {hidden_capacity!r}")
+        if gain is not None and not (np.isfinite(gain) and gain > 0):
+            raise ValueError(f"gain must be a positive number or None, got {gain!r}")
+        self.hidden_capacity = bool(hidden_capacity)
+        self.tau = _check_tau(tau)
+        self.gain = None if gain is None else float(gain)
+        self.v_max = _check_v_max(v_max)
+
+    def __repr__(self) -> str:
+        return (f"LloydController(hidden_capacity={self.hidden_capacity}, tau={self.tau}, "
+                f"gain={self.gain}, v_max={self.v_max})")
+
+    def compute(self, scenario: Scenario, positions, previous_velocities=None) -> ControlOutput:
+        """Move each robot towards its mass-weighted centroid; see the class docstring."""
+        positions, _ = _check_inputs(scenario, positions, previous_velocities)
+        seen = scenario.hidden() if self.hidden_capacity else scenario
+        cov = evaluate(seen, positions, tau=self.tau)
+        mass = np.where(cov.member, cov.mass, 0.0)  # (M, N)
+        total = mass.sum(axis=0)  # (N,)
+        weighted = np.einsum("jn,jnk->nk", mass, cov.centroid)
+        moving = total > 0
+        target = np.where(moving[:, None], weighted / np.where(moving, total, 1.0)[:, None],
+                          positions)
+        gain = 1.0 / scenario.dt if self.gain is None else self.gain
+        v_max = scenario.v_max if self.v_max is None else self.v_max
+        u = limit_speed(gain * (target - positions), v_max)
+        return ControlOutput(velocities=u, coverage=None if self.hidden_capacity else cov,
+                             tau=self.tau)
+
+
+class StationaryController(Controller):
+    """Every robot stays where it is (``u = 0``): the do-nothing reference."""
+
+    def __repr__(self) -> str:
+        return "StationaryController()"
+
+    def compute(self, scenario: Scenario, positions, previous_velocities=None) -> ControlOutput:
+        """Zero velocities."""
+        positions, _ = _check_inputs(scenario, positions, previous_velocities)
+        return ControlOutput(velocities=np.zeros_like(positions))
+
+
+class RandomController(Controller):
+    """Velocities drawn uniformly from the speed disc ``|u| <= v_max``, independently per step.
+
+    All randomness comes from the generator built from ``seed`` (never global state);
+    `reset()` rewinds it to its state at construction, `reset(seed)` re-seeds it. Robots in no
+    partition stay put, as for every controller.
+
+    Args:
+        seed: int, `np.random.SeedSequence` or `np.random.Generator` (required).
+        v_max: disc radius; None uses ``scenario.v_max``.
+    """
+
+    def __init__(self, seed, *, v_max: float | None = None) -> None:
+        if seed is None:
+            raise ValueError("seed must be an int, SeedSequence or Generator, got None "
+                             "(RandomController never uses unseeded randomness)")
+        try:
+            generator = np.random.default_rng(seed)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"seed must be an int, SeedSequence or Generator, got {seed!r}") from error
+        self._initial = copy.deepcopy(generator)
+        self.rng = generator
+        self.v_max = _check_v_max(v_max)
+
+    def __repr__(self) -> str:
+        return f"RandomController(v_max={self.v_max})"
+
+    def reset(self, seed=None) -> None:
+        """Rewind the generator (``seed=None``) or re-seed it."""
+        self.rng = copy.deepcopy(self._initial) if seed is None else np.random.default_rng(seed)
+
+    def compute(self, scenario: Scenario, positions, previous_velocities=None) -> ControlOutput:
+        """Uniform samples from the disc of radius ``v_max`` (area-uniform: radius ~ sqrt)."""
+        positions, _ = _check_inputs(scenario, positions, previous_velocities)
+        n = len(positions)
+        v_max = scenario.v_max if self.v_max is None else self.v_max
+        radius = v_max * np.sqrt(self.rng.random(n))
+        angle = 2.0 * np.pi * self.rng.random(n)
+        u = radius[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+        u = np.where(_assigned(scenario)[:, None], u, 0.0)
+        return ControlOutput(velocities=u)

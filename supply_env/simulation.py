@@ -1,0 +1,293 @@
+"""Deterministic closed-loop simulation of a controller on a scenario.
+
+One step (``dt = scenario.dt``), for single-integrator robots (eq. 4, the paper's model)::
+
+    u_t     = controller.velocities(scenario, p_t, v_{t-1})        # v_{-1} = 0
+    p_{t+1} = step_positions(scenario, p_t, u_t)                   # p_t + dt u_t, kept in Q
+    v_t     = (p_{t+1} - p_t) / dt                                 # what the robots really did
+
+``v_t`` is what the next step's controller receives as ``previous_velocities`` (the QP's time
+derivatives model the other robots' motion with it); it differs from ``u_t`` only for a
+robot whose step was projected back into the region, or for unicycle robots.
+
+With `Unicycle` dynamics the planar command ``u_t`` is turned into the paper's steering law
+(section V, with atan2 as SPEC section 5 fixes)::
+
+    v     = k_v [cos th, sin th] u_t
+    omega = k_omega atan2([-sin th, cos th] u_t, [cos th, sin th] u_t)
+    p_{t+1} = p_t + dt v [cos th, sin th]   (kept in Q),   th_{t+1} = th_t + dt omega
+
+The reported cost is always ``J`` of eq. (9) with the *true* capacities, whatever the
+controller sees (the Hidden Capacity baseline sees binarised ones).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from supply_env.controllers import Controller
+from supply_env.coverage import evaluate
+from supply_env.scenario import Scenario
+
+__all__ = ["Trajectory", "Unicycle", "simulate", "step_positions", "project_to_region",
+           "pairwise_min_distance"]
+
+#: Robots are kept this far inside the region (relative to its diameter) when a step is
+#: projected back, so a generator never lies exactly on the boundary, where it would coincide
+#: with its own mirror image in the Voronoi construction (SPEC section 4).
+BOUNDARY_MARGIN = 1e-6
+
+
+def _inset_polygon(region: np.ndarray, margin: float) -> np.ndarray:
+    """Vertices of the CCW convex ``region`` with every edge moved inwards by ``margin``."""
+    edges = np.roll(region, -1, axis=0) - region
+    inward = np.stack([-edges[:, 1], edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1)[:, None]
+    starts = region + margin * inward  # a point on each shifted edge line
+    # vertex k is the intersection of shifted edges k-1 and k
+    prev_start, prev_dir = np.roll(starts, 1, axis=0), np.roll(edges, 1, axis=0)
+    cross = prev_dir[:, 0] * edges[:, 1] - prev_dir[:, 1] * edges[:, 0]
+    diff = starts - prev_start
+    t = (diff[:, 0] * edges[:, 1] - diff[:, 1] * edges[:, 0]) / cross
+    return prev_start + t[:, None] * prev_dir
+
+
+def project_to_region(region: np.ndarray, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """Euclidean projection of (P, 2) points onto a CCW convex polygon shrunk by ``margin``.
+
+    Points already inside are returned unchanged (bit for bit); the others move to the
+    closest point of the (shrunk) polygon's boundary.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    poly = _inset_polygon(region, margin) if margin > 0 else np.asarray(region, dtype=np.float64)
+    starts = poly
+    edges = np.roll(poly, -1, axis=0) - poly
+    # inside test: left of (or on) every edge of the CCW polygon
+    rel = points[:, None, :] - starts[None]  # (P, V, 2)
+    cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
+    inside = np.all(cross >= 0.0, axis=1)
+    if np.all(inside):
+        return points.copy()
+    # closest point on each edge segment, then the nearest of them
+    t = np.clip(np.einsum("pvk,vk->pv", rel, edges) / np.einsum("vk,vk->v", edges, edges), 0.0, 1.0)
+    closest = starts[None] + t[..., None] * edges[None]
+    dist = np.einsum("pvk,pvk->pv", closest - points[:, None], closest - points[:, None])
+    nearest = closest[np.arange(len(points)), np.argmin(dist, axis=1)]
+    return np.where(inside[:, None], points, nearest)
+
+
+def step_positions(scenario: Scenario, positions, velocities) -> np.ndarray:
+    """One single-integrator step (eq. 4): ``p + dt u``, kept inside the region.
+
+    A robot whose new point ``p + dt u`` is not strictly inside the region is projected onto
+    the region shrunk by ``BOUNDARY_MARGIN * diameter`` (the closest admissible point, so it
+    slides along the wall instead of stopping). All other robots move exactly to ``p + dt u``. `simulate` uses this function; an
+    environment that wants to reproduce `simulate` bit for bit should too, and should feed
+    ``(new - old) / scenario.dt`` back as the previous velocities.
+
+    Args:
+        scenario: supplies the region and ``dt``.
+        positions: (N, 2) current positions.
+        velocities: (N, 2) commanded velocities.
+
+    Returns:
+        (N, 2) new positions.
+    """
+    n = scenario.num_robots
+    positions = np.asarray(positions, dtype=np.float64)
+    velocities = np.asarray(velocities, dtype=np.float64)
+    for name, value in (("positions", positions), ("velocities", velocities)):
+        if value.shape != (n, 2):
+            raise ValueError(f"{name} must have shape ({n}, 2), got {value.shape}")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"{name} must be finite, got {value!r}")
+    return _keep_inside(scenario, positions + scenario.dt * velocities)
+
+
+def _keep_inside(scenario: Scenario, proposed: np.ndarray) -> np.ndarray:
+    margin = BOUNDARY_MARGIN * scenario.diameter
+    outside = ~_strictly_inside(scenario.region, proposed)
+    if not np.any(outside):
+        return proposed
+    moved = proposed.copy()
+    moved[outside] = project_to_region(scenario.region, proposed[outside], margin)
+    return moved
+
+
+def _strictly_inside(region: np.ndarray, points: np.ndarray) -> np.ndarray:
+    edges = np.roll(region, -1, axis=0) - region
+    rel = points[:, None, :] - region[None]
+    cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
+    return np.all(cross > 0.0, axis=1)
+
+
+@dataclass(frozen=True)
+class Unicycle:
+    """Unicycle robots driven by the paper's steering law (section V; atan2 per SPEC section 5).
+
+    Args:
+        k_v: linear-velocity gain (dimensionless; 1 keeps ``|v| <= |u| <= v_max``).
+        k_omega: angular gain in 1/s (heading error decays like ``exp(-k_omega t)`` for small
+            errors; keep ``k_omega * dt < 2`` for a stable discrete update).
+        initial_headings: (N,) headings in radians at t = 0; None: all 0 (facing +x).
+    """
+
+    k_v: float = 1.0
+    k_omega: float = 2.0
+    initial_headings: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("k_v", "k_omega"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"Unicycle.{name} must be a positive number, got {value!r}")
+
+    def headings(self, num_robots: int) -> np.ndarray:
+        """(N,) initial headings."""
+        if self.initial_headings is None:
+            return np.zeros(num_robots)
+        headings = np.asarray(self.initial_headings, dtype=np.float64)
+        if headings.shape != (num_robots,) or not np.all(np.isfinite(headings)):
+            raise ValueError(
+                f"Unicycle.initial_headings must be {num_robots} finite angles, got {headings!r}"
+            )
+        return headings
+
+    def commands(self, headings: np.ndarray, desired: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Steering law: linear speeds ``v`` (N,) and turn rates ``omega`` (N,) for the
+        desired planar velocities (N, 2)."""
+        forward = np.stack([np.cos(headings), np.sin(headings)], axis=1)
+        left = np.stack([-np.sin(headings), np.cos(headings)], axis=1)
+        along = np.einsum("nk,nk->n", forward, desired)
+        across = np.einsum("nk,nk->n", left, desired)
+        # atan2, not atan(across / along): the ratio loses the quadrant (a command behind the
+        # robot would turn it the wrong way) and divides by zero for a sideways command
+        return self.k_v * along, self.k_omega * np.arctan2(across, along)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A simulated episode of ``steps`` steps.
+
+    Attributes:
+        scenario: the (true) scenario simulated.
+        positions: (steps + 1, N, 2) positions, ``positions[0]`` the initial ones.
+        velocities: (steps, N, 2) realised velocities ``(p_{t+1} - p_t) / dt``.
+        commands: (steps, N, 2) the controller's commanded velocities ``u_t``.
+        total_cost: (steps + 1,) ``J`` of eq. (9) with the true capacities at each step.
+        headings: (steps + 1, N) unicycle headings, or None for single integrators.
+        tau: quadrature accuracy of ``total_cost`` (None: `evaluate`'s default).
+    """
+
+    scenario: Scenario
+    positions: np.ndarray
+    velocities: np.ndarray
+    commands: np.ndarray
+    total_cost: np.ndarray
+    headings: np.ndarray | None = None
+    tau: float | None = None
+
+    @property
+    def steps(self) -> int:
+        """Number of steps simulated."""
+        return len(self.velocities)
+
+    @property
+    def times(self) -> np.ndarray:
+        """(steps + 1,) time of every recorded state, in seconds."""
+        return self.scenario.dt * np.arange(self.steps + 1)
+
+    @property
+    def final_cost(self) -> float:
+        """``J`` at the last step."""
+        return float(self.total_cost[-1])
+
+    def min_distance(self) -> np.ndarray:
+        """(steps + 1,) smallest distance between any two robots at each step (inf if N = 1)."""
+        return pairwise_min_distance(self.positions)
+
+
+def pairwise_min_distance(positions: np.ndarray) -> np.ndarray:
+    """Smallest pairwise distance per frame of (..., N, 2) positions (inf for N < 2)."""
+    positions = np.asarray(positions, dtype=np.float64)
+    n = positions.shape[-2]
+    if n < 2:
+        return np.full(positions.shape[:-2], np.inf)
+    diff = positions[..., :, None, :] - positions[..., None, :, :]
+    dist = np.sqrt(np.einsum("...k,...k->...", diff, diff))
+    upper = np.triu_indices(n, k=1)
+    return dist[..., upper[0], upper[1]].min(axis=-1)
+
+
+def simulate(
+    scenario: Scenario,
+    controller: Controller,
+    steps: int,
+    *,
+    tau: float | None = None,
+    dynamics: Unicycle | None = None,
+    seed=None,
+) -> Trajectory:
+    """Run ``controller`` on ``scenario`` for ``steps`` steps of ``scenario.dt``.
+
+    Deterministic: the controller is `reset` first (``seed`` is passed on; None rewinds a
+    `RandomController` to its construction state), and everything else is a pure function
+    of the inputs.
+
+    Args:
+        scenario: the true scenario; the robots start at ``scenario.positions``.
+        controller: any `supply_env.controllers.Controller`.
+        steps: number of steps (>= 0).
+        tau: quadrature accuracy of the reported cost (None: `evaluate`'s default). When it
+            equals the controller's ``tau`` and the controller evaluated the true scenario
+            anyway (known capacities), that evaluation's ``total_cost`` is reused.
+        dynamics: None for single integrators (eq. 4), or a `Unicycle`.
+        seed: passed to ``controller.reset``.
+
+    Returns:
+        A `Trajectory`.
+    """
+    if isinstance(steps, (bool, np.bool_)) or not isinstance(steps, (int, np.integer)) or steps < 0:
+        raise ValueError(f"steps must be an int >= 0, got {steps!r}")
+    if not isinstance(controller, Controller):
+        raise ValueError(f"controller must be a supply_env.controllers.Controller, got {controller!r}")
+    if tau is not None and not (np.isfinite(tau) and tau > 0):
+        raise ValueError(f"tau must be a positive number or None, got {tau!r}")
+    if dynamics is not None and not isinstance(dynamics, Unicycle):
+        raise ValueError(f"dynamics must be None or a Unicycle, got {dynamics!r}")
+    steps = int(steps)
+    n, dt = scenario.num_robots, scenario.dt
+    controller.reset(seed)
+
+    positions = np.empty((steps + 1, n, 2))
+    realised = np.empty((steps, n, 2))
+    commands = np.empty((steps, n, 2))
+    cost = np.empty(steps + 1)
+    headings = None
+    if dynamics is not None:
+        headings = np.empty((steps + 1, n))
+        headings[0] = dynamics.headings(n)
+    positions[0] = scenario.positions
+    previous = np.zeros((n, 2))
+
+    for t in range(steps):
+        p = positions[t]
+        out = controller.compute(scenario, p, previous)
+        reusable = out.coverage is not None and out.tau == tau
+        cost[t] = out.coverage.total_cost if reusable else evaluate(scenario, p, tau=tau).total_cost
+        u = out.velocities
+        commands[t] = u
+        if dynamics is None:
+            positions[t + 1] = step_positions(scenario, p, u)
+        else:
+            theta = headings[t]
+            speed, turn = dynamics.commands(theta, u)
+            forward = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+            positions[t + 1] = _keep_inside(scenario, p + dt * speed[:, None] * forward)
+            headings[t + 1] = np.angle(np.exp(1j * (theta + dt * turn)))  # wrap to (-pi, pi]
+        previous = (positions[t + 1] - p) / dt
+        realised[t] = previous
+    cost[steps] = evaluate(scenario, positions[steps], tau=tau).total_cost
+    return Trajectory(scenario=scenario, positions=positions, velocities=realised,
+                      commands=commands, total_cost=cost, headings=headings, tau=tau)
