@@ -1,0 +1,346 @@
+"""Typed configuration for training and evaluation: dataclasses, YAML hyperparameters, CLI.
+
+Resolution order (lowest to highest precedence), as in RL Baselines3 Zoo:
+
+1. the dataclass defaults below,
+2. ``training/hyperparams/ppo.yml`` (or ``--hyperparams PATH``) under the key of the scenario,
+3. flags given on the command line.
+
+The resolved configuration is saved in every run folder (``config.yaml``) together with the
+exact command line (``command.txt``), so a run can be regenerated. Hyperparameters are data:
+YAML scalars and lists only, never ``eval``. Every value is type-checked and range-checked;
+an error names the field and the offending value.
+
+Command-line flags are generated from the dataclass fields (``--total-timesteps 1000`` or
+``--total_timesteps 1000``), and ``--help`` shows the docstring written under each field.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import json
+import textwrap
+import types
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+SUPPLY_SCENARIOS = ("paper1", "paper2", "hardware1", "hardware2")
+"""Named scenarios of ``supply_env.parallel_env``."""
+
+TEST_SCENARIOS = ("mpe2_simple_spread",)
+"""PettingZoo's MPE2 ``simple_spread_v3`` (N = 3, continuous), to check the plumbing only."""
+
+REWARDS = ("team", "individual")
+"""Reward modes of ``supply_env.parallel_env`` accepted by the training script."""
+
+ACTIVATIONS = ("tanh", "relu", "elu")
+"""Names of the hidden-layer activations (mapped to ``torch.nn`` classes in ``train.py``)."""
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+
+@dataclass
+class TrainConfig:
+    """PPO with parameter sharing on a PettingZoo ParallelEnv (every agent one SB3 sub-env)."""
+
+    # --- environment ------------------------------------------------------------------------
+    scenario: str = "paper1"
+    """Environment: a supply_env scenario (paper1, paper2, hardware1, hardware2) or mpe2_simple_spread (plumbing check)."""
+    max_cycles: int = 500
+    """Episode length in env steps (truncation, bootstrapped by PPO); the paper's horizon is 500 steps of dt = 0.1 s."""
+    reward: str = "team"
+    """Reward given to every robot: "team" (-J, the paper's cost) or "individual" (-sum_j J_i^j)."""
+    env_kwargs: dict = field(default_factory=dict)
+    """Further keyword arguments of supply_env.parallel_env (JSON on the command line), e.g. {"reward_transform": "log"}."""
+    n_envs: int = 4
+    """Environment copies stepped in sequence; SB3 sees n_envs * len(possible_agents) sub-environments (padding included)."""
+
+    # --- run ----------------------------------------------------------------------------------
+    seed: int = 0
+    """Seed of Python, NumPy and torch; env copy c is reset with seed + c (later resets continue its own stream)."""
+    total_timesteps: int = 1_000_000
+    """Agent-slot transitions to collect (SB3's count: padding slots of smaller teams included)."""
+    out_dir: str = "runs"
+    """Folder under which the run folder is created."""
+    run_name: str | None = None
+    """Run folder name; default <scenario>__ppo__<seed>__<UTC time>."""
+    checkpoint_freq: int = 200_000
+    """Save model + VecNormalize statistics every this many timesteps (0: only the final model)."""
+    resume: str | None = None
+    """Checkpoint .zip to resume from (its .vecnormalize.pkl beside it is loaded too); the timestep count continues."""
+    progress_bar: bool = True
+    """Show a tqdm/rich progress bar."""
+    tensorboard: bool = True
+    """Write TensorBoard event files into <run>/tb."""
+    torch_threads: int = 1
+    """torch.set_num_threads; 1 is fastest for small MLPs on a shared CPU."""
+    verbose: int = 0
+    """SB3 verbosity (1 prints the log table after every update)."""
+    hyperparams: str | None = None
+    """YAML file of hyperparameters keyed by scenario; default: the packaged training/hyperparams/ppo.yml."""
+
+    # --- PPO ----------------------------------------------------------------------------------
+    learning_rate: float = 3e-4
+    """Adam step size (initial value when learning_rate_schedule is linear)."""
+    learning_rate_schedule: str = "constant"
+    """"constant" or "linear" (decays to 0 at total_timesteps)."""
+    n_steps: int = 128
+    """Rollout length per sub-environment between updates (buffer = n_steps * num sub-envs)."""
+    batch_size: int = 1024
+    """Minibatch size (of active transitions; padding is excluded)."""
+    n_epochs: int = 10
+    """Passes over each rollout."""
+    gamma: float = 0.99
+    """Discount factor."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    clip_range: float = 0.2
+    """PPO clipping parameter."""
+    ent_coef: float = 0.0
+    """Entropy bonus coefficient."""
+    vf_coef: float = 0.5
+    """Value loss coefficient."""
+    max_grad_norm: float = 0.5
+    """Gradient clipping norm."""
+    target_kl: float | None = None
+    """Stop the epochs of an update early when the approximate KL exceeds this (None: never)."""
+    net_arch: list = field(default_factory=lambda: [64, 64])
+    """Hidden layer widths, shared shape for the separate policy and value networks."""
+    activation: str = "tanh"
+    """Hidden activation: tanh, relu or elu."""
+    log_std_init: float = 0.0
+    """Initial log standard deviation of the Gaussian policy (actions are in [-1, 1])."""
+    normalize_obs: bool = True
+    """Running mean/std normalisation of observations (MaskedVecNormalize; statistics saved beside the model)."""
+    normalize_reward: bool = True
+    """Scale rewards by the running std of the discounted return (MaskedVecNormalize)."""
+    device: str = "cpu"
+    """torch device."""
+
+
+@dataclass
+class EvalConfig:
+    """Evaluate learned and scripted policies on the same seeded episodes."""
+
+    policies: list = field(default_factory=lambda: ["qp", "qp-hidden", "lloyd", "stationary", "random"])
+    """Policies: a trained model .zip path, "default" (the committed model), qp, qp-hidden, lloyd, random, stationary."""
+    scenario: str = "paper1"
+    """Scenario of every episode (a model must have been trained on a scenario with the same observation layout)."""
+    episodes: int = 50
+    """Number of episodes (one scenario draw each)."""
+    seed: int = 10_000
+    """Episode e is reset with seed + e; training uses seeds 0 .. n_envs - 1, so the default is disjoint from training."""
+    max_cycles: int = 500
+    """Episode length (the paper's horizon: 500 steps of dt = 0.1 s)."""
+    env_kwargs: dict = field(default_factory=dict)
+    """Keyword arguments of supply_env.parallel_env for scripted policies (a model uses the ones it was trained with)."""
+    out_dir: str = "runs/eval"
+    """Folder for the table (results.md, summary.csv), per-episode costs (episodes.csv) and box plot (boxplot.png)."""
+    deterministic: bool = True
+    """Learned policies act with the mean action (no sampling)."""
+    progress_bar: bool = True
+    """Show a progress bar over episodes."""
+
+
+# --------------------------------------------------------------------------------------------
+# field docstrings, types and coercion
+# --------------------------------------------------------------------------------------------
+def field_docs(cls: type) -> dict[str, str]:
+    """The string literal written under each dataclass field (CleanRL/tyro style)."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs: dict[str, str] = {}
+    for node, nxt in zip(body, body[1:]):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        ):
+            docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def _base_type(tp: Any) -> tuple[type, bool]:
+    """(underlying type, optional?) of an annotation such as ``int``, ``str | None``."""
+    if isinstance(tp, types.UnionType) or typing.get_origin(tp) is typing.Union:
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return args[0], True
+    return tp, False
+
+
+def coerce(cls_name: str, name: str, value: Any, tp: Any) -> Any:
+    """Convert ``value`` (from YAML or the command line) to the annotated type, or raise."""
+    base, optional = _base_type(tp)
+    where = f"{cls_name}.{name}"
+    if value is None or (optional and isinstance(value, str) and value.lower() in ("none", "null")):
+        if optional:
+            return None
+        raise ConfigError(f"{where} must not be None")
+    try:
+        if base is bool:
+            if isinstance(value, bool):
+                return value
+            if isinstance(value, str) and value.lower() in ("true", "1", "yes", "false", "0", "no"):
+                return value.lower() in ("true", "1", "yes")
+            raise ValueError
+        if base is int:
+            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                raise ValueError
+            return int(float(value)) if isinstance(value, str) and "e" in value.lower() else int(value)
+        if base is float:
+            if isinstance(value, bool):
+                raise ValueError
+            return float(value)  # also turns YAML's "3e-4" (a string in YAML 1.1) into a float
+        if base is str:
+            if not isinstance(value, str):
+                raise ValueError
+            return value
+        if base is list:
+            if isinstance(value, str):
+                value = json.loads(value) if value.strip().startswith("[") else value.split(",")
+            if not isinstance(value, (list, tuple)):
+                raise ValueError
+            return list(value)
+        if base is dict:
+            if isinstance(value, str):
+                value = json.loads(value)
+            if not isinstance(value, dict):
+                raise ValueError
+            return dict(value)
+    except (TypeError, ValueError, json.JSONDecodeError):
+        pass
+    else:
+        raise ConfigError(f"{where}: unsupported annotation {tp!r}")
+    raise ConfigError(f"{where} must be of type {getattr(base, '__name__', base)}, got {value!r}")
+
+
+def from_mapping(cls: type, values: dict[str, Any], source: str) -> dict[str, Any]:
+    """Type-check a mapping of field overrides for ``cls``; unknown keys are an error."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    out = {}
+    for key, value in values.items():
+        if key not in names:
+            raise ConfigError(f"{source}: unknown {cls.__name__} field {key!r} (known: {', '.join(sorted(names))})")
+        out[key] = coerce(cls.__name__, key, value, hints[key])
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# hyperparameters as data
+# --------------------------------------------------------------------------------------------
+def load_hyperparams(scenario: str, path: str | None = None) -> dict[str, Any]:
+    """The ``scenario`` entry of the hyperparameter YAML (plain data, merged over ``defaults``)."""
+    if path is None:
+        text = resources.files("supply_env.training").joinpath("hyperparams/ppo.yml").read_text()
+        source = "training/hyperparams/ppo.yml"
+    else:
+        text = Path(path).read_text()
+        source = str(path)
+    table = yaml.safe_load(text) or {}
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: expected a mapping of scenario -> hyperparameters")
+    entry = dict(table.get("defaults") or {})
+    if scenario in table:
+        entry.update(table[scenario] or {})
+    return from_mapping(TrainConfig, entry, f"{source} [{scenario}]")
+
+
+# --------------------------------------------------------------------------------------------
+# validation
+# --------------------------------------------------------------------------------------------
+def _check(ok: bool, cls: str, name: str, value: Any, requirement: str) -> None:
+    if not ok:
+        raise ConfigError(f"{cls}.{name} {requirement}, got {value!r}")
+
+
+def validate_train(cfg: TrainConfig) -> TrainConfig:
+    """Range checks for ``TrainConfig``; returns ``cfg``."""
+    c = "TrainConfig"
+    _check(cfg.scenario in SUPPLY_SCENARIOS + TEST_SCENARIOS, c, "scenario", cfg.scenario,
+           f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS}")
+    _check(cfg.reward in REWARDS, c, "reward", cfg.reward, f"must be one of {REWARDS}")
+    _check(cfg.activation in ACTIVATIONS, c, "activation", cfg.activation, f"must be one of {ACTIVATIONS}")
+    _check(cfg.learning_rate_schedule in ("constant", "linear"), c, "learning_rate_schedule",
+           cfg.learning_rate_schedule, "must be 'constant' or 'linear'")
+    for name in ("max_cycles", "n_envs", "total_timesteps", "n_steps", "batch_size", "n_epochs", "torch_threads"):
+        value = getattr(cfg, name)
+        _check(value > 0, c, name, value, "must be a positive integer")
+    _check(cfg.checkpoint_freq >= 0, c, "checkpoint_freq", cfg.checkpoint_freq, "must be >= 0")
+    _check(cfg.learning_rate > 0, c, "learning_rate", cfg.learning_rate, "must be > 0")
+    _check(0 < cfg.gamma <= 1, c, "gamma", cfg.gamma, "must be in (0, 1]")
+    _check(0 <= cfg.gae_lambda <= 1, c, "gae_lambda", cfg.gae_lambda, "must be in [0, 1]")
+    _check(cfg.clip_range > 0, c, "clip_range", cfg.clip_range, "must be > 0")
+    for name in ("ent_coef", "vf_coef", "max_grad_norm"):
+        value = getattr(cfg, name)
+        _check(value >= 0, c, name, value, "must be >= 0")
+    _check(cfg.target_kl is None or cfg.target_kl > 0, c, "target_kl", cfg.target_kl, "must be > 0 or None")
+    _check(len(cfg.net_arch) > 0 and all(isinstance(w, int) and w > 0 for w in cfg.net_arch), c, "net_arch",
+           cfg.net_arch, "must be a non-empty list of positive integers")
+    _check(cfg.resume is None or Path(cfg.resume).is_file(), c, "resume", cfg.resume, "must be an existing .zip file")
+    return cfg
+
+
+def validate_eval(cfg: EvalConfig) -> EvalConfig:
+    """Range checks for ``EvalConfig``; returns ``cfg``."""
+    c = "EvalConfig"
+    _check(cfg.scenario in SUPPLY_SCENARIOS + TEST_SCENARIOS, c, "scenario", cfg.scenario,
+           f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS}")
+    _check(cfg.episodes > 0, c, "episodes", cfg.episodes, "must be a positive integer")
+    _check(cfg.max_cycles > 0, c, "max_cycles", cfg.max_cycles, "must be a positive integer")
+    _check(len(cfg.policies) > 0, c, "policies", cfg.policies, "must name at least one policy")
+    return cfg
+
+
+# --------------------------------------------------------------------------------------------
+# command line
+# --------------------------------------------------------------------------------------------
+def build_parser(cls: type, prog: str, description: str) -> argparse.ArgumentParser:
+    """An argparse parser with one flag per field; defaults are SUPPRESSed so that only the
+    flags actually given override lower layers (the YAML)."""
+    parser = argparse.ArgumentParser(prog=prog, description=description,
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    hints = typing.get_type_hints(cls)
+    docs = field_docs(cls)
+    defaults = cls()
+    for f in dataclasses.fields(cls):
+        base, _ = _base_type(hints[f.name])
+        flags = [f"--{f.name.replace('_', '-')}"] + ([f"--{f.name}"] if "_" in f.name else [])
+        help_text = docs.get(f.name, "") + f" (default: {getattr(defaults, f.name)!r})"
+        kwargs: dict[str, Any] = {"dest": f.name, "default": argparse.SUPPRESS, "help": help_text.replace("%", "%%")}
+        if base is list:
+            kwargs["nargs"] = "+"
+        parser.add_argument(*flags, **kwargs)
+    return parser
+
+
+def parse(cls: type, argv: list[str] | None, prog: str, description: str,
+          layers: typing.Callable[[dict[str, Any]], dict[str, Any]] | None = None) -> Any:
+    """Parse ``argv`` into ``cls``: defaults < ``layers(cli_values)`` < CLI flags."""
+    parser = build_parser(cls, prog, description)
+    namespace = parser.parse_args(argv)
+    cli = from_mapping(cls, vars(namespace), "command line")
+    if "net_arch" in cli:  # list[int] from the command line
+        cli["net_arch"] = [coerce(cls.__name__, "net_arch", w, int) for w in cli["net_arch"]]
+    merged: dict[str, Any] = {}
+    if layers is not None:
+        merged.update(layers(cli))
+    merged.update(cli)
+    return cls(**merged)
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """Plain-data view of a config (for config.yaml)."""
+    return dataclasses.asdict(cfg)
