@@ -301,6 +301,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
         reset_num_timesteps=cfg.resume is None,
     )
     wall = time.time() - start
+    model.logger.dump(step=model.num_timesteps)  # SB3 logs an update's losses only at the next dump
 
     # 6. final model + statistics + metadata, learning curves
     meta = model_metadata(cfg, model.num_timesteps) | {"wall_time_s": round(wall, 1)}
