@@ -248,6 +248,65 @@ def test_adapter_rejects_mismatched_spaces():
         ParallelEnvVecEnv([Odd])
 
 
+class GymAsParallel(ParallelEnv):
+    """A single-agent gymnasium env seen as a one-agent ParallelEnv."""
+
+    metadata = {"name": "gym_as_parallel"}
+
+    def __init__(self, env_id: str):
+        import gymnasium as gym
+
+        self.env = gym.make(env_id)
+        self.possible_agents = ["a"]
+        self.agents: list[str] = []
+        self.render_mode = None
+
+    def observation_space(self, agent):
+        return self.env.observation_space
+
+    def action_space(self, agent):
+        return self.env.action_space
+
+    def reset(self, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed)
+        self.agents = ["a"]
+        return {"a": obs}, {"a": info}
+
+    def step(self, actions):
+        obs, reward, term, trunc, info = self.env.step(actions["a"])
+        if term or trunc:
+            self.agents = []
+        return {"a": obs}, {"a": reward}, {"a": term}, {"a": trunc}, {"a": info}
+
+
+def test_adapter_is_bitwise_equivalent_to_sb3_dummy_vec_env():
+    """With one agent per copy and no padding, adapter + MaskedVecNormalize + MaskedRolloutBuffer
+    must train exactly like SB3's DummyVecEnv + VecNormalize + RolloutBuffer (Pendulum-v1
+    truncates at 200 steps, so time-limit bootstrapping is exercised 12 times)."""
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    def run(ours: bool):
+        if ours:
+            venv = MaskedVecNormalize(ParallelEnvVecEnv([functools.partial(GymAsParallel, "Pendulum-v1")] * 3))
+            kwargs = {"rollout_buffer_class": MaskedRolloutBuffer}
+        else:
+            venv = VecNormalize(DummyVecEnv([lambda: gym.make("Pendulum-v1")] * 3))
+            kwargs = {}
+        model = PPO("MlpPolicy", venv, n_steps=256, batch_size=64, n_epochs=2, seed=1, device="cpu", **kwargs)
+        if ours:
+            attach_active_mask(model)
+        model.learn(256 * 3 * 4)
+        return [p.detach().numpy().copy() for p in model.policy.parameters()], venv.obs_rms.mean, venv.ret_rms.var
+
+    ref, ours = run(False), run(True)
+    for a, b in zip(ref[0], ours[0]):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(ref[1], ours[1])
+    np.testing.assert_array_equal(ref[2], ours[2])
+
+
 # --------------------------------------------------------------------------------------------
 # configuration
 # --------------------------------------------------------------------------------------------
