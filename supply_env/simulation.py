@@ -228,6 +228,7 @@ def simulate(
     tau: float | None = None,
     dynamics: Unicycle | None = None,
     seed=None,
+    cost_every: int = 1,
 ) -> Trajectory:
     """Run ``controller`` on ``scenario`` for ``steps`` steps of ``scenario.dt``.
 
@@ -244,6 +245,11 @@ def simulate(
             anyway (known capacities), that evaluation's ``total_cost`` is reused.
         dynamics: None for single integrators (eq. 4), or a `Unicycle`.
         seed: passed to ``controller.reset``.
+        cost_every: evaluate ``J`` at least every this many steps (and always at the first
+            and last step); entries not evaluated are NaN. Steps where the controller already
+            evaluated the true scenario (known capacities, same ``tau``) are always recorded, so
+            this only saves work for hidden capacities, random or stationary robots. The
+            trajectory itself does not depend on it.
 
     Returns:
         A `Trajectory`.
@@ -256,6 +262,9 @@ def simulate(
         raise ValueError(f"tau must be a positive number or None, got {tau!r}")
     if dynamics is not None and not isinstance(dynamics, Unicycle):
         raise ValueError(f"dynamics must be None or a Unicycle, got {dynamics!r}")
+    if isinstance(cost_every, (bool, np.bool_)) or not isinstance(cost_every, (int, np.integer)) \
+            or cost_every < 1:
+        raise ValueError(f"cost_every must be an int >= 1, got {cost_every!r}")
     steps = int(steps)
     n, dt = scenario.num_robots, scenario.dt
     controller.reset(seed)
@@ -263,7 +272,7 @@ def simulate(
     positions = np.empty((steps + 1, n, 2))
     realised = np.empty((steps, n, 2))
     commands = np.empty((steps, n, 2))
-    cost = np.empty(steps + 1)
+    cost = np.full(steps + 1, np.nan)
     headings = None
     if dynamics is not None:
         headings = np.empty((steps + 1, n))
@@ -274,8 +283,10 @@ def simulate(
     for t in range(steps):
         p = positions[t]
         out = controller.compute(scenario, p, previous)
-        reusable = out.coverage is not None and out.tau == tau
-        cost[t] = out.coverage.total_cost if reusable else evaluate(scenario, p, tau=tau).total_cost
+        if out.coverage is not None and out.tau == tau:  # the controller's own evaluation
+            cost[t] = out.coverage.total_cost
+        elif t % cost_every == 0:
+            cost[t] = evaluate(scenario, p, tau=tau).total_cost
         u = out.velocities
         commands[t] = u
         if dynamics is None:

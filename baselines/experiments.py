@@ -1,0 +1,212 @@
+"""Trials of the paper's experiments: specification, parallel runner, summaries, claim check.
+
+A trial is one simulation (`supply_env.simulate`) of one scenario draw under one controller
+setting. Trials are pure functions of their `TrialSpec`, so they run in any order, in any
+process, and give the same numbers.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from supply_env import scenarios
+from supply_env.controllers import QPController
+from supply_env.coverage import evaluate
+from supply_env.safety import CollisionAvoidance
+from supply_env.scenario import Scenario
+from supply_env.simulation import Trajectory, simulate
+
+__all__ = ["TrialSpec", "build_scenario", "run_trial", "run_trials", "quartiles",
+           "paired_summary", "hardware_claim"]
+
+CAPACITIES = ("known", "hidden")
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One simulation of the reproduction.
+
+    Attributes:
+        scenario: 1 or 2 (Table I, drawn with ``seed``) or ``"hardware1"`` / ``"hardware2"``.
+        trial: trial index (labels only).
+        seed: seed of the scenario draw (unused for the hardware experiments).
+        capacity: ``"known"`` (the paper's controller) or ``"hidden"`` (Hidden Capacity baseline).
+        steps: simulated steps of ``dt`` (the scenario's, 0.1 s).
+        tau: quadrature accuracy for both the controller and the reported cost.
+        safety_distance: ``r`` of `supply_env.safety.CollisionAvoidance`, or None (off).
+        cost_every: record ``J`` at least every this many steps (see `simulate`).
+        keep_trajectory: return the whole `Trajectory` (for figures), not only summaries.
+    """
+
+    scenario: int | str
+    trial: int
+    seed: int
+    capacity: str
+    steps: int
+    tau: float | None
+    safety_distance: float | None = None
+    cost_every: int = 1
+    keep_trajectory: bool = False
+
+    def __post_init__(self) -> None:
+        if self.scenario not in (1, 2, "hardware1", "hardware2"):
+            raise ValueError(f"scenario must be 1, 2, 'hardware1' or 'hardware2', got {self.scenario!r}")
+        if self.capacity not in CAPACITIES:
+            raise ValueError(f"capacity must be one of {CAPACITIES}, got {self.capacity!r}")
+
+
+def build_scenario(spec: TrialSpec) -> Scenario:
+    """The scenario of a trial: a Table I draw with the trial's seed, or a hardware setup."""
+    if spec.scenario in (1, 2):
+        return scenarios.paper(spec.scenario, seed=spec.seed)
+    return scenarios.hardware(int(str(spec.scenario)[-1]))
+
+
+def build_controller(spec: TrialSpec) -> QPController:
+    """The paper's QP controller with the trial's capacity setting and safety layer."""
+    safety = None if spec.safety_distance is None else CollisionAvoidance(spec.safety_distance)
+    return QPController(hidden_capacity=spec.capacity == "hidden", tau=spec.tau,
+                        collision_avoidance=safety)
+
+
+def run_trial(spec: TrialSpec) -> dict:
+    """Simulate one trial; returns a flat row of results (plus ``"trajectory"`` if kept)."""
+    scenario = build_scenario(spec)
+    start = time.perf_counter()
+    trajectory = simulate(scenario, build_controller(spec), spec.steps, tau=spec.tau,
+                          cost_every=spec.cost_every)
+    wall = time.perf_counter() - start
+    distances = trajectory.min_distance()
+    row = {
+        **{k: v for k, v in asdict(spec).items() if k != "keep_trajectory"},
+        "num_robots": scenario.num_robots,
+        "num_demands": scenario.num_demands,
+        "initial_cost": float(trajectory.total_cost[0]),
+        "final_cost": trajectory.final_cost,
+        "initial_min_distance": float(distances[0]),
+        "min_distance": float(distances.min()),
+        "wall_time_s": wall,
+    }
+    if spec.keep_trajectory:
+        row["trajectory"] = trajectory
+    return row
+
+
+def _worker_init() -> None:
+    # one BLAS thread per worker: the arrays are small and the workers already fill the cores
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def run_trials(specs: list[TrialSpec], workers: int = 1, desc: str = "trials",
+               progress: bool = True) -> list[dict]:
+    """Run trials in ``workers`` processes (1: in this process) with a tqdm progress bar.
+
+    Results come back in the order of ``specs`` whatever order they finish in.
+    """
+    from tqdm.auto import tqdm
+
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    results: list[dict | None] = [None] * len(specs)
+    bar = tqdm(total=len(specs), desc=desc, disable=not progress, unit="sim")
+    if workers == 1:
+        for k, spec in enumerate(specs):
+            results[k] = run_trial(spec)
+            bar.update()
+    else:
+        import multiprocessing
+
+        # slowest first (hidden capacity evaluates twice per step; scenario 2 has more cells)
+        order = sorted(range(len(specs)), key=lambda k: (specs[k].capacity != "hidden",
+                                                         specs[k].scenario != 2, k))
+        context = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                 initializer=_worker_init) as pool:
+            futures = {pool.submit(run_trial, specs[k]): k for k in order}
+            for future in as_completed(futures):
+                results[futures[future]] = future.result()
+                bar.update()
+    bar.close()
+    return results  # type: ignore[return-value]
+
+
+# --------------------------------------------------------------------------------------------
+# Summaries
+# --------------------------------------------------------------------------------------------
+def quartiles(values) -> dict:
+    """Median and quartiles (numpy's default linear interpolation) of finite values."""
+    values = np.asarray(values, dtype=np.float64)
+    q1, median, q3 = np.percentile(values, [25, 50, 75])
+    return {"n": int(values.size), "median": float(median), "q1": float(q1), "q3": float(q3)}
+
+
+def paired_summary(known, hidden) -> dict:
+    """Paired comparison of final costs from the same initial states.
+
+    Returns the quartiles of each, the fraction of pairs where known < hidden (ties count
+    half), the median ratio hidden / known, and the two-sided Wilcoxon signed-rank p-value of
+    the log ratio (None when fewer than 2 pairs).
+    """
+    known = np.asarray(known, dtype=np.float64)
+    hidden = np.asarray(hidden, dtype=np.float64)
+    if known.shape != hidden.shape:
+        raise ValueError(f"known and hidden must pair up, got shapes {known.shape} and {hidden.shape}")
+    wins = np.mean(np.where(known < hidden, 1.0, np.where(known == hidden, 0.5, 0.0)))
+    log_ratio = np.log(hidden / known)
+    p_value = None
+    if known.size >= 2 and np.any(log_ratio != 0):
+        from scipy.stats import wilcoxon
+
+        p_value = float(wilcoxon(log_ratio).pvalue)
+    return {
+        "known": quartiles(known),
+        "hidden": quartiles(hidden),
+        "known_wins": float(wins),
+        "median_ratio_hidden_over_known": float(np.exp(np.median(log_ratio))),
+        "wilcoxon_p": p_value,
+    }
+
+
+def hardware_claim(trajectory: Trajectory, tau: float | None = None) -> dict:
+    """Check the paper's hardware claim (SPEC section 6) on a simulated hardware experiment.
+
+    The claim: the robot with the largest supply ends at the centroid of the larger demand.
+    It "holds" here when, at the final step, that robot's nearest centroid (over its
+    partitions) belongs to the larger demand's partition, it is nearer to the larger demand's
+    location than to any other demand location, and it has covered at least half of its
+    initial distance to it (so a robot that stayed in the middle does not pass by a hair).
+    Distances are returned so a reader can judge how clearly.
+    """
+    scenario = trajectory.scenario
+    robot = int(np.argmax(scenario.supplies.sum(axis=1)))
+    larger = int(np.argmax(scenario.demands.sum(axis=1)))
+    final = trajectory.positions[-1]
+    cov = evaluate(scenario, final, tau=tau)
+    members = np.flatnonzero(cov.member[:, robot])
+    to_centroid = np.linalg.norm(cov.centroid[:, robot] - final[robot], axis=1)
+    to_demand = np.linalg.norm(scenario.demand_locations - final[robot], axis=1)
+    nearest_centroid = int(members[np.argmin(to_centroid[members])])
+    nearest_demand = int(np.argmin(to_demand))
+    start_to_demand = np.linalg.norm(scenario.demand_locations - trajectory.positions[0][robot], axis=1)
+    return {
+        "experiment": scenario.name,
+        "robot": robot,
+        "robot_supply": float(scenario.supplies[robot].sum()),
+        "larger_demand": larger,
+        "final_position": final[robot].tolist(),
+        "distance_to_centroids": to_centroid.tolist(),
+        "distance_to_demands": to_demand.tolist(),
+        "initial_distance_to_demands": start_to_demand.tolist(),
+        "nearest_centroid": nearest_centroid,
+        "nearest_demand": nearest_demand,
+        "holds": bool(nearest_centroid == larger and nearest_demand == larger
+                      and to_demand[larger] <= 0.5 * start_to_demand[larger]),
+        "final_cost": trajectory.final_cost,
+        "initial_cost": float(trajectory.total_cost[0]),
+    }

@@ -1,0 +1,99 @@
+"""Figures of the reproduction (matplotlib, Agg backend, PNG files).
+
+The configuration panels (density, Voronoi boundaries, robots and demands with their
+quantities) are drawn by `supply_env.plotting`; this module lays out the paper's figures.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["fig2_boxplot", "cost_curves", "configuration_figure"]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def fig2_boxplot(rows: list[dict], path: Path, *, title_note: str = "") -> Path:
+    """Fig. 2: box plots of the final cost J, known vs hidden capacity, per scenario (log y)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4), constrained_layout=True)
+    for ax, scenario in zip(axes, (1, 2)):
+        data = [[r["final_cost"] for r in rows if r["scenario"] == scenario and r["capacity"] == c]
+                for c in ("known", "hidden")]
+        ax.boxplot(data, tick_labels=["Known", "Hidden"], whis=1.5, widths=0.5)
+        for k, values in enumerate(data):  # every trial as a faint dot
+            jitter = np.linspace(-0.12, 0.12, len(values)) if len(values) > 1 else [0.0]
+            ax.plot(k + 1 + np.asarray(jitter), values, ".", color="0.4", alpha=0.5, ms=4)
+        ax.set_yscale("log")
+        ax.set_title(f"Scenario {scenario} ({len(data[0])} trials)")
+        ax.set_ylabel("final cost J (eq. 9)")
+        ax.grid(True, axis="y", which="both", alpha=0.3)
+    if title_note:
+        fig.suptitle(title_note, fontsize=9)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def cost_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, *, title: str,
+                band: dict[str, tuple[np.ndarray, np.ndarray]] | None = None) -> Path:
+    """Cost against time on a log scale; ``curves[label] = (times, J)``, optional quartile bands."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 3.6), constrained_layout=True)
+    for label, (times, cost) in curves.items():
+        finite = np.isfinite(cost)
+        line, = ax.plot(times[finite], cost[finite], label=label)
+        if band and label in band:
+            lo, hi = band[label]
+            ax.fill_between(times[finite], lo[finite], hi[finite], color=line.get_color(), alpha=0.2)
+    ax.set_yscale("log")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("total cost J")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def configuration_figure(panels: list[tuple[str, object, np.ndarray]], curves: dict, path: Path,
+                         *, title: str, tau: float | None = None) -> Path:
+    """Final configurations (one panel each: ``(label, scenario, positions)``) and a cost plot.
+
+    The configuration panels use `supply_env.plotting.draw_configuration` (density on a log
+    colour scale, Voronoi boundaries per partition, robots and demands with their quantities).
+    """
+    from supply_env import plotting
+
+    plt = _pyplot()
+    n = len(panels)
+    fig = plt.figure(figsize=(5.2 * n + 5.5, 4.6), constrained_layout=True)
+    grid = fig.add_gridspec(1, n + 1, width_ratios=[1.0] * n + [0.95])
+    for k, (label, scenario, positions) in enumerate(panels):
+        ax = fig.add_subplot(grid[0, k])
+        plotting.draw_configuration(ax, scenario, positions, colorbar=True, tau=tau)
+        ax.set_title(label, fontsize=10)
+    ax = fig.add_subplot(grid[0, n])
+    for label, (times, cost) in curves.items():
+        finite = np.isfinite(cost)
+        ax.plot(times[finite], cost[finite], label=label)
+    ax.set_yscale("log")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("total cost J")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    ax.set_title("cost over time", fontsize=10)
+    fig.suptitle(title, fontsize=11)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -1,0 +1,403 @@
+"""Reproduce the paper's experiments: ``supply-env reproduce [options]``.
+
+Parts (``--parts``, default all but ``tau``):
+
+* ``fig2``     -- 50 trials of each Table I scenario, each simulated with known and with hidden
+  capacities from the same initial state; box plots of the final cost ``J``, a CSV of every
+  trial, and a summary (median, quartiles, paired fraction of trials where known beats hidden,
+  Wilcoxon signed-rank p-value). Also the median cost over time across trials.
+* ``fig3``     -- the final configurations and cost curves of one trial per scenario (trial 0
+  of ``fig2``, re-used when ``fig2`` ran too).
+* ``hardware`` -- the hardware experiments 1 and 2 (Figs. 1 and 4) and a check of the paper's
+  claim that the robot with the largest supply ends at the centroid of the larger demand.
+* ``safety``   -- the first ``--safety-trials`` trials of each scenario with collision avoidance
+  (`supply_env.safety`) on: minimum distance seen and final cost, known vs hidden, with and
+  without it.
+* ``tau``      -- the quadrature check that justifies ``--tau``: final ``J`` of a few trials at
+  candidate ``tau`` values against `evaluate`'s default accuracy.
+
+Every result goes to ``--out`` (default ``results/``, git-ignored) together with the exact
+command line and the resolved configuration (``config.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import platform
+import shlex
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from supply_env.baselines import figures
+from supply_env.baselines.experiments import (
+    TrialSpec,
+    hardware_claim,
+    paired_summary,
+    quartiles,
+    run_trials,
+)
+
+PARTS = ("fig2", "fig3", "hardware", "safety", "tau")
+DEFAULT_PARTS = ("fig2", "fig3", "hardware", "safety")
+
+#: Quadrature accuracy of the reproduction (see the ``tau`` part and the README): at 16 the
+#: final costs stay within a fraction of a percent of `evaluate`'s default accuracy while a
+#: step is several times cheaper.
+DEFAULT_TAU = 16.0
+
+
+@dataclass(frozen=True)
+class Config:
+    """Resolved options of one reproduction run."""
+
+    parts: tuple[str, ...]
+    trials: int
+    steps: int
+    hardware_steps: int
+    tau: float | None
+    seed: int
+    workers: int
+    out: Path
+    cost_every: int
+    safety_distance: float
+    safety_trials: int
+    tau_candidates: tuple[float, ...]
+    tau_trials: int
+    progress: bool
+
+
+def parse_args(argv: list[str] | None) -> Config:
+    parser = argparse.ArgumentParser(
+        prog="supply-env reproduce",
+        description="Reproduce Figs. 1-4 of Coffey & Pierson (Table I scenarios, hardware "
+                    "experiments) with the QP controller and the Hidden Capacity baseline.",
+    )
+    parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(DEFAULT_PARTS),
+                        help="which experiments to run (default: %(default)s)")
+    parser.add_argument("--trials", type=int, default=50, help="trials per scenario (paper: 50)")
+    parser.add_argument("--steps", type=int, default=500,
+                        help="steps of dt = 0.1 s per simulation (default 500 = 50 s)")
+    parser.add_argument("--hardware-steps", type=int, default=1000,
+                        help="steps for the hardware experiments (default 1000 = 100 s)")
+    parser.add_argument("--tau", type=float, default=DEFAULT_TAU,
+                        help="quadrature accuracy for controller and cost (larger = coarser); "
+                             "0 uses evaluate's default (default %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="trial t draws its scenario with seed + t")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes")
+    parser.add_argument("--out", type=Path, default=Path("results"), help="output folder")
+    parser.add_argument("--cost-every", type=int, default=10,
+                        help="record J of hidden-capacity runs every this many steps (known "
+                             "capacity: every step for free); trial 0 always every step")
+    parser.add_argument("--safety-distance", type=float, default=0.1,
+                        help="collision-avoidance distance r in metres (safety part)")
+    parser.add_argument("--safety-trials", type=int, default=20, help="trials per scenario (safety part)")
+    parser.add_argument("--tau-candidates", type=float, nargs="+", default=[8.0, 16.0, 24.0],
+                        help="coarse tau values to compare with the default (tau part)")
+    parser.add_argument("--tau-trials", type=int, default=3, help="trials per scenario (tau part)")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    args = parser.parse_args(argv)
+    for name in ("trials", "steps", "hardware_steps", "workers", "cost_every", "safety_trials",
+                 "tau_trials"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.tau < 0 or not np.isfinite(args.tau):
+        parser.error(f"--tau must be >= 0, got {args.tau}")
+    if args.safety_distance <= 0:
+        parser.error(f"--safety-distance must be > 0, got {args.safety_distance}")
+    if any(t <= 0 for t in args.tau_candidates):
+        parser.error(f"--tau-candidates must be > 0, got {args.tau_candidates}")
+    return Config(
+        parts=tuple(dict.fromkeys(args.parts)), trials=args.trials, steps=args.steps,
+        hardware_steps=args.hardware_steps, tau=None if args.tau == 0 else args.tau,
+        seed=args.seed, workers=args.workers, out=args.out, cost_every=args.cost_every,
+        safety_distance=args.safety_distance,
+        safety_trials=min(args.safety_trials, args.trials) if "fig2" in args.parts else args.safety_trials,
+        tau_candidates=tuple(args.tau_candidates), tau_trials=args.tau_trials,
+        progress=not args.no_progress,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    fields = [k for k in rows[0] if k not in ("trajectory", "cost_curve")]
+    with path.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.4g}"
+
+
+def _specs(cfg: Config, scenario: int, trials: range, capacity: str, **extra) -> list[TrialSpec]:
+    return [
+        TrialSpec(scenario=scenario, trial=t, seed=cfg.seed + t, capacity=capacity, steps=cfg.steps,
+                  tau=cfg.tau, cost_every=1 if t == 0 else cfg.cost_every,
+                  keep_trajectory=t == 0, **extra)
+        for t in trials
+    ]
+
+
+def run_fig2(cfg: Config, report: dict) -> list[dict]:
+    specs = [s for sc in (1, 2) for cap in ("known", "hidden") for s in _specs(cfg, sc, range(cfg.trials), cap)]
+    start = time.perf_counter()
+    rows = run_trials(specs, cfg.workers, desc="Fig. 2 simulations", progress=cfg.progress)
+    wall = time.perf_counter() - start
+    _write_csv(cfg.out / "fig2_trials.csv", rows)
+    summary = {}
+    for sc in (1, 2):
+        known = [r["final_cost"] for r in rows if r["scenario"] == sc and r["capacity"] == "known"]
+        hidden = [r["final_cost"] for r in rows if r["scenario"] == sc and r["capacity"] == "hidden"]
+        summary[f"scenario{sc}"] = paired_summary(known, hidden)
+    report["fig2"] = {"wall_time_s": wall, "simulations": len(specs), "workers": cfg.workers,
+                      "summary": summary}
+    figures.fig2_boxplot(rows, cfg.out / "fig2_boxplot.png",
+                         title_note=f"{cfg.trials} trials per scenario, {cfg.steps} steps of "
+                                    f"0.1 s, tau = {cfg.tau}")
+    print(f"\nFig. 2: {len(specs)} simulations of {cfg.steps} steps in {wall:.1f} s wall time "
+          f"with {cfg.workers} worker(s)")
+    return rows
+
+
+def run_fig3(cfg: Config, report: dict, fig2_rows: list[dict] | None) -> None:
+    if fig2_rows is None:
+        specs = [s for sc in (1, 2) for cap in ("known", "hidden") for s in _specs(cfg, sc, range(1), cap)]
+        fig2_rows = run_trials(specs, cfg.workers, desc="Fig. 3 simulations", progress=cfg.progress)
+    report["fig3"] = {}
+    for sc in (1, 2):
+        runs = {r["capacity"]: r["trajectory"] for r in fig2_rows
+                if r["scenario"] == sc and r["trial"] == 0}
+        panels = [(f"{cap} capacity, t = {runs[cap].times[-1]:.0f} s", runs[cap].scenario,
+                   runs[cap].positions[-1]) for cap in ("known", "hidden")]
+        curves = {f"{cap} capacity": (runs[cap].times, runs[cap].total_cost) for cap in ("known", "hidden")}
+        path = cfg.out / f"fig3_scenario{sc}.png"
+        try:
+            figures.configuration_figure(panels, curves, path, tau=cfg.tau,
+                                         title=f"Scenario {sc}, trial 0 (seed {cfg.seed}): final "
+                                               f"configurations and cost")
+        except (ImportError, AttributeError) as error:  # plotting helper missing or changed
+            print(f"Fig. 3: configuration panels unavailable ({error}); cost plot only")
+            figures.cost_curves(curves, path, title=f"Scenario {sc}, trial 0: cost over time")
+        report["fig3"][f"scenario{sc}"] = {
+            cap: {"final_cost": runs[cap].final_cost, "initial_cost": float(runs[cap].total_cost[0])}
+            for cap in ("known", "hidden")
+        }
+        np.savez_compressed(cfg.out / f"fig3_scenario{sc}.npz",
+                            **{f"{cap}_{k}": getattr(runs[cap], k)
+                               for cap in ("known", "hidden")
+                               for k in ("positions", "velocities", "total_cost")})
+
+
+def run_hardware(cfg: Config, report: dict) -> None:
+    specs = [TrialSpec(scenario=f"hardware{e}", trial=0, seed=0, capacity="known",
+                       steps=cfg.hardware_steps, tau=cfg.tau, keep_trajectory=True) for e in (1, 2)]
+    start = time.perf_counter()
+    rows = run_trials(specs, cfg.workers, desc="hardware experiments", progress=cfg.progress)
+    wall = time.perf_counter() - start
+    claims = []
+    for e, row in zip((1, 2), rows):
+        traj = row["trajectory"]
+        claim = hardware_claim(traj, tau=cfg.tau)
+        claims.append(claim)
+        curves = {"known capacity": (traj.times, traj.total_cost)}
+        path = cfg.out / f"hardware_experiment{e}.png"
+        try:
+            figures.configuration_figure(
+                [(f"final configuration, t = {traj.times[-1]:.0f} s", traj.scenario, traj.positions[-1])],
+                curves, path, tau=cfg.tau, title=f"Hardware experiment {e} (Figs. 1/4), simulated")
+        except (ImportError, AttributeError) as error:
+            print(f"hardware: configuration panel unavailable ({error}); cost plot only")
+            figures.cost_curves(curves, path, title=f"Hardware experiment {e}: cost over time")
+    report["hardware"] = {"wall_time_s": wall, "claims": claims}
+    (cfg.out / "hardware_claim.json").write_text(json.dumps(claims, indent=2))
+
+
+def run_safety(cfg: Config, report: dict, fig2_rows: list[dict] | None) -> None:
+    trials = range(cfg.safety_trials)
+    specs = [s for sc in (1, 2) for cap in ("known", "hidden")
+             for s in _specs(cfg, sc, trials, cap, safety_distance=cfg.safety_distance)]
+    specs = [TrialSpec(**{**s.__dict__, "keep_trajectory": False}) for s in specs]
+    start = time.perf_counter()
+    safe = run_trials(specs, cfg.workers, desc="collision avoidance", progress=cfg.progress)
+    wall = time.perf_counter() - start
+    if fig2_rows is not None and cfg.safety_trials <= cfg.trials:
+        plain = [r for r in fig2_rows if r["trial"] < cfg.safety_trials]
+    else:
+        plain_specs = [TrialSpec(**{**s.__dict__, "safety_distance": None}) for s in specs]
+        plain = run_trials(plain_specs, cfg.workers, desc="without collision avoidance",
+                           progress=cfg.progress)
+    _write_csv(cfg.out / "safety_trials.csv", safe)
+    r = cfg.safety_distance
+    summary = {}
+    for sc in (1, 2):
+        entry = {}
+        for cap in ("known", "hidden"):
+            on = sorted((x for x in safe if x["scenario"] == sc and x["capacity"] == cap), key=lambda x: x["trial"])
+            off = sorted((x for x in plain if x["scenario"] == sc and x["capacity"] == cap), key=lambda x: x["trial"])
+            start_ok = [x["initial_min_distance"] >= r for x in on]
+            entry[cap] = {
+                "trials": len(on),
+                "trials_starting_closer_than_r": int(len(on) - sum(start_ok)),
+                "min_distance_on": float(min(x["min_distance"] for x in on)),
+                "min_distance_on_safe_starts": float(min((x["min_distance"] for x, ok in zip(on, start_ok) if ok),
+                                                         default=np.nan)),
+                "trials_below_r_on": int(sum(x["min_distance"] < r for x in on)),
+                "trials_closer_than_start_on": int(sum(
+                    x["min_distance"] < min(r, x["initial_min_distance"]) - 1e-12 for x in on)),
+                "min_distance_off": float(min(x["min_distance"] for x in off)),
+                "trials_below_r_off": int(sum(x["min_distance"] < r for x in off)),
+                "final_cost_on": quartiles([x["final_cost"] for x in on]),
+                "final_cost_off": quartiles([x["final_cost"] for x in off]),
+                "median_ratio_on_over_off": float(np.exp(np.median(
+                    np.log([a["final_cost"] / b["final_cost"] for a, b in zip(on, off)])))),
+            }
+        known_on = [x["final_cost"] for x in safe if x["scenario"] == sc and x["capacity"] == "known"]
+        hidden_on = [x["final_cost"] for x in safe if x["scenario"] == sc and x["capacity"] == "hidden"]
+        entry["known_wins_on"] = paired_summary(known_on, hidden_on)["known_wins"]
+        summary[f"scenario{sc}"] = entry
+    report["safety"] = {"wall_time_s": wall, "min_distance": r, "summary": summary}
+
+
+def run_tau(cfg: Config, report: dict) -> None:
+    taus = (None, *cfg.tau_candidates)
+    specs = [TrialSpec(scenario=sc, trial=t, seed=cfg.seed + t, capacity=cap, steps=cfg.steps, tau=tau,
+                       keep_trajectory=True)
+             for sc in (1, 2) for t in range(cfg.tau_trials) for cap in ("known", "hidden") for tau in taus]
+    start = time.perf_counter()
+    rows = run_trials(specs, cfg.workers, desc="quadrature check", progress=cfg.progress)
+    wall = time.perf_counter() - start
+    from supply_env.coverage import evaluate
+
+    reference = {(r["scenario"], r["trial"], r["capacity"]): r for r in rows if r["tau"] is None}
+    table = []
+    for row in rows:
+        if row["tau"] is None:
+            continue
+        ref = reference[(row["scenario"], row["trial"], row["capacity"])]
+        traj = row["trajectory"]
+        # same final positions at the default accuracy: the quadrature error alone
+        exact_final = evaluate(traj.scenario, traj.positions[-1]).total_cost
+        table.append({
+            "scenario": row["scenario"], "trial": row["trial"], "capacity": row["capacity"],
+            "tau": row["tau"], "final_cost": row["final_cost"], "final_cost_default_tau": ref["final_cost"],
+            "trajectory_rel_diff": abs(row["final_cost"] - ref["final_cost"]) / ref["final_cost"],
+            "quadrature_rel_error": abs(row["final_cost"] - exact_final) / exact_final,
+            "wall_time_s": row["wall_time_s"], "wall_time_default_tau_s": ref["wall_time_s"],
+        })
+    _write_csv(cfg.out / "tau_study.csv", table)
+    summary = {}
+    for tau in cfg.tau_candidates:
+        sel = [x for x in table if x["tau"] == tau]
+        summary[str(tau)] = {
+            "max_trajectory_rel_diff": max(x["trajectory_rel_diff"] for x in sel),
+            "median_trajectory_rel_diff": float(np.median([x["trajectory_rel_diff"] for x in sel])),
+            "max_quadrature_rel_error": max(x["quadrature_rel_error"] for x in sel),
+            "speedup": float(np.sum([x["wall_time_default_tau_s"] for x in sel]) /
+                             np.sum([x["wall_time_s"] for x in sel])),
+        }
+    report["tau"] = {"wall_time_s": wall, "summary": summary}
+
+
+# --------------------------------------------------------------------------------------------
+def summary_markdown(report: dict, cfg: Config) -> str:
+    """The summary tables (Markdown) of whatever parts ran."""
+    lines = []
+    if "fig2" in report:
+        f2 = report["fig2"]
+        lines += [f"Fig. 2 -- final cost J after {cfg.steps} steps of 0.1 s, {cfg.trials} trials per "
+                  f"scenario, tau = {cfg.tau} ({f2['simulations']} simulations, "
+                  f"{f2['wall_time_s']:.0f} s wall time with {f2['workers']} worker(s)):", "",
+                  "| scenario | known median [q1, q3] | hidden median [q1, q3] | known < hidden (paired) "
+                  "| median hidden/known | Wilcoxon p |",
+                  "| --- | --- | --- | --- | --- | --- |"]
+        for sc in (1, 2):
+            s = f2["summary"][f"scenario{sc}"]
+            k, h = s["known"], s["hidden"]
+            p = "n/a" if s["wilcoxon_p"] is None else f"{s['wilcoxon_p']:.2g}"
+            lines.append(f"| {sc} | {_fmt(k['median'])} [{_fmt(k['q1'])}, {_fmt(k['q3'])}] | "
+                         f"{_fmt(h['median'])} [{_fmt(h['q1'])}, {_fmt(h['q3'])}] | "
+                         f"{s['known_wins']:.0%} of {k['n']} | {s['median_ratio_hidden_over_known']:.3g} | {p} |")
+        lines.append("")
+    if "hardware" in report:
+        lines += [f"Hardware experiments ({cfg.hardware_steps} steps of 0.1 s) -- claim: the robot "
+                  "with the largest supply ends at the centroid of the larger demand:", "",
+                  "| experiment | robot (supply) | larger demand | final position | distance to demands "
+                  "(start -> end) | nearest centroid | claim holds |", "| --- | --- | --- | --- | --- | --- | --- |"]
+        for c in report["hardware"]["claims"]:
+            dist = ", ".join(f"{a:.2f} -> {b:.2f}" for a, b in
+                             zip(c["initial_distance_to_demands"], c["distance_to_demands"]))
+            lines.append(f"| {c['experiment']} | {c['robot']} ({c['robot_supply']:g}) | {c['larger_demand']} | "
+                         f"({c['final_position'][0]:.2f}, {c['final_position'][1]:.2f}) | {dist} | "
+                         f"{c['nearest_centroid']} | {'yes' if c['holds'] else 'no'} |")
+        lines.append("")
+    if "safety" in report:
+        sf = report["safety"]
+        lines += [f"Collision avoidance (r = {sf['min_distance']} m, {cfg.safety_trials} trials per "
+                  f"scenario, {sf['wall_time_s']:.0f} s wall time):", "",
+                  "| scenario | capacity | min distance off / on | trials < r off / on | trials starting < r "
+                  "| median final J off / on | median ratio on/off |", "| --- | --- | --- | --- | --- | --- | --- |"]
+        for sc in (1, 2):
+            for cap in ("known", "hidden"):
+                e = sf["summary"][f"scenario{sc}"][cap]
+                lines.append(f"| {sc} | {cap} | {e['min_distance_off']:.3g} / {e['min_distance_on']:.3g} | "
+                             f"{e['trials_below_r_off']} / {e['trials_below_r_on']} | "
+                             f"{e['trials_starting_closer_than_r']} | {_fmt(e['final_cost_off']['median'])} / "
+                             f"{_fmt(e['final_cost_on']['median'])} | {e['median_ratio_on_over_off']:.3g} |")
+        for sc in (1, 2):
+            lines.append(f"\nScenario {sc} with collision avoidance: known < hidden in "
+                         f"{sf['summary'][f'scenario{sc}']['known_wins_on']:.0%} of paired trials.")
+        lines.append("")
+    if "tau" in report:
+        lines += ["Quadrature check -- final J at coarse tau vs evaluate's default:", "",
+                  "| tau | max / median rel. diff of final J (whole trajectory) | max quadrature error "
+                  "alone | speed-up |", "| --- | --- | --- | --- |"]
+        for tau, s in report["tau"]["summary"].items():
+            lines.append(f"| {tau} | {s['max_trajectory_rel_diff']:.2g} / {s['median_trajectory_rel_diff']:.2g} | "
+                         f"{s['max_quadrature_rel_error']:.2g} | {s['speedup']:.1f}x |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``supply-env reproduce``; returns the exit status."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    cfg = parse_args(argv)
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    command = "supply-env reproduce " + shlex.join(argv)
+    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in cfg.__dict__.items()}
+    config.update(command=command, python=platform.python_version(), dt=0.1)
+    (cfg.out / "config.json").write_text(json.dumps(config, indent=2))
+    (cfg.out / "command.txt").write_text(command + "\n")
+    print(f"{command}\n-> {cfg.out.resolve()}  (tau = {cfg.tau}: see the 'tau' part / README "
+          f"for the accuracy check)")
+    start = time.perf_counter()
+    report: dict = {}
+    fig2_rows = None
+    if "fig2" in cfg.parts:
+        fig2_rows = run_fig2(cfg, report)
+    if "fig3" in cfg.parts:
+        run_fig3(cfg, report, fig2_rows)
+    if "hardware" in cfg.parts:
+        run_hardware(cfg, report)
+    if "safety" in cfg.parts:
+        run_safety(cfg, report, fig2_rows)
+    if "tau" in cfg.parts:
+        run_tau(cfg, report)
+    report["wall_time_s"] = time.perf_counter() - start
+    markdown = summary_markdown(report, cfg)
+    (cfg.out / "summary.md").write_text(f"`{command}`\n\n{markdown}")
+    (cfg.out / "summary.json").write_text(json.dumps(report, indent=2, default=float))
+    print("\n" + markdown)
+    print(f"Total wall time: {report['wall_time_s']:.1f} s. Results in {cfg.out}/")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

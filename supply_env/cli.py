@@ -1,0 +1,55 @@
+"""The ``supply-env`` console script.
+
+Subcommands (each takes its own ``--help``)::
+
+    supply-env reproduce [...]   # the paper's experiments (supply_env.baselines.reproduce)
+    supply-env train [...]       # RL training (supply_env.training.train)
+    supply-env evaluate [...]    # evaluation of trained policies (supply_env.training.evaluate)
+
+Each subcommand's module is imported only when it is chosen, so ``supply-env reproduce``
+never imports torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+__all__ = ["main", "COMMANDS"]
+
+#: subcommand -> (module with a ``main(argv) -> int | None``, one-line help)
+COMMANDS = {
+    "reproduce": ("supply_env.baselines.reproduce", "reproduce the paper's Figs. 1-4"),
+    "train": ("supply_env.training.train", "train an RL policy on the environment"),
+    "evaluate": ("supply_env.training.evaluate", "evaluate trained policies against the baselines"),
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="supply-env",
+        description="Heterogeneous supply-constrained coverage (Coffey & Pierson).",
+        epilog="Run 'supply-env COMMAND --help' for a command's options.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (_, help_text) in COMMANDS.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Dispatch ``argv`` (default ``sys.argv[1:]``) to a subcommand; returns its exit status."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = _parser()
+    if not argv or argv[0] not in COMMANDS:
+        parser.parse_args(argv)  # prints help / the error for an unknown command and exits
+        return 2
+    module_name, _ = COMMANDS[argv[0]]
+    module = importlib.import_module(module_name)
+    status = module.main(argv[1:])
+    return int(status or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
