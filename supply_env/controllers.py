@@ -155,10 +155,10 @@ def _box_solution(a: np.ndarray, demand: np.ndarray, v: float, cap: float) -> np
     abs_a = np.abs(a)
     a_big, a_small = abs_a.max(axis=1), abs_a.min(axis=1)
     a_sq = a_big**2 + a_small**2
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):  # a = 0 rows are zeroed below
         mu_first = demand / a_sq
         mu_second = (demand - v * a_big) / a_small**2
-    in_first = mu_first * a_big <= v
+        in_first = mu_first * a_big <= v
     in_second = (a_small > 0) & (demand <= v * (a_big + a_small))
     mu = np.where(in_first, mu_first, np.where(in_second, mu_second, np.inf))
     mu = np.minimum(mu, cap)
@@ -175,7 +175,7 @@ def solve_halfspace_qp_osqp(
     *,
     speed_limit: str = "euclidean",
     slack_weight: float | None = None,
-    eps: float = 1e-12,
+    eps: float = 1e-10,
 ) -> np.ndarray:
     """The same QP as `solve_halfspace_qp`, solved robot by robot with OSQP.
 
@@ -183,7 +183,10 @@ def solve_halfspace_qp_osqp(
     as in the closed form it is applied after solving (``u`` scaled down to ``v_max``), which is
     exact whenever the speed-limited problem is feasible. An infeasible box problem (OSQP
     reports primal infeasibility) falls back to the least-violation answer ``v sign(a)``.
-    The constraint is normalised (``a / |a|``) so OSQP's tolerances are relative to speed.
+
+    OSQP works on a normalised problem -- speeds in units of ``v_max`` (``u = v_max w``), the
+    constraint divided by ``|a|`` -- so its tolerance ``eps`` is relative to the speed limit;
+    polishing then recovers the exact active set.
     """
     import osqp
     import scipy.sparse as sp
@@ -193,41 +196,37 @@ def solve_halfspace_qp_osqp(
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     out = np.zeros_like(a)
-    settings = dict(verbose=False, eps_abs=eps, eps_rel=eps, polishing=True, max_iter=20000)
+    settings = dict(verbose=False, eps_abs=eps, eps_rel=eps, polishing=True, max_iter=200_000)
+    n_var = 2 if slack_weight is None else 3  # (w, [delta])
     for i in range(len(a)):
         norm = float(np.linalg.norm(a[i]))
-        if norm == 0.0 or b[i] <= 0.0 and slack_weight is None and speed_limit == "euclidean":
-            continue  # u = 0 is optimal (void constraint) or the convention (a = 0)
-        a_hat, b_hat = a[i] / norm, b[i] / norm
-        rows = [np.r_[a_hat, 0.0] if slack_weight is not None else a_hat]
-        lower, upper = [b_hat], [np.inf]
+        if norm == 0.0:
+            continue  # the convention of the closed form: u = 0
+        # a^T u + delta >= b  ->  a_hat^T w + delta' >= b / (|a| v_max), delta = |a| v_max delta'
+        rows = [np.r_[a[i] / norm, [1.0] * (n_var - 2)]]
+        lower, upper = [b[i] / (norm * v_max)], [np.inf]
+        q = np.zeros(n_var)
         if slack_weight is not None:
-            # variables (u, delta'), delta = norm * delta' so a^T u + delta >= b normalises to
-            # a_hat^T u + delta' >= b_hat with cost kappa * norm * delta'
-            rows[0] = np.r_[a_hat, 1.0]
             rows.append(np.array([0.0, 0.0, 1.0]))
             lower.append(0.0)
             upper.append(np.inf)
-        n_var = 3 if slack_weight is not None else 2
+            # kappa delta = kappa |a| v_max delta', and the objective is divided by v_max^2
+            q[2] = slack_weight * norm / v_max
         if speed_limit == "box":
             for k in range(2):
                 row = np.zeros(n_var)
                 row[k] = 1.0
                 rows.append(row)
-                lower.append(-v_max)
-                upper.append(v_max)
-        P = sp.csc_matrix(np.diag([2.0, 2.0, 0.0][:n_var]))
-        q = np.zeros(n_var)
-        if slack_weight is not None:
-            q[2] = slack_weight * norm
+                lower.append(-1.0)
+                upper.append(1.0)
         solver = osqp.OSQP()
-        solver.setup(P, q, sp.csc_matrix(np.array(rows)), np.array(lower), np.array(upper),
-                     **settings)
-        result = solver.solve()
-        if result.info.status_val in (1, 2):  # solved (accurately or not)
-            out[i] = result.x[:2]
-        elif speed_limit == "box":  # infeasible under the box: least violation
-            out[i] = v_max * np.sign(a[i])
+        solver.setup(sp.csc_matrix(np.diag([2.0, 2.0, 0.0][:n_var])), q,
+                     sp.csc_matrix(np.array(rows)), np.array(lower), np.array(upper), **settings)
+        result = solver.solve(raise_error=False)
+        if result.info.status_val == 1:  # solved
+            out[i] = v_max * result.x[:2]
+        elif speed_limit == "box" and result.info.status_val in (3, 4):  # primal infeasible
+            out[i] = v_max * np.sign(a[i])  # least violation
         else:
             raise RuntimeError(f"OSQP failed for robot {i}: {result.info.status}")
     if speed_limit == "euclidean":

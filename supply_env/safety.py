@@ -179,7 +179,7 @@ class CollisionAvoidance:
         solver = osqp.OSQP()
         solver.setup(P, q, sp.csc_matrix(np.array(constraint_rows)), np.array(lower),
                      np.array(upper), **_OSQP_SETTINGS)
-        result = solver.solve()
+        result = solver.solve(raise_error=False)
         if result.info.status_val not in (1, 2):
             return np.zeros(2)  # barriers infeasible (robots already too close): stop
         w = np.asarray(result.x[:2], dtype=np.float64)
@@ -213,7 +213,7 @@ class CollisionAvoidance:
             solver = osqp.OSQP()
             solver.setup(sp.csc_matrix(2.0 * np.eye(2)), -2.0 * nominal[i] / v_max,
                          sp.csc_matrix(A), lower, upper, **_OSQP_SETTINGS)
-            result = solver.solve()
+            result = solver.solve(raise_error=False)
             if result.info.status_val not in (1, 2):
                 out[i] = 0.0
                 continue

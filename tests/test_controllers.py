@@ -1,0 +1,256 @@
+"""Controllers: the eq. (10) QP (closed form vs OSQP, constraint, gradient), baselines."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from supply_env import Scenario, scenarios
+from supply_env.controllers import (
+    LloydController,
+    QPController,
+    RandomController,
+    StationaryController,
+    solve_halfspace_qp,
+    solve_halfspace_qp_osqp,
+)
+from supply_env.coverage import evaluate
+from supply_env.simulation import simulate
+
+TAU = 16.0  # coarse quadrature keeps the tests fast; the identities below hold at any tau
+V = 0.1
+
+
+def random_halfspaces(seed: int, n: int = 300):
+    """Constraint normals over many magnitudes, with b of both signs."""
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(n, 2)) * 10.0 ** rng.uniform(-3, 3, size=(n, 1))
+    # b / |a| (the unconstrained speed) spread around v_max, some negative
+    speed = rng.uniform(-0.5, 2.0, size=n) * V
+    b = speed * np.linalg.norm(a, axis=1)
+    a[:5, 1] = 0.0  # axis-aligned normals: one box component exactly zero
+    return a, b
+
+
+# ------------------------------------------------------------------ closed form vs OSQP ---
+@pytest.mark.parametrize("speed_limit", ["euclidean", "box"])
+@pytest.mark.parametrize("slack_weight", [None, 0.3])
+def test_closed_form_agrees_with_osqp(speed_limit, slack_weight):
+    a, b = random_halfspaces(0)
+    closed = solve_halfspace_qp(a, b, V, speed_limit=speed_limit, slack_weight=slack_weight)
+    numeric = solve_halfspace_qp_osqp(a, b, V, speed_limit=speed_limit, slack_weight=slack_weight)
+    # OSQP runs on the normalised problem (speeds ~ v_max); 1e-8 absolute is the contract
+    np.testing.assert_allclose(closed, numeric, rtol=0, atol=1e-8)
+
+
+@pytest.mark.parametrize("speed_limit", ["euclidean", "box"])
+def test_controller_backends_agree_on_paper_scenarios(speed_limit):
+    for number in (1, 2):
+        sc = scenarios.paper(number, seed=3)
+        previous = np.random.default_rng(1).uniform(-V, V, size=(sc.num_robots, 2))
+        kwargs = dict(tau=TAU, speed_limit=speed_limit)
+        closed = QPController(**kwargs).velocities(sc, sc.positions, previous)
+        numeric = QPController(backend="osqp", **kwargs).velocities(sc, sc.positions, previous)
+        np.testing.assert_allclose(closed, numeric, rtol=0, atol=1e-8)
+
+
+def test_euclidean_closed_form_is_the_projection_formula():
+    a, b = random_halfspaces(1)
+    u = solve_halfspace_qp(a, b, V)
+    a_sq = np.sum(a * a, axis=1)
+    free = np.maximum(b, 0.0)[:, None] / a_sq[:, None] * a  # SPEC section 5
+    speed = np.linalg.norm(free, axis=1)
+    expected = free * np.minimum(1.0, V / np.maximum(speed, 1e-300))[:, None]
+    np.testing.assert_allclose(u, expected, rtol=1e-14, atol=0)
+
+
+def test_box_solution_satisfies_kkt():
+    a, b = random_halfspaces(2)
+    u = solve_halfspace_qp(a, b, V, speed_limit="box")
+    assert np.all(np.abs(u) <= V * (1 + 1e-14))
+    feasible = (b <= V * np.abs(a).sum(axis=1))
+    lhs = np.sum(a * u, axis=1)
+    # feasible: the constraint is active (b > 0) or u = 0 (b <= 0)
+    active = feasible & (b > 0)
+    np.testing.assert_allclose(lhs[active], b[active], rtol=1e-12)
+    assert np.all(u[b <= 0] == 0)
+    # infeasible: the least-violation corner v sign(a)
+    np.testing.assert_array_equal(u[~feasible], V * np.sign(a[~feasible]))
+
+
+def test_zero_normal_gives_zero_velocity():
+    u = solve_halfspace_qp(np.zeros((2, 2)), np.array([1.0, -1.0]), V)
+    np.testing.assert_array_equal(u, np.zeros((2, 2)))
+    u = solve_halfspace_qp(np.zeros((2, 2)), np.array([1.0, -1.0]), V, speed_limit="box")
+    np.testing.assert_array_equal(u, np.zeros((2, 2)))
+
+
+# ------------------------------------------------------------------ eq. (10) on scenarios ---
+def _states():
+    """(scenario, positions, previous velocities) at the start and part-way along a run."""
+    out = []
+    for number, seed in ((1, 0), (1, 4), (2, 1)):
+        sc = scenarios.paper(number, seed=seed)
+        traj = simulate(sc, QPController(tau=TAU), 30, tau=TAU)
+        out.append((sc, sc.positions, np.zeros((sc.num_robots, 2))))
+        out.append((sc, traj.positions[-1], traj.velocities[-1]))
+    return out
+
+
+STATES = _states()
+
+
+@pytest.mark.parametrize("state", range(len(STATES)))
+def test_constraint_holds_whenever_feasible_under_speed_limit(state):
+    sc, p, prev = STATES[state]
+    ctrl = QPController(tau=TAU)
+    con = ctrl.constraint(sc, p, prev)
+    u = ctrl.velocities(sc, p, prev)
+    norm = np.linalg.norm(con.a, axis=1)
+    needed = np.maximum(con.b, 0.0) / np.where(norm > 0, norm, np.inf)  # min speed along a
+    feasible = con.assigned & (needed <= sc.v_max)
+    lhs = np.sum(con.a * u, axis=1)
+    # a^T u >= b up to rounding of the closed form (a few ulps of |a| |u|)
+    slack = lhs - con.b
+    assert np.all(slack[feasible] >= -1e-12 * (norm * np.linalg.norm(u, axis=1) + np.abs(con.b))[feasible])
+    # where infeasible the robot moves at full speed straight along a (least violation)
+    infeasible = con.assigned & ~feasible
+    np.testing.assert_allclose(np.linalg.norm(u[infeasible], axis=1), sc.v_max, rtol=1e-12)
+    cosine = lhs[infeasible] / (norm[infeasible] * sc.v_max)
+    np.testing.assert_allclose(cosine, 1.0, rtol=1e-12)
+    assert np.all(np.linalg.norm(u, axis=1) <= sc.v_max * (1 + 1e-12))
+
+
+def test_constraint_sums_alpha_per_partition():
+    # b = sum_j cbrt(J_i^j) (+ dJ/dt = 0 here), not cbrt(sum_j J_i^j): eq. (10) sums alpha over j
+    sc = scenarios.paper(1, seed=2)
+    con = QPController(tau=TAU, time_mode="none").constraint(sc, sc.positions)
+    cov = evaluate(sc, sc.positions, tau=TAU)
+    expected = np.sum(np.where(cov.member, np.cbrt(cov.cost), 0.0), axis=0)
+    np.testing.assert_allclose(con.b, expected, rtol=1e-12)
+    two_partitions = cov.member.sum(axis=0) == 2
+    assert np.any(two_partitions)
+    assert np.all(con.b[two_partitions] > np.cbrt(cov.cost.sum(axis=0))[two_partitions])
+
+
+def test_constraint_normal_is_minus_gradient_of_robot_cost():
+    # a_i = -d/dp_i sum_j J_i^j: compare with central differences of the computed costs
+    sc = scenarios.paper(2, seed=1)
+    tau = 2.0  # accurate quadrature: its error enters the difference quotient divided by h
+    con = QPController(tau=tau).constraint(sc, sc.positions)
+    h = 1e-4
+    for i in (0, 4, 9):
+        gradient = np.zeros(2)
+        for k in range(2):
+            step = np.zeros_like(sc.positions)
+            step[i, k] = h
+            plus = evaluate(sc, sc.positions + step, tau=tau).cost[:, i].sum()
+            minus = evaluate(sc, sc.positions - step, tau=tau).cost[:, i].sum()
+            gradient[k] = (plus - minus) / (2 * h)
+        # O(h^2) truncation plus quadrature error / h: 1e-3 relative is generous for both,
+        # and a sign or summation error would be O(1)
+        np.testing.assert_allclose(con.a[i], -gradient, rtol=1e-3, atol=1e-3 * np.linalg.norm(gradient))
+
+
+def test_hidden_capacity_changes_velocities():
+    sc = scenarios.paper(1, seed=0)
+    known = QPController(tau=TAU).velocities(sc, sc.positions)
+    hidden = QPController(hidden_capacity=True, tau=TAU).velocities(sc, sc.positions)
+    assert np.max(np.abs(known - hidden)) > 1e-3 * sc.v_max
+    # the baseline is exactly the paper's controller on the binarised scenario
+    np.testing.assert_array_equal(hidden, QPController(tau=TAU).velocities(sc.hidden(), sc.positions))
+
+
+def test_hidden_capacity_is_identity_on_binary_capacities():
+    sc = scenarios.paper(1, seed=0).hidden()  # all s, d already in {0, 1}
+    known = QPController(tau=TAU).velocities(sc, sc.positions)
+    hidden = QPController(hidden_capacity=True, tau=TAU).velocities(sc, sc.positions)
+    np.testing.assert_array_equal(known, hidden)
+
+
+def _scenario_with_idle_robot() -> Scenario:
+    # robot 2 carries only resource 1, which nobody demands: it is in no partition (eq. 5)
+    return Scenario(
+        region=scenarios.SQUARE,
+        demand_locations=[[-0.5, -0.5], [0.5, 0.5]],
+        demands=[[10.0, 0.0], [5.0, 0.0]],
+        supplies=[[3.0, 0.0], [4.0, 1.0], [0.0, 7.0]],
+        positions=[[0.1, 0.2], [-0.3, 0.4], [0.6, -0.6]],
+    )
+
+
+@pytest.mark.parametrize("controller", [
+    QPController(tau=TAU), QPController(tau=TAU, speed_limit="box"), LloydController(tau=TAU),
+    RandomController(seed=0), StationaryController(),
+], ids=repr)
+def test_robot_in_no_partition_stays(controller):
+    sc = _scenario_with_idle_robot()
+    u = controller.velocities(sc, sc.positions)
+    np.testing.assert_array_equal(u[2], [0.0, 0.0])
+    assert u.shape == (3, 2) and u.dtype == np.float64
+
+
+# ------------------------------------------------------------------ other controllers ---
+def test_lloyd_moves_to_mass_weighted_centroid():
+    sc = scenarios.paper(1, seed=5)
+    cov = evaluate(sc, sc.positions, tau=TAU)
+    mass = np.where(cov.member, cov.mass, 0.0)
+    target = np.einsum("jn,jnk->nk", mass, cov.centroid) / mass.sum(axis=0)[:, None]
+    gain = 1e-3  # small enough that nobody saturates: u = gain (target - p) exactly
+    u = LloydController(tau=TAU, gain=gain).velocities(sc, sc.positions)
+    np.testing.assert_allclose(u, gain * (target - sc.positions), rtol=1e-12, atol=1e-15)
+    fast = LloydController(tau=TAU).velocities(sc, sc.positions)
+    assert np.all(np.linalg.norm(fast, axis=1) <= sc.v_max * (1 + 1e-12))
+    direction = np.sum(fast * (target - sc.positions), axis=1)
+    assert np.all(direction > 0)
+
+
+def test_random_controller_is_seeded_uniform_disc():
+    sc = scenarios.paper(2, seed=0)
+    ctrl = RandomController(seed=7)
+    first = np.array([ctrl.velocities(sc, sc.positions) for _ in range(3)])
+    ctrl.reset()
+    again = np.array([ctrl.velocities(sc, sc.positions) for _ in range(3)])
+    np.testing.assert_array_equal(first, again)
+    generator = np.random.default_rng(7)
+    from_generator = RandomController(seed=generator).velocities(sc, sc.positions)
+    np.testing.assert_array_equal(from_generator, first[0])
+    # uniform on the disc: |u|^2 / v^2 is uniform on [0, 1] (mean 1/2, sd 1/sqrt(12))
+    samples = np.concatenate([ctrl.velocities(sc, sc.positions) for _ in range(2000)])
+    samples = samples[np.any(samples != 0, axis=1)]  # robot 1... all robots are assigned here
+    r2 = np.sum(samples**2, axis=1) / sc.v_max**2
+    assert np.all(r2 <= 1.0 + 1e-12)
+    assert abs(r2.mean() - 0.5) < 5 / np.sqrt(12 * len(r2))
+    assert abs(samples.mean(axis=0)).max() < 5 * sc.v_max / np.sqrt(4 * len(r2))
+
+
+def test_stationary_controller():
+    sc = scenarios.paper(1, seed=0)
+    np.testing.assert_array_equal(StationaryController().velocities(sc, sc.positions), 0.0)
+
+
+# ------------------------------------------------------------------ validation ---
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(speed_limit="l1"), "speed_limit"),
+    (dict(backend="cvxpy"), "backend"),
+    (dict(tau=-1.0), "tau"),
+    (dict(v_max=0.0), "v_max"),
+    (dict(slack_weight=-2.0), "slack_weight"),
+    (dict(hidden_capacity="yes"), "hidden_capacity"),
+    (dict(collision_avoidance=0.1), "collision_avoidance"),
+])
+def test_qp_controller_rejects_bad_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        QPController(**kwargs)
+
+
+def test_controllers_reject_bad_positions():
+    sc = scenarios.paper(1, seed=0)
+    with pytest.raises(ValueError, match="positions"):
+        QPController(tau=TAU).velocities(sc, np.zeros((sc.num_robots + 1, 2)))
+    with pytest.raises(ValueError, match="previous_velocities"):
+        QPController(tau=TAU).velocities(sc, sc.positions, np.full((sc.num_robots, 2), np.nan))
+    with pytest.raises(ValueError, match="seed"):
+        RandomController(seed=None)
+    with pytest.raises(ValueError, match="gain"):
+        LloydController(gain=0.0)
