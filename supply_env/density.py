@@ -1,0 +1,95 @@
+"""The position-dependent density phi_j of eqs. (6)-(8), evaluated in log space.
+
+With ``A = Sigma^{-1} / sigma``, ``dbar_j = sum_k d[j,k]`` and ``w_l = sum_{k: d[j,k]>0} s[l,k]``::
+
+    phi_j(q) = dbar_j exp(-(q-mu_j)^T A (q-mu_j)) / sum_{l in P_j} w_l exp(-(q-p_l)^T A (q-p_l))
+
+The quadratic ``q^T A q`` cancels between numerator and denominator, leaving an affine
+function of q minus a log-sum-exp of affine functions of q::
+
+    log phi_j(q) = b_j(q) - logsumexp_l y_l(q)
+    b_j(q) = log dbar_j - mu_j^T A mu_j + 2 q^T A mu_j
+    y_l(q) = log w_l    - p_l^T A p_l   + 2 q^T A p_l
+
+so one matrix product ``[q, 1] @ W`` gives every kernel at every point. Coordinates are taken
+relative to an ``origin`` (the region's centre) to keep the constants small. The
+responsibilities ``r_l(q) = softmax_l y_l(q)`` give the density's derivatives (SPEC §2)::
+
+    d phi_j / d p_l = -2 phi_j(q) r_l(q) (q - p_l)^T A
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["affine_terms", "log_density", "log_density_and_responsibilities", "gradient_bound"]
+
+
+def affine_terms(
+    precision: np.ndarray,
+    demand_location: np.ndarray,
+    total_demand: float,
+    sites: np.ndarray,
+    weights: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients of ``b(q) = [q, 1] @ base`` and ``y(q) = [q, 1] @ kernels`` (module doc).
+
+    Args:
+        precision: (2, 2) A = Sigma^{-1} / sigma.
+        demand_location: (2,) mu_j (relative to the origin).
+        total_demand: dbar_j > 0.
+        sites: (n, 2) positions of the partition's robots (relative to the origin).
+        weights: (n,) capacities w_l > 0.
+
+    Returns:
+        base (3,) and kernels (3, n).
+    """
+    a_mu = precision @ demand_location
+    base = np.empty(3)
+    base[:2] = 2.0 * a_mu
+    base[2] = np.log(total_demand) - demand_location @ a_mu
+    a_p = sites @ precision  # A symmetric
+    kernels = np.empty((3, len(sites)))
+    kernels[:2] = 2.0 * a_p.T
+    kernels[2] = np.log(weights) - np.einsum("lk,lk->l", sites, a_p)
+    return base, kernels
+
+
+def _kernel_values(points: np.ndarray, base: np.ndarray, kernels: np.ndarray):
+    """log phi (P,), and exp(y - max y) (n, P) with its column sums (P,).
+
+    Kernels run along the first axis: numpy reduces fastest over a short leading axis, and a
+    thin (P, 2) @ (2, n) matrix product is far slower than three broadcasts.
+    """
+    x, y = points[:, 0], points[:, 1]
+    e = np.multiply.outer(kernels[0], x)
+    e += np.multiply.outer(kernels[1], y)
+    e += kernels[2][:, None]
+    y_max = e.max(axis=0)
+    e -= y_max
+    np.exp(e, out=e)
+    total = e.sum(axis=0)
+    log_phi = base[0] * x + base[1] * y + (base[2] - y_max - np.log(total))
+    return log_phi, e, total
+
+
+def log_density(points: np.ndarray, base: np.ndarray, kernels: np.ndarray) -> np.ndarray:
+    """log phi_j at the (P, 2) points (relative to the origin), from `affine_terms`."""
+    return _kernel_values(points, base, kernels)[0]
+
+
+def log_density_and_responsibilities(points: np.ndarray, base: np.ndarray, kernels: np.ndarray):
+    """log phi_j (P,) and the responsibilities r (n, P), columns summing to 1."""
+    log_phi, e, total = _kernel_values(points, base, kernels)
+    e /= total
+    return log_phi, e
+
+
+def gradient_bound(precision: np.ndarray, demand_location: np.ndarray, sites: np.ndarray) -> float:
+    """G = 2 ||A||_2 max_l |mu_j - p_l| >= |grad_q log phi_j| everywhere (SPEC §2).
+
+    grad log phi = 2 A (mu_j - sum_l r_l p_l), and sum_l r_l p_l lies in the convex hull of
+    the sites, whose farthest point from mu_j is a site.
+    """
+    norm = float(np.linalg.norm(precision, 2))
+    return 2.0 * norm * float(np.max(np.hypot(*(sites - demand_location).T)))

@@ -1,0 +1,278 @@
+"""The maths of supply_env.coverage against independent references.
+
+* a brute-force nearest-robot raster (no polygons, no adaptive quadrature),
+* eq. (9) recomputed from the returned masses and centroids,
+* central finite differences of `evaluate` itself for every derivative.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from supply_env import scenarios
+from supply_env.coverage import evaluate
+from supply_env.geometry import polygon_area
+from tests.cases import maths_cases
+
+CASES = maths_cases()
+# An accurate tau: its own quadrature error (~1e-11) is far below the finite-difference
+# tolerances, and the subdivision stays constant under the tiny perturbations used.
+TIGHT_TAU = 3.0
+
+
+def raster_reference(scenario, positions, pixels: int):
+    """Masses, centroids and an error bound from a pixel raster, nearest-robot assignment.
+
+    Independent of the polygon and quadrature code: every pixel centre is assigned to its
+    nearest robot of each partition and the density is evaluated by the textbook formula
+    (eqs. 6-8, with a shifted log-sum-exp only to avoid 0/0). A pixel whose assignment could
+    be wrong (within one pixel diagonal of a bisector or of the region boundary) adds its
+    mass to the error bound of the cells it could belong to.
+    """
+    xmin, ymin, xmax, ymax = scenario.bounds
+    hx, hy = (xmax - xmin) / pixels, (ymax - ymin) / pixels
+    xs = xmin + hx * (np.arange(pixels) + 0.5)
+    ys = ymin + hy * (np.arange(pixels) + 0.5)
+    q = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
+    diag = np.hypot(hx, hy)
+    # signed distance to the region (<= 0 inside), from the edge lines of the convex polygon
+    reg = scenario.region
+    e = np.roll(reg, -1, 0) - reg
+    normal = np.stack([e[:, 1], -e[:, 0]], 1) / np.hypot(*e.T)[:, None]
+    outside = np.max(np.einsum("pvk,vk->pv", q[:, None, :] - reg[None], normal), axis=1)
+    inside = outside <= 0
+    near_edge = np.abs(outside) < diag
+    inv = np.linalg.inv(scenario.Sigma) / scenario.sigma
+    M, N = scenario.num_demands, scenario.num_robots
+    mass = np.zeros((M, N))
+    centroid = np.zeros((M, N, 2))
+    bound = np.zeros((M, N))
+    for j in range(M):
+        idx = np.flatnonzero(scenario.membership[j])
+        if idx.size == 0:
+            continue
+        dq = q - scenario.demand_locations[j]
+        log_num = np.log(scenario.demands[j].sum()) - np.einsum("pa,ab,pb->p", dq, inv, dq)
+        w = scenario.kernel_weights[j, idx]
+        diff = q[:, None, :] - positions[idx][None]
+        terms = np.log(w)[None] - np.einsum("pla,ab,plb->pl", diff, inv, diff)
+        top = terms.max(1)
+        log_phi = log_num - (top + np.log(np.exp(terms - top[:, None]).sum(1)))
+        phi = np.exp(log_phi) * hx * hy
+        dist = np.hypot(diff[..., 0], diff[..., 1])
+        order = np.argsort(dist, axis=1)
+        nearest = order[:, 0]
+        ambiguous = near_edge.copy()
+        if idx.size > 1:
+            d_sorted = np.take_along_axis(dist, order[:, :2], 1)
+            ambiguous |= (d_sorted[:, 1] - d_sorted[:, 0]) < diag
+        for k, i in enumerate(idx):
+            mine = inside & (nearest == k)
+            mass[j, i] = phi[mine].sum()
+            centroid[j, i] = (phi[mine, None] * q[mine]).sum(0) / mass[j, i]
+            touch = ambiguous & (dist[:, k] <= np.min(dist, 1) + diag)
+            bound[j, i] = phi[touch].sum()
+    return mass, centroid, bound
+
+
+@pytest.mark.parametrize("name", ["paper1", "pentagon", "no_partition_single", "sigma"])
+def test_mass_and_centroid_match_raster(name):
+    sc = CASES[name]
+    cov = evaluate(sc, sc.positions)
+    mass, centroid, bound = raster_reference(sc, sc.positions, pixels=800)
+    member = sc.membership
+    # Midpoint-rule error of the smooth part is O(h^2); the misassignable pixels bound the rest.
+    tol_m = 2.0 * bound + 1e-4 * mass
+    assert np.all(np.abs(cov.mass - mass)[member] <= tol_m[member])
+    # centroid moves by at most (misassigned mass) * (cell extent) / m
+    tol_c = (2.0 * bound / np.where(mass > 0, mass, 1.0)) * sc.diameter + 1e-4 * sc.diameter
+    err_c = np.hypot(*(cov.centroid - centroid).transpose(2, 0, 1))
+    assert np.all(err_c[member] <= tol_c[member])
+    # The bound above is rigorous but loose (errors of cut pixels mostly cancel). Typical
+    # agreement is much closer: the raster's own resolution error at 2000^2 is ~3e-4 (SPEC §4)
+    # and scales like the pixel size, so ~7.5e-4 at 800^2.
+    rel = np.abs(cov.mass - mass)[member] / mass[member]
+    assert np.median(rel) < 1e-3
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_cost_is_eq9_from_mass_and_centroid(name):
+    sc = CASES[name]
+    cov = evaluate(sc, sc.positions)
+    d = sc.positions[None] - cov.centroid
+    expected = np.where(sc.membership, 0.5 * cov.mass * np.sum(d * d, -1), 0.0)
+    np.testing.assert_allclose(cov.cost, expected, rtol=1e-14, atol=0)
+    assert cov.total_cost == pytest.approx(expected.sum(), rel=1e-13)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_cells_tile_the_region(name):
+    sc = CASES[name]
+    cov = evaluate(sc, sc.positions)
+    for j in range(sc.num_demands):
+        cells = [c for c in cov.cells[j] if c is not None]
+        if not cells:
+            continue
+        total = sum(polygon_area(c) for c in cells)
+        assert total == pytest.approx(sc.area, rel=1e-9)
+        # neighbour relation symmetric
+        nb = cov.neighbours[j]
+        assert np.array_equal(nb, nb.T)
+
+
+@pytest.mark.parametrize("name", ["paper1", "paper2", "bunched", "sigma", "boundary"])
+def test_default_accuracy(name):
+    """Default tau: relative error of m <= 1e-6 and of c <= 1e-6 x diameter (issue acceptance)."""
+    sc = CASES[name]
+    cov = evaluate(sc, sc.positions)
+    ref = evaluate(sc, sc.positions, tau=1.0)
+    member = sc.membership
+    rel_m = np.abs(cov.mass - ref.mass)[member] / ref.mass[member]
+    err_c = np.hypot(*(cov.centroid - ref.centroid).transpose(2, 0, 1))[member]
+    assert rel_m.max() <= 1e-6
+    assert err_c.max() <= 1e-6 * sc.diameter
+
+
+def test_robot_in_no_partition_and_single_robot_partition():
+    sc = CASES["no_partition_single"]
+    cov = evaluate(sc, sc.positions, derivatives=True)
+    assert not cov.member[:, 2].any()
+    assert np.all(cov.cost[:, 2] == 0) and np.all(cov.dcost_dp[:, 2] == 0)
+    # robot 0 alone in partition 0: its cell is the whole region
+    assert cov.member[0].tolist() == [True, False, False, False, False]
+    assert polygon_area(cov.cells[0][0]) == pytest.approx(sc.area, rel=1e-12)
+    assert not cov.neighbours[0].any()
+
+
+# --- derivatives against central finite differences of evaluate itself ---------------------
+
+def _fd(fun, x0, h=1e-4):
+    """4th-order central difference of fun at x0 along each coordinate of the (n, 2) array."""
+    def at(dx):
+        return fun(x0 + dx)
+    grads = {}
+    for k in range(2):
+        e = np.zeros_like(x0)
+        e[..., k] = h
+        grads[k] = (-at(2 * e) + 8 * at(e) - 8 * at(-e) + at(-2 * e)) / (12 * h)
+    return grads
+
+
+def _close(analytic, numeric, rtol=1e-6, floor=0.0):
+    """|analytic - numeric| <= rtol |analytic| + floor.
+
+    ``floor`` is 1e-6 of the derivative's natural scale (m / L for dm/dp, 1 for dc/dp,
+    m L for dJ/dp, with L the region's diameter): a derivative far smaller than its natural
+    scale is compared with that scale, below which the differences only see quadrature noise.
+    """
+    err = np.linalg.norm(np.ravel(analytic - numeric))
+    scale = np.linalg.norm(np.ravel(analytic))
+    assert err <= rtol * scale + floor, f"err {err:.3e} vs scale {scale:.3e}"
+
+
+def _pick(sc, cov, j):
+    """A member robot of partition j with a neighbour, and that neighbour and a non-neighbour."""
+    idx = np.flatnonzero(cov.member[j])
+    for i in idx:
+        nbs = np.flatnonzero(cov.neighbours[j, i])
+        if nbs.size:
+            others = [l for l in idx if l != i and l not in nbs]
+            return i, nbs[0], (others[0] if others else None)
+    return idx[0], None, None
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_position_derivatives_match_finite_differences(name):
+    sc = CASES[name]
+    p0 = sc.positions.copy()
+    # keep perturbations inside the region: pull boundary robots in a little
+    centre = sc.region.mean(0)
+    p0 = centre + (p0 - centre) * (1 - 1e-3)
+    cov = evaluate(sc, p0, derivatives=True, tau=TIGHT_TAU)
+    # The 9 m arena needs ~20x more quadrature points than the square: check one partition.
+    partitions = [0] if name == "hardware" else range(sc.num_demands)
+    for j in partitions:
+        if not cov.member[j].any():
+            continue
+        i, nb, far = _pick(sc, cov, j)
+        for l in [x for x in (i, nb, far) if x is not None]:
+            def f(dp, l=l):
+                p = p0.copy()
+                p[l] += dp[0]
+                c = evaluate(sc, p, tau=TIGHT_TAU)
+                return np.concatenate([[c.mass[j, i]], c.centroid[j, i], [c.cost[j, i]]])
+            g = _fd(f, np.zeros((1, 2)))
+            dm = np.array([g[0][0], g[1][0]])
+            dc = np.stack([g[0][1:3], g[1][1:3]], axis=1)
+            m, L = cov.mass[j, i], sc.diameter
+            _close(cov.dmass_dp_all[j, i, l], dm, floor=1e-6 * m / L)
+            _close(cov.dcentroid_dp_all[j, i, l], dc, floor=1e-6)
+            if l == i:
+                dj = np.array([g[0][3], g[1][3]])
+                _close(cov.dcost_dp[j, i], dj, floor=1e-6 * m * L)
+                np.testing.assert_array_equal(cov.dmass_dp[j, i], cov.dmass_dp_all[j, i, i])
+
+
+@pytest.mark.parametrize("name", ["paper1", "pentagon", "sigma", "hardware", "no_partition_single"])
+@pytest.mark.parametrize("mode", ["full", "paper"])
+def test_time_derivatives_match_finite_differences(name, mode):
+    """d/dt along the other robots' velocities (robot i itself held still).
+
+    "full": cells move with the robots. "paper": cells held fixed (cell_positions = p0).
+    """
+    sc = CASES[name]
+    rng = np.random.default_rng(0)
+    p0 = sc.positions.copy()
+    centre = sc.region.mean(0)
+    p0 = centre + (p0 - centre) * (1 - 1e-2)
+    vel = rng.normal(scale=0.1, size=p0.shape)
+    cov = evaluate(sc, p0, vel, derivatives=True, time_mode=mode, tau=TIGHT_TAU)
+    h = 1e-4
+    per_partition = 1 if name == "hardware" else 3  # the 9 m arena is ~20x costlier
+    for j in range(sc.num_demands):
+        for i in np.flatnonzero(cov.member[j])[:per_partition]:
+            v = vel.copy()
+            v[i] = 0.0
+
+            def f(t):
+                c = evaluate(sc, p0 + t * v, tau=TIGHT_TAU, cell_positions=None if mode == "full" else p0)
+                return np.array([c.mass[j, i], *c.centroid[j, i], c.cost[j, i]])
+
+            d = (-f(2 * h) + 8 * f(h) - 8 * f(-h) + f(-2 * h)) / (12 * h)
+            # natural scales with |v| ~ 0.1: m |v| / L, |v|, m L |v|
+            m, L, s = cov.mass[j, i], sc.diameter, 0.1
+            _close(cov.dmass_dt[j, i], d[0], floor=1e-6 * m * s / L)
+            _close(cov.dcentroid_dt[j, i], d[1:3], floor=1e-6 * s)
+            # dJ/dt with p_i fixed is exactly d/dt of J_i^j along the motion of the others
+            _close(cov.dcost_dt[j, i], d[3], floor=1e-6 * m * L * s)
+
+
+def test_time_modes_differ_and_none_is_zero():
+    sc = CASES["paper1"]
+    vel = np.random.default_rng(1).normal(scale=0.1, size=sc.positions.shape)
+    paper = evaluate(sc, sc.positions, vel, derivatives=True, time_mode="paper")
+    literal = evaluate(sc, sc.positions, vel, derivatives=True, time_mode="paper", neighbours_only=True)
+    full = evaluate(sc, sc.positions, vel, derivatives=True, time_mode="full")
+    none = evaluate(sc, sc.positions, vel, derivatives=True, time_mode="none")
+    assert np.all(none.dmass_dt == 0) and np.all(none.dcost_dt == 0)
+    assert not np.allclose(paper.dcentroid_dt, full.dcentroid_dt)
+    assert not np.allclose(paper.dcentroid_dt, literal.dcentroid_dt)
+    # position derivatives do not depend on the time mode
+    np.testing.assert_array_equal(paper.dcost_dp, none.dcost_dp)
+
+
+def test_zero_velocity_gives_zero_time_derivative():
+    sc = CASES["paper2"]
+    cov = evaluate(sc, sc.positions, None, derivatives=True, time_mode="full")
+    assert np.all(cov.dmass_dt == 0) and np.all(cov.dcentroid_dt == 0)
+
+
+def test_hardware_arena_finite_and_huge_masses_are_real():
+    """On a 9 m arena log phi spans hundreds of nats: no overflow, no 0/0."""
+    sc = scenarios.hardware(1)
+    cov = evaluate(sc, sc.positions, derivatives=True)
+    for name in ("mass", "centroid", "cost", "dmass_dp", "dcentroid_dp", "dcost_dp"):
+        assert np.all(np.isfinite(getattr(cov, name))), name
+    assert cov.mass.max() > 1e40  # the robots start far from both demands: density is enormous there
+    assert np.all(sc.contains(cov.centroid.reshape(-1, 2)))
