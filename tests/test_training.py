@@ -307,6 +307,21 @@ def test_adapter_is_bitwise_equivalent_to_sb3_dummy_vec_env():
     np.testing.assert_array_equal(ref[2], ours[2])
 
 
+def test_log_cost_reward_transforms_the_raw_cost_and_keeps_info():
+    from supply_env.training.envs import LogCostReward
+
+    env = LogCostReward(ToyTeamEnv(max_agents=3, max_cycles=4), eps=1e-3)
+    env.reset(seed=0)
+    assert env.agents == env.unwrapped.agents and env.possible_agents == ["a0", "a1", "a2"]
+    raw = {a: -(int(a[1:]) + 1) - env.unwrapped.x[a] for a in env.agents}
+    _, rewards, _, _, infos = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    for agent, r in rewards.items():
+        assert r == pytest.approx(-np.log(-raw[agent] + 1e-3))
+        assert "team_cost" in infos[agent]
+    with pytest.raises(config_mod.ConfigError, match="log_eps"):
+        LogCostReward(ToyTeamEnv(), eps=0.0)
+
+
 # --------------------------------------------------------------------------------------------
 # configuration
 # --------------------------------------------------------------------------------------------

@@ -58,8 +58,12 @@ class TrainConfig:
     """Environment: a supply_env scenario (paper1, paper2, hardware1, hardware2) or mpe2_simple_spread (plumbing check)."""
     max_cycles: int = 500
     """Episode length in env steps (truncation, bootstrapped by PPO); the paper's horizon is 500 steps of dt = 0.1 s."""
-    reward: str = "team"
-    """Reward given to every robot: "team" (-J, the paper's cost) or "individual" (-sum_j J_i^j)."""
+    reward: str = "individual"
+    """Cost behind each robot's reward: "individual" (J_i = sum_j J_i^j), "team" (J), or a blend weight in [0, 1] of J_i (MPE local_ratio)."""
+    cost_transform: str = "log"
+    """Reward from that cost: "log" (-log(cost + log_eps), see envs.LogCostReward) or "none" (the env's reward as is)."""
+    log_eps: float = 1e-5
+    """Floor inside the log of cost_transform="log"."""
     env_kwargs: dict = field(default_factory=dict)
     """Further keyword arguments of supply_env.parallel_env (JSON on the command line), e.g. {"reward_transform": "log"}."""
     n_envs: int = 4
@@ -76,6 +80,12 @@ class TrainConfig:
     """Run folder name; default <scenario>__ppo__<seed>__<UTC time>."""
     checkpoint_freq: int = 200_000
     """Save model + VecNormalize statistics every this many timesteps (0: only the final model)."""
+    eval_freq: int = 150_000
+    """Every this many timesteps, run the current deterministic policy on eval_episodes held-out episodes (0: never)."""
+    eval_episodes: int = 4
+    """Episodes of the periodic evaluation (the same seeded scenarios every time)."""
+    eval_seed: int = 20_000
+    """Periodic-evaluation episode e is reset with eval_seed + e (disjoint from training seeds and from evaluate's 10000+)."""
     resume: str | None = None
     """Checkpoint .zip to resume from (its .vecnormalize.pkl beside it is loaded too); the timestep count continues."""
     progress_bar: bool = True
@@ -146,10 +156,14 @@ class EvalConfig:
     """Keyword arguments of supply_env.parallel_env for scripted policies (a model uses the ones it was trained with)."""
     out_dir: str = "runs/eval"
     """Folder for the table (results.md, summary.csv), per-episode costs (episodes.csv) and box plot (boxplot.png)."""
+    controller_tau: float | None = 8.0
+    """Quadrature accuracy of the scripted controllers (qp, qp-hidden, lloyd); 8.0 = the env's default, None = evaluate's finer default (about 2x slower)."""
     deterministic: bool = True
     """Learned policies act with the mean action (no sampling)."""
     progress_bar: bool = True
     """Show a progress bar over episodes."""
+    reuse: list = field(default_factory=list)
+    """Earlier evaluation folders whose scripted-policy episodes are reused when their config.yaml has the same scenario, seeds, episodes, max_cycles, env_kwargs and controller_tau."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -266,12 +280,27 @@ def _check(ok: bool, cls: str, name: str, value: Any, requirement: str) -> None:
         raise ConfigError(f"{cls}.{name} {requirement}, got {value!r}")
 
 
+def _is_weight(value: str) -> bool:
+    try:
+        return 0.0 <= float(value) <= 1.0
+    except ValueError:
+        return False
+
+
+def reward_argument(reward: str) -> str | float:
+    """TrainConfig.reward as the env expects it: a mode name or a float blend weight."""
+    return reward if reward in REWARDS else float(reward)
+
+
 def validate_train(cfg: TrainConfig) -> TrainConfig:
     """Range checks for ``TrainConfig``; returns ``cfg``."""
     c = "TrainConfig"
     _check(cfg.scenario in SUPPLY_SCENARIOS + TEST_SCENARIOS, c, "scenario", cfg.scenario,
            f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS}")
-    _check(cfg.reward in REWARDS, c, "reward", cfg.reward, f"must be one of {REWARDS}")
+    _check(cfg.reward in REWARDS or _is_weight(cfg.reward), c, "reward", cfg.reward,
+           f"must be one of {REWARDS} or a number in [0, 1]")
+    _check(cfg.cost_transform in ("log", "none"), c, "cost_transform", cfg.cost_transform, "must be 'log' or 'none'")
+    _check(cfg.log_eps > 0, c, "log_eps", cfg.log_eps, "must be > 0")
     _check(cfg.activation in ACTIVATIONS, c, "activation", cfg.activation, f"must be one of {ACTIVATIONS}")
     _check(cfg.learning_rate_schedule in ("constant", "linear"), c, "learning_rate_schedule",
            cfg.learning_rate_schedule, "must be 'constant' or 'linear'")
@@ -279,6 +308,8 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         value = getattr(cfg, name)
         _check(value > 0, c, name, value, "must be a positive integer")
     _check(cfg.checkpoint_freq >= 0, c, "checkpoint_freq", cfg.checkpoint_freq, "must be >= 0")
+    _check(cfg.eval_freq >= 0, c, "eval_freq", cfg.eval_freq, "must be >= 0")
+    _check(cfg.eval_episodes > 0, c, "eval_episodes", cfg.eval_episodes, "must be a positive integer")
     _check(cfg.learning_rate > 0, c, "learning_rate", cfg.learning_rate, "must be > 0")
     _check(0 < cfg.gamma <= 1, c, "gamma", cfg.gamma, "must be in (0, 1]")
     _check(0 <= cfg.gae_lambda <= 1, c, "gae_lambda", cfg.gae_lambda, "must be in [0, 1]")

@@ -110,6 +110,9 @@ class _SampledRandomPolicy:
         self.env = env
         self.rng = np.random.default_rng(seed)
 
+    def reset(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
     def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         out = {}
         for agent in observations:
@@ -118,8 +121,9 @@ class _SampledRandomPolicy:
         return out
 
 
-def make_scripted(name: str, env: Any, scenario: str, seed: int) -> Any:
-    """A scripted policy (callable obs-dict -> action-dict) bound to ``env``."""
+def make_scripted(name: str, env: Any, scenario: str, seed: int, tau: float | None = None) -> Any:
+    """A scripted policy (callable obs-dict -> action-dict) bound to ``env``; ``tau`` is the
+    controllers' quadrature accuracy (None: ``supply_env.coverage.evaluate``'s default)."""
     if scenario not in SUPPLY_SCENARIOS:
         if name == "random":
             return _SampledRandomPolicy(env, seed)
@@ -127,11 +131,11 @@ def make_scripted(name: str, env: Any, scenario: str, seed: int) -> Any:
     from supply_env import policies
 
     if name == "qp":
-        return policies.QPPolicy(env, hidden_capacity=False)
+        return policies.QPPolicy(env, hidden_capacity=False, tau=tau)
     if name == "qp-hidden":
-        return policies.QPPolicy(env, hidden_capacity=True)
+        return policies.QPPolicy(env, hidden_capacity=True, tau=tau)
     if name == "lloyd":
-        return policies.LloydPolicy(env)
+        return policies.LloydPolicy(env, tau=tau)
     if name == "stationary":
         return policies.StationaryPolicy(env)
     if name == "random":
@@ -168,15 +172,13 @@ def run_episode(env: Any, policy: Any, seed: int) -> dict[str, Any]:
     """Roll ``policy`` out for one episode reset with ``seed``; return the cost trace summary."""
     observations, infos = env.reset(seed=seed)
     if hasattr(policy, "reset"):
-        policy.reset()
+        policy.reset(seed)  # scripted randomness (RandomPolicy) drawn from the episode's seed
     team_size = len(env.agents)
     costs = [team_cost(infos)]
-    returns = 0.0
     while env.agents:
         actions = policy(observations)
         observations, rewards, _, _, infos = env.step(actions)
         costs.append(team_cost(infos, rewards))
-        returns += float(np.mean(list(rewards.values()))) if rewards else 0.0
     trace = np.array(costs, dtype=np.float64)
     return {
         "seed": seed,
@@ -185,22 +187,34 @@ def run_episode(env: Any, policy: Any, seed: int) -> dict[str, Any]:
         "J_initial": float(trace[0]),
         "J_final": float(trace[-1]),
         "J_mean": float(np.nanmean(trace)) if np.isfinite(trace).any() else float("nan"),
-        "return_mean_robot": returns,
     }
+
+
+EVAL_ONLY_KWARGS = ("tau",)
+"""Env keywords that do not change the observation layout and are set by the evaluation, not
+the model: the quadrature accuracy (training may use a coarser one for speed; J is reported
+at the evaluation's accuracy for every policy alike)."""
+
+
+def model_env_kwargs(meta: dict[str, Any], cfg: EvalConfig) -> dict[str, Any]:
+    """Env keywords for evaluating a model: its training ones (the observation layout, e.g.
+    ``num_neighbours``) minus `EVAL_ONLY_KWARGS`, then the evaluation's ``env_kwargs``. The
+    reward does not matter (J is read from ``info``)."""
+    trained = {k: v for k, v in meta.get("env_kwargs", {}).items() if k not in EVAL_ONLY_KWARGS}
+    return {**trained, **cfg.env_kwargs}
 
 
 def evaluate_policy(spec: str, cfg: EvalConfig, progress: Any = None) -> list[dict[str, Any]]:
     """All ``cfg.episodes`` episodes of one policy."""
     if spec in SCRIPTED:
         env = make_parallel_env(cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs)
-        policy = make_scripted(spec, env, cfg.scenario, cfg.seed)
+        policy = make_scripted(spec, env, cfg.scenario, cfg.seed, cfg.controller_tau)
     else:
         policy = ModelPolicy(default_model_path() if spec == "default" else spec, deterministic=cfg.deterministic)
         trained_on = policy.meta.get("scenario", cfg.scenario)
         if trained_on != cfg.scenario:
             print(f"note: {spec} was trained on {trained_on!r}, evaluated on {cfg.scenario!r}", file=sys.stderr)
-        env = make_parallel_env(cfg.scenario, cfg.max_cycles, policy.meta.get("reward", "team"),
-                                policy.meta.get("env_kwargs", {}))
+        env = make_parallel_env(cfg.scenario, cfg.max_cycles, "team", model_env_kwargs(policy.meta, cfg))
     rows = []
     for e in range(cfg.episodes):
         row = run_episode(env, policy, cfg.seed + e)
@@ -288,6 +302,31 @@ def check_same_episodes(rows: list[dict[str, Any]], labels: list[str]) -> None:
                   f"{f['J_initial']:.6g})", file=sys.stderr)
 
 
+REUSE_KEYS = ("scenario", "episodes", "seed", "max_cycles", "env_kwargs", "controller_tau")
+"""Settings that must agree for an earlier evaluation's episodes to be reused."""
+
+
+def reusable_rows(cfg: EvalConfig) -> dict[str, list[dict[str, Any]]]:
+    """Scripted-policy episodes of the ``cfg.reuse`` folders whose settings match ``cfg``."""
+    found: dict[str, list[dict[str, Any]]] = {}
+    for folder in map(Path, cfg.reuse):
+        if not (folder / "config.yaml").is_file() or not (folder / "episodes.csv").is_file():
+            raise ConfigError(f"EvalConfig.reuse: {str(folder)!r} has no config.yaml + episodes.csv")
+        old = yaml.safe_load((folder / "config.yaml").read_text())
+        mismatch = [k for k in REUSE_KEYS if old.get(k) != getattr(cfg, k)]
+        if mismatch:
+            print(f"note: not reusing {folder} (different {', '.join(mismatch)})", file=sys.stderr)
+            continue
+        with open(folder / "episodes.csv", newline="") as fh:
+            for row in csv.DictReader(fh):
+                if row["policy"] in SCRIPTED and row["policy"] in cfg.policies:
+                    typed = {k: (v if k == "policy" else float(v)) for k, v in row.items()}
+                    for k in ("episode", "seed", "num_robots", "steps"):
+                        typed[k] = int(typed[k])
+                    found.setdefault(row["policy"], []).append(typed)
+    return found
+
+
 def evaluate(cfg: EvalConfig, command: str = "") -> tuple[list[dict[str, Any]], str]:
     """Run every policy of ``cfg``, write the outputs, and return (summary, markdown table)."""
     out_dir = Path(cfg.out_dir)
@@ -304,7 +343,14 @@ def evaluate(cfg: EvalConfig, command: str = "") -> tuple[list[dict[str, Any]], 
 
         progress = tqdm(total=len(cfg.policies) * cfg.episodes, desc="episodes", unit="ep")
     rows: list[dict[str, Any]] = []
+    reused = reusable_rows(cfg)
     for spec in cfg.policies:
+        if spec in reused and len(reused[spec]) == cfg.episodes:
+            print(f"note: reusing the {cfg.episodes} episodes of {spec!r} from {cfg.reuse}", file=sys.stderr)
+            rows.extend(sorted(reused[spec], key=lambda r: r["episode"]))
+            if progress is not None:
+                progress.update(cfg.episodes)
+            continue
         rows.extend(evaluate_policy(spec, cfg, progress))
     if progress is not None:
         progress.close()

@@ -36,7 +36,14 @@ from typing import Any
 import numpy as np
 import yaml
 
-from supply_env.training.config import TrainConfig, load_hyperparams, parse, to_dict, validate_train
+from supply_env.training.config import (
+    TrainConfig,
+    load_hyperparams,
+    parse,
+    reward_argument,
+    to_dict,
+    validate_train,
+)
 
 MODEL_SUFFIX = ".zip"
 VECNORM_SUFFIX = ".vecnormalize.pkl"
@@ -72,6 +79,8 @@ def model_metadata(cfg: TrainConfig, num_timesteps: int) -> dict[str, Any]:
         "scenario": cfg.scenario,
         "max_cycles": cfg.max_cycles,
         "reward": cfg.reward,
+        "cost_transform": cfg.cost_transform,
+        "log_eps": cfg.log_eps,
         "env_kwargs": cfg.env_kwargs,
         "seed": cfg.seed,
         "num_timesteps": int(num_timesteps),
@@ -152,7 +161,60 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path) -> list[Any]:
                 )
                 self.logger.record("rollout/active_fraction", float(mask.mean()))
 
-    return [CheckpointCallback(), ExtraLogsCallback()]
+    class PeriodicEvalCallback(BaseCallback):
+        """Every ``eval_freq`` timesteps: the deterministic policy (with the current, frozen
+        observation statistics) on ``eval_episodes`` held-out seeded episodes. Logs
+        eval/final_J (median team cost J after the last step) and eval/mean_J (median over
+        episodes of the episode-averaged J), and appends them to <run>/eval.csv."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_at = cfg.eval_freq
+            self.env = None
+
+        def _on_training_start(self) -> None:
+            self.evaluate()
+
+        def _on_step(self) -> bool:
+            if cfg.eval_freq and self.num_timesteps >= self.next_at:
+                self.evaluate()
+                while self.next_at <= self.num_timesteps:
+                    self.next_at += cfg.eval_freq
+            return True
+
+        def evaluate(self) -> None:
+            if not cfg.eval_freq:
+                return
+            from supply_env.training.envs import make_parallel_env
+            from supply_env.training.evaluate import run_episode
+
+            if self.env is None:
+                self.env = make_parallel_env(cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
+            vecnorm = self.model.get_vec_normalize_env()
+            model = self.model
+
+            def policy(observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+                agents = list(observations)
+                x = np.stack([observations[a] for a in agents]).astype(np.float32)
+                if vecnorm is not None:
+                    x = vecnorm.normalize_obs(x)
+                actions, _ = model.predict(x, deterministic=True)
+                return {a: actions[i] for i, a in enumerate(agents)}
+
+            rows = [run_episode(self.env, policy, cfg.eval_seed + e) for e in range(cfg.eval_episodes)]
+            final = float(np.median([r["J_final"] for r in rows]))
+            mean = float(np.median([r["J_mean"] for r in rows]))
+            self.logger.record("eval/final_J", final)
+            self.logger.record("eval/mean_J", mean)
+            path = run_dir / "eval.csv"
+            new = not path.exists()
+            with open(path, "a") as fh:
+                if new:
+                    fh.write("timesteps,final_J_median,mean_J_median," +
+                             ",".join(f"final_J_{cfg.eval_seed + e}" for e in range(cfg.eval_episodes)) + "\n")
+                fh.write(f"{self.num_timesteps},{final!r},{mean!r}," + ",".join(repr(r["J_final"]) for r in rows) + "\n")
+
+    return [CheckpointCallback(), ExtraLogsCallback(), PeriodicEvalCallback()]
 
 
 # --------------------------------------------------------------------------------------------
@@ -248,7 +310,8 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     (run_dir / "command.txt").write_text(f"{command or shlex.join(sys.argv)}\n# process: {shlex.join(sys.argv)}\n")
 
     # 3. vectorised env: every robot slot of every copy is one SB3 sub-env
-    venv: Any = ParallelEnvVecEnv(env_factories(cfg.n_envs, cfg.scenario, cfg.max_cycles, cfg.reward, cfg.env_kwargs))
+    venv: Any = ParallelEnvVecEnv(env_factories(cfg.n_envs, cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward),
+                                                cfg.env_kwargs, cfg.cost_transform, cfg.log_eps))
     if cfg.resume is not None and Path(str(stem_of(cfg.resume)) + VECNORM_SUFFIX).is_file():
         venv = VecNormalize.load(str(stem_of(cfg.resume)) + VECNORM_SUFFIX, venv)
         venv.training = True

@@ -28,10 +28,29 @@ mpe2_simple_spread:
   n_envs: 8
   n_steps: 64
   batch_size: 512
+  cost_transform: none
   total_timesteps: 300000
 
 # Paper scenario 1 (N drawn in [5, 15], K = 2, M = 2): 15 slots per copy, padding masked.
+# Individual cost on a log scale (see envs.LogCostReward); episodes of 250 steps (the teams
+# settle within about 200 steps; the policy sees no clock, so the time limit is bootstrapped);
+# evaluation uses the paper's 500. Timesteps count robot slots (15 per env step).
+# Quadrature tau = 32 for training speed (about 3x faster than the env's default 8; measured
+# against tau = 2 on paper-1 draws: team cost within 4e-5 relative, centroids within 3e-4 of
+# the region's half-width, far below a step of v_max dt = 0.01); evaluation uses the default.
 paper1:
-  max_cycles: 500
+  env_kwargs: {tau: 32.0}
+  max_cycles: 250
+  reward: individual
+  cost_transform: log
+  log_eps: 1.0e-5
   n_envs: 4
-  total_timesteps: 2000000
+  n_steps: 128
+  batch_size: 1024
+  n_epochs: 10
+  net_arch: [128, 128]
+  log_std_init: -0.5
+  learning_rate: 3.0e-4
+  learning_rate_schedule: linear
+  total_timesteps: 3000000
+  checkpoint_freq: 150000
