@@ -28,7 +28,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 
 from supply_env import density, quadrature
 from supply_env.geometry import BOUNDARY, voronoi_cells
@@ -355,12 +354,14 @@ def evaluate(
         if not derivatives:
             continue
 
-        # Moments int_V phi r_l [1, q, qq^T] for every (cell, l): one sparse product.
+        # Moments int_V phi r_l [1, q, qq^T] for every (cell, l): per block of equal
+        # triangles one batched product (triangles, l, points) @ (triangles, points, 6).
         basis = _moment_basis(pts) * omega[:, None]
-        rows = np.repeat(np.arange(len(pts)), 6)
-        cols = (owner[:, None] * 6 + np.arange(6)[None, :]).reshape(-1)
-        gather = sp.csr_matrix((basis.reshape(-1), (rows, cols)), shape=(len(pts), 6 * n_cells))
-        mom = np.asarray(gather.T @ resp.T).reshape(n_cells, 6, n_cells).transpose(0, 2, 1)  # [cell, l, b]
+        mom = np.zeros((n_cells, n_cells, 6))  # [cell, l, b]
+        for start, n_tri, per_tri, tri_owner in blocks:
+            stop = start + n_tri * per_tri
+            r_blk = resp[:, start:stop].reshape(n_cells, n_tri, per_tri).transpose(1, 0, 2)
+            np.add.at(mom, tri_owner, r_blk @ basis[start:stop].reshape(n_tri, per_tri, 6))
         m0, m1, m2 = _split_moments(mom)
         # interior parts, eq. for dphi/dp_l: int_V dphi/dp_l = -2 A int phi r_l (q - p_l)
         dm_int = -(m1 - m0[..., None] * sites[None, :, :]) @ two_a

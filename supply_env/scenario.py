@@ -27,7 +27,7 @@ def _as_array(name: str, value, shape_desc: str, ndim: int, last: int | None = N
     if arr.ndim != ndim or (last is not None and arr.shape[-1] != last):
         raise ValueError(f"Scenario.{name} must have shape {shape_desc}, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        bad = arr[~np.isfinite(arr)].ravel()[0]
+        bad = float(arr[~np.isfinite(arr)].ravel()[0])
         raise ValueError(f"Scenario.{name} must be finite, got a value {bad!r}")
     arr.setflags(write=False)
     return arr
@@ -144,7 +144,7 @@ class Scenario:
         for name, arr in (("demands", d), ("supplies", s)):
             if np.any(arr < 0):
                 idx = tuple(int(x) for x in np.argwhere(arr < 0)[0])
-                raise ValueError(f"Scenario.{name} must be >= 0, got {arr[idx]!r} at index {idx}")
+                raise ValueError(f"Scenario.{name} must be >= 0, got {float(arr[idx])!r} at index {idx}")
         tol = _INSIDE_RTOL * self._diameter(region)
         for name, arr in (("positions", p), ("demand_locations", mu)):
             out = _outside_distance(region, arr)
