@@ -1,0 +1,132 @@
+"""The reproduction script: a smoke run on tiny settings, its numbers, and its helpers."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from supply_env import cli, scenarios
+from supply_env.baselines import reproduce
+from supply_env.baselines.experiments import TrialSpec, hardware_claim, paired_summary, run_trial
+from supply_env.controllers import QPController
+from supply_env.simulation import Trajectory, simulate
+
+TINY = ["--trials", "2", "--steps", "4", "--hardware-steps", "3", "--safety-trials", "1",
+        "--tau", "16", "--workers", "1", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    status = cli.main(["reproduce", *TINY, "--out", str(out)])
+    return out, status
+
+
+def test_smoke_run_writes_every_output(smoke):
+    out, status = smoke
+    assert status == 0
+    for name in ("fig2_trials.csv", "fig2_boxplot.png", "fig3_scenario1.png", "fig3_scenario2.png",
+                 "hardware_experiment1.png", "hardware_experiment2.png", "hardware_claim.json",
+                 "safety_trials.csv", "summary.md", "summary.json", "config.json", "command.txt"):
+        assert (out / name).stat().st_size > 0, name
+    assert "supply-env reproduce --trials 2" in (out / "command.txt").read_text()
+
+
+def test_csv_holds_the_simulated_numbers(smoke):
+    out, _ = smoke
+    with (out / "fig2_trials.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 2 * 2 * 2  # scenarios x capacities x trials
+    assert {(int(r["scenario"]), r["capacity"], int(r["trial"])) for r in rows} == {
+        (s, c, t) for s in (1, 2) for c in ("known", "hidden") for t in (0, 1)}
+    row = next(r for r in rows if r["scenario"] == "2" and r["capacity"] == "hidden" and r["trial"] == "1")
+    # the script computes what it says: the same trial simulated directly
+    sc = scenarios.paper(2, seed=1)
+    direct = simulate(sc, QPController(hidden_capacity=True, tau=16.0), 4, tau=16.0)
+    assert float(row["final_cost"]) == pytest.approx(direct.final_cost, rel=1e-12)
+    assert float(row["initial_cost"]) == pytest.approx(direct.total_cost[0], rel=1e-12)
+
+
+def test_summary_matches_csv(smoke):
+    out, _ = smoke
+    with (out / "fig2_trials.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    summary = json.loads((out / "summary.json").read_text())
+    for sc in (1, 2):
+        final = {(r["capacity"], r["trial"]): float(r["final_cost"]) for r in rows if r["scenario"] == str(sc)}
+        known = np.array([final["known", t] for t in ("0", "1")])
+        hidden = np.array([final["hidden", t] for t in ("0", "1")])
+        entry = summary["fig2"]["summary"][f"scenario{sc}"]
+        assert entry["known_wins"] == pytest.approx(np.mean(known < hidden))
+        assert entry["known"]["median"] == pytest.approx(np.median(known))
+        assert entry["hidden"]["median"] == pytest.approx(np.median(hidden))
+    assert summary["fig2"]["simulations"] == 8
+    assert len(summary["hardware"]["claims"]) == 2
+    safety = summary["safety"]["summary"]["scenario1"]["known"]
+    assert safety["trials"] == 1 and safety["min_distance_on"] > 0
+
+
+def test_paired_summary_counts_ties_half():
+    s = paired_summary([1.0, 2.0, 3.0, 4.0], [2.0, 2.0, 1.0, 8.0])
+    assert s["known_wins"] == pytest.approx((1 + 0.5 + 0 + 1) / 4)
+    assert s["known"]["median"] == 2.5
+    assert s["median_ratio_hidden_over_known"] == pytest.approx(np.exp(np.median(np.log([2, 1, 1 / 3, 2]))))
+    with pytest.raises(ValueError, match="pair"):
+        paired_summary([1.0], [1.0, 2.0])
+
+
+def _fake_trajectory(scenario, final_positions):
+    positions = np.stack([scenario.positions, final_positions])
+    return Trajectory(scenario=scenario, positions=positions, velocities=np.zeros((1, 5, 2)),
+                      commands=np.zeros((1, 5, 2)), total_cost=np.array([1.0, 1.0]))
+
+
+def test_hardware_claim_check():
+    sc = scenarios.hardware(1)  # the larger demand is 0, at (2, 1); robot 2 carries 20
+    at_larger = sc.positions.copy()
+    at_larger[2] = [2.0, 1.0]
+    at_larger[[0, 1, 3, 4]] = [[1.0, 2.5], [3.0, 2.5], [8.0, 0.5], [6.5, 2.5]]
+    claim = hardware_claim(_fake_trajectory(sc, at_larger), tau=16.0)
+    assert claim["robot"] == 2 and claim["larger_demand"] == 0
+    assert claim["nearest_demand"] == 0 and claim["holds"]
+    stayed = hardware_claim(_fake_trajectory(sc, sc.positions), tau=16.0)
+    assert not stayed["holds"]  # still in the middle: not "at the larger demand"
+
+
+def test_trial_spec_validation_and_safety_column():
+    with pytest.raises(ValueError, match="capacity"):
+        TrialSpec(scenario=1, trial=0, seed=0, capacity="unknown", steps=1, tau=16.0)
+    with pytest.raises(ValueError, match="scenario"):
+        TrialSpec(scenario=3, trial=0, seed=0, capacity="known", steps=1, tau=16.0)
+    row = run_trial(TrialSpec(scenario=1, trial=0, seed=0, capacity="known", steps=2, tau=16.0,
+                              safety_distance=0.1))
+    assert row["safety_distance"] == 0.1 and row["min_distance"] <= row["initial_min_distance"] + 1e-12
+
+
+def test_cli_dispatch(monkeypatch, capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main(["--help"])
+    assert info.value.code == 0
+    assert "reproduce" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as info:
+        cli.main(["nonsense"])
+    assert info.value.code == 2
+    # train / evaluate are imported lazily and receive the remaining arguments
+    import types
+
+    seen = {}
+    fake = types.ModuleType("fake_train")
+    fake.main = lambda argv: seen.setdefault("argv", argv) and 0
+    monkeypatch.setitem(__import__("sys").modules, "fake_train", fake)
+    monkeypatch.setitem(cli.COMMANDS, "train", ("fake_train", "test"))
+    assert cli.main(["train", "--seed", "3"]) == 0
+    assert seen["argv"] == ["--seed", "3"]
+
+
+def test_reproduce_rejects_bad_options(capsys):
+    with pytest.raises(SystemExit):
+        reproduce.main(["--trials", "0"])
+    assert "--trials" in capsys.readouterr().err
