@@ -1,0 +1,113 @@
+"""gymnasium.make / pettingzoo.make ids, and Gymnasium's env checker on every id."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium
+import numpy as np
+import pettingzoo
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import supply_env
+from supply_env.env import SupplyCoverageParallelEnv
+from supply_env.gym_env import SupplyCoverageEnv
+from supply_env.registration import ENV_IDS, register_all
+
+IDS = list(ENV_IDS)
+
+
+def test_every_id_is_registered_with_string_entry_points():
+    assert "supply_env/SupplyCoverage-v0" in IDS
+    for env_id, (scenario, steps) in ENV_IDS.items():
+        spec = gymnasium.spec(env_id)
+        assert spec.entry_point == "supply_env.gym_env:SupplyCoverageEnv"
+        assert spec.max_episode_steps == steps and spec.kwargs == {"scenario": scenario}
+        assert pettingzoo.spec("parallel", env_id).entry_point == "supply_env.env:parallel_env"
+        assert pettingzoo.spec("aec", env_id).entry_point == "supply_env.env:aec_env"
+        assert pettingzoo.spec("parallel", env_id).max_cycles == steps
+
+
+def test_registering_again_is_silent():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        register_all()
+        import importlib
+
+        importlib.reload(supply_env)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_gymnasium_env_checker(env_id):
+    env = gymnasium.make(env_id)
+    assert isinstance(env.unwrapped, SupplyCoverageEnv)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)  # the checker wants the unwrapped env (with its spec)
+    # bounded spaces, float32 observations, no reused buffers: the checker has nothing to say
+    assert not [str(w.message) for w in caught], [str(w.message) for w in caught]
+
+
+def test_gymnasium_env_checker_on_the_state_observation():
+    check_env(gymnasium.make("supply_env/SupplyCoveragePaper2-v0", observation="state").unwrapped)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_pettingzoo_make(env_id):
+    par = pettingzoo.make("parallel", env_id, max_cycles=2)
+    assert isinstance(par, SupplyCoverageParallelEnv) and par.max_cycles == 2
+    aec = pettingzoo.make("aec", env_id)
+    assert isinstance(aec, pettingzoo.AECEnv) and aec.unwrapped.max_cycles == ENV_IDS[env_id][1]
+
+
+def test_time_limit_and_episode_statistics():
+    env = gymnasium.make("supply_env/SupplyCoveragePaper2-v0", max_episode_steps=3)
+    env.reset(seed=0)
+    ends = [env.step(env.action_space.sample())[3] for _ in range(3)]
+    assert ends == [False, False, True]
+
+
+def test_gym_view_reward_is_minus_the_team_cost_and_info_is_raw():
+    env = gymnasium.make("supply_env/SupplyCoverage-v0", reward_transform="log1p")
+    _, info = env.reset(seed=3)
+    n = info["num_robots"]
+    _, reward, terminated, truncated, info = env.step(np.full(env.action_space.shape, 0.3))
+    assert reward == pytest.approx(-np.log1p(info["team_cost"]), rel=1e-13)
+    assert info["costs"][:n].sum() == pytest.approx(info["team_cost"], rel=1e-12)
+    np.testing.assert_array_equal(info["costs"][n:], 0.0)
+    assert not terminated and not truncated
+
+
+def test_gym_view_joint_observation_stacks_the_robots():
+    env = gymnasium.make("supply_env/SupplyCoverage-v0").unwrapped
+    obs, info = env.reset(seed=8)
+    present, per_robot = env.unpack_observation(obs)
+    n = info["num_robots"]
+    np.testing.assert_array_equal(present, np.r_[np.ones(n), np.zeros(15 - n)])
+    np.testing.assert_array_equal(per_robot[n:], 0.0)
+    # slot i is robot i's observation in the parallel env
+    obs_par = env.parallel_env._observations()
+    for i, agent in enumerate(env.parallel_env.agents):
+        np.testing.assert_array_equal(per_robot[i], obs_par[agent])
+
+
+def test_gym_view_seeding_matches_the_parallel_env():
+    gym_env = gymnasium.make("supply_env/SupplyCoverage-v0").unwrapped
+    par = supply_env.parallel_env(scenario="paper1")
+    gym_env.reset(seed=21)
+    par.reset(seed=21)
+    np.testing.assert_array_equal(gym_env.positions, par.positions)
+
+
+def test_gym_view_rejects_bad_arguments_and_actions():
+    with pytest.raises(TypeError, match="local_ratio"):
+        gymnasium.make("supply_env/SupplyCoverage-v0", local_ratio=0.5)
+    with pytest.raises(ValueError, match="observation"):
+        gymnasium.make("supply_env/SupplyCoverage-v0", observation="pixels")
+    env = gymnasium.make("supply_env/SupplyCoverageHardware1-v0").unwrapped
+    env.reset()
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(9))
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.full(10, np.nan))

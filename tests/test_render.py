@@ -1,0 +1,153 @@
+"""Rendering: PettingZoo's render_test, frame format and speed, the drawing itself, RecordVideo."""
+
+from __future__ import annotations
+
+import time
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: "human" mode draws into an Agg canvas without a window
+
+import gymnasium  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from pettingzoo.test import render_test  # noqa: E402
+from pettingzoo.utils.conversions import parallel_to_aec  # noqa: E402
+
+import supply_env  # noqa: E402, F401
+from supply_env import plotting, scenarios  # noqa: E402
+from supply_env.coverage import evaluate  # noqa: E402
+from supply_env.env import SCENARIO_NAMES, parallel_env  # noqa: E402
+from supply_env.registration import ENV_IDS  # noqa: E402
+
+FRAME_BUDGET_S = 0.100  # the issue's limit per rgb_array frame
+
+
+def _aec_factory(scenario):
+    def make(render_mode=None):
+        return parallel_to_aec(parallel_env(scenario=scenario, max_cycles=6, render_mode=render_mode))
+
+    return make
+
+
+@pytest.mark.parametrize("scenario", SCENARIO_NAMES)
+def test_pettingzoo_render_test(scenario):
+    render_test(_aec_factory(scenario))
+
+
+@pytest.mark.parametrize("env_id", list(ENV_IDS))
+def test_gymnasium_env_checker_with_rendering(env_id):
+    check_env(gymnasium.make(env_id, render_mode="rgb_array").unwrapped)
+
+
+@pytest.mark.parametrize("scenario", ["paper1", "hardware1"])
+def test_frames_are_fixed_size_uint8_and_show_the_configuration(scenario):
+    env = parallel_env(scenario=scenario, render_mode="rgb_array")
+    env.reset(seed=0)
+    first = env.render()
+    assert first.dtype == np.uint8 and first.ndim == 3 and first.shape[2] == 3
+    xmin, ymin, xmax, ymax = env.scenario.bounds
+    # the frame's aspect follows the region (the square is about square; the arena 3:1 wide)
+    assert (first.shape[0] < first.shape[1] / 1.8) == (xmax - xmin > 2 * (ymax - ymin))
+    assert len(np.unique(first.reshape(-1, 3), axis=0)) > 100  # a heat map, not a blank canvas
+    env.step({a: np.array([1.0, 0.0]) for a in env.agents})
+    moved = env.render()
+    assert moved.shape == first.shape and not np.array_equal(moved, first)
+    env.reset(seed=1)  # a new scenario (paper 1: a new team) keeps the frame size (videos)
+    assert env.render().shape == first.shape
+    env.close()
+
+
+@pytest.mark.parametrize("scenario", SCENARIO_NAMES)
+def test_frame_time_is_within_budget(scenario):
+    """Median CPU time of a frame (process time: the machine is shared, wall time is noisy)."""
+    env = parallel_env(scenario=scenario, render_mode="rgb_array")
+    env.reset(seed=0)
+    env.render()  # the first frame of a scenario draws the static background
+    rng = np.random.default_rng(0)
+    times = []
+    for _ in range(8):
+        env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
+        start = time.process_time()
+        env.render()
+        times.append(time.process_time() - start)
+    assert np.median(times) < FRAME_BUDGET_S, times
+
+
+def test_blitted_frames_follow_the_robots():
+    env = parallel_env(scenario="paper2", render_mode="rgb_array")
+    env.reset(seed=0)
+    env.render()
+    env.step({a: np.array([0.0, 1.0]) for a in env.agents})
+    env.render()
+    art = env._renderer._artists
+    np.testing.assert_allclose(art["robots"].get_offsets(), env.positions)
+    cov = env.coverage
+    js, idx = np.nonzero(cov.member)
+    np.testing.assert_allclose(art["centroids"].get_offsets(), cov.centroid[js, idx])
+    assert len(art["cells"]) == env.scenario.num_demands
+
+
+def test_human_mode_renders_without_returning_a_frame():
+    env = parallel_env(scenario="paper2", render_mode="human")
+    env.reset(seed=0)  # human mode renders on reset and step by itself
+    env.step({a: np.zeros(2) for a in env.agents})
+    assert env.render() is None
+    env.close()
+
+
+def test_render_without_mode_warns_and_returns_none():
+    env = parallel_env()
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None
+
+
+def test_draw_configuration_layers():
+    sc = scenarios.paper(1, seed=3)
+    cov = evaluate(sc, sc.positions)
+    fig = Figure()
+    ax = fig.add_subplot()
+    art = plotting.draw_configuration(ax, sc, sc.positions, cov, colorbar=True, title="t = 0")
+    assert art["density"] is not None and art["colorbar"] is not None
+    assert art["density"].norm.vmax / art["density"].norm.vmin == pytest.approx(1e6)  # 6 decades, log
+    assert len(art["cells"]) == sc.num_demands
+    assert [len(lc.get_segments()) for lc in art["cells"]] == list(cov.member.sum(axis=1))
+    np.testing.assert_allclose(art["robots"].get_offsets(), sc.positions)
+    np.testing.assert_allclose(art["demands"].get_offsets(), sc.demand_locations)
+    assert [t.get_text() for t in art["demand_labels"]] == ["[75, 0]", "[20, 60]"]
+    assert len(art["robot_labels"]) == sc.num_robots
+    # without a coverage it evaluates one; layers can be switched off
+    art = plotting.draw_configuration(fig.add_subplot(), sc, sc.positions, show_density=False, show_labels=False)
+    assert art["density"] is None and not art["robot_labels"] and len(art["cells"]) == 2
+
+
+def test_total_density_is_eq_6_to_8():
+    sc = scenarios.paper(1, seed=0)
+    q = np.random.default_rng(0).uniform(-1, 1, (50, 2))
+    p, mu, d, s = sc.positions, sc.demand_locations, sc.demands, sc.supplies
+    expected = np.zeros(len(q))
+    for j in range(sc.num_demands):  # direct formula; no underflow on the paper's square
+        kernel = lambda x: np.exp(-np.sum(x**2, axis=-1) / sc.sigma)  # noqa: E731 (Sigma = I)
+        D = d[j].sum() * kernel(q - mu[j])
+        S = sum(s[i, d[j] > 0].sum() * kernel(q - p[i]) for i in range(sc.num_robots) if sc.membership[j, i])
+        expected += D / S
+    np.testing.assert_allclose(plotting.total_density(sc, p, q), expected, rtol=1e-12)
+
+
+def test_record_video_on_the_gymnasium_view(tmp_path):
+    pytest.importorskip("moviepy")
+    env = gymnasium.make("supply_env/SupplyCoveragePaper2-v0", render_mode="rgb_array", max_episode_steps=4)
+    env = gymnasium.wrappers.RecordVideo(env, str(tmp_path / "videos"), episode_trigger=lambda episode: True,
+                                         disable_logger=True)
+    env.reset(seed=0)
+    done = False
+    while not done:
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        done = terminated or truncated
+    env.close()
+    videos = list((tmp_path / "videos").glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 1000
+
