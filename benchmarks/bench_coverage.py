@@ -3,7 +3,7 @@
 For N = 10 (the issue's reference point) and N = 5, 15, 50, 100 robots (scenario 1's demand
 data, supplies uniform in [0, 20], positions uniform in Q, M = 2), prints milliseconds per
 `evaluate` without and with derivatives, area quadrature points per cell, and the achieved
-error against a high-accuracy run (tau = 1.5): max relative error of the masses and max
+error against a high-accuracy run (tau = 4): max relative error of the masses and max
 centroid error over the region's diameter. Also the time of one numpy exp over as many values
 as the N = 10 call evaluates (same run), so the figures can be read against this machine's
 speed at the moment. Times are medians over repeats.
@@ -47,7 +47,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3, help="scenarios per N (times and errors are over these)")
     args = parser.parse_args()
 
-    print(f"evaluate() on paper scenario 1, M = 2, tau = {args.tau}; reference tau = 1.5")
+    print(f"evaluate() on paper scenario 1, M = 2, tau = {args.tau}; reference tau = 4")
     header = f"{'N':>4} {'ms':>8} {'ms deriv':>9} {'pts/cell':>9} {'rel err m':>10} {'err c/diam':>11}"
     print(header)
     exp_ref = None
@@ -59,7 +59,7 @@ def main() -> None:
             t_plain.append(median_ms(lambda: evaluate(sc, p, tau=args.tau), args.repeats))
             t_deriv.append(median_ms(lambda: evaluate(sc, p, derivatives=True, tau=args.tau), max(3, args.repeats // 3)))
             cov = evaluate(sc, p, tau=args.tau)
-            ref = evaluate(sc, p, tau=1.5)
+            ref = evaluate(sc, p, tau=4.0)
             m = sc.membership
             pts.append(cov.num_points[m].mean())
             err_m = max(err_m, float(np.max(np.abs(cov.mass - ref.mass)[m] / ref.mass[m])))

@@ -25,10 +25,10 @@ __all__ = ["DEFAULT_TAU", "AREA_ORDER", "EDGE_ORDER", "triangle_rule", "subtrian
 
 #: Default accuracy: largest change of log-density across one quadrature sub-triangle.
 #: Measured by ``benchmarks/bench_coverage.py`` on the paper's scenarios (README).
-DEFAULT_TAU = 6.0
+DEFAULT_TAU = 10.0
 
 #: Collapsed Gauss order on each sub-triangle (order^2 points, degree 2*order - 1).
-AREA_ORDER = 6
+AREA_ORDER = 8
 
 #: Gauss-Legendre points per edge sub-segment.
 EDGE_ORDER = 6

@@ -18,7 +18,7 @@ from tests.cases import maths_cases
 CASES = maths_cases()
 # An accurate tau: its own quadrature error (~1e-11) is far below the finite-difference
 # tolerances, and the subdivision stays constant under the tiny perturbations used.
-TIGHT_TAU = 3.0
+TIGHT_TAU = 5.0
 
 
 def raster_reference(scenario, positions, pixels: int):
@@ -126,7 +126,7 @@ def test_default_accuracy(name):
     """Default tau: relative error of m <= 1e-6 and of c <= 1e-6 x diameter (issue acceptance)."""
     sc = CASES[name]
     cov = evaluate(sc, sc.positions)
-    ref = evaluate(sc, sc.positions, tau=1.0)
+    ref = evaluate(sc, sc.positions, tau=4.0)  # error ~1e-12 with the order-8 rule
     member = sc.membership
     rel_m = np.abs(cov.mass - ref.mass)[member] / ref.mass[member]
     err_c = np.hypot(*(cov.centroid - ref.centroid).transpose(2, 0, 1))[member]
