@@ -66,26 +66,26 @@ def _clip(poly: list, tags: list, nx: float, ny: float, offset: float, tag: int,
     Returns the clipped (poly, tags), or the inputs themselves when nothing is cut.
     """
     f = [nx * x + ny * y - offset for x, y in poly]
-    if max(f) <= eps:
+    f_max, f_min = max(f), min(f)
+    if f_max <= eps:
         return poly, tags
-    if min(f) > eps:
+    if f_min > eps:
         return [], []
     out, out_tags = [], []
     n = len(poly)
+    fb, b = f[0], poly[0]
     for k in range(n):
-        a, b = poly[k], poly[(k + 1) % n]
-        fa, fb = f[k], f[(k + 1) % n]
-        a_in, b_in = fa <= eps, fb <= eps
-        if a_in:
+        a, fa = b, fb
+        b = poly[k + 1] if k + 1 < n else poly[0]
+        fb = f[k + 1] if k + 1 < n else f[0]
+        if fa <= eps:
             out.append(a)
-            if b_in:
-                out_tags.append(tags[k])
-            else:  # leaving: the edge a -> x keeps its tag, then the clip line starts at x
+            out_tags.append(tags[k])
+            if fb > eps:  # leaving: the edge a -> x keeps its tag, then the clip line starts at x
                 t = fa / (fa - fb)
-                out_tags.append(tags[k])
                 out.append((a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])))
                 out_tags.append(tag)
-        elif b_in:  # entering: the part x -> b of edge k
+        elif fb <= eps:  # entering: the part x -> b of edge k
             t = fa / (fa - fb)
             out.append((a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])))
             out_tags.append(tags[k])
@@ -126,38 +126,47 @@ def voronoi_cells(region: np.ndarray, positions: np.ndarray, members: np.ndarray
     # Tolerance on the half-plane test: points this close to a bisector count as on it.
     eps = 1e-13 * diam
     dup = 1e-12 * diam  # vertices closer than this are merged
-    pts = [(float(positions[i, 0]), float(positions[i, 1])) for i in members]
-    n = len(pts)
+    sites = np.asarray(positions, dtype=np.float64)[members]
+    ids = [int(i) for i in members]
+    pts = sites.tolist()
+    # Nearest first, so each cell shrinks fast and far robots are skipped by the radius test.
+    diff = sites[:, None, :] - sites[None, :, :]
+    dist_all = np.sqrt(np.einsum("abk,abk->ab", diff, diff))
+    orders = np.argsort(dist_all, axis=1, kind="stable").tolist()
+    dist_all = dist_all.tolist()
+    boundary_tags = [BOUNDARY] * len(region_list)
     cells = []
-    for a in range(n):
+    for a, order in enumerate(orders):
         px, py = pts[a]
-        poly, tags = region_list, [BOUNDARY] * len(region_list)
+        dist_a = dist_all[a]
+        poly, tags = region_list, boundary_tags
         radius = max(math.hypot(x - px, y - py) for x, y in poly)
-        # Nearest first, so the cell shrinks fast and far robots are skipped by the radius test.
-        order = sorted(range(n), key=lambda b: (pts[b][0] - px) ** 2 + (pts[b][1] - py) ** 2)
         degenerate = False
         for b in order:
             if b == a:
                 continue
-            qx, qy = pts[b]
-            dist = math.hypot(qx - px, qy - py)
+            dist = dist_a[b]
             if dist > 2.0 * radius + coincide:
                 break  # the bisector misses the disc that holds the cell; so do all farther ones
+            qx, qy = pts[b]
             if dist <= coincide:
                 degenerate = True
-                angle = 1.0 + 0.5 * max(members[a], members[b])
+                angle = 1.0 + 0.5 * max(ids[a], ids[b])
                 nx, ny = math.cos(angle), math.sin(angle)
-                if members[a] > members[b]:
+                if ids[a] > ids[b]:
                     nx, ny = -nx, -ny
                 offset = nx * px + ny * py
             else:
                 # |q - p_a|^2 <= |q - p_b|^2  <=>  (p_b - p_a) . q <= (|p_b|^2 - |p_a|^2) / 2
                 nx, ny = qx - px, qy - py
                 offset = 0.5 * ((qx * qx + qy * qy) - (px * px + py * py))
-            poly, tags = _clip(poly, tags, nx, ny, offset, int(members[b]), eps * max(dist, 1.0), dup)
-            if not poly:
+            clipped, tags = _clip(poly, tags, nx, ny, offset, ids[b], eps * max(dist, 1.0), dup)
+            if not clipped:
+                poly = clipped
                 break
-            radius = max(math.hypot(x - px, y - py) for x, y in poly)
+            if clipped is not poly:
+                poly = clipped
+                radius = max(math.hypot(x - px, y - py) for x, y in poly)
         vertices = np.array(poly, dtype=np.float64).reshape(-1, 2)
-        cells.append(Cell(int(members[a]), vertices, np.array(tags, dtype=np.int64), degenerate))
+        cells.append(Cell(ids[a], vertices, np.array(tags, dtype=np.int64), degenerate))
     return cells
