@@ -7,10 +7,12 @@ process, and give the same numbers.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -19,7 +21,7 @@ from supply_env.controllers import QPController
 from supply_env.coverage import evaluate
 from supply_env.safety import CollisionAvoidance
 from supply_env.scenario import Scenario
-from supply_env.simulation import Trajectory, simulate
+from supply_env.simulation import Trajectory, project_to_region, simulate
 
 __all__ = ["TrialSpec", "build_scenario", "run_trial", "run_trials", "quartiles",
            "paired_summary", "hardware_claim"]
@@ -41,6 +43,9 @@ class TrialSpec:
         safety_distance: ``r`` of `supply_env.safety.CollisionAvoidance`, or None (off).
         cost_every: record ``J`` at least every this many steps (see `simulate`).
         keep_trajectory: return the whole `Trajectory` (for figures), not only summaries.
+        perturbation: standard deviation (m) of a Gaussian nudge of the initial positions,
+            drawn from ``perturbation_seed`` (sensitivity checks; 0 = none).
+        perturbation_seed: seed of that nudge.
     """
 
     scenario: int | str
@@ -52,6 +57,8 @@ class TrialSpec:
     safety_distance: float | None = None
     cost_every: int = 1
     keep_trajectory: bool = False
+    perturbation: float = 0.0
+    perturbation_seed: int = 0
 
     def __post_init__(self) -> None:
         if self.scenario not in (1, 2, "hardware1", "hardware2"):
@@ -63,8 +70,14 @@ class TrialSpec:
 def build_scenario(spec: TrialSpec) -> Scenario:
     """The scenario of a trial: a Table I draw with the trial's seed, or a hardware setup."""
     if spec.scenario in (1, 2):
-        return scenarios.paper(spec.scenario, seed=spec.seed)
-    return scenarios.hardware(int(str(spec.scenario)[-1]))
+        scenario = scenarios.paper(spec.scenario, seed=spec.seed)
+    else:
+        scenario = scenarios.hardware(int(str(spec.scenario)[-1]))
+    if spec.perturbation > 0:
+        rng = np.random.default_rng(spec.perturbation_seed)
+        nudged = scenario.positions + spec.perturbation * rng.normal(size=scenario.positions.shape)
+        scenario = scenario.replace(positions=project_to_region(scenario.region, nudged))
+    return scenario
 
 
 def build_controller(spec: TrialSpec) -> QPController:
@@ -83,7 +96,8 @@ def run_trial(spec: TrialSpec) -> dict:
     wall = time.perf_counter() - start
     distances = trajectory.min_distance()
     row = {
-        **{k: v for k, v in asdict(spec).items() if k != "keep_trajectory"},
+        **{k: v for k, v in asdict(spec).items()
+           if k not in ("keep_trajectory", "perturbation", "perturbation_seed")},
         "num_robots": scenario.num_robots,
         "num_demands": scenario.num_demands,
         "initial_cost": float(trajectory.total_cost[0]),
@@ -103,35 +117,64 @@ def _worker_init() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+def _spec_key(spec: TrialSpec) -> str:
+    return json.dumps(asdict(spec), sort_keys=True)
+
+
+def _load_checkpoint(path: Path | None) -> dict[str, dict]:
+    if path is None or not path.exists():
+        return {}
+    done = {}
+    for line in path.read_text().splitlines():
+        if line.strip():
+            entry = json.loads(line)
+            done[entry["spec"]] = entry["row"]
+    return done
+
+
 def run_trials(specs: list[TrialSpec], workers: int = 1, desc: str = "trials",
-               progress: bool = True) -> list[dict]:
+               progress: bool = True, checkpoint: Path | None = None) -> list[dict]:
     """Run trials in ``workers`` processes (1: in this process) with a tqdm progress bar.
 
-    Results come back in the order of ``specs`` whatever order they finish in.
+    Results come back in the order of ``specs`` whatever order they finish in. With a
+    ``checkpoint`` (a JSON-lines file) every finished trial is appended to it and trials
+    already in it (same spec, field for field) are not run again; trials that keep their
+    trajectory are always run.
     """
     from tqdm.auto import tqdm
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     results: list[dict | None] = [None] * len(specs)
-    bar = tqdm(total=len(specs), desc=desc, disable=not progress, unit="sim")
+    done = _load_checkpoint(checkpoint)
+    for k, spec in enumerate(specs):
+        if not spec.keep_trajectory and _spec_key(spec) in done:
+            results[k] = done[_spec_key(spec)]
+    todo = [k for k in range(len(specs)) if results[k] is None]
+
+    def finished(k: int, row: dict) -> None:
+        results[k] = row
+        if checkpoint is not None and not specs[k].keep_trajectory:
+            with checkpoint.open("a") as handle:
+                handle.write(json.dumps({"spec": _spec_key(specs[k]), "row": row}) + "\n")
+        bar.update()
+
+    bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=desc, disable=not progress,
+               unit="sim")
     if workers == 1:
-        for k, spec in enumerate(specs):
-            results[k] = run_trial(spec)
-            bar.update()
+        for k in todo:
+            finished(k, run_trial(specs[k]))
     else:
         import multiprocessing
 
         # slowest first (hidden capacity evaluates twice per step; scenario 2 has more cells)
-        order = sorted(range(len(specs)), key=lambda k: (specs[k].capacity != "hidden",
-                                                         specs[k].scenario != 2, k))
+        order = sorted(todo, key=lambda k: (specs[k].capacity != "hidden", specs[k].scenario != 2, k))
         context = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
         with ProcessPoolExecutor(max_workers=workers, mp_context=context,
                                  initializer=_worker_init) as pool:
             futures = {pool.submit(run_trial, specs[k]): k for k in order}
             for future in as_completed(futures):
-                results[futures[future]] = future.result()
-                bar.update()
+                finished(futures[future], future.result())
     bar.close()
     return results  # type: ignore[return-value]
 

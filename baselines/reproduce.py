@@ -13,8 +13,9 @@ Parts (``--parts``, default all but ``tau``):
 * ``safety``   -- the first ``--safety-trials`` trials of each scenario with collision avoidance
   (`supply_env.safety`) on: minimum distance seen and final cost, known vs hidden, with and
   without it.
-* ``tau``      -- the quadrature check that justifies ``--tau``: final ``J`` of a few trials at
-  candidate ``tau`` values against `evaluate`'s default accuracy.
+* ``tau``      -- the quadrature check that justifies ``--tau``: errors of ``J`` and of the
+  controller's velocities at candidate ``tau`` values against a tight reference, and how a
+  trial's final ``J`` moves under the change of tau compared with a 1e-9 m nudge of its start.
 
 Every result goes to ``--out`` (default ``results/``, git-ignored) together with the exact
 command line and the resolved configuration (``config.json``).
@@ -46,9 +47,9 @@ from supply_env.baselines.experiments import (
 PARTS = ("fig2", "fig3", "hardware", "safety", "tau")
 DEFAULT_PARTS = ("fig2", "fig3", "hardware", "safety")
 
-#: Quadrature accuracy of the reproduction (see the ``tau`` part and the README): at 16 the
-#: final costs stay within a fraction of a percent of `evaluate`'s default accuracy while a
-#: step is several times cheaper.
+#: Quadrature accuracy of the reproduction (the ``tau`` part measures it): at 16 the cost is
+#: within 4e-6 and the controller's velocities within 6e-4 v_max of a tight reference on states
+#: along the paper's trajectories, while at 24 the velocity error reaches 1e-2 v_max.
 DEFAULT_TAU = 16.0
 
 
@@ -70,6 +71,7 @@ class Config:
     tau_candidates: tuple[float, ...]
     tau_trials: int
     progress: bool
+    resume: bool
 
 
 def parse_args(argv: list[str] | None) -> Config:
@@ -97,10 +99,14 @@ def parse_args(argv: list[str] | None) -> Config:
     parser.add_argument("--safety-distance", type=float, default=0.1,
                         help="collision-avoidance distance r in metres (safety part)")
     parser.add_argument("--safety-trials", type=int, default=20, help="trials per scenario (safety part)")
-    parser.add_argument("--tau-candidates", type=float, nargs="+", default=[8.0, 16.0, 24.0],
+    parser.add_argument("--tau-candidates", type=float, nargs="+", default=[12.0, 16.0, 24.0, 32.0],
                         help="coarse tau values to compare with the default (tau part)")
-    parser.add_argument("--tau-trials", type=int, default=3, help="trials per scenario (tau part)")
+    parser.add_argument("--tau-trials", type=int, default=4,
+                        help="trials per scenario whose states the tau part samples")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    parser.add_argument("--resume", action="store_true",
+                        help="re-use the finished trials recorded in --out/checkpoint_*.jsonl by an "
+                             "interrupted run with the same settings (delete them after code changes)")
     args = parser.parse_args(argv)
     for name in ("trials", "steps", "hardware_steps", "workers", "cost_every", "safety_trials",
                  "tau_trials"):
@@ -119,7 +125,7 @@ def parse_args(argv: list[str] | None) -> Config:
         safety_distance=args.safety_distance,
         safety_trials=min(args.safety_trials, args.trials) if "fig2" in args.parts else args.safety_trials,
         tau_candidates=tuple(args.tau_candidates), tau_trials=args.tau_trials,
-        progress=not args.no_progress,
+        progress=not args.no_progress, resume=args.resume,
     )
 
 
@@ -136,6 +142,14 @@ def _fmt(x: float) -> str:
     return f"{x:.4g}"
 
 
+def _checkpoint(cfg: Config, part: str) -> Path:
+    """The part's checkpoint file; emptied unless --resume."""
+    path = cfg.out / f"checkpoint_{part}.jsonl"
+    if not cfg.resume and path.exists():
+        path.unlink()
+    return path
+
+
 def _specs(cfg: Config, scenario: int, trials: range, capacity: str, **extra) -> list[TrialSpec]:
     return [
         TrialSpec(scenario=scenario, trial=t, seed=cfg.seed + t, capacity=capacity, steps=cfg.steps,
@@ -148,7 +162,8 @@ def _specs(cfg: Config, scenario: int, trials: range, capacity: str, **extra) ->
 def run_fig2(cfg: Config, report: dict) -> list[dict]:
     specs = [s for sc in (1, 2) for cap in ("known", "hidden") for s in _specs(cfg, sc, range(cfg.trials), cap)]
     start = time.perf_counter()
-    rows = run_trials(specs, cfg.workers, desc="Fig. 2 simulations", progress=cfg.progress)
+    rows = run_trials(specs, cfg.workers, desc="Fig. 2 simulations", progress=cfg.progress,
+                      checkpoint=_checkpoint(cfg, "fig2"))
     wall = time.perf_counter() - start
     _write_csv(cfg.out / "fig2_trials.csv", rows)
     summary = {}
@@ -225,7 +240,8 @@ def run_safety(cfg: Config, report: dict, fig2_rows: list[dict] | None) -> None:
              for s in _specs(cfg, sc, trials, cap, safety_distance=cfg.safety_distance)]
     specs = [TrialSpec(**{**s.__dict__, "keep_trajectory": False}) for s in specs]
     start = time.perf_counter()
-    safe = run_trials(specs, cfg.workers, desc="collision avoidance", progress=cfg.progress)
+    safe = run_trials(specs, cfg.workers, desc="collision avoidance", progress=cfg.progress,
+                      checkpoint=_checkpoint(cfg, "safety"))
     wall = time.perf_counter() - start
     if fig2_rows is not None and cfg.safety_trials <= cfg.trials:
         plain = [r for r in fig2_rows if r["trial"] < cfg.safety_trials]
@@ -266,43 +282,76 @@ def run_safety(cfg: Config, report: dict, fig2_rows: list[dict] | None) -> None:
 
 
 def run_tau(cfg: Config, report: dict) -> None:
-    taus = (None, *cfg.tau_candidates)
-    specs = [TrialSpec(scenario=sc, trial=t, seed=cfg.seed + t, capacity=cap, steps=cfg.steps, tau=tau,
-                       keep_trajectory=True)
-             for sc in (1, 2) for t in range(cfg.tau_trials) for cap in ("known", "hidden") for tau in taus]
-    start = time.perf_counter()
-    rows = run_trials(specs, cfg.workers, desc="quadrature check", progress=cfg.progress)
-    wall = time.perf_counter() - start
-    from supply_env.coverage import evaluate
+    """Quadrature accuracy check that justifies ``--tau``.
 
-    reference = {(r["scenario"], r["trial"], r["capacity"]): r for r in rows if r["tau"] is None}
+    1. Per evaluation: on states sampled along trajectories (t = 0, 10 %, 33 % and 100 % of
+       ``min(--steps, 300)`` steps of ``--tau-trials`` trials per scenario), the relative error of ``J`` and the error of the
+       controller's velocities (known and hidden capacity, in units of ``v_max``) at each
+       candidate tau and at `evaluate`'s default, against a tight reference (tau = 2).
+    2. Per trajectory: the final ``J`` of trial 0 at the default tau and at ``--tau``, next to
+       its spread at ``--tau`` when the initial positions are nudged by 1e-9 m -- the
+       controller's trajectories are sensitive, so a single trial's final ``J`` moves by more
+       under a nudge than under the change of tau.
+    """
+    from supply_env.controllers import QPController
+    from supply_env.coverage import evaluate
+    from supply_env.simulation import simulate
+    from supply_env.baselines.experiments import build_scenario
+
+    start = time.perf_counter()
+    reference_tau = 2.0
+    states = []
+    horizon = min(cfg.steps, 300)
+    for sc_id in (1, 2):
+        for t in range(cfg.tau_trials):
+            spec = TrialSpec(scenario=sc_id, trial=t, seed=cfg.seed + t, capacity="known", steps=horizon, tau=16.0)
+            scenario = build_scenario(spec)
+            traj = simulate(scenario, QPController(tau=16.0), horizon, tau=16.0)
+            for step in sorted({0, horizon // 10, horizon // 3, horizon}):
+                previous = traj.velocities[step - 1] if step > 0 else np.zeros((scenario.num_robots, 2))
+                states.append((scenario, traj.positions[step], previous))
+
+    def measure(tau):
+        cost = [evaluate(sc, p, tau=tau).total_cost for sc, p, _ in states]
+        known = [QPController(tau=tau).velocities(sc, p, v) for sc, p, v in states]
+        hidden = [QPController(hidden_capacity=True, tau=tau).velocities(sc, p, v) for sc, p, v in states]
+        return cost, known, hidden
+
+    ref_cost, ref_known, ref_hidden = measure(reference_tau)
     table = []
-    for row in rows:
-        if row["tau"] is None:
-            continue
-        ref = reference[(row["scenario"], row["trial"], row["capacity"])]
-        traj = row["trajectory"]
-        # same final positions at the default accuracy: the quadrature error alone
-        exact_final = evaluate(traj.scenario, traj.positions[-1]).total_cost
-        table.append({
-            "scenario": row["scenario"], "trial": row["trial"], "capacity": row["capacity"],
-            "tau": row["tau"], "final_cost": row["final_cost"], "final_cost_default_tau": ref["final_cost"],
-            "trajectory_rel_diff": abs(row["final_cost"] - ref["final_cost"]) / ref["final_cost"],
-            "quadrature_rel_error": abs(row["final_cost"] - exact_final) / exact_final,
-            "wall_time_s": row["wall_time_s"], "wall_time_default_tau_s": ref["wall_time_s"],
-        })
-    _write_csv(cfg.out / "tau_study.csv", table)
-    summary = {}
-    for tau in cfg.tau_candidates:
-        sel = [x for x in table if x["tau"] == tau]
-        summary[str(tau)] = {
-            "max_trajectory_rel_diff": max(x["trajectory_rel_diff"] for x in sel),
-            "median_trajectory_rel_diff": float(np.median([x["trajectory_rel_diff"] for x in sel])),
-            "max_quadrature_rel_error": max(x["quadrature_rel_error"] for x in sel),
-            "speedup": float(np.sum([x["wall_time_default_tau_s"] for x in sel]) /
-                             np.sum([x["wall_time_s"] for x in sel])),
-        }
-    report["tau"] = {"wall_time_s": wall, "summary": summary}
+    for tau in (None, *cfg.tau_candidates):
+        t0 = time.process_time()
+        cost, known, hidden = measure(tau)
+        cpu = (time.process_time() - t0) / len(states)
+        v = [sc.v_max for sc, _, _ in states]
+        err_j = [abs(a - b) / b for a, b in zip(cost, ref_cost)]
+        err_k = [np.abs(a - b).max() / s for a, b, s in zip(known, ref_known, v)]
+        err_h = [np.abs(a - b).max() / s for a, b, s in zip(hidden, ref_hidden, v)]
+        table.append({"tau": "default" if tau is None else tau, "states": len(states),
+                      "J_rel_err_max": max(err_j), "J_rel_err_median": float(np.median(err_j)),
+                      "u_known_err_max": max(err_k), "u_hidden_err_max": max(err_h),
+                      "u_err_median": float(np.median(err_k + err_h)), "cpu_ms_per_state": 1e3 * cpu})
+    _write_csv(cfg.out / "tau_accuracy.csv", table)
+
+    specs = []
+    for sc_id in (1, 2):
+        for cap in ("known", "hidden"):
+            base = dict(scenario=sc_id, trial=0, seed=cfg.seed, capacity=cap, steps=cfg.steps, cost_every=50)
+            specs.append(TrialSpec(**base, tau=None))
+            specs += [TrialSpec(**base, tau=cfg.tau, perturbation=1e-9 * (k > 0), perturbation_seed=k)
+                      for k in range(4)]
+    rows = run_trials(specs, cfg.workers, desc="tau: trajectory sensitivity", progress=cfg.progress)
+    sensitivity = []
+    for k in range(0, len(rows), 5):
+        group = rows[k:k + 5]
+        nudged = [r["final_cost"] for r in group[1:]]
+        sensitivity.append({"scenario": group[0]["scenario"], "capacity": group[0]["capacity"],
+                            "final_cost_default_tau": group[0]["final_cost"],
+                            "final_cost_tau": group[1]["final_cost"],
+                            "nudged_min": min(nudged), "nudged_max": max(nudged)})
+    _write_csv(cfg.out / "tau_sensitivity.csv", sensitivity)
+    report["tau"] = {"wall_time_s": time.perf_counter() - start, "reference_tau": reference_tau,
+                     "accuracy": table, "sensitivity": sensitivity}
 
 
 # --------------------------------------------------------------------------------------------
@@ -355,12 +404,21 @@ def summary_markdown(report: dict, cfg: Config) -> str:
                          f"{sf['summary'][f'scenario{sc}']['known_wins_on']:.0%} of paired trials.")
         lines.append("")
     if "tau" in report:
-        lines += ["Quadrature check -- final J at coarse tau vs evaluate's default:", "",
-                  "| tau | max / median rel. diff of final J (whole trajectory) | max quadrature error "
-                  "alone | speed-up |", "| --- | --- | --- | --- |"]
-        for tau, s in report["tau"]["summary"].items():
-            lines.append(f"| {tau} | {s['max_trajectory_rel_diff']:.2g} / {s['median_trajectory_rel_diff']:.2g} | "
-                         f"{s['max_quadrature_rel_error']:.2g} | {s['speedup']:.1f}x |")
+        tr = report["tau"]
+        lines += [f"Quadrature check -- errors against tau = {tr['reference_tau']} on "
+                  f"{tr['accuracy'][0]['states']} states sampled along trajectories (u in units of v_max):", "",
+                  "| tau | J rel. error max / median | u error max known / hidden | u error median "
+                  "| CPU ms per state (J + 2 controllers) |", "| --- | --- | --- | --- | --- |"]
+        for row in tr["accuracy"]:
+            lines.append(f"| {row['tau']} | {row['J_rel_err_max']:.2g} / {row['J_rel_err_median']:.2g} | "
+                         f"{row['u_known_err_max']:.2g} / {row['u_hidden_err_max']:.2g} | "
+                         f"{row['u_err_median']:.2g} | {row['cpu_ms_per_state']:.1f} |")
+        lines += ["", f"Trajectory sensitivity (trial 0, {cfg.steps} steps): final J at the default tau, "
+                  f"at tau = {cfg.tau}, and its range at tau = {cfg.tau} when the start is nudged by 1e-9 m:", "",
+                  "| scenario | capacity | default tau | tau | nudged min ... max |", "| --- | --- | --- | --- | --- |"]
+        for row in tr["sensitivity"]:
+            lines.append(f"| {row['scenario']} | {row['capacity']} | {_fmt(row['final_cost_default_tau'])} | "
+                         f"{_fmt(row['final_cost_tau'])} | {_fmt(row['nudged_min'])} ... {_fmt(row['nudged_max'])} |")
         lines.append("")
     return "\n".join(lines)
 

@@ -69,6 +69,41 @@ def test_summary_matches_csv(smoke):
     assert safety["trials"] == 1 and safety["min_distance_on"] > 0
 
 
+def test_tau_part_reports_accuracy_and_sensitivity(tmp_path):
+    status = reproduce.main(["--parts", "tau", "--steps", "2", "--tau-trials", "1", "--tau-candidates",
+                             "24", "--workers", "1", "--no-progress", "--out", str(tmp_path)])
+    assert status == 0
+    report = json.loads((tmp_path / "summary.json").read_text())["tau"]
+    default, coarse = report["accuracy"]
+    assert default["tau"] == "default" and coarse["tau"] == 24.0
+    # a coarser rule is less accurate, and the errors are real numbers, not placeholders
+    assert 0 < default["J_rel_err_max"] < coarse["J_rel_err_max"] < 1e-2
+    assert len(report["sensitivity"]) == 4
+    assert "Quadrature check" in (tmp_path / "summary.md").read_text()
+
+
+def test_resume_reuses_checkpointed_trials(tmp_path, monkeypatch):
+    args = ["--parts", "fig2", "--trials", "2", "--steps", "2", "--tau", "16", "--workers", "1",
+            "--no-progress", "--out", str(tmp_path)]
+    assert reproduce.main(args) == 0
+    first = (tmp_path / "fig2_trials.csv").read_text()  # noqa: F841 (compared below)
+    lines = (tmp_path / "checkpoint_fig2.jsonl").read_text().splitlines()
+    assert len(lines) == 4  # trial 0 keeps its trajectory and is never checkpointed
+    # a resumed run must not simulate the checkpointed trials again
+    from supply_env.baselines import experiments
+
+    calls = []
+    real = experiments.run_trial
+    monkeypatch.setattr(experiments, "run_trial", lambda spec: calls.append(spec) or real(spec))
+    assert reproduce.main(args + ["--resume"]) == 0
+    assert all(spec.trial == 0 for spec in calls) and len(calls) == 4
+    def without_wall_time(text):
+        return [{k: v for k, v in row.items() if k != "wall_time_s"}
+                for row in csv.DictReader(text.splitlines())]
+
+    assert without_wall_time((tmp_path / "fig2_trials.csv").read_text()) == without_wall_time(first)
+
+
 def test_paired_summary_counts_ties_half():
     s = paired_summary([1.0, 2.0, 3.0, 4.0], [2.0, 2.0, 1.0, 8.0])
     assert s["known_wins"] == pytest.approx((1 + 0.5 + 0 + 1) / 4)
