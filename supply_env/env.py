@@ -57,10 +57,12 @@ __all__ = [
 SCENARIO_NAMES = ("paper1", "paper2", "hardware1", "hardware2")
 
 #: Quadrature accuracy the environment uses by default (``evaluate``'s ``tau``; larger is
-#: coarser and faster). Coarser than `supply_env.quadrature.DEFAULT_TAU`: measured on the
-#: four named scenarios the team cost stays within 1e-4 relative of the accurate value
-#: (``tests/test_env.py::test_default_tau_reward_accuracy``).
-DEFAULT_TAU = 8.0
+#: coarser and faster). Coarser than `supply_env.quadrature.DEFAULT_TAU` (10), about 35 % less
+#: time per step: on the paper's scenarios, the maths test cases and the hardware arena every
+#: robot's cost and the team cost stay within 1e-5 relative of an accurate evaluation (the
+#: issue allows 1e-4; ``tests/test_env.py::test_default_tau_reward_accuracy``). With the
+#: order-8 rule the error jumps to ~2e-4 at tau = 24, hence 16 and not more.
+DEFAULT_TAU = 16.0
 
 #: Nearest robots in each observation by default: the mean number of Voronoi neighbours of a
 #: planar point set is 6, so this covers a typical cell's neighbourhood.

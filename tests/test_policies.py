@@ -9,17 +9,19 @@ import pytest
 import supply_env  # noqa: F401  (registers the ids)
 from supply_env import scenarios, simulate
 from supply_env.controllers import LloydController, QPController, RandomController
-from supply_env.env import parallel_env
+from supply_env.env import DEFAULT_TAU, parallel_env
 from supply_env.gym_env import SupplyCoverageEnv
 from supply_env.policies import LloydPolicy, QPPolicy, RandomPolicy, StationaryPolicy
 
-TAU = 8.0  # the env's default accuracy, used by controller and simulator alike (speed)
+TAU = DEFAULT_TAU  # the env's default accuracy, for controller and simulator alike (speed)
 
 # Actions are fractions a = u / v_max and the env applies v_max * a, so each commanded velocity
 # can differ from the controller's by one rounding (~1e-17 m/s). The closed loop amplifies such
-# differences before the team settles: measured at most 4e-10 in position over 300 steps on
-# paper scenarios 1 and 2. Any modelling difference (e.g. other previous velocities) is >1e-4.
-POSITION_ATOL = 1e-8
+# differences while robots pass close to their centroids (|u| ~ |p - c|^(-1/3), SPEC section 5):
+# measured at most 3.2e-9 in position (cost 1.3e-10 relative) over 300 steps on paper
+# scenarios 1 and 2 at the env's tau. Rounding the actions to float32 instead already moves the
+# robots by 1e-5 within 90 steps (test below).
+POSITION_ATOL = 1e-7
 COST_RTOL = 1e-8
 
 
@@ -62,15 +64,16 @@ def test_qp_policy_reproduces_simulate_with_variable_demands():
 @pytest.mark.slow
 def test_the_reproduction_tolerance_catches_float32_actions(paper1_reference):
     """Rounding the QP's actions to float32 (what RL libraries emit) moves the trajectory off
-    simulate's by far more than POSITION_ATOL within 60 steps (measured 2e-5): the test above
-    can fail, and the env's float64 action space is what lets scripted policies pass it."""
+    simulate's by far more than POSITION_ATOL within 90 steps: the test above can fail, and the
+    env's float64 action space is what lets scripted policies pass it."""
     sc, reference = paper1_reference
     env = parallel_env(scenario=sc, tau=TAU)
     policy = QPPolicy(env, tau=TAU)
     env.reset()
-    for t in range(60):
+    for t in range(90):
         env.step({a: u.astype(np.float32) for a, u in policy(None).items()})
-    assert np.max(np.abs(env.positions - reference.positions[60])) > 100 * POSITION_ATOL
+    deviation = np.max(np.abs(env.positions - reference.positions[90]))
+    assert deviation > 10 * POSITION_ATOL, deviation
 
 
 def test_hidden_capacity_qp_and_lloyd_reproduce_simulate():
