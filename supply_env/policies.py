@@ -31,6 +31,7 @@ from supply_env.controllers import (
     StationaryController,
 )
 from supply_env.env import SupplyCoverageParallelEnv
+from supply_env.gym_env import SupplyCoverageEnv
 
 __all__ = ["ScriptedPolicy", "QPPolicy", "LloydPolicy", "StationaryPolicy", "RandomPolicy"]
 
@@ -48,8 +49,6 @@ class ScriptedPolicy:
     """
 
     def __init__(self, env: Any, controller: Controller) -> None:
-        from supply_env.gym_env import SupplyCoverageEnv  # the Gymnasium view imports this module's env
-
         base = getattr(env, "unwrapped", env)
         if isinstance(base, SupplyCoverageEnv):
             self._core, self._joint = base.parallel_env, True
