@@ -130,45 +130,70 @@ def _longest_side(a, b, c):
     return np.sqrt(np.max([np.sum((b - a) ** 2, 1), np.sum((c - a) ** 2, 1), np.sum((c - b) ** 2, 1)], axis=0))
 
 
-def _prune(a, b, c, owner, n_cells, gradient_bound, log_phi):
+class _PartitionDensity:
+    """The density of one partition, in the absolute coordinates the cells use."""
+
+    def __init__(self, origin, base, kernels, precision, demand_location, sites):
+        self.origin, self.base, self.kernels = origin, base, kernels
+        self.precision, self.mu, self.sites = precision, demand_location, sites
+
+    def log_phi(self, q: np.ndarray) -> np.ndarray:
+        return density.log_density(q - self.origin, self.base, self.kernels)
+
+    def gradient_bound(self, corners: np.ndarray) -> np.ndarray:
+        """(T,) bound on |grad log phi| over each piece with (T, k, 2) corners."""
+        return density.local_gradient_bound(corners - self.origin, self.kernels, self.precision, self.mu, self.sites)
+
+
+def _triangle_bound(dens: _PartitionDensity, a, b, c) -> np.ndarray:
+    if len(a) == 0:
+        return np.empty(0)
+    return dens.gradient_bound(np.stack([a, b, c], axis=1))
+
+
+def _prune(a, b, c, owner, n_cells, dens: _PartitionDensity):
     """Split triangles over which log phi spans > _PRUNE_RANGE and drop negligible pieces.
 
     Each piece's log phi is within ``G * h_piece`` of its value at the centroid (G bounds the
-    gradient), which gives a rigorous upper bound; the cell's peak is at least the largest
-    centroid value. Pieces whose upper bound is _PRUNE_NATS below the peak are dropped.
+    gradient on the piece), which gives a rigorous upper bound; the cell's peak is at least
+    the largest centroid value. Pieces whose upper bound is _PRUNE_NATS below the peak are
+    dropped. Returns the triangles to integrate and their gradient bounds.
     """
+    bound = _triangle_bound(dens, a, b, c)
     longest = _longest_side(a, b, c)
-    big = gradient_bound * longest > _PRUNE_RANGE
+    big = bound * longest > _PRUNE_RANGE
     if not np.any(big):
-        return a, b, c, owner
-    pa, pb, pc, po = [a[~big]], [b[~big]], [c[~big]], [owner[~big]]
-    n_coarse = np.ceil(gradient_bound * longest[big] / _PRUNE_STEP).astype(np.int64)
+        return a, b, c, owner, bound
+    small = ~big
+    n_coarse = np.ceil(bound[big] * longest[big] / _PRUNE_STEP).astype(np.int64)
     ba, bb, bc, bo = a[big], b[big], c[big], owner[big]
-    pieces_a, pieces_b, pieces_c, pieces_o, slack = [], [], [], [], []
+    pieces = []
     for n in np.unique(n_coarse):
         sel = n_coarse == n
         ref = quadrature.subtriangles(int(n))  # (S, 3, 2)
         e1, e2 = bb[sel] - ba[sel], bc[sel] - ba[sel]
         corners = ba[sel][:, None, None, :] + ref[None, :, :, :1] * e1[:, None, None, :] + ref[None, :, :, 1:] * e2[:, None, None, :]
-        corners = corners.reshape(-1, 3, 2)
-        pieces_a.append(corners[:, 0])
-        pieces_b.append(corners[:, 1])
-        pieces_c.append(corners[:, 2])
-        pieces_o.append(np.repeat(bo[sel], len(ref)))
-        slack.append(np.repeat(gradient_bound * _longest_side(ba[sel], bb[sel], bc[sel]) / n, len(ref)))
-    qa, qb, qc = np.concatenate(pieces_a), np.concatenate(pieces_b), np.concatenate(pieces_c)
-    qo, slack = np.concatenate(pieces_o), np.concatenate(slack)
+        pieces.append((corners.reshape(-1, 3, 2), np.repeat(bo[sel], len(ref))))
+    corners = np.concatenate([pc for pc, _ in pieces])
+    qa, qb, qc = corners[:, 0], corners[:, 1], corners[:, 2]
+    qo = np.concatenate([po for _, po in pieces])
+    q_bound = dens.gradient_bound(corners)
+    slack = q_bound * _longest_side(qa, qb, qc)
     # peak estimate per cell from the centroids of the pieces and of the small triangles
-    all_centroids = np.concatenate([(qa + qb + qc) / 3.0, (a[~big] + b[~big] + c[~big]) / 3.0])
-    values = log_phi(all_centroids)
+    values = dens.log_phi(np.concatenate([corners.mean(axis=1), (a[small] + b[small] + c[small]) / 3.0]))
     peak = np.full(n_cells, -np.inf)
-    np.maximum.at(peak, np.concatenate([qo, owner[~big]]), values)
+    np.maximum.at(peak, np.concatenate([qo, owner[small]]), values)
     keep = values[: len(qa)] + slack >= peak[qo] - _PRUNE_NATS
-    pa.append(qa[keep]), pb.append(qb[keep]), pc.append(qc[keep]), po.append(qo[keep])
-    return np.concatenate(pa), np.concatenate(pb), np.concatenate(pc), np.concatenate(po)
+    return (
+        np.concatenate([a[small], qa[keep]]),
+        np.concatenate([b[small], qb[keep]]),
+        np.concatenate([c[small], qc[keep]]),
+        np.concatenate([owner[small], qo[keep]]),
+        np.concatenate([bound[small], q_bound[keep]]),
+    )
 
 
-def _area_points(cells, gradient_bound: float, tau: float, log_phi):
+def _area_points(cells, tau: float, dens: _PartitionDensity):
     """All area quadrature points of a partition.
 
     Returns points (P, 2), weights (P,), owning cell (P,), and the blocks
@@ -179,10 +204,10 @@ def _area_points(cells, gradient_bound: float, tau: float, log_phi):
     a, b, c, owner = _fan_triangles(cells)
     if len(a) == 0:
         return np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.int64), []
-    a, b, c, owner = _prune(a, b, c, owner, len(cells), gradient_bound, log_phi)
+    a, b, c, owner, bound = _prune(a, b, c, owner, len(cells), dens)
     e1, e2 = b - a, c - a
     area2 = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    n = np.maximum(1, np.ceil(gradient_bound * _longest_side(a, b, c) / tau)).astype(np.int64)
+    n = np.maximum(1, np.ceil(bound * _longest_side(a, b, c) / tau)).astype(np.int64)
     keep = area2 > 0.0
     xs, ys, wts, ids, blocks = [], [], [], [], []
     start = 0
@@ -200,11 +225,12 @@ def _area_points(cells, gradient_bound: float, tau: float, log_phi):
     return pts, np.concatenate(wts), np.concatenate(ids), blocks
 
 
-def _edge_points(starts: np.ndarray, ends: np.ndarray, gradient_bound: float, tau: float):
+def _edge_points(starts: np.ndarray, ends: np.ndarray, tau: float, dens: _PartitionDensity):
     """Gauss-Legendre points on many segments: points (P, 2), arc weights (P,), segment id (P,)."""
     d = ends - starts
     length = np.hypot(d[:, 0], d[:, 1])
-    n = np.maximum(1, np.ceil(gradient_bound * length / tau)).astype(np.int64)
+    bound = dens.gradient_bound(np.stack([starts, ends], axis=1))
+    n = np.maximum(1, np.ceil(bound * length / tau)).astype(np.int64)
     seg = np.repeat(np.arange(len(n)), n)  # owner of each sub-segment
     first = np.repeat(np.cumsum(n) - n, n)
     k = np.arange(len(seg)) - first  # index of the sub-segment within its segment
@@ -317,14 +343,12 @@ def evaluate(
         sites = p_rel[idx]
         mu = scenario.demand_locations[j] - origin
         base, kernels = density.affine_terms(precision, mu, total_demand[j], sites, weights[j, idx])
-        bound = density.gradient_bound(precision, mu, sites)
+        dens = _PartitionDensity(origin, base, kernels, precision, mu, sites)
         n_cells = len(idx)
 
         # --- area integrals ------------------------------------------------------------
         # (cell polygons are in absolute coordinates; the density works relative to origin)
-        pts, wts, owner, blocks = _area_points(
-            cells, bound, tau, lambda q: density.log_density(q - origin, base, kernels)
-        )
+        pts, wts, owner, blocks = _area_points(cells, tau, dens)
         pts -= origin
         if derivatives:
             log_phi, resp = density.log_density_and_responsibilities(pts, base, kernels)
@@ -394,10 +418,10 @@ def evaluate(
             dist = np.hypot(*(sites[e_nb] - sites[e_cell]).T)
             ok = dist > 0.0  # coincident sites: the derivative is undefined (degenerate)
             e_cell, e_nb, dist = e_cell[ok], e_nb[ok], dist[ok]
-            starts = np.array(e_start)[ok] - origin
-            ends = np.array(e_end)[ok] - origin
+            starts, ends = np.array(e_start)[ok], np.array(e_end)[ok]
             if len(e_cell):
-                q, w_e, seg = _edge_points(starts, ends, bound, tau)
+                q, w_e, seg = _edge_points(starts, ends, tau, dens)
+                q -= origin
                 lp = density.log_density(q, base, kernels)
                 om = w_e * np.exp(lp - shift[e_cell][seg])
                 emom = np.stack(

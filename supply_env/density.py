@@ -22,7 +22,17 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["affine_terms", "log_density", "log_density_and_responsibilities", "gradient_bound"]
+__all__ = [
+    "affine_terms",
+    "log_density",
+    "log_density_and_responsibilities",
+    "gradient_bound",
+    "local_gradient_bound",
+]
+
+#: A robot whose kernel is below exp(-RELEVANCE_NATS) of another robot's everywhere on a
+#: piece of the region has responsibility < 4e-18 there and cannot steer the gradient.
+RELEVANCE_NATS = 40.0
 
 
 def affine_terms(
@@ -93,3 +103,30 @@ def gradient_bound(precision: np.ndarray, demand_location: np.ndarray, sites: np
     """
     norm = float(np.linalg.norm(precision, 2))
     return 2.0 * norm * float(np.max(np.hypot(*(sites - demand_location).T)))
+
+
+def local_gradient_bound(
+    corners: np.ndarray, kernels: np.ndarray, precision: np.ndarray, demand_location: np.ndarray, sites: np.ndarray
+) -> np.ndarray:
+    """A bound on |grad log phi_j| over each convex piece (triangle or segment) of the region.
+
+    grad log phi = 2 A (mu_j - sum_l r_l p_l). On a piece, robot l is irrelevant when
+    ``y_l - y_k < -RELEVANCE_NATS`` at every corner for some robot k (``y_l - y_k`` is affine,
+    so its maximum over the piece is at a corner, and ``r_l <= exp(y_l - y_k)``); the
+    remaining robots bound ``|mu_j - sum_l r_l p_l|`` as in `gradient_bound`, up to a
+    relative ``exp(-RELEVANCE_NATS)``. Where one robot dominates this is far tighter than the
+    global bound, e.g. on large arenas.
+
+    Args:
+        corners: (T, k, 2) corners of T pieces (relative to the origin, like ``sites``).
+        kernels, precision, demand_location, sites: as in `affine_terms`.
+
+    Returns:
+        (T,) bounds.
+    """
+    y = corners @ kernels[:2] + kernels[2]  # (T, k, n)
+    ref = np.argmax(y.mean(axis=1), axis=1)  # the best robot at the piece's centroid
+    gap = np.max(y - np.take_along_axis(y, ref[:, None, None], axis=2), axis=1)  # (T, n)
+    reach = np.hypot(*(sites - demand_location).T)  # |mu - p_l|
+    relevant_reach = np.where(gap >= -RELEVANCE_NATS, reach[None, :], 0.0)
+    return 2.0 * float(np.linalg.norm(precision, 2)) * relevant_reach.max(axis=1)
