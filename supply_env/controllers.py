@@ -133,15 +133,23 @@ def solve_halfspace_qp(
     b = np.asarray(b, dtype=np.float64)
     if speed_limit not in SPEED_LIMITS:
         raise ValueError(f"speed_limit must be one of {SPEED_LIMITS}, got {speed_limit!r}")
-    a_sq = np.einsum("nk,nk->n", a, a)
-    nonzero = a_sq > 0
+    # work with |a| and a / |a| rather than |a|^2: |a| spans ~1e-25 ... 1e53 on the paper's
+    # scenarios and the hardware arena, and |a|^2 would under/overflow long before |a| does
+    norm = np.hypot(a[:, 0], a[:, 1])
+    nonzero = norm > 0
     demand = np.maximum(b, 0.0)
     cap = np.inf if slack_weight is None else 0.5 * slack_weight
     if speed_limit == "euclidean":
-        t = np.where(nonzero, demand / np.where(nonzero, a_sq, 1.0), 0.0)
-        t = np.minimum(t, cap)
-        return limit_speed(t[:, None] * a, v_max)
-    return _box_solution(a, demand, v_max, cap)
+        safe_norm = np.where(nonzero, norm, 1.0)
+        # speed along a: t |a| = max(b, 0) / |a|, capped by the slack (t <= kappa / 2) and v_max
+        speed = np.where(nonzero, demand / safe_norm, 0.0)
+        if slack_weight is not None:
+            speed = np.minimum(speed, cap * norm)
+        speed = np.minimum(speed, v_max)
+        return (speed / safe_norm)[:, None] * a
+    scale = np.where(nonzero, np.abs(a).max(axis=1), 1.0)  # the box problem is invariant under
+    cap = cap * scale if slack_weight is not None else np.inf
+    return _box_solution(a / scale[:, None], demand / scale, v_max, cap)  # a -> a / s
 
 
 def _box_solution(a: np.ndarray, demand: np.ndarray, v: float, cap: float) -> np.ndarray:
@@ -152,6 +160,7 @@ def _box_solution(a: np.ndarray, demand: np.ndarray, v: float, cap: float) -> np
     second ``v |a_big| + mu a_small^2`` (the larger component saturated). The multiplier is
     ``mu = g^{-1}(demand)`` (infinite when ``v |a|_1 < demand``), capped at ``cap`` (eq. 12).
     """
+    # (the caller scales a to |a|_inf = 1, b and the cap with it, so nothing here overflows)
     abs_a = np.abs(a)
     a_big, a_small = abs_a.max(axis=1), abs_a.min(axis=1)
     a_sq = a_big**2 + a_small**2

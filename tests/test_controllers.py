@@ -78,6 +78,19 @@ def test_box_solution_satisfies_kkt():
     np.testing.assert_array_equal(u[~feasible], V * np.sign(a[~feasible]))
 
 
+@pytest.mark.parametrize("speed_limit", ["euclidean", "box"])
+@pytest.mark.parametrize("slack_weight", [None, 0.3])
+def test_solution_is_invariant_to_scaling_the_constraint(speed_limit, slack_weight):
+    # a^T u >= b and (c a)^T u >= c b are the same half-space; |a| reaches 1e53 on the hardware
+    # arena, so the solver must not form |a|^2 (the slack weight is per unit of b: scale it too)
+    a, b = random_halfspaces(3, n=50)
+    base = solve_halfspace_qp(a, b, V, speed_limit=speed_limit, slack_weight=slack_weight)
+    for c in (1e-200, 1e200):
+        kappa = None if slack_weight is None else slack_weight / c
+        scaled = solve_halfspace_qp(c * a, c * b, V, speed_limit=speed_limit, slack_weight=kappa)
+        np.testing.assert_allclose(scaled, base, rtol=1e-12, atol=1e-15)
+
+
 def test_zero_normal_gives_zero_velocity():
     u = solve_halfspace_qp(np.zeros((2, 2)), np.array([1.0, -1.0]), V)
     np.testing.assert_array_equal(u, np.zeros((2, 2)))
@@ -217,7 +230,7 @@ def test_random_controller_is_seeded_uniform_disc():
     np.testing.assert_array_equal(from_generator, first[0])
     # uniform on the disc: |u|^2 / v^2 is uniform on [0, 1] (mean 1/2, sd 1/sqrt(12))
     samples = np.concatenate([ctrl.velocities(sc, sc.positions) for _ in range(2000)])
-    samples = samples[np.any(samples != 0, axis=1)]  # robot 1... all robots are assigned here
+    assert np.all(np.any(samples != 0, axis=1))  # every robot of scenario 2 is in a partition
     r2 = np.sum(samples**2, axis=1) / sc.v_max**2
     assert np.all(r2 <= 1.0 + 1e-12)
     assert abs(r2.mean() - 0.5) < 5 / np.sqrt(12 * len(r2))
