@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+import pettingzoo
 import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test, state_test
 from pettingzoo.utils.conversions import parallel_to_aec
@@ -25,9 +26,9 @@ from tests.cases import maths_cases
 # Conformance runs are kept short (hardware steps cost ~60 ms on the 9 m arena).
 CYCLES = 3
 
-# every way to name an env: the four scenarios, and every registered PettingZoo id
+# every way to name an env: the four scenarios, and every registered id through PettingZoo's make
 ENV_FACTORIES = {name: functools.partial(parallel_env, scenario=name) for name in SCENARIO_NAMES}
-ENV_FACTORIES.update({env_id: functools.partial(parallel_env, scenario=scen) for env_id, (scen, _) in ENV_IDS.items()})
+ENV_FACTORIES.update({env_id: functools.partial(pettingzoo.make, "parallel", env_id) for env_id in ENV_IDS})
 
 
 def _random_actions(env, rng):

@@ -10,6 +10,7 @@ matplotlib.use("Agg")  # headless: "human" mode draws into an Agg canvas without
 
 import gymnasium  # noqa: E402
 import numpy as np  # noqa: E402
+import pettingzoo  # noqa: E402
 import pytest  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
@@ -35,6 +36,11 @@ def _aec_factory(scenario):
 @pytest.mark.parametrize("scenario", SCENARIO_NAMES)
 def test_pettingzoo_render_test(scenario):
     render_test(_aec_factory(scenario))
+
+
+@pytest.mark.parametrize("env_id", list(ENV_IDS))
+def test_pettingzoo_render_test_on_registered_ids(env_id):
+    render_test(lambda render_mode=None: pettingzoo.make("aec", env_id, max_cycles=6, render_mode=render_mode))
 
 
 @pytest.mark.parametrize("env_id", list(ENV_IDS))
