@@ -410,3 +410,27 @@ def test_same_seed_gives_identical_first_update(tmp_path):
     a, b, c = (_first_update(tmp_path / n) for n in ("s0a", "s0b", "s1"))
     assert a == b
     assert a["train/loss"] != c["train/loss"]
+
+
+def test_evaluate_reuses_matching_scripted_episodes(tmp_path):
+    from supply_env.training import evaluate
+
+    common = ["--scenario", "mpe2_simple_spread", "--policies", "random", "--max-cycles", "5", "--progress-bar", "false"]
+    evaluate.main([*common, "--episodes", "3", "--out-dir", str(tmp_path / "a")])
+    evaluate.main([*common, "--episodes", "2", "--out-dir", str(tmp_path / "b"), "--reuse", str(tmp_path / "a")])
+    evaluate.main([*common, "--episodes", "2", "--out-dir", str(tmp_path / "c"), "--seed", "1"])
+    read = lambda d: list(csv.DictReader(open(tmp_path / d / "episodes.csv", newline="")))  # noqa: E731
+    a, b, c = read("a"), read("b"), read("c")
+    assert b == a[:2], "the first two episodes are reused verbatim"
+    assert [r["seed"] for r in c] == ["1", "2"]
+    with pytest.raises(config_mod.ConfigError, match="EvalConfig.policies"):
+        evaluate.main([*common, "--policies", "nope.zip", "--out-dir", str(tmp_path / "d")])
+
+
+def test_learning_curves_plot_from_a_run_folder(tmp_path):
+    from supply_env.training.curves import plot_learning_curves
+
+    (tmp_path / "eval.csv").write_text("timesteps,final_J_median,mean_J_median\n0,2.0,3.0\n100,1.0,2.0\n")
+    (tmp_path / "progress.csv").write_text("time/total_timesteps,rollout/ep_rew_mean\n100,-3.0\n")
+    out = plot_learning_curves(tmp_path, tmp_path / "curves.png", references={"qp": (0.5, 0.7)})
+    assert out.stat().st_size > 10_000

@@ -99,6 +99,20 @@ class TrainConfig:
     hyperparams: str | None = None
     """YAML file of hyperparameters keyed by scenario; default: the packaged training/hyperparams/ppo.yml."""
 
+    # --- imitation warm start (training/imitation.py) -----------------------------------------
+    bc_teacher: str | None = None
+    """Scripted teacher for a DAgger warm start of the actor before PPO ("lloyd" or "qp"; None: PPO from scratch)."""
+    bc_rounds: int = 3
+    """DAgger rounds (round 0 rolls the teacher out, later rounds the learner with teacher labels)."""
+    bc_episodes: int = 6
+    """Episodes per DAgger round (seeded seed + 1000 + k, disjoint from training and evaluation seeds)."""
+    bc_epochs: int = 30
+    """Passes of the actor regression over all data after each round."""
+    bc_learning_rate: float = 1e-3
+    """Adam step size of the actor regression."""
+    bc_log_std: float | None = -1.5
+    """After the warm start, set the Gaussian's log std to this (exploration of the fine-tuning; None: keep)."""
+
     # --- PPO ----------------------------------------------------------------------------------
     learning_rate: float = 3e-4
     """Adam step size (initial value when learning_rate_schedule is linear)."""
@@ -156,8 +170,8 @@ class EvalConfig:
     """Keyword arguments of supply_env.parallel_env for scripted policies (a model uses the ones it was trained with)."""
     out_dir: str = "runs/eval"
     """Folder for the table (results.md, summary.csv), per-episode costs (episodes.csv) and box plot (boxplot.png)."""
-    controller_tau: float | None = 8.0
-    """Quadrature accuracy of the scripted controllers (qp, qp-hidden, lloyd); 8.0 = the env's default, None = evaluate's finer default (about 2x slower)."""
+    controller_tau: float | None = None
+    """Quadrature accuracy of the scripted controllers (qp, qp-hidden, lloyd); None = the env's own tau (its cost is within 1e-5 relative of an accurate evaluation)."""
     deterministic: bool = True
     """Learned policies act with the mean action (no sampling)."""
     progress_bar: bool = True
@@ -309,6 +323,11 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         _check(value > 0, c, name, value, "must be a positive integer")
     _check(cfg.checkpoint_freq >= 0, c, "checkpoint_freq", cfg.checkpoint_freq, "must be >= 0")
     _check(cfg.eval_freq >= 0, c, "eval_freq", cfg.eval_freq, "must be >= 0")
+    _check(cfg.bc_teacher in (None, "lloyd", "qp"), c, "bc_teacher", cfg.bc_teacher, "must be None, 'lloyd' or 'qp'")
+    for name in ("bc_rounds", "bc_episodes", "bc_epochs"):
+        value = getattr(cfg, name)
+        _check(value > 0, c, name, value, "must be a positive integer")
+    _check(cfg.bc_learning_rate > 0, c, "bc_learning_rate", cfg.bc_learning_rate, "must be > 0")
     _check(cfg.eval_episodes > 0, c, "eval_episodes", cfg.eval_episodes, "must be a positive integer")
     _check(cfg.learning_rate > 0, c, "learning_rate", cfg.learning_rate, "must be > 0")
     _check(0 < cfg.gamma <= 1, c, "gamma", cfg.gamma, "must be in (0, 1]")

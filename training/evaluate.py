@@ -204,11 +204,13 @@ def model_env_kwargs(meta: dict[str, Any], cfg: EvalConfig) -> dict[str, Any]:
     return {**trained, **cfg.env_kwargs}
 
 
-def evaluate_policy(spec: str, cfg: EvalConfig, progress: Any = None) -> list[dict[str, Any]]:
-    """All ``cfg.episodes`` episodes of one policy."""
+def evaluate_policy(spec: str, cfg: EvalConfig, progress: Any = None,
+                    on_episode: Any = None) -> list[dict[str, Any]]:
+    """All ``cfg.episodes`` episodes of one policy (``on_episode(row)`` is called after each)."""
     if spec in SCRIPTED:
         env = make_parallel_env(cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs)
-        policy = make_scripted(spec, env, cfg.scenario, cfg.seed, cfg.controller_tau)
+        tau = getattr(env.unwrapped, "tau", None) if cfg.controller_tau is None else cfg.controller_tau
+        policy = make_scripted(spec, env, cfg.scenario, cfg.seed, tau)
     else:
         policy = ModelPolicy(default_model_path() if spec == "default" else spec, deterministic=cfg.deterministic)
         trained_on = policy.meta.get("scenario", cfg.scenario)
@@ -219,6 +221,8 @@ def evaluate_policy(spec: str, cfg: EvalConfig, progress: Any = None) -> list[di
     for e in range(cfg.episodes):
         row = run_episode(env, policy, cfg.seed + e)
         rows.append({"policy": policy_label(spec), "episode": e, **row})
+        if on_episode is not None:
+            on_episode(rows[-1])
         if progress is not None:
             progress.update(1)
     env.close()
@@ -295,15 +299,20 @@ def check_same_episodes(rows: list[dict[str, Any]], labels: list[str]) -> None:
     for r in rows:
         f = first[r["episode"]]
         same_size = r["num_robots"] == f["num_robots"]
-        same_cost = np.isclose(r["J_initial"], f["J_initial"], rtol=1e-6, equal_nan=True)
+        same_cost = np.isclose(r["J_initial"], f["J_initial"], rtol=1e-4, equal_nan=True)  # env accuracy
         if not (same_size and same_cost):
             print(f"warning: episode {r['episode']}: {r['policy']} started from a different state than "
                   f"{labels[0]} (N {r['num_robots']} vs {f['num_robots']}, J0 {r['J_initial']:.6g} vs "
                   f"{f['J_initial']:.6g})", file=sys.stderr)
 
 
-REUSE_KEYS = ("scenario", "episodes", "seed", "max_cycles", "env_kwargs", "controller_tau")
-"""Settings that must agree for an earlier evaluation's episodes to be reused."""
+REUSE_KEYS = ("scenario", "seed", "max_cycles", "env_kwargs", "controller_tau")
+"""Settings that must agree for an earlier evaluation's episodes to be reused (episode e has
+seed ``seed + e`` in both, so the first ``episodes`` of a longer or unfinished evaluation
+are the same episodes)."""
+
+EPISODE_FIELDS = ("policy", "episode", "seed", "num_robots", "steps", "J_initial", "J_final", "J_mean")
+"""Columns of episodes.csv (written episode by episode, so an interrupted evaluation keeps its rows)."""
 
 
 def reusable_rows(cfg: EvalConfig) -> dict[str, list[dict[str, Any]]]:
@@ -319,7 +328,7 @@ def reusable_rows(cfg: EvalConfig) -> dict[str, list[dict[str, Any]]]:
             continue
         with open(folder / "episodes.csv", newline="") as fh:
             for row in csv.DictReader(fh):
-                if row["policy"] in SCRIPTED and row["policy"] in cfg.policies:
+                if row["policy"] in SCRIPTED and row["policy"] in cfg.policies and int(row["episode"]) < cfg.episodes:
                     typed = {k: (v if k == "policy" else float(v)) for k, v in row.items()}
                     for k in ("episode", "seed", "num_robots", "steps"):
                         typed[k] = int(typed[k])
@@ -344,22 +353,28 @@ def evaluate(cfg: EvalConfig, command: str = "") -> tuple[list[dict[str, Any]], 
         progress = tqdm(total=len(cfg.policies) * cfg.episodes, desc="episodes", unit="ep")
     rows: list[dict[str, Any]] = []
     reused = reusable_rows(cfg)
-    for spec in cfg.policies:
-        if spec in reused and len(reused[spec]) == cfg.episodes:
-            print(f"note: reusing the {cfg.episodes} episodes of {spec!r} from {cfg.reuse}", file=sys.stderr)
-            rows.extend(sorted(reused[spec], key=lambda r: r["episode"]))
-            if progress is not None:
-                progress.update(cfg.episodes)
-            continue
-        rows.extend(evaluate_policy(spec, cfg, progress))
+    with open(out_dir / "episodes.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(EPISODE_FIELDS))
+        writer.writeheader()
+
+        def write(row: dict[str, Any]) -> None:
+            writer.writerow(row)
+            fh.flush()
+
+        for spec in cfg.policies:
+            episodes = {r["episode"]: r for r in reused.get(spec, [])}
+            if len(episodes) == cfg.episodes:
+                print(f"note: reusing the {cfg.episodes} episodes of {spec!r} from {cfg.reuse}", file=sys.stderr)
+                for e in range(cfg.episodes):
+                    rows.append(episodes[e])
+                    write(episodes[e])
+                if progress is not None:
+                    progress.update(cfg.episodes)
+                continue
+            rows.extend(evaluate_policy(spec, cfg, progress, on_episode=write))
     if progress is not None:
         progress.close()
     check_same_episodes(rows, labels)
-
-    with open(out_dir / "episodes.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
     summary, reference = summarise(rows, labels)
     with open(out_dir / "summary.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(summary[0]))

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from supply_env.training.curves import plot_learning_curves
 from supply_env.training.config import (
     TrainConfig,
     load_hyperparams,
@@ -217,56 +218,6 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path) -> list[Any]:
     return [CheckpointCallback(), ExtraLogsCallback(), PeriodicEvalCallback()]
 
 
-# --------------------------------------------------------------------------------------------
-# learning curves
-# --------------------------------------------------------------------------------------------
-def plot_learning_curves(progress_csv: str | Path, out_png: str | Path, title: str = "") -> Path:
-    """Plot SB3's progress.csv: episode return, final team cost J (log scale) and losses."""
-    import csv
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    with open(progress_csv, newline="") as fh:
-        rows = list(csv.DictReader(fh))
-
-    def series(key: str) -> tuple[np.ndarray, np.ndarray]:
-        xs, ys = [], []
-        for row in rows:
-            if row.get(key) not in (None, "") and row.get("time/total_timesteps") not in (None, ""):
-                xs.append(float(row["time/total_timesteps"]))
-                ys.append(float(row[key]))
-        return np.array(xs), np.array(ys)
-
-    panels = [
-        ("rollout/ep_rew_mean", "episode return (per robot, env reward)", False),
-        ("rollout/final_J", "final team cost J (median over episodes)", True),
-        ("train/value_loss", "value loss", True),
-        ("train/explained_variance_active", "explained variance (active slots)", False),
-    ]
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7), constrained_layout=True)
-    for ax, (key, label, logy) in zip(axes.flat, panels):
-        x, y = series(key)
-        if x.size:
-            ax.plot(x, y, lw=1.2)
-            if logy and np.all(y > 0):
-                ax.set_yscale("log")
-        else:
-            ax.text(0.5, 0.5, "not logged", ha="center", va="center", transform=ax.transAxes)
-        ax.set_title(label, fontsize=10)
-        ax.set_xlabel("timesteps (robot slots)")
-        ax.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title, fontsize=11)
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=110)
-    plt.close(fig)
-    return out_png
-
-
 def make_logger(cfg: TrainConfig, run_dir: Path) -> Any:
     """SB3 logger: progress.csv in the run folder, TensorBoard events in <run>/tb, stdout if verbose."""
     from stable_baselines3.common.logger import Logger, make_output_format
@@ -354,6 +305,16 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     attach_active_mask(model)
     model.set_logger(make_logger(cfg, run_dir))
 
+    # 4b. optional warm start of the actor by imitation of a scripted teacher (DAgger)
+    if cfg.bc_teacher is not None and cfg.resume is None:
+        from supply_env.training.imitation import dagger_warm_start
+
+        dagger_warm_start(cfg, model, run_dir)
+        if cfg.bc_log_std is not None:
+            with torch.no_grad():
+                model.policy.log_std.fill_(cfg.bc_log_std)
+        save_model(model, run_dir / "checkpoints" / "ppo_0_bc", model_metadata(cfg, 0))
+
     # 5. learn
     start = time.time()
     remaining = max(cfg.total_timesteps - model.num_timesteps, 0)
@@ -370,7 +331,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     meta = model_metadata(cfg, model.num_timesteps) | {"wall_time_s": round(wall, 1)}
     save_model(model, run_dir / "model", meta)
     model.logger.close()
-    plot_learning_curves(run_dir / "progress.csv", run_dir / "learning_curves.png", title=run_name)
+    plot_learning_curves(run_dir, run_dir / "learning_curves.png", title=run_name)
     venv.close()
     return run_dir
 

@@ -32,16 +32,24 @@ mpe2_simple_spread:
   total_timesteps: 300000
 
 # Paper scenario 1 (N drawn in [5, 15], K = 2, M = 2): 15 slots per copy, padding masked.
-# Individual cost on a log scale (see envs.LogCostReward); episodes of 250 steps (the teams
-# settle within about 200 steps; the policy sees no clock, so the time limit is bootstrapped);
-# evaluation uses the paper's 500. Timesteps count robot slots (15 per env step).
-# Quadrature tau = 32 for training speed (about 3x faster than the env's default 8; measured
-# against tau = 2 on paper-1 draws: team cost within 4e-5 relative, centroids within 3e-4 of
-# the region's half-width, far below a step of v_max dt = 0.01); evaluation uses the default.
+# Reward: team cost J on a log scale, -log(J + 1e-5) for every robot (envs.LogCostReward).
+# PPO from scratch did not learn within the budget, with either reward tried:
+#   * individual cost on a log scale: robots learn to shed their cell's mass onto the others
+#     (own J_i falls, the held-out team J rose from ~2 to ~4e4 within 150k timesteps);
+#   * team cost on a log scale (below, with --bc-teacher none): held-out J rose from 2.3 to 29
+#     within 450k timesteps, worse than staying put.
+# So the actor is warm-started by DAgger imitation of the Lloyd baseline (training/imitation.py;
+# Lloyd's move is a function of the local observation), then fine-tuned by PPO with a small
+# step size and exploration. Episodes of 250 steps (teams settle within about 200; the policy
+# sees no clock, so the time limit is bootstrapped); evaluation uses the paper's 500.
+# Quadrature tau = 32 for training speed (about 3x faster than tau = 8; measured against
+# tau = 2 on paper-1 draws: team cost within 4e-5 relative, centroids within 3e-4 of the
+# region's half-width, far below a step of v_max dt = 0.01); evaluation uses the env default.
+# Timesteps count robot slots (15 per env step).
 paper1:
   env_kwargs: {tau: 32.0}
   max_cycles: 250
-  reward: individual
+  reward: team
   cost_transform: log
   log_eps: 1.0e-5
   n_envs: 4
@@ -50,7 +58,14 @@ paper1:
   n_epochs: 10
   net_arch: [128, 128]
   log_std_init: -0.5
-  learning_rate: 3.0e-4
+  bc_teacher: lloyd
+  bc_rounds: 4
+  bc_episodes: 6
+  bc_epochs: 30
+  bc_log_std: -1.5
+  learning_rate: 3.0e-5
+  clip_range: 0.1
   learning_rate_schedule: linear
-  total_timesteps: 3000000
+  total_timesteps: 1200000
   checkpoint_freq: 150000
+  eval_freq: 150000

@@ -1,0 +1,102 @@
+"""Learning curves of a training run (PNG), optionally with scripted-policy reference lines.
+
+    python -m supply_env.training.curves runs/<run> --reference runs/<eval>/summary.csv \
+        --out docs/figures/training_paper1.png
+
+Panels: the periodic held-out evaluation (``eval.csv``: median final team cost J and median
+episode-averaged J over the same seeded episodes every time, log scale, with the reference
+policies' medians on those episodes as dashed lines), the training episode return (SB3's
+``rollout/ep_rew_mean``, per robot, in the training reward's units) and the value function's
+explained variance on active (non-padding) transitions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _series(rows: list[dict[str, str]], x_key: str, y_key: str) -> tuple[np.ndarray, np.ndarray]:
+    pts = [(float(r[x_key]), float(r[y_key])) for r in rows if r.get(y_key) not in (None, "") and r.get(x_key)]
+    return (np.array([p[0] for p in pts]), np.array([p[1] for p in pts])) if pts else (np.array([]), np.array([]))
+
+
+def read_references(summary_csv: str | Path | None) -> dict[str, tuple[float, float]]:
+    """policy -> (median final J, median mean J) from an evaluation's summary.csv."""
+    if summary_csv is None:
+        return {}
+    return {r["policy"]: (float(r["final_J_median"]), float(r["mean_J_median"])) for r in _read_csv(Path(summary_csv))}
+
+
+def plot_learning_curves(run_dir: str | Path, out_png: str | Path, title: str = "",
+                         references: dict[str, tuple[float, float]] | None = None) -> Path:
+    """Write the learning-curve figure of ``run_dir`` to ``out_png`` and return its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+    progress = _read_csv(run_dir / "progress.csv")
+    evals = _read_csv(run_dir / "eval.csv")
+    references = references or {}
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), constrained_layout=True)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+
+    for ax, key, index, label in (
+        (axes[0, 0], "final_J_median", 0, "held-out eval: final team cost J (median)"),
+        (axes[0, 1], "mean_J_median", 1, "held-out eval: episode-mean J (median)"),
+    ):
+        x, y = _series(evals, "timesteps", key)
+        if x.size:
+            ax.plot(x, y, "o-", ms=3, lw=1.4, color=colours[0], label="PPO (deterministic)")
+        for c, (name, values) in enumerate(references.items(), start=1):
+            ax.axhline(values[index], ls="--", lw=1.0, color=colours[c % len(colours)], label=name)
+        if (y.size and np.all(y > 0)) or references:
+            ax.set_yscale("log")
+        ax.set_title(label, fontsize=10)
+        ax.legend(fontsize=8)
+
+    x, y = _series(progress, "time/total_timesteps", "rollout/ep_rew_mean")
+    axes[1, 0].plot(x, y, lw=1.2, color=colours[0])
+    axes[1, 0].set_title("training episode return per robot (training reward)", fontsize=10)
+    x, y = _series(progress, "time/total_timesteps", "train/explained_variance_active")
+    axes[1, 1].plot(x, y, lw=1.2, color=colours[0])
+    axes[1, 1].set_title("value function explained variance (active slots)", fontsize=10)
+    for ax in axes.flat:
+        ax.set_xlabel("timesteps (robot slots)")
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return out_png
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: plot a run folder's curves."""
+    parser = argparse.ArgumentParser(prog="python -m supply_env.training.curves", description=__doc__.split("\n\n")[0])
+    parser.add_argument("run_dir", help="training run folder (progress.csv, eval.csv)")
+    parser.add_argument("--reference", default=None, help="summary.csv of an evaluation on the periodic-eval seeds")
+    parser.add_argument("--out", default=None, help="PNG path (default: <run_dir>/learning_curves.png)")
+    parser.add_argument("--title", default="", help="figure title")
+    args = parser.parse_args(argv)
+    out = args.out or str(Path(args.run_dir) / "learning_curves.png")
+    print(plot_learning_curves(args.run_dir, out, args.title, read_references(args.reference)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
