@@ -434,3 +434,42 @@ def test_learning_curves_plot_from_a_run_folder(tmp_path):
     (tmp_path / "progress.csv").write_text("time/total_timesteps,rollout/ep_rew_mean\n100,-3.0\n")
     out = plot_learning_curves(tmp_path, tmp_path / "curves.png", references={"qp": (0.5, 0.7)})
     assert out.stat().st_size > 10_000
+
+
+@pytest.mark.skipif(not HAS_SUPPLY_ENV, reason="supply_env.env not available")
+def test_paper1_smoke_with_dagger_warm_start_reload_and_evaluate(tmp_path):
+    """The real env end to end: DAgger warm start from Lloyd, a PPO update on padded teams,
+    reload, and one evaluation episode against the QP controller on the same scenario."""
+    from supply_env.training import evaluate, train
+
+    args = ["--scenario", "paper1", "--total-timesteps", "1920", "--n-envs", "1", "--n-steps", "128",
+            "--batch-size", "256", "--n-epochs", "1", "--max-cycles", "8", "--bc-rounds", "2", "--bc-episodes", "1",
+            "--bc-epochs", "2", "--eval-episodes", "1", "--eval-freq", "1920", "--checkpoint-freq", "0",
+            "--progress-bar", "false", "--tensorboard", "false", "--out-dir", str(tmp_path), "--run-name", "p1"]
+    assert train.main(args) == 0
+    run = tmp_path / "p1"
+    bc = list(csv.DictReader(open(run / "bc.csv", newline="")))
+    assert [int(r["round"]) for r in bc] == [0, 1] and int(bc[1]["samples"]) > int(bc[0]["samples"])
+    assert len(list(csv.DictReader(open(run / "eval.csv", newline="")))) == 2  # before and after PPO
+    out = tmp_path / "eval"
+    assert evaluate.main(["--policies", str(run / "model.zip"), "qp", "--episodes", "1", "--max-cycles", "3",
+                          "--out-dir", str(out), "--progress-bar", "false"]) == 0
+    rows = list(csv.DictReader(open(out / "episodes.csv", newline="")))
+    assert [r["policy"] for r in rows] == ["ppo:model", "qp"]
+    assert rows[0]["J_initial"] == rows[1]["J_initial"] and rows[0]["num_robots"] == rows[1]["num_robots"]
+    assert all(float(r["J_final"]) > 0 for r in rows)
+
+
+def test_actor_regression_fits_a_teacher():
+    from stable_baselines3 import PPO
+
+    from supply_env.training.imitation import fit_actor
+
+    venv = toy_vec(copies=1)
+    model = PPO("MlpPolicy", venv, n_steps=8, batch_size=8, seed=0, device="cpu")
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (512, 3)).astype(np.float32)
+    y = np.clip(x[:, :2] * 0.5, -1, 1)
+    first = fit_actor(model, None, x, y, epochs=1, batch_size=64, learning_rate=1e-3, rng=rng)
+    last = fit_actor(model, None, x, y, epochs=40, batch_size=64, learning_rate=1e-3, rng=rng)
+    assert last < 0.1 * first
