@@ -135,14 +135,15 @@ class _PartitionDensity:
 
     def __init__(self, origin, base, kernels, precision, demand_location, sites):
         self.origin, self.base, self.kernels = origin, base, kernels
-        self.precision, self.mu, self.sites = precision, demand_location, sites
+        self.mu, self.sites = demand_location, sites
+        self.precision_norm = float(np.linalg.norm(precision, 2))
 
     def log_phi(self, q: np.ndarray) -> np.ndarray:
         return density.log_density(q - self.origin, self.base, self.kernels)
 
     def gradient_bound(self, corners: np.ndarray) -> np.ndarray:
         """(T,) bound on |grad log phi| over each piece with (T, k, 2) corners."""
-        return density.local_gradient_bound(corners - self.origin, self.kernels, self.precision, self.mu, self.sites)
+        return density.local_gradient_bound(corners - self.origin, self.kernels, self.precision_norm, self.mu, self.sites)
 
 
 def _triangle_bound(dens: _PartitionDensity, a, b, c) -> np.ndarray:

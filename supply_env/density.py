@@ -106,7 +106,7 @@ def gradient_bound(precision: np.ndarray, demand_location: np.ndarray, sites: np
 
 
 def local_gradient_bound(
-    corners: np.ndarray, kernels: np.ndarray, precision: np.ndarray, demand_location: np.ndarray, sites: np.ndarray
+    corners: np.ndarray, kernels: np.ndarray, precision_norm: float, demand_location: np.ndarray, sites: np.ndarray
 ) -> np.ndarray:
     """A bound on |grad log phi_j| over each convex piece (triangle or segment) of the region.
 
@@ -119,14 +119,17 @@ def local_gradient_bound(
 
     Args:
         corners: (T, k, 2) corners of T pieces (relative to the origin, like ``sites``).
-        kernels, precision, demand_location, sites: as in `affine_terms`.
+        kernels, demand_location, sites: as in `affine_terms`.
+        precision_norm: ||A||_2.
 
     Returns:
         (T,) bounds.
     """
-    y = corners @ kernels[:2] + kernels[2]  # (T, k, n)
-    ref = np.argmax(y.mean(axis=1), axis=1)  # the best robot at the piece's centroid
-    gap = np.max(y - np.take_along_axis(y, ref[:, None, None], axis=2), axis=1)  # (T, n)
+    # y_l at every corner: (T, k, n), by broadcasting (a thin matmul is slower here)
+    y = corners[..., :1] * kernels[0] + corners[..., 1:] * kernels[1] + kernels[2]
+    ref = np.argmax(y.sum(axis=1), axis=1)  # the best robot at the piece's centroid
+    y_ref = np.take_along_axis(y, ref[:, None, None], axis=2)
+    gap = np.max(y - y_ref, axis=1)  # (T, n): max over the piece of y_l - y_ref
     reach = np.hypot(*(sites - demand_location).T)  # |mu - p_l|
-    relevant_reach = np.where(gap >= -RELEVANCE_NATS, reach[None, :], 0.0)
-    return 2.0 * float(np.linalg.norm(precision, 2)) * relevant_reach.max(axis=1)
+    relevant_reach = np.where(gap >= -RELEVANCE_NATS, reach, 0.0)
+    return 2.0 * precision_norm * relevant_reach.max(axis=1)
