@@ -6,7 +6,8 @@ data, supplies uniform in [0, 20], positions uniform in Q, M = 2), prints millis
 error against a high-accuracy run (tau = 4): max relative error of the masses and max
 centroid error over the region's diameter. Also the time of one numpy exp over as many values
 as the N = 10 call evaluates (same run), so the figures can be read against this machine's
-speed at the moment. Times are medians over repeats.
+speed at the moment. Times are medians over repeats of the process's CPU time
+(``time.process_time``), which a shared machine's load disturbs far less than wall time.
 
     python benchmarks/bench_coverage.py [--tau TAU] [--repeats R]
 """
@@ -34,9 +35,9 @@ def median_ms(fn, repeats: int) -> float:
     fn()  # warm the rule caches
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return 1e3 * float(np.median(times))
 
 
@@ -71,7 +72,7 @@ def main() -> None:
             f"{n:>4} {np.median(t_plain):>8.2f} {np.median(t_deriv):>9.2f} {np.mean(pts):>9.0f} "
             f"{err_m:>10.1e} {err_c:>11.1e}"
         )
-    print(f"reference: one np.exp over the N = 10 call's (points x robots) values: {exp_ref:.2f} ms")
+    print(f"reference: one np.exp over the N = 10 call's (points x robots) values: {exp_ref:.2f} ms CPU")
 
 
 if __name__ == "__main__":
