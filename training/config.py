@@ -156,7 +156,7 @@ class TrainConfig:
 class EvalConfig:
     """Evaluate learned and scripted policies on the same seeded episodes."""
 
-    policies: list = field(default_factory=lambda: ["qp", "qp-hidden", "lloyd", "stationary", "random"])
+    policies: list = field(default_factory=lambda: ["default", "qp", "qp-hidden", "lloyd", "stationary", "random"])
     """Policies: a trained model .zip path, "default" (the committed model), qp, qp-hidden, lloyd, random, stationary."""
     scenario: str = "paper1"
     """Scenario of every episode (a model must have been trained on a scenario with the same observation layout)."""
