@@ -34,6 +34,8 @@ def _as_array(name: str, value, shape_desc: str, ndim: int, last: int | None = N
 
 
 def _as_positive(name: str, value) -> float:
+    if isinstance(value, (bool, np.bool_)):  # float(True) == 1.0 would pass silently
+        raise TypeError(f"Scenario.{name} must be a positive number, got {value!r}")
     try:
         x = float(value)
     except (TypeError, ValueError) as exc:
@@ -145,6 +147,19 @@ class Scenario:
             if np.any(arr < 0):
                 idx = tuple(int(x) for x in np.argwhere(arr < 0)[0])
                 raise ValueError(f"Scenario.{name} must be >= 0, got {float(arr[idx])!r} at index {idx}")
+        # Each entry may be finite while a sum overflows: dbar_j = sum_k d[j,k] (eq. 7) and
+        # w_l^j = sum_{k: d[j,k] > 0} s[l,k] (eq. 8) enter the density through their logs.
+        dbar = d.sum(axis=1)
+        if not np.all(np.isfinite(dbar)):
+            j = int(np.flatnonzero(~np.isfinite(dbar))[0])
+            raise ValueError(f"Scenario.demands of demand {j} sum to {float(dbar[j])!r} (float64 overflow): {d[j].tolist()}")
+        w = (d > 0).astype(np.float64) @ s.T
+        if not np.all(np.isfinite(w)):
+            j, i = (int(x) for x in np.argwhere(~np.isfinite(w))[0])
+            raise ValueError(
+                f"Scenario.supplies of robot {i} sum to {float(w[j, i])!r} over the resources demand {j} "
+                f"asks for (float64 overflow): {s[i].tolist()}"
+            )
         tol = _INSIDE_RTOL * self._diameter(region)
         for name, arr in (("positions", p), ("demand_locations", mu)):
             out = _outside_distance(region, arr)
