@@ -35,7 +35,15 @@ def _rng(seed) -> np.random.Generator:
         return seed
     if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
         raise TypeError(f"seed must be an int or a numpy Generator, got {seed!r}")
+    if seed < 0:  # numpy's own message ("expected non-negative integer") names neither
+        raise ValueError(f"seed must be >= 0, got {seed!r}")
     return np.random.default_rng(int(seed))
+
+
+def _check_choice(name: str, value, what: str) -> None:
+    """``value`` must be the int 1 or 2 (``True == 1`` and ``1.0 == 1`` would pass ``in (1, 2)``)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be the int 1 or 2 ({what}), got {value!r}")
 
 
 def paper(scenario: int, seed: int | np.random.Generator = 0) -> Scenario:
@@ -52,6 +60,7 @@ def paper(scenario: int, seed: int | np.random.Generator = 0) -> Scenario:
         scenario: 1 or 2.
         seed: an int seed or a ``np.random.Generator`` to draw from (the generator is advanced).
     """
+    _check_choice("scenario", scenario, "Table I")
     rng = _rng(seed)
     if scenario == 1:
         n = int(rng.integers(5, 16))
@@ -89,6 +98,7 @@ def hardware(experiment: int) -> Scenario:
     The robots start in a small cluster (0.3 m spacing) at the arena's centre (4.5, 1.5).
     The paper's claim: the robot with s = 20 (index 2) ends at the centroid of the larger demand.
     """
+    _check_choice("experiment", experiment, "section V")
     if experiment not in (1, 2):
         raise ValueError(f"experiment must be 1 or 2 (section V), got {experiment!r}")
     demands = np.array([[30.0], [15.0]]) if experiment == 1 else np.array([[15.0], [30.0]])
