@@ -29,7 +29,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from supply_env.coverage import Coverage, evaluate
+from supply_env.coverage import TIME_MODES, Coverage, evaluate
+from supply_env.scenario import Scenario as _Scenario
 
 if TYPE_CHECKING:
     from supply_env.safety import CollisionAvoidance
@@ -55,7 +56,10 @@ BACKENDS = ("closed_form", "osqp")
 # Input checking shared by all controllers
 # --------------------------------------------------------------------------------------------
 def _as_planar(name: str, value, num_robots: int) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float64)
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:  # numpy's message names neither argument nor value
+        raise TypeError(f"{name} must be a numeric array of shape ({num_robots}, 2), got {value!r}") from exc
     if array.shape != (num_robots, 2):
         raise ValueError(f"{name} must have shape ({num_robots}, 2), got {array.shape}")
     if not np.all(np.isfinite(array)):
@@ -64,6 +68,8 @@ def _as_planar(name: str, value, num_robots: int) -> np.ndarray:
 
 
 def _check_inputs(scenario: Scenario, positions, previous_velocities):
+    if not isinstance(scenario, _Scenario):
+        raise TypeError(f"scenario must be a supply_env.Scenario, got {type(scenario).__name__}")
     n = scenario.num_robots
     positions = _as_planar("positions", positions, n)
     if previous_velocities is None:
@@ -73,13 +79,22 @@ def _check_inputs(scenario: Scenario, positions, previous_velocities):
     return positions, previous_velocities
 
 
+def _is_number(value) -> bool:
+    """A real scalar (bool excluded): np.isfinite on a string raises an anonymous TypeError."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
 def _check_tau(tau):
+    if tau is not None and not _is_number(tau):
+        raise TypeError(f"tau must be a positive number or None, got {tau!r}")
     if tau is not None and not (np.isfinite(tau) and tau > 0):
         raise ValueError(f"tau must be a positive number or None, got {tau!r}")
     return None if tau is None else float(tau)
 
 
 def _check_v_max(v_max):
+    if v_max is not None and not _is_number(v_max):
+        raise TypeError(f"v_max must be a positive number or None, got {v_max!r}")
     if v_max is not None and not (np.isfinite(v_max) and v_max > 0):
         raise ValueError(f"v_max must be a positive number or None, got {v_max!r}")
     return None if v_max is None else float(v_max)
@@ -146,7 +161,9 @@ def solve_halfspace_qp(
         if slack_weight is not None:
             speed = np.minimum(speed, cap * norm)
         speed = np.minimum(speed, v_max)
-        return (speed / safe_norm)[:, None] * a
+        # speed times the unit normal: (speed / |a|) * a overflows to inf (and inf * 0 = NaN)
+        # when |a| is subnormal, e.g. |a| ~ 1e-313 for a demand of 1e-320
+        return speed[:, None] * (a / safe_norm[:, None])
     scale = np.where(nonzero, np.abs(a).max(axis=1), 1.0)  # the box problem is invariant under
     cap = cap * scale if slack_weight is not None else np.inf
     return _box_solution(a / scale[:, None], demand / scale, v_max, cap)  # a -> a / s
@@ -344,6 +361,8 @@ class QPController(Controller):
             raise ValueError(f"hidden_capacity must be a bool, got {hidden_capacity!r}")
         if not isinstance(time_mode, str):
             raise ValueError(f"time_mode must be a string, got {time_mode!r}")
+        if time_mode not in TIME_MODES:  # else the first velocities() call fails, mid-run
+            raise ValueError(f"time_mode must be one of {TIME_MODES}, got {time_mode!r}")
         if speed_limit not in SPEED_LIMITS:
             raise ValueError(f"speed_limit must be one of {SPEED_LIMITS}, got {speed_limit!r}")
         if backend not in BACKENDS:
