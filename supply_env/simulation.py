@@ -44,13 +44,13 @@ def _inset_polygon(region: np.ndarray, margin: float) -> np.ndarray:
     """Vertices of the CCW convex ``region`` with every edge moved inwards by ``margin``."""
     edges = np.roll(region, -1, axis=0) - region
     inward = np.stack([-edges[:, 1], edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1)[:, None]
-    starts = region + margin * inward  # a point on each shifted edge line
-    # vertex k is the intersection of shifted edges k-1 and k
-    prev_start, prev_dir = np.roll(starts, 1, axis=0), np.roll(edges, 1, axis=0)
-    cross = prev_dir[:, 0] * edges[:, 1] - prev_dir[:, 1] * edges[:, 0]
-    diff = starts - prev_start
-    t = (diff[:, 0] * edges[:, 1] - diff[:, 1] * edges[:, 0]) / cross
-    return prev_start + t[:, None] * prev_dir
+    # Vertex k moves to the intersection of shifted edges k-1 and k: the offset d with
+    # d . n_{k-1} = d . n_k = margin is margin (n_{k-1} + n_k) / (1 + n_{k-1} . n_k). Unlike
+    # intersecting the two lines, this stays exact when the edges are parallel (a vertex in
+    # the middle of a straight side, which made the line intersection 0/0 = NaN).
+    prev = np.roll(inward, 1, axis=0)
+    cos_turn = np.einsum("vk,vk->v", prev, inward)  # > -1 for a convex polygon
+    return region + margin * (prev + inward) / (1.0 + cos_turn)[:, None]
 
 
 def project_to_region(region: np.ndarray, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
@@ -258,6 +258,10 @@ def simulate(
         raise ValueError(f"steps must be an int >= 0, got {steps!r}")
     if not isinstance(controller, Controller):
         raise ValueError(f"controller must be a supply_env.controllers.Controller, got {controller!r}")
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a supply_env.Scenario, got {type(scenario).__name__}")
+    if tau is not None and (isinstance(tau, (bool, np.bool_)) or not isinstance(tau, (int, float, np.integer, np.floating))):
+        raise TypeError(f"tau must be a positive number or None, got {tau!r}")
     if tau is not None and not (np.isfinite(tau) and tau > 0):
         raise ValueError(f"tau must be a positive number or None, got {tau!r}")
     if dynamics is not None and not isinstance(dynamics, Unicycle):
