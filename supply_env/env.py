@@ -813,6 +813,8 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             raise ValueError(f"every live agent must act; missing actions for {missing}")
         out = np.empty((len(self.agents), 2), dtype=np.float64)
         for i, agent in enumerate(self.agents):
+            if np.iscomplexobj(actions[agent]):  # float64 conversion would drop the imaginary part
+                raise TypeError(f"action of {agent} must be real, got {actions[agent]!r}")
             try:
                 a = np.asarray(actions[agent], dtype=np.float64)
             except (TypeError, ValueError) as exc:
