@@ -134,6 +134,8 @@ class SupplyCoverageEnv(gymnasium.Env):
 
     def step(self, action: Any):
         """Apply the joint action; returns ``(observation, reward, terminated, truncated, info)``."""
+        if np.iscomplexobj(action):  # float64 conversion would drop the imaginary part
+            raise TypeError(f"action must be real, got {action!r}")
         try:
             joint = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError) as exc:
