@@ -392,6 +392,12 @@ def test_train_smoke_reload_and_evaluate(tmp_path):
     assert [r["policy"] for r in rows] == ["ppo:model", "random"]
     assert all(int(r["steps"]) == 25 and np.isfinite(float(r["J_final"])) for r in rows)
     assert (out / "boxplot.png").is_file() and (out / "results.md").is_file()
+    # a model's episodes are reused only while the model file is byte-identical (sha256)
+    again = ["--scenario", "mpe2_simple_spread", "--policies", str(run / "model.zip"), "--episodes", "1",
+             "--max-cycles", "25", "--progress-bar", "false", "--reuse", str(out)]
+    assert evaluate.main([*again, "--out-dir", str(tmp_path / "eval2")]) == 0
+    assert list(csv.DictReader(open(tmp_path / "eval2" / "episodes.csv", newline="")))[0] == rows[0]
+    assert json.loads((out / "models.json").read_text()) == json.loads((tmp_path / "eval2" / "models.json").read_text())
 
     # resume from the checkpoint: the timestep count continues to the new total
     assert train.main([*SMOKE, "--out-dir", str(tmp_path), "--run-name", "b", "--total-timesteps", "4608",

@@ -167,7 +167,7 @@ class EvalConfig:
     max_cycles: int = 500
     """Episode length (the paper's horizon: 500 steps of dt = 0.1 s)."""
     env_kwargs: dict = field(default_factory=dict)
-    """Keyword arguments of supply_env.parallel_env for scripted policies (a model uses the ones it was trained with)."""
+    """Keyword arguments of supply_env.parallel_env for every policy; a model also keeps its training ones (its observation layout) except tau."""
     out_dir: str = "runs/eval"
     """Folder for the table (results.md, summary.csv), per-episode costs (episodes.csv) and box plot (boxplot.png)."""
     controller_tau: float | None = None

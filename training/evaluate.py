@@ -29,6 +29,7 @@ scale) and ``config.yaml`` + ``command.txt``. Table columns:
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import pickle
 import shlex
@@ -315,9 +316,23 @@ EPISODE_FIELDS = ("policy", "episode", "seed", "num_robots", "steps", "J_initial
 """Columns of episodes.csv (written episode by episode, so an interrupted evaluation keeps its rows)."""
 
 
+def model_digests(cfg: EvalConfig) -> dict[str, str]:
+    """label -> sha256 of the model file, for every model policy of ``cfg``."""
+    digests = {}
+    for spec in cfg.policies:
+        if spec not in SCRIPTED:
+            path = default_model_path() if spec == "default" else Path(spec)
+            if path.is_file():
+                digests[policy_label(spec)] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return digests
+
+
 def reusable_rows(cfg: EvalConfig) -> dict[str, list[dict[str, Any]]]:
-    """Scripted-policy episodes of the ``cfg.reuse`` folders whose settings match ``cfg``."""
+    """Episodes of the ``cfg.reuse`` folders whose settings match ``cfg``: scripted policies by
+    name, models only if the model file's sha256 is the one recorded there (models.json)."""
     found: dict[str, list[dict[str, Any]]] = {}
+    digests = model_digests(cfg)
+    labels = {policy_label(spec) for spec in cfg.policies}
     for folder in map(Path, cfg.reuse):
         if not (folder / "config.yaml").is_file() or not (folder / "episodes.csv").is_file():
             raise ConfigError(f"EvalConfig.reuse: {str(folder)!r} has no config.yaml + episodes.csv")
@@ -326,13 +341,16 @@ def reusable_rows(cfg: EvalConfig) -> dict[str, list[dict[str, Any]]]:
         if mismatch:
             print(f"note: not reusing {folder} (different {', '.join(mismatch)})", file=sys.stderr)
             continue
+        old_digests = json.loads((folder / "models.json").read_text()) if (folder / "models.json").is_file() else {}
         with open(folder / "episodes.csv", newline="") as fh:
             for row in csv.DictReader(fh):
-                if row["policy"] in SCRIPTED and row["policy"] in cfg.policies and int(row["episode"]) < cfg.episodes:
+                label = row["policy"]
+                same_model = label in digests and old_digests.get(label) == digests[label]
+                if label in labels and (label in SCRIPTED or same_model) and int(row["episode"]) < cfg.episodes:
                     typed = {k: (v if k == "policy" else float(v)) for k, v in row.items()}
                     for k in ("episode", "seed", "num_robots", "steps"):
                         typed[k] = int(typed[k])
-                    found.setdefault(row["policy"], []).append(typed)
+                    found.setdefault(label, []).append(typed)
     return found
 
 
@@ -342,6 +360,7 @@ def evaluate(cfg: EvalConfig, command: str = "") -> tuple[list[dict[str, Any]], 
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
     (out_dir / "command.txt").write_text(f"{command or shlex.join(sys.argv)}\n")
+    (out_dir / "models.json").write_text(json.dumps(model_digests(cfg), indent=2) + "\n")
 
     labels = [policy_label(spec) for spec in cfg.policies]
     if len(set(labels)) != len(labels):
@@ -362,7 +381,7 @@ def evaluate(cfg: EvalConfig, command: str = "") -> tuple[list[dict[str, Any]], 
             fh.flush()
 
         for spec in cfg.policies:
-            episodes = {r["episode"]: r for r in reused.get(spec, [])}
+            episodes = {r["episode"]: r for r in reused.get(policy_label(spec), [])}
             if len(episodes) == cfg.episodes:
                 print(f"note: reusing the {cfg.episodes} episodes of {spec!r} from {cfg.reuse}", file=sys.stderr)
                 for e in range(cfg.episodes):
