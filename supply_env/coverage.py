@@ -55,7 +55,12 @@ class Coverage:
         total_cost: J, eq. (9): the sum of ``cost``.
         neighbours: (M, N, N) bool, robots i and l share a Voronoi edge in partition j.
         degenerate: (M, N) bool, the robot coincides with another robot of the partition; its
-            cell is split by a fixed-direction bisector and its derivatives are set to 0.
+            cell is split by a fixed-direction bisector (`supply_env.geometry.voronoi_cells`).
+            There the cells jump with the direction of any motion, so the derivatives are
+            undefined: every derivative of such a cell (self, time, its ``[j, i]`` rows of the
+            ``*_all`` arrays, and ``dcost_dp``, ``dcost_dt``) is set to 0, which makes the QP
+            controller's share of partition j vanish (``u = 0`` if degenerate in all its
+            partitions). Mass, centroid and cost are still the integrals over the split cell.
         cells: ``cells[j][i]`` the (V, 2) counter-clockwise cell polygon, or None.
         num_points: (M, N) int, area quadrature points used on each cell.
         dmass_dp, dcentroid_dp, dcost_dp: (M, N, 2), (M, N, 2, 2), (M, N, 2) self derivatives
@@ -106,6 +111,11 @@ def _check_points(name: str, value, n: int) -> np.ndarray:
 _PRUNE_RANGE = 100.0
 _PRUNE_NATS = 60.0
 _PRUNE_STEP = 25.0  # nats per piece of the coarse split
+# Most coarse pieces one partition may need (a 10 m arena with sigma = 0.12 needs ~4e4). A
+# density far sharper than its region (e.g. Sigma = 1e-10 I) would need ~1e20 and hang.
+_MAX_PIECES = 2e6
+# log of the largest float64: a cell mass beyond exp(this) is not representable.
+_LOG_FLOAT64_MAX = float(np.log(np.finfo(np.float64).max))
 
 
 def _fan_triangles(cells):
@@ -166,7 +176,16 @@ def _prune(a, b, c, owner, n_cells, dens: _PartitionDensity):
     if not np.any(big):
         return a, b, c, owner, bound
     small = ~big
-    n_coarse = np.ceil(bound[big] * longest[big] / _PRUNE_STEP).astype(np.int64)
+    n_float = np.ceil(bound[big] * longest[big] / _PRUNE_STEP)
+    pieces = float(np.sum(n_float * n_float))
+    if not pieces <= _MAX_PIECES:  # (also catches inf and NaN)
+        raise ValueError(
+            f"the density of eqs. (6)-(8) is too sharp to integrate on this region: log phi may change "
+            f"by {float(np.max(bound * longest)):.3g} nats across one cell (||Sigma^-1 / sigma||_2 = "
+            f"{dens.precision_norm:.3g} per m^2); the quadrature would need {pieces:.3g} pieces (limit "
+            f"{_MAX_PIECES:.0e}). Use a larger sigma or Sigma, or a smaller region."
+        )
+    n_coarse = n_float.astype(np.int64)
     ba, bb, bc, bo = a[big], b[big], c[big], owner[big]
     pieces = []
     for n in np.unique(n_coarse):
@@ -304,7 +323,7 @@ def evaluate(
     if time_mode not in TIME_MODES:
         raise ValueError(f"time_mode must be one of {TIME_MODES}, got {time_mode!r}")
     tau = quadrature.DEFAULT_TAU if tau is None else tau
-    if not isinstance(tau, (int, float, np.floating, np.integer)) or not np.isfinite(tau) or tau <= 0:
+    if isinstance(tau, bool) or not isinstance(tau, (int, float, np.floating, np.integer)) or not np.isfinite(tau) or tau <= 0:
         raise ValueError(f"tau must be a finite number > 0, got {tau!r}")
     tau = float(tau)
 
@@ -369,6 +388,17 @@ def evaluate(
         has_mass = m_scaled > 0.0
         c_rel = np.where(has_mass[:, None], first / np.where(has_mass, m_scaled, 1.0)[:, None], sites)
         num_points[j, idx] = np.bincount(owner, minlength=n_cells)
+        # log m = log m_scaled + shift: past float64's range say so, rather than return inf
+        # masses (and inf * 0 = NaN costs and derivatives)
+        log_mass = np.log(np.where(has_mass, m_scaled, 1.0)) + shift
+        if np.max(log_mass) > _LOG_FLOAT64_MAX:
+            k = int(np.argmax(log_mass))
+            raise FloatingPointError(
+                f"the cell mass of robot {int(idx[k])} in partition {j} is about 10^{log_mass[k] / np.log(10):.1f}, "
+                f"which exceeds float64's range (1.8e308): the density of eqs. (6)-(8) grows like "
+                f"exp(|q - p|^2 / sigma) away from the robots, too fast for this region (diameter "
+                f"{scenario.diameter:.3g}, sigma = {scenario.sigma:.3g})"
+            )
         mass[j, idx] = m_scaled * np.exp(shift)
         centroid[j, idx] = c_rel + origin
         for cell in cells:
@@ -481,16 +511,23 @@ def evaluate(
         # dJ/dp_i = m (p - c)^T (I - dc/dp_i) + 1/2 |p - c|^2 dm/dp_i
         dcost_dp = mass[..., None] * (offset - np.einsum("mna,mnab->mnb", offset, dc_self)) + 0.5 * sq[..., None] * dm_self
         dcost_dt = 0.5 * sq * dm_dt - mass * np.einsum("mna,mna->mn", offset, dc_dt)
+        live = member & ~degenerate  # undefined at coincident robots: 0 (see Coverage.degenerate)
         extra = dict(
             dmass_dp=dm_self,
             dcentroid_dp=dc_self,
-            dcost_dp=np.where(member[..., None], dcost_dp, 0.0),
+            dcost_dp=np.where(live[..., None], dcost_dp, 0.0),
             dmass_dt=dm_dt,
             dcentroid_dt=dc_dt,
-            dcost_dt=np.where(member, dcost_dt, 0.0),
+            dcost_dt=np.where(live, dcost_dt, 0.0),
             dmass_dp_all=dm_all,
             dcentroid_dp_all=dc_all,
         )
+    for name, value in (("cost", cost), *extra.items()):
+        if not np.all(np.isfinite(value)):  # masses fit float64 but a product with them did not
+            raise FloatingPointError(
+                f"{name} is not finite (largest cell mass {float(mass.max()):.3g}, near float64's limit "
+                f"1.8e308); the density of eqs. (6)-(8) is too large on this region"
+            )
     return Coverage(
         member=member,
         mass=mass,
