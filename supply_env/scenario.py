@@ -149,11 +149,12 @@ class Scenario:
                 raise ValueError(f"Scenario.{name} must be >= 0, got {float(arr[idx])!r} at index {idx}")
         # Each entry may be finite while a sum overflows: dbar_j = sum_k d[j,k] (eq. 7) and
         # w_l^j = sum_{k: d[j,k] > 0} s[l,k] (eq. 8) enter the density through their logs.
-        dbar = d.sum(axis=1)
+        with np.errstate(over="ignore"):  # an overflow is what is being detected
+            dbar = d.sum(axis=1)
+            w = (d > 0).astype(np.float64) @ s.T
         if not np.all(np.isfinite(dbar)):
             j = int(np.flatnonzero(~np.isfinite(dbar))[0])
             raise ValueError(f"Scenario.demands of demand {j} sum to {float(dbar[j])!r} (float64 overflow): {d[j].tolist()}")
-        w = (d > 0).astype(np.float64) @ s.T
         if not np.all(np.isfinite(w)):
             j, i = (int(x) for x in np.argwhere(~np.isfinite(w))[0])
             raise ValueError(
