@@ -177,7 +177,8 @@ def _prune(a, b, c, owner, n_cells, dens: _PartitionDensity):
         return a, b, c, owner, bound
     small = ~big
     n_float = np.ceil(bound[big] * longest[big] / _PRUNE_STEP)
-    pieces = float(np.sum(n_float * n_float))
+    with np.errstate(over="ignore"):  # inf pieces are rejected just below
+        pieces = float(np.sum(n_float * n_float))
     if not pieces <= _MAX_PIECES:  # (also catches inf and NaN)
         raise ValueError(
             f"the density of eqs. (6)-(8) is too sharp to integrate on this region: log phi may change "
