@@ -77,23 +77,41 @@ def configuration_figure(panels: list[tuple[str, object, np.ndarray]], curves: d
 
     plt = _pyplot()
     n = len(panels)
-    fig = plt.figure(figsize=(5.2 * n + 5.5, 4.6), constrained_layout=True)
-    grid = fig.add_gridspec(1, n + 1, width_ratios=[1.0] * n + [0.95])
+    # panel widths follow the regions' aspect ratios (the hardware arena is 3:1)
+    aspects = []
+    for _, scenario, _ in panels:
+        xmin, ymin, xmax, ymax = scenario.bounds
+        aspects.append(max(1.0, (xmax - xmin) / (ymax - ymin)))
+    height = 4.6 if max(aspects) < 1.5 else 3.8
+    fig = plt.figure(figsize=((height - 0.6) * sum(aspects) + 1.3 * n + 5.0, height),
+                     constrained_layout=True)
+    grid = fig.add_gridspec(1, n + 1, width_ratios=[a + 0.25 for a in aspects] + [1.0])
     for k, (label, scenario, positions) in enumerate(panels):
         ax = fig.add_subplot(grid[0, k])
         plotting.draw_configuration(ax, scenario, positions, colorbar=True, tau=tau)
         ax.set_title(label, fontsize=10)
     ax = fig.add_subplot(grid[0, n])
-    for label, (times, cost) in curves.items():
-        finite = np.isfinite(cost)
-        ax.plot(times[finite], cost[finite], label=label)
-    ax.set_yscale("log")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("total cost J")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    _plot_costs(ax, curves)
     ax.set_title("cost over time", fontsize=10)
     fig.suptitle(title, fontsize=11)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def _plot_costs(ax, curves: dict) -> None:
+    """Cost curves on a log axis, or relative to J(0) when J barely changes (hardware)."""
+    finite = {label: (t[np.isfinite(c)], c[np.isfinite(c)]) for label, (t, c) in curves.items()}
+    spread = max(np.ptp(c) / abs(c[0]) for _, c in finite.values() if len(c))
+    relative = spread < 1e-2
+    for label, (times, cost) in finite.items():
+        ax.plot(times, cost / cost[0] - 1.0 if relative else cost, label=label)
+    if relative:
+        ax.set_ylabel(f"J / J(0) - 1   (J(0) = {next(iter(finite.values()))[1][0]:.3g})")
+        ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+    else:
+        ax.set_yscale("log")
+        ax.set_ylabel("total cost J")
+    ax.set_xlabel("time (s)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
