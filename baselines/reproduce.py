@@ -423,6 +423,21 @@ def summary_markdown(report: dict, cfg: Config) -> str:
     return "\n".join(lines)
 
 
+def _git_state() -> dict:
+    """The commit the results come from, and whether the work tree differed from it."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                                text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return {"git_commit": None}
+    return {"git_commit": commit, "git_dirty_files": dirty.splitlines()}
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``supply-env reproduce``; returns the exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -430,7 +445,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg.out.mkdir(parents=True, exist_ok=True)
     command = "supply-env reproduce " + shlex.join(argv)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in cfg.__dict__.items()}
-    config.update(command=command, python=platform.python_version(), dt=0.1)
+    config.update(command=command, python=platform.python_version(), dt=0.1, **_git_state())
     (cfg.out / "config.json").write_text(json.dumps(config, indent=2))
     (cfg.out / "command.txt").write_text(command + "\n")
     print(f"{command}\n-> {cfg.out.resolve()}  (tau = {cfg.tau}: see the 'tau' part / README "
