@@ -343,6 +343,13 @@ class QPController(Controller):
         backend: ``"closed_form"`` (default, vectorised) or ``"osqp"`` (same QP, per robot).
         collision_avoidance: a `supply_env.safety.CollisionAvoidance` to add pairwise barrier
             constraints across partitions (off by default: the paper has none).
+
+    Where eq. (10) is undefined the robot gets ``u = 0``: a robot in no partition, a robot
+    whose ``a_i = 0`` (the constraint is void or infeasible), and a robot coinciding with
+    another of its partition (``Coverage.degenerate``: the cells jump with the direction of
+    any motion, so `evaluate` sets that partition's derivatives to 0). Two robots that start
+    at exactly the same point therefore stay together under this controller; the
+    environment's actions, or any other motion, separate them.
     """
 
     def __init__(
