@@ -310,6 +310,18 @@ def evaluate(
 
     Returns:
         A `Coverage`.
+
+    Raises:
+        TypeError, ValueError: invalid arguments (the message names the argument and value).
+        ValueError: the density is too sharp to integrate on the region (the coarse split
+            would need over 2e6 pieces: log phi changing by some 1e4 nats across a cell, e.g.
+            ``Sigma = 1e-10 I``); it used to hang.
+        FloatingPointError: a cell mass, cost or derivative exceeds float64's range (1.8e308),
+            i.e. log phi > 709 somewhere, roughly ``|q - p|^2 / sigma > 709`` between a point q
+            of the region near the demand and the robots nearest it. With ``sigma = 0.12``,
+            ``Sigma = I``: all robots bunched in one corner of a 7 m square, the demand in the
+            opposite corner (6.5 m still fits: 1.8e282); the 9 m x 3 m hardware arena peaks at
+            ~2e305 with the whole team in one corner.
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a supply_env.Scenario, got {type(scenario).__name__}")
