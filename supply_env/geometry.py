@@ -55,7 +55,8 @@ def polygon_area(vertices: np.ndarray) -> float:
     """Signed area of a polygon (positive when counter-clockwise)."""
     if len(vertices) < 3:
         return 0.0
-    x, y = vertices[:, 0], vertices[:, 1]
+    rel = np.asarray(vertices, dtype=np.float64) - vertices[0]  # no cancellation far from 0
+    x, y = rel[:, 0], rel[:, 1]
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
@@ -120,13 +121,16 @@ def voronoi_cells(region: np.ndarray, positions: np.ndarray, members: np.ndarray
     the later robot by an infinitesimal step along that normal. Both cells are marked
     ``degenerate``.
     """
-    region_list = [(float(x), float(y)) for x, y in region]
+    # Work relative to the region's centre: the bisector offsets (|p_b|^2 - |p_a|^2) / 2 lose
+    # everything to cancellation far from the origin (4 % mass errors at 5e6 m, UTM northings).
+    centre = np.asarray(region, dtype=np.float64).mean(axis=0)
+    region_list = [(float(x), float(y)) for x, y in np.asarray(region, dtype=np.float64) - centre]
     diam = max(math.hypot(a[0] - b[0], a[1] - b[1]) for a in region_list for b in region_list)
     coincide = _COINCIDENT_RTOL * diam
     # Tolerance on the half-plane test: points this close to a bisector count as on it.
     eps = 1e-13 * diam
     dup = 1e-12 * diam  # vertices closer than this are merged
-    sites = np.asarray(positions, dtype=np.float64)[members]
+    sites = np.asarray(positions, dtype=np.float64)[members] - centre
     ids = [int(i) for i in members]
     pts = sites.tolist()
     # Nearest first, so each cell shrinks fast and far robots are skipped by the radius test.
@@ -167,6 +171,6 @@ def voronoi_cells(region: np.ndarray, positions: np.ndarray, members: np.ndarray
             if clipped is not poly:
                 poly = clipped
                 radius = max(math.hypot(x - px, y - py) for x, y in poly)
-        vertices = np.array(poly, dtype=np.float64).reshape(-1, 2)
+        vertices = np.array(poly, dtype=np.float64).reshape(-1, 2) + centre
         cells.append(Cell(ids[a], vertices, np.array(tags, dtype=np.int64), degenerate))
     return cells
