@@ -57,7 +57,8 @@ def _convex_ccw(region: np.ndarray) -> np.ndarray:
     if np.any(lengths <= 1e-12 * scale):
         k = int(np.argmin(lengths))
         raise ValueError(f"Scenario.region has a repeated vertex at index {k}: {region[k].tolist()}")
-    area2 = float(np.sum(region[:, 0] * np.roll(region[:, 1], -1) - np.roll(region[:, 0], -1) * region[:, 1]))
+    rel = region - region[0]  # shoelace relative to a vertex: no cancellation far from the origin
+    area2 = float(np.sum(rel[:, 0] * np.roll(rel[:, 1], -1) - np.roll(rel[:, 0], -1) * rel[:, 1]))
     if abs(area2) <= 1e-12 * scale * scale:
         raise ValueError(f"Scenario.region is degenerate (zero area): {region.tolist()}")
     if area2 < 0.0:  # clockwise: reverse to counter-clockwise
@@ -241,7 +242,8 @@ class Scenario:
     @property
     def area(self) -> float:
         """Area of the region."""
-        x, y = self.region[:, 0], self.region[:, 1]
+        rel = self.region - self.region[0]  # relative to a vertex: no cancellation far from 0
+        x, y = rel[:, 0], rel[:, 1]
         return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
     def contains(self, points, tol: float | None = None) -> np.ndarray:
