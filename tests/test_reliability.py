@@ -556,3 +556,37 @@ def test_absurdly_sharp_density_fails_fast_with_a_clear_error(changes):
     with pytest.raises(ValueError, match=r"too sharp"):
         evaluate(sc, sc.positions)
     assert time.perf_counter() - start < 5.0
+
+
+@pytest.mark.parametrize("offset", [1e5, 5e6])
+def test_region_far_from_the_origin_gives_the_same_answer(offset):
+    """UTM-like coordinates (northings ~5e6 m): the same scenario translated must agree.
+
+    Bisector offsets and shoelace areas used to be computed in absolute coordinates, which
+    cancel catastrophically far from the origin: masses were 4e-2 off at 5e6 m, and a 2 m
+    square at 1e12 m was rejected as "zero area". The remaining error is the resolution of the
+    coordinates themselves: ulp(offset) / (cell size ~ 1 m), with a 1e4 margin for the
+    quadrature's sensitivity to moving points.
+    """
+    shift = np.array([offset, -0.7 * offset])
+    rng = np.random.default_rng(1)
+    local = Scenario(region=scenarios.SQUARE, demand_locations=[[0.2, 0.1]], demands=[[3.0]],
+                     supplies=rng.uniform(1, 5, (6, 1)), positions=rng.uniform(-1, 1, (6, 2)))
+    far = local.replace(region=local.region + shift, demand_locations=local.demand_locations + shift,
+                        positions=local.positions + shift)
+    assert far.area == pytest.approx(4.0, rel=1e-12)
+    ref = evaluate(local, local.positions)
+    cov = evaluate(far, far.positions)
+    resolution = np.spacing(offset)  # absolute spacing of float64 coordinates there
+    assert sum(polygon_area(c) for c in cov.cells[0]) == pytest.approx(4.0, rel=1e-9)
+    np.testing.assert_allclose(cov.mass, ref.mass, rtol=1e4 * resolution)
+    np.testing.assert_allclose(cov.centroid - shift, ref.centroid, rtol=0, atol=1e4 * resolution)
+
+
+def test_square_at_1e12_is_accepted_with_its_true_area():
+    """Coordinates resolve 1.2e-4 m at 1e12 m: still a 2 m square, not "zero area"."""
+    shift = np.array([1e12, 1e12])
+    sc = Scenario(region=scenarios.SQUARE + shift, demand_locations=[shift], demands=[[1.0]],
+                  supplies=[[1.0], [2.0]], positions=[shift + 0.5, shift - 0.5])
+    assert sc.area == pytest.approx(4.0, rel=1e-12)
+    check(sc)
