@@ -789,6 +789,12 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             raise ValueError(
                 f"scenario has {scenario.num_resources} resource types but the env's spaces were built for {lay.num_resources}"
             )
+        for name in ("supplies", "demands"):  # observed raw, as float32: beyond its range they read inf
+            largest = float(np.max(getattr(scenario, name)))
+            if largest > _FLOAT32_MAX:
+                raise ValueError(
+                    f"scenario {name} reach {largest!r}, beyond float32's range ({_FLOAT32_MAX:.3g}) of the observations"
+                )
 
     def _update_frame(self) -> None:
         xmin, ymin, xmax, ymax = self._scenario.bounds
