@@ -247,6 +247,8 @@ BAD_INPUTS = [
      TypeError, r"unexpected keyword argument 'max_cycle'"),
     ("gym observation mode", lambda: gymnasium.make("supply_env/SupplyCoverage-v0", observation="pixels"),
      ValueError, r"observation must be one of \('joint', 'state'\), got 'pixels'"),
+    ("env scenario beyond float32", lambda: supply_env.parallel_env(scenario=make(demands=[[1e39, 0.0]])).reset(seed=0),
+     ValueError, r"scenario demands reach 1e\+39, beyond float32's range"),
     # --- environment step actions ------------------------------------------------------------
     ("step action NaN", lambda: _env_step(np.array([np.nan, 0.0])),
      ValueError, r"action of robot_0 must be finite, got \[nan, 0\.0\]"),
