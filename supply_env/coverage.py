@@ -58,9 +58,10 @@ class Coverage:
             cell is split by a fixed-direction bisector (`supply_env.geometry.voronoi_cells`).
             There the cells jump with the direction of any motion, so the derivatives are
             undefined: every derivative of such a cell (self, time, its ``[j, i]`` rows of the
-            ``*_all`` arrays, and ``dcost_dp``, ``dcost_dt``) is set to 0, which makes the QP
-            controller's share of partition j vanish (``u = 0`` if degenerate in all its
-            partitions). Mass, centroid and cost are still the integrals over the split cell.
+            ``*_all`` arrays, and ``dcost_dp``, ``dcost_dt``) is set to 0, so partition j adds
+            nothing to the QP controller's normal ``a_i`` (``a_i = 0``, hence ``u = 0``, if
+            degenerate in all its partitions). Mass, centroid and cost are still the integrals
+            over the split cell.
         cells: ``cells[j][i]`` the (V, 2) counter-clockwise cell polygon, or None.
         num_points: (M, N) int, area quadrature points used on each cell.
         dmass_dp, dcentroid_dp, dcost_dp: (M, N, 2), (M, N, 2, 2), (M, N, 2) self derivatives
