@@ -307,10 +307,10 @@ def check_same_episodes(rows: list[dict[str, Any]], labels: list[str]) -> None:
                   f"{f['J_initial']:.6g})", file=sys.stderr)
 
 
-REUSE_KEYS = ("scenario", "seed", "max_cycles", "env_kwargs", "controller_tau")
-"""Settings that must agree for an earlier evaluation's episodes to be reused (episode e has
-seed ``seed + e`` in both, so the first ``episodes`` of a longer or unfinished evaluation
-are the same episodes)."""
+REUSE_KEYS = ("scenario", "max_cycles", "env_kwargs", "controller_tau", "deterministic")
+"""Settings that must agree for an earlier evaluation's episodes to be reused. Rows are
+matched by their reset seed (episode e of this evaluation is seed ``seed + e``), so parts of
+longer, shorter, unfinished or offset evaluations combine."""
 
 EPISODE_FIELDS = ("policy", "episode", "seed", "num_robots", "steps", "J_initial", "J_final", "J_mean")
 """Columns of episodes.csv (written episode by episode, so an interrupted evaluation keeps its rows)."""
@@ -346,10 +346,12 @@ def reusable_rows(cfg: EvalConfig) -> dict[str, list[dict[str, Any]]]:
             for row in csv.DictReader(fh):
                 label = row["policy"]
                 same_model = label in digests and old_digests.get(label) == digests[label]
-                if label in labels and (label in SCRIPTED or same_model) and int(row["episode"]) < cfg.episodes:
-                    typed = {k: (v if k == "policy" else float(v)) for k, v in row.items()}
-                    for k in ("episode", "seed", "num_robots", "steps"):
+                episode = int(row["seed"]) - cfg.seed
+                if label in labels and (label in SCRIPTED or same_model) and 0 <= episode < cfg.episodes:
+                    typed: dict[str, Any] = {k: (v if k == "policy" else float(v)) for k, v in row.items()}
+                    for k in ("seed", "num_robots", "steps"):
                         typed[k] = int(typed[k])
+                    typed["episode"] = episode
                     found.setdefault(label, []).append(typed)
     return found
 
