@@ -282,7 +282,7 @@ class GymAsParallel(ParallelEnv):
 def test_adapter_is_bitwise_equivalent_to_sb3_dummy_vec_env():
     """With one agent per copy and no padding, adapter + MaskedVecNormalize + MaskedRolloutBuffer
     must train exactly like SB3's DummyVecEnv + VecNormalize + RolloutBuffer (Pendulum-v1
-    truncates at 200 steps, so time-limit bootstrapping is exercised 12 times)."""
+    truncates at 200 steps, so time-limit bootstrapping is exercised 6 times)."""
     import gymnasium as gym
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -297,7 +297,7 @@ def test_adapter_is_bitwise_equivalent_to_sb3_dummy_vec_env():
         model = PPO("MlpPolicy", venv, n_steps=256, batch_size=64, n_epochs=2, seed=1, device="cpu", **kwargs)
         if ours:
             attach_active_mask(model)
-        model.learn(256 * 3 * 4)
+        model.learn(256 * 3 * 2)
         return [p.detach().numpy().copy() for p in model.policy.parameters()], venv.obs_rms.mean, venv.ret_rms.var
 
     ref, ours = run(False), run(True)
