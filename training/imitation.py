@@ -40,7 +40,9 @@ def make_teacher(name: str, env: Any) -> Any:
     raise ValueError(f"TrainConfig.bc_teacher must be one of {TEACHERS}, got {name!r}")
 
 
-def _learner(model: Any, vecnorm: Any):
+def learner_policy(model: Any, vecnorm: Any):
+    """The model's deterministic action dict for a dict of observations (normalised by ``vecnorm``)."""
+
     def act(observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         agents = list(observations)
         x = np.stack([observations[a] for a in agents]).astype(np.float32)
@@ -115,7 +117,7 @@ def dagger_warm_start(cfg: Any, model: Any, run_dir: Path) -> list[dict[str, flo
     for r in range(cfg.bc_rounds):
         seeds = list(range(next_seed, next_seed + cfg.bc_episodes))
         next_seed += cfg.bc_episodes
-        actor = None if r == 0 else _learner(model, vecnorm)
+        actor = None if r == 0 else learner_policy(model, vecnorm)
         x, y = collect(env, teacher, actor, seeds)
         xs.append(x)
         ys.append(y)

@@ -37,6 +37,7 @@ import numpy as np
 import yaml
 
 from supply_env.training.curves import plot_learning_curves
+from supply_env.training.imitation import learner_policy
 from supply_env.training.config import (
     TrainConfig,
     load_hyperparams,
@@ -191,17 +192,7 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path) -> list[Any]:
 
             if self.env is None:
                 self.env = make_parallel_env(cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
-            vecnorm = self.model.get_vec_normalize_env()
-            model = self.model
-
-            def policy(observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-                agents = list(observations)
-                x = np.stack([observations[a] for a in agents]).astype(np.float32)
-                if vecnorm is not None:
-                    x = vecnorm.normalize_obs(x)
-                actions, _ = model.predict(x, deterministic=True)
-                return {a: actions[i] for i, a in enumerate(agents)}
-
+            policy = learner_policy(self.model, self.model.get_vec_normalize_env())
             rows = [run_episode(self.env, policy, cfg.eval_seed + e) for e in range(cfg.eval_episodes)]
             final = float(np.median([r["J_final"] for r in rows]))
             mean = float(np.median([r["J_mean"] for r in rows]))
