@@ -425,9 +425,12 @@ class QPController(Controller):
         con = self.constraint(scenario, positions, previous_velocities)
         v_max = scenario.v_max if self.v_max is None else self.v_max
         if self.collision_avoidance is not None:
+            from supply_env.simulation import BOUNDARY_MARGIN
+
             u = self.collision_avoidance.solve(
                 positions, con.a, con.b, v_max=v_max, dt=scenario.dt,
                 speed_limit=self.speed_limit, slack_weight=self.slack_weight,
+                region=scenario.region, margin=BOUNDARY_MARGIN * scenario.diameter,
             )
         else:
             solve = solve_halfspace_qp if self.backend == "closed_form" else solve_halfspace_qp_osqp

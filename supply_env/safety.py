@@ -26,8 +26,11 @@ Discrete-time guarantee (single integrators, step ``dt``). Because ``|x|^2`` is 
 per step, so ``R >= r + 2 v_max dt`` keeps it from jumping past ``r`` unseen. A robot whose
 velocity is zero (e.g. one in no partition) satisfies its own half trivially. Under these
 conditions no two robots that start at least ``r`` apart ever come closer than ``r``; pairs
-that start closer are pushed apart (the barrier's right side is then positive). Not covered:
-unicycle dynamics and projections at the region's boundary.
+that start closer are pushed apart (the barrier's right side is then positive). A robot with
+a neighbour in range also keeps its step inside the region (wall rows in its QP), because the
+simulator's projection back into the region would change the motion after the barriers were
+checked; robots with nobody in range may be projected, which moves them no farther than the
+step. Not covered: unicycle dynamics.
 
 The Euclidean speed limit is not a linear constraint: as in the closed form, the solution is
 scaled down to ``v_max`` afterwards, which keeps every barrier with ``h >= 0`` satisfied
@@ -118,8 +121,22 @@ class CollisionAvoidance:
         return direction, rhs
 
     # ----------------------------------------------------------------------------------------
+    def walls(self, region: np.ndarray | None, position: np.ndarray, dt: float, margin: float = 0.0):
+        """Rows ``G u >= g`` keeping ``position + dt u`` inside the region (edges moved in by
+        ``margin``), so a step is never projected back at the boundary -- a projection changes
+        the motion after the barriers were checked and can close a gap (``g <= 0`` always:
+        ``u = 0`` stays feasible)."""
+        if region is None:
+            return np.empty((0, 2)), np.empty(0)
+        edges = np.roll(region, -1, axis=0) - region
+        outward = np.stack([edges[:, 1], -edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1)[:, None]
+        room = np.einsum("vk,vk->v", outward, region - position) - margin  # distance to each wall
+        # outward . u <= room / dt   <=>   -outward . u >= -room / dt
+        return -outward, -np.maximum(room, 0.0) / dt
+
     def solve(self, positions, a, b, *, v_max: float, dt: float, speed_limit: str = "euclidean",
-              slack_weight: float | None = None) -> np.ndarray:
+              slack_weight: float | None = None, region: np.ndarray | None = None,
+              margin: float = 0.0) -> np.ndarray:
         """Velocities (N, 2) for the coverage constraints ``a u >= b`` plus the barriers.
 
         Args:
@@ -128,6 +145,9 @@ class CollisionAvoidance:
             v_max, dt: speed limit and time step.
             speed_limit: ``"euclidean"`` or ``"box"``.
             slack_weight: the controller's eq. (12) kappa (original units), or None.
+            region, margin: the region's vertices and the wall margin of
+                `supply_env.simulation.step_positions`; robots with a neighbour in range then
+                also keep their step inside (None: no wall rows).
         """
         positions = np.asarray(positions, dtype=np.float64)
         a = np.asarray(a, dtype=np.float64)
@@ -137,7 +157,9 @@ class CollisionAvoidance:
             rows, rhs = self.barriers(positions, i, v_max, dt)
             if len(rows) == 0:
                 continue  # nobody in range: the closed form of eq. (10) stands
-            u[i] = self._solve_one(a[i], b[i], rows, rhs, v_max, speed_limit, slack_weight)
+            wall_rows, wall_rhs = self.walls(region, positions[i], dt, margin)
+            u[i] = self._solve_one(a[i], b[i], np.vstack([rows, wall_rows]), np.r_[rhs, wall_rhs],
+                                   v_max, speed_limit, slack_weight)
         return u
 
     def _solve_one(self, a, b, rows, rhs, v_max, speed_limit, slack_weight) -> np.ndarray:

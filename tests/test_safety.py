@@ -132,3 +132,25 @@ def test_pairs_starting_too_close_separate():
 def test_rejects_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         CollisionAvoidance(**kwargs)
+
+
+def test_step_stays_inside_region_when_a_neighbour_is_in_range():
+    # the simulator projects a step that leaves the region, which changes the motion after the
+    # barriers were checked; robots with a neighbour in range keep their step inside instead
+    ca = CollisionAvoidance(0.1)
+    region = scenarios.SQUARE
+    positions = np.array([[1.0 - 1e-7, 0.0], [0.85, 0.05]])
+    a = np.array([[1.0, -1.0], [0.0, 1.0]])  # robot 0 wants out through the wall x = 1
+    b = np.array([1.0, 0.01])
+    u = ca.solve(positions, a, b, v_max=V, dt=DT, region=region, margin=1e-9)
+    assert positions[0, 0] + DT * u[0, 0] <= 1.0 - 1e-9 + 1e-15
+    assert u[0, 1] < -0.5 * V  # it still moves along the wall
+
+
+def test_no_pair_closes_at_the_wall():
+    # scenario 1, seed 3: without the wall rows two robots met at the wall y = -1 (step 41)
+    sc = scenarios.paper(1, seed=3)
+    ctrl = QPController(tau=TAU, collision_avoidance=CollisionAvoidance(0.1))
+    traj = simulate(sc, ctrl, 60, tau=TAU, cost_every=30)
+    assert traj.min_distance()[0] >= 0.1
+    assert traj.min_distance().min() >= 0.1 * (1 - 1e-9)
