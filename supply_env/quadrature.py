@@ -2,7 +2,9 @@
 
 Area integrals: each convex cell is triangulated as a fan, and each triangle is split into
 ``n^2`` congruent sub-triangles with ``n = ceil(G * diam / tau)``, where ``G`` bounds
-``|grad log phi|`` (so log phi changes by at most ``tau`` across one sub-triangle); each
+``|grad log phi|`` on that triangle (`density.local_gradient_bound`; so log phi changes by at
+most ``tau`` across one sub-triangle); the points themselves are laid out by
+`supply_env.coverage`, batched over all cells of a partition. Each
 sub-triangle gets a collapsed (Duffy) Gauss rule of ``order^2`` points, exact for polynomials
 of degree ``2 * order - 1``.
 
@@ -15,13 +17,12 @@ sub-segments.
 
 from __future__ import annotations
 
-import math
 from functools import lru_cache
 
 import numpy as np
 from scipy.special import roots_jacobi, roots_legendre
 
-__all__ = ["DEFAULT_TAU", "AREA_ORDER", "EDGE_ORDER", "triangle_rule", "subtriangles", "segment_rule", "cell_points", "edge_points"]
+__all__ = ["DEFAULT_TAU", "AREA_ORDER", "EDGE_ORDER", "triangle_rule", "subtriangles", "segment_rule"]
 
 #: Default accuracy: largest change of log-density across one quadrature sub-triangle.
 #: Measured by ``benchmarks/bench_coverage.py`` on the paper's scenarios (README).
@@ -92,35 +93,3 @@ def segment_rule(n: int, order: int = EDGE_ORDER) -> tuple[np.ndarray, np.ndarra
     nodes.setflags(write=False)
     weights.setflags(write=False)
     return nodes, weights
-
-
-def cell_points(vertices: np.ndarray, gradient_bound: float, tau: float) -> tuple[np.ndarray, np.ndarray]:
-    """Quadrature points and weights on a convex polygon (fan triangulation from vertex 0).
-
-    Each fan triangle with longest side ``h`` is split into ``n^2`` sub-triangles,
-    ``n = max(1, ceil(gradient_bound * h / tau))``.
-    """
-    pts_list, w_list = [], []
-    a = vertices[0]
-    for k in range(1, len(vertices) - 1):
-        b, c = vertices[k], vertices[k + 1]
-        e1, e2 = b - a, c - a
-        area2 = e1[0] * e2[1] - e1[1] * e2[0]
-        if area2 <= 0.0:
-            continue  # degenerate (collinear) fan triangle: no area
-        h = max(math.hypot(*e1), math.hypot(*e2), math.hypot(*(c - b)))
-        n = max(1, math.ceil(gradient_bound * h / tau))
-        ref_pts, ref_w = triangle_rule(n)
-        pts_list.append(a + ref_pts[:, :1] * e1 + ref_pts[:, 1:] * e2)
-        w_list.append(ref_w * area2)
-    if not pts_list:
-        return np.empty((0, 2)), np.empty(0)
-    return np.concatenate(pts_list), np.concatenate(w_list)
-
-
-def edge_points(a: np.ndarray, b: np.ndarray, gradient_bound: float, tau: float) -> tuple[np.ndarray, np.ndarray]:
-    """Gauss-Legendre points and arc-length weights on the segment a -> b."""
-    length = math.hypot(b[0] - a[0], b[1] - a[1])
-    n = max(1, math.ceil(gradient_bound * length / tau))
-    nodes, w = segment_rule(n)
-    return a + nodes[:, None] * (b - a), w * length
