@@ -6,24 +6,29 @@ Every edge of the result is tagged with the robot on its other side, or `BOUNDAR
 lies on the region's boundary; the tags give the neighbour sets N_i^j and the edges e_il that
 the derivatives (Reynolds transport) integrate over.
 
-The clipping runs on Python floats: cells have a handful of vertices, and per-vertex numpy
-calls would cost more than the arithmetic.
+The clipping itself is compiled (`supply_env._kernels.voronoi`); `cell_arrays` gives its raw
+output to `supply_env.coverage`, `voronoi_cells` wraps it in `Cell` objects.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BOUNDARY", "Cell", "voronoi_cells", "polygon_area"]
+from supply_env import _kernels
+
+__all__ = ["BOUNDARY", "Cell", "voronoi_cells", "cell_arrays", "polygon_area"]
 
 #: Edge tag of an edge lying on the region's boundary.
 BOUNDARY = -1
 
 # Two robots closer than this (relative to the region's diameter) count as coincident.
 _COINCIDENT_RTOL = 1e-12
+# Points this close to a bisector (relative to the diameter, per unit distance between the
+# robots once that exceeds 1) count as on it; vertices this close are merged.
+_HALF_PLANE_RTOL = 1e-13
+_DUPLICATE_RTOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -60,48 +65,27 @@ def polygon_area(vertices: np.ndarray) -> float:
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
-def _clip(poly: list, tags: list, nx: float, ny: float, offset: float, tag: int, eps: float, dup: float):
-    """Clip a convex polygon to ``{q : nx*qx + ny*qy <= offset}``, tagging the new edge.
+def cell_arrays(region: np.ndarray, sites: np.ndarray, ids: np.ndarray, diameter: float):
+    """`voronoi_cells` in raw array form, relative to the region's centre (for `coverage`).
 
-    ``poly`` is a list of (x, y); ``tags[k]`` belongs to the edge poly[k] -> poly[k+1].
-    Returns the clipped (poly, tags), or the inputs themselves when nothing is cut.
+    Args:
+        region: (V, 2) counter-clockwise polygon, relative to its centre (vertex mean).
+        sites: (n, 2) the partition's robots, relative to the same centre.
+        ids: (n,) int64 global indices of those robots (the edge tags).
+        diameter: the region's diameter (sets the tolerances).
+
+    Returns:
+        vertices (n, cap, 2), tags (n, cap), counts (n,), degenerate (n,): cell k is
+        ``vertices[k, :counts[k]]`` with edge tags ``tags[k, :counts[k]]``.
     """
-    f = [nx * x + ny * y - offset for x, y in poly]
-    f_max, f_min = max(f), min(f)
-    if f_max <= eps:
-        return poly, tags
-    if f_min > eps:
-        return [], []
-    out, out_tags = [], []
-    n = len(poly)
-    fb, b = f[0], poly[0]
-    for k in range(n):
-        a, fa = b, fb
-        b = poly[k + 1] if k + 1 < n else poly[0]
-        fb = f[k + 1] if k + 1 < n else f[0]
-        if fa <= eps:
-            out.append(a)
-            out_tags.append(tags[k])
-            if fb > eps:  # leaving: the edge a -> x keeps its tag, then the clip line starts at x
-                t = fa / (fa - fb)
-                out.append((a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])))
-                out_tags.append(tag)
-        elif fb <= eps:  # entering: the part x -> b of edge k
-            t = fa / (fa - fb)
-            out.append((a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])))
-            out_tags.append(tags[k])
-    # Drop zero-length edges (a vertex on the clip line produces a duplicate point).
-    k = 0
-    while len(out) > 2 and k < len(out):
-        a, b = out[k], out[(k + 1) % len(out)]
-        if abs(a[0] - b[0]) <= dup and abs(a[1] - b[1]) <= dup:
-            del out[k]
-            del out_tags[k]
-        else:
-            k += 1
-    if len(out) < 3:
-        return [], []
-    return out, out_tags
+    return _kernels.voronoi(
+        np.ascontiguousarray(region, dtype=np.float64),
+        np.ascontiguousarray(sites, dtype=np.float64),
+        np.ascontiguousarray(ids, dtype=np.int64),
+        _COINCIDENT_RTOL * diameter,
+        _HALF_PLANE_RTOL * diameter,
+        _DUPLICATE_RTOL * diameter,
+    )
 
 
 def voronoi_cells(region: np.ndarray, positions: np.ndarray, members: np.ndarray) -> list[Cell]:
@@ -115,6 +99,11 @@ def voronoi_cells(region: np.ndarray, positions: np.ndarray, members: np.ndarray
     Returns:
         One `Cell` per member, in the order of ``members``. The cells tile the region.
 
+    Each cell is the region clipped by the half-planes ``(p_l - p_i) . q <= (|p_l|^2 -
+    |p_i|^2) / 2`` of the other robots, nearest first, stopping once the next bisector misses
+    the disc around p_i that holds the cell. Points within 1e-13 x the diameter of a bisector
+    count as on it, and vertices closer than 1e-12 x the diameter are merged.
+
     Coincident robots (closer than 1e-12 x the region's diameter) are separated by the line
     through their common position with normal ``(cos a, sin a)``, ``a = 1 + 0.5 * (index of
     the later robot)`` radians, the lower index taking the negative side: the limit of nudging
@@ -123,54 +112,14 @@ def voronoi_cells(region: np.ndarray, positions: np.ndarray, members: np.ndarray
     """
     # Work relative to the region's centre: the bisector offsets (|p_b|^2 - |p_a|^2) / 2 lose
     # everything to cancellation far from the origin (4 % mass errors at 5e6 m, UTM northings).
-    centre = np.asarray(region, dtype=np.float64).mean(axis=0)
-    region_list = [(float(x), float(y)) for x, y in np.asarray(region, dtype=np.float64) - centre]
-    diam = max(math.hypot(a[0] - b[0], a[1] - b[1]) for a in region_list for b in region_list)
-    coincide = _COINCIDENT_RTOL * diam
-    # Tolerance on the half-plane test: points this close to a bisector count as on it.
-    eps = 1e-13 * diam
-    dup = 1e-12 * diam  # vertices closer than this are merged
+    region = np.asarray(region, dtype=np.float64)
+    centre = region.mean(axis=0)
+    diff = region[:, None, :] - region[None, :, :]
+    diameter = float(np.sqrt(np.max(np.sum(diff * diff, axis=-1))))
+    members = np.asarray(members, dtype=np.int64)
     sites = np.asarray(positions, dtype=np.float64)[members] - centre
-    ids = [int(i) for i in members]
-    pts = sites.tolist()
-    # Nearest first, so each cell shrinks fast and far robots are skipped by the radius test.
-    diff = sites[:, None, :] - sites[None, :, :]
-    dist_all = np.sqrt(np.einsum("abk,abk->ab", diff, diff))
-    orders = np.argsort(dist_all, axis=1, kind="stable").tolist()
-    dist_all = dist_all.tolist()
-    boundary_tags = [BOUNDARY] * len(region_list)
-    cells = []
-    for a, order in enumerate(orders):
-        px, py = pts[a]
-        dist_a = dist_all[a]
-        poly, tags = region_list, boundary_tags
-        radius = max(math.hypot(x - px, y - py) for x, y in poly)
-        degenerate = False
-        for b in order:
-            if b == a:
-                continue
-            dist = dist_a[b]
-            if dist > 2.0 * radius + coincide:
-                break  # the bisector misses the disc that holds the cell; so do all farther ones
-            qx, qy = pts[b]
-            if dist <= coincide:
-                degenerate = True
-                angle = 1.0 + 0.5 * max(ids[a], ids[b])
-                nx, ny = math.cos(angle), math.sin(angle)
-                if ids[a] > ids[b]:
-                    nx, ny = -nx, -ny
-                offset = nx * px + ny * py
-            else:
-                # |q - p_a|^2 <= |q - p_b|^2  <=>  (p_b - p_a) . q <= (|p_b|^2 - |p_a|^2) / 2
-                nx, ny = qx - px, qy - py
-                offset = 0.5 * ((qx * qx + qy * qy) - (px * px + py * py))
-            clipped, tags = _clip(poly, tags, nx, ny, offset, ids[b], eps * max(dist, 1.0), dup)
-            if not clipped:
-                poly = clipped
-                break
-            if clipped is not poly:
-                poly = clipped
-                radius = max(math.hypot(x - px, y - py) for x, y in poly)
-        vertices = np.array(poly, dtype=np.float64).reshape(-1, 2) + centre
-        cells.append(Cell(ids[a], vertices, np.array(tags, dtype=np.int64), degenerate))
-    return cells
+    vertices, tags, counts, degenerate = cell_arrays(region - centre, sites, members, diameter)
+    return [
+        Cell(int(i), vertices[k, : counts[k]] + centre, tags[k, : counts[k]].copy(), bool(degenerate[k]))
+        for k, i in enumerate(members)
+    ]

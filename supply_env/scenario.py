@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -80,12 +81,21 @@ def _convex_ccw(region: np.ndarray) -> np.ndarray:
     return region
 
 
-def _outside_distance(region: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Signed distance beyond the farthest edge line (<= 0 inside a CCW convex region)."""
-    a = region
-    e = np.roll(region, -1, axis=0) - region
-    normal = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.hypot(e[:, 0], e[:, 1])[:, None]  # outward
-    return np.max(np.einsum("pvk,vk->pv", points[:, None, :] - a[None], normal), axis=1)
+def _outside_distance(region: np.ndarray, points: np.ndarray, normal: np.ndarray | None = None) -> np.ndarray:
+    """Signed distance beyond the farthest edge line (<= 0 inside a CCW convex region).
+
+    ``normal``: the (V, 2) outward unit edge normals, if already known.
+    """
+    if normal is None:
+        e = np.roll(region, -1, axis=0) - region
+        normal = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.hypot(e[:, 0], e[:, 1])[:, None]
+    rel = points[:, None, :] - region[None]  # relative to each edge's start: no cancellation
+    return np.max(rel[..., 0] * normal[:, 0] + rel[..., 1] * normal[:, 1], axis=1)
+
+
+def _readonly(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,6 +195,10 @@ class Scenario:
         set_("Sigma", cov)
         if not isinstance(self.name, str):
             raise TypeError(f"Scenario.name must be a str, got {self.name!r}")
+        # Frozen all the way down: the derived quantities below are computed once and cached,
+        # so an in-place change of a field would leave them stale. Use `replace` instead.
+        for name in ("region", "demand_locations", "demands", "supplies", "positions", "Sigma"):
+            getattr(self, name).setflags(write=False)
 
     @staticmethod
     def _diameter(region: np.ndarray) -> float:
@@ -208,25 +222,32 @@ class Scenario:
         return int(self.demands.shape[1])
 
     # --- derived quantities ------------------------------------------------------------------
-    @property
+    # (cached: the fields are read-only; the arrays returned are read-only too)
+    @cached_property
     def membership(self) -> np.ndarray:
         """(M, N) bool: robot i is in partition j, eq. (5): some k with d[j,k] > 0 and s[i,k] > 0."""
-        return ((self.demands > 0).astype(np.int64) @ (self.supplies > 0).T.astype(np.int64)) > 0
+        return _readonly(((self.demands > 0).astype(np.int64) @ (self.supplies > 0).T.astype(np.int64)) > 0)
 
-    @property
+    @cached_property
     def kernel_weights(self) -> np.ndarray:
         """(M, N) w_l^j = sum over k with d[j,k] > 0 of s[l,k] (eq. 8's capacity factor)."""
-        return (self.demands > 0).astype(np.float64) @ self.supplies.T
+        return _readonly((self.demands > 0).astype(np.float64) @ self.supplies.T)
 
-    @property
+    @cached_property
     def total_demand(self) -> np.ndarray:
         """(M,) dbar_j = sum_k d[j,k] (eq. 7's demand factor)."""
-        return self.demands.sum(axis=1)
+        return _readonly(self.demands.sum(axis=1))
 
-    @property
+    @cached_property
     def precision(self) -> np.ndarray:
         """(2, 2) A = Sigma^{-1} / sigma, so that the kernels are exp(-x^T A x)."""
-        return np.linalg.inv(self.Sigma) / self.sigma
+        return _readonly(np.linalg.inv(self.Sigma) / self.sigma)
+
+    @cached_property
+    def _edge_normals(self) -> np.ndarray:
+        """(V, 2) outward unit normals of the region's edges (edge k: vertex k -> k+1)."""
+        e = np.roll(self.region, -1, axis=0) - self.region
+        return _readonly(np.stack([e[:, 1], -e[:, 0]], axis=1) / np.hypot(e[:, 0], e[:, 1])[:, None])
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
@@ -234,7 +255,7 @@ class Scenario:
         lo, hi = self.region.min(axis=0), self.region.max(axis=0)
         return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
-    @property
+    @cached_property
     def diameter(self) -> float:
         """Largest distance between two points of the region."""
         return self._diameter(self.region)
@@ -250,7 +271,7 @@ class Scenario:
         """Whether each of the (P, 2) points lies in the region (boundary included)."""
         points = np.atleast_2d(np.asarray(points, dtype=np.float64))
         tol = _INSIDE_RTOL * self.diameter if tol is None else tol
-        return _outside_distance(self.region, points) <= tol
+        return _outside_distance(self.region, points, self._edge_normals) <= tol
 
     # --- copies ----------------------------------------------------------------------------
     def replace(self, **changes) -> "Scenario":

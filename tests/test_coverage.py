@@ -189,7 +189,7 @@ def test_position_derivatives_match_finite_differences(name):
     # keep perturbations inside the region: pull boundary robots in a little
     centre = sc.region.mean(0)
     p0 = centre + (p0 - centre) * (1 - 1e-3)
-    cov = evaluate(sc, p0, derivatives=True, tau=TIGHT_TAU)
+    cov = evaluate(sc, p0, derivatives=True, tau=TIGHT_TAU, pairwise=True)
     # The 9 m arena needs ~20x more quadrature points than the square: check one partition.
     partitions = [0] if name == "hardware" else range(sc.num_demands)
     for j in partitions:
@@ -260,6 +260,32 @@ def test_time_modes_differ_and_none_is_zero():
     assert not np.allclose(paper.dcentroid_dt, literal.dcentroid_dt)
     # position derivatives do not depend on the time mode
     np.testing.assert_array_equal(paper.dcost_dp, none.dcost_dp)
+
+
+@pytest.mark.parametrize("mode, neighbours_only", [("paper", False), ("paper", True), ("full", False)])
+def test_time_derivative_is_the_sum_over_pairwise_derivatives(mode, neighbours_only):
+    """Without ``pairwise`` the time derivative is integrated in one pass (the velocities folded
+    into the integrand); it must equal sum_{l != i} (d/dp_l) v_l built from the pairwise arrays.
+    Both use the same quadrature points, so they agree to rounding (1e-10 of each scale)."""
+    sc = CASES["paper2"]
+    vel = np.random.default_rng(3).normal(scale=0.1, size=sc.positions.shape)
+    kw = dict(derivatives=True, time_mode=mode, neighbours_only=neighbours_only)
+    fast = evaluate(sc, sc.positions, vel, **kw)
+    pairs = evaluate(sc, sc.positions, vel, pairwise=True, **kw)
+    assert fast.dmass_dp_all is None and fast.dcentroid_dp_all is None
+    for name in ("mass", "dmass_dp", "dcentroid_dp", "dcost_dp", "dmass_dt", "dcentroid_dt", "dcost_dt"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(pairs, name), err_msg=name)
+    # "full": dm/dt = sum_{l != i} dm/dp_l v_l over the partition ("paper" is checked against
+    # finite differences with the domain held fixed in test_time_derivatives_match_finite_differences)
+    others = ~np.eye(sc.num_robots, dtype=bool)[None]
+    if mode == "full":
+        sources = others & pairs.member[:, None, :]
+        dm, dc = pairs.dmass_dp_all, pairs.dcentroid_dp_all
+        expect_m = np.einsum("jilk,lk->ji", np.where(sources[..., None], dm, 0.0), vel)
+        expect_c = np.einsum("jilab,lb->jia", np.where(sources[..., None, None], dc, 0.0), vel)
+        scale_m = np.abs(dm).max(axis=(2, 3)) * 0.1 + 1e-300
+        assert np.all(np.abs(fast.dmass_dt - expect_m) <= 1e-10 * scale_m)
+        np.testing.assert_allclose(fast.dcentroid_dt, expect_c, rtol=0, atol=1e-10 * np.abs(dc).max())
 
 
 def test_zero_velocity_gives_zero_time_derivative():

@@ -134,7 +134,7 @@ def test_cells_tile_the_region(sc):
 def test_outputs_finite_masses_nonnegative_centroids_in_cells(sc, time_mode):
     rng = np.random.default_rng(0)
     velocities = rng.uniform(-sc.v_max, sc.v_max, (sc.num_robots, 2))
-    cov = evaluate(sc, sc.positions, velocities, derivatives=True, time_mode=time_mode)
+    cov = evaluate(sc, sc.positions, velocities, derivatives=True, time_mode=time_mode, pairwise=True)
     for name in ("mass", "centroid", "cost", "dmass_dp", "dcentroid_dp", "dcost_dp", "dmass_dt",
                  "dcentroid_dt", "dcost_dt", "dmass_dp_all", "dcentroid_dp_all"):
         assert np.all(np.isfinite(getattr(cov, name))), name

@@ -318,7 +318,7 @@ def check(sc: Scenario, positions=None, tau=None):
     """
     p = sc.positions if positions is None else np.asarray(positions, dtype=np.float64)
     v = np.full_like(p, 0.03) * np.where(np.arange(len(p)) % 2, 1.0, -1.0)[:, None]
-    cov = evaluate(sc, p, v, derivatives=True, tau=tau)
+    cov = evaluate(sc, p, v, derivatives=True, tau=tau, pairwise=True)
     u = QPController(tau=tau).velocities(sc, p, v)
     for name in COVERAGE_ARRAYS:
         assert np.all(np.isfinite(getattr(cov, name))), name
