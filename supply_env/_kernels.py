@@ -12,6 +12,7 @@ arithmetic (see ``benchmarks/bench_coverage.py``).
 
 Contents:
     voronoi          exact tagged Voronoi cells of one partition (half-plane clipping)
+    partition_setup  the cells, the density's affine terms and the fan triangles at once
     fan_triangles    fan triangulation of the cells with a local bound on |grad log phi|
     area_moments     quadrature moments over the cells (masses, centroids, derivatives)
     edge_moments     Gauss-Legendre moments over the shared edges (Reynolds transport)
@@ -233,6 +234,41 @@ def fan_triangles(vertices, counts, kernels, reach, precision_norm, relevance):
             longest[t] = side
             t += 1
     return corners, owner, bound, longest
+
+
+@nb.njit(cache=True)
+def partition_setup(region, cell_sites, sites, ids, coincide, eps, dup, precision, precision_norm,
+                    demand_location, total_demand, weights, relevance):
+    """Everything one partition needs before integrating, in one call.
+
+    The cells of ``cell_sites`` (as `voronoi`; normally the same as the density's ``sites``), the local neighbour matrix ``adjacent[k, l]`` (cells k and l
+    share an edge), the density's affine terms (as `density.affine_terms`), ``reach[l] =
+    |mu - p_l|`` and the fan triangles (as `fan_triangles`).
+    """
+    vertices, tags, counts, degenerate = voronoi(region, cell_sites, ids, coincide, eps, dup)
+    n = sites.shape[0]
+    adjacent = np.zeros((n, n), dtype=np.bool_)
+    for k in range(n):
+        for t in range(counts[k]):
+            if tags[k, t] >= 0:
+                for l in range(n):
+                    if ids[l] == tags[k, t]:
+                        adjacent[k, l] = True
+    # log phi = b(q) - logsumexp_l y_l(q), b = [q, 1] @ base, y_l = [q, 1] @ kernels[:, l]
+    a_mu = precision @ demand_location
+    base = np.empty(3)
+    base[0], base[1] = 2.0 * a_mu[0], 2.0 * a_mu[1]
+    base[2] = np.log(total_demand) - (demand_location[0] * a_mu[0] + demand_location[1] * a_mu[1])
+    kernels = np.empty((3, n))
+    reach = np.empty(n)
+    for l in range(n):
+        ax = precision[0, 0] * sites[l, 0] + precision[0, 1] * sites[l, 1]
+        ay = precision[1, 0] * sites[l, 0] + precision[1, 1] * sites[l, 1]
+        kernels[0, l], kernels[1, l] = 2.0 * ax, 2.0 * ay
+        kernels[2, l] = np.log(weights[l]) - (sites[l, 0] * ax + sites[l, 1] * ay)
+        reach[l] = np.hypot(sites[l, 0] - demand_location[0], sites[l, 1] - demand_location[1])
+    corners, owner, bound, longest = fan_triangles(vertices, counts, kernels, reach, precision_norm, relevance)
+    return vertices, tags, counts, degenerate, adjacent, base, kernels, reach, corners, owner, bound, longest
 
 
 @nb.njit(cache=True, fastmath=True)

@@ -31,7 +31,7 @@ from functools import lru_cache
 import numpy as np
 
 from supply_env import _kernels, density, quadrature
-from supply_env.geometry import BOUNDARY, cell_arrays
+from supply_env.geometry import voronoi_tolerances
 from supply_env.scenario import Scenario
 
 __all__ = ["Coverage", "evaluate", "TIME_MODES"]
@@ -250,6 +250,7 @@ def evaluate(
     p_rel = p - origin
     cell_rel = p_rel if cell_positions is None else cell_p - origin
     rule = _area_rule()
+    tolerances = voronoi_tolerances(diameter)
     nodes, node_weights = quadrature.segment_rule(1)
     pairwise = bool(derivatives and pairwise)
 
@@ -280,27 +281,24 @@ def evaluate(
         n_cells = len(idx)
         local[:] = -1
         local[idx] = np.arange(n_cells)
-        vertices, tags, counts, degen = cell_arrays(region, cell_rel[idx], idx, diameter)
+        sites = np.ascontiguousarray(p_rel[idx])
+        mu = scenario.demand_locations[j] - origin
+        (vertices, tags, counts, degen, adjacent, base, kernels, reach, corners, owner, bound, longest) = (
+            _kernels.partition_setup(
+                region, np.ascontiguousarray(cell_rel[idx]), sites, idx, *tolerances, precision, precision_norm, mu,
+                float(total_demand[j]), np.ascontiguousarray(weights[j, idx]), density.RELEVANCE_NATS,
+            )
+        )
         absolute = vertices + origin
         absolute.flags.writeable = False
         row = [None] * n_robots
         for k, i in enumerate(idx):
             row[i] = absolute[k, : counts[k]]
         cells_out.append(tuple(row))
-        for k, i in enumerate(idx):
-            t = tags[k, : counts[k]]
-            neighbours[j, i, t[t != BOUNDARY]] = True
+        neighbours[j][np.ix_(idx, idx)] = adjacent
         degenerate[j, idx] = degen
 
-        sites = np.ascontiguousarray(p_rel[idx])
-        mu = scenario.demand_locations[j] - origin
-        base, kernels = density.affine_terms(precision, mu, total_demand[j], sites, weights[j, idx])
-        reach = np.hypot(*(sites - mu).T)  # |mu - p_l|, for the local gradient bounds
-
         # --- area integrals (eq. 3) ------------------------------------------------------
-        corners, owner, bound, longest = _kernels.fan_triangles(
-            vertices, counts, kernels, reach, precision_norm, density.RELEVANCE_NATS
-        )
         if np.any(bound * longest > _PRUNE_RANGE):  # large arenas only
             corners, owner, bound, longest = _prune(
                 corners, owner, bound, longest, n_cells, base, kernels, precision_norm, mu, sites

@@ -817,6 +817,14 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"every live agent must act; missing actions for {missing}")
+        try:  # fast path: every action a finite real (2,) array
+            out = np.array([actions[agent] for agent in self.agents])
+        except (TypeError, ValueError):  # ragged or not numeric: the loop below names the agent
+            out = None
+        if out is not None and out.dtype.kind in "fiub" and out.shape == (len(self.agents), 2):
+            out = out.astype(np.float64)
+            if np.all(np.isfinite(out)):
+                return self._onto_unit_disk(out)
         out = np.empty((len(self.agents), 2), dtype=np.float64)
         for i, agent in enumerate(self.agents):
             if np.iscomplexobj(actions[agent]):  # float64 conversion would drop the imaginary part
@@ -830,6 +838,10 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"action of {agent} must be finite, got {a.tolist()}")
             out[i] = a
+        return self._onto_unit_disk(out)
+
+    @staticmethod
+    def _onto_unit_disk(out: np.ndarray) -> np.ndarray:
         norm = np.hypot(out[:, 0], out[:, 1])
         # Scale onto the unit disk only where needed, so in-disk actions pass through bit-exact.
         over = norm > 1.0

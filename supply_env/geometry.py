@@ -18,7 +18,7 @@ import numpy as np
 
 from supply_env import _kernels
 
-__all__ = ["BOUNDARY", "Cell", "voronoi_cells", "cell_arrays", "polygon_area"]
+__all__ = ["BOUNDARY", "Cell", "voronoi_cells", "cell_arrays", "voronoi_tolerances", "polygon_area"]
 
 #: Edge tag of an edge lying on the region's boundary.
 BOUNDARY = -1
@@ -82,10 +82,13 @@ def cell_arrays(region: np.ndarray, sites: np.ndarray, ids: np.ndarray, diameter
         np.ascontiguousarray(region, dtype=np.float64),
         np.ascontiguousarray(sites, dtype=np.float64),
         np.ascontiguousarray(ids, dtype=np.int64),
-        _COINCIDENT_RTOL * diameter,
-        _HALF_PLANE_RTOL * diameter,
-        _DUPLICATE_RTOL * diameter,
+        *voronoi_tolerances(diameter),
     )
+
+
+def voronoi_tolerances(diameter: float) -> tuple[float, float, float]:
+    """(coincide, eps, dup) of `_kernels.voronoi` for a region of this diameter (see there)."""
+    return _COINCIDENT_RTOL * diameter, _HALF_PLANE_RTOL * diameter, _DUPLICATE_RTOL * diameter
 
 
 def voronoi_cells(region: np.ndarray, positions: np.ndarray, members: np.ndarray) -> list[Cell]:
