@@ -11,7 +11,7 @@ import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +21,7 @@ from supply_env.controllers import QPController
 from supply_env.coverage import evaluate
 from supply_env.safety import CollisionAvoidance
 from supply_env.scenario import Scenario
-from supply_env.simulation import Trajectory, project_to_region, simulate
+from supply_env.simulation import Trajectory, pairwise_min_distance, project_to_region, simulate
 
 __all__ = ["TrialSpec", "build_scenario", "run_trial", "run_trials", "quartiles",
            "paired_summary", "hardware_claim"]
@@ -46,6 +46,11 @@ class TrialSpec:
         perturbation: standard deviation (m) of a Gaussian nudge of the initial positions,
             drawn from ``perturbation_seed`` (sensitivity checks; 0 = none).
         perturbation_seed: seed of that nudge.
+        min_start_distance: if > 0, initial positions with a pair closer than this are
+            redrawn (uniformly in the region, from a stream derived from ``seed``) until every
+            pair is at least this far apart; the rest of the draw is kept. The collision-
+            avoidance experiment uses it: a barrier keeps a safe start safe, but no controller
+            can undo a start that already violates it.
     """
 
     scenario: int | str
@@ -59,6 +64,7 @@ class TrialSpec:
     keep_trajectory: bool = False
     perturbation: float = 0.0
     perturbation_seed: int = 0
+    min_start_distance: float = 0.0
 
     def __post_init__(self) -> None:
         if self.scenario not in (1, 2, "hardware1", "hardware2"):
@@ -77,7 +83,20 @@ def build_scenario(spec: TrialSpec) -> Scenario:
         rng = np.random.default_rng(spec.perturbation_seed)
         nudged = scenario.positions + spec.perturbation * rng.normal(size=scenario.positions.shape)
         scenario = scenario.replace(positions=project_to_region(scenario.region, nudged))
+    if spec.min_start_distance > 0 and pairwise_min_distance(scenario.positions[None])[0] < spec.min_start_distance:
+        scenario = scenario.replace(positions=_spread_positions(scenario, spec.min_start_distance, spec.seed))
     return scenario
+
+
+def _spread_positions(scenario: Scenario, distance: float, seed: int, attempts: int = 10_000) -> np.ndarray:
+    """Uniform positions in the region's bounding box, rejected until inside and pairwise >= distance."""
+    rng = np.random.default_rng([seed, 1])  # a stream of its own: the Table I draw is unchanged
+    lo, hi = scenario.region.min(axis=0), scenario.region.max(axis=0)
+    for _ in range(attempts):
+        p = rng.uniform(lo, hi, scenario.positions.shape)
+        if np.all(scenario.contains(p)) and pairwise_min_distance(p[None])[0] >= distance:
+            return p
+    raise RuntimeError(f"no start with all {scenario.num_robots} robots {distance} m apart in {attempts} draws")
 
 
 def build_controller(spec: TrialSpec) -> QPController:
@@ -97,7 +116,7 @@ def run_trial(spec: TrialSpec) -> dict:
     distances = trajectory.min_distance()
     row = {
         **{k: v for k, v in asdict(spec).items()
-           if k not in ("keep_trajectory", "perturbation", "perturbation_seed")},
+           if k not in ("keep_trajectory", "perturbation", "perturbation_seed", "min_start_distance")},
         "num_robots": scenario.num_robots,
         "num_demands": scenario.num_demands,
         "initial_cost": float(trajectory.total_cost[0]),
@@ -106,6 +125,9 @@ def run_trial(spec: TrialSpec) -> dict:
         "min_distance": float(distances.min()),
         "wall_time_s": wall,
     }
+    if spec.min_start_distance > 0:  # was the trial's own draw replaced by a spread-out start?
+        original = build_scenario(replace(spec, min_start_distance=0.0))
+        row["start_redrawn"] = bool(pairwise_min_distance(original.positions[None])[0] < spec.min_start_distance)
     if spec.keep_trajectory:
         row["trajectory"] = trajectory
     return row

@@ -10,9 +10,10 @@ Parts (``--parts``, default all but ``tau``):
   of ``fig2``, re-used when ``fig2`` ran too).
 * ``hardware`` -- the hardware experiments 1 and 2 (Figs. 1 and 4) and a check of the paper's
   claim that the robot with the largest supply ends at the centroid of the larger demand.
-* ``safety``   -- the first ``--safety-trials`` trials of each scenario with collision avoidance
-  (`supply_env.safety`) on: minimum distance seen and final cost, known vs hidden, with and
-  without it.
+* ``safety``   -- the first ``--safety-trials`` trials of each scenario with and without collision
+  avoidance (`supply_env.safety`) from the same start, with every pair at least ``r`` apart
+  (a Table I draw that puts two robots closer has its positions redrawn): minimum distance
+  seen and final cost, known vs hidden, with and without it.
 * ``tau``      -- the quadrature check that justifies ``--tau``: errors of ``J`` and of the
   controller's velocities at candidate ``tau`` values against a tight reference, and how a
   trial's final ``J`` moves under the change of tau compared with a 1e-9 m nudge of its start.
@@ -123,7 +124,7 @@ def parse_args(argv: list[str] | None) -> Config:
         hardware_steps=args.hardware_steps, tau=None if args.tau == 0 else args.tau,
         seed=args.seed, workers=args.workers, out=args.out, cost_every=args.cost_every,
         safety_distance=args.safety_distance,
-        safety_trials=min(args.safety_trials, args.trials) if "fig2" in args.parts else args.safety_trials,
+        safety_trials=args.safety_trials,
         tau_candidates=tuple(args.tau_candidates), tau_trials=args.tau_trials,
         progress=not args.no_progress, resume=args.resume,
     )
@@ -234,23 +235,22 @@ def run_hardware(cfg: Config, report: dict) -> None:
     (cfg.out / "hardware_claim.json").write_text(json.dumps(claims, indent=2))
 
 
-def run_safety(cfg: Config, report: dict, fig2_rows: list[dict] | None) -> None:
+def run_safety(cfg: Config, report: dict) -> None:
+    # Both runs of a trial start from the same state, with every pair at least r apart: the
+    # Table I draw where it already is, else positions redrawn (TrialSpec.min_start_distance).
+    r = cfg.safety_distance
     trials = range(cfg.safety_trials)
     specs = [s for sc in (1, 2) for cap in ("known", "hidden")
-             for s in _specs(cfg, sc, trials, cap, safety_distance=cfg.safety_distance)]
+             for s in _specs(cfg, sc, trials, cap, safety_distance=r, min_start_distance=r)]
     specs = [TrialSpec(**{**s.__dict__, "keep_trajectory": False}) for s in specs]
     start = time.perf_counter()
     safe = run_trials(specs, cfg.workers, desc="collision avoidance", progress=cfg.progress,
                       checkpoint=_checkpoint(cfg, "safety"))
     wall = time.perf_counter() - start
-    if fig2_rows is not None and cfg.safety_trials <= cfg.trials:
-        plain = [r for r in fig2_rows if r["trial"] < cfg.safety_trials]
-    else:
-        plain_specs = [TrialSpec(**{**s.__dict__, "safety_distance": None}) for s in specs]
-        plain = run_trials(plain_specs, cfg.workers, desc="without collision avoidance",
-                           progress=cfg.progress)
-    _write_csv(cfg.out / "safety_trials.csv", safe)
-    r = cfg.safety_distance
+    plain_specs = [TrialSpec(**{**s.__dict__, "safety_distance": None}) for s in specs]
+    plain = run_trials(plain_specs, cfg.workers, desc="same starts, no collision avoidance",
+                       progress=cfg.progress, checkpoint=_checkpoint(cfg, "safety_off"))
+    _write_csv(cfg.out / "safety_trials.csv", safe + plain)
     summary = {}
     for sc in (1, 2):
         entry = {}
@@ -260,6 +260,7 @@ def run_safety(cfg: Config, report: dict, fig2_rows: list[dict] | None) -> None:
             start_ok = [x["initial_min_distance"] >= r for x in on]
             entry[cap] = {
                 "trials": len(on),
+                "starts_redrawn": int(sum(x["start_redrawn"] for x in on)),
                 "trials_starting_closer_than_r": int(len(on) - sum(start_ok)),
                 "min_distance_on": float(min(x["min_distance"] for x in on)),
                 "min_distance_on_safe_starts": float(min((x["min_distance"] for x, ok in zip(on, start_ok) if ok),
@@ -389,15 +390,15 @@ def summary_markdown(report: dict, cfg: Config) -> str:
     if "safety" in report:
         sf = report["safety"]
         lines += [f"Collision avoidance (r = {sf['min_distance']} m, {cfg.safety_trials} trials per "
-                  f"scenario, {sf['wall_time_s']:.0f} s wall time):", "",
-                  "| scenario | capacity | min distance off / on | trials < r off / on | trials starting < r "
+                  f"scenario, every pair starting >= r apart, {sf['wall_time_s']:.0f} s wall time with it on):", "",
+                  "| scenario | capacity | starts redrawn | min distance off / on | trials < r off / on "
                   "| median final J off / on | median ratio on/off |", "| --- | --- | --- | --- | --- | --- | --- |"]
         for sc in (1, 2):
             for cap in ("known", "hidden"):
                 e = sf["summary"][f"scenario{sc}"][cap]
-                lines.append(f"| {sc} | {cap} | {e['min_distance_off']:.3g} / {e['min_distance_on']:.3g} | "
-                             f"{e['trials_below_r_off']} / {e['trials_below_r_on']} | "
-                             f"{e['trials_starting_closer_than_r']} | {_fmt(e['final_cost_off']['median'])} / "
+                lines.append(f"| {sc} | {cap} | {e['starts_redrawn']} | {e['min_distance_off']:.3g} / "
+                             f"{e['min_distance_on']:.3g} | {e['trials_below_r_off']} / {e['trials_below_r_on']} | "
+                             f"{_fmt(e['final_cost_off']['median'])} / "
                              f"{_fmt(e['final_cost_on']['median'])} | {e['median_ratio_on_over_off']:.3g} |")
         for sc in (1, 2):
             lines.append(f"\nScenario {sc} with collision avoidance: known < hidden in "
@@ -460,7 +461,7 @@ def main(argv: list[str] | None = None) -> int:
     if "hardware" in cfg.parts:
         run_hardware(cfg, report)
     if "safety" in cfg.parts:
-        run_safety(cfg, report, fig2_rows)
+        run_safety(cfg, report)
     if "tau" in cfg.parts:
         run_tau(cfg, report)
     report["wall_time_s"] = time.perf_counter() - start

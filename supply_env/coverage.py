@@ -17,6 +17,10 @@ centroid c, and e_il the edge shared with neighbour l at distance n_il = |p_l - 
 
 with ``dphi/dp_l = -2 phi r_l (q - p_l)^T A``. All the area integrals reduce to the moments
 ``int_V phi r_l [1, q, q q^T]`` and the edge integrals to ``int_e phi [1, q, q q^T] ds``.
+The time derivatives need only ``sum_l (d/dp_l) v_l``, so the velocities are folded into the
+integrand: with ``s(q) = sum_{l != i} r_l (q - p_l)^T 2A v_l``, the interior part of dm/dt is
+``-int_V phi s`` and of dc/dt ``-(1/m) int_V (q - c) phi s`` -- one pass, no (N, N) moments.
+The loops themselves are compiled (`supply_env._kernels`).
 
 Numerics: each cell's integrand is scaled by ``exp(-max log phi)`` over its quadrature points,
 so no intermediate overflows or underflows; only the returned masses and costs carry the
@@ -70,7 +74,8 @@ class Coverage:
         dmass_dt, dcentroid_dt, dcost_dt: (M, N), (M, N, 2), (M, N) time derivatives given the
             other robots' velocities.
         dmass_dp_all, dcentroid_dp_all: (M, N, N, 2), (M, N, N, 2, 2): ``[j, i, l]`` is
-            d(m_i^j)/dp_l and d(c_i^j)/dp_l for every robot l (the diagonal is the self term).
+            d(m_i^j)/dp_l and d(c_i^j)/dp_l for every robot l (the diagonal is the self term);
+            None unless `evaluate` was called with ``pairwise=True``.
     """
 
     member: np.ndarray
@@ -201,6 +206,10 @@ def evaluate(
             ``positions`` (the density always uses ``positions``). Holding the cells fixed
             while moving the density's robots is the domain-fixed variation that the "paper"
             time derivative describes; tests use it to check that derivative.
+        pairwise: with ``derivatives``, also return ``dmass_dp_all`` and ``dcentroid_dp_all``
+            (every cell's derivative with respect to every robot of its partition). Off by
+            default: they cost ~6 moments per robot at every point, and neither the
+            controller nor the time derivatives need them (see the module docstring).
 
     Returns:
         A `Coverage`.
@@ -233,6 +242,9 @@ def evaluate(
     if isinstance(tau, bool) or not isinstance(tau, (int, float, np.floating, np.integer)) or not np.isfinite(tau) or tau <= 0:
         raise ValueError(f"tau must be a finite number > 0, got {tau!r}")
     tau = float(tau)
+    for name, flag in (("derivatives", derivatives), ("neighbours_only", neighbours_only), ("pairwise", pairwise)):
+        if not isinstance(flag, (bool, np.bool_)):
+            raise TypeError(f"{name} must be a bool, got {flag!r}")
 
     member = scenario.membership.copy()
     total_demand = scenario.total_demand

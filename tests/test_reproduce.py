@@ -10,9 +10,9 @@ import pytest
 
 from supply_env import cli, scenarios
 from supply_env.baselines import reproduce
-from supply_env.baselines.experiments import TrialSpec, hardware_claim, paired_summary, run_trial
+from supply_env.baselines.experiments import TrialSpec, build_scenario, hardware_claim, paired_summary, run_trial
 from supply_env.controllers import QPController
-from supply_env.simulation import Trajectory, simulate
+from supply_env.simulation import Trajectory, pairwise_min_distance, simulate
 
 TINY = ["--trials", "2", "--steps", "4", "--hardware-steps", "3", "--safety-trials", "1",
         "--tau", "16", "--workers", "1", "--no-progress"]
@@ -165,3 +165,23 @@ def test_reproduce_rejects_bad_options(capsys):
     with pytest.raises(SystemExit):
         reproduce.main(["--trials", "0"])
     assert "--trials" in capsys.readouterr().err
+
+
+def test_min_start_distance_redraws_only_unsafe_starts():
+    """Scenario-1 draws whose robots start closer than r get spread-out positions (inside the
+    region, every pair >= r); the rest of the draw, and already-safe draws, are unchanged."""
+    r = 0.1
+    closest = {s: pairwise_min_distance(scenarios.paper(1, seed=s).positions[None])[0] for s in range(20)}
+    unsafe = next(s for s, d in closest.items() if d < r)
+    safe = next(s for s, d in closest.items() if d >= r)
+    for seed in (unsafe, safe):
+        spec = TrialSpec(scenario=1, trial=0, seed=seed, capacity="known", steps=1, tau=16.0, min_start_distance=r)
+        sc, drawn = build_scenario(spec), scenarios.paper(1, seed=seed)
+        assert pairwise_min_distance(sc.positions[None])[0] >= r and np.all(sc.contains(sc.positions))
+        np.testing.assert_array_equal(sc.supplies, drawn.supplies)
+        np.testing.assert_array_equal(sc.demands, drawn.demands)
+        assert np.array_equal(sc.positions, drawn.positions) == (seed == safe)
+        assert build_scenario(spec).positions.tolist() == sc.positions.tolist()  # deterministic
+    row = run_trial(TrialSpec(scenario=1, trial=0, seed=unsafe, capacity="known", steps=2, tau=16.0,
+                              safety_distance=r, min_start_distance=r))
+    assert row["start_redrawn"] and row["initial_min_distance"] >= r and row["min_distance"] >= r
