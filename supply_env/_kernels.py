@@ -17,6 +17,7 @@ Contents:
     area_moments     quadrature moments over the cells (masses, centroids, derivatives)
     edge_moments     Gauss-Legendre moments over the shared edges (Reynolds transport)
     assemble         the derivative formulas of SPEC §3 from those moments
+    partition_integrals  area_moments, edge_moments and assemble in one call (what coverage uses)
 """
 
 from __future__ import annotations
@@ -570,3 +571,51 @@ def assemble(moments, self_moments, time_moments, pair_moments, shift, sites, tw
         if pairwise:
             dm_all[k] *= scale
     return dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all
+
+
+@nb.njit(cache=True)
+def partition_integrals(vertices, counts, tags, local, corners, owner, bound, longest, tau, rule, nodes,
+                        node_weights, base, kernels, reach, sites, precision_norm, relevance, two_a,
+                        velocities, adjacent, degenerate, derivatives, time_mode, neighbours_only, pairwise):
+    """`area_moments`, `edge_moments` and `assemble` for one partition, in one call.
+
+    ``time_mode``: 0 none, 1 "paper", 2 "full". Returns mass (n,), log_mass (n,; -inf when
+    empty), centroid (n, 2; the site when empty), points per cell (n,), then the outputs of
+    `assemble` (zero-sized without ``derivatives``). Masses past float64's range come back as
+    inf; the caller reports them from ``log_mass``.
+    """
+    n = sites.shape[0]
+    n_sub = np.empty(bound.shape[0], dtype=np.int64)
+    for t in range(bound.shape[0]):
+        n_sub[t] = max(1, int(np.ceil(bound[t] * longest[t] / tau)))
+    time_velocity = np.zeros((n, 2))
+    sources = np.zeros((n, n), dtype=np.bool_)
+    if derivatives and time_mode != 0:
+        time_velocity = velocities @ two_a  # 2 A v_l (A symmetric)
+        for k in range(n):
+            for l in range(n):
+                sources[k, l] = l != k and (adjacent[k, l] or not (neighbours_only and time_mode == 1))
+    shift, moments, self_moments, time_moments, pair_moments, points = area_moments(
+        corners, owner, n_sub, n, rule, base, kernels, sites, time_velocity, sources, derivatives, pairwise)
+    mass, log_mass, centroid = np.empty(n), np.empty(n), np.empty((n, 2))
+    dead = degenerate.copy()
+    for k in range(n):
+        m = moments[k, 0]
+        if m > 0.0:
+            mass[k] = m * np.exp(shift[k])
+            log_mass[k] = np.log(m) + shift[k]
+            centroid[k, 0], centroid[k, 1] = moments[k, 1] / m, moments[k, 2] / m
+        else:
+            mass[k], log_mass[k] = 0.0, -np.inf
+            centroid[k, 0], centroid[k, 1] = sites[k, 0], sites[k, 1]
+            dead[k] = True
+    if not derivatives:
+        empty2, empty3 = np.zeros((0, 2)), np.zeros((0, 2, 2))
+        return (mass, log_mass, centroid, points, empty2, empty3, np.zeros(0), empty2,
+                np.zeros((0, 0, 2)), np.zeros((0, 0, 2, 2)))
+    e_cell, e_nb, e_dist, e_moments = edge_moments(vertices, counts, tags, local, sites, base, kernels, reach,
+                                                   precision_norm, relevance, tau, shift, nodes, node_weights)
+    dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all = assemble(
+        moments, self_moments, time_moments, pair_moments, shift, sites, two_a, e_cell, e_nb, e_dist, e_moments,
+        velocities, dead, time_mode == 2, pairwise)
+    return mass, log_mass, centroid, points, dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all

@@ -265,6 +265,7 @@ def evaluate(
     tolerances = voronoi_tolerances(diameter)
     nodes, node_weights = quadrature.segment_rule(1)
     pairwise = bool(derivatives and pairwise)
+    time_code = {"none": 0, "paper": 1, "full": 2}[time_mode]  # as `_kernels.partition_integrals` takes it
 
     shape = (n_demands, n_robots)
     mass = np.zeros(shape)
@@ -315,47 +316,23 @@ def evaluate(
             corners, owner, bound, longest = _prune(
                 corners, owner, bound, longest, n_cells, base, kernels, precision_norm, mu, sites
             )
-        n_sub = np.maximum(1, np.ceil(bound * longest / tau)).astype(np.int64)
-        if derivatives and time_mode != "none":
-            time_velocity = np.ascontiguousarray(v[idx] @ two_a)  # 2 A v_l (A symmetric)
-            sources = ~np.eye(n_cells, dtype=bool)
-            if time_mode == "paper" and neighbours_only:
-                sources &= neighbours[j][np.ix_(idx, idx)]
-        else:
-            time_velocity = np.zeros((n_cells, 2))
-            sources = np.zeros((n_cells, n_cells), dtype=bool)
-        shift, moments, self_moments, time_moments, pair_moments, points = _kernels.area_moments(
-            corners, owner, n_sub, n_cells, rule, base, kernels, sites, time_velocity, sources,
-            derivatives, pairwise,
-        )
-        m_scaled = moments[:, 0]
-        has_mass = m_scaled > 0.0
-        safe_m = np.where(has_mass, m_scaled, 1.0)
-        c_rel = np.where(has_mass[:, None], moments[:, 1:] / safe_m[:, None], sites)
-        num_points[j, idx] = points
-        log_mass[j, idx] = np.where(has_mass, np.log(safe_m) + shift, -np.inf)
-        with np.errstate(over="ignore"):  # beyond float64: reported below, with the cell
-            mass[j, idx] = m_scaled * np.exp(shift)
-        centroid[j, idx] = c_rel + origin
-        if not derivatives:
-            continue
-
-        # --- edge integrals over the shared edges e_il, and the derivatives (SPEC §3) ---------
-        e_cell, e_nb, e_dist, e_moments = _kernels.edge_moments(
-            vertices, counts, tags, local, sites, base, kernels, reach, precision_norm,
-            density.RELEVANCE_NATS, tau, shift, nodes, node_weights,
-        )
-        with np.errstate(over="ignore"):
-            d_m, d_c, d_m_dt, d_c_dt, d_m_all, d_c_all = _kernels.assemble(
-                moments, self_moments, time_moments, pair_moments, shift, sites, two_a, e_cell, e_nb, e_dist,
-                e_moments, np.ascontiguousarray(v[idx]), ~has_mass | degen, time_mode == "full", pairwise,
+        (cell_mass, cell_log_mass, c_rel, points, d_m, d_c, d_m_dt, d_c_dt, d_m_all, d_c_all) = (
+            _kernels.partition_integrals(
+                vertices, counts, tags, local, corners, owner, bound, longest, tau, rule, nodes, node_weights,
+                base, kernels, reach, sites, precision_norm, density.RELEVANCE_NATS, two_a,
+                np.ascontiguousarray(v[idx]), adjacent, degen, derivatives, time_code, neighbours_only, pairwise,
             )
-        dm_self[j, idx], dc_self[j, idx] = d_m, d_c
-        if time_mode != "none":
+        )
+        mass[j, idx] = cell_mass
+        log_mass[j, idx] = cell_log_mass
+        centroid[j, idx] = c_rel + origin
+        num_points[j, idx] = points
+        if derivatives:
+            dm_self[j, idx], dc_self[j, idx] = d_m, d_c
             dm_dt[j, idx], dc_dt[j, idx] = d_m_dt, d_c_dt
-        if pairwise:
-            dm_all[np.ix_([j], idx, idx)] = d_m_all[None]
-            dc_all[np.ix_([j], idx, idx)] = d_c_all[None]
+            if pairwise:
+                dm_all[np.ix_([j], idx, idx)] = d_m_all[None]
+                dc_all[np.ix_([j], idx, idx)] = d_c_all[None]
 
     # log m = log m_scaled + shift: past float64's range say so, rather than return inf
     # masses (and inf * 0 = NaN costs and derivatives)
