@@ -8,6 +8,16 @@ from supply_env import Scenario, scenarios
 
 PENTAGON = np.array([[-1.0, -0.8], [0.9, -1.0], [1.2, 0.3], [0.1, 1.1], [-1.1, 0.5]])
 
+#: The smallest valid scenario's fields (two robots, one demand, two resources): the
+#: validation tests change one field at a time.
+GOOD = dict(
+    region=scenarios.SQUARE,
+    demand_locations=[[0.0, 0.0]],
+    demands=[[1.0, 2.0]],
+    supplies=[[1.0, 0.0], [0.0, 3.0]],
+    positions=[[0.5, 0.5], [-0.5, 0.2]],
+)
+
 
 def _base(**changes) -> Scenario:
     return scenarios.paper(1, seed=3).replace(**changes)

@@ -28,14 +28,8 @@ from supply_env.controllers import QPController
 from supply_env.coverage import evaluate
 from supply_env.geometry import polygon_area
 from supply_env.simulation import BOUNDARY_MARGIN, simulate, step_positions
+from tests.cases import GOOD
 
-GOOD = dict(
-    region=scenarios.SQUARE,
-    demand_locations=[[0.0, 0.0]],
-    demands=[[1.0, 2.0]],
-    supplies=[[1.0, 0.0], [0.0, 3.0]],
-    positions=[[0.5, 0.5], [-0.5, 0.2]],
-)
 SC = Scenario(**GOOD)
 PENTAGRAM = [[math.cos(a), math.sin(a)] for a in math.pi / 2 + 4 * math.pi / 5 * np.arange(5)]
 

@@ -6,14 +6,8 @@ import numpy as np
 import pytest
 
 from supply_env import Scenario, scenarios
+from tests.cases import GOOD
 
-GOOD = dict(
-    region=scenarios.SQUARE,
-    demand_locations=[[0.0, 0.0]],
-    demands=[[1.0, 2.0]],
-    supplies=[[1.0, 0.0], [0.0, 3.0]],
-    positions=[[0.5, 0.5], [-0.5, 0.2]],
-)
 
 
 def make(**changes):
