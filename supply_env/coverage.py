@@ -245,6 +245,8 @@ def evaluate(
     for name, flag in (("derivatives", derivatives), ("neighbours_only", neighbours_only), ("pairwise", pairwise)):
         if not isinstance(flag, (bool, np.bool_)):
             raise TypeError(f"{name} must be a bool, got {flag!r}")
+    if pairwise and not derivatives:
+        raise ValueError("pairwise=True needs derivatives=True (the pairwise arrays are derivatives)")
 
     member = scenario.membership.copy()
     total_demand = scenario.total_demand
@@ -264,7 +266,7 @@ def evaluate(
     rule = _area_rule()
     tolerances = voronoi_tolerances(diameter)
     nodes, node_weights = quadrature.segment_rule(1)
-    pairwise = bool(derivatives and pairwise)
+    pairwise = bool(pairwise)
     time_code = {"none": 0, "paper": 1, "full": 2}[time_mode]  # as `_kernels.partition_integrals` takes it
 
     shape = (n_demands, n_robots)

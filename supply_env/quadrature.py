@@ -3,8 +3,8 @@
 Area integrals: each convex cell is triangulated as a fan, and each triangle is split into
 ``n^2`` congruent sub-triangles with ``n = ceil(G * diam / tau)``, where ``G`` bounds
 ``|grad log phi|`` on that triangle (`density.local_gradient_bound`; so log phi changes by at
-most ``tau`` across one sub-triangle); the points themselves are laid out by
-`supply_env.coverage`, batched over all cells of a partition. Each
+most ``tau`` across one sub-triangle); the points themselves are laid out on the fly by
+the compiled loop `supply_env._kernels.area_moments` (this module supplies the rules). Each
 sub-triangle gets a collapsed (Duffy) Gauss rule of ``order^2`` points, exact for polynomials
 of degree ``2 * order - 1``.
 

@@ -302,3 +302,26 @@ def test_hardware_arena_finite_and_huge_masses_are_real():
         assert np.all(np.isfinite(getattr(cov, name))), name
     assert cov.mass.max() > 1e40  # the robots start far from both demands: density is enormous there
     assert np.all(sc.contains(cov.centroid.reshape(-1, 2)))
+
+
+def test_compiled_exp_matches_numpy():
+    """The kernel loop's vectorisable exp (supply_env._kernels): ~3e-14 relative where the terms
+    of a log-sum-exp matter (within 10 nats of the largest), far below the quadrature's error;
+    looser but still < 1e-10 down to -80, below which it floors (terms < 2e-35 of the largest)."""
+    from supply_env import _kernels
+
+    x = np.concatenate([-np.logspace(-12, 1, 2000), np.linspace(-80.0, -10.0, 2000)])
+    approx = np.array([_kernels._exp_nonpositive(v) for v in x])
+    rel = np.abs(approx - np.exp(x)) / np.exp(x)
+    assert rel[np.abs(x) <= 10.0].max() < 5e-14
+    assert rel.max() < 1e-10
+    assert _kernels._exp_nonpositive(0.0) == 1.0
+    assert 0.0 < _kernels._exp_nonpositive(-1e4) <= np.exp(-80.0) * (1 + 1e-10)
+
+
+def test_pairwise_needs_derivatives():
+    sc = CASES["paper1"]
+    with pytest.raises(ValueError, match="pairwise=True needs derivatives=True"):
+        evaluate(sc, sc.positions, pairwise=True)
+    with pytest.raises(TypeError, match="pairwise must be a bool"):
+        evaluate(sc, sc.positions, derivatives=True, pairwise="yes")
