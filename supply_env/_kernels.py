@@ -242,9 +242,10 @@ def partition_setup(region, cell_sites, sites, ids, coincide, eps, dup, precisio
                     demand_location, total_demand, weights, relevance):
     """Everything one partition needs before integrating, in one call.
 
-    The cells of ``cell_sites`` (as `voronoi`; normally the same as the density's ``sites``), the local neighbour matrix ``adjacent[k, l]`` (cells k and l
-    share an edge), the density's affine terms (as `density.affine_terms`), ``reach[l] =
-    |mu - p_l|`` and the fan triangles (as `fan_triangles`).
+    The cells of ``cell_sites`` (as `voronoi`; normally the density's own ``sites``), the
+    local neighbour matrix ``adjacent[k, l]`` (cells k and l share an edge), the density's
+    affine terms (as `density.affine_terms`), ``reach[l] = |mu - p_l|`` and the fan
+    triangles (as `fan_triangles`).
     """
     vertices, tags, counts, degenerate = voronoi(region, cell_sites, ids, coincide, eps, dup)
     n = sites.shape[0]
@@ -312,7 +313,9 @@ def area_moments(corners, owner, n_sub, n_cells, rule, base, kernels, sites, tim
 
     ``shift[k]`` is an upper bound on log phi over the cell's points, within log(n) of the
     largest value; it is raised on the fly (the accumulators are rescaled), so nothing
-    overflows or underflows. Cells without points get shift 0. Returns shift, moments, self_moments, time_moments, pair_moments, points per cell.
+    overflows or underflows. Cells without points get shift 0.
+
+    Returns shift, moments, self_moments, time_moments, pair_moments, points per cell.
     """
     n_k = kernels.shape[1]
     n_rule = rule.shape[0]
