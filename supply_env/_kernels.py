@@ -12,7 +12,7 @@ arithmetic (see ``benchmarks/bench_coverage.py``).
 
 Contents:
     voronoi          exact tagged Voronoi cells of one partition (half-plane clipping)
-    partition_setup  the cells, the density's affine terms and the fan triangles at once
+    partition_setup  the cells, their neighbour matrix and the fan triangles at once
     fan_triangles    fan triangulation of the cells with a local bound on |grad log phi|
     area_moments     quadrature moments over the cells (masses, centroids, derivatives)
     edge_moments     Gauss-Legendre moments over the shared edges (Reynolds transport)
@@ -238,46 +238,31 @@ def fan_triangles(vertices, counts, kernels, reach, precision_norm, relevance):
 
 
 @nb.njit(cache=True)
-def partition_setup(region, cell_sites, sites, ids, coincide, eps, dup, precision, precision_norm,
-                    demand_location, total_demand, weights, relevance):
-    """Everything one partition needs before integrating, in one call.
+def partition_setup(region, cell_sites, ids, local, coincide, eps, dup, kernels, reach, precision_norm, relevance):
+    """The cells and fan triangles of one partition, in one call.
 
-    The cells of ``cell_sites`` (as `voronoi`; normally the density's own ``sites``), the
-    local neighbour matrix ``adjacent[k, l]`` (cells k and l share an edge), the density's
-    affine terms (as `density.affine_terms`), ``reach[l] = |mu - p_l|`` and the fan
-    triangles (as `fan_triangles`).
+    The cells of ``cell_sites`` (as `voronoi`), the local neighbour matrix ``adjacent[k, l]``
+    (cells k and l share an edge; ``local`` maps global robot indices to the partition's), and
+    the fan triangles (as `fan_triangles`, with the density's ``kernels`` from
+    `density.affine_terms` and ``reach[l] = |mu - p_l|``).
     """
     vertices, tags, counts, degenerate = voronoi(region, cell_sites, ids, coincide, eps, dup)
-    n = sites.shape[0]
+    n = cell_sites.shape[0]
     adjacent = np.zeros((n, n), dtype=np.bool_)
     for k in range(n):
         for t in range(counts[k]):
             if tags[k, t] >= 0:
-                for l in range(n):
-                    if ids[l] == tags[k, t]:
-                        adjacent[k, l] = True
-    # log phi = b(q) - logsumexp_l y_l(q), b = [q, 1] @ base, y_l = [q, 1] @ kernels[:, l]
-    a_mu = precision @ demand_location
-    base = np.empty(3)
-    base[0], base[1] = 2.0 * a_mu[0], 2.0 * a_mu[1]
-    base[2] = np.log(total_demand) - (demand_location[0] * a_mu[0] + demand_location[1] * a_mu[1])
-    kernels = np.empty((3, n))
-    reach = np.empty(n)
-    for l in range(n):
-        ax = precision[0, 0] * sites[l, 0] + precision[0, 1] * sites[l, 1]
-        ay = precision[1, 0] * sites[l, 0] + precision[1, 1] * sites[l, 1]
-        kernels[0, l], kernels[1, l] = 2.0 * ax, 2.0 * ay
-        kernels[2, l] = np.log(weights[l]) - (sites[l, 0] * ax + sites[l, 1] * ay)
-        reach[l] = np.hypot(sites[l, 0] - demand_location[0], sites[l, 1] - demand_location[1])
+                adjacent[k, local[tags[k, t]]] = True
     corners, owner, bound, longest = fan_triangles(vertices, counts, kernels, reach, precision_norm, relevance)
-    return vertices, tags, counts, degenerate, adjacent, base, kernels, reach, corners, owner, bound, longest
+    return vertices, tags, counts, degenerate, adjacent, corners, owner, bound, longest
 
 
 @nb.njit(cache=True, fastmath=True)
-def _kernel_block(px, py, n_pts, kernels, base, resp, total, log_bound):
-    """The kernels at n_pts points: resp[l] = exp(y_l - max_l y_l), total = sum_l resp[l], and
-    log_bound = b - max_l y_l, so that log phi = log_bound - log(total) <= log_bound."""
+def _kernel_block(px, py, kernels, base, resp, total, log_bound):
+    """The kernels at the points (px, py): resp[l] = exp(y_l - max_l y_l), total = sum_l resp[l],
+    and log_bound = b - max_l y_l, so that log phi = log_bound - log(total) <= log_bound."""
     n_k = kernels.shape[1]
+    n_pts = px.shape[0]
     for p in range(n_pts):
         log_bound[p] = -1e300  # max_l y_l, for now
         total[p] = 0.0
@@ -362,7 +347,7 @@ def area_moments(corners, owner, n_sub, n_cells, rule, base, kernels, sites, tim
                         px[p] = qx0 + rule[p, 0] * f1x + rule[p, 1] * f2x
                         py[p] = qy0 + rule[p, 0] * f1y + rule[p, 1] * f2y
                         weight[p] = rule[p, 2] * w_scale
-                    _kernel_block(px, py, n_rule, kernels, base, resp, total, log_bound)
+                    _kernel_block(px, py, kernels, base, resp, total, log_bound)
                     block_max = -1e300
                     for p in range(n_rule):
                         block_max = max(block_max, log_bound[p])
@@ -463,7 +448,7 @@ def edge_moments(vertices, counts, tags, local, sites, base, kernels, reach, pre
                 for p in range(n_nodes):
                     s = (sub + nodes[p]) / n
                     px[p], py[p] = xs[0] + s * dx, ys[0] + s * dy
-                _kernel_block(px, py, n_nodes, kernels, base, resp, total, log_bound)
+                _kernel_block(px, py, kernels, base, resp, total, log_bound)
                 for p in range(n_nodes):
                     omega = weights[p] * length / n * np.exp(log_bound[p] - shift[k]) / total[p]
                     x, y = px[p], py[p]

@@ -298,11 +298,11 @@ def evaluate(
         local[idx] = np.arange(n_cells)
         sites = np.ascontiguousarray(p_rel[idx])
         mu = scenario.demand_locations[j] - origin
-        (vertices, tags, counts, degen, adjacent, base, kernels, reach, corners, owner, bound, longest) = (
-            _kernels.partition_setup(
-                region, np.ascontiguousarray(cell_rel[idx]), sites, idx, *tolerances, precision, precision_norm, mu,
-                float(total_demand[j]), np.ascontiguousarray(weights[j, idx]), density.RELEVANCE_NATS,
-            )
+        base, kernels = density.affine_terms(precision, mu, total_demand[j], sites, weights[j, idx])
+        reach = np.hypot(*(sites - mu).T)  # |mu - p_l|, for the local gradient bounds
+        vertices, tags, counts, degen, adjacent, corners, owner, bound, longest = _kernels.partition_setup(
+            region, np.ascontiguousarray(cell_rel[idx]), idx, local, *tolerances, kernels, reach, precision_norm,
+            density.RELEVANCE_NATS,
         )
         absolute = vertices + origin
         absolute.flags.writeable = False

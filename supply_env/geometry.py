@@ -6,8 +6,8 @@ Every edge of the result is tagged with the robot on its other side, or `BOUNDAR
 lies on the region's boundary; the tags give the neighbour sets N_i^j and the edges e_il that
 the derivatives (Reynolds transport) integrate over.
 
-The clipping itself is compiled (`supply_env._kernels.voronoi`); `cell_arrays` gives its raw
-output to `supply_env.coverage`, `voronoi_cells` wraps it in `Cell` objects.
+The clipping itself is compiled (`supply_env._kernels.voronoi`, which `supply_env.coverage`
+calls directly); `voronoi_cells` wraps its output in `Cell` objects.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 
 from supply_env import _kernels
 
-__all__ = ["BOUNDARY", "Cell", "voronoi_cells", "cell_arrays", "voronoi_tolerances", "polygon_area"]
+__all__ = ["BOUNDARY", "Cell", "voronoi_cells", "voronoi_tolerances", "polygon_area"]
 
 #: Edge tag of an edge lying on the region's boundary.
 BOUNDARY = -1
@@ -65,27 +65,6 @@ def polygon_area(vertices: np.ndarray) -> float:
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
-def cell_arrays(region: np.ndarray, sites: np.ndarray, ids: np.ndarray, diameter: float):
-    """`voronoi_cells` in raw array form, relative to the region's centre (for `coverage`).
-
-    Args:
-        region: (V, 2) counter-clockwise polygon, relative to its centre (vertex mean).
-        sites: (n, 2) the partition's robots, relative to the same centre.
-        ids: (n,) int64 global indices of those robots (the edge tags).
-        diameter: the region's diameter (sets the tolerances).
-
-    Returns:
-        vertices (n, cap, 2), tags (n, cap), counts (n,), degenerate (n,): cell k is
-        ``vertices[k, :counts[k]]`` with edge tags ``tags[k, :counts[k]]``.
-    """
-    return _kernels.voronoi(
-        np.ascontiguousarray(region, dtype=np.float64),
-        np.ascontiguousarray(sites, dtype=np.float64),
-        np.ascontiguousarray(ids, dtype=np.int64),
-        *voronoi_tolerances(diameter),
-    )
-
-
 def voronoi_tolerances(diameter: float) -> tuple[float, float, float]:
     """(coincide, eps, dup) of `_kernels.voronoi` for a region of this diameter (see there)."""
     return _COINCIDENT_RTOL * diameter, _HALF_PLANE_RTOL * diameter, _DUPLICATE_RTOL * diameter
@@ -121,7 +100,9 @@ def voronoi_cells(region: np.ndarray, positions: np.ndarray, members: np.ndarray
     diameter = float(np.sqrt(np.max(np.sum(diff * diff, axis=-1))))
     members = np.asarray(members, dtype=np.int64)
     sites = np.asarray(positions, dtype=np.float64)[members] - centre
-    vertices, tags, counts, degenerate = cell_arrays(region - centre, sites, members, diameter)
+    vertices, tags, counts, degenerate = _kernels.voronoi(
+        np.ascontiguousarray(region - centre), np.ascontiguousarray(sites), members, *voronoi_tolerances(diameter)
+    )
     return [
         Cell(int(i), vertices[k, : counts[k]] + centre, tags[k, : counts[k]].copy(), bool(degenerate[k]))
         for k, i in enumerate(members)

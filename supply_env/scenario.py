@@ -81,14 +81,19 @@ def _convex_ccw(region: np.ndarray) -> np.ndarray:
     return region
 
 
+def _outward_normals(region: np.ndarray) -> np.ndarray:
+    """(V, 2) outward unit normals of a CCW region's edges (edge k: vertex k -> k+1)."""
+    e = np.roll(region, -1, axis=0) - region
+    return np.stack([e[:, 1], -e[:, 0]], axis=1) / np.hypot(e[:, 0], e[:, 1])[:, None]
+
+
 def _outside_distance(region: np.ndarray, points: np.ndarray, normal: np.ndarray | None = None) -> np.ndarray:
     """Signed distance beyond the farthest edge line (<= 0 inside a CCW convex region).
 
-    ``normal``: the (V, 2) outward unit edge normals, if already known.
+    ``normal``: `_outward_normals` of the region, if already known.
     """
     if normal is None:
-        e = np.roll(region, -1, axis=0) - region
-        normal = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.hypot(e[:, 0], e[:, 1])[:, None]
+        normal = _outward_normals(region)
     rel = points[:, None, :] - region[None]  # relative to each edge's start: no cancellation
     return np.max(rel[..., 0] * normal[:, 0] + rel[..., 1] * normal[:, 1], axis=1)
 
@@ -246,8 +251,7 @@ class Scenario:
     @cached_property
     def _edge_normals(self) -> np.ndarray:
         """(V, 2) outward unit normals of the region's edges (edge k: vertex k -> k+1)."""
-        e = np.roll(self.region, -1, axis=0) - self.region
-        return _readonly(np.stack([e[:, 1], -e[:, 0]], axis=1) / np.hypot(e[:, 0], e[:, 1])[:, None])
+        return _readonly(_outward_normals(self.region))
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
