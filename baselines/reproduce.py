@@ -257,17 +257,13 @@ def run_safety(cfg: Config, report: dict) -> None:
         for cap in ("known", "hidden"):
             on = sorted((x for x in safe if x["scenario"] == sc and x["capacity"] == cap), key=lambda x: x["trial"])
             off = sorted((x for x in plain if x["scenario"] == sc and x["capacity"] == cap), key=lambda x: x["trial"])
-            start_ok = [x["initial_min_distance"] >= r for x in on]
             entry[cap] = {
                 "trials": len(on),
                 "starts_redrawn": int(sum(x["start_redrawn"] for x in on)),
-                "trials_starting_closer_than_r": int(len(on) - sum(start_ok)),
+                # 0 by construction (min_start_distance); kept as the check that it held
+                "trials_starting_closer_than_r": int(sum(x["initial_min_distance"] < r for x in on)),
                 "min_distance_on": float(min(x["min_distance"] for x in on)),
-                "min_distance_on_safe_starts": float(min((x["min_distance"] for x, ok in zip(on, start_ok) if ok),
-                                                         default=np.nan)),
                 "trials_below_r_on": int(sum(x["min_distance"] < r for x in on)),
-                "trials_closer_than_start_on": int(sum(
-                    x["min_distance"] < min(r, x["initial_min_distance"]) - 1e-12 for x in on)),
                 "min_distance_off": float(min(x["min_distance"] for x in off)),
                 "trials_below_r_off": int(sum(x["min_distance"] < r for x in off)),
                 "final_cost_on": quartiles([x["final_cost"] for x in on]),

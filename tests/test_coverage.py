@@ -277,9 +277,8 @@ def test_time_derivative_is_the_sum_over_pairwise_derivatives(mode, neighbours_o
         np.testing.assert_array_equal(getattr(fast, name), getattr(pairs, name), err_msg=name)
     # "full": dm/dt = sum_{l != i} dm/dp_l v_l over the partition ("paper" is checked against
     # finite differences with the domain held fixed in test_time_derivatives_match_finite_differences)
-    others = ~np.eye(sc.num_robots, dtype=bool)[None]
     if mode == "full":
-        sources = others & pairs.member[:, None, :]
+        sources = ~np.eye(sc.num_robots, dtype=bool)[None] & pairs.member[:, None, :]
         dm, dc = pairs.dmass_dp_all, pairs.dcentroid_dp_all
         expect_m = np.einsum("jilk,lk->ji", np.where(sources[..., None], dm, 0.0), vel)
         expect_c = np.einsum("jilab,lb->jia", np.where(sources[..., None, None], dc, 0.0), vel)
