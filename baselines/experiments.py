@@ -23,8 +23,7 @@ from supply_env.safety import CollisionAvoidance
 from supply_env.scenario import Scenario
 from supply_env.simulation import Trajectory, pairwise_min_distance, project_to_region, simulate
 
-__all__ = ["TrialSpec", "build_scenario", "run_trial", "run_trials", "quartiles",
-           "paired_summary", "hardware_claim"]
+__all__ = ["TrialSpec", "build_scenario", "run_trial", "run_trials", "quartiles", "paired_summary", "hardware_claim"]
 
 CAPACITIES = ("known", "hidden")
 
@@ -102,21 +101,22 @@ def _spread_positions(scenario: Scenario, distance: float, seed: int, attempts: 
 def build_controller(spec: TrialSpec) -> QPController:
     """The paper's QP controller with the trial's capacity setting and safety layer."""
     safety = None if spec.safety_distance is None else CollisionAvoidance(spec.safety_distance)
-    return QPController(hidden_capacity=spec.capacity == "hidden", tau=spec.tau,
-                        collision_avoidance=safety)
+    return QPController(hidden_capacity=spec.capacity == "hidden", tau=spec.tau, collision_avoidance=safety)
 
 
 def run_trial(spec: TrialSpec) -> dict:
     """Simulate one trial; returns a flat row of results (plus ``"trajectory"`` if kept)."""
     scenario = build_scenario(spec)
     start = time.perf_counter()
-    trajectory = simulate(scenario, build_controller(spec), spec.steps, tau=spec.tau,
-                          cost_every=spec.cost_every)
+    trajectory = simulate(scenario, build_controller(spec), spec.steps, tau=spec.tau, cost_every=spec.cost_every)
     wall = time.perf_counter() - start
     distances = trajectory.min_distance()
     row = {
-        **{k: v for k, v in asdict(spec).items()
-           if k not in ("keep_trajectory", "perturbation", "perturbation_seed", "min_start_distance")},
+        **{
+            k: v
+            for k, v in asdict(spec).items()
+            if k not in ("keep_trajectory", "perturbation", "perturbation_seed", "min_start_distance")
+        },
         "num_robots": scenario.num_robots,
         "num_demands": scenario.num_demands,
         "initial_cost": float(trajectory.total_cost[0]),
@@ -154,8 +154,13 @@ def _load_checkpoint(path: Path | None) -> dict[str, dict]:
     return done
 
 
-def run_trials(specs: list[TrialSpec], workers: int = 1, desc: str = "trials",
-               progress: bool = True, checkpoint: Path | None = None) -> list[dict]:
+def run_trials(
+    specs: list[TrialSpec],
+    workers: int = 1,
+    desc: str = "trials",
+    progress: bool = True,
+    checkpoint: Path | None = None,
+) -> list[dict]:
     """Run trials in ``workers`` processes (1: in this process) with a tqdm progress bar.
 
     Results come back in the order of ``specs`` whatever order they finish in. With a
@@ -181,8 +186,7 @@ def run_trials(specs: list[TrialSpec], workers: int = 1, desc: str = "trials",
                 handle.write(json.dumps({"spec": _spec_key(specs[k]), "row": row}) + "\n")
         bar.update()
 
-    bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=desc, disable=not progress,
-               unit="sim")
+    bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=desc, disable=not progress, unit="sim")
     if workers == 1:
         for k in todo:
             finished(k, run_trial(specs[k]))
@@ -192,8 +196,7 @@ def run_trials(specs: list[TrialSpec], workers: int = 1, desc: str = "trials",
         # slowest first (hidden capacity evaluates twice per step; scenario 2 has more cells)
         order = sorted(todo, key=lambda k: (specs[k].capacity != "hidden", specs[k].scenario != 2, k))
         context = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context,
-                                 initializer=_worker_init) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_init) as pool:
             futures = {pool.submit(run_trial, specs[k]): k for k in order}
             for future in as_completed(futures):
                 finished(futures[future], future.result())
@@ -270,8 +273,11 @@ def hardware_claim(trajectory: Trajectory, tau: float | None = None) -> dict:
         "initial_distance_to_demands": start_to_demand.tolist(),
         "nearest_centroid": nearest_centroid,
         "nearest_demand": nearest_demand,
-        "holds": bool(nearest_centroid == larger and nearest_demand == larger
-                      and to_demand[larger] <= 0.5 * start_to_demand[larger]),
+        "holds": bool(
+            nearest_centroid == larger
+            and nearest_demand == larger
+            and to_demand[larger] <= 0.5 * start_to_demand[larger]
+        ),
         "final_cost": trajectory.final_cost,
         "initial_cost": float(trajectory.total_cost[0]),
     }

@@ -27,8 +27,10 @@ def fig2_boxplot(rows: list[dict], path: Path, *, title_note: str = "") -> Path:
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9, 4), constrained_layout=True)
     for ax, scenario in zip(axes, (1, 2)):
-        data = [[r["final_cost"] for r in rows if r["scenario"] == scenario and r["capacity"] == c]
-                for c in ("known", "hidden")]
+        data = [
+            [r["final_cost"] for r in rows if r["scenario"] == scenario and r["capacity"] == c]
+            for c in ("known", "hidden")
+        ]
         ax.boxplot(data, tick_labels=["Known", "Hidden"], whis=1.5, widths=0.5)
         for k, values in enumerate(data):  # every trial as a faint dot
             jitter = np.linspace(-0.12, 0.12, len(values)) if len(values) > 1 else [0.0]
@@ -44,14 +46,19 @@ def fig2_boxplot(rows: list[dict], path: Path, *, title_note: str = "") -> Path:
     return path
 
 
-def cost_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, *, title: str,
-                band: dict[str, tuple[np.ndarray, np.ndarray]] | None = None) -> Path:
+def cost_curves(
+    curves: dict[str, tuple[np.ndarray, np.ndarray]],
+    path: Path,
+    *,
+    title: str,
+    band: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
+) -> Path:
     """Cost against time on a log scale; ``curves[label] = (times, J)``, optional quartile bands."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.6), constrained_layout=True)
     for label, (times, cost) in curves.items():
         finite = np.isfinite(cost)
-        line, = ax.plot(times[finite], cost[finite], label=label)
+        (line,) = ax.plot(times[finite], cost[finite], label=label)
         if band and label in band:
             lo, hi = band[label]
             ax.fill_between(times[finite], lo[finite], hi[finite], color=line.get_color(), alpha=0.2)
@@ -66,8 +73,9 @@ def cost_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, *,
     return path
 
 
-def configuration_figure(panels: list[tuple[str, object, np.ndarray]], curves: dict, path: Path,
-                         *, title: str, tau: float | None = None) -> Path:
+def configuration_figure(
+    panels: list[tuple[str, object, np.ndarray]], curves: dict, path: Path, *, title: str, tau: float | None = None
+) -> Path:
     """Final configurations (one panel each: ``(label, scenario, positions)``) and a cost plot.
 
     The configuration panels use `supply_env.plotting.draw_configuration` (density on a log
@@ -83,8 +91,7 @@ def configuration_figure(panels: list[tuple[str, object, np.ndarray]], curves: d
         xmin, ymin, xmax, ymax = scenario.bounds
         aspects.append(max(1.0, (xmax - xmin) / (ymax - ymin)))
     height = 4.6 if max(aspects) < 1.5 else 3.8
-    fig = plt.figure(figsize=((height - 0.6) * sum(aspects) + 1.3 * n + 5.0, height),
-                     constrained_layout=True)
+    fig = plt.figure(figsize=((height - 0.6) * sum(aspects) + 1.3 * n + 5.0, height), constrained_layout=True)
     grid = fig.add_gridspec(1, n + 1, width_ratios=[a + 0.25 for a in aspects] + [1.0])
     for k, (label, scenario, positions) in enumerate(panels):
         ax = fig.add_subplot(grid[0, k])

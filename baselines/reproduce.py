@@ -35,7 +35,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
 from supply_env.baselines import figures
 from supply_env.baselines.experiments import (
     TrialSpec,
@@ -79,38 +78,62 @@ def parse_args(argv: list[str] | None) -> Config:
     parser = argparse.ArgumentParser(
         prog="supply-env reproduce",
         description="Reproduce Figs. 1-4 of Coffey & Pierson (Table I scenarios, hardware "
-                    "experiments) with the QP controller and the Hidden Capacity baseline.",
+        "experiments) with the QP controller and the Hidden Capacity baseline.",
     )
-    parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(DEFAULT_PARTS),
-                        help="which experiments to run (default: %(default)s)")
+    parser.add_argument(
+        "--parts",
+        nargs="+",
+        choices=PARTS,
+        default=list(DEFAULT_PARTS),
+        help="which experiments to run (default: %(default)s)",
+    )
     parser.add_argument("--trials", type=int, default=50, help="trials per scenario (paper: 50)")
-    parser.add_argument("--steps", type=int, default=500,
-                        help="steps of dt = 0.1 s per simulation (default 500 = 50 s)")
-    parser.add_argument("--hardware-steps", type=int, default=1000,
-                        help="steps for the hardware experiments (default 1000 = 100 s)")
-    parser.add_argument("--tau", type=float, default=DEFAULT_TAU,
-                        help="quadrature accuracy for controller and cost (larger = coarser); "
-                             "0 uses evaluate's default (default %(default)s)")
+    parser.add_argument(
+        "--steps", type=int, default=500, help="steps of dt = 0.1 s per simulation (default 500 = 50 s)"
+    )
+    parser.add_argument(
+        "--hardware-steps", type=int, default=1000, help="steps for the hardware experiments (default 1000 = 100 s)"
+    )
+    parser.add_argument(
+        "--tau",
+        type=float,
+        default=DEFAULT_TAU,
+        help="quadrature accuracy for controller and cost (larger = coarser); "
+        "0 uses evaluate's default (default %(default)s)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="trial t draws its scenario with seed + t")
     parser.add_argument("--workers", type=int, default=1, help="worker processes")
     parser.add_argument("--out", type=Path, default=Path("results"), help="output folder")
-    parser.add_argument("--cost-every", type=int, default=10,
-                        help="record J of hidden-capacity runs every this many steps (known "
-                             "capacity: every step for free); trial 0 always every step")
-    parser.add_argument("--safety-distance", type=float, default=0.1,
-                        help="collision-avoidance distance r in metres (safety part)")
+    parser.add_argument(
+        "--cost-every",
+        type=int,
+        default=10,
+        help="record J of hidden-capacity runs every this many steps (known "
+        "capacity: every step for free); trial 0 always every step",
+    )
+    parser.add_argument(
+        "--safety-distance", type=float, default=0.1, help="collision-avoidance distance r in metres (safety part)"
+    )
     parser.add_argument("--safety-trials", type=int, default=20, help="trials per scenario (safety part)")
-    parser.add_argument("--tau-candidates", type=float, nargs="+", default=[12.0, 16.0, 24.0, 32.0],
-                        help="coarse tau values to compare with the default (tau part)")
-    parser.add_argument("--tau-trials", type=int, default=4,
-                        help="trials per scenario whose states the tau part samples")
+    parser.add_argument(
+        "--tau-candidates",
+        type=float,
+        nargs="+",
+        default=[12.0, 16.0, 24.0, 32.0],
+        help="coarse tau values to compare with the default (tau part)",
+    )
+    parser.add_argument(
+        "--tau-trials", type=int, default=4, help="trials per scenario whose states the tau part samples"
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
-    parser.add_argument("--resume", action="store_true",
-                        help="re-use the finished trials recorded in --out/checkpoint_*.jsonl by an "
-                             "interrupted run with the same settings (delete them after code changes)")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="re-use the finished trials recorded in --out/checkpoint_*.jsonl by an "
+        "interrupted run with the same settings (delete them after code changes)",
+    )
     args = parser.parse_args(argv)
-    for name in ("trials", "steps", "hardware_steps", "workers", "cost_every", "safety_trials",
-                 "tau_trials"):
+    for name in ("trials", "steps", "hardware_steps", "workers", "cost_every", "safety_trials", "tau_trials"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if args.tau < 0 or not np.isfinite(args.tau):
@@ -120,13 +143,21 @@ def parse_args(argv: list[str] | None) -> Config:
     if any(t <= 0 for t in args.tau_candidates):
         parser.error(f"--tau-candidates must be > 0, got {args.tau_candidates}")
     return Config(
-        parts=tuple(dict.fromkeys(args.parts)), trials=args.trials, steps=args.steps,
-        hardware_steps=args.hardware_steps, tau=None if args.tau == 0 else args.tau,
-        seed=args.seed, workers=args.workers, out=args.out, cost_every=args.cost_every,
+        parts=tuple(dict.fromkeys(args.parts)),
+        trials=args.trials,
+        steps=args.steps,
+        hardware_steps=args.hardware_steps,
+        tau=None if args.tau == 0 else args.tau,
+        seed=args.seed,
+        workers=args.workers,
+        out=args.out,
+        cost_every=args.cost_every,
         safety_distance=args.safety_distance,
         safety_trials=args.safety_trials,
-        tau_candidates=tuple(args.tau_candidates), tau_trials=args.tau_trials,
-        progress=not args.no_progress, resume=args.resume,
+        tau_candidates=tuple(args.tau_candidates),
+        tau_trials=args.tau_trials,
+        progress=not args.no_progress,
+        resume=args.resume,
     )
 
 
@@ -153,9 +184,17 @@ def _checkpoint(cfg: Config, part: str) -> Path:
 
 def _specs(cfg: Config, scenario: int, trials: range, capacity: str, **extra) -> list[TrialSpec]:
     return [
-        TrialSpec(scenario=scenario, trial=t, seed=cfg.seed + t, capacity=capacity, steps=cfg.steps,
-                  tau=cfg.tau, cost_every=1 if t == 0 else cfg.cost_every,
-                  keep_trajectory=t == 0, **extra)
+        TrialSpec(
+            scenario=scenario,
+            trial=t,
+            seed=cfg.seed + t,
+            capacity=capacity,
+            steps=cfg.steps,
+            tau=cfg.tau,
+            cost_every=1 if t == 0 else cfg.cost_every,
+            keep_trajectory=t == 0,
+            **extra,
+        )
         for t in trials
     ]
 
@@ -163,8 +202,9 @@ def _specs(cfg: Config, scenario: int, trials: range, capacity: str, **extra) ->
 def run_fig2(cfg: Config, report: dict) -> list[dict]:
     specs = [s for sc in (1, 2) for cap in ("known", "hidden") for s in _specs(cfg, sc, range(cfg.trials), cap)]
     start = time.perf_counter()
-    rows = run_trials(specs, cfg.workers, desc="Fig. 2 simulations", progress=cfg.progress,
-                      checkpoint=_checkpoint(cfg, "fig2"))
+    rows = run_trials(
+        specs, cfg.workers, desc="Fig. 2 simulations", progress=cfg.progress, checkpoint=_checkpoint(cfg, "fig2")
+    )
     wall = time.perf_counter() - start
     _write_csv(cfg.out / "fig2_trials.csv", rows)
     summary = {}
@@ -172,13 +212,16 @@ def run_fig2(cfg: Config, report: dict) -> list[dict]:
         known = [r["final_cost"] for r in rows if r["scenario"] == sc and r["capacity"] == "known"]
         hidden = [r["final_cost"] for r in rows if r["scenario"] == sc and r["capacity"] == "hidden"]
         summary[f"scenario{sc}"] = paired_summary(known, hidden)
-    report["fig2"] = {"wall_time_s": wall, "simulations": len(specs), "workers": cfg.workers,
-                      "summary": summary}
-    figures.fig2_boxplot(rows, cfg.out / "fig2_boxplot.png",
-                         title_note=f"{cfg.trials} trials per scenario, {cfg.steps} steps of "
-                                    f"0.1 s, tau = {cfg.tau}")
-    print(f"\nFig. 2: {len(specs)} simulations of {cfg.steps} steps in {wall:.1f} s wall time "
-          f"with {cfg.workers} worker(s)")
+    report["fig2"] = {"wall_time_s": wall, "simulations": len(specs), "workers": cfg.workers, "summary": summary}
+    figures.fig2_boxplot(
+        rows,
+        cfg.out / "fig2_boxplot.png",
+        title_note=f"{cfg.trials} trials per scenario, {cfg.steps} steps of 0.1 s, tau = {cfg.tau}",
+    )
+    print(
+        f"\nFig. 2: {len(specs)} simulations of {cfg.steps} steps in {wall:.1f} s wall time "
+        f"with {cfg.workers} worker(s)"
+    )
     return rows
 
 
@@ -188,16 +231,21 @@ def run_fig3(cfg: Config, report: dict, fig2_rows: list[dict] | None) -> None:
         fig2_rows = run_trials(specs, cfg.workers, desc="Fig. 3 simulations", progress=cfg.progress)
     report["fig3"] = {}
     for sc in (1, 2):
-        runs = {r["capacity"]: r["trajectory"] for r in fig2_rows
-                if r["scenario"] == sc and r["trial"] == 0}
-        panels = [(f"{cap} capacity, t = {runs[cap].times[-1]:.0f} s", runs[cap].scenario,
-                   runs[cap].positions[-1]) for cap in ("known", "hidden")]
+        runs = {r["capacity"]: r["trajectory"] for r in fig2_rows if r["scenario"] == sc and r["trial"] == 0}
+        panels = [
+            (f"{cap} capacity, t = {runs[cap].times[-1]:.0f} s", runs[cap].scenario, runs[cap].positions[-1])
+            for cap in ("known", "hidden")
+        ]
         curves = {f"{cap} capacity": (runs[cap].times, runs[cap].total_cost) for cap in ("known", "hidden")}
         path = cfg.out / f"fig3_scenario{sc}.png"
         try:
-            figures.configuration_figure(panels, curves, path, tau=cfg.tau,
-                                         title=f"Scenario {sc}, trial 0 (seed {cfg.seed}): final "
-                                               f"configurations and cost")
+            figures.configuration_figure(
+                panels,
+                curves,
+                path,
+                tau=cfg.tau,
+                title=f"Scenario {sc}, trial 0 (seed {cfg.seed}): final configurations and cost",
+            )
         except (ImportError, AttributeError) as error:  # plotting helper missing or changed
             print(f"Fig. 3: configuration panels unavailable ({error}); cost plot only")
             figures.cost_curves(curves, path, title=f"Scenario {sc}, trial 0: cost over time")
@@ -205,15 +253,29 @@ def run_fig3(cfg: Config, report: dict, fig2_rows: list[dict] | None) -> None:
             cap: {"final_cost": runs[cap].final_cost, "initial_cost": float(runs[cap].total_cost[0])}
             for cap in ("known", "hidden")
         }
-        np.savez_compressed(cfg.out / f"fig3_scenario{sc}.npz",
-                            **{f"{cap}_{k}": getattr(runs[cap], k)
-                               for cap in ("known", "hidden")
-                               for k in ("positions", "velocities", "total_cost")})
+        np.savez_compressed(
+            cfg.out / f"fig3_scenario{sc}.npz",
+            **{
+                f"{cap}_{k}": getattr(runs[cap], k)
+                for cap in ("known", "hidden")
+                for k in ("positions", "velocities", "total_cost")
+            },
+        )
 
 
 def run_hardware(cfg: Config, report: dict) -> None:
-    specs = [TrialSpec(scenario=f"hardware{e}", trial=0, seed=0, capacity="known",
-                       steps=cfg.hardware_steps, tau=cfg.tau, keep_trajectory=True) for e in (1, 2)]
+    specs = [
+        TrialSpec(
+            scenario=f"hardware{e}",
+            trial=0,
+            seed=0,
+            capacity="known",
+            steps=cfg.hardware_steps,
+            tau=cfg.tau,
+            keep_trajectory=True,
+        )
+        for e in (1, 2)
+    ]
     start = time.perf_counter()
     rows = run_trials(specs, cfg.workers, desc="hardware experiments", progress=cfg.progress)
     wall = time.perf_counter() - start
@@ -227,7 +289,11 @@ def run_hardware(cfg: Config, report: dict) -> None:
         try:
             figures.configuration_figure(
                 [(f"final configuration, t = {traj.times[-1]:.0f} s", traj.scenario, traj.positions[-1])],
-                curves, path, tau=cfg.tau, title=f"Hardware experiment {e} (Figs. 1/4), simulated")
+                curves,
+                path,
+                tau=cfg.tau,
+                title=f"Hardware experiment {e} (Figs. 1/4), simulated",
+            )
         except (ImportError, AttributeError) as error:
             print(f"hardware: configuration panel unavailable ({error}); cost plot only")
             figures.cost_curves(curves, path, title=f"Hardware experiment {e}: cost over time")
@@ -240,16 +306,26 @@ def run_safety(cfg: Config, report: dict) -> None:
     # Table I draw where it already is, else positions redrawn (TrialSpec.min_start_distance).
     r = cfg.safety_distance
     trials = range(cfg.safety_trials)
-    specs = [s for sc in (1, 2) for cap in ("known", "hidden")
-             for s in _specs(cfg, sc, trials, cap, safety_distance=r, min_start_distance=r)]
+    specs = [
+        s
+        for sc in (1, 2)
+        for cap in ("known", "hidden")
+        for s in _specs(cfg, sc, trials, cap, safety_distance=r, min_start_distance=r)
+    ]
     specs = [TrialSpec(**{**s.__dict__, "keep_trajectory": False}) for s in specs]
     start = time.perf_counter()
-    safe = run_trials(specs, cfg.workers, desc="collision avoidance", progress=cfg.progress,
-                      checkpoint=_checkpoint(cfg, "safety"))
+    safe = run_trials(
+        specs, cfg.workers, desc="collision avoidance", progress=cfg.progress, checkpoint=_checkpoint(cfg, "safety")
+    )
     wall = time.perf_counter() - start
     plain_specs = [TrialSpec(**{**s.__dict__, "safety_distance": None}) for s in specs]
-    plain = run_trials(plain_specs, cfg.workers, desc="same starts, no collision avoidance",
-                       progress=cfg.progress, checkpoint=_checkpoint(cfg, "safety_off"))
+    plain = run_trials(
+        plain_specs,
+        cfg.workers,
+        desc="same starts, no collision avoidance",
+        progress=cfg.progress,
+        checkpoint=_checkpoint(cfg, "safety_off"),
+    )
     _write_csv(cfg.out / "safety_trials.csv", safe + plain)
     summary = {}
     for sc in (1, 2):
@@ -268,8 +344,9 @@ def run_safety(cfg: Config, report: dict) -> None:
                 "trials_below_r_off": int(sum(x["min_distance"] < r for x in off)),
                 "final_cost_on": quartiles([x["final_cost"] for x in on]),
                 "final_cost_off": quartiles([x["final_cost"] for x in off]),
-                "median_ratio_on_over_off": float(np.exp(np.median(
-                    np.log([a["final_cost"] / b["final_cost"] for a, b in zip(on, off)])))),
+                "median_ratio_on_over_off": float(
+                    np.exp(np.median(np.log([a["final_cost"] / b["final_cost"] for a, b in zip(on, off)])))
+                ),
             }
         known_on = [x["final_cost"] for x in safe if x["scenario"] == sc and x["capacity"] == "known"]
         hidden_on = [x["final_cost"] for x in safe if x["scenario"] == sc and x["capacity"] == "hidden"]
@@ -290,10 +367,11 @@ def run_tau(cfg: Config, report: dict) -> None:
        controller's trajectories are sensitive, so a single trial's final ``J`` moves by more
        under a nudge than under the change of tau.
     """
+    from supply_env.baselines.experiments import build_scenario
+
     from supply_env.controllers import QPController
     from supply_env.coverage import evaluate
     from supply_env.simulation import simulate
-    from supply_env.baselines.experiments import build_scenario
 
     start = time.perf_counter()
     reference_tau = 2.0
@@ -324,10 +402,18 @@ def run_tau(cfg: Config, report: dict) -> None:
         err_j = [abs(a - b) / b for a, b in zip(cost, ref_cost)]
         err_k = [np.abs(a - b).max() / s for a, b, s in zip(known, ref_known, v)]
         err_h = [np.abs(a - b).max() / s for a, b, s in zip(hidden, ref_hidden, v)]
-        table.append({"tau": "default" if tau is None else tau, "states": len(states),
-                      "J_rel_err_max": max(err_j), "J_rel_err_median": float(np.median(err_j)),
-                      "u_known_err_max": max(err_k), "u_hidden_err_max": max(err_h),
-                      "u_err_median": float(np.median(err_k + err_h)), "cpu_ms_per_state": 1e3 * cpu})
+        table.append(
+            {
+                "tau": "default" if tau is None else tau,
+                "states": len(states),
+                "J_rel_err_max": max(err_j),
+                "J_rel_err_median": float(np.median(err_j)),
+                "u_known_err_max": max(err_k),
+                "u_hidden_err_max": max(err_h),
+                "u_err_median": float(np.median(err_k + err_h)),
+                "cpu_ms_per_state": 1e3 * cpu,
+            }
+        )
     _write_csv(cfg.out / "tau_accuracy.csv", table)
 
     specs = []
@@ -335,20 +421,31 @@ def run_tau(cfg: Config, report: dict) -> None:
         for cap in ("known", "hidden"):
             base = dict(scenario=sc_id, trial=0, seed=cfg.seed, capacity=cap, steps=cfg.steps, cost_every=50)
             specs.append(TrialSpec(**base, tau=None))
-            specs += [TrialSpec(**base, tau=cfg.tau, perturbation=1e-9 * (k > 0), perturbation_seed=k)
-                      for k in range(4)]
+            specs += [
+                TrialSpec(**base, tau=cfg.tau, perturbation=1e-9 * (k > 0), perturbation_seed=k) for k in range(4)
+            ]
     rows = run_trials(specs, cfg.workers, desc="tau: trajectory sensitivity", progress=cfg.progress)
     sensitivity = []
     for k in range(0, len(rows), 5):
-        group = rows[k:k + 5]
+        group = rows[k : k + 5]
         nudged = [r["final_cost"] for r in group[1:]]
-        sensitivity.append({"scenario": group[0]["scenario"], "capacity": group[0]["capacity"],
-                            "final_cost_default_tau": group[0]["final_cost"],
-                            "final_cost_tau": group[1]["final_cost"],
-                            "nudged_min": min(nudged), "nudged_max": max(nudged)})
+        sensitivity.append(
+            {
+                "scenario": group[0]["scenario"],
+                "capacity": group[0]["capacity"],
+                "final_cost_default_tau": group[0]["final_cost"],
+                "final_cost_tau": group[1]["final_cost"],
+                "nudged_min": min(nudged),
+                "nudged_max": max(nudged),
+            }
+        )
     _write_csv(cfg.out / "tau_sensitivity.csv", sensitivity)
-    report["tau"] = {"wall_time_s": time.perf_counter() - start, "reference_tau": reference_tau,
-                     "accuracy": table, "sensitivity": sensitivity}
+    report["tau"] = {
+        "wall_time_s": time.perf_counter() - start,
+        "reference_tau": reference_tau,
+        "accuracy": table,
+        "sensitivity": sensitivity,
+    }
 
 
 # --------------------------------------------------------------------------------------------
@@ -357,65 +454,98 @@ def summary_markdown(report: dict, cfg: Config) -> str:
     lines = []
     if "fig2" in report:
         f2 = report["fig2"]
-        lines += [f"Fig. 2 -- final cost J after {cfg.steps} steps of 0.1 s, {cfg.trials} trials per "
-                  f"scenario, tau = {cfg.tau} ({f2['simulations']} simulations, "
-                  f"{f2['wall_time_s']:.0f} s wall time with {f2['workers']} worker(s)):", "",
-                  "| scenario | known median [q1, q3] | hidden median [q1, q3] | known < hidden (paired) "
-                  "| median hidden/known | Wilcoxon p |",
-                  "| --- | --- | --- | --- | --- | --- |"]
+        lines += [
+            f"Fig. 2 -- final cost J after {cfg.steps} steps of 0.1 s, {cfg.trials} trials per "
+            f"scenario, tau = {cfg.tau} ({f2['simulations']} simulations, "
+            f"{f2['wall_time_s']:.0f} s wall time with {f2['workers']} worker(s)):",
+            "",
+            "| scenario | known median [q1, q3] | hidden median [q1, q3] | known < hidden (paired) "
+            "| median hidden/known | Wilcoxon p |",
+            "| --- | --- | --- | --- | --- | --- |",
+        ]
         for sc in (1, 2):
             s = f2["summary"][f"scenario{sc}"]
             k, h = s["known"], s["hidden"]
             p = "n/a" if s["wilcoxon_p"] is None else f"{s['wilcoxon_p']:.2g}"
-            lines.append(f"| {sc} | {_fmt(k['median'])} [{_fmt(k['q1'])}, {_fmt(k['q3'])}] | "
-                         f"{_fmt(h['median'])} [{_fmt(h['q1'])}, {_fmt(h['q3'])}] | "
-                         f"{s['known_wins']:.0%} of {k['n']} | {s['median_ratio_hidden_over_known']:.3g} | {p} |")
+            lines.append(
+                f"| {sc} | {_fmt(k['median'])} [{_fmt(k['q1'])}, {_fmt(k['q3'])}] | "
+                f"{_fmt(h['median'])} [{_fmt(h['q1'])}, {_fmt(h['q3'])}] | "
+                f"{s['known_wins']:.0%} of {k['n']} | {s['median_ratio_hidden_over_known']:.3g} | {p} |"
+            )
         lines.append("")
     if "hardware" in report:
-        lines += [f"Hardware experiments ({cfg.hardware_steps} steps of 0.1 s) -- claim: the robot "
-                  "with the largest supply ends at the centroid of the larger demand:", "",
-                  "| experiment | robot (supply) | larger demand | final position | distance to demands "
-                  "(start -> end) | nearest centroid | claim holds |", "| --- | --- | --- | --- | --- | --- | --- |"]
+        lines += [
+            f"Hardware experiments ({cfg.hardware_steps} steps of 0.1 s) -- claim: the robot "
+            "with the largest supply ends at the centroid of the larger demand:",
+            "",
+            "| experiment | robot (supply) | larger demand | final position | distance to demands "
+            "(start -> end) | nearest centroid | claim holds |",
+            "| --- | --- | --- | --- | --- | --- | --- |",
+        ]
         for c in report["hardware"]["claims"]:
-            dist = ", ".join(f"{a:.2f} -> {b:.2f}" for a, b in
-                             zip(c["initial_distance_to_demands"], c["distance_to_demands"]))
-            lines.append(f"| {c['experiment']} | {c['robot']} ({c['robot_supply']:g}) | {c['larger_demand']} | "
-                         f"({c['final_position'][0]:.2f}, {c['final_position'][1]:.2f}) | {dist} | "
-                         f"{c['nearest_centroid']} | {'yes' if c['holds'] else 'no'} |")
+            dist = ", ".join(
+                f"{a:.2f} -> {b:.2f}" for a, b in zip(c["initial_distance_to_demands"], c["distance_to_demands"])
+            )
+            lines.append(
+                f"| {c['experiment']} | {c['robot']} ({c['robot_supply']:g}) | {c['larger_demand']} | "
+                f"({c['final_position'][0]:.2f}, {c['final_position'][1]:.2f}) | {dist} | "
+                f"{c['nearest_centroid']} | {'yes' if c['holds'] else 'no'} |"
+            )
         lines.append("")
     if "safety" in report:
         sf = report["safety"]
-        lines += [f"Collision avoidance (r = {sf['min_distance']} m, {cfg.safety_trials} trials per "
-                  f"scenario, every pair starting >= r apart, {sf['wall_time_s']:.0f} s wall time with it on):", "",
-                  "| scenario | capacity | starts redrawn | min distance off / on | trials < r off / on "
-                  "| median final J off / on | median ratio on/off |", "| --- | --- | --- | --- | --- | --- | --- |"]
+        lines += [
+            f"Collision avoidance (r = {sf['min_distance']} m, {cfg.safety_trials} trials per "
+            f"scenario, every pair starting >= r apart, {sf['wall_time_s']:.0f} s wall time with it on):",
+            "",
+            "| scenario | capacity | starts redrawn | min distance off / on | trials < r off / on "
+            "| median final J off / on | median ratio on/off |",
+            "| --- | --- | --- | --- | --- | --- | --- |",
+        ]
         for sc in (1, 2):
             for cap in ("known", "hidden"):
                 e = sf["summary"][f"scenario{sc}"][cap]
-                lines.append(f"| {sc} | {cap} | {e['starts_redrawn']} | {e['min_distance_off']:.3g} / "
-                             f"{e['min_distance_on']:.3g} | {e['trials_below_r_off']} / {e['trials_below_r_on']} | "
-                             f"{_fmt(e['final_cost_off']['median'])} / "
-                             f"{_fmt(e['final_cost_on']['median'])} | {e['median_ratio_on_over_off']:.3g} |")
+                lines.append(
+                    f"| {sc} | {cap} | {e['starts_redrawn']} | {e['min_distance_off']:.3g} / "
+                    f"{e['min_distance_on']:.3g} | {e['trials_below_r_off']} / {e['trials_below_r_on']} | "
+                    f"{_fmt(e['final_cost_off']['median'])} / "
+                    f"{_fmt(e['final_cost_on']['median'])} | {e['median_ratio_on_over_off']:.3g} |"
+                )
         for sc in (1, 2):
-            lines.append(f"\nScenario {sc} with collision avoidance: known < hidden in "
-                         f"{sf['summary'][f'scenario{sc}']['known_wins_on']:.0%} of paired trials.")
+            lines.append(
+                f"\nScenario {sc} with collision avoidance: known < hidden in "
+                f"{sf['summary'][f'scenario{sc}']['known_wins_on']:.0%} of paired trials."
+            )
         lines.append("")
     if "tau" in report:
         tr = report["tau"]
-        lines += [f"Quadrature check -- errors against tau = {tr['reference_tau']} on "
-                  f"{tr['accuracy'][0]['states']} states sampled along trajectories (u in units of v_max):", "",
-                  "| tau | J rel. error max / median | u error max known / hidden | u error median "
-                  "| CPU ms per state (J + 2 controllers) |", "| --- | --- | --- | --- | --- |"]
+        lines += [
+            f"Quadrature check -- errors against tau = {tr['reference_tau']} on "
+            f"{tr['accuracy'][0]['states']} states sampled along trajectories (u in units of v_max):",
+            "",
+            "| tau | J rel. error max / median | u error max known / hidden | u error median "
+            "| CPU ms per state (J + 2 controllers) |",
+            "| --- | --- | --- | --- | --- |",
+        ]
         for row in tr["accuracy"]:
-            lines.append(f"| {row['tau']} | {row['J_rel_err_max']:.2g} / {row['J_rel_err_median']:.2g} | "
-                         f"{row['u_known_err_max']:.2g} / {row['u_hidden_err_max']:.2g} | "
-                         f"{row['u_err_median']:.2g} | {row['cpu_ms_per_state']:.1f} |")
-        lines += ["", f"Trajectory sensitivity (trial 0, {cfg.steps} steps): final J at the default tau, "
-                  f"at tau = {cfg.tau}, and its range at tau = {cfg.tau} when the start is nudged by 1e-9 m:", "",
-                  "| scenario | capacity | default tau | tau | nudged min ... max |", "| --- | --- | --- | --- | --- |"]
+            lines.append(
+                f"| {row['tau']} | {row['J_rel_err_max']:.2g} / {row['J_rel_err_median']:.2g} | "
+                f"{row['u_known_err_max']:.2g} / {row['u_hidden_err_max']:.2g} | "
+                f"{row['u_err_median']:.2g} | {row['cpu_ms_per_state']:.1f} |"
+            )
+        lines += [
+            "",
+            f"Trajectory sensitivity (trial 0, {cfg.steps} steps): final J at the default tau, "
+            f"at tau = {cfg.tau}, and its range at tau = {cfg.tau} when the start is nudged by 1e-9 m:",
+            "",
+            "| scenario | capacity | default tau | tau | nudged min ... max |",
+            "| --- | --- | --- | --- | --- |",
+        ]
         for row in tr["sensitivity"]:
-            lines.append(f"| {row['scenario']} | {row['capacity']} | {_fmt(row['final_cost_default_tau'])} | "
-                         f"{_fmt(row['final_cost_tau'])} | {_fmt(row['nudged_min'])} ... {_fmt(row['nudged_max'])} |")
+            lines.append(
+                f"| {row['scenario']} | {row['capacity']} | {_fmt(row['final_cost_default_tau'])} | "
+                f"{_fmt(row['final_cost_tau'])} | {_fmt(row['nudged_min'])} ... {_fmt(row['nudged_max'])} |"
+            )
         lines.append("")
     return "\n".join(lines)
 
@@ -426,10 +556,16 @@ def _git_state() -> dict:
 
     root = Path(__file__).resolve().parent.parent
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
-                                text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, check=True).stdout.strip()
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return {"git_commit": None}
     return {"git_commit": commit, "git_dirty_files": dirty.splitlines()}
@@ -445,8 +581,7 @@ def main(argv: list[str] | None = None) -> int:
     config.update(command=command, python=platform.python_version(), dt=0.1, **_git_state())
     (cfg.out / "config.json").write_text(json.dumps(config, indent=2))
     (cfg.out / "command.txt").write_text(command + "\n")
-    print(f"{command}\n-> {cfg.out.resolve()}  (tau = {cfg.tau}: see the 'tau' part / README "
-          f"for the accuracy check)")
+    print(f"{command}\n-> {cfg.out.resolve()}  (tau = {cfg.tau}: see the 'tau' part / README for the accuracy check)")
     start = time.perf_counter()
     report: dict = {}
     fig2_rows = None

@@ -61,8 +61,10 @@ def main() -> None:
     try:
         quadrature.AREA_ORDER = 8
         refs = [evaluate(sc, p, derivatives=True, tau=2.0) for _, sc, p in states]
-        print(f"{len(states)} states; reference: order 8, tau = 2 "
-              f"({np.mean([r.num_points[r.member].mean() for r in refs]):.0f} points per cell)")
+        print(
+            f"{len(states)} states; reference: order 8, tau = 2 "
+            f"({np.mean([r.num_points[r.member].mean() for r in refs]):.0f} points per cell)"
+        )
         print(f"{'order':>5} {'tau':>5} {'pts/cell':>9} {'m':>9} {'c/diam':>9} {'J':>9} {'dJ/dp':>9}")
         for order in args.orders:
             quadrature.AREA_ORDER = order
@@ -74,7 +76,9 @@ def main() -> None:
                     worst = np.maximum(worst, errors(cov, ref, sc))
                     points += int(cov.num_points[ref.member].sum())
                     cells += int(ref.member.sum())
-                print(f"{order:>5} {tau:>5g} {points / cells:>9.0f} " + " ".join(f"{e:>9.1e}" for e in worst), flush=True)
+                print(
+                    f"{order:>5} {tau:>5g} {points / cells:>9.0f} " + " ".join(f"{e:>9.1e}" for e in worst), flush=True
+                )
     finally:
         quadrature.AREA_ORDER = default_order
 

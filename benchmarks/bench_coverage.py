@@ -58,13 +58,17 @@ def main() -> None:
             sc = scenario1_with(n, seed)
             p = sc.positions
             t_plain.append(median_ms(lambda: evaluate(sc, p, tau=args.tau), args.repeats))
-            t_deriv.append(median_ms(lambda: evaluate(sc, p, derivatives=True, tau=args.tau), max(3, args.repeats // 3)))
+            t_deriv.append(
+                median_ms(lambda: evaluate(sc, p, derivatives=True, tau=args.tau), max(3, args.repeats // 3))
+            )
             cov = evaluate(sc, p, tau=args.tau)
             ref = evaluate(sc, p, tau=4.0)
             m = sc.membership
             pts.append(cov.num_points[m].mean())
             err_m = max(err_m, float(np.max(np.abs(cov.mass - ref.mass)[m] / ref.mass[m])))
-            err_c = max(err_c, float(np.max(np.hypot(*(cov.centroid - ref.centroid).transpose(2, 0, 1))[m])) / sc.diameter)
+            err_c = max(
+                err_c, float(np.max(np.hypot(*(cov.centroid - ref.centroid).transpose(2, 0, 1))[m])) / sc.diameter
+            )
             if n == 10 and exp_ref is None:
                 values = np.random.default_rng(0).random(int(cov.num_points.sum()) * n)
                 exp_ref = median_ms(lambda: np.exp(values), args.repeats)

@@ -55,8 +55,13 @@ def rate(env, actions, seconds: float) -> tuple[float, float]:
 def random_actions(env, count: int, seed: int = 0) -> list[dict]:
     env.reset(seed=0)
     rng = np.random.default_rng(seed)
-    return [{a: rng.uniform(env.action_space(a).low, env.action_space(a).high).astype(env.action_space(a).dtype)
-             for a in env.agents} for _ in range(count)]
+    return [
+        {
+            a: rng.uniform(env.action_space(a).low, env.action_space(a).high).astype(env.action_space(a).dtype)
+            for a in env.agents
+        }
+        for _ in range(count)
+    ]
 
 
 def median_time(fn, repeats: int) -> tuple[float, float]:
@@ -86,15 +91,17 @@ def main() -> None:
         f"paper2 M={sc2.num_demands} (seed 0), env tau={DEFAULT_TAU:g}": parallel_env(scenario=sc2, max_cycles=None),
         f"paper1 N=10, evaluate's tau={EVALUATE_TAU:g}": parallel_env(scenario=sc1, max_cycles=None, tau=None),
         "MPE2 simple_spread_v3 N=10 continuous": simple_spread_v3.parallel_env(
-            N=10, continuous_actions=True, max_cycles=10**9),
+            N=10, continuous_actions=True, max_cycles=10**9
+        ),
     }
     actions = {name: random_actions(env, 64) for name, env in envs.items()}
     samples = {name: [] for name in envs}
     for _ in range(args.rounds):
         for name, env in envs.items():
             samples[name].append(rate(env, actions[name], args.seconds))
-    results = {name: (float(np.median([s[0] for s in v])), float(np.median([s[1] for s in v])))
-               for name, v in samples.items()}
+    results = {
+        name: (float(np.median([s[0] for s in v])), float(np.median([s[1] for s in v]))) for name, v in samples.items()
+    }
     mpe = results["MPE2 simple_spread_v3 N=10 continuous"]
 
     print(f"python {platform.python_version()}, {args.rounds} rounds x {args.seconds:g} s, random actions")
@@ -124,15 +131,26 @@ def main() -> None:
         for _ in range(10):
             env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
             times.append(median_time(frame, 1))
-        extra[f"rgb_array frame, {name}"] = (float(np.median([t[0] for t in times])), float(np.median([t[1] for t in times])))
+        extra[f"rgb_array frame, {name}"] = (
+            float(np.median([t[0] for t in times])),
+            float(np.median([t[1] for t in times])),
+        )
     print(f"\n{'call':48s} {'ms wall':>13s} {'ms CPU':>12s}")
     for name, (wall, cpu) in extra.items():
         print(f"{name:48s} {1e3 * wall:13.1f} {1e3 * cpu:12.1f}")
 
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"steps_per_second": results, "seconds_per_call": extra,
-                       "rounds": args.rounds, "seconds": args.seconds}, fh, indent=2)
+            json.dump(
+                {
+                    "steps_per_second": results,
+                    "seconds_per_call": extra,
+                    "rounds": args.rounds,
+                    "seconds": args.seconds,
+                },
+                fh,
+                indent=2,
+            )
 
 
 if __name__ == "__main__":

@@ -102,8 +102,16 @@ def soak(steps: int, seed: int, tau: float, progress: bool = True) -> dict:
             env.reset(seed=episode_seed)
         except Exception as exc:  # noqa: BLE001 -- a soak records every failure
             counts["exceptions"] += 1
-            errors.append(dict(family=family, seed=episode_seed, step=0, where="reset",
-                               error=f"{type(exc).__name__}: {exc}", trace=traceback.format_exc(limit=3)))
+            errors.append(
+                dict(
+                    family=family,
+                    seed=episode_seed,
+                    step=0,
+                    where="reset",
+                    error=f"{type(exc).__name__}: {exc}",
+                    trace=traceback.format_exc(limit=3),
+                )
+            )
             continue
         for t in range(length):
             if counts["steps"] >= steps:
@@ -113,8 +121,17 @@ def soak(steps: int, seed: int, tau: float, progress: bool = True) -> dict:
                 state = env.state()
             except Exception as exc:  # noqa: BLE001
                 counts["exceptions"] += 1
-                errors.append(dict(family=family, seed=episode_seed, style=style, step=t, where="step",
-                                   error=f"{type(exc).__name__}: {exc}", trace=traceback.format_exc(limit=3)))
+                errors.append(
+                    dict(
+                        family=family,
+                        seed=episode_seed,
+                        style=style,
+                        step=t,
+                        where="step",
+                        error=f"{type(exc).__name__}: {exc}",
+                        trace=traceback.format_exc(limit=3),
+                    )
+                )
                 break
             finally:
                 counts["steps"] += 1
@@ -134,8 +151,11 @@ def soak(steps: int, seed: int, tau: float, progress: bool = True) -> dict:
                 rss_warm = rss_bytes()
             if counts["steps"] % 1000 == 0:
                 rss_samples.append(rss_bytes())
-                bar.set_postfix(non_finite=counts["non_finite"], exceptions=counts["exceptions"],
-                                rss_mb=f"{rss_samples[-1] / 2**20:.0f}")
+                bar.set_postfix(
+                    non_finite=counts["non_finite"],
+                    exceptions=counts["exceptions"],
+                    rss_mb=f"{rss_samples[-1] / 2**20:.0f}",
+                )
     bar.close()
     elapsed = time.perf_counter() - start
     rss_end = rss_bytes()
@@ -171,7 +191,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100_000, help="total env steps (default 100000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the run's generator (default 0)")
-    parser.add_argument("--tau", type=float, default=DEFAULT_TAU, help=f"env quadrature accuracy (default {DEFAULT_TAU})")
+    parser.add_argument(
+        "--tau", type=float, default=DEFAULT_TAU, help=f"env quadrature accuracy (default {DEFAULT_TAU})"
+    )
     parser.add_argument("--out", default=None, help="also write the JSON summary to this file")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     args = parser.parse_args(argv)
@@ -181,8 +203,12 @@ def main(argv=None) -> int:
     if args.out:
         with open(args.out, "w") as f:
             f.write(text + "\n")
-    ok = (summary["non_finite_values"] == 0 and summary["exceptions"] == 0
-          and summary["robots_outside_region"] == 0 and summary["rss_growth_after_warmup"] < 0.10)
+    ok = (
+        summary["non_finite_values"] == 0
+        and summary["exceptions"] == 0
+        and summary["robots_outside_region"] == 0
+        and summary["rss_growth_after_warmup"] < 0.10
+    )
     print("PASS" if ok else "FAIL", "(0 non-finite, 0 exceptions, 0 outside, RSS growth < 10 % after warm-up)")
     return 0 if ok else 1
 

@@ -38,9 +38,42 @@ _EXP_FLOOR = -80.0
 @nb.njit(cache=True, fastmath=True, inline="always")
 def _exp_nonpositive(x):
     r = max(x, _EXP_FLOOR) * 0.0078125
-    p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (
-        1.0 / 720.0 + r * (1.0 / 5040.0 + r * (1.0 / 40320.0 + r * (1.0 / 362880.0 + r * (
-            1.0 / 3628800.0 + r * (1.0 / 39916800.0 + r * (1.0 / 479001600.0))))))))))))
+    p = 1.0 + r * (
+        1.0
+        + r
+        * (
+            0.5
+            + r
+            * (
+                1.0 / 6.0
+                + r
+                * (
+                    1.0 / 24.0
+                    + r
+                    * (
+                        1.0 / 120.0
+                        + r
+                        * (
+                            1.0 / 720.0
+                            + r
+                            * (
+                                1.0 / 5040.0
+                                + r
+                                * (
+                                    1.0 / 40320.0
+                                    + r
+                                    * (
+                                        1.0 / 362880.0
+                                        + r * (1.0 / 3628800.0 + r * (1.0 / 39916800.0 + r * (1.0 / 479001600.0)))
+                                    )
+                                )
+                            )
+                        )
+                    )
+                )
+            )
+        )
+    )
     p *= p
     p *= p
     p *= p
@@ -282,8 +315,9 @@ def _kernel_block(px, py, kernels, base, resp, total, log_bound):
 
 
 @nb.njit(cache=True, fastmath=True)
-def area_moments(corners, owner, n_sub, n_cells, rule, base, kernels, sites, time_velocity, time_sources,
-                 derivatives, pairwise):
+def area_moments(
+    corners, owner, n_sub, n_cells, rule, base, kernels, sites, time_velocity, time_sources, derivatives, pairwise
+):
     """Quadrature moments of phi over every cell of one partition.
 
     Each triangle ``corners[t]`` (cell ``owner[t]``) is split into ``n_sub[t]^2`` congruent
@@ -400,8 +434,9 @@ def area_moments(corners, owner, n_sub, n_cells, rule, base, kernels, sites, tim
 
 
 @nb.njit(cache=True, fastmath=True)
-def edge_moments(vertices, counts, tags, local, sites, base, kernels, reach, precision_norm, relevance, tau,
-                 shift, nodes, weights):
+def edge_moments(
+    vertices, counts, tags, local, sites, base, kernels, reach, precision_norm, relevance, tau, shift, nodes, weights
+):
     """Moments sum omega [1, x, y, xx, xy, yy] over every shared edge of every cell.
 
     Edge ``e`` is an edge of cell ``cell[e]`` bordering the partition's robot ``neighbour[e]``
@@ -484,8 +519,23 @@ def _interior(mom, c, p, m, two_a, dm_out, dc_out):
 
 
 @nb.njit(cache=True)
-def assemble(moments, self_moments, time_moments, pair_moments, shift, sites, two_a, e_cell, e_nb, e_dist,
-             e_moments, velocities, dead, full_time, pairwise):
+def assemble(
+    moments,
+    self_moments,
+    time_moments,
+    pair_moments,
+    shift,
+    sites,
+    two_a,
+    e_cell,
+    e_nb,
+    e_dist,
+    e_moments,
+    velocities,
+    dead,
+    full_time,
+    pairwise,
+):
     """Position and time derivatives of every cell's mass and centroid (SPEC §3).
 
     ``moments`` etc. come from `area_moments` and `edge_moments` (scaled by exp(-shift));
@@ -562,9 +612,34 @@ def assemble(moments, self_moments, time_moments, pair_moments, shift, sites, tw
 
 
 @nb.njit(cache=True)
-def partition_integrals(vertices, counts, tags, local, corners, owner, bound, longest, tau, rule, nodes,
-                        node_weights, base, kernels, reach, sites, precision_norm, relevance, two_a,
-                        velocities, adjacent, degenerate, derivatives, time_mode, neighbours_only, pairwise):
+def partition_integrals(
+    vertices,
+    counts,
+    tags,
+    local,
+    corners,
+    owner,
+    bound,
+    longest,
+    tau,
+    rule,
+    nodes,
+    node_weights,
+    base,
+    kernels,
+    reach,
+    sites,
+    precision_norm,
+    relevance,
+    two_a,
+    velocities,
+    adjacent,
+    degenerate,
+    derivatives,
+    time_mode,
+    neighbours_only,
+    pairwise,
+):
     """`area_moments`, `edge_moments` and `assemble` for one partition, in one call.
 
     ``time_mode``: 0 none, 1 "paper", 2 "full". Returns mass (n,), log_mass (n,; -inf when
@@ -584,7 +659,8 @@ def partition_integrals(vertices, counts, tags, local, corners, owner, bound, lo
             for l in range(n):
                 sources[k, l] = l != k and (adjacent[k, l] or not (neighbours_only and time_mode == 1))
     shift, moments, self_moments, time_moments, pair_moments, points = area_moments(
-        corners, owner, n_sub, n, rule, base, kernels, sites, time_velocity, sources, derivatives, pairwise)
+        corners, owner, n_sub, n, rule, base, kernels, sites, time_velocity, sources, derivatives, pairwise
+    )
     mass, log_mass, centroid = np.empty(n), np.empty(n), np.empty((n, 2))
     dead = degenerate.copy()
     for k in range(n):
@@ -599,11 +675,49 @@ def partition_integrals(vertices, counts, tags, local, corners, owner, bound, lo
             dead[k] = True
     if not derivatives:
         empty2, empty3 = np.zeros((0, 2)), np.zeros((0, 2, 2))
-        return (mass, log_mass, centroid, points, empty2, empty3, np.zeros(0), empty2,
-                np.zeros((0, 0, 2)), np.zeros((0, 0, 2, 2)))
-    e_cell, e_nb, e_dist, e_moments = edge_moments(vertices, counts, tags, local, sites, base, kernels, reach,
-                                                   precision_norm, relevance, tau, shift, nodes, node_weights)
+        return (
+            mass,
+            log_mass,
+            centroid,
+            points,
+            empty2,
+            empty3,
+            np.zeros(0),
+            empty2,
+            np.zeros((0, 0, 2)),
+            np.zeros((0, 0, 2, 2)),
+        )
+    e_cell, e_nb, e_dist, e_moments = edge_moments(
+        vertices,
+        counts,
+        tags,
+        local,
+        sites,
+        base,
+        kernels,
+        reach,
+        precision_norm,
+        relevance,
+        tau,
+        shift,
+        nodes,
+        node_weights,
+    )
     dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all = assemble(
-        moments, self_moments, time_moments, pair_moments, shift, sites, two_a, e_cell, e_nb, e_dist, e_moments,
-        velocities, dead, time_mode == 2, pairwise)
+        moments,
+        self_moments,
+        time_moments,
+        pair_moments,
+        shift,
+        sites,
+        two_a,
+        e_cell,
+        e_nb,
+        e_dist,
+        e_moments,
+        velocities,
+        dead,
+        time_mode == 2,
+        pairwise,
+    )
     return mass, log_mass, centroid, points, dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all

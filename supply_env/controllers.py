@@ -246,8 +246,14 @@ def solve_halfspace_qp_osqp(
                 lower.append(-1.0)
                 upper.append(1.0)
         solver = osqp.OSQP()
-        solver.setup(sp.csc_matrix(np.diag([2.0, 2.0, 0.0][:n_var])), q,
-                     sp.csc_matrix(np.array(rows)), np.array(lower), np.array(upper), **settings)
+        solver.setup(
+            sp.csc_matrix(np.diag([2.0, 2.0, 0.0][:n_var])),
+            q,
+            sp.csc_matrix(np.array(rows)),
+            np.array(lower),
+            np.array(upper),
+            **settings,
+        )
         result = solver.solve(raise_error=False)
         if result.info.status_val == 1:  # solved
             out[i] = v_max * result.x[:2]
@@ -405,8 +411,7 @@ class QPController(Controller):
         """The half-space ``a_i^T u >= b_i`` of eq. (10) for every robot (no speed limit)."""
         positions, previous_velocities = _check_inputs(scenario, positions, previous_velocities)
         seen = scenario.hidden() if self.hidden_capacity else scenario
-        cov = evaluate(seen, positions, previous_velocities, derivatives=True,
-                       time_mode=self.time_mode, tau=self.tau)
+        cov = evaluate(seen, positions, previous_velocities, derivatives=True, time_mode=self.time_mode, tau=self.tau)
         member = cov.member[:, :, None]
         # eq. (10) left side: -sum_j dJ_i^j/dp_i, i.e. minus the gradient of J_i (SPEC section 5)
         a = -np.sum(np.where(member, cov.dcost_dp, 0.0), axis=0)
@@ -428,14 +433,19 @@ class QPController(Controller):
             from supply_env.simulation import BOUNDARY_MARGIN
 
             u = self.collision_avoidance.solve(
-                positions, con.a, con.b, v_max=v_max, dt=scenario.dt,
-                speed_limit=self.speed_limit, slack_weight=self.slack_weight,
-                region=scenario.region, margin=BOUNDARY_MARGIN * scenario.diameter,
+                positions,
+                con.a,
+                con.b,
+                v_max=v_max,
+                dt=scenario.dt,
+                speed_limit=self.speed_limit,
+                slack_weight=self.slack_weight,
+                region=scenario.region,
+                margin=BOUNDARY_MARGIN * scenario.diameter,
             )
         else:
             solve = solve_halfspace_qp if self.backend == "closed_form" else solve_halfspace_qp_osqp
-            u = solve(con.a, con.b, v_max, speed_limit=self.speed_limit,
-                      slack_weight=self.slack_weight)
+            u = solve(con.a, con.b, v_max, speed_limit=self.speed_limit, slack_weight=self.slack_weight)
         u = np.where(con.assigned[:, None], u, 0.0)
         true_coverage = None if self.hidden_capacity else con.coverage
         return ControlOutput(velocities=u, coverage=true_coverage, tau=self.tau)
@@ -456,8 +466,14 @@ class LloydController(Controller):
         v_max: speed limit; None uses ``scenario.v_max``.
     """
 
-    def __init__(self, hidden_capacity: bool = False, *, tau: float | None = None,
-                 gain: float | None = None, v_max: float | None = None) -> None:
+    def __init__(
+        self,
+        hidden_capacity: bool = False,
+        *,
+        tau: float | None = None,
+        gain: float | None = None,
+        v_max: float | None = None,
+    ) -> None:
         if not isinstance(hidden_capacity, (bool, np.bool_)):
             raise ValueError(f"hidden_capacity must be a bool, got {hidden_capacity!r}")
         if gain is not None and not (np.isfinite(gain) and gain > 0):
@@ -468,8 +484,10 @@ class LloydController(Controller):
         self.v_max = _check_v_max(v_max)
 
     def __repr__(self) -> str:
-        return (f"LloydController(hidden_capacity={self.hidden_capacity}, tau={self.tau}, "
-                f"gain={self.gain}, v_max={self.v_max})")
+        return (
+            f"LloydController(hidden_capacity={self.hidden_capacity}, tau={self.tau}, "
+            f"gain={self.gain}, v_max={self.v_max})"
+        )
 
     def compute(self, scenario: Scenario, positions, previous_velocities=None) -> ControlOutput:
         """Move each robot towards its mass-weighted centroid; see the class docstring."""
@@ -480,13 +498,11 @@ class LloydController(Controller):
         total = mass.sum(axis=0)  # (N,)
         weighted = np.einsum("jn,jnk->nk", mass, cov.centroid)
         moving = total > 0
-        target = np.where(moving[:, None], weighted / np.where(moving, total, 1.0)[:, None],
-                          positions)
+        target = np.where(moving[:, None], weighted / np.where(moving, total, 1.0)[:, None], positions)
         gain = 1.0 / scenario.dt if self.gain is None else self.gain
         v_max = scenario.v_max if self.v_max is None else self.v_max
         u = limit_speed(gain * (target - positions), v_max)
-        return ControlOutput(velocities=u, coverage=None if self.hidden_capacity else cov,
-                             tau=self.tau)
+        return ControlOutput(velocities=u, coverage=None if self.hidden_capacity else cov, tau=self.tau)
 
 
 class StationaryController(Controller):
@@ -515,8 +531,10 @@ class RandomController(Controller):
 
     def __init__(self, seed, *, v_max: float | None = None) -> None:
         if seed is None:
-            raise ValueError("seed must be an int, SeedSequence or Generator, got None "
-                             "(RandomController never uses unseeded randomness)")
+            raise ValueError(
+                "seed must be an int, SeedSequence or Generator, got None "
+                "(RandomController never uses unseeded randomness)"
+            )
         try:
             generator = np.random.default_rng(seed)
         except (TypeError, ValueError) as error:

@@ -30,7 +30,7 @@ scale (they are real: masses span ~1e-19 ... 1e7 on the paper's scenarios).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -153,7 +153,11 @@ def _prune(corners, owner, bound, longest, n_cells, base, kernels, precision_nor
         ref = quadrature.subtriangles(int(n))  # (S, 3, 2)
         a = big_corners[sel, 0]
         e1, e2 = big_corners[sel, 1] - a, big_corners[sel, 2] - a
-        sub = a[:, None, None, :] + ref[None, :, :, :1] * e1[:, None, None, :] + ref[None, :, :, 1:] * e2[:, None, None, :]
+        sub = (
+            a[:, None, None, :]
+            + ref[None, :, :, :1] * e1[:, None, None, :]
+            + ref[None, :, :, 1:] * e2[:, None, None, :]
+        )
         parts.append(sub.reshape(-1, 3, 2))
         part_owner.append(np.repeat(big_owner[sel], len(ref)))
     pieces = np.concatenate(parts)
@@ -239,7 +243,12 @@ def evaluate(
     if time_mode not in TIME_MODES:
         raise ValueError(f"time_mode must be one of {TIME_MODES}, got {time_mode!r}")
     tau = quadrature.DEFAULT_TAU if tau is None else tau
-    if isinstance(tau, bool) or not isinstance(tau, (int, float, np.floating, np.integer)) or not np.isfinite(tau) or tau <= 0:
+    if (
+        isinstance(tau, bool)
+        or not isinstance(tau, (int, float, np.floating, np.integer))
+        or not np.isfinite(tau)
+        or tau <= 0
+    ):
         raise ValueError(f"tau must be a finite number > 0, got {tau!r}")
     tau = float(tau)
     for name, flag in (("derivatives", derivatives), ("neighbours_only", neighbours_only), ("pairwise", pairwise)):
@@ -301,7 +310,14 @@ def evaluate(
         base, kernels = density.affine_terms(precision, mu, total_demand[j], sites, weights[j, idx])
         reach = np.hypot(*(sites - mu).T)  # |mu - p_l|, for the local gradient bounds
         vertices, tags, counts, degen, adjacent, corners, owner, bound, longest = _kernels.partition_setup(
-            region, np.ascontiguousarray(cell_rel[idx]), idx, local, *tolerances, kernels, reach, precision_norm,
+            region,
+            np.ascontiguousarray(cell_rel[idx]),
+            idx,
+            local,
+            *tolerances,
+            kernels,
+            reach,
+            precision_norm,
             density.RELEVANCE_NATS,
         )
         absolute = vertices + origin
@@ -320,9 +336,32 @@ def evaluate(
             )
         (cell_mass, cell_log_mass, c_rel, points, d_m, d_c, d_m_dt, d_c_dt, d_m_all, d_c_all) = (
             _kernels.partition_integrals(
-                vertices, counts, tags, local, corners, owner, bound, longest, tau, rule, nodes, node_weights,
-                base, kernels, reach, sites, precision_norm, density.RELEVANCE_NATS, two_a,
-                np.ascontiguousarray(v[idx]), adjacent, degen, derivatives, time_code, neighbours_only, pairwise,
+                vertices,
+                counts,
+                tags,
+                local,
+                corners,
+                owner,
+                bound,
+                longest,
+                tau,
+                rule,
+                nodes,
+                node_weights,
+                base,
+                kernels,
+                reach,
+                sites,
+                precision_norm,
+                density.RELEVANCE_NATS,
+                two_a,
+                np.ascontiguousarray(v[idx]),
+                adjacent,
+                degen,
+                derivatives,
+                time_code,
+                neighbours_only,
+                pairwise,
             )
         )
         mass[j, idx] = cell_mass
@@ -352,7 +391,9 @@ def evaluate(
     extra = {}
     if derivatives:
         # dJ/dp_i = m (p - c)^T (I - dc/dp_i) + 1/2 |p - c|^2 dm/dp_i
-        dcost_dp = mass[..., None] * (offset - np.einsum("mna,mnab->mnb", offset, dc_self)) + 0.5 * sq[..., None] * dm_self
+        dcost_dp = (
+            mass[..., None] * (offset - np.einsum("mna,mnab->mnb", offset, dc_self)) + 0.5 * sq[..., None] * dm_self
+        )
         dcost_dt = 0.5 * sq * dm_dt - mass * np.einsum("mna,mna->mn", offset, dc_dt)
         live = member & ~degenerate  # undefined at coincident robots: 0 (see Coverage.degenerate)
         extra = dict(
@@ -386,7 +427,7 @@ def evaluate(
     )
 
 
-@lru_cache(maxsize=None)
+@cache
 def _area_rule_cached(order: int) -> np.ndarray:
     points, weights = quadrature.triangle_rule(1, order)
     return np.ascontiguousarray(np.column_stack([points, weights]))

@@ -286,8 +286,12 @@ class StateLayout:
         cell_lo = np.array([0.0, -2.0, -2.0, -LOG10_RANGE, -LOG10_RANGE])
         cell_hi = np.array([1.0, 2.0, 2.0, LOG10_RANGE, LOG10_RANGE])
         cells = self.num_demand_slots * self.num_robot_slots
-        low = np.concatenate([np.tile(rob_lo, self.num_robot_slots), np.tile(dem_lo, self.num_demand_slots), np.tile(cell_lo, cells)])
-        high = np.concatenate([np.tile(rob_hi, self.num_robot_slots), np.tile(dem_hi, self.num_demand_slots), np.tile(cell_hi, cells)])
+        low = np.concatenate(
+            [np.tile(rob_lo, self.num_robot_slots), np.tile(dem_lo, self.num_demand_slots), np.tile(cell_lo, cells)]
+        )
+        high = np.concatenate(
+            [np.tile(rob_hi, self.num_robot_slots), np.tile(dem_hi, self.num_demand_slots), np.tile(cell_hi, cells)]
+        )
         return low.astype(np.float32), high.astype(np.float32)
 
     def unpack(self, state: np.ndarray) -> dict[str, np.ndarray]:
@@ -360,7 +364,9 @@ def _fixed_source(scenario: Scenario, label: str) -> _ScenarioSource:
 def _resolve_source(scenario: Any) -> _ScenarioSource:
     if isinstance(scenario, str):
         if scenario not in SCENARIO_NAMES:
-            raise ValueError(f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}")
+            raise ValueError(
+                f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
+            )
         return _named_source(scenario)
     if isinstance(scenario, Scenario):
         return _fixed_source(scenario, scenario.name or "custom")
@@ -372,7 +378,9 @@ def _resolve_source(scenario: Any) -> _ScenarioSource:
             raise TypeError(f"scenario callable must return a Scenario, got {type(probe).__name__}")
         source = _fixed_source(probe, getattr(scenario, "__name__", "callable"))
         return _ScenarioSource(source.label, scenario, source.max_robots, source.max_demands, source.num_resources)
-    raise TypeError(f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}")
+    raise TypeError(
+        f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
+    )
 
 
 def _positive_int(name: str, value: Any, *, allow_none: bool = False, minimum: int = 1) -> int | None:
@@ -546,7 +554,9 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             raise ValueError(f"time_mode must be one of {TIME_MODES}, got {time_mode!r}")
         self.time_mode = time_mode
         if terminate_below_cost is not None:
-            if not isinstance(terminate_below_cost, (int, float, np.floating, np.integer)) or isinstance(terminate_below_cost, bool):
+            if not isinstance(terminate_below_cost, (int, float, np.floating, np.integer)) or isinstance(
+                terminate_below_cost, bool
+            ):
                 raise TypeError(f"terminate_below_cost must be a number or None, got {terminate_below_cost!r}")
             if not np.isfinite(terminate_below_cost) or terminate_below_cost < 0:
                 raise ValueError(f"terminate_below_cost must be a finite number >= 0, got {terminate_below_cost!r}")
@@ -555,9 +565,13 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         max_robots = _positive_int("max_robots", max_robots, allow_none=True) or source.max_robots
         max_demands = _positive_int("max_demands", max_demands, allow_none=True) or source.max_demands
         if max_robots < source.max_robots:
-            raise ValueError(f"max_robots must be >= {source.max_robots} (the scenario's largest team), got {max_robots}")
+            raise ValueError(
+                f"max_robots must be >= {source.max_robots} (the scenario's largest team), got {max_robots}"
+            )
         if max_demands < source.max_demands:
-            raise ValueError(f"max_demands must be >= {source.max_demands} (the scenario's largest M), got {max_demands}")
+            raise ValueError(
+                f"max_demands must be >= {source.max_demands} (the scenario's largest M), got {max_demands}"
+            )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
@@ -570,12 +584,8 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         self.state_layout = StateLayout(source.num_resources, max_robots, max_demands)
         obs_low, obs_high = self.observation_layout.bounds()
         # One space object per agent (PettingZoo seeds each agent's space separately).
-        self.observation_spaces = {
-            a: spaces.Box(obs_low, obs_high, dtype=np.float32) for a in self.possible_agents
-        }
-        self.action_spaces = {
-            a: spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float64) for a in self.possible_agents
-        }
+        self.observation_spaces = {a: spaces.Box(obs_low, obs_high, dtype=np.float32) for a in self.possible_agents}
+        self.action_spaces = {a: spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float64) for a in self.possible_agents}
         state_low, state_high = self.state_layout.bounds()
         self.state_space = spaces.Box(state_low, state_high, dtype=np.float32)
 
@@ -613,7 +623,9 @@ class SupplyCoverageParallelEnv(ParallelEnv):
 
     def _check_agent(self, agent: str) -> str:
         if agent not in self._agent_index:
-            raise ValueError(f"unknown agent {agent!r}; possible agents are robot_0 ... robot_{len(self.possible_agents) - 1}")
+            raise ValueError(
+                f"unknown agent {agent!r}; possible agents are robot_0 ... robot_{len(self.possible_agents) - 1}"
+            )
         return agent
 
     @property
@@ -699,7 +711,9 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         robots = np.zeros((lay.num_robot_slots, lay.robot_size))
         robots[:n, ROBOT_PRESENT] = 1.0
         robots[:n, ROBOT_POSITION] = self._normalise(self._positions)
-        robots[:n, ROBOT_VELOCITY] = np.clip(self._velocities / sc.v_max, -1.0, 1.0)  # boundary projection can add ~1e-6
+        robots[:n, ROBOT_VELOCITY] = np.clip(
+            self._velocities / sc.v_max, -1.0, 1.0
+        )  # boundary projection can add ~1e-6
         robots[:n, ROBOT_SUPPLIES_START:] = sc.supplies
         demands = np.zeros((lay.num_demand_slots, lay.demand_size))
         demands[:m, STATE_DEMAND_PRESENT] = 1.0
@@ -725,9 +739,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             self._renderer = plotting.ConfigurationRenderer(
                 human=self.render_mode == "human", fps=self.metadata["render_fps"]
             )
-        frame = self._renderer.draw(
-            self._scenario, self._positions, self._coverage, title=self._render_title()
-        )
+        frame = self._renderer.draw(self._scenario, self._positions, self._coverage, title=self._render_title())
         return frame if self.render_mode == "rgb_array" else None
 
     def close(self) -> None:
@@ -832,7 +844,9 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             try:
                 a = np.asarray(actions[agent], dtype=np.float64)
             except (TypeError, ValueError) as exc:
-                raise TypeError(f"action of {agent} must be a numeric array of shape (2,), got {actions[agent]!r}") from exc
+                raise TypeError(
+                    f"action of {agent} must be a numeric array of shape (2,), got {actions[agent]!r}"
+                ) from exc
             if a.shape != (2,):
                 raise ValueError(f"action of {agent} must have shape (2,), got shape {a.shape}")
             if not np.all(np.isfinite(a)):
@@ -850,7 +864,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
 
     def _observations(self) -> dict[str, np.ndarray]:
         sc, cov, lay = self._scenario, self._coverage, self.observation_layout
-        n, m, k = sc.num_robots, sc.num_demands, sc.num_resources
+        n, m = sc.num_robots, sc.num_demands
         p = self._normalise(self._positions)
         obs = np.zeros((n, lay.size))
         obs[:, OBS_POSITION] = p
@@ -900,9 +914,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         return self.metadata["name"]
 
 
-_PARAMETERS = tuple(
-    name for name in inspect.signature(SupplyCoverageParallelEnv.__init__).parameters if name != "self"
-)
+_PARAMETERS = tuple(name for name in inspect.signature(SupplyCoverageParallelEnv.__init__).parameters if name != "self")
 
 
 def _check_kwargs(kwargs: Mapping[str, Any], allowed: tuple[str, ...], where: str) -> None:

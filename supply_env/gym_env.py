@@ -115,8 +115,12 @@ class SupplyCoverageEnv(gymnasium.Env):
         self.num_slots = len(self.parallel_env.possible_agents)
         agent_space = self.parallel_env.observation_space(self.parallel_env.possible_agents[0])
         if observation == "joint":
-            low = np.concatenate([np.zeros((self.num_slots, 1), np.float32), np.tile(agent_space.low, (self.num_slots, 1))], axis=1)
-            high = np.concatenate([np.ones((self.num_slots, 1), np.float32), np.tile(agent_space.high, (self.num_slots, 1))], axis=1)
+            low = np.concatenate(
+                [np.zeros((self.num_slots, 1), np.float32), np.tile(agent_space.low, (self.num_slots, 1))], axis=1
+            )
+            high = np.concatenate(
+                [np.ones((self.num_slots, 1), np.float32), np.tile(agent_space.high, (self.num_slots, 1))], axis=1
+            )
             self.observation_space = spaces.Box(low.ravel(), high.ravel(), dtype=np.float32)
         else:
             state = self.parallel_env.state_space

@@ -46,8 +46,11 @@ def total_density(scenario: Scenario, positions: np.ndarray, points: np.ndarray)
         if totals[j] <= 0 or not member[j].any():
             continue
         base, kernels = density.affine_terms(
-            scenario.precision, scenario.demand_locations[j] - origin, float(totals[j]),
-            positions[member[j]] - origin, weights[j, member[j]],
+            scenario.precision,
+            scenario.demand_locations[j] - origin,
+            float(totals[j]),
+            positions[member[j]] - origin,
+            weights[j, member[j]],
         )
         logs.append(density.log_density(points - origin, base, kernels))
     if not logs:
@@ -145,17 +148,30 @@ def draw_configuration(
         coverage = evaluate(scenario, positions, tau=tau)
     xmin, ymin, xmax, ymax = scenario.bounds
     width, height = xmax - xmin, ymax - ymin
-    artists: dict[str, Any] = {"density": None, "cells": [], "robots": None, "demands": None,
-                               "centroids": None, "centroid_lines": None, "robot_labels": [],
-                               "demand_labels": [], "colorbar": None}
+    artists: dict[str, Any] = {
+        "density": None,
+        "cells": [],
+        "robots": None,
+        "demands": None,
+        "centroids": None,
+        "centroid_lines": None,
+        "robot_labels": [],
+        "demand_labels": [],
+        "colorbar": None,
+    }
 
     if show_density:
         values, top = _density_image(scenario, positions, density_resolution)
         norm = LogNorm(vmin=top * 10.0**-density_decades, vmax=top, clip=True)
         cmap = matplotlib.colormaps["viridis"].with_extremes(bad="white")
         artists["density"] = ax.imshow(
-            values, origin="lower", extent=(xmin, xmax, ymin, ymax), norm=norm, cmap=cmap,
-            interpolation="none", zorder=0,
+            values,
+            origin="lower",
+            extent=(xmin, xmax, ymin, ymax),
+            norm=norm,
+            cmap=cmap,
+            interpolation="none",
+            zorder=0,
         )
         if colorbar is not False:
             kwargs = {"cax": colorbar} if colorbar is not True else {"ax": ax}
@@ -169,8 +185,9 @@ def draw_configuration(
         for j, rings in enumerate(_cell_rings(coverage)):
             colour = PARTITION_COLOURS[j % len(PARTITION_COLOURS)]
             # partitions overlap; different dash patterns keep coincident edges apart
-            lc = LineCollection(rings, colors=colour, linewidths=1.2,
-                                linestyles="solid" if j == 0 else (0, (4, 2 + j)), zorder=2)
+            lc = LineCollection(
+                rings, colors=colour, linewidths=1.2, linestyles="solid" if j == 0 else (0, (4, 2 + j)), zorder=2
+            )
             ax.add_collection(lc)
             artists["cells"].append(lc)
 
@@ -179,9 +196,11 @@ def draw_configuration(
         if len(js):
             colours = [PARTITION_COLOURS[j % len(PARTITION_COLOURS)] for j in js]
             artists["centroid_lines"] = ax.add_collection(
-                LineCollection(segments, colors=colours, linewidths=0.8, zorder=3))
-            artists["centroids"] = ax.scatter(segments[:, 1, 0], segments[:, 1, 1], s=14, c=colours,
-                                              edgecolors="black", linewidths=0.5, zorder=4)
+                LineCollection(segments, colors=colours, linewidths=0.8, zorder=3)
+            )
+            artists["centroids"] = ax.scatter(
+                segments[:, 1, 0], segments[:, 1, 1], s=14, c=colours, edgecolors="black", linewidths=0.5, zorder=4
+            )
 
     demand_colours = [PARTITION_COLOURS[j % len(PARTITION_COLOURS)] for j in range(scenario.num_demands)]
     mu = scenario.demand_locations
@@ -189,8 +208,9 @@ def draw_configuration(
     artists["demands"] = ax.scatter(mu[:, 0], mu[:, 1], marker="x", s=90, c=demand_colours, linewidths=2.2, zorder=6)
     # robots in no partition are drawn grey: they contribute nothing and do not move
     faces = np.where(member.any(axis=0), "white", "0.6")
-    artists["robots"] = ax.scatter(positions[:, 0], positions[:, 1], s=55, c=faces, edgecolors="black",
-                                   linewidths=1.0, zorder=7)
+    artists["robots"] = ax.scatter(
+        positions[:, 0], positions[:, 1], s=55, c=faces, edgecolors="black", linewidths=1.0, zorder=7
+    )
 
     if show_labels:
         dx = 0.025 * max(width, height)
@@ -201,8 +221,9 @@ def draw_configuration(
         ):
             for (x, y), q in zip(points, quantities):
                 side, align = _label_side(x, xmin, xmax)
-                artists[key].append(ax.text(x + side * dx, y, _quantities(q), ha=align, va="center",
-                                            bbox=box, zorder=8, **style))
+                artists[key].append(
+                    ax.text(x + side * dx, y, _quantities(q), ha=align, va="center", bbox=box, zorder=8, **style)
+                )
 
     pad = 0.02 * max(width, height)
     ax.set_xlim(xmin - pad, xmax + pad)
@@ -260,8 +281,9 @@ class ConfigurationRenderer:
         self._ax = self._fig.add_axes((0.06, bottom, 0.76, top - bottom))
         self._cax = self._fig.add_axes((0.86, bottom, 0.03, top - bottom))
 
-    def draw(self, scenario: Scenario, positions: np.ndarray, coverage: Coverage | None = None,
-             title: str | None = None) -> np.ndarray | None:
+    def draw(
+        self, scenario: Scenario, positions: np.ndarray, coverage: Coverage | None = None, title: str | None = None
+    ) -> np.ndarray | None:
         """Draw a frame; returns it as uint8 (H, W, 3) off-screen, None in a window.
 
         The first frame of a scenario draws everything and keeps the static parts (axes,
@@ -279,9 +301,15 @@ class ConfigurationRenderer:
         if scenario is not self._scenario:
             self._ax.clear()
             self._cax.clear()
-            self._artists = draw_configuration(self._ax, scenario, positions, coverage, colorbar=self._cax,
-                                               title=title if title is not None else "",
-                                               density_resolution=self.density_resolution)
+            self._artists = draw_configuration(
+                self._ax,
+                scenario,
+                positions,
+                coverage,
+                colorbar=self._cax,
+                title=title if title is not None else "",
+                density_resolution=self.density_resolution,
+            )
             self._ax.tick_params(labelsize=7)
             self._cax.tick_params(labelsize=7)
             self._replace_label_boxes(scenario, positions)
@@ -325,8 +353,9 @@ class ConfigurationRenderer:
             sizes.append((x1 - x0, y1 - y0))
             text.set_bbox(None)
         self._label_sizes = np.array(sizes)
-        self._label_boxes = PolyCollection(self._box_vertices(scenario, positions), facecolors="white",
-                                           alpha=0.7, linewidths=0, zorder=7.5)
+        self._label_boxes = PolyCollection(
+            self._box_vertices(scenario, positions), facecolors="white", alpha=0.7, linewidths=0, zorder=7.5
+        )
         self._ax.add_collection(self._label_boxes)
 
     def _box_vertices(self, scenario: Scenario, positions: np.ndarray) -> np.ndarray:

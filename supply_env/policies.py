@@ -107,8 +107,9 @@ class QPPolicy(ScriptedPolicy):
             accurate and slower than the env's; pass ``env.tau`` to trade accuracy for speed).
     """
 
-    def __init__(self, env: Any, hidden_capacity: bool = False, *, time_mode: str | None = None,
-                 tau: float | None = None) -> None:
+    def __init__(
+        self, env: Any, hidden_capacity: bool = False, *, time_mode: str | None = None, tau: float | None = None
+    ) -> None:
         base = getattr(env, "unwrapped", env)
         core = getattr(base, "parallel_env", base)
         time_mode = getattr(core, "time_mode", "paper") if time_mode is None else time_mode
@@ -125,8 +126,9 @@ class LloydPolicy(ScriptedPolicy):
         gain: proportional gain in 1/s (None: ``1 / dt``, i.e. jump to the centroid when in reach).
     """
 
-    def __init__(self, env: Any, hidden_capacity: bool = False, *, tau: float | None = None,
-                 gain: float | None = None) -> None:
+    def __init__(
+        self, env: Any, hidden_capacity: bool = False, *, tau: float | None = None, gain: float | None = None
+    ) -> None:
         super().__init__(env, LloydController(hidden_capacity, tau=tau, gain=gain))
 
 

@@ -17,7 +17,7 @@ sub-segments.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache, lru_cache
 
 import numpy as np
 from scipy.special import roots_jacobi, roots_legendre
@@ -35,7 +35,7 @@ AREA_ORDER = 8
 EDGE_ORDER = 6
 
 
-@lru_cache(maxsize=None)
+@cache
 def _duffy_rule(order: int) -> tuple[np.ndarray, np.ndarray]:
     """Collapsed Gauss rule on the reference triangle (0,0), (1,0), (0,1): (points, weights).
 

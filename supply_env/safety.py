@@ -79,8 +79,7 @@ class CollisionAvoidance:
             np.isfinite(self.sensing_range) and self.sensing_range > self.min_distance
         ):
             raise ValueError(
-                f"sensing_range must be a number > min_distance={self.min_distance}, "
-                f"got {self.sensing_range!r}"
+                f"sensing_range must be a number > min_distance={self.min_distance}, got {self.sensing_range!r}"
             )
         if self.gamma is not None and not (np.isfinite(self.gamma) and self.gamma > 0):
             raise ValueError(f"gamma must be a positive number or None, got {self.gamma!r}")
@@ -134,9 +133,19 @@ class CollisionAvoidance:
         # outward . u <= room / dt   <=>   -outward . u >= -room / dt
         return -outward, -np.maximum(room, 0.0) / dt
 
-    def solve(self, positions, a, b, *, v_max: float, dt: float, speed_limit: str = "euclidean",
-              slack_weight: float | None = None, region: np.ndarray | None = None,
-              margin: float = 0.0) -> np.ndarray:
+    def solve(
+        self,
+        positions,
+        a,
+        b,
+        *,
+        v_max: float,
+        dt: float,
+        speed_limit: str = "euclidean",
+        slack_weight: float | None = None,
+        region: np.ndarray | None = None,
+        margin: float = 0.0,
+    ) -> np.ndarray:
         """Velocities (N, 2) for the coverage constraints ``a u >= b`` plus the barriers.
 
         Args:
@@ -158,8 +167,9 @@ class CollisionAvoidance:
             if len(rows) == 0:
                 continue  # nobody in range: the closed form of eq. (10) stands
             wall_rows, wall_rhs = self.walls(region, positions[i], dt, margin)
-            u[i] = self._solve_one(a[i], b[i], np.vstack([rows, wall_rows]), np.r_[rhs, wall_rhs],
-                                   v_max, speed_limit, slack_weight)
+            u[i] = self._solve_one(
+                a[i], b[i], np.vstack([rows, wall_rows]), np.r_[rhs, wall_rhs], v_max, speed_limit, slack_weight
+            )
         return u
 
     def _solve_one(self, a, b, rows, rhs, v_max, speed_limit, slack_weight) -> np.ndarray:
@@ -199,8 +209,7 @@ class CollisionAvoidance:
         if n_var == 3:
             q[2] = weight
         solver = osqp.OSQP()
-        solver.setup(P, q, sp.csc_matrix(np.array(constraint_rows)), np.array(lower),
-                     np.array(upper), **_OSQP_SETTINGS)
+        solver.setup(P, q, sp.csc_matrix(np.array(constraint_rows)), np.array(lower), np.array(upper), **_OSQP_SETTINGS)
         result = solver.solve(raise_error=False)
         if result.info.status_val not in (1, 2):
             return np.zeros(2)  # barriers infeasible (robots already too close): stop
@@ -208,8 +217,7 @@ class CollisionAvoidance:
         w = limit_speed(w[None], 1.0)[0] if speed_limit == "euclidean" else np.clip(w, -1.0, 1.0)
         return v_max * _repair(w, rows, scaled_rhs)
 
-    def filter(self, positions, nominal, *, v_max: float, dt: float,
-               speed_limit: str = "euclidean") -> np.ndarray:
+    def filter(self, positions, nominal, *, v_max: float, dt: float, speed_limit: str = "euclidean") -> np.ndarray:
         """Safety filter for any controller: ``min |u - u_nom|^2`` subject to the barriers.
 
         Args:
@@ -233,8 +241,14 @@ class CollisionAvoidance:
                 lower = np.r_[lower, -1.0, -1.0]
                 upper = np.r_[upper, 1.0, 1.0]
             solver = osqp.OSQP()
-            solver.setup(sp.csc_matrix(2.0 * np.eye(2)), -2.0 * nominal[i] / v_max,
-                         sp.csc_matrix(A), lower, upper, **_OSQP_SETTINGS)
+            solver.setup(
+                sp.csc_matrix(2.0 * np.eye(2)),
+                -2.0 * nominal[i] / v_max,
+                sp.csc_matrix(A),
+                lower,
+                upper,
+                **_OSQP_SETTINGS,
+            )
             result = solver.solve(raise_error=False)
             if result.info.status_val not in (1, 2):
                 out[i] = 0.0
@@ -244,8 +258,10 @@ class CollisionAvoidance:
         return out
 
     def __repr__(self) -> str:
-        return (f"CollisionAvoidance(min_distance={self.min_distance}, sensing_range="
-                f"{self.sensing_range}, gamma={self.gamma}, slack_weight={self.slack_weight})")
+        return (
+            f"CollisionAvoidance(min_distance={self.min_distance}, sensing_range="
+            f"{self.sensing_range}, gamma={self.gamma}, slack_weight={self.slack_weight})"
+        )
 
 
 def _repair(w: np.ndarray, rows: np.ndarray, rhs: np.ndarray) -> np.ndarray:

@@ -148,11 +148,11 @@ class Scenario:
                 f"Scenario.demands has {d.shape[0]} rows but demand_locations has {mu.shape[0]} (one row per demand)"
             )
         if s.shape[0] != p.shape[0]:
-            raise ValueError(f"Scenario.supplies has {s.shape[0]} rows but positions has {p.shape[0]} (one row per robot)")
-        if s.shape[1] != d.shape[1]:
             raise ValueError(
-                f"Scenario.supplies has {s.shape[1]} resource types but demands has {d.shape[1]}"
+                f"Scenario.supplies has {s.shape[0]} rows but positions has {p.shape[0]} (one row per robot)"
             )
+        if s.shape[1] != d.shape[1]:
+            raise ValueError(f"Scenario.supplies has {s.shape[1]} resource types but demands has {d.shape[1]}")
         if mu.shape[0] == 0:
             raise ValueError("Scenario.demand_locations must hold at least one demand, got shape (0, 2)")
         if p.shape[0] == 0:
@@ -170,7 +170,9 @@ class Scenario:
             w = (d > 0).astype(np.float64) @ s.T
         if not np.all(np.isfinite(dbar)):
             j = int(np.flatnonzero(~np.isfinite(dbar))[0])
-            raise ValueError(f"Scenario.demands of demand {j} sum to {float(dbar[j])!r} (float64 overflow): {d[j].tolist()}")
+            raise ValueError(
+                f"Scenario.demands of demand {j} sum to {float(dbar[j])!r} (float64 overflow): {d[j].tolist()}"
+            )
         if not np.all(np.isfinite(w)):
             j, i = (int(x) for x in np.argwhere(~np.isfinite(w))[0])
             raise ValueError(
@@ -278,11 +280,11 @@ class Scenario:
         return _outside_distance(self.region, points, self._edge_normals) <= tol
 
     # --- copies ----------------------------------------------------------------------------
-    def replace(self, **changes) -> "Scenario":
+    def replace(self, **changes) -> Scenario:
         """A validated copy with some fields changed (``dataclasses.replace``)."""
         return dataclasses.replace(self, **changes)
 
-    def hidden(self) -> "Scenario":
+    def hidden(self) -> Scenario:
         """The Hidden Capacity copy of section IV: s -> 1[s > 0], d -> 1[d > 0].
 
         Partitions (eq. 5) are unchanged; only the capacities the controller sees are binarised.

@@ -31,8 +31,7 @@ from supply_env.controllers import Controller
 from supply_env.coverage import evaluate
 from supply_env.scenario import Scenario
 
-__all__ = ["Trajectory", "Unicycle", "simulate", "step_positions", "project_to_region",
-           "pairwise_min_distance"]
+__all__ = ["Trajectory", "Unicycle", "simulate", "step_positions", "project_to_region", "pairwise_min_distance"]
 
 #: Robots are kept this far inside the region (relative to its diameter) when a step is
 #: projected back, so a generator never lies exactly on the boundary, where it would coincide
@@ -149,9 +148,7 @@ class Unicycle:
             return np.zeros(num_robots)
         headings = np.asarray(self.initial_headings, dtype=np.float64)
         if headings.shape != (num_robots,) or not np.all(np.isfinite(headings)):
-            raise ValueError(
-                f"Unicycle.initial_headings must be {num_robots} finite angles, got {headings!r}"
-            )
+            raise ValueError(f"Unicycle.initial_headings must be {num_robots} finite angles, got {headings!r}")
         return headings
 
     def commands(self, headings: np.ndarray, desired: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -260,14 +257,15 @@ def simulate(
         raise ValueError(f"controller must be a supply_env.controllers.Controller, got {controller!r}")
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a supply_env.Scenario, got {type(scenario).__name__}")
-    if tau is not None and (isinstance(tau, (bool, np.bool_)) or not isinstance(tau, (int, float, np.integer, np.floating))):
+    if tau is not None and (
+        isinstance(tau, (bool, np.bool_)) or not isinstance(tau, (int, float, np.integer, np.floating))
+    ):
         raise TypeError(f"tau must be a positive number or None, got {tau!r}")
     if tau is not None and not (np.isfinite(tau) and tau > 0):
         raise ValueError(f"tau must be a positive number or None, got {tau!r}")
     if dynamics is not None and not isinstance(dynamics, Unicycle):
         raise ValueError(f"dynamics must be None or a Unicycle, got {dynamics!r}")
-    if isinstance(cost_every, (bool, np.bool_)) or not isinstance(cost_every, (int, np.integer)) \
-            or cost_every < 1:
+    if isinstance(cost_every, (bool, np.bool_)) or not isinstance(cost_every, (int, np.integer)) or cost_every < 1:
         raise ValueError(f"cost_every must be an int >= 1, got {cost_every!r}")
     steps = int(steps)
     n, dt = scenario.num_robots, scenario.dt
@@ -304,5 +302,12 @@ def simulate(
         previous = (positions[t + 1] - p) / dt
         realised[t] = previous
     cost[steps] = evaluate(scenario, positions[steps], tau=tau).total_cost
-    return Trajectory(scenario=scenario, positions=positions, velocities=realised,
-                      commands=commands, total_cost=cost, headings=headings, tau=tau)
+    return Trajectory(
+        scenario=scenario,
+        positions=positions,
+        velocities=realised,
+        commands=commands,
+        total_cost=cost,
+        headings=headings,
+        tau=tau,
+    )

@@ -36,7 +36,9 @@ def maths_cases() -> dict[str, Scenario]:
             demand_locations=np.array([[-0.4, -0.3], [0.6, 0.5]]),
             demands=np.array([[40.0, 10.0], [0.0, 30.0]]),
             supplies=rng.uniform(0, 20, size=(7, 2)),
-            positions=np.array([[-0.6, -0.5], [0.5, -0.6], [0.8, 0.2], [0.1, 0.7], [-0.7, 0.3], [0.0, 0.0], [0.3, -0.2]]),
+            positions=np.array(
+                [[-0.6, -0.5], [0.5, -0.6], [0.8, 0.2], [0.1, 0.7], [-0.7, 0.3], [0.0, 0.0], [0.3, -0.2]]
+            ),
             name="pentagon",
         ),
         "sigma": s1.replace(Sigma=np.array([[1.5, 0.4], [0.4, 0.7]])),

@@ -68,7 +68,7 @@ def test_box_solution_satisfies_kkt():
     a, b = random_halfspaces(2)
     u = solve_halfspace_qp(a, b, V, speed_limit="box")
     assert np.all(np.abs(u) <= V * (1 + 1e-14))
-    feasible = (b <= V * np.abs(a).sum(axis=1))
+    feasible = b <= V * np.abs(a).sum(axis=1)
     lhs = np.sum(a * u, axis=1)
     # feasible: the constraint is active (b > 0) or u = 0 (b <= 0)
     active = feasible & (b > 0)
@@ -192,10 +192,17 @@ def _scenario_with_idle_robot() -> Scenario:
     )
 
 
-@pytest.mark.parametrize("controller", [
-    QPController(tau=TAU), QPController(tau=TAU, speed_limit="box"), LloydController(tau=TAU),
-    RandomController(seed=0), StationaryController(),
-], ids=repr)
+@pytest.mark.parametrize(
+    "controller",
+    [
+        QPController(tau=TAU),
+        QPController(tau=TAU, speed_limit="box"),
+        LloydController(tau=TAU),
+        RandomController(seed=0),
+        StationaryController(),
+    ],
+    ids=repr,
+)
 def test_robot_in_no_partition_stays(controller):
     sc = _scenario_with_idle_robot()
     u = controller.velocities(sc, sc.positions)
@@ -243,15 +250,18 @@ def test_stationary_controller():
 
 
 # ------------------------------------------------------------------ validation ---
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(speed_limit="l1"), "speed_limit"),
-    (dict(backend="cvxpy"), "backend"),
-    (dict(tau=-1.0), "tau"),
-    (dict(v_max=0.0), "v_max"),
-    (dict(slack_weight=-2.0), "slack_weight"),
-    (dict(hidden_capacity="yes"), "hidden_capacity"),
-    (dict(collision_avoidance=0.1), "collision_avoidance"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(speed_limit="l1"), "speed_limit"),
+        (dict(backend="cvxpy"), "backend"),
+        (dict(tau=-1.0), "tau"),
+        (dict(v_max=0.0), "v_max"),
+        (dict(slack_weight=-2.0), "slack_weight"),
+        (dict(hidden_capacity="yes"), "hidden_capacity"),
+        (dict(collision_avoidance=0.1), "collision_avoidance"),
+    ],
+)
 def test_qp_controller_rejects_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         QPController(**kwargs)

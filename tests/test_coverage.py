@@ -147,10 +147,13 @@ def test_robot_in_no_partition_and_single_robot_partition():
 
 # --- derivatives against central finite differences of evaluate itself ---------------------
 
+
 def _fd(fun, x0, h=1e-4):
     """4th-order central difference of fun at x0 along each coordinate of the (n, 2) array."""
+
     def at(dx):
         return fun(x0 + dx)
+
     grads = {}
     for k in range(2):
         e = np.zeros_like(x0)
@@ -197,11 +200,13 @@ def test_position_derivatives_match_finite_differences(name):
             continue
         i, nb, far = _pick(sc, cov, j)
         for l in [x for x in (i, nb, far) if x is not None]:
+
             def f(dp, l=l):
                 p = p0.copy()
                 p[l] += dp[0]
                 c = evaluate(sc, p, tau=TIGHT_TAU)
                 return np.concatenate([[c.mass[j, i]], c.centroid[j, i], [c.cost[j, i]]])
+
             g = _fd(f, np.zeros((1, 2)))
             dm = np.array([g[0][0], g[1][0]])
             dc = np.stack([g[0][1:3], g[1][1:3]], axis=1)

@@ -72,7 +72,7 @@ def test_two_instances_agree_for_hundreds_of_steps():
     assert outs[0][0].keys() == outs[1][0].keys()
     steps = 0
     for episode_length in (250, 50):
-        for t in range(episode_length):
+        for _ in range(episode_length):
             results = [env.step(_random_actions(env, rng)) for env, rng in zip(envs, rngs)]
             steps += 1
             (obs0, rew0, term0, trunc0, info0), (obs1, rew1, term1, trunc1, info1) = results
@@ -358,8 +358,13 @@ def test_scenario_objects_and_callables():
     def draw(rng: np.random.Generator) -> Scenario:
         """A family of 2..30 robots around one demand."""
         n = int(rng.integers(2, 31))
-        return Scenario(region=scenarios.SQUARE, demand_locations=[[0.0, 0.0]], demands=[[10.0]],
-                        supplies=rng.uniform(1.0, 2.0, (n, 1)), positions=rng.uniform(-1.0, 1.0, (n, 2)))
+        return Scenario(
+            region=scenarios.SQUARE,
+            demand_locations=[[0.0, 0.0]],
+            demands=[[10.0]],
+            supplies=rng.uniform(1.0, 2.0, (n, 1)),
+            positions=rng.uniform(-1.0, 1.0, (n, 2)),
+        )
 
     # the spaces are sized by one probe draw from default_rng(0) ...
     probe = draw(np.random.default_rng(0))

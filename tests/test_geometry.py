@@ -30,7 +30,9 @@ def test_cells_tile_and_tags_are_consistent(seed, region):
     n = 12
     # sample inside the region by rejection
     lo, hi = region.min(0), region.max(0)
-    sc = Scenario(region=region, demand_locations=[[0.0, 0.0]], demands=[[1.0]], supplies=[[1.0]], positions=[[0.0, 0.0]])
+    sc = Scenario(
+        region=region, demand_locations=[[0.0, 0.0]], demands=[[1.0]], supplies=[[1.0]], positions=[[0.0, 0.0]]
+    )
     pts = []
     while len(pts) < n:
         q = rng.uniform(lo, hi)
@@ -50,7 +52,9 @@ def test_cells_tile_and_tags_are_consistent(seed, region):
                 assert np.max(np.einsum("vk,vk->v", mid - sc.region, nrm)) == pytest.approx(0, abs=1e-9)
             else:
                 # on the bisector of the site and the tagged neighbour
-                assert np.linalg.norm(mid - positions[c.robot]) == pytest.approx(np.linalg.norm(mid - positions[tag]), abs=1e-9)
+                assert np.linalg.norm(mid - positions[c.robot]) == pytest.approx(
+                    np.linalg.norm(mid - positions[tag]), abs=1e-9
+                )
                 assert c.robot in cells[tag].tags
 
 

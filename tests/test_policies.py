@@ -70,7 +70,7 @@ def test_the_reproduction_tolerance_catches_float32_actions(paper1_reference):
     env = parallel_env(scenario=sc, tau=TAU)
     policy = QPPolicy(env, tau=TAU)
     env.reset()
-    for t in range(90):
+    for _ in range(90):
         env.step({a: u.astype(np.float32) for a, u in policy(None).items()})
     deviation = np.max(np.abs(env.positions - reference.positions[90]))
     assert deviation > 10 * POSITION_ATOL, deviation
@@ -78,7 +78,10 @@ def test_the_reproduction_tolerance_catches_float32_actions(paper1_reference):
 
 def test_hidden_capacity_qp_and_lloyd_reproduce_simulate():
     sc = scenarios.paper(2, seed=4)
-    for policy_cls, controller in ((QPPolicy, QPController(True, tau=TAU)), (LloydPolicy, LloydController(True, tau=TAU))):
+    for policy_cls, controller in (
+        (QPPolicy, QPController(True, tau=TAU)),
+        (LloydPolicy, LloydController(True, tau=TAU)),
+    ):
         reference = simulate(sc, controller, 12, tau=TAU)
         env = parallel_env(scenario=sc, tau=TAU)
         positions, costs = _rollout(env, policy_cls(env, hidden_capacity=True, tau=TAU), 12)

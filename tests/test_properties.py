@@ -33,8 +33,9 @@ from supply_env.controllers import QPController
 from supply_env.coverage import evaluate
 from supply_env.geometry import polygon_area
 
-SETTINGS = settings(max_examples=40, deadline=None, derandomize=True, database=None,
-                    suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(
+    max_examples=40, deadline=None, derandomize=True, database=None, suppress_health_check=[HealthCheck.too_slow]
+)
 MAX_LOG_RANGE = 400.0  # nats of log-density across the region (float64 overflows past ~709)
 
 
@@ -97,8 +98,16 @@ def random_scenarios(draw):
     sigma = draw(st.sampled_from([0.05, 0.12, 0.5]))
     # keep log phi's range over the region, diam^2 ||A||, within MAX_LOG_RANGE nats
     sigma = max(sigma, diam**2 * float(np.linalg.norm(np.linalg.inv(Sigma), 2)) / MAX_LOG_RANGE)
-    return Scenario(region=region, demand_locations=locations, demands=demands, supplies=supplies,
-                    positions=positions, sigma=sigma, Sigma=Sigma, v_max=draw(st.sampled_from([0.1, 1.0])))
+    return Scenario(
+        region=region,
+        demand_locations=locations,
+        demands=demands,
+        supplies=supplies,
+        positions=positions,
+        sigma=sigma,
+        Sigma=Sigma,
+        v_max=draw(st.sampled_from([0.1, 1.0])),
+    )
 
 
 def _outward(cell: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -125,7 +134,7 @@ def test_cells_tile_the_region(sc):
         for a, pa in enumerate(polys):
             assert pa.is_valid and polygon_area(cells[a]) >= 0  # simple and counter-clockwise
             assert pa.difference(region).area <= 1e-9 * area
-            for pb in polys[a + 1:]:
+            for pb in polys[a + 1 :]:
                 assert pa.intersection(pb).area <= 1e-9 * area
 
 
@@ -135,8 +144,19 @@ def test_outputs_finite_masses_nonnegative_centroids_in_cells(sc, time_mode):
     rng = np.random.default_rng(0)
     velocities = rng.uniform(-sc.v_max, sc.v_max, (sc.num_robots, 2))
     cov = evaluate(sc, sc.positions, velocities, derivatives=True, time_mode=time_mode, pairwise=True)
-    for name in ("mass", "centroid", "cost", "dmass_dp", "dcentroid_dp", "dcost_dp", "dmass_dt",
-                 "dcentroid_dt", "dcost_dt", "dmass_dp_all", "dcentroid_dp_all"):
+    for name in (
+        "mass",
+        "centroid",
+        "cost",
+        "dmass_dp",
+        "dcentroid_dp",
+        "dcost_dp",
+        "dmass_dt",
+        "dcentroid_dt",
+        "dcost_dt",
+        "dmass_dp_all",
+        "dcentroid_dp_all",
+    ):
         assert np.all(np.isfinite(getattr(cov, name))), name
     assert np.isfinite(cov.total_cost) and cov.total_cost >= 0
     assert np.all(cov.mass >= 0) and np.all(cov.cost >= 0)
@@ -148,7 +168,9 @@ def test_outputs_finite_masses_nonnegative_centroids_in_cells(sc, time_mode):
         if len(cell) >= 3:
             assert _outward(cell, cov.centroid[j, i])[0] <= tol
     # non-members sit at their own position; degenerate cells have zero derivatives
-    np.testing.assert_array_equal(cov.centroid[~cov.member], np.broadcast_to(sc.positions, cov.centroid.shape)[~cov.member])
+    np.testing.assert_array_equal(
+        cov.centroid[~cov.member], np.broadcast_to(sc.positions, cov.centroid.shape)[~cov.member]
+    )
     assert np.all(cov.dcost_dp[cov.degenerate] == 0) and np.all(cov.dcost_dt[cov.degenerate] == 0)
 
 
@@ -166,8 +188,7 @@ def test_controller_speed_never_exceeds_v_max(sc, speed_limit, slack_weight):
     assert np.all(u[~sc.membership.any(axis=0)] == 0)  # robots in no partition stay put
 
 
-@settings(max_examples=20, deadline=None, derandomize=True, database=None,
-          suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=20, deadline=None, derandomize=True, database=None, suppress_health_check=[HealthCheck.too_slow])
 @given(random_scenarios(), st.integers(0, 2**31 - 1), st.sampled_from([1.0, 1e6]))
 def test_env_stays_in_its_spaces_under_arbitrary_actions(sc, seed, magnitude):
     env = supply_env.parallel_env(scenario=sc, max_cycles=None)

@@ -62,215 +62,592 @@ def _gym_step(action):
 # (label, call, exception type, regex naming the argument and the value)
 BAD_INPUTS = [
     # --- Scenario ---------------------------------------------------------------------------
-    ("scenario positions wrong shape", lambda: make(positions=[[0.5, 0.5, 0.0], [0, 0, 0]]),
-     ValueError, r"Scenario\.positions must have shape \(N, 2\), got shape \(2, 3\)"),
-    ("scenario supplies 1-d", lambda: make(supplies=[1.0, 2.0]),
-     ValueError, r"Scenario\.supplies must have shape \(N, K\), got shape \(2,\)"),
-    ("scenario demands NaN", lambda: make(demands=[[np.nan, 1.0]]),
-     ValueError, r"Scenario\.demands must be finite, got a value nan"),
-    ("scenario supplies inf", lambda: make(supplies=[[np.inf, 0.0], [0.0, 3.0]]),
-     ValueError, r"Scenario\.supplies must be finite, got a value inf"),
-    ("scenario region NaN", lambda: make(region=[[0, 0], [np.nan, 0], [1, 1]]),
-     ValueError, r"Scenario\.region must be finite, got a value nan"),
-    ("scenario positions -inf", lambda: make(positions=[[-np.inf, 0.0], [0.0, 0.0]]),
-     ValueError, r"Scenario\.positions must be finite, got a value -inf"),
-    ("scenario negative supply", lambda: make(supplies=[[1.0, -1.0], [0.0, 3.0]]),
-     ValueError, r"Scenario\.supplies must be >= 0, got -1\.0 at index \(0, 1\)"),
-    ("scenario negative demand", lambda: make(demands=[[-2.5, 1.0]]),
-     ValueError, r"Scenario\.demands must be >= 0, got -2\.5 at index \(0, 0\)"),
-    ("scenario robot outside region", lambda: make(positions=[[0.5, 0.5], [1.5, 0.0]]),
-     ValueError, r"Scenario\.positions\[1\] = \[1\.5, 0\.0\] lies outside the region"),
-    ("scenario demand outside region", lambda: make(demand_locations=[[0.0, -1.01]]),
-     ValueError, r"Scenario\.demand_locations\[0\] = \[0\.0, -1\.01\] lies outside the region"),
-    ("scenario non-convex region", lambda: make(region=[[-1, -1], [1, -1], [0, 0], [1, 1], [-1, 1]]),
-     ValueError, r"Scenario\.region must be convex; the turn at vertex 2 \(\[0\.0, 0\.0\]\) is reflex"),
-    ("scenario self-intersecting region (pentagram)", lambda: make(region=PENTAGRAM),
-     ValueError, r"Scenario\.region is self-intersecting: \[\[6\.1"),
-    ("scenario bow-tie region", lambda: make(region=[[-1, -1], [1, 1], [1, -1], [-1, 1]]),
-     ValueError, r"Scenario\.region is degenerate \(zero area\): \[\[-1\.0, -1\.0\], \[1\.0, 1\.0\]"),
-    ("scenario collinear region", lambda: make(region=[[0, 0], [1, 0], [2, 0]]),
-     ValueError, r"Scenario\.region is degenerate \(zero area\): \[\[0\.0, 0\.0\], \[1\.0, 0\.0\], \[2\.0, 0\.0\]\]"),
-    ("scenario repeated vertex", lambda: make(region=[[-1, -1], [1, -1], [1, -1], [1, 1], [-1, 1]]),
-     ValueError, r"Scenario\.region has a repeated vertex at index 1: \[1\.0, -1\.0\]"),
-    ("scenario two-vertex region", lambda: make(region=[[0, 0], [1, 1]]),
-     ValueError, r"Scenario\.region needs at least 3 vertices, got 2"),
-    ("scenario Sigma indefinite", lambda: make(Sigma=[[1.0, 2.0], [2.0, 1.0]]),
-     ValueError, r"Scenario\.Sigma must be positive definite, got \[\[1\.0, 2\.0\], \[2\.0, 1\.0\]\]"),
-    ("scenario Sigma zero", lambda: make(Sigma=np.zeros((2, 2))),
-     ValueError, r"Scenario\.Sigma must be positive definite, got \[\[0\.0, 0\.0\], \[0\.0, 0\.0\]\]"),
-    ("scenario Sigma NaN", lambda: make(Sigma=[[np.nan, 0.0], [0.0, 1.0]]),
-     ValueError, r"Scenario\.Sigma must be finite, got a value nan"),
-    ("scenario Sigma asymmetric", lambda: make(Sigma=[[1.0, 0.5], [0.4, 1.0]]),
-     ValueError, r"Scenario\.Sigma must be symmetric, got \[\[1\.0, 0\.5\], \[0\.4, 1\.0\]\]"),
-    ("scenario Sigma 3x3", lambda: make(Sigma=np.eye(3)),
-     ValueError, r"Scenario\.Sigma must have shape \(2, 2\), got shape \(3, 3\)"),
-    ("scenario sigma zero", lambda: make(sigma=0.0),
-     ValueError, r"Scenario\.sigma must be a finite number > 0, got 0\.0"),
-    ("scenario sigma NaN", lambda: make(sigma=float("nan")),
-     ValueError, r"Scenario\.sigma must be a finite number > 0, got nan"),
-    ("scenario sigma bool", lambda: make(sigma=True),
-     TypeError, r"Scenario\.sigma must be a positive number, got True"),
-    ("scenario sigma array", lambda: make(sigma=[0.1, 0.2]),
-     TypeError, r"Scenario\.sigma must be a positive number, got \[0\.1, 0\.2\]"),
-    ("scenario v_max negative", lambda: make(v_max=-0.1),
-     ValueError, r"Scenario\.v_max must be a finite number > 0, got -0\.1"),
-    ("scenario dt inf", lambda: make(dt=float("inf")),
-     ValueError, r"Scenario\.dt must be a finite number > 0, got inf"),
-    ("scenario supplies rows", lambda: make(positions=[[0.5, 0.5]]),
-     ValueError, r"Scenario\.supplies has 2 rows but positions has 1"),
-    ("scenario resource count", lambda: make(demands=[[1.0, 2.0, 3.0]]),
-     ValueError, r"Scenario\.supplies has 2 resource types but demands has 3"),
-    ("scenario non-numeric supplies", lambda: make(supplies=[["a", "b"], ["c", "d"]]),
-     TypeError, r"Scenario\.supplies must be a numeric array of shape \(N, K\), got \[\['a', 'b'\]"),
-    ("scenario unknown keyword", lambda: make(sigmaa=0.2),
-     TypeError, r"unexpected keyword argument 'sigmaa'"),
-    ("scenario replace unknown keyword", lambda: SC.replace(postions=SC.positions),
-     TypeError, r"unexpected keyword argument 'postions'"),
-    ("scenario kernel weight overflows", lambda: make(supplies=[[1e308, 1e308], [0.0, 3.0]]),
-     ValueError, r"Scenario\.supplies.*robot 0.*inf"),
-    ("scenario total demand overflows", lambda: make(demands=[[1e308, 1e308]]),
-     ValueError, r"Scenario\.demands.*demand 0.*inf"),
-    ("scenario name not a string", lambda: make(name=3),
-     TypeError, r"Scenario\.name must be a str, got 3"),
+    (
+        "scenario positions wrong shape",
+        lambda: make(positions=[[0.5, 0.5, 0.0], [0, 0, 0]]),
+        ValueError,
+        r"Scenario\.positions must have shape \(N, 2\), got shape \(2, 3\)",
+    ),
+    (
+        "scenario supplies 1-d",
+        lambda: make(supplies=[1.0, 2.0]),
+        ValueError,
+        r"Scenario\.supplies must have shape \(N, K\), got shape \(2,\)",
+    ),
+    (
+        "scenario demands NaN",
+        lambda: make(demands=[[np.nan, 1.0]]),
+        ValueError,
+        r"Scenario\.demands must be finite, got a value nan",
+    ),
+    (
+        "scenario supplies inf",
+        lambda: make(supplies=[[np.inf, 0.0], [0.0, 3.0]]),
+        ValueError,
+        r"Scenario\.supplies must be finite, got a value inf",
+    ),
+    (
+        "scenario region NaN",
+        lambda: make(region=[[0, 0], [np.nan, 0], [1, 1]]),
+        ValueError,
+        r"Scenario\.region must be finite, got a value nan",
+    ),
+    (
+        "scenario positions -inf",
+        lambda: make(positions=[[-np.inf, 0.0], [0.0, 0.0]]),
+        ValueError,
+        r"Scenario\.positions must be finite, got a value -inf",
+    ),
+    (
+        "scenario negative supply",
+        lambda: make(supplies=[[1.0, -1.0], [0.0, 3.0]]),
+        ValueError,
+        r"Scenario\.supplies must be >= 0, got -1\.0 at index \(0, 1\)",
+    ),
+    (
+        "scenario negative demand",
+        lambda: make(demands=[[-2.5, 1.0]]),
+        ValueError,
+        r"Scenario\.demands must be >= 0, got -2\.5 at index \(0, 0\)",
+    ),
+    (
+        "scenario robot outside region",
+        lambda: make(positions=[[0.5, 0.5], [1.5, 0.0]]),
+        ValueError,
+        r"Scenario\.positions\[1\] = \[1\.5, 0\.0\] lies outside the region",
+    ),
+    (
+        "scenario demand outside region",
+        lambda: make(demand_locations=[[0.0, -1.01]]),
+        ValueError,
+        r"Scenario\.demand_locations\[0\] = \[0\.0, -1\.01\] lies outside the region",
+    ),
+    (
+        "scenario non-convex region",
+        lambda: make(region=[[-1, -1], [1, -1], [0, 0], [1, 1], [-1, 1]]),
+        ValueError,
+        r"Scenario\.region must be convex; the turn at vertex 2 \(\[0\.0, 0\.0\]\) is reflex",
+    ),
+    (
+        "scenario self-intersecting region (pentagram)",
+        lambda: make(region=PENTAGRAM),
+        ValueError,
+        r"Scenario\.region is self-intersecting: \[\[6\.1",
+    ),
+    (
+        "scenario bow-tie region",
+        lambda: make(region=[[-1, -1], [1, 1], [1, -1], [-1, 1]]),
+        ValueError,
+        r"Scenario\.region is degenerate \(zero area\): \[\[-1\.0, -1\.0\], \[1\.0, 1\.0\]",
+    ),
+    (
+        "scenario collinear region",
+        lambda: make(region=[[0, 0], [1, 0], [2, 0]]),
+        ValueError,
+        r"Scenario\.region is degenerate \(zero area\): \[\[0\.0, 0\.0\], \[1\.0, 0\.0\], \[2\.0, 0\.0\]\]",
+    ),
+    (
+        "scenario repeated vertex",
+        lambda: make(region=[[-1, -1], [1, -1], [1, -1], [1, 1], [-1, 1]]),
+        ValueError,
+        r"Scenario\.region has a repeated vertex at index 1: \[1\.0, -1\.0\]",
+    ),
+    (
+        "scenario two-vertex region",
+        lambda: make(region=[[0, 0], [1, 1]]),
+        ValueError,
+        r"Scenario\.region needs at least 3 vertices, got 2",
+    ),
+    (
+        "scenario Sigma indefinite",
+        lambda: make(Sigma=[[1.0, 2.0], [2.0, 1.0]]),
+        ValueError,
+        r"Scenario\.Sigma must be positive definite, got \[\[1\.0, 2\.0\], \[2\.0, 1\.0\]\]",
+    ),
+    (
+        "scenario Sigma zero",
+        lambda: make(Sigma=np.zeros((2, 2))),
+        ValueError,
+        r"Scenario\.Sigma must be positive definite, got \[\[0\.0, 0\.0\], \[0\.0, 0\.0\]\]",
+    ),
+    (
+        "scenario Sigma NaN",
+        lambda: make(Sigma=[[np.nan, 0.0], [0.0, 1.0]]),
+        ValueError,
+        r"Scenario\.Sigma must be finite, got a value nan",
+    ),
+    (
+        "scenario Sigma asymmetric",
+        lambda: make(Sigma=[[1.0, 0.5], [0.4, 1.0]]),
+        ValueError,
+        r"Scenario\.Sigma must be symmetric, got \[\[1\.0, 0\.5\], \[0\.4, 1\.0\]\]",
+    ),
+    (
+        "scenario Sigma 3x3",
+        lambda: make(Sigma=np.eye(3)),
+        ValueError,
+        r"Scenario\.Sigma must have shape \(2, 2\), got shape \(3, 3\)",
+    ),
+    (
+        "scenario sigma zero",
+        lambda: make(sigma=0.0),
+        ValueError,
+        r"Scenario\.sigma must be a finite number > 0, got 0\.0",
+    ),
+    (
+        "scenario sigma NaN",
+        lambda: make(sigma=float("nan")),
+        ValueError,
+        r"Scenario\.sigma must be a finite number > 0, got nan",
+    ),
+    (
+        "scenario sigma bool",
+        lambda: make(sigma=True),
+        TypeError,
+        r"Scenario\.sigma must be a positive number, got True",
+    ),
+    (
+        "scenario sigma array",
+        lambda: make(sigma=[0.1, 0.2]),
+        TypeError,
+        r"Scenario\.sigma must be a positive number, got \[0\.1, 0\.2\]",
+    ),
+    (
+        "scenario v_max negative",
+        lambda: make(v_max=-0.1),
+        ValueError,
+        r"Scenario\.v_max must be a finite number > 0, got -0\.1",
+    ),
+    (
+        "scenario dt inf",
+        lambda: make(dt=float("inf")),
+        ValueError,
+        r"Scenario\.dt must be a finite number > 0, got inf",
+    ),
+    (
+        "scenario supplies rows",
+        lambda: make(positions=[[0.5, 0.5]]),
+        ValueError,
+        r"Scenario\.supplies has 2 rows but positions has 1",
+    ),
+    (
+        "scenario resource count",
+        lambda: make(demands=[[1.0, 2.0, 3.0]]),
+        ValueError,
+        r"Scenario\.supplies has 2 resource types but demands has 3",
+    ),
+    (
+        "scenario non-numeric supplies",
+        lambda: make(supplies=[["a", "b"], ["c", "d"]]),
+        TypeError,
+        r"Scenario\.supplies must be a numeric array of shape \(N, K\), got \[\['a', 'b'\]",
+    ),
+    ("scenario unknown keyword", lambda: make(sigmaa=0.2), TypeError, r"unexpected keyword argument 'sigmaa'"),
+    (
+        "scenario replace unknown keyword",
+        lambda: SC.replace(postions=SC.positions),
+        TypeError,
+        r"unexpected keyword argument 'postions'",
+    ),
+    (
+        "scenario kernel weight overflows",
+        lambda: make(supplies=[[1e308, 1e308], [0.0, 3.0]]),
+        ValueError,
+        r"Scenario\.supplies.*robot 0.*inf",
+    ),
+    (
+        "scenario total demand overflows",
+        lambda: make(demands=[[1e308, 1e308]]),
+        ValueError,
+        r"Scenario\.demands.*demand 0.*inf",
+    ),
+    ("scenario name not a string", lambda: make(name=3), TypeError, r"Scenario\.name must be a str, got 3"),
     # --- scenarios.paper / hardware ------------------------------------------------------
     ("paper scenario 3", lambda: scenarios.paper(3), ValueError, r"scenario must be 1 or 2 \(Table I\), got 3"),
     ("paper scenario bool", lambda: scenarios.paper(True), TypeError, r"scenario must be the int 1 or 2.*got True"),
     ("paper scenario string", lambda: scenarios.paper("1"), TypeError, r"scenario must be the int 1 or 2.*got '1'"),
-    ("paper seed float", lambda: scenarios.paper(1, seed=1.5), TypeError, r"seed must be an int or a numpy Generator, got 1\.5"),
+    (
+        "paper seed float",
+        lambda: scenarios.paper(1, seed=1.5),
+        TypeError,
+        r"seed must be an int or a numpy Generator, got 1\.5",
+    ),
     ("paper seed negative", lambda: scenarios.paper(1, seed=-1), ValueError, r"seed must be >= 0, got -1"),
     ("paper unknown keyword", lambda: scenarios.paper(1, sed=3), TypeError, r"unexpected keyword argument 'sed'"),
-    ("hardware experiment 0", lambda: scenarios.hardware(0), ValueError, r"experiment must be 1 or 2 \(section V\), got 0"),
-    ("hardware experiment bool", lambda: scenarios.hardware(True), TypeError, r"experiment must be the int 1 or 2.*got True"),
+    (
+        "hardware experiment 0",
+        lambda: scenarios.hardware(0),
+        ValueError,
+        r"experiment must be 1 or 2 \(section V\), got 0",
+    ),
+    (
+        "hardware experiment bool",
+        lambda: scenarios.hardware(True),
+        TypeError,
+        r"experiment must be the int 1 or 2.*got True",
+    ),
     # --- coverage.evaluate -----------------------------------------------------------------
-    ("evaluate not a scenario", lambda: evaluate({"region": 1}, np.zeros((2, 2))),
-     TypeError, r"scenario must be a supply_env\.Scenario, got dict"),
-    ("evaluate positions shape", lambda: evaluate(SC, np.zeros((3, 2))),
-     ValueError, r"positions must have shape \(2, 2\), got shape \(3, 2\)"),
-    ("evaluate positions NaN", lambda: evaluate(SC, [[np.nan, 0.0], [0.0, 0.0]]),
-     ValueError, r"positions\[0\] must be finite, got \[nan, 0\.0\]"),
-    ("evaluate positions outside", lambda: evaluate(SC, [[0.0, 0.0], [0.0, 2.0]]),
-     ValueError, r"positions\[1\] = \[0\.0, 2\.0\] lies outside the region"),
-    ("evaluate positions text", lambda: evaluate(SC, "ab"),
-     TypeError, r"positions must be a numeric array of shape \(2, 2\), got 'ab'"),
-    ("evaluate velocities inf", lambda: evaluate(SC, SC.positions, [[0.0, 0.0], [np.inf, 0.0]]),
-     ValueError, r"velocities\[1\] must be finite, got \[inf, 0\.0\]"),
-    ("evaluate time_mode", lambda: evaluate(SC, SC.positions, time_mode="exact"),
-     ValueError, r"time_mode must be one of \('paper', 'full', 'none'\), got 'exact'"),
-    ("evaluate tau zero", lambda: evaluate(SC, SC.positions, tau=0.0),
-     ValueError, r"tau must be a finite number > 0, got 0\.0"),
-    ("evaluate tau NaN", lambda: evaluate(SC, SC.positions, tau=float("nan")),
-     ValueError, r"tau must be a finite number > 0, got nan"),
-    ("evaluate tau bool", lambda: evaluate(SC, SC.positions, tau=True),
-     ValueError, r"tau must be a finite number > 0, got True"),
-    ("evaluate unknown keyword", lambda: evaluate(SC, SC.positions, derivative=True),
-     TypeError, r"unexpected keyword argument 'derivative'"),
+    (
+        "evaluate not a scenario",
+        lambda: evaluate({"region": 1}, np.zeros((2, 2))),
+        TypeError,
+        r"scenario must be a supply_env\.Scenario, got dict",
+    ),
+    (
+        "evaluate positions shape",
+        lambda: evaluate(SC, np.zeros((3, 2))),
+        ValueError,
+        r"positions must have shape \(2, 2\), got shape \(3, 2\)",
+    ),
+    (
+        "evaluate positions NaN",
+        lambda: evaluate(SC, [[np.nan, 0.0], [0.0, 0.0]]),
+        ValueError,
+        r"positions\[0\] must be finite, got \[nan, 0\.0\]",
+    ),
+    (
+        "evaluate positions outside",
+        lambda: evaluate(SC, [[0.0, 0.0], [0.0, 2.0]]),
+        ValueError,
+        r"positions\[1\] = \[0\.0, 2\.0\] lies outside the region",
+    ),
+    (
+        "evaluate positions text",
+        lambda: evaluate(SC, "ab"),
+        TypeError,
+        r"positions must be a numeric array of shape \(2, 2\), got 'ab'",
+    ),
+    (
+        "evaluate velocities inf",
+        lambda: evaluate(SC, SC.positions, [[0.0, 0.0], [np.inf, 0.0]]),
+        ValueError,
+        r"velocities\[1\] must be finite, got \[inf, 0\.0\]",
+    ),
+    (
+        "evaluate time_mode",
+        lambda: evaluate(SC, SC.positions, time_mode="exact"),
+        ValueError,
+        r"time_mode must be one of \('paper', 'full', 'none'\), got 'exact'",
+    ),
+    (
+        "evaluate tau zero",
+        lambda: evaluate(SC, SC.positions, tau=0.0),
+        ValueError,
+        r"tau must be a finite number > 0, got 0\.0",
+    ),
+    (
+        "evaluate tau NaN",
+        lambda: evaluate(SC, SC.positions, tau=float("nan")),
+        ValueError,
+        r"tau must be a finite number > 0, got nan",
+    ),
+    (
+        "evaluate tau bool",
+        lambda: evaluate(SC, SC.positions, tau=True),
+        ValueError,
+        r"tau must be a finite number > 0, got True",
+    ),
+    (
+        "evaluate unknown keyword",
+        lambda: evaluate(SC, SC.positions, derivative=True),
+        TypeError,
+        r"unexpected keyword argument 'derivative'",
+    ),
     # --- QPController ------------------------------------------------------------------------
-    ("qp hidden_capacity string", lambda: QPController("yes"),
-     ValueError, r"hidden_capacity must be a bool, got 'yes'"),
-    ("qp time_mode", lambda: QPController(time_mode="exact"),
-     ValueError, r"time_mode must be one of \('paper', 'full', 'none'\), got 'exact'"),
-    ("qp tau negative", lambda: QPController(tau=-1.0),
-     ValueError, r"tau must be a positive number or None, got -1\.0"),
-    ("qp tau string", lambda: QPController(tau="fine"),
-     TypeError, r"tau must be a positive number or None, got 'fine'"),
-    ("qp v_max NaN", lambda: QPController(v_max=float("nan")),
-     ValueError, r"v_max must be a positive number or None, got nan"),
-    ("qp v_max string", lambda: QPController(v_max="fast"),
-     TypeError, r"v_max must be a positive number or None, got 'fast'"),
-    ("qp slack_weight negative", lambda: QPController(slack_weight=-1.0),
-     ValueError, r"slack_weight must be a positive number or None, got -1\.0"),
-    ("qp backend", lambda: QPController(backend="cvxpy"),
-     ValueError, r"backend must be one of \('closed_form', 'osqp'\), got 'cvxpy'"),
-    ("qp speed_limit", lambda: QPController(speed_limit="l1"),
-     ValueError, r"speed_limit must be one of \('euclidean', 'box'\), got 'l1'"),
-    ("qp unknown keyword", lambda: QPController(hidden=True),
-     TypeError, r"unexpected keyword argument 'hidden'"),
-    ("qp positions NaN", lambda: QPController().velocities(SC, [[np.nan, 0.0], [0.0, 0.0]]),
-     ValueError, r"positions must be finite, got .*nan"),
-    ("qp positions text", lambda: QPController().velocities(SC, "ab"),
-     TypeError, r"positions must be a numeric array of shape \(2, 2\), got 'ab'"),
-    ("qp previous_velocities shape", lambda: QPController().velocities(SC, SC.positions, np.zeros(4)),
-     ValueError, r"previous_velocities must have shape \(2, 2\), got \(4,\)"),
-    ("qp positions outside", lambda: QPController().velocities(SC, [[3.0, 0.0], [0.0, 0.0]]),
-     ValueError, r"positions\[0\] = \[3\.0, 0\.0\] lies outside the region"),
-    ("qp not a scenario", lambda: QPController().velocities("paper1", SC.positions),
-     TypeError, r"scenario must be a supply_env\.Scenario, got str"),
+    (
+        "qp hidden_capacity string",
+        lambda: QPController("yes"),
+        ValueError,
+        r"hidden_capacity must be a bool, got 'yes'",
+    ),
+    (
+        "qp time_mode",
+        lambda: QPController(time_mode="exact"),
+        ValueError,
+        r"time_mode must be one of \('paper', 'full', 'none'\), got 'exact'",
+    ),
+    (
+        "qp tau negative",
+        lambda: QPController(tau=-1.0),
+        ValueError,
+        r"tau must be a positive number or None, got -1\.0",
+    ),
+    (
+        "qp tau string",
+        lambda: QPController(tau="fine"),
+        TypeError,
+        r"tau must be a positive number or None, got 'fine'",
+    ),
+    (
+        "qp v_max NaN",
+        lambda: QPController(v_max=float("nan")),
+        ValueError,
+        r"v_max must be a positive number or None, got nan",
+    ),
+    (
+        "qp v_max string",
+        lambda: QPController(v_max="fast"),
+        TypeError,
+        r"v_max must be a positive number or None, got 'fast'",
+    ),
+    (
+        "qp slack_weight negative",
+        lambda: QPController(slack_weight=-1.0),
+        ValueError,
+        r"slack_weight must be a positive number or None, got -1\.0",
+    ),
+    (
+        "qp backend",
+        lambda: QPController(backend="cvxpy"),
+        ValueError,
+        r"backend must be one of \('closed_form', 'osqp'\), got 'cvxpy'",
+    ),
+    (
+        "qp speed_limit",
+        lambda: QPController(speed_limit="l1"),
+        ValueError,
+        r"speed_limit must be one of \('euclidean', 'box'\), got 'l1'",
+    ),
+    ("qp unknown keyword", lambda: QPController(hidden=True), TypeError, r"unexpected keyword argument 'hidden'"),
+    (
+        "qp positions NaN",
+        lambda: QPController().velocities(SC, [[np.nan, 0.0], [0.0, 0.0]]),
+        ValueError,
+        r"positions must be finite, got .*nan",
+    ),
+    (
+        "qp positions text",
+        lambda: QPController().velocities(SC, "ab"),
+        TypeError,
+        r"positions must be a numeric array of shape \(2, 2\), got 'ab'",
+    ),
+    (
+        "qp previous_velocities shape",
+        lambda: QPController().velocities(SC, SC.positions, np.zeros(4)),
+        ValueError,
+        r"previous_velocities must have shape \(2, 2\), got \(4,\)",
+    ),
+    (
+        "qp positions outside",
+        lambda: QPController().velocities(SC, [[3.0, 0.0], [0.0, 0.0]]),
+        ValueError,
+        r"positions\[0\] = \[3\.0, 0\.0\] lies outside the region",
+    ),
+    (
+        "qp not a scenario",
+        lambda: QPController().velocities("paper1", SC.positions),
+        TypeError,
+        r"scenario must be a supply_env\.Scenario, got str",
+    ),
     # --- simulate ----------------------------------------------------------------------------
-    ("simulate steps negative", lambda: simulate(SC, QPController(), -1),
-     ValueError, r"steps must be an int >= 0, got -1"),
-    ("simulate steps float", lambda: simulate(SC, QPController(), 2.5),
-     ValueError, r"steps must be an int >= 0, got 2\.5"),
-    ("simulate controller", lambda: simulate(SC, "qp", 1),
-     ValueError, r"controller must be a supply_env\.controllers\.Controller, got 'qp'"),
-    ("simulate tau NaN", lambda: simulate(SC, QPController(), 1, tau=float("nan")),
-     ValueError, r"tau must be a positive number or None, got nan"),
-    ("simulate tau string", lambda: simulate(SC, QPController(), 1, tau="fine"),
-     TypeError, r"tau must be a positive number or None, got 'fine'"),
-    ("simulate cost_every", lambda: simulate(SC, QPController(), 1, cost_every=0),
-     ValueError, r"cost_every must be an int >= 1, got 0"),
-    ("simulate not a scenario", lambda: simulate("paper1", QPController(), 1),
-     TypeError, r"scenario must be a supply_env\.Scenario, got str"),
-    ("simulate unknown keyword", lambda: simulate(SC, QPController(), 1, steps_per_cost=2),
-     TypeError, r"unexpected keyword argument 'steps_per_cost'"),
+    (
+        "simulate steps negative",
+        lambda: simulate(SC, QPController(), -1),
+        ValueError,
+        r"steps must be an int >= 0, got -1",
+    ),
+    (
+        "simulate steps float",
+        lambda: simulate(SC, QPController(), 2.5),
+        ValueError,
+        r"steps must be an int >= 0, got 2\.5",
+    ),
+    (
+        "simulate controller",
+        lambda: simulate(SC, "qp", 1),
+        ValueError,
+        r"controller must be a supply_env\.controllers\.Controller, got 'qp'",
+    ),
+    (
+        "simulate tau NaN",
+        lambda: simulate(SC, QPController(), 1, tau=float("nan")),
+        ValueError,
+        r"tau must be a positive number or None, got nan",
+    ),
+    (
+        "simulate tau string",
+        lambda: simulate(SC, QPController(), 1, tau="fine"),
+        TypeError,
+        r"tau must be a positive number or None, got 'fine'",
+    ),
+    (
+        "simulate cost_every",
+        lambda: simulate(SC, QPController(), 1, cost_every=0),
+        ValueError,
+        r"cost_every must be an int >= 1, got 0",
+    ),
+    (
+        "simulate not a scenario",
+        lambda: simulate("paper1", QPController(), 1),
+        TypeError,
+        r"scenario must be a supply_env\.Scenario, got str",
+    ),
+    (
+        "simulate unknown keyword",
+        lambda: simulate(SC, QPController(), 1, steps_per_cost=2),
+        TypeError,
+        r"unexpected keyword argument 'steps_per_cost'",
+    ),
     # --- environment constructor -------------------------------------------------------------
-    ("env scenario name", lambda: supply_env.parallel_env(scenario="paper3"),
-     ValueError, r"scenario must be one of \('paper1', 'paper2', 'hardware1', 'hardware2'\).*got 'paper3'"),
-    ("env scenario type", lambda: supply_env.parallel_env(scenario=3),
-     TypeError, r"scenario must be one of .*got 3"),
-    ("env unknown keyword", lambda: supply_env.parallel_env(max_cycle=10),
-     TypeError, r"parallel_env\(\) got unknown argument\(s\) \['max_cycle'\]"),
-    ("env max_cycles zero", lambda: supply_env.parallel_env(max_cycles=0),
-     ValueError, r"max_cycles must be >= 1, got 0"),
-    ("env max_cycles float", lambda: supply_env.parallel_env(max_cycles=1.5),
-     TypeError, r"max_cycles must be an int, got 1\.5"),
-    ("env reward weight", lambda: supply_env.parallel_env(reward=1.5),
-     ValueError, r"reward as a blend weight must lie in \[0, 1\], got 1\.5"),
-    ("env reward name", lambda: supply_env.parallel_env(reward="global"),
-     ValueError, r"reward must be 'individual', 'team' or a float in \[0, 1\], got 'global'"),
-    ("env tau negative", lambda: supply_env.parallel_env(tau=-1.0),
-     ValueError, r"tau must be a finite number > 0 or None, got -1\.0"),
-    ("env num_neighbours", lambda: supply_env.parallel_env(num_neighbours=-1),
-     ValueError, r"num_neighbours must be >= 0, got -1"),
-    ("env max_robots too small", lambda: supply_env.parallel_env(max_robots=3),
-     ValueError, r"max_robots must be >= 15 \(the scenario's largest team\), got 3"),
-    ("env terminate_below_cost NaN", lambda: supply_env.parallel_env(terminate_below_cost=float("nan")),
-     ValueError, r"terminate_below_cost must be a finite number >= 0, got nan"),
-    ("env render_mode", lambda: supply_env.parallel_env(render_mode="video"),
-     ValueError, r"render_mode must be None or one of \['human', 'rgb_array'\], got 'video'"),
-    ("gym unknown keyword", lambda: gymnasium.make("supply_env/SupplyCoverage-v0", max_cycle=3),
-     TypeError, r"unexpected keyword argument 'max_cycle'"),
-    ("gym observation mode", lambda: gymnasium.make("supply_env/SupplyCoverage-v0", observation="pixels"),
-     ValueError, r"observation must be one of \('joint', 'state'\), got 'pixels'"),
-    ("env scenario beyond float32", lambda: supply_env.parallel_env(scenario=make(demands=[[1e39, 0.0]])).reset(seed=0),
-     ValueError, r"scenario demands reach 1e\+39, beyond float32's range"),
+    (
+        "env scenario name",
+        lambda: supply_env.parallel_env(scenario="paper3"),
+        ValueError,
+        r"scenario must be one of \('paper1', 'paper2', 'hardware1', 'hardware2'\).*got 'paper3'",
+    ),
+    ("env scenario type", lambda: supply_env.parallel_env(scenario=3), TypeError, r"scenario must be one of .*got 3"),
+    (
+        "env unknown keyword",
+        lambda: supply_env.parallel_env(max_cycle=10),
+        TypeError,
+        r"parallel_env\(\) got unknown argument\(s\) \['max_cycle'\]",
+    ),
+    (
+        "env max_cycles zero",
+        lambda: supply_env.parallel_env(max_cycles=0),
+        ValueError,
+        r"max_cycles must be >= 1, got 0",
+    ),
+    (
+        "env max_cycles float",
+        lambda: supply_env.parallel_env(max_cycles=1.5),
+        TypeError,
+        r"max_cycles must be an int, got 1\.5",
+    ),
+    (
+        "env reward weight",
+        lambda: supply_env.parallel_env(reward=1.5),
+        ValueError,
+        r"reward as a blend weight must lie in \[0, 1\], got 1\.5",
+    ),
+    (
+        "env reward name",
+        lambda: supply_env.parallel_env(reward="global"),
+        ValueError,
+        r"reward must be 'individual', 'team' or a float in \[0, 1\], got 'global'",
+    ),
+    (
+        "env tau negative",
+        lambda: supply_env.parallel_env(tau=-1.0),
+        ValueError,
+        r"tau must be a finite number > 0 or None, got -1\.0",
+    ),
+    (
+        "env num_neighbours",
+        lambda: supply_env.parallel_env(num_neighbours=-1),
+        ValueError,
+        r"num_neighbours must be >= 0, got -1",
+    ),
+    (
+        "env max_robots too small",
+        lambda: supply_env.parallel_env(max_robots=3),
+        ValueError,
+        r"max_robots must be >= 15 \(the scenario's largest team\), got 3",
+    ),
+    (
+        "env terminate_below_cost NaN",
+        lambda: supply_env.parallel_env(terminate_below_cost=float("nan")),
+        ValueError,
+        r"terminate_below_cost must be a finite number >= 0, got nan",
+    ),
+    (
+        "env render_mode",
+        lambda: supply_env.parallel_env(render_mode="video"),
+        ValueError,
+        r"render_mode must be None or one of \['human', 'rgb_array'\], got 'video'",
+    ),
+    (
+        "gym unknown keyword",
+        lambda: gymnasium.make("supply_env/SupplyCoverage-v0", max_cycle=3),
+        TypeError,
+        r"unexpected keyword argument 'max_cycle'",
+    ),
+    (
+        "gym observation mode",
+        lambda: gymnasium.make("supply_env/SupplyCoverage-v0", observation="pixels"),
+        ValueError,
+        r"observation must be one of \('joint', 'state'\), got 'pixels'",
+    ),
+    (
+        "env scenario beyond float32",
+        lambda: supply_env.parallel_env(scenario=make(demands=[[1e39, 0.0]])).reset(seed=0),
+        ValueError,
+        r"scenario demands reach 1e\+39, beyond float32's range",
+    ),
     # --- environment step actions ------------------------------------------------------------
-    ("step action NaN", lambda: _env_step(np.array([np.nan, 0.0])),
-     ValueError, r"action of robot_0 must be finite, got \[nan, 0\.0\]"),
-    ("step action inf", lambda: _env_step(np.array([0.0, -np.inf])),
-     ValueError, r"action of robot_0 must be finite, got \[0\.0, -inf\]"),
-    ("step action shape (3,)", lambda: _env_step(np.zeros(3)),
-     ValueError, r"action of robot_0 must have shape \(2,\), got shape \(3,\)"),
-    ("step action shape (1, 2)", lambda: _env_step(np.zeros((1, 2))),
-     ValueError, r"action of robot_0 must have shape \(2,\), got shape \(1, 2\)"),
-    ("step action scalar", lambda: _env_step(0.5),
-     ValueError, r"action of robot_0 must have shape \(2,\), got shape \(\)"),
-    ("step action text", lambda: _env_step("up"),
-     TypeError, r"action of robot_0 must be a numeric array of shape \(2,\), got 'up'"),
-    ("step action complex", lambda: _env_step(np.array([0.5j, 0.0])),
-     TypeError, r"action of robot_0 must be real.*0\.5j"),
-    ("step actions not a dict", lambda: _env_step_actions(lambda agents: [np.zeros(2)] * len(agents)),
-     TypeError, r"actions must be a dict agent -> action, got list"),
-    ("step action missing", lambda: _env_step_actions(lambda agents: {agents[0]: np.zeros(2)}),
-     ValueError, r"every live agent must act; missing actions for \['robot_1'"),
-    ("step action for unknown agent", lambda: _env_step_actions(
-        lambda agents: {**{a: np.zeros(2) for a in agents}, "robot_99": np.zeros(2)}),
-     ValueError, r"actions for agents not alive in this episode: \['robot_99'\]"),
-    ("gym step action NaN", lambda: _gym_step(np.full(30, np.nan)),
-     ValueError, r"action must be finite, got \[nan, nan"),
-    ("gym step action shape", lambda: _gym_step(np.zeros(29)),
-     ValueError, r"action must have shape \(30,\), got shape \(29,\)"),
-    ("gym step action complex", lambda: _gym_step(np.full(30, 0.1 + 0.2j)),
-     TypeError, r"action must be real.*0\.2j"),
+    (
+        "step action NaN",
+        lambda: _env_step(np.array([np.nan, 0.0])),
+        ValueError,
+        r"action of robot_0 must be finite, got \[nan, 0\.0\]",
+    ),
+    (
+        "step action inf",
+        lambda: _env_step(np.array([0.0, -np.inf])),
+        ValueError,
+        r"action of robot_0 must be finite, got \[0\.0, -inf\]",
+    ),
+    (
+        "step action shape (3,)",
+        lambda: _env_step(np.zeros(3)),
+        ValueError,
+        r"action of robot_0 must have shape \(2,\), got shape \(3,\)",
+    ),
+    (
+        "step action shape (1, 2)",
+        lambda: _env_step(np.zeros((1, 2))),
+        ValueError,
+        r"action of robot_0 must have shape \(2,\), got shape \(1, 2\)",
+    ),
+    (
+        "step action scalar",
+        lambda: _env_step(0.5),
+        ValueError,
+        r"action of robot_0 must have shape \(2,\), got shape \(\)",
+    ),
+    (
+        "step action text",
+        lambda: _env_step("up"),
+        TypeError,
+        r"action of robot_0 must be a numeric array of shape \(2,\), got 'up'",
+    ),
+    (
+        "step action complex",
+        lambda: _env_step(np.array([0.5j, 0.0])),
+        TypeError,
+        r"action of robot_0 must be real.*0\.5j",
+    ),
+    (
+        "step actions not a dict",
+        lambda: _env_step_actions(lambda agents: [np.zeros(2)] * len(agents)),
+        TypeError,
+        r"actions must be a dict agent -> action, got list",
+    ),
+    (
+        "step action missing",
+        lambda: _env_step_actions(lambda agents: {agents[0]: np.zeros(2)}),
+        ValueError,
+        r"every live agent must act; missing actions for \['robot_1'",
+    ),
+    (
+        "step action for unknown agent",
+        lambda: _env_step_actions(lambda agents: {**{a: np.zeros(2) for a in agents}, "robot_99": np.zeros(2)}),
+        ValueError,
+        r"actions for agents not alive in this episode: \['robot_99'\]",
+    ),
+    (
+        "gym step action NaN",
+        lambda: _gym_step(np.full(30, np.nan)),
+        ValueError,
+        r"action must be finite, got \[nan, nan",
+    ),
+    (
+        "gym step action shape",
+        lambda: _gym_step(np.zeros(29)),
+        ValueError,
+        r"action must have shape \(30,\), got shape \(29,\)",
+    ),
+    ("gym step action complex", lambda: _gym_step(np.full(30, 0.1 + 0.2j)), TypeError, r"action must be real.*0\.2j"),
 ]
 
 
@@ -288,8 +665,19 @@ def test_bad_input_is_rejected_with_a_message_naming_argument_and_value(call, er
 # --------------------------------------------------------------------------------------------
 # Degenerate geometry
 # --------------------------------------------------------------------------------------------
-COVERAGE_ARRAYS = ("mass", "centroid", "cost", "dmass_dp", "dcentroid_dp", "dcost_dp", "dmass_dt",
-                   "dcentroid_dt", "dcost_dt", "dmass_dp_all", "dcentroid_dp_all")
+COVERAGE_ARRAYS = (
+    "mass",
+    "centroid",
+    "cost",
+    "dmass_dp",
+    "dcentroid_dp",
+    "dcost_dp",
+    "dmass_dt",
+    "dcentroid_dt",
+    "dcost_dt",
+    "dmass_dp_all",
+    "dcentroid_dp_all",
+)
 
 
 def scene(positions, supplies=None, demands=None, locations=None, region=scenarios.SQUARE, **kw):
@@ -299,8 +687,9 @@ def scene(positions, supplies=None, demands=None, locations=None, region=scenari
     supplies = np.tile([[5.0, 3.0]], (n, 1)) if supplies is None else supplies
     demands = [[10.0, 5.0], [0.0, 8.0]] if demands is None else demands
     locations = [[-0.5, -0.5], [0.5, 0.5]] if locations is None else locations
-    return Scenario(region=region, demand_locations=locations, demands=demands, supplies=supplies,
-                    positions=positions, **kw)
+    return Scenario(
+        region=region, demand_locations=locations, demands=demands, supplies=supplies, positions=positions, **kw
+    )
 
 
 def check(sc: Scenario, positions=None, tau=None):
@@ -367,11 +756,15 @@ def test_all_robots_coincident_and_on_a_vertex():
         assert np.all(u == 0.0)
 
 
-@pytest.mark.parametrize("positions", [
-    [[-0.5, 0.0], [0.0, 0.0], [0.5, 0.0]],
-    [[t, t] for t in np.linspace(-0.9, 0.9, 5)],
-    [[0.3, y] for y in np.linspace(-1.0, 1.0, 4)],  # collinear and the two ends on edges
-], ids=["three-horizontal", "five-diagonal", "four-vertical-edge-to-edge"])
+@pytest.mark.parametrize(
+    "positions",
+    [
+        [[-0.5, 0.0], [0.0, 0.0], [0.5, 0.0]],
+        [[t, t] for t in np.linspace(-0.9, 0.9, 5)],
+        [[0.3, y] for y in np.linspace(-1.0, 1.0, 4)],  # collinear and the two ends on edges
+    ],
+    ids=["three-horizontal", "five-diagonal", "four-vertical-edge-to-edge"],
+)
 def test_collinear_robots(positions):
     cov, u = check(scene(positions))
     assert not cov.degenerate.any()
@@ -401,8 +794,11 @@ def _outward(cell, point):
 
 def test_single_robot_partition_cell_is_the_region_and_robot_in_no_partition_stays():
     # robot 0 alone carries resource 0 (partition 0 = {0}); robot 2 carries nothing
-    sc = scene([[0.3, 0.3], [0.0, 0.1], [0.5, -0.5]], supplies=[[5.0, 0.0], [0.0, 5.0], [0.0, 0.0]],
-               demands=[[10.0, 0.0], [0.0, 8.0]])
+    sc = scene(
+        [[0.3, 0.3], [0.0, 0.1], [0.5, -0.5]],
+        supplies=[[5.0, 0.0], [0.0, 5.0], [0.0, 0.0]],
+        demands=[[10.0, 0.0], [0.0, 8.0]],
+    )
     cov, u = check(sc)
     assert cov.member[0].tolist() == [True, False, False]
     np.testing.assert_allclose(polygon_area(cov.cells[0][0]), sc.area, rtol=1e-12)
@@ -443,8 +839,9 @@ def test_all_demands_zero_means_nobody_moves():
 
 
 def test_every_robot_in_one_partition():
-    sc = scene([[0.3, 0.3], [0.0, 0.1], [-0.4, 0.2], [0.8, -0.8]], supplies=[[5.0, 0.0]] * 4,
-               demands=[[3.0, 0.0], [0.0, 1.0]])
+    sc = scene(
+        [[0.3, 0.3], [0.0, 0.1], [-0.4, 0.2], [0.8, -0.8]], supplies=[[5.0, 0.0]] * 4, demands=[[3.0, 0.0], [0.0, 1.0]]
+    )
     cov, u = check(sc)
     assert cov.member[0].all() and not cov.member[1].any()
 
@@ -499,8 +896,13 @@ def test_very_close_but_distinct_robots():
 # --- large arenas -----------------------------------------------------------------------------
 def _arena(width, positions, location):
     region = np.array([[0.0, 0.0], [width, 0.0], [width, width], [0.0, width]])
-    return Scenario(region=region, demand_locations=[location], demands=[[30.0]],
-                    supplies=[[15.0], [10.0], [20.0], [5.0], [10.0]], positions=positions)
+    return Scenario(
+        region=region,
+        demand_locations=[location],
+        demands=[[30.0]],
+        supplies=[[15.0], [10.0], [20.0], [5.0], [10.0]],
+        positions=positions,
+    )
 
 
 @pytest.mark.parametrize("layout", ["random", "bunched"])
@@ -542,9 +944,11 @@ def test_mass_overflow_is_a_clear_error_not_inf():
     assert 1e280 < cov.mass.max() < np.finfo(float).max and np.isfinite(cov.total_cost)
 
 
-@pytest.mark.parametrize("changes", [dict(Sigma=1e-10 * np.eye(2)), dict(sigma=1e-6),
-                                     dict(Sigma=np.diag([1e-8, 1.0])), dict(Sigma=1e-300 * np.eye(2))],
-                         ids=["Sigma-1e-10", "sigma-1e-6", "Sigma-ill-conditioned", "Sigma-1e-300"])
+@pytest.mark.parametrize(
+    "changes",
+    [dict(Sigma=1e-10 * np.eye(2)), dict(sigma=1e-6), dict(Sigma=np.diag([1e-8, 1.0])), dict(Sigma=1e-300 * np.eye(2))],
+    ids=["Sigma-1e-10", "sigma-1e-6", "Sigma-ill-conditioned", "Sigma-1e-300"],
+)
 def test_absurdly_sharp_density_fails_fast_with_a_clear_error(changes):
     """A density too sharp to integrate must not hang (it used to: 1e20 quadrature pieces)."""
     sc = make(**changes)
@@ -566,10 +970,16 @@ def test_region_far_from_the_origin_gives_the_same_answer(offset):
     """
     shift = np.array([offset, -0.7 * offset])
     rng = np.random.default_rng(1)
-    local = Scenario(region=scenarios.SQUARE, demand_locations=[[0.2, 0.1]], demands=[[3.0]],
-                     supplies=rng.uniform(1, 5, (6, 1)), positions=rng.uniform(-1, 1, (6, 2)))
-    far = local.replace(region=local.region + shift, demand_locations=local.demand_locations + shift,
-                        positions=local.positions + shift)
+    local = Scenario(
+        region=scenarios.SQUARE,
+        demand_locations=[[0.2, 0.1]],
+        demands=[[3.0]],
+        supplies=rng.uniform(1, 5, (6, 1)),
+        positions=rng.uniform(-1, 1, (6, 2)),
+    )
+    far = local.replace(
+        region=local.region + shift, demand_locations=local.demand_locations + shift, positions=local.positions + shift
+    )
     assert far.area == pytest.approx(4.0, rel=1e-12)
     ref = evaluate(local, local.positions)
     cov = evaluate(far, far.positions)
@@ -582,7 +992,12 @@ def test_region_far_from_the_origin_gives_the_same_answer(offset):
 def test_square_at_1e12_is_accepted_with_its_true_area():
     """Coordinates resolve 1.2e-4 m at 1e12 m: still a 2 m square, not "zero area"."""
     shift = np.array([1e12, 1e12])
-    sc = Scenario(region=scenarios.SQUARE + shift, demand_locations=[shift], demands=[[1.0]],
-                  supplies=[[1.0], [2.0]], positions=[shift + 0.5, shift - 0.5])
+    sc = Scenario(
+        region=scenarios.SQUARE + shift,
+        demand_locations=[shift],
+        demands=[[1.0]],
+        supplies=[[1.0], [2.0]],
+        positions=[shift + 0.5, shift - 0.5],
+    )
     assert sc.area == pytest.approx(4.0, rel=1e-12)
     check(sc)

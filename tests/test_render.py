@@ -146,8 +146,9 @@ def test_total_density_is_eq_6_to_8():
 def test_record_video_on_the_gymnasium_view(tmp_path):
     pytest.importorskip("moviepy")
     env = gymnasium.make("supply_env/SupplyCoveragePaper2-v0", render_mode="rgb_array", max_episode_steps=4)
-    env = gymnasium.wrappers.RecordVideo(env, str(tmp_path / "videos"), episode_trigger=lambda episode: True,
-                                         disable_logger=True)
+    env = gymnasium.wrappers.RecordVideo(
+        env, str(tmp_path / "videos"), episode_trigger=lambda episode: True, disable_logger=True
+    )
     env.reset(seed=0)
     done = False
     while not done:
@@ -156,4 +157,3 @@ def test_record_video_on_the_gymnasium_view(tmp_path):
     env.close()
     videos = list((tmp_path / "videos").glob("*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 1000
-

@@ -7,15 +7,28 @@ import json
 
 import numpy as np
 import pytest
-
-from supply_env import cli, scenarios
 from supply_env.baselines import reproduce
 from supply_env.baselines.experiments import TrialSpec, build_scenario, hardware_claim, paired_summary, run_trial
+
+from supply_env import cli, scenarios
 from supply_env.controllers import QPController
 from supply_env.simulation import Trajectory, pairwise_min_distance, simulate
 
-TINY = ["--trials", "2", "--steps", "4", "--hardware-steps", "3", "--safety-trials", "1",
-        "--tau", "16", "--workers", "1", "--no-progress"]
+TINY = [
+    "--trials",
+    "2",
+    "--steps",
+    "4",
+    "--hardware-steps",
+    "3",
+    "--safety-trials",
+    "1",
+    "--tau",
+    "16",
+    "--workers",
+    "1",
+    "--no-progress",
+]
 
 
 @pytest.fixture(scope="module")
@@ -28,9 +41,20 @@ def smoke(tmp_path_factory):
 def test_smoke_run_writes_every_output(smoke):
     out, status = smoke
     assert status == 0
-    for name in ("fig2_trials.csv", "fig2_boxplot.png", "fig3_scenario1.png", "fig3_scenario2.png",
-                 "hardware_experiment1.png", "hardware_experiment2.png", "hardware_claim.json",
-                 "safety_trials.csv", "summary.md", "summary.json", "config.json", "command.txt"):
+    for name in (
+        "fig2_trials.csv",
+        "fig2_boxplot.png",
+        "fig3_scenario1.png",
+        "fig3_scenario2.png",
+        "hardware_experiment1.png",
+        "hardware_experiment2.png",
+        "hardware_claim.json",
+        "safety_trials.csv",
+        "summary.md",
+        "summary.json",
+        "config.json",
+        "command.txt",
+    ):
         assert (out / name).stat().st_size > 0, name
     assert "supply-env reproduce --trials 2" in (out / "command.txt").read_text()
 
@@ -41,7 +65,8 @@ def test_csv_holds_the_simulated_numbers(smoke):
         rows = list(csv.DictReader(handle))
     assert len(rows) == 2 * 2 * 2  # scenarios x capacities x trials
     assert {(int(r["scenario"]), r["capacity"], int(r["trial"])) for r in rows} == {
-        (s, c, t) for s in (1, 2) for c in ("known", "hidden") for t in (0, 1)}
+        (s, c, t) for s in (1, 2) for c in ("known", "hidden") for t in (0, 1)
+    }
     row = next(r for r in rows if r["scenario"] == "2" and r["capacity"] == "hidden" and r["trial"] == "1")
     # the script computes what it says: the same trial simulated directly
     sc = scenarios.paper(2, seed=1)
@@ -70,8 +95,23 @@ def test_summary_matches_csv(smoke):
 
 
 def test_tau_part_reports_accuracy_and_sensitivity(tmp_path):
-    status = reproduce.main(["--parts", "tau", "--steps", "2", "--tau-trials", "1", "--tau-candidates",
-                             "24", "--workers", "1", "--no-progress", "--out", str(tmp_path)])
+    status = reproduce.main(
+        [
+            "--parts",
+            "tau",
+            "--steps",
+            "2",
+            "--tau-trials",
+            "1",
+            "--tau-candidates",
+            "24",
+            "--workers",
+            "1",
+            "--no-progress",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert status == 0
     report = json.loads((tmp_path / "summary.json").read_text())["tau"]
     default, coarse = report["accuracy"]
@@ -83,8 +123,21 @@ def test_tau_part_reports_accuracy_and_sensitivity(tmp_path):
 
 
 def test_resume_reuses_checkpointed_trials(tmp_path, monkeypatch):
-    args = ["--parts", "fig2", "--trials", "2", "--steps", "2", "--tau", "16", "--workers", "1",
-            "--no-progress", "--out", str(tmp_path)]
+    args = [
+        "--parts",
+        "fig2",
+        "--trials",
+        "2",
+        "--steps",
+        "2",
+        "--tau",
+        "16",
+        "--workers",
+        "1",
+        "--no-progress",
+        "--out",
+        str(tmp_path),
+    ]
     assert reproduce.main(args) == 0
     first = (tmp_path / "fig2_trials.csv").read_text()  # noqa: F841 (compared below)
     lines = (tmp_path / "checkpoint_fig2.jsonl").read_text().splitlines()
@@ -97,9 +150,9 @@ def test_resume_reuses_checkpointed_trials(tmp_path, monkeypatch):
     monkeypatch.setattr(experiments, "run_trial", lambda spec: calls.append(spec) or real(spec))
     assert reproduce.main(args + ["--resume"]) == 0
     assert all(spec.trial == 0 for spec in calls) and len(calls) == 4
+
     def without_wall_time(text):
-        return [{k: v for k, v in row.items() if k != "wall_time_s"}
-                for row in csv.DictReader(text.splitlines())]
+        return [{k: v for k, v in row.items() if k != "wall_time_s"} for row in csv.DictReader(text.splitlines())]
 
     assert without_wall_time((tmp_path / "fig2_trials.csv").read_text()) == without_wall_time(first)
 
@@ -115,8 +168,13 @@ def test_paired_summary_counts_ties_half():
 
 def _fake_trajectory(scenario, final_positions):
     positions = np.stack([scenario.positions, final_positions])
-    return Trajectory(scenario=scenario, positions=positions, velocities=np.zeros((1, 5, 2)),
-                      commands=np.zeros((1, 5, 2)), total_cost=np.array([1.0, 1.0]))
+    return Trajectory(
+        scenario=scenario,
+        positions=positions,
+        velocities=np.zeros((1, 5, 2)),
+        commands=np.zeros((1, 5, 2)),
+        total_cost=np.array([1.0, 1.0]),
+    )
 
 
 def test_hardware_claim_check():
@@ -136,8 +194,7 @@ def test_trial_spec_validation_and_safety_column():
         TrialSpec(scenario=1, trial=0, seed=0, capacity="unknown", steps=1, tau=16.0)
     with pytest.raises(ValueError, match="scenario"):
         TrialSpec(scenario=3, trial=0, seed=0, capacity="known", steps=1, tau=16.0)
-    row = run_trial(TrialSpec(scenario=1, trial=0, seed=0, capacity="known", steps=2, tau=16.0,
-                              safety_distance=0.1))
+    row = run_trial(TrialSpec(scenario=1, trial=0, seed=0, capacity="known", steps=2, tau=16.0, safety_distance=0.1))
     assert row["safety_distance"] == 0.1 and row["min_distance"] <= row["initial_min_distance"] + 1e-12
 
 
@@ -182,6 +239,16 @@ def test_min_start_distance_redraws_only_unsafe_starts():
         np.testing.assert_array_equal(sc.demands, drawn.demands)
         assert np.array_equal(sc.positions, drawn.positions) == (seed == safe)
         assert build_scenario(spec).positions.tolist() == sc.positions.tolist()  # deterministic
-    row = run_trial(TrialSpec(scenario=1, trial=0, seed=unsafe, capacity="known", steps=2, tau=16.0,
-                              safety_distance=r, min_start_distance=r))
+    row = run_trial(
+        TrialSpec(
+            scenario=1,
+            trial=0,
+            seed=unsafe,
+            capacity="known",
+            steps=2,
+            tau=16.0,
+            safety_distance=r,
+            min_start_distance=r,
+        )
+    )
     assert row["start_redrawn"] and row["initial_min_distance"] >= r and row["min_distance"] >= r

@@ -123,12 +123,15 @@ def test_pairs_starting_too_close_separate():
     assert distances.min() >= start * (1 - 1e-9)  # never closer than at the start
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(min_distance=0.0), "min_distance"),
-    (dict(min_distance=0.1, sensing_range=0.05), "sensing_range"),
-    (dict(min_distance=0.1, gamma=-1.0), "gamma"),
-    (dict(min_distance=0.1, slack_weight=0.0), "slack_weight"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(min_distance=0.0), "min_distance"),
+        (dict(min_distance=0.1, sensing_range=0.05), "sensing_range"),
+        (dict(min_distance=0.1, gamma=-1.0), "gamma"),
+        (dict(min_distance=0.1, slack_weight=0.0), "slack_weight"),
+    ],
+)
 def test_rejects_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         CollisionAvoidance(**kwargs)

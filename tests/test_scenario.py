@@ -9,7 +9,6 @@ from supply_env import Scenario, scenarios
 from tests.cases import GOOD
 
 
-
 def make(**changes):
     return Scenario(**{**GOOD, **changes})
 

@@ -20,12 +20,16 @@ TAU = 16.0
 
 
 # ------------------------------------------------------------------ determinism ---
-@pytest.mark.parametrize("controller, dynamics", [
-    (QPController(tau=TAU), None),
-    (QPController(hidden_capacity=True, tau=TAU), None),
-    (RandomController(seed=3), None),
-    (QPController(tau=TAU), Unicycle()),
-], ids=["qp", "hidden", "random", "qp-unicycle"])
+@pytest.mark.parametrize(
+    "controller, dynamics",
+    [
+        (QPController(tau=TAU), None),
+        (QPController(hidden_capacity=True, tau=TAU), None),
+        (RandomController(seed=3), None),
+        (QPController(tau=TAU), Unicycle()),
+    ],
+    ids=["qp", "hidden", "random", "qp-unicycle"],
+)
 def test_simulate_is_deterministic(controller, dynamics):
     sc = scenarios.paper(1, seed=11)
     first = simulate(sc, controller, 15, tau=TAU, dynamics=dynamics)
@@ -118,8 +122,8 @@ def test_step_leaving_region_is_projected():
     sc = scenarios.paper(2, seed=0)  # square [-1, 1]^2, robots at (+-0.9, ...)
     p = sc.positions.copy()
     u = np.zeros_like(p)
-    u[0] = [-5.0, 0.0]   # (-0.9, -0.9) -> (-1.4, -0.9): onto the left wall
-    u[3] = [3.0, -3.0]   # (0.9, -0.9) -> (1.2, -1.2): into the corner
+    u[0] = [-5.0, 0.0]  # (-0.9, -0.9) -> (-1.4, -0.9): onto the left wall
+    u[3] = [3.0, -3.0]  # (0.9, -0.9) -> (1.2, -1.2): into the corner
     new = step_positions(sc, p, u)
     margin = BOUNDARY_MARGIN * sc.diameter
     np.testing.assert_allclose(new[0], [-1.0 + margin, -0.9], rtol=0, atol=1e-15)
@@ -159,8 +163,13 @@ def test_unicycle_steering_uses_atan2():
 
 
 def test_unicycle_facing_its_command_moves_like_single_integrator():
-    sc = Scenario(region=scenarios.SQUARE, demand_locations=[[0.5, 0.5]], demands=[[1.0]],
-                  supplies=[[1.0]], positions=[[0.0, 0.0]])
+    sc = Scenario(
+        region=scenarios.SQUARE,
+        demand_locations=[[0.5, 0.5]],
+        demands=[[1.0]],
+        supplies=[[1.0]],
+        positions=[[0.0, 0.0]],
+    )
 
     class Constant(StationaryController):
         def compute(self, scenario, positions, previous_velocities=None):
@@ -175,8 +184,13 @@ def test_unicycle_facing_its_command_moves_like_single_integrator():
 
 def test_unicycle_turns_towards_command():
     sc = scenarios.paper(1, seed=0)
-    traj = simulate(sc, QPController(tau=TAU), 40, tau=TAU,
-                    dynamics=Unicycle(k_omega=5.0, initial_headings=np.full(sc.num_robots, np.pi)))
+    traj = simulate(
+        sc,
+        QPController(tau=TAU),
+        40,
+        tau=TAU,
+        dynamics=Unicycle(k_omega=5.0, initial_headings=np.full(sc.num_robots, np.pi)),
+    )
     forward = np.stack([np.cos(traj.headings[-2]), np.sin(traj.headings[-2])], axis=-1)
     command = traj.commands[-1]
     moving = np.linalg.norm(command, axis=1) > 0.5 * sc.v_max
@@ -185,11 +199,17 @@ def test_unicycle_turns_towards_command():
 
 
 # ------------------------------------------------------------------ validation ---
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(steps=-1), "steps"), (dict(steps=2.5), "steps"), (dict(tau=0.0), "tau"),
-    (dict(cost_every=0), "cost_every"), (dict(dynamics="unicycle"), "dynamics"),
-    (dict(controller=object()), "controller"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(steps=-1), "steps"),
+        (dict(steps=2.5), "steps"),
+        (dict(tau=0.0), "tau"),
+        (dict(cost_every=0), "cost_every"),
+        (dict(dynamics="unicycle"), "dynamics"),
+        (dict(controller=object()), "controller"),
+    ],
+)
 def test_simulate_rejects_bad_arguments(kwargs, match):
     sc = scenarios.paper(1, seed=0)
     args = dict(controller=StationaryController(), steps=1) | kwargs

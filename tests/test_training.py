@@ -21,7 +21,6 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("torch")
 
 from pettingzoo import ParallelEnv  # noqa: E402
-
 from supply_env.training import config as config_mod  # noqa: E402
 from supply_env.training.vec_env import (  # noqa: E402
     MaskedRolloutBuffer,
@@ -184,8 +183,16 @@ def test_sb3_bootstraps_at_the_time_limit():
 
     max_cycles = 4
     venv = toy_vec(copies=1, max_cycles=max_cycles)
-    model = PPO("MlpPolicy", venv, n_steps=max_cycles, batch_size=8, rollout_buffer_class=MaskedRolloutBuffer,
-                gamma=0.9, seed=0, device="cpu")
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=max_cycles,
+        batch_size=8,
+        rollout_buffer_class=MaskedRolloutBuffer,
+        gamma=0.9,
+        seed=0,
+        device="cpu",
+    )
     attach_active_mask(model)
     model._setup_learn(max_cycles * venv.num_envs, None)
     first_obs = model._last_obs.copy()
@@ -206,8 +213,9 @@ def test_masked_rollout_buffer_yields_active_transitions_only():
     from stable_baselines3 import PPO
 
     venv = toy_vec(copies=3, max_agents=5, max_cycles=7)
-    model = PPO("MlpPolicy", venv, n_steps=20, batch_size=16, rollout_buffer_class=MaskedRolloutBuffer,
-                seed=0, device="cpu")
+    model = PPO(
+        "MlpPolicy", venv, n_steps=20, batch_size=16, rollout_buffer_class=MaskedRolloutBuffer, seed=0, device="cpu"
+    )
     attach_active_mask(model)
     model._setup_learn(20 * venv.num_envs, None)
     model.collect_rollouts(model.env, model._init_callback(None), model.rollout_buffer, 20)
@@ -339,8 +347,21 @@ def test_config_layers_and_errors(tmp_path):
 
     cfg = parse_args(["--scenario", "mpe2_simple_spread"])
     assert cfg.max_cycles == 25 and cfg.n_envs == 8  # from ppo.yml
-    cfg = parse_args(["--scenario", "mpe2_simple_spread", "--n-envs", "3", "--net_arch", "32", "16",
-                      "--env-kwargs", '{"N": 2}', "--target-kl", "none"])
+    cfg = parse_args(
+        [
+            "--scenario",
+            "mpe2_simple_spread",
+            "--n-envs",
+            "3",
+            "--net_arch",
+            "32",
+            "16",
+            "--env-kwargs",
+            '{"N": 2}',
+            "--target-kl",
+            "none",
+        ]
+    )
     assert cfg.n_envs == 3 and cfg.net_arch == [32, 16] and cfg.env_kwargs == {"N": 2} and cfg.target_kl is None
     with pytest.raises(config_mod.ConfigError, match=r"TrainConfig\.gamma .*1\.5"):
         parse_args(["--gamma", "1.5"])
@@ -365,8 +386,24 @@ def _first_update(run_dir):
     return {k: v for k, v in rows[0].items() if k.startswith("train/")}
 
 
-SMOKE = ["--scenario", "mpe2_simple_spread", "--total-timesteps", "3072", "--n-envs", "4", "--n-steps", "128",
-         "--batch-size", "256", "--n-epochs", "2", "--progress-bar", "false", "--checkpoint-freq", "1536"]
+SMOKE = [
+    "--scenario",
+    "mpe2_simple_spread",
+    "--total-timesteps",
+    "3072",
+    "--n-envs",
+    "4",
+    "--n-steps",
+    "128",
+    "--batch-size",
+    "256",
+    "--n-epochs",
+    "2",
+    "--progress-bar",
+    "false",
+    "--checkpoint-freq",
+    "1536",
+]
 
 
 def test_train_smoke_reload_and_evaluate(tmp_path):
@@ -374,9 +411,17 @@ def test_train_smoke_reload_and_evaluate(tmp_path):
 
     assert train.main([*SMOKE, "--out-dir", str(tmp_path), "--run-name", "a"]) == 0
     run = tmp_path / "a"
-    for name in ("config.yaml", "command.txt", "progress.csv", "model.zip", "model.vecnormalize.pkl",
-                 "model.json", "learning_curves.png", "checkpoints/ppo_1536.zip",
-                 "checkpoints/ppo_1536.vecnormalize.pkl"):
+    for name in (
+        "config.yaml",
+        "command.txt",
+        "progress.csv",
+        "model.zip",
+        "model.vecnormalize.pkl",
+        "model.json",
+        "learning_curves.png",
+        "checkpoints/ppo_1536.zip",
+        "checkpoints/ppo_1536.vecnormalize.pkl",
+    ):
         assert (run / name).is_file(), name
     assert "--total-timesteps 3072" in (run / "command.txt").read_text()
     meta = json.loads((run / "model.json").read_text())
@@ -384,32 +429,84 @@ def test_train_smoke_reload_and_evaluate(tmp_path):
     assert list((run / "tb").iterdir()), "TensorBoard events written"
 
     out = tmp_path / "eval"
-    assert evaluate.main(["--scenario", "mpe2_simple_spread", "--policies", str(run / "model.zip"), "random",
-                          "--episodes", "1", "--max-cycles", "25", "--out-dir", str(out),
-                          "--progress-bar", "false"]) == 0
+    assert (
+        evaluate.main(
+            [
+                "--scenario",
+                "mpe2_simple_spread",
+                "--policies",
+                str(run / "model.zip"),
+                "random",
+                "--episodes",
+                "1",
+                "--max-cycles",
+                "25",
+                "--out-dir",
+                str(out),
+                "--progress-bar",
+                "false",
+            ]
+        )
+        == 0
+    )
     with open(out / "episodes.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert [r["policy"] for r in rows] == ["ppo:model", "random"]
     assert all(int(r["steps"]) == 25 and np.isfinite(float(r["J_final"])) for r in rows)
     assert (out / "boxplot.png").is_file() and (out / "results.md").is_file()
     # a model's episodes are reused only while the model file is byte-identical (sha256)
-    again = ["--scenario", "mpe2_simple_spread", "--policies", str(run / "model.zip"), "--episodes", "1",
-             "--max-cycles", "25", "--progress-bar", "false", "--reuse", str(out)]
+    again = [
+        "--scenario",
+        "mpe2_simple_spread",
+        "--policies",
+        str(run / "model.zip"),
+        "--episodes",
+        "1",
+        "--max-cycles",
+        "25",
+        "--progress-bar",
+        "false",
+        "--reuse",
+        str(out),
+    ]
     assert evaluate.main([*again, "--out-dir", str(tmp_path / "eval2")]) == 0
     assert list(csv.DictReader(open(tmp_path / "eval2" / "episodes.csv", newline="")))[0] == rows[0]
     assert json.loads((out / "models.json").read_text()) == json.loads((tmp_path / "eval2" / "models.json").read_text())
 
     # resume from the checkpoint: the timestep count continues to the new total
-    assert train.main([*SMOKE, "--out-dir", str(tmp_path), "--run-name", "b", "--total-timesteps", "4608",
-                       "--resume", str(run / "checkpoints/ppo_1536.zip")]) == 0
+    assert (
+        train.main(
+            [
+                *SMOKE,
+                "--out-dir",
+                str(tmp_path),
+                "--run-name",
+                "b",
+                "--total-timesteps",
+                "4608",
+                "--resume",
+                str(run / "checkpoints/ppo_1536.zip"),
+            ]
+        )
+        == 0
+    )
     assert json.loads((tmp_path / "b" / "model.json").read_text())["num_timesteps"] == 4608
 
 
 def test_same_seed_gives_identical_first_update(tmp_path):
     from supply_env.training import train
 
-    args = [*SMOKE, "--total-timesteps", "1536", "--checkpoint-freq", "0", "--tensorboard", "false",
-            "--out-dir", str(tmp_path)]
+    args = [
+        *SMOKE,
+        "--total-timesteps",
+        "1536",
+        "--checkpoint-freq",
+        "0",
+        "--tensorboard",
+        "false",
+        "--out-dir",
+        str(tmp_path),
+    ]
     train.main([*args, "--run-name", "s0a", "--seed", "5"])
     train.main([*args, "--run-name", "s0b", "--seed", "5"])
     train.main([*args, "--run-name", "s1", "--seed", "6"])
@@ -421,7 +518,16 @@ def test_same_seed_gives_identical_first_update(tmp_path):
 def test_evaluate_reuses_matching_scripted_episodes(tmp_path):
     from supply_env.training import evaluate
 
-    common = ["--scenario", "mpe2_simple_spread", "--policies", "random", "--max-cycles", "5", "--progress-bar", "false"]
+    common = [
+        "--scenario",
+        "mpe2_simple_spread",
+        "--policies",
+        "random",
+        "--max-cycles",
+        "5",
+        "--progress-bar",
+        "false",
+    ]
     evaluate.main([*common, "--episodes", "3", "--out-dir", str(tmp_path / "a")])
     evaluate.main([*common, "--episodes", "2", "--out-dir", str(tmp_path / "b"), "--reuse", str(tmp_path / "a")])
     evaluate.main([*common, "--episodes", "2", "--out-dir", str(tmp_path / "c"), "--seed", "1"])
@@ -448,18 +554,66 @@ def test_paper1_smoke_with_dagger_warm_start_reload_and_evaluate(tmp_path):
     reload, and one evaluation episode against the QP controller on the same scenario."""
     from supply_env.training import evaluate, train
 
-    args = ["--scenario", "paper1", "--total-timesteps", "1920", "--n-envs", "1", "--n-steps", "128",
-            "--batch-size", "256", "--n-epochs", "1", "--max-cycles", "8", "--bc-rounds", "2", "--bc-episodes", "1",
-            "--bc-epochs", "2", "--eval-episodes", "1", "--eval-freq", "1920", "--checkpoint-freq", "0",
-            "--progress-bar", "false", "--tensorboard", "false", "--out-dir", str(tmp_path), "--run-name", "p1"]
+    args = [
+        "--scenario",
+        "paper1",
+        "--total-timesteps",
+        "1920",
+        "--n-envs",
+        "1",
+        "--n-steps",
+        "128",
+        "--batch-size",
+        "256",
+        "--n-epochs",
+        "1",
+        "--max-cycles",
+        "8",
+        "--bc-rounds",
+        "2",
+        "--bc-episodes",
+        "1",
+        "--bc-epochs",
+        "2",
+        "--eval-episodes",
+        "1",
+        "--eval-freq",
+        "1920",
+        "--checkpoint-freq",
+        "0",
+        "--progress-bar",
+        "false",
+        "--tensorboard",
+        "false",
+        "--out-dir",
+        str(tmp_path),
+        "--run-name",
+        "p1",
+    ]
     assert train.main(args) == 0
     run = tmp_path / "p1"
     bc = list(csv.DictReader(open(run / "bc.csv", newline="")))
     assert [int(r["round"]) for r in bc] == [0, 1] and int(bc[1]["samples"]) > int(bc[0]["samples"])
     assert len(list(csv.DictReader(open(run / "eval.csv", newline="")))) == 2  # before and after PPO
     out = tmp_path / "eval"
-    assert evaluate.main(["--policies", str(run / "model.zip"), "qp", "--episodes", "1", "--max-cycles", "3",
-                          "--out-dir", str(out), "--progress-bar", "false"]) == 0
+    assert (
+        evaluate.main(
+            [
+                "--policies",
+                str(run / "model.zip"),
+                "qp",
+                "--episodes",
+                "1",
+                "--max-cycles",
+                "3",
+                "--out-dir",
+                str(out),
+                "--progress-bar",
+                "false",
+            ]
+        )
+        == 0
+    )
     rows = list(csv.DictReader(open(out / "episodes.csv", newline="")))
     assert [r["policy"] for r in rows] == ["ppo:model", "qp"]
     assert rows[0]["J_initial"] == rows[1]["J_initial"] and rows[0]["num_robots"] == rows[1]["num_robots"]
@@ -468,7 +622,6 @@ def test_paper1_smoke_with_dagger_warm_start_reload_and_evaluate(tmp_path):
 
 def test_actor_regression_fits_a_teacher():
     from stable_baselines3 import PPO
-
     from supply_env.training.imitation import fit_actor
 
     venv = toy_vec(copies=1)

@@ -309,15 +309,30 @@ def reward_argument(reward: str) -> str | float:
 def validate_train(cfg: TrainConfig) -> TrainConfig:
     """Range checks for ``TrainConfig``; returns ``cfg``."""
     c = "TrainConfig"
-    _check(cfg.scenario in SUPPLY_SCENARIOS + TEST_SCENARIOS, c, "scenario", cfg.scenario,
-           f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS}")
-    _check(cfg.reward in REWARDS or _is_weight(cfg.reward), c, "reward", cfg.reward,
-           f"must be one of {REWARDS} or a number in [0, 1]")
+    _check(
+        cfg.scenario in SUPPLY_SCENARIOS + TEST_SCENARIOS,
+        c,
+        "scenario",
+        cfg.scenario,
+        f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS}",
+    )
+    _check(
+        cfg.reward in REWARDS or _is_weight(cfg.reward),
+        c,
+        "reward",
+        cfg.reward,
+        f"must be one of {REWARDS} or a number in [0, 1]",
+    )
     _check(cfg.cost_transform in ("log", "none"), c, "cost_transform", cfg.cost_transform, "must be 'log' or 'none'")
     _check(cfg.log_eps > 0, c, "log_eps", cfg.log_eps, "must be > 0")
     _check(cfg.activation in ACTIVATIONS, c, "activation", cfg.activation, f"must be one of {ACTIVATIONS}")
-    _check(cfg.learning_rate_schedule in ("constant", "linear"), c, "learning_rate_schedule",
-           cfg.learning_rate_schedule, "must be 'constant' or 'linear'")
+    _check(
+        cfg.learning_rate_schedule in ("constant", "linear"),
+        c,
+        "learning_rate_schedule",
+        cfg.learning_rate_schedule,
+        "must be 'constant' or 'linear'",
+    )
     for name in ("max_cycles", "n_envs", "total_timesteps", "n_steps", "batch_size", "n_epochs", "torch_threads"):
         value = getattr(cfg, name)
         _check(value > 0, c, name, value, "must be a positive integer")
@@ -337,8 +352,13 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         value = getattr(cfg, name)
         _check(value >= 0, c, name, value, "must be >= 0")
     _check(cfg.target_kl is None or cfg.target_kl > 0, c, "target_kl", cfg.target_kl, "must be > 0 or None")
-    _check(len(cfg.net_arch) > 0 and all(isinstance(w, int) and w > 0 for w in cfg.net_arch), c, "net_arch",
-           cfg.net_arch, "must be a non-empty list of positive integers")
+    _check(
+        len(cfg.net_arch) > 0 and all(isinstance(w, int) and w > 0 for w in cfg.net_arch),
+        c,
+        "net_arch",
+        cfg.net_arch,
+        "must be a non-empty list of positive integers",
+    )
     _check(cfg.resume is None or Path(cfg.resume).is_file(), c, "resume", cfg.resume, "must be an existing .zip file")
     return cfg
 
@@ -346,8 +366,13 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
 def validate_eval(cfg: EvalConfig) -> EvalConfig:
     """Range checks for ``EvalConfig``; returns ``cfg``."""
     c = "EvalConfig"
-    _check(cfg.scenario in SUPPLY_SCENARIOS + TEST_SCENARIOS, c, "scenario", cfg.scenario,
-           f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS}")
+    _check(
+        cfg.scenario in SUPPLY_SCENARIOS + TEST_SCENARIOS,
+        c,
+        "scenario",
+        cfg.scenario,
+        f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS}",
+    )
     _check(cfg.episodes > 0, c, "episodes", cfg.episodes, "must be a positive integer")
     _check(cfg.max_cycles > 0, c, "max_cycles", cfg.max_cycles, "must be a positive integer")
     _check(len(cfg.policies) > 0, c, "policies", cfg.policies, "must name at least one policy")
@@ -360,8 +385,9 @@ def validate_eval(cfg: EvalConfig) -> EvalConfig:
 def build_parser(cls: type, prog: str, description: str) -> argparse.ArgumentParser:
     """An argparse parser with one flag per field; defaults are SUPPRESSed so that only the
     flags actually given override lower layers (the YAML)."""
-    parser = argparse.ArgumentParser(prog=prog, description=description,
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
     defaults = cls()
@@ -376,8 +402,13 @@ def build_parser(cls: type, prog: str, description: str) -> argparse.ArgumentPar
     return parser
 
 
-def parse(cls: type, argv: list[str] | None, prog: str, description: str,
-          layers: typing.Callable[[dict[str, Any]], dict[str, Any]] | None = None) -> Any:
+def parse(
+    cls: type,
+    argv: list[str] | None,
+    prog: str,
+    description: str,
+    layers: typing.Callable[[dict[str, Any]], dict[str, Any]] | None = None,
+) -> Any:
     """Parse ``argv`` into ``cls``: defaults < ``layers(cli_values)`` < CLI flags."""
     parser = build_parser(cls, prog, description)
     namespace = parser.parse_args(argv)

@@ -38,8 +38,9 @@ def read_references(summary_csv: str | Path | None) -> dict[str, tuple[float, fl
     return {r["policy"]: (float(r["final_J_median"]), float(r["mean_J_median"])) for r in _read_csv(Path(summary_csv))}
 
 
-def plot_learning_curves(run_dir: str | Path, out_png: str | Path, title: str = "",
-                         references: dict[str, tuple[float, float]] | None = None) -> Path:
+def plot_learning_curves(
+    run_dir: str | Path, out_png: str | Path, title: str = "", references: dict[str, tuple[float, float]] | None = None
+) -> Path:
     """Write the learning-curve figure of ``run_dir`` to ``out_png`` and return its path."""
     import matplotlib
 

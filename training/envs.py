@@ -12,7 +12,6 @@ from typing import Any
 
 import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
-
 from supply_env.training.config import SUPPLY_SCENARIOS, TEST_SCENARIOS, ConfigError
 
 
@@ -41,8 +40,14 @@ class LogCostReward(BaseParallelWrapper):
         return observations, rewards, terminations, truncations, infos
 
 
-def make_parallel_env(scenario: str, max_cycles: int, reward: Any = "team", env_kwargs: dict | None = None,
-                      cost_transform: str = "none", log_eps: float = 1e-5) -> Any:
+def make_parallel_env(
+    scenario: str,
+    max_cycles: int,
+    reward: Any = "team",
+    env_kwargs: dict | None = None,
+    cost_transform: str = "none",
+    log_eps: float = 1e-5,
+) -> Any:
     """A new ``pettingzoo.ParallelEnv`` for ``scenario``.
 
     :param scenario: ``paper1``/``paper2``/``hardware1``/``hardware2`` (``supply_env.parallel_env``)
@@ -59,8 +64,10 @@ def make_parallel_env(scenario: str, max_cycles: int, reward: Any = "team", env_
         import supply_env
 
         if cost_transform == "log" and env_kwargs.get("reward_transform", "none") != "none":
-            raise ConfigError("TrainConfig.cost_transform='log' needs the env's raw cost, got env_kwargs "
-                              f"reward_transform={env_kwargs['reward_transform']!r}")
+            raise ConfigError(
+                "TrainConfig.cost_transform='log' needs the env's raw cost, got env_kwargs "
+                f"reward_transform={env_kwargs['reward_transform']!r}"
+            )
         env = supply_env.parallel_env(scenario=scenario, max_cycles=max_cycles, reward=reward, **env_kwargs)
     elif scenario == "mpe2_simple_spread":
         from mpe2 import simple_spread_v3
@@ -76,8 +83,17 @@ def make_parallel_env(scenario: str, max_cycles: int, reward: Any = "team", env_
     return env
 
 
-def env_factories(num_copies: int, scenario: str, max_cycles: int, reward: Any, env_kwargs: dict | None,
-                  cost_transform: str = "none", log_eps: float = 1e-5) -> list[Callable[[], Any]]:
+def env_factories(
+    num_copies: int,
+    scenario: str,
+    max_cycles: int,
+    reward: Any,
+    env_kwargs: dict | None,
+    cost_transform: str = "none",
+    log_eps: float = 1e-5,
+) -> list[Callable[[], Any]]:
     """``num_copies`` factories for ``ParallelEnvVecEnv`` (each builds a new env)."""
-    return [lambda: make_parallel_env(scenario, max_cycles, reward, env_kwargs, cost_transform, log_eps)
-            for _ in range(num_copies)]
+    return [
+        lambda: make_parallel_env(scenario, max_cycles, reward, env_kwargs, cost_transform, log_eps)
+        for _ in range(num_copies)
+    ]

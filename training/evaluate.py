@@ -40,7 +40,6 @@ from typing import Any
 
 import numpy as np
 import yaml
-
 from supply_env.training.config import SUPPLY_SCENARIOS, ConfigError, EvalConfig, parse, to_dict, validate_eval
 from supply_env.training.envs import make_parallel_env
 
@@ -205,8 +204,7 @@ def model_env_kwargs(meta: dict[str, Any], cfg: EvalConfig) -> dict[str, Any]:
     return {**trained, **cfg.env_kwargs}
 
 
-def evaluate_policy(spec: str, cfg: EvalConfig, progress: Any = None,
-                    on_episode: Any = None) -> list[dict[str, Any]]:
+def evaluate_policy(spec: str, cfg: EvalConfig, progress: Any = None, on_episode: Any = None) -> list[dict[str, Any]]:
     """All ``cfg.episodes`` episodes of one policy (``on_episode(row)`` is called after each)."""
     if spec in SCRIPTED:
         env = make_parallel_env(cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs)
@@ -244,15 +242,17 @@ def summarise(rows: list[dict[str, Any]], labels: list[str]) -> tuple[list[dict[
         mean = np.array([r["J_mean"] for r in by[label]])
         wins = np.where(final < ref_final, 1.0, np.where(final == ref_final, 0.5, 0.0))
         q1, med, q3 = np.percentile(final, [25, 50, 75])
-        summary.append({
-            "policy": label,
-            "episodes": len(final),
-            "final_J_median": med,
-            "final_J_q1": q1,
-            "final_J_q3": q3,
-            "mean_J_median": float(np.median(mean)),
-            f"win_rate_vs_{reference}": float(wins.mean()),
-        })
+        summary.append(
+            {
+                "policy": label,
+                "episodes": len(final),
+                "final_J_median": med,
+                "final_J_q1": q1,
+                "final_J_q3": q3,
+                "mean_J_median": float(np.median(mean)),
+                f"win_rate_vs_{reference}": float(wins.mean()),
+            }
+        )
     return summary, reference
 
 
@@ -302,9 +302,12 @@ def check_same_episodes(rows: list[dict[str, Any]], labels: list[str]) -> None:
         same_size = r["num_robots"] == f["num_robots"]
         same_cost = np.isclose(r["J_initial"], f["J_initial"], rtol=1e-4, equal_nan=True)  # env accuracy
         if not (same_size and same_cost):
-            print(f"warning: episode {r['episode']}: {r['policy']} started from a different state than "
-                  f"{labels[0]} (N {r['num_robots']} vs {f['num_robots']}, J0 {r['J_initial']:.6g} vs "
-                  f"{f['J_initial']:.6g})", file=sys.stderr)
+            print(
+                f"warning: episode {r['episode']}: {r['policy']} started from a different state than "
+                f"{labels[0]} (N {r['num_robots']} vs {f['num_robots']}, J0 {r['J_initial']:.6g} vs "
+                f"{f['J_initial']:.6g})",
+                file=sys.stderr,
+            )
 
 
 REUSE_KEYS = ("scenario", "max_cycles", "env_kwargs", "controller_tau", "deterministic")
@@ -403,8 +406,12 @@ def evaluate(cfg: EvalConfig, command: str = "") -> tuple[list[dict[str, Any]], 
         writer.writerows(summary)
     table = markdown_table(summary, reference, cfg)
     (out_dir / "results.md").write_text(table)
-    box_plot(rows, labels, out_dir / "boxplot.png",
-             f"{cfg.scenario}: final J over {cfg.episodes} seeded episodes ({cfg.max_cycles} steps)")
+    box_plot(
+        rows,
+        labels,
+        out_dir / "boxplot.png",
+        f"{cfg.scenario}: final J over {cfg.episodes} seeded episodes ({cfg.max_cycles} steps)",
+    )
     return summary, table
 
 

@@ -70,8 +70,16 @@ def collect(env: Any, teacher: Any, actor: Any, seeds: list[int]) -> tuple[np.nd
     return np.stack(xs), np.stack(ys)
 
 
-def fit_actor(model: Any, vecnorm: Any, x: np.ndarray, y: np.ndarray, epochs: int, batch_size: int,
-              learning_rate: float, rng: np.random.Generator) -> float:
+def fit_actor(
+    model: Any,
+    vecnorm: Any,
+    x: np.ndarray,
+    y: np.ndarray,
+    epochs: int,
+    batch_size: int,
+    learning_rate: float,
+    rng: np.random.Generator,
+) -> float:
     """Regress the actor's mean action on the teacher's actions (MSE); returns the last epoch's loss."""
     import torch
 
@@ -123,8 +131,9 @@ def dagger_warm_start(cfg: Any, model: Any, run_dir: Path) -> list[dict[str, flo
         ys.append(y)
         if vecnorm is not None and vecnorm.norm_obs:
             vecnorm.obs_rms.update(x)
-        loss = fit_actor(model, vecnorm, np.concatenate(xs), np.concatenate(ys), cfg.bc_epochs, 256,
-                         cfg.bc_learning_rate, rng)
+        loss = fit_actor(
+            model, vecnorm, np.concatenate(xs), np.concatenate(ys), cfg.bc_epochs, 256, cfg.bc_learning_rate, rng
+        )
         log.append({"round": r, "samples": int(sum(len(a) for a in xs)), "mse": loss})
         print(f"DAgger round {r}: {log[-1]['samples']} samples, actor MSE {loss:.5f}", flush=True)
     env.close()

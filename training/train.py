@@ -35,9 +35,6 @@ from typing import Any
 
 import numpy as np
 import yaml
-
-from supply_env.training.curves import plot_learning_curves
-from supply_env.training.imitation import learner_policy
 from supply_env.training.config import (
     TrainConfig,
     load_hyperparams,
@@ -46,6 +43,8 @@ from supply_env.training.config import (
     to_dict,
     validate_train,
 )
+from supply_env.training.curves import plot_learning_curves
+from supply_env.training.imitation import learner_policy
 
 MODEL_SUFFIX = ".zip"
 VECNORM_SUFFIX = ".vecnormalize.pkl"
@@ -109,7 +108,6 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path) -> list[Any]:
     """Checkpointing and the extra logs (final team cost, masked explained variance)."""
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import explained_variance
-
     from supply_env.training.vec_env import MaskedRolloutBuffer
 
     class CheckpointCallback(BaseCallback):
@@ -202,9 +200,14 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path) -> list[Any]:
             new = not path.exists()
             with open(path, "a") as fh:
                 if new:
-                    fh.write("timesteps,final_J_median,mean_J_median," +
-                             ",".join(f"final_J_{cfg.eval_seed + e}" for e in range(cfg.eval_episodes)) + "\n")
-                fh.write(f"{self.num_timesteps},{final!r},{mean!r}," + ",".join(repr(r["J_final"]) for r in rows) + "\n")
+                    fh.write(
+                        "timesteps,final_J_median,mean_J_median,"
+                        + ",".join(f"final_J_{cfg.eval_seed + e}" for e in range(cfg.eval_episodes))
+                        + "\n"
+                    )
+                fh.write(
+                    f"{self.num_timesteps},{final!r},{mean!r}," + ",".join(repr(r["J_final"]) for r in rows) + "\n"
+                )
 
     return [CheckpointCallback(), ExtraLogsCallback(), PeriodicEvalCallback()]
 
@@ -230,7 +233,6 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     from stable_baselines3 import PPO
     from stable_baselines3.common.utils import LinearSchedule, set_random_seed
     from stable_baselines3.common.vec_env import VecNormalize
-
     from supply_env.training.envs import env_factories
     from supply_env.training.vec_env import (
         MaskedRolloutBuffer,
@@ -244,7 +246,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     torch.set_num_threads(cfg.torch_threads)
 
     # 2. run folder: resolved config + exact command line
-    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     run_name = cfg.run_name or f"{cfg.scenario}__ppo__{cfg.seed}__{stamp}"
     run_dir = Path(cfg.out_dir) / run_name
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -252,8 +254,17 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     (run_dir / "command.txt").write_text(f"{command or shlex.join(sys.argv)}\n# process: {shlex.join(sys.argv)}\n")
 
     # 3. vectorised env: every robot slot of every copy is one SB3 sub-env
-    venv: Any = ParallelEnvVecEnv(env_factories(cfg.n_envs, cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward),
-                                                cfg.env_kwargs, cfg.cost_transform, cfg.log_eps))
+    venv: Any = ParallelEnvVecEnv(
+        env_factories(
+            cfg.n_envs,
+            cfg.scenario,
+            cfg.max_cycles,
+            reward_argument(cfg.reward),
+            cfg.env_kwargs,
+            cfg.cost_transform,
+            cfg.log_eps,
+        )
+    )
     if cfg.resume is not None and Path(str(stem_of(cfg.resume)) + VECNORM_SUFFIX).is_file():
         venv = VecNormalize.load(str(stem_of(cfg.resume)) + VECNORM_SUFFIX, venv)
         venv.training = True
