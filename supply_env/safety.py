@@ -42,8 +42,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import osqp
+import scipy.sparse as sp
 
-from supply_env.controllers import limit_speed, solve_halfspace_qp
+from supply_env.qp import limit_speed, solve_halfspace_qp
 
 __all__ = ["CollisionAvoidance"]
 
@@ -173,9 +175,6 @@ class CollisionAvoidance:
         return u
 
     def _solve_one(self, a, b, rows, rhs, v_max, speed_limit, slack_weight) -> np.ndarray:
-        import osqp
-        import scipy.sparse as sp
-
         # variables (w, delta) with u = v_max w: speeds in units of v_max, constraint / |a|
         norm = float(np.linalg.norm(a))
         constraint_rows, lower, upper = [], [], []
@@ -225,9 +224,6 @@ class CollisionAvoidance:
             nominal: (N, 2) the velocities a controller or policy wants.
             v_max, dt, speed_limit: as in `solve`.
         """
-        import osqp
-        import scipy.sparse as sp
-
         positions = np.asarray(positions, dtype=np.float64)
         nominal = np.asarray(nominal, dtype=np.float64)
         out = nominal.copy()
