@@ -5,7 +5,8 @@ eqs. (6)-(8), cell masses, centroids and the cost of eq. (9)) lives in `supply_e
 this module is a thin stateful wrapper around one `evaluate` call per step.
 
 ==========  ===============================================================================
-Agents      ``robot_0`` ... ``robot_{N-1}``; ``possible_agents`` has the family's largest N
+Agents      ``robot_0`` ... ``robot_{N-1}`` with N the family's largest team; all of them
+            at every reset (robots not drawn this episode are absent, see Starting State)
 Actions     ``Box(-1, 1, (2,), float64)`` per robot: velocity as a fraction of ``v_max``
 Observation ``Box(float32)`` of `ObservationLayout.size` entries, the same for every robot
 State       ``Box(float32)`` of `StateLayout.size` entries (positions, supplies, demands,
@@ -27,7 +28,6 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -36,10 +36,26 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from supply_env import scenarios
 from supply_env.coverage import TIME_MODES, Coverage, evaluate
+from supply_env.layouts import (
+    FLOAT32_MAX,
+    LOG10_RANGE,
+    Frame,
+    ObservationLayout,
+    StateLayout,
+    build_observations,
+    build_state,
+)
+from supply_env.motion import step_positions
 from supply_env.scenario import Scenario
-from supply_env.simulation import step_positions
+from supply_env.sources import SCENARIO_NAMES, resolve_source
+from supply_env.validation import (
+    check_kwargs,
+    one_of,
+    optional_nonnegative_number,
+    optional_positive_number,
+    positive_int,
+)
 
 __all__ = [
     "SupplyCoverageParallelEnv",
@@ -48,13 +64,11 @@ __all__ = [
     "ObservationLayout",
     "StateLayout",
     "SCENARIO_NAMES",
+    "ROSTERS",
     "DEFAULT_TAU",
     "DEFAULT_NUM_NEIGHBOURS",
     "LOG10_RANGE",
 ]
-
-#: Names accepted by ``scenario=`` (see `SupplyCoverageParallelEnv`).
-SCENARIO_NAMES = ("paper1", "paper2", "hardware1", "hardware2")
 
 #: Quadrature accuracy the environment uses by default (``evaluate``'s ``tau``; larger is
 #: coarser and faster). Coarser than `supply_env.quadrature.DEFAULT_TAU` (10), about 35 % less
@@ -68,329 +82,11 @@ DEFAULT_TAU = 16.0
 #: planar point set is 6, so this covers a typical cell's neighbourhood.
 DEFAULT_NUM_NEIGHBOURS = 6
 
-#: Bound of the log-scale observations (log10 of cell mass and cost). It covers every positive
-#: float64 (1e-323 ... 1e308): the hardware arena's costs reach 1e52, and a member's empty cell
-#: (mass exactly 0) reads as log10 of the smallest float64, about -323.3. Non-members read 0.
-LOG10_RANGE = 330.0
-
-_FLOAT32_MAX = float(np.finfo(np.float32).max)
-_SMALLEST = float(np.finfo(np.float64).smallest_subnormal)
 _REWARD_TRANSFORMS = ("none", "log1p")
 
-# --- observation layout (offsets inside each block; K-sized fields come last) -------------
-#: Own block: normalised position (x, y).
-OBS_POSITION = slice(0, 2)
-#: Own block: last velocity as a fraction of v_max (x, y).
-OBS_VELOCITY = slice(2, 4)
-#: Own block: first of the K own supplies.
-OBS_SUPPLIES_START = 4
-#: Demand slot: 1 if the slot holds a demand of this episode, 0 for padding.
-DEMAND_PRESENT = 0
-#: Demand slot: 1 if the robot is in this demand's partition (eq. 5).
-DEMAND_MEMBER = 1
-#: Demand slot: demand location minus own position, normalised (x, y).
-DEMAND_RELATIVE_LOCATION = slice(2, 4)
-#: Demand slot: own cell's centroid minus own position, normalised (0 if not a member).
-DEMAND_RELATIVE_CENTROID = slice(4, 6)
-#: Demand slot: log10 of own cell mass m_i^j (0 if not a member).
-DEMAND_LOG_MASS = 6
-#: Demand slot: log10 of own cost J_i^j (0 if not a member).
-DEMAND_LOG_COST = 7
-#: Demand slot: number of Voronoi neighbours of own cell in this partition.
-DEMAND_NEIGHBOUR_COUNT = 8
-#: Demand slot: first of the K demanded quantities d[j, :].
-DEMAND_QUANTITIES_START = 9
-#: Neighbour slot: 1 if the slot holds a robot, 0 for padding.
-NEIGHBOUR_PRESENT = 0
-#: Neighbour slot: that robot's position minus own position, normalised (x, y).
-NEIGHBOUR_RELATIVE_POSITION = slice(1, 3)
-#: Neighbour slot: first of that robot's K supplies.
-NEIGHBOUR_SUPPLIES_START = 3
-
-# --- state layout -------------------------------------------------------------------------
-#: Robot block: 1 if the robot takes part in this episode.
-ROBOT_PRESENT = 0
-#: Robot block: normalised position.
-ROBOT_POSITION = slice(1, 3)
-#: Robot block: last velocity as a fraction of v_max.
-ROBOT_VELOCITY = slice(3, 5)
-#: Robot block: first of the K supplies.
-ROBOT_SUPPLIES_START = 5
-#: Demand block (state): 1 if present.
-STATE_DEMAND_PRESENT = 0
-#: Demand block (state): normalised location.
-STATE_DEMAND_LOCATION = slice(1, 3)
-#: Demand block (state): first of the K demanded quantities.
-STATE_DEMAND_QUANTITIES_START = 3
-#: Cell block (one per demand j and robot i): 1 if robot i is in partition j.
-CELL_MEMBER = 0
-#: Cell block: centroid minus robot position, normalised.
-CELL_RELATIVE_CENTROID = slice(1, 3)
-#: Cell block: log10 mass.
-CELL_LOG_MASS = 3
-#: Cell block: log10 cost.
-CELL_LOG_COST = 4
-_CELL_SIZE = 5
-
-
-def _log10(x: np.ndarray, member: np.ndarray) -> np.ndarray:
-    """log10 of a member's value (0 maps to about -323.3), 0 for non-members."""
-    logs = np.clip(np.log10(np.maximum(x, _SMALLEST)), -LOG10_RANGE, LOG10_RANGE)
-    return np.where(member, logs, 0.0)
-
-
-@dataclass(frozen=True)
-class ObservationLayout:
-    """Where each quantity sits in a robot's observation vector.
-
-    Three blocks, one after the other: the robot itself (``4 + K`` entries), one slot per
-    demand (``num_demand_slots`` slots of ``9 + K``), one slot per nearest robot
-    (``num_neighbours`` slots of ``3 + K``). Offsets inside a block are the module constants
-    ``OBS_*``, ``DEMAND_*`` and ``NEIGHBOUR_*``; `unpack` splits a (batch of) observation(s)
-    into named arrays so that policies never need magic indices.
-    """
-
-    num_resources: int
-    num_demand_slots: int
-    num_neighbours: int
-
-    @property
-    def own_size(self) -> int:
-        return OBS_SUPPLIES_START + self.num_resources
-
-    @property
-    def demand_slot_size(self) -> int:
-        return DEMAND_QUANTITIES_START + self.num_resources
-
-    @property
-    def neighbour_slot_size(self) -> int:
-        return NEIGHBOUR_SUPPLIES_START + self.num_resources
-
-    @property
-    def demands_start(self) -> int:
-        return self.own_size
-
-    @property
-    def neighbours_start(self) -> int:
-        return self.demands_start + self.num_demand_slots * self.demand_slot_size
-
-    @property
-    def size(self) -> int:
-        return self.neighbours_start + self.num_neighbours * self.neighbour_slot_size
-
-    @property
-    def supplies(self) -> slice:
-        return slice(OBS_SUPPLIES_START, OBS_SUPPLIES_START + self.num_resources)
-
-    def demand_slot(self, j: int) -> slice:
-        """Slice of demand slot ``j`` in the full observation."""
-        start = self.demands_start + j * self.demand_slot_size
-        return slice(start, start + self.demand_slot_size)
-
-    def neighbour_slot(self, k: int) -> slice:
-        """Slice of neighbour slot ``k`` (k-th nearest robot) in the full observation."""
-        start = self.neighbours_start + k * self.neighbour_slot_size
-        return slice(start, start + self.neighbour_slot_size)
-
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """(low, high) of the observation Box, float32."""
-        k = self.num_resources
-        own_lo = np.r_[[-1.0, -1.0, -1.0, -1.0], np.zeros(k)]
-        own_hi = np.r_[[1.0, 1.0, 1.0, 1.0], np.full(k, _FLOAT32_MAX)]
-        # Relative vectors between two points of the region are within +-2 once normalised.
-        dem_lo = np.r_[[0.0, 0.0, -2.0, -2.0, -2.0, -2.0, -LOG10_RANGE, -LOG10_RANGE, 0.0], np.zeros(k)]
-        dem_hi = np.r_[[1.0, 1.0, 2.0, 2.0, 2.0, 2.0, LOG10_RANGE, LOG10_RANGE, _FLOAT32_MAX], np.full(k, _FLOAT32_MAX)]
-        nb_lo = np.r_[[0.0, -2.0, -2.0], np.zeros(k)]
-        nb_hi = np.r_[[1.0, 2.0, 2.0], np.full(k, _FLOAT32_MAX)]
-        low = np.concatenate([own_lo, np.tile(dem_lo, self.num_demand_slots), np.tile(nb_lo, self.num_neighbours)])
-        high = np.concatenate([own_hi, np.tile(dem_hi, self.num_demand_slots), np.tile(nb_hi, self.num_neighbours)])
-        return low.astype(np.float32), high.astype(np.float32)
-
-    def unpack(self, observation: np.ndarray) -> dict[str, np.ndarray]:
-        """Split observations of shape ``(..., size)`` into named arrays (views).
-
-        Returns ``position`` (..., 2), ``velocity`` (..., 2), ``supplies`` (..., K),
-        ``demand_present``, ``demand_member``, ``demand_log_mass``, ``demand_log_cost``,
-        ``demand_neighbour_count`` (..., M), ``demand_relative_location``,
-        ``demand_relative_centroid`` (..., M, 2), ``demand_quantities`` (..., M, K),
-        ``neighbour_present`` (..., L), ``neighbour_relative_position`` (..., L, 2),
-        ``neighbour_supplies`` (..., L, K), with M = ``num_demand_slots`` and
-        L = ``num_neighbours``.
-        """
-        obs = np.asarray(observation)
-        if obs.shape[-1:] != (self.size,):
-            raise ValueError(f"observation must have shape (..., {self.size}), got {obs.shape}")
-        batch = obs.shape[:-1]
-        dem = obs[..., self.demands_start : self.neighbours_start].reshape(
-            *batch, self.num_demand_slots, self.demand_slot_size
-        )
-        nb = obs[..., self.neighbours_start :].reshape(*batch, self.num_neighbours, self.neighbour_slot_size)
-        return {
-            "position": obs[..., OBS_POSITION],
-            "velocity": obs[..., OBS_VELOCITY],
-            "supplies": obs[..., self.supplies],
-            "demand_present": dem[..., DEMAND_PRESENT],
-            "demand_member": dem[..., DEMAND_MEMBER],
-            "demand_relative_location": dem[..., DEMAND_RELATIVE_LOCATION],
-            "demand_relative_centroid": dem[..., DEMAND_RELATIVE_CENTROID],
-            "demand_log_mass": dem[..., DEMAND_LOG_MASS],
-            "demand_log_cost": dem[..., DEMAND_LOG_COST],
-            "demand_neighbour_count": dem[..., DEMAND_NEIGHBOUR_COUNT],
-            "demand_quantities": dem[..., DEMAND_QUANTITIES_START:],
-            "neighbour_present": nb[..., NEIGHBOUR_PRESENT],
-            "neighbour_relative_position": nb[..., NEIGHBOUR_RELATIVE_POSITION],
-            "neighbour_supplies": nb[..., NEIGHBOUR_SUPPLIES_START:],
-        }
-
-
-@dataclass(frozen=True)
-class StateLayout:
-    """Where each quantity sits in the global state vector (for centralised critics).
-
-    Three blocks: one per possible robot (``5 + K`` entries: ``ROBOT_*``), one per demand
-    slot (``3 + K``: ``STATE_DEMAND_*``), and one per (demand slot j, robot i) cell, j-major
-    (5 entries: ``CELL_*``). Absent robots, padded demands and non-member cells are zeros.
-    """
-
-    num_resources: int
-    num_robot_slots: int
-    num_demand_slots: int
-
-    @property
-    def robot_size(self) -> int:
-        return ROBOT_SUPPLIES_START + self.num_resources
-
-    @property
-    def demand_size(self) -> int:
-        return STATE_DEMAND_QUANTITIES_START + self.num_resources
-
-    @property
-    def demands_start(self) -> int:
-        return self.num_robot_slots * self.robot_size
-
-    @property
-    def cells_start(self) -> int:
-        return self.demands_start + self.num_demand_slots * self.demand_size
-
-    @property
-    def size(self) -> int:
-        return self.cells_start + self.num_demand_slots * self.num_robot_slots * _CELL_SIZE
-
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """(low, high) of the state Box, float32."""
-        k = self.num_resources
-        rob_lo = np.r_[[0.0, -1.0, -1.0, -1.0, -1.0], np.zeros(k)]
-        rob_hi = np.r_[[1.0, 1.0, 1.0, 1.0, 1.0], np.full(k, _FLOAT32_MAX)]
-        dem_lo = np.r_[[0.0, -1.0, -1.0], np.zeros(k)]
-        dem_hi = np.r_[[1.0, 1.0, 1.0], np.full(k, _FLOAT32_MAX)]
-        cell_lo = np.array([0.0, -2.0, -2.0, -LOG10_RANGE, -LOG10_RANGE])
-        cell_hi = np.array([1.0, 2.0, 2.0, LOG10_RANGE, LOG10_RANGE])
-        cells = self.num_demand_slots * self.num_robot_slots
-        low = np.concatenate(
-            [np.tile(rob_lo, self.num_robot_slots), np.tile(dem_lo, self.num_demand_slots), np.tile(cell_lo, cells)]
-        )
-        high = np.concatenate(
-            [np.tile(rob_hi, self.num_robot_slots), np.tile(dem_hi, self.num_demand_slots), np.tile(cell_hi, cells)]
-        )
-        return low.astype(np.float32), high.astype(np.float32)
-
-    def unpack(self, state: np.ndarray) -> dict[str, np.ndarray]:
-        """Split states of shape ``(..., size)`` into named arrays (views).
-
-        Returns ``robot_present`` (..., N), ``robot_position``, ``robot_velocity`` (..., N, 2),
-        ``robot_supplies`` (..., N, K), ``demand_present`` (..., M), ``demand_location``
-        (..., M, 2), ``demand_quantities`` (..., M, K), ``cell_member``, ``cell_log_mass``,
-        ``cell_log_cost`` (..., M, N) and ``cell_relative_centroid`` (..., M, N, 2).
-        """
-        st = np.asarray(state)
-        if st.shape[-1:] != (self.size,):
-            raise ValueError(f"state must have shape (..., {self.size}), got {st.shape}")
-        batch = st.shape[:-1]
-        rob = st[..., : self.demands_start].reshape(*batch, self.num_robot_slots, self.robot_size)
-        dem = st[..., self.demands_start : self.cells_start].reshape(*batch, self.num_demand_slots, self.demand_size)
-        cell = st[..., self.cells_start :].reshape(*batch, self.num_demand_slots, self.num_robot_slots, _CELL_SIZE)
-        return {
-            "robot_present": rob[..., ROBOT_PRESENT],
-            "robot_position": rob[..., ROBOT_POSITION],
-            "robot_velocity": rob[..., ROBOT_VELOCITY],
-            "robot_supplies": rob[..., ROBOT_SUPPLIES_START:],
-            "demand_present": dem[..., STATE_DEMAND_PRESENT],
-            "demand_location": dem[..., STATE_DEMAND_LOCATION],
-            "demand_quantities": dem[..., STATE_DEMAND_QUANTITIES_START:],
-            "cell_member": cell[..., CELL_MEMBER],
-            "cell_relative_centroid": cell[..., CELL_RELATIVE_CENTROID],
-            "cell_log_mass": cell[..., CELL_LOG_MASS],
-            "cell_log_cost": cell[..., CELL_LOG_COST],
-        }
-
-
-@dataclass(frozen=True)
-class _ScenarioSource:
-    """How an episode's scenario is obtained, and the largest sizes it can have."""
-
-    label: str
-    draw: Callable[[np.random.Generator], Scenario]
-    max_robots: int
-    max_demands: int
-    num_resources: int
-
-
-def _named_source(name: str) -> _ScenarioSource:
-    if name in ("paper1", "paper2"):
-        which = int(name[-1])
-        # Draw once only to read K (fixed per family); the sizes come from the family's bounds.
-        k = scenarios.paper(which, seed=0).num_resources
-        return _ScenarioSource(
-            label=name,
-            draw=lambda rng: scenarios.paper(which, seed=rng),
-            max_robots=scenarios.PAPER_MAX_ROBOTS[which],
-            max_demands=scenarios.PAPER_MAX_DEMANDS[which],
-            num_resources=k,
-        )
-    fixed = scenarios.hardware(int(name[-1]))
-    return _fixed_source(fixed, name)
-
-
-def _fixed_source(scenario: Scenario, label: str) -> _ScenarioSource:
-    return _ScenarioSource(
-        label=label,
-        draw=lambda rng: scenario,
-        max_robots=scenario.num_robots,
-        max_demands=scenario.num_demands,
-        num_resources=scenario.num_resources,
-    )
-
-
-def _resolve_source(scenario: Any) -> _ScenarioSource:
-    if isinstance(scenario, str):
-        if scenario not in SCENARIO_NAMES:
-            raise ValueError(
-                f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
-            )
-        return _named_source(scenario)
-    if isinstance(scenario, Scenario):
-        return _fixed_source(scenario, scenario.name or "custom")
-    if callable(scenario):
-        # Only the sizes are read from this probe draw (a fixed seed, so construction stays
-        # deterministic); every episode draws from the reset seed's generator.
-        probe = scenario(np.random.default_rng(0))
-        if not isinstance(probe, Scenario):
-            raise TypeError(f"scenario callable must return a Scenario, got {type(probe).__name__}")
-        source = _fixed_source(probe, getattr(scenario, "__name__", "callable"))
-        return _ScenarioSource(source.label, scenario, source.max_robots, source.max_demands, source.num_resources)
-    raise TypeError(
-        f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
-    )
-
-
-def _positive_int(name: str, value: Any, *, allow_none: bool = False, minimum: int = 1) -> int | None:
-    if value is None and allow_none:
-        return None
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an int, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value!r}")
-    return int(value)
+#: Values of ``roster=``: ``"fixed"`` keeps every possible robot an agent (absent ones flagged),
+#: ``"variable"`` makes only the robots drawn this episode agents.
+ROSTERS = ("fixed", "variable")
 
 
 class SupplyCoverageParallelEnv(ParallelEnv):
@@ -413,15 +109,17 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     ``Box(-1, 1, (2,), float64)`` per robot: the commanded velocity as a fraction of
     ``v_max``. Actions outside the unit disk are scaled onto it (so ``|u| <= v_max``); the
     robot moves ``p <- p + dt * v_max * a``, kept inside the region by
-    `supply_env.simulation.step_positions` (the step `supply_env.simulate` takes). An
-    action of the wrong shape or with NaN/inf raises ``ValueError``; every live agent must
-    act. (float64 so that scripted controllers reproduce `supply_env.simulate` exactly.)
+    `supply_env.motion.step_positions` (the step `supply_env.simulate` takes). An
+    action of the wrong shape or with NaN/inf raises ``ValueError``; every present robot must
+    act; actions of absent robots (fixed roster) are accepted and ignored. (float64 so that
+    scripted controllers reproduce `supply_env.simulate` exactly.)
 
     ## Observation Space
 
-    ``Box(float32)`` of ``4 + K + M (9 + K) + L (3 + K)`` entries, identical for every robot,
-    with K resource types, M = the family's largest number of demands and L =
-    ``num_neighbours`` (paper scenario 1: K = 2, M = 2, L = 6 gives 58). Positions are
+    ``Box(float32)`` of ``4 + K + M (9 + K) + L (3 + K) + P`` entries, identical for every
+    robot, with K resource types, M = the family's largest number of demands, L =
+    ``num_neighbours`` and P = 1 with the fixed roster (the presence flag), 0 with the variable
+    one (paper scenario 1: K = 2, M = 2, L = 6 gives 59, or 58). Positions are
     normalised to the region: ``(p - centre) / h`` with the centre of the region's bounding
     box and ``h`` half its longer side, so positions lie in [-1, 1] and differences of two
     points in [-2, 2]. Quantities are in the scenario's own units (wrap with a normalising
@@ -443,12 +141,15 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     | n_l + 0             | neighbour l present (0: padding)                    | 0   | 1   |
     | n_l + 1, 2          | p_l - p_i of the l-th nearest robot (normalised)    | -2  | 2   |
     | n_l + 3 ... 2+K     | that robot's supplies                               | 0   | inf |
+    | last (fixed roster) | 1: robot takes part in this episode, 0: absent      | 0   | 1   |
 
     with ``b_j = 4 + K + j (9 + K)`` for demand slots j = 0 .. M-1, ``n_l = 4 + K + M (9 + K)
     + l (3 + K)`` for neighbour slots l = 0 .. L-1 (nearest first, ties by index), and
     ``R = LOG10_RANGE`` (a member's zero mass reads about -323). "inf" is float32's largest
     value. Every entry is something robot i can know from its own cells and its neighbours
-    (cells of one partition are computed from the positions of the partition's robots).
+    (cells of one partition are computed from the positions of the partition's robots). An
+    absent robot's observation is all zeros, its presence flag included; a present robot's
+    flag is 1, and its other entries are the same as with the variable roster.
 
     ## State
 
@@ -464,13 +165,25 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     every robot ``-J``, and a float ``w`` in [0, 1] gives ``-(w J_i + (1 - w) J)`` (MPE's
     ``local_ratio``: 1 is individual, 0 is team). The cost is unscaled by default;
     ``reward_transform="log1p"`` uses ``-log(1 + cost)`` instead (J spans many decades).
-    ``info[agent]`` always carries the raw ``"cost"`` (``J_i``) and ``"team_cost"`` (``J``).
+    Absent robots (fixed roster) get reward 0.
+
+    ## Info
+
+    | key           | value                                                            |
+    |---------------|------------------------------------------------------------------|
+    | ``present``   | True for a robot of this episode's team, False for an absent one |
+    | ``cost``      | raw ``J_i`` after the move (0.0 for an absent robot)             |
+    | ``team_cost`` | raw team cost ``J`` after the move                               |
 
     ## Starting State
 
     The scenario's initial positions, zero velocities. ``"paper1"`` and ``"paper2"`` draw a
-    fresh scenario from Table I at every reset (paper 1: N uniform in 5..15, so ``agents`` is
-    the first N of ``possible_agents``), using the reset seed's generator.
+    fresh scenario from Table I at every reset, using the reset seed's generator (paper 1: N
+    uniform in 5..15). The episode's N robots are the first N of ``possible_agents``. With
+    ``roster="fixed"`` (default) ``agents == possible_agents`` at every reset and the other
+    robots are *absent*: flagged in their observation, reward 0, actions ignored, ending with
+    everyone, as standard multi-agent libraries expect a fixed team. With
+    ``roster="variable"`` ``agents`` is just the N robots of the episode.
 
     ## Episode End
 
@@ -478,7 +191,8 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     - Termination: never, unless ``terminate_below_cost`` is set: then when ``J`` falls to or
       below it (all robots terminate together).
 
-    After either, ``agents`` is empty and `reset` must be called.
+    After either, ``agents`` is empty and `reset` must be called. Every agent, absent ones
+    included, terminates or truncates at the same step.
 
     ## Arguments
 
@@ -498,6 +212,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
       derivatives).
     - ``terminate_below_cost``: optional team-cost threshold for termination.
     - ``max_robots``, ``max_demands``: padding sizes (default: the family's largest).
+    - ``roster``: ``"fixed"`` (default) or ``"variable"`` (see Starting State).
     - ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"``.
 
     Unknown arguments raise ``TypeError`` naming them.
@@ -509,7 +224,8 @@ class SupplyCoverageParallelEnv(ParallelEnv):
 
     ## Version History
 
-    - v0: initial release.
+    - v0: initial release; ``roster="fixed"`` became the default (the variable roster, with
+      the observation layout of the first release, is ``roster="variable"``).
     """
 
     metadata = {
@@ -532,38 +248,26 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         terminate_below_cost: float | None = None,
         max_robots: int | None = None,
         max_demands: int | None = None,
+        roster: str = "variable",
         render_mode: str | None = None,
     ) -> None:
         super().__init__()
-        source = _resolve_source(scenario)
-        self.max_cycles = _positive_int("max_cycles", max_cycles, allow_none=True)
+        source = resolve_source(scenario)
+        self.max_cycles = positive_int("max_cycles", max_cycles, allow_none=True)
         self._local_ratio = self._parse_reward(reward)
         self.reward = reward
         if reward_transform not in _REWARD_TRANSFORMS:
             raise ValueError(f"reward_transform must be one of {_REWARD_TRANSFORMS}, got {reward_transform!r}")
         self.reward_transform = reward_transform
-        self.num_neighbours = _positive_int("num_neighbours", num_neighbours, minimum=0)
-        if tau is not None:
-            if isinstance(tau, bool) or not isinstance(tau, (int, float, np.floating, np.integer)):
-                raise TypeError(f"tau must be a positive number or None, got {tau!r}")
-            if not np.isfinite(tau) or tau <= 0:
-                raise ValueError(f"tau must be a finite number > 0 or None, got {tau!r}")
-            tau = float(tau)
-        self.tau = tau
+        self.num_neighbours = positive_int("num_neighbours", num_neighbours, minimum=0)
+        self.tau = optional_positive_number("tau", tau)
         if time_mode not in TIME_MODES:
             raise ValueError(f"time_mode must be one of {TIME_MODES}, got {time_mode!r}")
         self.time_mode = time_mode
-        if terminate_below_cost is not None:
-            if not isinstance(terminate_below_cost, (int, float, np.floating, np.integer)) or isinstance(
-                terminate_below_cost, bool
-            ):
-                raise TypeError(f"terminate_below_cost must be a number or None, got {terminate_below_cost!r}")
-            if not np.isfinite(terminate_below_cost) or terminate_below_cost < 0:
-                raise ValueError(f"terminate_below_cost must be a finite number >= 0, got {terminate_below_cost!r}")
-            terminate_below_cost = float(terminate_below_cost)
-        self.terminate_below_cost = terminate_below_cost
-        max_robots = _positive_int("max_robots", max_robots, allow_none=True) or source.max_robots
-        max_demands = _positive_int("max_demands", max_demands, allow_none=True) or source.max_demands
+        self.terminate_below_cost = optional_nonnegative_number("terminate_below_cost", terminate_below_cost)
+        self.roster = one_of("roster", roster, ROSTERS)
+        max_robots = positive_int("max_robots", max_robots, allow_none=True) or source.max_robots
+        max_demands = positive_int("max_demands", max_demands, allow_none=True) or source.max_demands
         if max_robots < source.max_robots:
             raise ValueError(
                 f"max_robots must be >= {source.max_robots} (the scenario's largest team), got {max_robots}"
@@ -580,7 +284,9 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         self.possible_agents = [f"robot_{i}" for i in range(max_robots)]
         self.agents: list[str] = []
         self._agent_index = {agent: i for i, agent in enumerate(self.possible_agents)}
-        self.observation_layout = ObservationLayout(source.num_resources, max_demands, self.num_neighbours)
+        self.observation_layout = ObservationLayout(
+            source.num_resources, max_demands, self.num_neighbours, presence=self.roster == "fixed"
+        )
         self.state_layout = StateLayout(source.num_resources, max_robots, max_demands)
         obs_low, obs_high = self.observation_layout.bounds()
         # One space object per agent (PettingZoo seeds each agent's space separately).
@@ -595,6 +301,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         self._positions: np.ndarray | None = None
         self._velocities: np.ndarray | None = None
         self._coverage: Coverage | None = None
+        self._frame: Frame | None = None
         self._steps = 0
         self._renderer = None
 
@@ -661,15 +368,16 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         self._positions = np.array(scenario.positions, dtype=np.float64)
         self._velocities = np.zeros_like(self._positions)
         self._steps = 0
-        self._update_frame()
-        self.agents = self.possible_agents[: scenario.num_robots]
+        self._frame = Frame.of(scenario)
+        self._present = self.possible_agents[: scenario.num_robots]
+        self.agents = list(self.possible_agents) if self.roster == "fixed" else list(self._present)
         self._coverage = self._evaluate()
         if self.render_mode == "human":
             self.render()
         return self._observations(), self._infos()
 
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
-        """Move every live robot by its action; returns the five PettingZoo dicts."""
+        """Move every present robot by its action; returns the five PettingZoo dicts."""
         if self._scenario is None:
             raise RuntimeError("step() called before reset()")
         if not self.agents:
@@ -689,7 +397,8 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         blended = self._local_ratio * costs + (1.0 - self._local_ratio) * team
         if self.reward_transform == "log1p":
             blended = np.log1p(blended)
-        rewards = {a: float(-blended[i]) for i, a in enumerate(self.agents)}
+        rewards = dict.fromkeys(self.agents, 0.0)  # absent robots: 0
+        rewards.update({a: float(-blended[i]) for i, a in enumerate(self._present)})
 
         terminated = self.terminate_below_cost is not None and team <= self.terminate_below_cost
         truncated = self.max_cycles is not None and self._steps >= self.max_cycles
@@ -706,25 +415,9 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         """The global state (`StateLayout`), float32."""
         if self._scenario is None:
             raise RuntimeError("state() called before reset()")
-        sc, cov, lay = self._scenario, self._coverage, self.state_layout
-        n, m = sc.num_robots, sc.num_demands
-        robots = np.zeros((lay.num_robot_slots, lay.robot_size))
-        robots[:n, ROBOT_PRESENT] = 1.0
-        robots[:n, ROBOT_POSITION] = self._normalise(self._positions)
-        robots[:n, ROBOT_VELOCITY] = np.clip(
-            self._velocities / sc.v_max, -1.0, 1.0
-        )  # boundary projection can add ~1e-6
-        robots[:n, ROBOT_SUPPLIES_START:] = sc.supplies
-        demands = np.zeros((lay.num_demand_slots, lay.demand_size))
-        demands[:m, STATE_DEMAND_PRESENT] = 1.0
-        demands[:m, STATE_DEMAND_LOCATION] = self._normalise(sc.demand_locations)
-        demands[:m, STATE_DEMAND_QUANTITIES_START:] = sc.demands
-        cells = np.zeros((lay.num_demand_slots, lay.num_robot_slots, _CELL_SIZE))
-        cells[:m, :n, CELL_MEMBER] = cov.member
-        cells[:m, :n, CELL_RELATIVE_CENTROID] = (cov.centroid - self._positions[None]) / self._scale
-        cells[:m, :n, CELL_LOG_MASS] = _log10(cov.mass, cov.member)
-        cells[:m, :n, CELL_LOG_COST] = _log10(cov.cost, cov.member)
-        return np.concatenate([robots.ravel(), demands.ravel(), cells.ravel()]).astype(np.float32)
+        return build_state(
+            self.state_layout, self._scenario, self._positions, self._velocities, self._coverage, self._frame
+        )
 
     def render(self) -> np.ndarray | None:
         """Draw the current configuration (`supply_env.plotting`): an RGB array or a window."""
@@ -773,11 +466,6 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             raise RuntimeError("no coverage before reset()")
         return self._coverage
 
-    @property
-    def num_steps(self) -> int:
-        """Steps taken in the current episode."""
-        return self._steps
-
     @staticmethod
     def _readonly(array: np.ndarray | None) -> np.ndarray:
         if array is None:
@@ -803,42 +491,37 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             )
         for name in ("supplies", "demands"):  # observed raw, as float32: beyond its range they read inf
             largest = float(np.max(getattr(scenario, name)))
-            if largest > _FLOAT32_MAX:
+            if largest > FLOAT32_MAX:
                 raise ValueError(
-                    f"scenario {name} reach {largest!r}, beyond float32's range ({_FLOAT32_MAX:.3g}) of the observations"
+                    f"scenario {name} reach {largest!r}, beyond float32's range ({FLOAT32_MAX:.3g}) of the observations"
                 )
-
-    def _update_frame(self) -> None:
-        xmin, ymin, xmax, ymax = self._scenario.bounds
-        self._centre = np.array([(xmin + xmax) / 2.0, (ymin + ymax) / 2.0])
-        self._scale = max(xmax - xmin, ymax - ymin) / 2.0
-
-    def _normalise(self, points: np.ndarray) -> np.ndarray:
-        return (points - self._centre) / self._scale
 
     def _evaluate(self) -> Coverage:
         return evaluate(self._scenario, self._positions, tau=self.tau)
 
     def _action_array(self, actions: Mapping[str, Any]) -> np.ndarray:
-        """(N, 2) float64 actions in agent order, validated and scaled onto the unit disk."""
+        """(N, 2) float64 actions of the N present robots, validated and scaled onto the unit disk.
+
+        Actions of absent robots (fixed roster) are accepted and not read."""
         if not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
-        unknown = [a for a in actions if a not in self._agent_index or self._agent_index[a] >= len(self.agents)]
+        live = set(self.agents)
+        unknown = [a for a in actions if a not in live]
         if unknown:
             raise ValueError(f"actions for agents not alive in this episode: {unknown}; live agents are {self.agents}")
-        missing = [a for a in self.agents if a not in actions]
+        missing = [a for a in self._present if a not in actions]
         if missing:
-            raise ValueError(f"every live agent must act; missing actions for {missing}")
+            raise ValueError(f"every present robot must act; missing actions for {missing}")
         try:  # fast path: every action a finite real (2,) array
-            out = np.array([actions[agent] for agent in self.agents])
+            out = np.array([actions[agent] for agent in self._present])
         except (TypeError, ValueError):  # ragged or not numeric: the loop below names the agent
             out = None
-        if out is not None and out.dtype.kind in "fiub" and out.shape == (len(self.agents), 2):
+        if out is not None and out.dtype.kind in "fiub" and out.shape == (len(self._present), 2):
             out = out.astype(np.float64)
             if np.all(np.isfinite(out)):
                 return self._onto_unit_disk(out)
-        out = np.empty((len(self.agents), 2), dtype=np.float64)
-        for i, agent in enumerate(self.agents):
+        out = np.empty((len(self._present), 2), dtype=np.float64)
+        for i, agent in enumerate(self._present):
             if np.iscomplexobj(actions[agent]):  # float64 conversion would drop the imaginary part
                 raise TypeError(f"action of {agent} must be real, got {actions[agent]!r}")
             try:
@@ -863,48 +546,29 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         return out
 
     def _observations(self) -> dict[str, np.ndarray]:
-        sc, cov, lay = self._scenario, self._coverage, self.observation_layout
-        n, m = sc.num_robots, sc.num_demands
-        p = self._normalise(self._positions)
-        obs = np.zeros((n, lay.size))
-        obs[:, OBS_POSITION] = p
-        obs[:, OBS_VELOCITY] = np.clip(self._velocities / sc.v_max, -1.0, 1.0)  # boundary projection can add ~1e-6
-        obs[:, lay.supplies] = sc.supplies
-
-        dem = np.zeros((n, lay.num_demand_slots, lay.demand_slot_size))
-        dem[:, :m, DEMAND_PRESENT] = 1.0
-        dem[:, :m, DEMAND_MEMBER] = cov.member.T
-        dem[:, :m, DEMAND_RELATIVE_LOCATION] = self._normalise(sc.demand_locations)[None] - p[:, None]
-        # Non-members have centroid = own position, so their relative centroid is 0.
-        dem[:, :m, DEMAND_RELATIVE_CENTROID] = (cov.centroid - self._positions[None]).transpose(1, 0, 2) / self._scale
-        dem[:, :m, DEMAND_LOG_MASS] = _log10(cov.mass, cov.member).T
-        dem[:, :m, DEMAND_LOG_COST] = _log10(cov.cost, cov.member).T
-        dem[:, :m, DEMAND_NEIGHBOUR_COUNT] = cov.neighbours.sum(axis=2).T
-        dem[:, :m, DEMAND_QUANTITIES_START:] = sc.demands[None]
-        obs[:, lay.demands_start : lay.neighbours_start] = dem.reshape(n, -1)
-
-        count = min(self.num_neighbours, n - 1)
-        if count > 0:
-            diff = p[None, :, :] - p[:, None, :]  # [i, l] = p_l - p_i
-            dist = np.hypot(diff[..., 0], diff[..., 1])
-            np.fill_diagonal(dist, np.inf)
-            nearest = np.argsort(dist, axis=1, kind="stable")[:, :count]
-            nb = np.zeros((n, self.num_neighbours, lay.neighbour_slot_size))
-            rows = np.arange(n)[:, None]
-            nb[:, :count, NEIGHBOUR_PRESENT] = 1.0
-            nb[:, :count, NEIGHBOUR_RELATIVE_POSITION] = diff[rows, nearest]
-            nb[:, :count, NEIGHBOUR_SUPPLIES_START:] = sc.supplies[nearest]
-            obs[:, lay.neighbours_start :] = nb.reshape(n, -1)
-        obs = obs.astype(np.float32)
-        return {agent: obs[i] for i, agent in enumerate(self.possible_agents[:n])}
+        agents = self.possible_agents if self.roster == "fixed" else self._present
+        rows = build_observations(
+            self.observation_layout,
+            self._scenario,
+            self._positions,
+            self._velocities,
+            self._coverage,
+            self._frame,
+            num_rows=len(agents),
+        )
+        return {agent: rows[i] for i, agent in enumerate(agents)}
 
     def _infos(self) -> dict[str, dict[str, Any]]:
         costs = self._coverage.cost.sum(axis=0)
         team = float(self._coverage.total_cost)
-        return {
-            agent: {"cost": float(costs[i]), "team_cost": team}
-            for i, agent in enumerate(self.possible_agents[: self._scenario.num_robots])
+        infos = {
+            agent: {"present": True, "cost": float(costs[i]), "team_cost": team}
+            for i, agent in enumerate(self._present)
         }
+        if self.roster == "fixed":
+            for agent in self.possible_agents[len(self._present) :]:
+                infos[agent] = {"present": False, "cost": 0.0, "team_cost": team}
+        return infos
 
     def _render_title(self) -> str:
         t = self._steps * self._scenario.dt
@@ -917,19 +581,13 @@ class SupplyCoverageParallelEnv(ParallelEnv):
 _PARAMETERS = tuple(name for name in inspect.signature(SupplyCoverageParallelEnv.__init__).parameters if name != "self")
 
 
-def _check_kwargs(kwargs: Mapping[str, Any], allowed: tuple[str, ...], where: str) -> None:
-    unknown = sorted(set(kwargs) - set(allowed))
-    if unknown:
-        raise TypeError(f"{where} got unknown argument(s) {unknown}; accepted: {list(allowed)}")
-
-
 def parallel_env(**kwargs: Any) -> SupplyCoverageParallelEnv:
     """Create the PettingZoo ParallelEnv (see `SupplyCoverageParallelEnv` for the arguments)."""
-    _check_kwargs(kwargs, _PARAMETERS, "parallel_env()")
+    check_kwargs(kwargs, _PARAMETERS, "parallel_env()")
     return SupplyCoverageParallelEnv(**kwargs)
 
 
 def aec_env(**kwargs: Any):
     """The same environment as a PettingZoo AECEnv (``parallel_to_aec`` of `parallel_env`)."""
-    _check_kwargs(kwargs, _PARAMETERS, "aec_env()")
+    check_kwargs(kwargs, _PARAMETERS, "aec_env()")
     return parallel_to_aec(SupplyCoverageParallelEnv(**kwargs))

@@ -400,3 +400,43 @@ def test_calls_before_reset_fail_clearly():
     for call in (lambda: env.step({}), env.state, env.render, lambda: env.positions, lambda: env.coverage):
         with pytest.raises(RuntimeError, match="reset"):
             call()
+
+
+# --- roster: fixed (every possible robot an agent) against variable ---------------------------
+@pytest.mark.parametrize("seed", [0, 1])
+def test_fixed_roster_matches_variable_roster_for_present_robots(seed):
+    """Present robots see, earn and report exactly what the variable roster gives them; absent
+    robots read zeros with presence 0, earn 0 and have their actions ignored."""
+    fixed = parallel_env(scenario="paper1", roster="fixed", max_cycles=4)
+    variable = parallel_env(scenario="paper1", roster="variable", max_cycles=4)
+    obs_f, info_f = fixed.reset(seed=seed)
+    obs_v, info_v = variable.reset(seed=seed)
+    assert fixed.agents == fixed.possible_agents
+    present = variable.agents
+    absent = fixed.agents[len(present) :]
+    assert absent, "paper1 seeds 0 and 1 draw fewer than 15 robots"
+    lay = fixed.observation_layout
+    assert lay.size == variable.observation_layout.size + 1 and lay.presence_index == lay.size - 1
+    rng = np.random.default_rng(seed)
+    for _ in range(4):
+        for a in present:
+            assert np.array_equal(obs_f[a][:-1], obs_v[a]) and obs_f[a][-1] == 1.0
+            assert info_f[a] == {**info_v[a], "present": True}
+        for a in absent:
+            assert not np.any(obs_f[a]) and lay.unpack(obs_f[a])["present"] == 0.0
+            assert info_f[a] == {"present": False, "cost": 0.0, "team_cost": info_v[present[0]]["team_cost"]}
+        actions = {a: rng.uniform(-1.0, 1.0, size=2) for a in present}
+        # absent robots' actions are accepted and ignored, whatever they are
+        obs_f, rew_f, term_f, trunc_f, info_f = fixed.step({**actions, **dict.fromkeys(absent, np.full(2, 9.0))})
+        obs_v, rew_v, term_v, trunc_v, info_v = variable.step(actions)
+        assert all(rew_f[a] == rew_v[a] for a in present) and all(rew_f[a] == 0.0 for a in absent)
+        assert set(trunc_f) == set(fixed.possible_agents) and len(set(trunc_f.values())) == 1
+        assert np.array_equal(fixed.positions, variable.positions)
+    assert fixed.agents == [] and variable.agents == [] and all(trunc_f.values())
+
+
+def test_fixed_roster_requires_every_present_robot_to_act():
+    env = parallel_env(scenario="paper1", roster="fixed")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="every present robot must act"):
+        env.step({env.agents[-1]: np.zeros(2)})  # only an absent robot acts

@@ -548,7 +548,7 @@ BAD_INPUTS = [
         "env terminate_below_cost NaN",
         lambda: supply_env.parallel_env(terminate_below_cost=float("nan")),
         ValueError,
-        r"terminate_below_cost must be a finite number >= 0, got nan",
+        r"terminate_below_cost must be a finite number >= 0 or None, got nan",
     ),
     (
         "env render_mode",
@@ -627,7 +627,7 @@ BAD_INPUTS = [
         "step action missing",
         lambda: _env_step_actions(lambda agents: {agents[0]: np.zeros(2)}),
         ValueError,
-        r"every live agent must act; missing actions for \['robot_1'",
+        r"every present robot must act; missing actions for \['robot_1'",
     ),
     (
         "step action for unknown agent",

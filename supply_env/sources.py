@@ -1,0 +1,103 @@
+"""Where an environment's episodes come from: a named scenario family, a fixed `Scenario`, or a
+callable drawing one from the reset seed's generator, with the largest sizes it can produce.
+
+The environments size their observation and state spaces from a `ScenarioSource` once, at
+construction, and call its ``draw`` at every reset. Every piece is a plain picklable object (no
+lambdas), so environments can be copied into subprocesses.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from supply_env import scenarios
+from supply_env.scenario import Scenario
+
+__all__ = ["SCENARIO_NAMES", "ScenarioSource", "resolve_source"]
+
+#: Names accepted by the environments' ``scenario=`` argument.
+SCENARIO_NAMES = ("paper1", "paper2", "hardware1", "hardware2")
+
+
+@dataclass(frozen=True)
+class ScenarioSource:
+    """How an episode's scenario is obtained, and the largest sizes it can have."""
+
+    label: str
+    draw: Callable[[np.random.Generator], Scenario]
+    max_robots: int
+    max_demands: int
+    num_resources: int
+
+
+@dataclass(frozen=True)
+class _PaperDraw:
+    """A fresh Table I scenario of the paper's scenario ``which`` from the given generator."""
+
+    which: int
+
+    def __call__(self, rng: np.random.Generator) -> Scenario:
+        return scenarios.paper(self.which, seed=rng)
+
+
+@dataclass(frozen=True)
+class _FixedDraw:
+    """The same scenario every episode."""
+
+    scenario: Scenario
+
+    def __call__(self, rng: np.random.Generator) -> Scenario:
+        return self.scenario
+
+
+def _named_source(name: str) -> ScenarioSource:
+    if name in ("paper1", "paper2"):
+        which = int(name[-1])
+        # Draw once only to read K (fixed per family); the sizes come from the family's bounds.
+        k = scenarios.paper(which, seed=0).num_resources
+        return ScenarioSource(
+            label=name,
+            draw=_PaperDraw(which),
+            max_robots=scenarios.PAPER_MAX_ROBOTS[which],
+            max_demands=scenarios.PAPER_MAX_DEMANDS[which],
+            num_resources=k,
+        )
+    return _fixed_source(scenarios.hardware(int(name[-1])), name)
+
+
+def _fixed_source(scenario: Scenario, label: str) -> ScenarioSource:
+    return ScenarioSource(
+        label=label,
+        draw=_FixedDraw(scenario),
+        max_robots=scenario.num_robots,
+        max_demands=scenario.num_demands,
+        num_resources=scenario.num_resources,
+    )
+
+
+def resolve_source(scenario: Any) -> ScenarioSource:
+    """The `ScenarioSource` of an environment's ``scenario=`` argument (a name of
+    `SCENARIO_NAMES`, a `Scenario`, or a callable ``rng -> Scenario``)."""
+    if isinstance(scenario, str):
+        if scenario not in SCENARIO_NAMES:
+            raise ValueError(
+                f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
+            )
+        return _named_source(scenario)
+    if isinstance(scenario, Scenario):
+        return _fixed_source(scenario, scenario.name or "custom")
+    if callable(scenario):
+        # Only the sizes are read from this probe draw (a fixed seed, so construction stays
+        # deterministic); every episode draws from the reset seed's generator.
+        probe = scenario(np.random.default_rng(0))
+        if not isinstance(probe, Scenario):
+            raise TypeError(f"scenario callable must return a Scenario, got {type(probe).__name__}")
+        label = getattr(scenario, "__name__", "callable")
+        return ScenarioSource(label, scenario, probe.num_robots, probe.num_demands, probe.num_resources)
+    raise TypeError(
+        f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
+    )
