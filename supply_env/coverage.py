@@ -274,7 +274,7 @@ def evaluate(
     cell_rel = p_rel if cell_positions is None else cell_p - origin
     rule = _area_rule()
     tolerances = voronoi_tolerances(diameter)
-    nodes, node_weights = quadrature.segment_rule(1)
+    nodes, node_weights = quadrature.segment_rule(1, quadrature.EDGE_ORDER)
     pairwise = bool(pairwise)
     time_code = {"none": 0, "paper": 1, "full": 2}[time_mode]  # as `_kernels.partition_integrals` takes it
 

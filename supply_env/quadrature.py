@@ -9,7 +9,13 @@ sub-triangle gets a collapsed (Duffy) Gauss rule of ``order^2`` points, exact fo
 of degree ``2 * order - 1``.
 
 Edge integrals: Gauss-Legendre with ``EDGE_ORDER`` points on each of ``ceil(G * len / tau)``
-sub-segments.
+sub-segments. The edges carry only the derivatives (Reynolds transport, SPEC §3), yet they
+set their accuracy: the shared-edge terms and the interior terms of ``dm/dp_i`` cancel to a
+few percent, so the edges need a far smaller relative error than the masses. With
+``order`` points a sub-segment across which log phi changes by ``tau`` nats has relative
+error ~ ``(order!)^4 / ((2 order + 1) ((2 order)!)^3) tau^(2 order + 1)``: 2e-3 for 6 points
+at tau 10 (what the derivatives showed before), 1e-13 for 12 points (1e-8 at tau 16). Edge
+points are ~1 % of the area points, so the higher order is nearly free.
 
 ``tau`` is the one accuracy parameter: smaller is more accurate and slower (points grow like
 ``1 / tau^2``). See `DEFAULT_TAU` for the measured trade-off.
@@ -31,8 +37,9 @@ DEFAULT_TAU = 10.0
 #: Collapsed Gauss order on each sub-triangle (order^2 points, degree 2*order - 1).
 AREA_ORDER = 8
 
-#: Gauss-Legendre points per edge sub-segment.
-EDGE_ORDER = 6
+#: Gauss-Legendre points per edge sub-segment (degree 23; see the module docstring and
+#: ``benchmarks/accuracy_study.py``).
+EDGE_ORDER = 12
 
 
 @cache

@@ -134,6 +134,51 @@ def test_default_accuracy(name):
     assert err_c.max() <= 1e-6 * sc.diameter
 
 
+def _derivative_error(cov, ref):
+    """Largest |d - d_ref| / |d_ref| over the live cells, for the three self derivatives."""
+    live = ref.member & ~ref.degenerate
+    worst = 0.0
+    for name, axes in (("dmass_dp", -1), ("dcentroid_dp", (-2, -1)), ("dcost_dp", -1)):
+        a, b = getattr(cov, name), getattr(ref, name)
+        err = np.sqrt(np.sum((a - b) ** 2, axis=axes)) / np.sqrt(np.sum(b**2, axis=axes))
+        worst = max(worst, float(err[live].max()))
+    return worst
+
+
+# The paper-2 draw whose interior and edge terms of dm/dp cancel 20-fold in one cell (interior
+# 306, whole derivative 15.7): the interior quadrature's own 2e-6 becomes 4.4e-5 there.
+_CANCELLING = scenarios.paper(2, seed=3)
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "paper1",
+        "bunched",
+        "sigma",
+        "hardware",
+        pytest.param(
+            "cancelling",
+            marks=pytest.mark.xfail(
+                strict=True, reason="interior quadrature error amplified by cancellation (docs/accuracy.md)"
+            ),
+        ),
+    ],
+)
+def test_default_derivative_accuracy(name):
+    """Default tau: every self derivative within 1e-6 relative of a tight run (issue 14).
+
+    The reference (tau = 2) is within ~1e-11 of tau = 1. Measured at the default tau with the
+    12-point edge rule: <= 3.1e-8 on these states (benchmarks/accuracy_study.py), so 1e-6 has a
+    30-fold margin; with the old 6-point edge rule the same states gave up to 4.1e-5.
+    """
+    sc = _CANCELLING if name == "cancelling" else CASES[name]
+    velocities = np.full((sc.num_robots, 2), 0.01)
+    cov = evaluate(sc, sc.positions, velocities, derivatives=True)
+    ref = evaluate(sc, sc.positions, velocities, derivatives=True, tau=2.0)
+    assert _derivative_error(cov, ref) <= 1e-6
+
+
 def test_robot_in_no_partition_and_single_robot_partition():
     sc = CASES["no_partition_single"]
     cov = evaluate(sc, sc.positions, derivatives=True)
