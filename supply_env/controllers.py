@@ -11,7 +11,8 @@ Robots that belong to no partition (eq. 5) always get ``u = 0``.
 Controllers here:
 
 * `QPController` -- eq. (10): per robot, ``min |u|^2  s.t.  a_i^T u >= b_i`` with
-  ``a_i = -sum_j dJ_i^j/dp_i`` and ``b_i = sum_j (cbrt(J_i^j) + dJ_i^j/dt)`` over the
+  ``a_i = -sum_j dJ_i^j/dp_i`` and ``b_i = sum_j (-alpha(-J_i^j) + dJ_i^j/dt)`` (alpha = cbrt by
+  default, or linear, or any callable) over the
   partitions ``j`` that contain robot ``i``; closed form (default) or OSQP; Euclidean speed
   limit (default) or box limit; optional eq. (12) slack; optional collision avoidance
   (`supply_env.safety.CollisionAvoidance`). ``hidden_capacity=True`` is the paper's Hidden
@@ -160,16 +161,47 @@ class Controller:
         """Rewind any internal randomness (no-op for deterministic controllers)."""
 
 
+ALPHAS = ("cbrt", "linear")
+
+
+def _check_alpha(alpha, gain):
+    """Validated (alpha, gain) of `QPController`: "cbrt", "linear" (gain > 0) or a callable."""
+    if isinstance(alpha, str):
+        if alpha not in ALPHAS:
+            raise ValueError(f"alpha must be one of {ALPHAS} or a callable, got {alpha!r}")
+    elif not callable(alpha):
+        raise TypeError(f"alpha must be one of {ALPHAS} or a callable, got {type(alpha).__name__} {alpha!r}")
+    if gain is not None and alpha != "linear":
+        raise ValueError(f"alpha_gain is the gain of alpha='linear', got alpha_gain={gain!r} with alpha={alpha!r}")
+    if alpha != "linear":
+        return alpha, None
+    if gain is None:
+        return alpha, 1.0
+    if not _is_number(gain):
+        raise TypeError(f"alpha_gain must be a positive number, got {gain!r}")
+    if not (np.isfinite(gain) and gain > 0):
+        raise ValueError(f"alpha_gain must be a positive finite number, got {gain!r}")
+    return alpha, float(gain)
+
+
 class QPController(Controller):
     """The paper's minimum-energy coverage controller, eq. (10).
 
     Per robot ``i`` (SPEC section 5), summing over the partitions ``j`` containing it::
 
         a_i = -sum_j dJ_i^j/dp_i
-        b_i =  sum_j (cbrt(J_i^j) + dJ_i^j/dt)          # -alpha(-J) with alpha = cbrt
+        b_i =  sum_j (-alpha(-J_i^j) + dJ_i^j/dt)       # alpha = cbrt: -alpha(-J) = cbrt(J)
         u_i = argmin |u|^2  s.t.  a_i^T u >= b_i,  speed limit
 
     The time derivatives ``dJ_i^j/dt`` come from the other robots' previous-step velocities.
+
+    The class-K function ``alpha`` sets how fast the cost must fall. The paper's
+    ``alpha(x) = cbrt(x)`` is not invariant to the density's scale: where eq. (10)'s constraint
+    is active the speed is ``cbrt(J) / |grad J|``, which falls like ``scale^(-2/3)`` when the
+    density (hence J and grad J) is multiplied by ``scale``. On the paper's 2 m square J is
+    ~1e-3 ... 1e2 and robots move; on a 9 m arena with ``sigma = 0.12`` J reaches ~1e51 and the
+    commanded speed ~1e-36 m/s. ``alpha(x) = gain * x`` ("linear") asks the cost to decay like
+    ``exp(-gain t)``; its speed ``gain J / |grad J|`` does not depend on the scale.
 
     Args:
         hidden_capacity: the paper's Hidden Capacity baseline (section IV): the controller sees
@@ -185,6 +217,12 @@ class QPController(Controller):
         backend: ``"closed_form"`` (default, vectorised) or ``"osqp"`` (same QP, per robot).
         collision_avoidance: a `supply_env.safety.CollisionAvoidance` to add pairwise barrier
             constraints across partitions (off by default: the paper has none).
+        alpha: the extended class-K function of eq. (10): ``"cbrt"`` (the paper's,
+            ``alpha(x) = x^(1/3)``, the default), ``"linear"`` (``alpha(x) = alpha_gain * x``),
+            or a callable mapping an array of ``x = -J_i^j <= 0`` to an array of the same shape
+            (vectorised; it should be increasing with ``alpha(0) = 0``, which is the caller's
+            to ensure; non-finite results raise FloatingPointError at the step).
+        alpha_gain: the gain of ``alpha="linear"`` in 1/s (default 1.0); only with "linear".
 
     Where eq. (10) is undefined the robot gets ``u = 0``: a robot in no partition, a robot
     whose ``a_i = 0`` (the constraint is void or infeasible), and a robot coinciding with
@@ -205,9 +243,12 @@ class QPController(Controller):
         slack_weight: float | None = None,
         backend: str = "closed_form",
         collision_avoidance: CollisionAvoidance | None = None,
+        alpha="cbrt",
+        alpha_gain: float | None = None,
     ) -> None:
         if not isinstance(hidden_capacity, (bool, np.bool_)):
             raise ValueError(f"hidden_capacity must be a bool, got {hidden_capacity!r}")
+        self.alpha, self.alpha_gain = _check_alpha(alpha, alpha_gain)
         if not isinstance(time_mode, str):
             raise ValueError(f"time_mode must be a string, got {time_mode!r}")
         if time_mode not in TIME_MODES:  # else the first velocities() call fails, mid-run
@@ -238,8 +279,20 @@ class QPController(Controller):
             f"QPController(hidden_capacity={self.hidden_capacity}, time_mode={self.time_mode!r}, "
             f"tau={self.tau}, speed_limit={self.speed_limit!r}, v_max={self.v_max}, "
             f"slack_weight={self.slack_weight}, backend={self.backend!r}, "
-            f"collision_avoidance={self.collision_avoidance!r})"
+            f"collision_avoidance={self.collision_avoidance!r}, alpha={self.alpha!r}, "
+            f"alpha_gain={self.alpha_gain})"
         )
+
+    def decay(self, cost: np.ndarray) -> np.ndarray:
+        """``-alpha(-J)`` of eq. (10) for an array of costs ``J >= 0`` (same shape)."""
+        if self.alpha == "cbrt":
+            return np.cbrt(cost)  # alpha odd: -cbrt(-J) = cbrt(J); J ** (1/3) is NaN for J < 0
+        if self.alpha == "linear":
+            return self.alpha_gain * cost
+        value = np.asarray(self.alpha(-cost), dtype=np.float64)
+        if value.shape != np.shape(cost):
+            raise ValueError(f"alpha must return an array of shape {np.shape(cost)}, got shape {value.shape}")
+        return -value
 
     def constraint(self, scenario: Scenario, positions, previous_velocities=None) -> CoverageConstraint:
         """The half-space ``a_i^T u >= b_i`` of eq. (10) for every robot (no speed limit)."""
@@ -249,9 +302,8 @@ class QPController(Controller):
         member = cov.member[:, :, None]
         # eq. (10) left side: -sum_j dJ_i^j/dp_i, i.e. minus the gradient of J_i (SPEC section 5)
         a = -np.sum(np.where(member, cov.dcost_dp, 0.0), axis=0)
-        # eq. (10) right side: sum_j -alpha(-J_i^j) + dJ_i^j/dt with alpha = cbrt (odd, so
-        # -cbrt(-J) = cbrt(J)); np.cbrt because J ** (1/3) is NaN for J < 0
-        b = np.sum(np.where(cov.member, np.cbrt(cov.cost) + cov.dcost_dt, 0.0), axis=0)
+        # eq. (10) right side: sum_j -alpha(-J_i^j) + dJ_i^j/dt
+        b = np.sum(np.where(cov.member, self.decay(cov.cost) + cov.dcost_dt, 0.0), axis=0)
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
             bad = np.flatnonzero(~(np.isfinite(a).all(axis=1) & np.isfinite(b)))
             raise FloatingPointError(f"non-finite QP constraint for robots {bad.tolist()}")

@@ -249,6 +249,56 @@ def test_stationary_controller():
     np.testing.assert_array_equal(StationaryController().velocities(sc, sc.positions), 0.0)
 
 
+# ------------------------------------------------------------------ alpha of eq. (10) ---
+def test_alpha_options_set_the_right_side():
+    """b_i = sum_j -alpha(-J_i^j): cbrt(J), gain * J, or the callable's value (time_mode none)."""
+    sc = scenarios.paper(1, seed=2)
+    cov = evaluate(sc, sc.positions, tau=TAU)
+    cost = np.where(cov.member, cov.cost, 0.0)
+    for alpha, gain, expected in [
+        ("cbrt", None, np.cbrt(cost)),
+        ("linear", None, cost),
+        ("linear", 0.25, 0.25 * cost),
+        (lambda x: -np.sqrt(-x), None, np.sqrt(cost)),
+    ]:
+        con = QPController(tau=TAU, time_mode="none", alpha=alpha, alpha_gain=gain).constraint(sc, sc.positions)
+        np.testing.assert_allclose(con.b, np.where(cov.member, expected, 0.0).sum(axis=0), rtol=1e-12)
+
+
+def test_linear_alpha_speed_is_invariant_to_the_density_scale():
+    """Scaling every demand by s scales phi, J and grad J by s: gain J / |grad J| is unchanged,
+    while cbrt(J) / |grad J| falls like s^(-2/3) (why the paper's alpha stalls on large arenas)."""
+    sc = scenarios.paper(1, seed=2)
+    big = sc.replace(demands=sc.demands * 1e6)
+    for alpha, ratio in (("linear", 1.0), ("cbrt", 1e-4)):
+        qp = QPController(tau=TAU, time_mode="none", alpha=alpha, v_max=1e9)
+        u, u_big = qp.velocities(sc, sc.positions), qp.velocities(big, sc.positions)
+        np.testing.assert_allclose(u_big, ratio * u, rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, match",
+    [
+        (dict(alpha=3), TypeError, "alpha"),
+        (dict(alpha=None), TypeError, "alpha"),
+        (dict(alpha="sqrt"), ValueError, "alpha"),
+        (dict(alpha="linear", alpha_gain="fast"), TypeError, "alpha_gain"),
+        (dict(alpha="linear", alpha_gain=0.0), ValueError, "alpha_gain"),
+        (dict(alpha="linear", alpha_gain=float("inf")), ValueError, "alpha_gain"),
+        (dict(alpha="cbrt", alpha_gain=2.0), ValueError, "alpha_gain"),
+    ],
+)
+def test_alpha_validation(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        QPController(**kwargs)
+
+
+def test_callable_alpha_of_wrong_shape_is_an_error():
+    sc = scenarios.paper(1, seed=2)
+    with pytest.raises(ValueError, match="alpha must return"):
+        QPController(tau=TAU, alpha=lambda x: np.sum(x)).velocities(sc, sc.positions)
+
+
 # ------------------------------------------------------------------ validation ---
 @pytest.mark.parametrize(
     "kwargs, match",
