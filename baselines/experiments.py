@@ -17,15 +17,27 @@ from pathlib import Path
 import numpy as np
 
 from supply_env import scenarios
-from supply_env.controllers import QPController
+from supply_env.controllers import ALPHAS, Controller, LloydController, QPController
 from supply_env.coverage import evaluate
 from supply_env.safety import CollisionAvoidance
 from supply_env.scenario import Scenario
 from supply_env.simulation import Trajectory, pairwise_min_distance, project_to_region, simulate
 
-__all__ = ["TrialSpec", "build_scenario", "run_trial", "run_trials", "quartiles", "paired_summary", "hardware_claim"]
+__all__ = [
+    "TrialSpec",
+    "build_scenario",
+    "build_controller",
+    "run_trial",
+    "run_trials",
+    "quartiles",
+    "paired_summary",
+    "bootstrap_intervals",
+    "compare_to_lloyd",
+    "hardware_claim",
+]
 
 CAPACITIES = ("known", "hidden")
+CONTROLLERS = ("qp", "lloyd")
 
 
 @dataclass(frozen=True)
@@ -50,6 +62,12 @@ class TrialSpec:
             pair is at least this far apart; the rest of the draw is kept. The collision-
             avoidance experiment uses it: a barrier keeps a safe start safe, but no controller
             can undo a start that already violates it.
+        controller: ``"qp"`` (eq. 10, the paper's) or ``"lloyd"`` (move to the mass-weighted
+            centroid, `supply_env.controllers.LloydController`).
+        alpha, alpha_gain: the QP's class-K function (`QPController`): ``"cbrt"`` (the
+            paper's) or ``"linear"`` with its gain.
+        sigma: the density's width sigma of eq. (6), replacing the scenario's (None: keep it;
+            the hardware experiments' sigma is not stated in the paper).
     """
 
     scenario: int | str
@@ -64,12 +82,22 @@ class TrialSpec:
     perturbation: float = 0.0
     perturbation_seed: int = 0
     min_start_distance: float = 0.0
+    controller: str = "qp"
+    alpha: str = "cbrt"
+    alpha_gain: float | None = None
+    sigma: float | None = None
 
     def __post_init__(self) -> None:
         if self.scenario not in (1, 2, "hardware1", "hardware2"):
             raise ValueError(f"scenario must be 1, 2, 'hardware1' or 'hardware2', got {self.scenario!r}")
         if self.capacity not in CAPACITIES:
             raise ValueError(f"capacity must be one of {CAPACITIES}, got {self.capacity!r}")
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got {self.controller!r}")
+        if self.alpha not in ALPHAS:
+            raise ValueError(f"alpha must be one of {ALPHAS}, got {self.alpha!r}")
+        if self.sigma is not None and not (np.isfinite(self.sigma) and self.sigma > 0):
+            raise ValueError(f"sigma must be a positive number or None, got {self.sigma!r}")
 
 
 def build_scenario(spec: TrialSpec) -> Scenario:
@@ -78,6 +106,8 @@ def build_scenario(spec: TrialSpec) -> Scenario:
         scenario = scenarios.paper(spec.scenario, seed=spec.seed)
     else:
         scenario = scenarios.hardware(int(str(spec.scenario)[-1]))
+    if spec.sigma is not None:
+        scenario = scenario.replace(sigma=float(spec.sigma))
     if spec.perturbation > 0:
         rng = np.random.default_rng(spec.perturbation_seed)
         nudged = scenario.positions + spec.perturbation * rng.normal(size=scenario.positions.shape)
@@ -98,10 +128,15 @@ def _spread_positions(scenario: Scenario, distance: float, seed: int, attempts: 
     raise RuntimeError(f"no start with all {scenario.num_robots} robots {distance} m apart in {attempts} draws")
 
 
-def build_controller(spec: TrialSpec) -> QPController:
-    """The paper's QP controller with the trial's capacity setting and safety layer."""
+def build_controller(spec: TrialSpec) -> Controller:
+    """The trial's controller: the paper's QP (with its alpha, capacity setting, safety layer) or Lloyd."""
+    hidden = spec.capacity == "hidden"
+    if spec.controller == "lloyd":
+        return LloydController(hidden_capacity=hidden, tau=spec.tau)
     safety = None if spec.safety_distance is None else CollisionAvoidance(spec.safety_distance)
-    return QPController(hidden_capacity=spec.capacity == "hidden", tau=spec.tau, collision_avoidance=safety)
+    return QPController(
+        hidden_capacity=hidden, tau=spec.tau, collision_avoidance=safety, alpha=spec.alpha, alpha_gain=spec.alpha_gain
+    )
 
 
 def run_trial(spec: TrialSpec) -> dict:
@@ -111,6 +146,7 @@ def run_trial(spec: TrialSpec) -> dict:
     trajectory = simulate(scenario, build_controller(spec), spec.steps, tau=spec.tau, cost_every=spec.cost_every)
     wall = time.perf_counter() - start
     distances = trajectory.min_distance()
+    path_length = np.sum(np.linalg.norm(np.diff(trajectory.positions, axis=0), axis=-1), axis=0)
     row = {
         **{
             k: v
@@ -123,6 +159,10 @@ def run_trial(spec: TrialSpec) -> dict:
         "final_cost": trajectory.final_cost,
         "initial_min_distance": float(distances[0]),
         "min_distance": float(distances.min()),
+        # robots whose whole path is shorter than 1 % of the region's diameter
+        "robots_stalled": int(np.sum(path_length < 0.01 * scenario.diameter)),
+        "total_supply": float(scenario.supplies.sum()),
+        "total_demand": float(scenario.demands.sum()),
         "wall_time_s": wall,
     }
     if spec.min_start_distance > 0:  # was the trial's own draw replaced by a spread-out start?
@@ -214,12 +254,13 @@ def quartiles(values) -> dict:
     return {"n": int(values.size), "median": float(median), "q1": float(q1), "q3": float(q3)}
 
 
-def paired_summary(known, hidden) -> dict:
+def paired_summary(known, hidden, *, rng: np.random.Generator | None = None, resamples: int = 10_000) -> dict:
     """Paired comparison of final costs from the same initial states.
 
     Returns the quartiles of each, the fraction of pairs where known < hidden (ties count
     half), the median ratio hidden / known, and the two-sided Wilcoxon signed-rank p-value of
-    the log ratio (None when fewer than 2 pairs).
+    the log ratio (None when fewer than 2 pairs). With a generator ``rng``, also ``"ci"``: the
+    bootstrap 95 % intervals of `bootstrap_intervals`.
     """
     known = np.asarray(known, dtype=np.float64)
     hidden = np.asarray(hidden, dtype=np.float64)
@@ -238,6 +279,69 @@ def paired_summary(known, hidden) -> dict:
         "known_wins": float(wins),
         "median_ratio_hidden_over_known": float(np.exp(np.median(log_ratio))),
         "wilcoxon_p": p_value,
+        **({} if rng is None else {"ci": bootstrap_intervals(known, hidden, rng, resamples)}),
+    }
+
+
+def bootstrap_intervals(known, hidden, rng: np.random.Generator, resamples: int = 10_000, level: float = 0.95) -> dict:
+    """Percentile bootstrap intervals of the paired statistics of `paired_summary`.
+
+    The pairs (same initial state) are resampled with replacement, ``resamples`` times, from
+    ``rng`` (all the randomness): each resample gives the median of known, the median of
+    hidden, the median ratio hidden / known and the fraction of pairs with known < hidden.
+    Returns ``{statistic: [low, high]}``, the ``(1 - level) / 2`` and ``(1 + level) / 2``
+    quantiles of the resampled statistic.
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy Generator, got {type(rng).__name__}")
+    known = np.asarray(known, dtype=np.float64)
+    hidden = np.asarray(hidden, dtype=np.float64)
+    n = known.size
+    index = rng.integers(0, n, size=(resamples, n))
+    wins = np.where(known < hidden, 1.0, np.where(known == hidden, 0.5, 0.0))
+    samples = {
+        "known_median": np.median(known[index], axis=1),
+        "hidden_median": np.median(hidden[index], axis=1),
+        "median_ratio_hidden_over_known": np.exp(np.median(np.log(hidden / known)[index], axis=1)),
+        "known_wins": wins[index].mean(axis=1),
+    }
+    tails = [50.0 * (1.0 - level), 50.0 * (1.0 + level)]
+    return {name: [float(x) for x in np.percentile(v, tails)] for name, v in samples.items()}
+
+
+def compare_to_lloyd(qp_rows: list[dict], lloyd_rows: list[dict], factor: float = 10.0) -> dict:
+    """Trials where the QP's final cost is more than ``factor`` times Lloyd's on the same draw.
+
+    Rows pair up by trial. Returns the fraction of such trials, their indices, and the medians
+    of what distinguishes them (team size, stalled robots, initial cost, supply over demand)
+    for those trials and for the rest.
+    """
+    lloyd = {r["trial"]: r for r in lloyd_rows}
+    pairs = [(r, lloyd[r["trial"]]) for r in qp_rows if r["trial"] in lloyd]
+    ratio = np.array([q["final_cost"] / max(l["final_cost"], np.finfo(float).tiny) for q, l in pairs])
+    bad = ratio > factor
+
+    def medians(mask) -> dict:
+        chosen = [q for (q, _), m in zip(pairs, mask) if m]
+        if not chosen:
+            return {}
+        return {
+            "trials": len(chosen),
+            "num_robots": float(np.median([q["num_robots"] for q in chosen])),
+            "qp_robots_stalled": float(np.median([q["robots_stalled"] for q in chosen])),
+            "initial_cost": float(np.median([q["initial_cost"] for q in chosen])),
+            "supply_over_demand": float(np.median([q["total_supply"] / q["total_demand"] for q in chosen])),
+            "qp_final_cost": float(np.median([q["final_cost"] for q in chosen])),
+        }
+
+    return {
+        "factor": factor,
+        "pairs": len(pairs),
+        "fraction_above": float(bad.mean()) if pairs else float("nan"),
+        "trials_above": [int(q["trial"]) for (q, _), b in zip(pairs, bad) if b],
+        "median_ratio_qp_over_lloyd": float(np.exp(np.median(np.log(ratio)))) if pairs else float("nan"),
+        "above": medians(bad),
+        "rest": medians(~bad),
     }
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["fig2_boxplot", "cost_curves", "configuration_figure"]
+__all__ = ["fig2_boxplot", "cost_curves", "configuration_figure", "hardware_figure"]
 
 
 def _pyplot():
@@ -23,15 +23,25 @@ def _pyplot():
 
 
 def fig2_boxplot(rows: list[dict], path: Path, *, title_note: str = "") -> Path:
-    """Fig. 2: box plots of the final cost J, known vs hidden capacity, per scenario (log y)."""
+    """Fig. 2: box plots of the final cost J, known vs hidden capacity, per scenario (log y).
+
+    Rows of other controllers (``row["controller"] == "lloyd"``, known capacities) get a third box.
+    """
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9, 4), constrained_layout=True)
+    groups = [("qp", "known", "Known"), ("qp", "hidden", "Hidden"), ("lloyd", "known", "Lloyd (known)")]
     for ax, scenario in zip(axes, (1, 2)):
-        data = [
-            [r["final_cost"] for r in rows if r["scenario"] == scenario and r["capacity"] == c]
-            for c in ("known", "hidden")
-        ]
-        ax.boxplot(data, tick_labels=["Known", "Hidden"], whis=1.5, widths=0.5)
+        data, labels = [], []
+        for controller, capacity, label in groups:
+            values = [
+                r["final_cost"]
+                for r in rows
+                if r["scenario"] == scenario and r["capacity"] == capacity and r.get("controller", "qp") == controller
+            ]
+            if values:
+                data.append(values)
+                labels.append(label)
+        ax.boxplot(data, tick_labels=labels, whis=1.5, widths=0.5)
         for k, values in enumerate(data):  # every trial as a faint dot
             jitter = np.linspace(-0.12, 0.12, len(values)) if len(values) > 1 else [0.0]
             ax.plot(k + 1 + np.asarray(jitter), values, ".", color="0.4", alpha=0.5, ms=4)
@@ -122,3 +132,38 @@ def _plot_costs(ax, curves: dict) -> None:
     ax.set_xlabel("time (s)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
+
+
+def hardware_figure(
+    panels: list[tuple[str, object, np.ndarray]], curves: dict, path: Path, *, title: str, tau: float | None = None
+) -> Path:
+    """Fig. 4 style: one final configuration per row (the 3:1 arena), cost curves on the right.
+
+    The curves are ``J(t) / J(0)`` on a log axis, so controllers and sigma readings whose costs
+    differ by 50 orders of magnitude share one plot (J(0) is in each label).
+    """
+    from supply_env import plotting
+
+    plt = _pyplot()
+    n = len(panels)
+    fig = plt.figure(figsize=(16.0, 2.7 * n + 0.6), constrained_layout=True)
+    grid = fig.add_gridspec(n, 2, width_ratios=[1.5, 1.0])
+    for k, (label, scenario, positions) in enumerate(panels):
+        ax = fig.add_subplot(grid[k, 0])
+        plotting.draw_configuration(ax, scenario, positions, colorbar=True, tau=tau)
+        ax.set_title(label, fontsize=9)
+    ax = fig.add_subplot(grid[:, 1])
+    for label, (times, cost) in curves.items():
+        finite = np.isfinite(cost)
+        t, c = times[finite], cost[finite]
+        ax.plot(t, c / c[0], label=f"{label} (J(0) = {c[0]:.3g})")
+    ax.set_yscale("log")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("J(t) / J(0)")
+    ax.set_title("cost over time (Fig. 4(b) style)", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.suptitle(title, fontsize=11)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

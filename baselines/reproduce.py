@@ -2,14 +2,20 @@
 
 Parts (``--parts``, default all but ``tau``):
 
-* ``fig2``     -- 50 trials of each Table I scenario, each simulated with known and with hidden
-  capacities from the same initial state; box plots of the final cost ``J``, a CSV of every
-  trial, and a summary (median, quartiles, paired fraction of trials where known beats hidden,
-  Wilcoxon signed-rank p-value). Also the median cost over time across trials.
+* ``fig2``     -- ``--trials`` (paper: 50) trials of each Table I scenario, each simulated with
+  known and with hidden capacities from the same initial state, and with Lloyd (known
+  capacities) from the same state; box plots of the final cost ``J``, a CSV of every trial,
+  and a summary (median, quartiles, paired fraction of trials where known beats hidden,
+  Wilcoxon signed-rank p-value, bootstrap 95 % intervals on the medians, the paired ratio and
+  the fraction, from a generator seeded by ``--seed``; the trials where the QP ends more than
+  10x above Lloyd on the same draw).
 * ``fig3``     -- the final configurations and cost curves of one trial per scenario (trial 0
   of ``fig2``, re-used when ``fig2`` ran too).
 * ``hardware`` -- the hardware experiments 1 and 2 (Figs. 1 and 4) and a check of the paper's
-  claim that the robot with the largest supply ends at the centroid of the larger demand.
+  claim that the robot with the largest supply ends at the centroid of the larger demand,
+  for the QP with the paper's ``alpha = cbrt``, the QP with linear alpha (``--alpha-gain``),
+  Lloyd, and the QP with cbrt at each ``--hardware-sigmas`` reading of the unstated sigma;
+  final configurations and cost curves (Fig. 4 style) per experiment.
 * ``safety``   -- the first ``--safety-trials`` trials of each scenario with and without collision
   avoidance (`supply_env.safety`) from the same start, with every pair at least ``r`` apart
   (a Table I draw that puts two robots closer has its positions redrawn): minimum distance
@@ -38,6 +44,7 @@ import numpy as np
 from supply_env.baselines import figures
 from supply_env.baselines.experiments import (
     TrialSpec,
+    compare_to_lloyd,
     hardware_claim,
     paired_summary,
     quartiles,
@@ -72,6 +79,9 @@ class Config:
     tau_trials: int
     progress: bool
     resume: bool
+    bootstrap: int
+    alpha_gain: float
+    hardware_sigmas: tuple[float, ...]
 
 
 def parse_args(argv: list[str] | None) -> Config:
@@ -125,6 +135,25 @@ def parse_args(argv: list[str] | None) -> Config:
     parser.add_argument(
         "--tau-trials", type=int, default=4, help="trials per scenario whose states the tau part samples"
     )
+    parser.add_argument(
+        "--bootstrap",
+        type=int,
+        default=10_000,
+        help="bootstrap resamples for the Fig. 2 intervals (default %(default)s)",
+    )
+    parser.add_argument(
+        "--alpha-gain",
+        type=float,
+        default=1.0,
+        help="gain of the linear alpha in the hardware part, 1/s (default %(default)s)",
+    )
+    parser.add_argument(
+        "--hardware-sigmas",
+        type=float,
+        nargs="*",
+        default=[],
+        help="readings of the hardware experiments' unstated sigma to run with the paper's QP (default: none)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     parser.add_argument(
         "--resume",
@@ -133,7 +162,16 @@ def parse_args(argv: list[str] | None) -> Config:
         "interrupted run with the same settings (delete them after code changes)",
     )
     args = parser.parse_args(argv)
-    for name in ("trials", "steps", "hardware_steps", "workers", "cost_every", "safety_trials", "tau_trials"):
+    for name in (
+        "trials",
+        "steps",
+        "hardware_steps",
+        "workers",
+        "cost_every",
+        "safety_trials",
+        "tau_trials",
+        "bootstrap",
+    ):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if args.tau < 0 or not np.isfinite(args.tau):
@@ -142,6 +180,10 @@ def parse_args(argv: list[str] | None) -> Config:
         parser.error(f"--safety-distance must be > 0, got {args.safety_distance}")
     if any(t <= 0 for t in args.tau_candidates):
         parser.error(f"--tau-candidates must be > 0, got {args.tau_candidates}")
+    if not (np.isfinite(args.alpha_gain) and args.alpha_gain > 0):
+        parser.error(f"--alpha-gain must be > 0, got {args.alpha_gain}")
+    if any(not (np.isfinite(x) and x > 0) for x in args.hardware_sigmas):
+        parser.error(f"--hardware-sigmas must be > 0, got {args.hardware_sigmas}")
     return Config(
         parts=tuple(dict.fromkeys(args.parts)),
         trials=args.trials,
@@ -158,6 +200,9 @@ def parse_args(argv: list[str] | None) -> Config:
         tau_trials=args.tau_trials,
         progress=not args.no_progress,
         resume=args.resume,
+        bootstrap=args.bootstrap,
+        alpha_gain=args.alpha_gain,
+        hardware_sigmas=tuple(args.hardware_sigmas),
     )
 
 
@@ -201,25 +246,48 @@ def _specs(cfg: Config, scenario: int, trials: range, capacity: str, **extra) ->
 
 def run_fig2(cfg: Config, report: dict) -> list[dict]:
     specs = [s for sc in (1, 2) for cap in ("known", "hidden") for s in _specs(cfg, sc, range(cfg.trials), cap)]
+    lloyd = [
+        TrialSpec(**{**s.__dict__, "controller": "lloyd", "keep_trajectory": False, "cost_every": cfg.cost_every})
+        for sc in (1, 2)
+        for s in _specs(cfg, sc, range(cfg.trials), "known")
+    ]
     start = time.perf_counter()
-    rows = run_trials(
-        specs, cfg.workers, desc="Fig. 2 simulations", progress=cfg.progress, checkpoint=_checkpoint(cfg, "fig2")
+    all_rows = run_trials(
+        specs + lloyd,
+        cfg.workers,
+        desc="Fig. 2 simulations",
+        progress=cfg.progress,
+        checkpoint=_checkpoint(cfg, "fig2"),
     )
     wall = time.perf_counter() - start
-    _write_csv(cfg.out / "fig2_trials.csv", rows)
+    rows, lloyd_rows = all_rows[: len(specs)], all_rows[len(specs) :]
+    _write_csv(cfg.out / "fig2_trials.csv", all_rows)
     summary = {}
     for sc in (1, 2):
         known = [r["final_cost"] for r in rows if r["scenario"] == sc and r["capacity"] == "known"]
         hidden = [r["final_cost"] for r in rows if r["scenario"] == sc and r["capacity"] == "hidden"]
-        summary[f"scenario{sc}"] = paired_summary(known, hidden)
-    report["fig2"] = {"wall_time_s": wall, "simulations": len(specs), "workers": cfg.workers, "summary": summary}
+        rng = np.random.default_rng([cfg.seed, sc])  # the bootstrap's only randomness
+        summary[f"scenario{sc}"] = paired_summary(known, hidden, rng=rng, resamples=cfg.bootstrap)
+        summary[f"scenario{sc}"]["lloyd"] = compare_to_lloyd(
+            [r for r in rows if r["scenario"] == sc and r["capacity"] == "known"],
+            [r for r in lloyd_rows if r["scenario"] == sc],
+        )
+        summary[f"scenario{sc}"]["lloyd"]["final_cost"] = quartiles(
+            [r["final_cost"] for r in lloyd_rows if r["scenario"] == sc]
+        )
+    report["fig2"] = {
+        "wall_time_s": wall,
+        "simulations": len(specs) + len(lloyd),
+        "workers": cfg.workers,
+        "summary": summary,
+    }
     figures.fig2_boxplot(
-        rows,
+        all_rows,
         cfg.out / "fig2_boxplot.png",
         title_note=f"{cfg.trials} trials per scenario, {cfg.steps} steps of 0.1 s, tau = {cfg.tau}",
     )
     print(
-        f"\nFig. 2: {len(specs)} simulations of {cfg.steps} steps in {wall:.1f} s wall time "
+        f"\nFig. 2: {len(specs) + len(lloyd)} simulations of {cfg.steps} steps in {wall:.1f} s wall time "
         f"with {cfg.workers} worker(s)"
     )
     return rows
@@ -263,7 +331,20 @@ def run_fig3(cfg: Config, report: dict, fig2_rows: list[dict] | None) -> None:
         )
 
 
+def hardware_variants(cfg: Config) -> list[tuple[str, str, dict]]:
+    """(key, label, TrialSpec fields) of the controllers and readings the hardware part runs."""
+    gain = cfg.alpha_gain
+    variants = [
+        ("qp_cbrt", "QP, alpha = cbrt (paper)", {}),
+        ("qp_linear", f"QP, alpha = {gain:g} x", {"alpha": "linear", "alpha_gain": gain}),
+        ("lloyd", "Lloyd", {"controller": "lloyd"}),
+    ]
+    variants += [(f"qp_cbrt_sigma{x:g}", f"QP, cbrt, sigma = {x:g}", {"sigma": x}) for x in cfg.hardware_sigmas]
+    return variants
+
+
 def run_hardware(cfg: Config, report: dict) -> None:
+    variants = hardware_variants(cfg)
     specs = [
         TrialSpec(
             scenario=f"hardware{e}",
@@ -273,30 +354,33 @@ def run_hardware(cfg: Config, report: dict) -> None:
             steps=cfg.hardware_steps,
             tau=cfg.tau,
             keep_trajectory=True,
+            **fields,
         )
         for e in (1, 2)
+        for _, _, fields in variants
     ]
     start = time.perf_counter()
     rows = run_trials(specs, cfg.workers, desc="hardware experiments", progress=cfg.progress)
     wall = time.perf_counter() - start
     claims = []
-    for e, row in zip((1, 2), rows):
-        traj = row["trajectory"]
-        claim = hardware_claim(traj, tau=cfg.tau)
-        claims.append(claim)
-        curves = {"known capacity": (traj.times, traj.total_cost)}
-        path = cfg.out / f"hardware_experiment{e}.png"
-        try:
-            figures.configuration_figure(
-                [(f"final configuration, t = {traj.times[-1]:.0f} s", traj.scenario, traj.positions[-1])],
-                curves,
-                path,
-                tau=cfg.tau,
-                title=f"Hardware experiment {e} (Figs. 1/4), simulated",
-            )
-        except (ImportError, AttributeError) as error:
-            print(f"hardware: configuration panel unavailable ({error}); cost plot only")
-            figures.cost_curves(curves, path, title=f"Hardware experiment {e}: cost over time")
+    for k, e in enumerate((1, 2)):
+        group = rows[k * len(variants) : (k + 1) * len(variants)]
+        panels, curves = [], {}
+        for (key, label, _), row in zip(variants, group):
+            traj = row["trajectory"]
+            claim = hardware_claim(traj, tau=cfg.tau)
+            claim.update(controller=key, label=label, sigma=float(traj.scenario.sigma))
+            claims.append(claim)
+            verdict = "claim holds" if claim["holds"] else "claim fails"
+            panels.append((f"{label}: t = {traj.times[-1]:.0f} s, {verdict}", traj.scenario, traj.positions[-1]))
+            curves[label] = (traj.times, traj.total_cost)
+        figures.hardware_figure(
+            panels,
+            curves,
+            cfg.out / f"hardware_experiment{e}.png",
+            tau=cfg.tau,
+            title=f"Hardware experiment {e} (Figs. 1/4), simulated: final configurations and cost",
+        )
     report["hardware"] = {"wall_time_s": wall, "claims": claims}
     (cfg.out / "hardware_claim.json").write_text(json.dumps(claims, indent=2))
 
@@ -457,20 +541,56 @@ def summary_markdown(report: dict, cfg: Config) -> str:
         lines += [
             f"Fig. 2 -- final cost J after {cfg.steps} steps of 0.1 s, {cfg.trials} trials per "
             f"scenario, tau = {cfg.tau} ({f2['simulations']} simulations, "
-            f"{f2['wall_time_s']:.0f} s wall time with {f2['workers']} worker(s)):",
+            f"{f2['wall_time_s']:.0f} s wall time with {f2['workers']} worker(s)); brackets: "
+            f"bootstrap 95 % intervals ({cfg.bootstrap} paired resamples, seed {cfg.seed}):",
             "",
-            "| scenario | known median [q1, q3] | hidden median [q1, q3] | known < hidden (paired) "
-            "| median hidden/known | Wilcoxon p |",
+            "| scenario | known median [95 % CI] | hidden median [95 % CI] | median hidden/known [95 % CI] "
+            "| known < hidden (paired) [95 % CI] | Wilcoxon p |",
             "| --- | --- | --- | --- | --- | --- |",
         ]
         for sc in (1, 2):
             s = f2["summary"][f"scenario{sc}"]
-            k, h = s["known"], s["hidden"]
+            k, h, ci = s["known"], s["hidden"], s.get("ci", {})
+
+            def interval(name, fmt=_fmt, ci=ci):
+                return f"[{fmt(ci[name][0])}, {fmt(ci[name][1])}]" if name in ci else ""
+
             p = "n/a" if s["wilcoxon_p"] is None else f"{s['wilcoxon_p']:.2g}"
             lines.append(
-                f"| {sc} | {_fmt(k['median'])} [{_fmt(k['q1'])}, {_fmt(k['q3'])}] | "
-                f"{_fmt(h['median'])} [{_fmt(h['q1'])}, {_fmt(h['q3'])}] | "
-                f"{s['known_wins']:.0%} of {k['n']} | {s['median_ratio_hidden_over_known']:.3g} | {p} |"
+                f"| {sc} | {_fmt(k['median'])} {interval('known_median')} | "
+                f"{_fmt(h['median'])} {interval('hidden_median')} | "
+                f"{s['median_ratio_hidden_over_known']:.3g} "
+                f"{interval('median_ratio_hidden_over_known', lambda x: f'{x:.3g}')} | "
+                f"{s['known_wins']:.0%} of {k['n']} {interval('known_wins', lambda x: f'{x:.0%}')} | {p} |"
+            )
+        lines += [
+            "",
+            "Quartiles [q1, q3] of the final cost, and the paper's QP (known capacities) against Lloyd "
+            "from the same draws:",
+            "",
+            "| scenario | known [q1, q3] | hidden [q1, q3] | Lloyd median [q1, q3] | median QP/Lloyd "
+            "| QP > 10x Lloyd | those trials: N, stalled robots, J(0), supply/demand (median) "
+            "| other trials: same |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        ]
+        for sc in (1, 2):
+            s = f2["summary"][f"scenario{sc}"]
+            k, h, ll = s["known"], s["hidden"], s["lloyd"]
+            lq = ll["final_cost"]
+
+            def traits(d):
+                if not d:
+                    return "none"
+                return (
+                    f"{d['num_robots']:.0f}, {d['qp_robots_stalled']:.0f}, {_fmt(d['initial_cost'])}, "
+                    f"{d['supply_over_demand']:.2f}"
+                )
+
+            lines.append(
+                f"| {sc} | [{_fmt(k['q1'])}, {_fmt(k['q3'])}] | [{_fmt(h['q1'])}, {_fmt(h['q3'])}] | "
+                f"{_fmt(lq['median'])} [{_fmt(lq['q1'])}, {_fmt(lq['q3'])}] | "
+                f"{ll['median_ratio_qp_over_lloyd']:.3g} | {ll['fraction_above']:.1%} of {ll['pairs']} | "
+                f"{traits(ll['above'])} | {traits(ll['rest'])} |"
             )
         lines.append("")
     if "hardware" in report:
@@ -478,18 +598,20 @@ def summary_markdown(report: dict, cfg: Config) -> str:
             f"Hardware experiments ({cfg.hardware_steps} steps of 0.1 s) -- claim: the robot "
             "with the largest supply ends at the centroid of the larger demand:",
             "",
-            "| experiment | robot (supply) | larger demand | final position | distance to demands "
-            "(start -> end) | nearest centroid | claim holds |",
-            "| --- | --- | --- | --- | --- | --- | --- |",
+            "| experiment | controller | sigma | robot (supply) | larger demand | final position "
+            "| distance to demands (start -> end) | nearest centroid | J(0) -> J(end) | claim holds |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
         ]
         for c in report["hardware"]["claims"]:
             dist = ", ".join(
                 f"{a:.2f} -> {b:.2f}" for a, b in zip(c["initial_distance_to_demands"], c["distance_to_demands"])
             )
             lines.append(
-                f"| {c['experiment']} | {c['robot']} ({c['robot_supply']:g}) | {c['larger_demand']} | "
+                f"| {c['experiment']} | {c.get('label', 'QP')} | {c.get('sigma', float('nan')):g} | "
+                f"{c['robot']} ({c['robot_supply']:g}) | {c['larger_demand']} | "
                 f"({c['final_position'][0]:.2f}, {c['final_position'][1]:.2f}) | {dist} | "
-                f"{c['nearest_centroid']} | {'yes' if c['holds'] else 'no'} |"
+                f"{c['nearest_centroid']} | {c['initial_cost']:.3g} -> {c['final_cost']:.3g} | "
+                f"{'yes' if c['holds'] else 'no'} |"
             )
         lines.append("")
     if "safety" in report:
