@@ -117,7 +117,8 @@ def derivative_parts(scenario, positions, tau: float, edge_rule: tuple[np.ndarra
             corners, owner, bound, longest = coverage._prune(
                 corners, owner, bound, longest, n, base, kernels, precision_norm, mu, sites
             )
-        n_sub = np.maximum(1, np.ceil(bound * longest / tau)).astype(np.int64)
+        span = quadrature.piece_nats(tau)  # as evaluate: nats per sub-triangle and edge sub-segment
+        n_sub = np.maximum(1, np.ceil(bound * longest / span)).astype(np.int64)
         still, none = np.zeros((n, 2)), np.zeros((n, n), dtype=np.bool_)
         shift, moments, self_moments, time_moments, pair_moments, _ = _kernels.area_moments(
             corners, owner, n_sub, n, rule, base, kernels, sites, still, none, True, False
@@ -163,17 +164,31 @@ def derivative_parts(scenario, positions, tau: float, edge_rule: tuple[np.ndarra
     return out
 
 
-def derivative_table(states, taus, edge_orders) -> None:
+def derivative_table(states, taus, edge_orders, area_orders) -> None:
     """Print the derivative table (module docstring, 2)."""
     tight = quadrature.segment_rule(4, 16)
-    refs = [derivative_parts(sc, p, 1.0, tight) for _, sc, p in states]
+    default_order = quadrature.AREA_ORDER
+    try:
+        quadrature.AREA_ORDER = 8
+        refs = [derivative_parts(sc, p, 1.0, tight) for _, sc, p in states]
+        for order in area_orders:
+            quadrature.AREA_ORDER = order
+            _derivative_rows(states, refs, taus, edge_orders, order)
+    finally:
+        quadrature.AREA_ORDER = default_order
+
+
+def _derivative_rows(states, refs, taus, edge_orders, area_order) -> None:
     families = list(dict.fromkeys(f for f, _, _ in states))
-    print(f"\n{len(states)} states; reference: tau = 1, edges 4 x 16 points; errors over |whole derivative|")
+    print(
+        f"\n{len(states)} states; area order {area_order}; reference: order 8, tau = 1, edges 4 x 16 points; "
+        "errors over |whole derivative|"
+    )
     columns = ["dm/dp in", "dm/dp edge", "dc/dp in", "dc/dp edge", "dm/dp", "dc/dp", "dJ/dp"]
     print(f"{'family':<11} {'tau':>4} {'edge':>4} " + " ".join(f"{c:>10}" for c in columns))
     for tau in taus:
         for order in edge_orders:
-            rule = quadrature.segment_rule(1, order)
+            rule = quadrature.segment_rule(quadrature.EDGE_PIECES, order)
             worst = {f: np.zeros(len(columns)) for f in families}
             for (family, sc, p), ref in zip(states, refs):
                 for r, c in zip(ref, derivative_parts(sc, p, tau, rule)):
@@ -233,7 +248,7 @@ def main() -> None:
                     )
         finally:
             quadrature.AREA_ORDER = default_order
-    derivative_table(derivative_cases(args.seeds), args.deriv_taus, args.edge_orders)
+    derivative_table(derivative_cases(args.seeds), args.deriv_taus, args.edge_orders, args.deriv_orders)
 
 
 if __name__ == "__main__":

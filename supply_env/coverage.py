@@ -200,9 +200,9 @@ def evaluate(
         derivatives: also compute the position and time derivatives of SPEC §3.
         time_mode: "paper" (appendix: domain held fixed, density change from every other
             robot of the partition), "full" (also the motion of the shared edges), or "none".
-        tau: quadrature accuracy, the largest change of log-density across one
-            sub-triangle; smaller is more accurate (error ~ tau^10, points ~ 1/tau^2).
-            None uses `quadrature.DEFAULT_TAU`.
+        tau: quadrature accuracy, nats of log-density per 8 quadrature nodes along a
+            sub-triangle's side (`quadrature.piece_nats`); smaller is more accurate (error
+            ~ tau^21, points ~ 1/tau^2). None uses `quadrature.DEFAULT_TAU`.
         neighbours_only: with time_mode "paper", sum the time derivative over Voronoi
             neighbours only, as the paper's appendix literally writes (SPEC §3 explains why
             the default sums over the whole partition).
@@ -274,7 +274,8 @@ def evaluate(
     cell_rel = p_rel if cell_positions is None else cell_p - origin
     rule = _area_rule()
     tolerances = voronoi_tolerances(diameter)
-    nodes, node_weights = quadrature.segment_rule(1, quadrature.EDGE_ORDER)
+    nodes, node_weights = quadrature.segment_rule(quadrature.EDGE_PIECES, quadrature.EDGE_ORDER)
+    span = quadrature.piece_nats(tau)  # nats per sub-triangle and per edge sub-segment
     pairwise = bool(pairwise)
     time_code = {"none": 0, "paper": 1, "full": 2}[time_mode]  # as `_kernels.partition_integrals` takes it
 
@@ -344,7 +345,7 @@ def evaluate(
                 owner,
                 bound,
                 longest,
-                tau,
+                span,
                 rule,
                 nodes,
                 node_weights,

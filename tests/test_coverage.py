@@ -145,11 +145,6 @@ def _derivative_error(cov, ref):
     return worst
 
 
-# The paper-2 draw whose interior and edge terms of dm/dp cancel 20-fold in one cell (interior
-# 306, whole derivative 15.7): the interior quadrature's own 2e-6 becomes 4.4e-5 there.
-_CANCELLING = scenarios.paper(2, seed=3)
-
-
 @pytest.mark.parametrize(
     "name",
     [
@@ -158,9 +153,9 @@ _CANCELLING = scenarios.paper(2, seed=3)
         "sigma",
         "hardware",
         pytest.param(
-            "cancelling",
+            "paper2",
             marks=pytest.mark.xfail(
-                strict=True, reason="interior quadrature error amplified by cancellation (docs/accuracy.md)"
+                strict=True, reason="dJ/dp 2.2e-6: quadrature error amplified by cancellation (docs/accuracy.md)"
             ),
         ),
     ],
@@ -168,11 +163,12 @@ _CANCELLING = scenarios.paper(2, seed=3)
 def test_default_derivative_accuracy(name):
     """Default tau: every self derivative within 1e-6 relative of a tight run (issue 14).
 
-    The reference (tau = 2) is within ~1e-11 of tau = 1. Measured at the default tau with the
-    12-point edge rule: <= 3.1e-8 on these states (benchmarks/accuracy_study.py), so 1e-6 has a
-    30-fold margin; with the old 6-point edge rule the same states gave up to 4.1e-5.
+    The reference (tau = 2) is within ~1e-11 of tau = 1. Measured at the default tau (order 10,
+    12-point edge rule): < 3e-7 on the passing states (benchmarks/accuracy_study.py), a
+    3-fold margin; with the old order-8, 6-point-edge rule bunched gave 4.1e-5. The paper-2
+    case's interior and edge terms cancel 11-fold and its dJ/dp is still 2.2e-6 off.
     """
-    sc = _CANCELLING if name == "cancelling" else CASES[name]
+    sc = CASES[name]
     velocities = np.full((sc.num_robots, 2), 0.01)
     cov = evaluate(sc, sc.positions, velocities, derivatives=True)
     ref = evaluate(sc, sc.positions, velocities, derivatives=True, tau=2.0)
