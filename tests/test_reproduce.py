@@ -8,10 +8,18 @@ import json
 import numpy as np
 import pytest
 from supply_env.baselines import reproduce
-from supply_env.baselines.experiments import TrialSpec, build_scenario, hardware_claim, paired_summary, run_trial
+from supply_env.baselines.experiments import (
+    TrialSpec,
+    bootstrap_intervals,
+    build_scenario,
+    compare_to_lloyd,
+    hardware_claim,
+    paired_summary,
+    run_trial,
+)
 
 from supply_env import cli, scenarios
-from supply_env.controllers import QPController
+from supply_env.controllers import LloydController, QPController
 from supply_env.simulation import Trajectory, pairwise_min_distance, simulate
 
 TINY = [
@@ -63,10 +71,17 @@ def test_csv_holds_the_simulated_numbers(smoke):
     out, _ = smoke
     with (out / "fig2_trials.csv").open() as handle:
         rows = list(csv.DictReader(handle))
-    assert len(rows) == 2 * 2 * 2  # scenarios x capacities x trials
-    assert {(int(r["scenario"]), r["capacity"], int(r["trial"])) for r in rows} == {
-        (s, c, t) for s in (1, 2) for c in ("known", "hidden") for t in (0, 1)
+    assert len(rows) == 2 * 3 * 2  # scenarios x (QP known, QP hidden, Lloyd known) x trials
+    assert {(int(r["scenario"]), r["controller"], r["capacity"], int(r["trial"])) for r in rows} == {
+        (s, ctrl, c, t)
+        for s in (1, 2)
+        for ctrl, c in (("qp", "known"), ("qp", "hidden"), ("lloyd", "known"))
+        for t in (0, 1)
     }
+    lloyd = next(r for r in rows if r["scenario"] == "1" and r["controller"] == "lloyd" and r["trial"] == "1")
+    direct_lloyd = simulate(scenarios.paper(1, seed=1), LloydController(tau=16.0), 4, tau=16.0)
+    assert float(lloyd["final_cost"]) == pytest.approx(direct_lloyd.final_cost, rel=1e-12)
+    rows = [r for r in rows if r["controller"] == "qp"]
     row = next(r for r in rows if r["scenario"] == "2" and r["capacity"] == "hidden" and r["trial"] == "1")
     # the script computes what it says: the same trial simulated directly
     sc = scenarios.paper(2, seed=1)
@@ -80,6 +95,7 @@ def test_summary_matches_csv(smoke):
     with (out / "fig2_trials.csv").open() as handle:
         rows = list(csv.DictReader(handle))
     summary = json.loads((out / "summary.json").read_text())
+    rows = [r for r in rows if r["controller"] == "qp"]
     for sc in (1, 2):
         final = {(r["capacity"], r["trial"]): float(r["final_cost"]) for r in rows if r["scenario"] == str(sc)}
         known = np.array([final["known", t] for t in ("0", "1")])
@@ -88,8 +104,11 @@ def test_summary_matches_csv(smoke):
         assert entry["known_wins"] == pytest.approx(np.mean(known < hidden))
         assert entry["known"]["median"] == pytest.approx(np.median(known))
         assert entry["hidden"]["median"] == pytest.approx(np.median(hidden))
-    assert summary["fig2"]["simulations"] == 8
-    assert len(summary["hardware"]["claims"]) == 2
+        low, high = entry["ci"]["known_median"]
+        assert low <= entry["known"]["median"] <= high
+    assert summary["fig2"]["simulations"] == 12
+    # QP cbrt, QP linear alpha, Lloyd in each of the two experiments
+    assert [c["controller"] for c in summary["hardware"]["claims"]] == ["qp_cbrt", "qp_linear", "lloyd"] * 2
     safety = summary["safety"]["summary"]["scenario1"]["known"]
     assert safety["trials"] == 1 and safety["min_distance_on"] > 0
 
@@ -141,7 +160,9 @@ def test_resume_reuses_checkpointed_trials(tmp_path, monkeypatch):
     assert reproduce.main(args) == 0
     first = (tmp_path / "fig2_trials.csv").read_text()  # noqa: F841 (compared below)
     lines = (tmp_path / "checkpoint_fig2.jsonl").read_text().splitlines()
-    assert len(lines) == 4  # trial 0 keeps its trajectory and is never checkpointed
+    # QP: trial 0 keeps its trajectory and is never checkpointed (2 scenarios x 2 capacities x
+    # trial 1); Lloyd keeps no trajectory (2 scenarios x 2 trials)
+    assert len(lines) == 4 + 4
     # a resumed run must not simulate the checkpointed trials again
     from supply_env.baselines import experiments
 
@@ -155,6 +176,40 @@ def test_resume_reuses_checkpointed_trials(tmp_path, monkeypatch):
         return [{k: v for k, v in row.items() if k != "wall_time_s"} for row in csv.DictReader(text.splitlines())]
 
     assert without_wall_time((tmp_path / "fig2_trials.csv").read_text()) == without_wall_time(first)
+
+
+def test_bootstrap_intervals_are_seeded_and_cover_the_statistics():
+    rng = np.random.default_rng(0)
+    known = rng.lognormal(0.0, 1.0, 200)
+    hidden = known * rng.lognormal(0.3, 0.5, 200)
+    a = bootstrap_intervals(known, hidden, np.random.default_rng(7), resamples=2000)
+    b = bootstrap_intervals(known, hidden, np.random.default_rng(7), resamples=2000)
+    assert a == b  # all randomness from the generator
+    low, high = a["median_ratio_hidden_over_known"]
+    # true median ratio exp(0.3) = 1.35; the interval's width ~ 4 x 0.5 x 1.25 / sqrt(200) in log
+    assert low < np.exp(0.3) < high and np.log(high / low) < 0.3
+    assert a["known_wins"][0] > 0.5  # hidden is larger in ~73 % of pairs
+    with pytest.raises(TypeError, match="rng"):
+        bootstrap_intervals(known, hidden, 7)
+
+
+def test_compare_to_lloyd_finds_the_trials_above_the_factor():
+    qp = [
+        dict(
+            trial=t,
+            final_cost=c,
+            num_robots=5 + t,
+            robots_stalled=t % 2,
+            initial_cost=1.0,
+            total_supply=2.0,
+            total_demand=4.0,
+        )
+        for t, c in enumerate([1.0, 50.0, 2.0, 30.0])
+    ]
+    lloyd = [dict(trial=t, final_cost=c) for t, c in enumerate([1.0, 2.0, 1.0, 2.0])]
+    out = compare_to_lloyd(qp, lloyd)
+    assert out["fraction_above"] == 0.5 and out["trials_above"] == [1, 3]
+    assert out["above"]["trials"] == 2 and out["above"]["num_robots"] == 7.0 and out["rest"]["num_robots"] == 6.0
 
 
 def test_paired_summary_counts_ties_half():
