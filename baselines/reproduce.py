@@ -82,6 +82,7 @@ class Config:
     bootstrap: int
     alpha_gain: float
     hardware_sigmas: tuple[float, ...]
+    tau_sensitivity: bool
 
 
 def parse_args(argv: list[str] | None) -> Config:
@@ -154,6 +155,11 @@ def parse_args(argv: list[str] | None) -> Config:
         default=[],
         help="readings of the hardware experiments' unstated sigma to run with the paper's QP (default: none)",
     )
+    parser.add_argument(
+        "--no-tau-sensitivity",
+        action="store_true",
+        help="tau part: measure only the per-state errors, skip the trajectory-sensitivity simulations",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     parser.add_argument(
         "--resume",
@@ -203,6 +209,7 @@ def parse_args(argv: list[str] | None) -> Config:
         bootstrap=args.bootstrap,
         alpha_gain=args.alpha_gain,
         hardware_sigmas=tuple(args.hardware_sigmas),
+        tau_sensitivity=not args.no_tau_sensitivity,
     )
 
 
@@ -499,6 +506,10 @@ def run_tau(cfg: Config, report: dict) -> None:
             }
         )
     _write_csv(cfg.out / "tau_accuracy.csv", table)
+    report["tau"] = {"reference_tau": reference_tau, "accuracy": table, "sensitivity": []}
+    if not cfg.tau_sensitivity:
+        report["tau"]["wall_time_s"] = time.perf_counter() - start
+        return
 
     specs = []
     for sc_id in (1, 2):
@@ -655,14 +666,18 @@ def summary_markdown(report: dict, cfg: Config) -> str:
                 f"{row['u_known_err_max']:.2g} / {row['u_hidden_err_max']:.2g} | "
                 f"{row['u_err_median']:.2g} | {row['cpu_ms_per_state']:.1f} |"
             )
-        lines += [
-            "",
-            f"Trajectory sensitivity (trial 0, {cfg.steps} steps): final J at the default tau, "
-            f"at tau = {cfg.tau}, and its range at tau = {cfg.tau} when the start is nudged by 1e-9 m:",
-            "",
-            "| scenario | capacity | default tau | tau | nudged min ... max |",
-            "| --- | --- | --- | --- | --- |",
-        ]
+        lines += (
+            []
+            if not tr["sensitivity"]
+            else [
+                "",
+                f"Trajectory sensitivity (trial 0, {cfg.steps} steps): final J at the default tau, "
+                f"at tau = {cfg.tau}, and its range at tau = {cfg.tau} when the start is nudged by 1e-9 m:",
+                "",
+                "| scenario | capacity | default tau | tau | nudged min ... max |",
+                "| --- | --- | --- | --- | --- |",
+            ]
+        )
         for row in tr["sensitivity"]:
             lines.append(
                 f"| {row['scenario']} | {row['capacity']} | {_fmt(row['final_cost_default_tau'])} | "
