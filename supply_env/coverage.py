@@ -76,6 +76,9 @@ class Coverage:
         dmass_dp_all, dcentroid_dp_all: (M, N, N, 2), (M, N, N, 2, 2): ``[j, i, l]`` is
             d(m_i^j)/dp_l and d(c_i^j)/dp_l for every robot l (the diagonal is the self term);
             None unless `evaluate` was called with ``pairwise=True``.
+        log_mass: (M, N) natural log of ``mass`` (-inf for non-members and empty cells), from
+            the quadrature's own scale, so it stays finite where ``mass`` would underflow to 0.
+        log_cost: (M, N) natural log of ``cost`` (-inf where the cost is 0), likewise.
     """
 
     member: np.ndarray
@@ -96,6 +99,8 @@ class Coverage:
     dmass_dp_all: np.ndarray | None = None
     dcentroid_dp_all: np.ndarray | None = None
     time_mode: str = field(default="paper")
+    log_mass: np.ndarray | None = None
+    log_cost: np.ndarray | None = None
 
 
 def _check_points(name: str, value, n: int) -> np.ndarray:
@@ -389,6 +394,9 @@ def evaluate(
     offset = p[None, :, :] - centroid  # p_i - c_i^j
     sq = np.sum(offset * offset, axis=-1)
     cost = np.where(member, 0.5 * mass * sq, 0.0)
+    with np.errstate(divide="ignore"):  # log 0 = -inf: a robot exactly at its centroid
+        log_cost = np.where(member, np.log(0.5) + log_mass + np.log(sq), -np.inf)
+    log_mass = np.where(member, log_mass, -np.inf)
     extra = {}
     if derivatives:
         # dJ/dp_i = m (p - c)^T (I - dc/dp_i) + 1/2 |p - c|^2 dm/dp_i
@@ -424,6 +432,8 @@ def evaluate(
         cells=tuple(cells_out),
         num_points=num_points,
         time_mode=time_mode,
+        log_mass=log_mass,
+        log_cost=log_cost,
         **extra,
     )
 

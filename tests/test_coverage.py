@@ -370,3 +370,16 @@ def test_pairwise_needs_derivatives():
         evaluate(sc, sc.positions, pairwise=True)
     with pytest.raises(TypeError, match="pairwise must be a bool"):
         evaluate(sc, sc.positions, derivatives=True, pairwise="yes")
+
+
+@pytest.mark.parametrize("name", ["paper1", "no_partition_single", "hardware"])
+def test_log_mass_and_log_cost_are_the_logs(name):
+    """log_mass, log_cost carry the same values in log space (-inf exactly where they are 0)."""
+    sc = CASES[name]
+    cov = evaluate(sc, sc.positions)
+    live = cov.mass > 0
+    np.testing.assert_allclose(cov.log_mass[live], np.log(cov.mass[live]), rtol=0, atol=1e-12)
+    assert np.all(np.isneginf(cov.log_mass[~live]))
+    positive = cov.cost > 0
+    np.testing.assert_allclose(cov.log_cost[positive], np.log(cov.cost[positive]), rtol=0, atol=1e-12)
+    assert np.all(np.isneginf(cov.log_cost[~positive]))
