@@ -27,7 +27,8 @@ Pick, for each target error, the cheapest row: `evaluate`'s default (``DEFAULT_T
 the env's (``env.DEFAULT_TAU = 16``) and ``EDGE_ORDER`` come from these tables.
 
     python benchmarks/accuracy_study.py [--orders 4 6 8] [--taus 6 8 12 16 24] [--seeds 4]
-                                        [--deriv-taus 4 10 16] [--edge-orders 6 12] [--skip-area]
+                                        [--deriv-taus 4 10 16] [--edge-orders 6 12]
+                                        [--deriv-orders 8 10] [--skip-area]
 """
 
 from __future__ import annotations
@@ -217,6 +218,9 @@ def main() -> None:
     parser.add_argument("--deriv-taus", type=float, nargs="+", default=[4, 10, 16], help="taus of the derivative table")
     parser.add_argument(
         "--edge-orders", type=int, nargs="+", default=[6, 12], help="edge orders of the derivative table"
+    )
+    parser.add_argument(
+        "--deriv-orders", type=int, nargs="+", default=[8, 10], help="area orders of the derivative table"
     )
     parser.add_argument("--skip-area", action="store_true", help="print only the derivative table")
     args = parser.parse_args()
