@@ -22,10 +22,12 @@ def _pyplot():
     return plt
 
 
-def fig2_boxplot(rows: list[dict], path: Path, *, title_note: str = "") -> Path:
+def fig2_boxplot(rows: list[dict], path: Path, *, title_note: str = "", intervals: dict | None = None) -> Path:
     """Fig. 2: box plots of the final cost J, known vs hidden capacity, per scenario (log y).
 
     Rows of other controllers (``row["controller"] == "lloyd"``, known capacities) get a third box.
+    ``intervals[scenario]`` (the ``"ci"`` of `experiments.paired_summary`) draws each QP median's
+    bootstrap 95 % interval as a red bar beside its box.
     """
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9, 4), constrained_layout=True)
@@ -42,6 +44,13 @@ def fig2_boxplot(rows: list[dict], path: Path, *, title_note: str = "") -> Path:
                 data.append(values)
                 labels.append(label)
         ax.boxplot(data, tick_labels=labels, whis=1.5, widths=0.5)
+        ci = (intervals or {}).get(scenario)
+        if ci:
+            for k, key in ((1, "known_median"), (2, "hidden_median")):
+                low, high = ci[key]
+                ax.plot([k + 0.32, k + 0.32], [low, high], color="tab:red", lw=3, solid_capstyle="butt")
+            ax.plot([], [], color="tab:red", lw=3, label="median, bootstrap 95 % CI")
+            ax.legend(fontsize=7, loc="upper right")
         for k, values in enumerate(data):  # every trial as a faint dot
             jitter = np.linspace(-0.12, 0.12, len(values)) if len(values) > 1 else [0.0]
             ax.plot(k + 1 + np.asarray(jitter), values, ".", color="0.4", alpha=0.5, ms=4)

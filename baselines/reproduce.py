@@ -292,6 +292,7 @@ def run_fig2(cfg: Config, report: dict) -> list[dict]:
         all_rows,
         cfg.out / "fig2_boxplot.png",
         title_note=f"{cfg.trials} trials per scenario, {cfg.steps} steps of 0.1 s, tau = {cfg.tau}",
+        intervals={sc: summary[f"scenario{sc}"]["ci"] for sc in (1, 2)},
     )
     print(
         f"\nFig. 2: {len(specs) + len(lloyd)} simulations of {cfg.steps} steps in {wall:.1f} s wall time "
