@@ -24,6 +24,7 @@ import numpy as np
 
 __all__ = [
     "affine_terms",
+    "kernel_terms",
     "log_density",
     "log_density_and_responsibilities",
     "gradient_bound",
@@ -58,11 +59,29 @@ def affine_terms(
     base = np.empty(3)
     base[:2] = 2.0 * a_mu
     base[2] = np.log(total_demand) - demand_location @ a_mu
-    a_p = sites @ precision  # A symmetric
-    kernels = np.empty((3, len(sites)))
-    kernels[:2] = 2.0 * a_p.T
-    kernels[2] = np.log(weights) - np.einsum("lk,lk->l", sites, a_p)
-    return base, kernels
+    return base, kernel_terms(precision, sites, np.log(weights))
+
+
+def kernel_terms(precision: np.ndarray, sites: np.ndarray, log_weights: np.ndarray) -> np.ndarray:
+    """The robots' part of `affine_terms`: ``y_l(q) = [q, 1] @ kernels[..., l]``.
+
+    Elementwise arithmetic only (no matrix product), so every entry is the same float64
+    whether the sites come one partition at a time or as a padded batch of many: BLAS may
+    fuse the multiply-adds of a matrix product differently for different shapes.
+
+    Args:
+        precision: (..., 2, 2) A = Sigma^{-1} / sigma (symmetric).
+        sites: (..., n, 2) robot positions (relative to the origin).
+        log_weights: (..., n) log w_l.
+
+    Returns:
+        (..., 3, n): rows 2 (A p_l), and log w_l - p_l^T A p_l.
+    """
+    a = np.asarray(precision)[..., None, :, :]  # broadcast over the sites
+    x, y = sites[..., 0], sites[..., 1]
+    a_px = x * a[..., 0, 0] + y * a[..., 1, 0]  # (p^T A)_x
+    a_py = x * a[..., 0, 1] + y * a[..., 1, 1]
+    return np.stack(np.broadcast_arrays(2.0 * a_px, 2.0 * a_py, log_weights - (x * a_px + y * a_py)), axis=-2)
 
 
 def _kernel_values(points: np.ndarray, base: np.ndarray, kernels: np.ndarray):

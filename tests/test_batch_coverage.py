@@ -1,0 +1,156 @@
+"""`evaluate_batch` gives every copy exactly what `coverage.evaluate` gives it alone."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from supply_env import coverage, density, scenarios
+from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
+from supply_env.coverage import evaluate
+from tests.cases import maths_cases
+
+_FIELDS = ("member", "mass", "centroid", "cost", "degenerate", "num_points")
+_DERIVATIVES = ("dmass_dp", "dcentroid_dp", "dcost_dp", "dmass_dt", "dcentroid_dt", "dcost_dt")
+
+
+def _assert_copy_equals_evaluate(batch_cov, e, scenario, positions, velocities, **kwargs):
+    n, m = scenario.num_robots, scenario.num_demands
+    cov = evaluate(scenario, positions, velocities, **kwargs)
+    for name in _FIELDS + (_DERIVATIVES if kwargs.get("derivatives") else ()):
+        got, want = getattr(batch_cov, name)[e, :m, :n], getattr(cov, name)
+        assert np.array_equal(got, want), f"copy {e}: {name} differs by {np.max(np.abs(got - want))}"
+    assert np.array_equal(batch_cov.neighbours[e, :m, :n, :n], cov.neighbours)
+    assert batch_cov.total_cost[e] == cov.total_cost
+    # padding: nothing outside the copy's own block
+    assert not batch_cov.member[e, m:].any() and not batch_cov.member[e, :, n:].any()
+    assert np.all(batch_cov.cost[e, m:] == 0.0) and np.all(batch_cov.cost[e, :, n:] == 0.0)
+
+
+def _inside_positions(scenario, rng):
+    lo, hi = scenario.region.min(axis=0), scenario.region.max(axis=0)
+    pts = rng.uniform(lo, hi, size=(4 * scenario.num_robots, 2))
+    return pts[scenario.contains(pts)][: scenario.num_robots]
+
+
+@pytest.mark.parametrize("derivatives", [False, True])
+@pytest.mark.parametrize("time_mode", ["paper", "full"])
+def test_every_copy_bit_identical_to_evaluate(derivatives, time_mode):
+    # variable teams (paper 1: N in 5..15) and variable M (paper 2: 2..4) in one batch, plus
+    # the maths cases (pentagon, non-identity Sigma, bunched, on the boundary, a robot in no
+    # partition, a single-robot partition) padded to the largest
+    cases = [c for name, c in maths_cases().items() if name != "hardware"]
+    scs = cases + [scenarios.paper(1, seed=s) for s in range(6)] + [scenarios.paper(2, seed=s) for s in range(6)]
+    batch = ScenarioBatch(scs)
+    rng = np.random.default_rng(0)
+    for start in (True, False):
+        p = np.zeros((len(scs), batch.max_robots, 2))
+        v = np.zeros_like(p)
+        for e, sc in enumerate(scs):
+            p[e, : sc.num_robots] = sc.positions if start else _inside_positions(sc, rng)
+            v[e, : sc.num_robots] = 0.1 * rng.normal(size=(sc.num_robots, 2))
+        kwargs = dict(derivatives=derivatives, time_mode=time_mode, tau=16.0)
+        cov = evaluate_batch(batch, p, v, **kwargs)
+        for e, sc in enumerate(scs):
+            n = sc.num_robots
+            _assert_copy_equals_evaluate(cov, e, sc, p[e, :n], v[e, :n], **kwargs)
+
+
+def test_thread_count_does_not_change_results():
+    scs = [scenarios.paper(2, seed=s) for s in range(5)]
+    batch = ScenarioBatch(scs)
+    p = np.stack([sc.positions for sc in scs])
+    one = evaluate_batch(batch, p, num_threads=1)
+    two = evaluate_batch(batch, p, num_threads=2) if _max_threads() >= 2 else one
+    for name in _FIELDS:
+        assert np.array_equal(getattr(one, name), getattr(two, name))
+
+
+def _max_threads():
+    import numba
+
+    return numba.config.NUMBA_NUM_THREADS
+
+
+def test_large_arena_copies_fall_back_to_evaluate(monkeypatch):
+    # the hardware arena needs evaluate's numpy pre-split; those copies are evaluated alone
+    calls = []
+
+    def spy(scenario, *args, **kwargs):
+        calls.append(scenario)
+        return evaluate(scenario, *args, **kwargs)
+
+    monkeypatch.setattr(coverage, "evaluate", spy)
+    hw = maths_cases()["hardware"]
+    scs = [scenarios.paper(1, seed=1), hw, scenarios.paper(1, seed=2)]
+    batch = ScenarioBatch(scs)
+    p = np.zeros((3, batch.max_robots, 2))
+    for e, sc in enumerate(scs):
+        p[e, : sc.num_robots] = sc.positions
+    cov = evaluate_batch(batch, p, derivatives=True)
+    for e, sc in enumerate(scs):
+        _assert_copy_equals_evaluate(cov, e, sc, sc.positions, None, derivatives=True)
+    assert calls == [hw]  # only the arena's copy went through evaluate itself
+
+
+def test_set_replaces_one_copy():
+    scs = [scenarios.paper(1, seed=s) for s in range(3)]
+    batch = ScenarioBatch(scs, max_robots=15)
+    new = scenarios.paper(1, seed=11)
+    batch.set(1, new)
+    p = np.zeros((3, 15, 2))
+    for e, sc in enumerate(batch.scenarios):
+        p[e, : sc.num_robots] = sc.positions
+    cov = evaluate_batch(batch, p)
+    assert batch.scenarios[1] is new
+    for e, sc in enumerate(batch.scenarios):
+        _assert_copy_equals_evaluate(cov, e, sc, sc.positions, None)
+
+
+def test_kernel_terms_batched_equal_one_partition_at_a_time():
+    rng = np.random.default_rng(3)
+    precision = np.array([[9.0, 2.5], [2.5, 4.0]])
+    sites = rng.uniform(-1, 1, size=(4, 3, 7, 2))
+    log_w = rng.normal(size=(4, 3, 7))
+    batched = density.kernel_terms(precision, sites, log_w)
+    assert batched.shape == (4, 3, 3, 7)
+    for a in range(4):
+        for b in range(3):
+            assert np.array_equal(batched[a, b], density.kernel_terms(precision, sites[a, b], log_w[a, b]))
+    # and it is y_l(q) = log w_l - (q - p_l)^T A (q - p_l) + q^T A q, eq. (8)'s exponent
+    q = np.array([0.3, -0.2])
+    y = batched[0, 0, 0] * q[0] + batched[0, 0, 1] * q[1] + batched[0, 0, 2]
+    d = q - sites[0, 0]
+    want = log_w[0, 0] - np.einsum("lk,kc,lc->l", d, precision, d) + q @ precision @ q
+    np.testing.assert_allclose(y, want, rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize(
+    "call, error, match",
+    [
+        (lambda b, p: evaluate_batch(b, p[:, :3]), ValueError, "positions must have shape"),
+        (lambda b, p: evaluate_batch(b, "x"), TypeError, "positions must be a numeric array"),
+        (
+            lambda b, p: evaluate_batch(b, np.where(np.arange(15)[None, :, None] == 0, np.nan, p)),
+            ValueError,
+            r"positions\[0, 0\]",
+        ),
+        (lambda b, p: evaluate_batch(b, p + 5.0), ValueError, "outside copy 0's region"),
+        (lambda b, p: evaluate_batch(b, p, tau=0.0), ValueError, "tau must be"),
+        (lambda b, p: evaluate_batch(b, p, time_mode="x"), ValueError, "time_mode must be"),
+        (lambda b, p: evaluate_batch(b, p, num_threads=0), ValueError, "num_threads must be in"),
+        (lambda b, p: evaluate_batch(b, p, num_threads=1.5), TypeError, "num_threads must be an int"),
+        (lambda b, p: evaluate_batch("b", p), TypeError, "batch must be"),
+        (lambda b, p: b.set(0, "s"), TypeError, "scenario must be"),
+        (lambda b, p: ScenarioBatch([]), ValueError, "at least one"),
+        (lambda b, p: ScenarioBatch([scenarios.paper(1, seed=0)], max_robots=2), ValueError, "padded for 2"),
+    ],
+)
+def test_bad_input_is_named(call, error, match):
+    scs = [scenarios.paper(1, seed=s) for s in range(2)]
+    batch = ScenarioBatch(scs, max_robots=15)
+    p = np.zeros((2, 15, 2))
+    for e, sc in enumerate(scs):
+        p[e, : sc.num_robots] = sc.positions
+    with pytest.raises(error, match=match):
+        call(batch, p)
