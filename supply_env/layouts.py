@@ -21,8 +21,11 @@ __all__ = [
     "ObservationLayout",
     "StateLayout",
     "Frame",
+    "EpisodeArrays",
     "build_observations",
+    "build_observations_batch",
     "build_state",
+    "build_state_batch",
     "LOG10_RANGE",
     "FLOAT32_MAX",
 ]
@@ -317,6 +320,59 @@ class Frame:
         return (points - self.centre) / self.scale
 
 
+@dataclass(frozen=True, eq=False)
+class EpisodeArrays:
+    """What the builders read from E copies' scenarios and frames, padded to N robots, M demands.
+
+    Rows ``i >= num_robots[e]`` (absent robots) and ``j >= num_demands[e]`` (padded demands) are
+    zeros. The arrays are written in place by `set` (one copy at its reset).
+    """
+
+    num_robots: np.ndarray  # (E,) int
+    num_demands: np.ndarray  # (E,) int
+    v_max: np.ndarray  # (E,)
+    supplies: np.ndarray  # (E, N, K)
+    demand_locations: np.ndarray  # (E, M, 2)
+    demands: np.ndarray  # (E, M, K)
+    centre: np.ndarray  # (E, 2), `Frame.centre`
+    scale: np.ndarray  # (E,), `Frame.scale`
+
+    @classmethod
+    def empty(cls, num_copies: int, num_robots: int, num_demands: int, num_resources: int) -> EpisodeArrays:
+        e, n, m, k = num_copies, num_robots, num_demands, num_resources
+        return cls(
+            np.zeros(e, dtype=np.int64),
+            np.zeros(e, dtype=np.int64),
+            np.ones(e),
+            np.zeros((e, n, k)),
+            np.zeros((e, m, 2)),
+            np.zeros((e, m, k)),
+            np.zeros((e, 2)),
+            np.ones(e),
+        )
+
+    @classmethod
+    def of(cls, scenario: Scenario, frame: Frame) -> EpisodeArrays:
+        """One copy, unpadded."""
+        out = cls.empty(1, scenario.num_robots, scenario.num_demands, scenario.num_resources)
+        out.set(0, scenario, frame)
+        return out
+
+    def set(self, index: int, scenario: Scenario, frame: Frame) -> None:
+        """Copy ``index`` now holds ``scenario`` (normalised by ``frame``)."""
+        n, m = scenario.num_robots, scenario.num_demands
+        self.num_robots[index], self.num_demands[index] = n, m
+        self.v_max[index] = scenario.v_max
+        self.supplies[index] = 0.0
+        self.supplies[index, :n] = scenario.supplies
+        self.demand_locations[index] = 0.0
+        self.demand_locations[index, :m] = scenario.demand_locations
+        self.demands[index] = 0.0
+        self.demands[index, :m] = scenario.demands
+        self.centre[index] = frame.centre
+        self.scale[index] = frame.scale
+
+
 def build_observations(
     layout: ObservationLayout,
     scenario: Scenario,
@@ -331,45 +387,98 @@ def build_observations(
     Row i < N is robot i's observation; rows N .. num_rows - 1 (absent robots of a fixed roster,
     ``num_rows`` defaults to N) are zeros. With ``layout.presence`` the last entry is 1 for the
     N present robots. Everything a row holds is known to that robot from its own cells and its
-    ``layout.num_neighbours`` nearest robots (nearest first, ties by index).
+    ``layout.num_neighbours`` nearest robots (nearest first, ties by index). One copy of
+    `build_observations_batch`.
     """
-    sc, cov, lay = scenario, coverage, layout
-    n, m = sc.num_robots, sc.num_demands
+    n = scenario.num_robots
     num_rows = n if num_rows is None else num_rows
-    p = frame.normalise(positions)
-    obs = np.zeros((n, lay.features_size))
-    obs[:, OBS_POSITION] = p
-    obs[:, OBS_VELOCITY] = np.clip(velocities / sc.v_max, -1.0, 1.0)  # boundary projection can add ~1e-6
-    obs[:, lay.supplies] = sc.supplies
+    cov = coverage
+    rows = build_observations_batch(
+        layout,
+        EpisodeArrays.of(scenario, frame),
+        positions[None],
+        velocities[None],
+        cov.member[None],
+        cov.centroid[None],
+        cov.mass[None],
+        cov.cost[None],
+        cov.neighbours[None],
+    )[0]
+    if num_rows == n:
+        return rows
+    out = np.zeros((num_rows, layout.size), dtype=np.float32)
+    out[:n] = rows
+    return out
 
-    dem = np.zeros((n, lay.num_demand_slots, lay.demand_slot_size))
-    dem[:, :m, DEMAND_PRESENT] = 1.0
-    dem[:, :m, DEMAND_MEMBER] = cov.member.T
-    dem[:, :m, DEMAND_RELATIVE_LOCATION] = frame.normalise(sc.demand_locations)[None] - p[:, None]
+
+def build_observations_batch(
+    layout: ObservationLayout,
+    episode: EpisodeArrays,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    member: np.ndarray,
+    centroid: np.ndarray,
+    mass: np.ndarray,
+    cost: np.ndarray,
+    neighbours: np.ndarray,
+) -> np.ndarray:
+    """Observations of every robot of E copies at once, float32 ``(E, N, layout.size)``.
+
+    ``positions``, ``velocities`` (E, N, 2); the coverage arrays ``member``, ``mass``,
+    ``cost`` (E, M, N), ``centroid`` (E, M, N, 2), ``neighbours`` (E, M, N, N) as
+    `supply_env.coverage.Coverage` holds them (non-members' centroid at the robot), with
+    M <= ``layout.num_demand_slots``. Rows of absent robots are zeros. Elementwise numpy over
+    the batch: each copy's rows are the float32 numbers of that copy alone.
+    """
+    lay, ep = layout, episode
+    e_count, n = positions.shape[:2]
+    m = member.shape[1]
+    present = np.arange(n)[None, :] < ep.num_robots[:, None]  # (E, N)
+    demand_present = np.arange(m)[None, :] < ep.num_demands[:, None]  # (E, M)
+    scale = ep.scale[:, None, None]
+    p = (positions - ep.centre[:, None, :]) / scale
+    obs = np.zeros((e_count, n, lay.features_size))
+    obs[..., OBS_POSITION] = p
+    obs[..., OBS_VELOCITY] = np.clip(velocities / ep.v_max[:, None, None], -1.0, 1.0)  # projection adds ~1e-6
+    obs[..., lay.supplies] = ep.supplies
+
+    dem = np.zeros((e_count, n, lay.num_demand_slots, lay.demand_slot_size))
+    dem[:, :, :m, DEMAND_PRESENT] = demand_present[:, None, :]
+    dem[:, :, :m, DEMAND_MEMBER] = member.transpose(0, 2, 1)
+    locations = (ep.demand_locations[:, :m] - ep.centre[:, None, :]) / scale
+    relative = locations[:, None, :, :] - p[:, :, None, :]
+    dem[:, :, :m, DEMAND_RELATIVE_LOCATION] = np.where(demand_present[:, None, :, None], relative, 0.0)
     # Non-members have centroid = own position, so their relative centroid is 0.
-    dem[:, :m, DEMAND_RELATIVE_CENTROID] = (cov.centroid - positions[None]).transpose(1, 0, 2) / frame.scale
-    dem[:, :m, DEMAND_LOG_MASS] = _log10(cov.mass, cov.member).T
-    dem[:, :m, DEMAND_LOG_COST] = _log10(cov.cost, cov.member).T
-    dem[:, :m, DEMAND_NEIGHBOUR_COUNT] = cov.neighbours.sum(axis=2).T
-    dem[:, :m, DEMAND_QUANTITIES_START:] = sc.demands[None]
-    obs[:, lay.demands_start : lay.neighbours_start] = dem.reshape(n, -1)
+    dem[:, :, :m, DEMAND_RELATIVE_CENTROID] = (centroid - positions[:, None]).transpose(0, 2, 1, 3) / scale[..., None]
+    dem[:, :, :m, DEMAND_LOG_MASS] = _log10(mass, member).transpose(0, 2, 1)
+    dem[:, :, :m, DEMAND_LOG_COST] = _log10(cost, member).transpose(0, 2, 1)
+    dem[:, :, :m, DEMAND_NEIGHBOUR_COUNT] = neighbours.sum(axis=3).transpose(0, 2, 1)
+    dem[:, :, :m, DEMAND_QUANTITIES_START:] = ep.demands[:, None, :m]
+    obs[..., lay.demands_start : lay.neighbours_start] = dem.reshape(e_count, n, -1)
 
-    count = min(lay.num_neighbours, n - 1)
-    if count > 0:
-        diff = p[None, :, :] - p[:, None, :]  # [i, l] = p_l - p_i
+    slots = min(lay.num_neighbours, n - 1)
+    if slots > 0:
+        diff = p[:, None, :, :] - p[:, :, None, :]  # [e, i, l] = p_l - p_i
         dist = np.hypot(diff[..., 0], diff[..., 1])
-        np.fill_diagonal(dist, np.inf)
-        nearest = np.argsort(dist, axis=1, kind="stable")[:, :count]
-        nb = np.zeros((n, lay.num_neighbours, lay.neighbour_slot_size))
-        rows = np.arange(n)[:, None]
-        nb[:, :count, NEIGHBOUR_PRESENT] = 1.0
-        nb[:, :count, NEIGHBOUR_RELATIVE_POSITION] = diff[rows, nearest]
-        nb[:, :count, NEIGHBOUR_SUPPLIES_START:] = sc.supplies[nearest]
-        obs[:, lay.neighbours_start :] = nb.reshape(n, -1)
-    out = np.zeros((num_rows, lay.size), dtype=np.float32)
-    out[:n, : lay.features_size] = obs  # float64 -> float32 once, as the observation space is
+        dist[:, np.arange(n), np.arange(n)] = np.inf
+        dist[~np.broadcast_to(present[:, None, :], dist.shape)] = np.inf  # absent robots sort last
+        nearest = np.argsort(dist, axis=2, kind="stable")[..., :slots]
+        filled = np.arange(slots)[None, :] < np.minimum(lay.num_neighbours, ep.num_robots - 1)[:, None]  # (E, L)
+        copy, row = np.arange(e_count)[:, None, None], np.arange(n)[None, :, None]
+        nb = np.zeros((e_count, n, lay.num_neighbours, lay.neighbour_slot_size))
+        nb[:, :, :slots, NEIGHBOUR_PRESENT] = filled[:, None, :]
+        nb[:, :, :slots, NEIGHBOUR_RELATIVE_POSITION] = np.where(
+            filled[:, None, :, None], diff[copy, row, nearest], 0.0
+        )
+        nb[:, :, :slots, NEIGHBOUR_SUPPLIES_START:] = np.where(
+            filled[:, None, :, None], ep.supplies[copy, nearest], 0.0
+        )
+        obs[..., lay.neighbours_start : lay.features_size] = nb.reshape(e_count, n, -1)
+    out = np.zeros((e_count, n, lay.size), dtype=np.float32)
+    out[..., : lay.features_size] = obs  # float64 -> float32 once, as the observation space is
     if lay.presence:
-        out[:n, lay.presence_index] = 1.0
+        out[..., lay.presence_index] = 1.0
+    out[~present] = 0.0
     return out
 
 
@@ -381,21 +490,54 @@ def build_state(
     coverage: Coverage,
     frame: Frame,
 ) -> np.ndarray:
-    """The global state vector (`StateLayout`), float32; absent robots and padding are zeros."""
-    sc, cov, lay = scenario, coverage, layout
-    n, m = sc.num_robots, sc.num_demands
-    robots = np.zeros((lay.num_robot_slots, lay.robot_size))
-    robots[:n, ROBOT_PRESENT] = 1.0
-    robots[:n, ROBOT_POSITION] = frame.normalise(positions)
-    robots[:n, ROBOT_VELOCITY] = np.clip(velocities / sc.v_max, -1.0, 1.0)  # boundary projection can add ~1e-6
-    robots[:n, ROBOT_SUPPLIES_START:] = sc.supplies
-    demands = np.zeros((lay.num_demand_slots, lay.demand_size))
-    demands[:m, STATE_DEMAND_PRESENT] = 1.0
-    demands[:m, STATE_DEMAND_LOCATION] = frame.normalise(sc.demand_locations)
-    demands[:m, STATE_DEMAND_QUANTITIES_START:] = sc.demands
-    cells = np.zeros((lay.num_demand_slots, lay.num_robot_slots, _CELL_SIZE))
-    cells[:m, :n, CELL_MEMBER] = cov.member
-    cells[:m, :n, CELL_RELATIVE_CENTROID] = (cov.centroid - positions[None]) / frame.scale
-    cells[:m, :n, CELL_LOG_MASS] = _log10(cov.mass, cov.member)
-    cells[:m, :n, CELL_LOG_COST] = _log10(cov.cost, cov.member)
-    return np.concatenate([robots.ravel(), demands.ravel(), cells.ravel()]).astype(np.float32)
+    """The global state vector (`StateLayout`), float32; absent robots and padding are zeros.
+    One copy of `build_state_batch`."""
+    cov = coverage
+    return build_state_batch(
+        layout,
+        EpisodeArrays.of(scenario, frame),
+        positions[None],
+        velocities[None],
+        cov.member[None],
+        cov.centroid[None],
+        cov.mass[None],
+        cov.cost[None],
+    )[0]
+
+
+def build_state_batch(
+    layout: StateLayout,
+    episode: EpisodeArrays,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    member: np.ndarray,
+    centroid: np.ndarray,
+    mass: np.ndarray,
+    cost: np.ndarray,
+) -> np.ndarray:
+    """The global states of E copies, float32 ``(E, layout.size)``; arguments as
+    `build_observations_batch` (N <= ``num_robot_slots``, M <= ``num_demand_slots``)."""
+    lay, ep = layout, episode
+    e_count, n = positions.shape[:2]
+    m = member.shape[1]
+    present = (np.arange(n)[None, :] < ep.num_robots[:, None])[..., None]
+    demand_present = (np.arange(m)[None, :] < ep.num_demands[:, None])[..., None]
+    scale = ep.scale[:, None, None]
+    robots = np.zeros((e_count, lay.num_robot_slots, lay.robot_size))
+    robots[:, :n, ROBOT_PRESENT] = present[..., 0]
+    robots[:, :n, ROBOT_POSITION] = np.where(present, (positions - ep.centre[:, None, :]) / scale, 0.0)
+    velocity = np.clip(velocities / ep.v_max[:, None, None], -1.0, 1.0)  # projection can add ~1e-6
+    robots[:, :n, ROBOT_VELOCITY] = np.where(present, velocity, 0.0)
+    robots[:, :n, ROBOT_SUPPLIES_START:] = ep.supplies[:, :n]
+    demands = np.zeros((e_count, lay.num_demand_slots, lay.demand_size))
+    demands[:, :m, STATE_DEMAND_PRESENT] = demand_present[..., 0]
+    location = (ep.demand_locations[:, :m] - ep.centre[:, None, :]) / scale
+    demands[:, :m, STATE_DEMAND_LOCATION] = np.where(demand_present, location, 0.0)
+    demands[:, :m, STATE_DEMAND_QUANTITIES_START:] = ep.demands[:, :m]
+    cells = np.zeros((e_count, lay.num_demand_slots, lay.num_robot_slots, _CELL_SIZE))
+    cells[:, :m, :n, CELL_MEMBER] = member
+    cells[:, :m, :n, CELL_RELATIVE_CENTROID] = (centroid - positions[:, None]) / scale[..., None]
+    cells[:, :m, :n, CELL_LOG_MASS] = _log10(mass, member)
+    cells[:, :m, :n, CELL_LOG_COST] = _log10(cost, member)
+    flat = [robots.reshape(e_count, -1), demands.reshape(e_count, -1), cells.reshape(e_count, -1)]
+    return np.concatenate(flat, axis=1).astype(np.float32)
