@@ -95,6 +95,19 @@ class ScenarioBatch:
         """E."""
         return len(self.scenarios)
 
+    def take(self, indices) -> ScenarioBatch:
+        """A new batch of the copies ``indices`` (in that order), sharing nothing with this one."""
+        indices = np.asarray(indices, dtype=np.int64)
+        out = object.__new__(ScenarioBatch)
+        for name, value in vars(self).items():
+            if isinstance(value, np.ndarray):
+                setattr(out, name, value[indices].copy())
+            elif name == "scenarios":
+                setattr(out, name, [value[i] for i in indices])
+            else:
+                setattr(out, name, value)
+        return out
+
     def set(self, index: int, scenario: Scenario) -> None:
         """Make copy ``index`` hold ``scenario`` (e.g. at that copy's reset)."""
         if not isinstance(scenario, Scenario):
