@@ -16,9 +16,11 @@ Rates: env-steps/s = E x steps / wall second (one env-step is one copy advancing
 agent-steps/s = robots present x steps / wall second. Random actions, drawn beforehand.
 Episodes are 500 steps (autoreset included in the timing once per 500 steps). Each cell is
 the median of ``--rounds`` measurements of at least ``--seconds`` (and at least 2 steps), with
-the three envs of one E measured one after the other, so the ratios share the machine's state.
+every cell measured once per round (interleaved), so the ratios share the machine's state.
+Ratios are of env-steps per CPU second of this process (the steadier figure on a shared
+machine); with ``--threads 1`` (numba and torch) that is the work each env needs per step.
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_vector.py [--seconds 2] [--rounds 1]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_vector.py [--seconds 2] [--rounds 1] [--threads 1]
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import time
 
 import numba
 import numpy as np
+from tqdm import tqdm
 
 import supply_env
 from supply_env.env import SupplyCoverageParallelEnv
@@ -48,18 +51,24 @@ def _rss_mb() -> float:
     raise RuntimeError("no VmRSS in /proc/self/status")
 
 
-def timed(step, seconds: float, min_steps: int = 2) -> tuple[int, float]:
-    """(steps, wall seconds) of calling ``step(k)`` for k = 0, 1, ... for ``seconds``."""
-    steps, start = 0, time.perf_counter()
+def timed(step, seconds: float, min_steps: int = 2) -> tuple[int, float, float]:
+    """(steps, wall seconds, CPU seconds of this process) of calling ``step(k)`` for k = 0, 1,
+    ... for at least ``seconds`` of wall time."""
+    steps, start, cpu = 0, time.perf_counter(), time.process_time()
     while steps < min_steps or time.perf_counter() - start < seconds:
         step(steps)
         steps += 1
-    return steps, time.perf_counter() - start
+    return steps, time.perf_counter() - start, time.process_time() - cpu
 
 
-def vector_rate(scenario: str, tau: float, num_envs: int, seconds: float) -> tuple[float, float]:
-    """(env-steps/s, agent-steps/s) of the vector env."""
-    venv = supply_env.vector_env(scenario=scenario, num_envs=num_envs, tau=tau)
+def _rates(count: int, agents: int, steps: int, wall: float, cpu: float) -> tuple[float, float, float]:
+    """(env-steps per wall s, agent-steps per wall s, env-steps per CPU s)."""
+    return count * steps / wall, agents / wall, count * steps / cpu
+
+
+def vector_rate(scenario: str, tau: float, num_envs: int, seconds: float, threads: int):
+    """`_rates` of the vector env."""
+    venv = supply_env.vector_env(scenario=scenario, num_envs=num_envs, tau=tau, num_threads=threads)
     venv.reset(seed=0)
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1.0, 1.0, size=(8, num_envs, venv.num_agents, 2))
@@ -70,12 +79,16 @@ def vector_rate(scenario: str, tau: float, num_envs: int, seconds: float) -> tup
         venv.step(actions[k % len(actions)])
         agents[0] += int(venv.present.sum())
 
-    steps, wall = timed(step, seconds)
-    return num_envs * steps / wall, agents[0] / wall
+    return _rates_of(num_envs, agents, step, seconds)
 
 
-def looped_rate(scenario: str, tau: float, num_envs: int, seconds: float) -> tuple[float, float]:
-    """(env-steps/s, agent-steps/s) of E fixed-roster ParallelEnvs stepped in a Python loop."""
+def _rates_of(count: int, agents: list, step, seconds: float) -> tuple[float, float, float]:
+    steps, wall, cpu = timed(step, seconds)
+    return _rates(count, agents[0], steps, wall, cpu)
+
+
+def looped_rate(scenario: str, tau: float, num_envs: int, seconds: float):
+    """`_rates` of E fixed-roster ParallelEnvs stepped in a Python loop."""
     envs = [SupplyCoverageParallelEnv(scenario=scenario, tau=tau, roster="fixed") for _ in range(num_envs)]
     for e, env in enumerate(envs):
         env.reset(seed=e)
@@ -91,12 +104,11 @@ def looped_rate(scenario: str, tau: float, num_envs: int, seconds: float) -> tup
             if not env.agents:
                 env.reset()
 
-    steps, wall = timed(step, seconds)
-    return num_envs * steps / wall, count[0] / wall
+    return _rates_of(num_envs, count, step, seconds)
 
 
-def vmas_rate(num_envs: int, seconds: float) -> tuple[float, float]:
-    """(env-steps/s, agent-steps/s) of VMAS simple_spread, N = 10, on the CPU."""
+def vmas_rate(num_envs: int, seconds: float):
+    """`_rates` of VMAS simple_spread, N = 10, on the CPU (torch's thread count as set)."""
     import torch
     import vmas
 
@@ -109,12 +121,12 @@ def vmas_rate(num_envs: int, seconds: float) -> tuple[float, float]:
         env.step(actions[k % len(actions)])
 
     env.step(actions[0])
-    steps, wall = timed(step, seconds)
-    return num_envs * steps / wall, 10 * num_envs * steps / wall
+    steps, wall, cpu = timed(step, seconds)
+    return _rates(num_envs, 10 * num_envs * steps, steps, wall, cpu)
 
 
-def mpe2_rate(seconds: float) -> tuple[float, float]:
-    """(env-steps/s, agent-steps/s) of one MPE2 simple_spread_v3, N = 10, continuous."""
+def mpe2_rate(seconds: float):
+    """`_rates` of one MPE2 simple_spread_v3, N = 10, continuous."""
     from mpe2 import simple_spread_v3
 
     env = simple_spread_v3.parallel_env(N=10, continuous_actions=True, max_cycles=500)
@@ -127,8 +139,8 @@ def mpe2_rate(seconds: float) -> tuple[float, float]:
         if not env.agents:
             env.reset()
 
-    steps, wall = timed(step, seconds)
-    return steps / wall, 10 * steps / wall
+    steps, wall, cpu = timed(step, seconds)
+    return _rates(1, 10 * steps, steps, wall, cpu)
 
 
 def memory_child(kind: str, scenario: str, num_envs: int) -> None:
@@ -168,11 +180,11 @@ def memory_per_copy(kind: str, scenario: str, small: int, large: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=2.0, help="least length of one measurement")
-    parser.add_argument("--rounds", type=int, default=1, help="measurements per cell (median)")
+    parser.add_argument("--seconds", type=float, default=2.0, help="least wall time of one measurement")
+    parser.add_argument("--rounds", type=int, default=1, help="measurements per cell, interleaved (median)")
     parser.add_argument("--batch", type=int, nargs="+", default=[1, 4, 16, 64, 256], help="values of E")
     parser.add_argument("--scenarios", nargs="+", default=["paper1", "paper2"])
-    parser.add_argument("--no-looped-above", type=int, default=256, help="skip the looped envs for larger E")
+    parser.add_argument("--threads", type=int, default=None, help="numba and torch threads (default: theirs)")
     parser.add_argument("--json", help="also write the results to this file")
     parser.add_argument("--memory-child", nargs=3, metavar=("KIND", "SCENARIO", "E"), help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -183,42 +195,54 @@ def main() -> None:
 
     import torch
 
-    def median(fn):
-        samples = [fn() for _ in range(args.rounds)]
-        return tuple(float(np.median([s[i] for s in samples])) for i in range(2))
-
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    threads = args.threads or numba.get_num_threads()
     print(
         f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__} "
-        f"({numba.config.NUMBA_NUM_THREADS} threads, layer {numba.config.THREADING_LAYER}), torch "
-        f"{torch.__version__} ({torch.get_num_threads()} threads); {os.cpu_count()} CPUs; "
+        f"({threads} threads), torch {torch.__version__} ({torch.get_num_threads()} threads); "
+        f"{os.cpu_count()} CPUs; load average {os.getloadavg()[0]:.1f} at the start; "
         f"{args.rounds} round(s) of >= {args.seconds:g} s; random actions"
     )
-    rows, reference = [], {}
+    cells = []  # (name, tau label, E, how, function)
     for num_envs in args.batch:
-        reference[num_envs] = median(lambda: vmas_rate(num_envs, args.seconds))
-        rows.append(("VMAS simple_spread N=10", "-", num_envs, "vmas", *reference[num_envs]))
+        cells.append(("VMAS simple_spread N=10", "-", num_envs, "vmas", lambda e=num_envs: vmas_rate(e, args.seconds)))
         for scenario in args.scenarios:
             for label, tau in TAUS.items():
-                vec = median(lambda: vector_rate(scenario, tau, num_envs, args.seconds))
-                rows.append((scenario, f"{tau:g} ({label})", num_envs, "vector", *vec))
-                if num_envs <= args.no_looped_above:
-                    loop = median(lambda: looped_rate(scenario, tau, num_envs, args.seconds))
-                    rows.append((scenario, f"{tau:g} ({label})", num_envs, "looped", *loop))
-    mpe = median(lambda: mpe2_rate(args.seconds))
-    rows.append(("MPE2 simple_spread_v3 N=10", "-", 1, "single env", *mpe))
-
-    looped = {(r[0], r[1], r[2]): r[4] for r in rows if r[3] == "looped"}
+                for how, fn in (("vector", vector_rate), ("looped", looped_rate)):
+                    extra = (threads,) if how == "vector" else ()
+                    cells.append(
+                        (
+                            scenario,
+                            f"{tau:g} ({label})",
+                            num_envs,
+                            how,
+                            lambda f=fn, s=scenario, t=tau, e=num_envs, x=extra: f(s, t, e, args.seconds, *x),
+                        )
+                    )
+    cells.append(("MPE2 simple_spread_v3 N=10", "-", 1, "single env", lambda: mpe2_rate(args.seconds)))
+    samples = [[] for _ in cells]
+    for _ in tqdm(range(args.rounds), desc="rounds"):  # interleaved: every cell once per round
+        for k, cell in enumerate(tqdm(cells, desc="cells", leave=False)):
+            samples[k].append(cell[4]())
+    rows = [
+        (*cell[:4], *(float(np.median([s[i] for s in samp])) for i in range(3))) for cell, samp in zip(cells, samples)
+    ]
+    vmas = {r[2]: r for r in rows if r[3] == "vmas"}
+    looped = {(r[0], r[1], r[2]): r for r in rows if r[3] == "looped"}
     print(
         f"\n{'env':28s} {'tau':>18s} {'E':>4s} {'how':>10s} {'env-steps/s':>12s} {'agent-steps/s':>14s}"
-        f" {'vs VMAS':>8s} {'vs looped':>10s}"
+        f" {'env-steps/CPU-s':>16s} {'vs VMAS':>8s} {'vs looped':>10s}"
     )
-    for name, tau, e, how, env_rate, agent_rate in rows:
-        vs_vmas = env_rate / reference[e][0] if e in reference else float("nan")
+    for name, tau, e, how, env_rate, agent_rate, cpu_rate in rows:
+        vs_vmas = f"{cpu_rate / vmas[e][6]:7.2f}x" if e in vmas else ""
         base = looped.get((name, tau, e))
-        vs_loop = f"{env_rate / base:9.2f}x" if how == "vector" and base else ""
+        vs_loop = f"{cpu_rate / base[6]:9.2f}x" if how == "vector" and base else ""
         print(
-            f"{name:28s} {tau:>18s} {e:4d} {how:>10s} {env_rate:12.1f} {agent_rate:14.1f} {vs_vmas:7.2f}x {vs_loop:>10s}"
+            f"{name:28s} {tau:>18s} {e:4d} {how:>10s} {env_rate:12.1f} {agent_rate:14.1f} {cpu_rate:16.1f}"
+            f" {vs_vmas:>8s} {vs_loop:>10s}"
         )
+    print("(ratios: env-steps per CPU second, this process; wall rates in the first two columns)")
 
     memory = {}
     small, large = 1, max(args.batch)
@@ -228,11 +252,21 @@ def main() -> None:
     print(f"\nresident memory per extra copy (RSS at E = {large} minus E = {small}, after 20 steps, child processes)")
     for (kind, scenario), (per_copy, rss) in memory.items():
         print(f"{kind:8s} {scenario:8s} {1024 * per_copy:8.1f} kB per copy   (RSS {rss[0]:.1f} -> {rss[1]:.1f} MB)")
+    print(f"load average {os.getloadavg()[0]:.1f} at the end")
 
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(
                 {
+                    "columns": [
+                        "env",
+                        "tau",
+                        "E",
+                        "how",
+                        "env_steps_per_s",
+                        "agent_steps_per_s",
+                        "env_steps_per_cpu_s",
+                    ],
                     "rows": rows,
                     "memory_mb_per_copy": {f"{k} {s}": v[0] for (k, s), v in memory.items()},
                     "args": vars(args),

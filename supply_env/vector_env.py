@@ -103,6 +103,7 @@ class SupplyCoverageVectorEnv:
         "autoreset_mode": AutoresetMode.SAME_STEP,
         "render_modes": [],
     }
+    render_mode = None  # no rendering (gymnasium's VectorEnv and SB3 read this attribute)
 
     def __init__(self, *, num_envs: int = 64, num_threads: int | None = None, **env_kwargs: Any) -> None:
         check_kwargs(env_kwargs, _ENV_KWARGS, "SupplyCoverageVectorEnv()")

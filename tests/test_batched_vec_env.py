@@ -1,0 +1,65 @@
+"""The SB3 adapter over the batched env: slots, masks, bootstrapping information, PPO runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("torch")
+
+from supply_env.training.batched_vec_env import BatchedVecEnv  # noqa: E402
+from supply_env.training.vec_env import MaskedRolloutBuffer, MaskedVecNormalize, attach_active_mask  # noqa: E402
+
+import supply_env  # noqa: E402
+
+
+def test_slots_mirror_the_vector_env_and_mask_absent_robots():
+    kwargs = dict(scenario="paper1", max_cycles=4)
+    adapter = BatchedVecEnv(supply_env.vector_env(num_envs=3, **kwargs))
+    twin = supply_env.vector_env(num_envs=3, **kwargs)
+    n = twin.num_agents
+    adapter.seed(11)
+    obs = adapter.reset()
+    twin_obs, info = twin.reset(seed=11)
+    assert adapter.num_envs == 3 * n
+    assert np.array_equal(obs, twin_obs.reshape(3 * n, -1))
+    assert np.array_equal(adapter.active, info["present"].reshape(-1))
+    rng = np.random.default_rng(0)
+    for t in range(9):
+        actions = rng.uniform(-1, 1, size=(3 * n, 2))
+        adapter.step_async(actions)
+        obs, rewards, dones, infos = adapter.step_wait()
+        acted = info["present"].reshape(-1)
+        twin_obs, twin_rewards, _, truncs, info = twin.step(actions.reshape(3, n, 2))
+        assert np.array_equal(obs, twin_obs.reshape(3 * n, -1))
+        assert np.array_equal(rewards, twin_rewards.reshape(-1).astype(np.float32))
+        assert np.array_equal(adapter.transition_active, acted)
+        assert np.array_equal(adapter.active, info["present"].reshape(-1))
+        assert np.all(rewards[~acted] == 0.0)
+        ended = (t + 1) % 4 == 0
+        assert np.all(dones == ended)
+        for slot, slot_info in enumerate(infos):
+            assert slot_info["active"] == acted[slot]
+            if ended and acted[slot]:  # present robots bootstrap from the final observation
+                assert slot_info["TimeLimit.truncated"] is True
+                assert np.array_equal(slot_info["terminal_observation"], info["final_obs"].reshape(3 * n, -1)[slot])
+                assert slot_info["episode"]["l"] == 4
+            else:
+                assert "terminal_observation" not in slot_info and "episode" not in slot_info
+
+
+def test_ppo_learns_on_present_slots_only():
+    from stable_baselines3 import PPO
+
+    venv = MaskedVecNormalize(BatchedVecEnv(supply_env.vector_env(scenario="paper1", num_envs=2, tau=32.0)))
+    venv.seed(3)
+    model = PPO(
+        "MlpPolicy", venv, n_steps=16, batch_size=96, n_epochs=1, rollout_buffer_class=MaskedRolloutBuffer, seed=0
+    )
+    attach_active_mask(model)
+    model.learn(total_timesteps=2 * 15 * 16)
+    buffer = model.rollout_buffer
+    present = buffer.active.sum(axis=1)  # per step, the present slots of both copies
+    assert np.all(present == present[0]) and 10 <= present[0] < 30  # N in 5..15 per copy, not 30
+    assert buffer.num_active == int(present.sum())

@@ -1,0 +1,136 @@
+"""The batched env (`supply_env.vector_env`) as a stable-baselines3 VecEnv, parameter sharing.
+
+The same contract as `training.vec_env.ParallelEnvVecEnv` (read its module docstring), over
+one `SupplyCoverageVectorEnv` instead of a list of ParallelEnvs: every robot slot of every copy
+is one SB3 sub-environment (slot ``c * N + i`` is robot ``i`` of copy ``c``), ``seed(s)``
+seeds copy ``c`` with ``s + c`` at the next ``reset()``, a truncated slot gets
+``info["TimeLimit.truncated"]`` and ``info["terminal_observation"]`` (the vector env's
+``final_obs``) so SB3 bootstraps, and SB3's ``info["episode"]`` is written for present slots.
+
+Absent robots (the fixed roster's slots that are not in this episode's team) are padding:
+their observation is all zeros and their reward 0 (the vector env's), their actions are
+ignored, and ``active`` / ``transition_active`` mark them, so that
+`training.vec_env.MaskedRolloutBuffer` and `training.vec_env.MaskedVecNormalize` leave them
+out of learning exactly as they do for ParallelEnvVecEnv's padding. (The class derives from
+ParallelEnvVecEnv only so that `training.vec_env.active_masks` finds those masks; it shares
+no code with it.)
+
+When a copy's episode ends, the vector env has already reset it (same-step autoreset): all
+its slots report ``done``; the present ones carry the final observation.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
+from supply_env.training.vec_env import ParallelEnvVecEnv
+
+from supply_env.vector_env import SupplyCoverageVectorEnv
+
+__all__ = ["BatchedVecEnv"]
+
+
+class BatchedVecEnv(ParallelEnvVecEnv):
+    """One SB3 sub-environment per robot slot of a `SupplyCoverageVectorEnv`.
+
+    :param venv: the vector env (its ``num_envs`` copies x ``num_agents`` slots become
+        ``num_envs`` of this VecEnv).
+
+    Attributes beyond the SB3 ``VecEnv`` API: ``active`` (slots whose current observation is
+    a present robot), ``transition_active`` (slots that acted in the last step), ``venv``,
+    ``agent_ids``, ``agents_per_env``.
+    """
+
+    def __init__(self, venv: SupplyCoverageVectorEnv):  # noqa: D107 (ParallelEnvVecEnv's is not called)
+        if not isinstance(venv, SupplyCoverageVectorEnv):
+            raise TypeError(f"venv must be a SupplyCoverageVectorEnv, got {type(venv).__name__}")
+        self.venv = venv
+        self.agent_ids = list(venv.possible_agents)
+        self.agents_per_env = venv.num_agents
+        self.num_copies = venv.num_envs
+        num_envs = self.num_copies * self.agents_per_env
+        VecEnv.__init__(self, num_envs, venv.single_observation_space, venv.single_action_space)
+        self.active = np.zeros(num_envs, dtype=bool)
+        self.transition_active = np.zeros(num_envs, dtype=bool)
+        self._episode_return = np.zeros(num_envs, dtype=np.float64)
+        self._episode_length = np.zeros(num_envs, dtype=np.int64)
+        self._t0 = time.time()
+        self._actions: np.ndarray | None = None
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed copy ``c`` with ``seed + c`` at the next ``reset()`` (returned per slot)."""
+        if seed is None:
+            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
+        self._seeds = [seed + slot // self.agents_per_env for slot in range(self.num_envs)]
+        return self._seeds
+
+    def reset(self) -> np.ndarray:
+        seeds = [self._seeds[c * self.agents_per_env] for c in range(self.num_copies)]
+        obs, info = self.venv.reset(seed=seeds)
+        self._reset_seeds()
+        self._reset_options()
+        self.active = info["present"].reshape(-1).copy()
+        self.transition_active[:] = False
+        self._episode_return[:] = 0.0
+        self._episode_length[:] = 0
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return obs.reshape(self.num_envs, -1)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without a pending step_async(actions)")
+        actions = self._actions.reshape(self.num_copies, self.agents_per_env, 2).astype(np.float64)
+        self._actions = None
+        self.transition_active = self.active.copy()
+        obs, rewards, terms, truncs, info = self.venv.step(actions)
+        flat_rewards = rewards.reshape(-1).astype(np.float32)
+        acted = self.transition_active
+        self._episode_return[acted] += rewards.reshape(-1)[acted]
+        self._episode_length[acted] += 1
+        ended = np.asarray(info.get("_final_obs", np.zeros(self.num_copies, dtype=bool)))
+        dones = np.repeat(ended, self.agents_per_env)
+        infos: list[dict[str, Any]] = [{"active": bool(a)} for a in acted]
+        if np.any(ended):
+            final_obs = info["final_obs"].reshape(self.num_envs, -1)
+            terminated = terms.reshape(-1)
+            now = round(time.time() - self._t0, 6)
+            for slot in np.flatnonzero(dones & acted):
+                infos[slot]["TimeLimit.truncated"] = not bool(terminated[slot])
+                infos[slot]["terminal_observation"] = final_obs[slot].copy()
+                infos[slot]["episode"] = {
+                    "r": float(self._episode_return[slot]),
+                    "l": int(self._episode_length[slot]),
+                    "t": now,
+                }
+            self._episode_return[dones] = 0.0
+            self._episode_length[dones] = 0
+        self.active = info["present"].reshape(-1).copy()
+        return obs.reshape(self.num_envs, -1), flat_rewards, dones, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """Attribute of the vector env, once per slot."""
+        return [getattr(self.venv, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self.venv, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        """Call a method of the vector env, once per slot."""
+        return [getattr(self.venv, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None] * self.num_copies
