@@ -253,6 +253,23 @@ class SupplyCoverageVectorEnv:
         return self._coverage
 
     @property
+    def scenario_batch(self) -> ScenarioBatch:
+        """The copies' scenarios packed for `evaluate_batch` (do not modify)."""
+        if self._batch is None:
+            raise RuntimeError("no scenarios before reset()")
+        return self._batch
+
+    @property
+    def dt(self) -> np.ndarray:
+        """(E,) each copy's time step."""
+        return _readonly(self._dt)
+
+    @property
+    def v_max(self) -> np.ndarray:
+        """(E,) each copy's speed limit."""
+        return _readonly(self._episode.v_max)
+
+    @property
     def scenarios(self) -> list[Scenario]:
         """Each copy's current `Scenario`."""
         if self._batch is None:
