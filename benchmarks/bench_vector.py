@@ -12,6 +12,10 @@ default quadrature accuracy (tau = 16) and the training accuracy (tau = 32,
 - resident memory per extra copy of the vector env (and of a looped ParallelEnv), from child
   processes that build E = 1 and E = 256 copies and step them.
 
+Every group of measurements (VMAS at one E; supply_env at one E; MPE2) runs in its own child
+process: in a process where numba's OpenMP threading layer had run parallel loops, torch (and
+so VMAS) was measured 10-80x slower, so the two never share a process here.
+
 Rates: env-steps/s = E x steps / wall second (one env-step is one copy advancing once),
 agent-steps/s = robots present x steps / wall second. Random actions, drawn beforehand.
 Episodes are 500 steps (autoreset included in the timing once per 500 steps). Each cell is
@@ -178,6 +182,45 @@ def memory_per_copy(kind: str, scenario: str, small: int, large: int) -> float:
     return (rss[1] - rss[0]) / (large - small), rss
 
 
+def cell_child(kind: str, num_envs: int, args) -> None:
+    """Measure one group of cells and print them as JSON rows (run in a child process)."""
+    rows = []
+    if kind == "vmas":
+        import torch
+
+        if args.threads is not None:
+            torch.set_num_threads(args.threads)
+        rows.append(("VMAS simple_spread N=10", "-", num_envs, "vmas", *vmas_rate(num_envs, args.seconds)))
+    elif kind == "mpe2":
+        rows.append(("MPE2 simple_spread_v3 N=10", "-", 1, "single env", *mpe2_rate(args.seconds)))
+    else:
+        for scenario in args.scenarios:
+            for label, tau in TAUS.items():
+                name = f"{tau:g} ({label})"
+                rows.append(
+                    (
+                        scenario,
+                        name,
+                        num_envs,
+                        "vector",
+                        *vector_rate(scenario, tau, num_envs, args.seconds, args.threads),
+                    )
+                )
+                rows.append((scenario, name, num_envs, "looped", *looped_rate(scenario, tau, num_envs, args.seconds)))
+    print(json.dumps(rows))
+
+
+def _child(argv: list[str]) -> list:
+    out = subprocess.run(
+        [sys.executable, __file__, *argv],
+        check=True,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.0, help="least wall time of one measurement")
@@ -187,47 +230,38 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None, help="numba and torch threads (default: theirs)")
     parser.add_argument("--json", help="also write the results to this file")
     parser.add_argument("--memory-child", nargs=3, metavar=("KIND", "SCENARIO", "E"), help=argparse.SUPPRESS)
+    parser.add_argument("--cell-child", nargs=2, metavar=("KIND", "E"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.memory_child:
         kind, scenario, count = args.memory_child
         memory_child(kind, scenario, int(count))
         return
+    if args.cell_child:
+        cell_child(args.cell_child[0], int(args.cell_child[1]), args)
+        return
 
     import torch
 
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
-    threads = args.threads or numba.get_num_threads()
+    threads = args.threads or numba.config.NUMBA_NUM_THREADS
+    torch_threads = args.threads or torch.get_num_threads()
     print(
         f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__} "
-        f"({threads} threads), torch {torch.__version__} ({torch.get_num_threads()} threads); "
+        f"({threads} threads), torch {torch.__version__} ({torch_threads} threads); "
         f"{os.cpu_count()} CPUs; load average {os.getloadavg()[0]:.1f} at the start; "
         f"{args.rounds} round(s) of >= {args.seconds:g} s; random actions"
     )
-    cells = []  # (name, tau label, E, how, function)
-    for num_envs in args.batch:
-        cells.append(("VMAS simple_spread N=10", "-", num_envs, "vmas", lambda e=num_envs: vmas_rate(e, args.seconds)))
-        for scenario in args.scenarios:
-            for label, tau in TAUS.items():
-                for how, fn in (("vector", vector_rate), ("looped", looped_rate)):
-                    extra = (threads,) if how == "vector" else ()
-                    cells.append(
-                        (
-                            scenario,
-                            f"{tau:g} ({label})",
-                            num_envs,
-                            how,
-                            lambda f=fn, s=scenario, t=tau, e=num_envs, x=extra: f(s, t, e, args.seconds, *x),
-                        )
-                    )
-    cells.append(("MPE2 simple_spread_v3 N=10", "-", 1, "single env", lambda: mpe2_rate(args.seconds)))
-    samples = [[] for _ in cells]
-    for _ in tqdm(range(args.rounds), desc="rounds"):  # interleaved: every cell once per round
-        for k, cell in enumerate(tqdm(cells, desc="cells", leave=False)):
-            samples[k].append(cell[4]())
-    rows = [
-        (*cell[:4], *(float(np.median([s[i] for s in samp])) for i in range(3))) for cell, samp in zip(cells, samples)
-    ]
+    # Each group runs in its own child process: torch (VMAS) in a process where numba's OpenMP
+    # threading layer has run parallel loops was measured 10-80x slower, so they never share one.
+    common = ["--seconds", str(args.seconds), "--scenarios", *args.scenarios]
+    if args.threads is not None:
+        common += ["--threads", str(args.threads)]
+    groups = [(kind, e) for e in args.batch for kind in ("vmas", "supply")] + [("mpe2", 1)]
+    samples: dict = {}
+    for _ in tqdm(range(args.rounds), desc="rounds"):  # interleaved: every group once per round
+        for kind, e in tqdm(groups, desc="groups", leave=False):
+            for row in _child(["--cell-child", kind, str(e), *common]):
+                samples.setdefault(tuple(row[:4]), []).append(row[4:])
+    rows = [(*key, *(float(np.median([s[i] for s in v])) for i in range(3))) for key, v in samples.items()]
     vmas = {r[2]: r for r in rows if r[3] == "vmas"}
     looped = {(r[0], r[1], r[2]): r for r in rows if r[3] == "looped"}
     print(
@@ -242,7 +276,7 @@ def main() -> None:
             f"{name:28s} {tau:>18s} {e:4d} {how:>10s} {env_rate:12.1f} {agent_rate:14.1f} {cpu_rate:16.1f}"
             f" {vs_vmas:>8s} {vs_loop:>10s}"
         )
-    print("(ratios: env-steps per CPU second, this process; wall rates in the first two columns)")
+    print("(ratios: env-steps per CPU second of the measuring process; wall rates in the first two columns)")
 
     memory = {}
     small, large = 1, max(args.batch)
