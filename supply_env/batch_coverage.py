@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -28,6 +29,9 @@ from supply_env.geometry import voronoi_tolerances
 from supply_env.scenario import _INSIDE_RTOL, Scenario
 
 __all__ = ["ScenarioBatch", "BatchCoverage", "evaluate_batch"]
+
+#: Most threads `evaluate_batch` may use: numba's pool size (``NUMBA_NUM_THREADS``).
+_MAX_THREADS: int = numba.config.NUMBA_NUM_THREADS  # pyright: ignore
 
 
 class ScenarioBatch:
@@ -275,10 +279,8 @@ def evaluate_batch(
     if num_threads is not None:
         if isinstance(num_threads, bool) or not isinstance(num_threads, (int, np.integer)):
             raise TypeError(f"num_threads must be an int or None, got {num_threads!r}")
-        if not 1 <= num_threads <= numba.config.NUMBA_NUM_THREADS:
-            raise ValueError(
-                f"num_threads must be in 1..{numba.config.NUMBA_NUM_THREADS} (NUMBA_NUM_THREADS), got {num_threads!r}"
-            )
+        if not 1 <= num_threads <= _MAX_THREADS:
+            raise ValueError(f"num_threads must be in 1..{_MAX_THREADS} (NUMBA_NUM_THREADS), got {num_threads!r}")
     _check_inside(batch, p)
 
     e_count, m, n = batch.num_copies, batch.max_demands, batch.max_robots
@@ -379,7 +381,7 @@ def evaluate_batch(
                 f"copy {e}: {name} is not finite (cell masses near float64's limit 1.8e308); the density "
                 f"of eqs. (6)-(8) is too large on this region"
             )
-    result = dict(
+    result: dict[str, Any] = dict(
         member=member.copy(),
         mass=mass,
         centroid=centroid,

@@ -63,7 +63,7 @@ class BatchedLloydPolicy:
         target = np.where(moving[..., None], weighted / np.where(moving, total, 1.0)[..., None], positions)
         v_max = venv.v_max[:, None, None]
         gain = (1.0 / venv.dt)[:, None, None] if self.gain is None else self.gain
-        u = limit_speed(gain * (target - positions), v_max)
+        u = limit_speed(gain * (target - positions), v_max)  # pyright: ignore  (v_max broadcasts per copy)
         fractions = u / v_max
         fractions[~venv.present] = 0.0
         return fractions

@@ -107,7 +107,9 @@ class SupplyCoverageVectorEnv:
 
     def __init__(self, *, num_envs: int = 64, num_threads: int | None = None, **env_kwargs: Any) -> None:
         check_kwargs(env_kwargs, _ENV_KWARGS, "SupplyCoverageVectorEnv()")
-        self.num_envs = positive_int("num_envs", num_envs)
+        count = positive_int("num_envs", num_envs)
+        assert count is not None  # (not allow_none)
+        self.num_envs: int = count
         if num_threads is not None:
             positive_int("num_threads", num_threads)
         self.num_threads = num_threads
@@ -172,7 +174,7 @@ class SupplyCoverageVectorEnv:
 
     def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Move every copy's robots; returns ``(obs, rewards, terminations, truncations, info)``."""
-        if self._coverage is None:
+        if self._coverage is None or self._batch is None:
             raise RuntimeError("step() called before reset()")
         present = self.present
         fractions = self._action_array(actions, present)
@@ -183,9 +185,7 @@ class SupplyCoverageVectorEnv:
         self._positions = self._keep_inside(proposed, present)
         self._velocities = (self._positions - previous) / self._dt[:, None, None]
         self._steps += 1
-        self._coverage = self._evaluate(self._batch, self._positions)
-
-        cov = self._coverage
+        cov = self._coverage = self._evaluate(self._batch, self._positions)
         costs = cov.cost.sum(axis=1)  # (E, N): J_i, summed over partitions as the ParallelEnv does
         team = cov.total_cost
         local_ratio = self._template._local_ratio
@@ -297,7 +297,9 @@ class SupplyCoverageVectorEnv:
         raise TypeError(f"seed must be an int, a sequence of {self.num_envs} ints or None, got {seed!r}")
 
     def _draw(self, e: int) -> Scenario:
-        scenario = self._template._source.draw(self._rngs[e])
+        rng = self._rngs[e]
+        assert rng is not None  # seeded by reset
+        scenario = self._template._source.draw(rng)
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario callable must return a Scenario, got {type(scenario).__name__}")
         self._template._check_fits(scenario)
@@ -305,6 +307,7 @@ class SupplyCoverageVectorEnv:
 
     def _start_episode(self, e: int, scenario: Scenario) -> None:
         n = scenario.num_robots
+        assert self._batch is not None  # built by the first reset
         self._batch.set(e, scenario)
         self._episode.set(e, scenario, Frame.of(scenario))
         self._positions[e] = 0.0
@@ -355,6 +358,7 @@ class SupplyCoverageVectorEnv:
 
     def _observations(self) -> np.ndarray:
         cov = self._coverage
+        assert cov is not None
         return build_observations_batch(
             self.observation_layout,
             self._episode,
@@ -368,17 +372,19 @@ class SupplyCoverageVectorEnv:
         )
 
     def _info(self) -> dict[str, Any]:
-        present = self.present
+        present, cov = self.present, self._coverage
+        assert cov is not None
         return {
             "present": present,
-            "cost": np.where(present, self._coverage.cost.sum(axis=1), 0.0),
-            "team_cost": self._coverage.total_cost.copy(),
+            "cost": np.where(present, cov.cost.sum(axis=1), 0.0),
+            "team_cost": cov.total_cost.copy(),
         }
 
     def _autoreset(self, ended: np.ndarray, observations: np.ndarray, info: dict[str, Any]):
         """Same-step autoreset of the copies ``ended``: their next episode starts now."""
         for e in ended:
             self._start_episode(e, self._draw(e))
+        assert self._batch is not None and self._coverage is not None
         fresh = self._evaluate(self._batch.take(ended), self._positions[ended])
         self._coverage = _scatter(self._coverage, fresh, ended)
         mask = np.zeros(self.num_envs, dtype=bool)
