@@ -142,3 +142,9 @@ def test_bad_actions_and_calls_are_named():
         venv.step(bad)
     with pytest.raises(ValueError, match="num_envs = 2 entries"):
         venv.reset(seed=[1, 2, 3])
+
+
+def test_hardware_arena_copies_equal_parallel_envs():
+    # the 9 m x 3 m arena: evaluate_batch hands these copies to coverage.evaluate (pre-split)
+    _, episodes = _assert_same_as_parallel_envs("hardware1", 2, 4, seed=3, max_cycles=3)
+    assert episodes == 2
