@@ -87,7 +87,9 @@ class TrainConfig:
     eval_seed: int = 20_000
     """Periodic-evaluation episode e is reset with eval_seed + e (disjoint from training seeds and from evaluate's 10000+)."""
     resume: str | None = None
-    """Checkpoint .zip to resume from (its .vecnormalize.pkl beside it is loaded too); the timestep count continues."""
+    """Continue an interrupted run exactly: "auto" (the run folder <out_dir>/<run_name>; a new run if it does not exist yet), a run folder, or one of its checkpoints/ppo_<t>.zip. The run keeps its config.yaml (only total_timesteps, progress_bar and verbose may change) and appends to its logs; "auto" and a folder pick the latest complete checkpoint."""
+    overwrite: bool = False
+    """Delete an existing run folder of the same name and start again (without it, an existing folder is an error)."""
     progress_bar: bool = True
     """Show a tqdm/rich progress bar."""
     tensorboard: bool = True
@@ -176,6 +178,10 @@ class EvalConfig:
     """Learned policies act with the mean action (no sampling)."""
     progress_bar: bool = True
     """Show a progress bar over episodes."""
+    resume: bool = False
+    """Continue an interrupted evaluation of out_dir with the same settings: its completed episodes are kept, the rest are run."""
+    overwrite: bool = False
+    """Replace the results already in out_dir (without it, or resume, an out_dir holding results is an error)."""
     reuse: list = field(default_factory=list)
     """Earlier evaluation folders whose scripted-policy episodes are reused when their config.yaml has the same scenario, seeds, episodes, max_cycles, env_kwargs and controller_tau."""
 
@@ -359,7 +365,21 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         cfg.net_arch,
         "must be a non-empty list of positive integers",
     )
-    _check(cfg.resume is None or Path(cfg.resume).is_file(), c, "resume", cfg.resume, "must be an existing .zip file")
+    _check(
+        cfg.resume is None or cfg.resume == "auto" or Path(cfg.resume).is_dir() or Path(cfg.resume).suffix == ".zip",
+        c,
+        "resume",
+        cfg.resume,
+        "must be 'auto', a run folder or a checkpoint .zip",
+    )
+    _check(
+        cfg.resume is None or Path(cfg.resume).exists() or cfg.resume == "auto",
+        c,
+        "resume",
+        cfg.resume,
+        "does not exist",
+    )
+    _check(not (cfg.resume and cfg.overwrite), c, "overwrite", cfg.overwrite, "cannot be combined with resume")
     return cfg
 
 
@@ -376,28 +396,35 @@ def validate_eval(cfg: EvalConfig) -> EvalConfig:
     _check(cfg.episodes > 0, c, "episodes", cfg.episodes, "must be a positive integer")
     _check(cfg.max_cycles > 0, c, "max_cycles", cfg.max_cycles, "must be a positive integer")
     _check(len(cfg.policies) > 0, c, "policies", cfg.policies, "must name at least one policy")
+    _check(not (cfg.resume and cfg.overwrite), c, "overwrite", cfg.overwrite, "cannot be combined with resume")
     return cfg
 
 
 # --------------------------------------------------------------------------------------------
 # command line
 # --------------------------------------------------------------------------------------------
-def build_parser(cls: type, prog: str, description: str) -> argparse.ArgumentParser:
+def build_parser(
+    cls: type, prog: str, description: str, shown: dict[str, Any] | None = None, epilog: str | None = None
+) -> argparse.ArgumentParser:
     """An argparse parser with one flag per field; defaults are SUPPRESSed so that only the
-    flags actually given override lower layers (the YAML)."""
+    flags actually given override lower layers (the YAML). ``--help`` shows the dataclass
+    defaults, or the values of ``shown`` where given (e.g. the scenario's YAML entry)."""
     parser = argparse.ArgumentParser(
-        prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+        prog=prog, description=description, epilog=epilog, formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
     hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
-    defaults = cls()
+    defaults = {**dataclasses.asdict(cls()), **(shown or {})}
     for f in dataclasses.fields(cls):
         base, _ = _base_type(hints[f.name])
         flags = [f"--{f.name.replace('_', '-')}"] + ([f"--{f.name}"] if "_" in f.name else [])
-        help_text = docs.get(f.name, "") + f" (default: {getattr(defaults, f.name)!r})"
+        help_text = docs.get(f.name, "") + f" (default: {defaults[f.name]!r})"
         kwargs: dict[str, Any] = {"dest": f.name, "default": argparse.SUPPRESS, "help": help_text.replace("%", "%%")}
         if base is list:
             kwargs["nargs"] = "+"
+        elif base is bool:  # "--overwrite" alone means true; "--progress-bar false" still works
+            kwargs["nargs"] = "?"
+            kwargs["const"] = "true"
         parser.add_argument(*flags, **kwargs)
     return parser
 
@@ -408,9 +435,12 @@ def parse(
     prog: str,
     description: str,
     layers: typing.Callable[[dict[str, Any]], dict[str, Any]] | None = None,
+    shown: dict[str, Any] | None = None,
+    epilog: str | None = None,
 ) -> Any:
-    """Parse ``argv`` into ``cls``: defaults < ``layers(cli_values)`` < CLI flags."""
-    parser = build_parser(cls, prog, description)
+    """Parse ``argv`` into ``cls``: defaults < ``layers(cli_values)`` < CLI flags (``shown``
+    and ``epilog``: see `build_parser`)."""
+    parser = build_parser(cls, prog, description, shown, epilog)
     namespace = parser.parse_args(argv)
     cli = from_mapping(cls, vars(namespace), "command line")
     if "net_arch" in cli:  # list[int] from the command line

@@ -12,21 +12,28 @@ its VecNormalize statistics and metadata, and plot the learning curves.
 Run folder ``<out_dir>/<run_name>/``::
 
     config.yaml            resolved TrainConfig (every field)
-    command.txt            the exact command line
-    progress.csv, tb/      SB3 logger output (CSV and TensorBoard)
-    checkpoints/ppo_<t>.{zip,vecnormalize.pkl,json}
+    command.txt            every command line the run was started or resumed with
+    progress.csv, tb/      SB3 logger output (CSV and TensorBoard), appended to on resume
+    eval.csv               periodic held-out evaluation, appended to on resume
+    checkpoints/ppo_<t>.{zip,vecnormalize.pkl,state.pkl,json}   resumable (checkpoints.py)
     model.zip, model.vecnormalize.pkl, model.json   final model, normalisation statistics, metadata
     learning_curves.png
 
 ``model.json`` holds what evaluation needs to rebuild the env the model was trained on
 (scenario, max_cycles, reward, env_kwargs). Time steps are SB3's: one per agent slot per env
 step, padding slots of smaller teams included.
+
+A run folder is never silently reused: an existing ``--run-name`` is an error unless
+``--resume`` (continue it exactly, see ``training/checkpoints.py``) or ``--overwrite``
+(delete it and start again).
 """
 
 from __future__ import annotations
 
+import argparse
 import datetime as _dt
 import json
+import math
 import shlex
 import sys
 import time
@@ -36,7 +43,9 @@ from typing import Any
 import numpy as np
 import yaml
 from supply_env.training.config import (
+    ConfigError,
     TrainConfig,
+    from_mapping,
     load_hyperparams,
     parse,
     reward_argument,
@@ -46,31 +55,147 @@ from supply_env.training.config import (
 from supply_env.training.curves import plot_learning_curves
 from supply_env.training.imitation import learner_policy
 
+from supply_env.files import atomic_path, atomic_write_text, remove_tree
+
 MODEL_SUFFIX = ".zip"
-VECNORM_SUFFIX = ".vecnormalize.pkl"
-META_SUFFIX = ".json"
 COST_INFO_KEYS = ("team_cost", "total_cost", "J")
 """Per-agent ``info`` keys searched (in order) for the team cost J logged as rollout/final_J."""
 
+RESUME_MAY_CHANGE = ("total_timesteps", "progress_bar", "verbose", "resume", "out_dir", "run_name")
+"""Fields a resumed run may take from the command line; every other one comes from its config.yaml."""
+
+
+def _help_defaults(argv: list[str]) -> tuple[dict[str, Any] | None, str | None]:
+    """For ``--help``: the values that apply to the chosen scenario (ppo.yml over the
+    dataclass defaults), and an epilog that says where they come from."""
+    if not any(a in ("-h", "--help") for a in argv):
+        return None, None
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--scenario", default=TrainConfig.scenario)
+    pre.add_argument("--hyperparams", default=None)
+    known, _ = pre.parse_known_args(argv)
+    source = known.hyperparams or "training/hyperparams/ppo.yml"
+    epilog = (
+        f"Defaults shown are those of --scenario {known.scenario}: the dataclass defaults overridden by "
+        f"{source} [{known.scenario}]. Run 'supply-env train --scenario NAME --help' for another scenario."
+    )
+    return load_hyperparams(known.scenario, known.hyperparams), epilog
+
+
+def run_folder_of(resume: str, out_dir: str, run_name: str | None) -> Path:
+    """The run folder a ``--resume`` value names ("auto": <out_dir>/<run_name>)."""
+    if resume == "auto":
+        if run_name is None:
+            raise ConfigError("TrainConfig.resume='auto' needs --run-name (the run folder to continue)")
+        return Path(out_dir) / run_name
+    path = Path(resume)
+    return path if path.is_dir() else path.parent.parent  # <run>/checkpoints/ppo_<t>.zip
+
+
+def resumed_layer(cli: dict[str, Any]) -> dict[str, Any] | None:
+    """The saved config of the run ``cli['resume']`` continues (None: "auto" with no run yet).
+    Flags other than `RESUME_MAY_CHANGE` must agree with it."""
+    out_dir = cli.get("out_dir", TrainConfig.out_dir)
+    run_dir = run_folder_of(cli["resume"], out_dir, cli.get("run_name"))
+    config = run_dir / "config.yaml"
+    if not config.is_file():
+        if cli["resume"] == "auto" and not (run_dir.is_dir() and any(run_dir.iterdir())):
+            return None  # nothing to continue: a new run
+        raise ConfigError(f"TrainConfig.resume: {str(run_dir)!r} is not a run folder (no config.yaml)")
+    if cli["resume"] != "auto":  # the folder is named by the path; flags may only repeat it
+        if "out_dir" in cli and Path(cli["out_dir"]).resolve() != run_dir.parent.resolve():
+            raise ConfigError(
+                f"TrainConfig.out_dir: {cli['out_dir']!r} is not the resumed run's {str(run_dir.parent)!r}"
+            )
+        if "run_name" in cli and cli["run_name"] != run_dir.name:
+            raise ConfigError(f"TrainConfig.run_name: {cli['run_name']!r} is not the resumed run's {run_dir.name!r}")
+    saved = from_mapping(TrainConfig, yaml.safe_load(config.read_text()) or {}, str(config))
+    for key, value in cli.items():
+        if key not in RESUME_MAY_CHANGE and saved.get(key) != value:
+            raise ConfigError(
+                f"TrainConfig.{key}: a resumed run keeps its configuration ({saved.get(key)!r} in {config}), "
+                f"got {value!r}"
+            )
+    return saved | {"out_dir": str(run_dir.parent), "run_name": run_dir.name}
+
 
 def parse_args(argv: list[str] | None = None) -> TrainConfig:
-    """TrainConfig from the command line, with the scenario's YAML hyperparameters underneath."""
+    """TrainConfig from the command line, with the scenario's YAML hyperparameters underneath
+    (or, with ``--resume``, the resumed run's saved configuration)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
 
-    def yaml_layer(cli: dict[str, Any]) -> dict[str, Any]:
+    def layer(cli: dict[str, Any]) -> dict[str, Any]:
+        if cli.get("resume") is not None:
+            saved = resumed_layer(cli)
+            if saved is not None:
+                return saved
         scenario = cli.get("scenario", TrainConfig.scenario)
         return load_hyperparams(scenario, cli.get("hyperparams"))
 
-    cfg = parse(TrainConfig, argv, prog="supply-env train", description=__doc__.split("\n\n")[0], layers=yaml_layer)
+    shown, epilog = _help_defaults(argv)
+    cfg = parse(
+        TrainConfig,
+        argv,
+        prog="supply-env train",
+        description=__doc__.split("\n\n")[0],
+        layers=layer,
+        shown=shown,
+        epilog=epilog,
+    )
     return validate_train(cfg)
 
 
 # --------------------------------------------------------------------------------------------
-# saving and loading a model with its normalisation statistics
+# run folder
 # --------------------------------------------------------------------------------------------
 def stem_of(path: str | Path) -> Path:
-    """``runs/x/model.zip`` -> ``runs/x/model`` (the common stem of the three files)."""
+    """``runs/x/model.zip`` -> ``runs/x/model`` (the common stem of a model's files)."""
     path = Path(path)
     return path.with_suffix("") if path.suffix == MODEL_SUFFIX else path
+
+
+def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None]:
+    """The run folder, created or checked, and the checkpoint stem to resume from (None: a
+    new run). Never reuses an existing folder silently."""
+    from supply_env.training.checkpoints import cut_logs, is_complete, latest_complete, remove_later
+
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    run_dir = Path(cfg.out_dir) / (cfg.run_name or f"{cfg.scenario}__ppo__{cfg.seed}__{stamp}")
+    exists = run_dir.is_dir() and any(run_dir.iterdir())
+    if cfg.resume is None or not (run_dir / "config.yaml").is_file():
+        if exists and cfg.resume is None:
+            if not cfg.overwrite:
+                raise ConfigError(
+                    f"TrainConfig.run_name: run folder {str(run_dir)!r} already exists; add --resume auto to "
+                    "continue it, --overwrite to replace it, or choose another --run-name"
+                )
+            remove_tree(run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        return run_dir, None
+    if cfg.resume not in ("auto",) and Path(cfg.resume).suffix == MODEL_SUFFIX:
+        stem = stem_of(cfg.resume)
+        if not is_complete(stem):
+            raise ConfigError(f"TrainConfig.resume: checkpoint {cfg.resume!r} is incomplete or not resumable")
+    else:
+        stem = latest_complete(run_dir)
+    if stem is None:
+        print(f"note: {run_dir} has no complete checkpoint; starting it from the beginning", file=sys.stderr)
+        cut_logs(run_dir, None)
+        remove_tree(run_dir / "checkpoints")
+        return run_dir, None
+    for later in remove_later(run_dir, stem):
+        print(f"note: removed {later.name}, written after the checkpoint resumed from", file=sys.stderr)
+    return run_dir, stem
+
+
+def record_invocation(cfg: TrainConfig, run_dir: Path, command: str) -> None:
+    """config.yaml (the resolved config, rewritten) and command.txt (one entry per start or resume)."""
+    saved = to_dict(cfg) | {"resume": None, "overwrite": False}
+    atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(saved, sort_keys=False))
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    previous = (run_dir / "command.txt").read_text() if (run_dir / "command.txt").is_file() else ""
+    entry = f"{command or shlex.join(sys.argv)}\n# {stamp} process: {shlex.join(sys.argv)}\n"
+    atomic_write_text(run_dir / "command.txt", previous + entry)
 
 
 def model_metadata(cfg: TrainConfig, num_timesteps: int) -> dict[str, Any]:
@@ -89,41 +214,45 @@ def model_metadata(cfg: TrainConfig, num_timesteps: int) -> dict[str, Any]:
     }
 
 
-def save_model(model: Any, stem: str | Path, meta: dict[str, Any]) -> Path:
-    """Save ``<stem>.zip``, ``<stem>.vecnormalize.pkl`` (if normalising) and ``<stem>.json``."""
-    stem = stem_of(stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    model.save(str(stem) + MODEL_SUFFIX)
-    vecnorm = model.get_vec_normalize_env()
-    if vecnorm is not None:
-        vecnorm.save(str(stem) + VECNORM_SUFFIX)
-    Path(str(stem) + META_SUFFIX).write_text(json.dumps(meta, indent=2) + "\n")
-    return Path(str(stem) + MODEL_SUFFIX)
-
-
 # --------------------------------------------------------------------------------------------
 # callbacks
 # --------------------------------------------------------------------------------------------
-def make_callbacks(cfg: TrainConfig, run_dir: Path) -> list[Any]:
-    """Checkpointing and the extra logs (final team cost, masked explained variance)."""
+def make_callbacks(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None) -> list[Any]:
+    """Checkpointing, periodic evaluation, the extra logs (final team cost, masked explained
+    variance) and the progress bar; their schedules continue from a checkpoint's ``state``."""
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import explained_variance
+    from supply_env.training.checkpoints import capture_state, save_checkpoint
     from supply_env.training.vec_env import MaskedRolloutBuffer
 
+    saved = {} if state is None else state["callbacks"]
+
     class CheckpointCallback(BaseCallback):
-        """Every ``checkpoint_freq`` timesteps: model + VecNormalize statistics + metadata."""
+        """Every ``checkpoint_freq`` timesteps, between two PPO iterations (after the update,
+        before the next rollout, where nothing is half done): a resumable checkpoint."""
 
         def __init__(self) -> None:
             super().__init__()
-            self.next_at = cfg.checkpoint_freq
+            self.next_at = saved.get("checkpoint_next_at", cfg.checkpoint_freq)
 
         def _on_step(self) -> bool:
-            if cfg.checkpoint_freq and self.num_timesteps >= self.next_at:
-                stem = run_dir / "checkpoints" / f"ppo_{self.num_timesteps}"
-                save_model(self.model, stem, model_metadata(cfg, self.num_timesteps))
-                while self.next_at <= self.num_timesteps:
-                    self.next_at += cfg.checkpoint_freq
             return True
+
+        def _on_rollout_start(self) -> None:
+            self.maybe_save()
+
+        def _on_training_end(self) -> None:
+            self.maybe_save()
+
+        def maybe_save(self) -> None:
+            if not cfg.checkpoint_freq or self.num_timesteps < self.next_at:
+                return
+            while self.next_at <= self.num_timesteps:
+                self.next_at += cfg.checkpoint_freq
+            stem = run_dir / "checkpoints" / f"ppo_{self.num_timesteps}"
+            schedules = {"checkpoint_next_at": self.next_at, "eval_next_at": evaluation.next_at}
+            state = capture_state(self.model, run_dir, schedules)
+            save_checkpoint(self.model, stem, model_metadata(cfg, self.num_timesteps), state)
 
     class ExtraLogsCallback(BaseCallback):
         """rollout/final_J: median team cost J at the end of the episodes that ended in the
@@ -169,11 +298,11 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path) -> list[Any]:
 
         def __init__(self) -> None:
             super().__init__()
-            self.next_at = cfg.eval_freq
+            self.next_at = saved.get("eval_next_at", 0)  # 0: evaluate before the first update
             self.env = None
 
         def _on_training_start(self) -> None:
-            self.evaluate()
+            self._on_step()
 
         def _on_step(self) -> bool:
             if cfg.eval_freq and self.num_timesteps >= self.next_at:
@@ -183,8 +312,6 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path) -> list[Any]:
             return True
 
         def evaluate(self) -> None:
-            if not cfg.eval_freq:
-                return
             from supply_env.training.envs import make_parallel_env
             from supply_env.training.evaluate import run_episode
 
@@ -209,30 +336,56 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path) -> list[Any]:
                     f"{self.num_timesteps},{final!r},{mean!r}," + ",".join(repr(r["J_final"]) for r in rows) + "\n"
                 )
 
-    return [CheckpointCallback(), ExtraLogsCallback(), PeriodicEvalCallback()]
+    class TimestepBar(BaseCallback):
+        """A tqdm bar over the timesteps this run will really reach: PPO collects whole
+        rollouts, so the end is total_timesteps rounded up to a whole rollout."""
+
+        def _on_training_start(self) -> None:
+            from tqdm.auto import tqdm
+
+            rollout = self.model.n_steps * self.model.get_env().num_envs
+            start = self.model.num_timesteps
+            end = planned_end(cfg, rollout, start)
+            self.bar = tqdm(total=end, initial=start, desc="timesteps", unit="step", unit_scale=True)
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.model.get_env().num_envs)
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    evaluation = PeriodicEvalCallback()
+    callbacks = [CheckpointCallback(), ExtraLogsCallback(), evaluation]
+    return callbacks + [TimestepBar()] if cfg.progress_bar else callbacks
 
 
-def make_logger(cfg: TrainConfig, run_dir: Path) -> Any:
-    """SB3 logger: progress.csv in the run folder, TensorBoard events in <run>/tb, stdout if verbose."""
-    from stable_baselines3.common.logger import Logger, make_output_format
-
-    outputs = [make_output_format("csv", str(run_dir))]
-    if cfg.tensorboard:
-        outputs.append(make_output_format("tensorboard", str(run_dir / "tb")))
-    if cfg.verbose:
-        outputs.append(make_output_format("stdout", str(run_dir)))
-    return Logger(folder=str(run_dir), output_formats=outputs)
+def planned_end(cfg: TrainConfig, rollout: int, start: int) -> int:
+    """The timestep count the run ends at: PPO collects whole rollouts of ``rollout`` steps."""
+    return start + rollout * math.ceil(max(cfg.total_timesteps - start, 0) / rollout)
 
 
 # --------------------------------------------------------------------------------------------
 # main
 # --------------------------------------------------------------------------------------------
+def run_is_complete(run_dir: Path, total_timesteps: int) -> bool:
+    """The run's final model exists, is intact, and reached ``total_timesteps``."""
+    from supply_env.training.checkpoints import files_intact
+
+    meta = run_dir / "model.json"
+    if not meta.is_file() or not files_intact(run_dir / "model"):
+        return False
+    return json.loads(meta.read_text()).get("num_timesteps", -1) >= total_timesteps
+
+
 def train(cfg: TrainConfig, command: str = "") -> Path:
-    """Run one training and return the run folder."""
+    """Run one training (or continue an interrupted one) and return the run folder."""
+    import pickle
+
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.utils import LinearSchedule, set_random_seed
-    from stable_baselines3.common.vec_env import VecNormalize
+    from supply_env.training import checkpoints as ckpt
     from supply_env.training.envs import env_factories
     from supply_env.training.vec_env import (
         MaskedRolloutBuffer,
@@ -241,19 +394,27 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
         attach_active_mask,
     )
 
-    # 1. seeding first (Python, NumPy, torch), and a fixed thread count for reproducibility
+    # 1. seeding first (Python, NumPy, torch), and a fixed thread count for reproducibility;
+    #    a resumed run restores the checkpoint's random states just before learning
     set_random_seed(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
 
-    # 2. run folder: resolved config + exact command line
-    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    run_name = cfg.run_name or f"{cfg.scenario}__ppo__{cfg.seed}__{stamp}"
-    run_dir = Path(cfg.out_dir) / run_name
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
-    (run_dir / "command.txt").write_text(f"{command or shlex.join(sys.argv)}\n# process: {shlex.join(sys.argv)}\n")
+    # 2. run folder (new, replaced with --overwrite, or resumed): resolved config + command line
+    run_dir, resume = prepare_run_folder(cfg)
+    record_invocation(cfg, run_dir, command)
+    picked = cfg.resume is not None and Path(cfg.resume).suffix != MODEL_SUFFIX  # "auto" or a folder
+    if picked and run_is_complete(run_dir, cfg.total_timesteps):
+        print(f"note: {run_dir} is complete ({cfg.total_timesteps} timesteps); nothing to resume", file=sys.stderr)
+        with atomic_path(run_dir / "learning_curves.png") as tmp:
+            plot_learning_curves(run_dir, tmp, title=run_dir.name)
+        return run_dir
+    for name in ("model.json", "model.zip", "model.vecnormalize.pkl", "learning_curves.png"):
+        (run_dir / name).unlink(missing_ok=True)  # a final model from before the checkpoint's future
+    state = None if resume is None else ckpt.load_state(resume)
+    ckpt.cut_logs(run_dir, state)
 
-    # 3. vectorised env: every robot slot of every copy is one SB3 sub-env
+    # 3. vectorised env: every robot slot of every copy is one SB3 sub-env; a resumed run
+    #    continues the checkpoint's env copies mid-episode
     venv: Any = ParallelEnvVecEnv(
         env_factories(
             cfg.n_envs,
@@ -265,17 +426,23 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
             cfg.log_eps,
         )
     )
-    if cfg.resume is not None and Path(str(stem_of(cfg.resume)) + VECNORM_SUFFIX).is_file():
-        venv = VecNormalize.load(str(stem_of(cfg.resume)) + VECNORM_SUFFIX, venv)
-        venv.training = True
+    if state is not None:
+        venv = ckpt.restore_env(state, venv)
+    vecnorm_file = None if resume is None else Path(str(resume) + ckpt.VECNORM_SUFFIX)
+    if vecnorm_file is not None and vecnorm_file.is_file():
+        vecnorm = pickle.loads(vecnorm_file.read_bytes())  # SB3's VecNormalize.load, from the checked bytes
+        vecnorm.set_venv(venv)
+        vecnorm.training = True
+        venv = vecnorm
     elif cfg.normalize_obs or cfg.normalize_reward:
         venv = MaskedVecNormalize(venv, norm_obs=cfg.normalize_obs, norm_reward=cfg.normalize_reward, gamma=cfg.gamma)
 
-    # 4. model: new, or resumed from a checkpoint (its saved hyperparameters win)
+    # 4. model: new, or the checkpoint's (its saved hyperparameters, last observation and
+    #    episode starts; force_reset=False keeps them so no episode is restarted)
     activation = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}[cfg.activation]
-    if cfg.resume is not None:
-        model = PPO.load(cfg.resume, env=venv, device=cfg.device)
-        model.set_random_seed(cfg.seed)
+    if resume is not None:
+        exact = state is not None and state["env"] is not None
+        model = PPO.load(str(resume) + MODEL_SUFFIX, env=venv, device=cfg.device, force_reset=not exact)
     else:
         learning_rate: Any = cfg.learning_rate
         if cfg.learning_rate_schedule == "linear":
@@ -305,35 +472,55 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
             verbose=cfg.verbose,
         )
     attach_active_mask(model)
-    model.set_logger(make_logger(cfg, run_dir))
+    model.set_logger(ckpt.make_logger(run_dir, cfg.tensorboard, cfg.verbose, state))
 
-    # 4b. optional warm start of the actor by imitation of a scripted teacher (DAgger)
-    if cfg.bc_teacher is not None and cfg.resume is None:
+    # 4b. optional warm start of the actor by imitation of a scripted teacher (DAgger),
+    #     checkpointed (resumable) before PPO starts
+    if cfg.bc_teacher is not None and resume is None:
         from supply_env.training.imitation import dagger_warm_start
 
         dagger_warm_start(cfg, model, run_dir)
         if cfg.bc_log_std is not None:
             with torch.no_grad():
                 model.policy.log_std.fill_(cfg.bc_log_std)
-        save_model(model, run_dir / "checkpoints" / "ppo_0_bc", model_metadata(cfg, 0))
+        ckpt.save_checkpoint(
+            model,
+            run_dir / "checkpoints" / "ppo_0_bc",
+            model_metadata(cfg, 0),
+            ckpt.capture_state(model, run_dir, {}),
+        )
 
-    # 5. learn
+    # 5. learn (whole rollouts: the run ends at total_timesteps rounded up to one)
+    callbacks = make_callbacks(cfg, run_dir, state)
+    rollout = model.n_steps * venv.num_envs
+    end = planned_end(cfg, rollout, model.num_timesteps)
+    if end != cfg.total_timesteps and model.num_timesteps < cfg.total_timesteps:
+        print(
+            f"note: PPO collects whole rollouts of {rollout} timesteps (n_steps x sub-envs): "
+            f"this run ends at {end}, not total_timesteps={cfg.total_timesteps}",
+            file=sys.stderr,
+        )
+    if state is not None:
+        ckpt.restore_random_state(model, state)
     start = time.time()
-    remaining = max(cfg.total_timesteps - model.num_timesteps, 0)
     model.learn(
-        total_timesteps=remaining,
-        callback=make_callbacks(cfg, run_dir),
-        progress_bar=cfg.progress_bar,
-        reset_num_timesteps=cfg.resume is None,
+        total_timesteps=max(cfg.total_timesteps - model.num_timesteps, 0),
+        callback=callbacks,
+        progress_bar=False,  # TimestepBar counts the timesteps the run really reaches
+        reset_num_timesteps=resume is None,
     )
     wall = time.time() - start
     model.logger.dump(step=model.num_timesteps)  # SB3 logs an update's losses only at the next dump
 
-    # 6. final model + statistics + metadata, learning curves
-    meta = model_metadata(cfg, model.num_timesteps) | {"wall_time_s": round(wall, 1)}
-    save_model(model, run_dir / "model", meta)
+    # 6. final model + statistics + metadata (written last, atomically), learning curves
+    meta = model_metadata(cfg, model.num_timesteps) | {
+        "wall_time_s": round(wall, 1),
+        "resumed_from": None if resume is None else resume.name,
+    }
+    ckpt.save_checkpoint(model, run_dir / "model", meta, None)
     model.logger.close()
-    plot_learning_curves(run_dir, run_dir / "learning_curves.png", title=run_name)
+    with atomic_path(run_dir / "learning_curves.png") as tmp:
+        plot_learning_curves(run_dir, tmp, title=run_dir.name)
     venv.close()
     return run_dir
 
