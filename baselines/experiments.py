@@ -19,6 +19,7 @@ import numpy as np
 from supply_env import scenarios
 from supply_env.controllers import QPController
 from supply_env.coverage import evaluate
+from supply_env.files import atomic_write_text, complete_lines
 from supply_env.safety import CollisionAvoidance
 from supply_env.scenario import Scenario
 from supply_env.simulation import Trajectory, pairwise_min_distance, project_to_region, simulate
@@ -144,10 +145,14 @@ def _spec_key(spec: TrialSpec) -> str:
 
 
 def _load_checkpoint(path: Path | None) -> dict[str, dict]:
-    if path is None or not path.exists():
+    """Finished trials of a checkpoint file; a line cut by a kill (no newline yet) is ignored."""
+    if path is None:
         return {}
+    lines = complete_lines(path)
+    if path.is_file() and not path.read_text().endswith("\n") and path.stat().st_size:
+        atomic_write_text(path, "".join(line + "\n" for line in lines))  # drop the cut line before appending
     done = {}
-    for line in path.read_text().splitlines():
+    for line in lines:
         if line.strip():
             entry = json.loads(line)
             done[entry["spec"]] = entry["row"]

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from supply_env.files import atomic_path
+
 __all__ = ["fig2_boxplot", "cost_curves", "configuration_figure"]
 
 
@@ -41,7 +43,8 @@ def fig2_boxplot(rows: list[dict], path: Path, *, title_note: str = "") -> Path:
         ax.grid(True, axis="y", which="both", alpha=0.3)
     if title_note:
         fig.suptitle(title_note, fontsize=9)
-    fig.savefig(path, dpi=130)
+    with atomic_path(path) as tmp:  # a kill never leaves half a PNG
+        fig.savefig(tmp, dpi=130)
     plt.close(fig)
     return path
 
@@ -68,7 +71,8 @@ def cost_curves(
     ax.set_title(title, fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    fig.savefig(path, dpi=130)
+    with atomic_path(path) as tmp:  # a kill never leaves half a PNG
+        fig.savefig(tmp, dpi=130)
     plt.close(fig)
     return path
 
@@ -101,7 +105,8 @@ def configuration_figure(
     _plot_costs(ax, curves)
     ax.set_title("cost over time", fontsize=10)
     fig.suptitle(title, fontsize=11)
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as tmp:  # a kill never leaves half a PNG
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
     return path
 

@@ -44,6 +44,8 @@ from supply_env.baselines.experiments import (
     run_trials,
 )
 
+from supply_env.files import atomic_path, atomic_write_text
+
 PARTS = ("fig2", "fig3", "hardware", "safety", "tau")
 DEFAULT_PARTS = ("fig2", "fig3", "hardware", "safety")
 
@@ -164,7 +166,7 @@ def parse_args(argv: list[str] | None) -> Config:
 # --------------------------------------------------------------------------------------------
 def _write_csv(path: Path, rows: list[dict]) -> None:
     fields = [k for k in rows[0] if k not in ("trajectory", "cost_curve")]
-    with path.open("w", newline="") as handle:
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
@@ -253,14 +255,15 @@ def run_fig3(cfg: Config, report: dict, fig2_rows: list[dict] | None) -> None:
             cap: {"final_cost": runs[cap].final_cost, "initial_cost": float(runs[cap].total_cost[0])}
             for cap in ("known", "hidden")
         }
-        np.savez_compressed(
-            cfg.out / f"fig3_scenario{sc}.npz",
-            **{
-                f"{cap}_{k}": getattr(runs[cap], k)
-                for cap in ("known", "hidden")
-                for k in ("positions", "velocities", "total_cost")
-            },
-        )
+        with atomic_path(cfg.out / f"fig3_scenario{sc}.npz") as tmp:
+            np.savez_compressed(
+                tmp,
+                **{
+                    f"{cap}_{k}": getattr(runs[cap], k)
+                    for cap in ("known", "hidden")
+                    for k in ("positions", "velocities", "total_cost")
+                },
+            )
 
 
 def run_hardware(cfg: Config, report: dict) -> None:
@@ -298,7 +301,7 @@ def run_hardware(cfg: Config, report: dict) -> None:
             print(f"hardware: configuration panel unavailable ({error}); cost plot only")
             figures.cost_curves(curves, path, title=f"Hardware experiment {e}: cost over time")
     report["hardware"] = {"wall_time_s": wall, "claims": claims}
-    (cfg.out / "hardware_claim.json").write_text(json.dumps(claims, indent=2))
+    atomic_write_text(cfg.out / "hardware_claim.json", json.dumps(claims, indent=2))
 
 
 def run_safety(cfg: Config, report: dict) -> None:
@@ -579,8 +582,9 @@ def main(argv: list[str] | None = None) -> int:
     command = "supply-env reproduce " + shlex.join(argv)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in cfg.__dict__.items()}
     config.update(command=command, python=platform.python_version(), dt=0.1, **_git_state())
-    (cfg.out / "config.json").write_text(json.dumps(config, indent=2))
-    (cfg.out / "command.txt").write_text(command + "\n")
+    atomic_write_text(cfg.out / "config.json", json.dumps(config, indent=2))
+    previous = (cfg.out / "command.txt").read_text() if cfg.resume and (cfg.out / "command.txt").is_file() else ""
+    atomic_write_text(cfg.out / "command.txt", previous + command + "\n")  # a resume adds its line
     print(f"{command}\n-> {cfg.out.resolve()}  (tau = {cfg.tau}: see the 'tau' part / README for the accuracy check)")
     start = time.perf_counter()
     report: dict = {}
@@ -597,12 +601,14 @@ def main(argv: list[str] | None = None) -> int:
         run_tau(cfg, report)
     report["wall_time_s"] = time.perf_counter() - start
     markdown = summary_markdown(report, cfg)
-    (cfg.out / "summary.md").write_text(f"`{command}`\n\n{markdown}")
-    (cfg.out / "summary.json").write_text(json.dumps(report, indent=2, default=float))
+    atomic_write_text(cfg.out / "summary.md", f"`{command}`\n\n{markdown}")
+    atomic_write_text(cfg.out / "summary.json", json.dumps(report, indent=2, default=float))
     print("\n" + markdown)
     print(f"Total wall time: {report['wall_time_s']:.1f} s. Results in {cfg.out}/")
     return 0
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+if __name__ == "__main__":  # through the console script's error handling (one line, exit 2)
+    from supply_env.cli import main as cli_main
+
+    raise SystemExit(cli_main(["reproduce", *sys.argv[1:]]))

@@ -8,12 +8,17 @@ Subcommands (each takes its own ``--help``)::
 
 Each subcommand's module is imported only when it is chosen, so ``supply-env reproduce``
 never imports torch.
+
+Errors in what the user gave (a bad value or type, a file that cannot be read or written, a
+missing optional dependency) are one line on stderr and exit status 2, never a traceback;
+set ``SUPPLY_ENV_TRACEBACK=1`` to see the traceback instead.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 __all__ = ["main", "COMMANDS"]
@@ -23,6 +28,19 @@ COMMANDS = {
     "reproduce": ("supply_env.baselines.reproduce", "reproduce the paper's Figs. 1-4"),
     "train": ("supply_env.training.train", "train an RL policy on the environment"),
     "evaluate": ("supply_env.training.evaluate", "evaluate trained policies against the baselines"),
+}
+
+
+#: top-level module -> the extra of pyproject.toml that installs it
+EXTRAS = {
+    "yaml": "train",
+    "torch": "train",
+    "stable_baselines3": "train",
+    "tensorboard": "train",
+    "rich": "train",
+    "cloudpickle": "train",
+    "mpe2": "bench",
+    "moviepy": "video",
 }
 
 
@@ -45,10 +63,32 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] not in COMMANDS:
         parser.parse_args(argv)  # prints help / the error for an unknown command and exits
         return 2
-    module_name, _ = COMMANDS[argv[0]]
-    module = importlib.import_module(module_name)
-    status = module.main(argv[1:])
+    command = argv[0]
+    module_name, _ = COMMANDS[command]
+    try:
+        module = importlib.import_module(module_name)
+        status = module.main(argv[1:])
+    except ModuleNotFoundError as error:
+        top = (error.name or "").split(".")[0]
+        if top not in EXTRAS or os.environ.get("SUPPLY_ENV_TRACEBACK"):
+            raise
+        extra = EXTRAS[top]
+        _fail(command, f"needs the '{extra}' extra (no module named {top!r}): pip install 'supply_env[{extra}]'")
+        return 2
+    except (ValueError, TypeError, OSError) as error:
+        if os.environ.get("SUPPLY_ENV_TRACEBACK"):
+            raise
+        _fail(command, f"error: {error}")
+        return 2
+    except KeyboardInterrupt:
+        _fail(command, "interrupted")
+        return 130
     return int(status or 0)
+
+
+def _fail(command: str, message: str) -> None:
+    """One line on stderr."""
+    print(f"supply-env {command}: " + " ".join(message.split()), file=sys.stderr)
 
 
 if __name__ == "__main__":

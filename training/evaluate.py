@@ -30,10 +30,13 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
+import os
 import pickle
 import shlex
 import sys
+from collections.abc import Callable, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -42,6 +45,8 @@ import numpy as np
 import yaml
 from supply_env.training.config import SUPPLY_SCENARIOS, ConfigError, EvalConfig, parse, to_dict, validate_eval
 from supply_env.training.envs import make_parallel_env
+
+from supply_env.files import atomic_path, atomic_write_text, complete_lines, remove_temporaries, remove_tree
 
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
 """Names of the scripted policies."""
@@ -143,12 +148,83 @@ def make_scripted(name: str, env: Any, scenario: str, seed: int, tau: float | No
     raise ConfigError(f"EvalConfig.policies: unknown policy {name!r}")
 
 
+def model_path(spec: str) -> Path:
+    """The model file a policy name stands for ("default": the committed model)."""
+    return default_model_path() if spec == "default" else Path(spec)
+
+
+def check_policies(cfg: EvalConfig) -> None:
+    """Every name of ``cfg.policies`` is usable, checked before any episode runs."""
+    valid = ", ".join(("default", *SCRIPTED))
+    for spec in cfg.policies:
+        if spec in SCRIPTED:
+            if cfg.scenario not in SUPPLY_SCENARIOS and spec != "random":
+                raise ConfigError(
+                    f"EvalConfig.policies: {spec!r} is only available for {SUPPLY_SCENARIOS}, not {cfg.scenario!r}"
+                )
+            continue
+        if spec != "default" and Path(spec).suffix != ".zip":
+            raise ConfigError(f"EvalConfig.policies: unknown policy {spec!r} (valid: {valid}, or a model .zip file)")
+        if not model_path(spec).is_file():
+            raise ConfigError(f"EvalConfig.policies: model file {str(model_path(spec))!r} does not exist")
+
+
+def policy_labels(specs: list[str]) -> list[str]:
+    """Table labels: the scripted name, or ``ppo:<file stem>`` for a model; models whose stems
+    clash (``runs/a/model.zip``, ``runs/b/model.zip``) are labelled by as many parent folders
+    as tell them apart (``ppo:a/model``, ``ppo:b/model``). The same policy twice is an error."""
+    paths = {spec: model_path(spec).resolve() for spec in specs if spec not in SCRIPTED}
+    if len(set(specs)) != len(specs) or len(set(paths.values())) != len(paths):
+        raise ConfigError(f"EvalConfig.policies: the same policy is listed twice in {specs!r}")
+    labels = {}
+    for spec, path in paths.items():
+        depth = 0
+        while True:
+            name = "/".join([*path.parent.parts[len(path.parent.parts) - depth :], path.stem] if depth else [path.stem])
+            clash = [
+                other
+                for other in paths.values()
+                if other != path
+                and "/".join(
+                    [*other.parent.parts[len(other.parent.parts) - depth :], other.stem] if depth else [other.stem]
+                )
+                == name
+            ]
+            if not clash or depth >= len(path.parent.parts):
+                break
+            depth += 1
+        labels[spec] = f"ppo:{name}"
+    return [spec if spec in SCRIPTED else labels[spec] for spec in specs]
+
+
 def policy_label(spec: str) -> str:
-    """Table label: the scripted name, or ``ppo:<file stem>`` for a model."""
-    if spec in SCRIPTED:
-        return spec
-    path = default_model_path() if spec == "default" else Path(spec)
-    return f"ppo:{path.stem}"
+    """Table label of one policy on its own (see `policy_labels` for a list)."""
+    return policy_labels([spec])[0]
+
+
+class BatchedPolicy:
+    """A policy for the harness from a function on stacked observations.
+
+    ``fn`` maps an ``(n_robots, obs_dim)`` float32 array (the live robots, in the env's
+    ``agents`` order) to ``(n_robots, act_dim)`` actions; a torch module, a JAX function or a
+    scikit-learn regressor's ``predict`` all fit after a one-line wrapper. ``reset(seed)``,
+    if ``fn`` has it, is called at the start of every episode.
+    """
+
+    def __init__(self, fn: Callable[[np.ndarray], Any]):
+        self.fn = fn
+
+    def reset(self, seed: int) -> None:
+        if hasattr(self.fn, "reset"):
+            self.fn.reset(seed)
+
+    def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        agents = list(observations)
+        if not agents:
+            return {}
+        x = np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])
+        actions = np.asarray(self.fn(x))
+        return {agent: actions[i] for i, agent in enumerate(agents)}
 
 
 # --------------------------------------------------------------------------------------------
@@ -204,27 +280,47 @@ def model_env_kwargs(meta: dict[str, Any], cfg: EvalConfig) -> dict[str, Any]:
     return {**trained, **cfg.env_kwargs}
 
 
-def evaluate_policy(spec: str, cfg: EvalConfig, progress: Any = None, on_episode: Any = None) -> list[dict[str, Any]]:
-    """All ``cfg.episodes`` episodes of one policy (``on_episode(row)`` is called after each)."""
+def make_policy(spec: Any, cfg: EvalConfig) -> tuple[Any, Any]:
+    """(policy, env) for a policy name, a model file, or a callable (the Python harness)."""
+    if callable(spec):
+        return spec, make_parallel_env(cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs)
     if spec in SCRIPTED:
         env = make_parallel_env(cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs)
         tau = getattr(env.unwrapped, "tau", None) if cfg.controller_tau is None else cfg.controller_tau
-        policy = make_scripted(spec, env, cfg.scenario, cfg.seed, tau)
-    else:
-        policy = ModelPolicy(default_model_path() if spec == "default" else spec, deterministic=cfg.deterministic)
-        trained_on = policy.meta.get("scenario", cfg.scenario)
-        if trained_on != cfg.scenario:
-            print(f"note: {spec} was trained on {trained_on!r}, evaluated on {cfg.scenario!r}", file=sys.stderr)
-        env = make_parallel_env(cfg.scenario, cfg.max_cycles, "team", model_env_kwargs(policy.meta, cfg))
+        return make_scripted(spec, env, cfg.scenario, cfg.seed, tau), env
+    policy = ModelPolicy(model_path(spec), deterministic=cfg.deterministic)
+    trained_on = policy.meta.get("scenario", cfg.scenario)
+    if trained_on != cfg.scenario:
+        print(f"note: {spec} was trained on {trained_on!r}, evaluated on {cfg.scenario!r}", file=sys.stderr)
+    return policy, make_parallel_env(cfg.scenario, cfg.max_cycles, "team", model_env_kwargs(policy.meta, cfg))
+
+
+def evaluate_policy(
+    spec: Any,
+    cfg: EvalConfig,
+    progress: Any = None,
+    on_episode: Any = None,
+    label: str | None = None,
+    done: dict[int, dict[str, Any]] | None = None,
+) -> list[dict[str, Any]]:
+    """All ``cfg.episodes`` episodes of one policy (``on_episode(row)`` is called after each
+    episode run here; episodes in ``done`` (by index) are taken as they are)."""
+    label = label or policy_label(spec)
+    done = done or {}
+    todo = [e for e in range(cfg.episodes) if e not in done]
+    policy, env = make_policy(spec, cfg) if todo else (None, None)
     rows = []
     for e in range(cfg.episodes):
-        row = run_episode(env, policy, cfg.seed + e)
-        rows.append({"policy": policy_label(spec), "episode": e, **row})
+        if e in done:
+            rows.append(done[e])
+            continue
+        rows.append({"policy": label, "episode": e, **run_episode(env, policy, cfg.seed + e)})
         if on_episode is not None:
             on_episode(rows[-1])
         if progress is not None:
             progress.update(1)
-    env.close()
+    if env is not None:
+        env.close()
     return rows
 
 
@@ -322,97 +418,178 @@ EPISODE_FIELDS = ("policy", "episode", "seed", "num_robots", "steps", "J_initial
 def model_digests(cfg: EvalConfig) -> dict[str, str]:
     """label -> sha256 of the model file, for every model policy of ``cfg``."""
     digests = {}
-    for spec in cfg.policies:
-        if spec not in SCRIPTED:
-            path = default_model_path() if spec == "default" else Path(spec)
-            if path.is_file():
-                digests[policy_label(spec)] = hashlib.sha256(path.read_bytes()).hexdigest()
+    for spec, label in zip(cfg.policies, policy_labels(cfg.policies)):
+        if spec not in SCRIPTED and model_path(spec).is_file():
+            digests[label] = hashlib.sha256(model_path(spec).read_bytes()).hexdigest()
     return digests
 
 
-def reusable_rows(cfg: EvalConfig) -> dict[str, list[dict[str, Any]]]:
-    """Episodes of the ``cfg.reuse`` folders whose settings match ``cfg``: scripted policies by
-    name, models only if the model file's sha256 is the one recorded there (models.json)."""
-    found: dict[str, list[dict[str, Any]]] = {}
+def read_episodes(path: Path) -> list[dict[str, Any]]:
+    """The complete rows of an episodes.csv (a row cut by a kill is dropped), typed."""
+    lines = complete_lines(path)
+    rows = []
+    for row in csv.DictReader(lines):
+        if None in row or any(v is None for v in row.values()):
+            continue  # not a complete row
+        typed: dict[str, Any] = {k: (v if k == "policy" else float(v)) for k, v in row.items()}
+        for k in ("episode", "seed", "num_robots", "steps"):
+            typed[k] = int(typed[k])
+        rows.append(typed)
+    return rows
+
+
+def reusable_rows(cfg: EvalConfig, folders: list[Path] | None = None, strict: bool = False) -> dict[str, list[dict]]:
+    """Episodes of earlier evaluation folders (default ``cfg.reuse``) whose settings match
+    ``cfg``: scripted policies by name, models only if the model file's sha256 is the one
+    recorded there (models.json); rows are matched by reset seed. A folder with other settings
+    is skipped with a note, or is an error if ``strict`` (resuming)."""
+    found: dict[str, dict[int, dict[str, Any]]] = {}
     digests = model_digests(cfg)
-    labels = {policy_label(spec) for spec in cfg.policies}
-    for folder in map(Path, cfg.reuse):
+    labels = set(policy_labels(cfg.policies))
+    for folder in map(Path, cfg.reuse if folders is None else folders):
         if not (folder / "config.yaml").is_file() or not (folder / "episodes.csv").is_file():
+            if strict:
+                continue  # killed before its first episode: nothing to reuse
             raise ConfigError(f"EvalConfig.reuse: {str(folder)!r} has no config.yaml + episodes.csv")
         old = yaml.safe_load((folder / "config.yaml").read_text())
         mismatch = [k for k in REUSE_KEYS if old.get(k) != getattr(cfg, k)]
         if mismatch:
+            if strict:
+                raise ConfigError(
+                    f"EvalConfig.resume: {str(folder)!r} was run with different {', '.join(mismatch)}; "
+                    "use another --out-dir or --overwrite"
+                )
             print(f"note: not reusing {folder} (different {', '.join(mismatch)})", file=sys.stderr)
             continue
         old_digests = json.loads((folder / "models.json").read_text()) if (folder / "models.json").is_file() else {}
-        with open(folder / "episodes.csv", newline="") as fh:
-            for row in csv.DictReader(fh):
-                label = row["policy"]
-                same_model = label in digests and old_digests.get(label) == digests[label]
-                episode = int(row["seed"]) - cfg.seed
-                if label in labels and (label in SCRIPTED or same_model) and 0 <= episode < cfg.episodes:
-                    typed: dict[str, Any] = {k: (v if k == "policy" else float(v)) for k, v in row.items()}
-                    for k in ("seed", "num_robots", "steps"):
-                        typed[k] = int(typed[k])
-                    typed["episode"] = episode
-                    found.setdefault(label, []).append(typed)
-    return found
+        for row in read_episodes(folder / "episodes.csv"):
+            label = row["policy"]
+            same_model = label in digests and old_digests.get(label) == digests[label]
+            episode = row["seed"] - cfg.seed
+            if label in labels and (label in SCRIPTED or same_model) and 0 <= episode < cfg.episodes:
+                found.setdefault(label, {})[episode] = row | {"episode": episode}
+    return {label: [by_episode[e] for e in sorted(by_episode)] for label, by_episode in found.items()}
 
 
-def evaluate(cfg: EvalConfig, command: str = "") -> tuple[list[dict[str, Any]], str]:
-    """Run every policy of ``cfg``, write the outputs, and return (summary, markdown table)."""
+def staging_folder(out_dir: Path) -> Path:
+    """Where an evaluation writes until it has finished: ``<out_dir>.partial``."""
+    return out_dir.with_name(out_dir.name + ".partial")
+
+
+def prepare_output(cfg: EvalConfig) -> tuple[Path, Path, list[Path]]:
+    """(out_dir, staging folder, folders whose episodes a resume reuses). Refuses to touch
+    earlier results without ``--overwrite`` or ``--resume``."""
     out_dir = Path(cfg.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
-    (out_dir / "command.txt").write_text(f"{command or shlex.join(sys.argv)}\n")
-    (out_dir / "models.json").write_text(json.dumps(model_digests(cfg), indent=2) + "\n")
+    work = staging_folder(out_dir)
+    has_results = out_dir.is_dir() and any(out_dir.iterdir())
+    if work.exists() and not cfg.resume:
+        if not cfg.overwrite:
+            raise ConfigError(
+                f"EvalConfig.out_dir: {str(work)!r} holds an interrupted evaluation; add --resume to "
+                "continue it or --overwrite to discard it"
+            )
+        remove_tree(work)
+    if has_results and not (cfg.resume or cfg.overwrite):
+        raise ConfigError(
+            f"EvalConfig.out_dir: {str(out_dir)!r} already holds results; choose another --out-dir, or add "
+            "--overwrite to replace them or --resume to complete them"
+        )
+    work.mkdir(parents=True, exist_ok=True)
+    remove_temporaries(work)
+    sources = [work] + ([out_dir] if has_results and cfg.resume else [])
+    return out_dir, work, sources
 
-    labels = [policy_label(spec) for spec in cfg.policies]
+
+def evaluate(
+    cfg: EvalConfig, command: str = "", policies: Mapping[str, Callable[..., Any]] | None = None
+) -> tuple[list[dict[str, Any]], str]:
+    """Run every policy of ``cfg`` and write the outputs; return (summary, markdown table).
+
+    ``policies`` adds Python callables (the harness): label -> a function from the dict of
+    observations of the live robots to the dict of their actions (optionally with a
+    ``reset(seed)`` method), evaluated on the same seeded episodes as ``cfg.policies`` and
+    listed after them. See `BatchedPolicy` for functions on stacked arrays.
+
+    Everything is written to ``<out_dir>.partial`` first (episodes.csv row by row, the rest
+    atomically) and moved to ``out_dir`` when complete, so a failed or killed evaluation never
+    leaves a folder that mixes old and new files.
+    """
+    custom = dict(policies or {})
+    check_policies(cfg)
+    for label, fn in custom.items():
+        if not callable(fn):
+            raise TypeError(f"evaluate: policies[{label!r}] must be callable, got {type(fn).__name__}")
+    labels = policy_labels(cfg.policies) + list(custom)
     if len(set(labels)) != len(labels):
-        raise ConfigError(f"EvalConfig.policies: duplicate policy in {cfg.policies!r}")
-    progress = None
-    if cfg.progress_bar:
-        from tqdm.auto import tqdm
+        raise ConfigError(f"evaluate: duplicate policy label in {labels!r}")
+    out_dir, work, sources = prepare_output(cfg)
 
-        progress = tqdm(total=len(cfg.policies) * cfg.episodes, desc="episodes", unit="ep")
+    # what a resume or --reuse provides (rows of the staging folder, then of out_dir)
+    done: dict[str, dict[int, dict[str, Any]]] = {}
+    for found in ([reusable_rows(cfg, sources, strict=True)] if cfg.resume else []) + [reusable_rows(cfg)]:
+        for label, rows in found.items():
+            for row in rows:
+                done.setdefault(label, {}).setdefault(row["episode"], row)
+    previous = ""
+    for folder in sources:
+        if not previous and (folder / "command.txt").is_file():
+            previous = (folder / "command.txt").read_text()
+    atomic_write_text(work / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    atomic_write_text(work / "command.txt", previous + f"{command or shlex.join(sys.argv)}\n")
+    atomic_write_text(work / "models.json", json.dumps(model_digests(cfg), indent=2) + "\n")
+
+    # the journal (episodes.csv of the staging folder): the reused rows, then one row per
+    # episode as it finishes, so a kill loses at most the episode in progress
+    journal = work / "episodes.csv"
+    kept = [done[label][e] for label in labels if label not in custom for e in sorted(done.get(label, {}))]
+    write_csv(journal, kept, list(EPISODE_FIELDS))
     rows: list[dict[str, Any]] = []
-    reused = reusable_rows(cfg)
-    with open(out_dir / "episodes.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(EPISODE_FIELDS))
-        writer.writeheader()
+    with open(journal, "a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(EPISODE_FIELDS), lineterminator="\n")
 
         def write(row: dict[str, Any]) -> None:
             writer.writerow(row)
             fh.flush()
 
-        for spec in cfg.policies:
-            episodes = {r["episode"]: r for r in reused.get(policy_label(spec), [])}
-            if len(episodes) == cfg.episodes:
-                print(f"note: reusing the {cfg.episodes} episodes of {spec!r} from {cfg.reuse}", file=sys.stderr)
-                for e in range(cfg.episodes):
-                    rows.append(episodes[e])
-                    write(episodes[e])
-                if progress is not None:
-                    progress.update(cfg.episodes)
-                continue
-            rows.extend(evaluate_policy(spec, cfg, progress, on_episode=write))
-    if progress is not None:
-        progress.close()
+        for spec, label in zip([*cfg.policies, *custom.values()], labels):
+            reused = {} if label in custom else done.get(label, {})
+            if reused:
+                print(f"note: reusing {len(reused)} of the {cfg.episodes} episodes of {label!r}", file=sys.stderr)
+            progress = None
+            if cfg.progress_bar:
+                from tqdm.auto import tqdm
+
+                progress = tqdm(total=cfg.episodes, initial=len(reused), desc=label, unit="episode")
+            rows.extend(evaluate_policy(spec, cfg, progress, on_episode=write, label=label, done=reused))
+            if progress is not None:
+                progress.close()
     check_same_episodes(rows, labels)
     summary, reference = summarise(rows, labels)
-    with open(out_dir / "summary.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(summary[0]))
-        writer.writeheader()
-        writer.writerows(summary)
+
+    # final files, atomically, then the staging folder replaces out_dir
+    write_csv(work / "episodes.csv", rows, list(EPISODE_FIELDS))  # canonical order
+    write_csv(work / "summary.csv", summary, list(summary[0]))
     table = markdown_table(summary, reference, cfg)
-    (out_dir / "results.md").write_text(table)
-    box_plot(
-        rows,
-        labels,
-        out_dir / "boxplot.png",
-        f"{cfg.scenario}: final J over {cfg.episodes} seeded episodes ({cfg.max_cycles} steps)",
-    )
+    atomic_write_text(work / "results.md", table)
+    with atomic_path(work / "boxplot.png") as tmp:
+        box_plot(
+            rows,
+            labels,
+            tmp,
+            f"{cfg.scenario}: final J over {cfg.episodes} seeded episodes ({cfg.max_cycles} steps)",
+        )
+    remove_tree(out_dir)
+    os.replace(work, out_dir)
     return summary, table
+
+
+def write_csv(path: Path, rows: list[dict[str, Any]], fields: list[str]) -> None:
+    """A CSV file written atomically."""
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(path, buffer.getvalue())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -425,5 +602,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+if __name__ == "__main__":  # through the console script's error handling (one line, exit 2)
+    from supply_env.cli import main as cli_main
+
+    raise SystemExit(cli_main(["evaluate", *sys.argv[1:]]))

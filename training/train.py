@@ -534,5 +534,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+if __name__ == "__main__":  # through the console script's error handling (one line, exit 2)
+    from supply_env.cli import main as cli_main
+
+    raise SystemExit(cli_main(["train", *sys.argv[1:]]))
