@@ -473,24 +473,19 @@ def test_train_smoke_reload_and_evaluate(tmp_path):
     assert list(csv.DictReader(open(tmp_path / "eval2" / "episodes.csv", newline="")))[0] == rows[0]
     assert json.loads((out / "models.json").read_text()) == json.loads((tmp_path / "eval2" / "models.json").read_text())
 
-    # resume from the checkpoint: the timestep count continues to the new total
-    assert (
-        train.main(
-            [
-                *SMOKE,
-                "--out-dir",
-                str(tmp_path),
-                "--run-name",
-                "b",
-                "--total-timesteps",
-                "4608",
-                "--resume",
-                str(run / "checkpoints/ppo_1536.zip"),
-            ]
-        )
-        == 0
-    )
-    assert json.loads((tmp_path / "b" / "model.json").read_text())["num_timesteps"] == 4608
+    # resume the run folder with a larger total: its latest checkpoint (the end of training)
+    # continues to the new total, and progress.csv is appended to: the rows of iterations at
+    # 1536 and 3072 stay, the update of 3072 is logged with the rollout of 4608 (as in one
+    # longer run), then the last update's row
+    before = list(csv.DictReader(open(run / "progress.csv", newline="")))
+    assert [r["time/total_timesteps"] for r in before] == ["1536", "3072", ""]
+    assert train.main([*SMOKE, "--total-timesteps", "4608", "--resume", str(run)]) == 0
+    assert json.loads((run / "model.json").read_text())["num_timesteps"] == 4608
+    rows = list(csv.DictReader(open(run / "progress.csv", newline="")))
+    assert rows[:2] == before[:2]
+    assert [r["time/total_timesteps"] for r in rows] == ["1536", "3072", "4608", ""]
+    assert [r["time/iterations"] for r in rows] == ["1", "2", "3", ""]
+    assert (run / "command.txt").read_text().count("supply-env train") == 2
 
 
 def test_same_seed_gives_identical_first_update(tmp_path):

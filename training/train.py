@@ -61,7 +61,7 @@ MODEL_SUFFIX = ".zip"
 COST_INFO_KEYS = ("team_cost", "total_cost", "J")
 """Per-agent ``info`` keys searched (in order) for the team cost J logged as rollout/final_J."""
 
-RESUME_MAY_CHANGE = ("total_timesteps", "progress_bar", "verbose", "resume", "out_dir", "run_name")
+RESUME_MAY_CHANGE = ("total_timesteps", "progress_bar", "verbose", "resume", "overwrite", "out_dir", "run_name")
 """Fields a resumed run may take from the command line; every other one comes from its config.yaml."""
 
 
@@ -346,7 +346,7 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None
             rollout = self.model.n_steps * self.model.get_env().num_envs
             start = self.model.num_timesteps
             end = planned_end(cfg, rollout, start)
-            self.bar = tqdm(total=end, initial=start, desc="timesteps", unit="step", unit_scale=True)
+            self.bar = tqdm(total=end, initial=start, desc="timesteps", unit="step")
 
         def _on_step(self) -> bool:
             self.bar.update(self.model.get_env().num_envs)
