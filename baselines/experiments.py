@@ -183,6 +183,8 @@ def run_trials(
         if not spec.keep_trajectory and _spec_key(spec) in done:
             results[k] = done[_spec_key(spec)]
     todo = [k for k in range(len(specs)) if results[k] is None]
+    if checkpoint is not None and len(todo) < len(specs):
+        print(f"note: {len(specs) - len(todo)} of {len(specs)} trials already done ({checkpoint.name})", flush=True)
 
     def finished(k: int, row: dict) -> None:
         results[k] = row

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from supply_env.files import atomic_write_text
+
 TEACHERS = ("lloyd", "qp")
 """Scripted teachers available for the warm start."""
 
@@ -137,8 +139,6 @@ def dagger_warm_start(cfg: Any, model: Any, run_dir: Path) -> list[dict[str, flo
         log.append({"round": r, "samples": int(sum(len(a) for a in xs)), "mse": loss})
         print(f"DAgger round {r}: {log[-1]['samples']} samples, actor MSE {loss:.5f}", flush=True)
     env.close()
-    with open(run_dir / "bc.csv", "w") as fh:
-        fh.write("round,samples,mse\n")
-        for row in log:
-            fh.write(f"{row['round']},{row['samples']},{row['mse']!r}\n")
+    lines = ["round,samples,mse"] + [f"{row['round']},{row['samples']},{row['mse']!r}" for row in log]
+    atomic_write_text(run_dir / "bc.csv", "\n".join(lines) + "\n")
     return log

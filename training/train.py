@@ -411,6 +411,8 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     for name in ("model.json", "model.zip", "model.vecnormalize.pkl", "learning_curves.png"):
         (run_dir / name).unlink(missing_ok=True)  # a final model from before the checkpoint's future
     state = None if resume is None else ckpt.load_state(resume)
+    if state is not None:
+        print(f"note: resuming {run_dir} from {resume.name} ({state['num_timesteps']} timesteps)", file=sys.stderr)
     ckpt.cut_logs(run_dir, state)
 
     # 3. vectorised env: every robot slot of every copy is one SB3 sub-env; a resumed run
