@@ -15,11 +15,13 @@ reference's:
 * reproduce -- the trial CSVs and summary.json without their wall-time fields, and every
   trial checkpointed exactly once.
 
-    python benchmarks/fault_resume.py [--kills 4] [--seed 0] [--out results/fault_resume]
+    python benchmarks/fault_resume.py [--kills 5] [--seed 0] [--out results/fault_resume]
 
-Delays are uniform in [``--earliest``, ``--latest``] times the reference's wall time, so
-they fall in start-up, in the middle of the work and near the end (a run that finishes
-before its kill simply finishes). The sizes are small so that the whole test takes about
+The first delay is uniform in [``--earliest``, ``--latest``] times the reference's wall
+time; each later one in the same fraction of the resumed process's expected lifetime (what
+was left, plus a quarter of the reference's wall time for start-up and redone work), so
+kills fall in start-up, in the middle of the work and while files are written (a process
+that finishes before its kill simply finishes, and the table counts the kills delivered). The sizes are small so that the whole test takes about
 15 minutes on a shared 2-core machine; the printed table is the result.
 """
 
@@ -125,6 +127,10 @@ def reproduce_command(out_dir: Path) -> list[str]:
     ]
 
 
+RESTART_ALLOWANCE = 0.25
+"""Start-up and redone work of a resumed process, as a fraction of the uninterrupted wall time
+(only used to place the next kill inside the resumed process's expected lifetime)."""
+
 RESUME_FLAG = {"train": ["--resume", "auto"], "evaluate": ["--resume"], "reproduce": ["--resume"]}
 
 
@@ -159,11 +165,13 @@ def faulted(task: str, args: list[str], reference_wall: float, kills: int, rng, 
     t0 = time.perf_counter()
     delivered, resumes, delays, kept = 0, 0, [], []
     command = list(args)
+    expected = reference_wall  # rough duration of the next process: what is left, plus a restart
     while True:
         offset = log.stat().st_size if log.exists() else 0
         process = start(command, log)
         if delivered < kills:
-            delay = float(rng.uniform(lo, hi) * reference_wall)
+            delay = float(rng.uniform(lo, hi) * expected)
+            expected = max(expected - delay, 0.0) + RESTART_ALLOWANCE * reference_wall
             try:
                 process.wait(timeout=delay)
             except subprocess.TimeoutExpired:
@@ -285,7 +293,7 @@ def compare_reproduce(ref: Path, got: Path) -> list[str]:
 # --------------------------------------------------------------------------------------------
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--kills", type=int, default=4, help="SIGKILLs per task (default 4)")
+    parser.add_argument("--kills", type=int, default=5, help="SIGKILLs per task (default 5)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the kill delays")
     parser.add_argument(
         "--earliest", type=float, default=0.2, help="earliest kill, fraction of the reference wall time"

@@ -184,6 +184,13 @@ def test_existing_run_folder_is_refused_without_overwrite_or_resume(paper1_run, 
         train.main([*args, "--resume", "auto", "--learning-rate", "0.1"])
     with pytest.raises(ConfigError, match="cannot be combined"):
         train.main([*args, "--resume", "auto", "--overwrite"])
+    # a folder whose checkpoints are not resumable (an earlier version's) is not restarted
+    shutil.rmtree(tmp_path / "ref" / "checkpoints", ignore_errors=True)
+    (tmp_path / "ref" / "checkpoints").mkdir()
+    (tmp_path / "ref" / "checkpoints" / "ppo_480.json").write_text('{"num_timesteps": 480}')
+    with pytest.raises(ConfigError, match="holds results but no resumable checkpoint"):
+        train.main([*args, "--total-timesteps", "960", "--resume", "auto"])
+    assert (tmp_path / "ref" / "model.zip").is_file(), "nothing deleted"
 
 
 @needs_train

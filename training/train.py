@@ -154,9 +154,19 @@ def stem_of(path: str | Path) -> Path:
     return path.with_suffix("") if path.suffix == MODEL_SUFFIX else path
 
 
-def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None]:
-    """The run folder, created or checked, and the checkpoint stem to resume from (None: a
-    new run). Never reuses an existing folder silently."""
+def run_is_complete(run_dir: Path, total_timesteps: int) -> bool:
+    """The run's final model exists, is intact, and reached ``total_timesteps``."""
+    from supply_env.training.checkpoints import files_intact
+
+    meta = run_dir / "model.json"
+    if not meta.is_file() or not files_intact(run_dir / "model"):
+        return False
+    return json.loads(meta.read_text()).get("num_timesteps", -1) >= total_timesteps
+
+
+def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
+    """The run folder, created or checked, the checkpoint stem to resume from (None: a new
+    run), and whether the run is already complete. Never reuses an existing folder silently."""
     from supply_env.training.checkpoints import cut_logs, is_complete, latest_complete, remove_later
 
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -171,21 +181,38 @@ def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None]:
                 )
             remove_tree(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
-        return run_dir, None
-    if cfg.resume not in ("auto",) and Path(cfg.resume).suffix == MODEL_SUFFIX:
+        return run_dir, None, False
+    if Path(cfg.resume).suffix != MODEL_SUFFIX and run_is_complete(run_dir, cfg.total_timesteps):
+        return run_dir, None, True  # "auto" or a folder: nothing left to do
+    if Path(cfg.resume).suffix == MODEL_SUFFIX:
         stem = stem_of(cfg.resume)
         if not is_complete(stem):
             raise ConfigError(f"TrainConfig.resume: checkpoint {cfg.resume!r} is incomplete or not resumable")
     else:
         stem = latest_complete(run_dir)
     if stem is None:
+        legacy = [p.name for p in (run_dir / "checkpoints").glob("*.json") if not ckpt_json_is_ours(p)]
+        if legacy or (run_dir / "model.json").is_file():  # results that a restart would delete
+            raise ConfigError(
+                f"TrainConfig.resume: {str(run_dir)!r} holds results but no resumable checkpoint (written by "
+                "an earlier version, or checkpoint_freq 0); start it again with --overwrite instead of "
+                "--resume, or choose another --run-name"
+            )
         print(f"note: {run_dir} has no complete checkpoint; starting it from the beginning", file=sys.stderr)
         cut_logs(run_dir, None)
         remove_tree(run_dir / "checkpoints")
-        return run_dir, None
+        return run_dir, None, False
     for later in remove_later(run_dir, stem):
         print(f"note: removed {later.name}, written after the checkpoint resumed from", file=sys.stderr)
-    return run_dir, stem
+    return run_dir, stem, False
+
+
+def ckpt_json_is_ours(path: Path) -> bool:
+    """A checkpoint metadata file written by this version (it lists its files' digests)."""
+    try:
+        return "files_sha256" in json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return True  # cut by a kill while written: one of ours, incomplete
 
 
 def record_invocation(cfg: TrainConfig, run_dir: Path, command: str) -> None:
@@ -368,16 +395,6 @@ def planned_end(cfg: TrainConfig, rollout: int, start: int) -> int:
 # --------------------------------------------------------------------------------------------
 # main
 # --------------------------------------------------------------------------------------------
-def run_is_complete(run_dir: Path, total_timesteps: int) -> bool:
-    """The run's final model exists, is intact, and reached ``total_timesteps``."""
-    from supply_env.training.checkpoints import files_intact
-
-    meta = run_dir / "model.json"
-    if not meta.is_file() or not files_intact(run_dir / "model"):
-        return False
-    return json.loads(meta.read_text()).get("num_timesteps", -1) >= total_timesteps
-
-
 def train(cfg: TrainConfig, command: str = "") -> Path:
     """Run one training (or continue an interrupted one) and return the run folder."""
     import pickle
@@ -400,18 +417,18 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     torch.set_num_threads(cfg.torch_threads)
 
     # 2. run folder (new, replaced with --overwrite, or resumed): resolved config + command line
-    run_dir, resume = prepare_run_folder(cfg)
+    run_dir, resume, complete = prepare_run_folder(cfg)
     record_invocation(cfg, run_dir, command)
-    picked = cfg.resume is not None and Path(cfg.resume).suffix != MODEL_SUFFIX  # "auto" or a folder
-    if picked and run_is_complete(run_dir, cfg.total_timesteps):
+    if complete:
         print(f"note: {run_dir} is complete ({cfg.total_timesteps} timesteps); nothing to resume", file=sys.stderr)
         with atomic_path(run_dir / "learning_curves.png") as tmp:
             plot_learning_curves(run_dir, tmp, title=run_dir.name)
         return run_dir
     for name in ("model.json", "model.zip", "model.vecnormalize.pkl", "learning_curves.png"):
         (run_dir / name).unlink(missing_ok=True)  # a final model from before the checkpoint's future
-    state = None if resume is None else ckpt.load_state(resume)
-    if state is not None:
+    state = None
+    if resume is not None:
+        state = ckpt.load_state(resume)
         print(f"note: resuming {run_dir} from {resume.name} ({state['num_timesteps']} timesteps)", file=sys.stderr)
     ckpt.cut_logs(run_dir, state)
 
