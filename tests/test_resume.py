@@ -135,6 +135,24 @@ def test_resume_after_a_kill_continues_bit_for_bit(paper1_run, tmp_path):
 
 
 @needs_train
+def test_resume_from_the_warm_start_checkpoint_is_exact(tmp_path):
+    """The DAgger warm start's checkpoint (before PPO's first rollout) resumes exactly too."""
+    from supply_env.training import train
+
+    args = [*TINY_PAPER1, "--total-timesteps", "960", "--out-dir", str(tmp_path), "--tensorboard", "false"]
+    args[args.index("--bc-teacher") + 1] = "lloyd"
+    bc = ["--bc-rounds", "1", "--bc-episodes", "1", "--bc-epochs", "1"]
+    assert train.main([*args, *bc, "--run-name", "ref"]) == 0
+    shutil.copytree(tmp_path / "ref", tmp_path / "cut")
+    cut = tmp_path / "cut"
+    assert train.main(["--resume", str(cut / "checkpoints" / "ppo_0_bc.zip"), "--progress-bar", "false"]) == 0
+    assert _weights(cut / "model.zip") == _weights(tmp_path / "ref" / "model.zip")
+    assert _progress(cut) == _progress(tmp_path / "ref")
+    assert (cut / "eval.csv").read_text() == (tmp_path / "ref" / "eval.csv").read_text()
+    assert (cut / "bc.csv").read_text() == (tmp_path / "ref" / "bc.csv").read_text()
+
+
+@needs_train
 def test_resume_without_the_saved_random_state_is_not_exact(paper1_run, tmp_path, monkeypatch):
     """The comparison above can fail: resuming with SB3's save alone (random states, env
     copies and normaliser accumulators as a fresh process has them) changes the weights."""
