@@ -17,7 +17,12 @@ defaults (seeds 10000, 10001, ...) are disjoint from the training seeds (0 .. n_
 
 Outputs in ``out_dir``: ``episodes.csv`` (one row per policy and episode), ``summary.csv`` and
 ``results.md`` (the table below, also printed), ``boxplot.png`` (final J per policy, log
-scale) and ``config.yaml`` + ``command.txt``. Table columns:
+scale) and ``config.yaml`` + ``command.txt``. They are written into ``<out_dir>.partial``
+(episodes.csv row by row as episodes finish) and moved to ``out_dir`` when complete; an
+``out_dir`` that holds results is an error without ``--overwrite`` (replace them) or
+``--resume`` (keep every completed episode of an interrupted run and run the rest). Any
+Python callable can join the scripted policies through `evaluate` (``policies=``). Table
+columns:
 
 * final J -- the paper's team cost (eq. 9, true capacities) after the last step: median and
   quartiles over episodes;
