@@ -38,8 +38,8 @@ _LAZY = {
     "Trajectory": "supply_env.simulation",
     "parallel_env": "supply_env.env",
     "SupplyCoverageParallelEnv": "supply_env.env",
-    "vector_env": "supply_env.vector_env",
-    "SupplyCoverageVectorEnv": "supply_env.vector_env",
+    "vector_env": "supply_env.vector",
+    "SupplyCoverageVectorEnv": "supply_env.vector",
 }
 
 __all__ = ["Scenario", "scenarios", "__version__", *_LAZY]

@@ -15,7 +15,7 @@ import numpy as np
 from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
 from supply_env.qp import limit_speed
 from supply_env.validation import optional_positive_number
-from supply_env.vector_env import SupplyCoverageVectorEnv
+from supply_env.vector import SupplyCoverageVectorEnv
 
 __all__ = ["BatchedLloydPolicy"]
 

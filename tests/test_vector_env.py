@@ -8,7 +8,7 @@ from gymnasium.vector import AutoresetMode
 
 import supply_env
 from supply_env.env import SupplyCoverageParallelEnv
-from supply_env.vector_env import SupplyCoverageVectorEnv
+from supply_env.vector import SupplyCoverageVectorEnv
 
 
 def _rows(mapping, agents):
@@ -104,10 +104,10 @@ def test_seed_sequence_and_reproducibility():
     assert np.array_equal(obs_c[0], obs_a[2])
 
 
-def test_module_is_callable_in_either_import_order():
-    from supply_env.vector_env import vector_env
+def test_factory_is_the_same_from_the_package_and_its_module():
+    from supply_env.vector import vector_env
 
-    assert isinstance(supply_env.vector_env(scenario="paper2", num_envs=2), SupplyCoverageVectorEnv)
+    assert supply_env.vector_env is vector_env
     assert isinstance(vector_env(scenario="paper2", num_envs=2), SupplyCoverageVectorEnv)
 
 

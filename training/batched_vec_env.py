@@ -30,7 +30,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 from supply_env.training.vec_env import ParallelEnvVecEnv
 
-from supply_env.vector_env import SupplyCoverageVectorEnv
+from supply_env.vector import SupplyCoverageVectorEnv
 
 __all__ = ["BatchedVecEnv"]
 

@@ -29,8 +29,6 @@ truncation. Rewards, terminations and truncations are those of the ending step.
 
 from __future__ import annotations
 
-import sys
-import types
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -417,14 +415,3 @@ def vector_env(scenario: Any = "paper1", num_envs: int = 64, **env_kwargs: Any) 
     ``num_threads``; the roster is always fixed.
     """
     return SupplyCoverageVectorEnv(scenario=scenario, num_envs=num_envs, **env_kwargs)
-
-
-class _CallableModule(types.ModuleType):
-    """``supply_env.vector_env`` is both this module and the function `vector_env`: importing a
-    submodule binds its name on the package, which would otherwise hide the function."""
-
-    def __call__(self, *args: Any, **kwargs: Any) -> SupplyCoverageVectorEnv:
-        return vector_env(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
