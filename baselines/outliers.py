@@ -24,6 +24,7 @@ import numpy as np
 from supply_env.baselines.experiments import TrialSpec, run_trials
 
 from supply_env.coverage import evaluate
+from supply_env.files import atomic_write_text
 
 
 def describe(row: dict) -> dict:
@@ -100,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     described = []
     for (_, label, ratio), row in zip(groups, results):
         described.append({**describe(row), "group": label, "qp_over_lloyd": ratio})
-    (args.results / "outliers.json").write_text(json.dumps(described, indent=2))
+    atomic_write_text(args.results / "outliers.json", json.dumps(described, indent=2))
     print(
         "| scenario | group | trials | top robot's share of J (median) | top robot serves 2 partitions "
         "| its largest cell mass (median) | its mean speed, last 5 s / v_max (median) | at v_max (> 0.9) | stalled (< 0.01) |"
