@@ -37,6 +37,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from supply_env.coverage import TIME_MODES, Coverage, evaluate
+from supply_env.delivery import Delivery, all_met, as_delivery, deliver, with_quantities
 from supply_env.layouts import (
     FLOAT32_MAX,
     LOG10_RANGE,
@@ -213,6 +214,14 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     - ``terminate_below_cost``: optional team-cost threshold for termination.
     - ``max_robots``, ``max_demands``: padding sizes (default: the family's largest).
     - ``roster``: ``"fixed"`` (default) or ``"variable"`` (see Starting State).
+    - ``delivery``: None (default, the paper's fixed quantities) or a
+      `supply_env.delivery.Delivery` (True: its defaults; a dict: its fields). Robots near a
+      demand then hand over supply after every move; observations, state, reward and the
+      built-in policies see the remaining supplies and demands (`scenario` is the current
+      one); the reward adds ``reward_weight`` times the units delivered; the episode
+      terminates when every demand is met (``terminate_when_met``); ``info`` adds
+      ``delivered`` (units this robot handed over this step), ``team_delivered`` and
+      ``demand_remaining`` (the total still asked for). See docs/delivery.md.
     - ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"``.
 
     Unknown arguments raise ``TypeError`` naming them.
@@ -249,6 +258,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         max_robots: int | None = None,
         max_demands: int | None = None,
         roster: str = "variable",
+        delivery: Delivery | Mapping | bool | None = None,
         render_mode: str | None = None,
     ) -> None:
         super().__init__()
@@ -266,6 +276,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         self.time_mode = time_mode
         self.terminate_below_cost = optional_nonnegative_number("terminate_below_cost", terminate_below_cost)
         self.roster = one_of("roster", roster, ROSTERS)
+        self.delivery = as_delivery(delivery)
         max_robots = positive_int("max_robots", max_robots, allow_none=True) or source.max_robots
         max_demands = positive_int("max_demands", max_demands, allow_none=True) or source.max_demands
         if max_robots < source.max_robots:
@@ -374,7 +385,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         self._coverage = self._evaluate()
         if self.render_mode == "human":
             self.render()
-        return self._observations(), self._infos()
+        return self._observations(), self._delivery_infos(self._infos(), np.zeros(scenario.num_robots))
 
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         """Move every present robot by its action; returns the five PettingZoo dicts."""
@@ -389,6 +400,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         # robot was stopped by the region's boundary.
         self._positions = step_positions(self._scenario, previous, self._scenario.v_max * fractions)
         self._velocities = (self._positions - previous) / self._scenario.dt
+        given = self._deliver()
         self._steps += 1
         self._coverage = self._evaluate()
 
@@ -397,12 +409,18 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         blended = self._local_ratio * costs + (1.0 - self._local_ratio) * team
         if self.reward_transform == "log1p":
             blended = np.log1p(blended)
+        if self.delivery is not None and self.delivery.reward_weight > 0:  # the documented delivery term
+            blended = blended - self.delivery.reward_weight * (
+                self._local_ratio * given + (1.0 - self._local_ratio) * given.sum()
+            )
         rewards = dict.fromkeys(self.agents, 0.0)  # absent robots: 0
         rewards.update({a: float(-blended[i]) for i, a in enumerate(self._present)})
 
         terminated = self.terminate_below_cost is not None and team <= self.terminate_below_cost
+        if self.delivery is not None and self.delivery.terminate_when_met:
+            terminated = terminated or all_met(self._scenario)
         truncated = self.max_cycles is not None and self._steps >= self.max_cycles
-        observations, infos = self._observations(), self._infos()
+        observations, infos = self._observations(), self._delivery_infos(self._infos(), given)
         terminations = dict.fromkeys(self.agents, bool(terminated))
         truncations = dict.fromkeys(self.agents, bool(truncated))
         if terminated or truncated:
@@ -444,7 +462,8 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     # --- read-only views of the true state (for scripted policies and plotting) -----------
     @property
     def scenario(self) -> Scenario:
-        """The current episode's `Scenario` (initial positions as drawn)."""
+        """The current episode's `Scenario` (initial positions as drawn; with ``delivery``, the
+        supplies and demands that remain)."""
         if self._scenario is None:
             raise RuntimeError("no scenario before reset()")
         return self._scenario
@@ -495,6 +514,28 @@ class SupplyCoverageParallelEnv(ParallelEnv):
                 raise ValueError(
                     f"scenario {name} reach {largest!r}, beyond float32's range ({FLOAT32_MAX:.3g}) of the observations"
                 )
+
+    def _deliver(self) -> np.ndarray:
+        """With ``delivery``: hand over supply at the new positions and keep what remains as the
+        episode's scenario. Returns the (N,) units each robot handed over (zeros without)."""
+        if self.delivery is None:
+            return np.zeros(self._scenario.num_robots)
+        handover = deliver(self._scenario, self._positions, self.delivery)
+        self._scenario = with_quantities(self._scenario, handover)
+        return handover.given.sum(axis=1)
+
+    def _delivery_infos(self, infos: dict[str, dict[str, Any]], given: np.ndarray) -> dict[str, dict[str, Any]]:
+        """``infos`` with the delivery keys (only with ``delivery``; absent robots deliver 0)."""
+        if self.delivery is not None:
+            remaining, team = float(self._scenario.demands.sum()), float(given.sum())
+            for agent, info in infos.items():
+                i = self._agent_index[agent]
+                info.update(
+                    delivered=float(given[i]) if i < len(given) else 0.0,
+                    team_delivered=team,
+                    demand_remaining=remaining,
+                )
+        return infos
 
     def _evaluate(self) -> Coverage:
         return evaluate(self._scenario, self._positions, tau=self.tau)

@@ -69,8 +69,10 @@ class SupplyCoverageEnv(gymnasium.Env):
     ## Arguments
 
     ``scenario``, ``reward_transform``, ``num_neighbours``, ``tau``, ``time_mode``,
-    ``terminate_below_cost``, ``max_robots``, ``max_demands`` and ``render_mode`` as for
-    `SupplyCoverageParallelEnv`; ``max_cycles`` (default None) and ``observation``
+    ``terminate_below_cost``, ``max_robots``, ``max_demands``, ``delivery`` and ``render_mode``
+    as for `SupplyCoverageParallelEnv` (with ``delivery``, ``info`` also has
+    ``team_delivered`` and ``demand_remaining``, and the episode terminates once every demand
+    is met); ``max_cycles`` (default None) and ``observation``
     (``"joint"`` or ``"state"``). Unknown arguments raise ``TypeError``.
 
     ## Version History
@@ -93,6 +95,7 @@ class SupplyCoverageEnv(gymnasium.Env):
         terminate_below_cost: float | None = None,
         max_robots: int | None = None,
         max_demands: int | None = None,
+        delivery: Any = None,
         render_mode: str | None = None,
     ) -> None:
         if observation not in OBSERVATION_MODES:
@@ -108,6 +111,7 @@ class SupplyCoverageEnv(gymnasium.Env):
             terminate_below_cost=terminate_below_cost,
             max_robots=max_robots,
             max_demands=max_demands,
+            delivery=delivery,
             render_mode=render_mode,
         )
         self.observation_mode = observation
@@ -134,7 +138,7 @@ class SupplyCoverageEnv(gymnasium.Env):
         # One generator for both views, so seeding the Gymnasium env seeds the episode draws.
         self.parallel_env.np_random = self.np_random
         observations, infos = self.parallel_env.reset(options=options)
-        return self._observation(observations), self._info()
+        return self._observation(observations), self._info(infos)
 
     def step(self, action: Any):
         """Apply the joint action; returns ``(observation, reward, terminated, truncated, info)``."""
@@ -150,13 +154,13 @@ class SupplyCoverageEnv(gymnasium.Env):
             raise ValueError(f"action must be finite, got {joint.tolist()}")
         pairs = joint.reshape(self.num_slots, 2)
         agents = self.parallel_env.agents
-        observations, rewards, terminations, truncations, _ = self.parallel_env.step(
+        observations, rewards, terminations, truncations, infos = self.parallel_env.step(
             {agent: pairs[i] for i, agent in enumerate(agents)}
         )
         reward = rewards[agents[0]]  # "team": every robot gets the same
         terminated = any(terminations.values())
         truncated = any(truncations.values())
-        return self._observation(observations), float(reward), terminated, truncated, self._info()
+        return self._observation(observations), float(reward), terminated, truncated, self._info(infos)
 
     def render(self):
         """The parallel env's frame (``rgb_array``) or window (``human``)."""
@@ -201,8 +205,11 @@ class SupplyCoverageEnv(gymnasium.Env):
                 joint[i, 1:] = observations[agent]
         return joint.ravel()
 
-    def _info(self) -> dict[str, Any]:
+    def _info(self, infos: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
         cov = self.parallel_env.coverage
         costs = np.zeros(self.num_slots)
         costs[: cov.cost.shape[1]] = cov.cost.sum(axis=0)
-        return {"team_cost": float(cov.total_cost), "costs": costs, "num_robots": int(cov.cost.shape[1])}
+        out = {"team_cost": float(cov.total_cost), "costs": costs, "num_robots": int(cov.cost.shape[1])}
+        team_info = next(iter(infos.values()), {}) if infos else {}
+        out.update({k: team_info[k] for k in ("team_delivered", "demand_remaining") if k in team_info})
+        return out

@@ -18,6 +18,16 @@ id (namespace ``supply_env/``)      scenario        steps
 ``SupplyCoverageHardware2-v0``      ``"hardware2"`` 1000
 ==================================  ==============  ===========
 
+`DELIVERY_IDS` (beyond the paper, docs/delivery.md) are the same environments with
+``delivery=True`` (the `supply_env.delivery.Delivery` defaults): supplies are handed over
+and demands used up, and an episode terminates once every demand is met.
+
+==================================  ==============  ===========
+``SupplyDelivery-v0``               ``"paper1"``    500
+``SupplyDeliveryPaper1-v0``         ``"paper1"``    500
+``SupplyDeliveryPaper2-v0``         ``"paper2"``    500
+==================================  ==============  ===========
+
 The paper gives no horizon; 500 steps of 0.1 s (SPEC §6) let the cost settle on the 2 m
 square. The hardware arena is 9 m wide and the robots start at its centre, about 3 m from
 the demands: at 0.1 m/s the trip alone takes about 300 steps, hence twice the horizon.
@@ -28,7 +38,7 @@ from __future__ import annotations
 import gymnasium
 import pettingzoo
 
-__all__ = ["register_all", "ENV_IDS", "NAMESPACE"]
+__all__ = ["register_all", "ENV_IDS", "DELIVERY_IDS", "NAMESPACE"]
 
 NAMESPACE = "supply_env"
 
@@ -42,21 +52,29 @@ ENV_IDS: dict[str, tuple[str, int]] = {
 }
 
 
+#: id -> (scenario, episode length in steps) of the delivery variant (``delivery=True``).
+DELIVERY_IDS: dict[str, tuple[str, int]] = {
+    f"{NAMESPACE}/SupplyDelivery-v0": ("paper1", 500),
+    f"{NAMESPACE}/SupplyDeliveryPaper1-v0": ("paper1", 500),
+    f"{NAMESPACE}/SupplyDeliveryPaper2-v0": ("paper2", 500),
+}
+
+
 def register_all() -> None:
-    """Register every id of `ENV_IDS` with Gymnasium and PettingZoo (idempotent)."""
-    for env_id, (scenario, steps) in ENV_IDS.items():
+    """Register every id of `ENV_IDS` and `DELIVERY_IDS` with Gymnasium and PettingZoo (idempotent)."""
+    ids = [(env_id, steps, {"scenario": scenario}) for env_id, (scenario, steps) in ENV_IDS.items()]
+    ids += [
+        (env_id, steps, {"scenario": scenario, "delivery": True}) for env_id, (scenario, steps) in DELIVERY_IDS.items()
+    ]
+    for env_id, steps, kwargs in ids:
         if env_id not in gymnasium.registry:
             gymnasium.register(
                 id=env_id,
                 entry_point="supply_env.gym_env:SupplyCoverageEnv",
                 max_episode_steps=steps,
-                kwargs={"scenario": scenario},
+                kwargs=kwargs,
             )
         if env_id not in pettingzoo.parallel_registry:
-            pettingzoo.register(
-                "parallel", env_id, "supply_env.env:parallel_env", max_cycles=steps, kwargs={"scenario": scenario}
-            )
+            pettingzoo.register("parallel", env_id, "supply_env.env:parallel_env", max_cycles=steps, kwargs=kwargs)
         if env_id not in pettingzoo.aec_registry:
-            pettingzoo.register(
-                "aec", env_id, "supply_env.env:aec_env", max_cycles=steps, kwargs={"scenario": scenario}
-            )
+            pettingzoo.register("aec", env_id, "supply_env.env:aec_env", max_cycles=steps, kwargs=kwargs)

@@ -19,6 +19,11 @@ With `Unicycle` dynamics the planar command ``u_t`` is turned into the paper's s
 
 The reported cost is always ``J`` of eq. (9) with the *true* capacities, whatever the
 controller sees (the Hidden Capacity baseline sees binarised ones).
+
+With ``delivery=`` (`supply_env.delivery.Delivery`, beyond the paper) the quantities change
+too: after the move to ``p_{t+1}`` each robot within reach of a demand hands over supply
+(`supply_env.delivery.deliver`), and step ``t + 1``'s controller and cost see the remaining
+supplies and demands. The trajectory records them at every step.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ import numpy as np
 
 from supply_env.controllers import Controller
 from supply_env.coverage import evaluate
+from supply_env.delivery import Delivery, as_delivery, deliver, with_quantities
 from supply_env.motion import BOUNDARY_MARGIN, keep_inside, project_to_region, step_positions
 from supply_env.scenario import Scenario
 
@@ -98,6 +104,10 @@ class Trajectory:
         total_cost: (steps + 1,) ``J`` of eq. (9) with the true capacities at each step.
         headings: (steps + 1, N) unicycle headings, or None for single integrators.
         tau: quadrature accuracy of ``total_cost`` (None: `evaluate`'s default).
+        supplies: (steps + 1, N, K) what the robots carry at each step, with delivery (else None).
+        demands: (steps + 1, M, K) what the demands still ask for at each step, with delivery
+            (else None); ``total_cost[t]`` is eq. (9) on ``supplies[t]``, ``demands[t]``.
+        delivery: the `supply_env.delivery.Delivery` simulated, or None.
     """
 
     scenario: Scenario
@@ -107,6 +117,9 @@ class Trajectory:
     total_cost: np.ndarray
     headings: np.ndarray | None = None
     tau: float | None = None
+    supplies: np.ndarray | None = None
+    demands: np.ndarray | None = None
+    delivery: Delivery | None = None
 
     @property
     def steps(self) -> int:
@@ -122,6 +135,19 @@ class Trajectory:
     def final_cost(self) -> float:
         """``J`` at the last step."""
         return float(self.total_cost[-1])
+
+    @property
+    def demand_remaining(self) -> np.ndarray:
+        """(steps + 1,) total demand still unmet at each step (constant without delivery)."""
+        if self.demands is None:
+            return np.full(self.steps + 1, float(self.scenario.demands.sum()))
+        return self.demands.sum(axis=(1, 2))
+
+    @property
+    def time_to_meet(self) -> float:
+        """Time (s) of the first step at which every demand is met; inf if never."""
+        met = np.flatnonzero(self.demand_remaining <= 0.0)
+        return float(met[0] * self.scenario.dt) if met.size else float("inf")
 
     def min_distance(self) -> np.ndarray:
         """(steps + 1,) smallest distance between any two robots at each step (inf if N = 1)."""
@@ -149,6 +175,7 @@ def simulate(
     dynamics: Unicycle | None = None,
     seed=None,
     cost_every: int = 1,
+    delivery: Delivery | None = None,
 ) -> Trajectory:
     """Run ``controller`` on ``scenario`` for ``steps`` steps of ``scenario.dt``.
 
@@ -170,6 +197,9 @@ def simulate(
             evaluated the true scenario (known capacities, same ``tau``) are always recorded, so
             this only saves work for hidden capacities, random or stationary robots. The
             trajectory itself does not depend on it.
+        delivery: None (the paper: fixed quantities) or a `supply_env.delivery.Delivery`
+            (also True or a mapping of its fields): supplies are handed over and demands used
+            up after every move; the controller and the cost see the current quantities.
 
     Returns:
         A `Trajectory`.
@@ -190,9 +220,16 @@ def simulate(
         raise ValueError(f"dynamics must be None or a Unicycle, got {dynamics!r}")
     if isinstance(cost_every, (bool, np.bool_)) or not isinstance(cost_every, (int, np.integer)) or cost_every < 1:
         raise ValueError(f"cost_every must be an int >= 1, got {cost_every!r}")
+    delivery = as_delivery(delivery)
     steps = int(steps)
     n, dt = scenario.num_robots, scenario.dt
     controller.reset(seed)
+    initial = scenario
+    supplies = demands = None
+    if delivery is not None:
+        supplies = np.empty((steps + 1, *scenario.supplies.shape))
+        demands = np.empty((steps + 1, *scenario.demands.shape))
+        supplies[0], demands[0] = scenario.supplies, scenario.demands
 
     positions = np.empty((steps + 1, n, 2))
     realised = np.empty((steps, n, 2))
@@ -224,13 +261,19 @@ def simulate(
             headings[t + 1] = np.angle(np.exp(1j * (theta + dt * turn)))  # wrap to (-pi, pi]
         previous = (positions[t + 1] - p) / dt
         realised[t] = previous
+        if delivery is not None:  # hand over at the new positions; step t + 1 sees what is left
+            scenario = with_quantities(scenario, deliver(scenario, positions[t + 1], delivery))
+            supplies[t + 1], demands[t + 1] = scenario.supplies, scenario.demands
     cost[steps] = evaluate(scenario, positions[steps], tau=tau).total_cost
     return Trajectory(
-        scenario=scenario,
+        scenario=initial,
         positions=positions,
         velocities=realised,
         commands=commands,
         total_cost=cost,
         headings=headings,
         tau=tau,
+        supplies=supplies,
+        demands=demands,
+        delivery=delivery,
     )
