@@ -14,6 +14,10 @@ Parts (``--parts``, default all but ``tau``):
   avoidance (`supply_env.safety`) from the same start, with every pair at least ``r`` apart
   (a Table I draw that puts two robots closer has its positions redrawn): minimum distance
   seen and final cost, known vs hidden, with and without it.
+* ``delivery`` -- beyond the paper (not run by default): supplies are handed over and demands
+  used up (`supply_env.delivery`); time to meet all demand and demand left at the horizon
+  for QP, QP-hidden, Lloyd and random over ``--trials`` episodes of each Table I scenario, or
+  of the ``--scenario`` file's scenario (`supply_env.baselines.delivery`).
 * ``tau``      -- the quadrature check that justifies ``--tau``: errors of ``J`` and of the
   controller's velocities at candidate ``tau`` values against a tight reference, and how a
   trial's final ``J`` moves under the change of tau compared with a 1e-9 m nudge of its start.
@@ -35,7 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from supply_env.baselines import figures
+from supply_env.baselines import delivery, figures
 from supply_env.baselines.experiments import (
     TrialSpec,
     hardware_claim,
@@ -44,7 +48,9 @@ from supply_env.baselines.experiments import (
     run_trials,
 )
 
-PARTS = ("fig2", "fig3", "hardware", "safety", "tau")
+from supply_env.scenario_files import load_scenario
+
+PARTS = ("fig2", "fig3", "hardware", "safety", "tau", "delivery")
 DEFAULT_PARTS = ("fig2", "fig3", "hardware", "safety")
 
 #: Quadrature accuracy of the reproduction (the ``tau`` part measures it): at 16 the cost is
@@ -72,6 +78,7 @@ class Config:
     tau_trials: int
     progress: bool
     resume: bool
+    scenario: Path | None = None
 
 
 def parse_args(argv: list[str] | None) -> Config:
@@ -132,7 +139,21 @@ def parse_args(argv: list[str] | None) -> Config:
         help="re-use the finished trials recorded in --out/checkpoint_*.jsonl by an "
         "interrupted run with the same settings (delete them after code changes)",
     )
+    parser.add_argument(
+        "--scenario",
+        type=Path,
+        default=None,
+        help="a scenario file (YAML or JSON, docs/scenario_files.md) for the delivery part, "
+        "instead of Table I scenarios 1 and 2",
+    )
     args = parser.parse_args(argv)
+    if args.scenario is not None:
+        if "delivery" not in args.parts:
+            parser.error("--scenario applies to the delivery part only; add --parts delivery")
+        try:
+            load_scenario(args.scenario, rng=np.random.default_rng(0))
+        except (OSError, ValueError, TypeError) as error:
+            parser.error(f"--scenario: {error}")
     for name in ("trials", "steps", "hardware_steps", "workers", "cost_every", "safety_trials", "tau_trials"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
@@ -158,6 +179,7 @@ def parse_args(argv: list[str] | None) -> Config:
         tau_trials=args.tau_trials,
         progress=not args.no_progress,
         resume=args.resume,
+        scenario=args.scenario,
     )
 
 
@@ -547,6 +569,8 @@ def summary_markdown(report: dict, cfg: Config) -> str:
                 f"{_fmt(row['final_cost_tau'])} | {_fmt(row['nudged_min'])} ... {_fmt(row['nudged_max'])} |"
             )
         lines.append("")
+    if "delivery" in report:
+        lines += [report["delivery"]["markdown"]]
     return "\n".join(lines)
 
 
@@ -595,6 +619,8 @@ def main(argv: list[str] | None = None) -> int:
         run_safety(cfg, report)
     if "tau" in cfg.parts:
         run_tau(cfg, report)
+    if "delivery" in cfg.parts:
+        delivery.run_part(cfg, report)
     report["wall_time_s"] = time.perf_counter() - start
     markdown = summary_markdown(report, cfg)
     (cfg.out / "summary.md").write_text(f"`{command}`\n\n{markdown}")
