@@ -7,8 +7,10 @@ integrals, controllers, environments) takes a `Scenario` and arrays of robot pos
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -96,6 +98,58 @@ def _outside_distance(region: np.ndarray, points: np.ndarray, normal: np.ndarray
         normal = _outward_normals(region)
     rel = points[:, None, :] - region[None]  # relative to each edge's start: no cancellation
     return np.max(rel[..., 0] * normal[:, 0] + rel[..., 1] * normal[:, 1], axis=1)
+
+
+#: Fields of a scenario's dict form (`Scenario.to_dict`), in order; the first five are required.
+DICT_FIELDS = (
+    "name",
+    "region",
+    "demand_locations",
+    "demands",
+    "supplies",
+    "positions",
+    "sigma",
+    "Sigma",
+    "v_max",
+    "dt",
+)
+_REQUIRED = ("region", "demand_locations", "demands", "supplies", "positions")
+#: Keys of a random-draw spec given as ``positions`` (`Scenario.from_dict`).
+DRAW_KEYS = ("draw", "seed")
+_DRAWS = ("uniform",)
+
+
+def _uniform_in_region(region: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` points uniform in the CCW convex ``region`` (rejection from its bounding box)."""
+    lo, hi = region.min(axis=0), region.max(axis=0)
+    normal = _outward_normals(region)
+    points = np.empty((0, 2))
+    for _ in range(10_000):  # a convex polygon fills > 1/2 of its bounding box unless very thin
+        batch = rng.uniform(lo, hi, size=(max(count, 16), 2))
+        points = np.concatenate([points, batch[_outside_distance(region, batch, normal) < 0.0]])
+        if len(points) >= count:
+            return points[:count]
+    raise ValueError(f"Scenario.region is too thin to draw {count} positions in it by rejection: {region.tolist()}")
+
+
+def _draw_positions(spec: Mapping, region, count: int, rng: np.random.Generator | None) -> np.ndarray:
+    """Start positions from a random-draw spec ``{"draw": "uniform", "seed": optional int}``."""
+    unknown = sorted(set(spec) - set(DRAW_KEYS))
+    if unknown:
+        raise ValueError(f"Scenario.positions draw spec has unknown key(s) {unknown}; known: {list(DRAW_KEYS)}")
+    if spec.get("draw") not in _DRAWS:
+        raise ValueError(f"Scenario.positions draw must be one of {list(_DRAWS)}, got {spec.get('draw')!r}")
+    seed = spec.get("seed")
+    if seed is not None:
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ValueError(f"Scenario.positions seed must be an int >= 0, got {seed!r}")
+        rng = np.random.default_rng(seed)
+    elif rng is None:
+        raise ValueError(
+            f"Scenario.positions is a random-draw spec without a seed ({dict(spec)!r}): pass rng (a numpy Generator)"
+        )
+    region = _convex_ccw(_as_array("region", region, "(V, 2)", 2, 2).copy())
+    return _uniform_in_region(region, count, rng)
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:
@@ -278,6 +332,43 @@ class Scenario:
         points = np.atleast_2d(np.asarray(points, dtype=np.float64))
         tol = _INSIDE_RTOL * self.diameter if tol is None else tol
         return _outside_distance(self.region, points, self._edge_normals) <= tol
+
+    # --- dict form (scenario files: supply_env.scenario_files) ------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (str, float and nested lists) that `from_dict` turns back into this scenario.
+
+        Keys are `DICT_FIELDS`; arrays become nested lists of floats (exact: float64 values
+        survive JSON and YAML unchanged), the region counter-clockwise as stored.
+        """
+        out: dict[str, Any] = {"name": self.name}
+        for name in DICT_FIELDS[1:]:
+            value = getattr(self, name)
+            out[name] = value.tolist() if isinstance(value, np.ndarray) else float(value)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], rng: np.random.Generator | None = None) -> Scenario:
+        """The scenario of a mapping with the keys of `to_dict` (``name``, ``sigma``, ``Sigma``,
+        ``v_max`` and ``dt`` may be left out for the defaults).
+
+        ``positions`` may be a random-draw spec instead of a list: ``{"draw": "uniform"}`` draws
+        one start per robot (row of ``supplies``) uniformly in the region from ``rng``, or from
+        ``{"draw": "uniform", "seed": 3}``'s own seed. Bad values raise the constructor's
+        messages (naming the field and the value); unknown or missing keys name the key.
+        """
+        if not isinstance(data, Mapping):
+            raise TypeError(f"Scenario.from_dict needs a mapping of field -> value, got {type(data).__name__}")
+        unknown = sorted(set(data) - set(DICT_FIELDS), key=str)
+        if unknown:
+            raise ValueError(f"Scenario has no field(s) {unknown}; fields: {list(DICT_FIELDS)}")
+        missing = [name for name in _REQUIRED if name not in data]
+        if missing:
+            raise ValueError(f"Scenario.{missing[0]} is missing (required fields: {list(_REQUIRED)})")
+        values = dict(data)
+        if isinstance(values["positions"], Mapping):
+            count = _as_array("supplies", values["supplies"], "(N, K)", 2).shape[0]
+            values["positions"] = _draw_positions(values["positions"], values["region"], count, rng)
+        return cls(**values)
 
     # --- copies ----------------------------------------------------------------------------
     def replace(self, **changes) -> Scenario:

@@ -1,5 +1,6 @@
-"""Where an environment's episodes come from: a named scenario family, a fixed `Scenario`, or a
-callable drawing one from the reset seed's generator, with the largest sizes it can produce.
+"""Where an environment's episodes come from: a named scenario family, a fixed `Scenario`, a
+scenario file (`supply_env.scenario_files`), or a callable drawing one from the reset seed's
+generator, with the largest sizes it can produce.
 
 The environments size their observation and state spaces from a `ScenarioSource` once, at
 construction, and call its ``draw`` at every reset. Every piece is a plain picklable object (no
@@ -8,14 +9,17 @@ lambdas), so environments can be copied into subprocesses.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from supply_env import scenarios
 from supply_env.scenario import Scenario
+from supply_env.scenario_files import draws_positions, is_scenario_file, load_scenario, read_scenario_data
 
 __all__ = ["SCENARIO_NAMES", "ScenarioSource", "resolve_source"]
 
@@ -54,6 +58,25 @@ class _FixedDraw:
         return self.scenario
 
 
+@dataclass(frozen=True)
+class _FileDraw:
+    """A scenario file whose start positions are drawn anew from the reset seed's generator."""
+
+    data: dict
+
+    def __call__(self, rng: np.random.Generator) -> Scenario:
+        return Scenario.from_dict(self.data, rng=rng)
+
+
+def _file_source(path: str | os.PathLike) -> ScenarioSource:
+    label = Path(path).stem
+    data = read_scenario_data(path)
+    if not draws_positions(data):
+        return _fixed_source(load_scenario(path), label)
+    probe = load_scenario(path, rng=np.random.default_rng(0))  # validates; the sizes are fixed per file
+    return ScenarioSource(label, _FileDraw(data), probe.num_robots, probe.num_demands, probe.num_resources)
+
+
 def _named_source(name: str) -> ScenarioSource:
     if name in ("paper1", "paper2"):
         which = int(name[-1])
@@ -81,11 +104,15 @@ def _fixed_source(scenario: Scenario, label: str) -> ScenarioSource:
 
 def resolve_source(scenario: Any) -> ScenarioSource:
     """The `ScenarioSource` of an environment's ``scenario=`` argument (a name of
-    `SCENARIO_NAMES`, a `Scenario`, or a callable ``rng -> Scenario``)."""
+    `SCENARIO_NAMES`, the path of a ``.yaml``/``.yml``/``.json`` scenario file, a `Scenario`, or
+    a callable ``rng -> Scenario``)."""
+    if is_scenario_file(scenario):
+        return _file_source(scenario)
     if isinstance(scenario, str):
         if scenario not in SCENARIO_NAMES:
             raise ValueError(
-                f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
+                f"scenario must be one of {SCENARIO_NAMES}, a scenario file (.yaml, .yml, .json), a Scenario "
+                f"or a callable rng -> Scenario, got {scenario!r}"
             )
         return _named_source(scenario)
     if isinstance(scenario, Scenario):

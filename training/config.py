@@ -30,13 +30,23 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
+
+from supply_env.scenario_files import is_scenario_file, load_scenario
 
 SUPPLY_SCENARIOS = ("paper1", "paper2", "hardware1", "hardware2")
 """Named scenarios of ``supply_env.parallel_env``."""
 
 TEST_SCENARIOS = ("mpe2_simple_spread",)
 """PettingZoo's MPE2 ``simple_spread_v3`` (N = 3, continuous), to check the plumbing only."""
+
+
+def is_supply_scenario(scenario: str) -> bool:
+    """A scenario ``supply_env.parallel_env`` takes: a name of `SUPPLY_SCENARIOS` or the path of a
+    scenario file (.yaml, .yml, .json; docs/scenario_files.md)."""
+    return scenario in SUPPLY_SCENARIOS or is_scenario_file(scenario)
+
 
 REWARDS = ("team", "individual")
 """Reward modes of ``supply_env.parallel_env`` accepted by the training script."""
@@ -55,7 +65,7 @@ class TrainConfig:
 
     # --- environment ------------------------------------------------------------------------
     scenario: str = "paper1"
-    """Environment: a supply_env scenario (paper1, paper2, hardware1, hardware2) or mpe2_simple_spread (plumbing check)."""
+    """Environment: a supply_env scenario (paper1, paper2, hardware1, hardware2, or a scenario file .yaml/.json, docs/scenario_files.md) or mpe2_simple_spread (plumbing check)."""
     max_cycles: int = 500
     """Episode length in env steps (truncation, bootstrapped by PPO); the paper's horizon is 500 steps of dt = 0.1 s."""
     reward: str = "individual"
@@ -159,7 +169,7 @@ class EvalConfig:
     policies: list = field(default_factory=lambda: ["default", "qp", "qp-hidden", "lloyd", "stationary", "random"])
     """Policies: a trained model .zip path, "default" (the committed model), qp, qp-hidden, lloyd, random, stationary."""
     scenario: str = "paper1"
-    """Scenario of every episode (a model must have been trained on a scenario with the same observation layout)."""
+    """Scenario of every episode: paper1, paper2, hardware1, hardware2 or a scenario file .yaml/.json (docs/scenario_files.md); a model must have been trained on a scenario with the same observation layout."""
     episodes: int = 50
     """Number of episodes (one scenario draw each)."""
     seed: int = 10_000
@@ -294,6 +304,15 @@ def _check(ok: bool, cls: str, name: str, value: Any, requirement: str) -> None:
         raise ConfigError(f"{cls}.{name} {requirement}, got {value!r}")
 
 
+def _check_scenario_file(cls: str, scenario: str) -> None:
+    """A scenario file must exist and hold a valid scenario (its error names the field)."""
+    if is_scenario_file(scenario):
+        try:
+            load_scenario(scenario, rng=np.random.default_rng(0))
+        except (OSError, ValueError, TypeError) as error:
+            raise ConfigError(f"{cls}.scenario: {error}") from error
+
+
 def _is_weight(value: str) -> bool:
     try:
         return 0.0 <= float(value) <= 1.0
@@ -310,12 +329,13 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
     """Range checks for ``TrainConfig``; returns ``cfg``."""
     c = "TrainConfig"
     _check(
-        cfg.scenario in SUPPLY_SCENARIOS + TEST_SCENARIOS,
+        is_supply_scenario(cfg.scenario) or cfg.scenario in TEST_SCENARIOS,
         c,
         "scenario",
         cfg.scenario,
-        f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS}",
+        f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS} or a scenario file (.yaml, .yml, .json)",
     )
+    _check_scenario_file(c, cfg.scenario)
     _check(
         cfg.reward in REWARDS or _is_weight(cfg.reward),
         c,
@@ -367,12 +387,13 @@ def validate_eval(cfg: EvalConfig) -> EvalConfig:
     """Range checks for ``EvalConfig``; returns ``cfg``."""
     c = "EvalConfig"
     _check(
-        cfg.scenario in SUPPLY_SCENARIOS + TEST_SCENARIOS,
+        is_supply_scenario(cfg.scenario) or cfg.scenario in TEST_SCENARIOS,
         c,
         "scenario",
         cfg.scenario,
-        f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS}",
+        f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS} or a scenario file (.yaml, .yml, .json)",
     )
+    _check_scenario_file(c, cfg.scenario)
     _check(cfg.episodes > 0, c, "episodes", cfg.episodes, "must be a positive integer")
     _check(cfg.max_cycles > 0, c, "max_cycles", cfg.max_cycles, "must be a positive integer")
     _check(len(cfg.policies) > 0, c, "policies", cfg.policies, "must name at least one policy")

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
-from supply_env.training.config import SUPPLY_SCENARIOS, TEST_SCENARIOS, ConfigError
+from supply_env.training.config import SUPPLY_SCENARIOS, TEST_SCENARIOS, ConfigError, is_supply_scenario
 
 
 class LogCostReward(BaseParallelWrapper):
@@ -50,8 +50,8 @@ def make_parallel_env(
 ) -> Any:
     """A new ``pettingzoo.ParallelEnv`` for ``scenario``.
 
-    :param scenario: ``paper1``/``paper2``/``hardware1``/``hardware2`` (``supply_env.parallel_env``)
-        or ``mpe2_simple_spread`` (MPE2's ``simple_spread_v3`` with N = 3 and continuous
+    :param scenario: ``paper1``/``paper2``/``hardware1``/``hardware2`` or a scenario file's path
+        (``supply_env.parallel_env``) or ``mpe2_simple_spread`` (MPE2's ``simple_spread_v3`` with N = 3 and continuous
         actions; a well-known env used to test the training plumbing).
     :param max_cycles: truncation horizon.
     :param reward: reward mode of ``supply_env.parallel_env`` (ignored by MPE2).
@@ -60,7 +60,7 @@ def make_parallel_env(
     :param log_eps: ``eps`` of `LogCostReward`.
     """
     env_kwargs = dict(env_kwargs or {})
-    if scenario in SUPPLY_SCENARIOS:
+    if is_supply_scenario(scenario):
         import supply_env
 
         if cost_transform == "log" and env_kwargs.get("reward_transform", "none") != "none":

@@ -2,6 +2,7 @@
 
     supply-env evaluate --policies default qp qp-hidden lloyd stationary random --episodes 50
     supply-env evaluate --policies runs/<run>/model.zip qp --scenario paper1 --seed 10000
+    supply-env evaluate --policies qp qp-hidden lloyd --scenario examples/scenarios/two_sites.yaml
 
 Policies (any list, in any order):
 
@@ -40,7 +41,15 @@ from typing import Any
 
 import numpy as np
 import yaml
-from supply_env.training.config import SUPPLY_SCENARIOS, ConfigError, EvalConfig, parse, to_dict, validate_eval
+from supply_env.training.config import (
+    SUPPLY_SCENARIOS,
+    ConfigError,
+    EvalConfig,
+    is_supply_scenario,
+    parse,
+    to_dict,
+    validate_eval,
+)
 from supply_env.training.envs import make_parallel_env
 
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
@@ -124,7 +133,7 @@ class _SampledRandomPolicy:
 def make_scripted(name: str, env: Any, scenario: str, seed: int, tau: float | None = None) -> Any:
     """A scripted policy (callable obs-dict -> action-dict) bound to ``env``; ``tau`` is the
     controllers' quadrature accuracy (None: ``supply_env.coverage.evaluate``'s default)."""
-    if scenario not in SUPPLY_SCENARIOS:
+    if not is_supply_scenario(scenario):
         if name == "random":
             return _SampledRandomPolicy(env, seed)
         raise ConfigError(f"EvalConfig.policies: {name!r} is only available for {SUPPLY_SCENARIOS}, not {scenario!r}")

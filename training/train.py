@@ -247,7 +247,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
 
     # 2. run folder: resolved config + exact command line
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    run_name = cfg.run_name or f"{cfg.scenario}__ppo__{cfg.seed}__{stamp}"
+    run_name = cfg.run_name or f"{Path(cfg.scenario).stem}__ppo__{cfg.seed}__{stamp}"  # a file: its stem
     run_dir = Path(cfg.out_dir) / run_name
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
