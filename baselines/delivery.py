@@ -144,7 +144,8 @@ def summarise(rows: list[dict]) -> list[dict]:
                 continue
             times = np.array([r["time_to_meet_s"] for r in group])  # inf: not met by the horizon
             left = np.array([100.0 * r["fraction_left"] for r in group])
-            t_q1, t_med, t_q3 = np.percentile(times, [25, 50, 75], method="lower")  # inf-safe
+            # empirical quantiles (smallest time with at least that share of episodes met by it)
+            t_q1, t_med, t_q3 = np.percentile(times, [25, 50, 75], method="inverted_cdf")
             l_q1, l_med, l_q3 = np.percentile(left, [25, 50, 75])
             out.append(
                 {
@@ -174,7 +175,7 @@ def markdown(summary: list[dict], trials: int, steps: int, tau: float | None, dt
     horizon = steps * dt
     lines = [
         f"Delivery -- {trials} seeded episodes per scenario and policy, horizon {steps} steps of {dt:g} s "
-        f"({horizon:g} s), tau = {tau}; time to meet all demand (median [q1, q3], 'not met' = beyond the "
+        f"({horizon:g} s), tau = {tau}; time to meet all demand (empirical median [q1, q3]; 'not met' = beyond the "
         "horizon) and demand left at the horizon (% of the initial demand):",
         "",
         "| scenario | policy | supply suffices | all demand met | time to meet (s) | demand left, median [q1, q3] | demand left, mean |",

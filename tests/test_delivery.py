@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import gymnasium
 import numpy as np
@@ -331,3 +332,37 @@ def test_random_policy_runs_on_the_delivery_id():
     policy = RandomPolicy(env, seed=1)
     while env.agents:
         env.step(policy(None))
+
+
+# --- the reproduction part ----------------------------------------------------------------------
+def test_the_delivery_part_writes_its_table_and_figure(tmp_path):
+    from types import SimpleNamespace
+
+    from supply_env.baselines import delivery as part
+
+    example = Path(__file__).resolve().parent.parent / "examples" / "scenarios" / "two_sites.yaml"
+    cfg = SimpleNamespace(
+        scenario=example, trials=2, steps=6, tau=32.0, seed=0, workers=1, progress=False, out=tmp_path
+    )
+    report: dict = {}
+    part.run_part(cfg, report)
+    for name in ("delivery_episodes.csv", "delivery_remaining.npz", "delivery_remaining.png"):
+        assert (tmp_path / name).is_file()
+    traces = np.load(tmp_path / "delivery_remaining.npz")
+    assert traces["remaining"].shape == (2 * len(part.POLICIES), 7)
+    assert np.all(np.diff(traces["remaining"], axis=1) <= 0.0)  # demand only ever falls
+    assert "| two_sites.yaml |" not in report["delivery"]["markdown"]  # rows are labelled by path
+    assert len(report["delivery"]["summary"]) == len(part.POLICIES)
+
+
+def test_summary_counts_unmet_episodes_as_beyond_the_horizon():
+    from supply_env.baselines.delivery import markdown, summarise
+
+    rows = [
+        dict(scenario=1, policy="qp", meetable=True, all_met=met, time_to_meet_s=t, fraction_left=f)
+        for met, t, f in ((True, 10.0, 0.0), (True, 20.0, 0.0), (False, float("inf"), 0.5))
+    ]
+    (s,) = summarise(rows)
+    assert (s["all_met"], s["time_median_s"], s["time_q3_s"]) == (2, 20.0, float("inf"))
+    assert s["left_median_pct"] == 0.0 and s["left_mean_pct"] == pytest.approx(50.0 / 3)
+    assert "20.0 [10.0, not met]" in markdown([s], trials=3, steps=500, tau=32.0)
