@@ -210,7 +210,8 @@ def remaining_figure(rows: list[dict], path: Path, *, title: str) -> Path:
             (line,) = ax.plot(times, med, label=name)
             ax.fill_between(times, q1, q3, color=line.get_color(), alpha=0.15, linewidth=0)
         label = f"Scenario {sc}" if isinstance(sc, int) else Path(str(sc)).name
-        ax.set_title(f"{label} ({len(group)} episodes)")
+        episodes = len({r["seed"] for r in rows if r["scenario"] == sc})
+        ax.set_title(f"{label} ({episodes} episodes per policy)")
         ax.set_xlabel("time (s)")
         ax.set_ylabel("demand left / initial demand")
         ax.set_ylim(0.0, 1.02)
