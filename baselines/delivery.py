@@ -147,6 +147,8 @@ def summarise(rows: list[dict]) -> list[dict]:
             # empirical quantiles (smallest time with at least that share of episodes met by it)
             t_q1, t_med, t_q3 = np.percentile(times, [25, 50, 75], method="inverted_cdf")
             l_q1, l_med, l_q3 = np.percentile(left, [25, 50, 75])
+            met_times = times[np.isfinite(times)]
+            feasible = left[[r["meetable"] for r in group]]  # episodes whose supply suffices
             out.append(
                 {
                     "scenario": sc,
@@ -161,6 +163,8 @@ def summarise(rows: list[dict]) -> list[dict]:
                     "left_q1_pct": float(l_q1),
                     "left_q3_pct": float(l_q3),
                     "left_mean_pct": float(left.mean()),
+                    "time_median_met_s": float(np.median(met_times)) if met_times.size else float("nan"),
+                    "left_median_meetable_pct": float(np.median(feasible)) if feasible.size else float("nan"),
                 }
             )
     return out
@@ -170,22 +174,30 @@ def _time(x: float) -> str:
     return "not met" if not np.isfinite(x) else f"{x:.1f}"
 
 
+def _maybe(x: float, unit: str = "") -> str:
+    return "--" if np.isnan(x) else f"{x:.1f}{unit}"
+
+
 def markdown(summary: list[dict], trials: int, steps: int, tau: float | None, dt: float = 0.1) -> str:
     """The table of `summarise` in Markdown."""
     horizon = steps * dt
     lines = [
         f"Delivery -- {trials} seeded episodes per scenario and policy, horizon {steps} steps of {dt:g} s "
         f"({horizon:g} s), tau = {tau}; time to meet all demand (empirical median [q1, q3]; 'not met' = beyond the "
-        "horizon) and demand left at the horizon (% of the initial demand):",
+        "horizon) and demand left at the horizon (% of the initial demand). 'Supply suffices': the team "
+        "carries at least the total demand of every resource type, so that meeting all of it is possible:",
         "",
-        "| scenario | policy | supply suffices | all demand met | time to meet (s) | demand left, median [q1, q3] | demand left, mean |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| scenario | policy | supply suffices | all demand met | time to meet (s) | time to meet where met, median (s) "
+        "| demand left, median [q1, q3] | demand left, mean | demand left where supply suffices, median |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for s in summary:
         lines.append(
             f"| {s['scenario']} | {s['policy']} | {s['meetable']} of {s['episodes']} | {s['all_met']} of {s['episodes']} | "
             f"{_time(s['time_median_s'])} [{_time(s['time_q1_s'])}, {_time(s['time_q3_s'])}] | "
-            f"{s['left_median_pct']:.1f} % [{s['left_q1_pct']:.1f}, {s['left_q3_pct']:.1f}] | {s['left_mean_pct']:.1f} % |"
+            f"{_maybe(s['time_median_met_s'])} | "
+            f"{s['left_median_pct']:.1f} % [{s['left_q1_pct']:.1f}, {s['left_q3_pct']:.1f}] | {s['left_mean_pct']:.1f} % | "
+            f"{_maybe(s['left_median_meetable_pct'], ' %')} |"
         )
     return "\n".join(lines) + "\n"
 

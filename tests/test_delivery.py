@@ -365,4 +365,5 @@ def test_summary_counts_unmet_episodes_as_beyond_the_horizon():
     (s,) = summarise(rows)
     assert (s["all_met"], s["time_median_s"], s["time_q3_s"]) == (2, 20.0, float("inf"))
     assert s["left_median_pct"] == 0.0 and s["left_mean_pct"] == pytest.approx(50.0 / 3)
-    assert "20.0 [10.0, not met]" in markdown([s], trials=3, steps=500, tau=32.0)
+    assert s["time_median_met_s"] == 15.0 and s["left_median_meetable_pct"] == 0.0
+    assert "20.0 [10.0, not met] | 15.0 |" in markdown([s], trials=3, steps=500, tau=32.0)
