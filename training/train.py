@@ -170,7 +170,9 @@ def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
     from supply_env.training.checkpoints import cut_logs, is_complete, latest_complete, remove_later
 
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    run_dir = Path(cfg.out_dir) / (cfg.run_name or f"{cfg.scenario}__ppo__{cfg.seed}__{stamp}")
+    run_dir = Path(cfg.out_dir) / (
+        cfg.run_name or f"{Path(cfg.scenario).stem}__ppo__{cfg.seed}__{stamp}"
+    )  # a file: its stem
     exists = run_dir.is_dir() and any(run_dir.iterdir())
     if cfg.resume is None or not (run_dir / "config.yaml").is_file():
         if exists and cfg.resume is None:
