@@ -22,6 +22,7 @@ from supply_env.coverage import evaluate
 from supply_env.safety import CollisionAvoidance
 from supply_env.scenario import Scenario
 from supply_env.simulation import Trajectory, pairwise_min_distance, project_to_region, simulate
+from supply_env.validation import positive_int
 
 __all__ = ["TrialSpec", "build_scenario", "run_trial", "run_trials", "quartiles", "paired_summary", "hardware_claim"]
 
@@ -170,8 +171,7 @@ def run_trials(
     """
     from tqdm.auto import tqdm
 
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    positive_int("workers", workers, minimum=1)
     results: list[dict | None] = [None] * len(specs)
     done = _load_checkpoint(checkpoint)
     for k, spec in enumerate(specs):

@@ -33,6 +33,7 @@ from supply_env.motion import BOUNDARY_MARGIN
 from supply_env.qp import SPEED_LIMITS, limit_speed, solve_halfspace_qp, solve_halfspace_qp_osqp
 from supply_env.safety import CollisionAvoidance
 from supply_env.scenario import Scenario
+from supply_env.validation import boolean, instance, one_of, optional_positive_number, planar_points, seeded_generator
 
 __all__ = [
     "Controller",
@@ -52,49 +53,15 @@ BACKENDS = ("closed_form", "osqp")
 # --------------------------------------------------------------------------------------------
 # Input checking shared by all controllers
 # --------------------------------------------------------------------------------------------
-def _as_planar(name: str, value, num_robots: int) -> np.ndarray:
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:  # numpy's message names neither argument nor value
-        raise TypeError(f"{name} must be a numeric array of shape ({num_robots}, 2), got {value!r}") from exc
-    if array.shape != (num_robots, 2):
-        raise ValueError(f"{name} must have shape ({num_robots}, 2), got {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite, got {array!r}")
-    return array
-
-
 def _check_inputs(scenario: Scenario, positions, previous_velocities):
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a supply_env.Scenario, got {type(scenario).__name__}")
+    instance("scenario", scenario, Scenario, "a supply_env.Scenario", show_type=True)
     n = scenario.num_robots
-    positions = _as_planar("positions", positions, n)
+    positions = planar_points("positions", positions, n)
     if previous_velocities is None:
         previous_velocities = np.zeros((n, 2))
     else:
-        previous_velocities = _as_planar("previous_velocities", previous_velocities, n)
+        previous_velocities = planar_points("previous_velocities", previous_velocities, n)
     return positions, previous_velocities
-
-
-def _is_number(value) -> bool:
-    """A real scalar (bool excluded): np.isfinite on a string raises an anonymous TypeError."""
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-
-
-def _check_tau(tau):
-    if tau is not None and not _is_number(tau):
-        raise TypeError(f"tau must be a positive number or None, got {tau!r}")
-    if tau is not None and not (np.isfinite(tau) and tau > 0):
-        raise ValueError(f"tau must be a positive number or None, got {tau!r}")
-    return None if tau is None else float(tau)
-
-
-def _check_v_max(v_max):
-    if v_max is not None and not _is_number(v_max):
-        raise TypeError(f"v_max must be a positive number or None, got {v_max!r}")
-    if v_max is not None and not (np.isfinite(v_max) and v_max > 0):
-        raise ValueError(f"v_max must be a positive number or None, got {v_max!r}")
-    return None if v_max is None else float(v_max)
 
 
 def _assigned(scenario: Scenario) -> np.ndarray:
@@ -206,32 +173,21 @@ class QPController(Controller):
         backend: str = "closed_form",
         collision_avoidance: CollisionAvoidance | None = None,
     ) -> None:
-        if not isinstance(hidden_capacity, (bool, np.bool_)):
-            raise ValueError(f"hidden_capacity must be a bool, got {hidden_capacity!r}")
-        if not isinstance(time_mode, str):
-            raise ValueError(f"time_mode must be a string, got {time_mode!r}")
-        if time_mode not in TIME_MODES:  # else the first velocities() call fails, mid-run
-            raise ValueError(f"time_mode must be one of {TIME_MODES}, got {time_mode!r}")
-        if speed_limit not in SPEED_LIMITS:
-            raise ValueError(f"speed_limit must be one of {SPEED_LIMITS}, got {speed_limit!r}")
-        if backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-        if slack_weight is not None and not (np.isfinite(slack_weight) and slack_weight > 0):
-            raise ValueError(f"slack_weight must be a positive number or None, got {slack_weight!r}")
-        if collision_avoidance is not None:
-            if not isinstance(collision_avoidance, CollisionAvoidance):
-                raise ValueError(
-                    "collision_avoidance must be a supply_env.safety.CollisionAvoidance or None, "
-                    f"got {collision_avoidance!r}"
-                )
-        self.hidden_capacity = bool(hidden_capacity)
-        self.time_mode = time_mode
-        self.tau = _check_tau(tau)
-        self.speed_limit = speed_limit
-        self.v_max = _check_v_max(v_max)
-        self.slack_weight = None if slack_weight is None else float(slack_weight)
-        self.backend = backend
-        self.collision_avoidance = collision_avoidance
+        self.hidden_capacity = boolean("hidden_capacity", hidden_capacity)
+        # checked here, else the first velocities() call fails, mid-run
+        self.time_mode = one_of("time_mode", time_mode, TIME_MODES)
+        self.tau = optional_positive_number("tau", tau)
+        self.speed_limit = one_of("speed_limit", speed_limit, SPEED_LIMITS)
+        self.v_max = optional_positive_number("v_max", v_max)
+        self.slack_weight = optional_positive_number("slack_weight", slack_weight)
+        self.backend = one_of("backend", backend, BACKENDS)
+        self.collision_avoidance = instance(
+            "collision_avoidance",
+            collision_avoidance,
+            CollisionAvoidance,
+            "a supply_env.safety.CollisionAvoidance or None",
+            allow_none=True,
+        )
 
     def __repr__(self) -> str:
         return (
@@ -306,14 +262,10 @@ class LloydController(Controller):
         gain: float | None = None,
         v_max: float | None = None,
     ) -> None:
-        if not isinstance(hidden_capacity, (bool, np.bool_)):
-            raise ValueError(f"hidden_capacity must be a bool, got {hidden_capacity!r}")
-        if gain is not None and not (np.isfinite(gain) and gain > 0):
-            raise ValueError(f"gain must be a positive number or None, got {gain!r}")
-        self.hidden_capacity = bool(hidden_capacity)
-        self.tau = _check_tau(tau)
-        self.gain = None if gain is None else float(gain)
-        self.v_max = _check_v_max(v_max)
+        self.hidden_capacity = boolean("hidden_capacity", hidden_capacity)
+        self.tau = optional_positive_number("tau", tau)
+        self.gain = optional_positive_number("gain", gain)
+        self.v_max = optional_positive_number("v_max", v_max)
 
     def __repr__(self) -> str:
         return (
@@ -363,24 +315,21 @@ class RandomController(Controller):
 
     def __init__(self, seed, *, v_max: float | None = None) -> None:
         if seed is None:
-            raise ValueError(
+            raise TypeError(
                 "seed must be an int, SeedSequence or Generator, got None "
                 "(RandomController never uses unseeded randomness)"
             )
-        try:
-            generator = np.random.default_rng(seed)
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"seed must be an int, SeedSequence or Generator, got {seed!r}") from error
+        generator = seeded_generator("seed", seed)
         self._initial = copy.deepcopy(generator)
         self.rng = generator
-        self.v_max = _check_v_max(v_max)
+        self.v_max = optional_positive_number("v_max", v_max)
 
     def __repr__(self) -> str:
         return f"RandomController(v_max={self.v_max})"
 
     def reset(self, seed=None) -> None:
         """Rewind the generator (``seed=None``) or re-seed it."""
-        self.rng = copy.deepcopy(self._initial) if seed is None else np.random.default_rng(seed)
+        self.rng = copy.deepcopy(self._initial) if seed is None else seeded_generator("seed", seed)
 
     def compute(self, scenario: Scenario, positions, previous_velocities=None) -> ControlOutput:
         """Uniform samples from the disc of radius ``v_max`` (area-uniform: radius ~ sqrt)."""

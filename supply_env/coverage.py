@@ -37,6 +37,7 @@ import numpy as np
 from supply_env import _kernels, density, quadrature
 from supply_env.geometry import voronoi_tolerances
 from supply_env.scenario import Scenario
+from supply_env.validation import boolean, instance, one_of, optional_positive_number, planar_points
 
 __all__ = ["Coverage", "evaluate", "TIME_MODES"]
 
@@ -96,19 +97,6 @@ class Coverage:
     dmass_dp_all: np.ndarray | None = None
     dcentroid_dp_all: np.ndarray | None = None
     time_mode: str = field(default="paper")
-
-
-def _check_points(name: str, value, n: int) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a numeric array of shape ({n}, 2), got {value!r}") from exc
-    if arr.shape != (n, 2):
-        raise ValueError(f"{name} must have shape ({n}, 2), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        k = int(np.argwhere(~np.isfinite(arr))[0, 0])
-        raise ValueError(f"{name}[{k}] must be finite, got {arr[k].tolist()}")
-    return arr
 
 
 # Fan triangles across which log phi may change by more than this many nats are first
@@ -230,30 +218,20 @@ def evaluate(
             opposite corner (6.5 m still fits: 1.8e282); the 9 m x 3 m hardware arena peaks at
             ~2e305 with the whole team in one corner.
     """
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a supply_env.Scenario, got {type(scenario).__name__}")
+    instance("scenario", scenario, Scenario, "a supply_env.Scenario", show_type=True)
     n_robots, n_demands = scenario.num_robots, scenario.num_demands
-    p = _check_points("positions", positions, n_robots)
+    p = planar_points("positions", positions, n_robots)
     outside = ~scenario.contains(p)
     if np.any(outside):
         k = int(np.flatnonzero(outside)[0])
         raise ValueError(f"positions[{k}] = {p[k].tolist()} lies outside the region")
-    cell_p = p if cell_positions is None else _check_points("cell_positions", cell_positions, n_robots)
-    v = np.zeros((n_robots, 2)) if velocities is None else _check_points("velocities", velocities, n_robots)
-    if time_mode not in TIME_MODES:
-        raise ValueError(f"time_mode must be one of {TIME_MODES}, got {time_mode!r}")
+    cell_p = p if cell_positions is None else planar_points("cell_positions", cell_positions, n_robots)
+    v = np.zeros((n_robots, 2)) if velocities is None else planar_points("velocities", velocities, n_robots)
+    one_of("time_mode", time_mode, TIME_MODES)
+    tau = optional_positive_number("tau", tau)
     tau = quadrature.DEFAULT_TAU if tau is None else tau
-    if (
-        isinstance(tau, bool)
-        or not isinstance(tau, (int, float, np.floating, np.integer))
-        or not np.isfinite(tau)
-        or tau <= 0
-    ):
-        raise ValueError(f"tau must be a finite number > 0, got {tau!r}")
-    tau = float(tau)
     for name, flag in (("derivatives", derivatives), ("neighbours_only", neighbours_only), ("pairwise", pairwise)):
-        if not isinstance(flag, (bool, np.bool_)):
-            raise TypeError(f"{name} must be a bool, got {flag!r}")
+        boolean(name, flag)
     if pairwise and not derivatives:
         raise ValueError("pairwise=True needs derivatives=True (the pairwise arrays are derivatives)")
 

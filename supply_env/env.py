@@ -51,6 +51,7 @@ from supply_env.scenario import Scenario
 from supply_env.sources import SCENARIO_NAMES, resolve_source
 from supply_env.validation import (
     check_kwargs,
+    is_number,
     one_of,
     optional_nonnegative_number,
     optional_positive_number,
@@ -256,14 +257,10 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         self.max_cycles = positive_int("max_cycles", max_cycles, allow_none=True)
         self._local_ratio = self._parse_reward(reward)
         self.reward = reward
-        if reward_transform not in _REWARD_TRANSFORMS:
-            raise ValueError(f"reward_transform must be one of {_REWARD_TRANSFORMS}, got {reward_transform!r}")
-        self.reward_transform = reward_transform
+        self.reward_transform = one_of("reward_transform", reward_transform, _REWARD_TRANSFORMS)
         self.num_neighbours = positive_int("num_neighbours", num_neighbours, minimum=0)
         self.tau = optional_positive_number("tau", tau)
-        if time_mode not in TIME_MODES:
-            raise ValueError(f"time_mode must be one of {TIME_MODES}, got {time_mode!r}")
-        self.time_mode = time_mode
+        self.time_mode = one_of("time_mode", time_mode, TIME_MODES)
         self.terminate_below_cost = optional_nonnegative_number("terminate_below_cost", terminate_below_cost)
         self.roster = one_of("roster", roster, ROSTERS)
         max_robots = positive_int("max_robots", max_robots, allow_none=True) or source.max_robots
@@ -277,7 +274,8 @@ class SupplyCoverageParallelEnv(ParallelEnv):
                 f"max_demands must be >= {source.max_demands} (the scenario's largest M), got {max_demands}"
             )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            error = ValueError if isinstance(render_mode, str) else TypeError
+            raise error(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
         self._source = source
 
@@ -315,7 +313,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             if reward == "team":
                 return 0.0
             raise ValueError(f"reward must be 'individual', 'team' or a float in [0, 1], got {reward!r}")
-        if isinstance(reward, bool) or not isinstance(reward, (int, float, np.floating, np.integer)):
+        if not is_number(reward):
             raise TypeError(f"reward must be 'individual', 'team' or a float in [0, 1], got {reward!r}")
         if not 0.0 <= float(reward) <= 1.0:
             raise ValueError(f"reward as a blend weight must lie in [0, 1], got {reward!r}")

@@ -24,6 +24,7 @@ from gymnasium import spaces
 from supply_env.coverage import Coverage
 from supply_env.env import DEFAULT_NUM_NEIGHBOURS, DEFAULT_TAU, SupplyCoverageParallelEnv
 from supply_env.scenario import Scenario
+from supply_env.validation import one_of
 
 __all__ = ["SupplyCoverageEnv", "OBSERVATION_MODES"]
 
@@ -95,8 +96,7 @@ class SupplyCoverageEnv(gymnasium.Env):
         max_demands: int | None = None,
         render_mode: str | None = None,
     ) -> None:
-        if observation not in OBSERVATION_MODES:
-            raise ValueError(f"observation must be one of {OBSERVATION_MODES}, got {observation!r}")
+        one_of("observation", observation, OBSERVATION_MODES)
         self.parallel_env = SupplyCoverageParallelEnv(
             scenario=scenario,
             max_cycles=max_cycles,

@@ -46,6 +46,7 @@ import osqp
 import scipy.sparse as sp
 
 from supply_env.qp import limit_speed, solve_halfspace_qp
+from supply_env.validation import optional_positive_number, positive_number
 
 __all__ = ["CollisionAvoidance"]
 
@@ -75,18 +76,14 @@ class CollisionAvoidance:
     slack_weight: float = 1e3
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.min_distance) and self.min_distance > 0):
-            raise ValueError(f"min_distance must be a positive number, got {self.min_distance!r}")
-        if self.sensing_range is not None and not (
-            np.isfinite(self.sensing_range) and self.sensing_range > self.min_distance
-        ):
+        positive_number("min_distance", self.min_distance)
+        optional_positive_number("sensing_range", self.sensing_range)
+        if self.sensing_range is not None and not self.sensing_range > self.min_distance:
             raise ValueError(
                 f"sensing_range must be a number > min_distance={self.min_distance}, got {self.sensing_range!r}"
             )
-        if self.gamma is not None and not (np.isfinite(self.gamma) and self.gamma > 0):
-            raise ValueError(f"gamma must be a positive number or None, got {self.gamma!r}")
-        if not (np.isfinite(self.slack_weight) and self.slack_weight > 0):
-            raise ValueError(f"slack_weight must be a positive number, got {self.slack_weight!r}")
+        optional_positive_number("gamma", self.gamma)
+        positive_number("slack_weight", self.slack_weight)
 
     # ----------------------------------------------------------------------------------------
     def resolved(self, v_max: float, dt: float) -> tuple[float, float]:

@@ -12,6 +12,8 @@ from functools import cached_property
 
 import numpy as np
 
+from supply_env.validation import instance, positive_number
+
 __all__ = ["Scenario"]
 
 # Tolerance for "inside the region": a point may lie this far outside an edge line (relative
@@ -35,15 +37,7 @@ def _as_array(name: str, value, shape_desc: str, ndim: int, last: int | None = N
 
 
 def _as_positive(name: str, value) -> float:
-    if isinstance(value, (bool, np.bool_)):  # float(True) == 1.0 would pass silently
-        raise TypeError(f"Scenario.{name} must be a positive number, got {value!r}")
-    try:
-        x = float(value)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"Scenario.{name} must be a positive number, got {value!r}") from exc
-    if not np.isfinite(x) or x <= 0.0:
-        raise ValueError(f"Scenario.{name} must be a finite number > 0, got {value!r}")
-    return x
+    return positive_number(f"Scenario.{name}", value)
 
 
 def _convex_ccw(region: np.ndarray) -> np.ndarray:
@@ -200,8 +194,7 @@ class Scenario:
         if np.min(np.linalg.eigvalsh(cov)) <= 0.0:
             raise ValueError(f"Scenario.Sigma must be positive definite, got {cov.tolist()}")
         set_("Sigma", cov)
-        if not isinstance(self.name, str):
-            raise TypeError(f"Scenario.name must be a str, got {self.name!r}")
+        instance("Scenario.name", self.name, str, "a str")
         # Frozen all the way down: the derived quantities below are computed once and cached,
         # so an in-place change of a field would leave them stale. Use `replace` instead.
         for name in ("region", "demand_locations", "demands", "supplies", "positions", "Sigma"):

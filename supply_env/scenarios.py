@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from supply_env.scenario import Scenario
+from supply_env.validation import int_choice, positive_int
 
 __all__ = ["paper", "hardware", "SQUARE", "HARDWARE_ARENA", "PAPER_MAX_ROBOTS", "PAPER_MAX_DEMANDS"]
 
@@ -41,17 +42,8 @@ _SCENARIO2_SUPPLIES = np.array(
 def _rng(seed) -> np.random.Generator:
     if isinstance(seed, np.random.Generator):
         return seed
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed must be an int or a numpy Generator, got {seed!r}")
-    if seed < 0:  # numpy's own message ("expected non-negative integer") names neither
-        raise ValueError(f"seed must be >= 0, got {seed!r}")
-    return np.random.default_rng(int(seed))
-
-
-def _check_choice(name: str, value, what: str) -> None:
-    """``value`` must be the int 1 or 2 (``True == 1`` and ``1.0 == 1`` would pass ``in (1, 2)``)."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be the int 1 or 2 ({what}), got {value!r}")
+    # numpy's own message for a negative seed ("expected non-negative integer") names neither
+    return np.random.default_rng(positive_int("seed", seed, minimum=0, expected="an int or a numpy Generator"))
 
 
 def paper(scenario: int, seed: int | np.random.Generator = 0) -> Scenario:
@@ -68,7 +60,7 @@ def paper(scenario: int, seed: int | np.random.Generator = 0) -> Scenario:
         scenario: 1 or 2.
         seed: an int seed or a ``np.random.Generator`` to draw from (the generator is advanced).
     """
-    _check_choice("scenario", scenario, "Table I")
+    int_choice("scenario", scenario, (1, 2), "Table I")
     rng = _rng(seed)
     if scenario == 1:
         n = int(rng.integers(5, 16))
@@ -82,19 +74,18 @@ def paper(scenario: int, seed: int | np.random.Generator = 0) -> Scenario:
             positions=positions,
             name="paper1",
         )
-    if scenario == 2:
-        m = int(rng.integers(2, 5))
-        locations = rng.uniform(-1.0, 1.0, size=(m, 2))
-        demands = rng.uniform(0.0, 50.0, size=(m, 2))
-        return Scenario(
-            region=SQUARE,
-            demand_locations=locations,
-            demands=demands,
-            supplies=_SCENARIO2_SUPPLIES,
-            positions=_SCENARIO2_POSITIONS,
-            name="paper2",
-        )
-    raise ValueError(f"scenario must be 1 or 2 (Table I), got {scenario!r}")
+    # scenario 2
+    m = int(rng.integers(2, 5))
+    locations = rng.uniform(-1.0, 1.0, size=(m, 2))
+    demands = rng.uniform(0.0, 50.0, size=(m, 2))
+    return Scenario(
+        region=SQUARE,
+        demand_locations=locations,
+        demands=demands,
+        supplies=_SCENARIO2_SUPPLIES,
+        positions=_SCENARIO2_POSITIONS,
+        name="paper2",
+    )
 
 
 def hardware(experiment: int) -> Scenario:
@@ -106,9 +97,7 @@ def hardware(experiment: int) -> Scenario:
     The robots start in a small cluster (0.3 m spacing) at the arena's centre (4.5, 1.5).
     The paper's claim: the robot with s = 20 (index 2) ends at the centroid of the larger demand.
     """
-    _check_choice("experiment", experiment, "section V")
-    if experiment not in (1, 2):
-        raise ValueError(f"experiment must be 1 or 2 (section V), got {experiment!r}")
+    int_choice("experiment", experiment, (1, 2), "section V")
     demands = np.array([[30.0], [15.0]]) if experiment == 1 else np.array([[15.0], [30.0]])
     centre = np.array([4.5, 1.5])
     offsets = 0.3 * np.array([[-1.0, -0.5], [-1.0, 0.5], [0.0, 0.0], [1.0, -0.5], [1.0, 0.5]])

@@ -31,6 +31,7 @@ from supply_env.controllers import Controller
 from supply_env.coverage import evaluate
 from supply_env.motion import BOUNDARY_MARGIN, keep_inside, project_to_region, step_positions
 from supply_env.scenario import Scenario
+from supply_env.validation import instance, optional_positive_number, positive_int, positive_number
 
 # step_positions, project_to_region and BOUNDARY_MARGIN live in supply_env.motion (re-exported here)
 __all__ = [
@@ -61,9 +62,7 @@ class Unicycle:
 
     def __post_init__(self) -> None:
         for name in ("k_v", "k_omega"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"Unicycle.{name} must be a positive number, got {value!r}")
+            positive_number(f"Unicycle.{name}", getattr(self, name))
 
     def headings(self, num_robots: int) -> np.ndarray:
         """(N,) initial headings."""
@@ -174,23 +173,12 @@ def simulate(
     Returns:
         A `Trajectory`.
     """
-    if isinstance(steps, (bool, np.bool_)) or not isinstance(steps, (int, np.integer)) or steps < 0:
-        raise ValueError(f"steps must be an int >= 0, got {steps!r}")
-    if not isinstance(controller, Controller):
-        raise ValueError(f"controller must be a supply_env.controllers.Controller, got {controller!r}")
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a supply_env.Scenario, got {type(scenario).__name__}")
-    if tau is not None and (
-        isinstance(tau, (bool, np.bool_)) or not isinstance(tau, (int, float, np.integer, np.floating))
-    ):
-        raise TypeError(f"tau must be a positive number or None, got {tau!r}")
-    if tau is not None and not (np.isfinite(tau) and tau > 0):
-        raise ValueError(f"tau must be a positive number or None, got {tau!r}")
-    if dynamics is not None and not isinstance(dynamics, Unicycle):
-        raise ValueError(f"dynamics must be None or a Unicycle, got {dynamics!r}")
-    if isinstance(cost_every, (bool, np.bool_)) or not isinstance(cost_every, (int, np.integer)) or cost_every < 1:
-        raise ValueError(f"cost_every must be an int >= 1, got {cost_every!r}")
-    steps = int(steps)
+    steps = positive_int("steps", steps, minimum=0)
+    instance("controller", controller, Controller, "a supply_env.controllers.Controller")
+    instance("scenario", scenario, Scenario, "a supply_env.Scenario", show_type=True)
+    tau = optional_positive_number("tau", tau)
+    instance("dynamics", dynamics, Unicycle, "None or a Unicycle", allow_none=True)
+    cost_every = positive_int("cost_every", cost_every, minimum=1)
     n, dt = scenario.num_robots, scenario.dt
     controller.reset(seed)
 

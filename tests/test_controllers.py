@@ -251,19 +251,20 @@ def test_stationary_controller():
 
 # ------------------------------------------------------------------ validation ---
 @pytest.mark.parametrize(
-    "kwargs, match",
+    "kwargs, error, match",
     [
-        (dict(speed_limit="l1"), "speed_limit"),
-        (dict(backend="cvxpy"), "backend"),
-        (dict(tau=-1.0), "tau"),
-        (dict(v_max=0.0), "v_max"),
-        (dict(slack_weight=-2.0), "slack_weight"),
-        (dict(hidden_capacity="yes"), "hidden_capacity"),
-        (dict(collision_avoidance=0.1), "collision_avoidance"),
+        (dict(speed_limit="l1"), ValueError, "speed_limit"),
+        (dict(backend="cvxpy"), ValueError, "backend"),
+        (dict(tau=-1.0), ValueError, "tau"),
+        (dict(tau="fine"), TypeError, "tau"),
+        (dict(v_max=0.0), ValueError, "v_max"),
+        (dict(slack_weight=-2.0), ValueError, "slack_weight"),
+        (dict(hidden_capacity="yes"), TypeError, "hidden_capacity"),
+        (dict(collision_avoidance=0.1), TypeError, "collision_avoidance"),
     ],
 )
-def test_qp_controller_rejects_bad_arguments(kwargs, match):
-    with pytest.raises(ValueError, match=match):
+def test_qp_controller_rejects_bad_arguments(kwargs, error, match):
+    with pytest.raises(error, match=match):
         QPController(**kwargs)
 
 
@@ -273,7 +274,11 @@ def test_controllers_reject_bad_positions():
         QPController(tau=TAU).velocities(sc, np.zeros((sc.num_robots + 1, 2)))
     with pytest.raises(ValueError, match="previous_velocities"):
         QPController(tau=TAU).velocities(sc, sc.positions, np.full((sc.num_robots, 2), np.nan))
-    with pytest.raises(ValueError, match="seed"):
+    with pytest.raises(TypeError, match="seed"):
         RandomController(seed=None)
+    with pytest.raises(TypeError, match="seed"):
+        RandomController(seed=1.5)
+    with pytest.raises(ValueError, match="seed"):
+        RandomController(seed=-1)
     with pytest.raises(ValueError, match="gain"):
         LloydController(gain=0.0)

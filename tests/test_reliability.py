@@ -333,19 +333,31 @@ BAD_INPUTS = [
         "evaluate tau zero",
         lambda: evaluate(SC, SC.positions, tau=0.0),
         ValueError,
-        r"tau must be a finite number > 0, got 0\.0",
+        r"tau must be a finite number > 0 or None, got 0\.0",
     ),
     (
         "evaluate tau NaN",
         lambda: evaluate(SC, SC.positions, tau=float("nan")),
         ValueError,
-        r"tau must be a finite number > 0, got nan",
+        r"tau must be a finite number > 0 or None, got nan",
     ),
     (
         "evaluate tau bool",
         lambda: evaluate(SC, SC.positions, tau=True),
-        ValueError,
-        r"tau must be a finite number > 0, got True",
+        TypeError,
+        r"tau must be a positive number or None, got True",
+    ),
+    (
+        "evaluate tau string",
+        lambda: evaluate(SC, SC.positions, tau="fine"),
+        TypeError,
+        r"tau must be a positive number or None, got 'fine'",
+    ),
+    (
+        "evaluate time_mode not a string",
+        lambda: evaluate(SC, SC.positions, time_mode=1),
+        TypeError,
+        r"time_mode must be one of \('paper', 'full', 'none'\), got 1",
     ),
     (
         "evaluate unknown keyword",
@@ -357,7 +369,7 @@ BAD_INPUTS = [
     (
         "qp hidden_capacity string",
         lambda: QPController("yes"),
-        ValueError,
+        TypeError,
         r"hidden_capacity must be a bool, got 'yes'",
     ),
     (
@@ -370,7 +382,7 @@ BAD_INPUTS = [
         "qp tau negative",
         lambda: QPController(tau=-1.0),
         ValueError,
-        r"tau must be a positive number or None, got -1\.0",
+        r"tau must be a finite number > 0 or None, got -1\.0",
     ),
     (
         "qp tau string",
@@ -382,7 +394,7 @@ BAD_INPUTS = [
         "qp v_max NaN",
         lambda: QPController(v_max=float("nan")),
         ValueError,
-        r"v_max must be a positive number or None, got nan",
+        r"v_max must be a finite number > 0 or None, got nan",
     ),
     (
         "qp v_max string",
@@ -394,7 +406,13 @@ BAD_INPUTS = [
         "qp slack_weight negative",
         lambda: QPController(slack_weight=-1.0),
         ValueError,
-        r"slack_weight must be a positive number or None, got -1\.0",
+        r"slack_weight must be a finite number > 0 or None, got -1\.0",
+    ),
+    (
+        "qp collision_avoidance not a CollisionAvoidance",
+        lambda: QPController(collision_avoidance=0.1),
+        TypeError,
+        r"collision_avoidance must be a supply_env\.safety\.CollisionAvoidance or None, got 0\.1",
     ),
     (
         "qp backend",
@@ -413,7 +431,7 @@ BAD_INPUTS = [
         "qp positions NaN",
         lambda: QPController().velocities(SC, [[np.nan, 0.0], [0.0, 0.0]]),
         ValueError,
-        r"positions must be finite, got .*nan",
+        r"positions\[0\] must be finite, got \[nan, 0\.0\]",
     ),
     (
         "qp positions text",
@@ -425,7 +443,7 @@ BAD_INPUTS = [
         "qp previous_velocities shape",
         lambda: QPController().velocities(SC, SC.positions, np.zeros(4)),
         ValueError,
-        r"previous_velocities must have shape \(2, 2\), got \(4,\)",
+        r"previous_velocities must have shape \(2, 2\), got shape \(4,\)",
     ),
     (
         "qp positions outside",
@@ -444,25 +462,25 @@ BAD_INPUTS = [
         "simulate steps negative",
         lambda: simulate(SC, QPController(), -1),
         ValueError,
-        r"steps must be an int >= 0, got -1",
+        r"steps must be >= 0, got -1",
     ),
     (
         "simulate steps float",
         lambda: simulate(SC, QPController(), 2.5),
-        ValueError,
-        r"steps must be an int >= 0, got 2\.5",
+        TypeError,
+        r"steps must be an int, got 2\.5",
     ),
     (
         "simulate controller",
         lambda: simulate(SC, "qp", 1),
-        ValueError,
+        TypeError,
         r"controller must be a supply_env\.controllers\.Controller, got 'qp'",
     ),
     (
         "simulate tau NaN",
         lambda: simulate(SC, QPController(), 1, tau=float("nan")),
         ValueError,
-        r"tau must be a positive number or None, got nan",
+        r"tau must be a finite number > 0 or None, got nan",
     ),
     (
         "simulate tau string",
@@ -474,7 +492,13 @@ BAD_INPUTS = [
         "simulate cost_every",
         lambda: simulate(SC, QPController(), 1, cost_every=0),
         ValueError,
-        r"cost_every must be an int >= 1, got 0",
+        r"cost_every must be >= 1, got 0",
+    ),
+    (
+        "simulate dynamics",
+        lambda: simulate(SC, QPController(), 1, dynamics="unicycle"),
+        TypeError,
+        r"dynamics must be None or a Unicycle, got 'unicycle'",
     ),
     (
         "simulate not a scenario",

@@ -200,20 +200,21 @@ def test_unicycle_turns_towards_command():
 
 # ------------------------------------------------------------------ validation ---
 @pytest.mark.parametrize(
-    "kwargs, match",
+    "kwargs, error, match",
     [
-        (dict(steps=-1), "steps"),
-        (dict(steps=2.5), "steps"),
-        (dict(tau=0.0), "tau"),
-        (dict(cost_every=0), "cost_every"),
-        (dict(dynamics="unicycle"), "dynamics"),
-        (dict(controller=object()), "controller"),
+        (dict(steps=-1), ValueError, "steps"),
+        (dict(steps=2.5), TypeError, "steps"),
+        (dict(tau=0.0), ValueError, "tau"),
+        (dict(tau="fine"), TypeError, "tau"),
+        (dict(cost_every=0), ValueError, "cost_every"),
+        (dict(dynamics="unicycle"), TypeError, "dynamics"),
+        (dict(controller=object()), TypeError, "controller"),
     ],
 )
-def test_simulate_rejects_bad_arguments(kwargs, match):
+def test_simulate_rejects_bad_arguments(kwargs, error, match):
     sc = scenarios.paper(1, seed=0)
     args = dict(controller=StationaryController(), steps=1) | kwargs
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(error, match=match):
         simulate(sc, args.pop("controller"), args.pop("steps"), **args)
 
 
