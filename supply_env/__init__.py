@@ -22,12 +22,19 @@ PettingZoo ids are registered on import (string entry points, nothing is built).
 from __future__ import annotations
 
 import importlib
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _version
 from typing import Any
 
-from supply_env import scenarios
+from supply_env import registration, scenarios
 from supply_env.scenario import Scenario
 
-__version__ = "0.1.0"
+#: The installed distribution's version (declared once, in pyproject.toml). A source tree on
+#: sys.path that was never installed has no metadata: say so rather than guess a number.
+try:
+    __version__ = _version("supply_env")
+except PackageNotFoundError:
+    __version__ = "0+unknown"
 
 # public name -> module that defines it (imported on first access)
 _LAZY = {
@@ -40,7 +47,8 @@ _LAZY = {
     "SupplyCoverageParallelEnv": "supply_env.env",
 }
 
-__all__ = ["Scenario", "scenarios", "__version__", *_LAZY]
+# pyright cannot follow the unpacking; the lazy names are the keys of _LAZY
+__all__ = ["Scenario", "scenarios", "__version__", *_LAZY]  # pyright: ignore[reportUnsupportedDunderAll]
 
 
 def __getattr__(name: str) -> Any:
@@ -53,12 +61,4 @@ def __getattr__(name: str) -> Any:
     return value
 
 
-def _register_envs() -> None:
-    try:
-        from supply_env import registration
-    except ImportError:  # registration module not written yet
-        return
-    registration.register_all()
-
-
-_register_envs()
+registration.register_all()

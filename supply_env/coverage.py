@@ -252,7 +252,7 @@ def evaluate(
     cell_rel = p_rel if cell_positions is None else cell_p - origin
     rule = _area_rule()
     tolerances = voronoi_tolerances(diameter)
-    nodes, node_weights = quadrature.segment_rule(1)
+    nodes, node_weights = quadrature.segment_rule()
     pairwise = bool(pairwise)
     time_code = {"none": 0, "paper": 1, "full": 2}[time_mode]  # as `_kernels.partition_integrals` takes it
 
@@ -350,8 +350,8 @@ def evaluate(
             dm_self[j, idx], dc_self[j, idx] = d_m, d_c
             dm_dt[j, idx], dc_dt[j, idx] = d_m_dt, d_c_dt
             if pairwise:
-                dm_all[np.ix_([j], idx, idx)] = d_m_all[None]
-                dc_all[np.ix_([j], idx, idx)] = d_c_all[None]
+                dm_all[np.ix_(np.array([j]), idx, idx)] = d_m_all[None]
+                dc_all[np.ix_(np.array([j]), idx, idx)] = d_c_all[None]
 
     # log m = log m_scaled + shift: past float64's range say so, rather than return inf
     # masses (and inf * 0 = NaN costs and derivatives)
@@ -407,7 +407,7 @@ def evaluate(
 
 @cache
 def _area_rule_cached(order: int) -> np.ndarray:
-    points, weights = quadrature.triangle_rule(1, order)
+    points, weights = quadrature.triangle_rule(order)
     return np.ascontiguousarray(np.column_stack([points, weights]))
 
 

@@ -25,8 +25,6 @@ import numpy as np
 __all__ = [
     "affine_terms",
     "log_density",
-    "log_density_and_responsibilities",
-    "gradient_bound",
     "local_gradient_bound",
 ]
 
@@ -65,11 +63,13 @@ def affine_terms(
     return base, kernels
 
 
-def _kernel_values(points: np.ndarray, base: np.ndarray, kernels: np.ndarray):
-    """log phi (P,), and exp(y - max y) (n, P) with its column sums (P,).
+def log_density(points: np.ndarray, base: np.ndarray, kernels: np.ndarray) -> np.ndarray:
+    """log phi_j at the (P, 2) points (relative to the origin), from `affine_terms`.
 
     Kernels run along the first axis: numpy reduces fastest over a short leading axis, and a
-    thin (P, 2) @ (2, n) matrix product is far slower than three broadcasts.
+    thin (P, 2) @ (2, n) matrix product is far slower than three broadcasts. The compiled
+    twin, used at every quadrature point, is `supply_env._kernels._kernel_block`
+    (tests/test_twins.py pins the two together).
     """
     x, y = points[:, 0], points[:, 1]
     e = np.multiply.outer(kernels[0], x)
@@ -79,30 +79,7 @@ def _kernel_values(points: np.ndarray, base: np.ndarray, kernels: np.ndarray):
     e -= y_max
     np.exp(e, out=e)
     total = e.sum(axis=0)
-    log_phi = base[0] * x + base[1] * y + (base[2] - y_max - np.log(total))
-    return log_phi, e, total
-
-
-def log_density(points: np.ndarray, base: np.ndarray, kernels: np.ndarray) -> np.ndarray:
-    """log phi_j at the (P, 2) points (relative to the origin), from `affine_terms`."""
-    return _kernel_values(points, base, kernels)[0]
-
-
-def log_density_and_responsibilities(points: np.ndarray, base: np.ndarray, kernels: np.ndarray):
-    """log phi_j (P,) and the responsibilities r (n, P), columns summing to 1."""
-    log_phi, e, total = _kernel_values(points, base, kernels)
-    e /= total
-    return log_phi, e
-
-
-def gradient_bound(precision: np.ndarray, demand_location: np.ndarray, sites: np.ndarray) -> float:
-    """G = 2 ||A||_2 max_l |mu_j - p_l| >= |grad_q log phi_j| everywhere (SPEC §2).
-
-    grad log phi = 2 A (mu_j - sum_l r_l p_l), and sum_l r_l p_l lies in the convex hull of
-    the sites, whose farthest point from mu_j is a site.
-    """
-    norm = float(np.linalg.norm(precision, 2))
-    return 2.0 * norm * float(np.max(np.hypot(*(sites - demand_location).T)))
+    return base[0] * x + base[1] * y + (base[2] - y_max - np.log(total))
 
 
 def local_gradient_bound(
@@ -113,9 +90,11 @@ def local_gradient_bound(
     grad log phi = 2 A (mu_j - sum_l r_l p_l). On a piece, robot l is irrelevant when
     ``y_l - y_k < -RELEVANCE_NATS`` at every corner for some robot k (``y_l - y_k`` is affine,
     so its maximum over the piece is at a corner, and ``r_l <= exp(y_l - y_k)``); the
-    remaining robots bound ``|mu_j - sum_l r_l p_l|`` as in `gradient_bound`, up to a
+    remaining robots bound ``|mu_j - sum_l r_l p_l|`` by ``max_l |mu_j - p_l|`` (the weighted
+    mean lies in their convex hull, whose farthest point from mu_j is a site), up to a
     relative ``exp(-RELEVANCE_NATS)``. Where one robot dominates this is far tighter than the
-    global bound, e.g. on large arenas.
+    global bound ``2 ||A|| max_l |mu_j - p_l|``, e.g. on large arenas. The compiled twin is
+    `supply_env._kernels._piece_bound` (tests/test_twins.py pins the two together).
 
     Args:
         corners: (T, k, 2) corners of T pieces (relative to the origin, like ``sites``).

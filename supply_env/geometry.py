@@ -50,11 +50,6 @@ class Cell:
     tags: np.ndarray
     degenerate: bool = False
 
-    @property
-    def neighbours(self) -> np.ndarray:
-        """Global indices of the robots sharing an edge with this cell."""
-        return np.unique(self.tags[self.tags != BOUNDARY])
-
 
 def polygon_area(vertices: np.ndarray) -> float:
     """Signed area of a polygon (positive when counter-clockwise)."""
