@@ -26,8 +26,11 @@ def save_env_frame(path: str, *, scenario: str = "paper1", seed: int = 0, steps:
     env.reset(seed=seed)
     policy = QPPolicy(env, tau=env.tau)
     for _ in range(steps):
-        env.step(policy(None))
+        actions = policy(None)
+        assert isinstance(actions, dict)  # the PettingZoo env takes one action per agent
+        env.step(actions)
     frame = env.render()
+    assert frame is not None  # render_mode="rgb_array"
     matplotlib.image.imsave(path, frame)
     env.close()
     return frame

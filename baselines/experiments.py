@@ -201,7 +201,10 @@ def run_trials(
             for future in as_completed(futures):
                 finished(futures[future], future.result())
     bar.close()
-    return results  # type: ignore[return-value]
+    missing = [k for k, row in enumerate(results) if row is None]
+    if missing:  # every future has finished or raised by now
+        raise RuntimeError(f"trials {missing} returned no result")
+    return [row for row in results if row is not None]
 
 
 # --------------------------------------------------------------------------------------------
@@ -231,7 +234,7 @@ def paired_summary(known, hidden) -> dict:
     if known.size >= 2 and np.any(log_ratio != 0):
         from scipy.stats import wilcoxon
 
-        p_value = float(wilcoxon(log_ratio).pvalue)
+        p_value = float(wilcoxon(log_ratio).pvalue)  # pyright: ignore[reportAttributeAccessIssue]  (scipy's stub returns a bare tuple type)
     return {
         "known": quartiles(known),
         "hidden": quartiles(hidden),

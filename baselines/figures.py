@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from supply_env.scenario import Scenario
+
 __all__ = ["fig2_boxplot", "cost_curves", "configuration_figure"]
 
 
@@ -74,7 +76,7 @@ def cost_curves(
 
 
 def configuration_figure(
-    panels: list[tuple[str, object, np.ndarray]], curves: dict, path: Path, *, title: str, tau: float | None = None
+    panels: list[tuple[str, Scenario, np.ndarray]], curves: dict, path: Path, *, title: str, tau: float | None = None
 ) -> Path:
     """Final configurations (one panel each: ``(label, scenario, positions)``) and a cost plot.
 

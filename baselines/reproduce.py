@@ -33,10 +33,12 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from supply_env.baselines import figures
-from supply_env.baselines.experiments import (
+
+from . import figures
+from .experiments import (
     TrialSpec,
     hardware_claim,
     paired_summary,
@@ -367,11 +369,11 @@ def run_tau(cfg: Config, report: dict) -> None:
        controller's trajectories are sensitive, so a single trial's final ``J`` moves by more
        under a nudge than under the change of tau.
     """
-    from supply_env.baselines.experiments import build_scenario
-
     from supply_env.controllers import QPController
     from supply_env.coverage import evaluate
     from supply_env.simulation import simulate
+
+    from .experiments import build_scenario
 
     start = time.perf_counter()
     reference_tau = 2.0
@@ -419,7 +421,9 @@ def run_tau(cfg: Config, report: dict) -> None:
     specs = []
     for sc_id in (1, 2):
         for cap in ("known", "hidden"):
-            base = dict(scenario=sc_id, trial=0, seed=cfg.seed, capacity=cap, steps=cfg.steps, cost_every=50)
+            base: dict[str, Any] = dict(
+                scenario=sc_id, trial=0, seed=cfg.seed, capacity=cap, steps=cfg.steps, cost_every=50
+            )
             specs.append(TrialSpec(**base, tau=None))
             specs += [
                 TrialSpec(**base, tau=cfg.tau, perturbation=1e-9 * (k > 0), perturbation_seed=k) for k in range(4)

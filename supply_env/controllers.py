@@ -66,7 +66,7 @@ def _check_inputs(scenario: Scenario, positions, previous_velocities):
 
 def _assigned(scenario: Scenario) -> np.ndarray:
     """(N,) bool: robot belongs to at least one partition (eq. 5)."""
-    return np.asarray(scenario.membership, dtype=bool).any(axis=0)
+    return np.any(np.asarray(scenario.membership, dtype=bool), axis=0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -202,6 +202,7 @@ class QPController(Controller):
         positions, previous_velocities = _check_inputs(scenario, positions, previous_velocities)
         seen = scenario.hidden() if self.hidden_capacity else scenario
         cov = evaluate(seen, positions, previous_velocities, derivatives=True, time_mode=self.time_mode, tau=self.tau)
+        assert cov.dcost_dp is not None and cov.dcost_dt is not None  # derivatives=True
         member = cov.member[:, :, None]
         # eq. (10) left side: -sum_j dJ_i^j/dp_i, i.e. minus the gradient of J_i (SPEC section 5)
         a = -np.sum(np.where(member, cov.dcost_dp, 0.0), axis=0)
@@ -211,7 +212,7 @@ class QPController(Controller):
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
             bad = np.flatnonzero(~(np.isfinite(a).all(axis=1) & np.isfinite(b)))
             raise FloatingPointError(f"non-finite QP constraint for robots {bad.tolist()}")
-        assigned = cov.member.any(axis=0)
+        assigned = np.any(cov.member, axis=0)
         return CoverageConstraint(a=a, b=b, assigned=assigned, coverage=cov)
 
     def compute(self, scenario: Scenario, positions, previous_velocities=None) -> ControlOutput:

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from gymnasium import logger, spaces
@@ -321,10 +321,10 @@ class SupplyCoverageParallelEnv(ParallelEnv):
 
     # --- PettingZoo API --------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
-        return self.observation_spaces[self._check_agent(agent)]
+        return cast(spaces.Box, self.observation_spaces[self._check_agent(agent)])
 
     def action_space(self, agent: str) -> spaces.Box:
-        return self.action_spaces[self._check_agent(agent)]
+        return cast(spaces.Box, self.action_spaces[self._check_agent(agent)])
 
     def _check_agent(self, agent: str) -> str:
         if agent not in self._agent_index:
@@ -413,9 +413,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         """The global state (`StateLayout`), float32."""
         if self._scenario is None:
             raise RuntimeError("state() called before reset()")
-        return build_state(
-            self.state_layout, self._scenario, self._positions, self._velocities, self._coverage, self._frame
-        )
+        return build_state(self.state_layout, self._scenario, *self._live())
 
     def render(self) -> np.ndarray | None:
         """Draw the current configuration (`supply_env.plotting`): an RGB array or a window."""
@@ -430,7 +428,8 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             self._renderer = plotting.ConfigurationRenderer(
                 human=self.render_mode == "human", fps=self.metadata["render_fps"]
             )
-        frame = self._renderer.draw(self._scenario, self._positions, self._coverage, title=self._render_title())
+        positions, _, coverage, _ = self._live()
+        frame = self._renderer.draw(self._scenario, positions, coverage, title=self._render_title())
         return frame if self.render_mode == "rgb_array" else None
 
     def close(self) -> None:
@@ -494,7 +493,14 @@ class SupplyCoverageParallelEnv(ParallelEnv):
                     f"scenario {name} reach {largest!r}, beyond float32's range ({FLOAT32_MAX:.3g}) of the observations"
                 )
 
+    def _live(self) -> tuple[np.ndarray, np.ndarray, Coverage, Frame]:
+        """Positions, velocities, coverage and frame of the episode (set together by reset)."""
+        if self._positions is None or self._velocities is None or self._coverage is None or self._frame is None:
+            raise RuntimeError("no episode before reset()")
+        return self._positions, self._velocities, self._coverage, self._frame
+
     def _evaluate(self) -> Coverage:
+        assert self._scenario is not None and self._positions is not None  # set before evaluating
         return evaluate(self._scenario, self._positions, tau=self.tau)
 
     def _action_array(self, actions: Mapping[str, Any]) -> np.ndarray:
@@ -545,20 +551,14 @@ class SupplyCoverageParallelEnv(ParallelEnv):
 
     def _observations(self) -> dict[str, np.ndarray]:
         agents = self.possible_agents if self.roster == "fixed" else self._present
-        rows = build_observations(
-            self.observation_layout,
-            self._scenario,
-            self._positions,
-            self._velocities,
-            self._coverage,
-            self._frame,
-            num_rows=len(agents),
-        )
+        assert self._scenario is not None  # set by reset
+        rows = build_observations(self.observation_layout, self._scenario, *self._live(), num_rows=len(agents))
         return {agent: rows[i] for i, agent in enumerate(agents)}
 
     def _infos(self) -> dict[str, dict[str, Any]]:
-        costs = self._coverage.cost.sum(axis=0)
-        team = float(self._coverage.total_cost)
+        coverage = self._live()[2]
+        costs = coverage.cost.sum(axis=0)
+        team = float(coverage.total_cost)
         infos = {
             agent: {"present": True, "cost": float(costs[i]), "team_cost": team}
             for i, agent in enumerate(self._present)
@@ -569,8 +569,9 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         return infos
 
     def _render_title(self) -> str:
+        assert self._scenario is not None  # set by reset
         t = self._steps * self._scenario.dt
-        return f"{self._source.label}   t = {t:.1f} s   J = {float(self._coverage.total_cost):.4g}"
+        return f"{self._source.label}   t = {t:.1f} s   J = {float(self._live()[2].total_cost):.4g}"
 
     def __str__(self) -> str:
         return self.metadata["name"]

@@ -112,8 +112,8 @@ class QPPolicy(ScriptedPolicy):
     ) -> None:
         base = getattr(env, "unwrapped", env)
         core = getattr(base, "parallel_env", base)
-        time_mode = getattr(core, "time_mode", "paper") if time_mode is None else time_mode
-        super().__init__(env, QPController(hidden_capacity, time_mode=time_mode, tau=tau))
+        mode = getattr(core, "time_mode", "paper") if time_mode is None else time_mode
+        super().__init__(env, QPController(hidden_capacity, time_mode=mode, tau=tau))
 
 
 class LloydPolicy(ScriptedPolicy):

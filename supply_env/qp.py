@@ -81,7 +81,7 @@ def solve_halfspace_qp(
     return _box_solution(a / scale[:, None], demand / scale, v_max, cap)  # a -> a / s
 
 
-def _box_solution(a: np.ndarray, demand: np.ndarray, v: float, cap: float) -> np.ndarray:
+def _box_solution(a: np.ndarray, demand: np.ndarray, v: float, cap: np.ndarray | float) -> np.ndarray:
     """Exact minimiser under the box limit: ``u = sign(a) min(mu |a|, v)`` componentwise.
 
     ``g(mu) = sum_k |a_k| min(mu |a_k|, v)`` is piecewise linear and increasing; with

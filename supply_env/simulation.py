@@ -205,6 +205,7 @@ def simulate(
         if dynamics is None:
             positions[t + 1] = step_positions(scenario, p, u)
         else:
+            assert headings is not None  # allocated with the dynamics
             theta = headings[t]
             speed, turn = dynamics.commands(theta, u)
             forward = np.stack([np.cos(theta), np.sin(theta)], axis=1)

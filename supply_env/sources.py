@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -97,7 +97,8 @@ def resolve_source(scenario: Any) -> ScenarioSource:
         if not isinstance(probe, Scenario):
             raise TypeError(f"scenario callable must return a Scenario, got {type(probe).__name__}")
         label = getattr(scenario, "__name__", "callable")
-        return ScenarioSource(label, scenario, probe.num_robots, probe.num_demands, probe.num_resources)
+        draw = cast(Callable[[np.random.Generator], Scenario], scenario)  # checked on the probe
+        return ScenarioSource(label, draw, probe.num_robots, probe.num_demands, probe.num_resources)
     raise TypeError(
         f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
     )

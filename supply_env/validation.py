@@ -8,7 +8,7 @@ line.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from typing import Any
+from typing import Any, Literal, TypeGuard, overload
 
 import numpy as np
 
@@ -62,10 +62,18 @@ def instance(
     return value
 
 
-def _is_int(value: Any) -> bool:
+def _is_int(value: Any) -> TypeGuard[int | np.integer]:
     return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
+@overload
+def positive_int(
+    name: str, value: Any, *, allow_none: Literal[False] = False, minimum: int = 1, expected: str = "an int"
+) -> int: ...
+@overload
+def positive_int(
+    name: str, value: Any, *, allow_none: bool, minimum: int = 1, expected: str = "an int"
+) -> int | None: ...
 def positive_int(
     name: str, value: Any, *, allow_none: bool = False, minimum: int = 1, expected: str = "an int"
 ) -> int | None:

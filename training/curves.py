@@ -88,7 +88,9 @@ def plot_learning_curves(
 
 def main(argv: list[str] | None = None) -> int:
     """Command line: plot a run folder's curves."""
-    parser = argparse.ArgumentParser(prog="python -m supply_env.training.curves", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m supply_env.training.curves", description=(__doc__ or "").split("\n\n")[0]
+    )
     parser.add_argument("run_dir", help="training run folder (progress.csv, eval.csv)")
     parser.add_argument("--reference", default=None, help="summary.csv of an evaluation on the periodic-eval seeds")
     parser.add_argument("--out", default=None, help="PNG path (default: <run_dir>/learning_curves.png)")

@@ -12,7 +12,8 @@ from typing import Any
 
 import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
-from supply_env.training.config import SUPPLY_SCENARIOS, TEST_SCENARIOS, ConfigError
+
+from .config import SUPPLY_SCENARIOS, TEST_SCENARIOS, ConfigError
 
 
 class LogCostReward(BaseParallelWrapper):

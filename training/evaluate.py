@@ -40,8 +40,9 @@ from typing import Any
 
 import numpy as np
 import yaml
-from supply_env.training.config import SUPPLY_SCENARIOS, ConfigError, EvalConfig, parse, to_dict, validate_eval
-from supply_env.training.envs import make_parallel_env
+
+from .config import SUPPLY_SCENARIOS, ConfigError, EvalConfig, parse, to_dict, validate_eval
+from .envs import make_parallel_env
 
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
 """Names of the scripted policies."""
@@ -55,7 +56,9 @@ COST_INFO_KEYS = ("team_cost", "total_cost", "J")
 
 def parse_args(argv: list[str] | None = None) -> EvalConfig:
     """EvalConfig from the command line."""
-    return validate_eval(parse(EvalConfig, argv, prog="supply-env evaluate", description=__doc__.split("\n\n")[0]))
+    return validate_eval(
+        parse(EvalConfig, argv, prog="supply-env evaluate", description=(__doc__ or "").split("\n\n")[0])
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -378,7 +381,7 @@ def evaluate(cfg: EvalConfig, command: str = "") -> tuple[list[dict[str, Any]], 
     rows: list[dict[str, Any]] = []
     reused = reusable_rows(cfg)
     with open(out_dir / "episodes.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(EPISODE_FIELDS))
+        writer: csv.DictWriter[str] = csv.DictWriter(fh, fieldnames=list(EPISODE_FIELDS))
         writer.writeheader()
 
         def write(row: dict[str, Any]) -> None:

@@ -113,8 +113,8 @@ def fit_actor(
 
 def dagger_warm_start(cfg: Any, model: Any, run_dir: Path) -> list[dict[str, float]]:
     """Run ``cfg.bc_rounds`` DAgger rounds with ``cfg.bc_teacher``; log them to <run>/bc.csv."""
-    from supply_env.training.config import reward_argument
-    from supply_env.training.envs import make_parallel_env
+    from .config import reward_argument
+    from .envs import make_parallel_env
 
     env = make_parallel_env(cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
     teacher = make_teacher(cfg.bc_teacher, env)

@@ -35,7 +35,8 @@ from typing import Any
 
 import numpy as np
 import yaml
-from supply_env.training.config import (
+
+from .config import (
     TrainConfig,
     load_hyperparams,
     parse,
@@ -43,8 +44,8 @@ from supply_env.training.config import (
     to_dict,
     validate_train,
 )
-from supply_env.training.curves import plot_learning_curves
-from supply_env.training.imitation import learner_policy
+from .curves import plot_learning_curves
+from .imitation import learner_policy
 
 MODEL_SUFFIX = ".zip"
 VECNORM_SUFFIX = ".vecnormalize.pkl"
@@ -60,7 +61,9 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         scenario = cli.get("scenario", TrainConfig.scenario)
         return load_hyperparams(scenario, cli.get("hyperparams"))
 
-    cfg = parse(TrainConfig, argv, prog="supply-env train", description=__doc__.split("\n\n")[0], layers=yaml_layer)
+    cfg = parse(
+        TrainConfig, argv, prog="supply-env train", description=(__doc__ or "").split("\n\n")[0], layers=yaml_layer
+    )
     return validate_train(cfg)
 
 
@@ -108,7 +111,8 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path) -> list[Any]:
     """Checkpointing and the extra logs (final team cost, masked explained variance)."""
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import explained_variance
-    from supply_env.training.vec_env import MaskedRolloutBuffer
+
+    from .vec_env import MaskedRolloutBuffer
 
     class CheckpointCallback(BaseCallback):
         """Every ``checkpoint_freq`` timesteps: model + VecNormalize statistics + metadata."""
@@ -144,7 +148,7 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path) -> list[Any]:
                 for key in COST_INFO_KEYS:
                     if key in info:
                         # one value per env copy and episode (every robot reports the same J)
-                        self.final_costs[(slot // per_copy, self.model.num_timesteps)] = float(info[key])
+                        self.final_costs[(int(slot // per_copy), self.model.num_timesteps)] = float(info[key])
                         break
             return True
 
@@ -152,7 +156,7 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path) -> list[Any]:
             if self.final_costs:
                 values = np.array(list(self.final_costs.values()))
                 self.logger.record("rollout/final_J", float(np.median(values)))
-            buffer = self.model.rollout_buffer
+            buffer = getattr(self.model, "rollout_buffer", None)  # on-policy algorithms (PPO) only
             if isinstance(buffer, MaskedRolloutBuffer):
                 mask = buffer.active
                 self.logger.record(
@@ -185,8 +189,8 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path) -> list[Any]:
         def evaluate(self) -> None:
             if not cfg.eval_freq:
                 return
-            from supply_env.training.envs import make_parallel_env
-            from supply_env.training.evaluate import run_episode
+            from .envs import make_parallel_env
+            from .evaluate import run_episode
 
             if self.env is None:
                 self.env = make_parallel_env(cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
@@ -233,8 +237,9 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     from stable_baselines3 import PPO
     from stable_baselines3.common.utils import LinearSchedule, set_random_seed
     from stable_baselines3.common.vec_env import VecNormalize
-    from supply_env.training.envs import env_factories
-    from supply_env.training.vec_env import (
+
+    from .envs import env_factories
+    from .vec_env import (
         MaskedRolloutBuffer,
         MaskedVecNormalize,
         ParallelEnvVecEnv,
@@ -309,7 +314,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
 
     # 4b. optional warm start of the actor by imitation of a scripted teacher (DAgger)
     if cfg.bc_teacher is not None and cfg.resume is None:
-        from supply_env.training.imitation import dagger_warm_start
+        from .imitation import dagger_warm_start
 
         dagger_warm_start(cfg, model, run_dir)
         if cfg.bc_log_std is not None:

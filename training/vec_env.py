@@ -155,7 +155,8 @@ class ParallelEnvVecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         if self._actions is None:
             raise RuntimeError("step_wait() called without a pending step_async(actions)")
-        actions = self._actions.reshape(self.num_envs, *self.action_space.shape).astype(self.action_space.dtype)
+        shape = self.action_space.shape or ()  # a Box: never None
+        actions = self._actions.reshape(self.num_envs, *shape).astype(self.action_space.dtype)
         self._actions = None
         rewards = np.zeros(self.num_envs, dtype=np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
@@ -243,16 +244,27 @@ class MaskedVecNormalize(VecNormalize):
         if self.training and self.norm_obs and live.any():
             self.obs_rms.update(obs[live])
 
+    def _wrapped(self) -> VecEnv:
+        if self.venv is None:  # VecNormalize leaves it None only between unpickling and set_venv
+            raise RuntimeError("MaskedVecNormalize has no wrapped VecEnv; call set_venv(venv)")
+        return self.venv
+
+    def _normalized(self, obs: np.ndarray, live: np.ndarray) -> np.ndarray:
+        normalized = self.normalize_obs(obs)
+        assert isinstance(normalized, np.ndarray)  # Box observations in, Box observations out
+        normalized[~live] = 0.0
+        return normalized
+
     def step_wait(self) -> VecEnvStepReturn:
-        obs, rewards, dones, infos = self.venv.step_wait()
-        if isinstance(obs, dict):
+        venv = self._wrapped()
+        obs, rewards, dones, infos = venv.step_wait()
+        if not isinstance(obs, np.ndarray):
             raise TypeError("MaskedVecNormalize supports Box observations only")
-        live, acted = active_masks(self.venv)
+        live, acted = active_masks(venv)
         self.old_obs = obs
         self.old_reward = rewards
         self._update_obs(obs, live)
-        obs = self.normalize_obs(obs)
-        obs[~live] = 0.0
+        obs = self._normalized(obs, live)
         if self.training:
             self.returns = self.returns * self.gamma + rewards
             if acted.any():
@@ -265,14 +277,15 @@ class MaskedVecNormalize(VecNormalize):
         return obs, rewards, dones, infos
 
     def reset(self) -> np.ndarray:
-        obs = self.venv.reset()
-        live, _ = active_masks(self.venv)
+        venv = self._wrapped()
+        obs = venv.reset()
+        if not isinstance(obs, np.ndarray):
+            raise TypeError("MaskedVecNormalize supports Box observations only")
+        live, _ = active_masks(venv)
         self.old_obs = obs
         self.returns = np.zeros(self.num_envs)
         self._update_obs(obs, live)
-        obs = self.normalize_obs(obs)
-        obs[~live] = 0.0
-        return obs
+        return self._normalized(obs, live)
 
 
 class MaskedRolloutBuffer(RolloutBuffer):
@@ -306,7 +319,7 @@ class MaskedRolloutBuffer(RolloutBuffer):
         assert self.full, "the rollout buffer must be full before sampling"
         if not self.generator_ready:
             for name in ("observations", "actions", "values", "log_probs", "advantages", "returns"):
-                self.__dict__[name] = self.swap_and_flatten(self.__dict__[name])
+                setattr(self, name, self.swap_and_flatten(getattr(self, name)))
             self._flat_active = self.active.swapaxes(0, 1).reshape(-1)
             self.generator_ready = True
         candidates = np.flatnonzero(self._flat_active)
