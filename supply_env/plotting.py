@@ -15,6 +15,7 @@ from typing import Any
 
 import matplotlib
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
@@ -86,10 +87,126 @@ def _centroid_segments(coverage: Coverage, positions: np.ndarray) -> tuple[np.nd
     return js, np.stack([positions[idx], coverage.centroid[js, idx]], axis=1)
 
 
-def _label_side(x: float, xmin: float, xmax: float) -> tuple[float, str]:
-    """Labels go to the right of a marker (as in the paper) unless it is near the right edge."""
-    right = x < xmax - 0.22 * (xmax - xmin)
-    return (1.0 if right else -1.0), ("left" if right else "right")
+#: Where a label may go relative to its marker, in order of preference: right (as in the
+#: paper), left, above, below, then the diagonals. (x direction, y direction, ha, va).
+_LABEL_SPOTS = (
+    (1.0, 0.0, "left", "center"),
+    (-1.0, 0.0, "right", "center"),
+    (0.0, 1.0, "center", "bottom"),
+    (0.0, -1.0, "center", "top"),
+    (1.0, 1.0, "left", "bottom"),
+    (1.0, -1.0, "left", "top"),
+    (-1.0, 1.0, "right", "bottom"),
+    (-1.0, -1.0, "right", "top"),
+)
+
+
+def _overlap_area(box: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """Intersection areas of one box (4,) = (x0, y0, x1, y1) with each of ``others`` (K, 4)."""
+    w = np.minimum(box[2], others[:, 2]) - np.maximum(box[0], others[:, 0])
+    h = np.minimum(box[3], others[:, 3]) - np.maximum(box[1], others[:, 1])
+    return np.clip(w, 0.0, None) * np.clip(h, 0.0, None)
+
+
+def place_labels(
+    anchors: np.ndarray,
+    sizes: np.ndarray,
+    offset: float,
+    limits: tuple[float, float, float, float],
+    markers: np.ndarray,
+) -> tuple[np.ndarray, list[str], list[str], np.ndarray]:
+    """Greedy label placement: no label outside ``limits``, as little overlap as possible.
+
+    Each label (in the order given) takes the first spot of `_LABEL_SPOTS` that lies inside
+    ``limits`` = (xmin, ymin, xmax, ymax) and minimises its overlap with the labels already
+    placed plus (at a tenth of the weight) with the ``markers`` boxes (M, 4). Spots outside the
+    limits are used only when every spot is (a label wider than the plot).
+
+    Args:
+        anchors: (T, 2) marker positions the labels belong to.
+        sizes: (T, 2) label box widths and heights (data units, padding included).
+        offset: distance from the marker to the nearest side of its label's box.
+        limits: the plot's visible area.
+        markers: (M, 2 + 2) boxes of the markers labels should not hide.
+
+    Returns:
+        Text anchor points (T, 2), horizontal and vertical alignments, and the boxes (T, 4).
+    """
+    xmin, ymin, xmax, ymax = limits
+    points = np.empty((len(anchors), 2))
+    boxes = np.empty((len(anchors), 4))
+    has, vas = [], []
+    for t, ((x, y), (w, h)) in enumerate(zip(anchors, sizes)):
+        best, best_score = 0, None
+        for k, (sx, sy, ha, va) in enumerate(_LABEL_SPOTS):
+            px, py = x + sx * offset, y + sy * offset
+            x0 = px if ha == "left" else px - w if ha == "right" else px - w / 2
+            y0 = py - h / 2 if va == "center" else py if va == "bottom" else py - h
+            box = np.array([x0, y0, x0 + w, y0 + h])
+            outside = max(xmin - box[0], 0.0) + max(box[2] - xmax, 0.0) + max(ymin - box[1], 0.0)
+            outside += max(box[3] - ymax, 0.0)
+            overlap = float(_overlap_area(box, boxes[:t]).sum()) + 0.1 * float(_overlap_area(box, markers).sum())
+            score = (outside > 0.0, overlap, k)
+            if best_score is None or score < best_score:
+                best, best_score = k, score
+                points[t] = px, py
+                boxes[t] = box
+        has.append(_LABEL_SPOTS[best][2])
+        vas.append(_LABEL_SPOTS[best][3])
+    return points, has, vas, boxes
+
+
+def _data_per_pixel(ax) -> np.ndarray:
+    """(2,) data units per display pixel along x and y, after the equal-aspect adjustment."""
+    ax.apply_aspect()
+    inverse = ax.transData.inverted()
+    (x0, y0), (x1, y1) = inverse.transform([(0.0, 0.0), (1.0, 1.0)])
+    return np.array([abs(x1 - x0), abs(y1 - y0)])
+
+
+def _text_sizes(ax, texts: list) -> np.ndarray:
+    """(T, 2) width and height of each text in data units (padding of its box included)."""
+    scale = _data_per_pixel(ax)
+    canvas = ax.figure.canvas
+    renderer = canvas.get_renderer() if hasattr(canvas, "get_renderer") else None
+    sizes = []
+    for text in texts:
+        if renderer is not None:
+            ext = text.get_window_extent(renderer)
+            w, h = ext.width, ext.height
+        else:  # no renderer to measure with: a monospace-like estimate from the font size
+            size_px = text.get_fontsize() * ax.figure.dpi / 72.0
+            w, h = 0.6 * size_px * len(text.get_text()), 1.2 * size_px
+        pad = 0.25 * h
+        sizes.append(((w + 2 * pad) * scale[0], (h + 2 * pad) * scale[1]))
+    return np.array(sizes).reshape(-1, 2)
+
+
+def _marker_boxes(ax, centres: np.ndarray, radius_pt: float) -> np.ndarray:
+    """(M, 4) square boxes of markers of ``radius_pt`` points around ``centres``."""
+    half = radius_pt * ax.figure.dpi / 72.0 * _data_per_pixel(ax)
+    return np.column_stack([centres - half, centres + half])
+
+
+def _arrange_labels(ax, artists: dict[str, Any], scenario: Scenario, positions: np.ndarray) -> np.ndarray:
+    """Place the demand labels, then the robot labels (`place_labels`); returns their boxes."""
+    texts = artists["demand_labels"] + artists["robot_labels"]
+    if not texts:
+        return np.zeros((0, 4))
+    if "label_sizes" not in artists:  # measured once: the texts never change within a scenario
+        artists["label_sizes"] = _text_sizes(ax, texts)
+    anchors = np.concatenate([scenario.demand_locations, positions])
+    xlo, xhi = ax.get_xlim()
+    ylo, yhi = ax.get_ylim()
+    xmin, ymin, xmax, ymax = scenario.bounds
+    offset = 0.022 * max(xmax - xmin, ymax - ymin)
+    markers = _marker_boxes(ax, anchors, 5.0)
+    points, has, vas, boxes = place_labels(anchors, artists["label_sizes"], offset, (xlo, ylo, xhi, yhi), markers)
+    for text, point, ha, va in zip(texts, points, has, vas):
+        text.set_position(tuple(point))
+        text.set_horizontalalignment(ha)
+        text.set_verticalalignment(va)
+    return boxes
 
 
 def _quantities(values: np.ndarray) -> str:
@@ -112,6 +229,7 @@ def draw_configuration(
     colorbar: bool | Any = False,
     title: str | None = None,
     tau: float | None = None,
+    legend: bool | Any = False,
 ) -> dict[str, Any]:
     """Draw one configuration on ``ax``, recognisably the paper's Figs. 1 and 3.
 
@@ -120,7 +238,11 @@ def draw_configuration(
     - Voronoi boundaries of each partition j in ``PARTITION_COLOURS[j]``;
     - robots as white discs, their supplies ``[s_i^1, ...]`` printed to the right;
     - demands as crosses in their partition's colour, demands ``[d_j^1, ...]`` to the right;
-    - each cell's centroid as a small dot in the partition's colour, joined to its robot.
+    - each cell's centroid as a small dot in the partition's colour, joined to its robot;
+    - axis labels in metres, and optionally a legend of these marks.
+
+    Labels are placed by `place_labels`: never outside the axes, and where they can, clear of
+    each other and of the markers.
 
     Args:
         ax: a matplotlib ``Axes``.
@@ -134,12 +256,14 @@ def draw_configuration(
         colorbar: False, True (a colour bar beside ``ax``), or an ``Axes`` to draw it in.
         title: axes title.
         tau: quadrature accuracy if ``coverage`` must be evaluated.
+        legend: False, True (a legend below ``ax``), or a ``Figure`` to put it at the bottom of.
 
     Returns:
         The artists by name: ``"density"`` (AxesImage or None), ``"cells"`` (list of
         LineCollection, one per partition), ``"robots"``, ``"demands"``, ``"centroids"``
         (PathCollections or None), ``"centroid_lines"`` (LineCollection or None),
-        ``"robot_labels"``, ``"demand_labels"`` (lists of Text) and ``"colorbar"``.
+        ``"robot_labels"``, ``"demand_labels"`` (lists of Text), ``"label_boxes"`` (the
+        PolyCollection behind them), ``"colorbar"`` and ``"legend"``.
     """
     positions = np.asarray(positions, dtype=np.float64)
     if positions.shape != (scenario.num_robots, 2):
@@ -157,7 +281,9 @@ def draw_configuration(
         "centroid_lines": None,
         "robot_labels": [],
         "demand_labels": [],
+        "label_boxes": None,
         "colorbar": None,
+        "legend": None,
     }
 
     if show_density:
@@ -212,74 +338,121 @@ def draw_configuration(
         positions[:, 0], positions[:, 1], s=55, c=faces, edgecolors="black", linewidths=1.0, zorder=7
     )
 
-    if show_labels:
-        dx = 0.025 * max(width, height)
-        box = {"boxstyle": "round,pad=0.15", "facecolor": "white", "alpha": 0.7, "linewidth": 0}
-        for points, quantities, key, style in (
-            (positions, scenario.supplies, "robot_labels", {"fontsize": 7}),
-            (mu, scenario.demands, "demand_labels", {"fontsize": 8, "fontweight": "bold"}),
-        ):
-            for (x, y), q in zip(points, quantities):
-                side, align = _label_side(x, xmin, xmax)
-                artists[key].append(
-                    ax.text(x + side * dx, y, _quantities(q), ha=align, va="center", bbox=box, zorder=8, **style)
-                )
-
     pad = 0.02 * max(width, height)
     ax.set_xlim(xmin - pad, xmax + pad)
     ax.set_ylim(ymin - pad, ymax + pad)
     ax.set_aspect("equal")
+    ax.set_xlabel("x (m)", fontsize=8)
+    ax.set_ylabel("y (m)", fontsize=8)
     if title is not None:
         ax.set_title(title, fontsize=9)
+
+    if show_labels:
+        for points, quantities, key, style in (
+            (mu, scenario.demands, "demand_labels", {"fontsize": 8, "fontweight": "bold"}),
+            (positions, scenario.supplies, "robot_labels", {"fontsize": 7}),
+        ):
+            for (x, y), q in zip(points, quantities):
+                artists[key].append(ax.text(x, y, _quantities(q), va="center", zorder=8, **style))
+        boxes = _arrange_labels(ax, artists, scenario, positions)
+        artists["label_boxes"] = PolyCollection(
+            _rectangles(boxes), facecolors="white", alpha=0.7, linewidths=0, zorder=7.5
+        )
+        ax.add_collection(artists["label_boxes"])
+    if legend:
+        artists["legend"] = _legend(ax, scenario, legend)
     return artists
+
+
+def _rectangles(boxes: np.ndarray) -> np.ndarray:
+    """(T, 4, 2) corners of the (T, 4) boxes (x0, y0, x1, y1)."""
+    x0, y0, x1, y1 = boxes.T
+    return np.stack([np.stack([x0, y0], 1), np.stack([x1, y0], 1), np.stack([x1, y1], 1), np.stack([x0, y1], 1)], 1)
+
+
+def _legend(ax, scenario: Scenario, where: Any):
+    """What each mark means: robots, demands, centroids and each partition's boundaries.
+
+    ``where`` True puts it below the axes; a matplotlib ``Figure`` draws it there instead (at
+    the figure's bottom, so an animated frame keeps it in its static background)."""
+    from matplotlib.lines import Line2D
+
+    handles = [
+        Line2D([], [], marker="o", ls="none", ms=7, mfc="white", mec="black", label="robot [supplies]"),
+        Line2D([], [], marker="x", ls="none", ms=8, mew=2.2, color="black", label="demand [amounts]"),
+        Line2D(
+            [], [], marker="o", ls="-", ms=4, lw=0.8, mfc="white", mec="black", color="white", label="cell centroid"
+        ),
+    ]
+    if not scenario.membership.any(axis=0).all():
+        handles.append(
+            Line2D([], [], marker="o", ls="none", ms=7, mfc="0.6", mec="black", label="robot in no partition")
+        )
+    for j in range(scenario.num_demands):
+        style = "solid" if j == 0 else (0, (4, 2 + j))
+        colour = PARTITION_COLOURS[j % len(PARTITION_COLOURS)]
+        handles.append(Line2D([], [], color=colour, lw=1.2, ls=style, label=f"cells, demand {j}"))
+    common = dict(handles=handles, fontsize=7, ncol=4, facecolor="0.4", framealpha=1.0, labelcolor="white")
+    if where is True:
+        return ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), **common)
+    return where.legend(loc="lower center", bbox_to_anchor=(0.5, 0.005), **common)
 
 
 class ConfigurationRenderer:
     """Frames of a configuration for the environments' ``render()``.
 
+    Each frame shows `draw_configuration`'s layers with axis labels, a colour bar and a legend
+    below the plot. The frame's height follows the region's aspect ratio and is rounded to an
+    even number of pixels (as is the width): video encoders' yuv420p needs both even.
+
     Args:
         human: draw into a pyplot window (``render_mode="human"``) instead of off-screen.
         fps: frames per second a human window is paced at.
-        width: frame width in pixels (the height follows the region's aspect ratio, fixed at
-            the first frame so that videos keep one size).
+        width: frame width in pixels, rounded up to even (the height is fixed at the first
+            frame so that videos keep one size).
         dpi: resolution of the figure.
     """
 
     def __init__(self, *, human: bool = False, fps: float = 10.0, width: int = 560, dpi: int = 100) -> None:
         self.human = human
         self.fps = fps
-        self.width = width
+        self.width = width + width % 2
         self.dpi = dpi
         self.density_resolution = 100
-        self._fig = None
-        self._ax = None
-        self._cax = None
-        self._scenario = None
+        self._fig: Figure | None = None
+        self._ax: Axes | None = None
+        self._cax: Axes | None = None
+        self._scenario: Scenario | None = None
         self._artists: dict[str, Any] = {}
         self._dynamic: list = []
         self._background = None
-        self._label_boxes = None
-        self._label_sizes = np.zeros((0, 2))
 
-    def _setup(self, scenario: Scenario) -> None:
+    def _setup(self, scenario: Scenario) -> tuple[Figure, Axes, Axes]:
         xmin, ymin, xmax, ymax = scenario.bounds
         aspect = (ymax - ymin) / (xmax - xmin)
         w_in = self.width / self.dpi
-        plot_w = 0.78 * w_in  # room on the right for the colour bar
-        h_in = max(2.4, plot_w * aspect + 0.65)  # plus the title and tick labels
+        plot_w = 0.74 * w_in  # room on the left for the y label and on the right for the colour bar
+        legend_rows = 1 + (3 + scenario.num_demands + 1) // 4  # four entries per row
+        below = 0.52 + 0.17 * legend_rows  # x tick labels, x label and the legend (inches)
+        above = 0.3  # the title
+        height_px = int(np.ceil(max(2.4, plot_w * aspect + below + above) * self.dpi))
+        height_px += height_px % 2  # yuv420p: even height
+        h_in = height_px / self.dpi
         if self.human:
             import matplotlib.pyplot as plt
 
-            self._fig = plt.figure(figsize=(w_in, h_in), dpi=self.dpi)
+            fig = plt.figure(figsize=(w_in, h_in), dpi=self.dpi)
             plt.show(block=False)
         else:
             from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-            self._fig = Figure(figsize=(w_in, h_in), dpi=self.dpi)
-            FigureCanvasAgg(self._fig)
-        bottom, top = 0.3 / h_in, 1.0 - 0.35 / h_in
-        self._ax = self._fig.add_axes((0.06, bottom, 0.76, top - bottom))
-        self._cax = self._fig.add_axes((0.86, bottom, 0.03, top - bottom))
+            fig = Figure(figsize=(w_in, h_in), dpi=self.dpi)
+            FigureCanvasAgg(fig)
+        bottom, top = below / h_in, 1.0 - above / h_in
+        ax = fig.add_axes((0.1, bottom, 0.72, top - bottom))
+        cax = fig.add_axes((0.86, bottom, 0.03, top - bottom))
+        self._fig, self._ax, self._cax = fig, ax, cax
+        return fig, ax, cax
 
     def draw(
         self, scenario: Scenario, positions: np.ndarray, coverage: Coverage | None = None, title: str | None = None
@@ -287,95 +460,66 @@ class ConfigurationRenderer:
         """Draw a frame; returns it as uint8 (H, W, 3) off-screen, None in a window.
 
         The first frame of a scenario draws everything and keeps the static parts (axes,
-        ticks, colour bar) as a bitmap; later frames of the same scenario move the existing
-        artists and redraw only those on top of it (blitting: rebuilding the axes and their
-        tick labels every frame costs several times more). The colour scale is fixed at the
-        first frame of a scenario so that a video's colours are comparable across frames.
+        ticks, colour bar, legend) as a bitmap; later frames of the same scenario move the
+        existing artists and redraw only those on top of it (blitting: rebuilding the axes and
+        their tick labels every frame costs several times more). The colour scale is fixed at
+        the first frame of a scenario so that a video's colours are comparable across frames.
         """
         positions = np.asarray(positions, dtype=np.float64)
         if coverage is None:
             coverage = evaluate(scenario, positions)
-        if self._fig is None:
-            self._setup(scenario)
-        canvas = self._fig.canvas
+        if self._fig is None or self._ax is None or self._cax is None:
+            fig, ax, cax = self._setup(scenario)
+        else:
+            fig, ax, cax = self._fig, self._ax, self._cax
+        canvas = fig.canvas
         if scenario is not self._scenario:
-            self._ax.clear()
-            self._cax.clear()
+            ax.clear()
+            cax.clear()
+            for old in fig.legends:
+                old.remove()
             self._artists = draw_configuration(
-                self._ax,
+                ax,
                 scenario,
                 positions,
                 coverage,
-                colorbar=self._cax,
+                colorbar=cax,
                 title=title if title is not None else "",
                 density_resolution=self.density_resolution,
+                legend=fig,
             )
-            self._ax.tick_params(labelsize=7)
-            self._cax.tick_params(labelsize=7)
-            self._replace_label_boxes(scenario, positions)
-            self._dynamic = [a for a in self._ax.get_children() if a not in self._static_children()]
+            ax.tick_params(labelsize=7)
+            cax.tick_params(labelsize=7)
+            static = self._static_children(ax)
+            self._dynamic = [a for a in ax.get_children() if a not in static]
             for artist in self._dynamic:
                 artist.set_animated(True)
             canvas.draw()  # everything but the animated artists
-            self._background = canvas.copy_from_bbox(self._fig.bbox)
+            self._background = canvas.copy_from_bbox(fig.bbox)  # pyright: ignore[reportAttributeAccessIssue]  (Agg and interactive canvases have it; the base class stub does not)
             self._scenario = scenario
         else:
-            self._update(scenario, positions, coverage, title)
-        canvas.restore_region(self._background)
+            self._update(ax, scenario, positions, coverage, title)
+        canvas.restore_region(self._background)  # pyright: ignore[reportAttributeAccessIssue]  (as above)
         for artist in sorted(self._dynamic, key=lambda a: a.get_zorder()):
-            self._ax.draw_artist(artist)
+            ax.draw_artist(artist)
         if self.human:
             import matplotlib.pyplot as plt
 
-            canvas.blit(self._fig.bbox)
+            canvas.blit(fig.bbox)
             # a non-interactive backend (Agg on a headless machine) has no event loop to pump
             if getattr(canvas, "required_interactive_framework", None) is not None:
                 plt.pause(1.0 / self.fps)
             return None
-        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+        return np.asarray(canvas.buffer_rgba())[..., :3].copy()  # pyright: ignore[reportAttributeAccessIssue]  (Agg canvas)
 
-    def _replace_label_boxes(self, scenario: Scenario, positions: np.ndarray) -> None:
-        """Swap the labels' rounded boxes for one PolyCollection of rectangles.
-
-        Each Text's own box is a separate patch draw; one collection halves the frame time.
-        """
-        art = self._artists
-        texts = art["robot_labels"] + art["demand_labels"]
-        if not texts:
-            self._label_boxes = None
-            return
-        renderer = self._fig.canvas.get_renderer()
-        to_data = self._ax.transData.inverted()
-        sizes = []
-        for text in texts:
-            ext = text.get_window_extent(renderer)
-            (x0, y0), (x1, y1) = to_data.transform([(ext.x0, ext.y0), (ext.x1, ext.y1)])
-            sizes.append((x1 - x0, y1 - y0))
-            text.set_bbox(None)
-        self._label_sizes = np.array(sizes)
-        self._label_boxes = PolyCollection(
-            self._box_vertices(scenario, positions), facecolors="white", alpha=0.7, linewidths=0, zorder=7.5
-        )
-        self._ax.add_collection(self._label_boxes)
-
-    def _box_vertices(self, scenario: Scenario, positions: np.ndarray) -> np.ndarray:
-        """(T, 4, 2) rectangles behind the labels at their current anchors and alignments."""
-        texts = self._artists["robot_labels"] + self._artists["demand_labels"]
-        anchors = np.array([t.get_position() for t in texts], dtype=np.float64)
-        right = np.array([t.get_horizontalalignment() == "right" for t in texts])
-        w, h = self._label_sizes[:, 0], self._label_sizes[:, 1]
-        pad = 0.25 * h
-        x0 = np.where(right, anchors[:, 0] - w, anchors[:, 0]) - pad
-        x1 = x0 + w + 2 * pad
-        y0, y1 = anchors[:, 1] - h / 2 - pad, anchors[:, 1] + h / 2 + pad
-        return np.stack([np.stack([x0, y0], 1), np.stack([x1, y0], 1), np.stack([x1, y1], 1), np.stack([x0, y1], 1)], 1)
-
-    def _static_children(self) -> list:
+    @staticmethod
+    def _static_children(ax: Axes) -> list:
         """Axes children that never change within a scenario: axis lines, ticks, spines."""
-        ax = self._ax
         return [ax.xaxis, ax.yaxis, ax.patch, *ax.spines.values()]
 
-    def _update(self, scenario: Scenario, positions: np.ndarray, coverage: Coverage, title: str | None) -> None:
+    def _update(
+        self, ax: Axes, scenario: Scenario, positions: np.ndarray, coverage: Coverage, title: str | None
+    ) -> None:
         art = self._artists
         values, _ = _density_image(scenario, positions, self.density_resolution)
         art["density"].set_data(values)
@@ -386,16 +530,10 @@ class ConfigurationRenderer:
             art["centroid_lines"].set_segments(segments)
             art["centroids"].set_offsets(segments[:, 1])
         art["robots"].set_offsets(positions)
-        xmin, ymin, xmax, ymax = scenario.bounds
-        dx = 0.025 * max(xmax - xmin, ymax - ymin)
-        for text, (x, y) in zip(art["robot_labels"], positions):
-            side, align = _label_side(x, xmin, xmax)
-            text.set_position((x + side * dx, y))
-            text.set_horizontalalignment(align)
-        if self._label_boxes is not None:
-            self._label_boxes.set_verts(self._box_vertices(scenario, positions))
+        if art["label_boxes"] is not None:
+            art["label_boxes"].set_verts(_rectangles(_arrange_labels(ax, art, scenario, positions)))
         if title is not None:
-            self._ax.set_title(title, fontsize=9)
+            ax.set_title(title, fontsize=9)
 
     def close(self) -> None:
         """Release the figure (and close its window)."""
@@ -403,5 +541,6 @@ class ConfigurationRenderer:
             import matplotlib.pyplot as plt
 
             plt.close(self._fig)
-        self._fig = self._ax = self._cax = self._scenario = None
+        self._fig = self._ax = self._cax = None
+        self._scenario = None
         self._artists = {}

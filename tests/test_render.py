@@ -1,8 +1,11 @@
-"""Rendering: PettingZoo's render_test, frame format and speed, the drawing itself, RecordVideo."""
+"""Rendering: PettingZoo's render_test, frame format, the drawing itself, RecordVideo.
+
+The frame time (budget 100 ms) is measured by ``benchmarks/bench_render.py``, not here."""
 
 from __future__ import annotations
 
-import time
+import re
+import subprocess
 
 import matplotlib
 
@@ -22,8 +25,6 @@ from supply_env import plotting, scenarios  # noqa: E402
 from supply_env.coverage import evaluate  # noqa: E402
 from supply_env.env import SCENARIO_NAMES, parallel_env  # noqa: E402
 from supply_env.registration import ENV_IDS  # noqa: E402
-
-FRAME_BUDGET_S = 0.100  # the issue's limit per rgb_array frame
 
 
 def _aec_factory(scenario):
@@ -64,22 +65,6 @@ def test_frames_are_fixed_size_uint8_and_show_the_configuration(scenario):
     env.reset(seed=1)  # a new scenario (paper 1: a new team) keeps the frame size (videos)
     assert env.render().shape == first.shape
     env.close()
-
-
-@pytest.mark.parametrize("scenario", SCENARIO_NAMES)
-def test_frame_time_is_within_budget(scenario):
-    """Median CPU time of a frame (process time: the machine is shared, wall time is noisy)."""
-    env = parallel_env(scenario=scenario, render_mode="rgb_array")
-    env.reset(seed=0)
-    env.render()  # the first frame of a scenario draws the static background
-    rng = np.random.default_rng(0)
-    times = []
-    for _ in range(8):
-        env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
-        start = time.process_time()
-        env.render()
-        times.append(time.process_time() - start)
-    assert np.median(times) < FRAME_BUDGET_S, times
 
 
 def test_blitted_frames_follow_the_robots():
@@ -157,3 +142,57 @@ def test_record_video_on_the_gymnasium_view(tmp_path):
     env.close()
     videos = list((tmp_path / "videos").glob("*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 1000
+    # many players refuse yuv444p or odd sizes: the frames are even-sized, so moviepy's
+    # libx264 writer picks yuv420p (read back with the ffmpeg that moviepy itself uses)
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    probe = subprocess.run(
+        [imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", str(videos[0])], capture_output=True, text=True
+    )
+    stream = re.search(r"Video: h264.*?, (yuv\w+)\(.*?, (\d+)x(\d+)", probe.stderr)
+    assert stream is not None, probe.stderr
+    assert stream.group(1) == "yuv420p"
+    assert int(stream.group(2)) % 2 == 0 and int(stream.group(3)) % 2 == 0
+
+
+@pytest.mark.parametrize("scenario", SCENARIO_NAMES)
+def test_frames_are_even_sized_with_labelled_axes_and_a_legend(scenario):
+    env = parallel_env(scenario=scenario, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape[0] % 2 == 0 and frame.shape[1] % 2 == 0
+    fig, ax = env._renderer._fig, env._renderer._ax
+    assert ax.get_xlabel() == "x (m)" and ax.get_ylabel() == "y (m)"
+    (legend,) = fig.legends
+    labels = [t.get_text() for t in legend.get_texts()]
+    assert labels[:3] == ["robot [supplies]", "demand [amounts]", "cell centroid"]
+    assert sum(label.startswith("cells, demand") for label in labels) == env.scenario.num_demands
+    env.close()
+
+
+@pytest.mark.parametrize("scenario", SCENARIO_NAMES)
+def test_labels_stay_inside_the_axes_while_robots_move(scenario):
+    """Corners included: a label never leaves the plot (it used to clip at the corners)."""
+    env = parallel_env(scenario=scenario, render_mode="rgb_array")
+    env.reset(seed=2)
+    rng = np.random.default_rng(2)
+    for _ in range(4):
+        env.render()
+        ax = env._renderer._ax
+        (xlo, xhi), (ylo, yhi) = ax.get_xlim(), ax.get_ylim()
+        corners = np.concatenate([path.vertices[:4] for path in env._renderer._artists["label_boxes"].get_paths()])
+        assert np.all((corners[:, 0] >= xlo) & (corners[:, 0] <= xhi) & (corners[:, 1] >= ylo) & (corners[:, 1] <= yhi))
+        env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
+    env.close()
+
+
+def test_place_labels_avoids_overlaps_and_the_edges():
+    """Four robots in the corners of the unit square and two close together in the middle:
+    every label inside the limits, none overlapping another."""
+    anchors = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.5, 0.5], [0.52, 0.5]])
+    sizes = np.full((6, 2), [0.2, 0.06])
+    points, has, vas, boxes = plotting.place_labels(anchors, sizes, 0.02, (0.0, 0.0, 1.0, 1.0), np.zeros((0, 4)))
+    assert np.all(boxes[:, :2] >= 0.0) and np.all(boxes[:, 2:] <= 1.0)
+    for i in range(6):
+        others = np.delete(boxes, i, axis=0)
+        assert plotting._overlap_area(boxes[i], others).max() == 0.0
+    assert (has[0], has[2]) == ("left", "right")  # left corners: labels to the right; right corners: to the left
