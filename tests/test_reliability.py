@@ -16,7 +16,6 @@ Two parts (issue 6):
 from __future__ import annotations
 
 import math
-import time
 
 import gymnasium
 import numpy as np
@@ -974,12 +973,12 @@ def test_mass_overflow_is_a_clear_error_not_inf():
     ids=["Sigma-1e-10", "sigma-1e-6", "Sigma-ill-conditioned", "Sigma-1e-300"],
 )
 def test_absurdly_sharp_density_fails_fast_with_a_clear_error(changes):
-    """A density too sharp to integrate must not hang (it used to: 1e20 quadrature pieces)."""
+    """A density too sharp to integrate must not hang (it used to: 1e20 quadrature pieces).
+    How fast it fails is measured by ``benchmarks/bench_fail_fast.py`` (timings are not unit
+    tests); here: the error says why and the piece count it refused."""
     sc = make(**changes)
-    start = time.perf_counter()
-    with pytest.raises(ValueError, match=r"too sharp"):
+    with pytest.raises(ValueError, match=r"too sharp to integrate on this region.*would need \S+ pieces"):
         evaluate(sc, sc.positions)
-    assert time.perf_counter() - start < 5.0
 
 
 @pytest.mark.parametrize("offset", [1e5, 5e6])
