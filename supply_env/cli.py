@@ -5,6 +5,7 @@ Subcommands (each takes its own ``--help``)::
     supply-env reproduce [...]   # the paper's experiments (supply_env.baselines.reproduce)
     supply-env train [...]       # RL training (supply_env.training.train)
     supply-env evaluate [...]    # evaluation of trained policies (supply_env.training.evaluate)
+    supply-env warmup            # compile the numba kernels ahead of first use (supply_env.warmup)
 
 Each subcommand's module is imported only when it is chosen, so ``supply-env reproduce``
 never imports torch.
@@ -23,6 +24,7 @@ COMMANDS = {
     "reproduce": ("supply_env.baselines.reproduce", "reproduce the paper's Figs. 1-4"),
     "train": ("supply_env.training.train", "train an RL policy on the environment"),
     "evaluate": ("supply_env.training.evaluate", "evaluate trained policies against the baselines"),
+    "warmup": ("supply_env.warmup", "compile the numba kernels now (once per install, ~20 s)"),
 }
 
 

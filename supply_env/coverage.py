@@ -34,7 +34,7 @@ from functools import cache
 
 import numpy as np
 
-from supply_env import _kernels, density, quadrature
+from supply_env import _kernels, density, kernel_cache, quadrature
 from supply_env.geometry import voronoi_tolerances
 from supply_env.scenario import Scenario
 from supply_env.validation import boolean, instance, one_of, optional_positive_number, planar_points
@@ -219,6 +219,7 @@ def evaluate(
             ~2e305 with the whole team in one corner.
     """
     instance("scenario", scenario, Scenario, "a supply_env.Scenario", show_type=True)
+    kernel_cache.notice_if_cold()
     n_robots, n_demands = scenario.num_robots, scenario.num_demands
     p = planar_points("positions", positions, n_robots)
     outside = ~scenario.contains(p)

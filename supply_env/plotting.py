@@ -322,7 +322,8 @@ def draw_configuration(
         if len(js):
             colours = [PARTITION_COLOURS[j % len(PARTITION_COLOURS)] for j in js]
             artists["centroid_lines"] = ax.add_collection(
-                LineCollection(segments, colors=colours, linewidths=0.8, zorder=3)
+                # matplotlib takes an (N, 2, 2) array; its stub says Sequence only
+                LineCollection(segments, colors=colours, linewidths=0.8, zorder=3)  # pyright: ignore[reportArgumentType]
             )
             artists["centroids"] = ax.scatter(
                 segments[:, 1, 0], segments[:, 1, 1], s=14, c=colours, edgecolors="black", linewidths=0.5, zorder=4
@@ -355,8 +356,12 @@ def draw_configuration(
             for (x, y), q in zip(points, quantities):
                 artists[key].append(ax.text(x, y, _quantities(q), va="center", zorder=8, **style))
         boxes = _arrange_labels(ax, artists, scenario, positions)
-        artists["label_boxes"] = PolyCollection(
-            _rectangles(boxes), facecolors="white", alpha=0.7, linewidths=0, zorder=7.5
+        artists["label_boxes"] = PolyCollection(  # an (N, 4, 2) array, which the stub's Sequence omits
+            _rectangles(boxes),  # pyright: ignore[reportArgumentType]
+            facecolors="white",
+            alpha=0.7,
+            linewidths=0,
+            zorder=7.5,
         )
         ax.add_collection(artists["label_boxes"])
     if legend:

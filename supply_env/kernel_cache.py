@@ -1,0 +1,58 @@
+"""Where numba keeps the compiled kernels, and a one-line notice when it must compile them.
+
+The loops of `supply_env._kernels` are compiled on first use (~20 s) and cached on disk, by
+default in ``supply_env/__pycache__`` beside the sources (``_kernels.*.nbi`` / ``*.nbc``);
+``NUMBA_CACHE_DIR`` moves the cache, and numba falls back to a per-user directory when the
+package folder is read-only. `cache_location` asks numba itself where that is for this
+install. `notice_if_cold` prints one line on stderr before the first evaluation of a process
+whose cache is missing or older than the sources, so a first run does not look hung;
+``supply-env warmup`` compiles ahead of time.
+"""
+
+from __future__ import annotations
+
+import sys
+from functools import cache
+from pathlib import Path
+
+from supply_env import _kernels
+
+__all__ = ["cache_location", "is_cold", "notice_if_cold"]
+
+# The compiled entry points `coverage.evaluate` calls; the rest compile with them.
+_ENTRY_POINTS = (_kernels.partition_setup, _kernels.partition_integrals)
+
+
+def _index_files() -> list[Path] | None:
+    """numba's index file of each entry point, or None if numba's layout is not the expected one."""
+    try:  # numba's FunctionCache: the dispatcher's own idea of where its cache lives
+        return [Path(f._cache._cache_file._index_path) for f in _ENTRY_POINTS]
+    except AttributeError:  # another numba version's internals: no notice rather than a wrong one
+        return None
+
+
+def cache_location() -> Path | None:
+    """The folder holding the compiled kernels (None if numba's layout is unknown)."""
+    files = _index_files()
+    return None if files is None else files[0].parent
+
+
+def is_cold() -> bool:
+    """True if the first evaluation will compile: an index file is missing or older than
+    ``_kernels.py`` (numba then recompiles). False when it cannot tell."""
+    files = _index_files()
+    if files is None:
+        return False
+    source = Path(_kernels.__file__).stat().st_mtime
+    return any(not f.exists() or f.stat().st_mtime < source for f in files)
+
+
+@cache
+def notice_if_cold() -> None:
+    """Once per process: say on stderr that the kernels are being compiled, if they are."""
+    if is_cold():
+        print(
+            f"supply_env: compiling the numba kernels for first use (about 20-30 s of CPU, once; cache: {cache_location()})",
+            file=sys.stderr,
+            flush=True,
+        )

@@ -1,0 +1,36 @@
+"""First use: the kernels' cache is where numba keeps it, and a cold cache is announced once."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from supply_env import kernel_cache, scenarios
+from supply_env.coverage import evaluate
+from supply_env.warmup import main as warmup
+
+
+def test_cache_location_holds_the_compiled_kernels_after_an_evaluation():
+    sc = scenarios.paper(1, seed=0)
+    evaluate(sc, sc.positions)
+    location = kernel_cache.cache_location()
+    assert location is not None and any(location.glob("_kernels.partition_integrals-*.nbi"))
+    assert not kernel_cache.is_cold()
+
+
+def test_a_cold_cache_prints_one_line_once(monkeypatch, capsys, tmp_path):
+    monkeypatch.setattr(kernel_cache, "_index_files", lambda: [Path(tmp_path) / "missing.nbi"])
+    kernel_cache.notice_if_cold.cache_clear()
+    try:
+        assert kernel_cache.is_cold()
+        kernel_cache.notice_if_cold()
+        kernel_cache.notice_if_cold()
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "compiling the numba kernels" in err and str(tmp_path) in err
+    finally:
+        kernel_cache.notice_if_cold.cache_clear()
+
+
+def test_warmup_command_reports_the_cache(capsys):
+    assert warmup([]) == 0
+    out = capsys.readouterr().out
+    assert "numba kernels" in out and str(kernel_cache.cache_location()) in out
