@@ -245,7 +245,7 @@ def paired_summary(known, hidden) -> dict:
 
 
 def hardware_claim(trajectory: Trajectory, tau: float | None = None) -> dict:
-    """Check the paper's hardware claim (SPEC section 6) on a simulated hardware experiment.
+    """Check the paper's hardware claim (docs/maths.md §10) on a simulated hardware experiment.
 
     The claim: the robot with the largest supply ends at the centroid of the larger demand.
     It "holds" here when, at the final step, that robot's nearest centroid (over its

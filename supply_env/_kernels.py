@@ -16,7 +16,7 @@ Contents:
     fan_triangles    fan triangulation of the cells with a local bound on |grad log phi|
     area_moments     quadrature moments over the cells (masses, centroids, derivatives)
     edge_moments     Gauss-Legendre moments over the shared edges (Reynolds transport)
-    assemble         the derivative formulas of SPEC §3 from those moments
+    assemble         the derivative formulas of docs/maths.md §5 from those moments
     partition_integrals  area_moments, edge_moments and assemble in one call (what coverage uses)
 """
 
@@ -497,7 +497,7 @@ def edge_moments(
     return cell[:e], neighbour[:e], dist[:e], moments[:e]
 
 
-# -- derivative assembly (SPEC §3) --------------------------------------------------------
+# -- derivative assembly (docs/maths.md §5) ----------------------------------------------
 
 
 @nb.njit(cache=True)
@@ -536,7 +536,7 @@ def assemble(
     full_time,
     pairwise,
 ):
-    """Position and time derivatives of every cell's mass and centroid (SPEC §3).
+    """Position and time derivatives of every cell's mass and centroid (docs/maths.md §5).
 
     ``moments`` etc. come from `area_moments` and `edge_moments` (scaled by exp(-shift));
     derivatives of the mass are returned in true units, of the centroid scale-free. With

@@ -130,7 +130,7 @@ class Controller:
 class QPController(Controller):
     """The paper's minimum-energy coverage controller, eq. (10).
 
-    Per robot ``i`` (SPEC section 5), summing over the partitions ``j`` containing it::
+    Per robot ``i`` (docs/maths.md §7), summing over the partitions ``j`` containing it::
 
         a_i = -sum_j dJ_i^j/dp_i
         b_i =  sum_j (cbrt(J_i^j) + dJ_i^j/dt)          # -alpha(-J) with alpha = cbrt
@@ -204,7 +204,7 @@ class QPController(Controller):
         cov = evaluate(seen, positions, previous_velocities, derivatives=True, time_mode=self.time_mode, tau=self.tau)
         assert cov.dcost_dp is not None and cov.dcost_dt is not None  # derivatives=True
         member = cov.member[:, :, None]
-        # eq. (10) left side: -sum_j dJ_i^j/dp_i, i.e. minus the gradient of J_i (SPEC section 5)
+        # eq. (10) left side: -sum_j dJ_i^j/dp_i, i.e. minus the gradient of J_i (docs/maths.md §7)
         a = -np.sum(np.where(member, cov.dcost_dp, 0.0), axis=0)
         # eq. (10) right side: sum_j -alpha(-J_i^j) + dJ_i^j/dt with alpha = cbrt (odd, so
         # -cbrt(-J) = cbrt(J)); np.cbrt because J ** (1/3) is NaN for J < 0

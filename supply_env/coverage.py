@@ -5,7 +5,7 @@ Voronoi cells of every partition (`supply_env.geometry`), integrates the log-spa
 (`supply_env.density`) over them with adaptive quadrature (`supply_env.quadrature`), and
 returns a `Coverage` of arrays indexed ``[j, i]`` (partition, robot).
 
-Derivatives follow SPEC §3 (the corrected appendix). For a cell V = V_i^j with mass m and
+Derivatives follow docs/maths.md §5 (the corrected appendix). For a cell V = V_i^j with mass m and
 centroid c, and e_il the edge shared with neighbour l at distance n_il = |p_l - p_i|::
 
     dm/dp_l = int_V dphi/dp_l + [l in N_i] (1/n_il) int_{e_il} phi (p_l - q)^T ds        (l != i)
@@ -41,7 +41,7 @@ from supply_env.validation import boolean, instance, one_of, optional_positive_n
 
 __all__ = ["Coverage", "evaluate", "TIME_MODES"]
 
-#: Time-derivative modes (SPEC §3): "paper" (domain held fixed, all robots of the partition),
+#: Time-derivative modes (docs/maths.md §5.2): "paper" (domain held fixed, all robots of the partition),
 #: "full" (adds the moving shared edges), "none" (zero).
 TIME_MODES = ("paper", "full", "none")
 
@@ -185,14 +185,14 @@ def evaluate(
         positions: (N, 2) robot positions (inside the region).
         velocities: (N, 2) the robots' velocities of the previous step, used only for the
             time derivatives (a robot's own velocity is never used). None means zero.
-        derivatives: also compute the position and time derivatives of SPEC §3.
+        derivatives: also compute the position and time derivatives of docs/maths.md §5.
         time_mode: "paper" (appendix: domain held fixed, density change from every other
             robot of the partition), "full" (also the motion of the shared edges), or "none".
         tau: quadrature accuracy, the largest change of log-density across one
             sub-triangle; smaller is more accurate (error ~ tau^10, points ~ 1/tau^2).
             None uses `quadrature.DEFAULT_TAU`.
         neighbours_only: with time_mode "paper", sum the time derivative over Voronoi
-            neighbours only, as the paper's appendix literally writes (SPEC §3 explains why
+            neighbours only, as the paper's appendix literally writes (docs/maths.md §5.2 explains why
             the default sums over the whole partition).
         cell_positions: (N, 2) positions that generate the Voronoi cells, if not
             ``positions`` (the density always uses ``positions``). Holding the cells fixed

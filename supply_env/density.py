@@ -13,7 +13,7 @@ function of q minus a log-sum-exp of affine functions of q::
 
 so one matrix product ``[q, 1] @ W`` gives every kernel at every point. Coordinates are taken
 relative to an ``origin`` (the region's centre) to keep the constants small. The
-responsibilities ``r_l(q) = softmax_l y_l(q)`` give the density's derivatives (SPEC §2)::
+responsibilities ``r_l(q) = softmax_l y_l(q)`` give the density's derivatives (docs/maths.md §3.2)::
 
     d phi_j / d p_l = -2 phi_j(q) r_l(q) (q - p_l)^T A
 """

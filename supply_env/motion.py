@@ -15,8 +15,8 @@ __all__ = ["BOUNDARY_MARGIN", "keep_inside", "project_to_region", "step_position
 
 
 #: Robots are kept this far inside the region (relative to its diameter) when a step is
-#: projected back, so a generator never lies exactly on the boundary, where it would coincide
-#: with its own mirror image in the Voronoi construction (SPEC section 4).
+#: projected back, so no robot sits exactly on the boundary, where its cell's edges along the
+#: wall degenerate (docs/maths.md §4, §9).
 BOUNDARY_MARGIN = 1e-6
 
 

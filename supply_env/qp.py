@@ -46,7 +46,7 @@ def solve_halfspace_qp(
             None for the hard constraint of eq. (10).
 
     Returns:
-        (N, 2) velocities. Per robot, with ``t = max(b, 0) / |a|^2`` (SPEC section 5):
+        (N, 2) velocities. Per robot, with ``t = max(b, 0) / |a|^2`` (docs/maths.md §7):
 
         * Euclidean: ``u = t a`` scaled to ``|u| <= v_max`` -- exact when ``t |a| <= v_max``,
           otherwise the least-violation point of the (then infeasible) constraint.

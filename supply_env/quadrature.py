@@ -1,4 +1,4 @@
-"""Quadrature on convex cells and their edges, adaptive to the density's gradient (SPEC §4).
+"""Quadrature on convex cells and their edges, adaptive to the density's gradient (docs/maths.md §6).
 
 Area integrals: each convex cell is triangulated as a fan, and each triangle is split into
 ``n^2`` congruent sub-triangles with ``n = ceil(G * diam / tau)``, where ``G`` bounds

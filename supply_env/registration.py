@@ -18,7 +18,7 @@ id (namespace ``supply_env/``)      scenario        steps
 ``SupplyCoverageHardware2-v0``      ``"hardware2"`` 1000
 ==================================  ==============  ===========
 
-The paper gives no horizon; 500 steps of 0.1 s (SPEC §6) let the cost settle on the 2 m
+The paper gives no horizon; 500 steps of 0.1 s (docs/maths.md §10) let the cost settle on the 2 m
 square. The hardware arena is 9 m wide and the robots start at its centre, about 3 m from
 the demands: at 0.1 m/s the trip alone takes about 300 steps, hence twice the horizon.
 """

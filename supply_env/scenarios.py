@@ -1,4 +1,4 @@
-"""The paper's scenarios: Table I (simulations) and section V (hardware), as read in SPEC §6."""
+"""The paper's scenarios: Table I (simulations) and section V (hardware), as read in docs/maths.md §10."""
 
 from __future__ import annotations
 

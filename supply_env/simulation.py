@@ -11,7 +11,7 @@ derivatives model the other robots' motion with it); it differs from ``u_t`` onl
 robot whose step was projected back into the region, or for unicycle robots.
 
 With `Unicycle` dynamics the planar command ``u_t`` is turned into the paper's steering law
-(section V, with atan2 as SPEC section 5 fixes)::
+(section V, with atan2, docs/maths.md §9)::
 
     v     = k_v [cos th, sin th] u_t
     omega = k_omega atan2([-sin th, cos th] u_t, [cos th, sin th] u_t)
@@ -47,7 +47,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class Unicycle:
-    """Unicycle robots driven by the paper's steering law (section V; atan2 per SPEC section 5).
+    """Unicycle robots driven by the paper's steering law (section V; atan2, docs/maths.md §9).
 
     Args:
         k_v: linear-velocity gain (dimensionless; 1 keeps ``|v| <= |u| <= v_max``).

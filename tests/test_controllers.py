@@ -58,7 +58,7 @@ def test_euclidean_closed_form_is_the_projection_formula():
     a, b = random_halfspaces(1)
     u = solve_halfspace_qp(a, b, V)
     a_sq = np.sum(a * a, axis=1)
-    free = np.maximum(b, 0.0)[:, None] / a_sq[:, None] * a  # SPEC section 5
+    free = np.maximum(b, 0.0)[:, None] / a_sq[:, None] * a  # docs/maths.md §7
     speed = np.linalg.norm(free, axis=1)
     expected = free * np.minimum(1.0, V / np.maximum(speed, 1e-300))[:, None]
     np.testing.assert_allclose(u, expected, rtol=1e-14, atol=0)

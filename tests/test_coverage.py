@@ -90,7 +90,7 @@ def test_mass_and_centroid_match_raster(name):
     err_c = np.hypot(*(cov.centroid - centroid).transpose(2, 0, 1))
     assert np.all(err_c[member] <= tol_c[member])
     # The bound above is rigorous but loose (errors of cut pixels mostly cancel). Typical
-    # agreement is much closer: the raster's own resolution error at 2000^2 is ~3e-4 (SPEC §4)
+    # agreement is much closer: the raster's own resolution error at 2000^2 is ~3e-4 (docs/accuracy.md)
     # and scales like the pixel size, so ~7.5e-4 at 800^2.
     rel = np.abs(cov.mass - mass)[member] / mass[member]
     assert np.median(rel) < 1e-3

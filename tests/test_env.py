@@ -216,7 +216,7 @@ def test_rewards_are_the_papers_cost(reward, transform):
 @pytest.mark.slow
 def test_default_tau_reward_accuracy():
     """The env's coarser default quadrature keeps every robot's cost and the team cost within
-    1e-4 relative of an accurate evaluation (tau = 2: ~1e-8, SPEC section 4)."""
+    1e-4 relative of an accurate evaluation (tau = 2: ~1e-8, docs/accuracy.md)."""
     cases = dict(maths_cases())
     for name in SCENARIO_NAMES:
         env = parallel_env(scenario=name)

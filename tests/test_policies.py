@@ -17,7 +17,7 @@ TAU = DEFAULT_TAU  # the env's default accuracy, for controller and simulator al
 
 # Actions are fractions a = u / v_max and the env applies v_max * a, so each commanded velocity
 # can differ from the controller's by one rounding (~1e-17 m/s). The closed loop amplifies such
-# differences while robots pass close to their centroids (|u| ~ |p - c|^(-1/3), SPEC section 5):
+# differences while robots pass close to their centroids (|u| ~ |p - c|^(-1/3), docs/maths.md §7):
 # measured at most 3.2e-9 in position (cost 1.3e-10 relative) over 300 steps on paper
 # scenarios 1 and 2 at the env's tau. Rounding the actions to float32 instead already moves the
 # robots by 1e-5 within 90 steps (test below).

@@ -1,4 +1,4 @@
-"""Scenario validation and the paper's scenarios (SPEC §6)."""
+"""Scenario validation and the paper's scenarios (docs/maths.md §10)."""
 
 from __future__ import annotations
 
