@@ -26,7 +26,8 @@ _ENTRY_POINTS = (_kernels.partition_setup, _kernels.partition_integrals)
 def _index_files() -> list[Path] | None:
     """numba's index file of each entry point, or None if numba's layout is not the expected one."""
     try:  # numba's FunctionCache: the dispatcher's own idea of where its cache lives
-        return [Path(f._cache._cache_file._index_path) for f in _ENTRY_POINTS]
+        # (private attributes, absent from numba's type hints)
+        return [Path(f._cache._cache_file._index_path) for f in _ENTRY_POINTS]  # pyright: ignore[reportAttributeAccessIssue]
     except AttributeError:  # another numba version's internals: no notice rather than a wrong one
         return None
 
