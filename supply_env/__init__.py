@@ -45,6 +45,8 @@ _LAZY = {
     "Trajectory": "supply_env.simulation",
     "parallel_env": "supply_env.env",
     "SupplyCoverageParallelEnv": "supply_env.env",
+    "vector_env": "supply_env.vector",
+    "SupplyCoverageVectorEnv": "supply_env.vector",
 }
 
 # pyright cannot follow the unpacking; the lazy names are the keys of _LAZY
