@@ -25,7 +25,7 @@ from scipy.special import roots_jacobi, roots_legendre
 __all__ = ["DEFAULT_TAU", "AREA_ORDER", "EDGE_ORDER", "triangle_rule", "subtriangles", "segment_rule"]
 
 #: Default accuracy: largest change of log-density across one quadrature sub-triangle.
-#: Measured by ``benchmarks/bench_coverage.py`` on the paper's scenarios (README).
+#: Measured by ``benchmarks/bench_coverage.py`` on the paper's scenarios (docs/accuracy.md).
 DEFAULT_TAU = 10.0
 
 #: Collapsed Gauss order on each sub-triangle (order^2 points, degree 2*order - 1).

@@ -1,7 +1,7 @@
 """Warm start of the shared PPO actor by imitation (DAgger) of a scripted teacher.
 
-PPO from scratch on paper scenario 1 did not learn within this machine's budget (see the
-README's training section: the held-out cost rose above the do-nothing policy's in both
+PPO from scratch on paper scenario 1 did not learn within this machine's budget (see
+docs/training.md: the held-out cost rose above the do-nothing policy's in both
 reward designs tried). The Lloyd baseline's action, a move to the mass-weighted centroid of
 the robot's own cells, is a function of the robot's *local observation* (the relative centroids
 and log masses of its cells are in it), so the policy class can represent it exactly. This
@@ -23,6 +23,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from supply_env.files import atomic_write_text
 
 TEACHERS = ("lloyd", "qp")
 """Scripted teachers available for the warm start."""
@@ -137,8 +139,6 @@ def dagger_warm_start(cfg: Any, model: Any, run_dir: Path) -> list[dict[str, flo
         log.append({"round": r, "samples": int(sum(len(a) for a in xs)), "mse": loss})
         print(f"DAgger round {r}: {log[-1]['samples']} samples, actor MSE {loss:.5f}", flush=True)
     env.close()
-    with open(run_dir / "bc.csv", "w") as fh:
-        fh.write("round,samples,mse\n")
-        for row in log:
-            fh.write(f"{row['round']},{row['samples']},{row['mse']!r}\n")
+    lines = ["round,samples,mse"] + [f"{row['round']},{row['samples']},{row['mse']!r}" for row in log]
+    atomic_write_text(run_dir / "bc.csv", "\n".join(lines) + "\n")
     return log
