@@ -297,7 +297,7 @@ def evaluate_batch(
     dm_dt, dc_dt = np.zeros(d_shape), np.zeros((*d_shape, 2))
     item_copy, item_partition = np.nonzero(member.any(axis=2))
     needs_prune = np.zeros(len(item_copy), dtype=bool)
-    nodes, node_weights = quadrature.segment_rule()
+    nodes, node_weights = quadrature.segment_rule(1)
     time_code = {"none": 0, "paper": 1, "full": 2}[time_mode]
     previous_threads = numba.get_num_threads()
     if num_threads is not None:

@@ -253,7 +253,7 @@ def evaluate(
     cell_rel = p_rel if cell_positions is None else cell_p - origin
     rule = _area_rule()
     tolerances = voronoi_tolerances(diameter)
-    nodes, node_weights = quadrature.segment_rule()
+    nodes, node_weights = quadrature.segment_rule(1)
     pairwise = bool(pairwise)
     time_code = {"none": 0, "paper": 1, "full": 2}[time_mode]  # as `_kernels.partition_integrals` takes it
 
@@ -408,7 +408,7 @@ def evaluate(
 
 @cache
 def _area_rule_cached(order: int) -> np.ndarray:
-    points, weights = quadrature.triangle_rule(order)
+    points, weights = quadrature.triangle_rule(1, order)
     return np.ascontiguousarray(np.column_stack([points, weights]))
 
 

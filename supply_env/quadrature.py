@@ -49,20 +49,25 @@ def _duffy_rule(order: int) -> tuple[np.ndarray, np.ndarray]:
     S, T = np.meshgrid(s, t, indexing="ij")
     W = np.outer(w_s, w_t)
     points = np.stack([S * (1.0 - T), T], axis=-1).reshape(-1, 2)
-    weights = W.reshape(-1)
-    points.setflags(write=False)
-    weights.setflags(write=False)
-    return points, weights
+    return points, W.reshape(-1)
 
 
-def triangle_rule(order: int = AREA_ORDER) -> tuple[np.ndarray, np.ndarray]:
-    """The collapsed Gauss rule on the reference triangle (0,0), (1,0), (0,1), read-only.
+@lru_cache(maxsize=256)
+def triangle_rule(n: int, order: int = AREA_ORDER) -> tuple[np.ndarray, np.ndarray]:
+    """Composite rule on the reference triangle split into n^2 sub-triangles.
 
-    Returns (points (order^2, 2), weights) with weights summing to 1/2 (the area). The
-    compiled loop (`supply_env._kernels.area_moments`) maps it onto every sub-triangle of
-    `subtriangles` itself.
+    Returns (points (n^2 order^2, 2), weights) with weights summing to 1/2 (the area).
     """
-    return _duffy_rule(order)
+    base_pts, base_w = _duffy_rule(order)
+    c = subtriangles(n)
+    v0, e1, e2 = c[:, 0], c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
+    pts = v0[:, None, :] + base_pts[None, :, :1] * e1[:, None, :] + base_pts[None, :, 1:] * e2[:, None, :]
+    w = np.broadcast_to(base_w / (n * n), (len(c), len(base_w)))
+    pts = pts.reshape(-1, 2)
+    w = np.ascontiguousarray(w).reshape(-1)
+    pts.setflags(write=False)
+    w.setflags(write=False)
+    return pts, w
 
 
 @lru_cache(maxsize=64)
@@ -79,13 +84,12 @@ def subtriangles(n: int) -> np.ndarray:
     return c
 
 
-@cache
-def segment_rule(order: int = EDGE_ORDER) -> tuple[np.ndarray, np.ndarray]:
-    """Gauss-Legendre rule on [0, 1]: (nodes, weights), read-only; weights sum to 1. The
-    compiled loop (`supply_env._kernels.edge_moments`) maps it onto every sub-segment."""
+@lru_cache(maxsize=256)
+def segment_rule(n: int, order: int = EDGE_ORDER) -> tuple[np.ndarray, np.ndarray]:
+    """Composite Gauss-Legendre rule on [0, 1] with n sub-segments: (nodes, weights)."""
     x, w = roots_legendre(order)
-    nodes = (x + 1.0) / 2.0
-    weights = w / 2.0
+    nodes = ((np.arange(n)[:, None] + (x[None, :] + 1.0) / 2.0) / n).reshape(-1)
+    weights = np.broadcast_to(w / (2.0 * n), (n, order)).reshape(-1).copy()
     nodes.setflags(write=False)
     weights.setflags(write=False)
     return nodes, weights
