@@ -23,6 +23,7 @@ from supply_env.files import atomic_write_text, complete_lines
 from supply_env.safety import CollisionAvoidance
 from supply_env.scenario import Scenario
 from supply_env.simulation import Trajectory, pairwise_min_distance, project_to_region, simulate
+from supply_env.validation import positive_int
 
 __all__ = [
     "TrialSpec",
@@ -215,8 +216,7 @@ def run_trials(
     """
     from tqdm.auto import tqdm
 
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    positive_int("workers", workers, minimum=1)
     results: list[dict | None] = [None] * len(specs)
     done = _load_checkpoint(checkpoint)
     for k, spec in enumerate(specs):
@@ -248,7 +248,10 @@ def run_trials(
             for future in as_completed(futures):
                 finished(futures[future], future.result())
     bar.close()
-    return results  # type: ignore[return-value]
+    missing = [k for k, row in enumerate(results) if row is None]
+    if missing:  # every future has finished or raised by now
+        raise RuntimeError(f"trials {missing} returned no result")
+    return [row for row in results if row is not None]
 
 
 # --------------------------------------------------------------------------------------------
@@ -279,7 +282,7 @@ def paired_summary(known, hidden, *, rng: np.random.Generator | None = None, res
     if known.size >= 2 and np.any(log_ratio != 0):
         from scipy.stats import wilcoxon
 
-        p_value = float(wilcoxon(log_ratio).pvalue)
+        p_value = float(wilcoxon(log_ratio).pvalue)  # pyright: ignore[reportAttributeAccessIssue]  (scipy's stub returns a bare tuple type)
     return {
         "known": quartiles(known),
         "hidden": quartiles(hidden),
@@ -353,7 +356,7 @@ def compare_to_lloyd(qp_rows: list[dict], lloyd_rows: list[dict], factor: float 
 
 
 def hardware_claim(trajectory: Trajectory, tau: float | None = None) -> dict:
-    """Check the paper's hardware claim (SPEC section 6) on a simulated hardware experiment.
+    """Check the paper's hardware claim (docs/maths.md §10) on a simulated hardware experiment.
 
     The claim: the robot with the largest supply ends at the centroid of the larger demand.
     It "holds" here when, at the final step, that robot's nearest centroid (over its

@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from supply_env.baselines.experiments import TrialSpec, run_trials
+from .experiments import TrialSpec, run_trials
 
 from supply_env.coverage import evaluate
 from supply_env.files import atomic_write_text

@@ -43,10 +43,15 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from supply_env.baselines import delivery, figures
-from supply_env.baselines.experiments import (
+
+from supply_env.files import atomic_path, atomic_write_text
+from supply_env.scenario_files import load_scenario
+
+from . import delivery, figures
+from .experiments import (
     TrialSpec,
     compare_to_lloyd,
     hardware_claim,
@@ -54,9 +59,6 @@ from supply_env.baselines.experiments import (
     quartiles,
     run_trials,
 )
-
-from supply_env.files import atomic_path, atomic_write_text
-from supply_env.scenario_files import load_scenario
 
 PARTS = ("fig2", "fig3", "hardware", "safety", "tau", "delivery")
 DEFAULT_PARTS = ("fig2", "fig3", "hardware", "safety")
@@ -483,11 +485,11 @@ def run_tau(cfg: Config, report: dict) -> None:
        controller's trajectories are sensitive, so a single trial's final ``J`` moves by more
        under a nudge than under the change of tau.
     """
-    from supply_env.baselines.experiments import build_scenario
-
     from supply_env.controllers import QPController
     from supply_env.coverage import evaluate
     from supply_env.simulation import simulate
+
+    from .experiments import build_scenario
 
     start = time.perf_counter()
     reference_tau = 2.0
@@ -539,7 +541,9 @@ def run_tau(cfg: Config, report: dict) -> None:
     specs = []
     for sc_id in (1, 2):
         for cap in ("known", "hidden"):
-            base = dict(scenario=sc_id, trial=0, seed=cfg.seed, capacity=cap, steps=cfg.steps, cost_every=50)
+            base: dict[str, Any] = dict(
+                scenario=sc_id, trial=0, seed=cfg.seed, capacity=cap, steps=cfg.steps, cost_every=50
+            )
             specs.append(TrialSpec(**base, tau=None))
             specs += [
                 TrialSpec(**base, tau=cfg.tau, perturbation=1e-9 * (k > 0), perturbation_seed=k) for k in range(4)
@@ -746,7 +750,9 @@ def main(argv: list[str] | None = None) -> int:
     atomic_write_text(cfg.out / "config.json", json.dumps(config, indent=2))
     previous = (cfg.out / "command.txt").read_text() if cfg.resume and (cfg.out / "command.txt").is_file() else ""
     atomic_write_text(cfg.out / "command.txt", previous + command + "\n")  # a resume adds its line
-    print(f"{command}\n-> {cfg.out.resolve()}  (tau = {cfg.tau}: see the 'tau' part / README for the accuracy check)")
+    print(
+        f"{command}\n-> {cfg.out.resolve()}  (tau = {cfg.tau}: see the 'tau' part / docs/reproduction.md for the accuracy check)"
+    )
     start = time.perf_counter()
     report: dict = {}
     fig2_rows = None

@@ -15,7 +15,7 @@ Two tables.
 
 2. Derivatives by component (``--deriv-taus``, ``--edge-orders``). The self derivatives
    ``dm/dp_i`` and ``dc/dp_i`` are an interior integral (the density's change) plus one
-   integral per shared edge (the cell's change, SPEC §3); the two parts cancel to a few
+   integral per shared edge (the cell's change, docs/maths.md §5); the two parts cancel to a few
    percent, so each part's error is reported over the norm of the *whole* derivative, per
    state family (paper scenarios, bunched team, non-identity Sigma, hardware arena), against
    a tight reference (``tau = 1``, edges with 4 x 16 Gauss-Legendre points per sub-segment).

@@ -27,6 +27,7 @@ import numpy as np
 from supply_env import _batch_kernels, coverage, density, quadrature
 from supply_env.geometry import voronoi_tolerances
 from supply_env.scenario import _INSIDE_RTOL, Scenario
+from supply_env.validation import one_of, optional_positive_number
 
 __all__ = ["ScenarioBatch", "BatchCoverage", "evaluate_batch"]
 
@@ -263,16 +264,9 @@ def evaluate_batch(
         v = np.zeros_like(p)
     else:
         v = _check_batch_points("velocities", velocities, batch)
-    if time_mode not in coverage.TIME_MODES:
-        raise ValueError(f"time_mode must be one of {coverage.TIME_MODES}, got {time_mode!r}")
+    one_of("time_mode", time_mode, coverage.TIME_MODES)
+    tau = optional_positive_number("tau", tau)  # the one rule of supply_env.validation, as evaluate
     tau = quadrature.DEFAULT_TAU if tau is None else tau
-    if (
-        isinstance(tau, bool)
-        or not isinstance(tau, (int, float, np.floating, np.integer))
-        or not np.isfinite(tau)
-        or tau <= 0
-    ):
-        raise ValueError(f"tau must be a finite number > 0, got {tau!r}")
     for name, flag in (("derivatives", derivatives), ("neighbours_only", neighbours_only)):
         if not isinstance(flag, (bool, np.bool_)):
             raise TypeError(f"{name} must be a bool, got {flag!r}")

@@ -5,7 +5,7 @@ Voronoi cells of every partition (`supply_env.geometry`), integrates the log-spa
 (`supply_env.density`) over them with adaptive quadrature (`supply_env.quadrature`), and
 returns a `Coverage` of arrays indexed ``[j, i]`` (partition, robot).
 
-Derivatives follow SPEC §3 (the corrected appendix). For a cell V = V_i^j with mass m and
+Derivatives follow docs/maths.md §5 (the corrected appendix). For a cell V = V_i^j with mass m and
 centroid c, and e_il the edge shared with neighbour l at distance n_il = |p_l - p_i|::
 
     dm/dp_l = int_V dphi/dp_l + [l in N_i] (1/n_il) int_{e_il} phi (p_l - q)^T ds        (l != i)
@@ -34,13 +34,14 @@ from functools import cache
 
 import numpy as np
 
-from supply_env import _kernels, density, quadrature
+from supply_env import _kernels, density, kernel_cache, quadrature
 from supply_env.geometry import voronoi_tolerances
 from supply_env.scenario import Scenario
+from supply_env.validation import boolean, instance, one_of, optional_positive_number, planar_points
 
 __all__ = ["Coverage", "evaluate", "TIME_MODES"]
 
-#: Time-derivative modes (SPEC §3): "paper" (domain held fixed, all robots of the partition),
+#: Time-derivative modes (docs/maths.md §5.2): "paper" (domain held fixed, all robots of the partition),
 #: "full" (adds the moving shared edges), "none" (zero).
 TIME_MODES = ("paper", "full", "none")
 
@@ -101,19 +102,6 @@ class Coverage:
     time_mode: str = field(default="paper")
     log_mass: np.ndarray | None = None
     log_cost: np.ndarray | None = None
-
-
-def _check_points(name: str, value, n: int) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a numeric array of shape ({n}, 2), got {value!r}") from exc
-    if arr.shape != (n, 2):
-        raise ValueError(f"{name} must have shape ({n}, 2), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        k = int(np.argwhere(~np.isfinite(arr))[0, 0])
-        raise ValueError(f"{name}[{k}] must be finite, got {arr[k].tolist()}")
-    return arr
 
 
 # Fan triangles across which log phi may change by more than this many nats are first
@@ -202,14 +190,14 @@ def evaluate(
         positions: (N, 2) robot positions (inside the region).
         velocities: (N, 2) the robots' velocities of the previous step, used only for the
             time derivatives (a robot's own velocity is never used). None means zero.
-        derivatives: also compute the position and time derivatives of SPEC §3.
+        derivatives: also compute the position and time derivatives of docs/maths.md §5.
         time_mode: "paper" (appendix: domain held fixed, density change from every other
             robot of the partition), "full" (also the motion of the shared edges), or "none".
         tau: quadrature accuracy, nats of log-density per 8 quadrature nodes along a
             sub-triangle's side (`quadrature.piece_nats`); smaller is more accurate (error
             ~ tau^21, points ~ 1/tau^2). None uses `quadrature.DEFAULT_TAU`.
         neighbours_only: with time_mode "paper", sum the time derivative over Voronoi
-            neighbours only, as the paper's appendix literally writes (SPEC §3 explains why
+            neighbours only, as the paper's appendix literally writes (docs/maths.md §5.2 explains why
             the default sums over the whole partition).
         cell_positions: (N, 2) positions that generate the Voronoi cells, if not
             ``positions`` (the density always uses ``positions``). Holding the cells fixed
@@ -235,30 +223,21 @@ def evaluate(
             opposite corner (6.5 m still fits: 1.8e282); the 9 m x 3 m hardware arena peaks at
             ~2e305 with the whole team in one corner.
     """
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a supply_env.Scenario, got {type(scenario).__name__}")
+    instance("scenario", scenario, Scenario, "a supply_env.Scenario", show_type=True)
+    kernel_cache.notice_if_cold()
     n_robots, n_demands = scenario.num_robots, scenario.num_demands
-    p = _check_points("positions", positions, n_robots)
+    p = planar_points("positions", positions, n_robots)
     outside = ~scenario.contains(p)
     if np.any(outside):
         k = int(np.flatnonzero(outside)[0])
         raise ValueError(f"positions[{k}] = {p[k].tolist()} lies outside the region")
-    cell_p = p if cell_positions is None else _check_points("cell_positions", cell_positions, n_robots)
-    v = np.zeros((n_robots, 2)) if velocities is None else _check_points("velocities", velocities, n_robots)
-    if time_mode not in TIME_MODES:
-        raise ValueError(f"time_mode must be one of {TIME_MODES}, got {time_mode!r}")
+    cell_p = p if cell_positions is None else planar_points("cell_positions", cell_positions, n_robots)
+    v = np.zeros((n_robots, 2)) if velocities is None else planar_points("velocities", velocities, n_robots)
+    one_of("time_mode", time_mode, TIME_MODES)
+    tau = optional_positive_number("tau", tau)
     tau = quadrature.DEFAULT_TAU if tau is None else tau
-    if (
-        isinstance(tau, bool)
-        or not isinstance(tau, (int, float, np.floating, np.integer))
-        or not np.isfinite(tau)
-        or tau <= 0
-    ):
-        raise ValueError(f"tau must be a finite number > 0, got {tau!r}")
-    tau = float(tau)
     for name, flag in (("derivatives", derivatives), ("neighbours_only", neighbours_only), ("pairwise", pairwise)):
-        if not isinstance(flag, (bool, np.bool_)):
-            raise TypeError(f"{name} must be a bool, got {flag!r}")
+        boolean(name, flag)
     if pairwise and not derivatives:
         raise ValueError("pairwise=True needs derivatives=True (the pairwise arrays are derivatives)")
 
@@ -378,8 +357,8 @@ def evaluate(
             dm_self[j, idx], dc_self[j, idx] = d_m, d_c
             dm_dt[j, idx], dc_dt[j, idx] = d_m_dt, d_c_dt
             if pairwise:
-                dm_all[np.ix_([j], idx, idx)] = d_m_all[None]
-                dc_all[np.ix_([j], idx, idx)] = d_c_all[None]
+                dm_all[np.ix_(np.array([j]), idx, idx)] = d_m_all[None]
+                dc_all[np.ix_(np.array([j]), idx, idx)] = d_c_all[None]
 
     # log m = log m_scaled + shift: past float64's range say so, rather than return inf
     # masses (and inf * 0 = NaN costs and derivatives)

@@ -13,7 +13,7 @@ function of q minus a log-sum-exp of affine functions of q::
 
 so one matrix product ``[q, 1] @ W`` gives every kernel at every point. Coordinates are taken
 relative to an ``origin`` (the region's centre) to keep the constants small. The
-responsibilities ``r_l(q) = softmax_l y_l(q)`` give the density's derivatives (SPEC §2)::
+responsibilities ``r_l(q) = softmax_l y_l(q)`` give the density's derivatives (docs/maths.md §3.2)::
 
     d phi_j / d p_l = -2 phi_j(q) r_l(q) (q - p_l)^T A
 """
@@ -26,8 +26,6 @@ __all__ = [
     "affine_terms",
     "kernel_terms",
     "log_density",
-    "log_density_and_responsibilities",
-    "gradient_bound",
     "local_gradient_bound",
 ]
 
@@ -84,11 +82,13 @@ def kernel_terms(precision: np.ndarray, sites: np.ndarray, log_weights: np.ndarr
     return np.stack(np.broadcast_arrays(2.0 * a_px, 2.0 * a_py, log_weights - (x * a_px + y * a_py)), axis=-2)
 
 
-def _kernel_values(points: np.ndarray, base: np.ndarray, kernels: np.ndarray):
-    """log phi (P,), and exp(y - max y) (n, P) with its column sums (P,).
+def log_density(points: np.ndarray, base: np.ndarray, kernels: np.ndarray) -> np.ndarray:
+    """log phi_j at the (P, 2) points (relative to the origin), from `affine_terms`.
 
     Kernels run along the first axis: numpy reduces fastest over a short leading axis, and a
-    thin (P, 2) @ (2, n) matrix product is far slower than three broadcasts.
+    thin (P, 2) @ (2, n) matrix product is far slower than three broadcasts. The compiled
+    twin, used at every quadrature point, is `supply_env._kernels._kernel_block`
+    (tests/test_twins.py pins the two together).
     """
     x, y = points[:, 0], points[:, 1]
     e = np.multiply.outer(kernels[0], x)
@@ -98,30 +98,7 @@ def _kernel_values(points: np.ndarray, base: np.ndarray, kernels: np.ndarray):
     e -= y_max
     np.exp(e, out=e)
     total = e.sum(axis=0)
-    log_phi = base[0] * x + base[1] * y + (base[2] - y_max - np.log(total))
-    return log_phi, e, total
-
-
-def log_density(points: np.ndarray, base: np.ndarray, kernels: np.ndarray) -> np.ndarray:
-    """log phi_j at the (P, 2) points (relative to the origin), from `affine_terms`."""
-    return _kernel_values(points, base, kernels)[0]
-
-
-def log_density_and_responsibilities(points: np.ndarray, base: np.ndarray, kernels: np.ndarray):
-    """log phi_j (P,) and the responsibilities r (n, P), columns summing to 1."""
-    log_phi, e, total = _kernel_values(points, base, kernels)
-    e /= total
-    return log_phi, e
-
-
-def gradient_bound(precision: np.ndarray, demand_location: np.ndarray, sites: np.ndarray) -> float:
-    """G = 2 ||A||_2 max_l |mu_j - p_l| >= |grad_q log phi_j| everywhere (SPEC §2).
-
-    grad log phi = 2 A (mu_j - sum_l r_l p_l), and sum_l r_l p_l lies in the convex hull of
-    the sites, whose farthest point from mu_j is a site.
-    """
-    norm = float(np.linalg.norm(precision, 2))
-    return 2.0 * norm * float(np.max(np.hypot(*(sites - demand_location).T)))
+    return base[0] * x + base[1] * y + (base[2] - y_max - np.log(total))
 
 
 def local_gradient_bound(
@@ -132,9 +109,11 @@ def local_gradient_bound(
     grad log phi = 2 A (mu_j - sum_l r_l p_l). On a piece, robot l is irrelevant when
     ``y_l - y_k < -RELEVANCE_NATS`` at every corner for some robot k (``y_l - y_k`` is affine,
     so its maximum over the piece is at a corner, and ``r_l <= exp(y_l - y_k)``); the
-    remaining robots bound ``|mu_j - sum_l r_l p_l|`` as in `gradient_bound`, up to a
+    remaining robots bound ``|mu_j - sum_l r_l p_l|`` by ``max_l |mu_j - p_l|`` (the weighted
+    mean lies in their convex hull, whose farthest point from mu_j is a site), up to a
     relative ``exp(-RELEVANCE_NATS)``. Where one robot dominates this is far tighter than the
-    global bound, e.g. on large arenas.
+    global bound ``2 ||A|| max_l |mu_j - p_l|``, e.g. on large arenas. The compiled twin is
+    `supply_env._kernels._piece_bound` (tests/test_twins.py pins the two together).
 
     Args:
         corners: (T, k, 2) corners of T pieces (relative to the origin, like ``sites``).

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from gymnasium import logger, spaces
@@ -52,6 +52,7 @@ from supply_env.scenario import Scenario
 from supply_env.sources import SCENARIO_NAMES, resolve_source
 from supply_env.validation import (
     check_kwargs,
+    is_number,
     one_of,
     optional_nonnegative_number,
     optional_positive_number,
@@ -266,14 +267,10 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         self.max_cycles = positive_int("max_cycles", max_cycles, allow_none=True)
         self._local_ratio = self._parse_reward(reward)
         self.reward = reward
-        if reward_transform not in _REWARD_TRANSFORMS:
-            raise ValueError(f"reward_transform must be one of {_REWARD_TRANSFORMS}, got {reward_transform!r}")
-        self.reward_transform = reward_transform
+        self.reward_transform = one_of("reward_transform", reward_transform, _REWARD_TRANSFORMS)
         self.num_neighbours = positive_int("num_neighbours", num_neighbours, minimum=0)
         self.tau = optional_positive_number("tau", tau)
-        if time_mode not in TIME_MODES:
-            raise ValueError(f"time_mode must be one of {TIME_MODES}, got {time_mode!r}")
-        self.time_mode = time_mode
+        self.time_mode = one_of("time_mode", time_mode, TIME_MODES)
         self.terminate_below_cost = optional_nonnegative_number("terminate_below_cost", terminate_below_cost)
         self.roster = one_of("roster", roster, ROSTERS)
         self.delivery = as_delivery(delivery)
@@ -288,7 +285,8 @@ class SupplyCoverageParallelEnv(ParallelEnv):
                 f"max_demands must be >= {source.max_demands} (the scenario's largest M), got {max_demands}"
             )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            error = ValueError if isinstance(render_mode, str) else TypeError
+            raise error(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
         self._source = source
 
@@ -326,7 +324,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             if reward == "team":
                 return 0.0
             raise ValueError(f"reward must be 'individual', 'team' or a float in [0, 1], got {reward!r}")
-        if isinstance(reward, bool) or not isinstance(reward, (int, float, np.floating, np.integer)):
+        if not is_number(reward):
             raise TypeError(f"reward must be 'individual', 'team' or a float in [0, 1], got {reward!r}")
         if not 0.0 <= float(reward) <= 1.0:
             raise ValueError(f"reward as a blend weight must lie in [0, 1], got {reward!r}")
@@ -334,10 +332,10 @@ class SupplyCoverageParallelEnv(ParallelEnv):
 
     # --- PettingZoo API --------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
-        return self.observation_spaces[self._check_agent(agent)]
+        return cast(spaces.Box, self.observation_spaces[self._check_agent(agent)])
 
     def action_space(self, agent: str) -> spaces.Box:
-        return self.action_spaces[self._check_agent(agent)]
+        return cast(spaces.Box, self.action_spaces[self._check_agent(agent)])
 
     def _check_agent(self, agent: str) -> str:
         if agent not in self._agent_index:
@@ -433,9 +431,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         """The global state (`StateLayout`), float32."""
         if self._scenario is None:
             raise RuntimeError("state() called before reset()")
-        return build_state(
-            self.state_layout, self._scenario, self._positions, self._velocities, self._coverage, self._frame
-        )
+        return build_state(self.state_layout, self._scenario, *self._live())
 
     def render(self) -> np.ndarray | None:
         """Draw the current configuration (`supply_env.plotting`): an RGB array or a window."""
@@ -450,7 +446,8 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             self._renderer = plotting.ConfigurationRenderer(
                 human=self.render_mode == "human", fps=self.metadata["render_fps"]
             )
-        frame = self._renderer.draw(self._scenario, self._positions, self._coverage, title=self._render_title())
+        positions, _, coverage, _ = self._live()
+        frame = self._renderer.draw(self._scenario, positions, coverage, title=self._render_title())
         return frame if self.render_mode == "rgb_array" else None
 
     def close(self) -> None:
@@ -537,7 +534,14 @@ class SupplyCoverageParallelEnv(ParallelEnv):
                 )
         return infos
 
+    def _live(self) -> tuple[np.ndarray, np.ndarray, Coverage, Frame]:
+        """Positions, velocities, coverage and frame of the episode (set together by reset)."""
+        if self._positions is None or self._velocities is None or self._coverage is None or self._frame is None:
+            raise RuntimeError("no episode before reset()")
+        return self._positions, self._velocities, self._coverage, self._frame
+
     def _evaluate(self) -> Coverage:
+        assert self._scenario is not None and self._positions is not None  # set before evaluating
         return evaluate(self._scenario, self._positions, tau=self.tau)
 
     def _action_array(self, actions: Mapping[str, Any]) -> np.ndarray:
@@ -588,20 +592,14 @@ class SupplyCoverageParallelEnv(ParallelEnv):
 
     def _observations(self) -> dict[str, np.ndarray]:
         agents = self.possible_agents if self.roster == "fixed" else self._present
-        rows = build_observations(
-            self.observation_layout,
-            self._scenario,
-            self._positions,
-            self._velocities,
-            self._coverage,
-            self._frame,
-            num_rows=len(agents),
-        )
+        assert self._scenario is not None  # set by reset
+        rows = build_observations(self.observation_layout, self._scenario, *self._live(), num_rows=len(agents))
         return {agent: rows[i] for i, agent in enumerate(agents)}
 
     def _infos(self) -> dict[str, dict[str, Any]]:
-        costs = self._coverage.cost.sum(axis=0)
-        team = float(self._coverage.total_cost)
+        coverage = self._live()[2]
+        costs = coverage.cost.sum(axis=0)
+        team = float(coverage.total_cost)
         infos = {
             agent: {"present": True, "cost": float(costs[i]), "team_cost": team}
             for i, agent in enumerate(self._present)
@@ -612,8 +610,9 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         return infos
 
     def _render_title(self) -> str:
+        assert self._scenario is not None  # set by reset
         t = self._steps * self._scenario.dt
-        return f"{self._source.label}   t = {t:.1f} s   J = {float(self._coverage.total_cost):.4g}"
+        return f"{self._source.label}   t = {t:.1f} s   J = {float(self._live()[2].total_cost):.4g}"
 
     def __str__(self) -> str:
         return self.metadata["name"]

@@ -46,7 +46,7 @@ def solve_halfspace_qp(
             None for the hard constraint of eq. (10).
 
     Returns:
-        (N, 2) velocities. Per robot, with ``t = max(b, 0) / |a|^2`` (SPEC section 5):
+        (N, 2) velocities. Per robot, with ``t = max(b, 0) / |a|^2`` (docs/maths.md §7):
 
         * Euclidean: ``u = t a`` scaled to ``|u| <= v_max`` -- exact when ``t |a| <= v_max``,
           otherwise the least-violation point of the (then infeasible) constraint.
@@ -81,7 +81,7 @@ def solve_halfspace_qp(
     return _box_solution(a / scale[:, None], demand / scale, v_max, cap)  # a -> a / s
 
 
-def _box_solution(a: np.ndarray, demand: np.ndarray, v: float, cap: float) -> np.ndarray:
+def _box_solution(a: np.ndarray, demand: np.ndarray, v: float, cap: np.ndarray | float) -> np.ndarray:
     """Exact minimiser under the box limit: ``u = sign(a) min(mu |a|, v)`` componentwise.
 
     ``g(mu) = sum_k |a_k| min(mu |a_k|, v)`` is piecewise linear and increasing; with

@@ -1,4 +1,4 @@
-"""Quadrature on convex cells and their edges, adaptive to the density's gradient (SPEC §4).
+"""Quadrature on convex cells and their edges, adaptive to the density's gradient (docs/maths.md §6).
 
 Area integrals: each convex cell is triangulated as a fan, and each triangle is split into
 ``n^2`` congruent sub-triangles with ``n = ceil(G * diam / piece_nats(tau))``, where ``G``
@@ -18,7 +18,7 @@ the higher order wins (order 8 on 10 nats: ~2e-6; order 10 on 12.5 nats: ~6e-8);
 derivatives need it (their interior and edge terms cancel up to 20-fold, docs/accuracy.md).
 
 Edge integrals: Gauss-Legendre with ``EDGE_PIECES x EDGE_ORDER`` points on each of
-``ceil(G * len / piece_nats(tau))`` sub-segments. The edges carry only the derivatives (Reynolds transport, SPEC §3), yet they
+``ceil(G * len / piece_nats(tau))`` sub-segments. The edges carry only the derivatives (Reynolds transport, docs/maths.md §5), yet they
 set their accuracy: the shared-edge terms and the interior terms of ``dm/dp_i`` cancel to a
 few percent, so the edges need a far smaller relative error than the masses. With
 ``order`` points a sub-segment across which log phi changes by ``c`` nats has relative

@@ -22,14 +22,7 @@ id (namespace ``supply_env/``)      scenario        steps
 ``delivery=True`` (the `supply_env.delivery.Delivery` defaults): supplies are handed over
 and demands used up, and an episode terminates once every demand is met.
 
-==================================  ==============  ===========
-``SupplyDelivery-v0``               ``"paper1"``    500
-``SupplyDeliveryPaper1-v0``         ``"paper1"``    500
-``SupplyDeliveryPaper2-v0``         ``"paper2"``    500
-==================================  ==============  ===========
-
-The paper gives no horizon; 500 steps of 0.1 s (SPEC §6) let the cost settle on the 2 m
-square. The hardware arena is 9 m wide and the robots start at its centre, about 3 m from
+==================================  ==============  ====square. The hardware arena is 9 m wide and the robots start at its centre, about 3 m from
 the demands: at 0.1 m/s the trip alone takes about 300 steps, hence twice the horizon.
 """
 

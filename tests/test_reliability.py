@@ -16,7 +16,6 @@ Two parts (issue 6):
 from __future__ import annotations
 
 import math
-import time
 
 import gymnasium
 import numpy as np
@@ -333,19 +332,31 @@ BAD_INPUTS = [
         "evaluate tau zero",
         lambda: evaluate(SC, SC.positions, tau=0.0),
         ValueError,
-        r"tau must be a finite number > 0, got 0\.0",
+        r"tau must be a finite number > 0 or None, got 0\.0",
     ),
     (
         "evaluate tau NaN",
         lambda: evaluate(SC, SC.positions, tau=float("nan")),
         ValueError,
-        r"tau must be a finite number > 0, got nan",
+        r"tau must be a finite number > 0 or None, got nan",
     ),
     (
         "evaluate tau bool",
         lambda: evaluate(SC, SC.positions, tau=True),
-        ValueError,
-        r"tau must be a finite number > 0, got True",
+        TypeError,
+        r"tau must be a positive number or None, got True",
+    ),
+    (
+        "evaluate tau string",
+        lambda: evaluate(SC, SC.positions, tau="fine"),
+        TypeError,
+        r"tau must be a positive number or None, got 'fine'",
+    ),
+    (
+        "evaluate time_mode not a string",
+        lambda: evaluate(SC, SC.positions, time_mode=1),
+        TypeError,
+        r"time_mode must be one of \('paper', 'full', 'none'\), got 1",
     ),
     (
         "evaluate unknown keyword",
@@ -357,7 +368,7 @@ BAD_INPUTS = [
     (
         "qp hidden_capacity string",
         lambda: QPController("yes"),
-        ValueError,
+        TypeError,
         r"hidden_capacity must be a bool, got 'yes'",
     ),
     (
@@ -370,7 +381,7 @@ BAD_INPUTS = [
         "qp tau negative",
         lambda: QPController(tau=-1.0),
         ValueError,
-        r"tau must be a positive number or None, got -1\.0",
+        r"tau must be a finite number > 0 or None, got -1\.0",
     ),
     (
         "qp tau string",
@@ -382,7 +393,7 @@ BAD_INPUTS = [
         "qp v_max NaN",
         lambda: QPController(v_max=float("nan")),
         ValueError,
-        r"v_max must be a positive number or None, got nan",
+        r"v_max must be a finite number > 0 or None, got nan",
     ),
     (
         "qp v_max string",
@@ -394,7 +405,13 @@ BAD_INPUTS = [
         "qp slack_weight negative",
         lambda: QPController(slack_weight=-1.0),
         ValueError,
-        r"slack_weight must be a positive number or None, got -1\.0",
+        r"slack_weight must be a finite number > 0 or None, got -1\.0",
+    ),
+    (
+        "qp collision_avoidance not a CollisionAvoidance",
+        lambda: QPController(collision_avoidance=0.1),
+        TypeError,
+        r"collision_avoidance must be a supply_env\.safety\.CollisionAvoidance or None, got 0\.1",
     ),
     (
         "qp backend",
@@ -413,7 +430,7 @@ BAD_INPUTS = [
         "qp positions NaN",
         lambda: QPController().velocities(SC, [[np.nan, 0.0], [0.0, 0.0]]),
         ValueError,
-        r"positions must be finite, got .*nan",
+        r"positions\[0\] must be finite, got \[nan, 0\.0\]",
     ),
     (
         "qp positions text",
@@ -425,7 +442,7 @@ BAD_INPUTS = [
         "qp previous_velocities shape",
         lambda: QPController().velocities(SC, SC.positions, np.zeros(4)),
         ValueError,
-        r"previous_velocities must have shape \(2, 2\), got \(4,\)",
+        r"previous_velocities must have shape \(2, 2\), got shape \(4,\)",
     ),
     (
         "qp positions outside",
@@ -444,25 +461,25 @@ BAD_INPUTS = [
         "simulate steps negative",
         lambda: simulate(SC, QPController(), -1),
         ValueError,
-        r"steps must be an int >= 0, got -1",
+        r"steps must be >= 0, got -1",
     ),
     (
         "simulate steps float",
         lambda: simulate(SC, QPController(), 2.5),
-        ValueError,
-        r"steps must be an int >= 0, got 2\.5",
+        TypeError,
+        r"steps must be an int, got 2\.5",
     ),
     (
         "simulate controller",
         lambda: simulate(SC, "qp", 1),
-        ValueError,
+        TypeError,
         r"controller must be a supply_env\.controllers\.Controller, got 'qp'",
     ),
     (
         "simulate tau NaN",
         lambda: simulate(SC, QPController(), 1, tau=float("nan")),
         ValueError,
-        r"tau must be a positive number or None, got nan",
+        r"tau must be a finite number > 0 or None, got nan",
     ),
     (
         "simulate tau string",
@@ -474,7 +491,13 @@ BAD_INPUTS = [
         "simulate cost_every",
         lambda: simulate(SC, QPController(), 1, cost_every=0),
         ValueError,
-        r"cost_every must be an int >= 1, got 0",
+        r"cost_every must be >= 1, got 0",
+    ),
+    (
+        "simulate dynamics",
+        lambda: simulate(SC, QPController(), 1, dynamics="unicycle"),
+        TypeError,
+        r"dynamics must be None or a Unicycle, got 'unicycle'",
     ),
     (
         "simulate not a scenario",
@@ -950,12 +973,12 @@ def test_mass_overflow_is_a_clear_error_not_inf():
     ids=["Sigma-1e-10", "sigma-1e-6", "Sigma-ill-conditioned", "Sigma-1e-300"],
 )
 def test_absurdly_sharp_density_fails_fast_with_a_clear_error(changes):
-    """A density too sharp to integrate must not hang (it used to: 1e20 quadrature pieces)."""
+    """A density too sharp to integrate must not hang (it used to: 1e20 quadrature pieces).
+    How fast it fails is measured by ``benchmarks/bench_fail_fast.py`` (timings are not unit
+    tests); here: the error says why and the piece count it refused."""
     sc = make(**changes)
-    start = time.perf_counter()
-    with pytest.raises(ValueError, match=r"too sharp"):
+    with pytest.raises(ValueError, match=r"too sharp to integrate on this region.*would need \S+ pieces"):
         evaluate(sc, sc.positions)
-    assert time.perf_counter() - start < 5.0
 
 
 @pytest.mark.parametrize("offset", [1e5, 5e6])

@@ -28,9 +28,10 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
-from supply_env.training.vec_env import ParallelEnvVecEnv
 
 from supply_env.vector import SupplyCoverageVectorEnv
+
+from .vec_env import ParallelEnvVecEnv
 
 __all__ = ["BatchedVecEnv"]
 

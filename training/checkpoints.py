@@ -42,9 +42,10 @@ from typing import Any
 import cloudpickle
 import numpy as np
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat, make_output_format
-from supply_env.training.config import ConfigError
 
 from supply_env.files import atomic_write_bytes, atomic_write_text, complete_lines, remove_temporaries
+
+from .config import ConfigError
 
 MODEL_SUFFIX = ".zip"
 VECNORM_SUFFIX = ".vecnormalize.pkl"

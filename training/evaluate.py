@@ -49,18 +49,11 @@ from typing import Any
 
 import numpy as np
 import yaml
-from supply_env.training.config import (
-    SUPPLY_SCENARIOS,
-    ConfigError,
-    EvalConfig,
-    is_supply_scenario,
-    parse,
-    to_dict,
-    validate_eval,
-)
-from supply_env.training.envs import make_parallel_env
 
 from supply_env.files import atomic_path, atomic_write_text, complete_lines, remove_temporaries, remove_tree
+
+from .config import SUPPLY_SCENARIOS, ConfigError, EvalConfig, is_supply_scenario, parse, to_dict, validate_eval
+from .envs import make_parallel_env
 
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
 """Names of the scripted policies."""
@@ -74,7 +67,9 @@ COST_INFO_KEYS = ("team_cost", "total_cost", "J")
 
 def parse_args(argv: list[str] | None = None) -> EvalConfig:
     """EvalConfig from the command line."""
-    return validate_eval(parse(EvalConfig, argv, prog="supply-env evaluate", description=__doc__.split("\n\n")[0]))
+    return validate_eval(
+        parse(EvalConfig, argv, prog="supply-env evaluate", description=(__doc__ or "").split("\n\n")[0])
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -559,7 +554,7 @@ def evaluate(
     write_csv(journal, kept, list(EPISODE_FIELDS))
     rows: list[dict[str, Any]] = []
     with open(journal, "a", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(EPISODE_FIELDS), lineterminator="\n")
+        writer: csv.DictWriter[str] = csv.DictWriter(fh, fieldnames=list(EPISODE_FIELDS), lineterminator="\n")
 
         def write(row: dict[str, Any]) -> None:
             writer.writerow(row)

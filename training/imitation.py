@@ -1,7 +1,7 @@
 """Warm start of the shared PPO actor by imitation (DAgger) of a scripted teacher.
 
-PPO from scratch on paper scenario 1 did not learn within this machine's budget (see the
-README's training section: the held-out cost rose above the do-nothing policy's in both
+PPO from scratch on paper scenario 1 did not learn within this machine's budget (see
+docs/training.md: the held-out cost rose above the do-nothing policy's in both
 reward designs tried). The Lloyd baseline's action, a move to the mass-weighted centroid of
 the robot's own cells, is a function of the robot's *local observation* (the relative centroids
 and log masses of its cells are in it), so the policy class can represent it exactly. This
@@ -115,8 +115,8 @@ def fit_actor(
 
 def dagger_warm_start(cfg: Any, model: Any, run_dir: Path) -> list[dict[str, float]]:
     """Run ``cfg.bc_rounds`` DAgger rounds with ``cfg.bc_teacher``; log them to <run>/bc.csv."""
-    from supply_env.training.config import reward_argument
-    from supply_env.training.envs import make_parallel_env
+    from .config import reward_argument
+    from .envs import make_parallel_env
 
     env = make_parallel_env(cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
     teacher = make_teacher(cfg.bc_teacher, env)

@@ -42,7 +42,10 @@ from typing import Any
 
 import numpy as np
 import yaml
-from supply_env.training.config import (
+
+from supply_env.files import atomic_path, atomic_write_text, remove_tree
+
+from .config import (
     ConfigError,
     TrainConfig,
     from_mapping,
@@ -52,10 +55,8 @@ from supply_env.training.config import (
     to_dict,
     validate_train,
 )
-from supply_env.training.curves import plot_learning_curves
-from supply_env.training.imitation import learner_policy
-
-from supply_env.files import atomic_path, atomic_write_text, remove_tree
+from .curves import plot_learning_curves
+from .imitation import learner_policy
 
 MODEL_SUFFIX = ".zip"
 COST_INFO_KEYS = ("team_cost", "total_cost", "J")
@@ -137,7 +138,7 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         TrainConfig,
         argv,
         prog="supply-env train",
-        description=__doc__.split("\n\n")[0],
+        description=(__doc__ or "").split("\n\n")[0],
         layers=layer,
         shown=shown,
         epilog=epilog,
@@ -156,7 +157,7 @@ def stem_of(path: str | Path) -> Path:
 
 def run_is_complete(run_dir: Path, total_timesteps: int) -> bool:
     """The run's final model exists, is intact, and reached ``total_timesteps``."""
-    from supply_env.training.checkpoints import files_intact
+    from .checkpoints import files_intact
 
     meta = run_dir / "model.json"
     if not meta.is_file() or not files_intact(run_dir / "model"):
@@ -167,7 +168,7 @@ def run_is_complete(run_dir: Path, total_timesteps: int) -> bool:
 def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
     """The run folder, created or checked, the checkpoint stem to resume from (None: a new
     run), and whether the run is already complete. Never reuses an existing folder silently."""
-    from supply_env.training.checkpoints import cut_logs, is_complete, latest_complete, remove_later
+    from .checkpoints import cut_logs, is_complete, latest_complete, remove_later
 
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     run_dir = Path(cfg.out_dir) / (
@@ -251,8 +252,9 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None
     variance) and the progress bar; their schedules continue from a checkpoint's ``state``."""
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import explained_variance
-    from supply_env.training.checkpoints import capture_state, save_checkpoint
-    from supply_env.training.vec_env import MaskedRolloutBuffer
+
+    from .checkpoints import capture_state, save_checkpoint
+    from .vec_env import MaskedRolloutBuffer
 
     saved = {} if state is None else state["callbacks"]
 
@@ -302,7 +304,7 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None
                 for key in COST_INFO_KEYS:
                     if key in info:
                         # one value per env copy and episode (every robot reports the same J)
-                        self.final_costs[(slot // per_copy, self.model.num_timesteps)] = float(info[key])
+                        self.final_costs[(int(slot // per_copy), self.model.num_timesteps)] = float(info[key])
                         break
             return True
 
@@ -310,7 +312,7 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None
             if self.final_costs:
                 values = np.array(list(self.final_costs.values()))
                 self.logger.record("rollout/final_J", float(np.median(values)))
-            buffer = self.model.rollout_buffer
+            buffer = getattr(self.model, "rollout_buffer", None)  # on-policy algorithms (PPO) only
             if isinstance(buffer, MaskedRolloutBuffer):
                 mask = buffer.active
                 self.logger.record(
@@ -341,8 +343,8 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None
             return True
 
         def evaluate(self) -> None:
-            from supply_env.training.envs import make_parallel_env
-            from supply_env.training.evaluate import run_episode
+            from .envs import make_parallel_env
+            from .evaluate import run_episode
 
             if self.env is None:
                 self.env = make_parallel_env(cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
@@ -372,13 +374,17 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None
         def _on_training_start(self) -> None:
             from tqdm.auto import tqdm
 
-            rollout = self.model.n_steps * self.model.get_env().num_envs
+            env = self.model.get_env()
+            assert env is not None  # PPO is built with its VecEnv
+            self.num_envs = env.num_envs
+            # SB3 types BaseCallback.model as BaseAlgorithm; here it is PPO, which has n_steps
+            rollout = self.model.n_steps * self.num_envs  # pyright: ignore[reportAttributeAccessIssue]
             start = self.model.num_timesteps
             end = planned_end(cfg, rollout, start)
             self.bar = tqdm(total=end, initial=start, desc="timesteps", unit="step")
 
         def _on_step(self) -> bool:
-            self.bar.update(self.model.get_env().num_envs)
+            self.bar.update(self.num_envs)
             return True
 
         def _on_training_end(self) -> None:
@@ -404,9 +410,10 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.utils import LinearSchedule, set_random_seed
-    from supply_env.training import checkpoints as ckpt
-    from supply_env.training.envs import env_factories
-    from supply_env.training.vec_env import (
+
+    from . import checkpoints as ckpt
+    from .envs import env_factories
+    from .vec_env import (
         MaskedRolloutBuffer,
         MaskedVecNormalize,
         ParallelEnvVecEnv,
@@ -498,7 +505,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     # 4b. optional warm start of the actor by imitation of a scripted teacher (DAgger),
     #     checkpointed (resumable) before PPO starts
     if cfg.bc_teacher is not None and resume is None:
-        from supply_env.training.imitation import dagger_warm_start
+        from .imitation import dagger_warm_start
 
         dagger_warm_start(cfg, model, run_dir)
         if cfg.bc_log_std is not None:
