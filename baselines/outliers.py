@@ -21,10 +21,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from .experiments import TrialSpec, run_trials
 
 from supply_env.coverage import evaluate
 from supply_env.files import atomic_write_text
+
+from .experiments import TrialSpec, run_trials
 
 
 def describe(row: dict) -> dict:
