@@ -37,6 +37,7 @@ _LAZY = {
     "simulate": "supply_env.simulation",
     "Trajectory": "supply_env.simulation",
     "parallel_env": "supply_env.env",
+    "aec_env": "supply_env.env",
     "SupplyCoverageParallelEnv": "supply_env.env",
 }
 

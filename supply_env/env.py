@@ -7,7 +7,7 @@ this module is a thin stateful wrapper around one `evaluate` call per step.
 ==========  ===============================================================================
 Agents      ``robot_0`` ... ``robot_{N-1}`` with N the family's largest team; all of them
             at every reset (robots not drawn this episode are absent, see Starting State)
-Actions     ``Box(-1, 1, (2,), float64)`` per robot: velocity as a fraction of ``v_max``
+Actions     ``Box(-1, 1, (2,), float32)`` per robot: velocity as a fraction of ``v_max``
 Observation ``Box(float32)`` of `ObservationLayout.size` entries, the same for every robot
 State       ``Box(float32)`` of `StateLayout.size` entries (positions, supplies, demands,
             every cell's centroid, mass and cost)
@@ -26,6 +26,7 @@ Use::
 
 from __future__ import annotations
 
+import difflib
 import inspect
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -65,6 +66,7 @@ __all__ = [
     "StateLayout",
     "SCENARIO_NAMES",
     "ROSTERS",
+    "RESET_OPTIONS",
     "DEFAULT_TAU",
     "DEFAULT_NUM_NEIGHBOURS",
     "LOG10_RANGE",
@@ -106,13 +108,14 @@ class SupplyCoverageParallelEnv(ParallelEnv):
 
     ## Action Space
 
-    ``Box(-1, 1, (2,), float64)`` per robot: the commanded velocity as a fraction of
-    ``v_max``. Actions outside the unit disk are scaled onto it (so ``|u| <= v_max``); the
+    ``Box(-1, 1, (2,), float32)`` per robot (float32 like the observations, as RL libraries
+    expect): the commanded velocity as a fraction of ``v_max``. Actions outside the unit disk are scaled onto it (so ``|u| <= v_max``); the
     robot moves ``p <- p + dt * v_max * a``, kept inside the region by
     `supply_env.motion.step_positions` (the step `supply_env.simulate` takes). An
     action of the wrong shape or with NaN/inf raises ``ValueError``; every present robot must
-    act; actions of absent robots (fixed roster) are accepted and ignored. (float64 so that
-    scripted controllers reproduce `supply_env.simulate` exactly.)
+    act; actions of absent robots (fixed roster) are accepted and ignored. Actions of any real
+    dtype are accepted and converted to float64 before use, so that scripted controllers
+    passing float64 reproduce `supply_env.simulate` exactly.
 
     ## Observation Space
 
@@ -213,14 +216,19 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     - ``terminate_below_cost``: optional team-cost threshold for termination.
     - ``max_robots``, ``max_demands``: padding sizes (default: the family's largest).
     - ``roster``: ``"fixed"`` (default) or ``"variable"`` (see Starting State).
-    - ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"``.
+    - ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"`` (a live matplotlib window; it
+      needs an interactive matplotlib backend, i.e. a display, and raises ``ValueError`` at
+      construction otherwise, e.g. under ``MPLBACKEND=Agg``).
 
     Unknown arguments raise ``TypeError`` naming them.
 
     ## Reset options
 
     ``options={"scenario": Scenario}`` runs one episode on that scenario (it must fit the
-    padding). Other keys are ignored with a warning.
+    padding). Other keys are left to the other layers that share the options dict (wrappers
+    and training libraries pass one dict down the stack) and ignored here, except near-misses
+    of ``"scenario"`` (``"scenarios"``, ``"Scenario"``...), which raise ``ValueError`` as the
+    typos they almost certainly are.
 
     ## Version History
 
@@ -248,7 +256,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         terminate_below_cost: float | None = None,
         max_robots: int | None = None,
         max_demands: int | None = None,
-        roster: str = "variable",
+        roster: str = "fixed",
         render_mode: str | None = None,
     ) -> None:
         super().__init__()
@@ -278,6 +286,10 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        if render_mode == "human":
+            from supply_env.plotting import require_interactive_backend  # matplotlib only when rendering
+
+            require_interactive_backend()
         self.render_mode = render_mode
         self._source = source
 
@@ -291,7 +303,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         obs_low, obs_high = self.observation_layout.bounds()
         # One space object per agent (PettingZoo seeds each agent's space separately).
         self.observation_spaces = {a: spaces.Box(obs_low, obs_high, dtype=np.float32) for a in self.possible_agents}
-        self.action_spaces = {a: spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float64) for a in self.possible_agents}
+        self.action_spaces = {a: spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32) for a in self.possible_agents}
         state_low, state_high = self.state_layout.bounds()
         self.state_space = spaces.Box(state_low, state_high, dtype=np.float32)
 
@@ -302,6 +314,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         self._velocities: np.ndarray | None = None
         self._coverage: Coverage | None = None
         self._frame: Frame | None = None
+        self._present: list[str] = []
         self._steps = 0
         self._renderer = None
 
@@ -355,8 +368,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             self._np_random, self._np_random_seed = seeding.np_random(seed)
         options = dict(options) if options else {}
         scenario = options.pop("scenario", None)
-        if options:
-            logger.warn(f"reset() ignores unknown options {sorted(options)}; supported: 'scenario'")
+        _check_reset_options(options)
         if scenario is None:
             scenario = self._source.draw(self.np_random)
             if not isinstance(scenario, Scenario):
@@ -442,6 +454,14 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             self._renderer = None
 
     # --- read-only views of the true state (for scripted policies and plotting) -----------
+    @property
+    def present_agents(self) -> list[str]:
+        """The robots of this episode's team (``possible_agents[:N]``), live or not.
+
+        With ``roster="variable"`` these are the agents of the episode; with ``"fixed"`` the
+        other agents are absent. Before the first reset, an empty list."""
+        return list(self._present)
+
     @property
     def scenario(self) -> Scenario:
         """The current episode's `Scenario` (initial positions as drawn)."""
@@ -576,6 +596,21 @@ class SupplyCoverageParallelEnv(ParallelEnv):
 
     def __str__(self) -> str:
         return self.metadata["name"]
+
+
+#: Keys of ``reset(options=...)`` this environment reads.
+RESET_OPTIONS = ("scenario",)
+
+
+def _check_reset_options(others: Mapping[str, Any]) -> None:
+    """Reject near-misses of a supported reset option (typos); other keys belong to other layers."""
+    for key in others:
+        if isinstance(key, str):
+            close = difflib.get_close_matches(key.lower(), RESET_OPTIONS, n=1, cutoff=0.75)
+            if close:
+                raise ValueError(
+                    f"reset() got options key {key!r}; did you mean {close[0]!r}? supported: {RESET_OPTIONS}"
+                )
 
 
 _PARAMETERS = tuple(name for name in inspect.signature(SupplyCoverageParallelEnv.__init__).parameters if name != "self")

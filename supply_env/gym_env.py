@@ -10,10 +10,14 @@ velocity and receives the team reward ``-J`` (eq. 9). Useful for single-agent RL
     env = gym.make("supply_env/SupplyCoverage-v0", render_mode="rgb_array")
     observation, info = env.reset(seed=0)
     observation, reward, terminated, truncated, info = env.step(env.action_space.sample())
+
+`gym_env` is the factory the registered ids use: it checks the keywords first, so that
+``gym.make(id, unknown=...)`` names the accepted ones.
 """
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Any
 
@@ -24,8 +28,9 @@ from gymnasium import spaces
 from supply_env.coverage import Coverage
 from supply_env.env import DEFAULT_NUM_NEIGHBOURS, DEFAULT_TAU, SupplyCoverageParallelEnv
 from supply_env.scenario import Scenario
+from supply_env.validation import check_kwargs, one_of
 
-__all__ = ["SupplyCoverageEnv", "OBSERVATION_MODES"]
+__all__ = ["SupplyCoverageEnv", "OBSERVATION_MODES", "gym_env"]
 
 #: Values of ``observation=``.
 OBSERVATION_MODES = ("joint", "state")
@@ -42,16 +47,19 @@ class SupplyCoverageEnv(gymnasium.Env):
 
     ## Action Space
 
-    ``Box(-1, 1, (2 N_max,), float64)``: entries ``2i, 2i+1`` are robot i's velocity as a
+    ``Box(-1, 1, (2 N_max,), float32)``: entries ``2i, 2i+1`` are robot i's velocity as a
     fraction of ``v_max`` (scaled onto the unit disk if longer). Empty slots' entries are
-    ignored. Wrong shape or NaN/inf raises ``ValueError``.
+    ignored. Any real dtype is accepted and used as float64. Wrong shape or NaN/inf raises
+    ``ValueError``.
 
     ## Observation Space
 
-    - ``observation="joint"`` (default): ``Box(float32)`` of ``N_max (1 + D)`` entries; slot i
-      is ``[present_i, observation_i]`` with ``present_i`` 1 for a robot of this episode and
-      ``observation_i`` the parallel env's D-entry observation of robot i (all zeros for an
-      empty slot). `unpack_observation` reshapes it to ``(N_max, 1 + D)``.
+    - ``observation="joint"`` (default): ``Box(float32)`` of ``N_max D`` entries, slot i the
+      parallel env's D-entry observation of robot i. With ``roster="fixed"`` (default) D
+      ends with the presence flag (1 for a robot of this episode, 0 and all zeros for an empty
+      slot); with ``roster="variable"`` each slot is ``[present_i, observation_i]`` instead
+      (D + 1 entries, the layout of the first release). `unpack_observation` returns
+      ``present`` and the per-robot observations either way.
     - ``observation="state"``: the parallel env's global state (`supply_env.env.StateLayout`).
 
     ## Rewards
@@ -62,20 +70,25 @@ class SupplyCoverageEnv(gymnasium.Env):
 
     ## Episode End
 
-    Truncation comes from ``max_cycles`` (default None: none; ``gymnasium.make`` adds a
-    ``TimeLimit`` from the registered ``max_episode_steps``). Termination: never, unless
-    ``terminate_below_cost`` is set (see the parallel env).
+    Truncation after ``max_cycles`` steps (default None: never; the registered ids pass their
+    episode length, the same as their ``max_episode_steps``, so the env and ``gymnasium.make``'s
+    ``TimeLimit`` end together). Termination: never, unless ``terminate_below_cost`` is set
+    (see the parallel env). Stepping after either raises ``RuntimeError`` until `reset` is
+    called. (A shorter ``gymnasium.make(id, max_episode_steps=k)`` is a ``TimeLimit`` outside
+    the env, which cannot see it: pass ``max_cycles=k`` as well for the env to end there too.)
 
     ## Arguments
 
     ``scenario``, ``reward_transform``, ``num_neighbours``, ``tau``, ``time_mode``,
-    ``terminate_below_cost``, ``max_robots``, ``max_demands`` and ``render_mode`` as for
-    `SupplyCoverageParallelEnv`; ``max_cycles`` (default None) and ``observation``
-    (``"joint"`` or ``"state"``). Unknown arguments raise ``TypeError``.
+    ``terminate_below_cost``, ``max_robots``, ``max_demands``, ``roster`` and ``render_mode``
+    as for `SupplyCoverageParallelEnv`; ``max_cycles`` (default None) and ``observation``
+    (``"joint"`` or ``"state"``). Unknown arguments raise ``TypeError`` listing the accepted
+    ones (through `gym_env`, the registered entry point).
 
     ## Version History
 
-    - v0: initial release.
+    - v0: initial release; the fixed roster (joint slots end with the presence flag) became
+      the default, the first release's joint layout is ``roster="variable"``.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": SupplyCoverageParallelEnv.metadata["render_fps"]}
@@ -93,10 +106,10 @@ class SupplyCoverageEnv(gymnasium.Env):
         terminate_below_cost: float | None = None,
         max_robots: int | None = None,
         max_demands: int | None = None,
+        roster: str = "fixed",
         render_mode: str | None = None,
     ) -> None:
-        if observation not in OBSERVATION_MODES:
-            raise ValueError(f"observation must be one of {OBSERVATION_MODES}, got {observation!r}")
+        one_of("observation", observation, OBSERVATION_MODES)
         self.parallel_env = SupplyCoverageParallelEnv(
             scenario=scenario,
             max_cycles=max_cycles,
@@ -108,13 +121,18 @@ class SupplyCoverageEnv(gymnasium.Env):
             terminate_below_cost=terminate_below_cost,
             max_robots=max_robots,
             max_demands=max_demands,
+            roster=roster,
             render_mode=render_mode,
         )
+        self.roster = roster
         self.observation_mode = observation
         self.render_mode = render_mode
         self.num_slots = len(self.parallel_env.possible_agents)
         agent_space = self.parallel_env.observation_space(self.parallel_env.possible_agents[0])
-        if observation == "joint":
+        if observation == "joint" and roster == "fixed":
+            low, high = np.tile(agent_space.low, self.num_slots), np.tile(agent_space.high, self.num_slots)
+            self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        elif observation == "joint":
             low = np.concatenate(
                 [np.zeros((self.num_slots, 1), np.float32), np.tile(agent_space.low, (self.num_slots, 1))], axis=1
             )
@@ -125,7 +143,8 @@ class SupplyCoverageEnv(gymnasium.Env):
         else:
             state = self.parallel_env.state_space
             self.observation_space = spaces.Box(state.low, state.high, dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(2 * self.num_slots,), dtype=np.float64)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2 * self.num_slots,), dtype=np.float32)
+        self._ended = True  # until the first reset
 
     # --- Gymnasium API -------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -134,10 +153,13 @@ class SupplyCoverageEnv(gymnasium.Env):
         # One generator for both views, so seeding the Gymnasium env seeds the episode draws.
         self.parallel_env.np_random = self.np_random
         observations, infos = self.parallel_env.reset(options=options)
+        self._ended = False
         return self._observation(observations), self._info()
 
     def step(self, action: Any):
         """Apply the joint action; returns ``(observation, reward, terminated, truncated, info)``."""
+        if self._ended:
+            raise RuntimeError("step() called after the episode ended (or before reset()); call reset()")
         if np.iscomplexobj(action):  # float64 conversion would drop the imaginary part
             raise TypeError(f"action must be real, got {action!r}")
         try:
@@ -156,6 +178,7 @@ class SupplyCoverageEnv(gymnasium.Env):
         reward = rewards[agents[0]]  # "team": every robot gets the same
         terminated = any(terminations.values())
         truncated = any(truncations.values())
+        self._ended = terminated or truncated
         return self._observation(observations), float(reward), terminated, truncated, self._info()
 
     def render(self):
@@ -182,17 +205,22 @@ class SupplyCoverageEnv(gymnasium.Env):
         return self.parallel_env.coverage
 
     def unpack_observation(self, observation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Split joint observations ``(..., N_max (1 + D))`` into ``present (..., N_max)`` and
-        per-robot observations ``(..., N_max, D)`` (see `supply_env.env.ObservationLayout`)."""
+        """Split joint observations into ``present (..., N_max)`` and the per-robot observations
+        ``(..., N_max, D)`` (see `supply_env.layouts.ObservationLayout`; with the fixed roster
+        they keep their trailing presence flag)."""
         if self.observation_mode != "joint":
             raise ValueError("unpack_observation needs observation='joint'")
         obs = np.asarray(observation)
         slots = obs.reshape(*obs.shape[:-1], self.num_slots, -1)
+        if self.roster == "fixed":
+            return slots[..., self.parallel_env.observation_layout.presence_index], slots
         return slots[..., 0], slots[..., 1:]
 
     def _observation(self, observations: dict[str, np.ndarray]) -> np.ndarray:
         if self.observation_mode == "state":
             return self.parallel_env.state()
+        if self.roster == "fixed":  # every possible robot is an agent, absent ones flagged
+            return np.concatenate([observations[agent] for agent in self.parallel_env.possible_agents])
         agent_size = self.parallel_env.observation_layout.size
         joint = np.zeros((self.num_slots, 1 + agent_size), dtype=np.float32)
         for i, agent in enumerate(self.parallel_env.possible_agents):
@@ -206,3 +234,16 @@ class SupplyCoverageEnv(gymnasium.Env):
         costs = np.zeros(self.num_slots)
         costs[: cov.cost.shape[1]] = cov.cost.sum(axis=0)
         return {"team_cost": float(cov.total_cost), "costs": costs, "num_robots": int(cov.cost.shape[1])}
+
+
+_PARAMETERS = tuple(name for name in inspect.signature(SupplyCoverageEnv.__init__).parameters if name != "self")
+
+
+def gym_env(**kwargs: Any) -> SupplyCoverageEnv:
+    """Create the Gymnasium view (the registered ids' entry point); unknown keywords raise
+    ``TypeError`` listing the accepted ones."""
+    check_kwargs(kwargs, _PARAMETERS, "supply_env's Gymnasium env")
+    return SupplyCoverageEnv(**kwargs)
+
+
+gym_env.metadata = SupplyCoverageEnv.metadata  # gymnasium.make reads the render modes from here

@@ -23,7 +23,13 @@ from supply_env import density
 from supply_env.coverage import Coverage, evaluate
 from supply_env.scenario import Scenario
 
-__all__ = ["draw_configuration", "total_density", "ConfigurationRenderer", "PARTITION_COLOURS"]
+__all__ = [
+    "draw_configuration",
+    "total_density",
+    "ConfigurationRenderer",
+    "PARTITION_COLOURS",
+    "require_interactive_backend",
+]
 
 #: Line / marker colour of partition j is ``PARTITION_COLOURS[j % len]``; chosen to stand out
 #: on the viridis heat map.
@@ -232,6 +238,26 @@ def draw_configuration(
     if title is not None:
         ax.set_title(title, fontsize=9)
     return artists
+
+
+def require_interactive_backend() -> str:
+    """The name of matplotlib's pyplot backend if it can show a window; ``ValueError`` if not.
+
+    ``render_mode="human"`` draws into a pyplot window. Under a non-interactive backend (Agg on
+    a machine without a display, or ``MPLBACKEND=Agg``) that window would never appear and
+    ``render()`` would quietly do nothing, so the environments refuse the mode instead.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.backends import BackendFilter, backend_registry
+
+    backend = plt.get_backend()  # resolves matplotlib's automatic choice (Agg without a display)
+    if backend.lower() in backend_registry.list_builtin(BackendFilter.NON_INTERACTIVE):
+        raise ValueError(
+            f"render_mode='human' needs an interactive matplotlib backend (a display), but the backend is "
+            f"{backend!r}; use render_mode='rgb_array' (e.g. with gymnasium.wrappers.RecordVideo) or set "
+            "MPLBACKEND (e.g. TkAgg) on a machine with a display"
+        )
+    return backend
 
 
 class ConfigurationRenderer:

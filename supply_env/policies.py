@@ -70,14 +70,22 @@ class ScriptedPolicy:
         return self.controller.velocities(core.scenario, core.positions, core.velocities)
 
     def actions(self) -> dict[str, np.ndarray] | np.ndarray:
-        """Actions for the current state: a dict per live agent, or the joint vector."""
+        """Actions for the current state: a dict per live agent, or the joint vector.
+
+        Absent robots of a fixed roster (and empty slots of the joint vector) get zeros, which
+        the env ignores; the actions are float64, so that the env reproduces
+        `supply_env.simulate` exactly."""
         core = self._core
         fractions = self.velocities() / core.scenario.v_max
         if self._joint:
             joint = np.zeros((len(core.possible_agents), 2))
             joint[: len(fractions)] = fractions
             return joint.ravel()
-        return {agent: fractions[i].copy() for i, agent in enumerate(core.agents)}
+        actions = {agent: np.zeros(2) for agent in core.agents}
+        for i, agent in enumerate(core.present_agents):
+            if agent in actions:
+                actions[agent] = fractions[i].copy()
+        return actions
 
     def __call__(self, observations: Any = None) -> dict[str, np.ndarray] | np.ndarray:
         """Actions for the current state (``observations`` is ignored, see the class doc)."""

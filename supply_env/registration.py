@@ -3,7 +3,8 @@
 Every id exists in three registries, with string entry points (nothing is imported until an
 environment is made):
 
-- Gymnasium: the centralised single-agent view `supply_env.gym_env.SupplyCoverageEnv`,
+- Gymnasium: the centralised single-agent view `supply_env.gym_env.SupplyCoverageEnv` (made by
+  `supply_env.gym_env.gym_env`, which names the accepted keywords on a typo),
   ``gymnasium.make("supply_env/SupplyCoverage-v0")``, with ``max_episode_steps``.
 - PettingZoo, parallel: `supply_env.env.parallel_env`, ``pettingzoo.make("parallel", id)``.
 - PettingZoo, AEC: `supply_env.env.aec_env`, ``pettingzoo.make("aec", id)``.
@@ -48,9 +49,10 @@ def register_all() -> None:
         if env_id not in gymnasium.registry:
             gymnasium.register(
                 id=env_id,
-                entry_point="supply_env.gym_env:SupplyCoverageEnv",
+                entry_point="supply_env.gym_env:gym_env",
                 max_episode_steps=steps,
-                kwargs={"scenario": scenario},
+                # the env itself ends there too, so that stepping past the end raises
+                kwargs={"scenario": scenario, "max_cycles": steps},
             )
         if env_id not in pettingzoo.parallel_registry:
             pettingzoo.register(

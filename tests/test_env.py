@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import copy as copy_module
 import functools
+import pickle
+import re
+import warnings
 
 import numpy as np
 import pettingzoo
@@ -20,6 +24,7 @@ from supply_env.env import (
     aec_env,
     parallel_env,
 )
+from supply_env.motion import step_positions
 from supply_env.registration import ENV_IDS
 from tests.cases import maths_cases
 
@@ -39,7 +44,104 @@ def _random_actions(env, rng):
 # --- PettingZoo's own test suites -------------------------------------------------------------
 @pytest.mark.parametrize("name", list(ENV_FACTORIES))
 def test_parallel_api(name):
-    parallel_api_test(ENV_FACTORIES[name](max_cycles=CYCLES), num_cycles=CYCLES)
+    """PettingZoo's API test, and it must not warn (it passes unknown reset options, and warns
+    when agents vanish before every possible agent is done)."""
+    env = ENV_FACTORIES[name](max_cycles=CYCLES)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        parallel_api_test(env, num_cycles=CYCLES)
+    assert [str(w.message) for w in caught] == []
+
+
+def test_variable_roster_is_why_the_api_test_warned():
+    """The check above can fail: the variable roster ends with fewer agents than possible."""
+    env = parallel_env(scenario="paper1", roster="variable", max_cycles=CYCLES)
+    env.reset(seed=0)
+    assert len(env.agents) < len(env.possible_agents)  # seed 0 draws fewer than 15 robots
+    with pytest.warns(UserWarning, match="not all possible_agents are terminated"):
+        parallel_api_test(env, num_cycles=CYCLES)
+
+
+def test_reset_options_typos_are_errors_and_other_keys_belong_to_other_layers():
+    env = parallel_env(scenario="paper2")
+    with pytest.raises(ValueError, match=r"options key 'scenarios'; did you mean 'scenario'\?"):
+        env.reset(seed=0, options={"scenarios": scenarios.paper(2, seed=1)})
+    with pytest.raises(ValueError, match="'Scenario'"):
+        env.reset(seed=0, options={"Scenario": scenarios.paper(2, seed=1)})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env.reset(seed=0, options={"options": 1, "seed": 3})  # e.g. a wrapper's own keys
+
+
+def test_info_keys_are_the_docstring_table():
+    """Every key of info[agent] is documented in the Info table of the env docstring."""
+    doc = SupplyCoverageParallelEnv.__doc__
+    table = doc.split("## Info")[1].split("##")[0]
+    documented = set(re.findall(r"^\s*\| ``(\w+)``", table, flags=re.M))
+    env = parallel_env(scenario="paper1", max_cycles=2)
+    _, infos = env.reset(seed=0)
+    _, _, _, _, step_infos = env.step({a: np.zeros(2) for a in env.agents})
+    keys = {k for info in [*infos.values(), *step_infos.values()] for k in info}
+    assert keys == documented == {"present", "cost", "team_cost"}
+
+
+def test_supply_env_exports_both_pettingzoo_apis():
+    from pettingzoo import AECEnv, ParallelEnv
+
+    import supply_env
+
+    assert isinstance(supply_env.parallel_env(scenario="paper2"), ParallelEnv)
+    assert isinstance(supply_env.aec_env(scenario="paper2"), AECEnv)
+
+
+def test_action_space_is_float32_and_float64_actions_are_used_exactly():
+    env = parallel_env(scenario="paper2", max_cycles=3)
+    env.reset(seed=0)
+    assert all(env.action_space(a).dtype == np.float32 for a in env.possible_agents)
+    assert all(env.observation_space(a).dtype == np.float32 for a in env.possible_agents)
+    action = np.array([0.1 + 1e-12, -0.3])  # not representable in float32
+    before = env.positions.copy()
+    env.step({a: action for a in env.agents})
+    sc = env.scenario
+    commanded = np.tile(action, (sc.num_robots, 1))
+    assert np.array_equal(env.positions, step_positions(sc, before, sc.v_max * commanded))
+    as_float32 = commanded.astype(np.float32).astype(np.float64)
+    assert not np.array_equal(env.positions, step_positions(sc, before, sc.v_max * as_float32))
+
+
+def _continue(env, steps, seed):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(steps):
+        actions = {a: rng.uniform(-1.0, 1.0, size=2).astype(np.float32) for a in env.agents}
+        obs, rew, term, trunc, info = env.step(actions)
+        out.append((obs, rew, term, trunc, info, env.positions.copy()))
+    out.append(env.reset())  # the next unseeded episode continues the env's generator
+    return out
+
+
+def _assert_same(a, b):
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        for u, v in zip(x, y):
+            if isinstance(u, dict):
+                assert u.keys() == v.keys()
+                for key in u:
+                    np.testing.assert_array_equal(u[key], v[key])
+            else:
+                np.testing.assert_array_equal(u, v)
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+@pytest.mark.parametrize("roster", ["fixed", "variable"])
+def test_a_copy_taken_mid_episode_continues_identically(how, roster):
+    env = parallel_env(scenario="paper1", max_cycles=6, roster=roster)
+    env.reset(seed=3)
+    for _ in range(2):  # mid-episode: positions and velocities have moved on from the reset
+        env.step({a: np.full(2, 0.5) for a in env.agents})
+    copy = copy_module.deepcopy(env) if how == "deepcopy" else pickle.loads(pickle.dumps(env))
+    assert copy is not env and copy.positions is not env.positions
+    _assert_same(_continue(env, 3, seed=1), _continue(copy, 3, seed=1))
 
 
 @pytest.mark.parametrize("name", list(ENV_FACTORIES))
@@ -104,16 +206,21 @@ def test_seed_controls_the_drawn_scenario():
     assert not np.array_equal(env.scenario.positions[:2], first.positions[:2])
 
 
-def test_variable_team_size_follows_pettingzoo_semantics():
-    env = parallel_env(scenario="paper1")
+@pytest.mark.parametrize("roster", ["fixed", "variable"])
+def test_team_size_follows_the_roster(roster):
+    """Fixed (default): every possible robot is an agent at every reset; variable: only the
+    drawn team (PettingZoo's agents-subset semantics). ``present_agents`` is the team in both."""
+    env = parallel_env(scenario="paper1") if roster == "fixed" else parallel_env(scenario="paper1", roster=roster)
     assert env.possible_agents == [f"robot_{i}" for i in range(15)]
     sizes = set()
     for seed in range(12):
         observations, infos = env.reset(seed=seed)
         n = env.scenario.num_robots
         sizes.add(n)
-        assert env.agents == env.possible_agents[:n]
+        assert env.present_agents == env.possible_agents[:n]
+        assert env.agents == (env.possible_agents if roster == "fixed" else env.possible_agents[:n])
         assert set(observations) == set(infos) == set(env.agents)
+        assert [a for a in env.agents if infos[a]["present"]] == env.present_agents
     assert len(sizes) > 3  # N is drawn from 5..15
 
 
@@ -126,7 +233,7 @@ def test_observation_entries_match_the_coverage():
     p = env.positions
     centre, h = np.array([0.0, 0.0]), 1.0  # the paper's square [-1, 1]^2
     f32 = {"rtol": 2e-7, "atol": 2e-7}  # observations are float32
-    for i, agent in enumerate(env.agents):
+    for i, agent in enumerate(env.present_agents):
         o = lay.unpack(observations[agent])
         np.testing.assert_allclose(o["position"], (p[i] - centre) / h, **f32)
         np.testing.assert_allclose(o["velocity"], env.velocities[i] / sc.v_max, **f32)
@@ -185,7 +292,7 @@ def test_log_scale_covers_the_hardware_arena():
     observations, infos = env.reset(seed=0)
     cov = env.coverage
     assert np.max(cov.cost) > 1e40  # the regime this test is about
-    o = env.observation_layout.unpack(np.stack([observations[a] for a in env.agents]))
+    o = env.observation_layout.unpack(np.stack([observations[a] for a in env.present_agents]))
     np.testing.assert_allclose(o["demand_log_cost"].T[cov.member], np.log10(cov.cost[cov.member]), rtol=1e-6)
     assert np.all(np.abs(o["demand_log_cost"]) < LOG10_RANGE)
 
@@ -204,11 +311,11 @@ def test_rewards_are_the_papers_cost(reward, transform):
     w = {"individual": 1.0, "team": 0.0}.get(reward, reward)
     blended = w * individual + (1 - w) * team
     expected = -np.log1p(blended) if transform == "log1p" else -blended
-    got = np.array([rewards[a] for a in env.agents])
+    got = np.array([rewards[a] for a in env.present_agents])
     np.testing.assert_allclose(got, expected, rtol=1e-13)
     # info always carries the raw costs, whatever the reward
-    np.testing.assert_allclose([infos[a]["cost"] for a in env.agents], individual, rtol=1e-13)
-    assert all(infos[a]["team_cost"] == pytest.approx(team, rel=1e-13) for a in env.agents)
+    np.testing.assert_allclose([infos[a]["cost"] for a in env.present_agents], individual, rtol=1e-13)
+    assert all(infos[a]["team_cost"] == pytest.approx(team, rel=1e-13) for a in env.present_agents)
     if reward == "individual" and transform == "none":
         assert sum(rewards.values()) == pytest.approx(-team, rel=1e-12)  # eq. (9): J = sum_i J_i
 
@@ -288,7 +395,7 @@ def test_invalid_actions_are_rejected(action, error, match):
 
 
 def test_every_live_agent_must_act_and_only_live_agents():
-    env = parallel_env(scenario="paper1")
+    env = parallel_env(scenario="paper1", roster="variable")
     env.reset(seed=0)
     n = len(env.agents)
     with pytest.raises(ValueError, match="missing actions"):
@@ -379,7 +486,7 @@ def test_scenario_objects_and_callables():
     env.reset(seed=3)
     expected = draw(np.random.Generator(np.random.PCG64(3)))  # what reset(seed=3) draws from
     np.testing.assert_array_equal(env.scenario.supplies, expected.supplies)
-    assert env.agents == env.possible_agents[: expected.num_robots]
+    assert env.present_agents == env.possible_agents[: expected.num_robots]
 
     with pytest.raises(TypeError, match="Scenario"):
         parallel_env(scenario=lambda rng: "not a scenario")

@@ -51,6 +51,37 @@ def test_qp_policy_through_the_env_reproduces_simulate(paper1_reference):
     assert costs[-1] < costs[0] / 10  # and the trajectory is a real one: the QP covers
 
 
+@pytest.mark.parametrize("roster", ["fixed", "variable"])
+def test_qp_policy_on_a_drawn_team_reproduces_simulate_in_both_rosters(paper1_reference, roster):
+    """paper1's reset(seed=0) draws the fixture's 14-robot scenario: a 15th robot is absent
+    with the fixed roster. The policy acts for every live agent (absent ones: zeros, float64)."""
+    sc, reference = paper1_reference
+    env = parallel_env(scenario="paper1", tau=TAU, max_cycles=None, roster=roster)
+    policy = QPPolicy(env, tau=TAU)
+    env.reset(seed=0)
+    assert env.present_agents == env.possible_agents[: sc.num_robots] and sc.num_robots < 15
+    actions = policy(None)
+    assert list(actions) == env.agents and all(a.dtype == np.float64 for a in actions.values())
+    if roster == "fixed":
+        np.testing.assert_array_equal(actions["robot_14"], 0.0)
+    steps = 40
+    positions, costs = _rollout(env, policy, steps)
+    np.testing.assert_allclose(positions, reference.positions[: steps + 1], rtol=0, atol=POSITION_ATOL)
+    np.testing.assert_allclose(costs, reference.total_cost[: steps + 1], rtol=COST_RTOL)
+
+
+@pytest.mark.parametrize(
+    "make_policy", [StationaryPolicy, lambda env: RandomPolicy(env, seed=3), lambda env: LloydPolicy(env, tau=TAU)]
+)
+def test_scripted_policies_act_identically_in_both_rosters(make_policy):
+    runs = {}
+    for roster in ("fixed", "variable"):
+        env = parallel_env(scenario="paper1", tau=TAU, roster=roster)
+        runs[roster] = _rollout(env, make_policy(env), 6)
+    np.testing.assert_array_equal(runs["fixed"][0], runs["variable"][0])
+    np.testing.assert_array_equal(runs["fixed"][1], runs["variable"][1])
+
+
 @pytest.mark.slow
 def test_qp_policy_reproduces_simulate_with_variable_demands():
     sc = scenarios.paper(2, seed=1)
@@ -131,7 +162,9 @@ def test_policies_on_the_gymnasium_view_return_the_joint_action():
     base = env.unwrapped
     assert isinstance(base, SupplyCoverageEnv)
     per_agent = QPPolicy(base.parallel_env, tau=TAU)(None)
-    np.testing.assert_array_equal(action[: 2 * n], np.concatenate([per_agent[a] for a in base.parallel_env.agents]))
+    np.testing.assert_array_equal(
+        action[: 2 * n], np.concatenate([per_agent[a] for a in base.parallel_env.present_agents])
+    )
     env.step(action)
 
 

@@ -22,8 +22,8 @@ def test_every_id_is_registered_with_string_entry_points():
     assert "supply_env/SupplyCoverage-v0" in IDS
     for env_id, (scenario, steps) in ENV_IDS.items():
         spec = gymnasium.spec(env_id)
-        assert spec.entry_point == "supply_env.gym_env:SupplyCoverageEnv"
-        assert spec.max_episode_steps == steps and spec.kwargs == {"scenario": scenario}
+        assert spec.entry_point == "supply_env.gym_env:gym_env"
+        assert spec.max_episode_steps == steps and spec.kwargs == {"scenario": scenario, "max_cycles": steps}
         assert pettingzoo.spec("parallel", env_id).entry_point == "supply_env.env:parallel_env"
         assert pettingzoo.spec("aec", env_id).entry_point == "supply_env.env:aec_env"
         assert pettingzoo.spec("parallel", env_id).max_cycles == steps
@@ -44,13 +44,18 @@ def test_gymnasium_env_checker(env_id):
     assert isinstance(env.unwrapped, SupplyCoverageEnv)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        check_env(env.unwrapped)  # the checker wants the unwrapped env (with its spec)
+        # the checker wants the unwrapped env (with its spec). Its render check would build the
+        # env in every listed mode, and "human" is refused without a display (tests/test_render.py
+        # checks that, and the rgb_array frames)
+        check_env(env.unwrapped, skip_render_check=True)
     # bounded spaces, float32 observations, no reused buffers: the checker has nothing to say
     assert not [str(w.message) for w in caught], [str(w.message) for w in caught]
 
 
 def test_gymnasium_env_checker_on_the_state_observation():
-    check_env(gymnasium.make("supply_env/SupplyCoveragePaper2-v0", observation="state").unwrapped)
+    check_env(
+        gymnasium.make("supply_env/SupplyCoveragePaper2-v0", observation="state").unwrapped, skip_render_check=True
+    )
 
 
 @pytest.mark.parametrize("env_id", IDS)
@@ -79,17 +84,63 @@ def test_gym_view_reward_is_minus_the_team_cost_and_info_is_raw():
     assert not terminated and not truncated
 
 
-def test_gym_view_joint_observation_stacks_the_robots():
-    env = gymnasium.make("supply_env/SupplyCoverage-v0").unwrapped
+@pytest.mark.parametrize("roster", ["fixed", "variable"])
+def test_gym_view_joint_observation_stacks_the_robots(roster):
+    env = gymnasium.make("supply_env/SupplyCoverage-v0", roster=roster).unwrapped
     obs, info = env.reset(seed=8)
+    assert env.observation_space.contains(obs)
     present, per_robot = env.unpack_observation(obs)
     n = info["num_robots"]
+    assert n < 15  # seed 8 leaves empty slots
     np.testing.assert_array_equal(present, np.r_[np.ones(n), np.zeros(15 - n)])
     np.testing.assert_array_equal(per_robot[n:], 0.0)
-    # slot i is robot i's observation in the parallel env
-    obs_par = env.parallel_env._observations()
-    for i, agent in enumerate(env.parallel_env.agents):
+    # slot i is robot i's observation in the parallel env (fixed: with its presence flag)
+    par = env.parallel_env
+    assert per_robot.shape == (15, par.observation_layout.size)
+    assert obs.size == 15 * (par.observation_layout.size + (roster == "variable"))
+    obs_par = par._observations()
+    for i, agent in enumerate(par.present_agents):
         np.testing.assert_array_equal(per_robot[i], obs_par[agent])
+
+
+def test_gym_view_raises_after_the_episode_ended():
+    env = gymnasium.make("supply_env/SupplyCoveragePaper2-v0", max_cycles=2)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.unwrapped.step(env.action_space.sample())  # before the first reset
+    env.reset(seed=0)
+    ends = [env.step(env.action_space.sample())[3] for _ in range(2)]
+    assert ends == [False, True]
+    with pytest.raises(RuntimeError, match="after the episode ended"):
+        env.step(env.action_space.sample())
+    env.reset(seed=1)
+    env.step(env.action_space.sample())  # a reset starts over
+    term = gymnasium.make("supply_env/SupplyCoveragePaper2-v0", terminate_below_cost=1e100)
+    term.reset(seed=0)
+    assert term.step(term.action_space.sample())[2]
+    with pytest.raises(RuntimeError, match="after the episode ended"):
+        term.step(term.action_space.sample())
+
+
+def test_gymnasium_make_names_the_accepted_keywords():
+    with pytest.raises(TypeError, match=r"unknown argument\(s\) \['unknown'\]; accepted: \['scenario', 'max_cycles'"):
+        gymnasium.make("supply_env/SupplyCoverage-v0", unknown=1)
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+def test_gym_view_copies_mid_episode_continue_identically(how):
+    import copy
+    import pickle
+
+    env = gymnasium.make("supply_env/SupplyCoveragePaper1-v0", max_cycles=5)
+    env.reset(seed=4)
+    env.step(np.full(env.action_space.shape, 0.4, dtype=np.float32))
+    twin = copy.deepcopy(env) if how == "deepcopy" else pickle.loads(pickle.dumps(env))
+    for _ in range(4):
+        action = np.full(env.action_space.shape, -0.2, dtype=np.float32)
+        a, b = env.step(action), twin.step(action)
+        np.testing.assert_array_equal(a[0], b[0])
+        assert a[1:4] == b[1:4]
+    np.testing.assert_array_equal(env.reset()[0], twin.reset()[0])  # the generator was copied too
 
 
 def test_gym_view_seeding_matches_the_parallel_env():

@@ -560,7 +560,7 @@ BAD_INPUTS = [
         "gym unknown keyword",
         lambda: gymnasium.make("supply_env/SupplyCoverage-v0", max_cycle=3),
         TypeError,
-        r"unexpected keyword argument 'max_cycle'",
+        r"unknown argument\(s\) \['max_cycle'\]; accepted: \['scenario', 'max_cycles'",
     ),
     (
         "gym observation mode",

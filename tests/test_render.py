@@ -2,50 +2,105 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import sys
 import time
 
 import matplotlib
 
-matplotlib.use("Agg")  # headless: "human" mode draws into an Agg canvas without a window
+matplotlib.use("Agg")  # headless: "human" mode is refused (see test_human_mode_without_a_display...)
 
 import gymnasium  # noqa: E402
 import numpy as np  # noqa: E402
-import pettingzoo  # noqa: E402
 import pytest  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
+from gymnasium.utils.passive_env_checker import env_render_passive_checker  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
-from pettingzoo.test import render_test  # noqa: E402
-from pettingzoo.utils.conversions import parallel_to_aec  # noqa: E402
 
 import supply_env  # noqa: E402, F401
 from supply_env import plotting, scenarios  # noqa: E402
 from supply_env.coverage import evaluate  # noqa: E402
 from supply_env.env import SCENARIO_NAMES, parallel_env  # noqa: E402
-from supply_env.registration import ENV_IDS  # noqa: E402
 
 FRAME_BUDGET_S = 0.100  # the issue's limit per rgb_array frame
 
 
-def _aec_factory(scenario):
-    def make(render_mode=None):
-        return parallel_to_aec(parallel_env(scenario=scenario, max_cycles=6, render_mode=render_mode))
+# --- "human": a live pyplot window under a virtual display, and refused without one -------------
+# PettingZoo's render_test builds the env with render_mode="human" first, and Gymnasium's checker
+# builds it in every listed mode, so both need a display: they run in a subprocess with TkAgg on
+# an Xvfb server (CI installs xvfb; without it these tests skip, or fail when
+# SUPPLY_ENV_REQUIRE_DISPLAY=1 says the display is expected).
+HUMAN_SCRIPT = r"""
+import sys
+import gymnasium
+import matplotlib.pyplot as plt
+import numpy as np
+import pettingzoo
+from gymnasium.utils.env_checker import check_env
+from pettingzoo.test import render_test
 
-    return make
+import supply_env
+
+assert plt.get_backend().lower() == "tkagg", plt.get_backend()
+# a human frame waits 1 / render_fps for the window's event loop, so one id each (the square,
+# the 3:1 arena) keeps this short
+render_test(lambda render_mode=None: pettingzoo.make(
+    "aec", "supply_env/SupplyCoveragePaper2-v0", max_cycles=2, render_mode=render_mode))
+check_env(gymnasium.make("supply_env/SupplyCoverageHardware1-v0", max_cycles=4, render_mode="rgb_array").unwrapped)
+
+env = supply_env.parallel_env(scenario="paper2", render_mode="human")
+env.reset(seed=0)  # human mode draws on reset and step by itself
+env.step({a: np.array([1.0, 0.0], dtype=np.float32) for a in env.agents})
+assert env.render() is None
+window = env._renderer._fig.canvas.manager.window  # the Tk toplevel of the figure
+window.update()
+assert window.winfo_ismapped() and window.winfo_width() > 100, (window.winfo_ismapped(), window.winfo_width())
+pixels = np.asarray(env._renderer._fig.canvas.buffer_rgba())[..., :3]
+assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 100  # the heat map, not a blank window
+env.close()
+assert plt.get_fignums() == []  # close() closes the window
+print("human mode ok")
+"""
 
 
-@pytest.mark.parametrize("scenario", SCENARIO_NAMES)
-def test_pettingzoo_render_test(scenario):
-    render_test(_aec_factory(scenario))
+@pytest.fixture(scope="module")
+def virtual_display():
+    if shutil.which("Xvfb") is None:
+        if os.environ.get("SUPPLY_ENV_REQUIRE_DISPLAY") == "1":
+            pytest.fail("SUPPLY_ENV_REQUIRE_DISPLAY=1 but Xvfb is not installed (apt-get install xvfb)")
+        pytest.skip("Xvfb is not installed: the human-mode window cannot be tested")
+    number = 90 + os.getpid() % 100
+    server = subprocess.Popen(
+        ["Xvfb", f":{number}", "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    socket = f"/tmp/.X11-unix/X{number}"
+    deadline = time.monotonic() + 20
+    while not os.path.exists(socket) and time.monotonic() < deadline and server.poll() is None:
+        time.sleep(0.1)
+    if not os.path.exists(socket):
+        server.kill()
+        pytest.fail(f"Xvfb did not start on :{number}")
+    yield f":{number}"
+    server.terminate()
+    server.wait(timeout=10)
 
 
-@pytest.mark.parametrize("env_id", list(ENV_IDS))
-def test_pettingzoo_render_test_on_registered_ids(env_id):
-    render_test(lambda render_mode=None: pettingzoo.make("aec", env_id, max_cycles=6, render_mode=render_mode))
+def test_human_mode_opens_a_live_window_and_passes_the_render_checkers(virtual_display):
+    env = {**os.environ, "DISPLAY": virtual_display, "MPLBACKEND": "TkAgg"}
+    run = subprocess.run([sys.executable, "-c", HUMAN_SCRIPT], env=env, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0 and "human mode ok" in run.stdout, run.stdout[-2000:] + run.stderr[-4000:]
 
 
-@pytest.mark.parametrize("env_id", list(ENV_IDS))
-def test_gymnasium_env_checker_with_rendering(env_id):
-    check_env(gymnasium.make(env_id, render_mode="rgb_array").unwrapped)
+def test_rgb_array_passes_gymnasiums_render_check():
+    """Without a display, Gymnasium's own render check of the rgb_array frames (the checker's
+    loop over every listed mode needs one, see above)."""
+    env = gymnasium.make("supply_env/SupplyCoveragePaper2-v0", max_cycles=4, render_mode="rgb_array").unwrapped
+    check_env(env, skip_render_check=True)
+    env_render_passive_checker(env)
 
 
 @pytest.mark.parametrize("scenario", ["paper1", "hardware1"])
@@ -96,12 +151,15 @@ def test_blitted_frames_follow_the_robots():
     assert len(art["cells"]) == env.scenario.num_demands
 
 
-def test_human_mode_renders_without_returning_a_frame():
-    env = parallel_env(scenario="paper2", render_mode="human")
-    env.reset(seed=0)  # human mode renders on reset and step by itself
-    env.step({a: np.zeros(2) for a in env.agents})
-    assert env.render() is None
-    env.close()
+def test_human_mode_without_a_display_is_rejected_with_the_reason():
+    """Under Agg a "human" window would never appear: both views refuse it at construction."""
+    import gymnasium
+
+    message = r"render_mode='human' needs an interactive matplotlib backend .* 'Agg'; use render_mode='rgb_array'"
+    with pytest.raises(ValueError, match=message):
+        parallel_env(scenario="paper2", render_mode="human")
+    with pytest.raises(ValueError, match=message):
+        gymnasium.make("supply_env/SupplyCoveragePaper2-v0", render_mode="human")
 
 
 def test_render_without_mode_warns_and_returns_none():

@@ -315,6 +315,64 @@ def test_adapter_is_bitwise_equivalent_to_sb3_dummy_vec_env():
     np.testing.assert_array_equal(ref[2], ours[2])
 
 
+@pytest.mark.parametrize("cost_transform", ["none", "log"])
+def test_adapter_gives_the_same_transitions_with_both_rosters(cost_transform):
+    """supply_env's fixed roster (absent robots live but flagged) and variable roster (absent
+    robots not agents) pad the same slots, and the present robots' transitions are identical
+    (the fixed roster's observations carry one more entry, the presence flag), across an
+    automatic reset to a new team."""
+    from supply_env.training.envs import env_factories
+
+    runs = {}
+    for roster in ("fixed", "variable"):
+        fns = env_factories(2, "paper1", 3, "team", {"roster": roster}, cost_transform)
+        venv = ParallelEnvVecEnv(fns)
+        venv.seed(5)
+        record = [(venv.reset(), venv.active.copy(), None, None, None)]
+        rng = np.random.default_rng(0)
+        for _ in range(7):
+            actions = rng.uniform(-1, 1, (venv.num_envs, 2)).astype(np.float32)
+            obs, rewards, dones, infos = venv.step(actions)
+            record.append((obs, venv.active.copy(), rewards, dones, [i.get("episode") for i in infos]))
+        runs[roster] = record
+    features = runs["variable"][0][0].shape[1]
+    assert runs["fixed"][0][0].shape[1] == features + 1
+    assert not runs["fixed"][0][1].all(), "seed 5 should draw a team smaller than 15"
+    for (obs_f, act_f, rew_f, done_f, ep_f), (obs_v, act_v, rew_v, done_v, ep_v) in zip(
+        runs["fixed"], runs["variable"]
+    ):
+        np.testing.assert_array_equal(act_f, act_v)
+        np.testing.assert_array_equal(obs_f[:, :features], obs_v)
+        np.testing.assert_array_equal(obs_f[:, features], act_f.astype(np.float32))  # the presence flag
+        if rew_f is not None:
+            np.testing.assert_array_equal(rew_f, rew_v)
+            np.testing.assert_array_equal(done_f, done_v)
+            assert [e is None for e in ep_f] == [e is None for e in ep_v]
+            assert [e["r"] for e in ep_f if e] == [e["r"] for e in ep_v if e]
+    assert any(done.all() for _, _, _, done, _ in runs["fixed"][1:])  # an automatic reset happened
+
+
+def test_imitation_data_and_evaluation_rows_are_the_same_with_both_rosters():
+    """DAgger's data holds present robots only, and an evaluation row counts the drawn team."""
+    from supply_env.training.envs import make_parallel_env
+    from supply_env.training.evaluate import run_episode
+    from supply_env.training.imitation import collect
+
+    from supply_env.policies import LloydPolicy
+
+    data, rows = {}, {}
+    for roster in ("fixed", "variable"):
+        env = make_parallel_env("paper1", 3, "team", {"roster": roster})
+        teacher = LloydPolicy(env, tau=env.tau)
+        data[roster] = collect(env, teacher, None, [5, 6])
+        rows[roster] = run_episode(env, teacher, 5)
+    (x_f, y_f), (x_v, y_v) = data["fixed"], data["variable"]
+    np.testing.assert_array_equal(x_f[:, :-1], x_v)
+    np.testing.assert_array_equal(x_f[:, -1], 1.0)  # no absent robot's zeros among them
+    np.testing.assert_array_equal(y_f, y_v)
+    assert rows["fixed"] == rows["variable"] and rows["fixed"]["num_robots"] < 15
+
+
 def test_log_cost_reward_transforms_the_raw_cost_and_keeps_info():
     from supply_env.training.envs import LogCostReward
 

@@ -25,7 +25,8 @@ class LogCostReward(BaseParallelWrapper):
     final-cost metric needs. ``eps`` bounds the reward where the cost reaches 0 (a robot in
     no partition, or exactly at its centroid), and caps the gain of driving a robot's own cost
     far below ``eps`` (e.g. by leaving its cell's mass to the others). ``info`` is unchanged
-    (it carries the raw ``cost`` and ``team_cost``).
+    (it carries the raw ``cost`` and ``team_cost``). Absent robots of a fixed roster
+    (``info["present"]`` False) keep their reward 0: they have no cost to transform.
     """
 
     def __init__(self, env: Any, eps: float):
@@ -36,7 +37,10 @@ class LogCostReward(BaseParallelWrapper):
 
     def step(self, actions):
         observations, rewards, terminations, truncations, infos = self.env.step(actions)
-        rewards = {a: -float(np.log(max(-float(r), 0.0) + self.eps)) for a, r in rewards.items()}
+        rewards = {
+            a: -float(np.log(max(-float(r), 0.0) + self.eps)) if infos.get(a, {}).get("present", True) else 0.0
+            for a, r in rewards.items()
+        }
         return observations, rewards, terminations, truncations, infos
 
 

@@ -173,7 +173,7 @@ def run_episode(env: Any, policy: Any, seed: int) -> dict[str, Any]:
     observations, infos = env.reset(seed=seed)
     if hasattr(policy, "reset"):
         policy.reset(seed)  # scripted randomness (RandomPolicy) drawn from the episode's seed
-    team_size = len(env.agents)
+    team_size = sum(bool(infos.get(a, {}).get("present", True)) for a in env.agents)  # fixed roster: absent ones
     costs = [team_cost(infos)]
     while env.agents:
         actions = policy(observations)

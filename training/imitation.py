@@ -59,14 +59,15 @@ def collect(env: Any, teacher: Any, actor: Any, seeds: list[int]) -> tuple[np.nd
     every live robot's observation and the teacher's action at that state."""
     xs, ys = [], []
     for seed in seeds:
-        observations, _ = env.reset(seed=seed)
+        observations, infos = env.reset(seed=seed)
         while env.agents:
             labels = teacher(observations)
             for agent in env.agents:
-                xs.append(np.asarray(observations[agent], dtype=np.float32))
-                ys.append(np.asarray(labels[agent], dtype=np.float32))
+                if infos.get(agent, {}).get("present", True):  # absent robots (fixed roster) teach nothing
+                    xs.append(np.asarray(observations[agent], dtype=np.float32))
+                    ys.append(np.asarray(labels[agent], dtype=np.float32))
             actions = labels if actor is None else actor(observations)
-            observations, _, _, _, _ = env.step(actions)
+            observations, _, _, _, infos = env.step(actions)
     return np.stack(xs), np.stack(ys)
 
 

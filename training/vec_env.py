@@ -15,8 +15,11 @@ traps for SB3, all handled here (and tested in ``tests/test_training.py``):
    ``truncated and not terminated`` gets ``info["TimeLimit.truncated"] = True`` and
    ``info["terminal_observation"]``, which is exactly what SB3's ``collect_rollouts`` needs to
    add ``gamma * V(terminal_observation)`` to the last reward.
-3. Variable team sizes (``agents`` a subset of ``possible_agents``, e.g. paper scenario 1 draws
-   N in [5, 15]). SB3 has a fixed number of sub-environments, so the inactive slots are padded:
+3. Variable team sizes (paper scenario 1 draws N in [5, 15]): either ``agents`` a subset of
+   ``possible_agents`` (supply_env's ``roster="variable"``), or every possible agent live with the
+   absent ones flagged ``info[agent]["present"] = False`` (supply_env's default fixed roster).
+   SB3 has a fixed number of sub-environments, so the slots of agents that are not live or not
+   present are padding, the same in both cases:
    zero observation, zero reward, their actions are ignored, and they are *excluded from
    learning*: ``MaskedRolloutBuffer`` drops them from every minibatch (SB3's own buffer would
    train the policy and the value function on the padding) and ``MaskedVecNormalize`` keeps
@@ -119,12 +122,18 @@ class ParallelEnvVecEnv(VecEnv):
             self._obs[slot] = observations[agent]
             self.active[slot] = True
 
+    @staticmethod
+    def _present(agents: Iterable[str], infos: dict[str, dict]) -> list[str]:
+        """The live agents that take part in the episode (absent ones of a fixed roster report
+        ``info["present"] = False``; envs without the key have every live agent present)."""
+        return [agent for agent in agents if infos.get(agent, {}).get("present", True)]
+
     def _reset_copy(self, c: int, seed: int | None, options: dict | None) -> dict[str, dict]:
         kwargs: dict[str, Any] = {"seed": seed}
         if options:
             kwargs["options"] = options
         observations, infos = self.envs[c].reset(**kwargs)
-        self._load_copy(c, observations, self.envs[c].agents)
+        self._load_copy(c, observations, self._present(self.envs[c].agents, infos))
         base = c * self.agents_per_env
         for a, agent in enumerate(self.agent_ids):
             self.reset_infos[base + a] = dict(infos.get(agent, {}))
@@ -164,9 +173,11 @@ class ParallelEnvVecEnv(VecEnv):
 
         for c, env in enumerate(self.envs):
             base = c * self.agents_per_env
-            acting = list(env.agents)
+            # every live agent acts (an absent one's action is ignored by the env); only the
+            # slots that were active before the step report a transition
+            acting = [agent for agent in env.agents if self.transition_active[base + self._slot[agent]]]
             observations, rew, terminated, truncated, env_infos = env.step(
-                {agent: actions[base + self._slot[agent]] for agent in acting}
+                {agent: actions[base + self._slot[agent]] for agent in env.agents}
             )
             for agent in acting:
                 slot = base + self._slot[agent]
@@ -190,7 +201,7 @@ class ParallelEnvVecEnv(VecEnv):
                 dones[self._copy_slots(c)] = True
                 self._reset_copy(c, None, None)
             else:
-                self._load_copy(c, observations, env.agents)
+                self._load_copy(c, observations, self._present(env.agents, env_infos))
 
         for slot in range(self.num_envs):
             infos[slot]["active"] = bool(self.transition_active[slot])
