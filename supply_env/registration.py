@@ -9,19 +9,23 @@ environment is made):
 - PettingZoo, parallel: `supply_env.env.parallel_env`, ``pettingzoo.make("parallel", id)``.
 - PettingZoo, AEC: `supply_env.env.aec_env`, ``pettingzoo.make("aec", id)``.
 
-==================================  ==============  ===========
-id (namespace ``supply_env/``)      scenario        steps
-==================================  ==============  ===========
-``SupplyCoverage-v0``               ``"paper1"``    500
-``SupplyCoveragePaper1-v0``         ``"paper1"``    500
-``SupplyCoveragePaper2-v0``         ``"paper2"``    500
-``SupplyCoverageHardware1-v0``      ``"hardware1"`` 1000
-``SupplyCoverageHardware2-v0``      ``"hardware2"`` 1000
-==================================  ==============  ===========
+==================================  ==============  ===========  ====================
+id (namespace ``supply_env/``)      scenario        steps        reward_transform
+==================================  ==============  ===========  ====================
+``SupplyCoverage-v0``               ``"paper1"``    500          ``"none"``
+``SupplyCoveragePaper1-v0``         ``"paper1"``    500          ``"none"``
+``SupplyCoveragePaper2-v0``         ``"paper2"``    500          ``"none"``
+``SupplyCoverageHardware1-v0``      ``"hardware1"`` 1000         ``"log1p"``
+``SupplyCoverageHardware2-v0``      ``"hardware2"`` 1000         ``"log1p"``
+==================================  ==============  ===========  ====================
 
 The paper gives no horizon; 500 steps of 0.1 s (SPEC §6) let the cost settle on the 2 m
 square. The hardware arena is 9 m wide and the robots start at its centre, about 3 m from
 the demands: at 0.1 m/s the trip alone takes about 300 steps, hence twice the horizon.
+There the cost starts near 1e52, beyond float32 (3.4e38), the dtype RL libraries store rewards
+in (SuperSuit, SB3's buffers, TorchRL's reward spec): a raw reward would become -inf and the
+learner NaN, so those ids reward ``-log(1 + cost)``. ``info`` keeps the raw cost, and
+``reward_transform="none"`` restores the raw reward.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from __future__ import annotations
 import gymnasium
 import pettingzoo
 
-__all__ = ["register_all", "ENV_IDS", "NAMESPACE"]
+__all__ = ["register_all", "ENV_IDS", "ID_KWARGS", "NAMESPACE"]
 
 NAMESPACE = "supply_env"
 
@@ -43,22 +47,34 @@ ENV_IDS: dict[str, tuple[str, int]] = {
 }
 
 
+#: id -> keywords the id passes beyond its scenario and length (see the table above).
+ID_KWARGS: dict[str, dict[str, str]] = {
+    f"{NAMESPACE}/SupplyCoverageHardware1-v0": {"reward_transform": "log1p"},
+    f"{NAMESPACE}/SupplyCoverageHardware2-v0": {"reward_transform": "log1p"},
+}
+
+
 def register_all() -> None:
     """Register every id of `ENV_IDS` with Gymnasium and PettingZoo (idempotent)."""
     for env_id, (scenario, steps) in ENV_IDS.items():
+        extra = ID_KWARGS.get(env_id, {})
         if env_id not in gymnasium.registry:
             gymnasium.register(
                 id=env_id,
                 entry_point="supply_env.gym_env:gym_env",
                 max_episode_steps=steps,
                 # the env itself ends there too, so that stepping past the end raises
-                kwargs={"scenario": scenario, "max_cycles": steps},
+                kwargs={"scenario": scenario, "max_cycles": steps, **extra},
             )
         if env_id not in pettingzoo.parallel_registry:
             pettingzoo.register(
-                "parallel", env_id, "supply_env.env:parallel_env", max_cycles=steps, kwargs={"scenario": scenario}
+                "parallel",
+                env_id,
+                "supply_env.env:parallel_env",
+                max_cycles=steps,
+                kwargs={"scenario": scenario, **extra},
             )
         if env_id not in pettingzoo.aec_registry:
             pettingzoo.register(
-                "aec", env_id, "supply_env.env:aec_env", max_cycles=steps, kwargs={"scenario": scenario}
+                "aec", env_id, "supply_env.env:aec_env", max_cycles=steps, kwargs={"scenario": scenario, **extra}
             )

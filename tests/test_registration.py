@@ -13,7 +13,7 @@ from gymnasium.utils.env_checker import check_env
 import supply_env
 from supply_env.env import SupplyCoverageParallelEnv
 from supply_env.gym_env import SupplyCoverageEnv
-from supply_env.registration import ENV_IDS, register_all
+from supply_env.registration import ENV_IDS, ID_KWARGS, register_all
 
 IDS = list(ENV_IDS)
 
@@ -23,10 +23,28 @@ def test_every_id_is_registered_with_string_entry_points():
     for env_id, (scenario, steps) in ENV_IDS.items():
         spec = gymnasium.spec(env_id)
         assert spec.entry_point == "supply_env.gym_env:gym_env"
-        assert spec.max_episode_steps == steps and spec.kwargs == {"scenario": scenario, "max_cycles": steps}
+        extra = ID_KWARGS.get(env_id, {})
+        assert spec.max_episode_steps == steps
+        assert spec.kwargs == {"scenario": scenario, "max_cycles": steps, **extra}
+        assert pettingzoo.spec("parallel", env_id).kwargs == {"scenario": scenario, **extra}
         assert pettingzoo.spec("parallel", env_id).entry_point == "supply_env.env:parallel_env"
         assert pettingzoo.spec("aec", env_id).entry_point == "supply_env.env:aec_env"
         assert pettingzoo.spec("parallel", env_id).max_cycles == steps
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_every_id_rewards_within_float32(env_id):
+    """RL libraries store rewards as float32: the hardware arena's raw cost (~1e52) is not,
+    hence its ids' log1p reward; the raw cost stays in info."""
+    env = pettingzoo.make("parallel", env_id, max_cycles=2)
+    _, infos = env.reset(seed=0)
+    _, rewards, _, _, infos = env.step({a: np.zeros(2) for a in env.agents})
+    assert all(np.isfinite(np.float32(r)) for r in rewards.values())
+    team = next(iter(infos.values()))["team_cost"]
+    if "Hardware" in env_id:
+        assert team > 1e39  # the regime: the raw reward would overflow float32
+        present = [a for a in env.agents if infos[a]["present"]]
+        assert [rewards[a] for a in present] == [-np.log1p(infos[a]["cost"]) for a in present]
 
 
 def test_registering_again_is_silent():
