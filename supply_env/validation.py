@@ -71,8 +71,13 @@ def one_of(name: str, value: Any, choices: Iterable[str]) -> str:
 
 
 def check_kwargs(kwargs: Mapping[str, Any], allowed: Iterable[str], where: str) -> None:
-    """Unknown keyword arguments are an error listing the accepted ones."""
+    """Unknown keyword arguments are an error listing the accepted ones.
+
+    The message starts the way Python's own does ("got an unexpected keyword argument 'x'"):
+    libraries match that phrase to retry without an optional keyword (TorchRL's ``GymEnv``
+    passes ``frameskip`` and drops it on that error)."""
     allowed = list(allowed)
     unknown = sorted(set(kwargs) - set(allowed))
     if unknown:
-        raise TypeError(f"{where} got unknown argument(s) {unknown}; accepted: {allowed}")
+        more = f" (and {unknown[1:]})" if len(unknown) > 1 else ""
+        raise TypeError(f"{where} got an unexpected keyword argument {unknown[0]!r}{more}; accepted: {allowed}")

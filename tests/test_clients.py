@@ -1,6 +1,7 @@
 """The RL libraries users plug the env into, each through its own documented PettingZoo wrapper,
 on every registered id with the env untouched: SuperSuit + Stable-Baselines3 and TorchRL here,
-RLlib in ``tests/test_rllib.py`` (its own venv: RLlib pins gymnasium).
+RLlib in ``tests/test_rllib.py`` (its own venv: RLlib pins gymnasium). The snippets of
+``docs/clients.md`` run verbatim here too.
 
 The libraries come from the ``clients`` extra. Without them these tests skip, unless
 ``SUPPLY_ENV_REQUIRE_CLIENTS=1`` (set by ``.ci/run``) says they must run.
@@ -11,6 +12,10 @@ from __future__ import annotations
 import copy
 import importlib
 import os
+import re
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pettingzoo
@@ -128,3 +133,54 @@ def test_torchrl_actions_reach_the_env():
         observations, *_ = bare.step({a: actions[t, i] for i, a in enumerate(bare.possible_agents)})
         expected = np.stack([observations[a] for a in bare.possible_agents])
         np.testing.assert_array_equal(rollout["next", "robot", "observation"][t].numpy(), expected)
+
+
+def test_torchrl_gym_env_on_the_centralised_view():
+    """TorchRL's GymEnv builds the Gymnasium view (it passes ``frameskip`` first and drops it on
+    Python's "unexpected keyword argument" error, which the view's message keeps)."""
+    require("torchrl")
+    from torchrl.envs import GymEnv
+    from torchrl.envs.utils import check_env_specs
+
+    env = GymEnv("supply_env/SupplyCoveragePaper2-v0", max_cycles=CYCLES)
+    check_env_specs(env, seed=0)
+    rollout = env.rollout(2 * CYCLES, break_when_any_done=False)
+    assert rollout["next", "done"].sum() == 2
+
+
+# --- docs/clients.md: every snippet runs verbatim -------------------------------------------------
+DOC = Path(__file__).resolve().parents[1] / "docs" / "clients.md"
+
+
+def doc_snippets() -> dict[str, str]:
+    """The python code blocks of docs/clients.md, keyed by the library they use."""
+    blocks = re.findall(r"^```python\n(.*?)^```", DOC.read_text(), flags=re.S | re.M)
+    keys = {"supersuit": "import supersuit", "torchrl": "from torchrl", "rllib": "from ray.rllib"}
+    found = {}
+    for block in blocks:
+        for key, marker in keys.items():
+            if marker in block:
+                assert key not in found, f"two {key} snippets in {DOC}"
+                found[key] = block
+    assert set(found) == set(keys), f"{DOC} must have one snippet for each of {sorted(keys)}, found {sorted(found)}"
+    return found
+
+
+def run_snippet(code: str, timeout: float = 600) -> str:
+    """Run a snippet as its own script (as a reader would paste it); returns its stdout."""
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout, env=env)
+    assert run.returncode == 0, run.stderr[-4000:]
+    return run.stdout
+
+
+def test_docs_supersuit_snippet_runs_verbatim():
+    require("supersuit")
+    out = run_snippet(doc_snippets()["supersuit"])
+    assert int(out.split()[-1]) >= 1000  # the snippet prints model.num_timesteps
+
+
+def test_docs_torchrl_snippet_runs_verbatim():
+    require("torchrl")
+    out = run_snippet(doc_snippets()["torchrl"])
+    assert "torch.Size([250, 15, 59])" in out, out

@@ -140,7 +140,7 @@ def test_gym_view_raises_after_the_episode_ended():
 
 
 def test_gymnasium_make_names_the_accepted_keywords():
-    with pytest.raises(TypeError, match=r"unknown argument\(s\) \['unknown'\]; accepted: \['scenario', 'max_cycles'"):
+    with pytest.raises(TypeError, match=r"unexpected keyword argument 'unknown'; accepted: \['scenario', 'max_cycles'"):
         gymnasium.make("supply_env/SupplyCoverage-v0", unknown=1)
 
 

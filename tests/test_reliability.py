@@ -500,7 +500,7 @@ BAD_INPUTS = [
         "env unknown keyword",
         lambda: supply_env.parallel_env(max_cycle=10),
         TypeError,
-        r"parallel_env\(\) got unknown argument\(s\) \['max_cycle'\]",
+        r"parallel_env\(\) got an unexpected keyword argument 'max_cycle'; accepted: \['scenario'",
     ),
     (
         "env max_cycles zero",
@@ -560,7 +560,7 @@ BAD_INPUTS = [
         "gym unknown keyword",
         lambda: gymnasium.make("supply_env/SupplyCoverage-v0", max_cycle=3),
         TypeError,
-        r"unknown argument\(s\) \['max_cycle'\]; accepted: \['scenario', 'max_cycles'",
+        r"unexpected keyword argument 'max_cycle'; accepted: \['scenario', 'max_cycles'",
     ),
     (
         "gym observation mode",
