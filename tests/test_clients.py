@@ -15,8 +15,10 @@ import os
 import re
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import pettingzoo
 import pytest
@@ -71,6 +73,17 @@ def test_supersuit_vec_env_and_sb3_ppo_learn(env_id):
     if env_id.endswith(("SupplyCoverage-v0", "Paper1-v0")):
         assert not presence.all(), "paper1 draws teams smaller than 15 robots"
     venv.close()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_sb3_env_checker_is_silent_on_the_gymnasium_view(env_id):
+    """SB3's own checker (it warned when the actions were float64 and the observations float32)."""
+    from stable_baselines3.common.env_checker import check_env
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(gymnasium.make(env_id, max_cycles=CYCLES).unwrapped)
+    assert [str(w.message) for w in caught] == []
 
 
 # --- TorchRL -------------------------------------------------------------------------------------
