@@ -44,6 +44,7 @@ _LAZY = {
     "simulate": "supply_env.simulation",
     "Trajectory": "supply_env.simulation",
     "parallel_env": "supply_env.env",
+    "aec_env": "supply_env.env",
     "SupplyCoverageParallelEnv": "supply_env.env",
     "vector_env": "supply_env.vector",
     "SupplyCoverageVectorEnv": "supply_env.vector",

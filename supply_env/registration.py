@@ -3,20 +3,21 @@
 Every id exists in three registries, with string entry points (nothing is imported until an
 environment is made):
 
-- Gymnasium: the centralised single-agent view `supply_env.gym_env.SupplyCoverageEnv`,
+- Gymnasium: the centralised single-agent view `supply_env.gym_env.SupplyCoverageEnv` (made by
+  `supply_env.gym_env.gym_env`, which names the accepted keywords on a typo),
   ``gymnasium.make("supply_env/SupplyCoverage-v0")``, with ``max_episode_steps``.
 - PettingZoo, parallel: `supply_env.env.parallel_env`, ``pettingzoo.make("parallel", id)``.
 - PettingZoo, AEC: `supply_env.env.aec_env`, ``pettingzoo.make("aec", id)``.
 
-==================================  ==============  ===========
-id (namespace ``supply_env/``)      scenario        steps
-==================================  ==============  ===========
-``SupplyCoverage-v0``               ``"paper1"``    500
-``SupplyCoveragePaper1-v0``         ``"paper1"``    500
-``SupplyCoveragePaper2-v0``         ``"paper2"``    500
-``SupplyCoverageHardware1-v0``      ``"hardware1"`` 1000
-``SupplyCoverageHardware2-v0``      ``"hardware2"`` 1000
-==================================  ==============  ===========
+==================================  ==============  ===========  ====================
+id (namespace ``supply_env/``)      scenario        steps        reward_transform
+==================================  ==============  ===========  ====================
+``SupplyCoverage-v0``               ``"paper1"``    500          ``"none"``
+``SupplyCoveragePaper1-v0``         ``"paper1"``    500          ``"none"``
+``SupplyCoveragePaper2-v0``         ``"paper2"``    500          ``"none"``
+``SupplyCoverageHardware1-v0``      ``"hardware1"`` 1000         ``"log1p"``
+``SupplyCoverageHardware2-v0``      ``"hardware2"`` 1000         ``"log1p"``
+==================================  ==============  ===========  ====================
 
 `DELIVERY_IDS` (beyond the paper, docs/delivery.md) are the same environments with
 ``delivery=True`` (the `supply_env.delivery.Delivery` defaults): supplies are handed over
@@ -24,6 +25,10 @@ and demands used up, and an episode terminates once every demand is met.
 
 ==================================  ==============  ====square. The hardware arena is 9 m wide and the robots start at its centre, about 3 m from
 the demands: at 0.1 m/s the trip alone takes about 300 steps, hence twice the horizon.
+There the cost starts near 1e52, beyond float32 (3.4e38), the dtype RL libraries store rewards
+in (SuperSuit, SB3's buffers, TorchRL's reward spec): a raw reward would become -inf and the
+learner NaN, so those ids reward ``-log(1 + cost)``. ``info`` keeps the raw cost, and
+``reward_transform="none"`` restores the raw reward.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ from __future__ import annotations
 import gymnasium
 import pettingzoo
 
-__all__ = ["register_all", "ENV_IDS", "DELIVERY_IDS", "NAMESPACE"]
+__all__ = ["register_all", "ENV_IDS", "DELIVERY_IDS", "ID_KWARGS", "NAMESPACE"]
 
 NAMESPACE = "supply_env"
 
@@ -52,6 +57,12 @@ DELIVERY_IDS: dict[str, tuple[str, int]] = {
     f"{NAMESPACE}/SupplyDeliveryPaper2-v0": ("paper2", 500),
 }
 
+#: id -> keywords the id passes beyond its scenario and length (see the table above).
+ID_KWARGS: dict[str, dict[str, str]] = {
+    f"{NAMESPACE}/SupplyCoverageHardware1-v0": {"reward_transform": "log1p"},
+    f"{NAMESPACE}/SupplyCoverageHardware2-v0": {"reward_transform": "log1p"},
+}
+
 
 def register_all() -> None:
     """Register every id of `ENV_IDS` and `DELIVERY_IDS` with Gymnasium and PettingZoo (idempotent)."""
@@ -59,13 +70,15 @@ def register_all() -> None:
     ids += [
         (env_id, steps, {"scenario": scenario, "delivery": True}) for env_id, (scenario, steps) in DELIVERY_IDS.items()
     ]
-    for env_id, steps, kwargs in ids:
+    for env_id, steps, base in ids:
+        kwargs = {**base, **ID_KWARGS.get(env_id, {})}
         if env_id not in gymnasium.registry:
             gymnasium.register(
                 id=env_id,
-                entry_point="supply_env.gym_env:SupplyCoverageEnv",
+                entry_point="supply_env.gym_env:gym_env",
                 max_episode_steps=steps,
-                kwargs=kwargs,
+                # the env itself ends there too, so that stepping past the end raises
+                kwargs={**kwargs, "max_cycles": steps},
             )
         if env_id not in pettingzoo.parallel_registry:
             pettingzoo.register("parallel", env_id, "supply_env.env:parallel_env", max_cycles=steps, kwargs=kwargs)
