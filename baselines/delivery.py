@@ -18,8 +18,12 @@ import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from supply_env.env import SupplyCoverageParallelEnv
 
 __all__ = ["POLICIES", "EpisodeSpec", "run_episode", "run_delivery", "markdown", "remaining_figure"]
 
@@ -41,13 +45,14 @@ class EpisodeSpec:
     tau: float | None
 
 
-def _make_env(spec: EpisodeSpec):
+def _make_env(spec: EpisodeSpec) -> SupplyCoverageParallelEnv:
     import pettingzoo
 
     import supply_env
 
     if spec.scenario in PAPER_IDS:
-        return pettingzoo.make("parallel", PAPER_IDS[spec.scenario], max_cycles=spec.steps, tau=spec.tau)
+        env = pettingzoo.make("parallel", PAPER_IDS[spec.scenario], max_cycles=spec.steps, tau=spec.tau)
+        return cast("SupplyCoverageParallelEnv", env)  # the registered entry point builds this class
     return supply_env.parallel_env(scenario=str(spec.scenario), delivery=True, max_cycles=spec.steps, tau=spec.tau)
 
 
@@ -75,7 +80,7 @@ def run_episode(spec: EpisodeSpec) -> dict:
     remaining[0] = next(iter(infos.values()))["demand_remaining"]
     step = 0
     while env.agents:
-        _, _, _, _, infos = env.step(policy(None))
+        _, _, _, _, infos = env.step(cast(dict, policy(None)))  # a ParallelEnv policy returns a dict
         step += 1
         remaining[step] = next(iter(infos.values()))["demand_remaining"]
     met = remaining[step] == 0.0

@@ -150,7 +150,7 @@ def _plot_costs(ax, curves: dict) -> None:
 
 
 def hardware_figure(
-    panels: list[tuple[str, object, np.ndarray]], curves: dict, path: Path, *, title: str, tau: float | None = None
+    panels: list[tuple[str, Scenario, np.ndarray]], curves: dict, path: Path, *, title: str, tau: float | None = None
 ) -> Path:
     """Fig. 4 style: one final configuration per row (the 3:1 arena), cost curves on the right.
 

@@ -53,7 +53,7 @@ def describe(row: dict) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m supply_env.baselines.outliers", description=__doc__.splitlines()[0]
+        prog="python -m supply_env.baselines.outliers", description=(__doc__ or "").strip().splitlines()[0]
     )
     parser.add_argument("results", type=Path, help="output folder of supply-env reproduce (holds fig2_trials.csv)")
     parser.add_argument(

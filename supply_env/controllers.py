@@ -253,6 +253,7 @@ class QPController(Controller):
             return np.cbrt(cost)  # alpha odd: -cbrt(-J) = cbrt(J); J ** (1/3) is NaN for J < 0
         if self.alpha == "linear":
             return self.alpha_gain * cost
+        assert callable(self.alpha)  # checked at construction: a name above or a callable
         value = np.asarray(self.alpha(-cost), dtype=np.float64)
         if value.shape != np.shape(cost):
             raise ValueError(f"alpha must return an array of shape {np.shape(cost)}, got shape {value.shape}")

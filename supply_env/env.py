@@ -535,6 +535,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     def _deliver(self) -> np.ndarray:
         """With ``delivery``: hand over supply at the new positions and keep what remains as the
         episode's scenario. Returns the (N,) units each robot handed over (zeros without)."""
+        assert self._scenario is not None and self._positions is not None  # set by reset()
         if self.delivery is None:
             return np.zeros(self._scenario.num_robots)
         handover = deliver(self._scenario, self._positions, self.delivery)
@@ -544,6 +545,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     def _delivery_infos(self, infos: dict[str, dict[str, Any]], given: np.ndarray) -> dict[str, dict[str, Any]]:
         """``infos`` with the delivery keys (only with ``delivery``; absent robots deliver 0)."""
         if self.delivery is not None:
+            assert self._scenario is not None  # set by reset()
             remaining, team = float(self._scenario.demands.sum()), float(given.sum())
             for agent, info in infos.items():
                 i = self._agent_index[agent]

@@ -417,7 +417,7 @@ def require_interactive_backend() -> str:
     ``render()`` would quietly do nothing, so the environments refuse the mode instead.
     """
     import matplotlib.pyplot as plt
-    from matplotlib.backends import BackendFilter, backend_registry
+    from matplotlib.backends.registry import BackendFilter, backend_registry
 
     backend = plt.get_backend()  # resolves matplotlib's automatic choice (Agg without a display)
     if backend.lower() in backend_registry.list_builtin(BackendFilter.NON_INTERACTIVE):

@@ -252,6 +252,7 @@ def simulate(
         realised[t] = previous
         if delivery is not None:  # hand over at the new positions; step t + 1 sees what is left
             scenario = with_quantities(scenario, deliver(scenario, positions[t + 1], delivery))
+            assert supplies is not None and demands is not None  # allocated with the delivery
             supplies[t + 1], demands[t + 1] = scenario.supplies, scenario.demands
     cost[steps] = evaluate(scenario, positions[steps], tau=tau).total_cost
     return Trajectory(
