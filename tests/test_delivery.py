@@ -307,7 +307,9 @@ def test_gymnasium_env_checker_on_the_delivery_ids(env_id):
     assert gymnasium.spec(env_id).kwargs["delivery"] is True
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        check_env(env.unwrapped)
+        # as in test_registration: the render check would build the env in "human" mode, which
+        # is refused without a display (tests/test_render.py checks rendering)
+        check_env(env.unwrapped, skip_render_check=True)
     assert not [str(w.message) for w in caught], [str(w.message) for w in caught]
     _, info = env.reset(seed=0)
     assert "demand_remaining" in info and "team_delivered" in info

@@ -116,8 +116,8 @@ def test_factory_is_the_same_from_the_package_and_its_module():
     [
         (lambda: supply_env.vector_env(num_envs=0), ValueError, "num_envs must be >= 1"),
         (lambda: supply_env.vector_env(num_envs=2.0), TypeError, "num_envs must be an int"),
-        (lambda: supply_env.vector_env(roster="variable"), TypeError, "unknown argument"),
-        (lambda: supply_env.vector_env(render_mode="human"), TypeError, "unknown argument"),
+        (lambda: supply_env.vector_env(roster="variable"), TypeError, "unexpected keyword argument"),
+        (lambda: supply_env.vector_env(render_mode="human"), TypeError, "unexpected keyword argument"),
         (lambda: supply_env.vector_env(scenario="paper9"), ValueError, "scenario must be one of"),
         (lambda: supply_env.vector_env(tau=-1.0), ValueError, "tau must be"),
     ],
