@@ -310,8 +310,16 @@ def _check(ok: bool, cls: str, name: str, value: Any, requirement: str) -> None:
         raise ConfigError(f"{cls}.{name} {requirement}, got {value!r}")
 
 
-def _check_scenario_file(cls: str, scenario: str) -> None:
-    """A scenario file must exist and hold a valid scenario (its error names the field)."""
+def _check_scenario(cls: str, scenario: str) -> None:
+    """A named scenario family, a test scenario, or a file that exists and holds a valid
+    scenario (its error names the field)."""
+    _check(
+        is_supply_scenario(scenario) or scenario in TEST_SCENARIOS,
+        cls,
+        "scenario",
+        scenario,
+        f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS} or a scenario file (.yaml, .yml, .json)",
+    )
     if is_scenario_file(scenario):
         try:
             load_scenario(scenario, rng=np.random.default_rng(0))
@@ -334,14 +342,7 @@ def reward_argument(reward: str) -> str | float:
 def validate_train(cfg: TrainConfig) -> TrainConfig:
     """Range checks for ``TrainConfig``; returns ``cfg``."""
     c = "TrainConfig"
-    _check(
-        is_supply_scenario(cfg.scenario) or cfg.scenario in TEST_SCENARIOS,
-        c,
-        "scenario",
-        cfg.scenario,
-        f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS} or a scenario file (.yaml, .yml, .json)",
-    )
-    _check_scenario_file(c, cfg.scenario)
+    _check_scenario(c, cfg.scenario)
     _check(
         cfg.reward in REWARDS or _is_weight(cfg.reward),
         c,
@@ -406,14 +407,7 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
 def validate_eval(cfg: EvalConfig) -> EvalConfig:
     """Range checks for ``EvalConfig``; returns ``cfg``."""
     c = "EvalConfig"
-    _check(
-        is_supply_scenario(cfg.scenario) or cfg.scenario in TEST_SCENARIOS,
-        c,
-        "scenario",
-        cfg.scenario,
-        f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS} or a scenario file (.yaml, .yml, .json)",
-    )
-    _check_scenario_file(c, cfg.scenario)
+    _check_scenario(c, cfg.scenario)
     _check(cfg.episodes > 0, c, "episodes", cfg.episodes, "must be a positive integer")
     _check(cfg.max_cycles > 0, c, "max_cycles", cfg.max_cycles, "must be a positive integer")
     _check(len(cfg.policies) > 0, c, "policies", cfg.policies, "must name at least one policy")
