@@ -31,7 +31,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 
 from supply_env.vector import SupplyCoverageVectorEnv
 
-from .vec_env import ParallelEnvVecEnv
+from .vec_env import ParallelEnvVecEnv, slot_seeds
 
 __all__ = ["BatchedVecEnv"]
 
@@ -65,9 +65,7 @@ class BatchedVecEnv(ParallelEnvVecEnv):
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Seed copy ``c`` with ``seed + c`` at the next ``reset()`` (returned per slot)."""
-        if seed is None:
-            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
-        self._seeds = [seed + slot // self.agents_per_env for slot in range(self.num_envs)]
+        self._seeds = slot_seeds(seed, self.num_envs, self.agents_per_env)
         return self._seeds
 
     def reset(self) -> np.ndarray:

@@ -54,7 +54,17 @@ __all__ = [
     "MaskedVecNormalize",
     "attach_active_mask",
     "active_masks",
+    "slot_seeds",
 ]
+
+
+def slot_seeds(seed: int | None, num_slots: int, agents_per_env: int) -> list[int | None]:
+    """SB3's ``VecEnv.seed`` for robot-slot sub-envs: slot ``s`` belongs to copy
+    ``s // agents_per_env``, which is seeded ``seed + copy``. Without a seed one is drawn as
+    SB3's own ``DummyVecEnv.seed`` draws it."""
+    if seed is None:
+        seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
+    return [seed + slot // agents_per_env for slot in range(num_slots)]
 
 
 class ParallelEnvVecEnv(VecEnv):
@@ -144,9 +154,7 @@ class ParallelEnvVecEnv(VecEnv):
     # -- SB3 VecEnv API --------------------------------------------------------------------
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Seed copy ``c`` with ``seed + c`` at the next ``reset()`` (returned per slot)."""
-        if seed is None:
-            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
-        self._seeds = [seed + slot // self.agents_per_env for slot in range(self.num_envs)]
+        self._seeds = slot_seeds(seed, self.num_envs, self.agents_per_env)
         return self._seeds
 
     def reset(self) -> np.ndarray:
