@@ -62,3 +62,19 @@ def maths_cases() -> dict[str, Scenario]:
         ),
     }
     return cases
+
+
+#: Every array `evaluate(..., derivatives=True, pairwise=True)` returns, for finiteness checks.
+COVERAGE_ARRAYS = (
+    "mass",
+    "centroid",
+    "cost",
+    "dmass_dp",
+    "dcentroid_dp",
+    "dcost_dp",
+    "dmass_dt",
+    "dcentroid_dt",
+    "dcost_dt",
+    "dmass_dp_all",
+    "dcentroid_dp_all",
+)

@@ -32,6 +32,7 @@ from supply_env import Scenario
 from supply_env.controllers import QPController
 from supply_env.coverage import evaluate
 from supply_env.geometry import polygon_area
+from tests.cases import COVERAGE_ARRAYS
 
 SETTINGS = settings(
     max_examples=40, deadline=None, derandomize=True, database=None, suppress_health_check=[HealthCheck.too_slow]
@@ -144,19 +145,7 @@ def test_outputs_finite_masses_nonnegative_centroids_in_cells(sc, time_mode):
     rng = np.random.default_rng(0)
     velocities = rng.uniform(-sc.v_max, sc.v_max, (sc.num_robots, 2))
     cov = evaluate(sc, sc.positions, velocities, derivatives=True, time_mode=time_mode, pairwise=True)
-    for name in (
-        "mass",
-        "centroid",
-        "cost",
-        "dmass_dp",
-        "dcentroid_dp",
-        "dcost_dp",
-        "dmass_dt",
-        "dcentroid_dt",
-        "dcost_dt",
-        "dmass_dp_all",
-        "dcentroid_dp_all",
-    ):
+    for name in COVERAGE_ARRAYS:
         assert np.all(np.isfinite(getattr(cov, name))), name
     assert np.isfinite(cov.total_cost) and cov.total_cost >= 0
     assert np.all(cov.mass >= 0) and np.all(cov.cost >= 0)

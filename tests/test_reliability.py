@@ -27,7 +27,7 @@ from supply_env.controllers import QPController
 from supply_env.coverage import evaluate
 from supply_env.geometry import polygon_area
 from supply_env.simulation import BOUNDARY_MARGIN, simulate, step_positions
-from tests.cases import GOOD
+from tests.cases import COVERAGE_ARRAYS, GOOD
 
 SC = Scenario(**GOOD)
 PENTAGRAM = [[math.cos(a), math.sin(a)] for a in math.pi / 2 + 4 * math.pi / 5 * np.arange(5)]
@@ -688,19 +688,6 @@ def test_bad_input_is_rejected_with_a_message_naming_argument_and_value(call, er
 # --------------------------------------------------------------------------------------------
 # Degenerate geometry
 # --------------------------------------------------------------------------------------------
-COVERAGE_ARRAYS = (
-    "mass",
-    "centroid",
-    "cost",
-    "dmass_dp",
-    "dcentroid_dp",
-    "dcost_dp",
-    "dmass_dt",
-    "dcentroid_dt",
-    "dcost_dt",
-    "dmass_dp_all",
-    "dcentroid_dp_all",
-)
 
 
 def scene(positions, supplies=None, demands=None, locations=None, region=scenarios.SQUARE, **kw):
