@@ -419,7 +419,7 @@ def evaluate(
 
 @cache
 def _area_rule_cached(order: int) -> np.ndarray:
-    points, weights = quadrature.triangle_rule(1, order)
+    points, weights = quadrature.triangle_rule(order)
     return np.ascontiguousarray(np.column_stack([points, weights]))
 
 

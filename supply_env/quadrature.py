@@ -95,18 +95,14 @@ def _duffy_rule(order: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=256)
-def triangle_rule(n: int, order: int = AREA_ORDER) -> tuple[np.ndarray, np.ndarray]:
-    """Composite rule on the reference triangle split into n^2 sub-triangles.
+def triangle_rule(order: int = AREA_ORDER) -> tuple[np.ndarray, np.ndarray]:
+    """The collapsed Gauss rule of one sub-triangle, on the reference triangle.
 
-    Returns (points (n^2 order^2, 2), weights) with weights summing to 1/2 (the area).
+    Returns read-only (points (order^2, 2), weights) with weights summing to 1/2 (the area).
+    The sub-triangles themselves are laid out by `_kernels.area_moments` (and `subtriangles`).
     """
     base_pts, base_w = _duffy_rule(order)
-    c = subtriangles(n)
-    v0, e1, e2 = c[:, 0], c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
-    pts = v0[:, None, :] + base_pts[None, :, :1] * e1[:, None, :] + base_pts[None, :, 1:] * e2[:, None, :]
-    w = np.broadcast_to(base_w / (n * n), (len(c), len(base_w)))
-    pts = pts.reshape(-1, 2)
-    w = np.ascontiguousarray(w).reshape(-1)
+    pts, w = np.array(base_pts, dtype=np.float64), np.array(base_w, dtype=np.float64)
     pts.setflags(write=False)
     w.setflags(write=False)
     return pts, w

@@ -126,7 +126,7 @@ def test_area_moments_lay_out_the_same_sub_triangles_as_quadrature():
     layout of the same rule (checked: the mirror image ``u <-> v`` of the same sub-triangles)
     would differ by that much, so the test sees a wrong layout."""
     rng = np.random.default_rng(20262)
-    rule = np.column_stack(quadrature.triangle_rule(1))
+    rule = np.column_stack(quadrature.triangle_rule())
     mirrored = rule[:, [1, 0, 2]]
     layout_gap = 0.0
     for _ in range(DRAWS // 2):
