@@ -51,6 +51,15 @@ def is_supply_scenario(scenario: str) -> bool:
 REWARDS = ("team", "individual")
 """Reward modes of ``supply_env.parallel_env`` accepted by the training script."""
 
+TRAINING_REWARDS = ("neighbourhood",)
+"""Reward costs computed by the training wrappers (training/shaping.py), not the env."""
+
+COST_TRANSFORMS = ("log", "log_delta", "none")
+"""Values of TrainConfig.cost_transform."""
+
+OBS_FEATURES = ("none", "centroid")
+"""Values of TrainConfig.obs_features (training/shaping.py)."""
+
 ACTIVATIONS = ("tanh", "relu", "elu")
 """Names of the hidden-layer activations (mapped to ``torch.nn`` classes in ``train.py``)."""
 
@@ -69,13 +78,15 @@ class TrainConfig:
     max_cycles: int = 500
     """Episode length in env steps (truncation, bootstrapped by PPO); the paper's horizon is 500 steps of dt = 0.1 s."""
     reward: str = "individual"
-    """Cost behind each robot's reward: "individual" (J_i = sum_j J_i^j), "team" (J), or a blend weight in [0, 1] of J_i (MPE local_ratio)."""
+    """Cost behind each robot's reward: "individual" (J_i = sum_j J_i^j), "team" (J), "neighbourhood" (own plus Voronoi neighbours' cost, training/shaping.py), or a blend weight in [0, 1] of J_i (MPE local_ratio)."""
     cost_transform: str = "log"
-    """Reward from that cost: "log" (-log(cost + log_eps), see envs.LogCostReward) or "none" (the env's reward as is)."""
+    """Reward from that cost: "log" (-log(cost + log_eps), see envs.LogCostReward), "log_delta" (log(C_t + log_eps) - log(C_t+1 + log_eps), the one-step improvement; team or neighbourhood cost) or "none" (the env's reward as is)."""
     log_eps: float = 1e-5
     """Floor inside the log of cost_transform="log"."""
     env_kwargs: dict = field(default_factory=dict)
     """Further keyword arguments of supply_env.parallel_env (JSON on the command line), e.g. {"reward_transform": "log"}."""
+    obs_features: str = "none"
+    """Features appended to each robot's observation (training/shaping.py): "none" (the env's layout) or "centroid"; saved in model.json so evaluation rebuilds the layout."""
     n_envs: int = 4
     """Environment copies stepped in sequence; SB3 sees n_envs * len(possible_agents) sub-environments (padding included)."""
 
@@ -335,8 +346,8 @@ def _is_weight(value: str) -> bool:
 
 
 def reward_argument(reward: str) -> str | float:
-    """TrainConfig.reward as the env expects it: a mode name or a float blend weight."""
-    return reward if reward in REWARDS else float(reward)
+    """TrainConfig.reward as `training.envs.make_parallel_env` expects it: a mode name or a float blend weight."""
+    return reward if reward in REWARDS + TRAINING_REWARDS else float(reward)
 
 
 def validate_train(cfg: TrainConfig) -> TrainConfig:
@@ -344,13 +355,40 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
     c = "TrainConfig"
     _check_scenario(c, cfg.scenario)
     _check(
-        cfg.reward in REWARDS or _is_weight(cfg.reward),
+        cfg.reward in REWARDS + TRAINING_REWARDS or _is_weight(cfg.reward),
         c,
         "reward",
         cfg.reward,
-        f"must be one of {REWARDS} or a number in [0, 1]",
+        f"must be one of {REWARDS + TRAINING_REWARDS} or a number in [0, 1]",
     )
-    _check(cfg.cost_transform in ("log", "none"), c, "cost_transform", cfg.cost_transform, "must be 'log' or 'none'")
+    _check(
+        cfg.cost_transform in COST_TRANSFORMS,
+        c,
+        "cost_transform",
+        cfg.cost_transform,
+        f"must be one of {COST_TRANSFORMS}",
+    )
+    _check(
+        cfg.reward not in TRAINING_REWARDS or cfg.cost_transform in ("log", "log_delta"),
+        c,
+        "cost_transform",
+        cfg.cost_transform,
+        f"must be 'log' or 'log_delta' with reward {cfg.reward!r}",
+    )
+    _check(
+        cfg.cost_transform != "log_delta" or cfg.reward in ("team", *TRAINING_REWARDS),
+        c,
+        "reward",
+        cfg.reward,
+        "must be 'team' or 'neighbourhood' with cost_transform 'log_delta'",
+    )
+    _check(
+        cfg.obs_features in OBS_FEATURES,
+        c,
+        "obs_features",
+        cfg.obs_features,
+        f"must be one of {OBS_FEATURES}",
+    )
     _check(cfg.log_eps > 0, c, "log_eps", cfg.log_eps, "must be > 0")
     _check(cfg.activation in ACTIVATIONS, c, "activation", cfg.activation, f"must be one of {ACTIVATIONS}")
     _check(

@@ -13,7 +13,8 @@ from typing import Any
 import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
 
-from .config import SUPPLY_SCENARIOS, TEST_SCENARIOS, ConfigError, is_supply_scenario
+from .config import OBS_FEATURES, SUPPLY_SCENARIOS, TEST_SCENARIOS, TRAINING_REWARDS, ConfigError, is_supply_scenario
+from .shaping import CentroidFeature, ShapedCostReward
 
 
 class LogCostReward(BaseParallelWrapper):
@@ -52,6 +53,7 @@ def make_parallel_env(
     env_kwargs: dict | None = None,
     cost_transform: str = "none",
     log_eps: float = 1e-5,
+    obs_features: str = "none",
 ) -> Any:
     """A new ``pettingzoo.ParallelEnv`` for ``scenario``.
 
@@ -59,12 +61,29 @@ def make_parallel_env(
         (``supply_env.parallel_env``) or ``mpe2_simple_spread`` (MPE2's ``simple_spread_v3`` with N = 3 and continuous
         actions; a well-known env used to test the training plumbing).
     :param max_cycles: truncation horizon.
-    :param reward: reward mode of ``supply_env.parallel_env`` (ignored by MPE2).
+    :param reward: reward mode of ``supply_env.parallel_env`` (ignored by MPE2), or
+        ``"neighbourhood"`` (`training.shaping.ShapedCostReward`; the env is built with "team").
     :param env_kwargs: further keywords for the env constructor.
-    :param cost_transform: ``"none"`` or ``"log"`` (wrap in `LogCostReward`).
-    :param log_eps: ``eps`` of `LogCostReward`.
+    :param cost_transform: ``"none"``, ``"log"`` (wrap in `LogCostReward`; with reward
+        "neighbourhood", `ShapedCostReward`) or ``"log_delta"`` (`ShapedCostReward`).
+    :param log_eps: ``eps`` of the log.
+    :param obs_features: ``"none"`` (the env's observation) or ``"centroid"``
+        (`training.shaping.CentroidFeature` appended): the layout a model was trained on,
+        saved in its ``model.json``.
     """
     env_kwargs = dict(env_kwargs or {})
+    shaped_cost = None
+    if reward in TRAINING_REWARDS or cost_transform == "log_delta":
+        if not is_supply_scenario(scenario):
+            raise ConfigError(
+                f"TrainConfig.reward {reward!r} / cost_transform {cost_transform!r} need a supply_env scenario"
+            )
+        shaped_cost, reward = reward, "team"
+    if obs_features not in OBS_FEATURES or (obs_features != "none" and not is_supply_scenario(scenario)):
+        raise ConfigError(
+            f"TrainConfig.obs_features must be one of {OBS_FEATURES} (features need a supply_env scenario), "
+            f"got {obs_features!r} on {scenario!r}"
+        )
     if is_supply_scenario(scenario):
         import supply_env
 
@@ -81,7 +100,11 @@ def make_parallel_env(
         env = simple_spread_v3.parallel_env(max_cycles=max_cycles, **kwargs)
     else:
         raise ConfigError(f"scenario must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS}, got {scenario!r}")
-    if cost_transform == "log":
+    if obs_features == "centroid":
+        env = CentroidFeature(env)
+    if shaped_cost is not None:
+        env = ShapedCostReward(env, shaped_cost, cost_transform, log_eps)
+    elif cost_transform == "log":
         env = LogCostReward(env, log_eps)
     elif cost_transform != "none":
         raise ConfigError(f"TrainConfig.cost_transform must be 'none' or 'log', got {cost_transform!r}")
@@ -96,9 +119,10 @@ def env_factories(
     env_kwargs: dict | None,
     cost_transform: str = "none",
     log_eps: float = 1e-5,
+    obs_features: str = "none",
 ) -> list[Callable[[], Any]]:
     """``num_copies`` factories for ``ParallelEnvVecEnv`` (each builds a new env)."""
     return [
-        lambda: make_parallel_env(scenario, max_cycles, reward, env_kwargs, cost_transform, log_eps)
+        lambda: make_parallel_env(scenario, max_cycles, reward, env_kwargs, cost_transform, log_eps, obs_features)
         for _ in range(num_copies)
     ]

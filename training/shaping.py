@@ -1,0 +1,188 @@
+"""Rewards that stay the paper's cost but assign credit, and local observation features.
+
+Two things a learner from scratch lacks on paper scenario 1 (ppo.yml): *credit* -- with the
+team cost as every robot's reward, one robot's good move is drowned by fourteen others', and
+with its own cost a robot profits from pushing its cell's mass onto its neighbours -- and a
+*direction* -- the observation holds each cell's centroid and log-mass separately, so the
+mass-weighted direction that lowers the robot's cost is a nonlinear function of it.
+
+Costs (eq. 9, J_i^j = 1/2 m_i^j |p_i - c_i^j|^2; arrays ``[j, i]`` as `supply_env.coverage.Coverage`):
+
+* ``neighbourhood_cost``: robot i's own cost plus that of its Voronoi neighbours in each of
+  its partitions. Mass pushed onto a neighbour stays in the sum, so shedding does not pay.
+
+Rewards (`ShapedCostReward`), from a cost C (team J, or the neighbourhood cost):
+
+* ``"log"``: ``-log(C_{t+1} + eps)``, as `training.envs.LogCostReward`;
+* ``"log_delta"``: ``log(C_t + eps) - log(C_{t+1} + eps)``, the one-step improvement. It is
+  the potential-based shaping of the final log cost: over an episode the rewards sum to
+  ``log(C_0 + eps) - log(C_T + eps)``, so (with gamma = 1) maximising the return is
+  minimising the final cost, and each step is credited with what it changed.
+
+Features (`CentroidFeature`), appended after the env's observation:
+
+* ``"centroid"``: the offset from the robot to the mass-weighted mean of its cells' centroids
+  (sum_j m_i^j (c_i^j - p_i) / sum_j m_i^j), in units of one step's reach v_max dt, squashed
+  to ``o log(1 + |o|) / |o|`` (linear below one step, logarithmic far away), 2 entries. It is
+  computed from the robot's own cells only, like the observation's per-demand centroids.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo.utils import BaseParallelWrapper
+
+__all__ = [
+    "COST_TRANSFORMS",
+    "OBS_FEATURES",
+    "CentroidFeature",
+    "ShapedCostReward",
+    "centroid_offset",
+    "neighbourhood_cost",
+    "squash",
+]
+
+COST_TRANSFORMS = ("log", "log_delta")
+"""Reward transforms of `ShapedCostReward`."""
+
+OBS_FEATURES = ("none", "centroid")
+"""Values of obs_features: the env's layout, or `CentroidFeature` appended."""
+
+
+def neighbourhood_cost(cost: np.ndarray, member: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+    """(N,) cost of each robot's Voronoi neighbourhood: sum over its partitions j of
+    J_i^j + sum over neighbours l of i in partition j of J_l^j.
+
+    :param cost: (M, N) J_i^j (0 for non-members).
+    :param member: (M, N) bool.
+    :param neighbours: (M, N, N) bool, robots sharing a Voronoi edge in partition j.
+    """
+    cost = np.where(member, cost, 0.0)
+    around = np.einsum("jil,jl->ji", neighbours.astype(np.float64), cost)
+    return np.where(member, cost + around, 0.0).sum(axis=0)
+
+
+def centroid_offset(mass: np.ndarray, centroid: np.ndarray, member: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """(N, 2) mass-weighted mean of c_i^j - p_i over robot i's partitions (0 without mass).
+
+    :param mass: (M, N) m_i^j; :param centroid: (M, N, 2); :param member: (M, N) bool;
+    :param positions: (N, 2).
+    """
+    weights = np.where(member, mass, 0.0)
+    total = weights.sum(axis=0)
+    offsets = np.einsum("ji,jik->ik", weights, centroid - positions[None])
+    safe = np.where(total > 0, total, 1.0)
+    return np.where((total > 0)[:, None], offsets / safe[:, None], 0.0)
+
+
+def squash(offsets: np.ndarray) -> np.ndarray:
+    """``o log(1 + |o|) / |o|`` row-wise: about ``o`` for |o| << 1, logarithmic for large |o|."""
+    norm = np.linalg.norm(offsets, axis=-1, keepdims=True)
+    factor = np.where(norm > 0, np.log1p(norm) / np.where(norm > 0, norm, 1.0), 1.0)
+    return offsets * factor
+
+
+def _present_flags(infos: dict[str, dict]) -> dict[str, bool]:
+    return {a: bool(info.get("present", True)) for a, info in infos.items()}
+
+
+class ShapedCostReward(BaseParallelWrapper):
+    """Reward from the team cost J or the neighbourhood cost, as ``"log"`` or ``"log_delta"``.
+
+    :param env: a supply_env ParallelEnv (or a wrapper of one); its own reward is ignored.
+    :param cost: ``"team"`` (J from ``info``) or ``"neighbourhood"`` (`neighbourhood_cost`).
+    :param transform: one of `COST_TRANSFORMS`.
+    :param eps: floor inside the log (> 0).
+
+    Absent robots of a fixed roster get reward 0. ``info`` is unchanged.
+    """
+
+    def __init__(self, env: Any, cost: str, transform: str, eps: float):
+        super().__init__(env)
+        if cost not in ("team", "neighbourhood"):
+            raise ValueError(f"cost must be 'team' or 'neighbourhood', got {cost!r}")
+        if transform not in COST_TRANSFORMS:
+            raise ValueError(f"transform must be one of {COST_TRANSFORMS}, got {transform!r}")
+        if not eps > 0:
+            raise ValueError(f"eps must be > 0, got {eps!r}")
+        self.cost, self.transform, self.eps = cost, transform, float(eps)
+        self._previous: dict[str, float] = {}
+
+    def _log_costs(self, infos: dict[str, dict]) -> dict[str, float]:
+        base = self.env.unwrapped
+        if self.cost == "team":
+            team = next(iter(infos.values()))["team_cost"]
+            return {a: float(np.log(team + self.eps)) for a in base.present_agents}
+        cov = base.coverage
+        values = neighbourhood_cost(cov.cost, cov.member, cov.neighbours)
+        return {a: float(np.log(values[i] + self.eps)) for i, a in enumerate(base.present_agents)}
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        observations, infos = self.env.reset(seed=seed, options=options)
+        self._previous = self._log_costs(infos)
+        return observations, infos
+
+    def step(self, actions):
+        observations, _, terminations, truncations, infos = self.env.step(actions)
+        now = self._log_costs(infos)
+        present = _present_flags(infos)
+        rewards = {}
+        for agent in terminations:
+            if not present.get(agent, True) or agent not in now:
+                rewards[agent] = 0.0
+            elif self.transform == "log":
+                rewards[agent] = -now[agent]
+            else:
+                rewards[agent] = self._previous[agent] - now[agent]
+        self._previous = now
+        return observations, rewards, terminations, truncations, infos
+
+
+class CentroidFeature(BaseParallelWrapper):
+    """Append the squashed mass-weighted centroid offset (module docstring) to each observation.
+
+    Absent robots (fixed roster: an all-zero observation) get zeros. The observation space
+    grows by 2 entries, bounded by ``log(1 + 1e6)`` in each (no physical offset reaches 1e6 steps).
+    """
+
+    SIZE = 2
+
+    def __init__(self, env: Any):
+        super().__init__(env)
+        base_space = env.observation_space(env.possible_agents[0])
+        bound = np.float32(np.log1p(1e6))
+        self._space = spaces.Box(
+            low=np.concatenate([base_space.low, np.full(self.SIZE, -bound, np.float32)]),
+            high=np.concatenate([base_space.high, np.full(self.SIZE, bound, np.float32)]),
+            dtype=base_space.dtype,
+        )
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._space
+
+    def _features(self) -> dict[str, np.ndarray]:
+        base = self.env.unwrapped
+        cov, scenario = base.coverage, base.scenario
+        step = float(scenario.v_max) * float(scenario.dt)
+        values = squash(centroid_offset(cov.mass, cov.centroid, cov.member, np.asarray(base.positions)) / step)
+        bound = float(self._space.high[-1])
+        return {a: np.clip(values[i], -bound, bound) for i, a in enumerate(base.present_agents)}
+
+    def _extend(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        features = self._features()
+        zeros = np.zeros(self.SIZE)
+        return {
+            a: np.concatenate([obs, features.get(a, zeros)]).astype(self._space.dtype)
+            for a, obs in observations.items()
+        }
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        observations, infos = self.env.reset(seed=seed, options=options)
+        return self._extend(observations), infos
+
+    def step(self, actions):
+        observations, rewards, terminations, truncations, infos = self.env.step(actions)
+        return self._extend(observations), rewards, terminations, truncations, infos
