@@ -238,6 +238,8 @@ def model_metadata(cfg: TrainConfig, num_timesteps: int) -> dict[str, Any]:
         "cost_transform": cfg.cost_transform,
         "log_eps": cfg.log_eps,
         "env_kwargs": cfg.env_kwargs,
+        "obs_features": cfg.obs_features,
+        "roster": cfg.env_kwargs.get("roster", "fixed"),
         "seed": cfg.seed,
         "num_timesteps": int(num_timesteps),
         "training_seeds": [cfg.seed + c for c in range(cfg.n_envs)],
@@ -347,7 +349,9 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None
             from .evaluate import run_episode
 
             if self.env is None:
-                self.env = make_parallel_env(cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
+                self.env = make_parallel_env(
+                    cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs, obs_features=cfg.obs_features
+                )
             policy = learner_policy(self.model, self.model.get_vec_normalize_env())
             rows = [run_episode(self.env, policy, cfg.eval_seed + e) for e in range(cfg.eval_episodes)]
             final = float(np.median([r["J_final"] for r in rows]))
@@ -452,6 +456,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
             cfg.env_kwargs,
             cfg.cost_transform,
             cfg.log_eps,
+            cfg.obs_features,
         )
     )
     if state is not None:
