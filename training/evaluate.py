@@ -61,6 +61,10 @@ SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
 DEFAULT_MODEL = "paper1_ppo.zip"
 """File name of the committed model in training/models/ (the policy name ``default``)."""
 
+NAMED_MODELS = {"default": DEFAULT_MODEL, "scratch": "paper1_ppo_scratch.zip"}
+"""Policy names of committed models in training/models/: ``default`` (the best model) and
+``scratch`` (PPO from scratch, no imitation; docs/training.md)."""
+
 COST_INFO_KEYS = ("team_cost", "total_cost", "J")
 """Per-agent ``info`` keys searched (in order) for the team cost J."""
 
@@ -75,9 +79,9 @@ def parse_args(argv: list[str] | None = None) -> EvalConfig:
 # --------------------------------------------------------------------------------------------
 # policies: callables observations-dict -> actions-dict
 # --------------------------------------------------------------------------------------------
-def default_model_path() -> Path:
-    """Path of the committed model (installed as package data of supply_env.training)."""
-    return Path(str(resources.files("supply_env.training").joinpath("models", DEFAULT_MODEL)))
+def default_model_path(name: str = "default") -> Path:
+    """Path of a committed model (`NAMED_MODELS`, package data of supply_env.training)."""
+    return Path(str(resources.files("supply_env.training").joinpath("models", NAMED_MODELS[name])))
 
 
 class ModelPolicy:
@@ -159,12 +163,12 @@ def make_scripted(name: str, env: Any, scenario: str, seed: int, tau: float | No
 
 def model_path(spec: str) -> Path:
     """The model file a policy name stands for ("default": the committed model)."""
-    return default_model_path() if spec == "default" else Path(spec)
+    return default_model_path(spec) if spec in NAMED_MODELS else Path(spec)
 
 
 def check_policies(cfg: EvalConfig) -> None:
     """Every name of ``cfg.policies`` is usable, checked before any episode runs."""
-    valid = ", ".join(("default", *SCRIPTED))
+    valid = ", ".join((*NAMED_MODELS, *SCRIPTED))
     for spec in cfg.policies:
         if spec in SCRIPTED:
             if not is_supply_scenario(cfg.scenario) and spec != "random":
@@ -172,7 +176,7 @@ def check_policies(cfg: EvalConfig) -> None:
                     f"EvalConfig.policies: {spec!r} is only available for {SUPPLY_SCENARIOS}, not {cfg.scenario!r}"
                 )
             continue
-        if spec != "default" and Path(spec).suffix != ".zip":
+        if spec not in NAMED_MODELS and Path(spec).suffix != ".zip":
             raise ConfigError(f"EvalConfig.policies: unknown policy {spec!r} (valid: {valid}, or a model .zip file)")
         if not model_path(spec).is_file():
             raise ConfigError(f"EvalConfig.policies: model file {str(model_path(spec))!r} does not exist")
@@ -301,7 +305,10 @@ def make_policy(spec: Any, cfg: EvalConfig) -> tuple[Any, Any]:
     trained_on = policy.meta.get("scenario", cfg.scenario)
     if trained_on != cfg.scenario:
         print(f"note: {spec} was trained on {trained_on!r}, evaluated on {cfg.scenario!r}", file=sys.stderr)
-    return policy, make_parallel_env(cfg.scenario, cfg.max_cycles, "team", model_env_kwargs(policy.meta, cfg))
+    features = policy.meta.get("obs_features", "none")  # models before obs_features: the env's own layout
+    return policy, make_parallel_env(
+        cfg.scenario, cfg.max_cycles, "team", model_env_kwargs(policy.meta, cfg), obs_features=features
+    )
 
 
 def evaluate_policy(
