@@ -2,6 +2,7 @@
 
     python -m supply_env.training.curves runs/<run> --reference runs/<eval>/summary.csv \
         --out docs/figures/training_paper1.png
+    python -m supply_env.training.curves runs/<seed0> runs/<seed1> runs/<seed2> --reference ... --out seeds.png
 
 Panels: the periodic held-out evaluation (``eval.csv``: median final team cost J and median
 episode-averaged J over the same seeded episodes every time, log scale, with the reference
@@ -86,18 +87,65 @@ def plot_learning_curves(
     return out_png
 
 
+def plot_seed_curves(
+    run_dirs: list[str | Path],
+    out_png: str | Path,
+    title: str = "",
+    references: dict[str, tuple[float, float]] | None = None,
+) -> Path:
+    """Several runs (training seeds) on one figure: each run's periodic-evaluation median final
+    and episode-mean J (``eval.csv``), with the reference policies as dashed lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    references = references or {}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, key, index, label in (
+        (axes[0], "final_J_median", 0, "validation: final team cost J (median)"),
+        (axes[1], "mean_J_median", 1, "validation: episode-mean J (median)"),
+    ):
+        for r, run_dir in enumerate(run_dirs):
+            x, y = _series(_read_csv(Path(run_dir) / "eval.csv"), "timesteps", key)
+            ax.plot(x, y, "o-", ms=2.5, lw=1.2, color=colours[r % len(colours)], label=Path(run_dir).name)
+        for c, (name, values) in enumerate(references.items(), start=len(run_dirs)):
+            ax.axhline(values[index], ls="--", lw=1.0, color=colours[c % len(colours)], label=name)
+        ax.set_yscale("log")
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel("timesteps (robot slots)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return out_png
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line: plot a run folder's curves."""
     parser = argparse.ArgumentParser(
         prog="python -m supply_env.training.curves", description=(__doc__ or "").split("\n\n")[0]
     )
-    parser.add_argument("run_dir", help="training run folder (progress.csv, eval.csv)")
+    parser.add_argument(
+        "run_dirs", nargs="+", help="training run folder (progress.csv, eval.csv); several: one figure of their evals"
+    )
     parser.add_argument("--reference", default=None, help="summary.csv of an evaluation on the periodic-eval seeds")
     parser.add_argument("--out", default=None, help="PNG path (default: <run_dir>/learning_curves.png)")
     parser.add_argument("--title", default="", help="figure title")
     args = parser.parse_args(argv)
-    out = args.out or str(Path(args.run_dir) / "learning_curves.png")
-    print(plot_learning_curves(args.run_dir, out, args.title, read_references(args.reference)))
+    references = read_references(args.reference)
+    if len(args.run_dirs) > 1:
+        if args.out is None:
+            parser.error("--out is required with several run folders")
+        print(plot_seed_curves(args.run_dirs, args.out, args.title, references))
+        return 0
+    out = args.out or str(Path(args.run_dirs[0]) / "learning_curves.png")
+    print(plot_learning_curves(args.run_dirs[0], out, args.title, references))
     return 0
 
 
