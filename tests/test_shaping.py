@@ -7,8 +7,8 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from training.envs import make_parallel_env  # noqa: E402
-from training.shaping import centroid_offset, neighbourhood_cost, squash  # noqa: E402
+from supply_env.training.envs import make_parallel_env  # noqa: E402
+from supply_env.training.shaping import centroid_offset, neighbourhood_cost, squash  # noqa: E402
 
 
 def test_neighbourhood_cost_sums_own_and_neighbours_per_partition():
