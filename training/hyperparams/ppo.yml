@@ -38,6 +38,8 @@ mpe2_simple_spread:
 #     (own J_i falls, the held-out team J rose from ~2 to ~4e4 within 150k timesteps);
 #   * team cost on a log scale (below, with --bc-teacher none): held-out J rose from 2.3 to 29
 #     within 450k timesteps, worse than staying put.
+# (A from-scratch recipe that does learn, with a log-delta reward and a centroid feature:
+# ppo_scratch.yml.)
 # So the actor is warm-started by DAgger imitation of the Lloyd baseline (training/imitation.py;
 # Lloyd's move is a function of the local observation), then fine-tuned by PPO with a small
 # step size and exploration. Episodes of 250 steps (teams settle within about 200; the policy

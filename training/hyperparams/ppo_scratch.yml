@@ -41,4 +41,4 @@ paper1:
   total_timesteps: 450000
 
 paper2:
-  total_timesteps: 450000
+  total_timesteps: 200000
