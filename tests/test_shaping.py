@@ -88,3 +88,17 @@ def test_neighbourhood_reward_is_minus_log_of_the_neighbourhood_cost():
     values = neighbourhood_cost(cov.cost, cov.member, cov.neighbours)
     for i, a in enumerate(env.unwrapped.present_agents):
         assert rewards[a] == pytest.approx(-np.log(values[i] + eps), rel=1e-12)
+
+
+@pytest.mark.parametrize("name, features", [("default", "none"), ("scratch", "centroid")])
+def test_committed_models_get_the_layout_they_were_trained_on(name, features):
+    from supply_env.training.config import EvalConfig
+    from supply_env.training.evaluate import make_policy, run_episode
+
+    cfg = EvalConfig(policies=[name], episodes=1, max_cycles=3, env_kwargs={"tau": 32.0})
+    policy, env = make_policy(name, cfg)
+    assert policy.meta.get("obs_features", "none") == features
+    agent = env.possible_agents[0]
+    assert env.observation_space(agent).shape == policy.model.observation_space.shape
+    row = run_episode(env, policy, 10_000)
+    assert row["steps"] == 3 and np.isfinite(row["J_final"])
