@@ -112,7 +112,7 @@ class ShapedCostReward(BaseParallelWrapper):
         self._previous: dict[str, float] = {}
 
     def _log_costs(self, infos: dict[str, dict]) -> dict[str, float]:
-        base = self.env.unwrapped
+        base: Any = self.env.unwrapped  # the supply_env ParallelEnv (its coverage, positions)
         if self.cost == "team":
             team = next(iter(infos.values()))["team_cost"]
             return {a: float(np.log(team + self.eps)) for a in base.present_agents}
@@ -164,7 +164,7 @@ class CentroidFeature(BaseParallelWrapper):
         return self._space
 
     def _features(self) -> dict[str, np.ndarray]:
-        base = self.env.unwrapped
+        base: Any = self.env.unwrapped  # the supply_env ParallelEnv (its coverage, positions)
         cov, scenario = base.coverage, base.scenario
         step = float(scenario.v_max) * float(scenario.dt)
         values = squash(centroid_offset(cov.mass, cov.centroid, cov.member, np.asarray(base.positions)) / step)
