@@ -136,6 +136,12 @@ class TrainConfig:
     bc_log_std: float | None = -1.5
     """After the warm start, set the Gaussian's log std to this (exploration of the fine-tuning; None: keep)."""
 
+    # --- second phase (training/train.py) ----------------------------------------------------
+    init_from: str | None = None
+    """A model .zip (with its .vecnormalize.pkl) whose policy weights and normalisation statistics a new run starts from: a second training phase of an earlier run (None: a fresh network)."""
+    init_log_std: float | None = None
+    """With init_from: set the Gaussian's log std to this before learning (None: keep the model's)."""
+
     # --- PPO ----------------------------------------------------------------------------------
     learning_rate: float = 3e-4
     """Adam step size (initial value when learning_rate_schedule is linear)."""
