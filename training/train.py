@@ -399,6 +399,32 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None
     return callbacks + [TimestepBar()] if cfg.progress_bar else callbacks
 
 
+def start_from_model(model: Any, venv: Any, path: Path, log_std: float | None) -> None:
+    """Load ``path``'s policy (actor and critic) into ``model`` and its VecNormalize statistics
+    into ``venv``; then set the log std to ``log_std`` (None: keep)."""
+    import pickle
+
+    import torch
+    from stable_baselines3 import PPO
+
+    if not path.is_file():
+        raise ConfigError(f"TrainConfig.init_from: model file {str(path)!r} does not exist")
+    source = PPO.load(str(path), device="cpu")
+    if source.observation_space.shape != model.observation_space.shape:
+        raise ConfigError(
+            f"TrainConfig.init_from: {str(path)!r} has observations of shape {source.observation_space.shape}, "
+            f"this run {model.observation_space.shape} (obs_features or scenario differ)"
+        )
+    model.policy.load_state_dict(source.policy.state_dict())
+    stats = stem_of(path).with_name(stem_of(path).name + ".vecnormalize.pkl")
+    if stats.is_file() and hasattr(venv, "obs_rms"):
+        saved = pickle.loads(stats.read_bytes())
+        venv.obs_rms, venv.ret_rms = saved.obs_rms, saved.ret_rms
+    if log_std is not None:
+        with torch.no_grad():
+            model.policy.log_std.fill_(log_std)
+
+
 def planned_end(cfg: TrainConfig, rollout: int, start: int) -> int:
     """The timestep count the run ends at: PPO collects whole rollouts of ``rollout`` steps."""
     return start + rollout * math.ceil(max(cfg.total_timesteps - start, 0) / rollout)
@@ -506,6 +532,10 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
         )
     attach_active_mask(model)
     model.set_logger(ckpt.make_logger(run_dir, cfg.tensorboard, cfg.verbose, state))
+
+    # 4a. optional second phase: weights and normalisation statistics of an earlier model
+    if cfg.init_from is not None and resume is None:
+        start_from_model(model, venv, Path(cfg.init_from), cfg.init_log_std)
 
     # 4b. optional warm start of the actor by imitation of a scripted teacher (DAgger),
     #     checkpointed (resumable) before PPO starts
