@@ -102,3 +102,41 @@ def test_committed_models_get_the_layout_they_were_trained_on(name, features):
     assert env.observation_space(agent).shape == policy.model.observation_space.shape
     row = run_episode(env, policy, 10_000)
     assert row["steps"] == 3 and np.isfinite(row["J_final"])
+
+
+def test_start_from_model_copies_weights_sets_std_and_checks_the_layout():
+    import gymnasium as gym
+    import torch
+    from stable_baselines3 import PPO
+    from supply_env.training.config import ConfigError
+    from supply_env.training.evaluate import default_model_path
+    from supply_env.training.train import start_from_model
+
+    path = default_model_path("scratch")
+    source = PPO.load(str(path), device="cpu")
+
+    class Blank(gym.Env):
+        def __init__(self, observation_space, action_space):
+            self.observation_space, self.action_space = observation_space, action_space
+
+        def reset(self, seed=None, options=None):
+            return self.observation_space.sample() * 0, {}
+
+        def step(self, action):
+            return self.observation_space.sample() * 0, 0.0, True, False, {}
+
+    model = PPO(
+        "MlpPolicy",
+        Blank(source.observation_space, source.action_space),
+        n_steps=8,
+        batch_size=8,
+        policy_kwargs={"net_arch": {"pi": [128, 128], "vf": [128, 128]}, "activation_fn": torch.nn.Tanh},
+    )
+    start_from_model(model, None, path, -2.0)
+    for (name, mine), theirs in zip(model.policy.state_dict().items(), source.policy.state_dict().values()):
+        if name != "log_std":
+            assert torch.equal(mine, theirs), name
+    assert torch.all(model.policy.log_std == -2.0)
+    other = PPO("MlpPolicy", gym.make("Pendulum-v1"), n_steps=8, batch_size=8)
+    with pytest.raises(ConfigError, match="TrainConfig.init_from: .* has observations of shape"):
+        start_from_model(other, None, path, None)
