@@ -242,6 +242,37 @@ def _piece_bound(xs, ys, kernels, reach, precision_norm, relevance):
 
 
 @nb.njit(cache=True)
+def _piece_sharpness(xs, ys, kernels, relevance):
+    """Bound on how fast the responsibilities turn over on the convex hull of (xs, ys).
+
+    ``max_l |grad (y_l - y_ref)|`` (nats per unit length) over the robots l relevant on the
+    piece (as in `_piece_bound`), ``ref`` the largest kernel at the centroid. r_l is a softmax
+    of the affine y_l: it changes by ``O(1)`` across ``1 / |grad (y_l - y_ref)|`` and its poles
+    lie ``pi / |grad (y_l - y_ref)|`` off the real plane, which `_piece_bound`'s gradient of
+    log phi does not see (two robots either side of the demand: small gradient, sharp turn).
+    """
+    n_k = kernels.shape[1]
+    n_c = xs.shape[0]
+    best, ref = -np.inf, 0
+    for l in range(n_k):
+        s = 0.0
+        for c in range(n_c):
+            s += kernels[0, l] * xs[c] + kernels[1, l] * ys[c] + kernels[2, l]
+        if s > best:
+            best, ref = s, l
+    out = 0.0
+    for l in range(n_k):
+        gap = -np.inf
+        for c in range(n_c):
+            y_l = kernels[0, l] * xs[c] + kernels[1, l] * ys[c] + kernels[2, l]
+            y_r = kernels[0, ref] * xs[c] + kernels[1, ref] * ys[c] + kernels[2, ref]
+            gap = max(gap, y_l - y_r)
+        if gap >= -relevance:
+            out = max(out, np.hypot(kernels[0, l] - kernels[0, ref], kernels[1, l] - kernels[1, ref]))
+    return out
+
+
+@nb.njit(cache=True)
 def fan_triangles(vertices, counts, kernels, reach, precision_norm, relevance):
     """Fan triangles of every cell: corners (T, 3, 2), owning cell (T,), gradient bound (T,),
     longest side (T,)."""
@@ -321,8 +352,8 @@ def area_moments(
     """Quadrature moments of phi over every cell of one partition.
 
     Each triangle ``corners[t]`` (cell ``owner[t]``) is split into ``n_sub[t]^2`` congruent
-    sub-triangles carrying the collapsed Gauss ``rule`` (R, 3: u, v, weight; weights sum to
-    1/2). With omega = weight * phi * exp(-shift[cell]), it accumulates per cell:
+    sub-triangles carrying the area ``rule`` (R, 3: u, v, weight; weights sum to 1/2;
+    `quadrature.area_rule`). With omega = weight * phi * exp(-shift[cell]), it accumulates per cell:
 
     - ``moments[k]``    = sum omega [1, x, y]
     - ``self_moments[k]`` = sum omega r_k [1, x, y, xx, xy, yy]          (derivatives)
@@ -642,6 +673,10 @@ def partition_integrals(
 ):
     """`area_moments`, `edge_moments` and `assemble` for one partition, in one call.
 
+    Fan triangle t gets ``n^2`` sub-triangles, ``n = ceil(max(G_t, S_t) h_t / tau)`` with
+    ``tau`` here the nats per sub-triangle (`quadrature.piece_nats`), ``G_t = bound[t]`` the
+    gradient bound of log phi, ``S_t`` the responsibilities' sharpness (`_piece_sharpness`)
+    and ``h_t = longest[t]``.
     ``time_mode``: 0 none, 1 "paper", 2 "full". Returns mass (n,), log_mass (n,; -inf when
     empty), centroid (n, 2; the site when empty), points per cell (n,), then the outputs of
     `assemble` (zero-sized without ``derivatives``). Masses past float64's range come back as
@@ -649,8 +684,12 @@ def partition_integrals(
     """
     n = sites.shape[0]
     n_sub = np.empty(bound.shape[0], dtype=np.int64)
+    xs, ys = np.empty(3), np.empty(3)
     for t in range(bound.shape[0]):
-        n_sub[t] = max(1, int(np.ceil(bound[t] * longest[t] / tau)))
+        for c in range(3):
+            xs[c], ys[c] = corners[t, c, 0], corners[t, c, 1]
+        sharp = _piece_sharpness(xs, ys, kernels, relevance)
+        n_sub[t] = max(1, int(np.ceil(max(bound[t], sharp) * longest[t] / tau)))
     time_velocity = np.zeros((n, 2))
     sources = np.zeros((n, n), dtype=np.bool_)
     if derivatives and time_mode != 0:

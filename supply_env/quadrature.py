@@ -1,33 +1,39 @@
-"""Quadrature on convex cells and their edges, adaptive to the density's gradient (docs/maths.md §6).
+"""Quadrature on convex cells and their edges, adaptive to the density (docs/maths.md §6).
 
 Area integrals: each convex cell is triangulated as a fan, and each triangle is split into
-``n^2`` congruent sub-triangles with ``n = ceil(G * diam / piece_nats(tau))``, where ``G``
-bounds ``|grad log phi|`` on that triangle (`density.local_gradient_bound`; so log phi changes
-by at most ``piece_nats(tau) = tau * AREA_ORDER / TAU_ORDER`` across one sub-triangle); the
-points themselves are laid out on the fly by the compiled loop
-`supply_env._kernels.area_moments` (this module supplies the rules). Each sub-triangle gets a
-collapsed (Duffy) Gauss rule of ``order^2`` points, exact for polynomials of degree
-``2 * order - 1``.
+``n^2`` congruent sub-triangles with ``n = ceil(B * h / piece_nats(tau))``, ``h`` the
+triangle's longest side and ``B`` the larger of two local bounds (per metre) on that triangle:
 
-``tau`` counts nats of log phi per ``TAU_ORDER = 8`` nodes along a sub-triangle's side, so the
-points per unit of log phi -- the cost -- depend on ``tau`` alone, whatever the order: the
-order-10 rule spans 1.25 tau nats per sub-triangle with as many points per nat as the order-8
-rule on tau nats. For an integrand like ``exp(c x)`` across ``c`` nats the Gauss remainder
-falls like ``c^(2 order + 1) (order!)^4 / ((2 order + 1) ((2 order)!)^3)``, so at equal points
-the higher order wins (order 8 on 10 nats: ~2e-6; order 10 on 12.5 nats: ~6e-8); the
-derivatives need it (their interior and edge terms cancel up to 20-fold, docs/accuracy.md).
+- ``G``, the bound on ``|grad log phi|`` (`density.local_gradient_bound`), which sizes the
+  pieces for the mass: log phi changes by at most ``piece_nats(tau)`` across one;
+- ``S``, the sharpness of the responsibilities: ``max_l |grad (y_l - y_ref)|`` over the robots
+  l that matter on the triangle (``y_l`` the log-kernels, ``ref`` the largest one). The
+  derivatives integrate ``phi r_i``, and ``r_i`` is a softmax of the ``y_l``: it turns over
+  where two kernels cross, within ``~1 / S`` metres, and its complex poles lie ``pi / S`` from
+  the real plane. Where two far-apart robots share the demand's slope (``G`` small), only
+  ``S`` sees that turn, and a rule sized by ``G`` alone converged slowly there (the paper-2
+  derivative errors of docs/accuracy.md).
+
+The points are laid out on the fly by the compiled loop `supply_env._kernels.area_moments`
+(this module supplies the rules). Each sub-triangle gets the symmetric Xiao-Gimbutas rule of
+degree 25 (`triangle_rule`: 120 points, all weights positive, points inside), which integrates
+the near-exponential integrands far better per point than the collapsed (Duffy) Gauss rule of
+degree 19 (100 points) used before: at equal points per nat^2 (120 / 1.5^2 = 53 against
+100 / 1.25^2 = 64) the degree-25 rule is more accurate, and more degree per point is exactly
+what a large sub-triangle needs. ``tau`` counts nats per sub-triangle over
+``PIECE_NATS_PER_TAU = 1.5``.
 
 Edge integrals: Gauss-Legendre with ``EDGE_PIECES x EDGE_ORDER`` points on each of
-``ceil(G * len / piece_nats(tau))`` sub-segments. The edges carry only the derivatives (Reynolds transport, docs/maths.md §5), yet they
-set their accuracy: the shared-edge terms and the interior terms of ``dm/dp_i`` cancel to a
-few percent, so the edges need a far smaller relative error than the masses. With
-``order`` points a sub-segment across which log phi changes by ``c`` nats has relative
-error ~ ``(order!)^4 / ((2 order + 1) ((2 order)!)^3) c^(2 order + 1)``: 2e-3 for 6 points
-on 10 nats (what the derivatives showed before), 1e-13 for 12 points on 10 nats. Edge points
-are ~1-2 % of the area points, so the higher order is nearly free.
+``ceil(G * len / piece_nats(tau))`` sub-segments. The edges carry only the derivatives
+(Reynolds transport, docs/maths.md §5), yet they set their accuracy: the shared-edge terms
+and the interior terms of ``dm/dp_i`` cancel to a few percent, so the edges need a far smaller
+relative error than the masses. With ``order`` points a piece across which log phi changes by
+``c`` nats has relative error ~ ``(order!)^4 / ((2 order + 1) ((2 order)!)^3) c^(2 order + 1)``:
+2e-3 for 6 points on 10 nats, 1e-13 for 12 points on 10 nats, 1e-11 on 12 nats (a 24-nat
+sub-segment in two pieces, tau = 16). Edge points are ~1-2 % of the area points.
 
 ``tau`` is the one accuracy parameter: smaller is more accurate and slower (points grow like
-``1 / tau^2``). See `DEFAULT_TAU` for the measured trade-off.
+``1 / tau^2``). See `DEFAULT_TAU` and docs/accuracy.md for the measured trade-off.
 """
 
 from __future__ import annotations
@@ -37,28 +43,31 @@ from functools import cache, lru_cache
 import numpy as np
 from scipy.special import roots_jacobi, roots_legendre
 
+from supply_env import _triangle_rule
+
 __all__ = [
     "DEFAULT_TAU",
-    "AREA_ORDER",
-    "TAU_ORDER",
+    "AREA_DEGREE",
+    "PIECE_NATS_PER_TAU",
     "EDGE_ORDER",
     "EDGE_PIECES",
     "piece_nats",
     "triangle_rule",
+    "area_rule",
+    "collapsed_gauss_rule",
     "subtriangles",
     "segment_rule",
 ]
 
-#: Default accuracy: nats of log-density per TAU_ORDER nodes along a sub-triangle's side.
+#: Default accuracy of `coverage.evaluate`: sub-triangles of ``piece_nats(12) = 18`` nats.
 #: Measured by ``benchmarks/accuracy_study.py`` and ``bench_coverage.py`` (docs/accuracy.md).
-DEFAULT_TAU = 10.0
+DEFAULT_TAU = 12.0
 
-#: Collapsed Gauss order on each sub-triangle (order^2 points, degree 2*order - 1); 10 since the
-#: derivative study (docs/accuracy.md), 8 before.
-AREA_ORDER = 10
+#: Polynomial degree of the area rule on each sub-triangle (`triangle_rule`, 120 points).
+AREA_DEGREE = _triangle_rule.DEGREE
 
-#: The order ``tau`` is counted in: a sub-triangle spans ``tau * AREA_ORDER / TAU_ORDER`` nats.
-TAU_ORDER = 8
+#: Nats of log phi (or of the responsibilities' sharpness) per sub-triangle, per unit of tau.
+PIECE_NATS_PER_TAU = 1.5
 
 #: Gauss-Legendre points per edge piece (degree 23; see the module docstring and
 #: ``benchmarks/accuracy_study.py``).
@@ -68,13 +77,10 @@ EDGE_ORDER = 12
 EDGE_PIECES = 2
 
 
-def piece_nats(tau: float, order: int | None = None) -> float:
-    """Largest change of log phi across one sub-triangle (and edge sub-segment) at accuracy tau.
-
-    ``tau * order / TAU_ORDER`` with ``order = AREA_ORDER`` by default: as many points per nat
-    of log phi as ``TAU_ORDER`` nodes per ``tau`` nats (module docstring).
-    """
-    return float(tau) * (AREA_ORDER if order is None else order) / TAU_ORDER
+def piece_nats(tau: float) -> float:
+    """Largest change (nats) of log phi, or of the responsibilities, across one sub-triangle
+    (and edge sub-segment) at accuracy tau: ``PIECE_NATS_PER_TAU * tau``."""
+    return PIECE_NATS_PER_TAU * float(tau)
 
 
 @cache
@@ -94,18 +100,32 @@ def _duffy_rule(order: int) -> tuple[np.ndarray, np.ndarray]:
     return points, W.reshape(-1)
 
 
-@lru_cache(maxsize=256)
-def triangle_rule(order: int = AREA_ORDER) -> tuple[np.ndarray, np.ndarray]:
-    """The collapsed Gauss rule of one sub-triangle, on the reference triangle.
+def collapsed_gauss_rule(order: int) -> tuple[np.ndarray, np.ndarray]:
+    """The collapsed (Duffy) Gauss rule of ``order^2`` points (degree ``2 order - 1``), read-only.
 
-    Returns read-only (points (order^2, 2), weights) with weights summing to 1/2 (the area).
-    The sub-triangles themselves are laid out by `_kernels.area_moments` (and `subtriangles`).
+    The area rule before the Xiao-Gimbutas one; kept for ``benchmarks/accuracy_study.py``'s
+    comparison. Weights sum to 1/2.
     """
-    base_pts, base_w = _duffy_rule(order)
+    base_pts, base_w = _duffy_rule(int(order))
     pts, w = np.array(base_pts, dtype=np.float64), np.array(base_w, dtype=np.float64)
     pts.setflags(write=False)
     w.setflags(write=False)
     return pts, w
+
+
+def triangle_rule() -> tuple[np.ndarray, np.ndarray]:
+    """The area rule of one sub-triangle, on the reference triangle (0, 0), (1, 0), (0, 1).
+
+    Xiao-Gimbutas, degree `AREA_DEGREE` = 25: read-only (points (120, 2), weights (120,)),
+    weights positive and summing to 1/2 (the area). The sub-triangles themselves are laid
+    out by `_kernels.area_moments` (and `subtriangles`).
+    """
+    return _triangle_rule.RULE[:, :2], _triangle_rule.RULE[:, 2]
+
+
+def area_rule() -> np.ndarray:
+    """`triangle_rule` as the (R, 3) rows u, v, weight that `_kernels.area_moments` takes."""
+    return _triangle_rule.RULE
 
 
 @lru_cache(maxsize=64)

@@ -145,28 +145,14 @@ def _derivative_error(cov, ref):
     return worst
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        "paper1",
-        "bunched",
-        "sigma",
-        "hardware",
-        pytest.param(
-            "paper2",
-            marks=pytest.mark.xfail(
-                strict=True, reason="dJ/dp 2.2e-6: quadrature error amplified by cancellation (docs/accuracy.md)"
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("name", ["paper1", "paper2", "bunched", "sigma", "hardware"])
 def test_default_derivative_accuracy(name):
     """Default tau: every self derivative within 1e-6 relative of a tight run (issue 14).
 
-    The reference (tau = 2) is within ~1e-11 of tau = 1. Measured at the default tau (order 10,
-    12-point edge rule): < 3e-7 on the passing states (benchmarks/accuracy_study.py), a
-    3-fold margin; with the old order-8, 6-point-edge rule bunched gave 4.1e-5. The paper-2
-    case's interior and edge terms cancel 11-fold and its dJ/dp is still 2.2e-6 off.
+    The reference (tau = 2) is within ~1e-11 of tau = 1. Measured at the default tau (degree-25
+    rule sized by the gradient and the responsibilities' sharpness): <= 8.3e-8 over 42 states
+    (benchmarks/accuracy_study.py, docs/accuracy.md), a 12-fold margin. paper2 (seed 5), whose
+    interior and edge terms cancel 11-fold, was 2.2e-6 off with the order-10 collapsed rule.
     """
     sc = CASES[name]
     velocities = np.full((sc.num_robots, 2), 0.01)

@@ -123,13 +123,18 @@ def test_area_moments_lay_out_the_same_sub_triangles_as_quadrature():
     and weights give moments that agree to summation rounding and the compiled exp (1e-11
     relative here). The triangles are sized as `coverage` sizes them at the environment's
     ``tau = 16`` (``n = ceil(G h / tau)``), where the quadrature error is ~1e-7: any other
-    layout of the same rule (checked: the mirror image ``u <-> v`` of the same sub-triangles)
-    would differ by that much, so the test sees a wrong layout."""
+    layout of the same rule would differ by that much, so the test sees a wrong layout. The
+    area rule is symmetric (any vertex order of a sub-triangle gives the same points), so the
+    check that a wrong layout shows uses the asymmetric collapsed Gauss rule and its mirror
+    image ``u <-> v``; both rules go through the same loop."""
     rng = np.random.default_rng(20262)
-    rule = np.column_stack(quadrature.triangle_rule())
+    symmetric = np.column_stack(quadrature.triangle_rule())
+    rule = np.column_stack(quadrature.collapsed_gauss_rule(10))
     mirrored = rule[:, [1, 0, 2]]
     layout_gap = 0.0
-    for _ in range(DRAWS // 2):
+    for draw in range(DRAWS // 2):
+        if draw % 2:
+            rule, symmetric = symmetric, rule
         precision, mu, sites, base, kernels = _random_density(rng, 2.0)
         triangle = rng.uniform(-2.0, 2.0, (3, 2))
         e1, e2 = triangle[1] - triangle[0], triangle[2] - triangle[0]
@@ -156,6 +161,9 @@ def test_area_moments_lay_out_the_same_sub_triangles_as_quadrature():
         reference, count = _numpy_moments(triangle, n, rule, base, kernels, shift[0])
         assert num_points[0] == count
         np.testing.assert_allclose(moments[0], reference, rtol=1e-11, atol=1e-11 * abs(reference[0]))
+        if draw % 2:
+            rule, symmetric = symmetric, rule
+            continue
         other, _ = _numpy_moments(triangle, n, mirrored, base, kernels, shift[0])
         layout_gap = max(layout_gap, np.max(np.abs(other - reference)) / abs(reference[0]))
     assert layout_gap > 1e-9

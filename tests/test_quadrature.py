@@ -1,0 +1,87 @@
+"""The quadrature rules themselves, and the accuracy the controller sees at the env's tau.
+
+The area rule (Xiao-Gimbutas, degree 25) is a table; these tests are what makes it trusted:
+every monomial up to its degree integrated exactly, positive weights, points inside. The
+QP-velocity test holds the environment's default accuracy to issue 14's 1e-5 ``v_max``.
+"""
+
+from __future__ import annotations
+
+from math import factorial
+
+import numpy as np
+import pytest
+
+from supply_env import quadrature, scenarios
+from supply_env.controllers import QPController
+from supply_env.env import DEFAULT_TAU as ENV_TAU
+from supply_env.simulation import simulate
+
+
+def _monomial_errors(points, weights, degree):
+    """Relative error of sum w u^a v^b against a! b! / (a + b + 2)! for every a + b == degree."""
+    u, v = points[:, 0], points[:, 1]
+    out = []
+    for a in range(degree + 1):
+        b = degree - a
+        exact = factorial(a) * factorial(b) / factorial(a + b + 2)
+        out.append(abs(float(np.sum(weights * u**a * v**b)) - exact) / exact)
+    return np.array(out)
+
+
+def test_area_rule_is_exact_to_degree_25_with_positive_weights_inside():
+    points, weights = quadrature.triangle_rule()
+    assert points.shape == (120, 2) and weights.shape == (120,)
+    assert quadrature.AREA_DEGREE == 25
+    assert np.all(weights > 0)
+    assert np.all(points > 0) and np.all(points.sum(axis=1) < 1)
+    for degree in range(quadrature.AREA_DEGREE + 1):
+        # 120 terms of size <= 1/2 each: rounding ~1e-15 relative; a wrong digit in the table
+        # shows as >= 1e-13
+        assert _monomial_errors(points, weights, degree).max() < 1e-13, degree
+    # and no more: degree 26 is beyond the rule (the check above can fail)
+    assert _monomial_errors(points, weights, 26).max() > 1e-10
+
+
+def test_area_rule_matches_its_kernel_layout():
+    rule = quadrature.area_rule()
+    points, weights = quadrature.triangle_rule()
+    assert rule.shape == (120, 3) and rule.flags.c_contiguous and not rule.flags.writeable
+    np.testing.assert_array_equal(rule[:, :2], points)
+    np.testing.assert_array_equal(rule[:, 2], weights)
+
+
+@pytest.mark.parametrize("order", [2, 5, 10])
+def test_collapsed_gauss_rule_degree(order):
+    points, weights = quadrature.collapsed_gauss_rule(order)
+    assert len(weights) == order * order
+    assert _monomial_errors(points, weights, 2 * order - 1).max() < 1e-13
+
+
+def test_piece_nats_is_linear_in_tau():
+    assert quadrature.piece_nats(10.0) == pytest.approx(10.0 * quadrature.PIECE_NATS_PER_TAU)
+    assert quadrature.piece_nats(2.0) * 8 == pytest.approx(quadrature.piece_nats(16.0))
+
+
+@pytest.mark.slow
+def test_qp_velocities_at_the_env_tau_within_1e5_vmax():
+    """Issue 14: at the env's tau the QP controller's velocities (known and hidden capacity)
+    stay within 1e-5 v_max of a tight evaluation (tau = 2, itself within ~1e-9 v_max of
+    tau = 1), on states along QP trajectories of both paper scenarios.
+
+    Measured (docs/accuracy.md): worst 2.6e-6 v_max at tau = 20 over 32 such states (the
+    old rule at tau = 16: 1.3e-5 / 2.7e-5), so the bound holds with a ~4-fold margin.
+    """
+    worst = 0.0
+    for k in (1, 2):
+        for seed in (0, 1):
+            sc = scenarios.paper(k, seed=seed)
+            traj = simulate(sc, QPController(tau=ENV_TAU), 33, tau=ENV_TAU)
+            for step in (0, 10, 33):
+                p = traj.positions[step]
+                prev = traj.velocities[step - 1] if step > 0 else np.zeros((sc.num_robots, 2))
+                for hidden in (False, True):
+                    coarse = QPController(hidden_capacity=hidden, tau=ENV_TAU).velocities(sc, p, prev)
+                    tight = QPController(hidden_capacity=hidden, tau=2.0).velocities(sc, p, prev)
+                    worst = max(worst, float(np.abs(coarse - tight).max()) / sc.v_max)
+    assert worst <= 1e-5, worst
