@@ -30,7 +30,6 @@ scale (they are real: masses span ~1e-19 ... 1e7 on the paper's scenarios).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cache
 
 import numpy as np
 
@@ -194,8 +193,8 @@ def evaluate(
         time_mode: "paper" (appendix: domain held fixed, density change from every other
             robot of the partition), "full" (also the motion of the shared edges), or "none".
         tau: quadrature accuracy, nats of log-density per 8 quadrature nodes along a
-            sub-triangle's side (`quadrature.piece_nats`); smaller is more accurate (error
-            ~ tau^21, points ~ 1/tau^2). None uses `quadrature.DEFAULT_TAU`.
+            sub-triangle over 1.5 (`quadrature.piece_nats`); smaller is more accurate and
+            slower (points ~ 1/tau^2). None uses `quadrature.DEFAULT_TAU`.
         neighbours_only: with time_mode "paper", sum the time derivative over Voronoi
             neighbours only, as the paper's appendix literally writes (docs/maths.md §5.2 explains why
             the default sums over the whole partition).
@@ -417,12 +416,6 @@ def evaluate(
     )
 
 
-@cache
-def _area_rule_cached(order: int) -> np.ndarray:
-    points, weights = quadrature.triangle_rule(order)
-    return np.ascontiguousarray(np.column_stack([points, weights]))
-
-
 def _area_rule() -> np.ndarray:
-    """(R, 3) u, v, weight of the collapsed Gauss rule of order `quadrature.AREA_ORDER`."""
-    return _area_rule_cached(quadrature.AREA_ORDER)
+    """(R, 3) u, v, weight of the area rule on each sub-triangle (`quadrature.area_rule`)."""
+    return quadrature.area_rule()
