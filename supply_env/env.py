@@ -75,12 +75,13 @@ __all__ = [
 ]
 
 #: Quadrature accuracy the environment uses by default (``evaluate``'s ``tau``; larger is
-#: coarser and faster). Coarser than `supply_env.quadrature.DEFAULT_TAU` (10), about 35 % less
-#: time per step: on the paper's scenarios, the maths test cases and the hardware arena every
-#: robot's cost and the team cost stay within 1e-5 relative of an accurate evaluation (the
-#: issue allows 1e-4; ``tests/test_env.py::test_default_tau_reward_accuracy``). With the
-#: order-8 rule the error jumps to ~2e-4 at tau = 24, hence 16 and not more.
-DEFAULT_TAU = 16.0
+#: coarser and faster). Coarser than `supply_env.quadrature.DEFAULT_TAU` (12): about half the
+#: quadrature points of the old default (16 with the order-10 collapsed rule) with the QP
+#: controller's velocities within 2.6e-6 v_max of a tight evaluation along the paper's
+#: trajectories (issue 14 asks 1e-5; ``tests/test_quadrature.py``) and every robot's cost
+#: within 1e-4 relative (``tests/test_env.py::test_default_tau_reward_accuracy``); see
+#: docs/accuracy.md.
+DEFAULT_TAU = 20.0
 
 #: Nearest robots in each observation by default: the mean number of Voronoi neighbours of a
 #: planar point set is 6, so this covers a typical cell's neighbourhood.
