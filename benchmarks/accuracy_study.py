@@ -1,34 +1,34 @@
-"""Quadrature accuracy against cost: the study behind `quadrature.AREA_ORDER`, `EDGE_ORDER`, the taus.
+"""Quadrature accuracy against cost, per component: the study behind `quadrature`'s rule and the taus.
 
-Two tables.
+For every quadrature scheme and accuracy ``tau`` it integrates the same states and prints, per
+state family (paper scenarios 1 and 2 at their initial positions for ``--seeds`` draws each,
+teams bunched in a corner, non-identity Sigma, the hardware arena), the area points per cell
+and the worst error against a tight reference:
 
-1. Masses, centroids, costs (``--orders``, ``--taus``). For every collapsed-Gauss order and
-   accuracy ``tau``, integrates the same states (paper scenarios 1 and 2 at their initial
-   positions for a few seeds, plus a scenario-1 team bunched in a corner, where adaptive
-   subdivision matters most) and prints the area points per cell and the worst error against
-   a tight reference (order 8, ``tau = 2``):
+- ``m``: max relative error of the cell masses;
+- ``dm/dp in``, ``dm/dp edge``, ``dc/dp in``, ``dc/dp edge``: the self derivatives split into
+  their interior integral (the density's change) and their shared-edge integrals (the cell's
+  change, docs/maths.md §5). The two parts cancel up to 20-fold, so each part's error is
+  reported over the norm of the *whole* derivative (the parts' errors add up to the whole's).
+  The edge part of ``dc/dp`` includes the area's error through ``1/m`` and ``c``;
+- ``dm/dp``, ``dc/dp``, ``dJ/dp``: the whole derivatives' max relative error (``|err| / |ref|``
+  per cell, Euclidean / Frobenius norms).
 
-   - ``m``: max relative error of the cell masses; ``c``: max centroid error over the diameter;
-   - ``J``: max relative error of the total cost (the env's reward must stay within 1e-4);
-   - ``dJ/dp``: max error of the controller's gradient over its own norm (plus 1e-3 J_i, so
-     cells with a vanishing gradient do not dominate).
+Schemes (``--schemes``; the compiled kernels of `coverage.evaluate`, with the sizing and rule
+swapped):
 
-2. Derivatives by component (``--deriv-taus``, ``--edge-orders``). The self derivatives
-   ``dm/dp_i`` and ``dc/dp_i`` are an interior integral (the density's change) plus one
-   integral per shared edge (the cell's change, docs/maths.md §5); the two parts cancel to a few
-   percent, so each part's error is reported over the norm of the *whole* derivative, per
-   state family (paper scenarios, bunched team, non-identity Sigma, hardware arena), against
-   a tight reference (``tau = 1``, edges with 4 x 16 Gauss-Legendre points per sub-segment).
-   ``dm/dp``, ``dc/dp``, ``dJ/dp``: the whole derivatives' max relative error (``|err| / |ref|``
-   per cell, Euclidean / Frobenius norms). The edge part's error includes the area's through
-   ``1/m`` and ``c``, so it never drops below the interior's.
+- ``old``: the collapsed (Duffy) Gauss rule of order 10 (100 points, degree 19) on
+  sub-triangles sized by the gradient bound ``G`` alone, ``1.25 tau`` nats each (the code
+  before the degree-25 rule);
+- ``xg25-G``: the Xiao-Gimbutas degree-25 rule (120 points), sized by ``G`` alone,
+  ``1.5 tau`` nats;
+- ``now``: the degree-25 rule sized by ``max(G, S)``, ``S`` the responsibilities' sharpness
+  (`_kernels.subdivisions`, what `evaluate` does).
 
-Pick, for each target error, the cheapest row: `evaluate`'s default (``DEFAULT_TAU = 10``),
-the env's (``env.DEFAULT_TAU = 16``) and ``EDGE_ORDER`` come from these tables.
+Reference: the collapsed order-8 rule at ``tau = 1`` sized by ``max(G, S)``, edges with 4 x 16
+Gauss-Legendre points per sub-segment (a different rule from every scheme measured).
 
-    python benchmarks/accuracy_study.py [--orders 4 6 8] [--taus 6 8 12 16 24] [--seeds 4]
-                                        [--deriv-taus 4 10 16] [--edge-orders 6 12]
-                                        [--deriv-orders 8 10] [--skip-area]
+    python benchmarks/accuracy_study.py [--seeds 16] [--taus 10 12 16 20 24] [--schemes old xg25-G now]
 """
 
 from __future__ import annotations
@@ -36,28 +36,34 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+from tqdm import tqdm
 
 from supply_env import _kernels, coverage, density, quadrature, scenarios
-from supply_env.coverage import evaluate
 from supply_env.geometry import voronoi_tolerances
 
 
-def cases(seeds: int):
-    """(name, scenario, positions) of the states integrated."""
+def _rows(points_weights) -> np.ndarray:
+    points, weights = points_weights
+    return np.ascontiguousarray(np.column_stack([points, weights]))
+
+
+#: name -> (area rule (R, 3), nats per sub-triangle per unit tau, size by max(G, S) as well)
+SCHEMES = {
+    "old": (_rows(quadrature.collapsed_gauss_rule(10)), 1.25, False),
+    "xg25-G": (quadrature.area_rule(), quadrature.PIECE_NATS_PER_TAU, False),
+    "now": (quadrature.area_rule(), quadrature.PIECE_NATS_PER_TAU, True),
+}
+REFERENCE = (_rows(quadrature.collapsed_gauss_rule(8)), 1.0, True)
+REFERENCE_TAU = 1.0
+
+
+def states(seeds: int):
+    """(family, scenario, positions) of the states integrated: the families issue 14 names."""
     out = []
     for seed in range(seeds):
         for k in (1, 2):
             sc = scenarios.paper(k, seed=seed)
-            out.append((f"paper{k} seed {seed}", sc, sc.positions))
-    sc = scenarios.paper(1, seed=7)
-    bunched = -0.9 + 0.1 * np.random.default_rng(1).random((sc.num_robots, 2))
-    out.append(("paper1 bunched in a corner", sc, bunched))
-    return out
-
-
-def derivative_cases(seeds: int):
-    """(family, scenario, positions) for the derivative table: the families the issue names."""
-    out = [("paper", sc, p) for name, sc, p in cases(seeds) if not name.endswith("corner")]
+            out.append(("paper", sc, sc.positions))
     sc = scenarios.paper(1, seed=7)
     rng = np.random.default_rng(42)
     out.append(("bunched", sc, -0.97 + 0.15 * rng.random((sc.num_robots, 2))))
@@ -71,30 +77,23 @@ def derivative_cases(seeds: int):
     return out
 
 
-def errors(coverage, reference, scenario) -> tuple[float, float, float, float]:
-    member = reference.member
-    m = np.max(np.abs(coverage.mass - reference.mass)[member] / reference.mass[member])
-    c = np.max(np.abs(coverage.centroid - reference.centroid)[member]) / scenario.diameter
-    j = abs(coverage.total_cost - reference.total_cost) / reference.total_cost
-    norm = np.linalg.norm(reference.dcost_dp, axis=-1) + 1e-3 * np.abs(reference.cost)
-    g = np.linalg.norm(coverage.dcost_dp - reference.dcost_dp, axis=-1)[member] / norm[member]
-    return float(m), float(c), float(j), float(np.max(g))
+def integrate(scenario, positions, tau: float, scheme, edge_rule) -> list[dict]:
+    """Masses, points and the interior and edge parts of every cell's dm/dp_i, dc/dp_i.
 
-
-def derivative_parts(scenario, positions, tau: float, edge_rule: tuple[np.ndarray, np.ndarray]) -> list[dict]:
-    """Interior and edge parts of every cell's dm/dp_i and dc/dp_i, partition by partition.
-
-    Runs the same compiled steps as `coverage.evaluate` (cells, area moments, edge moments,
-    assembly) and assembles twice: without the edges (the interior part) and with them.
+    Runs the compiled steps of `coverage.evaluate` (cells, area moments, edge moments,
+    assembly) with the scheme's rule and sizing, and assembles twice: without the edges (the
+    interior part) and with them. One dict per partition.
     """
+    rule, nats_per_tau, sharp = scheme
     p = np.asarray(positions, dtype=np.float64)
     origin = scenario.region.mean(axis=0)
     region = scenario.region - origin
     precision = scenario.precision
     precision_norm = float(np.linalg.norm(precision, 2))
     two_a = 2.0 * precision
-    rule = coverage._area_rule()
     nodes, weights = edge_rule
+    span = nats_per_tau * tau  # nats per sub-triangle and per edge sub-segment, as evaluate
+    relevance = density.RELEVANCE_NATS
     local = np.full(scenario.num_robots, -1, dtype=np.int64)
     out = []
     for j in range(scenario.num_demands):
@@ -110,7 +109,6 @@ def derivative_parts(scenario, positions, tau: float, edge_rule: tuple[np.ndarra
             precision, mu, scenario.total_demand[j], sites, scenario.kernel_weights[j, idx]
         )
         reach = np.hypot(*(sites - mu).T)
-        relevance = density.RELEVANCE_NATS
         vertices, tags, counts, degenerate, _, corners, owner, bound, longest = _kernels.partition_setup(
             region, sites, idx, local, *voronoi_tolerances(scenario.diameter), kernels, reach, precision_norm, relevance
         )
@@ -118,10 +116,12 @@ def derivative_parts(scenario, positions, tau: float, edge_rule: tuple[np.ndarra
             corners, owner, bound, longest = coverage._prune(
                 corners, owner, bound, longest, n, base, kernels, precision_norm, mu, sites
             )
-        span = quadrature.piece_nats(tau)  # as evaluate: nats per sub-triangle and edge sub-segment
-        n_sub = np.maximum(1, np.ceil(bound * longest / span)).astype(np.int64)
+        if sharp:
+            n_sub = _kernels.subdivisions(corners, bound, longest, kernels, relevance, span)
+        else:
+            n_sub = np.maximum(1, np.ceil(bound * longest / span)).astype(np.int64)
         still, none = np.zeros((n, 2)), np.zeros((n, n), dtype=np.bool_)
-        shift, moments, self_moments, time_moments, pair_moments, _ = _kernels.area_moments(
+        shift, moments, self_moments, time_moments, pair_moments, points = _kernels.area_moments(
             corners, owner, n_sub, n, rule, base, kernels, sites, still, none, True, False
         )
         edges = _kernels.edge_moments(
@@ -135,7 +135,7 @@ def derivative_parts(scenario, positions, tau: float, edge_rule: tuple[np.ndarra
             reach,
             precision_norm,
             relevance,
-            tau,
+            span,
             shift,
             nodes,
             weights,
@@ -145,14 +145,18 @@ def derivative_parts(scenario, positions, tau: float, edge_rule: tuple[np.ndarra
         no_edges = tuple(e[:0] for e in edges)
         dm_in, dc_in, *_ = _kernels.assemble(*area, *no_edges, still, dead, False, False)
         dm, dc, *_ = _kernels.assemble(*area, *edges, still, dead, False, False)
-        mass = moments[:, 0] * np.exp(shift)
+        # log-mass: masses span many decades; their relative error is what the table reports
+        log_mass = np.log(np.where(dead, 1.0, moments[:, 0])) + shift
         centroid = moments[:, 1:] / np.where(dead, 1.0, moments[:, 0])[:, None]
+        mass = np.exp(log_mass)
         # dJ/dp_i = m (p - c)^T (I - dc/dp_i) + 1/2 |p - c|^2 dm/dp_i
         offset = sites - centroid
         dj = mass[:, None] * (offset - np.einsum("na,nab->nb", offset, dc)) + 0.5 * np.sum(offset**2, 1)[:, None] * dm
         out.append(
             dict(
                 live=~dead,
+                log_mass=log_mass,
+                points=points,
                 dm_interior=dm_in,
                 dm_edges=dm - dm_in,
                 dm=dm,
@@ -165,94 +169,70 @@ def derivative_parts(scenario, positions, tau: float, edge_rule: tuple[np.ndarra
     return out
 
 
-def derivative_table(states, taus, edge_orders, area_orders) -> None:
-    """Print the derivative table (module docstring, 2)."""
-    tight = quadrature.segment_rule(4, 16)
-    default_order = quadrature.AREA_ORDER
-    try:
-        quadrature.AREA_ORDER = 8
-        refs = [derivative_parts(sc, p, 1.0, tight) for _, sc, p in states]
-        for order in area_orders:
-            quadrature.AREA_ORDER = order
-            _derivative_rows(states, refs, taus, edge_orders, order)
-    finally:
-        quadrature.AREA_ORDER = default_order
+COLUMNS = ["pts/cell", "m", "dm/dp in", "dm/dp edge", "dc/dp in", "dc/dp edge", "dm/dp", "dc/dp", "dJ/dp"]
 
 
-def _derivative_rows(states, refs, taus, edge_orders, area_order) -> None:
-    families = list(dict.fromkeys(f for f, _, _ in states))
+def _norm(x, axes):
+    return np.sqrt(np.sum(x**2, axis=axes))
+
+
+def cell_errors(c: dict, r: dict) -> list[float]:
+    """The worst error of each COLUMNS entry (after pts/cell) over one partition's live cells."""
+    live = r["live"]
+    row = [np.max(np.abs(np.expm1(c["log_mass"] - r["log_mass"]))[live], initial=0.0)]
+    for key, axes in (("dm", -1), ("dc", (-2, -1))):
+        whole = _norm(r[key], axes)
+        for part in ("interior", "edges"):
+            err = _norm(c[f"{key}_{part}"] - r[f"{key}_{part}"], axes)
+            row.append(np.max((err / whole)[live], initial=0.0))
+    for key, axes in (("dm", -1), ("dc", (-2, -1)), ("dj", -1)):
+        err = _norm(c[key] - r[key], axes)
+        row.append(np.max((err / _norm(r[key], axes))[live], initial=0.0))
+    return row
+
+
+def table(cases, taus, scheme_names, edge_order: int) -> None:
+    edge_rule = quadrature.segment_rule(quadrature.EDGE_PIECES, edge_order)
+    refs = [
+        integrate(sc, p, REFERENCE_TAU, REFERENCE, quadrature.segment_rule(4, 16))
+        for _, sc, p in tqdm(cases, desc="reference", leave=False)
+    ]
+    families = list(dict.fromkeys(f for f, _, _ in cases))
     print(
-        f"\n{len(states)} states; area order {area_order}; reference: order 8, tau = 1, edges 4 x 16 points; "
-        "errors over |whole derivative|"
+        f"{len(cases)} states; reference: collapsed order 8, tau = 1, sized by max(G, S), edges 4 x 16 points; "
+        f"edges {quadrature.EDGE_PIECES} x {edge_order} points; derivative parts' errors over |whole derivative|"
     )
-    columns = ["dm/dp in", "dm/dp edge", "dc/dp in", "dc/dp edge", "dm/dp", "dc/dp", "dJ/dp"]
-    print(f"{'family':<11} {'tau':>4} {'edge':>4} " + " ".join(f"{c:>10}" for c in columns))
-    for tau in taus:
-        for order in edge_orders:
-            rule = quadrature.segment_rule(quadrature.EDGE_PIECES, order)
-            worst = {f: np.zeros(len(columns)) for f in families}
-            for (family, sc, p), ref in zip(states, refs):
-                for r, c in zip(ref, derivative_parts(sc, p, tau, rule)):
-                    live = r["live"]
-                    row = []
-                    for key, axes in (("dm", -1), ("dc", (-2, -1))):
-                        whole = np.sqrt(np.sum(r[key] ** 2, axis=axes))
-                        for part in ("interior", "edges"):
-                            err = np.sqrt(np.sum((c[f"{key}_{part}"] - r[f"{key}_{part}"]) ** 2, axis=axes))
-                            row.append(np.max((err / whole)[live], initial=0.0))
-                    for key, axes in (("dm", -1), ("dc", (-2, -1)), ("dj", -1)):
-                        err = np.sqrt(np.sum((c[key] - r[key]) ** 2, axis=axes))
-                        row.append(np.max((err / np.sqrt(np.sum(r[key] ** 2, axis=axes)))[live], initial=0.0))
-                    worst[family] = np.maximum(worst[family], row)
+    print(f"{'family':<11} {'scheme':<7} {'tau':>4} " + " ".join(f"{c:>10}" for c in COLUMNS))
+    for name in scheme_names:
+        for tau in taus:
+            worst = {f: np.zeros(len(COLUMNS) - 1) for f in families}
+            points = {f: [0, 0] for f in families}
+            for (family, sc, p), ref in zip(cases, refs):
+                for c, r in zip(integrate(sc, p, tau, SCHEMES[name], edge_rule), ref):
+                    worst[family] = np.maximum(worst[family], cell_errors(c, r))
+                    points[family][0] += int(c["points"][r["live"]].sum())
+                    points[family][1] += int(r["live"].sum())
             for family in families:
+                per_cell = points[family][0] / max(points[family][1], 1)
                 print(
-                    f"{family:<11} {tau:>4g} {order:>4} " + " ".join(f"{e:>10.1e}" for e in worst[family]), flush=True
+                    f"{family:<11} {name:<7} {tau:>4g} {per_cell:>10.0f} "
+                    + " ".join(f"{e:>10.1e}" for e in worst[family]),
+                    flush=True,
                 )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--orders", type=int, nargs="+", default=[4, 6, 8])
-    parser.add_argument("--taus", type=float, nargs="+", default=[6, 8, 12, 16, 24])
-    parser.add_argument("--seeds", type=int, default=4, help="scenario draws per paper scenario")
-    parser.add_argument("--deriv-taus", type=float, nargs="+", default=[4, 10, 16], help="taus of the derivative table")
+    parser.add_argument("--seeds", type=int, default=16, help="draws per paper scenario")
+    parser.add_argument("--taus", type=float, nargs="+", default=[10, 12, 16, 20, 24])
+    parser.add_argument("--schemes", nargs="+", default=list(SCHEMES), choices=list(SCHEMES))
     parser.add_argument(
-        "--edge-orders", type=int, nargs="+", default=[6, 12], help="edge orders of the derivative table"
+        "--edge-order", type=int, default=quadrature.EDGE_ORDER, help="Gauss-Legendre points per edge piece"
     )
-    parser.add_argument(
-        "--deriv-orders", type=int, nargs="+", default=[8, 10], help="area orders of the derivative table"
-    )
-    parser.add_argument("--skip-area", action="store_true", help="print only the derivative table")
     args = parser.parse_args()
-
-    if not args.skip_area:
-        states = cases(args.seeds)
-        default_order = quadrature.AREA_ORDER
-        try:
-            quadrature.AREA_ORDER = 8
-            refs = [evaluate(sc, p, derivatives=True, tau=2.0) for _, sc, p in states]
-            print(
-                f"{len(states)} states; reference: order 8, tau = 2 "
-                f"({np.mean([r.num_points[r.member].mean() for r in refs]):.0f} points per cell)"
-            )
-            print(f"{'order':>5} {'tau':>5} {'pts/cell':>9} {'m':>9} {'c/diam':>9} {'J':>9} {'dJ/dp':>9}")
-            for order in args.orders:
-                quadrature.AREA_ORDER = order
-                for tau in args.taus:
-                    worst = np.zeros(4)
-                    points, cells = 0, 0
-                    for (_, sc, p), ref in zip(states, refs):
-                        cov = evaluate(sc, p, derivatives=True, tau=tau)
-                        worst = np.maximum(worst, errors(cov, ref, sc))
-                        points += int(cov.num_points[ref.member].sum())
-                        cells += int(ref.member.sum())
-                    print(
-                        f"{order:>5} {tau:>5g} {points / cells:>9.0f} " + " ".join(f"{e:>9.1e}" for e in worst),
-                        flush=True,
-                    )
-        finally:
-            quadrature.AREA_ORDER = default_order
-    derivative_table(derivative_cases(args.seeds), args.deriv_taus, args.edge_orders, args.deriv_orders)
+    if args.seeds < 1 or any(t <= 0 for t in args.taus) or args.edge_order < 1:
+        parser.error("--seeds and --edge-order must be >= 1 and every --taus value > 0")
+    table(states(args.seeds), args.taus, args.schemes, args.edge_order)
 
 
 if __name__ == "__main__":

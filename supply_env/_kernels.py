@@ -14,6 +14,7 @@ Contents:
     voronoi          exact tagged Voronoi cells of one partition (half-plane clipping)
     partition_setup  the cells, their neighbour matrix and the fan triangles at once
     fan_triangles    fan triangulation of the cells with a local bound on |grad log phi|
+    subdivisions     sub-triangles per fan triangle, from that bound and the softmax's sharpness
     area_moments     quadrature moments over the cells (masses, centroids, derivatives)
     edge_moments     Gauss-Legendre moments over the shared edges (Reynolds transport)
     assemble         the derivative formulas of docs/maths.md §5 from those moments
@@ -319,6 +320,23 @@ def partition_setup(region, cell_sites, ids, local, coincide, eps, dup, kernels,
                 adjacent[k, local[tags[k, t]]] = True
     corners, owner, bound, longest = fan_triangles(vertices, counts, kernels, reach, precision_norm, relevance)
     return vertices, tags, counts, degenerate, adjacent, corners, owner, bound, longest
+
+
+@nb.njit(cache=True)
+def subdivisions(corners, bound, longest, kernels, relevance, span):
+    """Sub-triangles per side of every fan triangle: ``n = ceil(max(G, S) h / span)``.
+
+    ``G = bound[t]`` bounds |grad log phi| (`_piece_bound`), ``S`` the responsibilities'
+    sharpness (`_piece_sharpness`), ``h = longest[t]``; ``span`` is `quadrature.piece_nats`.
+    """
+    n_sub = np.empty(bound.shape[0], dtype=np.int64)
+    xs, ys = np.empty(3), np.empty(3)
+    for t in range(bound.shape[0]):
+        for c in range(3):
+            xs[c], ys[c] = corners[t, c, 0], corners[t, c, 1]
+        sharp = _piece_sharpness(xs, ys, kernels, relevance)
+        n_sub[t] = max(1, int(np.ceil(max(bound[t], sharp) * longest[t] / span)))
+    return n_sub
 
 
 @nb.njit(cache=True, fastmath=True)
@@ -683,13 +701,7 @@ def partition_integrals(
     inf; the caller reports them from ``log_mass``.
     """
     n = sites.shape[0]
-    n_sub = np.empty(bound.shape[0], dtype=np.int64)
-    xs, ys = np.empty(3), np.empty(3)
-    for t in range(bound.shape[0]):
-        for c in range(3):
-            xs[c], ys[c] = corners[t, c, 0], corners[t, c, 1]
-        sharp = _piece_sharpness(xs, ys, kernels, relevance)
-        n_sub[t] = max(1, int(np.ceil(max(bound[t], sharp) * longest[t] / tau)))
+    n_sub = subdivisions(corners, bound, longest, kernels, relevance, tau)
     time_velocity = np.zeros((n, 2))
     sources = np.zeros((n, n), dtype=np.bool_)
     if derivatives and time_mode != 0:
