@@ -75,13 +75,13 @@ __all__ = [
 ]
 
 #: Quadrature accuracy the environment uses by default (``evaluate``'s ``tau``; larger is
-#: coarser and faster). Coarser than `supply_env.quadrature.DEFAULT_TAU` (12): about half the
-#: quadrature points of the old default (16 with the order-10 collapsed rule) with the QP
-#: controller's velocities within 2.6e-6 v_max of a tight evaluation along the paper's
-#: trajectories (issue 14 asks 1e-5; ``tests/test_quadrature.py``) and every robot's cost
-#: within 1e-4 relative (``tests/test_env.py::test_default_tau_reward_accuracy``); see
-#: docs/accuracy.md.
-DEFAULT_TAU = 20.0
+#: coarser and faster). Coarser than `supply_env.quadrature.DEFAULT_TAU` (12): half the area
+#: points per cell of the old default (16, order-10 collapsed rule) on the paper's states, with
+#: the QP controller's velocities within 3.5e-6 v_max of a tight evaluation along the paper's
+#: trajectories (issue 14 asks 1e-5; ``tests/test_quadrature.py``; old default 2.7e-5), the
+#: self derivatives within 3.2e-5 relative (old: 1.1e-4) and every robot's cost within 1e-4
+#: relative (``tests/test_env.py::test_default_tau_reward_accuracy``); docs/accuracy.md.
+DEFAULT_TAU = 24.0
 
 #: Nearest robots in each observation by default: the mean number of Voronoi neighbours of a
 #: planar point set is 6, so this covers a typical cell's neighbourhood.

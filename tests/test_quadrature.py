@@ -69,8 +69,8 @@ def test_qp_velocities_at_the_env_tau_within_1e5_vmax():
     stay within 1e-5 v_max of a tight evaluation (tau = 2, itself within ~1e-9 v_max of
     tau = 1), on states along QP trajectories of both paper scenarios.
 
-    Measured (docs/accuracy.md): worst 2.6e-6 v_max at tau = 20 over 32 such states (the
-    old rule at tau = 16: 1.3e-5 / 2.7e-5), so the bound holds with a ~4-fold margin.
+    Measured (docs/accuracy.md): worst 3.5e-6 v_max at tau = 24 over 32 such states (the
+    old rule at the old env tau 16: 1.3e-5 / 2.7e-5), a ~3-fold margin.
     """
     worst = 0.0
     for k in (1, 2):
