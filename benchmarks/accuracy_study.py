@@ -141,10 +141,29 @@ def integrate(scenario, positions, tau: float, scheme, edge_rule) -> list[dict]:
             weights,
         )
         dead = degenerate | ~(moments[:, 0] > 0)
-        area = (moments, self_moments, time_moments, pair_moments, shift, sites, two_a)
-        no_edges = tuple(e[:0] for e in edges)
-        dm_in, dc_in, *_ = _kernels.assemble(*area, *no_edges, still, dead, False, False)
-        dm, dc, *_ = _kernels.assemble(*area, *edges, still, dead, False, False)
+        e_cell, e_nb, e_dist, e_mom = edges
+
+        def assemble(upto):  # the derivatives from the area moments and the first `upto` edges
+            return _kernels.assemble(
+                moments,
+                self_moments,
+                time_moments,
+                pair_moments,
+                shift,
+                sites,
+                two_a,
+                e_cell[:upto],
+                e_nb[:upto],
+                e_dist[:upto],
+                e_mom[:upto],
+                still,
+                dead,
+                False,
+                False,
+            )[:2]
+
+        dm_in, dc_in = assemble(0)
+        dm, dc = assemble(len(e_cell))
         # log-mass: masses span many decades; their relative error is what the table reports
         log_mass = np.log(np.where(dead, 1.0, moments[:, 0])) + shift
         centroid = moments[:, 1:] / np.where(dead, 1.0, moments[:, 0])[:, None]
@@ -222,7 +241,7 @@ def table(cases, taus, scheme_names, edge_order: int) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--seeds", type=int, default=16, help="draws per paper scenario")
     parser.add_argument("--taus", type=float, nargs="+", default=[10, 12, 16, 20, 24])
     parser.add_argument("--schemes", nargs="+", default=list(SCHEMES), choices=list(SCHEMES))

@@ -103,7 +103,7 @@ def _child(tree: str | None, tau: float | None, repeats: int, seeds: int) -> dic
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--tau", type=float, default=None, help="quadrature accuracy (default: evaluate's)")
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--seeds", type=int, default=3, help="scenarios per N (times and errors are over these)")
