@@ -128,13 +128,12 @@ def test_area_moments_lay_out_the_same_sub_triangles_as_quadrature():
     check that a wrong layout shows uses the asymmetric collapsed Gauss rule and its mirror
     image ``u <-> v``; both rules go through the same loop."""
     rng = np.random.default_rng(20262)
-    symmetric = np.column_stack(quadrature.triangle_rule())
-    rule = np.column_stack(quadrature.collapsed_gauss_rule(10))
-    mirrored = rule[:, [1, 0, 2]]
+    collapsed = np.column_stack(quadrature.collapsed_gauss_rule(10))
+    rules = (collapsed, np.column_stack(quadrature.triangle_rule()))  # even draws, odd draws
+    mirrored = collapsed[:, [1, 0, 2]]
     layout_gap = 0.0
     for draw in range(DRAWS // 2):
-        if draw % 2:
-            rule, symmetric = symmetric, rule
+        rule = rules[draw % 2]
         precision, mu, sites, base, kernels = _random_density(rng, 2.0)
         triangle = rng.uniform(-2.0, 2.0, (3, 2))
         e1, e2 = triangle[1] - triangle[0], triangle[2] - triangle[0]
@@ -162,8 +161,7 @@ def test_area_moments_lay_out_the_same_sub_triangles_as_quadrature():
         assert num_points[0] == count
         np.testing.assert_allclose(moments[0], reference, rtol=1e-11, atol=1e-11 * abs(reference[0]))
         if draw % 2:
-            rule, symmetric = symmetric, rule
-            continue
+            continue  # the symmetric rule: its mirror image is itself
         other, _ = _numpy_moments(triangle, n, mirrored, base, kernels, shift[0])
         layout_gap = max(layout_gap, np.max(np.abs(other - reference)) / abs(reference[0]))
     assert layout_gap > 1e-9
