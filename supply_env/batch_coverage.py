@@ -12,11 +12,13 @@ the padded arrays. Padding: robots ``i >= num_robots[e]`` and partitions
 ``j >= num_demands[e]`` are non-members (zero mass and cost, centroid at the position given).
 
 Threads: ``num_threads`` (an argument) or numba's default, which is the ``NUMBA_NUM_THREADS``
-environment variable or the number of cores.
+environment variable or the number of cores. A process that also runs torch should call
+`use_torch_friendly_threading` first: numba's default OpenMP layer slows torch 10-80x there.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -29,10 +31,31 @@ from supply_env.geometry import voronoi_tolerances
 from supply_env.scenario import _INSIDE_RTOL, Scenario
 from supply_env.validation import one_of, optional_positive_number
 
-__all__ = ["ScenarioBatch", "BatchCoverage", "evaluate_batch"]
+__all__ = ["ScenarioBatch", "BatchCoverage", "evaluate_batch", "use_torch_friendly_threading"]
 
 #: Most threads `evaluate_batch` may use: numba's pool size (``NUMBA_NUM_THREADS``).
 _MAX_THREADS: int = numba.config.NUMBA_NUM_THREADS  # pyright: ignore
+
+
+def use_torch_friendly_threading() -> str:
+    """Run numba's parallel loops on its ``workqueue`` threading layer; returns the layer used.
+
+    With numba's OpenMP layer (its default where available) torch in the same process was
+    measured 10-80x slower on this project's 2-core machine. Call this before the
+    first `evaluate_batch` in any process that also uses torch (training, TorchRL). It changes
+    nothing when ``NUMBA_THREADING_LAYER`` is set (the user's choice wins) or when numba has
+    already started its threads (the layer is then fixed; it is returned as is).
+    """
+    try:
+        return str(numba.threading_layer())  # pyright: ignore  (already started: nothing can change it)
+    except ValueError:
+        pass
+    if "NUMBA_THREADING_LAYER" not in os.environ:
+        # both: numba's compiler re-reads the environment (config.reload_config) and would
+        # otherwise put its default back
+        os.environ["NUMBA_THREADING_LAYER"] = "workqueue"
+        numba.config.THREADING_LAYER = "workqueue"  # pyright: ignore
+    return str(numba.config.THREADING_LAYER)  # pyright: ignore
 
 
 class ScenarioBatch:
