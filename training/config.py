@@ -194,6 +194,8 @@ class EvalConfig:
     """Replace the results already in out_dir (without it, or resume, an out_dir holding results is an error)."""
     reuse: list = field(default_factory=list)
     """Earlier evaluation folders whose scripted-policy episodes are reused when their config.yaml has the same scenario, seeds, episodes, max_cycles, env_kwargs and controller_tau."""
+    num_envs: int = 16
+    """Episodes of one policy stepped together as copies of one batched env (supply_env.vector_env; supply_env scenarios with the fixed roster, other envs run one episode at a time); the results do not depend on it, 1 steps one episode at a time."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -411,6 +413,7 @@ def validate_eval(cfg: EvalConfig) -> EvalConfig:
     _check(cfg.episodes > 0, c, "episodes", cfg.episodes, "must be a positive integer")
     _check(cfg.max_cycles > 0, c, "max_cycles", cfg.max_cycles, "must be a positive integer")
     _check(len(cfg.policies) > 0, c, "policies", cfg.policies, "must name at least one policy")
+    _check(cfg.num_envs > 0, c, "num_envs", cfg.num_envs, "must be a positive integer")
     _check(not (cfg.resume and cfg.overwrite), c, "overwrite", cfg.overwrite, "cannot be combined with resume")
     return cfg
 

@@ -50,8 +50,10 @@ from typing import Any
 import numpy as np
 import yaml
 
+from supply_env.batch_coverage import use_torch_friendly_threading
 from supply_env.files import atomic_path, atomic_write_text, complete_lines, remove_temporaries, remove_tree
 
+from .batched_episodes import batched_unsupported, run_batched_episodes, scripted_batched_policy, vector_kwargs
 from .config import SUPPLY_SCENARIOS, ConfigError, EvalConfig, is_supply_scenario, parse, to_dict, validate_eval
 from .envs import make_parallel_env
 
@@ -106,15 +108,25 @@ class ModelPolicy:
         meta_path = Path(str(stem) + ".json")
         self.meta: dict[str, Any] = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
 
+    def act(self, x: np.ndarray) -> np.ndarray:
+        """Actions for stacked observations (robots, D) float32."""
+        if self.vecnorm is not None:
+            x = self.vecnorm.normalize_obs(x)
+        actions, _ = self.model.predict(x, deterministic=self.deterministic)
+        return actions
+
     def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         agents = list(observations)
         if not agents:
             return {}
-        x = np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])
-        if self.vecnorm is not None:
-            x = self.vecnorm.normalize_obs(x)
-        actions, _ = self.model.predict(x, deterministic=self.deterministic)
+        actions = self.act(np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents]))
         return {agent: actions[i] for i, agent in enumerate(agents)}
+
+    def per_copy(self, observations: np.ndarray) -> np.ndarray:
+        """Actions (E, N, 2) for the batched env's observations (E, N, D): one `act` call per
+        copy on its (N, D) block, the array the per-episode harness passes (so the actions do
+        not depend on how many episodes run together)."""
+        return np.stack([self.act(np.asarray(block, dtype=np.float32)) for block in observations])
 
 
 class _SampledRandomPolicy:
@@ -304,6 +316,40 @@ def make_policy(spec: Any, cfg: EvalConfig) -> tuple[Any, Any]:
     return policy, make_parallel_env(cfg.scenario, cfg.max_cycles, "team", model_env_kwargs(policy.meta, cfg))
 
 
+def batched_plan(spec: Any, cfg: EvalConfig) -> tuple[Callable[[int], Any], Callable[[Any], Any]] | None:
+    """``(make_venv, make_policy)`` for `batched_episodes.run_batched_episodes` when policy
+    ``spec`` can run its episodes as copies of one batched env; None otherwise (Python
+    callables, non-supply_env scenarios, env keywords the batched env does not take)."""
+    import supply_env
+
+    if callable(spec):
+        return None
+    model = None
+    env_kwargs = dict(cfg.env_kwargs)
+    if spec not in SCRIPTED:
+        model = ModelPolicy(model_path(spec), deterministic=cfg.deterministic)
+        env_kwargs = model_env_kwargs(model.meta, cfg)
+    if batched_unsupported(cfg.scenario, env_kwargs) is not None:
+        return None
+    if model is not None:
+        use_torch_friendly_threading()  # torch and the batched kernels in one process
+        trained_on = model.meta.get("scenario", cfg.scenario)
+        if trained_on != cfg.scenario:
+            print(f"note: {spec} was trained on {trained_on!r}, evaluated on {cfg.scenario!r}", file=sys.stderr)
+    kwargs = vector_kwargs(env_kwargs)
+
+    def make_venv(count: int) -> Any:
+        return supply_env.vector_env(scenario=cfg.scenario, num_envs=count, max_cycles=cfg.max_cycles, **kwargs)
+
+    def make_policy(venv: Any) -> Any:
+        if model is not None:
+            return model.per_copy
+        tau = venv.tau if cfg.controller_tau is None else cfg.controller_tau
+        return scripted_batched_policy(spec, venv, tau)
+
+    return make_venv, make_policy
+
+
 def evaluate_policy(
     spec: Any,
     cfg: EvalConfig,
@@ -317,6 +363,20 @@ def evaluate_policy(
     label = label or policy_label(spec)
     done = done or {}
     todo = [e for e in range(cfg.episodes) if e not in done]
+    plan = batched_plan(spec, cfg) if todo else None
+    if plan is not None:  # the episodes as copies of one batched env, num_envs at a time
+        found: dict[int, dict[str, Any]] = {}
+
+        def finished(chunk: list[dict[str, Any]]) -> None:
+            for row in chunk:
+                found[row["seed"] - cfg.seed] = {"policy": label, "episode": row["seed"] - cfg.seed, **row}
+                if on_episode is not None:
+                    on_episode(found[row["seed"] - cfg.seed])
+                if progress is not None:
+                    progress.update(1)
+
+        run_batched_episodes(*plan, [cfg.seed + e for e in todo], cfg.num_envs, on_chunk=finished)
+        return [done[e] if e in done else found[e] for e in range(cfg.episodes)]
     policy, env = make_policy(spec, cfg) if todo else (None, None)
     rows = []
     for e in range(cfg.episodes):
