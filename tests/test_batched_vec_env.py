@@ -63,3 +63,49 @@ def test_ppo_learns_on_present_slots_only():
     present = buffer.active.sum(axis=1)  # per step, the present slots of both copies
     assert np.all(present == present[0]) and 10 <= present[0] < 30  # N in 5..15 per copy, not 30
     assert buffer.num_active == int(present.sum())
+
+
+@pytest.mark.parametrize("cost_transform", ["log", "none"])
+def test_batched_adapter_gives_the_loop_adapters_transitions(cost_transform):
+    """`make_batched_vec_env` and ParallelEnvVecEnv over `env_factories` (the two adapters of
+    `supply-env train`) on the same arguments: equal observations, rewards, dones, masks and
+    the infos SB3 and the training callbacks read, through autoresets of variable teams."""
+    from supply_env.training.batched_vec_env import make_batched_vec_env
+    from supply_env.training.envs import env_factories
+    from supply_env.training.vec_env import ParallelEnvVecEnv
+
+    args = (2, "paper1", 3, "individual", {"tau": 32.0})
+    batched = make_batched_vec_env(*args, cost_transform, 1e-5)
+    loop = ParallelEnvVecEnv(env_factories(*args, cost_transform, 1e-5))
+    batched.seed(4)
+    loop.seed(4)
+    assert np.array_equal(batched.reset(), loop.reset())
+    rng = np.random.default_rng(1)
+    keys = ("active", "present", "cost", "team_cost", "TimeLimit.truncated", "episode")
+    for _ in range(8):
+        actions = rng.uniform(-1, 1, size=(batched.num_envs, 2)).astype(np.float32)
+        batched.step_async(actions)
+        loop.step_async(actions)
+        b_obs, b_rew, b_done, b_info = batched.step_wait()
+        l_obs, l_rew, l_done, l_info = loop.step_wait()
+        assert np.array_equal(b_obs, l_obs) and np.array_equal(b_rew, l_rew) and np.array_equal(b_done, l_done)
+        assert np.array_equal(batched.active, loop.active)
+        assert np.array_equal(batched.transition_active, loop.transition_active)
+        for b, lp in zip(b_info, l_info):
+            assert {k: b.get(k) for k in keys if k != "episode"} == {k: lp.get(k) for k in keys if k != "episode"}
+            assert ("episode" in b) == ("episode" in lp)
+            if "episode" in b:
+                assert (b["episode"]["r"], b["episode"]["l"]) == (lp["episode"]["r"], lp["episode"]["l"])
+                assert np.array_equal(b["terminal_observation"], lp["terminal_observation"])
+    assert np.any(b_rew != 0.0)
+
+
+def test_batched_adapter_refuses_what_it_cannot_run():
+    from supply_env.training.batched_vec_env import batched_unsupported, make_batched_vec_env
+    from supply_env.training.config import ConfigError
+
+    assert batched_unsupported("paper2", {"roster": "fixed", "tau": 8.0}) is None
+    assert "fixed roster" in batched_unsupported("paper1", {"roster": "variable"})
+    assert "not a supply_env scenario" in batched_unsupported("mpe2_simple_spread", {})
+    with pytest.raises(ConfigError, match="render_mode"):
+        make_batched_vec_env(1, "paper1", 3, "team", {"render_mode": "rgb_array"})

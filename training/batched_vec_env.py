@@ -17,6 +17,11 @@ no code with it.)
 
 When a copy's episode ends, the vector env has already reset it (same-step autoreset): all
 its slots report ``done``; the present ones carry the final observation.
+
+``cost_transform="log"`` is `training.envs.LogCostReward` over the batch (``-log(cost + eps)``
+for present slots), so `make_batched_vec_env` gives the transitions `ParallelEnvVecEnv` over
+`training.envs.env_factories` gives for the same arguments (fixed roster;
+``tests/test_batched_vec_env.py``). `supply-env train` uses it by default (``--vec-env``).
 """
 
 from __future__ import annotations
@@ -29,11 +34,38 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from supply_env.vector import SupplyCoverageVectorEnv
+from supply_env.vector import SupplyCoverageVectorEnv, vector_env
 
+from .batched_episodes import batched_unsupported, vector_kwargs
+from .config import ConfigError
 from .vec_env import ParallelEnvVecEnv, slot_seeds
 
-__all__ = ["BatchedVecEnv"]
+__all__ = ["BatchedVecEnv", "batched_unsupported", "make_batched_vec_env"]
+
+COST_TRANSFORMS = ("none", "log")
+
+
+def make_batched_vec_env(
+    num_copies: int,
+    scenario: str,
+    max_cycles: int,
+    reward: Any = "team",
+    env_kwargs: dict | None = None,
+    cost_transform: str = "none",
+    log_eps: float = 1e-5,
+) -> BatchedVecEnv:
+    """`BatchedVecEnv` of ``num_copies`` copies, with `training.envs.env_factories`' arguments."""
+    reason = batched_unsupported(scenario, env_kwargs)
+    if reason is not None:
+        raise ConfigError(f"TrainConfig.vec_env='batched': {reason}")
+    kwargs = vector_kwargs(env_kwargs)
+    if cost_transform == "log" and kwargs.get("reward_transform", "none") != "none":
+        raise ConfigError(
+            "TrainConfig.cost_transform='log' needs the env's raw cost, got env_kwargs "
+            f"reward_transform={kwargs['reward_transform']!r}"
+        )
+    venv = vector_env(scenario=scenario, num_envs=num_copies, max_cycles=max_cycles, reward=reward, **kwargs)
+    return BatchedVecEnv(venv, cost_transform=cost_transform, log_eps=log_eps)
 
 
 class BatchedVecEnv(ParallelEnvVecEnv):
@@ -41,15 +73,24 @@ class BatchedVecEnv(ParallelEnvVecEnv):
 
     :param venv: the vector env (its ``num_envs`` copies x ``num_agents`` slots become
         ``num_envs`` of this VecEnv).
+    :param cost_transform: ``"none"`` (the env's reward) or ``"log"`` (``-log(cost + log_eps)``
+        of the env's raw cost ``-reward``, as `training.envs.LogCostReward`).
+    :param log_eps: ``eps`` of the log.
 
     Attributes beyond the SB3 ``VecEnv`` API: ``active`` (slots whose current observation is
     a present robot), ``transition_active`` (slots that acted in the last step), ``venv``,
     ``agent_ids``, ``agents_per_env``.
     """
 
-    def __init__(self, venv: SupplyCoverageVectorEnv):  # noqa: D107 (ParallelEnvVecEnv's is not called)
+    def __init__(self, venv: SupplyCoverageVectorEnv, cost_transform: str = "none", log_eps: float = 1e-5):  # noqa: D107
         if not isinstance(venv, SupplyCoverageVectorEnv):
             raise TypeError(f"venv must be a SupplyCoverageVectorEnv, got {type(venv).__name__}")
+        if cost_transform not in COST_TRANSFORMS:
+            raise ConfigError(f"TrainConfig.cost_transform must be 'none' or 'log', got {cost_transform!r}")
+        if not log_eps > 0:
+            raise ConfigError(f"TrainConfig.log_eps must be > 0, got {log_eps!r}")
+        self.cost_transform = cost_transform
+        self.log_eps = float(log_eps)
         self.venv = venv
         self.agent_ids = list(venv.possible_agents)
         self.agents_per_env = venv.num_agents
@@ -90,13 +131,22 @@ class BatchedVecEnv(ParallelEnvVecEnv):
         self._actions = None
         self.transition_active = self.active.copy()
         obs, rewards, terms, truncs, info = self.venv.step(actions)
+        if self.cost_transform == "log":  # LogCostReward; absent slots keep their reward 0
+            present = self.transition_active.reshape(rewards.shape)
+            rewards = np.where(present, -np.log(np.maximum(-rewards, 0.0) + self.log_eps), 0.0)
         flat_rewards = rewards.reshape(-1).astype(np.float32)
         acted = self.transition_active
         self._episode_return[acted] += rewards.reshape(-1)[acted]
         self._episode_length[acted] += 1
         ended = np.asarray(info.get("_final_obs", np.zeros(self.num_copies, dtype=bool)))
         dones = np.repeat(ended, self.agents_per_env)
-        infos: list[dict[str, Any]] = [{"active": bool(a)} for a in acted]
+        # the ParallelEnv's info of the step (the ended episode's for copies just reset)
+        ended_info = info.get("final_info", info)
+        cost = np.where(ended[:, None], ended_info["cost"], info["cost"]).reshape(-1)
+        team = np.repeat(np.where(ended, ended_info["team_cost"], info["team_cost"]), self.agents_per_env)
+        infos: list[dict[str, Any]] = [{"active": False} for _ in acted]
+        for slot in np.flatnonzero(acted):
+            infos[slot] = {"present": True, "cost": float(cost[slot]), "team_cost": float(team[slot]), "active": True}
         if np.any(ended):
             final_obs = info["final_obs"].reshape(self.num_envs, -1)
             terminated = terms.reshape(-1)
