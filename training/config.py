@@ -51,6 +51,9 @@ def is_supply_scenario(scenario: str) -> bool:
 REWARDS = ("team", "individual")
 """Reward modes of ``supply_env.parallel_env`` accepted by the training script."""
 
+VEC_ENVS = ("auto", "batched", "loop")
+"""SB3 adapters of ``supply-env train`` (TrainConfig.vec_env)."""
+
 ACTIVATIONS = ("tanh", "relu", "elu")
 """Names of the hidden-layer activations (mapped to ``torch.nn`` classes in ``train.py``)."""
 
@@ -77,7 +80,9 @@ class TrainConfig:
     env_kwargs: dict = field(default_factory=dict)
     """Further keyword arguments of supply_env.parallel_env (JSON on the command line), e.g. {"reward_transform": "log"}."""
     n_envs: int = 4
-    """Environment copies stepped in sequence; SB3 sees n_envs * len(possible_agents) sub-environments (padding included)."""
+    """Environment copies; SB3 sees n_envs * len(possible_agents) sub-environments (padding included)."""
+    vec_env: str = "auto"
+    """SB3 adapter: "batched" (all copies in one supply_env.vector_env, one compiled coverage call per step; fixed roster), "loop" (n_envs ParallelEnvs stepped in sequence, training/vec_env.py), or "auto" (batched where it applies: supply_env scenarios with the fixed roster; loop otherwise). Both give the same transitions."""
 
     # --- run ----------------------------------------------------------------------------------
     seed: int = 0
@@ -353,6 +358,7 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         f"must be one of {REWARDS} or a number in [0, 1]",
     )
     _check(cfg.cost_transform in ("log", "none"), c, "cost_transform", cfg.cost_transform, "must be 'log' or 'none'")
+    _check(cfg.vec_env in VEC_ENVS, c, "vec_env", cfg.vec_env, f"must be one of {VEC_ENVS}")
     _check(cfg.log_eps > 0, c, "log_eps", cfg.log_eps, "must be > 0")
     _check(cfg.activation in ACTIVATIONS, c, "activation", cfg.activation, f"must be one of {ACTIVATIONS}")
     _check(

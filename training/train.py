@@ -400,6 +400,26 @@ def planned_end(cfg: TrainConfig, rollout: int, start: int) -> int:
     return start + rollout * math.ceil(max(cfg.total_timesteps - start, 0) / rollout)
 
 
+def make_vec_env(cfg: TrainConfig) -> Any:
+    """The SB3 VecEnv of ``cfg.vec_env``: "batched" (`training.batched_vec_env`), "loop"
+    (`training.vec_env.ParallelEnvVecEnv`), or "auto" (batched where it applies)."""
+    from supply_env.batch_coverage import use_torch_friendly_threading
+
+    from .batched_vec_env import batched_unsupported, make_batched_vec_env
+    from .envs import env_factories
+    from .vec_env import ParallelEnvVecEnv
+
+    args = (cfg.n_envs, cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
+    batched = cfg.vec_env == "batched" or (
+        cfg.vec_env == "auto" and batched_unsupported(cfg.scenario, cfg.env_kwargs) is None
+    )
+    if batched:
+        # numba's default OpenMP layer slows torch 10-80x in the same process
+        use_torch_friendly_threading()
+        return make_batched_vec_env(*args, cfg.cost_transform, cfg.log_eps)
+    return ParallelEnvVecEnv(env_factories(*args, cfg.cost_transform, cfg.log_eps))
+
+
 # --------------------------------------------------------------------------------------------
 # main
 # --------------------------------------------------------------------------------------------
@@ -412,13 +432,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     from stable_baselines3.common.utils import LinearSchedule, set_random_seed
 
     from . import checkpoints as ckpt
-    from .envs import env_factories
-    from .vec_env import (
-        MaskedRolloutBuffer,
-        MaskedVecNormalize,
-        ParallelEnvVecEnv,
-        attach_active_mask,
-    )
+    from .vec_env import MaskedRolloutBuffer, MaskedVecNormalize, attach_active_mask
 
     # 1. seeding first (Python, NumPy, torch), and a fixed thread count for reproducibility;
     #    a resumed run restores the checkpoint's random states just before learning
@@ -443,17 +457,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
 
     # 3. vectorised env: every robot slot of every copy is one SB3 sub-env; a resumed run
     #    continues the checkpoint's env copies mid-episode
-    venv: Any = ParallelEnvVecEnv(
-        env_factories(
-            cfg.n_envs,
-            cfg.scenario,
-            cfg.max_cycles,
-            reward_argument(cfg.reward),
-            cfg.env_kwargs,
-            cfg.cost_transform,
-            cfg.log_eps,
-        )
-    )
+    venv: Any = make_vec_env(cfg)
     if state is not None:
         venv = ckpt.restore_env(state, venv)
     vecnorm_file = None if resume is None else Path(str(resume) + ckpt.VECNORM_SUFFIX)
