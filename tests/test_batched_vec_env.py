@@ -109,3 +109,20 @@ def test_batched_adapter_refuses_what_it_cannot_run():
     assert "not a supply_env scenario" in batched_unsupported("mpe2_simple_spread", {})
     with pytest.raises(ConfigError, match="render_mode"):
         make_batched_vec_env(1, "paper1", 3, "team", {"render_mode": "rgb_array"})
+
+
+def test_train_picks_the_batched_adapter_where_it_applies():
+    from supply_env.training.batched_vec_env import BatchedVecEnv
+    from supply_env.training.config import ConfigError, TrainConfig
+    from supply_env.training.train import make_vec_env, vec_env_kind
+    from supply_env.training.vec_env import ParallelEnvVecEnv
+
+    assert vec_env_kind(TrainConfig(scenario="paper1")) == "batched"  # the default, "auto"
+    assert vec_env_kind(TrainConfig(scenario="paper1", vec_env="loop")) == "loop"
+    assert vec_env_kind(TrainConfig(scenario="paper1", env_kwargs={"roster": "variable"})) == "loop"
+    assert vec_env_kind(TrainConfig(scenario="mpe2_simple_spread")) == "loop"
+    with pytest.raises(ConfigError, match="vec_env='batched'.*not a supply_env scenario"):
+        vec_env_kind(TrainConfig(scenario="mpe2_simple_spread", vec_env="batched"))
+    small = dict(scenario="paper2", n_envs=2, max_cycles=3)
+    assert type(make_vec_env(TrainConfig(**small))) is BatchedVecEnv
+    assert type(make_vec_env(TrainConfig(**small, vec_env="loop"))) is ParallelEnvVecEnv

@@ -400,22 +400,32 @@ def planned_end(cfg: TrainConfig, rollout: int, start: int) -> int:
     return start + rollout * math.ceil(max(cfg.total_timesteps - start, 0) / rollout)
 
 
+def vec_env_kind(cfg: TrainConfig) -> str:
+    """The SB3 adapter ``cfg.vec_env`` stands for: "batched" or "loop" ("auto": batched where
+    the batched env applies). An explicit "batched" it cannot run is a ConfigError."""
+    from .batched_episodes import batched_unsupported
+
+    reason = batched_unsupported(cfg.scenario, cfg.env_kwargs)
+    if cfg.vec_env == "batched" and reason is not None:
+        raise ConfigError(f"TrainConfig.vec_env='batched': {reason}; use --vec-env loop")
+    if cfg.vec_env == "loop" or reason is not None:
+        return "loop"
+    return "batched"
+
+
 def make_vec_env(cfg: TrainConfig) -> Any:
-    """The SB3 VecEnv of ``cfg.vec_env``: "batched" (`training.batched_vec_env`), "loop"
-    (`training.vec_env.ParallelEnvVecEnv`), or "auto" (batched where it applies)."""
+    """The SB3 VecEnv of `vec_env_kind`: `training.batched_vec_env.BatchedVecEnv` (all copies
+    in one `supply_env.vector_env`) or `training.vec_env.ParallelEnvVecEnv` (a loop over
+    ParallelEnvs); both give the same transitions."""
     from supply_env.batch_coverage import use_torch_friendly_threading
 
-    from .batched_vec_env import batched_unsupported, make_batched_vec_env
+    from .batched_vec_env import make_batched_vec_env
     from .envs import env_factories
     from .vec_env import ParallelEnvVecEnv
 
     args = (cfg.n_envs, cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
-    batched = cfg.vec_env == "batched" or (
-        cfg.vec_env == "auto" and batched_unsupported(cfg.scenario, cfg.env_kwargs) is None
-    )
-    if batched:
-        # numba's default OpenMP layer slows torch 10-80x in the same process
-        use_torch_friendly_threading()
+    if vec_env_kind(cfg) == "batched":
+        use_torch_friendly_threading()  # numba's default OpenMP layer slows torch 10-80x
         return make_batched_vec_env(*args, cfg.cost_transform, cfg.log_eps)
     return ParallelEnvVecEnv(env_factories(*args, cfg.cost_transform, cfg.log_eps))
 
@@ -438,6 +448,8 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     #    a resumed run restores the checkpoint's random states just before learning
     set_random_seed(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
+
+    vec_env_kind(cfg)  # a --vec-env that cannot run fails before the run folder is touched
 
     # 2. run folder (new, replaced with --overwrite, or resumed): resolved config + command line
     run_dir, resume, complete = prepare_run_folder(cfg)
