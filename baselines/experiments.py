@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from supply_env import scenarios
+from supply_env.batch_simulation import simulate_batch
 from supply_env.controllers import ALPHAS, Controller, LloydController, QPController
 from supply_env.coverage import evaluate
 from supply_env.files import atomic_write_text, complete_lines
@@ -30,6 +31,8 @@ __all__ = [
     "build_scenario",
     "build_controller",
     "run_trial",
+    "run_trial_batch",
+    "batch_key",
     "run_trials",
     "quartiles",
     "paired_summary",
@@ -146,7 +149,44 @@ def run_trial(spec: TrialSpec) -> dict:
     scenario = build_scenario(spec)
     start = time.perf_counter()
     trajectory = simulate(scenario, build_controller(spec), spec.steps, tau=spec.tau, cost_every=spec.cost_every)
-    wall = time.perf_counter() - start
+    return trial_row(spec, scenario, trajectory, time.perf_counter() - start)
+
+
+def batch_key(spec: TrialSpec) -> tuple | None:
+    """Trials with the same key can be simulated together (`run_trial_batch`); None for a
+    trial `simulate_batch` does not cover (collision avoidance)."""
+    if spec.safety_distance is not None:
+        return None
+    return (spec.controller, spec.capacity, spec.steps, spec.tau, spec.alpha, spec.alpha_gain)
+
+
+def run_trial_batch(specs: list[TrialSpec]) -> list[dict]:
+    """`run_trial` of trials sharing one `batch_key`, simulated side by side as copies
+    (`supply_env.batch_simulation.simulate_batch`): the same rows, except ``wall_time_s``,
+    which is the batch's wall time shared equally among its trials."""
+    keys = {batch_key(spec) for spec in specs}
+    if None in keys or len(keys) != 1:
+        raise ValueError(f"run_trial_batch needs trials of one batch_key, got {sorted(map(str, keys))}")
+    first = specs[0]
+    built = [build_scenario(spec) for spec in specs]
+    start = time.perf_counter()
+    trajectories = simulate_batch(
+        built,
+        first.controller,
+        first.steps,
+        hidden_capacity=first.capacity == "hidden",
+        tau=first.tau,
+        controller_tau=first.tau,
+        alpha=first.alpha,
+        alpha_gain=1.0 if first.alpha_gain is None else first.alpha_gain,
+        cost_every=[spec.cost_every for spec in specs],
+    )
+    wall = (time.perf_counter() - start) / len(specs)
+    return [trial_row(spec, sc, traj, wall) for spec, sc, traj in zip(specs, built, trajectories)]
+
+
+def trial_row(spec: TrialSpec, scenario: Scenario, trajectory: Trajectory, wall: float) -> dict:
+    """The flat result row of one simulated trial."""
     distances = trajectory.min_distance()
     path_length = np.sum(np.linalg.norm(np.diff(trajectory.positions, axis=0), axis=-1), axis=0)
     row = {
@@ -206,6 +246,7 @@ def run_trials(
     desc: str = "trials",
     progress: bool = True,
     checkpoint: Path | None = None,
+    batch: int = 1,
 ) -> list[dict]:
     """Run trials in ``workers`` processes (1: in this process) with a tqdm progress bar.
 
@@ -213,6 +254,11 @@ def run_trials(
     ``checkpoint`` (a JSON-lines file) every finished trial is appended to it and trials
     already in it (same spec, field for field) are not run again; trials that keep their
     trajectory are always run.
+
+    ``batch`` > 1 simulates up to that many trials of the same setting (`batch_key`) together
+    in this process (`run_trial_batch`: one compiled coverage call per step for all of them,
+    on numba's threads), with the same rows as one at a time; trials it does not cover
+    (collision avoidance) still run one by one in ``workers`` processes.
     """
     from tqdm.auto import tqdm
 
@@ -234,6 +280,19 @@ def run_trials(
         bar.update()
 
     bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=desc, disable=not progress, unit="sim")
+    positive_int("batch", batch, minimum=1)
+    if batch > 1:
+        groups: dict[tuple, list[int]] = {}
+        for k in todo:
+            key = batch_key(specs[k])
+            if key is not None:
+                groups.setdefault(key, []).append(k)
+        for members in groups.values():
+            for start in range(0, len(members), batch):
+                chunk = members[start : start + batch]
+                for k, row in zip(chunk, run_trial_batch([specs[k] for k in chunk])):
+                    finished(k, row)
+        todo = [k for k in todo if results[k] is None]
     if workers == 1:
         for k in todo:
             finished(k, run_trial(specs[k]))

@@ -93,6 +93,7 @@ class Config:
     hardware_sigmas: tuple[float, ...]
     tau_sensitivity: bool
     scenario: Path | None = None
+    batch: int = 1
 
 
 def parse_args(argv: list[str] | None) -> Config:
@@ -124,6 +125,15 @@ def parse_args(argv: list[str] | None) -> Config:
     )
     parser.add_argument("--seed", type=int, default=0, help="trial t draws its scenario with seed + t")
     parser.add_argument("--workers", type=int, default=1, help="worker processes")
+    parser.add_argument(
+        "--batch",
+        type=int,
+        default=16,
+        help="simulate up to this many trials of one setting together (one compiled coverage call per "
+        "step for all of them, on numba's threads; the same results as one at a time; 1: one at a "
+        "time in --workers processes; collision-avoidance trials always run one at a time) "
+        "(default %(default)s)",
+    )
     parser.add_argument("--out", type=Path, default=Path("results"), help="output folder")
     parser.add_argument(
         "--cost-every",
@@ -197,6 +207,7 @@ def parse_args(argv: list[str] | None) -> Config:
         "steps",
         "hardware_steps",
         "workers",
+        "batch",
         "cost_every",
         "safety_trials",
         "tau_trials",
@@ -235,6 +246,7 @@ def parse_args(argv: list[str] | None) -> Config:
         hardware_sigmas=tuple(args.hardware_sigmas),
         tau_sensitivity=not args.no_tau_sensitivity,
         scenario=args.scenario,
+        batch=args.batch,
     )
 
 
@@ -290,6 +302,7 @@ def run_fig2(cfg: Config, report: dict) -> list[dict]:
         desc="Fig. 2 simulations",
         progress=cfg.progress,
         checkpoint=_checkpoint(cfg, "fig2"),
+        batch=cfg.batch,
     )
     wall = time.perf_counter() - start
     rows, lloyd_rows = all_rows[: len(specs)], all_rows[len(specs) :]
@@ -311,6 +324,7 @@ def run_fig2(cfg: Config, report: dict) -> list[dict]:
         "wall_time_s": wall,
         "simulations": len(specs) + len(lloyd),
         "workers": cfg.workers,
+        "batch": cfg.batch,
         "summary": summary,
     }
     figures.fig2_boxplot(
@@ -329,7 +343,7 @@ def run_fig2(cfg: Config, report: dict) -> list[dict]:
 def run_fig3(cfg: Config, report: dict, fig2_rows: list[dict] | None) -> None:
     if fig2_rows is None:
         specs = [s for sc in (1, 2) for cap in ("known", "hidden") for s in _specs(cfg, sc, range(1), cap)]
-        fig2_rows = run_trials(specs, cfg.workers, desc="Fig. 3 simulations", progress=cfg.progress)
+        fig2_rows = run_trials(specs, cfg.workers, desc="Fig. 3 simulations", progress=cfg.progress, batch=cfg.batch)
     report["fig3"] = {}
     for sc in (1, 2):
         runs = {r["capacity"]: r["trajectory"] for r in fig2_rows if r["scenario"] == sc and r["trial"] == 0}
@@ -394,7 +408,7 @@ def run_hardware(cfg: Config, report: dict) -> None:
         for _, _, fields in variants
     ]
     start = time.perf_counter()
-    rows = run_trials(specs, cfg.workers, desc="hardware experiments", progress=cfg.progress)
+    rows = run_trials(specs, cfg.workers, desc="hardware experiments", progress=cfg.progress, batch=cfg.batch)
     wall = time.perf_counter() - start
     claims = []
     for k, e in enumerate((1, 2)):
@@ -443,6 +457,7 @@ def run_safety(cfg: Config, report: dict) -> None:
         desc="same starts, no collision avoidance",
         progress=cfg.progress,
         checkpoint=_checkpoint(cfg, "safety_off"),
+        batch=cfg.batch,
     )
     _write_csv(cfg.out / "safety_trials.csv", safe + plain)
     summary = {}
@@ -548,7 +563,7 @@ def run_tau(cfg: Config, report: dict) -> None:
             specs += [
                 TrialSpec(**base, tau=cfg.tau, perturbation=1e-9 * (k > 0), perturbation_seed=k) for k in range(4)
             ]
-    rows = run_trials(specs, cfg.workers, desc="tau: trajectory sensitivity", progress=cfg.progress)
+    rows = run_trials(specs, cfg.workers, desc="tau: trajectory sensitivity", progress=cfg.progress, batch=cfg.batch)
     sensitivity = []
     for k in range(0, len(rows), 5):
         group = rows[k : k + 5]

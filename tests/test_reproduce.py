@@ -167,8 +167,10 @@ def test_resume_reuses_checkpointed_trials(tmp_path, monkeypatch):
     from supply_env.baselines import experiments
 
     calls = []
-    real = experiments.run_trial
+    real, real_batch = experiments.run_trial, experiments.run_trial_batch
     monkeypatch.setattr(experiments, "run_trial", lambda spec: calls.append(spec) or real(spec))
+    # trials of one setting are simulated together (--batch, default 16)
+    monkeypatch.setattr(experiments, "run_trial_batch", lambda specs: calls.extend(specs) or real_batch(specs))
     assert reproduce.main(args + ["--resume"]) == 0
     assert all(spec.trial == 0 for spec in calls) and len(calls) == 4
 
