@@ -13,6 +13,11 @@ demands), in episodes of 50 steps so that resets are included:
   collectors do (``step_and_maybe_reset``);
 - ``torchrl gym view``: TorchRL's ``GymEnv`` on the centralised Gymnasium view of the same id
   (one joint tensor per step, no per-agent conversion), and ``gym view`` (bare) beside it;
+- ``batched E=k`` and ``torchrl native E=k``: the batched env (`supply_env.vector_env`, k
+  copies of the same draw) bare, and behind the native TorchRL env
+  (`supply_env.torchrl_env.SupplyCoverageTorchRLEnv`, stepped with ``step_and_maybe_reset``);
+  their steps/s count env steps, k per call (E = 1 is the like-for-like comparison with
+  ``torchrl``, TorchRL's PettingZooWrapper on one env);
 - ``rllib``: RLlib's ``ParallelPettingZooEnv``. RLlib pins its own gymnasium, so it runs in
   its own venv: pass that venv's python with ``--rllib-python``; that process measures its own
   bare reference, and its ratio is against it.
@@ -138,6 +143,41 @@ def gym_view_stepper(actions: np.ndarray, torchrl: bool) -> Callable[[int], None
     return step
 
 
+BATCHES = (1, 16)
+"""Copies of the batched variants."""
+
+
+def batched_stepper(actions: np.ndarray, copies: int, torchrl: bool) -> Callable[[int], None]:
+    """One call steps ``copies`` env copies (copy e plays action row k + e at call k)."""
+    import supply_env
+
+    venv = supply_env.vector_env(scenario=SCENARIO, num_envs=copies, max_cycles=EPISODE)
+    rows = np.stack([np.roll(actions, -e, axis=0) for e in range(copies)], axis=1)  # (count, E, N, 2)
+    if not torchrl:
+        venv.reset(seed=0)
+        joint = rows.astype(np.float64)
+
+        def step_bare(k: int) -> None:
+            venv.step(joint[k % len(joint)])  # same-step autoreset inside
+
+        return step_bare
+    import torch
+
+    from supply_env.torchrl_env import SupplyCoverageTorchRLEnv
+
+    env = SupplyCoverageTorchRLEnv(venv)
+    env.set_seed(0)
+    td = env.reset()
+    tensors = torch.as_tensor(rows)
+
+    def step(k: int) -> None:
+        nonlocal td
+        td.set(("robot", "action"), tensors[k % len(tensors)])
+        _, td = env.step_and_maybe_reset(td)
+
+    return step
+
+
 def rllib_stepper(actions: np.ndarray) -> Callable[[int], None]:
     from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 
@@ -178,6 +218,9 @@ def main() -> None:
     if args.seconds <= 0 or args.rounds < 1:
         parser.error(f"--seconds must be > 0 and --rounds >= 1, got {args.seconds} and {args.rounds}")
 
+    from supply_env.batch_coverage import use_torch_friendly_threading
+
+    use_torch_friendly_threading()  # torch and the batched kernels share this process
     robots = len(parallel_env().possible_agents)
     actions = random_joint_actions(256, robots)
     if args.only_rllib:
@@ -198,9 +241,16 @@ def main() -> None:
         variants["torchrl per-agent groups"] = torchrl_stepper(actions, MarlGroupMapType.ONE_GROUP_PER_AGENT)
         variants["gym view"] = gym_view_stepper(actions, torchrl=False)
         variants["torchrl gym view"] = gym_view_stepper(actions, torchrl=True)
+        for copies in BATCHES:
+            variants[f"batched E={copies}"] = batched_stepper(actions, copies, torchrl=False)
+            variants[f"torchrl native E={copies}"] = batched_stepper(actions, copies, torchrl=True)
     except ImportError as exc:
         missing.append(f"torchrl ({exc})")
     results = {"main venv": measure(variants, args.seconds, args.rounds)}
+    for name, r in results["main venv"].items():  # env steps: a batched call steps E copies
+        if "E=" in name:
+            copies = int(name.rsplit("E=", 1)[1])
+            r["wall"], r["cpu"] = r["wall"] * copies, r["cpu"] * copies
     if args.rllib_python:
         run = subprocess.run(
             [args.rllib_python, __file__, "--only-rllib", "--seconds", str(args.seconds), "--rounds", str(args.rounds)],
