@@ -259,9 +259,13 @@ def test_evaluate_resume_reuses_completed_episodes_and_gives_the_same_tables(tmp
     with pytest.raises(ConfigError, match="interrupted evaluation; add --resume"):
         _evaluate([*EVAL, "--out-dir", str(tmp_path / "run")])
     seeds = []
-    real = evaluate.run_episode
+    real, real_batched = evaluate.run_episode, evaluate.run_batched_episodes
     monkeypatch.setattr(
         evaluate, "run_episode", lambda env, policy, seed: seeds.append(seed) or real(env, policy, seed)
+    )
+    # paper1 episodes run as copies of the batched env (--num-envs): count those too
+    monkeypatch.setattr(
+        evaluate, "run_batched_episodes", lambda *args, **kw: seeds.extend(args[2]) or real_batched(*args, **kw)
     )
     assert _evaluate([*EVAL, "--out-dir", str(tmp_path / "run"), "--resume"]) == 0
     assert len(seeds) == 9 - 4, "only the episodes not finished before the kill run again"
@@ -295,6 +299,15 @@ def test_failed_evaluate_leaves_earlier_results_untouched(tmp_path, monkeypatch)
         return real(env, policy, seed)
 
     monkeypatch.setattr(evaluate, "run_episode", failing)
+    real_batched = evaluate.run_batched_episodes
+
+    def failing_batched(make_venv, make_policy, seeds, num_envs, on_chunk=None):
+        calls.append(seeds)
+        if len(calls) == 2:  # the second policy (paper1 runs its episodes as batched copies)
+            raise RuntimeError("the machine ran out of memory")
+        return real_batched(make_venv, make_policy, seeds, num_envs, on_chunk)
+
+    monkeypatch.setattr(evaluate, "run_batched_episodes", failing_batched)
     with pytest.raises(RuntimeError):
         _evaluate([*EVAL, "--episodes", "4", "--out-dir", str(out), "--overwrite"])
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before, "old results intact, nothing mixed in"
