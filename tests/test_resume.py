@@ -319,6 +319,7 @@ def test_unknown_policy_is_rejected_before_any_episode(tmp_path, monkeypatch, ca
     from supply_env.training import evaluate
 
     monkeypatch.setattr(evaluate, "run_episode", lambda *a: pytest.fail("an episode ran"))
+    monkeypatch.setattr(evaluate, "run_batched_episodes", lambda *a, **k: pytest.fail("an episode ran"))
     status = cli.main(["evaluate", "--policies", "qp", "lloyd", "ppo", "--out-dir", str(tmp_path / "e")])
     err = capsys.readouterr().err
     assert status == 2 and len(err.strip().splitlines()) == 1
