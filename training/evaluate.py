@@ -332,7 +332,6 @@ def batched_plan(spec: Any, cfg: EvalConfig) -> tuple[Callable[[int], Any], Call
     if batched_unsupported(cfg.scenario, env_kwargs) is not None:
         return None
     if model is not None:
-        use_torch_friendly_threading()  # torch and the batched kernels in one process
         trained_on = model.meta.get("scenario", cfg.scenario)
         if trained_on != cfg.scenario:
             print(f"note: {spec} was trained on {trained_on!r}, evaluated on {cfg.scenario!r}", file=sys.stderr)
@@ -585,6 +584,9 @@ def evaluate(
     """
     custom = dict(policies or {})
     check_policies(cfg)
+    # before any batched episode: a model (torch) may run after scripted policies have started
+    # numba's threads, and numba's default OpenMP layer slows torch 10-80x
+    use_torch_friendly_threading()
     for label, fn in custom.items():
         if not callable(fn):
             raise TypeError(f"evaluate: policies[{label!r}] must be callable, got {type(fn).__name__}")
