@@ -51,6 +51,9 @@ def is_supply_scenario(scenario: str) -> bool:
 REWARDS = ("team", "individual")
 """Reward modes of ``supply_env.parallel_env`` accepted by the training script."""
 
+VEC_ENVS = ("auto", "batched", "loop")
+"""SB3 adapters of ``supply-env train`` (TrainConfig.vec_env)."""
+
 ACTIVATIONS = ("tanh", "relu", "elu")
 """Names of the hidden-layer activations (mapped to ``torch.nn`` classes in ``train.py``)."""
 
@@ -77,7 +80,9 @@ class TrainConfig:
     env_kwargs: dict = field(default_factory=dict)
     """Further keyword arguments of supply_env.parallel_env (JSON on the command line), e.g. {"reward_transform": "log"}."""
     n_envs: int = 4
-    """Environment copies stepped in sequence; SB3 sees n_envs * len(possible_agents) sub-environments (padding included)."""
+    """Environment copies; SB3 sees n_envs * len(possible_agents) sub-environments (padding included)."""
+    vec_env: str = "auto"
+    """SB3 adapter: "batched" (all copies in one supply_env.vector_env, one compiled coverage call per step; fixed roster), "loop" (n_envs ParallelEnvs stepped in sequence, training/vec_env.py), or "auto" (batched where it applies: supply_env scenarios with the fixed roster; loop otherwise). Both give the same transitions."""
 
     # --- run ----------------------------------------------------------------------------------
     seed: int = 0
@@ -194,6 +199,8 @@ class EvalConfig:
     """Replace the results already in out_dir (without it, or resume, an out_dir holding results is an error)."""
     reuse: list = field(default_factory=list)
     """Earlier evaluation folders whose scripted-policy episodes are reused when their config.yaml has the same scenario, seeds, episodes, max_cycles, env_kwargs and controller_tau."""
+    num_envs: int = 16
+    """Episodes of one policy stepped together as copies of one batched env (supply_env.vector_env; supply_env scenarios with the fixed roster, other envs run one episode at a time); the results do not depend on it, 1 steps one episode at a time."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -351,6 +358,7 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         f"must be one of {REWARDS} or a number in [0, 1]",
     )
     _check(cfg.cost_transform in ("log", "none"), c, "cost_transform", cfg.cost_transform, "must be 'log' or 'none'")
+    _check(cfg.vec_env in VEC_ENVS, c, "vec_env", cfg.vec_env, f"must be one of {VEC_ENVS}")
     _check(cfg.log_eps > 0, c, "log_eps", cfg.log_eps, "must be > 0")
     _check(cfg.activation in ACTIVATIONS, c, "activation", cfg.activation, f"must be one of {ACTIVATIONS}")
     _check(
@@ -411,6 +419,7 @@ def validate_eval(cfg: EvalConfig) -> EvalConfig:
     _check(cfg.episodes > 0, c, "episodes", cfg.episodes, "must be a positive integer")
     _check(cfg.max_cycles > 0, c, "max_cycles", cfg.max_cycles, "must be a positive integer")
     _check(len(cfg.policies) > 0, c, "policies", cfg.policies, "must name at least one policy")
+    _check(cfg.num_envs > 0, c, "num_envs", cfg.num_envs, "must be a positive integer")
     _check(not (cfg.resume and cfg.overwrite), c, "overwrite", cfg.overwrite, "cannot be combined with resume")
     return cfg
 
