@@ -51,6 +51,9 @@ def is_supply_scenario(scenario: str) -> bool:
 REWARDS = ("team", "individual")
 """Reward modes of ``supply_env.parallel_env`` accepted by the training script."""
 
+BACKENDS = ("sb3", "rllib")
+"""Training libraries of ``supply-env train --backend``."""
+
 ACTIVATIONS = ("tanh", "relu", "elu")
 """Names of the hidden-layer activations (mapped to ``torch.nn`` classes in ``train.py``)."""
 
@@ -110,6 +113,16 @@ class TrainConfig:
     """SB3 verbosity (1 prints the log table after every update)."""
     hyperparams: str | None = None
     """YAML file of hyperparameters keyed by scenario; default: the packaged training/hyperparams/ppo.yml."""
+
+    # --- training library (training/rllib_backend.py; docs/ray.md) ----------------------------
+    backend: str = "sb3"
+    """Training library: "sb3" (Stable-Baselines3 in this process) or "rllib" (Ray RLlib PPO, sampling spread over Ray actors; needs the rllib extra)."""
+    num_env_runners: int = 1
+    """rllib: Ray actors that sample episodes, anywhere on the cluster (0: sample in this process)."""
+    num_envs_per_env_runner: int = 1
+    """rllib: env copies each env runner steps in sequence."""
+    ray_address: str | None = None
+    """rllib: address of a running Ray cluster to join (e.g. 10.0.0.5:6379, or "auto" on one of its nodes); None: start a local Ray instance."""
 
     # --- imitation warm start (training/imitation.py) -----------------------------------------
     bc_teacher: str | None = None
@@ -371,6 +384,15 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         _check(value > 0, c, name, value, "must be a positive integer")
     _check(cfg.bc_learning_rate > 0, c, "bc_learning_rate", cfg.bc_learning_rate, "must be > 0")
     _check(cfg.eval_episodes > 0, c, "eval_episodes", cfg.eval_episodes, "must be a positive integer")
+    _check(cfg.backend in BACKENDS, c, "backend", cfg.backend, f"must be one of {BACKENDS}")
+    _check(cfg.num_env_runners >= 0, c, "num_env_runners", cfg.num_env_runners, "must be >= 0")
+    _check(
+        cfg.num_envs_per_env_runner > 0,
+        c,
+        "num_envs_per_env_runner",
+        cfg.num_envs_per_env_runner,
+        "must be a positive integer",
+    )
     _check(cfg.learning_rate > 0, c, "learning_rate", cfg.learning_rate, "must be > 0")
     _check(0 < cfg.gamma <= 1, c, "gamma", cfg.gamma, "must be in (0, 1]")
     _check(0 <= cfg.gae_lambda <= 1, c, "gae_lambda", cfg.gae_lambda, "must be in [0, 1]")
