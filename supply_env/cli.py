@@ -43,6 +43,7 @@ EXTRAS = {
     "cloudpickle": "train",
     "mpe2": "bench",
     "moviepy": "video",
+    "ray": "rllib",
 }
 
 

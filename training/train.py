@@ -62,7 +62,10 @@ MODEL_SUFFIX = ".zip"
 COST_INFO_KEYS = ("team_cost", "total_cost", "J")
 """Per-agent ``info`` keys searched (in order) for the team cost J logged as rollout/final_J."""
 
-RESUME_MAY_CHANGE = ("total_timesteps", "progress_bar", "verbose", "resume", "overwrite", "out_dir", "run_name")
+RESUME_MAY_CHANGE = (
+    *("total_timesteps", "progress_bar", "verbose", "resume", "overwrite", "out_dir", "run_name"),
+    *("ray_address", "num_env_runners", "num_envs_per_env_runner"),  # rllib: where and how widely it samples
+)
 """Fields a resumed run may take from the command line; every other one comes from its config.yaml."""
 
 
@@ -557,7 +560,12 @@ def main(argv: list[str] | None = None) -> int:
     """Console entry point (``supply-env train ...``); returns the exit status."""
     cfg = parse_args(argv)
     command = shlex.join(["supply-env", "train", *(sys.argv[1:] if argv is None else argv)])
-    run_dir = train(cfg, command=command)
+    if cfg.backend == "rllib":
+        from .rllib_backend import train as train_rllib  # imports ray (the rllib extra)
+
+        run_dir = train_rllib(cfg, command=command)
+    else:
+        run_dir = train(cfg, command=command)
     print(f"run folder: {run_dir}")
     return 0
 
