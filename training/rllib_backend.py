@@ -1,0 +1,507 @@
+"""Train the shared PPO policy with Ray RLlib (PPO on RLlib's new API stack): the scale-out path.
+
+    supply-env train --backend rllib --scenario paper1 --bc-teacher none --num-env-runners 2
+    supply-env train --backend rllib --ray-address 10.0.0.5:6379 --num-env-runners 16 ...
+
+The same ``TrainConfig`` (defaults < ``training/hyperparams/ppo.yml`` < flags) as the SB3 path
+(``train.py``), mapped onto RLlib's ``PPOConfig`` where a field has a counterpart
+(`rllib_ppo_config`; the fields without one are listed in `SB3_ONLY` and reported when set).
+One RLModule ("shared") acts for every robot; env runners (Ray actors, on any node of the
+cluster) sample, the learner updates in this process. Counts are the SB3 path's: a timestep
+is one robot slot of one env step (``len(possible_agents)`` per env step), and one update
+consumes ``n_steps * n_envs`` env steps, however many runners sample them, so the learning
+problem does not change with the size of the cluster.
+
+Run folder ``<out_dir>/<run_name>/``::
+
+    config.yaml, command.txt     resolved TrainConfig (backend: rllib) and every command line
+    progress.csv, tb/            one row / TensorBoard scalars per RLlib iteration
+    eval.csv                     periodic held-out evaluation (as train.py's)
+    checkpoints/rllib_<t>/ + rllib_<t>.json   RLlib checkpoints (Algorithm.save_to_path)
+    model/ + model.json          final checkpoint and what evaluation needs to rebuild the env
+    learning_curves.png
+
+``--resume auto`` (or the run folder) continues from the latest complete checkpoint: the
+learner's weights and optimiser state, the counters, the logs cut back to that checkpoint.
+Unlike the SB3 path the env copies restart their episodes (RLlib does not checkpoint envs).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from supply_env.files import atomic_path, atomic_write_text, remove_tree
+
+from .config import ConfigError, TrainConfig
+from .curves import plot_learning_curves
+from .envs import make_parallel_env
+from .rllib_policy import FINAL, META, SHARED
+from .train import record_invocation
+
+ENV_NAME = "supply_env_rllib"
+"""Name the env creator is registered under with Ray Tune's registry."""
+
+SB3_ONLY = {
+    "normalize_obs": False,
+    "normalize_reward": False,
+    "target_kl": None,
+    "bc_teacher": None,
+    "torch_threads": 1,
+    "device": "cpu",
+}
+"""Fields without an RLlib counterpart here, with the value at which ignoring them changes nothing.
+RLlib's PPO has no running reward scaling or observation normalisation matching SB3's
+VecNormalize, stops no update early on a KL target (its KL term is a penalty, left off as in
+SB3), and the imitation warm start is SB3's (``training/imitation.py``)."""
+
+PROGRESS_FIELDS = (
+    "time/total_timesteps",
+    "time/iterations",
+    "time/env_steps",
+    "time/agent_steps",
+    "time/time_elapsed",
+    "rollout/ep_rew_mean",
+    "rollout/episodes",
+    "train/explained_variance_active",
+    "train/policy_loss",
+    "train/value_loss",
+    "train/entropy",
+    "train/approx_kl",
+    "train/learning_rate",
+    "time/env_steps_per_s",
+)
+"""Columns of progress.csv: the names of the SB3 path's logger where one exists (so that
+``curves.py`` plots both kinds of run)."""
+
+
+def policy_mapping(agent_id: Any, episode: Any, **kwargs: Any) -> str:
+    """Every robot acts with the shared module (parameter sharing)."""
+    return SHARED
+
+
+def slots_of(cfg: TrainConfig) -> int:
+    """Robot slots per env step (``len(possible_agents)``): timesteps per env step."""
+    env = make_parallel_env(cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs)
+    try:
+        return len(env.possible_agents)
+    finally:
+        env.close()
+
+
+def ignored_fields(cfg: TrainConfig) -> list[str]:
+    """`SB3_ONLY` fields set to something the RLlib backend does not do."""
+    return [f"{k}={getattr(cfg, k)!r}" for k, neutral in SB3_ONLY.items() if getattr(cfg, k) != neutral]
+
+
+def env_config(cfg: TrainConfig) -> dict[str, Any]:
+    """What every env runner needs to build its env copies (`rllib_env.SupplyMultiAgentEnv`)."""
+    return {
+        "scenario": cfg.scenario,
+        "max_cycles": cfg.max_cycles,
+        "reward": cfg.reward,
+        "env_kwargs": dict(cfg.env_kwargs),
+        "cost_transform": cfg.cost_transform,
+        "log_eps": cfg.log_eps,
+        "seed": cfg.seed,
+        "copies": cfg.num_envs_per_env_runner,
+    }
+
+
+def minibatch_size(cfg: TrainConfig) -> int:
+    """``batch_size``, at most the update's ``n_steps * n_envs`` env steps: RLlib's PPOConfig
+    checks the minibatch (rows, robot transitions) against the train batch (env steps)."""
+    return min(cfg.batch_size, cfg.n_steps * cfg.n_envs)
+
+
+def rllib_ppo_config(cfg: TrainConfig, slots: int) -> Any:
+    """RLlib's ``PPOConfig`` for ``cfg``: SB3's PPO loss (clipped surrogate, unclipped value loss,
+    no KL penalty, global-norm gradient clipping) with a state-independent log std as SB3's."""
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+    from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+    batch_env_steps = cfg.n_steps * cfg.n_envs  # SB3's rollout: n_steps per env copy
+    learning_rate: Any = cfg.learning_rate
+    if cfg.learning_rate_schedule == "linear":  # piecewise-linear in sampled env steps, as SB3's in timesteps
+        learning_rate = [[0, cfg.learning_rate], [max(cfg.total_timesteps // slots, 1), 0.0]]
+    model = DefaultModelConfig(
+        fcnet_hiddens=list(cfg.net_arch),
+        fcnet_activation=cfg.activation,
+        vf_share_layers=False,  # SB3's separate policy and value networks
+        free_log_std=True,  # SB3's state-independent log std (set to log_std_init in `set_log_std`)
+    )
+    return (
+        PPOConfig()
+        .framework("torch")
+        .environment(ENV_NAME, env_config=env_config(cfg))
+        .env_runners(
+            num_env_runners=cfg.num_env_runners,
+            num_envs_per_env_runner=cfg.num_envs_per_env_runner,
+            rollout_fragment_length="auto",  # the batch split over the runners and their copies
+        )
+        .learners(num_learners=0)  # the learner runs in this (the driver's) process
+        .multi_agent(policies={SHARED}, policy_mapping_fn=policy_mapping)
+        .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={SHARED: RLModuleSpec(model_config=model)}))
+        .training(
+            lr=learning_rate,
+            gamma=cfg.gamma,
+            lambda_=cfg.gae_lambda,
+            clip_param=cfg.clip_range,
+            vf_clip_param=float("inf"),  # SB3 clips no value loss by default
+            use_kl_loss=False,
+            entropy_coeff=cfg.ent_coef,
+            vf_loss_coeff=cfg.vf_coef,
+            grad_clip=cfg.max_grad_norm,
+            grad_clip_by="global_norm",
+            train_batch_size_per_learner=batch_env_steps,
+            minibatch_size=minibatch_size(cfg),  # rows of the shared module: robot transitions, as SB3's
+            num_epochs=cfg.n_epochs,
+        )
+        .debugging(seed=cfg.seed)
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# run folder, checkpoints, logs
+# --------------------------------------------------------------------------------------------
+def checkpoint_name(timesteps: int) -> str:
+    """``checkpoints/rllib_<t>``: the checkpoint after ``t`` timesteps."""
+    return f"rllib_{timesteps}"
+
+
+def complete_checkpoints(run_dir: Path) -> list[tuple[int, Path]]:
+    """(timesteps, folder) of the run's complete checkpoints (their ``.json`` written last), oldest first."""
+    found = []
+    for meta in (run_dir / "checkpoints").glob("rllib_*.json"):
+        folder = meta.with_suffix("")
+        if folder.is_dir() and (folder / META).is_file():
+            try:
+                found.append((int(json.loads(meta.read_text())["num_timesteps"]), folder))
+            except (ValueError, KeyError, json.JSONDecodeError):
+                continue  # cut by a kill while written: incomplete
+    return sorted(found)
+
+
+def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
+    """The run folder (created, or checked for ``--resume``), the checkpoint to resume from
+    (None: a new run) and whether the run is already complete. Never reuses a folder silently."""
+    import datetime as dt
+
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    run_dir = Path(cfg.out_dir) / (cfg.run_name or f"{Path(cfg.scenario).stem}__rllib__{cfg.seed}__{stamp}")
+    has_config = (run_dir / "config.yaml").is_file()
+    if cfg.resume is None or not has_config:
+        if run_dir.is_dir() and any(run_dir.iterdir()) and cfg.resume is None:
+            if not cfg.overwrite:
+                raise ConfigError(
+                    f"TrainConfig.run_name: run folder {str(run_dir)!r} already exists; add --resume auto to "
+                    "continue it, --overwrite to replace it, or choose another --run-name"
+                )
+            remove_tree(run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        return run_dir, None, False
+    final = run_dir / (FINAL + ".json")
+    if final.is_file() and json.loads(final.read_text()).get("num_timesteps", -1) >= cfg.total_timesteps:
+        return run_dir, None, True
+    checkpoints = complete_checkpoints(run_dir)
+    if not checkpoints:
+        raise ConfigError(
+            f"TrainConfig.resume: {str(run_dir)!r} has no complete RLlib checkpoint (checkpoint_freq "
+            f"{cfg.checkpoint_freq}); start it again with --overwrite instead of --resume"
+        )
+    keep = {p for _, folder in checkpoints for p in (folder, folder.with_suffix(".json"))}
+    for other in (run_dir / "checkpoints").iterdir():  # a killed run's partial checkpoint
+        if other not in keep:
+            remove_tree(other)
+    return run_dir, checkpoints[-1][1], False
+
+
+def run_metadata(cfg: TrainConfig, timesteps: int, env_steps: int, log_rows: dict[str, int]) -> dict[str, Any]:
+    """What evaluation needs to rebuild the training env (as ``train.model_metadata``), the
+    counts reached and the log rows written by then (cut back to on resume)."""
+    import ray
+
+    copies = max(cfg.num_env_runners, 1) * cfg.num_envs_per_env_runner
+    first = cfg.seed + (
+        cfg.num_envs_per_env_runner if cfg.num_env_runners else 0
+    )  # runner w seeds its copies from seed + w * copies
+    return {
+        "algo": "ppo",
+        "backend": "rllib",
+        "ray_version": ray.__version__,
+        "scenario": cfg.scenario,
+        "max_cycles": cfg.max_cycles,
+        "reward": cfg.reward,
+        "cost_transform": cfg.cost_transform,
+        "log_eps": cfg.log_eps,
+        "env_kwargs": cfg.env_kwargs,
+        "seed": cfg.seed,
+        "num_timesteps": int(timesteps),
+        "env_steps": int(env_steps),
+        "training_seeds": list(range(first, first + copies)),
+        "log_rows": dict(log_rows),
+    }
+
+
+def save_checkpoint(algo: Any, folder: Path, meta: dict[str, Any]) -> None:
+    """``Algorithm.save_to_path`` into ``<folder>.partial`` with `META` inside, renamed to
+    ``folder``; ``<folder>.json`` is written last (a checkpoint without it is incomplete)."""
+    partial = folder.with_name(folder.name + ".partial")
+    remove_tree(partial)
+    remove_tree(folder.with_suffix(".json"))
+    algo.save_to_path(str(partial.resolve()))
+    text = json.dumps(meta, indent=2) + "\n"
+    atomic_write_text(partial / META, text)
+    remove_tree(folder)
+    os.replace(partial, folder)
+    atomic_write_text(folder.with_suffix(".json"), text)
+
+
+def csv_rows(path: Path) -> int:
+    """Data rows of a CSV log (complete lines after the header)."""
+    from supply_env.files import complete_lines
+
+    return max(len(complete_lines(path)) - 1, 0)
+
+
+def cut_csv(path: Path, rows: int) -> None:
+    """Keep the header and the first ``rows`` data rows of ``path`` (none: delete it)."""
+    from supply_env.files import complete_lines
+
+    lines = complete_lines(path)
+    if rows == 0 or not lines:
+        path.unlink(missing_ok=True)
+        return
+    atomic_write_text(path, "\n".join(lines[: rows + 1]) + "\n")
+
+
+def append_csv(path: Path, row: dict[str, Any]) -> None:
+    """One row, with the header if the file is new."""
+    new = not path.is_file()
+    with open(path, "a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(row), lineterminator="\n")
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+def progress_row(result: dict[str, Any], slots: int, iterations: int, elapsed: float) -> dict[str, Any]:
+    """One progress.csv row from an ``Algorithm.train()`` result (NaN where RLlib reported
+    nothing, e.g. no episode ended in the iteration)."""
+    runners = result.get("env_runners", {})
+    learner = result.get("learners", {}).get(SHARED, {})
+    env_steps = int(result.get("num_env_steps_sampled_lifetime", runners.get("num_env_steps_sampled_lifetime", 0)))
+    agent_steps = runners.get("num_agent_steps_sampled_lifetime", {})
+    returns = list(runners.get("agent_episode_returns_mean", {}).values())
+    nan = float("nan")
+    values = {
+        "time/total_timesteps": env_steps * slots,
+        "time/iterations": iterations,
+        "time/env_steps": env_steps,
+        "time/agent_steps": int(sum(agent_steps.values())) if isinstance(agent_steps, dict) else int(agent_steps),
+        "time/time_elapsed": round(elapsed, 3),
+        "rollout/ep_rew_mean": float(np.mean(returns)) if returns else nan,  # per robot, as SB3's per slot
+        "rollout/episodes": int(runners.get("num_episodes_lifetime", 0)),
+        "train/explained_variance_active": float(learner.get("vf_explained_var", nan)),
+        "train/policy_loss": float(learner.get("policy_loss", nan)),
+        "train/value_loss": float(learner.get("vf_loss", nan)),
+        "train/entropy": float(learner.get("entropy", nan)),
+        "train/approx_kl": float(learner.get("mean_kl_loss", nan)),
+        "train/learning_rate": float(learner.get("default_optimizer_learning_rate", nan)),
+        "time/env_steps_per_s": float(runners.get("num_env_steps_sampled", 0))
+        / max(result.get("time_this_iter_s", nan), 1e-9),
+    }
+    return {k: values[k] for k in PROGRESS_FIELDS}
+
+
+def periodic_eval(cfg: TrainConfig, module: Any, timesteps: int, run_dir: Path, env_cache: dict) -> dict[str, float]:
+    """The deterministic shared policy on ``eval_episodes`` held-out episodes (seeds
+    ``eval_seed + e``), one eval.csv row as train.py writes it."""
+    from .evaluate import run_episode
+    from .rllib_policy import RLlibPolicy
+
+    if "env" not in env_cache:
+        env_cache["env"] = make_parallel_env(cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs)
+    policy = RLlibPolicy(module, deterministic=True)
+    rows = [run_episode(env_cache["env"], policy, cfg.eval_seed + e) for e in range(cfg.eval_episodes)]
+    final = float(np.median([r["J_final"] for r in rows]))
+    mean = float(np.median([r["J_mean"] for r in rows]))
+    row = {"timesteps": timesteps, "final_J_median": repr(final), "mean_J_median": repr(mean)}
+    row |= {f"final_J_{cfg.eval_seed + e}": repr(r["J_final"]) for e, r in enumerate(rows)}
+    append_csv(run_dir / "eval.csv", row)
+    return {"eval/final_J": final, "eval/mean_J": mean}
+
+
+def set_log_std(algo: Any, value: float) -> None:
+    """The free log std of a new run's policy (RLlib starts it at 0) to ``value``, on the learner
+    and then on every env runner."""
+    import torch
+
+    def assign(learner: Any) -> None:
+        with torch.no_grad():
+            learner.module[SHARED].pi.log_std.fill_(value)
+
+    algo.learner_group.foreach_learner(assign)
+    algo.env_runner_group.sync_weights(from_worker_or_learner_group=algo.learner_group, inference_only=True)
+
+
+# --------------------------------------------------------------------------------------------
+# main
+# --------------------------------------------------------------------------------------------
+def start_ray(cfg: TrainConfig) -> bool:
+    """Join the cluster at ``cfg.ray_address`` or start a local Ray; True if this call started
+    (and so must stop) the connection. numba's threading layer is set in every worker."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    env_vars = {"NUMBA_THREADING_LAYER": "workqueue", "OPENBLAS_NUM_THREADS": "1"}
+    try:
+        ray.init(
+            address=cfg.ray_address,
+            include_dashboard=False,
+            log_to_driver=cfg.verbose > 0,
+            runtime_env={"env_vars": env_vars},
+        )
+    except ConnectionError as error:
+        raise ConfigError(
+            f"TrainConfig.ray_address: cannot join a Ray cluster at {cfg.ray_address!r} ({error})"
+        ) from error
+    return True
+
+
+def train(cfg: TrainConfig, command: str = "") -> Path:
+    """Run one RLlib training (or continue an interrupted one) and return the run folder."""
+    os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")  # the kernels and torch in one process
+    import ray
+    from ray.tune.registry import register_env
+
+    from .rllib_env import SupplyMultiAgentEnv
+
+    # 1. run folder (new, replaced with --overwrite, or resumed): resolved config + command line
+    run_dir, resume, complete = prepare_run_folder(cfg)
+    record_invocation(cfg, run_dir, command)
+    ignored = ignored_fields(cfg)
+    if ignored:
+        print(f"note: the rllib backend does not use {', '.join(ignored)} (SB3 only)", file=sys.stderr)
+    if cfg.batch_size > minibatch_size(cfg):
+        print(
+            f"note: RLlib's minibatch is at most the update's {minibatch_size(cfg)} env steps (n_steps x n_envs): "
+            f"minibatch_size {minibatch_size(cfg)}, not batch_size={cfg.batch_size}",
+            file=sys.stderr,
+        )
+    if complete:
+        print(f"note: {run_dir} is complete ({cfg.total_timesteps} timesteps); nothing to resume", file=sys.stderr)
+        return run_dir
+    for name in (FINAL, FINAL + ".json", "learning_curves.png"):
+        remove_tree(run_dir / name)  # a final model from before the checkpoint's future
+    meta = None if resume is None else json.loads(resume.with_suffix(".json").read_text())
+    log_rows = {} if meta is None else meta["log_rows"]
+    for name in ("progress.csv", "eval.csv"):
+        cut_csv(run_dir / name, log_rows.get(name, 0))
+    if meta is None:
+        remove_tree(run_dir / "tb")
+
+    # 2. Ray (local or the cluster's) and the algorithm; a resumed run restores its checkpoint
+    started = start_ray(cfg)
+    slots = slots_of(cfg)
+    algo = None
+    writer = None
+    try:
+        register_env(ENV_NAME, SupplyMultiAgentEnv)
+        algo = rllib_ppo_config(cfg, slots).build_algo()
+        if resume is not None:
+            algo.restore_from_path(str(resume.resolve()))
+            print(f"note: resuming {run_dir} from {resume.name} ({meta['num_timesteps']} timesteps)", file=sys.stderr)
+        elif cfg.log_std_init != 0.0:
+            set_log_std(algo, cfg.log_std_init)
+        if cfg.tensorboard:
+            from tensorboardX import SummaryWriter
+
+            purge = None if meta is None else meta["num_timesteps"] + 1
+            writer = SummaryWriter(str(run_dir / "tb"), purge_step=purge)
+
+        # 3. learn: whole iterations of n_steps * n_envs env steps, checkpoints and evaluations
+        #    on their timestep schedules, as the SB3 path
+        batch = cfg.n_steps * cfg.n_envs * slots
+        timesteps = 0 if meta is None else int(meta["num_timesteps"])
+        env_steps = 0 if meta is None else int(meta["env_steps"])
+        end = timesteps + batch * math.ceil(max(cfg.total_timesteps - timesteps, 0) / batch)
+        if end != cfg.total_timesteps and timesteps < cfg.total_timesteps:
+            print(
+                f"note: an RLlib iteration samples {batch} timesteps (n_steps x n_envs x {slots} robot slots): "
+                f"this run ends at about {end}, not total_timesteps={cfg.total_timesteps}",
+                file=sys.stderr,
+            )
+        next_ckpt = (timesteps // cfg.checkpoint_freq + 1) * cfg.checkpoint_freq if cfg.checkpoint_freq else None
+        next_eval = (timesteps // cfg.eval_freq + 1) * cfg.eval_freq if cfg.eval_freq else None
+        iterations = int(algo.iteration or 0)
+        bar = None
+        if cfg.progress_bar:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=end, initial=timesteps, desc="timesteps", unit="step")
+        env_cache: dict[str, Any] = {}
+        start = time.time()
+        elapsed0 = 0.0 if meta is None else float(meta.get("elapsed_s", 0.0))
+        while timesteps < cfg.total_timesteps:
+            result = algo.train()
+            iterations += 1
+            row = progress_row(result, slots, iterations, elapsed0 + time.time() - start)
+            env_steps = int(row["time/env_steps"])
+            if bar is not None:
+                bar.total = max(bar.total, row["time/total_timesteps"])
+                bar.update(row["time/total_timesteps"] - timesteps)
+            timesteps = int(row["time/total_timesteps"])
+            append_csv(run_dir / "progress.csv", row)
+            scalars = {k: v for k, v in row.items() if isinstance(v, (int, float)) and np.isfinite(v)}
+            if next_eval is not None and timesteps >= next_eval:
+                while next_eval <= timesteps:
+                    next_eval += cfg.eval_freq
+                scalars |= periodic_eval(cfg, algo.get_module(SHARED), timesteps, run_dir, env_cache)
+            if writer is not None:
+                for key, value in scalars.items():
+                    writer.add_scalar(key, value, global_step=timesteps)
+                writer.flush()
+            if next_ckpt is not None and timesteps >= next_ckpt:
+                while next_ckpt <= timesteps:
+                    next_ckpt += cfg.checkpoint_freq
+                rows = {name: csv_rows(run_dir / name) for name in ("progress.csv", "eval.csv")}
+                ckpt_meta = run_metadata(cfg, timesteps, env_steps, rows) | {
+                    "elapsed_s": round(elapsed0 + time.time() - start, 1)
+                }
+                save_checkpoint(algo, run_dir / "checkpoints" / checkpoint_name(timesteps), ckpt_meta)
+        if bar is not None:
+            bar.close()
+        wall = time.time() - start
+
+        # 4. final checkpoint + metadata (written last), learning curves
+        rows = {name: csv_rows(run_dir / name) for name in ("progress.csv", "eval.csv")}
+        final_meta = run_metadata(cfg, timesteps, env_steps, rows) | {
+            "wall_time_s": round(wall, 1),
+            "elapsed_s": round(elapsed0 + wall, 1),
+            "resumed_from": None if resume is None else resume.name,
+        }
+        save_checkpoint(algo, run_dir / FINAL, final_meta)
+        if "env" in env_cache:
+            env_cache["env"].close()
+    finally:
+        if writer is not None:
+            writer.close()
+        if algo is not None:
+            algo.stop()
+        if started:
+            ray.shutdown()
+    with atomic_path(run_dir / "learning_curves.png") as tmp:
+        plot_learning_curves(run_dir, tmp, title=run_dir.name)
+    return run_dir
