@@ -9,6 +9,8 @@ Policies (any list, in any order):
 * a trained model ``.zip`` (its ``.vecnormalize.pkl`` and ``.json`` beside it are used: the
   observation statistics, and the env keywords it was trained with), or ``default`` for the
   committed model ``training/models/paper1_ppo.zip``;
+* an RLlib run folder of ``supply-env train --backend rllib`` (its final checkpoint) or one of
+  its ``checkpoints/rllib_<t>`` folders, labelled ``rllib:<run folder>`` (``rllib_policy.py``);
 * ``qp`` / ``qp-hidden`` -- the paper's QP controller with known / hidden capacities;
 * ``lloyd``, ``stationary``, ``random`` -- the scripted baselines of ``supply_env.policies``.
 
@@ -54,6 +56,7 @@ from supply_env.files import atomic_path, atomic_write_text, complete_lines, rem
 
 from .config import SUPPLY_SCENARIOS, ConfigError, EvalConfig, is_supply_scenario, parse, to_dict, validate_eval
 from .envs import make_parallel_env
+from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, rllib_label
 
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
 """Names of the scripted policies."""
@@ -172,8 +175,13 @@ def check_policies(cfg: EvalConfig) -> None:
                     f"EvalConfig.policies: {spec!r} is only available for {SUPPLY_SCENARIOS}, not {cfg.scenario!r}"
                 )
             continue
+        if is_rllib_spec(spec):  # an RLlib run folder or checkpoint (rllib_policy.py)
+            continue
         if spec != "default" and Path(spec).suffix != ".zip":
-            raise ConfigError(f"EvalConfig.policies: unknown policy {spec!r} (valid: {valid}, or a model .zip file)")
+            raise ConfigError(
+                f"EvalConfig.policies: unknown policy {spec!r} (valid: {valid}, a model .zip file, or an RLlib "
+                "run folder or checkpoint)"
+            )
         if not model_path(spec).is_file():
             raise ConfigError(f"EvalConfig.policies: model file {str(model_path(spec))!r} does not exist")
 
@@ -182,10 +190,16 @@ def policy_labels(specs: list[str]) -> list[str]:
     """Table labels: the scripted name, or ``ppo:<file stem>`` for a model; models whose stems
     clash (``runs/a/model.zip``, ``runs/b/model.zip``) are labelled by as many parent folders
     as tell them apart (``ppo:a/model``, ``ppo:b/model``). The same policy twice is an error."""
-    paths = {spec: model_path(spec).resolve() for spec in specs if spec not in SCRIPTED}
+    rllib = {spec: checkpoint_folder(spec) for spec in specs if spec not in SCRIPTED and is_rllib_spec(spec)}
+    paths = {spec: model_path(spec).resolve() for spec in specs if spec not in SCRIPTED and spec not in rllib}
+    paths |= {spec: Path(str(folder)).resolve() for spec, folder in rllib.items()}
     if len(set(specs)) != len(specs) or len(set(paths.values())) != len(paths):
         raise ConfigError(f"EvalConfig.policies: the same policy is listed twice in {specs!r}")
-    labels = {}
+    # RLlib runs: rllib:<run folder>[/<checkpoint>], or the path given where two run folders share a name
+    labels = {spec: rllib_label(spec) for spec in rllib}
+    clashing = {label for label in labels.values() if list(labels.values()).count(label) > 1}
+    labels = {spec: f"rllib:{spec}" if label in clashing else label for spec, label in labels.items()}
+    paths = {spec: path for spec, path in paths.items() if spec not in rllib}
     for spec, path in paths.items():
         depth = 0
         while True:
@@ -297,7 +311,10 @@ def make_policy(spec: Any, cfg: EvalConfig) -> tuple[Any, Any]:
         env = make_parallel_env(cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs)
         tau = getattr(env.unwrapped, "tau", None) if cfg.controller_tau is None else cfg.controller_tau
         return make_scripted(spec, env, cfg.scenario, cfg.seed, tau), env
-    policy = ModelPolicy(model_path(spec), deterministic=cfg.deterministic)
+    if is_rllib_spec(spec):
+        policy: Any = load_rllib_policy(spec, deterministic=cfg.deterministic)
+    else:
+        policy = ModelPolicy(model_path(spec), deterministic=cfg.deterministic)
     trained_on = policy.meta.get("scenario", cfg.scenario)
     if trained_on != cfg.scenario:
         print(f"note: {spec} was trained on {trained_on!r}, evaluated on {cfg.scenario!r}", file=sys.stderr)
