@@ -8,8 +8,13 @@ venv with the ``rllib`` extra. Without Ray it skips, unless ``SUPPLY_ENV_REQUIRE
 
 from __future__ import annotations
 
+import csv
 import importlib
+import json
 import os
+import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pettingzoo
@@ -94,3 +99,146 @@ def test_rllib_ppo_with_one_shared_policy_trains(local_ray, env_id):
     assert np.isfinite(learner["total_loss"]) and np.isfinite(runners["episode_return_mean"])
     changed = [k for k in after if not np.array_equal(np.asarray(after[k]), np.asarray(before[k]))]
     assert changed, "the learner's update reached the env runner's module"
+
+
+# --------------------------------------------------------------------------------------------
+# supply-env train --backend rllib (training/rllib_backend.py) and its policies in evaluate
+# --------------------------------------------------------------------------------------------
+def test_without_ray_the_cli_names_the_rllib_extra(tmp_path):
+    """Runs in either venv: ray hidden from the import system, the CLI says what to install."""
+    code = (
+        "import sys; sys.modules['ray'] = None\n"
+        "from supply_env.cli import main\n"
+        f"raise SystemExit(main(['train', '--backend', 'rllib', '--out-dir', {str(tmp_path)!r}, "
+        "'--total-timesteps', '100']))\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 2, run.stderr
+    lines = [line for line in run.stderr.splitlines() if not line.startswith("note:")]
+    assert lines == [
+        "supply-env train: needs the 'rllib' extra (no module named 'ray'): pip install 'supply_env[rllib]'"
+    ]
+
+
+def test_rllib_env_has_the_team_as_agents_and_disjoint_seeds():
+    _require_ray()
+    from supply_env.training.rllib_env import SupplyMultiAgentEnv
+
+    config = {
+        "scenario": "paper1",
+        "max_cycles": 3,
+        "reward": "team",
+        "env_kwargs": {"tau": 32.0},
+        "cost_transform": "log",
+        "log_eps": 1e-5,
+        "seed": 5,
+        "copies": 3,
+    }
+
+    class Context(dict):  # RLlib's EnvContext: the config dict with the runner's index
+        worker_index = 2
+
+    env = SupplyMultiAgentEnv(Context(config))
+    # RLlib resets copy 1 of runner 2 with 5 + 2 + 1; it plays seed 5 + 2 * 3 + 1
+    assert env.own_seed(5 + 2 + 1) == 12 and env.own_seed(None) is None
+    assert {env.own_seed(5 + w + c) for w in (2,) for c in range(3)} == {11, 12, 13}
+    observations, infos = env.reset(seed=8)
+    reference = pettingzoo.make("parallel", "supply_env/SupplyCoveragePaper1-v0", max_cycles=3, tau=32.0)
+    _, ref_infos = reference.reset(seed=12)
+    team = [a for a in reference.agents if ref_infos[a]["present"]]
+    assert list(observations) == team == env.agents and 5 <= len(team) <= 15
+    assert len(env.possible_agents) == 15 and set(env.observation_spaces) == set(env.possible_agents)
+    for step in range(3):
+        observations, rewards, terminated, truncated, infos = env.step({a: np.zeros(2, np.float32) for a in team})
+        assert set(observations) == set(rewards) == set(team)
+        assert truncated["__all__"] == (step == 2) and not terminated["__all__"]
+    assert env.agents == []
+
+
+def _train(*flags):
+    from supply_env.cli import main
+
+    return main(["train", "--backend", "rllib", *flags])
+
+
+def test_train_backend_rllib_checkpoints_resumes_and_evaluates(local_ray, tmp_path):
+    """Two iterations with a checkpoint after each; resume from the first (the weights are the
+    checkpoint's, the counters continue); then evaluate the run beside lloyd."""
+    import torch
+    from supply_env.training.rllib_policy import load_rllib_policy
+
+    from supply_env.cli import main
+
+    steps, copies, slots, cycles = 8, 2, 15, 8
+    batch = steps * copies * slots  # timesteps of one iteration: n_steps x n_envs env steps, 15 robot slots
+    flags = [
+        *("--scenario", "paper1", "--bc-teacher", "none", "--max-cycles", str(cycles)),
+        *("--n-steps", str(steps), "--n-envs", str(copies), "--batch-size", "32", "--n-epochs", "1"),
+        *("--learning-rate", "1e-5", "--learning-rate-schedule", "constant", "--log-std-init", "-0.5"),
+        *("--env-kwargs", '{"tau": 32.0}', "--eval-freq", str(batch), "--eval-episodes", "1"),
+        *("--checkpoint-freq", str(batch), "--num-env-runners", "1", "--progress-bar", "false"),
+        *("--out-dir", str(tmp_path), "--run-name", "run"),
+    ]
+    assert _train(*flags, "--total-timesteps", str(2 * batch)) == 0
+    run = tmp_path / "run"
+    first, second = run / "checkpoints" / f"rllib_{batch}", run / "checkpoints" / f"rllib_{2 * batch}"
+    assert (run / "model.json").is_file() and second.is_dir() and (run / "learning_curves.png").is_file()
+    assert any((run / "tb").iterdir())
+    rows = list(csv.DictReader(open(run / "progress.csv")))
+    assert [int(r["time/env_steps"]) for r in rows] == [steps * copies, 2 * steps * copies]
+    assert [int(r["time/total_timesteps"]) for r in rows] == [batch, 2 * batch]
+    for r in rows:  # only the team's robots (5..15 of the 15 slots) are agents
+        assert 5 * int(r["time/env_steps"]) <= int(r["time/agent_steps"]) <= 15 * int(r["time/env_steps"])
+    # log_std_init reached the policy: Adam moves it by at most about lr per step (a few steps here)
+    log_std = load_rllib_policy(first).module.pi.log_std.detach().numpy()
+    np.testing.assert_allclose(log_std, -0.5, atol=1e-3)
+
+    # a run killed after the first checkpoint: resuming to that checkpoint's timesteps changes
+    # nothing, so its final model holds exactly the restored weights
+    for name in (second, second.with_suffix(".json"), run / "model", run / "model.json"):
+        shutil.rmtree(name) if name.is_dir() else name.unlink()
+    assert (
+        _train("--resume", "auto", "--out-dir", str(tmp_path), "--run-name", "run", "--total-timesteps", str(batch))
+        == 0
+    )
+    restored = load_rllib_policy(run).module.state_dict()
+    saved = load_rllib_policy(first).module.state_dict()
+    assert restored.keys() == saved.keys()
+    for key in saved:
+        assert torch.equal(restored[key], saved[key]), key
+    # ... and continuing it counts on from the checkpoint; the logs hold each iteration once
+    (run / "model.json").unlink()
+    shutil.rmtree(run / "model")
+    assert (
+        _train("--resume", "auto", "--out-dir", str(tmp_path), "--run-name", "run", "--total-timesteps", str(2 * batch))
+        == 0
+    )
+    rows = list(csv.DictReader(open(run / "progress.csv")))
+    assert [int(r["time/iterations"]) for r in rows] == [1, 2]
+    assert [int(r["time/env_steps"]) for r in rows] == [steps * copies, 2 * steps * copies]
+    assert [int(r["timesteps"]) for r in csv.DictReader(open(run / "eval.csv"))] == [batch, 2 * batch]
+    assert json.loads((run / "model.json").read_text())["resumed_from"] == first.name
+
+    # the policy is the module's Gaussian mean (the action space is the box [-1, 1]^2)
+    policy = load_rllib_policy(run)
+    x = np.random.default_rng(0).uniform(-1, 1, size=(7, policy.module.observation_space.shape[0])).astype(np.float32)
+    with torch.no_grad():
+        mean = policy.module.forward_inference({"obs": torch.as_tensor(x)})["action_dist_inputs"][:, :2].numpy()
+    np.testing.assert_allclose(policy.actions(x), np.clip(mean, -1, 1), atol=1e-6)
+
+    # evaluate: the run (labelled by its folder) and lloyd on the same seeded episodes
+    out = tmp_path / "eval"
+    status = main(
+        ["evaluate", "--policies", str(run), "lloyd", "--episodes", "2", "--max-cycles", "5"]
+        + ["--out-dir", str(out), "--progress-bar", "false"]
+    )
+    assert status == 0
+    episodes = list(csv.DictReader(open(out / "episodes.csv")))
+    assert {r["policy"] for r in episodes} == {"rllib:run", "lloyd"}
+    by = {(r["policy"], r["episode"]): r for r in episodes}
+    for e in ("0", "1"):
+        assert by[("rllib:run", e)]["num_robots"] == by[("lloyd", e)]["num_robots"]
+        assert float(by[("rllib:run", e)]["J_initial"]) == pytest.approx(
+            float(by[("lloyd", e)]["J_initial"]), rel=1e-12
+        )
+        assert np.isfinite(float(by[("rllib:run", e)]["J_final"]))
