@@ -24,6 +24,9 @@ Run folder ``<out_dir>/<run_name>/``::
 ``--resume auto`` (or the run folder) continues from the latest complete checkpoint: the
 learner's weights and optimiser state, the counters, the logs cut back to that checkpoint.
 Unlike the SB3 path the env copies restart their episodes (RLlib does not checkpoint envs).
+
+ray is imported inside the functions (the rllib extra lives in its own venv, ``.ci/run``; the
+type checker of the main venv is told so at each import).
 """
 
 from __future__ import annotations
@@ -125,10 +128,10 @@ def minibatch_size(cfg: TrainConfig) -> int:
 def rllib_ppo_config(cfg: TrainConfig, slots: int) -> Any:
     """RLlib's ``PPOConfig`` for ``cfg``: SB3's PPO loss (clipped surrogate, unclipped value loss,
     no KL penalty, global-norm gradient clipping) with a state-independent log std as SB3's."""
-    from ray.rllib.algorithms.ppo import PPOConfig
-    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
-    from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
-    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+    from ray.rllib.algorithms.ppo import PPOConfig  # pyright: ignore[reportMissingImports]
+    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig  # pyright: ignore[reportMissingImports]
+    from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec  # pyright: ignore[reportMissingImports]
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec  # pyright: ignore[reportMissingImports]
 
     batch_env_steps = cfg.n_steps * cfg.n_envs  # SB3's rollout: n_steps per env copy
     learning_rate: Any = cfg.learning_rate
@@ -229,7 +232,7 @@ def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
 def run_metadata(cfg: TrainConfig, timesteps: int, env_steps: int, log_rows: dict[str, int]) -> dict[str, Any]:
     """What evaluation needs to rebuild the training env (as ``train.model_metadata``), the
     counts reached and the log rows written by then (cut back to on resume)."""
-    import ray
+    import ray  # pyright: ignore[reportMissingImports]
 
     copies = max(cfg.num_env_runners, 1) * cfg.num_envs_per_env_runner
     first = cfg.seed + (
@@ -358,10 +361,28 @@ def set_log_std(algo: Any, value: float) -> None:
 # --------------------------------------------------------------------------------------------
 # main
 # --------------------------------------------------------------------------------------------
+def check_address(address: str | None, timeout: float = 10.0) -> None:
+    """A ``host:port`` Ray address accepts connections (ray.init itself retries for minutes)."""
+    import socket
+
+    if address is None or address == "auto" or "://" in address:  # "auto", ray:// (Ray Client): Ray's own checks
+        return
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"TrainConfig.ray_address must be host:port, 'auto' or ray://host:port, got {address!r}")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as error:
+        raise ConfigError(
+            f"TrainConfig.ray_address: no Ray cluster answers at {address!r} ({error}); start one with "
+            "'ray start --head' (docs/ray.md)"
+        ) from error
+
+
 def start_ray(cfg: TrainConfig) -> bool:
     """Join the cluster at ``cfg.ray_address`` or start a local Ray; True if this call started
     (and so must stop) the connection. numba's threading layer is set in every worker."""
-    import ray
+    import ray  # pyright: ignore[reportMissingImports]
 
     if ray.is_initialized():
         return False
@@ -383,12 +404,13 @@ def start_ray(cfg: TrainConfig) -> bool:
 def train(cfg: TrainConfig, command: str = "") -> Path:
     """Run one RLlib training (or continue an interrupted one) and return the run folder."""
     os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")  # the kernels and torch in one process
-    import ray
-    from ray.tune.registry import register_env
+    import ray  # pyright: ignore[reportMissingImports]
+    from ray.tune.registry import register_env  # pyright: ignore[reportMissingImports]
 
     from .rllib_env import SupplyMultiAgentEnv
 
     # 1. run folder (new, replaced with --overwrite, or resumed): resolved config + command line
+    check_address(cfg.ray_address)
     run_dir, resume, complete = prepare_run_folder(cfg)
     record_invocation(cfg, run_dir, command)
     ignored = ignored_fields(cfg)
@@ -413,20 +435,25 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
         remove_tree(run_dir / "tb")
 
     # 2. Ray (local or the cluster's) and the algorithm; a resumed run restores its checkpoint
-    started = start_ray(cfg)
+    try:
+        started = start_ray(cfg)
+    except ConfigError:
+        if resume is None:
+            remove_tree(run_dir)  # nothing but the config written: no run to keep
+        raise
     slots = slots_of(cfg)
     algo = None
     writer = None
     try:
         register_env(ENV_NAME, SupplyMultiAgentEnv)
         algo = rllib_ppo_config(cfg, slots).build_algo()
-        if resume is not None:
+        if resume is not None and meta is not None:
             algo.restore_from_path(str(resume.resolve()))
             print(f"note: resuming {run_dir} from {resume.name} ({meta['num_timesteps']} timesteps)", file=sys.stderr)
         elif cfg.log_std_init != 0.0:
             set_log_std(algo, cfg.log_std_init)
         if cfg.tensorboard:
-            from tensorboardX import SummaryWriter
+            from tensorboardX import SummaryWriter  # pyright: ignore[reportMissingImports]
 
             purge = None if meta is None else meta["num_timesteps"] + 1
             writer = SummaryWriter(str(run_dir / "tb"), purge_step=purge)

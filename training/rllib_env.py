@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ray.rllib.env.multi_agent_env import MultiAgentEnv
+from ray.rllib.env.multi_agent_env import MultiAgentEnv  # pyright: ignore[reportMissingImports]
 
 from .config import reward_argument
 from .envs import make_parallel_env
@@ -47,8 +47,8 @@ class SupplyMultiAgentEnv(MultiAgentEnv):
         self.base_seed = int(env_config["seed"])
         self.copies = int(env_config["copies"])
         self.worker = int(getattr(env_config, "worker_index", 0) or 0)
-        self.possible_agents = list(self.par_env.possible_agents)
-        self.agents = list(self.possible_agents)
+        self.possible_agents: list[Any] = list(self.par_env.possible_agents)
+        self.agents: list[Any] = list(self.possible_agents)
         self.observation_spaces = {a: self.par_env.observation_space(a) for a in self.possible_agents}
         self.action_spaces = {a: self.par_env.action_space(a) for a in self.possible_agents}
 
@@ -61,7 +61,7 @@ class SupplyMultiAgentEnv(MultiAgentEnv):
             return seed
         return self.base_seed + self.worker * self.copies + copy
 
-    def _present(self, infos: dict[str, dict]) -> list[str]:
+    def _present(self, infos: dict[str, dict]) -> list[Any]:
         return [a for a in self.par_env.agents if infos.get(a, {}).get("present", True)]
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -71,7 +71,7 @@ class SupplyMultiAgentEnv(MultiAgentEnv):
 
     def step(self, action_dict: dict[str, Any]):
         observations, rewards, terminations, truncations, infos = self.par_env.step(action_dict)
-        live = [a for a in self.agents if a in observations]
+        live: list[Any] = [a for a in self.agents if a in observations]
         ended = not self.par_env.agents
         terminated = {a: bool(terminations[a]) for a in live}
         truncated = {a: bool(truncations[a]) for a in live}

@@ -106,13 +106,12 @@ class RLlibPolicy:
 
 def load_rllib_policy(spec: str | Path, deterministic: bool = True) -> RLlibPolicy:
     """The shared policy of an RLlib run folder or checkpoint folder (`checkpoint_folder`)."""
-    from ray.rllib.core.rl_module.rl_module import RLModule
+    from ray.rllib.core.rl_module.rl_module import RLModule  # pyright: ignore[reportMissingImports]
 
     folder = checkpoint_folder(spec)
     if folder is None:
         raise ConfigError(f"EvalConfig.policies: {str(spec)!r} is not an RLlib run folder or checkpoint")
     module = RLModule.from_checkpoint(str(folder.joinpath(*MODULE_PATH, SHARED)))
-    module.eval()
     policy = RLlibPolicy(module, deterministic, json.loads((folder / META).read_text()))
     policy.path = folder
     return policy
