@@ -32,6 +32,7 @@ type checker of the main venv is told so at each import).
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import os
@@ -58,7 +59,6 @@ SB3_ONLY = {
     "normalize_reward": False,
     "target_kl": None,
     "bc_teacher": None,
-    "torch_threads": 1,
     "device": "cpu",
 }
 """Fields without an RLlib counterpart here, with the value at which ignoring them changes nothing.
@@ -98,6 +98,14 @@ def slots_of(cfg: TrainConfig) -> int:
         return len(env.possible_agents)
     finally:
         env.close()
+
+
+def runner_torch_threads(threads: int, **kwargs: Any) -> None:
+    """RLlib's ``on_environment_created`` callback: torch's thread count in each env runner
+    (``torch_threads``; torch's default, one per core, slows small MLPs on a shared CPU)."""
+    import torch
+
+    torch.set_num_threads(threads)
 
 
 def ignored_fields(cfg: TrainConfig) -> list[str]:
@@ -170,6 +178,7 @@ def rllib_ppo_config(cfg: TrainConfig, slots: int) -> Any:
             minibatch_size=minibatch_size(cfg),  # rows of the shared module: robot transitions, as SB3's
             num_epochs=cfg.n_epochs,
         )
+        .callbacks(on_environment_created=functools.partial(runner_torch_threads, cfg.torch_threads))
         .debugging(seed=cfg.seed)
     )
 
@@ -405,6 +414,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     """Run one RLlib training (or continue an interrupted one) and return the run folder."""
     os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")  # the kernels and torch in one process
     import ray  # pyright: ignore[reportMissingImports]
+    import torch
     from ray.tune.registry import register_env  # pyright: ignore[reportMissingImports]
 
     from .rllib_env import SupplyMultiAgentEnv
@@ -435,6 +445,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
         remove_tree(run_dir / "tb")
 
     # 2. Ray (local or the cluster's) and the algorithm; a resumed run restores its checkpoint
+    torch.set_num_threads(cfg.torch_threads)  # the learner's (and a local env runner's) process
     try:
         started = start_ray(cfg)
     except ConfigError:
