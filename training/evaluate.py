@@ -56,7 +56,7 @@ from supply_env.files import atomic_path, atomic_write_text, complete_lines, rem
 
 from .config import SUPPLY_SCENARIOS, ConfigError, EvalConfig, is_supply_scenario, parse, to_dict, validate_eval
 from .envs import make_parallel_env
-from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, rllib_label
+from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, rllib_digest, rllib_label
 
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
 """Names of the scripted policies."""
@@ -442,10 +442,12 @@ EPISODE_FIELDS = ("policy", "episode", "seed", "num_robots", "steps", "J_initial
 
 
 def model_digests(cfg: EvalConfig) -> dict[str, str]:
-    """label -> sha256 of the model file, for every model policy of ``cfg``."""
+    """label -> sha256 of the model file (an RLlib policy's module weights), for every model policy of ``cfg``."""
     digests = {}
     for spec, label in zip(cfg.policies, policy_labels(cfg.policies)):
-        if spec not in SCRIPTED and model_path(spec).is_file():
+        if spec not in SCRIPTED and is_rllib_spec(spec):
+            digests[label] = rllib_digest(spec)
+        elif spec not in SCRIPTED and model_path(spec).is_file():
             digests[label] = hashlib.sha256(model_path(spec).read_bytes()).hexdigest()
     return digests
 

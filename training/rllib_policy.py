@@ -9,6 +9,7 @@ space the way RLlib's env runners do (``[-1, 1]`` -> the box, clipped).
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -58,6 +59,15 @@ def rllib_label(spec: str | Path) -> str:
     folder = folder.resolve()
     run = run_folder_of(folder).name
     return f"rllib:{run}" if folder.name == FINAL else f"rllib:{run}/{folder.name}"
+
+
+def rllib_digest(spec: str | Path) -> str:
+    """sha256 of the shared module's weights file in the checkpoint (evaluate's model digest:
+    an evaluation's episodes are reused only for the same weights)."""
+    folder = checkpoint_folder(spec)
+    if folder is None:
+        raise ConfigError(f"EvalConfig.policies: {str(spec)!r} is not an RLlib run folder or checkpoint")
+    return hashlib.sha256(folder.joinpath(*MODULE_PATH, SHARED, "module_state.pkl").read_bytes()).hexdigest()
 
 
 class RLlibPolicy:
