@@ -161,7 +161,7 @@ def _train(*flags):
     return main(["train", "--backend", "rllib", *flags])
 
 
-def test_train_backend_rllib_checkpoints_resumes_and_evaluates(local_ray, tmp_path):
+def test_train_backend_rllib_checkpoints_resumes_and_evaluates(local_ray, tmp_path, capsys):
     """Two iterations with a checkpoint after each; resume from the first (the weights are the
     checkpoint's, the counters continue); then evaluate the run beside lloyd."""
     import torch
@@ -242,3 +242,10 @@ def test_train_backend_rllib_checkpoints_resumes_and_evaluates(local_ray, tmp_pa
             float(by[("lloyd", e)]["J_initial"]), rel=1e-12
         )
         assert np.isfinite(float(by[("rllib:run", e)]["J_final"]))
+    # the module's weights are its digest: a later evaluation reuses these episodes
+    again = tmp_path / "eval_again"
+    args = ["--episodes", "2", "--max-cycles", "5", "--progress-bar", "false", "--reuse", str(out)]
+    assert main(["evaluate", "--policies", str(run), *args, "--out-dir", str(again)]) == 0
+    assert "reusing 2 of the 2 episodes of 'rllib:run'" in capsys.readouterr().err
+    reused = {r["episode"]: r["J_final"] for r in csv.DictReader(open(again / "episodes.csv"))}
+    assert reused == {e: by[("rllib:run", e)]["J_final"] for e in ("0", "1")}
