@@ -13,6 +13,10 @@ the agents):
   and 2 by default. One env step is every robot of the team acting once; agent steps count
   the robots.
 
+Besides wall-clock rates, each variant's env steps per CPU second of the sampling process
+(each runner's own ``process_time``): a runner that waits for a core does not spend CPU time,
+so this figure separates the cost of sampling from the contention of a busy machine.
+
 The variants are measured in alternating rounds and each figure is the median over rounds;
 the ratio of a round is against the bare figure of the same round. The runners' first sample
 (kernel loading, torch start-up) is not timed. An env runner needs a CPU of the cluster: on a
@@ -36,12 +40,13 @@ import numpy as np
 os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")  # the kernels and torch in one process
 
 
-def bare_rate(env, seconds: float, rng: np.random.Generator) -> tuple[float, float]:
-    """(env steps/s, agent steps/s) of the wrapper stepped with pre-drawn actions."""
+def bare_rate(env, seconds: float, rng: np.random.Generator) -> tuple[float, float, float]:
+    """(env steps/s, agent steps/s, env steps per CPU second) of the wrapper stepped with
+    pre-drawn actions."""
     actions = rng.uniform(-1, 1, size=(4096, len(env.possible_agents), 2)).astype(np.float32)
     env_steps = agent_steps = 0
     observations, _ = env.reset()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     while time.perf_counter() - start < seconds:
         act = actions[env_steps % len(actions)]
         observations, _, _, truncated, _ = env.step({a: act[i] for i, a in enumerate(observations)})
@@ -49,23 +54,29 @@ def bare_rate(env, seconds: float, rng: np.random.Generator) -> tuple[float, flo
         agent_steps += len(observations)
         if truncated.get("__all__"):
             observations, _ = env.reset()
-    wall = time.perf_counter() - start
-    return env_steps / wall, agent_steps / wall
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    return env_steps / wall, agent_steps / wall, env_steps / cpu
 
 
-def rllib_rate(algo, runners: int, env_steps_each: int) -> tuple[float, float]:
-    """(env steps/s, agent steps/s) of ``runners`` remote env runners sampling at once."""
+def rllib_rate(algo, runners: int, env_steps_each: int) -> tuple[float, float, float]:
+    """(env steps/s, agent steps/s, env steps per CPU second of a runner) of ``runners`` remote
+    env runners sampling at once. The last figure is each runner's own process time: it does
+    not count the time a runner waited for a core, so it stays the same when runners are added
+    and only the machine's free cores are short."""
 
     def sample(runner):
+        cpu = time.process_time()
         episodes = runner.sample(num_timesteps=env_steps_each)
-        return sum(e.env_steps() for e in episodes), sum(e.agent_steps() for e in episodes)
+        cpu = time.process_time() - cpu
+        return sum(e.env_steps() for e in episodes), sum(e.agent_steps() for e in episodes), cpu
 
     start = time.perf_counter()
     counts = algo.env_runner_group.foreach_env_runner(
         sample, remote_worker_ids=list(range(1, runners + 1)), local_env_runner=False
     )
     wall = time.perf_counter() - start
-    return sum(c[0] for c in counts) / wall, sum(c[1] for c in counts) / wall
+    per_cpu = sum(c[0] for c in counts) / sum(c[2] for c in counts)
+    return sum(c[0] for c in counts) / wall, sum(c[1] for c in counts) / wall, per_cpu
 
 
 def main() -> None:
@@ -98,15 +109,15 @@ def main() -> None:
     try:
         first = bare_rate(env, args.seconds, rng)[0]
         rllib_rate(algo, max(args.runners), 50)  # warm-up: kernels loaded, torch started in every runner
-        results: dict[str, list[tuple[float, float, float, float]]] = {}
+        results: dict[str, list[tuple[float, ...]]] = {}
         for _ in range(args.rounds):
             bare = bare_rate(env, args.seconds, rng)
-            results.setdefault("bare", []).append((*bare, 1.0, 1.0))
+            results.setdefault("bare", []).append((*bare, 1.0, 1.0, 1.0))
             for runners in args.runners:
                 # each runner samples about `seconds` of the bare env's steps (its own speed decides the time)
                 rate = rllib_rate(algo, runners, max(int(first * args.seconds), 10))
                 results.setdefault(f"rllib, {runners} runner(s)", []).append(
-                    (*rate, rate[0] / bare[0], rate[1] / bare[1])
+                    (*rate, rate[0] / bare[0], rate[1] / bare[1], rate[2] / bare[2])
                 )
     finally:
         algo.stop()
@@ -119,13 +130,17 @@ def main() -> None:
         f"{os.cpu_count()} cores"
     )
     print()
-    print("| variant | env steps/s | agent steps/s | env steps vs bare | agent steps vs bare |")
-    print("| --- | ---: | ---: | ---: | ---: |")
+    print(
+        "| variant | env steps/s | agent steps/s | env steps per CPU s (per runner) "
+        "| env steps vs bare | agent steps vs bare | per CPU s vs bare |"
+    )
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     summary = {}
     for name, rows in results.items():
         med = np.median(np.array(rows), axis=0)
-        summary[name] = dict(zip(("env_steps_per_s", "agent_steps_per_s", "env_ratio", "agent_ratio"), map(float, med)))
-        print(f"| {name} | {med[0]:.1f} | {med[1]:.1f} | {med[2]:.2f} | {med[3]:.2f} |")
+        keys = ("env_steps_per_s", "agent_steps_per_s", "env_steps_per_cpu_s", "env_ratio", "agent_ratio", "cpu_ratio")
+        summary[name] = dict(zip(keys, map(float, med)))
+        print(f"| {name} | {med[0]:.1f} | {med[1]:.1f} | {med[2]:.1f} | {med[3]:.2f} | {med[4]:.2f} | {med[5]:.2f} |")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"args": vars(args), "results": summary, "rounds": results}, fh, indent=2)
