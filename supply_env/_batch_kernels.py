@@ -128,7 +128,7 @@ def evaluate_items(
         if prune:
             needs_prune[w] = True
             continue
-        cell_mass, cell_log_mass, c_rel, points, d_m, d_c, d_m_dt, d_c_dt, _, _ = _kernels.partition_integrals(
+        cell_mass, cell_log_mass, c_rel, points, d_m, d_c, d_m_dt, d_c_dt, _, _, _, _ = _kernels.partition_integrals(
             vertices,
             counts,
             tags,

@@ -544,8 +544,10 @@ def assemble(
     interior part is always ``time_moments`` (whichever robots it was summed over). ``dead``
     cells (no mass, or degenerate) get zeros.
 
-    Returns dm_self (n, 2), dc_self (n, 2, 2), dm_dt (n,), dc_dt (n, 2), and with
-    ``pairwise`` dm_all (n, n, 2), dc_all (n, n, 2, 2) (``[k, l]`` = d/dp_l of cell k).
+    Returns dm_self (n, 2), dc_self (n, 2, 2), dm_dt (n,), dc_dt (n, 2), with ``pairwise``
+    dm_all (n, n, 2), dc_all (n, n, 2, 2) (``[k, l]`` = d/dp_l of cell k), then dlog_self
+    (n, 2) and dlog_dt (n,): dm_self / m and dm_dt / m, taken before the scale is applied,
+    so they are finite even where exp(shift) is not (zero for dead cells).
     """
     n = moments.shape[0]
     dm_self, dc_self = np.zeros((n, 2)), np.zeros((n, 2, 2))
@@ -602,13 +604,19 @@ def assemble(
             dm_dt[k] += dm_tmp[0] * velocities[l, 0] + dm_tmp[1] * velocities[l, 1]
             for a in range(2):
                 dc_dt[k, a] += dc_tmp[a, 0] * velocities[l, 0] + dc_tmp[a, 1] * velocities[l, 1]
+    # the mass derivatives relative to the mass (d log m), free of the scale exp(shift)
+    dlog_self, dlog_dt = np.zeros((n, 2)), np.zeros(n)
+    for k in range(n):
+        if not dead[k]:
+            dlog_self[k, 0], dlog_self[k, 1] = dm_self[k, 0] / mass[k], dm_self[k, 1] / mass[k]
+            dlog_dt[k] = dm_dt[k] / mass[k]
     for k in range(n):
         scale = np.exp(shift[k])
         dm_self[k] *= scale
         dm_dt[k] *= scale
         if pairwise:
             dm_all[k] *= scale
-    return dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all
+    return dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all, dlog_self, dlog_dt
 
 
 @nb.njit(cache=True)
@@ -645,7 +653,8 @@ def partition_integrals(
     ``time_mode``: 0 none, 1 "paper", 2 "full". Returns mass (n,), log_mass (n,; -inf when
     empty), centroid (n, 2; the site when empty), points per cell (n,), then the outputs of
     `assemble` (zero-sized without ``derivatives``). Masses past float64's range come back as
-    inf; the caller reports them from ``log_mass``.
+    inf (and their derivatives inf or NaN); the caller works from ``log_mass`` and the
+    scale-free ``dlog_self``, ``dlog_dt`` there.
     """
     n = sites.shape[0]
     n_sub = np.empty(bound.shape[0], dtype=np.int64)
@@ -686,6 +695,8 @@ def partition_integrals(
             empty2,
             np.zeros((0, 0, 2)),
             np.zeros((0, 0, 2, 2)),
+            empty2,
+            np.zeros(0),
         )
     e_cell, e_nb, e_dist, e_moments = edge_moments(
         vertices,
@@ -703,7 +714,7 @@ def partition_integrals(
         nodes,
         node_weights,
     )
-    dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all = assemble(
+    dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all, dlog_self, dlog_dt = assemble(
         moments,
         self_moments,
         time_moments,
@@ -720,4 +731,4 @@ def partition_integrals(
         time_mode == 2,
         pairwise,
     )
-    return mass, log_mass, centroid, points, dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all
+    return mass, log_mass, centroid, points, dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all, dlog_self, dlog_dt

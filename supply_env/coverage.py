@@ -319,7 +319,7 @@ def evaluate(
             corners, owner, bound, longest = _prune(
                 corners, owner, bound, longest, n_cells, base, kernels, precision_norm, mu, sites
             )
-        (cell_mass, cell_log_mass, c_rel, points, d_m, d_c, d_m_dt, d_c_dt, d_m_all, d_c_all) = (
+        (cell_mass, cell_log_mass, c_rel, points, d_m, d_c, d_m_dt, d_c_dt, d_m_all, d_c_all, _, _) = (
             _kernels.partition_integrals(
                 vertices,
                 counts,
