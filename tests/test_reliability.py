@@ -937,21 +937,27 @@ def test_ten_metre_arena_is_finite_without_underflow(layout):
         assert np.all(_outward(cov.cells[0][i], cov.centroid[0, i]) <= 1e-9 * sc.diameter)
 
 
-def test_mass_overflow_is_a_clear_error_not_inf():
+def test_mass_beyond_float64_is_carried_in_log_space():
     """Beyond float64: all robots bunched in one corner of a 7 m arena, the demand in the other.
 
     log phi at the demand is about |mu - p|^2 / sigma = 750 nats > log(1.8e308) = 709.8, so the
-    cell mass is not representable. `evaluate` says so instead of returning inf / NaN; the
-    largest such arena that still fits is measured in the reliability notes (6.5 m: 1.8e282).
+    cell mass is not a float64. It used to raise FloatingPointError; now `log_mass` carries it
+    (docs/large_arenas.md): the plain ``mass`` is inf exactly there, and 6.5 m still fits.
     """
     w = 7.0
     p = 0.02 * w + 0.01 * np.arange(10).reshape(5, 2)
     sc = _arena(w, p, [0.98 * w, 0.98 * w])
-    with pytest.raises(FloatingPointError, match=r"mass of robot \d in partition 0 .*exceeds float64"):
-        evaluate(sc, p)
+    cov = evaluate(sc, p, derivatives=True)
+    beyond = cov.log_mass > np.log(np.finfo(float).max)
+    assert np.any(beyond) and np.all(np.isfinite(cov.log_mass[cov.member]))
+    assert np.all(np.isinf(cov.mass[beyond])) and np.all(np.isfinite(cov.mass[~beyond]))
+    for name in ("centroid", "dlog_mass_dp", "dcost_dp_over_mass", "dcentroid_dp"):
+        assert np.all(np.isfinite(getattr(cov, name))), name
+    assert np.isfinite(cov.log_total_cost) and cov.total_cost == np.inf
     ok = _arena(6.5, 0.02 * 6.5 + 0.01 * np.arange(10).reshape(5, 2), [0.98 * 6.5, 0.98 * 6.5])
     cov = evaluate(ok, ok.positions)
     assert 1e280 < cov.mass.max() < np.finfo(float).max and np.isfinite(cov.total_cost)
+    assert cov.log_total_cost == pytest.approx(np.log(cov.total_cost), rel=1e-13)
 
 
 @pytest.mark.parametrize(
