@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from supply_env.coverage import TIME_MODES, Coverage, evaluate
+from supply_env.coverage import LOG_SAFE_RANGE, TIME_MODES, Coverage, evaluate, mass_weights
 from supply_env.motion import BOUNDARY_MARGIN
 from supply_env.qp import SPEED_LIMITS, limit_speed, solve_halfspace_qp, solve_halfspace_qp_osqp
 from supply_env.safety import CollisionAvoidance
@@ -100,20 +100,30 @@ class ControlOutput:
 
 @dataclass(frozen=True)
 class CoverageConstraint:
-    """The half-space of eq. (10) for every robot: ``a[i]^T u_i >= b[i]``.
+    """The half-space of eq. (10) for every robot: ``a[i]^T u_i >= b[i]``, up to a positive factor.
+
+    Row i is eq. (10)'s constraint divided by ``exp(log_scale[i])``, which leaves the
+    half-space (and the QP's answer) unchanged. ``log_scale[i]`` is 0, so ``a``, ``b`` are
+    eq. (10)'s own numbers, unless some cell of robot i has a mass beyond
+    ``exp(+-coverage.LOG_SAFE_RANGE)`` (large arenas): then it is ``log |a_i|``, the row is
+    built from the log fields of `Coverage` (docs/maths.md §12), ``a[i]`` is a unit vector and
+    ``b[i]`` the speed the constraint asks for along it (clipped to +-1e300, beyond any speed
+    limit), finite on any arena even where J itself is not a float64.
 
     Attributes:
-        a: (N, 2) ``-sum_j dJ_i^j/dp_i`` over the partitions containing robot i.
-        b: (N,) ``sum_j (cbrt(J_i^j) + dJ_i^j/dt)``.
+        a: (N, 2) ``-sum_j dJ_i^j/dp_i`` over the partitions containing robot i (scaled).
+        b: (N,) ``sum_j (-alpha(-J_i^j) + dJ_i^j/dt)`` (scaled).
         assigned: (N,) bool, robot belongs to at least one partition.
         coverage: the evaluation the constraint was built from (on the scenario the controller
             sees: the hidden-capacity copy for the baseline).
+        log_scale: (N,) the natural log of the factor row i was divided by.
     """
 
     a: np.ndarray
     b: np.ndarray
     assigned: np.ndarray
     coverage: Coverage
+    log_scale: np.ndarray | None = None
 
 
 class Controller:
@@ -137,6 +147,10 @@ class Controller:
 
 
 ALPHAS = ("cbrt", "linear")
+
+#: ``b / |a|`` of a log-space row is clipped to this: it is the speed the constraint asks for
+#: along ``a``, and any value beyond the speed limit gives the same velocity.
+_ROW_CAP = 1e300
 
 
 def _check_alpha(alpha, gain):
@@ -259,28 +273,85 @@ class QPController(Controller):
             raise ValueError(f"alpha must return an array of shape {np.shape(cost)}, got shape {value.shape}")
         return -value
 
+    def scaled_decay(self, cov: Coverage, log_scale: np.ndarray) -> np.ndarray:
+        """``-alpha(-J_i^j) exp(-log_scale[i])`` for every cell (M, N), from ``log_cost``.
+
+        For cbrt it is ``exp(log J / 3 - s)``, for linear ``gain exp(log J - s)``: no J is
+        formed, so it is finite where J overflows. A callable alpha needs J itself: it gets the
+        float64 costs, and a cost past float64 (inf) raises FloatingPointError naming the cell.
+        """
+        assert cov.log_cost is not None  # every Coverage from evaluate has it
+        if self.alpha == "cbrt":
+            return np.exp(cov.log_cost / 3.0 - log_scale)
+        if self.alpha == "linear":
+            return self.alpha_gain * np.exp(cov.log_cost - log_scale)
+        if not np.all(np.isfinite(cov.cost)):
+            j, i = np.argwhere(~np.isfinite(cov.cost))[0]
+            raise FloatingPointError(
+                f"alpha is a callable and J of robot {int(i)} in partition {int(j)} is exp({float(cov.log_cost[j, i]):.6g}), "
+                f'beyond float64: a callable alpha needs J as a number (use alpha="cbrt" or "linear", which work from log J)'
+            )
+        with np.errstate(over="ignore", under="ignore"):
+            return self.decay(cov.cost) * np.exp(-log_scale)
+
+    def _log_space_rows(self, cov: Coverage) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every robot's eq. (10) row divided by ``|a_i|``, from the log fields (docs/maths.md §12).
+
+        With ``s_i = max_j log m_i^j``: ``a_i exp(-s_i) = -sum_j exp(log m_i^j - s_i) dJ_i^j/dp_i / m``
+        (weights <= 1, one of them 1), so ``log |a_i| = s_i + log |a_i exp(-s_i)|``; then
+        ``b_i / |a_i|`` takes alpha's term from ``log J`` (`scaled_decay`) and the time term
+        from ``dJ/dt / m``. Returns the unit normals (N, 2), ``b / |a|`` (N,) clipped to
+        +-_ROW_CAP, and ``log |a|`` (N,). A robot with ``a = 0`` gets a zero row (u = 0).
+        """
+        assert cov.dcost_dp_over_mass is not None and cov.dcost_dt_over_mass is not None and cov.log_mass is not None
+        top = np.max(np.where(cov.member, cov.log_mass, -np.inf), axis=0)
+        top = np.where(np.isfinite(top), top, 0.0)  # robots without mass: rows of zeros below
+        weight = np.exp(cov.log_mass - top)  # 0 for non-members and empty cells (log m = -inf)
+        a_top = -np.sum(weight[..., None] * cov.dcost_dp_over_mass, axis=0)
+        norm = np.hypot(a_top[:, 0], a_top[:, 1])
+        moving = norm > 0
+        safe = np.where(moving, norm, 1.0)
+        log_norm = top + np.log(safe)
+        with np.errstate(over="ignore"):  # alpha(J) / |a| past float64: clipped, as any b >= v_max |a|
+            decay = np.where(cov.member, self.scaled_decay(cov, log_norm), 0.0)
+            b = np.sum(decay + (weight / safe) * cov.dcost_dt_over_mass, axis=0)
+        b = np.where(moving, np.clip(b, -_ROW_CAP, _ROW_CAP), 0.0)
+        return a_top / safe[:, None], b, log_norm
+
     def constraint(self, scenario: Scenario, positions, previous_velocities=None) -> CoverageConstraint:
         """The half-space ``a_i^T u >= b_i`` of eq. (10) for every robot (no speed limit)."""
         positions, previous_velocities = _check_inputs(scenario, positions, previous_velocities)
         seen = scenario.hidden() if self.hidden_capacity else scenario
         cov = evaluate(seen, positions, previous_velocities, derivatives=True, time_mode=self.time_mode, tau=self.tau)
         assert cov.dcost_dp is not None and cov.dcost_dt is not None  # derivatives=True
-        member = cov.member[:, :, None]
-        # eq. (10) left side: -sum_j dJ_i^j/dp_i, i.e. minus the gradient of J_i (docs/maths.md §7)
-        a = -np.sum(np.where(member, cov.dcost_dp, 0.0), axis=0)
-        # eq. (10) right side: sum_j -alpha(-J_i^j) + dJ_i^j/dt
-        b = np.sum(np.where(cov.member, self.decay(cov.cost) + cov.dcost_dt, 0.0), axis=0)
+        assert cov.dcost_dp_over_mass is not None and cov.dcost_dt_over_mass is not None and cov.log_mass is not None
+        extreme = np.isfinite(cov.log_mass) & (np.abs(cov.log_mass) > LOG_SAFE_RANGE)
+        wide = np.any(extreme, axis=0)  # robots whose row is built in log space
+        plain = cov.member & ~wide
+        with np.errstate(over="ignore", invalid="ignore"):  # wide robots' plain sums are replaced
+            # eq. (10) left side: -sum_j dJ_i^j/dp_i, i.e. minus the gradient of J_i (docs/maths.md §7)
+            a = -np.sum(np.where(plain[..., None], cov.dcost_dp, 0.0), axis=0)
+            # eq. (10) right side: sum_j -alpha(-J_i^j) + dJ_i^j/dt
+            b = np.sum(np.where(plain, self.decay(cov.cost) + cov.dcost_dt, 0.0), axis=0)
+        log_scale = np.zeros(len(positions))
+        if np.any(wide):
+            a[wide], b[wide], log_scale[wide] = (x[wide] for x in self._log_space_rows(cov))
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
             bad = np.flatnonzero(~(np.isfinite(a).all(axis=1) & np.isfinite(b)))
             raise FloatingPointError(f"non-finite QP constraint for robots {bad.tolist()}")
         assigned = np.any(cov.member, axis=0)
-        return CoverageConstraint(a=a, b=b, assigned=assigned, coverage=cov)
+        return CoverageConstraint(a=a, b=b, assigned=assigned, coverage=cov, log_scale=log_scale)
 
     def compute(self, scenario: Scenario, positions, previous_velocities=None) -> ControlOutput:
         """Solve eq. (10) for every robot; see the class docstring."""
         positions, previous_velocities = _check_inputs(scenario, positions, previous_velocities)
         con = self.constraint(scenario, positions, previous_velocities)
         v_max = scenario.v_max if self.v_max is None else self.v_max
+        slack = self.slack_weight
+        if slack is not None and np.any(con.log_scale):
+            # kappa delta is in J's units: a row divided by exp(s) needs kappa exp(s)
+            with np.errstate(over="ignore"):
+                slack = slack * np.exp(con.log_scale)
         if self.collision_avoidance is not None:
             u = self.collision_avoidance.solve(
                 positions,
@@ -289,13 +360,13 @@ class QPController(Controller):
                 v_max=v_max,
                 dt=scenario.dt,
                 speed_limit=self.speed_limit,
-                slack_weight=self.slack_weight,
+                slack_weight=slack,
                 region=scenario.region,
                 margin=BOUNDARY_MARGIN * scenario.diameter,
             )
         else:
             solve = solve_halfspace_qp if self.backend == "closed_form" else solve_halfspace_qp_osqp
-            u = solve(con.a, con.b, v_max, speed_limit=self.speed_limit, slack_weight=self.slack_weight)
+            u = solve(con.a, con.b, v_max, speed_limit=self.speed_limit, slack_weight=slack)
         u = np.where(con.assigned[:, None], u, 0.0)
         true_coverage = None if self.hidden_capacity else con.coverage
         return ControlOutput(velocities=u, coverage=true_coverage, tau=self.tau)
@@ -340,7 +411,8 @@ class LloydController(Controller):
         positions, _ = _check_inputs(scenario, positions, previous_velocities)
         seen = scenario.hidden() if self.hidden_capacity else scenario
         cov = evaluate(seen, positions, tau=self.tau)
-        mass = np.where(cov.member, cov.mass, 0.0)  # (M, N)
+        assert cov.log_mass is not None
+        mass = mass_weights(cov.member, cov.mass, cov.log_mass)  # (M, N), finite on any arena
         total = mass.sum(axis=0)  # (N,)
         weighted = np.einsum("jn,jnk->nk", mass, cov.centroid)
         moving = total > 0

@@ -42,8 +42,8 @@ def solve_halfspace_qp(
         b: (N,) right-hand sides.
         v_max: speed limit.
         speed_limit: ``"euclidean"`` (``|u|_2 <= v_max``) or ``"box"`` (``|u|_inf <= v_max``).
-        slack_weight: kappa of eq. (12) (``delta >= 0`` with cost ``kappa * delta``);
-            None for the hard constraint of eq. (10).
+        slack_weight: kappa of eq. (12) (``delta >= 0`` with cost ``kappa * delta``), a
+            number or one per robot (N,); None for the hard constraint of eq. (10).
 
     Returns:
         (N, 2) velocities. Per robot, with ``t = max(b, 0) / |a|^2`` (docs/maths.md §7):
@@ -131,6 +131,8 @@ def solve_halfspace_qp_osqp(
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     out = np.zeros_like(a)
+    # one kappa per robot allowed (the controller scales it with log-space rows)
+    kappa = None if slack_weight is None else np.broadcast_to(np.asarray(slack_weight, dtype=np.float64), (len(a),))
     settings = dict(verbose=False, eps_abs=eps, eps_rel=eps, polishing=True, max_iter=200_000)
     n_var = 2 if slack_weight is None else 3  # (w, [delta])
     for i in range(len(a)):
@@ -141,12 +143,12 @@ def solve_halfspace_qp_osqp(
         rows = [np.r_[a[i] / norm, [1.0] * (n_var - 2)]]
         lower, upper = [b[i] / (norm * v_max)], [np.inf]
         q = np.zeros(n_var)
-        if slack_weight is not None:
+        if kappa is not None:
             rows.append(np.array([0.0, 0.0, 1.0]))
             lower.append(0.0)
             upper.append(np.inf)
             # kappa delta = kappa |a| v_max delta', and the objective is divided by v_max^2
-            q[2] = slack_weight * norm / v_max
+            q[2] = kappa[i] * norm / v_max
         if speed_limit == "box":
             for k in range(2):
                 row = np.zeros(n_var)

@@ -152,7 +152,8 @@ class CollisionAvoidance:
             a, b: (N, 2), (N,) the coverage half-spaces of eq. (10).
             v_max, dt: speed limit and time step.
             speed_limit: ``"euclidean"`` or ``"box"``.
-            slack_weight: the controller's eq. (12) kappa (original units), or None.
+            slack_weight: the controller's eq. (12) kappa (original units; a number or one per
+                robot), or None.
             region, margin: the region's vertices and the wall margin of
                 `supply_env.simulation.step_positions`; robots with a neighbour in range then
                 also keep their step inside (None: no wall rows).
@@ -161,13 +162,20 @@ class CollisionAvoidance:
         a = np.asarray(a, dtype=np.float64)
         b = np.asarray(b, dtype=np.float64)
         u = solve_halfspace_qp(a, b, v_max, speed_limit=speed_limit, slack_weight=slack_weight)
+        kappa = None if slack_weight is None else np.broadcast_to(np.asarray(slack_weight, dtype=np.float64), (len(a),))
         for i in range(len(positions)):
             rows, rhs = self.barriers(positions, i, v_max, dt)
             if len(rows) == 0:
                 continue  # nobody in range: the closed form of eq. (10) stands
             wall_rows, wall_rhs = self.walls(region, positions[i], dt, margin)
             u[i] = self._solve_one(
-                a[i], b[i], np.vstack([rows, wall_rows]), np.r_[rhs, wall_rhs], v_max, speed_limit, slack_weight
+                a[i],
+                b[i],
+                np.vstack([rows, wall_rows]),
+                np.r_[rhs, wall_rhs],
+                v_max,
+                speed_limit,
+                None if kappa is None else float(kappa[i]),
             )
         return u
 
