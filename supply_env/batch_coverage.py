@@ -170,7 +170,11 @@ class BatchCoverage:
 
     The fields mean what `supply_env.coverage.Coverage`'s do, with a leading copy axis and
     padding (non-members: zero mass, cost and derivatives, centroid at the robot's position).
-    ``total_cost`` is (E,); there are no cell polygons and no pairwise derivatives.
+    ``total_cost`` and ``log_total_cost`` are (E,); there are no cell polygons, no pairwise
+    derivatives and no per-mass derivative fields (``dlog_mass_*``, ``dcost_*_over_mass``).
+    Copies with a cell mass beyond ``exp(+-coverage.LOG_SAFE_RANGE)`` are evaluated by
+    `supply_env.coverage.evaluate` and carry its conventions (``mass`` inf or 0 there, the log
+    fields authoritative).
     """
 
     member: np.ndarray
@@ -188,6 +192,9 @@ class BatchCoverage:
     dcentroid_dt: np.ndarray | None = None
     dcost_dt: np.ndarray | None = None
     time_mode: str = "paper"
+    log_mass: np.ndarray | None = None
+    log_cost: np.ndarray | None = None
+    log_total_cost: np.ndarray | None = None
 
 
 def _check_batch_points(name: str, value, batch: ScenarioBatch) -> np.ndarray:
@@ -255,7 +262,6 @@ def evaluate_batch(
 
     Raises:
         TypeError, ValueError: bad arguments (named); a position outside its region.
-        FloatingPointError: as `coverage.evaluate` (the message names the copy).
     """
     if not isinstance(batch, ScenarioBatch):
         raise TypeError(f"batch must be a supply_env.batch_coverage.ScenarioBatch, got {type(batch).__name__}")
@@ -344,16 +350,21 @@ def evaluate_batch(
     finally:
         numba.set_num_threads(previous_threads)
 
-    if np.max(log_mass, initial=-np.inf) > coverage._LOG_FLOAT64_MAX:
-        e, j, i = np.unravel_index(int(np.argmax(log_mass)), log_mass.shape)
-        raise FloatingPointError(
-            f"copy {int(e)}: the cell mass of robot {int(i)} in partition {int(j)} is about "
-            f"10^{log_mass[e, j, i] / np.log(10):.1f}, which exceeds float64's range (1.8e308) "
-            f"(see supply_env.coverage.evaluate)"
-        )
+    # copies with a cell mass beyond exp(+-LOG_SAFE_RANGE) go through evaluate itself (below),
+    # which rebuilds their plain-unit fields from the log fields
+    extreme = np.isfinite(log_mass) & (np.abs(log_mass) > coverage.LOG_SAFE_RANGE)
+    wide_copies = np.flatnonzero(np.any(extreme, axis=(1, 2)))
+    if wide_copies.size:
+        mass[wide_copies] = 0.0  # placeholders, overwritten below
+        log_mass[wide_copies] = -np.inf
+        if derivatives:
+            dm_self[wide_copies], dm_dt[wide_copies] = 0.0, 0.0
+    log_mass = np.where(member, log_mass, -np.inf)
     offset = p[:, None, :, :] - centroid
     sq = np.sum(offset * offset, axis=-1)
     cost = np.where(member, 0.5 * mass * sq, 0.0)
+    with np.errstate(divide="ignore"):  # as evaluate: log 0 = -inf
+        log_cost = np.where(member, np.log(0.5) + log_mass + np.log(sq), -np.inf)
     extra = {}
     if derivatives:
         dcost_dp = (
@@ -369,27 +380,23 @@ def evaluate_batch(
             dcentroid_dt=dc_dt,
             dcost_dt=np.where(live, dcost_dt, 0.0),
         )
-    for name, value in (("cost", cost), *extra.items()):
-        if not np.all(np.isfinite(value)):
-            e = int(np.argwhere(~np.isfinite(value))[0, 0])
-            raise FloatingPointError(
-                f"copy {e}: {name} is not finite (cell masses near float64's limit 1.8e308); the density "
-                f"of eqs. (6)-(8) is too large on this region"
-            )
     result: dict[str, Any] = dict(
         member=member.copy(),
         mass=mass,
         centroid=centroid,
         cost=cost,
         total_cost=_team_totals(cost, batch),
+        log_mass=log_mass,
+        log_cost=log_cost,
+        log_total_cost=_log_totals(log_cost),
         neighbours=neighbours,
         degenerate=degenerate,
         num_points=num_points,
         time_mode=time_mode,
         **extra,
     )
-    if np.any(needs_prune):  # large arenas: those copies go through evaluate itself
-        copies = np.unique(item_copy[needs_prune])
+    if np.any(needs_prune) or wide_copies.size:  # large arenas: those copies go through evaluate itself
+        copies = np.union1d(item_copy[needs_prune], wide_copies)
         _evaluate_copies(copies, batch, p, v, result, derivatives, time_mode, tau, neighbours_only)
     return BatchCoverage(**result)
 
@@ -420,13 +427,32 @@ def _evaluate_copies(copies, batch, p, v, result, derivatives, time_mode, tau, n
             tau=tau,
             neighbours_only=neighbours_only,
         )
-        for name in ("member", "mass", "centroid", "cost", "degenerate", "num_points", "neighbours") + (
-            ("dmass_dp", "dcentroid_dp", "dcost_dp", "dmass_dt", "dcentroid_dt", "dcost_dt") if derivatives else ()
-        ):
+        for name in (
+            "member",
+            "mass",
+            "centroid",
+            "cost",
+            "degenerate",
+            "num_points",
+            "neighbours",
+            "log_mass",
+            "log_cost",
+        ) + (("dmass_dp", "dcentroid_dp", "dcost_dp", "dmass_dt", "dcentroid_dt", "dcost_dt") if derivatives else ()):
             target = result[name]
-            target[e] = 0 if name != "centroid" else p[e, None, :, :]
+            target[e] = {"centroid": p[e, None, :, :], "log_mass": -np.inf, "log_cost": -np.inf}.get(name, 0)
             if name == "neighbours":
                 target[e, :m, :n, :n] = cov.neighbours
             else:
                 target[e, :m, :n] = getattr(cov, name)
         result["total_cost"][e] = cov.total_cost
+        result["log_total_cost"][e] = cov.log_total_cost
+
+
+def _log_totals(log_cost: np.ndarray) -> np.ndarray:
+    """(E,) log J of every copy: `coverage.evaluate`'s log-sum-exp over the finite log costs."""
+    out = np.full(log_cost.shape[0], -np.inf)
+    for e in range(log_cost.shape[0]):
+        finite = log_cost[e][np.isfinite(log_cost[e])]
+        if finite.size:
+            out[e] = float(np.logaddexp.reduce(finite))
+    return out

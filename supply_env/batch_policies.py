@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
+from supply_env.coverage import mass_weights
 from supply_env.qp import limit_speed
 from supply_env.validation import optional_positive_number
 from supply_env.vector import SupplyCoverageVectorEnv
@@ -56,7 +57,7 @@ class BatchedLloydPolicy:
         positions = np.array(venv.positions)
         cov = evaluate_batch(batch, positions, tau=self.tau, num_threads=venv.num_threads)
         # LloydController.compute, over the batch
-        mass = np.where(cov.member, cov.mass, 0.0)  # (E, M, N)
+        mass = mass_weights(cov.member, cov.mass, cov.log_mass)  # (E, M, N), finite on any arena
         total = mass.sum(axis=1)  # (E, N)
         weighted = np.einsum("ejn,ejnk->enk", mass, cov.centroid)
         moving = total > 0

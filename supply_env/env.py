@@ -49,6 +49,7 @@ from supply_env.layouts import (
     build_state,
 )
 from supply_env.motion import step_positions
+from supply_env.rewards import REWARD_TRANSFORMS, blended_cost
 from supply_env.scenario import Scenario
 from supply_env.sources import SCENARIO_NAMES, resolve_source
 from supply_env.validation import (
@@ -86,7 +87,7 @@ DEFAULT_TAU = 16.0
 #: planar point set is 6, so this covers a typical cell's neighbourhood.
 DEFAULT_NUM_NEIGHBOURS = 6
 
-_REWARD_TRANSFORMS = ("none", "log1p")
+_REWARD_TRANSFORMS = REWARD_TRANSFORMS
 
 #: Values of ``roster=``: ``"fixed"`` keeps every possible robot an agent (absent ones flagged),
 #: ``"variable"`` makes only the robots drawn this episode agents.
@@ -414,11 +415,12 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         self._steps += 1
         self._coverage = self._evaluate()
 
-        costs = self._coverage.cost.sum(axis=0)
-        team = float(self._coverage.total_cost)
-        blended = self._local_ratio * costs + (1.0 - self._local_ratio) * team
-        if self.reward_transform == "log1p":
-            blended = np.log1p(blended)
+        cov = self._coverage
+        team = float(cov.total_cost)
+        # -(w J_i + (1 - w) J), or log1p of it taken from the log costs where J overflows
+        blended = blended_cost(
+            cov.cost, team, cov.log_cost, cov.log_total_cost, cov.member, self._local_ratio, self.reward_transform
+        )
         if self.delivery is not None and self.delivery.reward_weight > 0:  # the documented delivery term
             blended = blended - self.delivery.reward_weight * (
                 self._local_ratio * given + (1.0 - self._local_ratio) * given.sum()

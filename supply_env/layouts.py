@@ -33,10 +33,14 @@ __all__ = [
 #: Bound of the log-scale observations (log10 of cell mass and cost). It covers every positive
 #: float64 (1e-323 ... 1e308): the hardware arena's costs reach 1e52, and a member's empty cell
 #: (mass exactly 0) reads as log10 of the smallest float64, about -323.3. Non-members read 0.
+#: The entries come from `Coverage.log_mass` / ``log_cost`` where the plain value is not a
+#: float64 (large arenas); beyond 1e+-330 they saturate at +-LOG10_RANGE (e.g. a 20 m square
+#: with sigma 0.12 reaches 1e2500: the exact value is in ``Coverage.log_mass``).
 LOG10_RANGE = 330.0
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 _SMALLEST = float(np.finfo(np.float64).smallest_subnormal)
+_TINY = float(np.finfo(np.float64).tiny)  # smallest normal float64, 2.2e-308
 
 # --- observation layout (offsets inside each block; K-sized fields come last) -------------
 #: Own block: normalised position (x, y).
@@ -94,10 +98,19 @@ CELL_LOG_COST = 4
 _CELL_SIZE = 5
 
 
-def _log10(x: np.ndarray, member: np.ndarray) -> np.ndarray:
-    """log10 of a member's value (0 maps to about -323.3), 0 for non-members."""
-    logs = np.clip(np.log10(np.maximum(x, _SMALLEST)), -LOG10_RANGE, LOG10_RANGE)
-    return np.where(member, logs, 0.0)
+def _log10(x: np.ndarray, member: np.ndarray, log_x: np.ndarray | None = None) -> np.ndarray:
+    """log10 of a member's value (0 maps to about -323.3), 0 for non-members, clipped to +-R.
+
+    ``log_x`` (natural log, `Coverage.log_mass` / ``log_cost``) is used where ``x`` is not a
+    normal float64 but its log is finite: x = inf past 1.8e308, 0 or subnormal below 2.2e-308
+    (large arenas). Elsewhere ``log10(x)`` itself, bit for bit as before the log fields.
+    """
+    with np.errstate(divide="ignore"):
+        logs = np.log10(np.maximum(x, _SMALLEST))
+    if log_x is not None:
+        outside = np.isfinite(log_x) & ~((x >= _TINY) & (x < np.inf))
+        logs = np.where(outside, log_x / np.log(10.0), logs)
+    return np.where(member, np.clip(logs, -LOG10_RANGE, LOG10_RANGE), 0.0)
 
 
 @dataclass(frozen=True)
@@ -403,6 +416,8 @@ def build_observations(
         cov.mass[None],
         cov.cost[None],
         cov.neighbours[None],
+        log_mass=None if cov.log_mass is None else cov.log_mass[None],
+        log_cost=None if cov.log_cost is None else cov.log_cost[None],
     )[0]
     if num_rows == n:
         return rows
@@ -421,14 +436,19 @@ def build_observations_batch(
     mass: np.ndarray,
     cost: np.ndarray,
     neighbours: np.ndarray,
+    *,
+    log_mass: np.ndarray | None = None,
+    log_cost: np.ndarray | None = None,
 ) -> np.ndarray:
     """Observations of every robot of E copies at once, float32 ``(E, N, layout.size)``.
 
     ``positions``, ``velocities`` (E, N, 2); the coverage arrays ``member``, ``mass``,
-    ``cost`` (E, M, N), ``centroid`` (E, M, N, 2), ``neighbours`` (E, M, N, N) as
-    `supply_env.coverage.Coverage` holds them (non-members' centroid at the robot), with
-    M <= ``layout.num_demand_slots``. Rows of absent robots are zeros. Elementwise numpy over
-    the batch: each copy's rows are the float32 numbers of that copy alone.
+    ``cost`` (E, M, N), ``centroid`` (E, M, N, 2), ``neighbours`` (E, M, N, N) and optional
+    ``log_mass``, ``log_cost`` (E, M, N) as `supply_env.coverage.Coverage` holds them
+    (non-members' centroid at the robot), with M <= ``layout.num_demand_slots``. The log10
+    entries come from the log fields where ``mass`` / ``cost`` is inf or below 2.2e-308
+    (`LOG10_RANGE`). Rows of absent robots are zeros. Elementwise numpy over the batch: each
+    copy's rows are the float32 numbers of that copy alone.
     """
     lay, ep = layout, episode
     e_count, n = positions.shape[:2]
@@ -450,8 +470,8 @@ def build_observations_batch(
     dem[:, :, :m, DEMAND_RELATIVE_LOCATION] = np.where(demand_present[:, None, :, None], relative, 0.0)
     # Non-members have centroid = own position, so their relative centroid is 0.
     dem[:, :, :m, DEMAND_RELATIVE_CENTROID] = (centroid - positions[:, None]).transpose(0, 2, 1, 3) / scale[..., None]
-    dem[:, :, :m, DEMAND_LOG_MASS] = _log10(mass, member).transpose(0, 2, 1)
-    dem[:, :, :m, DEMAND_LOG_COST] = _log10(cost, member).transpose(0, 2, 1)
+    dem[:, :, :m, DEMAND_LOG_MASS] = _log10(mass, member, log_mass).transpose(0, 2, 1)
+    dem[:, :, :m, DEMAND_LOG_COST] = _log10(cost, member, log_cost).transpose(0, 2, 1)
     dem[:, :, :m, DEMAND_NEIGHBOUR_COUNT] = neighbours.sum(axis=3).transpose(0, 2, 1)
     dem[:, :, :m, DEMAND_QUANTITIES_START:] = ep.demands[:, None, :m]
     obs[..., lay.demands_start : lay.neighbours_start] = dem.reshape(e_count, n, -1)
@@ -502,6 +522,8 @@ def build_state(
         cov.centroid[None],
         cov.mass[None],
         cov.cost[None],
+        log_mass=None if cov.log_mass is None else cov.log_mass[None],
+        log_cost=None if cov.log_cost is None else cov.log_cost[None],
     )[0]
 
 
@@ -514,6 +536,9 @@ def build_state_batch(
     centroid: np.ndarray,
     mass: np.ndarray,
     cost: np.ndarray,
+    *,
+    log_mass: np.ndarray | None = None,
+    log_cost: np.ndarray | None = None,
 ) -> np.ndarray:
     """The global states of E copies, float32 ``(E, layout.size)``; arguments as
     `build_observations_batch` (N <= ``num_robot_slots``, M <= ``num_demand_slots``)."""
@@ -537,7 +562,7 @@ def build_state_batch(
     cells = np.zeros((e_count, lay.num_demand_slots, lay.num_robot_slots, _CELL_SIZE))
     cells[:, :m, :n, CELL_MEMBER] = member
     cells[:, :m, :n, CELL_RELATIVE_CENTROID] = (centroid - positions[:, None]) / scale[..., None]
-    cells[:, :m, :n, CELL_LOG_MASS] = _log10(mass, member)
-    cells[:, :m, :n, CELL_LOG_COST] = _log10(cost, member)
+    cells[:, :m, :n, CELL_LOG_MASS] = _log10(mass, member, log_mass)
+    cells[:, :m, :n, CELL_LOG_COST] = _log10(cost, member, log_cost)
     flat = [robots.reshape(e_count, -1), demands.reshape(e_count, -1), cells.reshape(e_count, -1)]
     return np.concatenate(flat, axis=1).astype(np.float32)

@@ -41,6 +41,7 @@ from supply_env.batch_coverage import BatchCoverage, ScenarioBatch, evaluate_bat
 from supply_env.env import SupplyCoverageParallelEnv
 from supply_env.layouts import EpisodeArrays, Frame, build_observations_batch, build_state_batch
 from supply_env.motion import keep_inside
+from supply_env.rewards import blended_cost
 from supply_env.scenario import Scenario
 from supply_env.validation import check_kwargs, positive_int
 
@@ -184,12 +185,17 @@ class SupplyCoverageVectorEnv:
         self._velocities = (self._positions - previous) / self._dt[:, None, None]
         self._steps += 1
         cov = self._coverage = self._evaluate(self._batch, self._positions)
-        costs = cov.cost.sum(axis=1)  # (E, N): J_i, summed over partitions as the ParallelEnv does
         team = cov.total_cost
-        local_ratio = self._template._local_ratio
-        blended = local_ratio * costs + (1.0 - local_ratio) * team[:, None]
-        if self.reward_transform == "log1p":
-            blended = np.log1p(blended)
+        # (E, N): the ParallelEnv's reward arithmetic (`supply_env.rewards`), over the batch
+        blended = blended_cost(
+            cov.cost,
+            team,
+            cov.log_cost,
+            cov.log_total_cost,
+            cov.member,
+            self._template._local_ratio,
+            self.reward_transform,
+        )
         rewards = np.where(present, -blended, 0.0)
         if self.terminate_below_cost is None:
             terminated = np.zeros(self.num_envs, dtype=bool)
@@ -222,6 +228,8 @@ class SupplyCoverageVectorEnv:
             cov.centroid,
             cov.mass,
             cov.cost,
+            log_mass=cov.log_mass,
+            log_cost=cov.log_cost,
         )
 
     def close(self) -> None:
@@ -367,6 +375,8 @@ class SupplyCoverageVectorEnv:
             cov.mass,
             cov.cost,
             cov.neighbours,
+            log_mass=cov.log_mass,
+            log_cost=cov.log_cost,
         )
 
     def _info(self) -> dict[str, Any]:
@@ -395,7 +405,19 @@ class SupplyCoverageVectorEnv:
 def _scatter(full: BatchCoverage, part: BatchCoverage, rows: np.ndarray) -> BatchCoverage:
     """``full`` with copies ``rows`` replaced by ``part``'s (fields without derivatives)."""
     fields = {}
-    for name in ("member", "mass", "centroid", "cost", "total_cost", "neighbours", "degenerate", "num_points"):
+    for name in (
+        "member",
+        "mass",
+        "centroid",
+        "cost",
+        "total_cost",
+        "neighbours",
+        "degenerate",
+        "num_points",
+        "log_mass",
+        "log_cost",
+        "log_total_cost",
+    ):
         array = getattr(full, name).copy()
         array[rows] = getattr(part, name)
         fields[name] = array
