@@ -57,6 +57,7 @@ class BatchedLloydPolicy:
         positions = np.array(venv.positions)
         cov = evaluate_batch(batch, positions, tau=self.tau, num_threads=venv.num_threads)
         # LloydController.compute, over the batch
+        assert cov.log_mass is not None  # every BatchCoverage from evaluate_batch has it
         mass = mass_weights(cov.member, cov.mass, cov.log_mass)  # (E, M, N), finite on any arena
         total = mass.sum(axis=1)  # (E, N)
         weighted = np.einsum("ejn,ejnk->enk", mass, cov.centroid)

@@ -106,7 +106,7 @@ class CoverageConstraint:
     half-space (and the QP's answer) unchanged. ``log_scale[i]`` is 0, so ``a``, ``b`` are
     eq. (10)'s own numbers, unless some cell of robot i has a mass beyond
     ``exp(+-coverage.LOG_SAFE_RANGE)`` (large arenas): then it is ``log |a_i|``, the row is
-    built from the log fields of `Coverage` (docs/maths.md §12), ``a[i]`` is a unit vector and
+    built from the log fields of `Coverage` (docs/maths.md §11), ``a[i]`` is a unit vector and
     ``b[i]`` the speed the constraint asks for along it (clipped to +-1e300, beyond any speed
     limit), finite on any arena even where J itself is not a float64.
 
@@ -295,7 +295,7 @@ class QPController(Controller):
             return self.decay(cov.cost) * np.exp(-log_scale)
 
     def _log_space_rows(self, cov: Coverage) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Every robot's eq. (10) row divided by ``|a_i|``, from the log fields (docs/maths.md §12).
+        """Every robot's eq. (10) row divided by ``|a_i|``, from the log fields (docs/maths.md §11).
 
         With ``s_i = max_j log m_i^j``: ``a_i exp(-s_i) = -sum_j exp(log m_i^j - s_i) dJ_i^j/dp_i / m``
         (weights <= 1, one of them 1), so ``log |a_i| = s_i + log |a_i exp(-s_i)|``; then
@@ -348,7 +348,7 @@ class QPController(Controller):
         con = self.constraint(scenario, positions, previous_velocities)
         v_max = scenario.v_max if self.v_max is None else self.v_max
         slack = self.slack_weight
-        if slack is not None and np.any(con.log_scale):
+        if slack is not None and con.log_scale is not None and np.any(con.log_scale):
             # kappa delta is in J's units: a row divided by exp(s) needs kappa exp(s)
             with np.errstate(over="ignore"):
                 slack = slack * np.exp(con.log_scale)

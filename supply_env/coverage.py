@@ -22,7 +22,7 @@ integrand: with ``s(q) = sum_{l != i} r_l (q - p_l)^T 2A v_l``, the interior par
 ``-int_V phi s`` and of dc/dt ``-(1/m) int_V (q - c) phi s`` -- one pass, no (N, N) moments.
 The loops themselves are compiled (`supply_env._kernels`).
 
-Numerics (docs/maths.md §12): each cell's integrand is scaled by ``exp(-max log phi)`` over its
+Numerics (docs/maths.md §11): each cell's integrand is scaled by ``exp(-max log phi)`` over its
 quadrature points, so no intermediate overflows or underflows. The scale is returned as
 ``log_mass``, with the mass derivatives relative to the mass (``dlog_mass_*``) and the cost
 derivatives per unit mass (``dcost_*_over_mass``): these are finite on any arena. The
@@ -93,7 +93,7 @@ class Coverage:
             and degenerate cells).
         dcost_dp_over_mass, dcost_dt_over_mass: (M, N, 2), (M, N): ``dcost_dp / mass`` and
             ``dcost_dt / mass``, likewise (``(p - c)^T (I - dc/dp) + 1/2 |p - c|^2 dlog m/dp``).
-            The QP controller builds eq. (10) from these and ``log_mass`` (docs/maths.md §12).
+            The QP controller builds eq. (10) from these and ``log_mass`` (docs/maths.md §11).
 
     Plain-unit fields past float64: for a cell with ``|log_mass| > LOG_SAFE_RANGE`` (600 nats,
     a mass beyond 1e+-260) ``mass``, ``cost``, ``dmass_*`` and ``dcost_*`` are computed as
@@ -486,7 +486,7 @@ def evaluate(
                 dc_all[np.ix_(np.array([j]), idx, idx)] = d_c_all[None]
 
     log_mass = np.where(member, log_mass, -np.inf)
-    # Cells whose mass lies far outside float64's comfortable range (docs/maths.md §12): their
+    # Cells whose mass lies far outside float64's comfortable range (docs/maths.md §11): their
     # plain-unit fields are rebuilt from the log and per-mass fields below, so nothing comes
     # back as inf * 0 = NaN or as a subnormal with a few digits left; all other cells keep the
     # kernels' plain-unit arithmetic bit for bit (on the paper's 2 m square: every cell).

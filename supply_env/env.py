@@ -416,6 +416,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         self._coverage = self._evaluate()
 
         cov = self._coverage
+        assert cov.log_cost is not None  # every Coverage from evaluate has it
         team = float(cov.total_cost)
         # -(w J_i + (1 - w) J), or log1p of it taken from the log costs where J overflows
         blended = blended_cost(

@@ -33,7 +33,7 @@ def solve_halfspace_qp(
     v_max: float,
     *,
     speed_limit: str = "euclidean",
-    slack_weight: float | None = None,
+    slack_weight: float | np.ndarray | None = None,
 ) -> np.ndarray:
     """Closed-form solution of ``min |u|^2 (+ kappa delta)  s.t.  a^T u (+ delta) >= b``, batched.
 
@@ -112,7 +112,7 @@ def solve_halfspace_qp_osqp(
     v_max: float,
     *,
     speed_limit: str = "euclidean",
-    slack_weight: float | None = None,
+    slack_weight: float | np.ndarray | None = None,
     eps: float = 1e-10,
 ) -> np.ndarray:
     """The same QP as `solve_halfspace_qp`, solved robot by robot with OSQP.

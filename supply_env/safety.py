@@ -141,7 +141,7 @@ class CollisionAvoidance:
         v_max: float,
         dt: float,
         speed_limit: str = "euclidean",
-        slack_weight: float | None = None,
+        slack_weight: float | np.ndarray | None = None,
         region: np.ndarray | None = None,
         margin: float = 0.0,
     ) -> np.ndarray:

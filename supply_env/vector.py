@@ -186,6 +186,7 @@ class SupplyCoverageVectorEnv:
         self._steps += 1
         cov = self._coverage = self._evaluate(self._batch, self._positions)
         team = cov.total_cost
+        assert cov.log_cost is not None  # every BatchCoverage from evaluate_batch has it
         # (E, N): the ParallelEnv's reward arithmetic (`supply_env.rewards`), over the batch
         blended = blended_cost(
             cov.cost,
