@@ -18,6 +18,8 @@ import pytest
 
 from supply_env import Scenario, coverage, scenarios
 from supply_env.arenas import LAYOUTS, square_arena
+from supply_env.batch_controllers import lloyd_velocities_batch, qp_velocities_batch
+from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
 from supply_env.controllers import LloydController, QPController
 from supply_env.coverage import evaluate
 from supply_env.env import parallel_env
@@ -319,3 +321,25 @@ def test_recursive_refinement_matches_the_uniform_split(monkeypatch):
     for name in ("dlog_mass_dp", "dcost_dp_over_mass", "dcentroid_dp"):
         ref = getattr(uniform, name)
         np.testing.assert_allclose(getattr(refined, name), ref, rtol=1e-7, atol=1e-9 * np.abs(ref).max())
+
+
+def test_batched_evaluate_and_controllers_on_a_large_arena():
+    """`evaluate_batch` and the batched controllers: a 20 m copy beside a paper copy. The large
+    copy goes through `evaluate` (its log fields are evaluate's), the paper copy keeps the
+    compiled batch path, and the batched QP and Lloyd velocities are finite."""
+    large = square_arena(20.0, "corner")
+    paper = scenarios.paper(1, seed=3).replace(
+        supplies=large.supplies[:8], positions=scenarios.paper(1, 3).positions[:8]
+    )
+    batch = ScenarioBatch([paper, large])
+    positions = np.stack([paper.positions, large.positions])
+    cov = evaluate_batch(batch, positions)
+    for e, sc in enumerate((paper, large)):
+        alone = evaluate(sc, sc.positions)
+        assert np.array_equal(cov.log_mass[e], alone.log_mass) and np.array_equal(cov.centroid[e], alone.centroid)
+        assert cov.log_total_cost[e] == alone.log_total_cost
+    u, _ = qp_velocities_batch(batch, positions, np.zeros_like(positions))
+    assert np.all(np.isfinite(u)) and np.all(np.hypot(u[..., 0], u[..., 1]) <= 0.1 * (1 + 1e-12))
+    np.testing.assert_array_equal(u[1], QPController().velocities(large, large.positions))
+    u, _ = lloyd_velocities_batch(batch, positions)
+    assert np.all(np.isfinite(u))
