@@ -17,7 +17,8 @@ from __future__ import annotations
 import numpy as np
 
 from supply_env.batch_coverage import BatchCoverage, ScenarioBatch, evaluate_batch
-from supply_env.controllers import ALPHAS
+from supply_env.controllers import ALPHAS, QPController
+from supply_env.coverage import LOG_SAFE_RANGE, mass_weights
 from supply_env.qp import limit_speed, solve_halfspace_qp
 
 __all__ = ["qp_velocities_batch", "lloyd_velocities_batch", "hidden_batch"]
@@ -79,13 +80,28 @@ def qp_velocities_batch(
     cov = evaluate_batch(
         seen, positions, previous_velocities, derivatives=True, time_mode=time_mode, tau=tau, num_threads=num_threads
     )
-    assert cov.dcost_dp is not None and cov.dcost_dt is not None  # derivatives=True
+    assert cov.dcost_dp is not None and cov.dcost_dt is not None and cov.log_mass is not None  # derivatives=True
     member = cov.member
-    # eq. (10) left side: -sum_j dJ_i^j/dp_i (QPController.constraint, summed over the partition axis)
-    a = -np.sum(np.where(member[..., None], cov.dcost_dp, 0.0), axis=1)  # (E, N, 2)
-    decay = np.cbrt(cov.cost) if alpha == "cbrt" else alpha_gain * cov.cost
-    # eq. (10) right side: sum_j -alpha(-J_i^j) + dJ_i^j/dt
-    b = np.sum(np.where(member, decay + cov.dcost_dt, 0.0), axis=1)  # (E, N)
+    with np.errstate(over="ignore", invalid="ignore"):  # copies beyond float64 are redone below
+        # eq. (10) left side: -sum_j dJ_i^j/dp_i (QPController.constraint, summed over the partition axis)
+        a = -np.sum(np.where(member[..., None], cov.dcost_dp, 0.0), axis=1)  # (E, N, 2)
+        decay = np.cbrt(cov.cost) if alpha == "cbrt" else alpha_gain * cov.cost
+        # eq. (10) right side: sum_j -alpha(-J_i^j) + dJ_i^j/dt
+        b = np.sum(np.where(member, decay + cov.dcost_dt, 0.0), axis=1)  # (E, N)
+    # Copies with a cell mass beyond exp(+-LOG_SAFE_RANGE) (large arenas): their rows come from
+    # QPController.constraint, which builds them from the log fields (docs/maths.md §11.2);
+    # the closed form's answer does not change under its positive row scaling.
+    extreme = np.isfinite(cov.log_mass) & (np.abs(cov.log_mass) > LOG_SAFE_RANGE)
+    wide_copies = np.flatnonzero(np.any(extreme, axis=(1, 2)))
+    if wide_copies.size:
+        controller = QPController(
+            time_mode=time_mode, tau=tau, alpha=alpha, alpha_gain=alpha_gain if alpha == "linear" else None
+        )
+        for e in wide_copies:
+            n_e = int(seen.num_robots[e])
+            con = controller.constraint(seen.scenarios[e], positions[e, :n_e], previous_velocities[e, :n_e])
+            a[e], b[e] = 0.0, 0.0
+            a[e, :n_e], b[e, :n_e] = con.a, con.b
     present = _present(batch)
     finite = np.isfinite(a).all(axis=-1) & np.isfinite(b)
     if not np.all(finite | ~present):
@@ -114,7 +130,8 @@ def lloyd_velocities_batch(
     """
     seen = batch if seen is None else seen
     cov = evaluate_batch(seen, positions, tau=tau, num_threads=num_threads)
-    mass = np.where(cov.member, cov.mass, 0.0)  # (E, M, N)
+    assert cov.log_mass is not None  # every BatchCoverage from evaluate_batch has it
+    mass = mass_weights(cov.member, cov.mass, cov.log_mass)  # (E, M, N), finite on any arena
     total = mass.sum(axis=1)  # (E, N)
     weighted = np.einsum("ejn,ejnk->enk", mass, cov.centroid)
     moving = total > 0
