@@ -49,6 +49,7 @@ from supply_env.layouts import (
     build_state,
 )
 from supply_env.motion import step_positions
+from supply_env.rewards import REWARD_TRANSFORMS, blended_cost
 from supply_env.scenario import Scenario
 from supply_env.sources import SCENARIO_NAMES, resolve_source
 from supply_env.validation import (
@@ -75,18 +76,19 @@ __all__ = [
 ]
 
 #: Quadrature accuracy the environment uses by default (``evaluate``'s ``tau``; larger is
-#: coarser and faster). Coarser than `supply_env.quadrature.DEFAULT_TAU` (10), about 35 % less
-#: time per step: on the paper's scenarios, the maths test cases and the hardware arena every
-#: robot's cost and the team cost stay within 1e-5 relative of an accurate evaluation (the
-#: issue allows 1e-4; ``tests/test_env.py::test_default_tau_reward_accuracy``). With the
-#: order-8 rule the error jumps to ~2e-4 at tau = 24, hence 16 and not more.
-DEFAULT_TAU = 16.0
+#: coarser and faster). Coarser than `supply_env.quadrature.DEFAULT_TAU` (12): half the area
+#: points per cell of the old default (16, order-10 collapsed rule) on the paper's states, with
+#: the QP controller's velocities within 3.5e-6 v_max of a tight evaluation along the paper's
+#: trajectories (issue 14 asks 1e-5; ``tests/test_quadrature.py``; old default 2.7e-5), the
+#: self derivatives within 3.2e-5 relative (old: 1.1e-4) and every robot's cost within 1e-4
+#: relative (``tests/test_env.py::test_default_tau_reward_accuracy``); docs/accuracy.md.
+DEFAULT_TAU = 24.0
 
 #: Nearest robots in each observation by default: the mean number of Voronoi neighbours of a
 #: planar point set is 6, so this covers a typical cell's neighbourhood.
 DEFAULT_NUM_NEIGHBOURS = 6
 
-_REWARD_TRANSFORMS = ("none", "log1p")
+_REWARD_TRANSFORMS = REWARD_TRANSFORMS
 
 #: Values of ``roster=``: ``"fixed"`` keeps every possible robot an agent (absent ones flagged),
 #: ``"variable"`` makes only the robots drawn this episode agents.
@@ -414,11 +416,13 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         self._steps += 1
         self._coverage = self._evaluate()
 
-        costs = self._coverage.cost.sum(axis=0)
-        team = float(self._coverage.total_cost)
-        blended = self._local_ratio * costs + (1.0 - self._local_ratio) * team
-        if self.reward_transform == "log1p":
-            blended = np.log1p(blended)
+        cov = self._coverage
+        assert cov.log_cost is not None  # every Coverage from evaluate has it
+        team = float(cov.total_cost)
+        # -(w J_i + (1 - w) J), or log1p of it taken from the log costs where J overflows
+        blended = blended_cost(
+            cov.cost, team, cov.log_cost, cov.log_total_cost, cov.member, self._local_ratio, self.reward_transform
+        )
         if self.delivery is not None and self.delivery.reward_weight > 0:  # the documented delivery term
             blended = blended - self.delivery.reward_weight * (
                 self._local_ratio * given + (1.0 - self._local_ratio) * given.sum()

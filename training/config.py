@@ -60,6 +60,12 @@ COST_TRANSFORMS = ("log", "log_delta", "none")
 OBS_FEATURES = ("none", "centroid")
 """Values of TrainConfig.obs_features (training/shaping.py)."""
 
+VEC_ENVS = ("auto", "batched", "loop")
+"""SB3 adapters of ``supply-env train`` (TrainConfig.vec_env)."""
+
+BACKENDS = ("sb3", "rllib")
+"""Training libraries of ``supply-env train --backend``."""
+
 ACTIVATIONS = ("tanh", "relu", "elu")
 """Names of the hidden-layer activations (mapped to ``torch.nn`` classes in ``train.py``)."""
 
@@ -88,7 +94,9 @@ class TrainConfig:
     obs_features: str = "none"
     """Features appended to each robot's observation (training/shaping.py): "none" (the env's layout) or "centroid"; saved in model.json so evaluation rebuilds the layout."""
     n_envs: int = 4
-    """Environment copies stepped in sequence; SB3 sees n_envs * len(possible_agents) sub-environments (padding included)."""
+    """Environment copies; SB3 sees n_envs * len(possible_agents) sub-environments (padding included)."""
+    vec_env: str = "auto"
+    """SB3 adapter: "batched" (all copies in one supply_env.vector_env, one compiled coverage call per step; fixed roster), "loop" (n_envs ParallelEnvs stepped in sequence, training/vec_env.py), or "auto" (batched where it applies: supply_env scenarios with the fixed roster; loop otherwise). Both give the same transitions."""
 
     # --- run ----------------------------------------------------------------------------------
     seed: int = 0
@@ -121,6 +129,16 @@ class TrainConfig:
     """SB3 verbosity (1 prints the log table after every update)."""
     hyperparams: str | None = None
     """YAML file of hyperparameters keyed by scenario; default: the packaged training/hyperparams/ppo.yml."""
+
+    # --- training library (training/rllib_backend.py; docs/ray.md) ----------------------------
+    backend: str = "sb3"
+    """Training library: "sb3" (Stable-Baselines3 in this process) or "rllib" (Ray RLlib PPO, sampling spread over Ray actors; needs the rllib extra)."""
+    num_env_runners: int = 1
+    """rllib: Ray actors that sample episodes, anywhere on the cluster (0: sample in this process)."""
+    num_envs_per_env_runner: int = 1
+    """rllib: env copies each env runner steps in sequence."""
+    ray_address: str | None = None
+    """rllib: address of a running Ray cluster to join (e.g. 10.0.0.5:6379, or "auto" on one of its nodes); None: start a local Ray instance."""
 
     # --- imitation warm start (training/imitation.py) -----------------------------------------
     bc_teacher: str | None = None
@@ -211,6 +229,8 @@ class EvalConfig:
     """Replace the results already in out_dir (without it, or resume, an out_dir holding results is an error)."""
     reuse: list = field(default_factory=list)
     """Earlier evaluation folders whose scripted-policy episodes are reused when their config.yaml has the same scenario, seeds, episodes, max_cycles, env_kwargs and controller_tau."""
+    num_envs: int = 16
+    """Episodes of one policy stepped together as copies of one batched env (supply_env.vector_env; supply_env scenarios with the fixed roster, other envs run one episode at a time); the results do not depend on it, 1 steps one episode at a time."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -395,6 +415,7 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         cfg.obs_features,
         f"must be one of {OBS_FEATURES}",
     )
+    _check(cfg.vec_env in VEC_ENVS, c, "vec_env", cfg.vec_env, f"must be one of {VEC_ENVS}")
     _check(cfg.log_eps > 0, c, "log_eps", cfg.log_eps, "must be > 0")
     _check(cfg.activation in ACTIVATIONS, c, "activation", cfg.activation, f"must be one of {ACTIVATIONS}")
     _check(
@@ -415,6 +436,15 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         _check(value > 0, c, name, value, "must be a positive integer")
     _check(cfg.bc_learning_rate > 0, c, "bc_learning_rate", cfg.bc_learning_rate, "must be > 0")
     _check(cfg.eval_episodes > 0, c, "eval_episodes", cfg.eval_episodes, "must be a positive integer")
+    _check(cfg.backend in BACKENDS, c, "backend", cfg.backend, f"must be one of {BACKENDS}")
+    _check(cfg.num_env_runners >= 0, c, "num_env_runners", cfg.num_env_runners, "must be >= 0")
+    _check(
+        cfg.num_envs_per_env_runner > 0,
+        c,
+        "num_envs_per_env_runner",
+        cfg.num_envs_per_env_runner,
+        "must be a positive integer",
+    )
     _check(cfg.learning_rate > 0, c, "learning_rate", cfg.learning_rate, "must be > 0")
     _check(0 < cfg.gamma <= 1, c, "gamma", cfg.gamma, "must be in (0, 1]")
     _check(0 <= cfg.gae_lambda <= 1, c, "gae_lambda", cfg.gae_lambda, "must be in [0, 1]")
@@ -455,6 +485,7 @@ def validate_eval(cfg: EvalConfig) -> EvalConfig:
     _check(cfg.episodes > 0, c, "episodes", cfg.episodes, "must be a positive integer")
     _check(cfg.max_cycles > 0, c, "max_cycles", cfg.max_cycles, "must be a positive integer")
     _check(len(cfg.policies) > 0, c, "policies", cfg.policies, "must name at least one policy")
+    _check(cfg.num_envs > 0, c, "num_envs", cfg.num_envs, "must be a positive integer")
     _check(not (cfg.resume and cfg.overwrite), c, "overwrite", cfg.overwrite, "cannot be combined with resume")
     return cfg
 

@@ -9,6 +9,8 @@ Policies (any list, in any order):
 * a trained model ``.zip`` (its ``.vecnormalize.pkl`` and ``.json`` beside it are used: the
   observation statistics, and the env keywords it was trained with), or ``default`` for the
   committed model ``training/models/paper1_ppo.zip``;
+* an RLlib run folder of ``supply-env train --backend rllib`` (its final checkpoint) or one of
+  its ``checkpoints/rllib_<t>`` folders, labelled ``rllib:<run folder>`` (``rllib_policy.py``);
 * ``qp`` / ``qp-hidden`` -- the paper's QP controller with known / hidden capacities;
 * ``lloyd``, ``stationary``, ``random`` -- the scripted baselines of ``supply_env.policies``.
 
@@ -50,10 +52,13 @@ from typing import Any
 import numpy as np
 import yaml
 
+from supply_env.batch_coverage import use_torch_friendly_threading
 from supply_env.files import atomic_path, atomic_write_text, complete_lines, remove_temporaries, remove_tree
 
+from .batched_episodes import batched_unsupported, run_batched_episodes, scripted_batched_policy, vector_kwargs
 from .config import SUPPLY_SCENARIOS, ConfigError, EvalConfig, is_supply_scenario, parse, to_dict, validate_eval
 from .envs import make_parallel_env
+from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, rllib_digest, rllib_label
 
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
 """Names of the scripted policies."""
@@ -110,15 +115,25 @@ class ModelPolicy:
         meta_path = Path(str(stem) + ".json")
         self.meta: dict[str, Any] = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
 
+    def act(self, x: np.ndarray) -> np.ndarray:
+        """Actions for stacked observations (robots, D) float32."""
+        if self.vecnorm is not None:
+            x = self.vecnorm.normalize_obs(x)
+        actions, _ = self.model.predict(x, deterministic=self.deterministic)
+        return actions
+
     def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         agents = list(observations)
         if not agents:
             return {}
-        x = np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])
-        if self.vecnorm is not None:
-            x = self.vecnorm.normalize_obs(x)
-        actions, _ = self.model.predict(x, deterministic=self.deterministic)
+        actions = self.act(np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents]))
         return {agent: actions[i] for i, agent in enumerate(agents)}
+
+    def per_copy(self, observations: np.ndarray) -> np.ndarray:
+        """Actions (E, N, 2) for the batched env's observations (E, N, D): one `act` call per
+        copy on its (N, D) block, the array the per-episode harness passes (so the actions do
+        not depend on how many episodes run together)."""
+        return np.stack([self.act(np.asarray(block, dtype=np.float32)) for block in observations])
 
 
 class _SampledRandomPolicy:
@@ -176,8 +191,13 @@ def check_policies(cfg: EvalConfig) -> None:
                     f"EvalConfig.policies: {spec!r} is only available for {SUPPLY_SCENARIOS}, not {cfg.scenario!r}"
                 )
             continue
+        if is_rllib_spec(spec):  # an RLlib run folder or checkpoint (rllib_policy.py)
+            continue
         if spec not in NAMED_MODELS and Path(spec).suffix != ".zip":
-            raise ConfigError(f"EvalConfig.policies: unknown policy {spec!r} (valid: {valid}, or a model .zip file)")
+            raise ConfigError(
+                f"EvalConfig.policies: unknown policy {spec!r} (valid: {valid}, a model .zip file, or an RLlib "
+                "run folder or checkpoint)"
+            )
         if not model_path(spec).is_file():
             raise ConfigError(f"EvalConfig.policies: model file {str(model_path(spec))!r} does not exist")
 
@@ -186,10 +206,16 @@ def policy_labels(specs: list[str]) -> list[str]:
     """Table labels: the scripted name, or ``ppo:<file stem>`` for a model; models whose stems
     clash (``runs/a/model.zip``, ``runs/b/model.zip``) are labelled by as many parent folders
     as tell them apart (``ppo:a/model``, ``ppo:b/model``). The same policy twice is an error."""
-    paths = {spec: model_path(spec).resolve() for spec in specs if spec not in SCRIPTED}
+    rllib = {spec: checkpoint_folder(spec) for spec in specs if spec not in SCRIPTED and is_rllib_spec(spec)}
+    paths = {spec: model_path(spec).resolve() for spec in specs if spec not in SCRIPTED and spec not in rllib}
+    paths |= {spec: Path(str(folder)).resolve() for spec, folder in rllib.items()}
     if len(set(specs)) != len(specs) or len(set(paths.values())) != len(paths):
         raise ConfigError(f"EvalConfig.policies: the same policy is listed twice in {specs!r}")
-    labels = {}
+    # RLlib runs: rllib:<run folder>[/<checkpoint>], or the path given where two run folders share a name
+    labels = {spec: rllib_label(spec) for spec in rllib}
+    clashing = {label for label in labels.values() if list(labels.values()).count(label) > 1}
+    labels = {spec: f"rllib:{spec}" if label in clashing else label for spec, label in labels.items()}
+    paths = {spec: path for spec, path in paths.items() if spec not in rllib}
     for spec, path in paths.items():
         depth = 0
         while True:
@@ -301,7 +327,10 @@ def make_policy(spec: Any, cfg: EvalConfig) -> tuple[Any, Any]:
         env = make_parallel_env(cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs)
         tau = getattr(env.unwrapped, "tau", None) if cfg.controller_tau is None else cfg.controller_tau
         return make_scripted(spec, env, cfg.scenario, cfg.seed, tau), env
-    policy = ModelPolicy(model_path(spec), deterministic=cfg.deterministic)
+    if is_rllib_spec(spec):
+        policy: Any = load_rllib_policy(spec, deterministic=cfg.deterministic)
+    else:
+        policy = ModelPolicy(model_path(spec), deterministic=cfg.deterministic)
     trained_on = policy.meta.get("scenario", cfg.scenario)
     if trained_on != cfg.scenario:
         print(f"note: {spec} was trained on {trained_on!r}, evaluated on {cfg.scenario!r}", file=sys.stderr)
@@ -309,6 +338,41 @@ def make_policy(spec: Any, cfg: EvalConfig) -> tuple[Any, Any]:
     return policy, make_parallel_env(
         cfg.scenario, cfg.max_cycles, "team", model_env_kwargs(policy.meta, cfg), obs_features=features
     )
+
+
+def batched_plan(spec: Any, cfg: EvalConfig) -> tuple[Callable[[int], Any], Callable[[Any], Any]] | None:
+    """``(make_venv, make_policy)`` for `batched_episodes.run_batched_episodes` when policy
+    ``spec`` can run its episodes as copies of one batched env; None otherwise (Python
+    callables, non-supply_env scenarios, env keywords the batched env does not take)."""
+    import supply_env
+
+    if callable(spec) or is_rllib_spec(spec):  # RLlib policies run one episode at a time
+        return None
+    model = None
+    env_kwargs = dict(cfg.env_kwargs)
+    if spec not in SCRIPTED:
+        model = ModelPolicy(model_path(spec), deterministic=cfg.deterministic)
+        if model.meta.get("obs_features", "none") != "none":  # training/shaping.py wraps ParallelEnvs
+            return None
+        env_kwargs = model_env_kwargs(model.meta, cfg)
+    if batched_unsupported(cfg.scenario, env_kwargs) is not None:
+        return None
+    if model is not None:
+        trained_on = model.meta.get("scenario", cfg.scenario)
+        if trained_on != cfg.scenario:
+            print(f"note: {spec} was trained on {trained_on!r}, evaluated on {cfg.scenario!r}", file=sys.stderr)
+    kwargs = vector_kwargs(env_kwargs)
+
+    def make_venv(count: int) -> Any:
+        return supply_env.vector_env(scenario=cfg.scenario, num_envs=count, max_cycles=cfg.max_cycles, **kwargs)
+
+    def make_policy(venv: Any) -> Any:
+        if model is not None:
+            return model.per_copy
+        tau = venv.tau if cfg.controller_tau is None else cfg.controller_tau
+        return scripted_batched_policy(spec, venv, tau)
+
+    return make_venv, make_policy
 
 
 def evaluate_policy(
@@ -324,6 +388,20 @@ def evaluate_policy(
     label = label or policy_label(spec)
     done = done or {}
     todo = [e for e in range(cfg.episodes) if e not in done]
+    plan = batched_plan(spec, cfg) if todo else None
+    if plan is not None:  # the episodes as copies of one batched env, num_envs at a time
+        found: dict[int, dict[str, Any]] = {}
+
+        def finished(chunk: list[dict[str, Any]]) -> None:
+            for row in chunk:
+                found[row["seed"] - cfg.seed] = {"policy": label, "episode": row["seed"] - cfg.seed, **row}
+                if on_episode is not None:
+                    on_episode(found[row["seed"] - cfg.seed])
+                if progress is not None:
+                    progress.update(1)
+
+        run_batched_episodes(*plan, [cfg.seed + e for e in todo], cfg.num_envs, on_chunk=finished)
+        return [done[e] if e in done else found[e] for e in range(cfg.episodes)]
     policy, env = make_policy(spec, cfg) if todo else (None, None)
     rows = []
     for e in range(cfg.episodes):
@@ -432,10 +510,12 @@ EPISODE_FIELDS = ("policy", "episode", "seed", "num_robots", "steps", "J_initial
 
 
 def model_digests(cfg: EvalConfig) -> dict[str, str]:
-    """label -> sha256 of the model file, for every model policy of ``cfg``."""
+    """label -> sha256 of the model file (an RLlib policy's module weights), for every model policy of ``cfg``."""
     digests = {}
     for spec, label in zip(cfg.policies, policy_labels(cfg.policies)):
-        if spec not in SCRIPTED and model_path(spec).is_file():
+        if spec not in SCRIPTED and is_rllib_spec(spec):
+            digests[label] = rllib_digest(spec)
+        elif spec not in SCRIPTED and model_path(spec).is_file():
             digests[label] = hashlib.sha256(model_path(spec).read_bytes()).hexdigest()
     return digests
 
@@ -532,6 +612,9 @@ def evaluate(
     """
     custom = dict(policies or {})
     check_policies(cfg)
+    # before any batched episode: a model (torch) may run after scripted policies have started
+    # numba's threads, and numba's default OpenMP layer slows torch 10-80x
+    use_torch_friendly_threading()
     for label, fn in custom.items():
         if not callable(fn):
             raise TypeError(f"evaluate: policies[{label!r}] must be callable, got {type(fn).__name__}")

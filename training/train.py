@@ -46,6 +46,7 @@ import yaml
 from supply_env.files import atomic_path, atomic_write_text, remove_tree
 
 from .config import (
+    TRAINING_REWARDS,
     ConfigError,
     TrainConfig,
     from_mapping,
@@ -62,7 +63,10 @@ MODEL_SUFFIX = ".zip"
 COST_INFO_KEYS = ("team_cost", "total_cost", "J")
 """Per-agent ``info`` keys searched (in order) for the team cost J logged as rollout/final_J."""
 
-RESUME_MAY_CHANGE = ("total_timesteps", "progress_bar", "verbose", "resume", "overwrite", "out_dir", "run_name")
+RESUME_MAY_CHANGE = (
+    *("total_timesteps", "progress_bar", "verbose", "resume", "overwrite", "out_dir", "run_name"),
+    *("ray_address", "num_env_runners", "num_envs_per_env_runner"),  # rllib: where and how widely it samples
+)
 """Fields a resumed run may take from the command line; every other one comes from its config.yaml."""
 
 
@@ -430,6 +434,40 @@ def planned_end(cfg: TrainConfig, rollout: int, start: int) -> int:
     return start + rollout * math.ceil(max(cfg.total_timesteps - start, 0) / rollout)
 
 
+def vec_env_kind(cfg: TrainConfig) -> str:
+    """The SB3 adapter ``cfg.vec_env`` stands for: "batched" or "loop" ("auto": batched where
+    the batched env applies). An explicit "batched" it cannot run is a ConfigError."""
+    from .batched_episodes import batched_unsupported
+
+    reason = batched_unsupported(cfg.scenario, cfg.env_kwargs)
+    if reason is None and (
+        cfg.obs_features != "none" or cfg.cost_transform == "log_delta" or cfg.reward in TRAINING_REWARDS
+    ):
+        reason = "obs_features, cost_transform 'log_delta' and reward 'neighbourhood' (training/shaping.py) wrap ParallelEnvs"
+    if cfg.vec_env == "batched" and reason is not None:
+        raise ConfigError(f"TrainConfig.vec_env='batched': {reason}; use --vec-env loop")
+    if cfg.vec_env == "loop" or reason is not None:
+        return "loop"
+    return "batched"
+
+
+def make_vec_env(cfg: TrainConfig) -> Any:
+    """The SB3 VecEnv of `vec_env_kind`: `training.batched_vec_env.BatchedVecEnv` (all copies
+    in one `supply_env.vector_env`) or `training.vec_env.ParallelEnvVecEnv` (a loop over
+    ParallelEnvs); both give the same transitions."""
+    from supply_env.batch_coverage import use_torch_friendly_threading
+
+    from .batched_vec_env import make_batched_vec_env
+    from .envs import env_factories
+    from .vec_env import ParallelEnvVecEnv
+
+    args = (cfg.n_envs, cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
+    if vec_env_kind(cfg) == "batched":
+        use_torch_friendly_threading()  # numba's default OpenMP layer slows torch 10-80x
+        return make_batched_vec_env(*args, cfg.cost_transform, cfg.log_eps)
+    return ParallelEnvVecEnv(env_factories(*args, cfg.cost_transform, cfg.log_eps, cfg.obs_features))
+
+
 # --------------------------------------------------------------------------------------------
 # main
 # --------------------------------------------------------------------------------------------
@@ -442,18 +480,14 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     from stable_baselines3.common.utils import LinearSchedule, set_random_seed
 
     from . import checkpoints as ckpt
-    from .envs import env_factories
-    from .vec_env import (
-        MaskedRolloutBuffer,
-        MaskedVecNormalize,
-        ParallelEnvVecEnv,
-        attach_active_mask,
-    )
+    from .vec_env import MaskedRolloutBuffer, MaskedVecNormalize, attach_active_mask
 
     # 1. seeding first (Python, NumPy, torch), and a fixed thread count for reproducibility;
     #    a resumed run restores the checkpoint's random states just before learning
     set_random_seed(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
+
+    vec_env_kind(cfg)  # a --vec-env that cannot run fails before the run folder is touched
 
     # 2. run folder (new, replaced with --overwrite, or resumed): resolved config + command line
     run_dir, resume, complete = prepare_run_folder(cfg)
@@ -473,18 +507,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
 
     # 3. vectorised env: every robot slot of every copy is one SB3 sub-env; a resumed run
     #    continues the checkpoint's env copies mid-episode
-    venv: Any = ParallelEnvVecEnv(
-        env_factories(
-            cfg.n_envs,
-            cfg.scenario,
-            cfg.max_cycles,
-            reward_argument(cfg.reward),
-            cfg.env_kwargs,
-            cfg.cost_transform,
-            cfg.log_eps,
-            cfg.obs_features,
-        )
-    )
+    venv: Any = make_vec_env(cfg)
     if state is not None:
         venv = ckpt.restore_env(state, venv)
     vecnorm_file = None if resume is None else Path(str(resume) + ckpt.VECNORM_SUFFIX)
@@ -592,7 +615,12 @@ def main(argv: list[str] | None = None) -> int:
     """Console entry point (``supply-env train ...``); returns the exit status."""
     cfg = parse_args(argv)
     command = shlex.join(["supply-env", "train", *(sys.argv[1:] if argv is None else argv)])
-    run_dir = train(cfg, command=command)
+    if cfg.backend == "rllib":
+        from .rllib_backend import train as train_rllib  # imports ray (the rllib extra)
+
+        run_dir = train_rllib(cfg, command=command)
+    else:
+        run_dir = train(cfg, command=command)
     print(f"run folder: {run_dir}")
     return 0
 
