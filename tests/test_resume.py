@@ -323,7 +323,8 @@ def test_unknown_policy_is_rejected_before_any_episode(tmp_path, monkeypatch, ca
     status = cli.main(["evaluate", "--policies", "qp", "lloyd", "ppo", "--out-dir", str(tmp_path / "e")])
     err = capsys.readouterr().err
     assert status == 2 and len(err.strip().splitlines()) == 1
-    assert "unknown policy 'ppo'" in err and "default, qp, qp-hidden, lloyd, stationary, random" in err
+    valid = ", ".join((*evaluate.NAMED_MODELS, *evaluate.SCRIPTED))  # every name, listed in the message
+    assert "unknown policy 'ppo'" in err and f"valid: {valid}" in err and "scratch, qp, qp-hidden" in err
     assert cli.main(["evaluate", "--policies", "qp", "nope.zip", "--out-dir", str(tmp_path / "e")]) == 2
     assert "model file 'nope.zip' does not exist" in capsys.readouterr().err
     assert not (tmp_path / "e").exists() and not (tmp_path / "e.partial").exists()
