@@ -215,29 +215,41 @@ def voronoi(region, sites, ids, coincide, eps, dup):
 
 
 @nb.njit(cache=True)
+def _reference_kernel(xs, ys, kernels):
+    """The robot whose kernel y_l is largest on average over the corners (xs, ys)."""
+    best, ref = -np.inf, 0
+    for l in range(kernels.shape[1]):
+        s = 0.0
+        for c in range(xs.shape[0]):
+            s += kernels[0, l] * xs[c] + kernels[1, l] * ys[c] + kernels[2, l]
+        if s > best:
+            best, ref = s, l
+    return ref
+
+
+@nb.njit(cache=True)
+def _is_relevant(xs, ys, kernels, l, ref, relevance):
+    """Robot l matters on the piece: y_l - y_ref >= -relevance at some corner (y affine, so
+    the corners bound the hull)."""
+    gap = -np.inf
+    for c in range(xs.shape[0]):
+        y_l = kernels[0, l] * xs[c] + kernels[1, l] * ys[c] + kernels[2, l]
+        y_r = kernels[0, ref] * xs[c] + kernels[1, ref] * ys[c] + kernels[2, ref]
+        gap = max(gap, y_l - y_r)
+    return gap >= -relevance
+
+
+@nb.njit(cache=True)
 def _piece_bound(xs, ys, kernels, reach, precision_norm, relevance):
     """Bound on |grad log phi| over the convex hull of the corners (xs, ys).
 
     Same rule as `density.local_gradient_bound`: grad log phi = 2 A (mu - sum_l r_l p_l);
     robot l is irrelevant on the piece when y_l - y_ref < -relevance at every corner.
     """
-    n_k = kernels.shape[1]
-    n_c = xs.shape[0]
-    best, ref = -np.inf, 0
-    for l in range(n_k):
-        s = 0.0
-        for c in range(n_c):
-            s += kernels[0, l] * xs[c] + kernels[1, l] * ys[c] + kernels[2, l]
-        if s > best:
-            best, ref = s, l
+    ref = _reference_kernel(xs, ys, kernels)
     bound = 0.0
-    for l in range(n_k):
-        gap = -np.inf
-        for c in range(n_c):
-            y_l = kernels[0, l] * xs[c] + kernels[1, l] * ys[c] + kernels[2, l]
-            y_r = kernels[0, ref] * xs[c] + kernels[1, ref] * ys[c] + kernels[2, ref]
-            gap = max(gap, y_l - y_r)
-        if gap >= -relevance:
+    for l in range(kernels.shape[1]):
+        if _is_relevant(xs, ys, kernels, l, ref, relevance):
             bound = max(bound, reach[l])
     return 2.0 * precision_norm * bound
 
@@ -252,23 +264,10 @@ def _piece_sharpness(xs, ys, kernels, relevance):
     lie ``pi / |grad (y_l - y_ref)|`` off the real plane, which `_piece_bound`'s gradient of
     log phi does not see (two robots either side of the demand: small gradient, sharp turn).
     """
-    n_k = kernels.shape[1]
-    n_c = xs.shape[0]
-    best, ref = -np.inf, 0
-    for l in range(n_k):
-        s = 0.0
-        for c in range(n_c):
-            s += kernels[0, l] * xs[c] + kernels[1, l] * ys[c] + kernels[2, l]
-        if s > best:
-            best, ref = s, l
+    ref = _reference_kernel(xs, ys, kernels)
     out = 0.0
-    for l in range(n_k):
-        gap = -np.inf
-        for c in range(n_c):
-            y_l = kernels[0, l] * xs[c] + kernels[1, l] * ys[c] + kernels[2, l]
-            y_r = kernels[0, ref] * xs[c] + kernels[1, ref] * ys[c] + kernels[2, ref]
-            gap = max(gap, y_l - y_r)
-        if gap >= -relevance:
+    for l in range(kernels.shape[1]):
+        if _is_relevant(xs, ys, kernels, l, ref, relevance):
             out = max(out, np.hypot(kernels[0, l] - kernels[0, ref], kernels[1, l] - kernels[1, ref]))
     return out
 
