@@ -45,10 +45,10 @@ from supply_env.rewards import blended_cost
 from supply_env.scenario import Scenario
 from supply_env.validation import check_kwargs, positive_int
 
-__all__ = ["SupplyCoverageVectorEnv", "vector_env"]
+__all__ = ["SupplyCoverageVectorEnv", "vector_env", "VECTOR_ENV_KWARGS"]
 
-# the ParallelEnv arguments a vector env takes (roster is always "fixed", no rendering)
-_ENV_KWARGS = (
+#: The ParallelEnv arguments a vector env takes (roster is always "fixed", no rendering).
+VECTOR_ENV_KWARGS = (
     "scenario",
     "max_cycles",
     "reward",
@@ -105,7 +105,7 @@ class SupplyCoverageVectorEnv:
     render_mode = None  # no rendering (gymnasium's VectorEnv and SB3 read this attribute)
 
     def __init__(self, *, num_envs: int = 64, num_threads: int | None = None, **env_kwargs: Any) -> None:
-        check_kwargs(env_kwargs, _ENV_KWARGS, "SupplyCoverageVectorEnv()")
+        check_kwargs(env_kwargs, VECTOR_ENV_KWARGS, "SupplyCoverageVectorEnv()")
         count = positive_int("num_envs", num_envs)
         assert count is not None  # (not allow_none)
         self.num_envs: int = count

@@ -20,21 +20,13 @@ from typing import Any
 
 import numpy as np
 
+from supply_env.vector import VECTOR_ENV_KWARGS
+
 from .config import is_supply_scenario
 
 __all__ = ["VECTOR_KWARGS", "batched_unsupported", "scripted_batched_policy", "run_batched_episodes"]
 
-VECTOR_KWARGS = (
-    "max_cycles",
-    "reward",
-    "reward_transform",
-    "num_neighbours",
-    "tau",
-    "time_mode",
-    "terminate_below_cost",
-    "max_robots",
-    "max_demands",
-)
+VECTOR_KWARGS = tuple(k for k in VECTOR_ENV_KWARGS if k != "scenario")
 """ParallelEnv keywords the batched env takes (it always has the fixed roster)."""
 
 
