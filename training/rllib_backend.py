@@ -49,7 +49,7 @@ from .config import ConfigError, TrainConfig
 from .curves import plot_learning_curves
 from .envs import make_parallel_env
 from .rllib_policy import FINAL, META, SHARED
-from .train import record_invocation
+from .train import record_invocation, start_run_folder
 
 ENV_NAME = "supply_env_rllib"
 """Name the env creator is registered under with Ray Tune's registry."""
@@ -213,14 +213,7 @@ def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
     run_dir = Path(cfg.out_dir) / (cfg.run_name or f"{Path(cfg.scenario).stem}__rllib__{cfg.seed}__{stamp}")
     has_config = (run_dir / "config.yaml").is_file()
     if cfg.resume is None or not has_config:
-        if run_dir.is_dir() and any(run_dir.iterdir()) and cfg.resume is None:
-            if not cfg.overwrite:
-                raise ConfigError(
-                    f"TrainConfig.run_name: run folder {str(run_dir)!r} already exists; add --resume auto to "
-                    "continue it, --overwrite to replace it, or choose another --run-name"
-                )
-            remove_tree(run_dir)
-        run_dir.mkdir(parents=True, exist_ok=True)
+        start_run_folder(cfg, run_dir)
         return run_dir, None, False
     final = run_dir / (FINAL + ".json")
     if final.is_file() and json.loads(final.read_text()).get("num_timesteps", -1) >= cfg.total_timesteps:

@@ -169,6 +169,19 @@ def run_is_complete(run_dir: Path, total_timesteps: int) -> bool:
     return json.loads(meta.read_text()).get("num_timesteps", -1) >= total_timesteps
 
 
+def start_run_folder(cfg: TrainConfig, run_dir: Path) -> None:
+    """Create ``run_dir`` for a new run (SB3 and RLlib backends alike). An existing non-empty
+    folder is refused, or emptied with ``--overwrite``; with ``--resume`` it holds no run yet."""
+    if cfg.resume is None and run_dir.is_dir() and any(run_dir.iterdir()):
+        if not cfg.overwrite:
+            raise ConfigError(
+                f"TrainConfig.run_name: run folder {str(run_dir)!r} already exists; add --resume auto to "
+                "continue it, --overwrite to replace it, or choose another --run-name"
+            )
+        remove_tree(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+
 def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
     """The run folder, created or checked, the checkpoint stem to resume from (None: a new
     run), and whether the run is already complete. Never reuses an existing folder silently."""
@@ -178,16 +191,8 @@ def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
     run_dir = Path(cfg.out_dir) / (
         cfg.run_name or f"{Path(cfg.scenario).stem}__ppo__{cfg.seed}__{stamp}"
     )  # a file: its stem
-    exists = run_dir.is_dir() and any(run_dir.iterdir())
     if cfg.resume is None or not (run_dir / "config.yaml").is_file():
-        if exists and cfg.resume is None:
-            if not cfg.overwrite:
-                raise ConfigError(
-                    f"TrainConfig.run_name: run folder {str(run_dir)!r} already exists; add --resume auto to "
-                    "continue it, --overwrite to replace it, or choose another --run-name"
-                )
-            remove_tree(run_dir)
-        run_dir.mkdir(parents=True, exist_ok=True)
+        start_run_folder(cfg, run_dir)
         return run_dir, None, False
     if Path(cfg.resume).suffix != MODEL_SUFFIX and run_is_complete(run_dir, cfg.total_timesteps):
         return run_dir, None, True  # "auto" or a folder: nothing left to do
