@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import csv
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -78,6 +79,13 @@ def plot_learning_curves(
     for ax in axes.flat:
         ax.set_xlabel("timesteps (robot slots)")
         ax.grid(alpha=0.3)
+    return _save(fig, out_png, title)
+
+
+def _save(fig: Any, out_png: str | Path, title: str) -> Path:
+    """Title, write and close a figure; the folder is created."""
+    import matplotlib.pyplot as plt
+
     if title:
         fig.suptitle(title, fontsize=11)
     out_png = Path(out_png)
@@ -117,13 +125,7 @@ def plot_seed_curves(
         ax.set_xlabel("timesteps (robot slots)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    if title:
-        fig.suptitle(title, fontsize=11)
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=110)
-    plt.close(fig)
-    return out_png
+    return _save(fig, out_png, title)
 
 
 def main(argv: list[str] | None = None) -> int:
