@@ -51,7 +51,7 @@ def is_supply_scenario(scenario: str) -> bool:
 REWARDS = ("team", "individual")
 """Reward modes of ``supply_env.parallel_env`` accepted by the training script."""
 
-TRAINING_REWARDS = ("neighbourhood",)
+TRAINING_REWARDS = ("neighbourhood", "difference")
 """Reward costs computed by the training wrappers (training/shaping.py), not the env."""
 
 COST_TRANSFORMS = ("log", "log_delta", "none")
@@ -84,7 +84,7 @@ class TrainConfig:
     max_cycles: int = 500
     """Episode length in env steps (truncation, bootstrapped by PPO); the paper's horizon is 500 steps of dt = 0.1 s."""
     reward: str = "individual"
-    """Cost behind each robot's reward: "individual" (J_i = sum_j J_i^j), "team" (J), "neighbourhood" (own plus Voronoi neighbours' cost, training/shaping.py), or a blend weight in [0, 1] of J_i (MPE local_ratio)."""
+    """Cost behind each robot's reward: "individual" (J_i = sum_j J_i^j), "team" (J), "neighbourhood" (own plus Voronoi neighbours' cost, training/shaping.py), "difference" (the team cost against robot i alone standing still, training/shaping.py; with cost_transform log_delta), or a blend weight in [0, 1] of J_i (MPE local_ratio)."""
     cost_transform: str = "log"
     """Reward from that cost: "log" (-log(cost + log_eps), see envs.LogCostReward), "log_delta" (log(C_t + log_eps) - log(C_t+1 + log_eps), the one-step improvement; team or neighbourhood cost) or "none" (the env's reward as is)."""
     log_eps: float = 1e-5
@@ -402,11 +402,18 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         f"must be 'log' or 'log_delta' with reward {cfg.reward!r}",
     )
     _check(
+        cfg.reward != "difference" or cfg.cost_transform == "log_delta",
+        c,
+        "cost_transform",
+        cfg.cost_transform,
+        "must be 'log_delta' with reward 'difference'",
+    )
+    _check(
         cfg.cost_transform != "log_delta" or cfg.reward in ("team", *TRAINING_REWARDS),
         c,
         "reward",
         cfg.reward,
-        "must be 'team' or 'neighbourhood' with cost_transform 'log_delta'",
+        "must be 'team', 'neighbourhood' or 'difference' with cost_transform 'log_delta'",
     )
     _check(
         cfg.obs_features in OBS_FEATURES,

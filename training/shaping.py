@@ -10,6 +10,11 @@ Costs (eq. 9, J_i^j = 1/2 m_i^j |p_i - c_i^j|^2; arrays ``[j, i]`` as `supply_en
 
 * ``neighbourhood_cost``: robot i's own cost plus that of its Voronoi neighbours in each of
   its partitions. Mass pushed onto a neighbour stays in the sum, so shedding does not pay.
+* ``"difference"`` (a difference reward, Wolpert & Tumer): the team cost J_{t+1}^{-i} that the
+  team would have reached had robot i alone stayed where it was (every other robot making its
+  move), `counterfactual_costs`. Robot i's reward compares the team cost with that: it is the
+  part of the team's improvement that robot i's own move made, so the other robots' moves, the
+  noise that drowns a robot's credit in the team reward, cancel out of it.
 
 Rewards (`ShapedCostReward`), from a cost C (team J, or the neighbourhood cost):
 
@@ -18,6 +23,8 @@ Rewards (`ShapedCostReward`), from a cost C (team J, or the neighbourhood cost):
   the potential-based shaping of the final log cost: over an episode the rewards sum to
   ``log(C_0 + eps) - log(C_T + eps)``, so (with gamma = 1) maximising the return is
   minimising the final cost, and each step is credited with what it changed.
+* with ``"difference"``, ``log(J_{t+1}^{-i} + eps) - log(J_{t+1} + eps)``: how much lower the
+  team's log cost is for robot i's move than for standing still (it needs ``"log_delta"``).
 
 Features (`CentroidFeature`), appended after the env's observation:
 
@@ -35,18 +42,24 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo.utils import BaseParallelWrapper
 
+from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
+
 __all__ = [
     "COST_TRANSFORMS",
     "OBS_FEATURES",
     "CentroidFeature",
     "ShapedCostReward",
     "centroid_offset",
+    "counterfactual_costs",
     "neighbourhood_cost",
     "squash",
 ]
 
 COST_TRANSFORMS = ("log", "log_delta")
 """Reward transforms of `ShapedCostReward`."""
+
+SHAPED_COSTS = ("team", "neighbourhood", "difference")
+"""Costs of `ShapedCostReward` (module docstring)."""
 
 OBS_FEATURES = ("none", "centroid")
 """Values of obs_features: the env's layout, or `CentroidFeature` appended."""
@@ -78,6 +91,22 @@ def centroid_offset(mass: np.ndarray, centroid: np.ndarray, member: np.ndarray, 
     return np.where((total > 0)[:, None], offsets / safe[:, None], 0.0)
 
 
+def counterfactual_costs(batch: ScenarioBatch, before: np.ndarray, after: np.ndarray, tau: float | None) -> np.ndarray:
+    """(N,) team cost J had robot i alone stayed at ``before[i]`` while the others moved to ``after``.
+
+    All N counterfactual teams are evaluated in one compiled call (`evaluate_batch` on
+    ``batch``, N copies of the episode's scenario), each bit for bit the `coverage.evaluate` of
+    its positions, so a robot that did not move gets exactly the team cost of ``after``.
+
+    :param batch: `ScenarioBatch` of N copies of the scenario; :param before, after: (N, 2)
+    positions before and after the step; :param tau: the env's quadrature accuracy.
+    """
+    n = before.shape[0]
+    positions = np.broadcast_to(after, (n, n, 2)).copy()
+    positions[np.arange(n), np.arange(n)] = before
+    return evaluate_batch(batch, positions, tau=tau, num_threads=1).total_cost
+
+
 def squash(offsets: np.ndarray) -> np.ndarray:
     """``o log(1 + |o|) / |o|`` row-wise: about ``o`` for |o| << 1, logarithmic for large |o|."""
     norm = np.linalg.norm(offsets, axis=-1, keepdims=True)
@@ -90,10 +119,11 @@ def _present_flags(infos: dict[str, dict]) -> dict[str, bool]:
 
 
 class ShapedCostReward(BaseParallelWrapper):
-    """Reward from the team cost J or the neighbourhood cost, as ``"log"`` or ``"log_delta"``.
+    """Reward from the team cost J, the neighbourhood cost or the difference reward (module doc).
 
     :param env: a supply_env ParallelEnv (or a wrapper of one); its own reward is ignored.
-    :param cost: ``"team"`` (J from ``info``) or ``"neighbourhood"`` (`neighbourhood_cost`).
+    :param cost: ``"team"`` (J from ``info``), ``"neighbourhood"`` (`neighbourhood_cost`) or
+        ``"difference"`` (`counterfactual_costs`; transform ``"log_delta"`` only).
     :param transform: one of `COST_TRANSFORMS`.
     :param eps: floor inside the log (> 0).
 
@@ -102,14 +132,18 @@ class ShapedCostReward(BaseParallelWrapper):
 
     def __init__(self, env: Any, cost: str, transform: str, eps: float):
         super().__init__(env)
-        if cost not in ("team", "neighbourhood"):
-            raise ValueError(f"cost must be 'team' or 'neighbourhood', got {cost!r}")
+        if cost not in SHAPED_COSTS:
+            raise ValueError(f"cost must be one of {SHAPED_COSTS}, got {cost!r}")
         if transform not in COST_TRANSFORMS:
             raise ValueError(f"transform must be one of {COST_TRANSFORMS}, got {transform!r}")
+        if cost == "difference" and transform != "log_delta":
+            raise ValueError(f"cost 'difference' needs transform 'log_delta', got {transform!r}")
         if not eps > 0:
             raise ValueError(f"eps must be > 0, got {eps!r}")
         self.cost, self.transform, self.eps = cost, transform, float(eps)
         self._previous: dict[str, float] = {}
+        self._positions = np.zeros((0, 2))  # before the step ("difference")
+        self._batch: ScenarioBatch | None = None
 
     def _log_costs(self, infos: dict[str, dict]) -> dict[str, float]:
         base: Any = self.env.unwrapped  # the supply_env ParallelEnv (its coverage, positions)
@@ -120,13 +154,32 @@ class ShapedCostReward(BaseParallelWrapper):
         values = neighbourhood_cost(cov.cost, cov.member, cov.neighbours)
         return {a: float(np.log(values[i] + self.eps)) for i, a in enumerate(base.present_agents)}
 
+    def _difference(self, infos: dict[str, dict]) -> dict[str, float]:
+        """log(J^{-i} + eps) - log(J + eps) per present robot (the step's difference rewards)."""
+        base: Any = self.env.unwrapped
+        scenario = base.scenario
+        if self._batch is None or self._batch.scenarios[0] is not scenario:
+            self._batch = ScenarioBatch([scenario] * scenario.num_robots)
+        alone = counterfactual_costs(self._batch, self._positions, np.asarray(base.positions), base.tau)
+        team = np.log(next(iter(infos.values()))["team_cost"] + self.eps)
+        return {a: float(np.log(alone[i] + self.eps) - team) for i, a in enumerate(base.present_agents)}
+
     def reset(self, seed: int | None = None, options: dict | None = None):
         observations, infos = self.env.reset(seed=seed, options=options)
-        self._previous = self._log_costs(infos)
+        if self.cost == "difference":
+            self._positions = np.array(self.env.unwrapped.positions)
+        else:
+            self._previous = self._log_costs(infos)
         return observations, infos
 
     def step(self, actions):
         observations, _, terminations, truncations, infos = self.env.step(actions)
+        if self.cost == "difference":
+            gains = self._difference(infos) if infos else {}
+            self._positions = np.array(self.env.unwrapped.positions)
+            present = _present_flags(infos)
+            rewards = {a: gains.get(a, 0.0) if present.get(a, True) else 0.0 for a in terminations}
+            return observations, rewards, terminations, truncations, infos
         now = self._log_costs(infos)
         present = _present_flags(infos)
         rewards = {}

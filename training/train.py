@@ -448,7 +448,7 @@ def vec_env_kind(cfg: TrainConfig) -> str:
     if reason is None and (
         cfg.obs_features != "none" or cfg.cost_transform == "log_delta" or cfg.reward in TRAINING_REWARDS
     ):
-        reason = "obs_features, cost_transform 'log_delta' and reward 'neighbourhood' (training/shaping.py) wrap ParallelEnvs"
+        reason = "obs_features, cost_transform 'log_delta' and rewards 'neighbourhood', 'difference' (training/shaping.py) wrap ParallelEnvs"
     if cfg.vec_env == "batched" and reason is not None:
         raise ConfigError(f"TrainConfig.vec_env='batched': {reason}; use --vec-env loop")
     if cfg.vec_env == "loop" or reason is not None:
