@@ -2,10 +2,11 @@
 #   supply-env train --hyperparams training/hyperparams/ppo_scratch.yml --scenario paper1 --seed 0
 # The recipe and the ablations behind each choice: docs/training.md, "PPO from scratch".
 #
-# Reward: the team cost's one-step improvement on a log scale, log(J_t + eps) - log(J_t+1 + eps)
-# for every robot (training/shaping.py, potential-based: an episode's rewards sum to the drop of
-# log J, so the final cost is what the return measures). Observation: the env's layout plus the
-# mass-weighted centroid offset of the robot's own cells (obs_features: centroid).
+# Reward: a difference reward on the team's log cost, log(J_t+1^-i + eps) - log(J_t+1 + eps) for
+# robot i, where J_t+1^-i is the team cost had robot i alone stood still (training/shaping.py):
+# robot i is credited with what its own move did to the paper's team cost J, and the other
+# robots' moves cancel out of its reward. Observation: the env's layout plus the mass-weighted
+# centroid offset of the robot's own cells (obs_features: centroid).
 # Timesteps count robot slots (15 per env step on paper1). Training uses quadrature tau = 32
 # (ppo.yml explains why); evaluation uses the env default.
 
@@ -26,7 +27,7 @@ defaults:
   normalize_reward: true
   bc_teacher: null
   log_std_init: 0.0
-  reward: team
+  reward: difference
   cost_transform: log_delta
   log_eps: 1.0e-5
   obs_features: centroid
@@ -38,7 +39,7 @@ defaults:
   checkpoint_freq: 50000
 
 paper1:
-  total_timesteps: 450000
+  total_timesteps: 600000
 
 paper2:
   total_timesteps: 200000
