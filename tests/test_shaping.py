@@ -90,6 +90,40 @@ def test_neighbourhood_reward_is_minus_log_of_the_neighbourhood_cost():
         assert rewards[a] == pytest.approx(-np.log(values[i] + eps), rel=1e-12)
 
 
+def test_difference_reward_is_the_team_cost_against_robot_i_standing_still():
+    from supply_env.coverage import evaluate
+
+    eps = 1e-5
+    env = make_parallel_env("paper1", 4, "difference", {"tau": 32.0}, "log_delta", eps)
+    _, infos = env.reset(seed=11)
+    base = env.unwrapped
+    present = base.present_agents
+    still = present[0]  # stands still: the counterfactual is the step itself, exactly
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        before = np.array(base.positions)
+        actions = {a: rng.uniform(-0.8, 0.8, size=2) for a in env.agents}
+        actions[still] = np.zeros(2)
+        _, rewards, _, _, infos = env.step(actions)
+        after = np.array(base.positions)
+        team = next(iter(infos.values()))["team_cost"]
+        assert rewards[still] == 0.0
+        for i, a in enumerate(present[1:4], start=1):
+            alone = after.copy()
+            alone[i] = before[i]
+            j_alone = evaluate(base.scenario, alone, tau=32.0).total_cost
+            assert rewards[a] == pytest.approx(np.log(j_alone + eps) - np.log(team + eps), rel=1e-9, abs=1e-13)
+        for a in set(env.possible_agents) - set(present):
+            assert rewards[a] == 0.0
+
+
+def test_difference_reward_needs_the_log_delta_transform():
+    from supply_env.training.config import ConfigError, TrainConfig, validate_train
+
+    with pytest.raises(ConfigError, match="cost_transform.*'log_delta' with reward 'difference'"):
+        validate_train(TrainConfig(reward="difference", cost_transform="log"))
+
+
 @pytest.mark.parametrize("name, features", [("default", "none"), ("scratch", "centroid")])
 def test_committed_models_get_the_layout_they_were_trained_on(name, features):
     from supply_env.training.config import EvalConfig

@@ -42,4 +42,4 @@ paper1:
   total_timesteps: 600000
 
 paper2:
-  total_timesteps: 200000
+  total_timesteps: 600000
