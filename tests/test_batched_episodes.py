@@ -7,7 +7,7 @@ from supply_env.training.batched_episodes import batched_unsupported
 from supply_env.training.config import EvalConfig
 from supply_env.training.evaluate import SCRIPTED, evaluate_policy, make_policy, run_episode
 
-POLICIES = [*SCRIPTED, "default"]
+POLICIES = [*SCRIPTED, "imitation", "default"]
 
 
 def _per_episode_rows(spec, cfg):
@@ -18,7 +18,7 @@ def _per_episode_rows(spec, cfg):
 
 @pytest.mark.parametrize("spec", POLICIES)
 def test_batched_rows_equal_the_per_episode_rows(spec):
-    if spec == "default":
+    if spec in ("imitation", "default"):
         pytest.importorskip("stable_baselines3")
     # 4 episodes 3 at a time: a group of 3 copies, then one of 1
     cfg = EvalConfig(policies=[spec], scenario="paper1", episodes=4, max_cycles=4, num_envs=3, progress_bar=False)

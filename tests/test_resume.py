@@ -324,7 +324,8 @@ def test_unknown_policy_is_rejected_before_any_episode(tmp_path, monkeypatch, ca
     err = capsys.readouterr().err
     assert status == 2 and len(err.strip().splitlines()) == 1
     valid = ", ".join((*evaluate.NAMED_MODELS, *evaluate.SCRIPTED))  # every name, listed in the message
-    assert "unknown policy 'ppo'" in err and f"valid: {valid}" in err and "scratch, qp, qp-hidden" in err
+    assert "unknown policy 'ppo'" in err and f"valid: {valid}" in err
+    assert all(f" {name}," in err for name in ("default", "scratch", "imitation", "qp", "lloyd"))
     assert cli.main(["evaluate", "--policies", "qp", "nope.zip", "--out-dir", str(tmp_path / "e")]) == 2
     assert "model file 'nope.zip' does not exist" in capsys.readouterr().err
     assert not (tmp_path / "e").exists() and not (tmp_path / "e.partial").exists()

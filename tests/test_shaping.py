@@ -124,7 +124,7 @@ def test_difference_reward_needs_the_log_delta_transform():
         validate_train(TrainConfig(reward="difference", cost_transform="log"))
 
 
-@pytest.mark.parametrize("name, features", [("default", "none"), ("scratch", "centroid")])
+@pytest.mark.parametrize("name, features", [("imitation", "none"), ("scratch", "centroid"), ("default", "centroid")])
 def test_committed_models_get_the_layout_they_were_trained_on(name, features):
     from supply_env.training.config import EvalConfig
     from supply_env.training.evaluate import make_policy, run_episode

@@ -7,8 +7,9 @@
 Policies (any list, in any order):
 
 * a trained model ``.zip`` (its ``.vecnormalize.pkl`` and ``.json`` beside it are used: the
-  observation statistics, and the env keywords it was trained with), or ``default`` for the
-  committed model ``training/models/paper1_ppo.zip``;
+  observation statistics, and the env keywords it was trained with), or a committed model's
+  name: ``default`` (the best one), ``scratch`` (``training/models/paper1_ppo_scratch.zip``, PPO
+  from scratch, which is also the default) or ``imitation`` (``training/models/paper1_ppo.zip``);
 * an RLlib run folder of ``supply-env train --backend rllib`` (its final checkpoint) or one of
   its ``checkpoints/rllib_<t>`` folders, labelled ``rllib:<run folder>`` (``rllib_policy.py``);
 * ``qp`` / ``qp-hidden`` -- the paper's QP controller with known / hidden capacities;
@@ -63,12 +64,15 @@ from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, r
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
 """Names of the scripted policies."""
 
-DEFAULT_MODEL = "paper1_ppo.zip"
-"""File name of the committed model in training/models/ (the policy name ``default``)."""
+DEFAULT_MODEL = "paper1_ppo_scratch.zip"
+"""File name of the best committed model in training/models/ (the policy name ``default``): the
+PPO-from-scratch model, whose held-out median final J is below the imitation model's
+(docs/training.md)."""
 
-NAMED_MODELS = {"default": DEFAULT_MODEL, "scratch": "paper1_ppo_scratch.zip"}
-"""Policy names of committed models in training/models/: ``default`` (the best model) and
-``scratch`` (PPO from scratch, no imitation; docs/training.md)."""
+NAMED_MODELS = {"default": DEFAULT_MODEL, "scratch": "paper1_ppo_scratch.zip", "imitation": "paper1_ppo.zip"}
+"""Policy names of committed models in training/models/: ``default`` (the best model of either
+kind), ``scratch`` (PPO from scratch, no imitation) and ``imitation`` (DAgger imitation of Lloyd
+plus PPO fine-tuning); docs/training.md."""
 
 COST_INFO_KEYS = ("team_cost", "total_cost", "J")
 """Per-agent ``info`` keys searched (in order) for the team cost J."""
