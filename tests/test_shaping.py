@@ -124,12 +124,20 @@ def test_difference_reward_needs_the_log_delta_transform():
         validate_train(TrainConfig(reward="difference", cost_transform="log"))
 
 
-@pytest.mark.parametrize("name, features", [("imitation", "none"), ("scratch", "centroid"), ("default", "centroid")])
-def test_committed_models_get_the_layout_they_were_trained_on(name, features):
+@pytest.mark.parametrize(
+    "name, features, scenario",
+    [
+        ("imitation", "none", "paper1"),
+        ("scratch", "centroid", "paper1"),
+        ("default", "centroid", "paper1"),
+        ("scratch-paper2", "centroid", "paper2"),
+    ],
+)
+def test_committed_models_get_the_layout_they_were_trained_on(name, features, scenario):
     from supply_env.training.config import EvalConfig
     from supply_env.training.evaluate import make_policy, run_episode
 
-    cfg = EvalConfig(policies=[name], episodes=1, max_cycles=3, env_kwargs={"tau": 32.0})
+    cfg = EvalConfig(policies=[name], scenario=scenario, episodes=1, max_cycles=3, env_kwargs={"tau": 32.0})
     policy, env = make_policy(name, cfg)
     assert policy.meta.get("obs_features", "none") == features
     agent = env.possible_agents[0]

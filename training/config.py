@@ -204,7 +204,7 @@ class EvalConfig:
     """Evaluate learned and scripted policies on the same seeded episodes."""
 
     policies: list = field(default_factory=lambda: ["default", "qp", "qp-hidden", "lloyd", "stationary", "random"])
-    """Policies: a trained model .zip path, "default" (the committed best model, today "scratch"), "scratch" (the committed PPO-from-scratch model), "imitation" (the committed imitation + PPO model), qp, qp-hidden, lloyd, random, stationary."""
+    """Policies: a trained model .zip path, "default" (the committed best model, today "scratch"), "scratch" (the committed PPO-from-scratch model), "imitation" (the committed imitation + PPO model), "scratch-paper2" (PPO from scratch on paper2), qp, qp-hidden, lloyd, random, stationary."""
     scenario: str = "paper1"
     """Scenario of every episode: paper1, paper2, hardware1, hardware2 or a scenario file .yaml/.json (docs/scenario_files.md); a model must have been trained on a scenario with the same observation layout."""
     episodes: int = 50

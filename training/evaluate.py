@@ -69,10 +69,16 @@ DEFAULT_MODEL = "paper1_ppo_scratch.zip"
 PPO-from-scratch model, whose held-out median final J is below the imitation model's
 (docs/training.md)."""
 
-NAMED_MODELS = {"default": DEFAULT_MODEL, "scratch": "paper1_ppo_scratch.zip", "imitation": "paper1_ppo.zip"}
+NAMED_MODELS = {
+    "default": DEFAULT_MODEL,
+    "scratch": "paper1_ppo_scratch.zip",
+    "imitation": "paper1_ppo.zip",
+    "scratch-paper2": "paper2_ppo_scratch.zip",
+}
 """Policy names of committed models in training/models/: ``default`` (the best model of either
 kind), ``scratch`` (PPO from scratch, no imitation) and ``imitation`` (DAgger imitation of Lloyd
-plus PPO fine-tuning); docs/training.md."""
+plus PPO fine-tuning), all trained on paper1, and ``scratch-paper2`` (PPO from scratch on
+paper2); docs/training.md."""
 
 COST_INFO_KEYS = ("team_cost", "total_cost", "J")
 """Per-agent ``info`` keys searched (in order) for the team cost J."""
