@@ -167,7 +167,8 @@ class ShapedCostReward(BaseParallelWrapper):
     def reset(self, seed: int | None = None, options: dict | None = None):
         observations, infos = self.env.reset(seed=seed, options=options)
         if self.cost == "difference":
-            self._positions = np.array(self.env.unwrapped.positions)
+            base: Any = self.env.unwrapped  # the supply_env ParallelEnv (its positions)
+            self._positions = np.array(base.positions)
         else:
             self._previous = self._log_costs(infos)
         return observations, infos
@@ -176,7 +177,8 @@ class ShapedCostReward(BaseParallelWrapper):
         observations, _, terminations, truncations, infos = self.env.step(actions)
         if self.cost == "difference":
             gains = self._difference(infos) if infos else {}
-            self._positions = np.array(self.env.unwrapped.positions)
+            base: Any = self.env.unwrapped
+            self._positions = np.array(base.positions)
             present = _present_flags(infos)
             rewards = {a: gains.get(a, 0.0) if present.get(a, True) else 0.0 for a in terminations}
             return observations, rewards, terminations, truncations, infos
