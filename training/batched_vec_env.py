@@ -19,9 +19,12 @@ When a copy's episode ends, the vector env has already reset it (same-step autor
 its slots report ``done``; the present ones carry the final observation.
 
 ``cost_transform="log"`` is `training.envs.LogCostReward` over the batch (``-log(cost + eps)``
-for present slots), so `make_batched_vec_env` gives the transitions `ParallelEnvVecEnv` over
-`training.envs.env_factories` gives for the same arguments (fixed roster;
-``tests/test_batched_vec_env.py``). `supply-env train` uses it by default (``--vec-env``).
+for present slots); the shaped rewards and the centroid feature of `training.shaping` (rewards
+"neighbourhood" and "difference", ``cost_transform="log_delta"``, ``obs_features="centroid"``)
+are `training.batched_shaping.BatchedShaping` over the batch. So `make_batched_vec_env` gives
+the transitions `ParallelEnvVecEnv` over `training.envs.env_factories` gives for the same
+arguments (fixed roster; ``tests/test_batched_vec_env.py``). `supply-env train` uses it by
+default (``--vec-env``).
 """
 
 from __future__ import annotations
@@ -37,7 +40,8 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 from supply_env.vector import SupplyCoverageVectorEnv, vector_env
 
 from .batched_episodes import batched_unsupported, vector_kwargs
-from .config import ConfigError
+from .batched_shaping import BatchedShaping, ShapingVectorEnv
+from .config import OBS_FEATURES, TRAINING_REWARDS, ConfigError
 from .vec_env import ParallelEnvVecEnv, slot_seeds
 
 __all__ = ["BatchedVecEnv", "batched_unsupported", "make_batched_vec_env"]
@@ -53,19 +57,44 @@ def make_batched_vec_env(
     env_kwargs: dict | None = None,
     cost_transform: str = "none",
     log_eps: float = 1e-5,
+    obs_features: str = "none",
 ) -> BatchedVecEnv:
-    """`BatchedVecEnv` of ``num_copies`` copies, with `training.envs.env_factories`' arguments."""
+    """`BatchedVecEnv` of ``num_copies`` copies, with `training.envs.env_factories`' arguments.
+
+    The rewards and features of `training.shaping` that `training.envs.make_parallel_env`
+    wraps around each ParallelEnv (rewards "neighbourhood" and "difference", cost_transform
+    "log_delta", obs_features "centroid") are a `training.batched_shaping.BatchedShaping`.
+    """
     reason = batched_unsupported(scenario, env_kwargs)
     if reason is not None:
         raise ConfigError(f"TrainConfig.vec_env='batched': {reason}")
+    if obs_features not in OBS_FEATURES:
+        raise ConfigError(f"TrainConfig.obs_features must be one of {OBS_FEATURES}, got {obs_features!r}")
     kwargs = vector_kwargs(env_kwargs)
     if cost_transform == "log" and kwargs.get("reward_transform", "none") != "none":
         raise ConfigError(
             "TrainConfig.cost_transform='log' needs the env's raw cost, got env_kwargs "
             f"reward_transform={kwargs['reward_transform']!r}"
         )
-    venv = vector_env(scenario=scenario, num_envs=num_copies, max_cycles=max_cycles, reward=reward, **kwargs)
-    return BatchedVecEnv(venv, cost_transform=cost_transform, log_eps=log_eps)
+    shaped_cost = None
+    if reward in TRAINING_REWARDS or cost_transform == "log_delta":  # as make_parallel_env
+        shaped_cost, reward = reward, "team"
+    centroid = obs_features == "centroid"
+    env_args: dict[str, Any] = dict(scenario=scenario, max_cycles=max_cycles, reward=reward, **kwargs)
+    if shaped_cost is None and not centroid:
+        return BatchedVecEnv(
+            vector_env(num_envs=num_copies, **env_args), cost_transform=cost_transform, log_eps=log_eps
+        )
+    fields = BatchedShaping.required_fields(shaped_cost, centroid)
+    venv = ShapingVectorEnv(fields=fields, num_envs=num_copies, **env_args)
+    try:
+        shaping = BatchedShaping(venv, shaped_cost, cost_transform, log_eps, centroid)
+    except ValueError as exc:
+        raise ConfigError(f"TrainConfig: {exc}") from None
+    # the shaped cost replaces the env's reward (LogCostReward applies to the env's reward only)
+    return BatchedVecEnv(
+        venv, cost_transform="none" if shaped_cost else cost_transform, log_eps=log_eps, shaping=shaping
+    )
 
 
 class BatchedVecEnv(ParallelEnvVecEnv):
@@ -76,27 +105,43 @@ class BatchedVecEnv(ParallelEnvVecEnv):
     :param cost_transform: ``"none"`` (the env's reward) or ``"log"`` (``-log(cost + log_eps)``
         of the env's raw cost ``-reward``, as `training.envs.LogCostReward`).
     :param log_eps: ``eps`` of the log.
+    :param shaping: a `training.batched_shaping.BatchedShaping` of ``venv`` (shaped rewards,
+        observation features), applied after ``cost_transform``; None for none.
 
     Attributes beyond the SB3 ``VecEnv`` API: ``active`` (slots whose current observation is
     a present robot), ``transition_active`` (slots that acted in the last step), ``venv``,
     ``agent_ids``, ``agents_per_env``.
     """
 
-    def __init__(self, venv: SupplyCoverageVectorEnv, cost_transform: str = "none", log_eps: float = 1e-5):  # noqa: D107
+    def __init__(  # noqa: D107
+        self,
+        venv: SupplyCoverageVectorEnv,
+        cost_transform: str = "none",
+        log_eps: float = 1e-5,
+        shaping: BatchedShaping | None = None,
+    ):
         if not isinstance(venv, SupplyCoverageVectorEnv):
             raise TypeError(f"venv must be a SupplyCoverageVectorEnv, got {type(venv).__name__}")
         if cost_transform not in COST_TRANSFORMS:
             raise ConfigError(f"TrainConfig.cost_transform must be 'none' or 'log', got {cost_transform!r}")
         if not log_eps > 0:
             raise ConfigError(f"TrainConfig.log_eps must be > 0, got {log_eps!r}")
+        if shaping is not None and shaping.venv is not venv:
+            raise ValueError("shaping must be a BatchedShaping of the same venv")
         self.cost_transform = cost_transform
         self.log_eps = float(log_eps)
+        self.shaping = shaping
         self.venv = venv
         self.agent_ids = list(venv.possible_agents)
         self.agents_per_env = venv.num_agents
         self.num_copies = venv.num_envs
         num_envs = self.num_copies * self.agents_per_env
-        VecEnv.__init__(self, num_envs, venv.single_observation_space, venv.single_action_space)
+        obs_space = (
+            venv.single_observation_space
+            if shaping is None
+            else shaping.observation_space(venv.single_observation_space)
+        )
+        VecEnv.__init__(self, num_envs, obs_space, venv.single_action_space)
         self.active = np.zeros(num_envs, dtype=bool)
         self.transition_active = np.zeros(num_envs, dtype=bool)
         self._episode_return = np.zeros(num_envs, dtype=np.float64)
@@ -112,6 +157,8 @@ class BatchedVecEnv(ParallelEnvVecEnv):
     def reset(self) -> np.ndarray:
         seeds = [self._seeds[c * self.agents_per_env] for c in range(self.num_copies)]
         obs, info = self.venv.reset(seed=seeds)
+        if self.shaping is not None:
+            obs = self.shaping.reset(obs, info)
         self._reset_seeds()
         self._reset_options()
         self.active = info["present"].reshape(-1).copy()
@@ -134,6 +181,10 @@ class BatchedVecEnv(ParallelEnvVecEnv):
         if self.cost_transform == "log":  # LogCostReward; absent slots keep their reward 0
             present = self.transition_active.reshape(rewards.shape)
             rewards = np.where(present, -np.log(np.maximum(-rewards, 0.0) + self.log_eps), 0.0)
+        final_obs = info.get("final_obs")
+        if self.shaping is not None:
+            acted_before = self.transition_active.reshape(rewards.shape)
+            obs, rewards, final_obs = self.shaping.step(obs, rewards, info, acted_before)
         flat_rewards = rewards.reshape(-1).astype(np.float32)
         acted = self.transition_active
         self._episode_return[acted] += rewards.reshape(-1)[acted]
@@ -148,7 +199,8 @@ class BatchedVecEnv(ParallelEnvVecEnv):
         for slot in np.flatnonzero(acted):
             infos[slot] = {"present": True, "cost": float(cost[slot]), "team_cost": float(team[slot]), "active": True}
         if np.any(ended):
-            final_obs = info["final_obs"].reshape(self.num_envs, -1)
+            assert final_obs is not None  # the vector env gives it whenever a copy ended
+            final_obs = final_obs.reshape(self.num_envs, -1)
             terminated = terms.reshape(-1)
             now = round(time.time() - self._t0, 6)
             for slot in np.flatnonzero(dones & acted):
