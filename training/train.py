@@ -46,7 +46,6 @@ import yaml
 from supply_env.files import atomic_path, atomic_write_text, remove_tree
 
 from .config import (
-    TRAINING_REWARDS,
     ConfigError,
     TrainConfig,
     from_mapping,
@@ -439,21 +438,26 @@ def planned_end(cfg: TrainConfig, rollout: int, start: int) -> int:
     return start + rollout * math.ceil(max(cfg.total_timesteps - start, 0) / rollout)
 
 
-def vec_env_kind(cfg: TrainConfig) -> str:
-    """The SB3 adapter ``cfg.vec_env`` stands for: "batched" or "loop" ("auto": batched where
-    the batched env applies). An explicit "batched" it cannot run is a ConfigError."""
+def vec_env_choice(cfg: TrainConfig) -> tuple[str, str | None]:
+    """The SB3 adapter ``cfg.vec_env`` stands for, "batched" or "loop", and why "auto" fell back
+    to "loop" (None where it did not). "auto" is batched where the batched env applies, with
+    the shaping of training/shaping.py computed over the batch by training/batched_shaping.py.
+    An explicit "batched" it cannot run is a ConfigError."""
     from .batched_episodes import batched_unsupported
 
     reason = batched_unsupported(cfg.scenario, cfg.env_kwargs)
-    if reason is None and (
-        cfg.obs_features != "none" or cfg.cost_transform == "log_delta" or cfg.reward in TRAINING_REWARDS
-    ):
-        reason = "obs_features, cost_transform 'log_delta' and rewards 'neighbourhood', 'difference' (training/shaping.py) wrap ParallelEnvs"
     if cfg.vec_env == "batched" and reason is not None:
         raise ConfigError(f"TrainConfig.vec_env='batched': {reason}; use --vec-env loop")
-    if cfg.vec_env == "loop" or reason is not None:
-        return "loop"
-    return "batched"
+    if cfg.vec_env == "loop":
+        return "loop", None
+    if reason is not None:
+        return "loop", reason
+    return "batched", None
+
+
+def vec_env_kind(cfg: TrainConfig) -> str:
+    """The SB3 adapter ``cfg.vec_env`` stands for: "batched" or "loop" (`vec_env_choice`)."""
+    return vec_env_choice(cfg)[0]
 
 
 def make_vec_env(cfg: TrainConfig) -> Any:
@@ -467,9 +471,12 @@ def make_vec_env(cfg: TrainConfig) -> Any:
     from .vec_env import ParallelEnvVecEnv
 
     args = (cfg.n_envs, cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
-    if vec_env_kind(cfg) == "batched":
+    kind, fallback = vec_env_choice(cfg)
+    if fallback is not None:
+        print(f"note: --vec-env auto runs the loop adapter (training/vec_env.py): {fallback}", file=sys.stderr)
+    if kind == "batched":
         use_torch_friendly_threading()  # numba's default OpenMP layer slows torch 10-80x
-        return make_batched_vec_env(*args, cfg.cost_transform, cfg.log_eps)
+        return make_batched_vec_env(*args, cfg.cost_transform, cfg.log_eps, cfg.obs_features)
     return ParallelEnvVecEnv(env_factories(*args, cfg.cost_transform, cfg.log_eps, cfg.obs_features))
 
 
