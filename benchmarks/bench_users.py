@@ -8,7 +8,10 @@ shared machine:
   hyperparameters (``--bc-teacher none``, no evaluations, checkpoints or TensorBoard;
   ``--total-timesteps`` a few rollouts), ``--vec-env loop`` (the ParallelEnvVecEnv adapter,
   the former default) against ``--vec-env batched`` (the new default); SB3's own
-  timesteps over the wall time of ``model.learn`` (rollouts and PPO updates);
+  timesteps over the wall time of ``model.learn`` (rollouts and PPO updates). With
+  ``--hyperparams training/hyperparams/ppo_scratch.yml`` it times the from-scratch recipe,
+  whose shaping (difference reward, centroid feature) runs as ParallelEnv wrappers on the loop
+  and as `training.batched_shaping` on the batched adapter;
 - ``evaluate``: wall time of ``supply-env evaluate`` (qp, qp-hidden, lloyd, stationary,
   random and the committed model) on paper 1, the episodes one at a time (the former path:
   ``evaluate.batched_plan`` returns None) against ``--num-envs`` of them as copies;
@@ -18,8 +21,8 @@ shared machine:
 The rows of evaluate and the Fig. 2 trials are the same either way (tests/test_batched_*);
 only the wall time differs.
 
-    python benchmarks/bench_users.py [--rounds 2] [--train-timesteps 15360] [--episodes 8]
-        [--max-cycles 100] [--trials 4] [--steps 100] [--batch 16]
+    python benchmarks/bench_users.py [--rounds 2] [--train-timesteps 15360] [--hyperparams YAML]
+        [--episodes 8] [--max-cycles 100] [--trials 4] [--steps 100] [--batch 16]
 """
 
 from __future__ import annotations
@@ -36,12 +39,13 @@ from unittest import mock
 import numpy as np
 
 
-def time_train(kind: str, timesteps: int, n_envs: int, folder: Path) -> float:
+def time_train(kind: str, timesteps: int, n_envs: int, folder: Path, hyperparams: str | None = None) -> float:
     """Timesteps per second of one ``supply-env train`` run (SB3's count over learn()'s wall time)."""
     from supply_env.training import train
 
     name = f"{kind}_{time.monotonic_ns()}"
     argv = ["--scenario", "paper1", "--bc-teacher", "none", "--vec-env", kind, "--n-envs", str(n_envs)]
+    argv += [] if hyperparams is None else ["--hyperparams", hyperparams]
     argv += ["--total-timesteps", str(timesteps), "--eval-freq", "0", "--checkpoint-freq", "0"]
     argv += ["--tensorboard", "false", "--progress-bar", "false", "--out-dir", str(folder), "--run-name", name]
     run = train.train(train.parse_args(argv))
@@ -92,6 +96,7 @@ def main() -> None:
     )
     parser.add_argument("--train-timesteps", type=int, default=15_360, help="2 rollouts of paper 1's 4 x 128 x 15")
     parser.add_argument("--n-envs", type=int, default=4, help="training env copies (paper 1's hyperparameters: 4)")
+    parser.add_argument("--hyperparams", default=None, help="training YAML (default: the packaged ppo.yml)")
     parser.add_argument("--episodes", type=int, default=8)
     parser.add_argument("--max-cycles", type=int, default=100)
     parser.add_argument("--trials", type=int, default=4)
@@ -107,7 +112,7 @@ def main() -> None:
         "train": (
             "timesteps/s",
             lambda before, folder: time_train(
-                "loop" if before else "batched", args.train_timesteps, args.n_envs, folder
+                "loop" if before else "batched", args.train_timesteps, args.n_envs, folder, args.hyperparams
             ),
         ),
         "evaluate": (
