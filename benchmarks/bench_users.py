@@ -8,7 +8,10 @@ shared machine:
   hyperparameters (``--bc-teacher none``, no evaluations, checkpoints or TensorBoard;
   ``--total-timesteps`` a few rollouts), ``--vec-env loop`` (the ParallelEnvVecEnv adapter,
   the former default) against ``--vec-env batched`` (the new default); SB3's own
-  timesteps over the wall time of ``model.learn`` (rollouts and PPO updates). With
+  timesteps over the wall time of ``model.learn`` (rollouts and PPO updates), and over its
+  CPU time (the process's, all threads: with ``NUMBA_NUM_THREADS=1`` and the one torch
+  thread of the recipes, the work done, which the other jobs of a shared machine change
+  less than the wall time). With
   ``--hyperparams training/hyperparams/ppo_scratch.yml`` it times the from-scratch recipe,
   whose shaping (difference reward, centroid feature) runs as ParallelEnv wrappers on the loop
   and as `training.batched_shaping` on the batched adapter;
@@ -39,8 +42,12 @@ from unittest import mock
 import numpy as np
 
 
-def time_train(kind: str, timesteps: int, n_envs: int, folder: Path, hyperparams: str | None = None) -> float:
-    """Timesteps per second of one ``supply-env train`` run (SB3's count over learn()'s wall time)."""
+def time_train(
+    kind: str, timesteps: int, n_envs: int, folder: Path, hyperparams: str | None = None
+) -> dict[str, float]:
+    """Timesteps per second of one ``supply-env train`` run: SB3's count over learn()'s wall
+    time (``timesteps/s``) and over its CPU time (``timesteps/CPU s``)."""
+    from stable_baselines3 import PPO
     from supply_env.training import train
 
     name = f"{kind}_{time.monotonic_ns()}"
@@ -48,9 +55,20 @@ def time_train(kind: str, timesteps: int, n_envs: int, folder: Path, hyperparams
     argv += [] if hyperparams is None else ["--hyperparams", hyperparams]
     argv += ["--total-timesteps", str(timesteps), "--eval-freq", "0", "--checkpoint-freq", "0"]
     argv += ["--tensorboard", "false", "--progress-bar", "false", "--out-dir", str(folder), "--run-name", name]
-    run = train.train(train.parse_args(argv))
+    learn, cpu = PPO.learn, []
+
+    def timed_learn(self, *args, **kwargs):
+        start = time.process_time()
+        try:
+            return learn(self, *args, **kwargs)
+        finally:
+            cpu.append(time.process_time() - start)
+
+    with mock.patch.object(PPO, "learn", timed_learn):
+        run = train.train(train.parse_args(argv))
     meta = json.loads((run / "model.json").read_text())
-    return meta["num_timesteps"] / meta["wall_time_s"]
+    steps = meta["num_timesteps"]
+    return {"timesteps/s": steps / meta["wall_time_s"], "timesteps/CPU s": steps / cpu[0]}
 
 
 def time_evaluate(batched: bool, episodes: int, max_cycles: int, num_envs: int, folder: Path) -> float:
@@ -131,22 +149,29 @@ def main() -> None:
         folder = Path(tmp)
         for part in args.parts:
             unit, run = cases[part]
-            samples: dict[str, list[float]] = {"before": [], "after": []}
+            samples: dict[tuple[str, str], list[float]] = {}
             for _ in range(args.rounds):
                 for label in ("before", "after"):
-                    samples[label].append(run(label == "before", folder))
-                    print(f"{part} {label}: {samples[label][-1]:.3g} {unit}", flush=True)
-            results[part] = (unit, {k: float(np.median(v)) for k, v in samples.items()})
+                    found = run(label == "before", folder)
+                    for name, value in (found if isinstance(found, dict) else {unit: found}).items():
+                        samples.setdefault((name, label), []).append(value)
+                        print(f"{part} {label}: {value:.4g} {name}", flush=True)
+            for name in dict.fromkeys(n for n, _ in samples):
+                before, after = samples[(name, "before")], samples[(name, "after")]
+                ratios = ", ".join(f"{a / b:.2f}" for a, b in zip(after, before))
+                medians = {"before": float(np.median(before)), "after": float(np.median(after))}
+                results[f"{part} ({name})"] = (name, medians, ratios)
 
     print(
         f"\n{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"NUMBA_NUM_THREADS={os.environ.get('NUMBA_NUM_THREADS', 'default')}; medians of {args.rounds} "
         "alternating rounds\n"
     )
-    print("| user | unit | before | after | after / before |")
-    print("| --- | --- | ---: | ---: | ---: |")
-    for part, (unit, r) in results.items():
-        print(f"| {part} | {unit} | {r['before']:.4g} | {r['after']:.4g} | {r['after'] / r['before']:.2f} |")
+    print("| user | unit | before | after | after / before | the rounds' after / before |")
+    print("| --- | --- | ---: | ---: | ---: | --- |")
+    for part, (unit, r, ratios) in results.items():
+        ratio = r["after"] / r["before"]
+        print(f"| {part} | {unit} | {r['before']:.4g} | {r['after']:.4g} | {ratio:.2f} | {ratios} |")
 
 
 if __name__ == "__main__":

@@ -259,3 +259,32 @@ def test_auto_says_why_it_falls_back_to_the_loop(capsys):
         "note: --vec-env auto runs the loop adapter (training/vec_env.py): "
         "the batched env has the fixed roster only (env_kwargs roster)"
     )
+
+
+def test_scratch_recipe_trains_the_same_model_on_both_adapters(tmp_path):
+    """`supply-env train` with ppo_scratch.yml on each adapter (the same seed, two short PPO
+    updates): the same transitions make the same model, weights and normalisation statistics
+    bit for bit."""
+    import io
+    import json
+    import zipfile
+    from pathlib import Path
+
+    import torch
+    from supply_env.training import train
+
+    recipe = Path(__file__).parents[1] / "training" / "hyperparams" / "ppo_scratch.yml"
+    argv = ["--hyperparams", str(recipe), "--scenario", "paper1", "--n-envs", "2", "--n-steps", "16"]
+    argv += ["--batch-size", "120", "--n-epochs", "2", "--max-cycles", "10", "--total-timesteps", "960"]
+    argv += ["--eval-freq", "0", "--checkpoint-freq", "0", "--tensorboard", "false", "--progress-bar", "false"]
+    argv += ["--out-dir", str(tmp_path), "--seed", "3"]
+    weights, statistics = {}, {}
+    for kind in ("loop", "batched"):
+        run = train.train(train.parse_args([*argv, "--vec-env", kind, "--run-name", kind]))
+        with zipfile.ZipFile(run / "model.zip") as archive:
+            weights[kind] = torch.load(io.BytesIO(archive.read("policy.pth")))
+        statistics[kind] = (run / "model.vecnormalize.pkl").read_bytes()
+    assert weights["loop"].keys() == weights["batched"].keys()
+    assert all(torch.equal(weights["loop"][k], weights["batched"][k]) for k in weights["loop"])
+    assert statistics["loop"] == statistics["batched"]
+    assert json.loads((run / "model.json").read_text())["num_timesteps"] == 960  # 2 rollouts of 2 x 15 x 16
