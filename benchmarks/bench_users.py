@@ -8,7 +8,13 @@ shared machine:
   hyperparameters (``--bc-teacher none``, no evaluations, checkpoints or TensorBoard;
   ``--total-timesteps`` a few rollouts), ``--vec-env loop`` (the ParallelEnvVecEnv adapter,
   the former default) against ``--vec-env batched`` (the new default); SB3's own
-  timesteps over the wall time of ``model.learn`` (rollouts and PPO updates);
+  timesteps over the wall time of ``model.learn`` (rollouts and PPO updates), and over its
+  CPU time (the process's, all threads: with ``NUMBA_NUM_THREADS=1`` and the one torch
+  thread of the recipes, the work done, which the other jobs of a shared machine change
+  less than the wall time). With
+  ``--hyperparams training/hyperparams/ppo_scratch.yml`` it times the from-scratch recipe,
+  whose shaping (difference reward, centroid feature) runs as ParallelEnv wrappers on the loop
+  and as `training.batched_shaping` on the batched adapter;
 - ``evaluate``: wall time of ``supply-env evaluate`` (qp, qp-hidden, lloyd, stationary,
   random and the committed model) on paper 1, the episodes one at a time (the former path:
   ``evaluate.batched_plan`` returns None) against ``--num-envs`` of them as copies;
@@ -18,8 +24,8 @@ shared machine:
 The rows of evaluate and the Fig. 2 trials are the same either way (tests/test_batched_*);
 only the wall time differs.
 
-    python benchmarks/bench_users.py [--rounds 2] [--train-timesteps 15360] [--episodes 8]
-        [--max-cycles 100] [--trials 4] [--steps 100] [--batch 16]
+    python benchmarks/bench_users.py [--rounds 2] [--train-timesteps 15360] [--hyperparams YAML]
+        [--episodes 8] [--max-cycles 100] [--trials 4] [--steps 100] [--batch 16]
 """
 
 from __future__ import annotations
@@ -36,17 +42,33 @@ from unittest import mock
 import numpy as np
 
 
-def time_train(kind: str, timesteps: int, n_envs: int, folder: Path) -> float:
-    """Timesteps per second of one ``supply-env train`` run (SB3's count over learn()'s wall time)."""
+def time_train(
+    kind: str, timesteps: int, n_envs: int, folder: Path, hyperparams: str | None = None
+) -> dict[str, float]:
+    """Timesteps per second of one ``supply-env train`` run: SB3's count over learn()'s wall
+    time (``timesteps/s``) and over its CPU time (``timesteps/CPU s``)."""
+    from stable_baselines3 import PPO
     from supply_env.training import train
 
     name = f"{kind}_{time.monotonic_ns()}"
     argv = ["--scenario", "paper1", "--bc-teacher", "none", "--vec-env", kind, "--n-envs", str(n_envs)]
+    argv += [] if hyperparams is None else ["--hyperparams", hyperparams]
     argv += ["--total-timesteps", str(timesteps), "--eval-freq", "0", "--checkpoint-freq", "0"]
     argv += ["--tensorboard", "false", "--progress-bar", "false", "--out-dir", str(folder), "--run-name", name]
-    run = train.train(train.parse_args(argv))
+    learn, cpu = PPO.learn, []
+
+    def timed_learn(self, *args, **kwargs):
+        start = time.process_time()
+        try:
+            return learn(self, *args, **kwargs)
+        finally:
+            cpu.append(time.process_time() - start)
+
+    with mock.patch.object(PPO, "learn", timed_learn):
+        run = train.train(train.parse_args(argv))
     meta = json.loads((run / "model.json").read_text())
-    return meta["num_timesteps"] / meta["wall_time_s"]
+    steps = meta["num_timesteps"]
+    return {"timesteps/s": steps / meta["wall_time_s"], "timesteps/CPU s": steps / cpu[0]}
 
 
 def time_evaluate(batched: bool, episodes: int, max_cycles: int, num_envs: int, folder: Path) -> float:
@@ -92,6 +114,7 @@ def main() -> None:
     )
     parser.add_argument("--train-timesteps", type=int, default=15_360, help="2 rollouts of paper 1's 4 x 128 x 15")
     parser.add_argument("--n-envs", type=int, default=4, help="training env copies (paper 1's hyperparameters: 4)")
+    parser.add_argument("--hyperparams", default=None, help="training YAML (default: the packaged ppo.yml)")
     parser.add_argument("--episodes", type=int, default=8)
     parser.add_argument("--max-cycles", type=int, default=100)
     parser.add_argument("--trials", type=int, default=4)
@@ -107,7 +130,7 @@ def main() -> None:
         "train": (
             "timesteps/s",
             lambda before, folder: time_train(
-                "loop" if before else "batched", args.train_timesteps, args.n_envs, folder
+                "loop" if before else "batched", args.train_timesteps, args.n_envs, folder, args.hyperparams
             ),
         ),
         "evaluate": (
@@ -126,22 +149,29 @@ def main() -> None:
         folder = Path(tmp)
         for part in args.parts:
             unit, run = cases[part]
-            samples: dict[str, list[float]] = {"before": [], "after": []}
+            samples: dict[tuple[str, str], list[float]] = {}
             for _ in range(args.rounds):
                 for label in ("before", "after"):
-                    samples[label].append(run(label == "before", folder))
-                    print(f"{part} {label}: {samples[label][-1]:.3g} {unit}", flush=True)
-            results[part] = (unit, {k: float(np.median(v)) for k, v in samples.items()})
+                    found = run(label == "before", folder)
+                    for name, value in (found if isinstance(found, dict) else {unit: found}).items():
+                        samples.setdefault((name, label), []).append(value)
+                        print(f"{part} {label}: {value:.4g} {name}", flush=True)
+            for name in dict.fromkeys(n for n, _ in samples):
+                before, after = samples[(name, "before")], samples[(name, "after")]
+                ratios = ", ".join(f"{a / b:.2f}" for a, b in zip(after, before))
+                medians = {"before": float(np.median(before)), "after": float(np.median(after))}
+                results[f"{part} ({name})"] = (name, medians, ratios)
 
     print(
         f"\n{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"NUMBA_NUM_THREADS={os.environ.get('NUMBA_NUM_THREADS', 'default')}; medians of {args.rounds} "
         "alternating rounds\n"
     )
-    print("| user | unit | before | after | after / before |")
-    print("| --- | --- | ---: | ---: | ---: |")
-    for part, (unit, r) in results.items():
-        print(f"| {part} | {unit} | {r['before']:.4g} | {r['after']:.4g} | {r['after'] / r['before']:.2f} |")
+    print("| user | unit | before | after | after / before | the rounds' after / before |")
+    print("| --- | --- | ---: | ---: | ---: | --- |")
+    for part, (unit, r, ratios) in results.items():
+        ratio = r["after"] / r["before"]
+        print(f"| {part} | {unit} | {r['before']:.4g} | {r['after']:.4g} | {ratio:.2f} | {ratios} |")
 
 
 if __name__ == "__main__":
