@@ -38,6 +38,7 @@ from .shaping import COST_TRANSFORMS, SHAPED_COSTS, CentroidFeature, squash
 
 __all__ = [
     "BatchedShaping",
+    "CentroidFeatureVectorEnv",
     "ShapingVectorEnv",
     "centroid_offset_batch",
     "counterfactual_positions",
@@ -136,6 +137,43 @@ class ShapingVectorEnv(SupplyCoverageVectorEnv):
             values = np.clip(squash(offsets / step[:, None, None]), -bound, bound)
             info["centroid_feature"] = np.where(present[..., None], values, 0.0)
         return info
+
+
+class CentroidFeatureVectorEnv(ShapingVectorEnv):
+    """A vector env whose observations end with the centroid feature, as `CentroidFeature`'s.
+
+    For evaluating a model trained with ``obs_features: centroid`` on the batched env
+    (`training.evaluate.batched_plan`): each robot's observation (E, N, D + 2) is the vector
+    env's followed by ``info["centroid_feature"]``, the same float32 numbers the ParallelEnv
+    wrapper gives (zeros for absent robots). Rewards are the vector env's own.
+    """
+
+    def __init__(self, **env_kwargs: Any) -> None:
+        super().__init__(fields=("centroid_feature",), **env_kwargs)
+        base = self.single_observation_space
+        size = CentroidFeature.SIZE
+        self.single_observation_space = spaces.Box(
+            low=np.concatenate([base.low, np.full(size, -FEATURE_BOUND, np.float32)]),
+            high=np.concatenate([base.high, np.full(size, FEATURE_BOUND, np.float32)]),
+            dtype=np.float32,
+        )
+        e, n, d = self.num_envs, self.num_agents, self.single_observation_space.shape[0]
+        low, high = self.single_observation_space.low, self.single_observation_space.high
+        self.observation_space = spaces.Box(
+            np.broadcast_to(low, (e, n, d)), np.broadcast_to(high, (e, n, d)), dtype=np.float32
+        )
+
+    @staticmethod
+    def _extend(obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        return np.concatenate([obs, info["centroid_feature"]], axis=-1).astype(np.float32)
+
+    def reset(self, seed: Any = None, options: Any = None) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, info = super().reset(seed=seed, options=options)
+        return self._extend(obs, info), info
+
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        obs, rewards, terminations, truncations, info = super().step(actions)
+        return self._extend(obs, info), rewards, terminations, truncations, info
 
 
 class BatchedShaping:

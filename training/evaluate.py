@@ -57,6 +57,7 @@ from supply_env.batch_coverage import use_torch_friendly_threading
 from supply_env.files import atomic_path, atomic_write_text, complete_lines, remove_temporaries, remove_tree
 
 from .batched_episodes import batched_unsupported, run_batched_episodes, scripted_batched_policy, vector_kwargs
+from .batched_shaping import CentroidFeatureVectorEnv
 from .config import SUPPLY_SCENARIOS, ConfigError, EvalConfig, is_supply_scenario, parse, to_dict, validate_eval
 from .envs import make_parallel_env
 from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, rllib_digest, rllib_label
@@ -359,10 +360,12 @@ def batched_plan(spec: Any, cfg: EvalConfig) -> tuple[Callable[[int], Any], Call
     if callable(spec) or is_rllib_spec(spec):  # RLlib policies run one episode at a time
         return None
     model = None
+    features = "none"
     env_kwargs = dict(cfg.env_kwargs)
     if spec not in SCRIPTED:
         model = ModelPolicy(model_path(spec), deterministic=cfg.deterministic)
-        if model.meta.get("obs_features", "none") != "none":  # training/shaping.py wraps ParallelEnvs
+        features = model.meta.get("obs_features", "none")
+        if features not in ("none", "centroid"):
             return None
         env_kwargs = model_env_kwargs(model.meta, cfg)
     if batched_unsupported(cfg.scenario, env_kwargs) is not None:
@@ -374,6 +377,8 @@ def batched_plan(spec: Any, cfg: EvalConfig) -> tuple[Callable[[int], Any], Call
     kwargs = vector_kwargs(env_kwargs)
 
     def make_venv(count: int) -> Any:
+        if features == "centroid":  # the layout of training/shaping.py's CentroidFeature, batched
+            return CentroidFeatureVectorEnv(scenario=cfg.scenario, num_envs=count, max_cycles=cfg.max_cycles, **kwargs)
         return supply_env.vector_env(scenario=cfg.scenario, num_envs=count, max_cycles=cfg.max_cycles, **kwargs)
 
     def make_policy(venv: Any) -> Any:
