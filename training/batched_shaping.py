@@ -139,6 +139,16 @@ class ShapingVectorEnv(SupplyCoverageVectorEnv):
         return info
 
 
+def with_feature(space: spaces.Box) -> spaces.Box:
+    """One robot's observation ``space`` with the centroid feature's entries, as `CentroidFeature`'s."""
+    size = CentroidFeature.SIZE
+    return spaces.Box(
+        low=np.concatenate([space.low, np.full(size, -FEATURE_BOUND, np.float32)]),
+        high=np.concatenate([space.high, np.full(size, FEATURE_BOUND, np.float32)]),
+        dtype=space.dtype,  # pyright: ignore[reportArgumentType]
+    )
+
+
 class CentroidFeatureVectorEnv(ShapingVectorEnv):
     """A vector env whose observations end with the centroid feature, as `CentroidFeature`'s.
 
@@ -150,13 +160,7 @@ class CentroidFeatureVectorEnv(ShapingVectorEnv):
 
     def __init__(self, **env_kwargs: Any) -> None:
         super().__init__(fields=("centroid_feature",), **env_kwargs)
-        base = self.single_observation_space
-        size = CentroidFeature.SIZE
-        self.single_observation_space = spaces.Box(
-            low=np.concatenate([base.low, np.full(size, -FEATURE_BOUND, np.float32)]),
-            high=np.concatenate([base.high, np.full(size, FEATURE_BOUND, np.float32)]),
-            dtype=np.float32,
-        )
+        self.single_observation_space = with_feature(self.single_observation_space)
         e, n, d = self.num_envs, self.num_agents, self.single_observation_space.shape[0]
         low, high = self.single_observation_space.low, self.single_observation_space.high
         self.observation_space = spaces.Box(
@@ -216,14 +220,7 @@ class BatchedShaping:
 
     def observation_space(self, space: spaces.Box) -> spaces.Box:
         """``space`` (one robot's) with the centroid feature's entries, as `CentroidFeature`'s."""
-        if not self.centroid:
-            return space
-        size = CentroidFeature.SIZE
-        return spaces.Box(
-            low=np.concatenate([space.low, np.full(size, -FEATURE_BOUND, np.float32)]),
-            high=np.concatenate([space.high, np.full(size, FEATURE_BOUND, np.float32)]),
-            dtype=space.dtype,  # pyright: ignore[reportArgumentType]
-        )
+        return with_feature(space) if self.centroid else space
 
     def reset(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         """The first observations (E, N, D'); starts every copy's reward state."""
