@@ -68,3 +68,36 @@ def test_what_the_batched_env_cannot_run_goes_episode_by_episode():
     )
     got = evaluate_policy("qp", cfg, label="qp")
     assert [{k: v for k, v in r.items() if k not in ("policy", "episode")} for r in got] == _per_episode_rows("qp", cfg)
+
+
+@pytest.mark.parametrize("name, scenario", [("scratch", "paper1"), ("scratch-paper2", "paper2")])
+def test_training_evaluation_on_the_batched_env_gives_the_parallel_env_rows(name, scenario, monkeypatch):
+    """`train.evaluation_rows` (the periodic evaluation of `supply-env train`) runs its episodes
+    as copies of one batched env; the rows equal one ParallelEnv episode after the other."""
+    pytest.importorskip("stable_baselines3")
+    from types import SimpleNamespace
+
+    from supply_env.training import batched_episodes
+    from supply_env.training.config import TrainConfig
+    from supply_env.training.evaluate import ModelPolicy, model_path
+    from supply_env.training.train import evaluation_rows
+
+    loaded = ModelPolicy(model_path(name))
+    model = SimpleNamespace(predict=loaded.model.predict, get_vec_normalize_env=lambda: loaded.vecnorm)
+    cfg = TrainConfig(
+        scenario=scenario,
+        obs_features="centroid",
+        max_cycles=6,
+        eval_episodes=3,
+        eval_seed=20000,
+        env_kwargs={"tau": 32.0},
+    )
+    first = SimpleNamespace(env=None)
+    batched = evaluation_rows(model, cfg, first)
+    assert first.env is None  # no ParallelEnv: the batched env ran
+    monkeypatch.setattr(batched_episodes, "batched_unsupported", lambda *a: "forced: one episode at a time")
+    cache = SimpleNamespace(env=None)
+    looped = evaluation_rows(model, cfg, cache)
+    assert cache.env is not None  # the fallback ran
+    assert batched == looped  # exact floats
+    assert [r["seed"] for r in batched] == [20000, 20001, 20002]

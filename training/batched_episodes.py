@@ -49,6 +49,23 @@ def vector_kwargs(env_kwargs: dict | None) -> dict[str, Any]:
     return {k: v for k, v in (env_kwargs or {}).items() if k != "roster"}
 
 
+def evaluation_vector_env(
+    scenario: str, count: int, max_cycles: int, env_kwargs: dict | None, obs_features: str
+) -> Any:
+    """``count`` copies of the batched env standing in for ``make_parallel_env(scenario,
+    max_cycles, "team", env_kwargs, obs_features=obs_features)`` (`batched_unsupported` None):
+    with ``obs_features`` "centroid", observations carry the feature
+    (`training.batched_shaping.CentroidFeatureVectorEnv`)."""
+    import supply_env
+
+    from .batched_shaping import CentroidFeatureVectorEnv
+
+    kwargs = vector_kwargs(env_kwargs)
+    if obs_features == "centroid":
+        return CentroidFeatureVectorEnv(scenario=scenario, num_envs=count, max_cycles=max_cycles, **kwargs)
+    return supply_env.vector_env(scenario=scenario, num_envs=count, max_cycles=max_cycles, **kwargs)
+
+
 def scripted_batched_policy(name: str, venv: Any, tau: float | None) -> Any:
     """The batched version of `evaluate.make_scripted`'s policy ``name`` bound to ``venv``."""
     from supply_env import batch_policies

@@ -56,8 +56,7 @@ import yaml
 from supply_env.batch_coverage import use_torch_friendly_threading
 from supply_env.files import atomic_path, atomic_write_text, complete_lines, remove_temporaries, remove_tree
 
-from .batched_episodes import batched_unsupported, run_batched_episodes, scripted_batched_policy, vector_kwargs
-from .batched_shaping import CentroidFeatureVectorEnv
+from .batched_episodes import batched_unsupported, evaluation_vector_env, run_batched_episodes, scripted_batched_policy
 from .config import SUPPLY_SCENARIOS, ConfigError, EvalConfig, is_supply_scenario, parse, to_dict, validate_eval
 from .envs import make_parallel_env
 from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, rllib_digest, rllib_label
@@ -355,8 +354,6 @@ def batched_plan(spec: Any, cfg: EvalConfig) -> tuple[Callable[[int], Any], Call
     """``(make_venv, make_policy)`` for `batched_episodes.run_batched_episodes` when policy
     ``spec`` can run its episodes as copies of one batched env; None otherwise (Python
     callables, non-supply_env scenarios, env keywords the batched env does not take)."""
-    import supply_env
-
     if callable(spec) or is_rllib_spec(spec):  # RLlib policies run one episode at a time
         return None
     model = None
@@ -374,12 +371,9 @@ def batched_plan(spec: Any, cfg: EvalConfig) -> tuple[Callable[[int], Any], Call
         trained_on = model.meta.get("scenario", cfg.scenario)
         if trained_on != cfg.scenario:
             print(f"note: {spec} was trained on {trained_on!r}, evaluated on {cfg.scenario!r}", file=sys.stderr)
-    kwargs = vector_kwargs(env_kwargs)
 
     def make_venv(count: int) -> Any:
-        if features == "centroid":  # the layout of training/shaping.py's CentroidFeature, batched
-            return CentroidFeatureVectorEnv(scenario=cfg.scenario, num_envs=count, max_cycles=cfg.max_cycles, **kwargs)
-        return supply_env.vector_env(scenario=cfg.scenario, num_envs=count, max_cycles=cfg.max_cycles, **kwargs)
+        return evaluation_vector_env(cfg.scenario, count, cfg.max_cycles, env_kwargs, features)
 
     def make_policy(venv: Any) -> Any:
         if model is not None:

@@ -42,16 +42,34 @@ def make_teacher(name: str, env: Any) -> Any:
     raise ValueError(f"TrainConfig.bc_teacher must be one of {TEACHERS}, got {name!r}")
 
 
+def learner_actions(model: Any, vecnorm: Any, x: np.ndarray) -> np.ndarray:
+    """The model's deterministic actions (n, 2) for stacked observations ``x`` (n, D), normalised
+    by ``vecnorm`` (None: as they are)."""
+    x = np.asarray(x, dtype=np.float32)
+    if vecnorm is not None:
+        x = vecnorm.normalize_obs(x)
+    actions, _ = model.predict(x, deterministic=True)
+    return actions
+
+
 def learner_policy(model: Any, vecnorm: Any):
     """The model's deterministic action dict for a dict of observations (normalised by ``vecnorm``)."""
 
     def act(observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         agents = list(observations)
-        x = np.stack([observations[a] for a in agents]).astype(np.float32)
-        if vecnorm is not None:
-            x = vecnorm.normalize_obs(x)
-        actions, _ = model.predict(x, deterministic=True)
+        actions = learner_actions(model, vecnorm, np.stack([observations[a] for a in agents]))
         return {a: actions[i] for i, a in enumerate(agents)}
+
+    return act
+
+
+def learner_policy_per_copy(model: Any, vecnorm: Any):
+    """The batched env's version of `learner_policy`: actions (E, N, 2) for observations
+    (E, N, D), one ``predict`` per copy on its (N, D) block, the array `learner_policy` stacks
+    for that copy's ParallelEnv (fixed roster), so the actions are the same."""
+
+    def act(observations: np.ndarray) -> np.ndarray:
+        return np.stack([learner_actions(model, vecnorm, block) for block in observations])
 
     return act
 

@@ -353,15 +353,7 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None
             return True
 
         def evaluate(self) -> None:
-            from .envs import make_parallel_env
-            from .evaluate import run_episode
-
-            if self.env is None:
-                self.env = make_parallel_env(
-                    cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs, obs_features=cfg.obs_features
-                )
-            policy = learner_policy(self.model, self.model.get_vec_normalize_env())
-            rows = [run_episode(self.env, policy, cfg.eval_seed + e) for e in range(cfg.eval_episodes)]
+            rows = evaluation_rows(self.model, cfg, self)
             final = float(np.median([r["J_final"] for r in rows]))
             mean = float(np.median([r["J_mean"] for r in rows]))
             self.logger.record("eval/final_J", final)
@@ -436,6 +428,34 @@ def start_from_model(model: Any, venv: Any, path: Path, log_std: float | None) -
 def planned_end(cfg: TrainConfig, rollout: int, start: int) -> int:
     """The timestep count the run ends at: PPO collects whole rollouts of ``rollout`` steps."""
     return start + rollout * math.ceil(max(cfg.total_timesteps - start, 0) / rollout)
+
+
+def evaluation_rows(model: Any, cfg: TrainConfig, cache: Any) -> list[dict[str, Any]]:
+    """The periodic evaluation's episodes (seeds ``cfg.eval_seed + e``, ``cfg.eval_episodes`` of
+    them) of the deterministic ``model`` with its frozen observation statistics: rows as
+    `evaluate.run_episode` makes them. All episodes run as copies of one batched env where it
+    applies (`batched_episodes.batched_unsupported`), the same rows as one ParallelEnv episode
+    after the other; otherwise on a ParallelEnv kept in ``cache.env``."""
+    from .batched_episodes import batched_unsupported, evaluation_vector_env, run_batched_episodes
+    from .envs import make_parallel_env
+    from .evaluate import run_episode
+    from .imitation import learner_policy_per_copy
+
+    vecnorm = model.get_vec_normalize_env()
+    seeds = [cfg.eval_seed + e for e in range(cfg.eval_episodes)]
+    if batched_unsupported(cfg.scenario, cfg.env_kwargs) is None and cfg.obs_features in ("none", "centroid"):
+        return run_batched_episodes(
+            lambda count: evaluation_vector_env(cfg.scenario, count, cfg.max_cycles, cfg.env_kwargs, cfg.obs_features),
+            lambda venv: learner_policy_per_copy(model, vecnorm),
+            seeds,
+            num_envs=len(seeds),
+        )
+    if getattr(cache, "env", None) is None:
+        cache.env = make_parallel_env(
+            cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs, obs_features=cfg.obs_features
+        )
+    policy = learner_policy(model, vecnorm)
+    return [run_episode(cache.env, policy, seed) for seed in seeds]
 
 
 def vec_env_choice(cfg: TrainConfig) -> tuple[str, str | None]:
