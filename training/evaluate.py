@@ -59,6 +59,7 @@ from supply_env.files import atomic_path, atomic_write_text, complete_lines, rem
 from .batched_episodes import batched_unsupported, evaluation_vector_env, run_batched_episodes, scripted_batched_policy
 from .config import SUPPLY_SCENARIOS, ConfigError, EvalConfig, is_supply_scenario, parse, to_dict, validate_eval
 from .envs import make_parallel_env
+from .imitation import learner_actions
 from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, rllib_digest, rllib_label
 
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
@@ -127,10 +128,7 @@ class ModelPolicy:
 
     def act(self, x: np.ndarray) -> np.ndarray:
         """Actions for stacked observations (robots, D) float32."""
-        if self.vecnorm is not None:
-            x = self.vecnorm.normalize_obs(x)
-        actions, _ = self.model.predict(x, deterministic=self.deterministic)
-        return actions
+        return learner_actions(self.model, self.vecnorm, x, self.deterministic)
 
     def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         agents = list(observations)

@@ -42,13 +42,13 @@ def make_teacher(name: str, env: Any) -> Any:
     raise ValueError(f"TrainConfig.bc_teacher must be one of {TEACHERS}, got {name!r}")
 
 
-def learner_actions(model: Any, vecnorm: Any, x: np.ndarray) -> np.ndarray:
-    """The model's deterministic actions (n, 2) for stacked observations ``x`` (n, D), normalised
-    by ``vecnorm`` (None: as they are)."""
+def learner_actions(model: Any, vecnorm: Any, x: np.ndarray, deterministic: bool = True) -> np.ndarray:
+    """The model's actions (n, 2) for stacked observations ``x`` (n, D), normalised by
+    ``vecnorm`` (None: as they are); ``deterministic`` takes the Gaussian's mean."""
     x = np.asarray(x, dtype=np.float32)
     if vecnorm is not None:
         x = vecnorm.normalize_obs(x)
-    actions, _ = model.predict(x, deterministic=True)
+    actions, _ = model.predict(x, deterministic=deterministic)
     return actions
 
 
