@@ -57,7 +57,16 @@ from supply_env.batch_coverage import use_torch_friendly_threading
 from supply_env.files import atomic_path, atomic_write_text, complete_lines, remove_temporaries, remove_tree
 
 from .batched_episodes import batched_unsupported, evaluation_vector_env, run_batched_episodes, scripted_batched_policy
-from .config import SUPPLY_SCENARIOS, ConfigError, EvalConfig, is_supply_scenario, parse, to_dict, validate_eval
+from .config import (
+    OBS_FEATURES,
+    SUPPLY_SCENARIOS,
+    ConfigError,
+    EvalConfig,
+    is_supply_scenario,
+    parse,
+    to_dict,
+    validate_eval,
+)
 from .envs import make_parallel_env
 from .imitation import learner_actions
 from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, rllib_digest, rllib_label
@@ -360,7 +369,7 @@ def batched_plan(spec: Any, cfg: EvalConfig) -> tuple[Callable[[int], Any], Call
     if spec not in SCRIPTED:
         model = ModelPolicy(model_path(spec), deterministic=cfg.deterministic)
         features = model.meta.get("obs_features", "none")
-        if features not in ("none", "centroid"):
+        if features not in OBS_FEATURES:  # a layout this version does not know
             return None
         env_kwargs = model_env_kwargs(model.meta, cfg)
     if batched_unsupported(cfg.scenario, env_kwargs) is not None:

@@ -44,6 +44,8 @@ from pettingzoo.utils import BaseParallelWrapper
 
 from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
 
+from .config import OBS_FEATURES  # values of obs_features: the env's layout, or CentroidFeature appended
+
 __all__ = [
     "COST_TRANSFORMS",
     "OBS_FEATURES",
@@ -60,9 +62,6 @@ COST_TRANSFORMS = ("log", "log_delta")
 
 SHAPED_COSTS = ("team", "neighbourhood", "difference")
 """Costs of `ShapedCostReward` (module docstring)."""
-
-OBS_FEATURES = ("none", "centroid")
-"""Values of obs_features: the env's layout, or `CentroidFeature` appended."""
 
 
 def neighbourhood_cost(cost: np.ndarray, member: np.ndarray, neighbours: np.ndarray) -> np.ndarray:

@@ -443,7 +443,7 @@ def evaluation_rows(model: Any, cfg: TrainConfig, cache: Any) -> list[dict[str, 
 
     vecnorm = model.get_vec_normalize_env()
     seeds = [cfg.eval_seed + e for e in range(cfg.eval_episodes)]
-    if batched_unsupported(cfg.scenario, cfg.env_kwargs) is None and cfg.obs_features in ("none", "centroid"):
+    if batched_unsupported(cfg.scenario, cfg.env_kwargs) is None:  # obs_features: validated, both batched
         return run_batched_episodes(
             lambda count: evaluation_vector_env(cfg.scenario, count, cfg.max_cycles, cfg.env_kwargs, cfg.obs_features),
             lambda venv: learner_policy_per_copy(model, vecnorm),
