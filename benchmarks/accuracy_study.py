@@ -22,13 +22,17 @@ swapped):
   before the degree-25 rule);
 - ``xg25-G``: the Xiao-Gimbutas degree-25 rule (120 points), sized by ``G`` alone,
   ``1.5 tau`` nats;
-- ``now``: the degree-25 rule sized by ``max(G, S)``, ``S`` the responsibilities' sharpness
+- ``xg25``: the degree-25 rule sized by ``max(G, S)``, ``S`` the responsibilities' sharpness
+  (the code before the wide rule);
+- ``now``: as ``xg25``, except that a fan triangle that needs ``n >= 2`` sub-triangles per
+  side may take the degree-29 wide rule (159 points) instead, each of its sub-triangles
+  spanning ``--wide-factor`` times the nats, where that is fewer points
   (`_kernels.subdivisions`, what `evaluate` does).
 
 Reference: the collapsed order-8 rule at ``tau = 1`` sized by ``max(G, S)``, edges with 4 x 16
 Gauss-Legendre points per sub-segment (a different rule from every scheme measured).
 
-    python benchmarks/accuracy_study.py [--seeds 16] [--taus 10 12 16 20 24] [--schemes old xg25-G now]
+    python benchmarks/accuracy_study.py [--seeds 16] [--taus 10 12 16 20 24] [--schemes old xg25-G xg25 now]
 """
 
 from __future__ import annotations
@@ -47,13 +51,15 @@ def _rows(points_weights) -> np.ndarray:
     return np.ascontiguousarray(np.column_stack([points, weights]))
 
 
-#: name -> (area rule (R, 3), nats per sub-triangle per unit tau, size by max(G, S) as well)
+#: name -> (area rule (R, 3), nats per sub-triangle per unit tau, size by max(G, S) as well,
+#: the wide rule for the triangles sized at n >= 2, or None)
 SCHEMES = {
-    "old": (_rows(quadrature.collapsed_gauss_rule(10)), 1.25, False),
-    "xg25-G": (quadrature.area_rule(), quadrature.PIECE_NATS_PER_TAU, False),
-    "now": (quadrature.area_rule(), quadrature.PIECE_NATS_PER_TAU, True),
+    "old": (_rows(quadrature.collapsed_gauss_rule(10)), 1.25, False, None),
+    "xg25-G": (quadrature.area_rule(), quadrature.PIECE_NATS_PER_TAU, False, None),
+    "xg25": (quadrature.area_rule(), quadrature.PIECE_NATS_PER_TAU, True, None),
+    "now": (quadrature.area_rule(), quadrature.PIECE_NATS_PER_TAU, True, quadrature.wide_rule()),
 }
-REFERENCE = (_rows(quadrature.collapsed_gauss_rule(8)), 1.0, True)
+REFERENCE = (_rows(quadrature.collapsed_gauss_rule(8)), 1.0, True, None)
 REFERENCE_TAU = 1.0
 
 
@@ -84,7 +90,7 @@ def integrate(scenario, positions, tau: float, scheme, edge_rule) -> list[dict]:
     assembly) with the scheme's rule and sizing, and assembles twice: without the edges (the
     interior part) and with them. One dict per partition.
     """
-    rule, nats_per_tau, sharp = scheme
+    rule, nats_per_tau, sharp, wide_rule = scheme
     p = np.asarray(positions, dtype=np.float64)
     origin = scenario.region.mean(axis=0)
     region = scenario.region - origin
@@ -116,13 +122,30 @@ def integrate(scenario, positions, tau: float, scheme, edge_rule) -> list[dict]:
             corners, owner, bound, longest = coverage._prune(
                 corners, owner, bound, longest, n, base, kernels, precision_norm, mu, sites
             )
-        if sharp:
-            n_sub = _kernels.subdivisions(corners, bound, longest, kernels, relevance, span)
+        second_rule = rule if wide_rule is None else wide_rule
+        if wide_rule is not None:  # the plan of evaluate
+            n_sub, wide = _kernels.subdivisions(
+                corners,
+                bound,
+                longest,
+                kernels,
+                relevance,
+                span,
+                quadrature.WIDE_SPAN_FACTOR * span,
+                len(rule),
+                len(wide_rule),
+            )
         else:
-            n_sub = np.maximum(1, np.ceil(bound * longest / span)).astype(np.int64)
+            sharpness = np.zeros(len(bound))
+            if sharp:
+                sharpness = np.array(
+                    [_kernels._piece_sharpness(c[:, 0].copy(), c[:, 1].copy(), kernels, relevance) for c in corners]
+                )
+            n_sub = np.maximum(1, np.ceil(np.maximum(bound, sharpness) * longest / span)).astype(np.int64)
+            wide = np.zeros(len(bound), dtype=np.bool_)
         still, none = np.zeros((n, 2)), np.zeros((n, n), dtype=np.bool_)
         shift, moments, self_moments, time_moments, pair_moments, points = _kernels.area_moments(
-            corners, owner, n_sub, n, rule, base, kernels, sites, still, none, True, False
+            corners, owner, n_sub, wide, n, rule, second_rule, base, kernels, sites, still, none, True, False
         )
         edges = _kernels.edge_moments(
             vertices,
@@ -246,11 +269,20 @@ def main() -> None:
     parser.add_argument("--taus", type=float, nargs="+", default=[10, 12, 16, 20, 24])
     parser.add_argument("--schemes", nargs="+", default=list(SCHEMES), choices=list(SCHEMES))
     parser.add_argument(
+        "--wide-factor",
+        type=float,
+        default=quadrature.WIDE_SPAN_FACTOR,
+        help="nats of one wide-rule sub-triangle over the area rule's (scheme now)",
+    )
+    parser.add_argument(
         "--edge-order", type=int, default=quadrature.EDGE_ORDER, help="Gauss-Legendre points per edge piece"
     )
     args = parser.parse_args()
     if args.seeds < 1 or any(t <= 0 for t in args.taus) or args.edge_order < 1:
         parser.error("--seeds and --edge-order must be >= 1 and every --taus value > 0")
+    if args.wide_factor <= 0:
+        parser.error(f"--wide-factor must be > 0, got {args.wide_factor}")
+    quadrature.WIDE_SPAN_FACTOR = args.wide_factor
     table(states(args.seeds), args.taus, args.schemes, args.edge_order)
 
 

@@ -40,7 +40,9 @@ def evaluate_items(
     two_a,
     tolerances,
     tau,
+    wide_tau,
     rule,
+    wide_rule,
     nodes,
     node_weights,
     relevance,
@@ -68,7 +70,7 @@ def evaluate_items(
         partitions only); num_robots (E,); base (E, M, 3) and kernels (E, M, 3, N) the
         density's affine terms (`density.affine_terms`), reach (E, M, N) = |mu_j - p_l|;
         precision_norm (E,), two_a (E, 2, 2), tolerances (E, 3) as `coverage.evaluate` makes
-        them; tau, rule, nodes, node_weights, relevance, derivatives, time_mode (0, 1, 2),
+        them; tau, wide_tau, rule, wide_rule, nodes, node_weights, relevance, derivatives, time_mode (0, 1, 2),
         neighbours_only as `_kernels.partition_integrals` takes them; prune_range as
         `coverage._PRUNE_RANGE`.
 
@@ -138,7 +140,9 @@ def evaluate_items(
             bound,
             longest,
             tau,
+            wide_tau,
             rule,
+            wide_rule,
             nodes,
             node_weights,
             b,

@@ -26,6 +26,11 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from supply_env import _numba_target
+
+# Before anything here compiles: 512-bit vectors where the CPU has them (see that module).
+_numba_target.prefer_wide_vectors()
+
 # -- exp -------------------------------------------------------------------------------------
 # The kernel loop needs exp(x) for x <= 0 (log-sum-exp after subtracting the maximum). libm's
 # exp cannot be vectorised by LLVM; this one is plain arithmetic, so it is: exp(x) =
@@ -139,6 +144,32 @@ def _clip(src, src_tags, n, dst, dst_tags, f, nx, ny, offset, tag, eps, dup):
 
 
 @nb.njit(cache=True)
+def _stable_order(values, order):
+    """``order[:] = np.argsort(values, kind="stable")``, without allocating: an insertion sort
+    for the short rows of a partition (a dozen robots), numpy's merge sort beyond."""
+    n = values.shape[0]
+    if n > 32:
+        order[:] = np.argsort(values, kind="mergesort")
+        return
+    for i in range(n):
+        j = i
+        while j > 0 and values[order[j - 1]] > values[i]:
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = i
+
+
+@nb.njit(cache=True, inline="always")
+def _radius(poly, m, px, py):
+    """The largest distance from (px, py) to the vertices poly[:m] (one sqrt, not m hypots)."""
+    r2 = 0.0
+    for k in range(m):
+        dx, dy = poly[k, 0] - px, poly[k, 1] - py
+        r2 = max(r2, dx * dx + dy * dy)
+    return np.sqrt(r2)
+
+
+@nb.njit(cache=True)
 def voronoi(region, sites, ids, coincide, eps, dup):
     """Voronoi cells of ``sites`` clipped to the convex ``region`` (both relative to its centre).
 
@@ -166,16 +197,15 @@ def voronoi(region, sites, ids, coincide, eps, dup):
     poly, poly_tags = np.empty((cap, 2)), np.empty(cap, dtype=np.int64)
     out, out_tags = np.empty((cap, 2)), np.empty(cap, dtype=np.int64)
     f = np.empty(cap)
+    order = np.empty(n, dtype=np.int64)
     for a in range(n):
         px, py = sites[a, 0], sites[a, 1]
         m = n_vert
         poly[:m] = region
         poly_tags[:m] = -1
-        radius = 0.0
-        for k in range(m):
-            radius = max(radius, np.hypot(poly[k, 0] - px, poly[k, 1] - py))
+        radius = _radius(poly, m, px, py)
         # nearest first, so each cell shrinks fast and far robots are skipped by the radius test
-        order = np.argsort(dist[a], kind="mergesort")
+        _stable_order(dist[a], order)
         for b in order:
             if b == a:
                 continue
@@ -202,9 +232,7 @@ def voronoi(region, sites, ids, coincide, eps, dup):
                 m = r
                 poly[:m] = out[:m]
                 poly_tags[:m] = out_tags[:m]
-                radius = 0.0
-                for k in range(m):
-                    radius = max(radius, np.hypot(poly[k, 0] - px, poly[k, 1] - py))
+                radius = _radius(poly, m, px, py)
         counts[a] = m
         vertices[a, :m] = poly[:m]
         tags[a, :m] = poly_tags[:m]
@@ -214,7 +242,7 @@ def voronoi(region, sites, ids, coincide, eps, dup):
 # -- quadrature ------------------------------------------------------------------------------
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _reference_kernel(xs, ys, kernels):
     """The robot whose kernel y_l is largest on average over the corners (xs, ys)."""
     best, ref = -np.inf, 0
@@ -227,7 +255,7 @@ def _reference_kernel(xs, ys, kernels):
     return ref
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _is_relevant(xs, ys, kernels, l, ref, relevance):
     """Robot l matters on the piece: y_l - y_ref >= -relevance at some corner (y affine, so
     the corners bound the hull)."""
@@ -265,11 +293,13 @@ def _piece_sharpness(xs, ys, kernels, relevance):
     log phi does not see (two robots either side of the demand: small gradient, sharp turn).
     """
     ref = _reference_kernel(xs, ys, kernels)
-    out = 0.0
+    top, dx, dy = 0.0, 0.0, 0.0
     for l in range(kernels.shape[1]):
         if _is_relevant(xs, ys, kernels, l, ref, relevance):
-            out = max(out, np.hypot(kernels[0, l] - kernels[0, ref], kernels[1, l] - kernels[1, ref]))
-    return out
+            ex, ey = kernels[0, l] - kernels[0, ref], kernels[1, l] - kernels[1, ref]
+            if ex * ex + ey * ey > top:  # one hypot, for the largest (hypot is slow)
+                top, dx, dy = ex * ex + ey * ey, ex, ey
+    return np.hypot(dx, dy)
 
 
 @nb.njit(cache=True)
@@ -322,20 +352,30 @@ def partition_setup(region, cell_sites, ids, local, coincide, eps, dup, kernels,
 
 
 @nb.njit(cache=True)
-def subdivisions(corners, bound, longest, kernels, relevance, span):
-    """Sub-triangles per side of every fan triangle: ``n = ceil(max(G, S) h / span)``.
+def subdivisions(corners, bound, longest, kernels, relevance, span, wide_span, narrow_points, wide_points):
+    """How each fan triangle is integrated: ``n_sub[t]^2`` sub-triangles, of the wide rule if ``wide[t]``.
 
-    ``G = bound[t]`` bounds |grad log phi| (`_piece_bound`), ``S`` the responsibilities'
-    sharpness (`_piece_sharpness`), ``h = longest[t]``; ``span`` is `quadrature.piece_nats`.
+    With ``B = max(G, S)`` (``G = bound[t]`` the bound on |grad log phi|, `_piece_bound`; ``S``
+    the responsibilities' sharpness, `_piece_sharpness`) and ``h = longest[t]``, the area rule
+    (``narrow_points`` per sub-triangle) needs ``n = ceil(B h / span)`` per side and the wide
+    rule (``wide_points``) ``m = ceil(B h / wide_span)``; ``span`` = `quadrature.piece_nats`,
+    ``wide_span`` = `quadrature.wide_piece_nats`. A triangle takes the plan with fewer points,
+    the area rule on ties and whenever ``n = 1``. Returns n_sub (T,) int64 and wide (T,) bool.
     """
     n_sub = np.empty(bound.shape[0], dtype=np.int64)
+    wide = np.zeros(bound.shape[0], dtype=np.bool_)
     xs, ys = np.empty(3), np.empty(3)
     for t in range(bound.shape[0]):
         for c in range(3):
             xs[c], ys[c] = corners[t, c, 0], corners[t, c, 1]
-        sharp = _piece_sharpness(xs, ys, kernels, relevance)
-        n_sub[t] = max(1, int(np.ceil(max(bound[t], sharp) * longest[t] / span)))
-    return n_sub
+        nats = max(bound[t], _piece_sharpness(xs, ys, kernels, relevance)) * longest[t]
+        n = max(1, int(np.ceil(nats / span)))
+        m = max(1, int(np.ceil(nats / wide_span)))
+        if n > 1 and wide_points * m * m < narrow_points * n * n:
+            n_sub[t], wide[t] = m, True
+        else:
+            n_sub[t] = n
+    return n_sub, wide
 
 
 @nb.njit(cache=True, fastmath=True)
@@ -362,15 +402,44 @@ def _kernel_block(px, py, kernels, base, resp, total, log_bound):
         log_bound[p] = base[2] + base[0] * px[p] + base[1] * py[p] - log_bound[p]
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True)
+def _point_buffers(n_rule, n_k):
+    """Scratch arrays of one rule's points: px, py, weight, resp (n_k, R), total, log_bound, omega."""
+    return (
+        np.empty(n_rule),
+        np.empty(n_rule),
+        np.empty(n_rule),
+        np.empty((n_k, n_rule)),
+        np.empty(n_rule),
+        np.empty(n_rule),
+        np.empty(n_rule),
+    )
+
+
+@nb.njit(cache=True, fastmath=True, error_model="numpy")  # no zero-division branch: the loops vectorise
 def area_moments(
-    corners, owner, n_sub, n_cells, rule, base, kernels, sites, time_velocity, time_sources, derivatives, pairwise
+    corners,
+    owner,
+    n_sub,
+    wide,
+    n_cells,
+    rule,
+    wide_rule,
+    base,
+    kernels,
+    sites,
+    time_velocity,
+    time_sources,
+    derivatives,
+    pairwise,
 ):
     """Quadrature moments of phi over every cell of one partition.
 
     Each triangle ``corners[t]`` (cell ``owner[t]``) is split into ``n_sub[t]^2`` congruent
-    sub-triangles carrying the area ``rule`` (R, 3: u, v, weight; weights sum to 1/2;
-    `quadrature.area_rule`). With omega = weight * phi * exp(-shift[cell]), it accumulates per cell:
+    sub-triangles carrying ``wide_rule`` if ``wide[t]``, else ``rule`` (each (R, 3): u, v,
+    weight; weights sum to 1/2; `quadrature.area_rule`, `quadrature.wide_rule`; the plan
+    comes from `subdivisions`). With omega = weight * phi * exp(-shift[cell]), it accumulates
+    per cell:
 
     - ``moments[k]``    = sum omega [1, x, y]
     - ``self_moments[k]`` = sum omega r_k [1, x, y, xx, xy, yy]          (derivatives)
@@ -385,7 +454,6 @@ def area_moments(
     Returns shift, moments, self_moments, time_moments, pair_moments, points per cell.
     """
     n_k = kernels.shape[1]
-    n_rule = rule.shape[0]
     shift = np.zeros(n_cells)
     started = np.zeros(n_cells, dtype=np.bool_)
     moments = np.zeros((n_cells, 3))
@@ -393,9 +461,9 @@ def area_moments(
     time_moments = np.zeros((n_cells, 3 if derivatives else 0))
     pair_moments = np.zeros((n_cells, n_k if pairwise else 0, 6))
     num_points = np.zeros(n_cells, dtype=np.int64)
-    px, py, weight = np.empty(n_rule), np.empty(n_rule), np.empty(n_rule)
-    resp = np.empty((n_k, n_rule))
-    total, log_bound, omega = np.empty(n_rule), np.empty(n_rule), np.empty(n_rule)
+    # one set of point buffers per rule (a view of a larger one would not be contiguous)
+    narrow_buffers = _point_buffers(rule.shape[0], n_k)
+    wide_buffers = _point_buffers(wide_rule.shape[0], n_k)
     # s_k(q) = sum_l r_l (q . v_l - p_l . v_l): per robot the constant p_l . v_l
     pv = np.empty(n_k)
     for l in range(n_k):
@@ -410,6 +478,13 @@ def area_moments(
         if not area2 > 0.0:
             continue
         n = n_sub[t]
+        if wide[t]:
+            use = wide_rule
+            px, py, weight, resp, total, log_bound, omega = wide_buffers
+        else:
+            use = rule
+            px, py, weight, resp, total, log_bound, omega = narrow_buffers
+        n_rule = use.shape[0]
         h = 1.0 / n
         w_scale = area2 * h * h
         for a in range(n):
@@ -426,9 +501,9 @@ def area_moments(
                     f1x, f1y = d1u * e1x + d1v * e2x, d1u * e1y + d1v * e2y
                     f2x, f2y = d2u * e1x + d2v * e2x, d2u * e1y + d2v * e2y
                     for p in range(n_rule):
-                        px[p] = qx0 + rule[p, 0] * f1x + rule[p, 1] * f2x
-                        py[p] = qy0 + rule[p, 0] * f1y + rule[p, 1] * f2y
-                        weight[p] = rule[p, 2] * w_scale
+                        px[p] = qx0 + use[p, 0] * f1x + use[p, 1] * f2x
+                        py[p] = qy0 + use[p, 0] * f1y + use[p, 1] * f2y
+                        weight[p] = use[p, 2] * w_scale
                     _kernel_block(px, py, kernels, base, resp, total, log_bound)
                     block_max = -1e300
                     for p in range(n_rule):
@@ -481,7 +556,7 @@ def area_moments(
     return shift, moments, self_moments, time_moments, pair_moments, num_points
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True, fastmath=True, error_model="numpy")  # no zero-division branch: the loops vectorise
 def edge_moments(
     vertices, counts, tags, local, sites, base, kernels, reach, precision_norm, relevance, tau, shift, nodes, weights
 ):
@@ -678,7 +753,9 @@ def partition_integrals(
     bound,
     longest,
     tau,
+    wide_tau,
     rule,
+    wide_rule,
     nodes,
     node_weights,
     base,
@@ -698,10 +775,9 @@ def partition_integrals(
 ):
     """`area_moments`, `edge_moments` and `assemble` for one partition, in one call.
 
-    Fan triangle t gets ``n^2`` sub-triangles, ``n = ceil(max(G_t, S_t) h_t / tau)`` with
-    ``tau`` here the nats per sub-triangle (`quadrature.piece_nats`), ``G_t = bound[t]`` the
-    gradient bound of log phi, ``S_t`` the responsibilities' sharpness (`_piece_sharpness`)
-    and ``h_t = longest[t]``.
+    Fan triangles are planned by `subdivisions`: ``tau`` and ``wide_tau`` are here the nats
+    per sub-triangle of ``rule`` and of ``wide_rule`` (`quadrature.piece_nats`,
+    `quadrature.wide_piece_nats`); the edges use ``tau``.
     ``time_mode``: 0 none, 1 "paper", 2 "full". Returns mass (n,), log_mass (n,; -inf when
     empty), centroid (n, 2; the site when empty), points per cell (n,), then the outputs of
     `assemble` (zero-sized without ``derivatives``). Masses past float64's range come back as
@@ -709,7 +785,9 @@ def partition_integrals(
     scale-free ``dlog_self``, ``dlog_dt`` there.
     """
     n = sites.shape[0]
-    n_sub = subdivisions(corners, bound, longest, kernels, relevance, tau)
+    n_sub, wide = subdivisions(
+        corners, bound, longest, kernels, relevance, tau, wide_tau, rule.shape[0], wide_rule.shape[0]
+    )
     time_velocity = np.zeros((n, 2))
     sources = np.zeros((n, n), dtype=np.bool_)
     if derivatives and time_mode != 0:
@@ -718,7 +796,20 @@ def partition_integrals(
             for l in range(n):
                 sources[k, l] = l != k and (adjacent[k, l] or not (neighbours_only and time_mode == 1))
     shift, moments, self_moments, time_moments, pair_moments, points = area_moments(
-        corners, owner, n_sub, n, rule, base, kernels, sites, time_velocity, sources, derivatives, pairwise
+        corners,
+        owner,
+        n_sub,
+        wide,
+        n,
+        rule,
+        wide_rule,
+        base,
+        kernels,
+        sites,
+        time_velocity,
+        sources,
+        derivatives,
+        pairwise,
     )
     mass, log_mass, centroid = np.empty(n), np.empty(n), np.empty((n, 2))
     dead = degenerate.copy()

@@ -373,7 +373,7 @@ def evaluate(
     region = scenario.region - origin
     p_rel = p - origin
     cell_rel = p_rel if cell_positions is None else cell_p - origin
-    rule = _area_rule()
+    rule, wide_rule = _area_rules()
     tolerances = voronoi_tolerances(diameter)
     nodes, node_weights = quadrature.segment_rule(quadrature.EDGE_PIECES, quadrature.EDGE_ORDER)
     span = quadrature.piece_nats(tau)  # nats per sub-triangle and per edge sub-segment
@@ -453,7 +453,9 @@ def evaluate(
                 bound,
                 longest,
                 span,
+                quadrature.wide_piece_nats(tau),
                 rule,
+                wide_rule,
                 nodes,
                 node_weights,
                 base,
@@ -579,6 +581,6 @@ def mass_weights(member: np.ndarray, mass: np.ndarray, log_mass: np.ndarray) -> 
     return np.where(wide, scaled, plain)
 
 
-def _area_rule() -> np.ndarray:
-    """(R, 3) u, v, weight of the area rule on each sub-triangle (`quadrature.area_rule`)."""
-    return quadrature.area_rule()
+def _area_rules() -> tuple[np.ndarray, np.ndarray]:
+    """(R, 3) u, v, weight of the two area rules (`quadrature.area_rule`, `quadrature.wide_rule`)."""
+    return quadrature.area_rule(), quadrature.wide_rule()

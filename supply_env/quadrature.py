@@ -23,6 +23,14 @@ degree 19 (100 points) used before: at equal points per nat^2 (120 / 1.5^2 = 53 
 what a large sub-triangle needs. ``tau`` counts nats per sub-triangle over
 ``PIECE_NATS_PER_TAU = 1.5``.
 
+A fan triangle that needs ``n >= 2`` sub-triangles per side may take the degree-29 rule
+(`wide_rule`, 159 points) instead, ``m = ceil(B h / wide_piece_nats(tau))`` per side with
+``wide_piece_nats = WIDE_SPAN_FACTOR x piece_nats = 1.25 x``, whenever that plan has fewer
+points (`_kernels.subdivisions`): mostly one 159-point triangle in place of four 120-point
+ones. The factor 1.25 was measured (docs/accuracy.md, "The wide rule"): twice the nats cost
+accuracy on bunched teams and non-identity Sigma; 1.25 keeps every state family's errors but
+the paper family's derivatives (within their limits) at 0.73x the points at the env's tau.
+
 Edge integrals: Gauss-Legendre with ``EDGE_PIECES x EDGE_ORDER`` points on each of
 ``ceil(G * len / piece_nats(tau))`` sub-segments. The edges carry only the derivatives
 (Reynolds transport, docs/maths.md §5), yet they set their accuracy: the shared-edge terms
@@ -48,12 +56,16 @@ from supply_env import _triangle_rule
 __all__ = [
     "DEFAULT_TAU",
     "AREA_DEGREE",
+    "WIDE_DEGREE",
     "PIECE_NATS_PER_TAU",
     "EDGE_ORDER",
     "EDGE_PIECES",
     "piece_nats",
+    "wide_piece_nats",
+    "WIDE_SPAN_FACTOR",
     "triangle_rule",
     "area_rule",
+    "wide_rule",
     "collapsed_gauss_rule",
     "subtriangles",
     "segment_rule",
@@ -66,6 +78,12 @@ DEFAULT_TAU = 12.0
 #: Polynomial degree of the area rule on each sub-triangle (`triangle_rule`, 120 points).
 AREA_DEGREE = _triangle_rule.DEGREE
 
+#: Polynomial degree of `wide_rule` (159 points).
+WIDE_DEGREE = _triangle_rule.WIDE_DEGREE
+
+#: How many times `piece_nats` one sub-triangle of `wide_rule` spans (docs/accuracy.md).
+WIDE_SPAN_FACTOR = 1.25
+
 #: Nats of log phi (or of the responsibilities' sharpness) per sub-triangle, per unit of tau.
 PIECE_NATS_PER_TAU = 1.5
 
@@ -75,6 +93,11 @@ EDGE_ORDER = 12
 
 #: Edge pieces per edge sub-segment of ``piece_nats(tau)`` nats.
 EDGE_PIECES = 2
+
+
+def wide_piece_nats(tau: float) -> float:
+    """Nats of log phi (or of the sharpness) per sub-triangle of `wide_rule`: ``WIDE_SPAN_FACTOR`` x `piece_nats`."""
+    return WIDE_SPAN_FACTOR * piece_nats(tau)
 
 
 def piece_nats(tau: float) -> float:
@@ -126,6 +149,18 @@ def triangle_rule() -> tuple[np.ndarray, np.ndarray]:
 def area_rule() -> np.ndarray:
     """`triangle_rule` as the (R, 3) rows u, v, weight that `_kernels.area_moments` takes."""
     return _triangle_rule.RULE
+
+
+def wide_rule() -> np.ndarray:
+    """The rule of the fan triangles sized at two or more sub-triangles per side, as `area_rule`.
+
+    Xiao-Gimbutas, degree `WIDE_DEGREE` = 29 (159 points, weights positive, points inside).
+    One sub-triangle of it spans `wide_piece_nats` (``WIDE_SPAN_FACTOR`` x `piece_nats`): a
+    fan triangle that needs ``n >= 2`` sub-triangles per side of `area_rule` takes ``m``
+    per side of this rule instead where that is fewer points (one of 159 points instead of
+    four of 120 at ``n = 2``, ``m = 1``; `_kernels.subdivisions`, docs/accuracy.md).
+    """
+    return _triangle_rule.WIDE_RULE
 
 
 @lru_cache(maxsize=64)

@@ -12,7 +12,7 @@ from math import factorial
 import numpy as np
 import pytest
 
-from supply_env import quadrature, scenarios
+from supply_env import _kernels, quadrature, scenarios
 from supply_env.controllers import QPController
 from supply_env.env import DEFAULT_TAU as ENV_TAU
 from supply_env.simulation import simulate
@@ -41,6 +41,34 @@ def test_area_rule_is_exact_to_degree_25_with_positive_weights_inside():
         assert _monomial_errors(points, weights, degree).max() < 1e-13, degree
     # and no more: degree 26 is beyond the rule (the check above can fail)
     assert _monomial_errors(points, weights, 26).max() > 1e-10
+
+
+def test_wide_rule_is_exact_to_degree_29_with_positive_weights_inside():
+    rule = quadrature.wide_rule()
+    assert rule.shape == (159, 3) and rule.flags.c_contiguous and not rule.flags.writeable
+    assert quadrature.WIDE_DEGREE == 29
+    points, weights = rule[:, :2], rule[:, 2]
+    assert np.all(weights > 0)
+    assert np.all(points > 0) and np.all(points.sum(axis=1) < 1)
+    for degree in range(quadrature.WIDE_DEGREE + 1):
+        assert _monomial_errors(points, weights, degree).max() < 1e-13, degree
+    assert _monomial_errors(points, weights, 30).max() > 1e-10
+
+
+def test_subdivisions_take_the_plan_with_fewer_points():
+    """n = ceil(B h / span) sub-triangles per side of the area rule (120 points) against
+    m = ceil(B h / wide_span) of the wide rule (159): the fewer points win, the area rule
+    whenever n = 1. B = G here (one kernel: no sharpness), B h = x span exactly."""
+    x = np.array([0.5, 1.1, 1.5, 2.5, 3.5, 8.5])
+    corners = np.tile(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), (len(x), 1, 1))
+    longest = np.full(len(x), np.sqrt(2.0))
+    span = 10.0
+    bound = x * span / longest
+    kernels = np.zeros((3, 1))
+    n_sub, wide = _kernels.subdivisions(corners, bound, longest, kernels, 40.0, span, 1.25 * span, 120, 159)
+    # x = 1.1: one wide (159) < 4 x 120; x = 1.5: 4 x 159 > 4 x 120; x = 2.5: 4 x 159 < 9 x 120 ...
+    np.testing.assert_array_equal(n_sub, [1, 1, 2, 2, 3, 7])
+    np.testing.assert_array_equal(wide, [False, True, False, True, True, True])
 
 
 def test_area_rule_matches_its_kernel_layout():

@@ -131,6 +131,7 @@ def test_area_moments_lay_out_the_same_sub_triangles_as_quadrature():
     collapsed = np.column_stack(quadrature.collapsed_gauss_rule(10))
     rules = (collapsed, np.column_stack(quadrature.triangle_rule()))  # even draws, odd draws
     mirrored = collapsed[:, [1, 0, 2]]
+    unused = quadrature.wide_rule()
     layout_gap = 0.0
     for draw in range(DRAWS // 2):
         rule = rules[draw % 2]
@@ -143,12 +144,15 @@ def test_area_moments_lay_out_the_same_sub_triangles_as_quadrature():
         longest = np.max(np.hypot(*(triangle - np.roll(triangle, 1, axis=0)).T))
         n = int(min(np.ceil(bound[0] * longest / 16.0), 40))
         n_k = kernels.shape[1]
+        wide = draw % 4 >= 2  # every other pair of draws goes through the wide rule's branch
         shift, moments, *_, num_points = _kernels.area_moments(
             triangle[None],
             np.zeros(1, np.int64),
             np.array([n], np.int64),
+            np.array([wide]),
             1,
-            rule,
+            unused if wide else rule,
+            rule if wide else unused,
             base,
             kernels,
             np.zeros((n_k, 2)),
