@@ -4,12 +4,13 @@ Times `supply_env.batch_coverage.evaluate_batch` (no derivatives, what a vector-
 on the same 64 paper-2 states (10 snapshots of a random-action batch, E = 64, one thread) in
 child processes, one per variant, ``--rounds`` interleaved rounds, the best of each:
 
-- ``wide vectors`` on or off: 512-bit vectors on AVX-512 CPUs (`supply_env._numba_target`;
-  off is ``SUPPLY_ENV_WIDE_VECTORS=0``, LLVM's default 256-bit preference);
+- 512-bit or 256-bit vectors: ``NUMBA_CPU_FEATURES`` set to the host's features with or
+  without ``-prefer-256-bit`` (what `supply_env._numba_target` sets on AVX-512 CPUs, and
+  LLVM's default for them);
 - ``wide rule`` on or off: `quadrature.WIDE_SPAN_FACTOR` as shipped, or 1 (the plan without
   the degree-29 rule: a wide triangle is then never fewer points);
 - with ``--against DIR``, another source tree (e.g. ``git worktree add /tmp/old 882c868``) with
-  its own code and defaults, both vector widths (its kernels compile into its own cache).
+  its own code and defaults, at both vector widths (its kernels compile into its own cache).
 
 Copy-evaluations per second and area points per copy; ratios against the first row.
 
@@ -24,6 +25,8 @@ import os
 import subprocess
 import sys
 import tempfile
+
+import llvmlite.binding as llvm
 
 CHILD = r"""
 import json, sys, time
@@ -56,7 +59,9 @@ print(json.dumps({"rate": len(states) * 64 / best, "points": points / len(states
 
 def _child(source: str, tau: float, wide_vectors: bool, wide_rule: bool) -> dict:
     env = dict(os.environ, PYTHONPATH=source, NUMBA_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
-    env["SUPPLY_ENV_WIDE_VECTORS"] = "1" if wide_vectors else "0"
+    # the target set explicitly, the same way for both trees (the older one has no _numba_target)
+    host = llvm.get_host_cpu_features().flatten()
+    env["NUMBA_CPU_FEATURES"] = f"{host},-prefer-256-bit" if wide_vectors else host
     with tempfile.TemporaryDirectory() as scratch:  # run outside any tree, so PYTHONPATH decides
         out = subprocess.run(
             [sys.executable, "-c", CHILD, str(tau), "1" if wide_rule else "0"],

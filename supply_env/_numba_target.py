@@ -4,7 +4,8 @@ LLVM's tuning for Intel's AVX-512 server cores (``skylake-avx512`` and later) pr
 vectors even though the 512-bit instructions are there, so numba vectorises the quadrature's
 loops (`_kernels._kernel_block`: an exp per robot per point) four doubles at a time. Turning
 that preference off (the LLVM feature ``-prefer-256-bit``) gives them eight: on this project's
-2-core Xeon one `coverage.evaluate` of paper scenario 2 took 0.7x the time.
+2-core Xeon a batched evaluation of 64 paper-2 states took about 0.9x the time
+(``benchmarks/bench_kernels.py``, best of 5 rounds; the rounds spread widely).
 
 numba has no per-function switch for this, only the process-wide target features, so
 `prefer_wide_vectors` sets ``numba.core.config.CPU_FEATURES`` once, before the first compilation,
