@@ -29,30 +29,23 @@ def _monomial_errors(points, weights, degree):
     return np.array(out)
 
 
-def test_area_rule_is_exact_to_degree_25_with_positive_weights_inside():
-    points, weights = quadrature.triangle_rule()
-    assert points.shape == (120, 2) and weights.shape == (120,)
-    assert quadrature.AREA_DEGREE == 25
-    assert np.all(weights > 0)
-    assert np.all(points > 0) and np.all(points.sum(axis=1) < 1)
-    for degree in range(quadrature.AREA_DEGREE + 1):
-        # 120 terms of size <= 1/2 each: rounding ~1e-15 relative; a wrong digit in the table
-        # shows as >= 1e-13
-        assert _monomial_errors(points, weights, degree).max() < 1e-13, degree
-    # and no more: degree 26 is beyond the rule (the check above can fail)
-    assert _monomial_errors(points, weights, 26).max() > 1e-10
-
-
-def test_wide_rule_is_exact_to_degree_29_with_positive_weights_inside():
-    rule = quadrature.wide_rule()
-    assert rule.shape == (159, 3) and rule.flags.c_contiguous and not rule.flags.writeable
-    assert quadrature.WIDE_DEGREE == 29
+@pytest.mark.parametrize(
+    ("rule", "size", "degree"),
+    [(quadrature.area_rule(), 120, quadrature.AREA_DEGREE), (quadrature.wide_rule(), 159, quadrature.WIDE_DEGREE)],
+    ids=["area", "wide"],
+)
+def test_triangle_rules_are_exact_to_their_degree_with_positive_weights_inside(rule, size, degree):
+    assert (quadrature.AREA_DEGREE, quadrature.WIDE_DEGREE) == (25, 29)
+    assert rule.shape == (size, 3) and rule.flags.c_contiguous and not rule.flags.writeable
     points, weights = rule[:, :2], rule[:, 2]
     assert np.all(weights > 0)
     assert np.all(points > 0) and np.all(points.sum(axis=1) < 1)
-    for degree in range(quadrature.WIDE_DEGREE + 1):
-        assert _monomial_errors(points, weights, degree).max() < 1e-13, degree
-    assert _monomial_errors(points, weights, 30).max() > 1e-10
+    for d in range(degree + 1):
+        # ~150 terms of size <= 1/2 each: rounding ~1e-15 relative; a wrong digit in the table
+        # shows as >= 1e-13
+        assert _monomial_errors(points, weights, d).max() < 1e-13, d
+    # and no more: one degree beyond is beyond the rule (the check above can fail)
+    assert _monomial_errors(points, weights, degree + 1).max() > 1e-10
 
 
 def test_subdivisions_take_the_plan_with_fewer_points():
