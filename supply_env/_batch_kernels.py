@@ -19,7 +19,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from supply_env import _kernels
+from supply_env import _kernels, kernel_cache
 
 
 @nb.njit(cache=True, parallel=True)
@@ -177,3 +177,8 @@ def evaluate_items(
                     for c in range(2):
                         dc_self[e, j, i, a, c] = d_c[k, a, c]
                 dm_dt[e, j, i] = d_m_dt[k]
+
+
+# numba does not see that evaluate_items holds compiled copies of _kernels' functions: drop its
+# cached copy when _kernels.py is newer (kernel_cache.drop_if_older_than).
+kernel_cache.drop_if_older_than(evaluate_items, _kernels.__file__)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from supply_env import _kernels
 
-__all__ = ["cache_location", "is_cold", "notice_if_cold"]
+__all__ = ["cache_location", "drop_if_older_than", "is_cold", "notice_if_cold"]
 
 # The compiled entry points `coverage.evaluate` calls; the rest compile with them.
 _ENTRY_POINTS = (_kernels.partition_setup, _kernels.partition_integrals)
@@ -57,3 +57,27 @@ def notice_if_cold() -> None:
             file=sys.stderr,
             flush=True,
         )
+
+
+def drop_if_older_than(dispatcher, source: str | Path) -> bool:
+    """Remove ``dispatcher``'s numba cache index if it is older than ``source``; True if removed.
+
+    numba keys a cached function by its own file only. `_batch_kernels.evaluate_items` compiles
+    `_kernels`' functions into itself, so after a change to ``_kernels.py`` alone (an edit, a
+    ``git pull`` or ``checkout``) its cached copy would still hold the old kernels, and a process
+    that then also compiled the new ones crashed ("NRT_adapt_ndarray_to_python: descr is NULL").
+    Without its index, numba compiles it afresh and writes a new one. Does nothing when numba's
+    layout is not the expected one or the file cannot be removed (a read-only install is never
+    edited in place).
+    """
+    try:  # the dispatcher's own cache file (private attributes, absent from numba's type hints)
+        index = Path(dispatcher._cache._cache_file._index_path)
+    except AttributeError:
+        return False
+    try:
+        if index.stat().st_mtime >= Path(source).stat().st_mtime:
+            return False
+        index.unlink()
+    except OSError:  # no index yet, or not ours to remove
+        return False
+    return True

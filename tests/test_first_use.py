@@ -34,3 +34,30 @@ def test_warmup_command_reports_the_cache(capsys):
     assert warmup([]) == 0
     out = capsys.readouterr().out
     assert "numba kernels" in out and str(kernel_cache.cache_location()) in out
+
+
+def _fake_dispatcher(index: Path):
+    """An object with the attribute path numba's dispatchers keep their cache index under."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(_cache=SimpleNamespace(_cache_file=SimpleNamespace(_index_path=str(index))))
+
+
+def test_a_cached_caller_older_than_the_kernels_is_dropped(tmp_path):
+    """numba keys a cached function by its own file, so _batch_kernels.evaluate_items' index is
+    removed when _kernels.py is newer (it holds compiled copies of the kernels), kept otherwise."""
+    import os
+
+    index, source = tmp_path / "caller.nbi", tmp_path / "kernels.py"
+    index.write_text("index")
+    source.write_text("source")
+    os.utime(index, (1_000_000, 1_000_000))
+    os.utime(source, (2_000_000, 2_000_000))
+    assert kernel_cache.drop_if_older_than(_fake_dispatcher(index), source)
+    assert not index.exists()
+    assert not kernel_cache.drop_if_older_than(_fake_dispatcher(index), source)  # nothing left to drop
+    index.write_text("index")  # written after the source: current
+    os.utime(index, (3_000_000, 3_000_000))
+    assert not kernel_cache.drop_if_older_than(_fake_dispatcher(index), source)
+    assert index.exists()
+    assert not kernel_cache.drop_if_older_than(object(), source)  # another numba's layout: no-op
