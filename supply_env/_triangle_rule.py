@@ -1,10 +1,11 @@
 """The Xiao-Gimbutas symmetric quadrature rules of degree 25 (120 points) and 29 (159) on the triangle.
 
 H. Xiao and Z. Gimbutas, "A numerical algorithm for the construction of efficient quadrature
-rules in two and higher dimensions", Comput. Math. Appl. 59 (2010) 663-676; the table as
-distributed with FEniCS basix 0.11 (``make_quadrature(triangle, 25, xiao_gimbutas)``).
+rules in two and higher dimensions", Comput. Math. Appl. 59 (2010) 663-676; the tables as
+distributed with FEniCS basix 0.11 (``make_quadrature(triangle, 25 or 29, xiao_gimbutas)``).
 All weights are positive and all points inside the triangle; ``tests/test_quadrature.py``
-checks that the rule integrates every monomial of total degree <= 25 exactly (to rounding).
+checks that each rule integrates every monomial up to its degree exactly (to rounding) and
+not one degree more.
 
 Rows: u, v (the point in the reference triangle (0, 0), (1, 0), (0, 1)), weight (they sum
 to the area, 1/2).
