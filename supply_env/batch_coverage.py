@@ -326,7 +326,7 @@ def evaluate_batch(
     dm_dt, dc_dt = np.zeros(d_shape), np.zeros((*d_shape, 2))
     item_copy, item_partition = np.nonzero(member.any(axis=2))
     needs_prune = np.zeros(len(item_copy), dtype=bool)
-    # the rules and piece size of `coverage.evaluate` (order-10 area rule, tau per 8 nodes)
+    # the rules and piece sizes of `coverage.evaluate` (the two area rules, the edge rule)
     nodes, node_weights = quadrature.segment_rule(quadrature.EDGE_PIECES, quadrature.EDGE_ORDER)
     time_code = {"none": 0, "paper": 1, "full": 2}[time_mode]
     previous_threads = numba.get_num_threads()
