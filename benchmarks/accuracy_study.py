@@ -123,25 +123,13 @@ def integrate(scenario, positions, tau: float, scheme, edge_rule) -> list[dict]:
                 corners, owner, bound, longest, n, base, kernels, precision_norm, mu, sites
             )
         second_rule = rule if wide_rule is None else wide_rule
-        if wide_rule is not None:  # the plan of evaluate
+        if sharp:  # the plan of evaluate; without a wide rule it never wins (same span, same points)
+            wide_span = span if wide_rule is None else quadrature.WIDE_SPAN_FACTOR * span
             n_sub, wide = _kernels.subdivisions(
-                corners,
-                bound,
-                longest,
-                kernels,
-                relevance,
-                span,
-                quadrature.WIDE_SPAN_FACTOR * span,
-                len(rule),
-                len(wide_rule),
+                corners, bound, longest, kernels, relevance, span, wide_span, len(rule), len(second_rule)
             )
         else:
-            sharpness = np.zeros(len(bound))
-            if sharp:
-                sharpness = np.array(
-                    [_kernels._piece_sharpness(c[:, 0].copy(), c[:, 1].copy(), kernels, relevance) for c in corners]
-                )
-            n_sub = np.maximum(1, np.ceil(np.maximum(bound, sharpness) * longest / span)).astype(np.int64)
+            n_sub = np.maximum(1, np.ceil(bound * longest / span)).astype(np.int64)
             wide = np.zeros(len(bound), dtype=np.bool_)
         still, none = np.zeros((n, 2)), np.zeros((n, n), dtype=np.bool_)
         shift, moments, self_moments, time_moments, pair_moments, points = _kernels.area_moments(
