@@ -23,11 +23,16 @@ __all__ = ["cache_location", "drop_if_older_than", "is_cold", "notice_if_cold"]
 _ENTRY_POINTS = (_kernels.partition_setup, _kernels.partition_integrals)
 
 
+def _index_path(dispatcher) -> Path:
+    """numba's cache index file of one dispatcher (its FunctionCache's own idea of where its cache
+    lives; private attributes, absent from numba's type hints). AttributeError on another layout."""
+    return Path(dispatcher._cache._cache_file._index_path)
+
+
 def _index_files() -> list[Path] | None:
     """numba's index file of each entry point, or None if numba's layout is not the expected one."""
-    try:  # numba's FunctionCache: the dispatcher's own idea of where its cache lives
-        # (private attributes, absent from numba's type hints)
-        return [Path(f._cache._cache_file._index_path) for f in _ENTRY_POINTS]  # pyright: ignore[reportAttributeAccessIssue]
+    try:
+        return [_index_path(f) for f in _ENTRY_POINTS]
     except AttributeError:  # another numba version's internals: no notice rather than a wrong one
         return None
 
@@ -70,8 +75,8 @@ def drop_if_older_than(dispatcher, source: str | Path) -> bool:
     layout is not the expected one or the file cannot be removed (a read-only install is never
     edited in place).
     """
-    try:  # the dispatcher's own cache file (private attributes, absent from numba's type hints)
-        index = Path(dispatcher._cache._cache_file._index_path)
+    try:
+        index = _index_path(dispatcher)
     except AttributeError:
         return False
     try:
