@@ -1,8 +1,10 @@
 """The PettingZoo ``ParallelEnv``: robots with supplies covering demand locations.
 
-One robot per agent, all acting at once. The maths (Voronoi partitions, the density of
-eqs. (6)-(8), cell masses, centroids and the cost of eq. (9)) lives in `supply_env.coverage`;
-this module is a thin stateful wrapper around one `evaluate` call per step.
+One robot per agent, all acting at once. The environment runs in its engine,
+`supply_env.vector.SupplyCoverageVectorEnv`, here with one copy and no autoreset; this class
+is a dict view of that copy (agent names, the variable roster, rendering). The maths (Voronoi
+partitions, the density of eqs. (6)-(8), cell masses, centroids and the cost of eq. (9))
+lives in `supply_env.coverage` and `supply_env.batch_coverage`.
 
 ==========  ===============================================================================
 Agents      ``robot_0`` ... ``robot_{N-1}`` with N the family's largest team; all of them
@@ -26,7 +28,6 @@ Use::
 
 from __future__ import annotations
 
-import difflib
 import inspect
 from collections.abc import Callable, Mapping
 from typing import Any, cast
@@ -37,29 +38,19 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from supply_env.coverage import TIME_MODES, Coverage, evaluate
-from supply_env.delivery import Delivery, all_met, as_delivery, deliver, with_quantities
-from supply_env.layouts import (
-    FLOAT32_MAX,
-    LOG10_RANGE,
-    Frame,
-    ObservationLayout,
-    StateLayout,
-    build_observations,
-    build_state,
+from supply_env.coverage import Coverage, evaluate
+from supply_env.delivery import Delivery
+from supply_env.env_config import (
+    DEFAULT_NUM_NEIGHBOURS,
+    DEFAULT_TAU,
+    RESET_OPTIONS,
+    reset_scenario,
 )
-from supply_env.motion import step_positions
-from supply_env.rewards import REWARD_TRANSFORMS, blended_cost
+from supply_env.layouts import LOG10_RANGE, ObservationLayout, StateLayout
 from supply_env.scenario import Scenario
-from supply_env.sources import SCENARIO_NAMES, resolve_source
-from supply_env.validation import (
-    check_kwargs,
-    is_number,
-    one_of,
-    optional_nonnegative_number,
-    optional_positive_number,
-    positive_int,
-)
+from supply_env.sources import SCENARIO_NAMES
+from supply_env.validation import check_kwargs, one_of
+from supply_env.vector import SupplyCoverageVectorEnv
 
 __all__ = [
     "SupplyCoverageParallelEnv",
@@ -74,21 +65,6 @@ __all__ = [
     "DEFAULT_NUM_NEIGHBOURS",
     "LOG10_RANGE",
 ]
-
-#: Quadrature accuracy the environment uses by default (``evaluate``'s ``tau``; larger is
-#: coarser and faster). Coarser than `supply_env.quadrature.DEFAULT_TAU` (12): half the area
-#: points per cell of the old default (16, order-10 collapsed rule) on the paper's states, with
-#: the QP controller's velocities within 3.5e-6 v_max of a tight evaluation along the paper's
-#: trajectories (issue 14 asks 1e-5; ``tests/test_quadrature.py``; old default 2.7e-5), the
-#: self derivatives within 3.2e-5 relative (old: 1.1e-4) and every robot's cost within 1e-4
-#: relative (``tests/test_env.py::test_default_tau_reward_accuracy``); docs/accuracy.md.
-DEFAULT_TAU = 24.0
-
-#: Nearest robots in each observation by default: the mean number of Voronoi neighbours of a
-#: planar point set is 6, so this covers a typical cell's neighbourhood.
-DEFAULT_NUM_NEIGHBOURS = 6
-
-_REWARD_TRANSFORMS = REWARD_TRANSFORMS
 
 #: Values of ``roster=``: ``"fixed"`` keeps every possible robot an agent (absent ones flagged),
 #: ``"variable"`` makes only the robots drawn this episode agents.
@@ -273,27 +249,24 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         render_mode: str | None = None,
     ) -> None:
         super().__init__()
-        source = resolve_source(scenario)
-        self.max_cycles = positive_int("max_cycles", max_cycles, allow_none=True)
-        self._local_ratio = self._parse_reward(reward)
-        self.reward = reward
-        self.reward_transform = one_of("reward_transform", reward_transform, _REWARD_TRANSFORMS)
-        self.num_neighbours = positive_int("num_neighbours", num_neighbours, minimum=0)
-        self.tau = optional_positive_number("tau", tau)
-        self.time_mode = one_of("time_mode", time_mode, TIME_MODES)
-        self.terminate_below_cost = optional_nonnegative_number("terminate_below_cost", terminate_below_cost)
         self.roster = one_of("roster", roster, ROSTERS)
-        self.delivery = as_delivery(delivery)
-        max_robots = positive_int("max_robots", max_robots, allow_none=True) or source.max_robots
-        max_demands = positive_int("max_demands", max_demands, allow_none=True) or source.max_demands
-        if max_robots < source.max_robots:
-            raise ValueError(
-                f"max_robots must be >= {source.max_robots} (the scenario's largest team), got {max_robots}"
-            )
-        if max_demands < source.max_demands:
-            raise ValueError(
-                f"max_demands must be >= {source.max_demands} (the scenario's largest M), got {max_demands}"
-            )
+        # One copy, reset by this view: the engine validates every other argument.
+        self._engine = SupplyCoverageVectorEnv(
+            num_envs=1,
+            autoreset=False,
+            scenario=scenario,
+            max_cycles=max_cycles,
+            reward=reward,
+            reward_transform=reward_transform,
+            num_neighbours=num_neighbours,
+            tau=tau,
+            time_mode=time_mode,
+            terminate_below_cost=terminate_below_cost,
+            max_robots=max_robots,
+            max_demands=max_demands,
+            delivery=delivery,
+        )
+        settings = self._engine.settings
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             error = ValueError if isinstance(render_mode, str) else TypeError
             raise error(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
@@ -302,48 +275,37 @@ class SupplyCoverageParallelEnv(ParallelEnv):
 
             require_interactive_backend()
         self.render_mode = render_mode
-        self._source = source
+        self.max_cycles = settings.max_cycles
+        self.reward = settings.reward
+        self.reward_transform = settings.reward_transform
+        self.num_neighbours = settings.num_neighbours
+        self.tau = settings.tau
+        self.time_mode = settings.time_mode
+        self.terminate_below_cost = settings.terminate_below_cost
+        self.delivery = settings.delivery
 
-        self.possible_agents = [f"robot_{i}" for i in range(max_robots)]
+        self.possible_agents = list(self._engine.possible_agents)
         self.agents: list[str] = []
         self._agent_index = {agent: i for i, agent in enumerate(self.possible_agents)}
-        self.observation_layout = ObservationLayout(
-            source.num_resources, max_demands, self.num_neighbours, presence=self.roster == "fixed"
+        fixed = self.roster == "fixed"
+        self.observation_layout = (
+            settings.observation_layout
+            if fixed
+            else ObservationLayout(
+                settings.source.num_resources, settings.max_demands, self.num_neighbours, presence=False
+            )
         )
-        self.state_layout = StateLayout(source.num_resources, max_robots, max_demands)
+        self.state_layout = settings.state_layout
         obs_low, obs_high = self.observation_layout.bounds()
         # One space object per agent (PettingZoo seeds each agent's space separately).
         self.observation_spaces = {a: spaces.Box(obs_low, obs_high, dtype=np.float32) for a in self.possible_agents}
         self.action_spaces = {a: spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32) for a in self.possible_agents}
-        state_low, state_high = self.state_layout.bounds()
-        self.state_space = spaces.Box(state_low, state_high, dtype=np.float32)
+        self.state_space = self._engine.state_space
 
-        self._np_random: np.random.Generator | None = None
-        self._np_random_seed: int | None = None
-        self._scenario: Scenario | None = None
-        self._positions: np.ndarray | None = None
-        self._velocities: np.ndarray | None = None
-        self._coverage: Coverage | None = None
-        self._frame: Frame | None = None
+        self._started = False
         self._present: list[str] = []
-        self._steps = 0
+        self._coverage: Coverage | None = None  # `evaluate` of the current positions, when asked
         self._renderer = None
-
-    # --- construction helpers ------------------------------------------------------------
-    @staticmethod
-    def _parse_reward(reward: Any) -> float:
-        """The weight of the individual cost in the reward (MPE's local_ratio)."""
-        if isinstance(reward, str):
-            if reward == "individual":
-                return 1.0
-            if reward == "team":
-                return 0.0
-            raise ValueError(f"reward must be 'individual', 'team' or a float in [0, 1], got {reward!r}")
-        if not is_number(reward):
-            raise TypeError(f"reward must be 'individual', 'team' or a float in [0, 1], got {reward!r}")
-        if not 0.0 <= float(reward) <= 1.0:
-            raise ValueError(f"reward as a blend weight must lie in [0, 1], got {reward!r}")
-        return float(reward)
 
     # --- PettingZoo API --------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
@@ -362,99 +324,64 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     @property
     def np_random(self) -> np.random.Generator:
         """The environment's generator (seeded by `reset`; from OS entropy if never seeded)."""
-        if self._np_random is None:
-            self._np_random, self._np_random_seed = seeding.np_random()
-        return self._np_random
+        rngs = self._engine.np_randoms
+        if rngs[0] is None:
+            rngs[0], _ = seeding.np_random()
+        return rngs[0]
 
     @np_random.setter
     def np_random(self, value: np.random.Generator) -> None:
-        self._np_random = value
-        self._np_random_seed = -1
+        self._engine.np_randoms[0] = value
 
     def reset(
         self, seed: int | None = None, options: Mapping[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         """Start an episode. Returns ``(observations, infos)`` keyed by the live agents."""
-        if seed is not None:
-            self._np_random, self._np_random_seed = seeding.np_random(seed)
-        options = dict(options) if options else {}
-        scenario = options.pop("scenario", None)
-        _check_reset_options(options)
-        if scenario is None:
-            scenario = self._source.draw(self.np_random)
-            if not isinstance(scenario, Scenario):
-                raise TypeError(f"scenario callable must return a Scenario, got {type(scenario).__name__}")
-        elif not isinstance(scenario, Scenario):
-            raise TypeError(f"options['scenario'] must be a Scenario, got {type(scenario).__name__}")
-        self._check_fits(scenario)
-        self._scenario = scenario
-        self._positions = np.array(scenario.positions, dtype=np.float64)
-        self._velocities = np.zeros_like(self._positions)
-        self._steps = 0
-        self._frame = Frame.of(scenario)
-        self._present = self.possible_agents[: scenario.num_robots]
+        scenario = reset_scenario(options)
+        obs, info = self._engine.reset_at(0, seed=seed, scenario=scenario)
+        self._started = True
+        self._coverage = None
+        self._present = self.possible_agents[: self._engine.scenarios[0].num_robots]
         self.agents = list(self.possible_agents) if self.roster == "fixed" else list(self._present)
-        self._coverage = self._evaluate()
         if self.render_mode == "human":
             self.render()
-        return self._observations(), self._delivery_infos(self._infos(), np.zeros(scenario.num_robots))
+        return self._observations(obs), self._infos(info)
 
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         """Move every present robot by its action; returns the five PettingZoo dicts."""
-        if self._scenario is None:
+        if not self._started:
             raise RuntimeError("step() called before reset()")
         if not self.agents:
             raise RuntimeError("step() called after the episode ended (no live agents); call reset()")
-        fractions = self._action_array(actions)
-        previous = self._positions
-        # The same step as `supply_env.simulate` (so scripted policies reproduce it), and the
-        # same feedback: the realised velocity, which differs from the command only where a
-        # robot was stopped by the region's boundary.
-        self._positions = step_positions(self._scenario, previous, self._scenario.v_max * fractions)
-        self._velocities = (self._positions - previous) / self._scenario.dt
-        given = self._deliver()
-        self._steps += 1
-        self._coverage = self._evaluate()
-
-        cov = self._coverage
-        assert cov.log_cost is not None  # every Coverage from evaluate has it
-        team = float(cov.total_cost)
-        # -(w J_i + (1 - w) J), or log1p of it taken from the log costs where J overflows
-        blended = blended_cost(
-            cov.cost, team, cov.log_cost, cov.log_total_cost, cov.member, self._local_ratio, self.reward_transform
-        )
-        if self.delivery is not None and self.delivery.reward_weight > 0:  # the documented delivery term
-            blended = blended - self.delivery.reward_weight * (
-                self._local_ratio * given + (1.0 - self._local_ratio) * given.sum()
-            )
-        rewards = dict.fromkeys(self.agents, 0.0)  # absent robots: 0
-        rewards.update({a: float(-blended[i]) for i, a in enumerate(self._present)})
-
-        terminated = self.terminate_below_cost is not None and team <= self.terminate_below_cost
-        if self.delivery is not None and self.delivery.terminate_when_met:
-            terminated = terminated or all_met(self._scenario)
-        truncated = self.max_cycles is not None and self._steps >= self.max_cycles
-        observations, infos = self._observations(), self._delivery_infos(self._infos(), given)
-        terminations = dict.fromkeys(self.agents, bool(terminated))
-        truncations = dict.fromkeys(self.agents, bool(truncated))
+        padded = np.zeros((1, self._engine.num_agents, 2))
+        padded[0, : len(self._present)] = self._action_array(actions)
+        obs, rewards, terminations, truncations, info = self._engine.step(padded)
+        self._coverage = None
+        row = rewards[0]
+        out_rewards = dict.fromkeys(self.agents, 0.0)  # absent robots: 0
+        out_rewards.update({a: float(row[i]) for i, a in enumerate(self._present)})
+        terminated, truncated = bool(terminations[0, 0]), bool(truncations[0, 0])
+        observations, infos = self._observations(obs), self._infos(info)
+        out_terminations = dict.fromkeys(self.agents, terminated)
+        out_truncations = dict.fromkeys(self.agents, truncated)
         if terminated or truncated:
             self.agents = []
         if self.render_mode == "human":
             self.render()
-        return observations, rewards, terminations, truncations, infos
+        return observations, out_rewards, out_terminations, out_truncations, infos
 
     def state(self) -> np.ndarray:
         """The global state (`StateLayout`), float32."""
-        if self._scenario is None:
+        if not self._started:
             raise RuntimeError("state() called before reset()")
-        return build_state(self.state_layout, self._scenario, *self._live())
+        return self._engine.state()[0]
 
     def render(self) -> np.ndarray | None:
         """Draw the current configuration (`supply_env.plotting`): an RGB array or a window."""
         if self.render_mode is None:
             logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
-        if self._scenario is None:
+        if not self._started:
             raise RuntimeError("render() called before reset()")
         from supply_env import plotting  # matplotlib is imported only when rendering
 
@@ -462,8 +389,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             self._renderer = plotting.ConfigurationRenderer(
                 human=self.render_mode == "human", fps=self.metadata["render_fps"]
             )
-        positions, _, coverage, _ = self._live()
-        frame = self._renderer.draw(self._scenario, positions, coverage, title=self._render_title())
+        frame = self._renderer.draw(self.scenario, self.positions, self.coverage, title=self._render_title())
         return frame if self.render_mode == "rgb_array" else None
 
     def close(self) -> None:
@@ -473,6 +399,11 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             self._renderer = None
 
     # --- read-only views of the true state (for scripted policies and plotting) -----------
+    @property
+    def engine(self) -> SupplyCoverageVectorEnv:
+        """The one-copy `supply_env.vector.SupplyCoverageVectorEnv` this env is a view of."""
+        return self._engine
+
     @property
     def present_agents(self) -> list[str]:
         """The robots of this episode's team (``possible_agents[:N]``), live or not.
@@ -485,95 +416,41 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     def scenario(self) -> Scenario:
         """The current episode's `Scenario` (initial positions as drawn; with ``delivery``, the
         supplies and demands that remain)."""
-        if self._scenario is None:
+        if not self._started:
             raise RuntimeError("no scenario before reset()")
-        return self._scenario
+        return self._engine.scenarios[0]
 
     @property
     def positions(self) -> np.ndarray:
         """(N, 2) current robot positions (a read-only view)."""
-        return self._readonly(self._positions)
+        if not self._started:
+            raise RuntimeError("no state before reset()")
+        return self._engine.positions[0, : len(self._present)]
 
     @property
     def velocities(self) -> np.ndarray:
         """(N, 2) velocities applied in the last step (zeros after reset; read-only)."""
-        return self._readonly(self._velocities)
+        if not self._started:
+            raise RuntimeError("no state before reset()")
+        return self._engine.velocities[0, : len(self._present)]
 
     @property
     def coverage(self) -> Coverage:
-        """The `Coverage` of the current positions (the one evaluate call of this step)."""
-        if self._coverage is None:
+        """The `Coverage` of the current positions, with the cell polygons for plotting.
+
+        Computed by `supply_env.coverage.evaluate` when first read after a reset or step: the
+        engine's copy of it (`engine.coverage`) carries no polygons; the two agree bit for bit.
+        """
+        if not self._started:
             raise RuntimeError("no coverage before reset()")
+        if self._coverage is None:
+            self._coverage = evaluate(self.scenario, self.positions, tau=self.tau)
         return self._coverage
 
-    @staticmethod
-    def _readonly(array: np.ndarray | None) -> np.ndarray:
-        if array is None:
-            raise RuntimeError("no state before reset()")
-        view = array.view()
-        view.setflags(write=False)
-        return view
-
     # --- internals ---------------------------------------------------------------------------
-    def _check_fits(self, scenario: Scenario) -> None:
-        lay = self.observation_layout
-        if scenario.num_robots > len(self.possible_agents):
-            raise ValueError(
-                f"scenario has {scenario.num_robots} robots but the env is padded for {len(self.possible_agents)}; pass max_robots"
-            )
-        if scenario.num_demands > lay.num_demand_slots:
-            raise ValueError(
-                f"scenario has {scenario.num_demands} demands but the env is padded for {lay.num_demand_slots}; pass max_demands"
-            )
-        if scenario.num_resources != lay.num_resources:
-            raise ValueError(
-                f"scenario has {scenario.num_resources} resource types but the env's spaces were built for {lay.num_resources}"
-            )
-        for name in ("supplies", "demands"):  # observed raw, as float32: beyond its range they read inf
-            largest = float(np.max(getattr(scenario, name)))
-            if largest > FLOAT32_MAX:
-                raise ValueError(
-                    f"scenario {name} reach {largest!r}, beyond float32's range ({FLOAT32_MAX:.3g}) of the observations"
-                )
-
-    def _deliver(self) -> np.ndarray:
-        """With ``delivery``: hand over supply at the new positions and keep what remains as the
-        episode's scenario. Returns the (N,) units each robot handed over (zeros without)."""
-        assert self._scenario is not None and self._positions is not None  # set by reset()
-        if self.delivery is None:
-            return np.zeros(self._scenario.num_robots)
-        handover = deliver(self._scenario, self._positions, self.delivery)
-        self._scenario = with_quantities(self._scenario, handover)
-        return handover.given.sum(axis=1)
-
-    def _delivery_infos(self, infos: dict[str, dict[str, Any]], given: np.ndarray) -> dict[str, dict[str, Any]]:
-        """``infos`` with the delivery keys (only with ``delivery``; absent robots deliver 0)."""
-        if self.delivery is not None:
-            assert self._scenario is not None  # set by reset()
-            remaining, team = float(self._scenario.demands.sum()), float(given.sum())
-            for agent, info in infos.items():
-                i = self._agent_index[agent]
-                info.update(
-                    delivered=float(given[i]) if i < len(given) else 0.0,
-                    team_delivered=team,
-                    demand_remaining=remaining,
-                )
-        return infos
-
-    def _live(self) -> tuple[np.ndarray, np.ndarray, Coverage, Frame]:
-        """Positions, velocities, coverage and frame of the episode (set together by reset)."""
-        if self._positions is None or self._velocities is None or self._coverage is None or self._frame is None:
-            raise RuntimeError("no episode before reset()")
-        return self._positions, self._velocities, self._coverage, self._frame
-
-    def _evaluate(self) -> Coverage:
-        assert self._scenario is not None and self._positions is not None  # set before evaluating
-        return evaluate(self._scenario, self._positions, tau=self.tau)
-
     def _action_array(self, actions: Mapping[str, Any]) -> np.ndarray:
-        """(N, 2) float64 actions of the N present robots, validated and scaled onto the unit disk.
-
-        Actions of absent robots (fixed roster) are accepted and not read."""
+        """(N, 2) float64 actions of the N present robots, validated (the engine scales them
+        onto the unit disk). Actions of absent robots (fixed roster) are accepted and not read."""
         if not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
         live = set(self.agents)
@@ -590,7 +467,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         if out is not None and out.dtype.kind in "fiub" and out.shape == (len(self._present), 2):
             out = out.astype(np.float64)
             if np.all(np.isfinite(out)):
-                return self._onto_unit_disk(out)
+                return out
         out = np.empty((len(self._present), 2), dtype=np.float64)
         for i, agent in enumerate(self._present):
             if np.iscomplexobj(actions[agent]):  # float64 conversion would drop the imaginary part
@@ -606,26 +483,19 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"action of {agent} must be finite, got {a.tolist()}")
             out[i] = a
-        return self._onto_unit_disk(out)
-
-    @staticmethod
-    def _onto_unit_disk(out: np.ndarray) -> np.ndarray:
-        norm = np.hypot(out[:, 0], out[:, 1])
-        # Scale onto the unit disk only where needed, so in-disk actions pass through bit-exact.
-        over = norm > 1.0
-        out[over] /= norm[over, None]
         return out
 
-    def _observations(self) -> dict[str, np.ndarray]:
-        agents = self.possible_agents if self.roster == "fixed" else self._present
-        assert self._scenario is not None  # set by reset
-        rows = build_observations(self.observation_layout, self._scenario, *self._live(), num_rows=len(agents))
-        return {agent: rows[i] for i, agent in enumerate(agents)}
+    def _observations(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """Copy 0's rows by agent; the variable roster drops the absent rows and the presence
+        flag (the last entry), which leaves its own layout."""
+        rows = obs[0]
+        if self.roster == "fixed":
+            return {agent: rows[i] for i, agent in enumerate(self.possible_agents)}
+        rows = np.ascontiguousarray(rows[: len(self._present), : self.observation_layout.size])
+        return {agent: rows[i] for i, agent in enumerate(self._present)}
 
-    def _infos(self) -> dict[str, dict[str, Any]]:
-        coverage = self._live()[2]
-        costs = coverage.cost.sum(axis=0)
-        team = float(coverage.total_cost)
+    def _infos(self, info: dict[str, Any]) -> dict[str, dict[str, Any]]:
+        costs, team = info["cost"][0], float(info["team_cost"][0])
         infos = {
             agent: {"present": True, "cost": float(costs[i]), "team_cost": team}
             for i, agent in enumerate(self._present)
@@ -633,30 +503,24 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         if self.roster == "fixed":
             for agent in self.possible_agents[len(self._present) :]:
                 infos[agent] = {"present": False, "cost": 0.0, "team_cost": team}
+        if self.delivery is not None:
+            given = info["delivered"][0]
+            delivered, remaining = float(info["team_delivered"][0]), float(info["demand_remaining"][0])
+            for agent, entry in infos.items():
+                entry.update(
+                    delivered=float(given[self._agent_index[agent]]),
+                    team_delivered=delivered,
+                    demand_remaining=remaining,
+                )
         return infos
 
     def _render_title(self) -> str:
-        assert self._scenario is not None  # set by reset
-        t = self._steps * self._scenario.dt
-        return f"{self._source.label}   t = {t:.1f} s   J = {float(self._live()[2].total_cost):.4g}"
+        t = int(self._engine.num_steps[0]) * self.scenario.dt
+        label = self._engine.settings.source.label
+        return f"{label}   t = {t:.1f} s   J = {float(self._engine.coverage.total_cost[0]):.4g}"
 
     def __str__(self) -> str:
         return self.metadata["name"]
-
-
-#: Keys of ``reset(options=...)`` this environment reads.
-RESET_OPTIONS = ("scenario",)
-
-
-def _check_reset_options(others: Mapping[str, Any]) -> None:
-    """Reject near-misses of a supported reset option (typos); other keys belong to other layers."""
-    for key in others:
-        if isinstance(key, str):
-            close = difflib.get_close_matches(key.lower(), RESET_OPTIONS, n=1, cutoff=0.75)
-            if close:
-                raise ValueError(
-                    f"reset() got options key {key!r}; did you mean {close[0]!r}? supported: {RESET_OPTIONS}"
-                )
 
 
 _PARAMETERS = tuple(name for name in inspect.signature(SupplyCoverageParallelEnv.__init__).parameters if name != "self")

@@ -233,12 +233,12 @@ class SupplyCoverageEnv(gymnasium.Env):
                 joint[i, 1:] = observations[agent]
         return joint.ravel()
 
-    def _info(self, infos: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
-        cov = self.parallel_env.coverage
+    def _info(self, infos: dict[str, dict[str, Any]]) -> dict[str, Any]:
+        present = self.parallel_env.present_agents
         costs = np.zeros(self.num_slots)
-        costs[: cov.cost.shape[1]] = cov.cost.sum(axis=0)
-        out = {"team_cost": float(cov.total_cost), "costs": costs, "num_robots": int(cov.cost.shape[1])}
-        team_info = next(iter(infos.values()), {}) if infos else {}
+        costs[: len(present)] = [infos[agent]["cost"] for agent in present]
+        team_info = infos[present[0]]
+        out = {"team_cost": team_info["team_cost"], "costs": costs, "num_robots": len(present)}
         out.update({k: team_info[k] for k in ("team_delivered", "demand_remaining") if k in team_info})
         return out
 

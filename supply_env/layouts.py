@@ -3,9 +3,9 @@
 A robot's observation (`ObservationLayout`) has three blocks -- the robot itself, one slot per
 demand, one slot per nearest robot -- and, with a fixed roster, one trailing presence entry. The
 global state (`StateLayout`) has a block per possible robot, per demand slot and per
-(demand, robot) cell. `build_observations` and `build_state` fill them from a scenario, the robot
-positions and velocities and the step's `Coverage`; the environments are thin wrappers around
-them. Offsets inside a block are the module constants, so that policies never use magic indices.
+(demand, robot) cell. `build_observations_batch` and `build_state_batch` fill them for E copies
+from the copies' scenarios (`EpisodeArrays`), the robot positions and velocities and the step's
+coverage arrays; the environment's engine (`supply_env.vector`) is a thin wrapper around them. Offsets inside a block are the module constants, so that policies never use magic indices.
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from supply_env.coverage import Coverage
 from supply_env.scenario import Scenario
 
 __all__ = [
@@ -22,9 +21,7 @@ __all__ = [
     "StateLayout",
     "Frame",
     "EpisodeArrays",
-    "build_observations",
     "build_observations_batch",
-    "build_state",
     "build_state_batch",
     "LOG10_RANGE",
     "FLOAT32_MAX",
@@ -364,13 +361,6 @@ class EpisodeArrays:
             np.ones(e),
         )
 
-    @classmethod
-    def of(cls, scenario: Scenario, frame: Frame) -> EpisodeArrays:
-        """One copy, unpadded."""
-        out = cls.empty(1, scenario.num_robots, scenario.num_demands, scenario.num_resources)
-        out.set(0, scenario, frame)
-        return out
-
     def set(self, index: int, scenario: Scenario, frame: Frame) -> None:
         """Copy ``index`` now holds ``scenario`` (normalised by ``frame``)."""
         n, m = scenario.num_robots, scenario.num_demands
@@ -384,46 +374,6 @@ class EpisodeArrays:
         self.demands[index, :m] = scenario.demands
         self.centre[index] = frame.centre
         self.scale[index] = frame.scale
-
-
-def build_observations(
-    layout: ObservationLayout,
-    scenario: Scenario,
-    positions: np.ndarray,
-    velocities: np.ndarray,
-    coverage: Coverage,
-    frame: Frame,
-    num_rows: int | None = None,
-) -> np.ndarray:
-    """Every robot's observation, float32 of shape ``(num_rows, layout.size)``.
-
-    Row i < N is robot i's observation; rows N .. num_rows - 1 (absent robots of a fixed roster,
-    ``num_rows`` defaults to N) are zeros. With ``layout.presence`` the last entry is 1 for the
-    N present robots. Everything a row holds is known to that robot from its own cells and its
-    ``layout.num_neighbours`` nearest robots (nearest first, ties by index). One copy of
-    `build_observations_batch`.
-    """
-    n = scenario.num_robots
-    num_rows = n if num_rows is None else num_rows
-    cov = coverage
-    rows = build_observations_batch(
-        layout,
-        EpisodeArrays.of(scenario, frame),
-        positions[None],
-        velocities[None],
-        cov.member[None],
-        cov.centroid[None],
-        cov.mass[None],
-        cov.cost[None],
-        cov.neighbours[None],
-        log_mass=None if cov.log_mass is None else cov.log_mass[None],
-        log_cost=None if cov.log_cost is None else cov.log_cost[None],
-    )[0]
-    if num_rows == n:
-        return rows
-    out = np.zeros((num_rows, layout.size), dtype=np.float32)
-    out[:n] = rows
-    return out
 
 
 def build_observations_batch(
@@ -500,31 +450,6 @@ def build_observations_batch(
         out[..., lay.presence_index] = 1.0
     out[~present] = 0.0
     return out
-
-
-def build_state(
-    layout: StateLayout,
-    scenario: Scenario,
-    positions: np.ndarray,
-    velocities: np.ndarray,
-    coverage: Coverage,
-    frame: Frame,
-) -> np.ndarray:
-    """The global state vector (`StateLayout`), float32; absent robots and padding are zeros.
-    One copy of `build_state_batch`."""
-    cov = coverage
-    return build_state_batch(
-        layout,
-        EpisodeArrays.of(scenario, frame),
-        positions[None],
-        velocities[None],
-        cov.member[None],
-        cov.centroid[None],
-        cov.mass[None],
-        cov.cost[None],
-        log_mass=None if cov.log_mass is None else cov.log_mass[None],
-        log_cost=None if cov.log_cost is None else cov.log_cost[None],
-    )[0]
 
 
 def build_state_batch(

@@ -1,14 +1,15 @@
-"""Many copies of the environment stepped together: arrays with a leading batch axis.
+"""The environment's engine: E copies stepped together as arrays with a leading copy axis.
 
-`SupplyCoverageVectorEnv` runs E copies of `supply_env.env.SupplyCoverageParallelEnv` (fixed
-roster) as one object. Every step moves all copies, evaluates every copy's partitions in one
-compiled call (`supply_env.batch_coverage.evaluate_batch`) and builds every observation and
-reward with numpy over the batch (`supply_env.layouts.build_observations_batch`): there is no
-Python loop over copies or robots in a step, only over the copies whose episode just ended
-(their next scenario is drawn) and over distinct region shapes (the boundary projection).
+`SupplyCoverageVectorEnv` is the one implementation of the environment (fixed roster): every
+step moves all copies, hands over supply (with ``delivery``), evaluates every copy's
+partitions in one compiled call (`supply_env.batch_coverage.evaluate_batch`) and builds every
+observation, reward and info with numpy over the batch
+(`supply_env.layouts.build_observations_batch`). The PettingZoo `supply_env.env.
+SupplyCoverageParallelEnv` is a dict view of one copy without autoreset, and
+`supply_env.gym_env.SupplyCoverageEnv` a view of that.
 
-Copy ``e`` reset with ``seed + e`` produces the same observations, rewards, costs and positions
-as a ParallelEnv reset with ``seed + e``, bit for bit, episode after episode
+Copy ``e`` depends only on its own seed and actions: reset with ``seed + e`` it runs the
+episodes of a ParallelEnv reset with ``seed + e``, whatever E and the other copies are
 (``tests/test_vector_env.py``).
 
 Use::
@@ -19,12 +20,14 @@ Use::
     actions = np.random.default_rng(0).uniform(-1, 1, (64, venv.num_agents, 2))
     obs, rewards, terminations, truncations, info = venv.step(actions)
 
-Autoreset: gymnasium's same-step mode (`gymnasium.vector.AutoresetMode.SAME_STEP`, stated in
-``metadata["autoreset_mode"]``). In the step that ends a copy's episode, that copy is reset at
-once: the returned observation is the first of its next episode, and ``info["final_obs"]``,
-``info["final_info"]`` hold the ended episode's last observation and info (``info["_final_obs"]``
-marks which copies ended), so a learner can bootstrap from the final observation at a
-truncation. Rewards, terminations and truncations are those of the ending step.
+Autoreset (``autoreset=True``, the default): gymnasium's same-step mode
+(`gymnasium.vector.AutoresetMode.SAME_STEP`, stated in ``metadata["autoreset_mode"]``). In the
+step that ends a copy's episode, that copy is reset at once: the returned observation is the
+first of its next episode, and ``info["final_obs"]``, ``info["final_info"]`` hold the ended
+episode's last observation and info (``info["_final_obs"]`` marks which copies ended), so a
+learner can bootstrap from the final observation at a truncation. Rewards, terminations and
+truncations are those of the ending step. With ``autoreset=False`` an ended copy keeps its
+last state until the caller resets it with `reset_at` (as VMAS leaves it to the caller).
 """
 
 from __future__ import annotations
@@ -33,12 +36,13 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from gymnasium import logger, spaces
+from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 
 from supply_env.batch_coverage import BatchCoverage, ScenarioBatch, evaluate_batch
-from supply_env.env import SupplyCoverageParallelEnv
+from supply_env.delivery import all_met, deliver, with_quantities
+from supply_env.env_config import EnvSettings, reset_scenario
 from supply_env.layouts import EpisodeArrays, Frame, build_observations_batch, build_state_batch
 from supply_env.motion import keep_inside
 from supply_env.rewards import blended_cost
@@ -59,42 +63,50 @@ VECTOR_ENV_KWARGS = (
     "terminate_below_cost",
     "max_robots",
     "max_demands",
+    "delivery",
 )
 
 
 class SupplyCoverageVectorEnv:
-    """E copies of the fixed-roster ParallelEnv, stepped as arrays (see the module docstring).
+    """E copies of the fixed-roster environment, stepped as arrays (see the module docstring).
 
     Args:
         num_envs: E, the number of copies.
         num_threads: threads of the compiled coverage loop (default: numba's, i.e.
             ``NUMBA_NUM_THREADS`` or the number of cores).
+        autoreset: reset a copy in the step that ends its episode (default True); False
+            leaves it to `reset_at`.
         **env_kwargs: `supply_env.env.SupplyCoverageParallelEnv`'s arguments ``scenario``,
             ``max_cycles``, ``reward``, ``reward_transform``, ``num_neighbours``, ``tau``,
-            ``time_mode``, ``terminate_below_cost``, ``max_robots``, ``max_demands``, with the
-            same meaning and defaults (``roster`` is always ``"fixed"``).
+            ``time_mode``, ``terminate_below_cost``, ``max_robots``, ``max_demands``,
+            ``delivery``, with the same meaning and defaults (``roster`` is always ``"fixed"``).
 
     Arrays (N = ``num_agents``, the family's largest team; D = ``single_observation_space``'s
     size, with the presence flag last):
 
     - ``reset(seed=None, options=None) -> (obs, info)``: ``obs`` (E, N, D) float32. ``seed`` an
-      int gives copy e the seed ``seed + e`` (or a sequence of E seeds / None).
+      int gives copy e the seed ``seed + e`` (or a sequence of E seeds / None);
+      ``options={"scenario": Scenario}`` starts every copy on that scenario.
+    - ``reset_at(index, seed=None, scenario=None) -> (obs, info)``: reset copy ``index`` only.
     - ``step(actions) -> (obs, rewards, terminations, truncations, info)``: ``actions``
       (E, N, 2), a velocity per robot slot as a fraction of ``v_max`` (absent slots are
       accepted and ignored); ``rewards`` (E, N) float64 (0 for absent slots);
       ``terminations``, ``truncations`` (E, N) bool, equal across a copy's slots.
     - ``info``: ``"present"`` (E, N) bool, ``"cost"`` (E, N) each robot's ``J_i`` (0 when
-      absent), ``"team_cost"`` (E,) ``J``; after an episode end also ``"final_obs"`` (E, N, D),
-      ``"final_info"`` (the same three keys) and the masks ``"_final_obs"``, ``"_final_info"``
-      (E,) of the copies that ended (rows of the others repeat the current values).
-    - ``state() -> (E, S)`` float32, the ParallelEnv's `state` of every copy.
+      absent), ``"team_cost"`` (E,) ``J``; with ``delivery`` also ``"delivered"`` (E, N),
+      ``"team_delivered"`` and ``"demand_remaining"`` (E,); after an episode end (autoreset)
+      also ``"final_obs"`` (E, N, D), ``"final_info"`` (the same keys) and the masks
+      ``"_final_obs"``, ``"_final_info"`` (E,) of the copies that ended (rows of the others
+      repeat the current values).
+    - ``state() -> (E, S)`` float32, every copy's global state (`StateLayout`).
 
     Attributes in the style of ``gymnasium.vector.VectorEnv`` and VMAS: ``num_envs``,
     ``num_agents`` (= ``n_agents``, ``max_num_agents``), ``possible_agents``,
     ``single_observation_space``, ``single_action_space``, ``observation_space``,
     ``action_space`` (batched), ``state_space``, ``observation_layout``, ``state_layout``,
-    ``metadata["autoreset_mode"]``; and the true state: ``positions``, ``velocities``
-    (E, N, 2), ``present`` (E, N), ``coverage`` (`BatchCoverage`), ``scenarios``, ``num_steps``.
+    ``settings`` (`supply_env.env_config.EnvSettings`), ``metadata["autoreset_mode"]``; and
+    the true state: ``positions``, ``velocities`` (E, N, 2), ``present`` (E, N), ``coverage``
+    (`BatchCoverage`), ``scenarios``, ``num_steps``, ``np_randoms`` (each copy's generator).
     """
 
     metadata = {
@@ -104,7 +116,9 @@ class SupplyCoverageVectorEnv:
     }
     render_mode = None  # no rendering (gymnasium's VectorEnv and SB3 read this attribute)
 
-    def __init__(self, *, num_envs: int = 64, num_threads: int | None = None, **env_kwargs: Any) -> None:
+    def __init__(
+        self, *, num_envs: int = 64, num_threads: int | None = None, autoreset: bool = True, **env_kwargs: Any
+    ) -> None:
         check_kwargs(env_kwargs, VECTOR_ENV_KWARGS, "SupplyCoverageVectorEnv()")
         count = positive_int("num_envs", num_envs)
         assert count is not None  # (not allow_none)
@@ -112,31 +126,33 @@ class SupplyCoverageVectorEnv:
         if num_threads is not None:
             positive_int("num_threads", num_threads)
         self.num_threads = num_threads
-        # One ParallelEnv validates the arguments and defines spaces, layouts and the episode
-        # source; the vector env reproduces its step over the batch.
-        self._template = SupplyCoverageParallelEnv(roster="fixed", **env_kwargs)
-        template = self._template
-        self.possible_agents = list(template.possible_agents)
-        self.num_agents = self.n_agents = self.max_num_agents = len(self.possible_agents)
-        self.observation_layout = template.observation_layout
-        self.state_layout = template.state_layout
-        self.single_observation_space = template.observation_space(self.possible_agents[0])
-        self.single_action_space = template.action_space(self.possible_agents[0])
+        if not isinstance(autoreset, (bool, np.bool_)):
+            raise TypeError(f"autoreset must be a bool, got {autoreset!r}")
+        self.autoreset = bool(autoreset)
+        self.settings = settings = EnvSettings.create(**env_kwargs)
+        self.num_agents = self.n_agents = self.max_num_agents = settings.max_robots
+        self.possible_agents = [f"robot_{i}" for i in range(self.num_agents)]
+        self.observation_layout = settings.observation_layout
+        self.state_layout = settings.state_layout
+        obs_low, obs_high = self.observation_layout.bounds()
+        self.single_observation_space = spaces.Box(obs_low, obs_high, dtype=np.float32)
+        self.single_action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         e, n, d = self.num_envs, self.num_agents, self.observation_layout.size
-        low, high = self.single_observation_space.low, self.single_observation_space.high
         self.observation_space = spaces.Box(
-            np.broadcast_to(low, (e, n, d)), np.broadcast_to(high, (e, n, d)), dtype=np.float32
+            np.broadcast_to(obs_low, (e, n, d)), np.broadcast_to(obs_high, (e, n, d)), dtype=np.float32
         )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(e, n, 2), dtype=np.float64)
-        self.state_space = template.state_space
-        self.tau = template.tau
-        self.max_cycles = template.max_cycles
-        self.reward = template.reward
-        self.reward_transform = template.reward_transform
-        self.terminate_below_cost = template.terminate_below_cost
-        self.time_mode = template.time_mode
+        state_low, state_high = self.state_layout.bounds()
+        self.state_space = spaces.Box(state_low, state_high, dtype=np.float32)
+        self.tau = settings.tau
+        self.max_cycles = settings.max_cycles
+        self.reward = settings.reward
+        self.reward_transform = settings.reward_transform
+        self.terminate_below_cost = settings.terminate_below_cost
+        self.time_mode = settings.time_mode
+        self.delivery = settings.delivery
 
-        self._rngs: list[np.random.Generator | None] = [None] * e
+        self.np_randoms: list[np.random.Generator | None] = [None] * e
         self._batch: ScenarioBatch | None = None
         self._episode = EpisodeArrays.empty(
             e, n, self.observation_layout.num_demand_slots, self.observation_layout.num_resources
@@ -145,6 +161,8 @@ class SupplyCoverageVectorEnv:
         self._velocities = np.zeros((e, n, 2))
         self._dt = np.ones(e)
         self._steps = np.zeros(e, dtype=np.int64)
+        self._given = np.zeros((e, n))  # units each robot handed over in the last step (delivery)
+        self._team_given = np.zeros(e)
         self._region_group = np.zeros(e, dtype=np.int64)
         self._region_ids: dict[bytes, int] = {}
         self._region_scenario: list[Scenario] = []
@@ -156,19 +174,28 @@ class SupplyCoverageVectorEnv:
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset every copy; returns ``(obs (E, N, D), info)``."""
         seeds = self._seeds(seed)
-        if options:
-            logger.warn(f"reset() ignores options {sorted(options)}")
-        for e, s in enumerate(seeds):
-            if s is not None or self._rngs[e] is None:
-                self._rngs[e], _ = seeding.np_random(s)
-        scenarios = [self._draw(e) for e in range(self.num_envs)]
-        if self._batch is None:
-            self._batch = ScenarioBatch(
-                scenarios, max_robots=self.num_agents, max_demands=self.observation_layout.num_demand_slots
-            )
-        for e, sc in enumerate(scenarios):
-            self._start_episode(e, sc)
-        self._coverage = self._evaluate(self._batch, self._positions)
+        scenario = reset_scenario(options)
+        self._reset_copies(np.arange(self.num_envs), seeds, scenario)
+        return self._observations(), self._info()
+
+    def reset_at(
+        self, index: int, seed: int | None = None, scenario: Scenario | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset copy ``index`` only (seeded with ``seed`` if given, on ``scenario`` if given,
+        else on the next draw of its generator); returns every copy's ``(obs, info)``.
+
+        With E > 1 the first reset must be `reset` (every copy needs a scenario)."""
+        if isinstance(index, (bool, np.bool_)) or not isinstance(index, (int, np.integer)):
+            raise TypeError(f"index must be an int, got {index!r}")
+        if not 0 <= index < self.num_envs:
+            raise ValueError(f"index must lie in [0, {self.num_envs}), got {index}")
+        if seed is not None and (isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer))):
+            raise TypeError(f"seed must be an int or None, got {seed!r}")
+        if scenario is not None and not isinstance(scenario, Scenario):
+            raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+        if self._coverage is None and self.num_envs > 1:
+            raise RuntimeError("reset_at() called before reset(); reset every copy first")
+        self._reset_copies(np.array([int(index)]), [seed], scenario)
         return self._observations(), self._info()
 
     def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
@@ -183,25 +210,26 @@ class SupplyCoverageVectorEnv:
         proposed = previous + self._dt[:, None, None] * commanded
         self._positions = self._keep_inside(proposed, present)
         self._velocities = (self._positions - previous) / self._dt[:, None, None]
+        met = self._deliver()
         self._steps += 1
         cov = self._coverage = self._evaluate(self._batch, self._positions)
         team = cov.total_cost
         assert cov.log_cost is not None  # every BatchCoverage from evaluate_batch has it
-        # (E, N): the ParallelEnv's reward arithmetic (`supply_env.rewards`), over the batch
+        # (E, N): -(w J_i + (1 - w) J), or log1p of it (`supply_env.rewards`)
+        ratio = self.settings.local_ratio
         blended = blended_cost(
-            cov.cost,
-            team,
-            cov.log_cost,
-            cov.log_total_cost,
-            cov.member,
-            self._template._local_ratio,
-            self.reward_transform,
+            cov.cost, team, cov.log_cost, cov.log_total_cost, cov.member, ratio, self.reward_transform
         )
+        if self.delivery is not None and self.delivery.reward_weight > 0:  # the documented delivery term
+            given = ratio * self._given + (1.0 - ratio) * self._team_given[:, None]
+            blended = blended - self.delivery.reward_weight * given
         rewards = np.where(present, -blended, 0.0)
         if self.terminate_below_cost is None:
             terminated = np.zeros(self.num_envs, dtype=bool)
         else:
             terminated = team <= self.terminate_below_cost
+        if self.delivery is not None and self.delivery.terminate_when_met:
+            terminated = terminated | met
         if self.max_cycles is None:
             truncated = np.zeros(self.num_envs, dtype=bool)
         else:
@@ -211,7 +239,7 @@ class SupplyCoverageVectorEnv:
         terminations = np.broadcast_to(terminated[:, None], shape).copy()
         truncations = np.broadcast_to(truncated[:, None], shape).copy()
         ended = terminated | truncated
-        if np.any(ended):
+        if self.autoreset and np.any(ended):
             observations, info = self._autoreset(np.flatnonzero(ended), observations, info)
         return observations, rewards, terminations, truncations, info
 
@@ -278,7 +306,7 @@ class SupplyCoverageVectorEnv:
 
     @property
     def scenarios(self) -> list[Scenario]:
-        """Each copy's current `Scenario`."""
+        """Each copy's current `Scenario` (with ``delivery``, the quantities that remain)."""
         if self._batch is None:
             raise RuntimeError("no scenarios before reset()")
         return list(self._batch.scenarios)
@@ -289,7 +317,7 @@ class SupplyCoverageVectorEnv:
         return _readonly(self._steps)
 
     def __repr__(self) -> str:
-        return f"SupplyCoverageVectorEnv(num_envs={self.num_envs}, scenario={self._template._source.label!r})"
+        return f"SupplyCoverageVectorEnv(num_envs={self.num_envs}, scenario={self.settings.source.label!r})"
 
     # --- internals ---------------------------------------------------------------------------
     def _seeds(self, seed) -> list[int | None]:
@@ -303,30 +331,82 @@ class SupplyCoverageVectorEnv:
             return list(seed)
         raise TypeError(f"seed must be an int, a sequence of {self.num_envs} ints or None, got {seed!r}")
 
+    def _reset_copies(self, copies: np.ndarray, seeds: Sequence[int | None], scenario: Scenario | None) -> None:
+        """Start the next episode of ``copies`` (seeding those given a seed) and evaluate them."""
+        for e, s in zip(copies, seeds):
+            if s is not None or self.np_randoms[e] is None:
+                self.np_randoms[e], _ = seeding.np_random(s)
+        if scenario is not None:
+            self.settings.check_fits(scenario)
+        scenarios = [self._draw(e) if scenario is None else scenario for e in copies]
+        if self._batch is None:  # the first reset: every copy (reset_at refuses otherwise)
+            self._batch = ScenarioBatch(
+                scenarios, max_robots=self.num_agents, max_demands=self.observation_layout.num_demand_slots
+            )
+        for e, sc in zip(copies, scenarios):
+            self._start_episode(e, sc)
+        if len(copies) == self.num_envs:
+            self._coverage = self._evaluate(self._batch, self._positions)
+        else:
+            assert self._coverage is not None  # reset_at needs a first reset when E > 1
+            fresh = self._evaluate(self._batch.take(copies), self._positions[copies])
+            self._coverage = _scatter(self._coverage, fresh, copies)
+
     def _draw(self, e: int) -> Scenario:
-        rng = self._rngs[e]
-        assert rng is not None  # seeded by reset
-        scenario = self._template._source.draw(rng)
-        if not isinstance(scenario, Scenario):
-            raise TypeError(f"scenario callable must return a Scenario, got {type(scenario).__name__}")
-        self._template._check_fits(scenario)
-        return scenario
+        rng = self.np_randoms[e]
+        assert rng is not None  # seeded by _reset_copies
+        return self.settings.draw(rng)
 
     def _start_episode(self, e: int, scenario: Scenario) -> None:
         n = scenario.num_robots
-        assert self._batch is not None  # built by the first reset
-        self._batch.set(e, scenario)
-        self._episode.set(e, scenario, Frame.of(scenario))
+        self._hold(e, scenario)
         self._positions[e] = 0.0
         self._positions[e, :n] = scenario.positions
         self._velocities[e] = 0.0
         self._dt[e] = scenario.dt
         self._steps[e] = 0
+        self._given[e] = 0.0
+        self._team_given[e] = 0.0
         key = scenario.region.tobytes()
         if key not in self._region_ids:
             self._region_ids[key] = len(self._region_scenario)
             self._region_scenario.append(scenario)
         self._region_group[e] = self._region_ids[key]
+
+    def _hold(self, e: int, scenario: Scenario) -> None:
+        """Copy ``e``'s arrays hold ``scenario`` (its region may need wider vertex padding)."""
+        assert self._batch is not None  # built by the first reset
+        if len(scenario.region) > self._batch.max_vertices:
+            held = list(self._batch.scenarios)
+            held[e] = scenario
+            self._batch = ScenarioBatch(
+                held,
+                max_robots=self.num_agents,
+                max_demands=self.observation_layout.num_demand_slots,
+                max_vertices=len(scenario.region),
+            )
+        else:
+            self._batch.set(e, scenario)
+        self._episode.set(e, scenario, Frame.of(scenario))
+
+    def _deliver(self) -> np.ndarray:
+        """With ``delivery``: every copy hands over supply at its new positions and keeps what
+        remains as its scenario. Returns (E,) bool, every demand of the copy met."""
+        met = np.zeros(self.num_envs, dtype=bool)
+        if self.delivery is None:
+            return met
+        assert self._batch is not None  # built by reset
+        for e, scenario in enumerate(self._batch.scenarios):
+            n = scenario.num_robots
+            handover = deliver(scenario, self._positions[e, :n], self.delivery)
+            scenario = with_quantities(scenario, handover)
+            self._hold(e, scenario)
+            given = handover.given.sum(axis=1)
+            self._given[e] = 0.0
+            self._given[e, :n] = given
+            self._team_given[e] = given.sum()
+            met[e] = all_met(scenario)
+        return met
 
     def _evaluate(self, batch: ScenarioBatch, positions: np.ndarray) -> BatchCoverage:
         return evaluate_batch(batch, positions, tau=self.tau, num_threads=self.num_threads)
@@ -357,7 +437,7 @@ class SupplyCoverageVectorEnv:
         if np.any(bad):
             e, i = np.argwhere(bad)[0]
             raise ValueError(f"action of copy {e}, robot_{i} must be finite, got {out[e, i].tolist()}")
-        # as SupplyCoverageParallelEnv: scale onto the unit disk only where needed
+        # Scale onto the unit disk only where needed, so in-disk actions pass through bit-exact.
         norm = np.hypot(out[..., 0], out[..., 1])
         over = norm > 1.0
         out[over] /= norm[over, None]
@@ -383,19 +463,21 @@ class SupplyCoverageVectorEnv:
     def _info(self) -> dict[str, Any]:
         present, cov = self.present, self._coverage
         assert cov is not None
-        return {
+        info = {
             "present": present,
             "cost": np.where(present, cov.cost.sum(axis=1), 0.0),
             "team_cost": cov.total_cost.copy(),
         }
+        if self.delivery is not None:
+            assert self._batch is not None  # built by reset
+            info["delivered"] = self._given.copy()
+            info["team_delivered"] = self._team_given.copy()
+            info["demand_remaining"] = np.array([float(sc.demands.sum()) for sc in self._batch.scenarios])
+        return info
 
     def _autoreset(self, ended: np.ndarray, observations: np.ndarray, info: dict[str, Any]):
         """Same-step autoreset of the copies ``ended``: their next episode starts now."""
-        for e in ended:
-            self._start_episode(e, self._draw(e))
-        assert self._batch is not None and self._coverage is not None
-        fresh = self._evaluate(self._batch.take(ended), self._positions[ended])
-        self._coverage = _scatter(self._coverage, fresh, ended)
+        self._reset_copies(ended, [None] * len(ended), None)
         mask = np.zeros(self.num_envs, dtype=bool)
         mask[ended] = True
         new_info = self._info()
@@ -435,6 +517,6 @@ def vector_env(scenario: Any = "paper1", num_envs: int = 64, **env_kwargs: Any) 
     """E = ``num_envs`` copies of the environment as one `SupplyCoverageVectorEnv`.
 
     ``env_kwargs`` are the ParallelEnv's (`supply_env.env.SupplyCoverageParallelEnv`) plus
-    ``num_threads``; the roster is always fixed.
+    ``num_threads`` and ``autoreset``; the roster is always fixed.
     """
     return SupplyCoverageVectorEnv(scenario=scenario, num_envs=num_envs, **env_kwargs)

@@ -116,7 +116,7 @@ def test_gym_view_joint_observation_stacks_the_robots(roster):
     par = env.parallel_env
     assert per_robot.shape == (15, par.observation_layout.size)
     assert obs.size == 15 * (par.observation_layout.size + (roster == "variable"))
-    obs_par = par._observations()
+    obs_par, _ = SupplyCoverageParallelEnv(roster=roster).reset(seed=8)  # the same draw
     for i, agent in enumerate(par.present_agents):
         np.testing.assert_array_equal(per_robot[i], obs_par[agent])
 
