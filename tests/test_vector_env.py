@@ -1,4 +1,8 @@
-"""The vector env is E fixed-roster ParallelEnvs, bit for bit, through autoresets."""
+"""The vector env is the engine: its copies are independent, and the ParallelEnv is a view of one.
+
+A ParallelEnv reset with ``seed + e`` runs the episodes of copy e of a vector env reset with
+``seed`` (bit for bit, through autoresets), and copy e does not depend on E or on the other
+copies' actions."""
 
 from __future__ import annotations
 
@@ -7,6 +11,7 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import supply_env
+from supply_env import scenarios
 from supply_env.env import SupplyCoverageParallelEnv
 from supply_env.vector import SupplyCoverageVectorEnv
 
@@ -148,3 +153,106 @@ def test_hardware_arena_copies_equal_parallel_envs():
     # the 9 m x 3 m arena: evaluate_batch hands these copies to coverage.evaluate (pre-split)
     _, episodes = _assert_same_as_parallel_envs("hardware1", 2, 4, seed=3, max_cycles=3)
     assert episodes == 2
+
+
+def _rollout(venv, seeds, actions):
+    """Every array a vector env returns over ``actions`` (T, E, N, 2) from ``reset(seed=seeds)``."""
+    obs, info = venv.reset(seed=seeds)
+    out = [[obs, info["cost"], info["team_cost"]]]
+    for a in actions:
+        obs, rewards, terms, truncs, info = venv.step(a)
+        final = info.get("final_obs", obs)
+        out.append([obs, final, rewards, terms, truncs, info["cost"], info["team_cost"], venv.state()])
+    return out
+
+
+@pytest.mark.parametrize("scenario, kwargs", [("paper1", {"max_cycles": 4}), ("paper2", {"delivery": True})])
+def test_copy_does_not_depend_on_the_number_or_the_actions_of_other_copies(scenario, kwargs):
+    """Copy e of an E-copy env equals a one-copy env with copy e's seed and actions, while the
+    other copies take other actions (through autoresets: paper 1 ends every 4 steps)."""
+    rng = np.random.default_rng(1)
+    num_envs, steps, seeds = 3, 9, [21, 4, 13]
+    wide = supply_env.vector_env(scenario=scenario, num_envs=num_envs, **kwargs)
+    n = wide.num_agents
+    actions = rng.uniform(-1.5, 1.5, (steps, num_envs, n, 2))
+    together = _rollout(wide, seeds, actions)
+    for e in range(num_envs):
+        other = actions.copy()
+        other[:, [c for c in range(num_envs) if c != e]] = rng.uniform(-1, 1, (steps, num_envs - 1, n, 2))
+        mixed = _rollout(supply_env.vector_env(scenario=scenario, num_envs=num_envs, **kwargs), seeds, other)
+        alone = _rollout(
+            supply_env.vector_env(scenario=scenario, num_envs=1, **kwargs), [seeds[e]], actions[:, e : e + 1]
+        )
+        for t, (row, row_mixed, row_alone) in enumerate(zip(together, mixed, alone)):
+            for a, b, c in zip(row, row_mixed, row_alone):
+                assert np.array_equal(a[e], b[e]) and np.array_equal(a[e], c[0]), (e, t)
+
+
+def test_delivery_copies_equal_parallel_envs():
+    """With delivery the engine hands over supply per copy: a ParallelEnv with the copy's seed
+    gets the same rewards, infos and remaining demands."""
+    kwargs = {"delivery": {"radius": 0.5, "rate": 40.0, "reward_weight": 0.1}, "max_cycles": 8}
+    venv = supply_env.vector_env(scenario="paper2", num_envs=2, **kwargs)
+    envs = [SupplyCoverageParallelEnv(scenario="paper2", **kwargs) for _ in range(2)]
+    _, info = venv.reset(seed=3)
+    for e, env in enumerate(envs):
+        env.reset(seed=3 + e)
+    rng = np.random.default_rng(3)
+    delivered = 0.0
+    for _ in range(6):
+        actions = rng.uniform(-1, 1, (2, venv.num_agents, 2))
+        _, rewards, _, _, info = venv.step(actions)
+        for e, env in enumerate(envs):
+            agents = env.possible_agents
+            _, r, _, _, inf = env.step({a: actions[e, i] for i, a in enumerate(env.present_agents)})
+            assert np.array_equal(rewards[e], [r[a] for a in agents])
+            assert np.array_equal(info["delivered"][e], [inf[a]["delivered"] for a in agents])
+            assert info["team_delivered"][e] == inf[agents[0]]["team_delivered"]
+            assert info["demand_remaining"][e] == inf[agents[0]]["demand_remaining"]
+            assert np.array_equal(venv.scenarios[e].demands, env.scenario.demands)
+        delivered += float(info["team_delivered"].sum())
+    assert delivered > 0.0  # the test drives some handover
+
+
+def test_reset_at_resets_one_copy_and_leaves_the_others():
+    venv = supply_env.vector_env(scenario="paper1", num_envs=3, max_cycles=50)
+    with pytest.raises(RuntimeError, match="before reset"):
+        venv.reset_at(1, seed=0)
+    venv.reset(seed=[10, 11, 12])
+    venv.step(np.full((3, venv.num_agents, 2), 0.5))
+    before_obs = venv.step(np.full((3, venv.num_agents, 2), 0.5))[0]
+    before_positions = np.array(venv.positions)
+    obs, info = venv.reset_at(1, seed=99)
+    fresh, fresh_info = supply_env.vector_env(scenario="paper1", num_envs=1, max_cycles=50).reset(seed=99)
+    assert np.array_equal(obs[1], fresh[0]) and np.array_equal(info["cost"][1], fresh_info["cost"][0])
+    assert list(venv.num_steps) == [2, 0, 2]
+    for e in (0, 2):
+        assert np.array_equal(obs[e], before_obs[e]) and np.array_equal(venv.positions[e], before_positions[e])
+    for bad, error in ((3, ValueError), (-1, ValueError), (1.0, TypeError), (True, TypeError)):
+        with pytest.raises(error, match="index must"):
+            venv.reset_at(bad)
+
+
+def test_without_autoreset_an_ended_copy_waits_for_reset_at():
+    venv = supply_env.vector_env(scenario="paper2", num_envs=2, max_cycles=2, autoreset=False)
+    venv.reset(seed=0)
+    zeros = np.zeros((2, venv.num_agents, 2))
+    venv.step(zeros)
+    obs, _, _, truncs, info = venv.step(zeros)
+    assert np.all(truncs) and "final_obs" not in info and list(venv.num_steps) == [2, 2]
+    ended = np.array(obs)
+    obs, _ = venv.reset_at(0)
+    assert list(venv.num_steps) == [0, 2] and np.array_equal(obs[1], ended[1])
+    with pytest.raises(TypeError, match="autoreset must be a bool"):
+        supply_env.vector_env(autoreset="no")
+
+
+def test_reset_option_scenario_starts_every_copy_on_it():
+    sc = scenarios.paper(2, seed=8)
+    venv = supply_env.vector_env(scenario="paper2", num_envs=2)
+    obs, _ = venv.reset(seed=0, options={"scenario": sc})
+    assert all(s is sc for s in venv.scenarios) and np.array_equal(obs[0], obs[1])
+    with pytest.raises(ValueError, match="did you mean 'scenario'"):
+        venv.reset(options={"scenarios": sc})
+    with pytest.raises(TypeError, match="must be a Scenario"):
+        venv.reset(options={"scenario": "paper2"})
