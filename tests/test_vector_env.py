@@ -256,3 +256,27 @@ def test_reset_option_scenario_starts_every_copy_on_it():
         venv.reset(options={"scenarios": sc})
     with pytest.raises(TypeError, match="must be a Scenario"):
         venv.reset(options={"scenario": "paper2"})
+
+
+def test_a_reset_scenario_with_more_region_vertices_widens_the_padding():
+    """The engine pads regions to the first reset's vertex count (at least 8); a later
+    scenario with a 12-gon region (it contains the paper's square) still runs, and equals a
+    ParallelEnv started on it directly."""
+    sc = scenarios.paper(2, seed=0)
+    angles = 2 * np.pi * np.arange(12) / 12
+    wide = sc.replace(region=1.6 * np.stack([np.cos(angles), np.sin(angles)], axis=1))
+    env = SupplyCoverageParallelEnv(scenario="paper2")
+    env.reset(seed=0)
+    obs, _ = env.reset(options={"scenario": wide})
+    padding = {"max_robots": env.engine.settings.max_robots, "max_demands": env.engine.settings.max_demands}
+    fresh = SupplyCoverageParallelEnv(scenario=wide, **padding)
+    obs_fresh, _ = fresh.reset(seed=0)
+    assert env.engine.scenario_batch.max_vertices == 12
+    actions = {a: np.array([0.3, -0.2]) for a in env.present_agents}
+    for a in obs:
+        assert np.array_equal(obs[a], obs_fresh[a])
+    step, step_fresh = env.step(actions), fresh.step(actions)
+    for got, want in zip(step, step_fresh):
+        assert got.keys() == want.keys()
+        for a in got:
+            assert np.array_equal(got[a], want[a]) if isinstance(got[a], np.ndarray) else got[a] == want[a]
