@@ -74,6 +74,10 @@ ROSTERS = ("fixed", "variable")
 class SupplyCoverageParallelEnv(ParallelEnv):
     """Heterogeneous robots carrying K resource types deploy to M demand locations.
 
+    A dict view of one copy of `supply_env.vector.SupplyCoverageVectorEnv` without autoreset
+    (``engine``): the dynamics, rewards, observations and infos below are the engine's; this
+    class names the agents, applies the roster, parses reset options and renders.
+
     ## Description
 
     Coffey & Pierson, "Heterogeneous Coverage and Multi-Resource Allocation in
