@@ -20,7 +20,9 @@ Resets follow TorchRL's convention: a step that ends a copy's episode returns th
 last observation with ``done``, and the copy starts its next episode at the next
 ``reset`` (``step_and_maybe_reset`` and collectors pass ``"_reset"`` for the ended copies).
 The vector env has already drawn that next episode (same-step autoreset, from the copy's own
-generator), so a partial reset only hands out its first observation: copy e follows
+generator), so a partial reset only hands out its first observation; a copy asked to
+restart mid-episode starts its next episode then (`SupplyCoverageVectorEnv.reset_at`, the
+next draw of its generator). Copy e follows
 ``SupplyCoverageParallelEnv(roster="fixed")`` reset with ``seed + e`` and then unseeded,
 episode after episode, bit for bit in its float32 observations (``tests/test_torchrl_env.py``).
 A reset without ``"_reset"`` resets every copy (with the seed of `set_seed`, if one was set).
@@ -127,12 +129,8 @@ class SupplyCoverageTorchRLEnv(EnvBase):
             self._current = (obs, info)
             self._pending[:] = False
         else:
-            early = mask & ~self._pending
-            if np.any(early):
-                raise ValueError(
-                    f"_reset asks to restart copies {np.flatnonzero(early).tolist()} mid-episode; the batched env "
-                    "resets a copy when its episode ends (reset without '_reset' restarts every copy)"
-                )
+            for e in np.flatnonzero(mask & ~self._pending):  # a running copy: its next episode now
+                self._current = self.venv.reset_at(int(e))
             self._pending &= ~mask
         obs, info = self._current
         zeros = np.zeros((self.venv.num_envs, 1), dtype=bool)

@@ -52,13 +52,24 @@ def test_steps_equal_the_vector_env_across_episode_ends():
     assert len(sizes) > 1  # variable teams across resets
 
 
-def test_restarting_a_running_copy_is_refused():
-    env = torchrl_env("paper2", num_envs=2, max_cycles=5, tau=32.0)
+def test_restarting_a_running_copy_starts_its_next_episode():
+    """A "_reset" of a running copy resets that copy only (`reset_at`): it then holds the next
+    episode of its generator, as a ParallelEnv reset without a seed, and the other copy runs on."""
+    kwargs = dict(scenario="paper2", num_envs=2, max_cycles=5, tau=32.0)
+    env = torchrl_env(**kwargs)
+    env.set_seed(3)
     td = env.reset()
-    td.set(("robot", "action"), torch.zeros(2, env.num_agents, 2))
+    td.set(("robot", "action"), torch.full((2, env.num_agents, 2), 0.4))
     td = env.step(td)["next"]
+    running = td["robot", "observation"].numpy()[1].copy()
     td.set("_reset", torch.tensor([[True], [False]]))
-    with pytest.raises(ValueError, match=r"restart copies \[0\] mid-episode"):
-        env.reset(td)
+    td = env.reset(td)
+    par = supply_env.parallel_env(scenario="paper2", max_cycles=5, tau=32.0)
+    par.reset(seed=3)
+    obs, _ = par.reset()  # the next draw of copy 0's generator
+    want = np.stack([obs[a] for a in par.possible_agents])
+    np.testing.assert_array_equal(td["robot", "observation"].numpy()[0], want)
+    np.testing.assert_array_equal(td["robot", "observation"].numpy()[1], running)
+    assert list(env.venv.num_steps) == [0, 1]
     with pytest.raises(TypeError, match="venv must be a SupplyCoverageVectorEnv"):
         SupplyCoverageTorchRLEnv("paper2")  # type: ignore[arg-type]
