@@ -32,6 +32,7 @@ last state until the caller resets it with `reset_at` (as VMAS leaves it to the 
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -51,20 +52,9 @@ from supply_env.validation import check_kwargs, positive_int
 
 __all__ = ["SupplyCoverageVectorEnv", "vector_env", "VECTOR_ENV_KWARGS"]
 
-#: The ParallelEnv arguments a vector env takes (roster is always "fixed", no rendering).
-VECTOR_ENV_KWARGS = (
-    "scenario",
-    "max_cycles",
-    "reward",
-    "reward_transform",
-    "num_neighbours",
-    "tau",
-    "time_mode",
-    "terminate_below_cost",
-    "max_robots",
-    "max_demands",
-    "delivery",
-)
+#: The ParallelEnv arguments a vector env takes (roster is always "fixed", no rendering): those
+#: of `EnvSettings.create`.
+VECTOR_ENV_KWARGS = tuple(inspect.signature(EnvSettings.create).parameters)
 
 
 class SupplyCoverageVectorEnv:
