@@ -509,6 +509,29 @@ def test_calls_before_reset_fail_clearly():
             call()
 
 
+@pytest.mark.parametrize("scenario", ["paper1", "hardware1"])
+def test_the_env_is_a_view_of_a_one_copy_engine(scenario):
+    """The env holds a one-copy vector env without autoreset; its positions, state and
+    `coverage` (evaluated with the cell polygons when read) are the engine's copy 0, the latter
+    bit for bit (hardware1: the large-arena path)."""
+    env = parallel_env(scenario=scenario, max_cycles=3)
+    engine = env.engine
+    assert engine.num_envs == 1 and not engine.autoreset
+    env.reset(seed=2)
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        n, m = env.scenario.num_robots, env.scenario.num_demands
+        cov, batch = env.coverage, engine.coverage
+        assert env.coverage is cov and len(cov.cells) == m  # one evaluation per step, when read
+        for name in ("member", "mass", "centroid", "cost", "degenerate", "num_points", "log_mass", "log_cost"):
+            assert np.array_equal(getattr(cov, name), getattr(batch, name)[0, :m, :n]), name
+        assert np.array_equal(cov.neighbours, batch.neighbours[0, :m, :n, :n])
+        assert cov.total_cost == batch.total_cost[0] and cov.log_total_cost == batch.log_total_cost[0]
+        assert np.array_equal(env.positions, engine.positions[0, :n]) and np.array_equal(env.state(), engine.state()[0])
+        env.step({a: rng.uniform(-1, 1, 2) for a in env.present_agents})
+    assert env.agents == [] and engine.num_steps[0] == 3  # ended, not reset by the engine
+
+
 # --- roster: fixed (every possible robot an agent) against variable ---------------------------
 @pytest.mark.parametrize("seed", [0, 1])
 def test_fixed_roster_matches_variable_roster_for_present_robots(seed):
