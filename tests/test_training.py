@@ -391,15 +391,6 @@ def test_log_cost_reward_transforms_the_raw_cost_and_keeps_info():
 # --------------------------------------------------------------------------------------------
 # configuration
 # --------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("cls", [config_mod.TrainConfig, config_mod.EvalConfig])
-def test_every_config_field_has_a_docstring(cls):
-    import dataclasses
-
-    docs = config_mod.field_docs(cls)
-    assert {f.name for f in dataclasses.fields(cls)} == set(docs)
-    assert all(docs.values())
-
-
 def test_config_layers_and_errors(tmp_path):
     from supply_env.training.train import parse_args
 
@@ -423,7 +414,7 @@ def test_config_layers_and_errors(tmp_path):
     assert cfg.n_envs == 3 and cfg.net_arch == [32, 16] and cfg.env_kwargs == {"N": 2} and cfg.target_kl is None
     with pytest.raises(config_mod.ConfigError, match=r"TrainConfig\.gamma .*1\.5"):
         parse_args(["--gamma", "1.5"])
-    with pytest.raises(config_mod.ConfigError, match=r"TrainConfig\.n_steps must be of type int, got 'many'"):
+    with pytest.raises(config_mod.ConfigError, match=r"--n-steps: invalid literal for int\(\) with base 10: 'many'"):
         parse_args(["--n-steps", "many"])
     bad = tmp_path / "bad.yml"
     bad.write_text("paper1:\n  learning_rat: 1.0e-3\n")

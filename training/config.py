@@ -11,29 +11,30 @@ exact command line (``command.txt``), so a run can be regenerated. Hyperparamete
 YAML scalars and lists only, never ``eval``. Every value is type-checked and range-checked;
 an error names the field and the offending value.
 
-Command-line flags are generated from the dataclass fields (``--total-timesteps 1000`` or
-``--total_timesteps 1000``), and ``--help`` shows the docstring written under each field.
+Command-line flags are the dataclass fields, parsed by tyro (`supply_env.flags`):
+``--total-timesteps 1000`` or ``--total_timesteps 1000``, and ``--help`` shows the docstring
+written under each field with the value it takes. YAML values are read by the same parser.
 """
 
 from __future__ import annotations
 
-import argparse
-import ast
 import dataclasses
-import inspect
 import json
-import textwrap
-import types
 import typing
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import yaml
 
+from supply_env.flags import ConfigError, Flag, JsonDict, optional_value
+from supply_env.flags import parse as parse_flags
 from supply_env.scenario_files import is_scenario_file, load_scenario
+
+__all__ = ["ConfigError", "EvalConfig", "TrainConfig", "parse", "from_mapping", "load_hyperparams"]
 
 SUPPLY_SCENARIOS = ("paper1", "paper2", "hardware1", "hardware2")
 """Named scenarios of ``supply_env.parallel_env``."""
@@ -55,7 +56,8 @@ TRAINING_REWARDS = ("neighbourhood", "difference")
 """Reward costs computed by the training wrappers (training/shaping.py), not the env."""
 
 COST_TRANSFORMS = ("log", "log_delta", "none")
-"""Values of TrainConfig.cost_transform."""
+"""Values of TrainConfig.cost_transform (the one list; the wrappers that implement each name
+check their own subset)."""
 
 OBS_FEATURES = ("none", "centroid")
 """Values of TrainConfig.obs_features (training/shaping.py)."""
@@ -63,15 +65,12 @@ OBS_FEATURES = ("none", "centroid")
 VEC_ENVS = ("auto", "batched", "loop")
 """SB3 adapters of ``supply-env train`` (TrainConfig.vec_env)."""
 
-BACKENDS = ("sb3", "rllib")
-"""Training libraries of ``supply-env train --backend``."""
+TRAINING_BACKENDS = ("sb3", "rllib")
+"""Training libraries of ``supply-env train --backend`` (not the QP solvers of
+`supply_env.controllers.BACKENDS`)."""
 
 ACTIVATIONS = ("tanh", "relu", "elu")
 """Names of the hidden-layer activations (mapped to ``torch.nn`` classes in ``train.py``)."""
-
-
-class ConfigError(ValueError):
-    """A configuration value is missing, unknown, of the wrong type or out of range."""
 
 
 @dataclass
@@ -89,7 +88,7 @@ class TrainConfig:
     """Reward from that cost: "log" (-log(cost + log_eps), see envs.LogCostReward), "log_delta" (log(C_t + log_eps) - log(C_t+1 + log_eps), the one-step improvement; team or neighbourhood cost) or "none" (the env's reward as is)."""
     log_eps: float = 1e-5
     """Floor inside the log of cost_transform="log"."""
-    env_kwargs: dict = field(default_factory=dict)
+    env_kwargs: JsonDict = field(default_factory=dict)
     """Further keyword arguments of supply_env.parallel_env (JSON on the command line), e.g. {"reward_transform": "log"}."""
     obs_features: str = "none"
     """Features appended to each robot's observation (training/shaping.py): "none" (the env's layout) or "centroid"; saved in model.json so evaluation rebuilds the layout."""
@@ -115,13 +114,13 @@ class TrainConfig:
     """Episodes of the periodic evaluation (the same seeded scenarios every time)."""
     eval_seed: int = 20_000
     """Periodic-evaluation episode e is reset with eval_seed + e (disjoint from training seeds and from evaluate's 10000+)."""
-    resume: str | None = None
-    """Continue an interrupted run exactly: "auto" (the run folder <out_dir>/<run_name>; a new run if it does not exist yet), a run folder, or one of its checkpoints/ppo_<t>.zip. The run keeps its config.yaml (only total_timesteps, progress_bar and verbose may change) and appends to its logs; "auto" and a folder pick the latest complete checkpoint."""
-    overwrite: bool = False
+    resume: Annotated[str | None, optional_value("auto")] = None
+    """Continue an interrupted run exactly: "auto" (also --resume alone; the run folder <out_dir>/<run_name>; a new run if it does not exist yet), a run folder, or one of its checkpoints/ppo_<t>.zip. The run keeps its config.yaml (only total_timesteps, progress_bar and verbose may change) and appends to its logs; "auto" and a folder pick the latest complete checkpoint."""
+    overwrite: Flag = False
     """Delete an existing run folder of the same name and start again (without it, an existing folder is an error)."""
-    progress_bar: bool = True
+    progress_bar: Flag = True
     """Show a tqdm/rich progress bar."""
-    tensorboard: bool = True
+    tensorboard: Flag = True
     """Write TensorBoard event files into <run>/tb."""
     torch_threads: int = 1
     """torch.set_num_threads; 1 is fastest for small MLPs on a shared CPU."""
@@ -185,15 +184,15 @@ class TrainConfig:
     """Gradient clipping norm."""
     target_kl: float | None = None
     """Stop the epochs of an update early when the approximate KL exceeds this (None: never)."""
-    net_arch: list = field(default_factory=lambda: [64, 64])
+    net_arch: list[int] = field(default_factory=lambda: [64, 64])
     """Hidden layer widths, shared shape for the separate policy and value networks."""
     activation: str = "tanh"
     """Hidden activation: tanh, relu or elu."""
     log_std_init: float = 0.0
     """Initial log standard deviation of the Gaussian policy (actions are in [-1, 1])."""
-    normalize_obs: bool = True
+    normalize_obs: Flag = True
     """Running mean/std normalisation of observations (MaskedVecNormalize; statistics saved beside the model)."""
-    normalize_reward: bool = True
+    normalize_reward: Flag = True
     """Scale rewards by the running std of the discounted return (MaskedVecNormalize)."""
     device: str = "cpu"
     """torch device."""
@@ -203,7 +202,7 @@ class TrainConfig:
 class EvalConfig:
     """Evaluate learned and scripted policies on the same seeded episodes."""
 
-    policies: list = field(default_factory=lambda: ["default", "qp", "qp-hidden", "lloyd", "stationary", "random"])
+    policies: list[str] = field(default_factory=lambda: ["default", "qp", "qp-hidden", "lloyd", "stationary", "random"])
     """Policies: a trained model .zip path, "default" (the committed best model, today "scratch"), "scratch" (the committed PPO-from-scratch model), "imitation" (the committed imitation + PPO model), "scratch-paper2" (PPO from scratch on paper2), qp, qp-hidden, lloyd, random, stationary."""
     scenario: str = "paper1"
     """Scenario of every episode: paper1, paper2, hardware1, hardware2 or a scenario file .yaml/.json (docs/scenario_files.md); a model must have been trained on a scenario with the same observation layout."""
@@ -213,110 +212,63 @@ class EvalConfig:
     """Episode e is reset with seed + e; training uses seeds 0 .. n_envs - 1, so the default is disjoint from training."""
     max_cycles: int = 500
     """Episode length (the paper's horizon: 500 steps of dt = 0.1 s)."""
-    env_kwargs: dict = field(default_factory=dict)
+    env_kwargs: JsonDict = field(default_factory=dict)
     """Keyword arguments of supply_env.parallel_env for every policy; a model also keeps its training ones (its observation layout) except tau."""
     out_dir: str = "runs/eval"
     """Folder for the table (results.md, summary.csv), per-episode costs (episodes.csv) and box plot (boxplot.png)."""
     controller_tau: float | None = None
     """Quadrature accuracy of the scripted controllers (qp, qp-hidden, lloyd); None = the env's own tau (its cost is within 1e-5 relative of an accurate evaluation)."""
-    deterministic: bool = True
+    deterministic: Flag = True
     """Learned policies act with the mean action (no sampling)."""
-    progress_bar: bool = True
+    progress_bar: Flag = True
     """Show a progress bar over episodes."""
-    resume: bool = False
+    resume: Flag = False
     """Continue an interrupted evaluation of out_dir with the same settings: its completed episodes are kept, the rest are run."""
-    overwrite: bool = False
+    overwrite: Flag = False
     """Replace the results already in out_dir (without it, or resume, an out_dir holding results is an error)."""
-    reuse: list = field(default_factory=list)
+    reuse: list[str] = field(default_factory=list)
     """Earlier evaluation folders whose scripted-policy episodes are reused when their config.yaml has the same scenario, seeds, episodes, max_cycles, env_kwargs and controller_tau."""
     num_envs: int = 16
     """Episodes of one policy stepped together as copies of one batched env (supply_env.vector_env; supply_env scenarios with the fixed roster, other envs run one episode at a time); the results do not depend on it, 1 steps one episode at a time."""
 
 
 # --------------------------------------------------------------------------------------------
-# field docstrings, types and coercion
+# values from files (the hyperparameter YAML, a run's config.yaml)
 # --------------------------------------------------------------------------------------------
-def field_docs(cls: type) -> dict[str, str]:
-    """The string literal written under each dataclass field (CleanRL/tyro style)."""
-    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body  # type: ignore[attr-defined]
-    docs: dict[str, str] = {}
-    for node, nxt in zip(body, body[1:]):
-        if (
-            isinstance(node, ast.AnnAssign)
-            and isinstance(node.target, ast.Name)
-            and isinstance(nxt, ast.Expr)
-            and isinstance(nxt.value, ast.Constant)
-            and isinstance(nxt.value.value, str)
-        ):
-            docs[node.target.id] = " ".join(nxt.value.value.split())
-    return docs
+def _flag_tokens(name: str, value: Any, annotation: Any) -> list[str]:
+    """The flags that give field ``name`` the YAML value ``value`` (so that the command line's
+    parser reads and checks both alike: "3e-4", a string in YAML 1.1, is a float here too)."""
+    if isinstance(value, (list, tuple)):
+        return [f"--{name}", *(_flag_word(item) for item in value)]
+    if isinstance(value, dict):
+        return [f"--{name}={json.dumps(value)}"]
+    if isinstance(value, float) and value.is_integer() and annotation is int:
+        value = int(value)  # 1.0e+6: YAML's float for a count
+    return [f"--{name}={_flag_word(value)}"]
 
 
-def _base_type(tp: Any) -> tuple[type, bool]:
-    """(underlying type, optional?) of an annotation such as ``int``, ``str | None``."""
-    if isinstance(tp, types.UnionType) or typing.get_origin(tp) is typing.Union:
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return args[0], True
-    return tp, False
-
-
-def coerce(cls_name: str, name: str, value: Any, tp: Any) -> Any:
-    """Convert ``value`` (from YAML or the command line) to the annotated type, or raise."""
-    base, optional = _base_type(tp)
-    where = f"{cls_name}.{name}"
-    if value is None or (optional and isinstance(value, str) and value.lower() in ("none", "null")):
-        if optional:
-            return None
-        raise ConfigError(f"{where} must not be None")
-    try:
-        if base is bool:
-            if isinstance(value, bool):
-                return value
-            if isinstance(value, str) and value.lower() in ("true", "1", "yes", "false", "0", "no"):
-                return value.lower() in ("true", "1", "yes")
-            raise ValueError
-        if base is int:
-            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
-                raise ValueError
-            return int(float(value)) if isinstance(value, str) and "e" in value.lower() else int(value)
-        if base is float:
-            if isinstance(value, bool):
-                raise ValueError
-            return float(value)  # also turns YAML's "3e-4" (a string in YAML 1.1) into a float
-        if base is str:
-            if not isinstance(value, str):
-                raise ValueError
-            return value
-        if base is list:
-            if isinstance(value, str):
-                value = json.loads(value) if value.strip().startswith("[") else value.split(",")
-            if not isinstance(value, (list, tuple)):
-                raise ValueError
-            return list(value)
-        if base is dict:
-            if isinstance(value, str):
-                value = json.loads(value)
-            if not isinstance(value, dict):
-                raise ValueError
-            return dict(value)
-    except (TypeError, ValueError, json.JSONDecodeError):
-        pass
-    else:
-        raise ConfigError(f"{where}: unsupported annotation {tp!r}")
-    raise ConfigError(f"{where} must be of type {getattr(base, '__name__', base)}, got {value!r}")
+def _flag_word(value: Any) -> str:
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
 
 
 def from_mapping(cls: type, values: dict[str, Any], source: str) -> dict[str, Any]:
-    """Type-check a mapping of field overrides for ``cls``; unknown keys are an error."""
+    """Type-check a mapping of field overrides for ``cls`` (read from ``source``, a file);
+    unknown keys are an error. Values are read as the command line's flags are."""
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    out = {}
+    names = [f.name for f in dataclasses.fields(cls)]
+    tokens: list[str] = []
     for key, value in values.items():
         if key not in names:
             raise ConfigError(f"{source}: unknown {cls.__name__} field {key!r} (known: {', '.join(sorted(names))})")
-        out[key] = coerce(cls.__name__, key, value, hints[key])
-    return out
+        if value is None and type(None) not in typing.get_args(hints[key]):
+            raise ConfigError(f"{source}: {key} must not be None")
+        tokens += _flag_tokens(key, value, hints[key])
+    parsed = parse_flags(cls, tokens, prog=source, source=source)
+    return {key: getattr(parsed, key) for key in values}
 
 
 # --------------------------------------------------------------------------------------------
@@ -328,9 +280,17 @@ def load_hyperparams(scenario: str, path: str | None = None) -> dict[str, Any]:
         text = resources.files("supply_env.training").joinpath("hyperparams/ppo.yml").read_text()
         source = "training/hyperparams/ppo.yml"
     else:
-        text = Path(path).read_text()
+        try:
+            text = Path(path).read_text()
+        except OSError as error:
+            raise ConfigError(f"TrainConfig.hyperparams: cannot read {path!r} ({error.strerror})") from None
         source = str(path)
-    table = yaml.safe_load(text) or {}
+    try:
+        table = yaml.safe_load(text) or {}
+    except yaml.YAMLError as error:
+        raise ConfigError(
+            f"TrainConfig.hyperparams: {source} is not valid YAML ({' '.join(str(error).split())})"
+        ) from None
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: expected a mapping of scenario -> hyperparameters")
     entry = dict(table.get("defaults") or {})
@@ -443,7 +403,7 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         _check(value > 0, c, name, value, "must be a positive integer")
     _check(cfg.bc_learning_rate > 0, c, "bc_learning_rate", cfg.bc_learning_rate, "must be > 0")
     _check(cfg.eval_episodes > 0, c, "eval_episodes", cfg.eval_episodes, "must be a positive integer")
-    _check(cfg.backend in BACKENDS, c, "backend", cfg.backend, f"must be one of {BACKENDS}")
+    _check(cfg.backend in TRAINING_BACKENDS, c, "backend", cfg.backend, f"must be one of {TRAINING_BACKENDS}")
     _check(cfg.num_env_runners >= 0, c, "num_env_runners", cfg.num_env_runners, "must be >= 0")
     _check(
         cfg.num_envs_per_env_runner > 0,
@@ -500,53 +460,31 @@ def validate_eval(cfg: EvalConfig) -> EvalConfig:
 # --------------------------------------------------------------------------------------------
 # command line
 # --------------------------------------------------------------------------------------------
-def build_parser(
-    cls: type, prog: str, description: str, shown: dict[str, Any] | None = None, epilog: str | None = None
-) -> argparse.ArgumentParser:
-    """An argparse parser with one flag per field; defaults are SUPPRESSed so that only the
-    flags actually given override lower layers (the YAML). ``--help`` shows the dataclass
-    defaults, or the values of ``shown`` where given (e.g. the scenario's YAML entry)."""
-    parser = argparse.ArgumentParser(
-        prog=prog, description=description, epilog=epilog, formatter_class=argparse.ArgumentDefaultsHelpFormatter
-    )
-    hints = typing.get_type_hints(cls)
-    docs = field_docs(cls)
-    defaults = {**dataclasses.asdict(cls()), **(shown or {})}
-    for f in dataclasses.fields(cls):
-        base, _ = _base_type(hints[f.name])
-        flags = [f"--{f.name.replace('_', '-')}"] + ([f"--{f.name}"] if "_" in f.name else [])
-        help_text = docs.get(f.name, "") + f" (default: {defaults[f.name]!r})"
-        kwargs: dict[str, Any] = {"dest": f.name, "default": argparse.SUPPRESS, "help": help_text.replace("%", "%%")}
-        if base is list:
-            kwargs["nargs"] = "+"
-        elif base is bool:  # "--overwrite" alone means true; "--progress-bar false" still works
-            kwargs["nargs"] = "?"
-            kwargs["const"] = "true"
-        parser.add_argument(*flags, **kwargs)
-    return parser
+def given_fields(cls: type, argv: Sequence[str]) -> list[str]:
+    """The fields of ``cls`` that flags in ``argv`` set (``--n-envs 3``, ``--n_envs=3``)."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    given = [arg[2:].split("=", 1)[0].replace("-", "_") for arg in argv if arg.startswith("--")]
+    return list(dict.fromkeys(name for name in given if name in names))
 
 
 def parse(
     cls: type,
-    argv: list[str] | None,
+    argv: Sequence[str],
     prog: str,
     description: str,
-    layers: typing.Callable[[dict[str, Any]], dict[str, Any]] | None = None,
-    shown: dict[str, Any] | None = None,
-    epilog: str | None = None,
+    layers: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
 ) -> Any:
-    """Parse ``argv`` into ``cls``: defaults < ``layers(cli_values)`` < CLI flags (``shown``
-    and ``epilog``: see `build_parser`)."""
-    parser = build_parser(cls, prog, description, shown, epilog)
-    namespace = parser.parse_args(argv)
-    cli = from_mapping(cls, vars(namespace), "command line")
-    if "net_arch" in cli:  # list[int] from the command line
-        cli["net_arch"] = [coerce(cls.__name__, "net_arch", w, int) for w in cli["net_arch"]]
-    merged: dict[str, Any] = {}
+    """Parse ``argv`` into ``cls``: defaults < ``layers(flags given)`` < the flags given.
+
+    ``layers`` receives the values of the flags that ``argv`` gives (the scenario picks its
+    YAML entry, ``--resume`` the run's saved config) and returns field values that the flags
+    then override; ``--help`` shows the layered values as the defaults."""
+    argv = list(argv)
+    default = None
     if layers is not None:
-        merged.update(layers(cli))
-    merged.update(cli)
-    return cls(**merged)
+        first = parse_flags(cls, [arg for arg in argv if arg not in ("-h", "--help")], prog=prog)
+        default = cls(**layers({name: getattr(first, name) for name in given_fields(cls, argv)}))
+    return parse_flags(cls, argv, prog=prog, description=description, default=default)
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

@@ -30,7 +30,6 @@ A run folder is never silently reused: an existing ``--run-name`` is an error un
 
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import json
 import math
@@ -67,23 +66,6 @@ RESUME_MAY_CHANGE = (
     *("ray_address", "num_env_runners", "num_envs_per_env_runner"),  # rllib: where and how widely it samples
 )
 """Fields a resumed run may take from the command line; every other one comes from its config.yaml."""
-
-
-def _help_defaults(argv: list[str]) -> tuple[dict[str, Any] | None, str | None]:
-    """For ``--help``: the values that apply to the chosen scenario (ppo.yml over the
-    dataclass defaults), and an epilog that says where they come from."""
-    if not any(a in ("-h", "--help") for a in argv):
-        return None, None
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--scenario", default=TrainConfig.scenario)
-    pre.add_argument("--hyperparams", default=None)
-    known, _ = pre.parse_known_args(argv)
-    source = known.hyperparams or "training/hyperparams/ppo.yml"
-    epilog = (
-        f"Defaults shown are those of --scenario {known.scenario}: the dataclass defaults overridden by "
-        f"{source} [{known.scenario}]. Run 'supply-env train --scenario NAME --help' for another scenario."
-    )
-    return load_hyperparams(known.scenario, known.hyperparams), epilog
 
 
 def run_folder_of(resume: str, out_dir: str, run_name: str | None) -> Path:
@@ -136,17 +118,11 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         scenario = cli.get("scenario", TrainConfig.scenario)
         return load_hyperparams(scenario, cli.get("hyperparams"))
 
-    shown, epilog = _help_defaults(argv)
-    cfg = parse(
-        TrainConfig,
-        argv,
-        prog="supply-env train",
-        description=(__doc__ or "").split("\n\n")[0],
-        layers=layer,
-        shown=shown,
-        epilog=epilog,
+    description = (__doc__ or "").split("\n\n")[0] + (
+        " Defaults shown are those of the --scenario (and --hyperparams) given: the dataclass defaults "
+        "overridden by the scenario's entry of training/hyperparams/ppo.yml."
     )
-    return validate_train(cfg)
+    return validate_train(parse(TrainConfig, argv, prog="supply-env train", description=description, layers=layer))
 
 
 # --------------------------------------------------------------------------------------------
