@@ -34,20 +34,22 @@ command line and the resolved configuration (``config.json``).
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import platform
 import shlex
 import sys
 import time
-from dataclasses import dataclass
+import typing
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from supply_env.files import atomic_path, atomic_write_text
+from supply_env.flags import ConfigError, Flag
+from supply_env.flags import parse as parse_flags
 from supply_env.scenario_files import load_scenario
 
 from . import delivery, figures
@@ -60,8 +62,9 @@ from .experiments import (
     run_trials,
 )
 
-PARTS = ("fig2", "fig3", "hardware", "safety", "tau", "delivery")
-DEFAULT_PARTS = ("fig2", "fig3", "hardware", "safety")
+Part = Literal["fig2", "fig3", "hardware", "safety", "tau", "delivery"]
+PARTS: tuple[str, ...] = typing.get_args(Part)
+DEFAULT_PARTS: tuple[Part, ...] = ("fig2", "fig3", "hardware", "safety")
 
 #: Quadrature accuracy of the reproduction (the ``tau`` part measures it): at 16 the cost is
 #: within 4e-6 and the controller's velocities within 6e-4 v_max of a tight reference on states
@@ -71,183 +74,88 @@ DEFAULT_TAU = 16.0
 
 @dataclass(frozen=True)
 class Config:
-    """Resolved options of one reproduction run."""
+    """Reproduce Figs. 1-4 of Coffey & Pierson (Table I scenarios, hardware experiments) with the
+    QP controller and the Hidden Capacity baseline."""
 
-    parts: tuple[str, ...]
-    trials: int
-    steps: int
-    hardware_steps: int
-    tau: float | None
-    seed: int
-    workers: int
-    out: Path
-    cost_every: int
-    safety_distance: float
-    safety_trials: int
-    tau_candidates: tuple[float, ...]
-    tau_trials: int
-    progress: bool
-    resume: bool
-    bootstrap: int
-    alpha_gain: float
-    hardware_sigmas: tuple[float, ...]
-    tau_sensitivity: bool
+    parts: tuple[Part, ...] = DEFAULT_PARTS
+    """Which experiments to run."""
+    trials: int = 50
+    """Trials per scenario (paper: 50)."""
+    steps: int = 500
+    """Steps of dt = 0.1 s per simulation (500 = 50 s)."""
+    hardware_steps: int = 1000
+    """Steps for the hardware experiments (1000 = 100 s)."""
+    tau: float | None = DEFAULT_TAU
+    """Quadrature accuracy for controller and cost (larger = coarser); 0 or none: evaluate's default."""
+    seed: int = 0
+    """Trial t draws its scenario with seed + t."""
+    workers: int = 1
+    """Worker processes."""
+    batch: int = 16
+    """Simulate up to this many trials of one setting together (one compiled coverage call per step for all of them, on numba's threads; the same results as one at a time; 1: one at a time in --workers processes; collision-avoidance trials always run one at a time)."""
+    out: Path = Path("results")
+    """Output folder (results, the command line in command.txt, the resolved options in config.json)."""
+    cost_every: int = 10
+    """Record J of hidden-capacity runs every this many steps (known capacity: every step for free); trial 0 always every step."""
+    safety_distance: float = 0.1
+    """Collision-avoidance distance r in metres (safety part)."""
+    safety_trials: int = 20
+    """Trials per scenario (safety part)."""
+    tau_candidates: tuple[float, ...] = (12.0, 16.0, 24.0, 32.0)
+    """Coarse tau values to compare with the default (tau part)."""
+    tau_trials: int = 4
+    """Trials per scenario whose states the tau part samples."""
+    bootstrap: int = 10_000
+    """Bootstrap resamples for the Fig. 2 intervals."""
+    alpha_gain: float = 1.0
+    """Gain of the linear alpha in the hardware part, 1/s."""
+    hardware_sigmas: tuple[float, ...] = ()
+    """Readings of the hardware experiments' unstated sigma to run with the paper's QP (none by default)."""
+    tau_sensitivity: bool = True
+    """Tau part: besides the per-state errors, the trajectory-sensitivity simulations (--no-tau-sensitivity skips them)."""
+    progress: bool = True
+    """Progress bars (--no-progress hides them)."""
+    resume: Flag = False
+    """Re-use the finished trials recorded in --out/checkpoint_*.jsonl by an interrupted run with the same settings (delete them after code changes)."""
     scenario: Path | None = None
-    batch: int = 1
+    """A scenario file (YAML or JSON, docs/scenario_files.md) for the delivery part, instead of Table I scenarios 1 and 2."""
 
 
 def parse_args(argv: list[str] | None) -> Config:
-    parser = argparse.ArgumentParser(
-        prog="supply-env reproduce",
-        description="Reproduce Figs. 1-4 of Coffey & Pierson (Table I scenarios, hardware "
-        "experiments) with the QP controller and the Hidden Capacity baseline.",
+    """The options of ``argv`` (default ``sys.argv[1:]``), checked; bad input raises `ConfigError`."""
+    cfg = parse_flags(Config, sys.argv[1:] if argv is None else argv, prog="supply-env reproduce")
+    return validate(
+        replace(cfg, parts=tuple(dict.fromkeys(cfg.parts)), tau=None if cfg.tau == 0 else cfg.tau)  # 0: the default
     )
-    parser.add_argument(
-        "--parts",
-        nargs="+",
-        choices=PARTS,
-        default=list(DEFAULT_PARTS),
-        help="which experiments to run (default: %(default)s)",
-    )
-    parser.add_argument("--trials", type=int, default=50, help="trials per scenario (paper: 50)")
-    parser.add_argument(
-        "--steps", type=int, default=500, help="steps of dt = 0.1 s per simulation (default 500 = 50 s)"
-    )
-    parser.add_argument(
-        "--hardware-steps", type=int, default=1000, help="steps for the hardware experiments (default 1000 = 100 s)"
-    )
-    parser.add_argument(
-        "--tau",
-        type=float,
-        default=DEFAULT_TAU,
-        help="quadrature accuracy for controller and cost (larger = coarser); "
-        "0 uses evaluate's default (default %(default)s)",
-    )
-    parser.add_argument("--seed", type=int, default=0, help="trial t draws its scenario with seed + t")
-    parser.add_argument("--workers", type=int, default=1, help="worker processes")
-    parser.add_argument(
-        "--batch",
-        type=int,
-        default=16,
-        help="simulate up to this many trials of one setting together (one compiled coverage call per "
-        "step for all of them, on numba's threads; the same results as one at a time; 1: one at a "
-        "time in --workers processes; collision-avoidance trials always run one at a time) "
-        "(default %(default)s)",
-    )
-    parser.add_argument("--out", type=Path, default=Path("results"), help="output folder")
-    parser.add_argument(
-        "--cost-every",
-        type=int,
-        default=10,
-        help="record J of hidden-capacity runs every this many steps (known "
-        "capacity: every step for free); trial 0 always every step",
-    )
-    parser.add_argument(
-        "--safety-distance", type=float, default=0.1, help="collision-avoidance distance r in metres (safety part)"
-    )
-    parser.add_argument("--safety-trials", type=int, default=20, help="trials per scenario (safety part)")
-    parser.add_argument(
-        "--tau-candidates",
-        type=float,
-        nargs="+",
-        default=[12.0, 16.0, 24.0, 32.0],
-        help="coarse tau values to compare with the default (tau part)",
-    )
-    parser.add_argument(
-        "--tau-trials", type=int, default=4, help="trials per scenario whose states the tau part samples"
-    )
-    parser.add_argument(
-        "--bootstrap",
-        type=int,
-        default=10_000,
-        help="bootstrap resamples for the Fig. 2 intervals (default %(default)s)",
-    )
-    parser.add_argument(
-        "--alpha-gain",
-        type=float,
-        default=1.0,
-        help="gain of the linear alpha in the hardware part, 1/s (default %(default)s)",
-    )
-    parser.add_argument(
-        "--hardware-sigmas",
-        type=float,
-        nargs="*",
-        default=[],
-        help="readings of the hardware experiments' unstated sigma to run with the paper's QP (default: none)",
-    )
-    parser.add_argument(
-        "--no-tau-sensitivity",
-        action="store_true",
-        help="tau part: measure only the per-state errors, skip the trajectory-sensitivity simulations",
-    )
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
-    parser.add_argument(
-        "--resume",
-        action="store_true",
-        help="re-use the finished trials recorded in --out/checkpoint_*.jsonl by an "
-        "interrupted run with the same settings (delete them after code changes)",
-    )
-    parser.add_argument(
-        "--scenario",
-        type=Path,
-        default=None,
-        help="a scenario file (YAML or JSON, docs/scenario_files.md) for the delivery part, "
-        "instead of Table I scenarios 1 and 2",
-    )
-    args = parser.parse_args(argv)
-    if args.scenario is not None:
-        if "delivery" not in args.parts:
-            parser.error("--scenario applies to the delivery part only; add --parts delivery")
+
+
+def validate(cfg: Config) -> Config:
+    """Range checks of ``cfg`` (each error names the flag); returns ``cfg``."""
+
+    def check(ok: bool, name: str, requirement: str) -> None:
+        if not ok:
+            value = getattr(cfg, name)
+            raise ConfigError(
+                f"--{name.replace('_', '-')} {requirement}, got {list(value) if isinstance(value, tuple) else value}"
+            )
+
+    check(len(cfg.parts) > 0, "parts", f"must name at least one of {PARTS}")
+    if cfg.scenario is not None:
+        if "delivery" not in cfg.parts:
+            raise ConfigError("--scenario applies to the delivery part only; add --parts delivery")
         try:
-            load_scenario(args.scenario, rng=np.random.default_rng(0))
+            load_scenario(cfg.scenario, rng=np.random.default_rng(0))
         except (OSError, ValueError, TypeError) as error:
-            parser.error(f"--scenario: {error}")
-    for name in (
-        "trials",
-        "steps",
-        "hardware_steps",
-        "workers",
-        "batch",
-        "cost_every",
-        "safety_trials",
-        "tau_trials",
-        "bootstrap",
-    ):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
-    if args.tau < 0 or not np.isfinite(args.tau):
-        parser.error(f"--tau must be >= 0, got {args.tau}")
-    if args.safety_distance <= 0:
-        parser.error(f"--safety-distance must be > 0, got {args.safety_distance}")
-    if any(t <= 0 for t in args.tau_candidates):
-        parser.error(f"--tau-candidates must be > 0, got {args.tau_candidates}")
-    if not (np.isfinite(args.alpha_gain) and args.alpha_gain > 0):
-        parser.error(f"--alpha-gain must be > 0, got {args.alpha_gain}")
-    if any(not (np.isfinite(x) and x > 0) for x in args.hardware_sigmas):
-        parser.error(f"--hardware-sigmas must be > 0, got {args.hardware_sigmas}")
-    return Config(
-        parts=tuple(dict.fromkeys(args.parts)),
-        trials=args.trials,
-        steps=args.steps,
-        hardware_steps=args.hardware_steps,
-        tau=None if args.tau == 0 else args.tau,
-        seed=args.seed,
-        workers=args.workers,
-        out=args.out,
-        cost_every=args.cost_every,
-        safety_distance=args.safety_distance,
-        safety_trials=args.safety_trials,
-        tau_candidates=tuple(args.tau_candidates),
-        tau_trials=args.tau_trials,
-        progress=not args.no_progress,
-        resume=args.resume,
-        bootstrap=args.bootstrap,
-        alpha_gain=args.alpha_gain,
-        hardware_sigmas=tuple(args.hardware_sigmas),
-        tau_sensitivity=not args.no_tau_sensitivity,
-        scenario=args.scenario,
-        batch=args.batch,
-    )
+            raise ConfigError(f"--scenario: {error}") from None
+    counts = ("trials", "steps", "hardware_steps", "workers", "batch", "cost_every", "safety_trials", "tau_trials")
+    for name in (*counts, "bootstrap"):
+        check(getattr(cfg, name) >= 1, name, "must be >= 1")
+    check(cfg.tau is None or (cfg.tau > 0 and np.isfinite(cfg.tau)), "tau", "must be >= 0")
+    check(cfg.safety_distance > 0, "safety_distance", "must be > 0")
+    check(all(t > 0 for t in cfg.tau_candidates), "tau_candidates", "must be > 0")
+    check(bool(np.isfinite(cfg.alpha_gain)) and cfg.alpha_gain > 0, "alpha_gain", "must be > 0")
+    check(all(np.isfinite(x) and x > 0 for x in cfg.hardware_sigmas), "hardware_sigmas", "must be > 0")
+    return cfg
 
 
 # --------------------------------------------------------------------------------------------

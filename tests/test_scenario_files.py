@@ -136,7 +136,7 @@ def test_the_env_takes_a_scenario_file(tmp_path):
         supply_env.parallel_env(scenario=str(tmp_path / "absent.json"))
 
 
-def test_evaluate_train_and_reproduce_take_a_scenario_file(tmp_path, capsys):
+def test_evaluate_train_and_reproduce_take_a_scenario_file(tmp_path):
     from supply_env.baselines import reproduce
     from supply_env.training import evaluate, train
     from supply_env.training.config import ConfigError
@@ -163,6 +163,5 @@ def test_evaluate_train_and_reproduce_take_a_scenario_file(tmp_path, capsys):
         (["--scenario", str(EXAMPLE)], "--scenario applies to the delivery part only"),
         (["--parts", "delivery", "--scenario", str(bad)], "Scenario.sigma must be a finite number > 0"),
     ):
-        with pytest.raises(SystemExit) as exit_info:
+        with pytest.raises(ValueError, match=message):
             reproduce.parse_args(argv)
-        assert exit_info.value.code == 2 and message in capsys.readouterr().err
