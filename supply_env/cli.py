@@ -10,16 +10,20 @@ Subcommands (each takes its own ``--help``)::
 Each subcommand's module is imported only when it is chosen, so ``supply-env reproduce``
 never imports torch.
 
-Errors in what the user gave (a bad value or type, a file that cannot be read or written, a
-missing optional dependency) are one line on stderr and exit status 2, never a traceback;
-set ``SUPPLY_ENV_TRACEBACK=1`` to see the traceback instead.
+Every command's options are a dataclass parsed by tyro (`supply_env.flags`). Errors in what
+the user gave (a misspelt flag or command, with a suggestion; a bad value or type; a file that
+cannot be read or written; a missing optional dependency) are one line on stderr and exit
+status 2, never a traceback; set ``SUPPLY_ENV_TRACEBACK=1`` to see the traceback instead.
+Messages name the flag (``--gamma``), not the config field (``TrainConfig.gamma``).
 """
 
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import os
+import re
 import sys
 
 __all__ = ["main", "COMMANDS"]
@@ -53,6 +57,9 @@ def _parser() -> argparse.ArgumentParser:
         description="Heterogeneous supply-constrained coverage (Coffey & Pierson).",
         epilog="Run 'supply-env COMMAND --help' for a command's options.",
     )
+    from supply_env import __version__
+
+    parser.add_argument("--version", action="version", version=f"supply-env {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (_, help_text) in COMMANDS.items():
         sub.add_parser(name, help=help_text, add_help=False)
@@ -63,8 +70,13 @@ def main(argv: list[str] | None = None) -> int:
     """Dispatch ``argv`` (default ``sys.argv[1:]``) to a subcommand; returns its exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = _parser()
-    if not argv or argv[0] not in COMMANDS:
-        parser.parse_args(argv)  # prints help / the error for an unknown command and exits
+    if not argv or argv[0].startswith("-"):
+        parser.parse_args(argv)  # --help, --version, or no command: prints and exits
+        return 2
+    if argv[0] not in COMMANDS:
+        close = difflib.get_close_matches(argv[0], COMMANDS, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        _fail("", f"error: unknown command {argv[0]!r}{hint} (commands: {', '.join(COMMANDS)})")
         return 2
     command = argv[0]
     module_name, _ = COMMANDS[command]
@@ -89,9 +101,22 @@ def main(argv: list[str] | None = None) -> int:
     return int(status or 0)
 
 
+#: ``TrainConfig.n_envs`` / ``EvalConfig.policies`` in a message: the field as the config names
+#: it (right for Python callers); on the command line it is the flag ``--n-envs``
+_FIELD = re.compile(r"\b(?:Train|Eval)Config\.(\w+)")
+_CLASS = re.compile(r"\b(?:Train|Eval)Config: ")
+
+
+def as_flags(message: str) -> str:
+    """``message`` with config fields written as the flags that set them."""
+    message = _FIELD.sub(lambda m: "--" + m.group(1).replace("_", "-"), message)
+    return _CLASS.sub("", message)
+
+
 def _fail(command: str, message: str) -> None:
     """One line on stderr."""
-    print(f"supply-env {command}: " + " ".join(message.split()), file=sys.stderr)
+    prefix = f"supply-env {command}: " if command else "supply-env: "
+    print(prefix + " ".join(as_flags(message).split()), file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -260,9 +260,8 @@ def test_cli_dispatch(monkeypatch, capsys):
         cli.main(["--help"])
     assert info.value.code == 0
     assert "reproduce" in capsys.readouterr().out
-    with pytest.raises(SystemExit) as info:
-        cli.main(["nonsense"])
-    assert info.value.code == 2
+    assert cli.main(["nonsense"]) == 2
+    assert "unknown command 'nonsense'" in capsys.readouterr().err
     # train / evaluate are imported lazily and receive the remaining arguments
     import types
 
@@ -276,9 +275,10 @@ def test_cli_dispatch(monkeypatch, capsys):
 
 
 def test_reproduce_rejects_bad_options(capsys):
-    with pytest.raises(SystemExit):
+    with pytest.raises(ValueError, match="--trials must be >= 1, got 0"):
         reproduce.main(["--trials", "0"])
-    assert "--trials" in capsys.readouterr().err
+    assert cli.main(["reproduce", "--trials", "0"]) == 2
+    assert capsys.readouterr().err == "supply-env reproduce: error: --trials must be >= 1, got 0\n"
 
 
 def test_min_start_distance_redraws_only_unsafe_starts():

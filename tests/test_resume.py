@@ -396,8 +396,8 @@ def test_train_help_shows_the_values_of_the_chosen_scenario(capsys):
         cli.main(["train", "--scenario", "paper1", "--help"])
     assert info.value.code == 0
     text = " ".join(capsys.readouterr().out.split())
-    assert "(default: 3e-05)" in text and "(default: 'team')" in text  # ppo.yml [paper1]
-    assert "(default: 0.0003)" not in text and "Defaults shown are those of --scenario paper1" in text
+    assert "(default: 3e-05)" in text and "(default: team)" in text  # ppo.yml [paper1]
+    assert "(default: 0.0003)" not in text and "Defaults shown are those of the --scenario" in text
     with pytest.raises(SystemExit):
         cli.main(["train", "--scenario", "mpe2_simple_spread", "--help"])
     assert "(default: 25)" in " ".join(capsys.readouterr().out.split())  # max_cycles of mpe2
@@ -407,7 +407,7 @@ def test_train_help_shows_the_values_of_the_chosen_scenario(capsys):
 def test_cli_errors_are_one_line_with_exit_status_2(capsys):
     assert cli.main(["train", "--gamma", "1.5"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "TrainConfig.gamma" in err and "Traceback" not in err
+    assert err.count("\n") == 1 and "--gamma must be in (0, 1]" in err and "Traceback" not in err
 
 
 def test_train_without_the_train_extra_says_what_to_install():
