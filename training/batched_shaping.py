@@ -34,7 +34,7 @@ from gymnasium import spaces
 from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
 from supply_env.vector import SupplyCoverageVectorEnv
 
-from .shaping import COST_TRANSFORMS, SHAPED_COSTS, CentroidFeature, squash
+from .shaping import SHAPED_COSTS, SHAPED_TRANSFORMS, CentroidFeature, squash
 
 __all__ = [
     "BatchedShaping",
@@ -186,7 +186,7 @@ class BatchedShaping:
     :param venv: the vector env; its ``fields`` must include what the shaping reads
         (`required_fields`).
     :param cost: None (the adapter's own reward) or one of `training.shaping.SHAPED_COSTS`.
-    :param transform: one of `training.shaping.COST_TRANSFORMS` (with ``cost``).
+    :param transform: one of `training.shaping.SHAPED_TRANSFORMS` (with ``cost``).
     :param eps: floor inside the log (> 0).
     :param centroid: append the centroid feature to the observations.
 
@@ -197,8 +197,8 @@ class BatchedShaping:
     def __init__(self, venv: ShapingVectorEnv, cost: str | None, transform: str, eps: float, centroid: bool):
         if cost is not None and cost not in SHAPED_COSTS:
             raise ValueError(f"cost must be None or one of {SHAPED_COSTS}, got {cost!r}")
-        if cost is not None and transform not in COST_TRANSFORMS:
-            raise ValueError(f"transform must be one of {COST_TRANSFORMS}, got {transform!r}")
+        if cost is not None and transform not in SHAPED_TRANSFORMS:
+            raise ValueError(f"transform must be one of {SHAPED_TRANSFORMS}, got {transform!r}")
         if cost == "difference" and transform != "log_delta":
             raise ValueError(f"cost 'difference' needs transform 'log_delta', got {transform!r}")
         if not eps > 0:

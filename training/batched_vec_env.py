@@ -46,7 +46,9 @@ from .vec_env import ParallelEnvVecEnv, slot_seeds
 
 __all__ = ["BatchedVecEnv", "batched_unsupported", "make_batched_vec_env"]
 
-COST_TRANSFORMS = ("none", "log")
+ADAPTER_TRANSFORMS = ("none", "log")
+"""The values of `training.config.COST_TRANSFORMS` that `BatchedVecEnv` applies to the env's own
+reward (the shaped costs and "log_delta" are a `BatchedShaping`)."""
 
 
 def make_batched_vec_env(
@@ -122,7 +124,7 @@ class BatchedVecEnv(ParallelEnvVecEnv):
     ):
         if not isinstance(venv, SupplyCoverageVectorEnv):
             raise TypeError(f"venv must be a SupplyCoverageVectorEnv, got {type(venv).__name__}")
-        if cost_transform not in COST_TRANSFORMS:
+        if cost_transform not in ADAPTER_TRANSFORMS:
             raise ConfigError(f"TrainConfig.cost_transform must be 'none' or 'log', got {cost_transform!r}")
         if not log_eps > 0:
             raise ConfigError(f"TrainConfig.log_eps must be > 0, got {log_eps!r}")

@@ -47,7 +47,7 @@ from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
 from .config import OBS_FEATURES  # values of obs_features: the env's layout, or CentroidFeature appended
 
 __all__ = [
-    "COST_TRANSFORMS",
+    "SHAPED_TRANSFORMS",
     "OBS_FEATURES",
     "CentroidFeature",
     "ShapedCostReward",
@@ -57,8 +57,8 @@ __all__ = [
     "squash",
 ]
 
-COST_TRANSFORMS = ("log", "log_delta")
-"""Reward transforms of `ShapedCostReward`."""
+SHAPED_TRANSFORMS = ("log", "log_delta")
+"""The values of `training.config.COST_TRANSFORMS` that `ShapedCostReward` applies to a shaped cost."""
 
 SHAPED_COSTS = ("team", "neighbourhood", "difference")
 """Costs of `ShapedCostReward` (module docstring)."""
@@ -123,7 +123,7 @@ class ShapedCostReward(BaseParallelWrapper):
     :param env: a supply_env ParallelEnv (or a wrapper of one); its own reward is ignored.
     :param cost: ``"team"`` (J from ``info``), ``"neighbourhood"`` (`neighbourhood_cost`) or
         ``"difference"`` (`counterfactual_costs`; transform ``"log_delta"`` only).
-    :param transform: one of `COST_TRANSFORMS`.
+    :param transform: one of `SHAPED_TRANSFORMS`.
     :param eps: floor inside the log (> 0).
 
     Absent robots of a fixed roster get reward 0. ``info`` is unchanged.
@@ -133,8 +133,8 @@ class ShapedCostReward(BaseParallelWrapper):
         super().__init__(env)
         if cost not in SHAPED_COSTS:
             raise ValueError(f"cost must be one of {SHAPED_COSTS}, got {cost!r}")
-        if transform not in COST_TRANSFORMS:
-            raise ValueError(f"transform must be one of {COST_TRANSFORMS}, got {transform!r}")
+        if transform not in SHAPED_TRANSFORMS:
+            raise ValueError(f"transform must be one of {SHAPED_TRANSFORMS}, got {transform!r}")
         if cost == "difference" and transform != "log_delta":
             raise ValueError(f"cost 'difference' needs transform 'log_delta', got {transform!r}")
         if not eps > 0:
