@@ -34,8 +34,6 @@ from supply_env.flags import ConfigError, Flag, JsonDict, optional_value
 from supply_env.flags import parse as parse_flags
 from supply_env.scenario_files import is_scenario_file, load_scenario
 
-__all__ = ["ConfigError", "EvalConfig", "TrainConfig", "parse", "from_mapping", "load_hyperparams"]
-
 SUPPLY_SCENARIOS = ("paper1", "paper2", "hardware1", "hardware2")
 """Named scenarios of ``supply_env.parallel_env``."""
 
@@ -336,112 +334,73 @@ def reward_argument(reward: str) -> str | float:
     return reward if reward in REWARDS + TRAINING_REWARDS else float(reward)
 
 
+_CHOICES = {
+    "cost_transform": COST_TRANSFORMS,
+    "obs_features": OBS_FEATURES,
+    "vec_env": VEC_ENVS,
+    "activation": ACTIVATIONS,
+    "learning_rate_schedule": ("constant", "linear"),
+    "backend": TRAINING_BACKENDS,
+    "bc_teacher": (None, "lloyd", "qp"),
+}
+"""TrainConfig fields that take one of a few values."""
+
+_COUNTS = ("max_cycles", "n_envs", "total_timesteps", "n_steps", "batch_size", "n_epochs", "torch_threads")
+_COUNTS += ("bc_rounds", "bc_episodes", "bc_epochs", "eval_episodes", "num_envs_per_env_runner")
+_POSITIVE = ("log_eps", "bc_learning_rate", "learning_rate", "clip_range")
+_NONNEGATIVE = ("checkpoint_freq", "eval_freq", "num_env_runners", "ent_coef", "vf_coef", "max_grad_norm")
+
+
 def validate_train(cfg: TrainConfig) -> TrainConfig:
     """Range checks for ``TrainConfig``; returns ``cfg``."""
     c = "TrainConfig"
+
+    def check(ok: bool, name: str, requirement: str) -> None:
+        _check(ok, c, name, getattr(cfg, name), requirement)
+
     _check_scenario(c, cfg.scenario)
-    _check(
-        cfg.reward in REWARDS + TRAINING_REWARDS or _is_weight(cfg.reward),
-        c,
-        "reward",
-        cfg.reward,
-        f"must be one of {REWARDS + TRAINING_REWARDS} or a number in [0, 1]",
-    )
-    _check(
-        cfg.cost_transform in COST_TRANSFORMS,
-        c,
+    rewards = REWARDS + TRAINING_REWARDS
+    check(cfg.reward in rewards or _is_weight(cfg.reward), "reward", f"must be one of {rewards} or a number in [0, 1]")
+    for name, choices in _CHOICES.items():
+        check(getattr(cfg, name) in choices, name, f"must be one of {choices}")
+    reward, transform = cfg.reward, cfg.cost_transform
+    check(
+        reward not in TRAINING_REWARDS or transform in ("log", "log_delta"),
         "cost_transform",
-        cfg.cost_transform,
-        f"must be one of {COST_TRANSFORMS}",
+        f"must be 'log' or 'log_delta' with reward {reward!r}",
     )
-    _check(
-        cfg.reward not in TRAINING_REWARDS or cfg.cost_transform in ("log", "log_delta"),
-        c,
+    check(
+        reward != "difference" or transform == "log_delta",
         "cost_transform",
-        cfg.cost_transform,
-        f"must be 'log' or 'log_delta' with reward {cfg.reward!r}",
-    )
-    _check(
-        cfg.reward != "difference" or cfg.cost_transform == "log_delta",
-        c,
-        "cost_transform",
-        cfg.cost_transform,
         "must be 'log_delta' with reward 'difference'",
     )
-    _check(
-        cfg.cost_transform != "log_delta" or cfg.reward in ("team", *TRAINING_REWARDS),
-        c,
+    check(
+        transform != "log_delta" or reward in ("team", *TRAINING_REWARDS),
         "reward",
-        cfg.reward,
         "must be 'team', 'neighbourhood' or 'difference' with cost_transform 'log_delta'",
     )
-    _check(
-        cfg.obs_features in OBS_FEATURES,
-        c,
-        "obs_features",
-        cfg.obs_features,
-        f"must be one of {OBS_FEATURES}",
-    )
-    _check(cfg.vec_env in VEC_ENVS, c, "vec_env", cfg.vec_env, f"must be one of {VEC_ENVS}")
-    _check(cfg.log_eps > 0, c, "log_eps", cfg.log_eps, "must be > 0")
-    _check(cfg.activation in ACTIVATIONS, c, "activation", cfg.activation, f"must be one of {ACTIVATIONS}")
-    _check(
-        cfg.learning_rate_schedule in ("constant", "linear"),
-        c,
-        "learning_rate_schedule",
-        cfg.learning_rate_schedule,
-        "must be 'constant' or 'linear'",
-    )
-    for name in ("max_cycles", "n_envs", "total_timesteps", "n_steps", "batch_size", "n_epochs", "torch_threads"):
-        value = getattr(cfg, name)
-        _check(value > 0, c, name, value, "must be a positive integer")
-    _check(cfg.checkpoint_freq >= 0, c, "checkpoint_freq", cfg.checkpoint_freq, "must be >= 0")
-    _check(cfg.eval_freq >= 0, c, "eval_freq", cfg.eval_freq, "must be >= 0")
-    _check(cfg.bc_teacher in (None, "lloyd", "qp"), c, "bc_teacher", cfg.bc_teacher, "must be None, 'lloyd' or 'qp'")
-    for name in ("bc_rounds", "bc_episodes", "bc_epochs"):
-        value = getattr(cfg, name)
-        _check(value > 0, c, name, value, "must be a positive integer")
-    _check(cfg.bc_learning_rate > 0, c, "bc_learning_rate", cfg.bc_learning_rate, "must be > 0")
-    _check(cfg.eval_episodes > 0, c, "eval_episodes", cfg.eval_episodes, "must be a positive integer")
-    _check(cfg.backend in TRAINING_BACKENDS, c, "backend", cfg.backend, f"must be one of {TRAINING_BACKENDS}")
-    _check(cfg.num_env_runners >= 0, c, "num_env_runners", cfg.num_env_runners, "must be >= 0")
-    _check(
-        cfg.num_envs_per_env_runner > 0,
-        c,
-        "num_envs_per_env_runner",
-        cfg.num_envs_per_env_runner,
-        "must be a positive integer",
-    )
-    _check(cfg.learning_rate > 0, c, "learning_rate", cfg.learning_rate, "must be > 0")
-    _check(0 < cfg.gamma <= 1, c, "gamma", cfg.gamma, "must be in (0, 1]")
-    _check(0 <= cfg.gae_lambda <= 1, c, "gae_lambda", cfg.gae_lambda, "must be in [0, 1]")
-    _check(cfg.clip_range > 0, c, "clip_range", cfg.clip_range, "must be > 0")
-    for name in ("ent_coef", "vf_coef", "max_grad_norm"):
-        value = getattr(cfg, name)
-        _check(value >= 0, c, name, value, "must be >= 0")
-    _check(cfg.target_kl is None or cfg.target_kl > 0, c, "target_kl", cfg.target_kl, "must be > 0 or None")
-    _check(
+    for name in _COUNTS:
+        check(getattr(cfg, name) > 0, name, "must be a positive integer")
+    for name in _POSITIVE:
+        check(getattr(cfg, name) > 0, name, "must be > 0")
+    for name in _NONNEGATIVE:
+        check(getattr(cfg, name) >= 0, name, "must be >= 0")
+    check(0 < cfg.gamma <= 1, "gamma", "must be in (0, 1]")
+    check(0 <= cfg.gae_lambda <= 1, "gae_lambda", "must be in [0, 1]")
+    check(cfg.target_kl is None or cfg.target_kl > 0, "target_kl", "must be > 0 or None")
+    check(
         len(cfg.net_arch) > 0 and all(isinstance(w, int) and w > 0 for w in cfg.net_arch),
-        c,
         "net_arch",
-        cfg.net_arch,
         "must be a non-empty list of positive integers",
     )
-    _check(
-        cfg.resume is None or cfg.resume == "auto" or Path(cfg.resume).is_dir() or Path(cfg.resume).suffix == ".zip",
-        c,
+    resume = cfg.resume
+    check(
+        resume is None or resume == "auto" or Path(resume).is_dir() or Path(resume).suffix == ".zip",
         "resume",
-        cfg.resume,
         "must be 'auto', a run folder or a checkpoint .zip",
     )
-    _check(
-        cfg.resume is None or Path(cfg.resume).exists() or cfg.resume == "auto",
-        c,
-        "resume",
-        cfg.resume,
-        "does not exist",
-    )
-    _check(not (cfg.resume and cfg.overwrite), c, "overwrite", cfg.overwrite, "cannot be combined with resume")
+    check(resume is None or resume == "auto" or Path(resume).exists(), "resume", "does not exist")
+    check(not (resume and cfg.overwrite), "overwrite", "cannot be combined with resume")
     return cfg
 
 
