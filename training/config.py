@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 import typing
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -428,7 +429,7 @@ def given_fields(cls: type, argv: Sequence[str]) -> list[str]:
 
 def parse(
     cls: type,
-    argv: Sequence[str],
+    argv: Sequence[str] | None,
     prog: str,
     description: str,
     layers: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
@@ -437,8 +438,9 @@ def parse(
 
     ``layers`` receives the values of the flags that ``argv`` gives (the scenario picks its
     YAML entry, ``--resume`` the run's saved config) and returns field values that the flags
-    then override; ``--help`` shows the layered values as the defaults."""
-    argv = list(argv)
+    then override; ``--help`` shows the layered values as the defaults. ``argv`` None:
+    ``sys.argv[1:]``."""
+    argv = sys.argv[1:] if argv is None else list(argv)
     default = None
     if layers is not None:
         first = parse_flags(cls, [arg for arg in argv if arg not in ("-h", "--help")], prog=prog)
