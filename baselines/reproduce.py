@@ -43,9 +43,10 @@ import time
 import typing
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
+import tyro
 
 from supply_env.files import atomic_path, atomic_write_text
 from supply_env.flags import ConfigError, Flag
@@ -93,7 +94,7 @@ class Config:
     """Worker processes."""
     batch: int = 16
     """Simulate up to this many trials of one setting together (one compiled coverage call per step for all of them, on numba's threads; the same results as one at a time; 1: one at a time in --workers processes; collision-avoidance trials always run one at a time)."""
-    out: Path = Path("results")
+    out: Annotated[Path, tyro.conf.arg(aliases=("--out-dir",))] = Path("results")
     """Output folder (results, the command line in command.txt, the resolved options in config.json)."""
     cost_every: int = 10
     """Record J of hidden-capacity runs every this many steps (known capacity: every step for free); trial 0 always every step."""
@@ -111,19 +112,24 @@ class Config:
     """Gain of the linear alpha in the hardware part, 1/s."""
     hardware_sigmas: tuple[float, ...] = ()
     """Readings of the hardware experiments' unstated sigma to run with the paper's QP (none by default)."""
-    tau_sensitivity: bool = True
-    """Tau part: besides the per-state errors, the trajectory-sensitivity simulations (--no-tau-sensitivity skips them)."""
-    progress: bool = True
-    """Progress bars (--no-progress hides them)."""
+    tau_sensitivity: Flag = True
+    """Tau part: besides the per-state errors, the trajectory-sensitivity simulations (--no-tau-sensitivity: false)."""
+    progress: Annotated[Flag, tyro.conf.arg(aliases=("--progress-bar",))] = True
+    """Progress bars, as --progress-bar of train and evaluate (--no-progress: false)."""
     resume: Flag = False
     """Re-use the finished trials recorded in --out/checkpoint_*.jsonl by an interrupted run with the same settings (delete them after code changes)."""
     scenario: Path | None = None
     """A scenario file (YAML or JSON, docs/scenario_files.md) for the delivery part, instead of Table I scenarios 1 and 2."""
 
 
+#: spellings of false that the command has always taken
+_NO_FLAGS = {"--no-progress": "--progress=false", "--no-tau-sensitivity": "--tau-sensitivity=false"}
+
+
 def parse_args(argv: list[str] | None) -> Config:
     """The options of ``argv`` (default ``sys.argv[1:]``), checked; bad input raises `ConfigError`."""
-    cfg = parse_flags(Config, sys.argv[1:] if argv is None else argv, prog="supply-env reproduce")
+    argv = [_NO_FLAGS.get(arg, arg) for arg in (sys.argv[1:] if argv is None else argv)]
+    cfg = parse_flags(Config, argv, prog="supply-env reproduce")
     return validate(
         replace(cfg, parts=tuple(dict.fromkeys(cfg.parts)), tau=None if cfg.tau == 0 else cfg.tau)  # 0: the default
     )

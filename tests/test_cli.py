@@ -62,6 +62,9 @@ def test_bool_flags_alone_or_with_a_value():
         evaluate.parse_args(["--overwrite", "maybe"])
     rcfg = reproduce.parse_args(["--no-progress", "--no-tau-sensitivity", "--tau", "0"])
     assert (rcfg.progress, rcfg.tau_sensitivity, rcfg.tau) == (False, False, None)
+    rcfg = reproduce.parse_args(["--progress-bar", "false", "--out-dir", "elsewhere"])  # as train / evaluate
+    assert (rcfg.progress, str(rcfg.out)) == (False, "elsewhere")
+    assert reproduce.parse_args(["--out", "elsewhere"]).out == reproduce.parse_args(["--out-dir", "elsewhere"]).out
 
 
 def test_a_bad_json_says_where_it_broke(capsys):
@@ -90,7 +93,7 @@ def test_a_missing_hyperparams_file_names_the_flag(tmp_path, capsys):
         ("train", ["--progress-ba", "false"], "--progress-bar"),
         ("evaluate", ["--polices", "qp"], "--policies"),
         ("reproduce", ["--trails", "3"], "--trials"),
-        ("reproduce", ["--no-progres"], "--no-progress"),
+        ("reproduce", ["--progres-bar", "false"], "--progress-bar"),
     ],
 )
 def test_a_misspelt_flag_gets_a_suggestion(capsys, command, argv, suggestion):
