@@ -70,13 +70,15 @@ def main(argv: list[str] | None = None) -> int:
     """Dispatch ``argv`` (default ``sys.argv[1:]``) to a subcommand; returns its exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = _parser()
-    if not argv or argv[0].startswith("-"):
-        parser.parse_args(argv)  # --help, --version, or no command: prints and exits
+    if not argv or argv[0] in ("-h", "--help", "--version"):
+        parser.parse_args(argv)  # prints the help or the version (or that a command is needed) and exits
         return 2
     if argv[0] not in COMMANDS:
-        close = difflib.get_close_matches(argv[0], COMMANDS, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        _fail("", f"error: unknown command {argv[0]!r}{hint} (commands: {', '.join(COMMANDS)})")
+        known = ("--help", "--version") if argv[0].startswith("-") else tuple(COMMANDS)
+        close = difflib.get_close_matches(argv[0], known, n=1)
+        hint = f"; did you mean {close[0]}?" if close else ""
+        what = "flag" if argv[0].startswith("-") else "command"
+        _fail("", f"error: unknown {what} {argv[0]}{hint} (commands: {', '.join(COMMANDS)})")
         return 2
     command = argv[0]
     module_name, _ = COMMANDS[command]

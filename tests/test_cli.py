@@ -105,7 +105,9 @@ def test_a_misspelt_flag_gets_a_suggestion(capsys, command, argv, suggestion):
 
 def test_a_misspelt_command_gets_a_suggestion(capsys):
     assert cli.main(["evalute"]) == 2
-    assert capsys.readouterr().err.startswith("supply-env: error: unknown command 'evalute'; did you mean 'evaluate'?")
+    assert capsys.readouterr().err.startswith("supply-env: error: unknown command evalute; did you mean evaluate?")
+    assert cli.main(["--verison"]) == 2
+    assert capsys.readouterr().err.startswith("supply-env: error: unknown flag --verison; did you mean --version?")
 
 
 @pytest.mark.parametrize(

@@ -261,7 +261,7 @@ def test_cli_dispatch(monkeypatch, capsys):
     assert info.value.code == 0
     assert "reproduce" in capsys.readouterr().out
     assert cli.main(["nonsense"]) == 2
-    assert "unknown command 'nonsense'" in capsys.readouterr().err
+    assert "unknown command nonsense" in capsys.readouterr().err
     # train / evaluate are imported lazily and receive the remaining arguments
     import types
 
