@@ -1,7 +1,7 @@
 """CPU time of `supply-env train`'s periodic evaluation: batched env against one ParallelEnv.
 
-`training.train.evaluation_rows` runs the periodic evaluation's episodes as copies of one
-batched env where it applies; with `batched_episodes.batched_unsupported` forced it runs them
+`training.sb3_backend.evaluation_rows` runs the periodic evaluation's episodes as copies of one
+batched env where it applies; with `evaluate.batched_unsupported` forced it runs them
 one ParallelEnv episode after the other. Both give the same rows (checked every round).
 
     OPENBLAS_NUM_THREADS=1 NUMBA_NUM_THREADS=1 python benchmarks/bench_train_eval.py --rounds 3
@@ -13,10 +13,10 @@ import argparse
 import time
 from types import SimpleNamespace
 
-from supply_env.training import batched_episodes
+from supply_env.training import evaluate
 from supply_env.training.config import TrainConfig
 from supply_env.training.evaluate import ModelPolicy, model_path
-from supply_env.training.train import evaluation_rows
+from supply_env.training.sb3_backend import evaluation_rows
 
 from supply_env.batch_coverage import use_torch_friendly_threading
 
@@ -40,19 +40,19 @@ def main() -> None:
         eval_seed=20000,
         env_kwargs={"tau": 32.0},
     )
-    original = batched_episodes.batched_unsupported
-    evaluation_rows(model, cfg, SimpleNamespace(env=None))  # compile and load once
-    cache = SimpleNamespace(env=None)
+    original = evaluate.batched_unsupported
+    evaluation_rows(model, cfg, {})  # compile and load once
+    cache: dict = {}
     batched, looped = [], []
     for _ in range(args.rounds):
         start = time.process_time()
-        rows_batched = evaluation_rows(model, cfg, SimpleNamespace(env=None))
+        rows_batched = evaluation_rows(model, cfg, {})
         batched.append(time.process_time() - start)
-        batched_episodes.batched_unsupported = lambda *a: "forced"  # type: ignore[assignment]
+        evaluate.batched_unsupported = lambda *a: "forced"  # type: ignore[assignment]
         start = time.process_time()
         rows_looped = evaluation_rows(model, cfg, cache)
         looped.append(time.process_time() - start)
-        batched_episodes.batched_unsupported = original
+        evaluate.batched_unsupported = original
         assert rows_batched == rows_looped, "the two paths gave different rows"
     b, lo = sorted(batched)[len(batched) // 2], sorted(looped)[len(looped) // 2]
     print(

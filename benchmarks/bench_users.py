@@ -17,7 +17,7 @@ shared machine:
   and as `training.batched_shaping` on the batched adapter;
 - ``evaluate``: wall time of ``supply-env evaluate`` (qp, qp-hidden, lloyd, stationary,
   random and the committed model) on paper 1, the episodes one at a time (the former path:
-  ``evaluate.batched_plan`` returns None) against ``--num-envs`` of them as copies;
+  ``evaluate.PolicyEntry.batchable`` is False) against ``--num-envs`` of them as copies;
 - ``fig2``: wall time of ``supply-env reproduce --parts fig2`` with ``--batch 1`` (one
   simulation at a time, the former path) against ``--batch``.
 
@@ -89,7 +89,7 @@ def time_evaluate(batched: bool, episodes: int, max_cycles: int, num_envs: int, 
     if batched:
         evaluate.evaluate(cfg, command="bench")
     else:
-        with mock.patch.object(evaluate, "batched_plan", lambda spec, cfg: None):
+        with mock.patch.object(evaluate.PolicyEntry, "batchable", lambda self: False):
             evaluate.evaluate(cfg, command="bench")
     return time.perf_counter() - start
 

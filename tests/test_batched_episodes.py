@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import pytest
-from supply_env.training.batched_episodes import batched_unsupported
 from supply_env.training.config import EvalConfig
+from supply_env.training.envs import batched_unsupported
 from supply_env.training.evaluate import SCRIPTED, evaluate_policy, make_policy, run_episode
 
 POLICIES = [*SCRIPTED, "imitation", "default"]
@@ -72,15 +72,15 @@ def test_what_the_batched_env_cannot_run_goes_episode_by_episode():
 
 @pytest.mark.parametrize("name, scenario", [("scratch", "paper1"), ("scratch-paper2", "paper2")])
 def test_training_evaluation_on_the_batched_env_gives_the_parallel_env_rows(name, scenario, monkeypatch):
-    """`train.evaluation_rows` (the periodic evaluation of `supply-env train`) runs its episodes
+    """`sb3_backend.evaluation_rows` (the periodic evaluation of `supply-env train`) runs its episodes
     as copies of one batched env; the rows equal one ParallelEnv episode after the other."""
     pytest.importorskip("stable_baselines3")
     from types import SimpleNamespace
 
-    from supply_env.training import batched_episodes
+    from supply_env.training import evaluate
     from supply_env.training.config import TrainConfig
     from supply_env.training.evaluate import ModelPolicy, model_path
-    from supply_env.training.train import evaluation_rows
+    from supply_env.training.sb3_backend import evaluation_rows
 
     loaded = ModelPolicy(model_path(name))
     model = SimpleNamespace(predict=loaded.model.predict, get_vec_normalize_env=lambda: loaded.vecnorm)
@@ -92,12 +92,12 @@ def test_training_evaluation_on_the_batched_env_gives_the_parallel_env_rows(name
         eval_seed=20000,
         env_kwargs={"tau": 32.0},
     )
-    first = SimpleNamespace(env=None)
+    first: dict = {}
     batched = evaluation_rows(model, cfg, first)
-    assert first.env is None  # no ParallelEnv: the batched env ran
-    monkeypatch.setattr(batched_episodes, "batched_unsupported", lambda *a: "forced: one episode at a time")
-    cache = SimpleNamespace(env=None)
+    assert "env" not in first  # no ParallelEnv: the batched env ran
+    monkeypatch.setattr(evaluate, "batched_unsupported", lambda *a: "forced: one episode at a time")
+    cache: dict = {}
     looped = evaluation_rows(model, cfg, cache)
-    assert cache.env is not None  # the fallback ran
+    assert "env" in cache  # the fallback ran
     assert batched == looped  # exact floats
     assert [r["seed"] for r in batched] == [20000, 20001, 20002]

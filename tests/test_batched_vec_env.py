@@ -136,7 +136,7 @@ def test_scratch_recipe_shaping_gives_the_same_transitions_on_both_adapters():
     from pathlib import Path
 
     from supply_env.training.config import TrainConfig, load_hyperparams
-    from supply_env.training.train import make_vec_env, vec_env_kind
+    from supply_env.training.sb3_backend import make_vec_env, vec_env_kind
 
     recipe = Path(__file__).parents[1] / "training" / "hyperparams" / "ppo_scratch.yml"
     cfg = TrainConfig(scenario="paper1", **load_hyperparams("paper1", str(recipe)))
@@ -231,7 +231,7 @@ def test_batched_adapter_refuses_what_it_cannot_run():
 def test_train_picks_the_batched_adapter_where_it_applies():
     from supply_env.training.batched_vec_env import BatchedVecEnv
     from supply_env.training.config import ConfigError, TrainConfig
-    from supply_env.training.train import make_vec_env, vec_env_kind
+    from supply_env.training.sb3_backend import make_vec_env, vec_env_kind
     from supply_env.training.vec_env import ParallelEnvVecEnv
 
     assert vec_env_kind(TrainConfig(scenario="paper1")) == "batched"  # the default, "auto"
@@ -250,7 +250,7 @@ def test_train_picks_the_batched_adapter_where_it_applies():
 
 def test_auto_says_why_it_falls_back_to_the_loop(capsys):
     from supply_env.training.config import TrainConfig
-    from supply_env.training.train import make_vec_env
+    from supply_env.training.sb3_backend import make_vec_env
 
     make_vec_env(TrainConfig(scenario="paper1", n_envs=1, max_cycles=3))
     assert capsys.readouterr().err == ""

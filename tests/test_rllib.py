@@ -131,6 +131,7 @@ def test_rllib_env_has_the_team_as_agents_and_disjoint_seeds():
         "env_kwargs": {"tau": 32.0},
         "cost_transform": "log",
         "log_eps": 1e-5,
+        "obs_features": "none",
         "seed": 5,
         "copies": 3,
     }
@@ -173,6 +174,7 @@ def test_train_backend_rllib_checkpoints_resumes_and_evaluates(local_ray, tmp_pa
     batch = steps * copies * slots  # timesteps of one iteration: n_steps x n_envs env steps, 15 robot slots
     flags = [
         *("--scenario", "paper1", "--bc-teacher", "none", "--max-cycles", str(cycles)),
+        *("--normalize-obs", "false", "--normalize-reward", "false"),
         *("--n-steps", str(steps), "--n-envs", str(copies), "--batch-size", "32", "--n-epochs", "1"),
         *("--learning-rate", "1e-5", "--learning-rate-schedule", "constant", "--log-std-init", "-0.5"),
         *("--env-kwargs", '{"tau": 32.0}', "--eval-freq", str(batch), "--eval-episodes", "1"),

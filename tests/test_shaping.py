@@ -152,7 +152,7 @@ def test_start_from_model_copies_weights_sets_std_and_checks_the_layout():
     from stable_baselines3 import PPO
     from supply_env.training.config import ConfigError
     from supply_env.training.evaluate import default_model_path
-    from supply_env.training.train import start_from_model
+    from supply_env.training.sb3_backend import start_from_model
 
     path = default_model_path("scratch")
     source = PPO.load(str(path), device="cpu")

@@ -153,7 +153,7 @@ class CentroidFeatureVectorEnv(ShapingVectorEnv):
     """A vector env whose observations end with the centroid feature, as `CentroidFeature`'s.
 
     For evaluating a model trained with ``obs_features: centroid`` on the batched env
-    (`training.evaluate.batched_plan`): each robot's observation (E, N, D + 2) is the vector
+    (`training.evaluate.run_episodes`): each robot's observation (E, N, D + 2) is the vector
     env's followed by ``info["centroid_feature"]``, the same float32 numbers the ParallelEnv
     wrapper gives (zeros for absent robots). Rewards are the vector env's own.
     """

@@ -39,9 +39,9 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 
 from supply_env.vector import SupplyCoverageVectorEnv, vector_env
 
-from .batched_episodes import batched_unsupported, vector_kwargs
 from .batched_shaping import BatchedShaping, ShapingVectorEnv
 from .config import OBS_FEATURES, TRAINING_REWARDS, ConfigError
+from .envs import batched_unsupported, vector_kwargs
 from .vec_env import ParallelEnvVecEnv, slot_seeds
 
 __all__ = ["BatchedVecEnv", "batched_unsupported", "make_batched_vec_env"]

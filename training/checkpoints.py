@@ -13,7 +13,7 @@ A checkpoint ``<run>/checkpoints/ppo_<t>`` is five files, each written atomicall
   accumulators of the reward normalisation, the random states of Python, NumPy and torch
   (PPO's action sampling and minibatch permutations), the logger's values not yet written,
   the callbacks' next checkpoint and evaluation times, and how many rows the logs had;
-* ``.json`` -- the metadata of `train.model_metadata` plus the sha256 of the three files
+* ``.json`` -- the metadata of `runs.model_metadata` plus the sha256 of the three files
   above. It is written last: a checkpoint is *complete* when its ``.json`` exists and the
   digests match, so a kill in the middle of a checkpoint leaves the previous one in charge.
 
@@ -46,6 +46,7 @@ from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoard
 from supply_env.files import atomic_write_bytes, atomic_write_text, complete_lines, remove_temporaries
 
 from .config import ConfigError
+from .runs import LOG_FILES, csv_rows, truncate_csv
 
 MODEL_SUFFIX = ".zip"
 VECNORM_SUFFIX = ".vecnormalize.pkl"
@@ -53,8 +54,6 @@ STATE_SUFFIX = ".state.pkl"
 META_SUFFIX = ".json"
 STATE_VERSION = 1
 CHECKPOINT_NAME = re.compile(r"^ppo_(\d+)(_bc)?\.json$")
-LOG_FILES = ("progress.csv", "eval.csv")
-"""Logs cut back to their checkpoint row count on resume (header + rows)."""
 WALL_CLOCK_COLUMNS = ("time/fps", "time/time_elapsed")
 """progress.csv columns that measure wall-clock time (they differ between any two runs)."""
 
@@ -62,24 +61,6 @@ WALL_CLOCK_COLUMNS = ("time/fps", "time/time_elapsed")
 # --------------------------------------------------------------------------------------------
 # logs
 # --------------------------------------------------------------------------------------------
-def csv_rows(path: Path) -> int:
-    """Data rows of a CSV log (complete lines after the header)."""
-    return max(len(complete_lines(path)) - 1, 0)
-
-
-def truncate_csv(path: Path, rows: int) -> None:
-    """Keep the header and the first ``rows`` data rows of ``path`` (atomically)."""
-    lines = complete_lines(path)
-    if not lines:
-        return
-    if rows == 0:
-        path.unlink()
-        return
-    if len(lines) - 1 < rows:
-        raise ConfigError(f"{path} has {len(lines) - 1} rows, fewer than the {rows} its checkpoint recorded")
-    atomic_write_text(path, "\n".join(lines[: rows + 1]) + "\n")
-
-
 class AppendingCSVOutputFormat(CSVOutputFormat):
     """SB3's CSV log, continued when the file exists (its header gives the known columns).
 

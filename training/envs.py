@@ -1,4 +1,4 @@
-"""Environment factories shared by ``train.py`` and ``evaluate.py``.
+"""Environment factories shared by the training backends and ``evaluate.py``.
 
 One place decides how a scenario name becomes a PettingZoo ParallelEnv, so a trained model
 is evaluated on exactly the observation layout it was trained on (the keyword arguments are
@@ -13,7 +13,18 @@ from typing import Any
 import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
 
-from .config import OBS_FEATURES, SUPPLY_SCENARIOS, TEST_SCENARIOS, TRAINING_REWARDS, ConfigError, is_supply_scenario
+from supply_env.vector import VECTOR_ENV_KWARGS
+
+from .config import (
+    OBS_FEATURES,
+    SUPPLY_SCENARIOS,
+    TEST_SCENARIOS,
+    TRAINING_REWARDS,
+    ConfigError,
+    TrainConfig,
+    is_supply_scenario,
+    reward_argument,
+)
 from .shaping import CentroidFeature, ShapedCostReward
 
 
@@ -111,6 +122,24 @@ def make_parallel_env(
     return env
 
 
+ENV_ARGUMENTS = ("scenario", "max_cycles", "reward", "env_kwargs", "cost_transform", "log_eps", "obs_features")
+"""The keywords of `make_parallel_env` a training run sets (`env_arguments`)."""
+
+
+def env_arguments(cfg: TrainConfig) -> dict[str, Any]:
+    """`make_parallel_env`'s keywords for the training env of ``cfg``, whichever backend trains:
+    the scenario, its reward and shaping, and the observation features."""
+    return {
+        "scenario": cfg.scenario,
+        "max_cycles": cfg.max_cycles,
+        "reward": reward_argument(cfg.reward),
+        "env_kwargs": dict(cfg.env_kwargs),
+        "cost_transform": cfg.cost_transform,
+        "log_eps": cfg.log_eps,
+        "obs_features": cfg.obs_features,
+    }
+
+
 def env_factories(
     num_copies: int,
     scenario: str,
@@ -126,3 +155,41 @@ def env_factories(
         lambda: make_parallel_env(scenario, max_cycles, reward, env_kwargs, cost_transform, log_eps, obs_features)
         for _ in range(num_copies)
     ]
+
+
+VECTOR_KWARGS = tuple(k for k in VECTOR_ENV_KWARGS if k != "scenario")
+"""ParallelEnv keywords the vector env takes (it always has the fixed roster)."""
+
+
+def batched_unsupported(scenario: str, env_kwargs: dict | None) -> str | None:
+    """Why the vector env (`supply_env.vector_env`, all copies in one batch) cannot stand in for
+    ``make_parallel_env(scenario, ..., env_kwargs)`` (None: it can)."""
+    if not is_supply_scenario(scenario):
+        return f"scenario {scenario!r} is not a supply_env scenario"
+    kwargs = dict(env_kwargs or {})
+    if kwargs.pop("roster", "fixed") != "fixed":
+        return "the batched env has the fixed roster only (env_kwargs roster)"
+    other = sorted(k for k in kwargs if k not in VECTOR_KWARGS)
+    if other:
+        return f"the batched env does not take env_kwargs {other}"
+    return None
+
+
+def vector_kwargs(env_kwargs: dict | None) -> dict[str, Any]:
+    """``env_kwargs`` for `supply_env.vector_env` (the fixed roster is implied)."""
+    return {k: v for k, v in (env_kwargs or {}).items() if k != "roster"}
+
+
+def make_vector_env(scenario: str, count: int, max_cycles: int, env_kwargs: dict | None, obs_features: str) -> Any:
+    """``count`` copies of the vector env standing in for ``make_parallel_env(scenario,
+    max_cycles, "team", env_kwargs, obs_features=obs_features)`` (`batched_unsupported` None):
+    with ``obs_features`` "centroid", observations carry the feature
+    (`training.batched_shaping.CentroidFeatureVectorEnv`)."""
+    import supply_env
+
+    from .batched_shaping import CentroidFeatureVectorEnv
+
+    kwargs = vector_kwargs(env_kwargs)
+    if obs_features == "centroid":
+        return CentroidFeatureVectorEnv(scenario=scenario, num_envs=count, max_cycles=max_cycles, **kwargs)
+    return supply_env.vector_env(scenario=scenario, num_envs=count, max_cycles=max_cycles, **kwargs)

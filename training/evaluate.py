@@ -45,7 +45,8 @@ import os
 import pickle
 import shlex
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -56,7 +57,6 @@ import yaml
 from supply_env.batch_coverage import use_torch_friendly_threading
 from supply_env.files import atomic_path, atomic_write_text, complete_lines, remove_temporaries, remove_tree
 
-from .batched_episodes import batched_unsupported, evaluation_vector_env, run_batched_episodes, scripted_batched_policy
 from .config import (
     OBS_FEATURES,
     SUPPLY_SCENARIOS,
@@ -67,7 +67,7 @@ from .config import (
     to_dict,
     validate_eval,
 )
-from .envs import make_parallel_env
+from .envs import batched_unsupported, make_parallel_env, make_vector_env
 from .imitation import learner_actions
 from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, rllib_digest, rllib_label
 
@@ -134,6 +134,20 @@ class ModelPolicy:
             self.vecnorm.training = False
         meta_path = Path(str(stem) + ".json")
         self.meta: dict[str, Any] = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+
+    @classmethod
+    def of_model(cls, model: Any, vecnorm: Any, deterministic: bool = True) -> ModelPolicy:
+        """A model being trained (its current weights; ``vecnorm``: its VecNormalize or None,
+        whose statistics are read, not updated), for the training runs' periodic evaluation."""
+        policy = cls.__new__(cls)
+        policy.path, policy.model, policy.deterministic, policy.vecnorm, policy.meta = (
+            None,
+            model,
+            deterministic,
+            vecnorm,
+            {},
+        )
+        return policy
 
     def act(self, x: np.ndarray) -> np.ndarray:
         """Actions for stacked observations (robots, D) float32."""
@@ -284,7 +298,78 @@ class BatchedPolicy:
 
 
 # --------------------------------------------------------------------------------------------
-# rollouts
+# the policy registry: a --policies entry -> what acts, on which env layout
+# --------------------------------------------------------------------------------------------
+@dataclass
+class PolicyEntry:
+    """What a policy spec stands for (`resolve_policy`): a scripted controller, an SB3 model, an
+    RLlib module or a Python callable, and the env layout it acts on.
+
+    :param kind: ``"scripted"``, ``"sb3"``, ``"rllib"`` or ``"callable"``.
+    :param spec: the name (scripted) or the callable.
+    :param model: the loaded model (`ModelPolicy`, ``rllib_policy.RLlibPolicy``), else None.
+    :param obs_features: the observation features the policy was trained with.
+    :param trained_kwargs: the env keywords a saved model was trained with (its metadata),
+        under the evaluation's own (`env_kwargs`); None: the evaluation's alone.
+    """
+
+    kind: str
+    spec: Any = None
+    model: Any = None
+    obs_features: str = "none"
+    trained_kwargs: dict[str, Any] | None = None
+
+    def env_kwargs(self, env_kwargs: dict[str, Any]) -> dict[str, Any]:
+        """The env keywords of its episodes, given the evaluation's ``env_kwargs``."""
+        if self.trained_kwargs is None:
+            return dict(env_kwargs)
+        trained = {k: v for k, v in self.trained_kwargs.items() if k not in EVAL_ONLY_KWARGS}
+        return {**trained, **env_kwargs}
+
+    def per_env(self, env: Any, scenario: str, seed: int, tau: float | None) -> Any:
+        """The policy on one ParallelEnv: observations dict -> actions dict (``tau``: the
+        scripted controllers' quadrature accuracy, None: the env's)."""
+        if self.kind == "scripted":
+            tau = getattr(env.unwrapped, "tau", None) if tau is None else tau
+            return make_scripted(self.spec, env, scenario, seed, tau)
+        return self.spec if self.kind == "callable" else self.model
+
+    def batchable(self) -> bool:
+        """It has a `per_copy` form: scripted controllers and SB3 models of a known layout
+        (RLlib modules and Python callables act one env at a time)."""
+        return self.kind == "scripted" or (self.kind == "sb3" and self.obs_features in OBS_FEATURES)
+
+    def per_copy(self, venv: Any, tau: float | None) -> Any:
+        """The policy on the copies of a vector env: (E, N, D) -> (E, N, 2), each copy's
+        actions those `per_env` gives its ParallelEnv (`batchable` policies only)."""
+        if self.kind == "scripted":
+            return scripted_batched_policy(self.spec, venv, venv.tau if tau is None else tau)
+        if not self.batchable():
+            raise ValueError(f"a {self.kind} policy acts one env at a time")
+        return self.model.per_copy
+
+
+def resolve_policy(spec: Any, deterministic: bool = True) -> PolicyEntry:
+    """The `PolicyEntry` of a ``--policies`` entry: a scripted name (`SCRIPTED`), a committed
+    model's name (`NAMED_MODELS`) or a model ``.zip``, an RLlib run folder or checkpoint, or a
+    Python callable. Models are loaded here, once."""
+    if callable(spec):
+        return PolicyEntry("callable", spec)
+    if spec in SCRIPTED:
+        return PolicyEntry("scripted", spec)
+    if is_rllib_spec(spec):
+        model: Any = load_rllib_policy(spec, deterministic=deterministic)
+        kind = "rllib"
+    else:
+        model = ModelPolicy(model_path(spec), deterministic=deterministic)
+        kind = "sb3"
+    # models saved before obs_features have the env's own layout
+    features = model.meta.get("obs_features", "none")
+    return PolicyEntry(kind, spec, model, features, dict(model.meta.get("env_kwargs", {})))
+
+
+# --------------------------------------------------------------------------------------------
+# the harness: episodes run, and tabulated, one way
 # --------------------------------------------------------------------------------------------
 def team_cost(infos: dict[str, dict], rewards: dict[str, float] | None = None) -> float:
     """Team cost J from the per-agent infos (every robot reports the same J).
@@ -300,8 +385,21 @@ def team_cost(infos: dict[str, dict], rewards: dict[str, float] | None = None) -
     return float("nan")
 
 
+def episode_row(seed: int, team_size: int, costs: list[float]) -> dict[str, Any]:
+    """One episode's row from its team cost after reset and after every step."""
+    trace = np.array(costs, dtype=np.float64)
+    return {
+        "seed": seed,
+        "num_robots": int(team_size),
+        "steps": len(costs) - 1,
+        "J_initial": float(trace[0]),
+        "J_final": float(trace[-1]),
+        "J_mean": float(np.nanmean(trace)) if np.isfinite(trace).any() else float("nan"),
+    }
+
+
 def run_episode(env: Any, policy: Any, seed: int) -> dict[str, Any]:
-    """Roll ``policy`` out for one episode reset with ``seed``; return the cost trace summary."""
+    """Roll ``policy`` out for one episode of a ParallelEnv reset with ``seed``: its `episode_row`."""
     observations, infos = env.reset(seed=seed)
     if hasattr(policy, "reset"):
         policy.reset(seed)  # scripted randomness (RandomPolicy) drawn from the episode's seed
@@ -311,15 +409,129 @@ def run_episode(env: Any, policy: Any, seed: int) -> dict[str, Any]:
         actions = policy(observations)
         observations, rewards, _, _, infos = env.step(actions)
         costs.append(team_cost(infos, rewards))
-    trace = np.array(costs, dtype=np.float64)
-    return {
-        "seed": seed,
-        "num_robots": team_size,
-        "steps": len(costs) - 1,
-        "J_initial": float(trace[0]),
-        "J_final": float(trace[-1]),
-        "J_mean": float(np.nanmean(trace)) if np.isfinite(trace).any() else float("nan"),
-    }
+    return episode_row(seed, team_size, costs)
+
+
+def scripted_batched_policy(name: str, venv: Any, tau: float | None) -> Any:
+    """The batched version of `make_scripted`'s policy ``name`` bound to ``venv``."""
+    from supply_env import batch_policies
+
+    if name == "qp":
+        return batch_policies.BatchedQPPolicy(venv, hidden_capacity=False, tau=tau)
+    if name == "qp-hidden":
+        return batch_policies.BatchedQPPolicy(venv, hidden_capacity=True, tau=tau)
+    if name == "lloyd":
+        return batch_policies.BatchedLloydPolicy(venv, tau=tau)
+    if name == "stationary":
+        return batch_policies.BatchedStationaryPolicy(venv)
+    if name == "random":
+        return batch_policies.BatchedRandomPolicy(venv, seeds=[0] * venv.num_envs)
+    raise ValueError(f"no batched policy {name!r}")
+
+
+def run_batched_episodes(
+    make_venv: Callable[[int], Any],
+    make_policy: Callable[[Any], Any],
+    seeds: Sequence[int],
+    num_envs: int,
+    on_chunk: Callable[[list[dict[str, Any]]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """One episode per seed as copies of one vector env, ``num_envs`` at a time; rows as
+    `run_episode` makes them, the same numbers (copy k of the vector env is the ParallelEnv
+    reset with its seed, bit for bit, and the batched policies act as the per-env ones).
+
+    Args:
+        make_venv: ``E -> SupplyCoverageVectorEnv`` with E copies.
+        make_policy: ``venv -> policy``; ``policy(obs (E, N, D)) -> actions (E, N, 2)``, with
+            an optional ``reset(seeds)`` called with the copies' episode seeds.
+        seeds: the episodes' reset seeds.
+        num_envs: most episodes stepped together.
+        on_chunk: called with the rows of every finished group of episodes.
+    """
+    rows: list[dict[str, Any]] = []
+    venv = policy = None
+    for start in range(0, len(seeds), num_envs):
+        chunk = [int(s) for s in seeds[start : start + num_envs]]
+        if venv is None or venv.num_envs != len(chunk):
+            if venv is not None:
+                venv.close()
+            venv = make_venv(len(chunk))
+            policy = make_policy(venv)
+        assert policy is not None
+        found = _run_chunk(venv, policy, chunk)
+        rows.extend(found)
+        if on_chunk is not None:
+            on_chunk(found)
+    if venv is not None:
+        venv.close()
+    return rows
+
+
+def _run_chunk(venv: Any, policy: Any, seeds: list[int]) -> list[dict[str, Any]]:
+    """The episodes of ``seeds`` as copies of ``venv`` (one copy per seed)."""
+    observations, info = venv.reset(seed=seeds)
+    if hasattr(policy, "reset"):
+        policy.reset(seeds)
+    count = len(seeds)
+    team_size = info["present"].sum(axis=1)
+    costs: list[list[float]] = [[float(j)] for j in info["team_cost"]]
+    running = np.ones(count, dtype=bool)
+    while np.any(running):
+        actions = policy(observations)
+        observations, _, _, _, info = venv.step(actions)
+        ended = np.asarray(info.get("_final_obs", np.zeros(count, dtype=bool)))
+        # the ended episode's last J (the copy is already reset), else the current one
+        team = (
+            np.where(ended, info["final_info"]["team_cost"], info["team_cost"]) if np.any(ended) else info["team_cost"]
+        )
+        for e in np.flatnonzero(running):
+            costs[e].append(float(team[e]))
+        running &= ~ended
+    return [episode_row(seed, team_size[e], costs[e]) for e, seed in enumerate(seeds)]
+
+
+def run_episodes(
+    entry: PolicyEntry,
+    scenario: str,
+    max_cycles: int,
+    env_kwargs: dict[str, Any],
+    seeds: Sequence[int],
+    num_envs: int,
+    tau: float | None = None,
+    on_rows: Callable[[list[dict[str, Any]]], None] | None = None,
+    env_cache: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """The episodes of ``seeds`` for one policy, as `supply-env evaluate` and the training runs'
+    periodic evaluations run them: as copies of one vector env (``num_envs`` at a time) where
+    the policy and the env allow it (`PolicyEntry.per_copy`, `envs.batched_unsupported`), else
+    one ParallelEnv episode after the other (kept in ``env_cache["env"]`` if given). Both give
+    the same rows. ``on_rows`` is called with the rows of every finished group of episodes."""
+    kwargs = entry.env_kwargs(env_kwargs)
+    features = entry.obs_features
+    if entry.kind in ("sb3", "rllib") and entry.spec is not None:
+        trained_on = entry.model.meta.get("scenario", scenario)
+        if trained_on != scenario:
+            print(f"note: {entry.spec} was trained on {trained_on!r}, evaluated on {scenario!r}", file=sys.stderr)
+    if seeds and entry.batchable() and batched_unsupported(scenario, kwargs) is None:
+        return run_batched_episodes(
+            lambda count: make_vector_env(scenario, count, max_cycles, kwargs, features),
+            lambda venv: entry.per_copy(venv, tau),
+            seeds,
+            num_envs,
+            on_chunk=on_rows,
+        )
+    cache = {} if env_cache is None else env_cache
+    if "env" not in cache:
+        cache["env"] = make_parallel_env(scenario, max_cycles, "team", kwargs, obs_features=features)
+    policy = entry.per_env(cache["env"], scenario, seeds[0] if seeds else 0, tau) if seeds else None
+    rows = []
+    for seed in seeds:
+        rows.append(run_episode(cache["env"], policy, seed))
+        if on_rows is not None:
+            on_rows(rows[-1:])
+    if env_cache is None:
+        cache["env"].close()
+    return rows
 
 
 EVAL_ONLY_KWARGS = ("tau",)
@@ -328,67 +540,13 @@ the model: the quadrature accuracy (training may use a coarser one for speed; J 
 at the evaluation's accuracy for every policy alike)."""
 
 
-def model_env_kwargs(meta: dict[str, Any], cfg: EvalConfig) -> dict[str, Any]:
-    """Env keywords for evaluating a model: its training ones (the observation layout, e.g.
-    ``num_neighbours``) minus `EVAL_ONLY_KWARGS`, then the evaluation's ``env_kwargs``. The
-    reward does not matter (J is read from ``info``)."""
-    trained = {k: v for k, v in meta.get("env_kwargs", {}).items() if k not in EVAL_ONLY_KWARGS}
-    return {**trained, **cfg.env_kwargs}
-
-
 def make_policy(spec: Any, cfg: EvalConfig) -> tuple[Any, Any]:
-    """(policy, env) for a policy name, a model file, or a callable (the Python harness)."""
-    if callable(spec):
-        return spec, make_parallel_env(cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs)
-    if spec in SCRIPTED:
-        env = make_parallel_env(cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs)
-        tau = getattr(env.unwrapped, "tau", None) if cfg.controller_tau is None else cfg.controller_tau
-        return make_scripted(spec, env, cfg.scenario, cfg.seed, tau), env
-    if is_rllib_spec(spec):
-        policy: Any = load_rllib_policy(spec, deterministic=cfg.deterministic)
-    else:
-        policy = ModelPolicy(model_path(spec), deterministic=cfg.deterministic)
-    trained_on = policy.meta.get("scenario", cfg.scenario)
-    if trained_on != cfg.scenario:
-        print(f"note: {spec} was trained on {trained_on!r}, evaluated on {cfg.scenario!r}", file=sys.stderr)
-    features = policy.meta.get("obs_features", "none")  # models before obs_features: the env's own layout
-    return policy, make_parallel_env(
-        cfg.scenario, cfg.max_cycles, "team", model_env_kwargs(policy.meta, cfg), obs_features=features
+    """(policy, ParallelEnv) of a policy spec for one episode after the other (`resolve_policy`)."""
+    entry = resolve_policy(spec, cfg.deterministic)
+    env = make_parallel_env(
+        cfg.scenario, cfg.max_cycles, "team", entry.env_kwargs(cfg.env_kwargs), obs_features=entry.obs_features
     )
-
-
-def batched_plan(spec: Any, cfg: EvalConfig) -> tuple[Callable[[int], Any], Callable[[Any], Any]] | None:
-    """``(make_venv, make_policy)`` for `batched_episodes.run_batched_episodes` when policy
-    ``spec`` can run its episodes as copies of one batched env; None otherwise (Python
-    callables, non-supply_env scenarios, env keywords the batched env does not take)."""
-    if callable(spec) or is_rllib_spec(spec):  # RLlib policies run one episode at a time
-        return None
-    model = None
-    features = "none"
-    env_kwargs = dict(cfg.env_kwargs)
-    if spec not in SCRIPTED:
-        model = ModelPolicy(model_path(spec), deterministic=cfg.deterministic)
-        features = model.meta.get("obs_features", "none")
-        if features not in OBS_FEATURES:  # a layout this version does not know
-            return None
-        env_kwargs = model_env_kwargs(model.meta, cfg)
-    if batched_unsupported(cfg.scenario, env_kwargs) is not None:
-        return None
-    if model is not None:
-        trained_on = model.meta.get("scenario", cfg.scenario)
-        if trained_on != cfg.scenario:
-            print(f"note: {spec} was trained on {trained_on!r}, evaluated on {cfg.scenario!r}", file=sys.stderr)
-
-    def make_venv(count: int) -> Any:
-        return evaluation_vector_env(cfg.scenario, count, cfg.max_cycles, env_kwargs, features)
-
-    def make_policy(venv: Any) -> Any:
-        if model is not None:
-            return model.per_copy
-        tau = venv.tau if cfg.controller_tau is None else cfg.controller_tau
-        return scripted_batched_policy(spec, venv, tau)
-
-    return make_venv, make_policy
+    return entry.per_env(env, cfg.scenario, cfg.seed, cfg.controller_tau), env
 
 
 def evaluate_policy(
@@ -399,39 +557,29 @@ def evaluate_policy(
     label: str | None = None,
     done: dict[int, dict[str, Any]] | None = None,
 ) -> list[dict[str, Any]]:
-    """All ``cfg.episodes`` episodes of one policy (``on_episode(row)`` is called after each
-    episode run here; episodes in ``done`` (by index) are taken as they are)."""
+    """All ``cfg.episodes`` episodes of one policy (`run_episodes`; ``on_episode(row)`` is called
+    after each episode run here; episodes in ``done`` (by index) are taken as they are)."""
     label = label or policy_label(spec)
     done = done or {}
     todo = [e for e in range(cfg.episodes) if e not in done]
-    plan = batched_plan(spec, cfg) if todo else None
-    if plan is not None:  # the episodes as copies of one batched env, num_envs at a time
-        found: dict[int, dict[str, Any]] = {}
+    found: dict[int, dict[str, Any]] = {}
 
-        def finished(chunk: list[dict[str, Any]]) -> None:
-            for row in chunk:
-                found[row["seed"] - cfg.seed] = {"policy": label, "episode": row["seed"] - cfg.seed, **row}
-                if on_episode is not None:
-                    on_episode(found[row["seed"] - cfg.seed])
-                if progress is not None:
-                    progress.update(1)
+    def finished(rows: list[dict[str, Any]]) -> None:
+        for row in rows:
+            episode = row["seed"] - cfg.seed
+            found[episode] = {"policy": label, "episode": episode, **row}
+            if on_episode is not None:
+                on_episode(found[episode])
+            if progress is not None:
+                progress.update(1)
 
-        run_batched_episodes(*plan, [cfg.seed + e for e in todo], cfg.num_envs, on_chunk=finished)
-        return [done[e] if e in done else found[e] for e in range(cfg.episodes)]
-    policy, env = make_policy(spec, cfg) if todo else (None, None)
-    rows = []
-    for e in range(cfg.episodes):
-        if e in done:
-            rows.append(done[e])
-            continue
-        rows.append({"policy": label, "episode": e, **run_episode(env, policy, cfg.seed + e)})
-        if on_episode is not None:
-            on_episode(rows[-1])
-        if progress is not None:
-            progress.update(1)
-    if env is not None:
-        env.close()
-    return rows
+    if todo:
+        entry = resolve_policy(spec, cfg.deterministic)
+        seeds = [cfg.seed + e for e in todo]
+        run_episodes(
+            entry, cfg.scenario, cfg.max_cycles, cfg.env_kwargs, seeds, cfg.num_envs, cfg.controller_tau, finished
+        )
+    return [done[e] if e in done else found[e] for e in range(cfg.episodes)]
 
 
 # --------------------------------------------------------------------------------------------

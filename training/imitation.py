@@ -63,17 +63,6 @@ def learner_policy(model: Any, vecnorm: Any):
     return act
 
 
-def learner_policy_per_copy(model: Any, vecnorm: Any):
-    """The batched env's version of `learner_policy`: actions (E, N, 2) for observations
-    (E, N, D), one ``predict`` per copy on its (N, D) block, the array `learner_policy` stacks
-    for that copy's ParallelEnv (fixed roster), so the actions are the same."""
-
-    def act(observations: np.ndarray) -> np.ndarray:
-        return np.stack([learner_actions(model, vecnorm, block) for block in observations])
-
-    return act
-
-
 def collect(env: Any, teacher: Any, actor: Any, seeds: list[int]) -> tuple[np.ndarray, np.ndarray]:
     """Roll ``actor`` (or the teacher if ``actor`` is None) out on the seeded episodes; return
     every live robot's observation and the teacher's action at that state."""

@@ -4,19 +4,18 @@
     supply-env train --backend rllib --ray-address 10.0.0.5:6379 --num-env-runners 16 ...
 
 The same ``TrainConfig`` (defaults < ``training/hyperparams/ppo.yml`` < flags) as the SB3 path
-(``train.py``), mapped onto RLlib's ``PPOConfig`` where a field has a counterpart
-(`rllib_ppo_config`; the fields without one are listed in `SB3_ONLY` and reported when set).
+(``sb3_backend.py``), mapped onto RLlib's ``PPOConfig`` where a field has a counterpart
+(`rllib_ppo_config`, `env_config`; listed in `HONOURED`). A field without one (`UNSUPPORTED`)
+set to anything but the value that means "not done" is refused before the run starts.
 One RLModule ("shared") acts for every robot; env runners (Ray actors, on any node of the
 cluster) sample, the learner updates in this process. Counts are the SB3 path's: a timestep
 is one robot slot of one env step (``len(possible_agents)`` per env step), and one update
 consumes ``n_steps * n_envs`` env steps, however many runners sample them, so the learning
 problem does not change with the size of the cluster.
 
-Run folder ``<out_dir>/<run_name>/``::
+The run folder is `training.runs`'; this backend's files in it::
 
-    config.yaml, command.txt     resolved TrainConfig (backend: rllib) and every command line
     progress.csv, tb/            one row / TensorBoard scalars per RLlib iteration
-    eval.csv                     periodic held-out evaluation (as train.py's)
     checkpoints/rllib_<t>/ + rllib_<t>.json   RLlib checkpoints (Algorithm.save_to_path)
     model/ + model.json          final checkpoint and what evaluation needs to rebuild the env
     learning_curves.png
@@ -31,10 +30,8 @@ type checker of the main venv is told so at each import).
 
 from __future__ import annotations
 
-import csv
 import functools
 import json
-import math
 import os
 import sys
 import time
@@ -47,24 +44,54 @@ from supply_env.files import atomic_path, atomic_write_text, remove_tree
 
 from .config import ConfigError, TrainConfig
 from .curves import plot_learning_curves
-from .envs import make_parallel_env
+from .envs import env_arguments, make_parallel_env
 from .rllib_policy import FINAL, META, SHARED
-from .train import record_invocation, start_run_folder
+from .runs import (
+    LOG_FILES,
+    Schedule,
+    append_csv,
+    append_eval_row,
+    evaluation_rows,
+    log_rows,
+    model_metadata,
+    planned_end,
+    record_invocation,
+    refuse_unsupported,
+    run_folder,
+    start_run_folder,
+    truncate_csv,
+)
 
 ENV_NAME = "supply_env_rllib"
 """Name the env creator is registered under with Ray Tune's registry."""
 
-SB3_ONLY = {
-    "normalize_obs": False,
-    "normalize_reward": False,
-    "target_kl": None,
-    "bc_teacher": None,
-    "device": "cpu",
+HONOURED = frozenset(
+    {
+        *("scenario", "max_cycles", "reward", "cost_transform", "log_eps", "env_kwargs", "obs_features"),
+        *("n_envs", "seed", "total_timesteps", "out_dir", "run_name", "checkpoint_freq", "eval_freq"),
+        *("eval_episodes", "eval_seed", "resume", "overwrite", "progress_bar", "tensorboard", "torch_threads"),
+        *("verbose", "hyperparams", "backend", "num_env_runners", "num_envs_per_env_runner", "ray_address"),
+        *("learning_rate", "learning_rate_schedule", "n_steps", "batch_size", "n_epochs", "gamma"),
+        *("gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm", "net_arch", "activation"),
+        "log_std_init",
+    }
+)
+"""TrainConfig fields this backend acts on (`rllib_ppo_config`, `env_config`, the run loop);
+every other one is in `UNSUPPORTED` or `runs.DEPENDENT_FIELDS`."""
+
+_VECNORM = "RLlib's PPO has no counterpart of SB3's VecNormalize here"
+UNSUPPORTED = {
+    "normalize_obs": (False, _VECNORM),
+    "normalize_reward": (False, _VECNORM),
+    "target_kl": (None, "RLlib stops no update early on a KL target (its KL term is a penalty)"),
+    "bc_teacher": (None, "the DAgger warm start is the sb3 backend's (training/imitation.py)"),
+    "init_from": (None, "starting from an SB3 model is the sb3 backend's"),
+    "vec_env": ("auto", "it picks SB3's adapter; RLlib's env runners step their own copies"),
+    "device": ("cpu", "the learner runs on the CPU of the driver"),
 }
-"""Fields without an RLlib counterpart here, with the value at which ignoring them changes nothing.
-RLlib's PPO has no running reward scaling or observation normalisation matching SB3's
-VecNormalize, stops no update early on a KL target (its KL term is a penalty, left off as in
-SB3), and the imitation warm start is SB3's (``training/imitation.py``)."""
+"""Fields without an RLlib counterpart: (the only value accepted, why). RLlib's semantics are
+that value's (no observation or reward normalisation, no early stop, no warm start); the
+fields that act only with one of them (`runs.DEPENDENT_FIELDS`) go with it."""
 
 PROGRESS_FIELDS = (
     "time/total_timesteps",
@@ -91,6 +118,11 @@ def policy_mapping(agent_id: Any, episode: Any, **kwargs: Any) -> str:
     return SHARED
 
 
+def check_config(cfg: TrainConfig) -> None:
+    """Refuse (`runs.refuse_unsupported`) any `UNSUPPORTED` field set to something this backend would not do."""
+    refuse_unsupported(cfg, "rllib", UNSUPPORTED, "sb3")
+
+
 def slots_of(cfg: TrainConfig) -> int:
     """Robot slots per env step (``len(possible_agents)``): timesteps per env step."""
     env = make_parallel_env(cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs)
@@ -108,23 +140,11 @@ def runner_torch_threads(threads: int, **kwargs: Any) -> None:
     torch.set_num_threads(threads)
 
 
-def ignored_fields(cfg: TrainConfig) -> list[str]:
-    """`SB3_ONLY` fields set to something the RLlib backend does not do."""
-    return [f"{k}={getattr(cfg, k)!r}" for k, neutral in SB3_ONLY.items() if getattr(cfg, k) != neutral]
-
-
 def env_config(cfg: TrainConfig) -> dict[str, Any]:
-    """What every env runner needs to build its env copies (`rllib_env.SupplyMultiAgentEnv`)."""
-    return {
-        "scenario": cfg.scenario,
-        "max_cycles": cfg.max_cycles,
-        "reward": cfg.reward,
-        "env_kwargs": dict(cfg.env_kwargs),
-        "cost_transform": cfg.cost_transform,
-        "log_eps": cfg.log_eps,
-        "seed": cfg.seed,
-        "copies": cfg.num_envs_per_env_runner,
-    }
+    """What every env runner needs to build its env copies (`rllib_env.SupplyMultiAgentEnv`):
+    `envs.env_arguments` (the SB3 path's env, shaping and observation features included), the
+    seed and the copies per runner."""
+    return env_arguments(cfg) | {"seed": cfg.seed, "copies": cfg.num_envs_per_env_runner}
 
 
 def minibatch_size(cfg: TrainConfig) -> int:
@@ -207,10 +227,7 @@ def complete_checkpoints(run_dir: Path) -> list[tuple[int, Path]]:
 def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
     """The run folder (created, or checked for ``--resume``), the checkpoint to resume from
     (None: a new run) and whether the run is already complete. Never reuses a folder silently."""
-    import datetime as dt
-
-    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    run_dir = Path(cfg.out_dir) / (cfg.run_name or f"{Path(cfg.scenario).stem}__rllib__{cfg.seed}__{stamp}")
+    run_dir = run_folder(cfg, "rllib")
     has_config = (run_dir / "config.yaml").is_file()
     if cfg.resume is None or not has_config:
         start_run_folder(cfg, run_dir)
@@ -231,30 +248,20 @@ def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
     return run_dir, checkpoints[-1][1], False
 
 
-def run_metadata(cfg: TrainConfig, timesteps: int, env_steps: int, log_rows: dict[str, int]) -> dict[str, Any]:
-    """What evaluation needs to rebuild the training env (as ``train.model_metadata``), the
-    counts reached and the log rows written by then (cut back to on resume)."""
+def run_metadata(cfg: TrainConfig, timesteps: int, env_steps: int, rows: dict[str, int]) -> dict[str, Any]:
+    """`runs.model_metadata` (what evaluation needs to rebuild the training env), the counts
+    reached and the log rows written by then (cut back to on resume)."""
     import ray  # pyright: ignore[reportMissingImports]
 
     copies = max(cfg.num_env_runners, 1) * cfg.num_envs_per_env_runner
     first = cfg.seed + (
         cfg.num_envs_per_env_runner if cfg.num_env_runners else 0
     )  # runner w seeds its copies from seed + w * copies
-    return {
-        "algo": "ppo",
+    return model_metadata(cfg, timesteps, range(first, first + copies)) | {
         "backend": "rllib",
         "ray_version": ray.__version__,
-        "scenario": cfg.scenario,
-        "max_cycles": cfg.max_cycles,
-        "reward": cfg.reward,
-        "cost_transform": cfg.cost_transform,
-        "log_eps": cfg.log_eps,
-        "env_kwargs": cfg.env_kwargs,
-        "seed": cfg.seed,
-        "num_timesteps": int(timesteps),
         "env_steps": int(env_steps),
-        "training_seeds": list(range(first, first + copies)),
-        "log_rows": dict(log_rows),
+        "log_rows": dict(rows),
     }
 
 
@@ -270,34 +277,6 @@ def save_checkpoint(algo: Any, folder: Path, meta: dict[str, Any]) -> None:
     remove_tree(folder)
     os.replace(partial, folder)
     atomic_write_text(folder.with_suffix(".json"), text)
-
-
-def csv_rows(path: Path) -> int:
-    """Data rows of a CSV log (complete lines after the header)."""
-    from supply_env.files import complete_lines
-
-    return max(len(complete_lines(path)) - 1, 0)
-
-
-def cut_csv(path: Path, rows: int) -> None:
-    """Keep the header and the first ``rows`` data rows of ``path`` (none: delete it)."""
-    from supply_env.files import complete_lines
-
-    lines = complete_lines(path)
-    if rows == 0 or not lines:
-        path.unlink(missing_ok=True)
-        return
-    atomic_write_text(path, "\n".join(lines[: rows + 1]) + "\n")
-
-
-def append_csv(path: Path, row: dict[str, Any]) -> None:
-    """One row, with the header if the file is new."""
-    new = not path.is_file()
-    with open(path, "a", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(row), lineterminator="\n")
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
 
 
 def progress_row(result: dict[str, Any], slots: int, iterations: int, elapsed: float) -> dict[str, Any]:
@@ -330,21 +309,12 @@ def progress_row(result: dict[str, Any], slots: int, iterations: int, elapsed: f
 
 
 def periodic_eval(cfg: TrainConfig, module: Any, timesteps: int, run_dir: Path, env_cache: dict) -> dict[str, float]:
-    """The deterministic shared policy on ``eval_episodes`` held-out episodes (seeds
-    ``eval_seed + e``), one eval.csv row as train.py writes it."""
-    from .evaluate import run_episode
+    """`runs.evaluation_rows` of the deterministic shared module, one eval.csv row (`runs.append_eval_row`)."""
+    from .evaluate import PolicyEntry
     from .rllib_policy import RLlibPolicy
 
-    if "env" not in env_cache:
-        env_cache["env"] = make_parallel_env(cfg.scenario, cfg.max_cycles, "team", cfg.env_kwargs)
-    policy = RLlibPolicy(module, deterministic=True)
-    rows = [run_episode(env_cache["env"], policy, cfg.eval_seed + e) for e in range(cfg.eval_episodes)]
-    final = float(np.median([r["J_final"] for r in rows]))
-    mean = float(np.median([r["J_mean"] for r in rows]))
-    row = {"timesteps": timesteps, "final_J_median": repr(final), "mean_J_median": repr(mean)}
-    row |= {f"final_J_{cfg.eval_seed + e}": repr(r["J_final"]) for e, r in enumerate(rows)}
-    append_csv(run_dir / "eval.csv", row)
-    return {"eval/final_J": final, "eval/mean_J": mean}
+    entry = PolicyEntry("rllib", model=RLlibPolicy(module, deterministic=True), obs_features=cfg.obs_features)
+    return append_eval_row(run_dir, cfg, timesteps, evaluation_rows(entry, cfg, env_cache))
 
 
 def set_log_std(algo: Any, value: float) -> None:
@@ -413,12 +383,10 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     from .rllib_env import SupplyMultiAgentEnv
 
     # 1. run folder (new, replaced with --overwrite, or resumed): resolved config + command line
+    check_config(cfg)
     check_address(cfg.ray_address)
     run_dir, resume, complete = prepare_run_folder(cfg)
     record_invocation(cfg, run_dir, command)
-    ignored = ignored_fields(cfg)
-    if ignored:
-        print(f"note: the rllib backend does not use {', '.join(ignored)} (SB3 only)", file=sys.stderr)
     if cfg.batch_size > minibatch_size(cfg):
         print(
             f"note: RLlib's minibatch is at most the update's {minibatch_size(cfg)} env steps (n_steps x n_envs): "
@@ -431,9 +399,9 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     for name in (FINAL, FINAL + ".json", "learning_curves.png"):
         remove_tree(run_dir / name)  # a final model from before the checkpoint's future
     meta = None if resume is None else json.loads(resume.with_suffix(".json").read_text())
-    log_rows = {} if meta is None else meta["log_rows"]
-    for name in ("progress.csv", "eval.csv"):
-        cut_csv(run_dir / name, log_rows.get(name, 0))
+    saved_rows = {} if meta is None else meta["log_rows"]
+    for name in LOG_FILES:
+        truncate_csv(run_dir / name, saved_rows.get(name, 0))
     if meta is None:
         remove_tree(run_dir / "tb")
 
@@ -467,15 +435,15 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
         batch = cfg.n_steps * cfg.n_envs * slots
         timesteps = 0 if meta is None else int(meta["num_timesteps"])
         env_steps = 0 if meta is None else int(meta["env_steps"])
-        end = timesteps + batch * math.ceil(max(cfg.total_timesteps - timesteps, 0) / batch)
+        end = planned_end(cfg.total_timesteps, batch, timesteps)
         if end != cfg.total_timesteps and timesteps < cfg.total_timesteps:
             print(
                 f"note: an RLlib iteration samples {batch} timesteps (n_steps x n_envs x {slots} robot slots): "
                 f"this run ends at about {end}, not total_timesteps={cfg.total_timesteps}",
                 file=sys.stderr,
             )
-        next_ckpt = (timesteps // cfg.checkpoint_freq + 1) * cfg.checkpoint_freq if cfg.checkpoint_freq else None
-        next_eval = (timesteps // cfg.eval_freq + 1) * cfg.eval_freq if cfg.eval_freq else None
+        checkpoints = Schedule.after(cfg.checkpoint_freq, timesteps)
+        evaluations = Schedule.after(cfg.eval_freq, timesteps)
         iterations = int(algo.iteration or 0)
         bar = None
         if cfg.progress_bar:
@@ -496,19 +464,14 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
             timesteps = int(row["time/total_timesteps"])
             append_csv(run_dir / "progress.csv", row)
             scalars = {k: v for k, v in row.items() if isinstance(v, (int, float)) and np.isfinite(v)}
-            if next_eval is not None and timesteps >= next_eval:
-                while next_eval <= timesteps:
-                    next_eval += cfg.eval_freq
+            if evaluations.due(timesteps):
                 scalars |= periodic_eval(cfg, algo.get_module(SHARED), timesteps, run_dir, env_cache)
             if writer is not None:
                 for key, value in scalars.items():
                     writer.add_scalar(key, value, global_step=timesteps)
                 writer.flush()
-            if next_ckpt is not None and timesteps >= next_ckpt:
-                while next_ckpt <= timesteps:
-                    next_ckpt += cfg.checkpoint_freq
-                rows = {name: csv_rows(run_dir / name) for name in ("progress.csv", "eval.csv")}
-                ckpt_meta = run_metadata(cfg, timesteps, env_steps, rows) | {
+            if checkpoints.due(timesteps):
+                ckpt_meta = run_metadata(cfg, timesteps, env_steps, log_rows(run_dir)) | {
                     "elapsed_s": round(elapsed0 + time.time() - start, 1)
                 }
                 save_checkpoint(algo, run_dir / "checkpoints" / checkpoint_name(timesteps), ckpt_meta)
@@ -517,8 +480,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
         wall = time.time() - start
 
         # 4. final checkpoint + metadata (written last), learning curves
-        rows = {name: csv_rows(run_dir / name) for name in ("progress.csv", "eval.csv")}
-        final_meta = run_metadata(cfg, timesteps, env_steps, rows) | {
+        final_meta = run_metadata(cfg, timesteps, env_steps, log_rows(run_dir)) | {
             "wall_time_s": round(wall, 1),
             "elapsed_s": round(elapsed0 + wall, 1),
             "resumed_from": None if resume is None else resume.name,

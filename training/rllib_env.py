@@ -22,28 +22,20 @@ from typing import Any
 
 from ray.rllib.env.multi_agent_env import MultiAgentEnv  # pyright: ignore[reportMissingImports]
 
-from .config import reward_argument
-from .envs import make_parallel_env
+from .envs import ENV_ARGUMENTS, make_parallel_env
 
 
 class SupplyMultiAgentEnv(MultiAgentEnv):
     """A PettingZoo ParallelEnv of ``envs.make_parallel_env`` whose agents are the present robots.
 
     :param env_config: RLlib's env config (an ``EnvContext``: a dict with ``worker_index``) with
-        the keys ``scenario``, ``max_cycles``, ``reward``, ``env_kwargs``, ``cost_transform``,
-        ``log_eps`` (as in ``TrainConfig``), ``seed`` and ``copies`` (env copies per runner).
+        the keys of `envs.ENV_ARGUMENTS` (`envs.env_arguments`: the scenario, reward, shaping and
+        observation features of the run), ``seed`` and ``copies`` (env copies per runner).
     """
 
     def __init__(self, env_config: dict[str, Any]):
         super().__init__()
-        self.par_env = make_parallel_env(
-            env_config["scenario"],
-            env_config["max_cycles"],
-            reward_argument(env_config["reward"]),
-            env_config["env_kwargs"],
-            env_config["cost_transform"],
-            env_config["log_eps"],
-        )
+        self.par_env = make_parallel_env(**{key: env_config[key] for key in ENV_ARGUMENTS})
         self.base_seed = int(env_config["seed"])
         self.copies = int(env_config["copies"])
         self.worker = int(getattr(env_config, "worker_index", 0) or 0)

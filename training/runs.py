@@ -1,0 +1,229 @@
+"""The run folder, its metadata, its logs and its schedules, for every training backend.
+
+`supply-env train` writes one folder per run, whichever library trains (``sb3_backend.py``,
+``rllib_backend.py``)::
+
+    config.yaml            resolved TrainConfig (every field)
+    command.txt            every command line the run was started or resumed with
+    progress.csv, tb/      one row / TensorBoard scalars per update, appended to on resume
+    eval.csv               periodic held-out evaluation (`append_eval_row`), appended to on resume
+    checkpoints/           the backend's resumable checkpoints
+    model...               the final model and its metadata (`model_metadata`)
+    learning_curves.png
+
+A run folder is never silently reused: an existing ``--run-name`` is an error unless
+``--resume`` (continue it) or ``--overwrite`` (delete it and start again).
+
+Checkpoints and periodic evaluations follow a `Schedule` in timesteps (one robot slot of one
+env step); both backends count them alike.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import shlex
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from supply_env.files import atomic_write_text, complete_lines, remove_tree
+
+from .config import ConfigError, TrainConfig, to_dict
+
+LOG_FILES = ("progress.csv", "eval.csv")
+"""Logs cut back to their checkpoint's row count on resume (header + rows)."""
+
+REPOSITORY = Path(__file__).resolve().parent.parent
+"""The repository (or installed package) root: metadata paths are recorded relative to it."""
+
+PATH_FIELDS = ("out_dir", "hyperparams", "init_from", "resume")
+"""TrainConfig fields holding a file-system path (recorded relative to `REPOSITORY`, or None)."""
+
+
+# --------------------------------------------------------------------------------------------
+# run folder
+# --------------------------------------------------------------------------------------------
+def run_folder(cfg: TrainConfig, kind: str) -> Path:
+    """``<out_dir>/<run_name>``; without a run name ``<scenario>__<kind>__<seed>__<UTC time>``."""
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    return Path(cfg.out_dir) / (cfg.run_name or f"{Path(cfg.scenario).stem}__{kind}__{cfg.seed}__{stamp}")
+
+
+def start_run_folder(cfg: TrainConfig, run_dir: Path) -> None:
+    """Create ``run_dir`` for a new run. An existing non-empty folder is refused, or emptied
+    with ``--overwrite``; with ``--resume`` it holds no run yet."""
+    if cfg.resume is None and run_dir.is_dir() and any(run_dir.iterdir()):
+        if not cfg.overwrite:
+            raise ConfigError(
+                f"TrainConfig.run_name: run folder {str(run_dir)!r} already exists; add --resume auto to "
+                "continue it, --overwrite to replace it, or choose another --run-name"
+            )
+        remove_tree(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+
+def record_invocation(cfg: TrainConfig, run_dir: Path, command: str) -> None:
+    """config.yaml (the resolved config, rewritten) and command.txt (one entry per start or resume)."""
+    saved = to_dict(cfg) | {"resume": None, "overwrite": False}
+    atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(saved, sort_keys=False))
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    previous = (run_dir / "command.txt").read_text() if (run_dir / "command.txt").is_file() else ""
+    entry = f"{command or shlex.join(sys.argv)}\n# {stamp} process: {shlex.join(sys.argv)}\n"
+    atomic_write_text(run_dir / "command.txt", previous + entry)
+
+
+# --------------------------------------------------------------------------------------------
+# which fields a backend acts on
+# --------------------------------------------------------------------------------------------
+DEPENDENT_FIELDS = {
+    **{name: "bc_teacher" for name in ("bc_rounds", "bc_episodes", "bc_epochs", "bc_learning_rate", "bc_log_std")},
+    "init_log_std": "init_from",
+}
+"""Fields that act only together with another one (their docstrings say so): a backend honours
+or refuses them by honouring or refusing that one."""
+
+
+def refuse_unsupported(cfg: TrainConfig, backend: str, unsupported: dict[str, tuple[Any, str]], other: str) -> None:
+    """A one-line ConfigError naming the first field of ``unsupported`` (name -> (the only value
+    ``backend`` accepts, why)) that ``cfg`` sets to anything else; ``other`` is the backend that
+    has it."""
+    for name, (neutral, why) in unsupported.items():
+        if getattr(cfg, name) != neutral:
+            raise ConfigError(
+                f"TrainConfig.{name}={getattr(cfg, name)!r} is not used by the {backend} backend ({why}); "
+                f"set it to {neutral!r} or use --backend {other}"
+            )
+
+
+# --------------------------------------------------------------------------------------------
+# metadata
+# --------------------------------------------------------------------------------------------
+def repository_path(path: str | Path | None) -> str | None:
+    """``path`` relative to `REPOSITORY` (POSIX separators), or None for no path or one outside
+    it: a model's metadata names no folder of the machine it was trained on."""
+    if path is None:
+        return None
+    try:
+        return Path(path).resolve().relative_to(REPOSITORY).as_posix()
+    except ValueError:
+        return None
+
+
+def portable_config(cfg: TrainConfig) -> dict[str, Any]:
+    """The resolved config with every `PATH_FIELDS` value made `repository_path`."""
+    saved = to_dict(cfg) | {"resume": None, "overwrite": False}
+    return saved | {name: repository_path(saved[name]) for name in PATH_FIELDS}
+
+
+def model_metadata(cfg: TrainConfig, num_timesteps: int, training_seeds: Sequence[int]) -> dict[str, Any]:
+    """What evaluation needs to rebuild the training env, and where the model came from (no
+    machine path: `portable_config`)."""
+    return {
+        "algo": "ppo",
+        "scenario": cfg.scenario,
+        "max_cycles": cfg.max_cycles,
+        "reward": cfg.reward,
+        "cost_transform": cfg.cost_transform,
+        "log_eps": cfg.log_eps,
+        "env_kwargs": cfg.env_kwargs,
+        "obs_features": cfg.obs_features,
+        "roster": cfg.env_kwargs.get("roster", "fixed"),
+        "seed": cfg.seed,
+        "num_timesteps": int(num_timesteps),
+        "training_seeds": [int(s) for s in training_seeds],
+        "config": portable_config(cfg),
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# logs
+# --------------------------------------------------------------------------------------------
+def csv_rows(path: Path) -> int:
+    """Data rows of a CSV log (complete lines after the header)."""
+    return max(len(complete_lines(path)) - 1, 0)
+
+
+def truncate_csv(path: Path, rows: int) -> None:
+    """Keep the header and the first ``rows`` data rows of ``path`` (atomically; 0: delete it)."""
+    lines = complete_lines(path)
+    if not lines:
+        return
+    if rows == 0:
+        path.unlink()
+        return
+    if len(lines) - 1 < rows:
+        raise ConfigError(f"{path} has {len(lines) - 1} rows, fewer than the {rows} its checkpoint recorded")
+    atomic_write_text(path, "\n".join(lines[: rows + 1]) + "\n")
+
+
+def log_rows(run_dir: Path) -> dict[str, int]:
+    """Data rows of each of `LOG_FILES` (what a checkpoint records, to cut back to on resume)."""
+    return {name: csv_rows(run_dir / name) for name in LOG_FILES}
+
+
+def append_csv(path: Path, row: dict[str, Any]) -> None:
+    """One row, with the header if the file is new."""
+    new = not path.is_file()
+    with open(path, "a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(row), lineterminator="\n")
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+def evaluation_rows(entry: Any, cfg: TrainConfig, env_cache: dict[str, Any]) -> list[dict[str, Any]]:
+    """The periodic evaluation's episodes (seeds ``eval_seed + e``, ``eval_episodes`` of them)
+    of the policy ``entry`` (an `evaluate.PolicyEntry`) on the training env's layout, through
+    `evaluate.run_episodes` (all as copies of one vector env where it applies, else one
+    ParallelEnv episode after the other, that env kept in ``env_cache``)."""
+    from .evaluate import run_episodes
+
+    seeds = [cfg.eval_seed + e for e in range(cfg.eval_episodes)]
+    return run_episodes(entry, cfg.scenario, cfg.max_cycles, cfg.env_kwargs, seeds, len(seeds), env_cache=env_cache)
+
+
+def append_eval_row(run_dir: Path, cfg: TrainConfig, timesteps: int, rows: list[dict[str, Any]]) -> dict[str, float]:
+    """One eval.csv row from the periodic evaluation's episode ``rows`` (seeds ``eval_seed + e``);
+    returns the logged scalars ``eval/final_J`` and ``eval/mean_J`` (medians over the episodes)."""
+    final = float(np.median([r["J_final"] for r in rows]))
+    mean = float(np.median([r["J_mean"] for r in rows]))
+    row = {"timesteps": timesteps, "final_J_median": repr(final), "mean_J_median": repr(mean)}
+    row |= {f"final_J_{cfg.eval_seed + e}": repr(r["J_final"]) for e, r in enumerate(rows)}
+    append_csv(run_dir / "eval.csv", row)
+    return {"eval/final_J": final, "eval/mean_J": mean}
+
+
+# --------------------------------------------------------------------------------------------
+# schedules
+# --------------------------------------------------------------------------------------------
+@dataclass
+class Schedule:
+    """Every ``every`` timesteps (0: never), the first time at ``next_at``."""
+
+    every: int
+    next_at: int
+
+    @classmethod
+    def after(cls, every: int, timesteps: int) -> Schedule:
+        """The schedule of a run resumed at ``timesteps``: due next at the multiple of ``every`` above it."""
+        return cls(every, (timesteps // every + 1) * every if every else 0)
+
+    def due(self, timesteps: int) -> bool:
+        """True once ``timesteps`` has reached the next time; the next time is then the first
+        multiple step beyond ``timesteps`` (a long update skips the times it passed)."""
+        if not self.every or timesteps < self.next_at:
+            return False
+        while self.next_at <= timesteps:
+            self.next_at += self.every
+        return True
+
+
+def planned_end(total_timesteps: int, batch: int, start: int) -> int:
+    """The timestep count a run ends at: it collects whole batches of ``batch`` timesteps."""
+    return start + batch * -(-max(total_timesteps - start, 0) // batch)

@@ -1,0 +1,486 @@
+"""Train the shared PPO policy with stable-baselines3 (parameter sharing): the default backend.
+
+Build the vectorised env (every robot slot one SB3 sub-env, padding masked), build or resume
+the model, learn with a progress bar, TensorBoard/CSV logging and periodic checkpoints, save
+the final model with its VecNormalize statistics and metadata, and plot the learning curves.
+The run folder is `training.runs`'; this backend's files in it::
+
+    progress.csv, tb/      SB3 logger output (CSV and TensorBoard), appended to on resume
+    checkpoints/ppo_<t>.{zip,vecnormalize.pkl,state.pkl,json}   resumable (checkpoints.py)
+    model.zip, model.vecnormalize.pkl, model.json   final model, normalisation statistics, metadata
+
+``model.json`` holds what evaluation needs to rebuild the env the model was trained on
+(`runs.model_metadata`). Time steps are SB3's: one per agent slot per env step, padding slots
+of smaller teams included. ``--resume`` continues a run exactly (``training/checkpoints.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from supply_env.files import atomic_path, remove_tree
+
+from .config import ConfigError, TrainConfig
+from .curves import plot_learning_curves
+from .runs import (
+    Schedule,
+    append_eval_row,
+    model_metadata,
+    planned_end,
+    record_invocation,
+    refuse_unsupported,
+    run_folder,
+    start_run_folder,
+)
+from .runs import evaluation_rows as runs_evaluation_rows
+
+MODEL_SUFFIX = ".zip"
+COST_INFO_KEYS = ("team_cost", "total_cost", "J")
+"""Per-agent ``info`` keys searched (in order) for the team cost J logged as rollout/final_J."""
+
+HONOURED = frozenset(
+    {
+        *("scenario", "max_cycles", "reward", "cost_transform", "log_eps", "env_kwargs", "obs_features"),
+        *("n_envs", "vec_env", "seed", "total_timesteps", "out_dir", "run_name", "checkpoint_freq"),
+        *("eval_freq", "eval_episodes", "eval_seed", "resume", "overwrite", "progress_bar", "tensorboard"),
+        *("torch_threads", "verbose", "hyperparams", "backend"),
+        *("bc_teacher", "bc_rounds", "bc_episodes", "bc_epochs", "bc_learning_rate", "bc_log_std"),
+        *("init_from", "init_log_std"),
+        *("learning_rate", "learning_rate_schedule", "n_steps", "batch_size", "n_epochs", "gamma"),
+        *("gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm", "target_kl", "net_arch"),
+        *("activation", "log_std_init", "normalize_obs", "normalize_reward", "device"),
+    }
+)
+"""TrainConfig fields this backend acts on; every other one is in `UNSUPPORTED`."""
+
+UNSUPPORTED = {
+    "num_env_runners": (TrainConfig.num_env_runners, "Ray env runners are the rllib backend's"),
+    "num_envs_per_env_runner": (TrainConfig.num_envs_per_env_runner, "Ray env runners are the rllib backend's"),
+    "ray_address": (TrainConfig.ray_address, "a Ray cluster is the rllib backend's"),
+}
+"""Fields this backend has no counterpart for: (the only value accepted, why)."""
+
+
+def check_config(cfg: TrainConfig) -> None:
+    """Refuse (`runs.refuse_unsupported`) any `UNSUPPORTED` field set to something this backend would not do."""
+    refuse_unsupported(cfg, "sb3", UNSUPPORTED, "rllib")
+
+
+# --------------------------------------------------------------------------------------------
+# run folder
+# --------------------------------------------------------------------------------------------
+def stem_of(path: str | Path) -> Path:
+    """``runs/x/model.zip`` -> ``runs/x/model`` (the common stem of a model's files)."""
+    path = Path(path)
+    return path.with_suffix("") if path.suffix == MODEL_SUFFIX else path
+
+
+def run_is_complete(run_dir: Path, total_timesteps: int) -> bool:
+    """The run's final model exists, is intact, and reached ``total_timesteps``."""
+    from .checkpoints import files_intact
+
+    meta = run_dir / "model.json"
+    if not meta.is_file() or not files_intact(run_dir / "model"):
+        return False
+    return json.loads(meta.read_text()).get("num_timesteps", -1) >= total_timesteps
+
+
+def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
+    """The run folder, created or checked, the checkpoint stem to resume from (None: a new
+    run), and whether the run is already complete. Never reuses an existing folder silently."""
+    from .checkpoints import cut_logs, is_complete, latest_complete, remove_later
+
+    run_dir = run_folder(cfg, "ppo")
+    if cfg.resume is None or not (run_dir / "config.yaml").is_file():
+        start_run_folder(cfg, run_dir)
+        return run_dir, None, False
+    if Path(cfg.resume).suffix != MODEL_SUFFIX and run_is_complete(run_dir, cfg.total_timesteps):
+        return run_dir, None, True  # "auto" or a folder: nothing left to do
+    if Path(cfg.resume).suffix == MODEL_SUFFIX:
+        stem = stem_of(cfg.resume)
+        if not is_complete(stem):
+            raise ConfigError(f"TrainConfig.resume: checkpoint {cfg.resume!r} is incomplete or not resumable")
+    else:
+        stem = latest_complete(run_dir)
+    if stem is None:
+        legacy = [p.name for p in (run_dir / "checkpoints").glob("*.json") if not ckpt_json_is_ours(p)]
+        if legacy or (run_dir / "model.json").is_file():  # results that a restart would delete
+            raise ConfigError(
+                f"TrainConfig.resume: {str(run_dir)!r} holds results but no resumable checkpoint (written by "
+                "an earlier version, or checkpoint_freq 0); start it again with --overwrite instead of "
+                "--resume, or choose another --run-name"
+            )
+        print(f"note: {run_dir} has no complete checkpoint; starting it from the beginning", file=sys.stderr)
+        cut_logs(run_dir, None)
+        remove_tree(run_dir / "checkpoints")
+        return run_dir, None, False
+    for later in remove_later(run_dir, stem):
+        print(f"note: removed {later.name}, written after the checkpoint resumed from", file=sys.stderr)
+    return run_dir, stem, False
+
+
+def sb3_metadata(cfg: TrainConfig, num_timesteps: int) -> dict[str, Any]:
+    """`runs.model_metadata`; env copy c is seeded ``seed + c``."""
+    return model_metadata(cfg, num_timesteps, [cfg.seed + c for c in range(cfg.n_envs)])
+
+
+def ckpt_json_is_ours(path: Path) -> bool:
+    """A checkpoint metadata file written by this version (it lists its files' digests)."""
+    try:
+        return "files_sha256" in json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return True  # cut by a kill while written: one of ours, incomplete
+
+
+# --------------------------------------------------------------------------------------------
+# callbacks
+# --------------------------------------------------------------------------------------------
+def make_callbacks(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None) -> list[Any]:
+    """Checkpointing, periodic evaluation, the extra logs (final team cost, masked explained
+    variance) and the progress bar; their schedules continue from a checkpoint's ``state``."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.utils import explained_variance
+
+    from .checkpoints import capture_state, save_checkpoint
+    from .vec_env import MaskedRolloutBuffer
+
+    saved = {} if state is None else state["callbacks"]
+
+    class CheckpointCallback(BaseCallback):
+        """Every ``checkpoint_freq`` timesteps, between two PPO iterations (after the update,
+        before the next rollout, where nothing is half done): a resumable checkpoint."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.schedule = Schedule(cfg.checkpoint_freq, saved.get("checkpoint_next_at", cfg.checkpoint_freq))
+
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_start(self) -> None:
+            self.maybe_save()
+
+        def _on_training_end(self) -> None:
+            self.maybe_save()
+
+        def maybe_save(self) -> None:
+            if not self.schedule.due(self.num_timesteps):
+                return
+            stem = run_dir / "checkpoints" / f"ppo_{self.num_timesteps}"
+            schedules = {"checkpoint_next_at": self.schedule.next_at, "eval_next_at": evaluation.schedule.next_at}
+            state = capture_state(self.model, run_dir, schedules)
+            save_checkpoint(self.model, stem, sb3_metadata(cfg, self.num_timesteps), state)
+
+    class ExtraLogsCallback(BaseCallback):
+        """rollout/final_J: median team cost J at the end of the episodes that ended in the
+        rollout (raw, from ``info``); train/explained_variance_active: explained variance of
+        the value function over active (non-padding) transitions only."""
+
+        def _on_rollout_start(self) -> None:
+            self.final_costs: dict[tuple[int, int], float] = {}
+
+        def _on_step(self) -> bool:
+            infos, dones = self.locals["infos"], self.locals["dones"]
+            env = self.training_env.unwrapped
+            per_copy = getattr(env, "agents_per_env", 1)
+            for slot in np.flatnonzero(dones):
+                info = infos[slot]
+                if "episode" not in info:
+                    continue
+                for key in COST_INFO_KEYS:
+                    if key in info:
+                        # one value per env copy and episode (every robot reports the same J)
+                        self.final_costs[(int(slot // per_copy), self.model.num_timesteps)] = float(info[key])
+                        break
+            return True
+
+        def _on_rollout_end(self) -> None:
+            if self.final_costs:
+                values = np.array(list(self.final_costs.values()))
+                self.logger.record("rollout/final_J", float(np.median(values)))
+            buffer = getattr(self.model, "rollout_buffer", None)  # on-policy algorithms (PPO) only
+            if isinstance(buffer, MaskedRolloutBuffer):
+                mask = buffer.active
+                self.logger.record(
+                    "train/explained_variance_active",
+                    float(explained_variance(buffer.values[mask], buffer.returns[mask])),
+                )
+                self.logger.record("rollout/active_fraction", float(mask.mean()))
+
+    class PeriodicEvalCallback(BaseCallback):
+        """Every ``eval_freq`` timesteps: the deterministic policy (with the current, frozen
+        observation statistics) on ``eval_episodes`` held-out seeded episodes. Logs
+        eval/final_J (median team cost J after the last step) and eval/mean_J (median over
+        episodes of the episode-averaged J), and appends them to <run>/eval.csv."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.schedule = Schedule(cfg.eval_freq, saved.get("eval_next_at", 0))  # 0: before the first update
+            self.env_cache: dict[str, Any] = {}  # the ParallelEnv of episode-by-episode evaluations
+
+        def _on_training_start(self) -> None:
+            self._on_step()
+
+        def _on_step(self) -> bool:
+            if self.schedule.due(self.num_timesteps):
+                self.evaluate()
+            return True
+
+        def evaluate(self) -> None:
+            rows = evaluation_rows(self.model, cfg, self.env_cache)
+            for key, value in append_eval_row(run_dir, cfg, self.num_timesteps, rows).items():
+                self.logger.record(key, value)
+
+    class TimestepBar(BaseCallback):
+        """A tqdm bar over the timesteps this run will really reach: PPO collects whole
+        rollouts, so the end is total_timesteps rounded up to a whole rollout."""
+
+        def _on_training_start(self) -> None:
+            from tqdm.auto import tqdm
+
+            env = self.model.get_env()
+            assert env is not None  # PPO is built with its VecEnv
+            self.num_envs = env.num_envs
+            # SB3 types BaseCallback.model as BaseAlgorithm; here it is PPO, which has n_steps
+            rollout = self.model.n_steps * self.num_envs  # pyright: ignore[reportAttributeAccessIssue]
+            start = self.model.num_timesteps
+            end = planned_end(cfg.total_timesteps, rollout, start)
+            self.bar = tqdm(total=end, initial=start, desc="timesteps", unit="step")
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.num_envs)
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    evaluation = PeriodicEvalCallback()
+    callbacks = [CheckpointCallback(), ExtraLogsCallback(), evaluation]
+    return callbacks + [TimestepBar()] if cfg.progress_bar else callbacks
+
+
+def start_from_model(model: Any, venv: Any, path: Path, log_std: float | None) -> None:
+    """Load ``path``'s policy (actor and critic) into ``model`` and its VecNormalize statistics
+    into ``venv``; then set the log std to ``log_std`` (None: keep)."""
+    import pickle
+
+    import torch
+    from stable_baselines3 import PPO
+
+    if not path.is_file():
+        raise ConfigError(f"TrainConfig.init_from: model file {str(path)!r} does not exist")
+    source = PPO.load(str(path), device="cpu")
+    if source.observation_space.shape != model.observation_space.shape:
+        raise ConfigError(
+            f"TrainConfig.init_from: {str(path)!r} has observations of shape {source.observation_space.shape}, "
+            f"this run {model.observation_space.shape} (obs_features or scenario differ)"
+        )
+    model.policy.load_state_dict(source.policy.state_dict())
+    stats = stem_of(path).with_name(stem_of(path).name + ".vecnormalize.pkl")
+    if stats.is_file() and hasattr(venv, "obs_rms"):
+        saved = pickle.loads(stats.read_bytes())
+        venv.obs_rms, venv.ret_rms = saved.obs_rms, saved.ret_rms
+    if log_std is not None:
+        with torch.no_grad():
+            model.policy.log_std.fill_(log_std)
+
+
+def evaluation_rows(model: Any, cfg: TrainConfig, env_cache: dict[str, Any]) -> list[dict[str, Any]]:
+    """`runs.evaluation_rows` of the deterministic ``model`` with its current, frozen observation
+    statistics (an SB3 `evaluate.PolicyEntry` of the run's observation features)."""
+    from .evaluate import ModelPolicy, PolicyEntry
+
+    policy = ModelPolicy.of_model(model, model.get_vec_normalize_env())
+    return runs_evaluation_rows(PolicyEntry("sb3", model=policy, obs_features=cfg.obs_features), cfg, env_cache)
+
+
+def vec_env_choice(cfg: TrainConfig) -> tuple[str, str | None]:
+    """The SB3 adapter ``cfg.vec_env`` stands for, "batched" or "loop", and why "auto" fell back
+    to "loop" (None where it did not). "auto" is batched where the batched env applies, with
+    the shaping of training/shaping.py computed over the batch by training/batched_shaping.py.
+    An explicit "batched" it cannot run is a ConfigError."""
+    from .envs import batched_unsupported
+
+    reason = batched_unsupported(cfg.scenario, cfg.env_kwargs)
+    if cfg.vec_env == "batched" and reason is not None:
+        raise ConfigError(f"TrainConfig.vec_env='batched': {reason}; use --vec-env loop")
+    if cfg.vec_env == "loop":
+        return "loop", None
+    if reason is not None:
+        return "loop", reason
+    return "batched", None
+
+
+def vec_env_kind(cfg: TrainConfig) -> str:
+    """The SB3 adapter ``cfg.vec_env`` stands for: "batched" or "loop" (`vec_env_choice`)."""
+    return vec_env_choice(cfg)[0]
+
+
+def make_vec_env(cfg: TrainConfig) -> Any:
+    """The SB3 VecEnv of `vec_env_kind`: `training.batched_vec_env.BatchedVecEnv` (all copies
+    in one `supply_env.vector_env`) or `training.vec_env.ParallelEnvVecEnv` (a loop over
+    ParallelEnvs); both give the same transitions."""
+    from supply_env.batch_coverage import use_torch_friendly_threading
+
+    from .batched_vec_env import make_batched_vec_env
+    from .envs import env_arguments, env_factories
+    from .vec_env import ParallelEnvVecEnv
+
+    kind, fallback = vec_env_choice(cfg)
+    if fallback is not None:
+        print(f"note: --vec-env auto runs the loop adapter (training/vec_env.py): {fallback}", file=sys.stderr)
+    if kind == "batched":
+        use_torch_friendly_threading()  # numba's default OpenMP layer slows torch 10-80x
+        return make_batched_vec_env(cfg.n_envs, **env_arguments(cfg))
+    return ParallelEnvVecEnv(env_factories(cfg.n_envs, **env_arguments(cfg)))
+
+
+# --------------------------------------------------------------------------------------------
+# main
+# --------------------------------------------------------------------------------------------
+def train(cfg: TrainConfig, command: str = "") -> Path:
+    """Run one training (or continue an interrupted one) and return the run folder."""
+    import pickle
+
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.utils import LinearSchedule, set_random_seed
+
+    from . import checkpoints as ckpt
+    from .vec_env import MaskedRolloutBuffer, MaskedVecNormalize, attach_active_mask
+
+    check_config(cfg)  # a field this backend would ignore fails before anything is touched
+
+    # 1. seeding first (Python, NumPy, torch), and a fixed thread count for reproducibility;
+    #    a resumed run restores the checkpoint's random states just before learning
+    set_random_seed(cfg.seed)
+    torch.set_num_threads(cfg.torch_threads)
+
+    vec_env_kind(cfg)  # a --vec-env that cannot run fails before the run folder is touched
+
+    # 2. run folder (new, replaced with --overwrite, or resumed): resolved config + command line
+    run_dir, resume, complete = prepare_run_folder(cfg)
+    record_invocation(cfg, run_dir, command)
+    if complete:
+        print(f"note: {run_dir} is complete ({cfg.total_timesteps} timesteps); nothing to resume", file=sys.stderr)
+        with atomic_path(run_dir / "learning_curves.png") as tmp:
+            plot_learning_curves(run_dir, tmp, title=run_dir.name)
+        return run_dir
+    for name in ("model.json", "model.zip", "model.vecnormalize.pkl", "learning_curves.png"):
+        (run_dir / name).unlink(missing_ok=True)  # a final model from before the checkpoint's future
+    state = None
+    if resume is not None:
+        state = ckpt.load_state(resume)
+        print(f"note: resuming {run_dir} from {resume.name} ({state['num_timesteps']} timesteps)", file=sys.stderr)
+    ckpt.cut_logs(run_dir, state)
+
+    # 3. vectorised env: every robot slot of every copy is one SB3 sub-env; a resumed run
+    #    continues the checkpoint's env copies mid-episode
+    venv: Any = make_vec_env(cfg)
+    if state is not None:
+        venv = ckpt.restore_env(state, venv)
+    vecnorm_file = None if resume is None else Path(str(resume) + ckpt.VECNORM_SUFFIX)
+    if vecnorm_file is not None and vecnorm_file.is_file():
+        vecnorm = pickle.loads(vecnorm_file.read_bytes())  # SB3's VecNormalize.load, from the checked bytes
+        vecnorm.set_venv(venv)
+        vecnorm.training = True
+        venv = vecnorm
+    elif cfg.normalize_obs or cfg.normalize_reward:
+        venv = MaskedVecNormalize(venv, norm_obs=cfg.normalize_obs, norm_reward=cfg.normalize_reward, gamma=cfg.gamma)
+
+    # 4. model: new, or the checkpoint's (its saved hyperparameters, last observation and
+    #    episode starts; force_reset=False keeps them so no episode is restarted)
+    activation = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}[cfg.activation]
+    if resume is not None:
+        exact = state is not None and state["env"] is not None
+        model = PPO.load(str(resume) + MODEL_SUFFIX, env=venv, device=cfg.device, force_reset=not exact)
+    else:
+        learning_rate: Any = cfg.learning_rate
+        if cfg.learning_rate_schedule == "linear":
+            learning_rate = LinearSchedule(cfg.learning_rate, 0.0, 1.0)
+        model = PPO(
+            "MlpPolicy",
+            venv,
+            learning_rate=learning_rate,
+            n_steps=cfg.n_steps,
+            batch_size=cfg.batch_size,
+            n_epochs=cfg.n_epochs,
+            gamma=cfg.gamma,
+            gae_lambda=cfg.gae_lambda,
+            clip_range=cfg.clip_range,
+            ent_coef=cfg.ent_coef,
+            vf_coef=cfg.vf_coef,
+            max_grad_norm=cfg.max_grad_norm,
+            target_kl=cfg.target_kl,
+            rollout_buffer_class=MaskedRolloutBuffer,
+            policy_kwargs={
+                "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
+                "activation_fn": activation,
+                "log_std_init": cfg.log_std_init,
+            },
+            seed=cfg.seed,
+            device=cfg.device,
+            verbose=cfg.verbose,
+        )
+    attach_active_mask(model)
+    model.set_logger(ckpt.make_logger(run_dir, cfg.tensorboard, cfg.verbose, state))
+
+    # 4a. optional second phase: weights and normalisation statistics of an earlier model
+    if cfg.init_from is not None and resume is None:
+        start_from_model(model, venv, Path(cfg.init_from), cfg.init_log_std)
+
+    # 4b. optional warm start of the actor by imitation of a scripted teacher (DAgger),
+    #     checkpointed (resumable) before PPO starts
+    if cfg.bc_teacher is not None and resume is None:
+        from .imitation import dagger_warm_start
+
+        dagger_warm_start(cfg, model, run_dir)
+        if cfg.bc_log_std is not None:
+            with torch.no_grad():
+                model.policy.log_std.fill_(cfg.bc_log_std)
+        ckpt.save_checkpoint(
+            model,
+            run_dir / "checkpoints" / "ppo_0_bc",
+            sb3_metadata(cfg, 0),
+            ckpt.capture_state(model, run_dir, {}),
+        )
+
+    # 5. learn (whole rollouts: the run ends at total_timesteps rounded up to one)
+    callbacks = make_callbacks(cfg, run_dir, state)
+    rollout = model.n_steps * venv.num_envs
+    end = planned_end(cfg.total_timesteps, rollout, model.num_timesteps)
+    if end != cfg.total_timesteps and model.num_timesteps < cfg.total_timesteps:
+        print(
+            f"note: PPO collects whole rollouts of {rollout} timesteps (n_steps x sub-envs): "
+            f"this run ends at {end}, not total_timesteps={cfg.total_timesteps}",
+            file=sys.stderr,
+        )
+    if state is not None:
+        ckpt.restore_random_state(model, state)
+    start = time.time()
+    model.learn(
+        total_timesteps=max(cfg.total_timesteps - model.num_timesteps, 0),
+        callback=callbacks,
+        progress_bar=False,  # TimestepBar counts the timesteps the run really reaches
+        reset_num_timesteps=resume is None,
+    )
+    wall = time.time() - start
+    model.logger.dump(step=model.num_timesteps)  # SB3 logs an update's losses only at the next dump
+
+    # 6. final model + statistics + metadata (written last, atomically), learning curves
+    meta = sb3_metadata(cfg, model.num_timesteps) | {
+        "wall_time_s": round(wall, 1),
+        "resumed_from": None if resume is None else resume.name,
+    }
+    ckpt.save_checkpoint(model, run_dir / "model", meta, None)
+    model.logger.close()
+    with atomic_path(run_dir / "learning_curves.png") as tmp:
+        plot_learning_curves(run_dir, tmp, title=run_dir.name)
+    venv.close()
+    return run_dir
