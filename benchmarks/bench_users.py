@@ -14,7 +14,7 @@ shared machine:
   less than the wall time). With
   ``--hyperparams training/hyperparams/ppo_scratch.yml`` it times the from-scratch recipe,
   whose shaping (difference reward, centroid feature) runs as ParallelEnv wrappers on the loop
-  and as `training.batched_shaping` on the batched adapter;
+  and as `training.shaping.BatchedShaping` on the batched adapter;
 - ``evaluate``: wall time of ``supply-env evaluate`` (qp, qp-hidden, lloyd, stationary,
   random and the committed model) on paper 1, the episodes one at a time (the former path:
   ``evaluate.PolicyEntry.batchable`` is False) against ``--num-envs`` of them as copies;

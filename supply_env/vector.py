@@ -29,7 +29,7 @@ truncation. Rewards, terminations and truncations are those of the ending step.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -149,6 +149,10 @@ class SupplyCoverageVectorEnv:
         self._region_ids: dict[bytes, int] = {}
         self._region_scenario: list[Scenario] = []
         self._coverage: BatchCoverage | None = None
+        self.info_hook: Callable[[SupplyCoverageVectorEnv], Mapping[str, Any]] | None = None
+        """Called with the env whenever its ``info`` is built (after reset and every step, before
+        a same-step autoreset, so ``info["final_info"]`` has its entries for the state an episode
+        ended in); its entries are added to ``info``. For wrappers that read more of the state."""
 
     # --- gymnasium-style API ---------------------------------------------------------------
     def reset(
@@ -383,11 +387,14 @@ class SupplyCoverageVectorEnv:
     def _info(self) -> dict[str, Any]:
         present, cov = self.present, self._coverage
         assert cov is not None
-        return {
+        info = {
             "present": present,
             "cost": np.where(present, cov.cost.sum(axis=1), 0.0),
             "team_cost": cov.total_cost.copy(),
         }
+        if self.info_hook is not None:
+            info.update(self.info_hook(self))
+        return info
 
     def _autoreset(self, ended: np.ndarray, observations: np.ndarray, info: dict[str, Any]):
         """Same-step autoreset of the copies ``ended``: their next episode starts now."""

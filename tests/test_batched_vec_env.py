@@ -129,7 +129,7 @@ def test_batched_adapter_gives_the_loop_adapters_transitions(cost_transform):
 
 def test_scratch_recipe_shaping_gives_the_same_transitions_on_both_adapters():
     """ppo_scratch.yml's shaping (difference reward on log J, centroid feature) on the batched
-    adapter (`training.batched_shaping`) and on the loop adapter (`training.shaping`'s
+    adapter (`training.shaping.BatchedShaping`) and on the loop adapter (`training.shaping`'s
     ParallelEnv wrappers): the same transitions bit for bit, over three episodes with
     autoreset of three copies whose team sizes differ (paper 1 draws N in 5..15, fixed roster)."""
     import dataclasses
@@ -174,8 +174,12 @@ def test_other_shapings_give_the_same_transitions_on_both_adapters(reward, cost_
 def test_batch_shaping_functions_equal_the_per_copy_ones():
     """`neighbourhood_cost_batch` and `centroid_offset_batch` on a vector env's coverage equal
     `training.shaping`'s functions on each copy's unpadded arrays, bit for bit (float64)."""
-    from supply_env.training.batched_shaping import centroid_offset_batch, neighbourhood_cost_batch
-    from supply_env.training.shaping import centroid_offset, neighbourhood_cost
+    from supply_env.training.shaping import (
+        centroid_offset,
+        centroid_offset_batch,
+        neighbourhood_cost,
+        neighbourhood_cost_batch,
+    )
 
     venv = supply_env.vector_env(scenario="paper1", num_envs=8, max_cycles=4, tau=32.0)
     venv.reset(seed=2)

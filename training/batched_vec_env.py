@@ -21,7 +21,7 @@ its slots report ``done``; the present ones carry the final observation.
 ``cost_transform="log"`` is `training.envs.LogCostReward` over the batch (``-log(cost + eps)``
 for present slots); the shaped rewards and the centroid feature of `training.shaping` (rewards
 "neighbourhood" and "difference", ``cost_transform="log_delta"``, ``obs_features="centroid"``)
-are `training.batched_shaping.BatchedShaping` over the batch. So `make_batched_vec_env` gives
+are `training.shaping.BatchedShaping` over the batch. So `make_batched_vec_env` gives
 the transitions `ParallelEnvVecEnv` over `training.envs.env_factories` gives for the same
 arguments (fixed roster; ``tests/test_batched_vec_env.py``). `supply-env train` uses it by
 default (``--vec-env``).
@@ -39,9 +39,9 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 
 from supply_env.vector import SupplyCoverageVectorEnv, vector_env
 
-from .batched_shaping import BatchedShaping, ShapingVectorEnv
 from .config import OBS_FEATURES, TRAINING_REWARDS, ConfigError
 from .envs import batched_unsupported, vector_kwargs
+from .shaping import BatchedShaping, shaping_vector_env
 from .vec_env import ParallelEnvVecEnv, slot_seeds
 
 __all__ = ["BatchedVecEnv", "batched_unsupported", "make_batched_vec_env"]
@@ -63,7 +63,7 @@ def make_batched_vec_env(
 
     The rewards and features of `training.shaping` that `training.envs.make_parallel_env`
     wraps around each ParallelEnv (rewards "neighbourhood" and "difference", cost_transform
-    "log_delta", obs_features "centroid") are a `training.batched_shaping.BatchedShaping`.
+    "log_delta", obs_features "centroid") are a `training.shaping.BatchedShaping`.
     """
     reason = batched_unsupported(scenario, env_kwargs)
     if reason is not None:
@@ -86,7 +86,7 @@ def make_batched_vec_env(
             vector_env(num_envs=num_copies, **env_args), cost_transform=cost_transform, log_eps=log_eps
         )
     fields = BatchedShaping.required_fields(shaped_cost, centroid)
-    venv = ShapingVectorEnv(fields=fields, num_envs=num_copies, **env_args)
+    venv = shaping_vector_env(fields, num_envs=num_copies, **env_args)
     try:
         shaping = BatchedShaping(venv, shaped_cost, cost_transform, log_eps, centroid)
     except ValueError as exc:
@@ -105,7 +105,7 @@ class BatchedVecEnv(ParallelEnvVecEnv):
     :param cost_transform: ``"none"`` (the env's reward) or ``"log"`` (``-log(cost + log_eps)``
         of the env's raw cost ``-reward``, as `training.envs.LogCostReward`).
     :param log_eps: ``eps`` of the log.
-    :param shaping: a `training.batched_shaping.BatchedShaping` of ``venv`` (shaped rewards,
+    :param shaping: a `training.shaping.BatchedShaping` of ``venv`` (shaped rewards,
         observation features), applied after ``cost_transform``; None for none.
 
     Attributes beyond the SB3 ``VecEnv`` API: ``active`` (slots whose current observation is

@@ -25,7 +25,7 @@ from .config import (
     is_supply_scenario,
     reward_argument,
 )
-from .shaping import CentroidFeature, ShapedCostReward
+from .shaping import CentroidFeature, CentroidFeatureVectorEnv, ShapedCostReward
 
 
 class LogCostReward(BaseParallelWrapper):
@@ -184,10 +184,8 @@ def make_vector_env(scenario: str, count: int, max_cycles: int, env_kwargs: dict
     """``count`` copies of the vector env standing in for ``make_parallel_env(scenario,
     max_cycles, "team", env_kwargs, obs_features=obs_features)`` (`batched_unsupported` None):
     with ``obs_features`` "centroid", observations carry the feature
-    (`training.batched_shaping.CentroidFeatureVectorEnv`)."""
+    (`training.shaping.CentroidFeatureVectorEnv`)."""
     import supply_env
-
-    from .batched_shaping import CentroidFeatureVectorEnv
 
     kwargs = vector_kwargs(env_kwargs)
     if obs_features == "centroid":

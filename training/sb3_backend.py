@@ -303,7 +303,7 @@ def evaluation_rows(model: Any, cfg: TrainConfig, env_cache: dict[str, Any]) -> 
 def vec_env_choice(cfg: TrainConfig) -> tuple[str, str | None]:
     """The SB3 adapter ``cfg.vec_env`` stands for, "batched" or "loop", and why "auto" fell back
     to "loop" (None where it did not). "auto" is batched where the batched env applies, with
-    the shaping of training/shaping.py computed over the batch by training/batched_shaping.py.
+    the shaping of training/shaping.py computed over the batch (its BatchedShaping).
     An explicit "batched" it cannot run is a ConfigError."""
     from .envs import batched_unsupported
 

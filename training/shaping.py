@@ -32,6 +32,15 @@ Features (`CentroidFeature`), appended after the env's observation:
   (sum_j m_i^j (c_i^j - p_i) / sum_j m_i^j), in units of one step's reach v_max dt, squashed
   to ``o log(1 + |o|) / |o|`` (linear below one step, logarithmic far away), 2 entries. It is
   computed from the robot's own cells only, like the observation's per-demand centroids.
+
+Every formula is written once, over a leading copy axis E (`neighbourhood_cost_batch`,
+`centroid_offset_batch`, `centroid_feature_batch`, `counterfactual_positions`); the ParallelEnv
+wrappers (`ShapedCostReward`, `CentroidFeature`) apply it to their one copy, and
+`BatchedShaping` to every copy of a `supply_env.vector_env` (the SB3 adapter
+`training.batched_vec_env.BatchedVecEnv`). The vector env gives what the shaping reads through
+its public ``info_hook`` (`ShapingFields`): because ``info`` is built before a same-step
+autoreset, ``info["final_info"]`` holds it for the state an episode ended in.
+``tests/test_batched_vec_env.py`` checks that the two adapters give the same transitions.
 """
 
 from __future__ import annotations
@@ -49,11 +58,19 @@ from .config import OBS_FEATURES  # values of obs_features: the env's layout, or
 __all__ = [
     "COST_TRANSFORMS",
     "OBS_FEATURES",
+    "BatchedShaping",
     "CentroidFeature",
+    "CentroidFeatureVectorEnv",
     "ShapedCostReward",
+    "ShapingFields",
+    "centroid_feature_batch",
     "centroid_offset",
+    "centroid_offset_batch",
     "counterfactual_costs",
+    "counterfactual_positions",
     "neighbourhood_cost",
+    "neighbourhood_cost_batch",
+    "shaping_vector_env",
     "squash",
 ]
 
@@ -63,31 +80,92 @@ COST_TRANSFORMS = ("log", "log_delta")
 SHAPED_COSTS = ("team", "neighbourhood", "difference")
 """Costs of `ShapedCostReward` (module docstring)."""
 
+FEATURE_SIZE = 2
+"""Entries of the centroid feature."""
+
+FEATURE_BOUND = np.float32(np.log1p(1e6))
+"""Bound of each centroid feature entry (no physical offset reaches 1e6 steps)."""
+
+
+# --------------------------------------------------------------------------------------------
+# the formulas, over a leading copy axis
+# --------------------------------------------------------------------------------------------
+def neighbourhood_cost_batch(
+    cost: np.ndarray, member: np.ndarray, neighbours: np.ndarray, num_robots: np.ndarray
+) -> np.ndarray:
+    """(E, N) cost of each robot's Voronoi neighbourhood: sum over its partitions j of
+    J_i^j + sum over neighbours l of i in partition j of J_l^j (0 for padding).
+
+    The einsum's sum over neighbours is rounded differently for different lengths, so copies
+    are grouped by team size and each group's arrays cut to it: one call per distinct size,
+    each summing over the team's robots only, so a copy's values do not depend on the others.
+
+    :param cost: (E, M, N) J_i^j (0 for non-members); :param member: (E, M, N) bool;
+    :param neighbours: (E, M, N, N) bool (robots sharing a Voronoi edge in partition j);
+    :param num_robots: (E,) each copy's team size.
+    """
+    out = np.zeros((cost.shape[0], cost.shape[2]))
+    for n in np.unique(num_robots):
+        rows = np.flatnonzero(num_robots == n)
+        part = np.where(member[rows, :, :n], cost[rows, :, :n], 0.0)
+        around = np.einsum("ejil,ejl->eji", neighbours[rows, :, :n, :n].astype(np.float64), part)
+        out[rows, :n] = np.where(member[rows, :, :n], part + around, 0.0).sum(axis=1)
+    return out
+
 
 def neighbourhood_cost(cost: np.ndarray, member: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
-    """(N,) cost of each robot's Voronoi neighbourhood: sum over its partitions j of
-    J_i^j + sum over neighbours l of i in partition j of J_l^j.
+    """(N,) `neighbourhood_cost_batch` of one copy: (M, N) ``cost``, ``member``, (M, N, N) ``neighbours``."""
+    return neighbourhood_cost_batch(cost[None], member[None], neighbours[None], np.array([cost.shape[1]]))[0]
 
-    :param cost: (M, N) J_i^j (0 for non-members).
-    :param member: (M, N) bool.
-    :param neighbours: (M, N, N) bool, robots sharing a Voronoi edge in partition j.
+
+def centroid_offset_batch(
+    mass: np.ndarray, centroid: np.ndarray, member: np.ndarray, positions: np.ndarray
+) -> np.ndarray:
+    """(E, N, 2) mass-weighted mean of c_i^j - p_i over robot i's partitions (0 without mass).
+
+    :param mass: (E, M, N) m_i^j; :param centroid: (E, M, N, 2); :param member: (E, M, N) bool;
+    :param positions: (E, N, 2).
     """
-    cost = np.where(member, cost, 0.0)
-    around = np.einsum("jil,jl->ji", neighbours.astype(np.float64), cost)
-    return np.where(member, cost + around, 0.0).sum(axis=0)
+    weights = np.where(member, mass, 0.0)
+    total = weights.sum(axis=1)
+    offsets = np.einsum("eji,ejik->eik", weights, centroid - positions[:, None])
+    safe = np.where(total > 0, total, 1.0)
+    return np.where((total > 0)[..., None], offsets / safe[..., None], 0.0)
 
 
 def centroid_offset(mass: np.ndarray, centroid: np.ndarray, member: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """(N, 2) mass-weighted mean of c_i^j - p_i over robot i's partitions (0 without mass).
+    """(N, 2) `centroid_offset_batch` of one copy: (M, N) ``mass``, ``member``, (M, N, 2)
+    ``centroid``, (N, 2) ``positions``."""
+    return centroid_offset_batch(mass[None], centroid[None], member[None], positions[None])[0]
 
-    :param mass: (M, N) m_i^j; :param centroid: (M, N, 2); :param member: (M, N) bool;
-    :param positions: (N, 2).
+
+def squash(offsets: np.ndarray) -> np.ndarray:
+    """``o log(1 + |o|) / |o|`` row-wise: about ``o`` for |o| << 1, logarithmic for large |o|."""
+    norm = np.linalg.norm(offsets, axis=-1, keepdims=True)
+    factor = np.where(norm > 0, np.log1p(norm) / np.where(norm > 0, norm, 1.0), 1.0)
+    return offsets * factor
+
+
+def centroid_feature_batch(
+    mass: np.ndarray, centroid: np.ndarray, member: np.ndarray, positions: np.ndarray, step: np.ndarray
+) -> np.ndarray:
+    """(E, N, 2) the centroid feature (module docstring): `centroid_offset_batch` in units of
+    one step's reach ``step`` (E,) = v_max dt, `squash`ed and clipped to `FEATURE_BOUND`."""
+    offsets = centroid_offset_batch(mass, centroid, member, positions)
+    bound = float(FEATURE_BOUND)
+    return np.clip(squash(offsets / step[:, None, None]), -bound, bound)
+
+
+def counterfactual_positions(before: np.ndarray, after: np.ndarray, copy: np.ndarray, robot: np.ndarray) -> np.ndarray:
+    """(K, N, 2) K counterfactual teams: row k is copy ``copy[k]``'s team after the step, with
+    robot ``robot[k]`` back at its position before the step.
+
+    :param before, after: (E, N, 2) positions before and after the step; :param copy, robot:
+        (K,) int.
     """
-    weights = np.where(member, mass, 0.0)
-    total = weights.sum(axis=0)
-    offsets = np.einsum("ji,jik->ik", weights, centroid - positions[None])
-    safe = np.where(total > 0, total, 1.0)
-    return np.where((total > 0)[:, None], offsets / safe[:, None], 0.0)
+    positions = after[copy].copy()
+    positions[np.arange(copy.size), robot] = before[copy, robot]
+    return positions
 
 
 def counterfactual_costs(batch: ScenarioBatch, before: np.ndarray, after: np.ndarray, tau: float | None) -> np.ndarray:
@@ -101,22 +179,26 @@ def counterfactual_costs(batch: ScenarioBatch, before: np.ndarray, after: np.nda
     positions before and after the step; :param tau: the env's quadrature accuracy.
     """
     n = before.shape[0]
-    positions = np.broadcast_to(after, (n, n, 2)).copy()
-    positions[np.arange(n), np.arange(n)] = before
+    positions = counterfactual_positions(before[None], after[None], np.zeros(n, dtype=np.int64), np.arange(n))
     return evaluate_batch(batch, positions, tau=tau, num_threads=1).total_cost
 
 
-def squash(offsets: np.ndarray) -> np.ndarray:
-    """``o log(1 + |o|) / |o|`` row-wise: about ``o`` for |o| << 1, logarithmic for large |o|."""
-    norm = np.linalg.norm(offsets, axis=-1, keepdims=True)
-    factor = np.where(norm > 0, np.log1p(norm) / np.where(norm > 0, norm, 1.0), 1.0)
-    return offsets * factor
+def with_feature(space: spaces.Box) -> spaces.Box:
+    """One robot's observation ``space`` with the centroid feature's entries appended."""
+    return spaces.Box(
+        low=np.concatenate([space.low, np.full(FEATURE_SIZE, -FEATURE_BOUND, np.float32)]),
+        high=np.concatenate([space.high, np.full(FEATURE_SIZE, FEATURE_BOUND, np.float32)]),
+        dtype=space.dtype,  # pyright: ignore[reportArgumentType]
+    )
 
 
 def _present_flags(infos: dict[str, dict]) -> dict[str, bool]:
     return {a: bool(info.get("present", True)) for a, info in infos.items()}
 
 
+# --------------------------------------------------------------------------------------------
+# one ParallelEnv
+# --------------------------------------------------------------------------------------------
 class ShapedCostReward(BaseParallelWrapper):
     """Reward from the team cost J, the neighbourhood cost or the difference reward (module doc).
 
@@ -196,23 +278,17 @@ class ShapedCostReward(BaseParallelWrapper):
 
 
 class CentroidFeature(BaseParallelWrapper):
-    """Append the squashed mass-weighted centroid offset (module docstring) to each observation.
+    """Append the centroid feature (module docstring, `centroid_feature_batch`) to each observation.
 
     Absent robots (fixed roster: an all-zero observation) get zeros. The observation space
-    grows by 2 entries, bounded by ``log(1 + 1e6)`` in each (no physical offset reaches 1e6 steps).
+    grows by `FEATURE_SIZE` entries, bounded by `FEATURE_BOUND` in each.
     """
 
-    SIZE = 2
+    SIZE = FEATURE_SIZE
 
     def __init__(self, env: Any):
         super().__init__(env)
-        base_space = env.observation_space(env.possible_agents[0])
-        bound = np.float32(np.log1p(1e6))
-        self._space = spaces.Box(
-            low=np.concatenate([base_space.low, np.full(self.SIZE, -bound, np.float32)]),
-            high=np.concatenate([base_space.high, np.full(self.SIZE, bound, np.float32)]),
-            dtype=base_space.dtype,
-        )
+        self._space = with_feature(env.observation_space(env.possible_agents[0]))
 
     def observation_space(self, agent: str) -> spaces.Box:
         return self._space
@@ -220,14 +296,14 @@ class CentroidFeature(BaseParallelWrapper):
     def _features(self) -> dict[str, np.ndarray]:
         base: Any = self.env.unwrapped  # the supply_env ParallelEnv (its coverage, positions)
         cov, scenario = base.coverage, base.scenario
-        step = float(scenario.v_max) * float(scenario.dt)
-        values = squash(centroid_offset(cov.mass, cov.centroid, cov.member, np.asarray(base.positions)) / step)
-        bound = float(self._space.high[-1])
-        return {a: np.clip(values[i], -bound, bound) for i, a in enumerate(base.present_agents)}
+        step = np.array([float(scenario.v_max) * float(scenario.dt)])
+        positions = np.asarray(base.positions)[None]
+        values = centroid_feature_batch(cov.mass[None], cov.centroid[None], cov.member[None], positions, step)[0]
+        return {a: values[i] for i, a in enumerate(base.present_agents)}
 
     def _extend(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         features = self._features()
-        zeros = np.zeros(self.SIZE)
+        zeros = np.zeros(FEATURE_SIZE)
         return {
             a: np.concatenate([obs, features.get(a, zeros)]).astype(self._space.dtype)
             for a, obs in observations.items()
@@ -240,3 +316,197 @@ class CentroidFeature(BaseParallelWrapper):
     def step(self, actions):
         observations, rewards, terminations, truncations, infos = self.env.step(actions)
         return self._extend(observations), rewards, terminations, truncations, infos
+
+
+# --------------------------------------------------------------------------------------------
+# every copy of a vector env
+# --------------------------------------------------------------------------------------------
+class ShapingFields:
+    """The vector env's ``info_hook`` for the shaping: the per-copy quantities it reads.
+
+    :param fields: any of ``"positions"`` ((E, N, 2) robot positions), ``"neighbourhood_cost"``
+        ((E, N) `neighbourhood_cost_batch`, 0 for absent robots), ``"centroid_feature"``
+        ((E, N, 2) `centroid_feature_batch`, 0 for absent robots).
+
+    Set as ``venv.info_hook``, the fields are in ``info`` after ``reset`` and ``step``, and in
+    ``info["final_info"]`` (the state an episode ended in) after an autoreset.
+    """
+
+    FIELDS = ("positions", "neighbourhood_cost", "centroid_feature")
+
+    def __init__(self, fields: tuple[str, ...] = ()) -> None:
+        unknown = sorted(set(fields) - set(self.FIELDS))
+        if unknown:
+            raise ValueError(f"fields must be among {self.FIELDS}, got {unknown}")
+        self.fields = tuple(fields)
+
+    def __call__(self, venv: Any) -> dict[str, np.ndarray]:
+        cov, present = venv.coverage, venv.present
+        out: dict[str, np.ndarray] = {}
+        if "positions" in self.fields:
+            out["positions"] = np.array(venv.positions)
+        if "neighbourhood_cost" in self.fields:
+            out["neighbourhood_cost"] = neighbourhood_cost_batch(
+                cov.cost, cov.member, cov.neighbours, present.sum(axis=1)
+            )
+        if "centroid_feature" in self.fields:
+            step = venv.v_max * venv.dt  # one step's reach v_max dt of each copy
+            values = centroid_feature_batch(cov.mass, cov.centroid, cov.member, np.asarray(venv.positions), step)
+            out["centroid_feature"] = np.where(present[..., None], values, 0.0)
+        return out
+
+
+def shaping_vector_env(fields: tuple[str, ...] = (), **env_kwargs: Any) -> Any:
+    """A `supply_env.vector_env` (``env_kwargs``) whose ``info`` holds the `ShapingFields` ``fields``."""
+    from supply_env.vector import vector_env
+
+    venv = vector_env(**env_kwargs)
+    venv.info_hook = ShapingFields(fields)
+    return venv
+
+
+def shaping_fields(venv: Any) -> tuple[str, ...]:
+    """The `ShapingFields` a vector env's ``info`` holds (none without the hook)."""
+    hook = getattr(venv, "info_hook", None)
+    return hook.fields if isinstance(hook, ShapingFields) else ()
+
+
+class CentroidFeatureVectorEnv:
+    """A vector env whose observations end with the centroid feature, as `CentroidFeature`'s.
+
+    Wraps a `supply_env.vector_env` (composition: every attribute but the observations and
+    their spaces is the vector env's): each robot's observation (E, N, D + 2) is the vector
+    env's followed by ``info["centroid_feature"]``, the same float32 numbers the ParallelEnv
+    wrapper gives (zeros for absent robots). Rewards are the vector env's own. For evaluating
+    a model trained with ``obs_features: centroid`` (`training.evaluate.run_episodes`).
+    """
+
+    def __init__(self, **env_kwargs: Any) -> None:
+        self.venv = shaping_vector_env(("centroid_feature",), **env_kwargs)
+        self.single_observation_space = with_feature(self.venv.single_observation_space)
+        e, n, d = self.venv.num_envs, self.venv.num_agents, self.single_observation_space.shape[0]
+        low, high = self.single_observation_space.low, self.single_observation_space.high
+        self.observation_space = spaces.Box(
+            np.broadcast_to(low, (e, n, d)), np.broadcast_to(high, (e, n, d)), dtype=np.float32
+        )
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "venv":  # not set yet (unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.venv, name)
+
+    @staticmethod
+    def _extend(obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        return np.concatenate([obs, info["centroid_feature"]], axis=-1).astype(np.float32)
+
+    def reset(self, seed: Any = None, options: Any = None) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, info = self.venv.reset(seed=seed, options=options)
+        return self._extend(obs, info), info
+
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        obs, rewards, terminations, truncations, info = self.venv.step(actions)
+        return self._extend(obs, info), rewards, terminations, truncations, info
+
+    def close(self) -> None:
+        self.venv.close()
+
+
+class BatchedShaping:
+    """`training.shaping.ShapedCostReward` and `CentroidFeature` for every copy of a vector env.
+
+    :param venv: the vector env; its ``info_hook`` must be `ShapingFields` with what the
+        shaping reads (`required_fields`; `shaping_vector_env`).
+    :param cost: None (the adapter's own reward) or one of `SHAPED_COSTS`.
+    :param transform: one of `COST_TRANSFORMS` (with ``cost``).
+    :param eps: floor inside the log (> 0).
+    :param centroid: append the centroid feature to the observations.
+
+    Call `reset` with the vector env's reset and `step` with each step's results; they return
+    the observations, rewards and final observations the ParallelEnv wrappers would give.
+    """
+
+    def __init__(self, venv: Any, cost: str | None, transform: str, eps: float, centroid: bool):
+        if cost is not None and cost not in SHAPED_COSTS:
+            raise ValueError(f"cost must be None or one of {SHAPED_COSTS}, got {cost!r}")
+        if cost is not None and transform not in COST_TRANSFORMS:
+            raise ValueError(f"transform must be one of {COST_TRANSFORMS}, got {transform!r}")
+        if cost == "difference" and transform != "log_delta":
+            raise ValueError(f"cost 'difference' needs transform 'log_delta', got {transform!r}")
+        if not eps > 0:
+            raise ValueError(f"eps must be > 0, got {eps!r}")
+        missing = sorted(set(self.required_fields(cost, centroid)) - set(shaping_fields(venv)))
+        if missing:
+            raise ValueError(f"venv must be a shaping_vector_env with fields {missing}, got {shaping_fields(venv)}")
+        self.venv, self.cost, self.transform, self.eps, self.centroid = venv, cost, transform, float(eps), centroid
+        self._previous = np.zeros((venv.num_envs, venv.num_agents))  # log cost after the last step
+        self._before = np.zeros((venv.num_envs, venv.num_agents, 2))  # positions ("difference")
+        self._pairs = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+        self._alone: ScenarioBatch | None = None
+
+    @staticmethod
+    def required_fields(cost: str | None, centroid: bool) -> tuple[str, ...]:
+        """The `ShapingFields` this shaping reads."""
+        fields = {"difference": ("positions",), "neighbourhood": ("neighbourhood_cost",)}.get(cost or "", ())
+        return fields + (("centroid_feature",) if centroid else ())
+
+    def observation_space(self, space: spaces.Box) -> spaces.Box:
+        """``space`` (one robot's) with the centroid feature's entries, as `CentroidFeature`'s."""
+        return with_feature(space) if self.centroid else space
+
+    def reset(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        """The first observations (E, N, D'); starts every copy's reward state."""
+        self._start(info, np.ones(self.venv.num_envs, dtype=bool))
+        return self._extend(obs, info)
+
+    def step(
+        self, obs: np.ndarray, rewards: np.ndarray, info: dict[str, Any], acted: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """``(obs, rewards, final_obs)`` of a step of the vector env.
+
+        :param obs, rewards, info: what ``venv.step`` returned; :param acted: (E, N) the slots
+            that were present before the step. ``final_obs`` is None when no copy ended.
+        """
+        ended = np.asarray(info.get("_final_obs", np.zeros(self.venv.num_envs, dtype=bool)))
+        final = info["final_info"] if np.any(ended) else info  # the step's end, before any reset
+        if self.cost is not None:
+            rewards = np.where(acted, self._rewards(final, acted), 0.0)
+        self._start(info, ended)
+        final_obs = self._extend(info["final_obs"], final) if np.any(ended) else None
+        return self._extend(obs, info), rewards, final_obs
+
+    # --- internals ---------------------------------------------------------------------------
+    def _log_costs(self, info: dict[str, Any]) -> np.ndarray:
+        """(E, N) log(C + eps) of `ShapedCostReward`'s cost C (team or neighbourhood)."""
+        if self.cost == "team":
+            team = np.log(info["team_cost"] + self.eps)
+            return np.broadcast_to(team[:, None], self._previous.shape)
+        return np.log(info["neighbourhood_cost"] + self.eps)
+
+    def _rewards(self, final: dict[str, Any], acted: np.ndarray) -> np.ndarray:
+        if self.cost == "difference":
+            copy, robot = self._pairs
+            positions = counterfactual_positions(self._before, final["positions"], copy, robot)
+            assert self._alone is not None  # built by _start
+            alone = evaluate_batch(self._alone, positions, tau=self.venv.tau, num_threads=self.venv.num_threads)
+            team = np.log(final["team_cost"] + self.eps)
+            out = np.zeros(acted.shape)
+            out[copy, robot] = np.log(alone.total_cost + self.eps) - team[copy]
+            return out
+        now = self._log_costs(final)
+        return -now if self.transform == "log" else self._previous - now
+
+    def _start(self, info: dict[str, Any], copies: np.ndarray) -> None:
+        """Reward state after the step (or reset); ``copies`` (E,) bool began a new episode."""
+        if self.cost == "difference":
+            self._before = info["positions"].copy()
+            if np.any(copies):  # new teams: the counterfactual batch, copy e once per robot
+                copy, robot = np.nonzero(info["present"])
+                self._pairs = (copy, robot)
+                self._alone = self.venv.scenario_batch.take(copy)
+        elif self.cost is not None:
+            self._previous = self._log_costs(info).copy()
+
+    def _extend(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        if not self.centroid:
+            return obs
+        return np.concatenate([obs, info["centroid_feature"]], axis=-1).astype(obs.dtype)
