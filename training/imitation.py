@@ -30,16 +30,14 @@ TEACHERS = ("lloyd", "qp")
 """Scripted teachers available for the warm start."""
 
 
-def make_teacher(name: str, env: Any) -> Any:
-    """The scripted teacher bound to ``env`` (controllers at the env's quadrature accuracy)."""
-    from supply_env import policies
+def make_teacher(name: str, env: Any, scenario: str) -> Any:
+    """The scripted teacher ``name`` (one of `TEACHERS`) bound to ``env`` (of ``scenario``), from
+    the policy registry (`evaluate.resolve_policy`), its controllers at the env's quadrature accuracy."""
+    from .evaluate import resolve_policy
 
-    tau = getattr(env.unwrapped, "tau", None)
-    if name == "lloyd":
-        return policies.LloydPolicy(env, tau=tau)
-    if name == "qp":
-        return policies.QPPolicy(env, tau=tau)
-    raise ValueError(f"TrainConfig.bc_teacher must be one of {TEACHERS}, got {name!r}")
+    if name not in TEACHERS:
+        raise ValueError(f"TrainConfig.bc_teacher must be one of {TEACHERS}, got {name!r}")
+    return resolve_policy(name).per_env(env, scenario, 0, getattr(env.unwrapped, "tau", None))
 
 
 def learner_actions(model: Any, vecnorm: Any, x: np.ndarray, deterministic: bool = True) -> np.ndarray:
@@ -127,7 +125,7 @@ def dagger_warm_start(cfg: Any, model: Any, run_dir: Path) -> list[dict[str, flo
     from .envs import make_parallel_env
 
     env = make_parallel_env(cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
-    teacher = make_teacher(cfg.bc_teacher, env)
+    teacher = make_teacher(cfg.bc_teacher, env, cfg.scenario)
     vecnorm = model.get_vec_normalize_env()
     rng = np.random.default_rng(cfg.seed)
     xs, ys, log = [], [], []
