@@ -127,3 +127,14 @@ def test_the_saver_records_paths_relative_to_the_repository_or_none(tmp_path):
     assert meta["config"]["hyperparams"] == "training/hyperparams/ppo_scratch.yml"
     assert meta["config"]["init_from"] is None  # outside the repository
     assert not [s for s in _strings(meta) if Path(s).is_absolute()]
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_the_backends_are_peers(name):
+    """Neither backend imports the other or train.py (which dispatches to them), anywhere in the module."""
+    import ast
+
+    tree = ast.parse(Path(backend(name).__file__).read_text())
+    imported = {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.level == 1}
+    others = {f"{other}_backend" for other in BACKENDS if other != name}
+    assert not imported & (others | {"train"}), imported
