@@ -33,7 +33,7 @@ last state until the caller resets it with `reset_at` (as VMAS leaves it to the 
 from __future__ import annotations
 
 import inspect
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -157,6 +157,10 @@ class SupplyCoverageVectorEnv:
         self._region_ids: dict[bytes, int] = {}
         self._region_scenario: list[Scenario] = []
         self._coverage: BatchCoverage | None = None
+        self.info_hook: Callable[[SupplyCoverageVectorEnv], Mapping[str, Any]] | None = None
+        """Called with the env whenever its ``info`` is built (after reset and every step, before
+        a same-step autoreset, so ``info["final_info"]`` has its entries for the state an episode
+        ended in); its entries are added to ``info``. For wrappers that read more of the state."""
 
     # --- gymnasium-style API ---------------------------------------------------------------
     def reset(
@@ -463,6 +467,8 @@ class SupplyCoverageVectorEnv:
             info["delivered"] = self._given.copy()
             info["team_delivered"] = self._team_given.copy()
             info["demand_remaining"] = np.array([float(sc.demands.sum()) for sc in self._batch.scenarios])
+        if self.info_hook is not None:
+            info.update(self.info_hook(self))
         return info
 
     def _autoreset(self, ended: np.ndarray, observations: np.ndarray, info: dict[str, Any]):

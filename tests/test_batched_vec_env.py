@@ -129,14 +129,14 @@ def test_batched_adapter_gives_the_loop_adapters_transitions(cost_transform):
 
 def test_scratch_recipe_shaping_gives_the_same_transitions_on_both_adapters():
     """ppo_scratch.yml's shaping (difference reward on log J, centroid feature) on the batched
-    adapter (`training.batched_shaping`) and on the loop adapter (`training.shaping`'s
+    adapter (`training.shaping.BatchedShaping`) and on the loop adapter (`training.shaping`'s
     ParallelEnv wrappers): the same transitions bit for bit, over three episodes with
     autoreset of three copies whose team sizes differ (paper 1 draws N in 5..15, fixed roster)."""
     import dataclasses
     from pathlib import Path
 
     from supply_env.training.config import TrainConfig, load_hyperparams
-    from supply_env.training.train import make_vec_env, vec_env_kind
+    from supply_env.training.sb3_backend import make_vec_env, vec_env_kind
 
     recipe = Path(__file__).parents[1] / "training" / "hyperparams" / "ppo_scratch.yml"
     cfg = TrainConfig(scenario="paper1", **load_hyperparams("paper1", str(recipe)))
@@ -174,8 +174,12 @@ def test_other_shapings_give_the_same_transitions_on_both_adapters(reward, cost_
 def test_batch_shaping_functions_equal_the_per_copy_ones():
     """`neighbourhood_cost_batch` and `centroid_offset_batch` on a vector env's coverage equal
     `training.shaping`'s functions on each copy's unpadded arrays, bit for bit (float64)."""
-    from supply_env.training.batched_shaping import centroid_offset_batch, neighbourhood_cost_batch
-    from supply_env.training.shaping import centroid_offset, neighbourhood_cost
+    from supply_env.training.shaping import (
+        centroid_offset,
+        centroid_offset_batch,
+        neighbourhood_cost,
+        neighbourhood_cost_batch,
+    )
 
     venv = supply_env.vector_env(scenario="paper1", num_envs=8, max_cycles=4, tau=32.0)
     venv.reset(seed=2)
@@ -231,7 +235,7 @@ def test_batched_adapter_refuses_what_it_cannot_run():
 def test_train_picks_the_batched_adapter_where_it_applies():
     from supply_env.training.batched_vec_env import BatchedVecEnv
     from supply_env.training.config import ConfigError, TrainConfig
-    from supply_env.training.train import make_vec_env, vec_env_kind
+    from supply_env.training.sb3_backend import make_vec_env, vec_env_kind
     from supply_env.training.vec_env import ParallelEnvVecEnv
 
     assert vec_env_kind(TrainConfig(scenario="paper1")) == "batched"  # the default, "auto"
@@ -250,7 +254,7 @@ def test_train_picks_the_batched_adapter_where_it_applies():
 
 def test_auto_says_why_it_falls_back_to_the_loop(capsys):
     from supply_env.training.config import TrainConfig
-    from supply_env.training.train import make_vec_env
+    from supply_env.training.sb3_backend import make_vec_env
 
     make_vec_env(TrainConfig(scenario="paper1", n_envs=1, max_cycles=3))
     assert capsys.readouterr().err == ""
