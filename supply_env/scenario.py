@@ -22,6 +22,7 @@ __all__ = ["Scenario"]
 # to the region's diameter) and still count as inside, so robots exactly on the boundary,
 # or pushed there by floating-point rounding, are accepted.
 _INSIDE_RTOL = 1e-9
+INSIDE_RTOL = _INSIDE_RTOL  # public: supply_env.coverage's batched inside test uses it too
 
 
 def _as_array(name: str, value, shape_desc: str, ndim: int, last: int | None = None) -> np.ndarray:
@@ -301,6 +302,11 @@ class Scenario:
     def _edge_normals(self) -> np.ndarray:
         """(V, 2) outward unit normals of the region's edges (edge k: vertex k -> k+1)."""
         return _readonly(_outward_normals(self.region))
+
+    @property
+    def edge_normals(self) -> np.ndarray:
+        """(V, 2) outward unit normals of the region's edges (edge k: vertex k -> k+1)."""
+        return self._edge_normals
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
