@@ -42,7 +42,7 @@ import argparse
 import numpy as np
 from tqdm import tqdm
 
-from supply_env import _kernels, coverage, density, quadrature, scenarios
+from supply_env import _kernels, density, presplit, quadrature, scenarios
 from supply_env.geometry import voronoi_tolerances
 
 
@@ -118,8 +118,8 @@ def integrate(scenario, positions, tau: float, scheme, edge_rule) -> list[dict]:
         vertices, tags, counts, degenerate, _, corners, owner, bound, longest = _kernels.partition_setup(
             region, sites, idx, local, *voronoi_tolerances(scenario.diameter), kernels, reach, precision_norm, relevance
         )
-        if np.any(bound * longest > coverage._PRUNE_RANGE):
-            corners, owner, bound, longest = coverage._prune(
+        if np.any(bound * longest > presplit.PRESPLIT_NATS):
+            corners, owner, bound, longest = presplit.prune(
                 corners, owner, bound, longest, n, base, kernels, precision_norm, mu, sites
             )
         second_rule = rule if wide_rule is None else wide_rule

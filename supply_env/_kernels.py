@@ -19,9 +19,15 @@ Contents:
     edge_moments     Gauss-Legendre moments over the shared edges (Reynolds transport)
     assemble         the derivative formulas of docs/maths.md §5 from those moments
     partition_integrals  area_moments, edge_moments and assemble in one call (what coverage uses)
+
+`partition_integrals` takes its inputs bundled (the NamedTuples below; numba passes them as
+plain structs): the partition's cells, its fan triangles, its density, the quadrature's rules
+and what to compute.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -30,6 +36,78 @@ from supply_env import _numba_target
 
 # Before anything here compiles: 512-bit vectors where the CPU has them (see that module).
 _numba_target.prefer_wide_vectors()
+
+# -- the bundles of partition_integrals ---------------------------------------------------
+
+
+class Cells(NamedTuple):
+    """The Voronoi cells of one partition's n robots, as `partition_setup` builds them."""
+
+    vertices: np.ndarray  # (n, cap, 2) counter-clockwise, relative to the region's centre
+    tags: np.ndarray  # (n, cap) global index of the robot across each edge, -1 on the boundary
+    counts: np.ndarray  # (n,) vertices of each cell
+    local: np.ndarray  # (N,) global robot index -> index in the partition (-1 outside it)
+    adjacent: np.ndarray  # (n, n) bool, cells k and l share an edge
+    degenerate: np.ndarray  # (n,) bool, the robot coincides with another (`voronoi`)
+
+
+class Triangles(NamedTuple):
+    """Fan triangles of a partition's cells (`fan_triangles`, or split by `supply_env.presplit`)."""
+
+    corners: np.ndarray  # (T, 3, 2)
+    owner: np.ndarray  # (T,) the cell (local index) each belongs to
+    bound: np.ndarray  # (T,) bound on |grad log phi| over it (`_piece_bound`)
+    longest: np.ndarray  # (T,) its longest side
+
+
+class PartitionDensity(NamedTuple):
+    """The log-density of eqs. (6)-(8) on one partition (`supply_env.density.affine_terms`)."""
+
+    base: np.ndarray  # (3,) the demand's affine term
+    kernels: np.ndarray  # (3, n) each robot's kernel exponent
+    sites: np.ndarray  # (n, 2) the robots' positions (the density's, not the cells')
+    reach: np.ndarray  # (n,) |mu - p_l|, for the local gradient bounds
+    precision_norm: float  # ||A||_2
+    two_a: np.ndarray  # (2, 2) 2 A
+
+
+class Quadrature(NamedTuple):
+    """The rules and piece sizes of the quadrature (`supply_env.quadrature`)."""
+
+    area_rule: np.ndarray  # (R, 3) u, v, weight (`quadrature.area_rule`)
+    wide_rule: np.ndarray  # (R', 3) likewise (`quadrature.wide_rule`)
+    edge_nodes: np.ndarray  # Gauss-Legendre nodes on [0, 1] of one edge sub-segment
+    edge_weights: np.ndarray  # and their weights (`quadrature.segment_rule`)
+    piece_nats: float  # nats of log phi per area-rule sub-triangle and per edge sub-segment
+    wide_piece_nats: float  # nats of log phi per wide-rule sub-triangle
+    relevance_nats: float  # kernels this far below the largest are skipped (`density.RELEVANCE_NATS`)
+
+
+class Request(NamedTuple):
+    """What `partition_integrals` computes besides masses and centroids."""
+
+    derivatives: bool  # the position and time derivatives (docs/maths.md §5)
+    time_mode: int  # 0 none, 1 "paper", 2 "full"
+    neighbours_only: bool  # "paper" time derivative over Voronoi neighbours only
+    pairwise: bool  # every cell's derivative with respect to every robot of the partition
+
+
+class Integrals(NamedTuple):
+    """What `partition_integrals` returns for the n cells of one partition."""
+
+    mass: np.ndarray  # (n,) inf past float64's range
+    log_mass: np.ndarray  # (n,) -inf when empty
+    centroid: np.ndarray  # (n, 2) relative to the region's centre; the site when empty
+    num_points: np.ndarray  # (n,) area quadrature points
+    dmass_dp: np.ndarray  # (n, 2), and the rest as `assemble` returns them (zero-sized
+    dcentroid_dp: np.ndarray  # (n, 2, 2)   without derivatives; the pairwise ones
+    dmass_dt: np.ndarray  # (n,)           (n, 0, ...) without pairwise)
+    dcentroid_dt: np.ndarray  # (n, 2)
+    dmass_dp_all: np.ndarray  # (n, n, 2)
+    dcentroid_dp_all: np.ndarray  # (n, n, 2, 2)
+    dlog_mass_dp: np.ndarray  # (n, 2)
+    dlog_mass_dt: np.ndarray  # (n,)
+
 
 # -- exp -------------------------------------------------------------------------------------
 # The kernel loop needs exp(x) for x <= 0 (log-sum-exp after subtracting the maximum). libm's
@@ -558,13 +636,26 @@ def area_moments(
 
 @nb.njit(cache=True, fastmath=True, error_model="numpy")  # no zero-division branch: the loops vectorise
 def edge_moments(
-    vertices, counts, tags, local, sites, base, kernels, reach, precision_norm, relevance, tau, shift, nodes, weights
+    vertices,
+    counts,
+    tags,
+    local,
+    sites,
+    base,
+    kernels,
+    reach,
+    precision_norm,
+    relevance,
+    piece_nats,
+    shift,
+    nodes,
+    weights,
 ):
     """Moments sum omega [1, x, y, xx, xy, yy] over every shared edge of every cell.
 
     Edge ``e`` is an edge of cell ``cell[e]`` bordering the partition's robot ``neighbour[e]``
     (local indices, via ``local`` from global tags), at site distance ``dist[e] > 0`` (edges
-    to a coincident robot are skipped). Each edge gets ``ceil(G len / tau)`` sub-segments of
+    to a coincident robot are skipped). Each edge gets ``ceil(G len / piece_nats)`` sub-segments of
     the Gauss-Legendre rule (nodes, weights on [0, 1]), omega = arc weight * phi *
     exp(-shift[cell]). Returns cell, neighbour, dist, moments (E, 6).
     """
@@ -600,7 +691,7 @@ def edge_moments(
             dx, dy = xs[1] - xs[0], ys[1] - ys[0]
             length = np.hypot(dx, dy)
             bound = _piece_bound(xs, ys, kernels, reach, precision_norm, relevance)
-            n = max(1, int(np.ceil(bound * length / tau)))
+            n = max(1, int(np.ceil(bound * length / piece_nats)))
             cell[e], neighbour[e], dist[e] = k, l, d
             for sub in range(n):
                 for p in range(n_nodes):
@@ -743,50 +834,32 @@ def assemble(
 
 
 @nb.njit(cache=True)
-def partition_integrals(
-    vertices,
-    counts,
-    tags,
-    local,
-    corners,
-    owner,
-    bound,
-    longest,
-    tau,
-    wide_tau,
-    rule,
-    wide_rule,
-    nodes,
-    node_weights,
-    base,
-    kernels,
-    reach,
-    sites,
-    precision_norm,
-    relevance,
-    two_a,
-    velocities,
-    adjacent,
-    degenerate,
-    derivatives,
-    time_mode,
-    neighbours_only,
-    pairwise,
-):
+def partition_integrals(cells, triangles, density, quadrature, request, velocities):
     """`area_moments`, `edge_moments` and `assemble` for one partition, in one call.
 
-    Fan triangles are planned by `subdivisions`: ``tau`` and ``wide_tau`` are here the nats
-    per sub-triangle of ``rule`` and of ``wide_rule`` (`quadrature.piece_nats`,
-    `quadrature.wide_piece_nats`); the edges use ``tau``.
-    ``time_mode``: 0 none, 1 "paper", 2 "full". Returns mass (n,), log_mass (n,; -inf when
-    empty), centroid (n, 2; the site when empty), points per cell (n,), then the outputs of
-    `assemble` (zero-sized without ``derivatives``). Masses past float64's range come back as
-    inf (and their derivatives inf or NaN); the caller works from ``log_mass`` and the
-    scale-free ``dlog_self``, ``dlog_dt`` there.
+    Args: the partition's `Cells`, its `Triangles`, its `PartitionDensity`, the `Quadrature`,
+    the `Request` and the (n, 2) velocities of its robots (time derivatives only). Fan
+    triangles are planned by `subdivisions` from ``quadrature.piece_nats`` and
+    ``quadrature.wide_piece_nats``; the edges use ``piece_nats``.
+
+    Returns `Integrals`. Masses past float64's range come back as inf (and their derivatives
+    inf or NaN); the caller works from ``log_mass`` and the scale-free ``dlog_mass_*`` there.
     """
+    rule, wide_rule = quadrature.area_rule, quadrature.wide_rule
+    relevance = quadrature.relevance_nats
+    kernels, sites, two_a = density.kernels, density.sites, density.two_a
+    derivatives, time_mode, pairwise = request.derivatives, request.time_mode, request.pairwise
     n = sites.shape[0]
     n_sub, wide = subdivisions(
-        corners, bound, longest, kernels, relevance, tau, wide_tau, rule.shape[0], wide_rule.shape[0]
+        triangles.corners,
+        triangles.bound,
+        triangles.longest,
+        kernels,
+        relevance,
+        quadrature.piece_nats,
+        quadrature.wide_piece_nats,
+        rule.shape[0],
+        wide_rule.shape[0],
     )
     time_velocity = np.zeros((n, 2))
     sources = np.zeros((n, n), dtype=np.bool_)
@@ -794,16 +867,16 @@ def partition_integrals(
         time_velocity = velocities @ two_a  # 2 A v_l (A symmetric)
         for k in range(n):
             for l in range(n):
-                sources[k, l] = l != k and (adjacent[k, l] or not (neighbours_only and time_mode == 1))
+                sources[k, l] = l != k and (cells.adjacent[k, l] or not (request.neighbours_only and time_mode == 1))
     shift, moments, self_moments, time_moments, pair_moments, points = area_moments(
-        corners,
-        owner,
+        triangles.corners,
+        triangles.owner,
         n_sub,
         wide,
         n,
         rule,
         wide_rule,
-        base,
+        density.base,
         kernels,
         sites,
         time_velocity,
@@ -812,7 +885,7 @@ def partition_integrals(
         pairwise,
     )
     mass, log_mass, centroid = np.empty(n), np.empty(n), np.empty((n, 2))
-    dead = degenerate.copy()
+    dead = cells.degenerate.copy()
     for k in range(n):
         m = moments[k, 0]
         if m > 0.0:
@@ -825,7 +898,7 @@ def partition_integrals(
             dead[k] = True
     if not derivatives:
         empty2, empty3 = np.zeros((0, 2)), np.zeros((0, 2, 2))
-        return (
+        return Integrals(
             mass,
             log_mass,
             centroid,
@@ -840,20 +913,20 @@ def partition_integrals(
             np.zeros(0),
         )
     e_cell, e_nb, e_dist, e_moments = edge_moments(
-        vertices,
-        counts,
-        tags,
-        local,
+        cells.vertices,
+        cells.counts,
+        cells.tags,
+        cells.local,
         sites,
-        base,
+        density.base,
         kernels,
-        reach,
-        precision_norm,
+        density.reach,
+        density.precision_norm,
         relevance,
-        tau,
+        quadrature.piece_nats,
         shift,
-        nodes,
-        node_weights,
+        quadrature.edge_nodes,
+        quadrature.edge_weights,
     )
     dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all, dlog_self, dlog_dt = assemble(
         moments,
@@ -872,4 +945,6 @@ def partition_integrals(
         time_mode == 2,
         pairwise,
     )
-    return mass, log_mass, centroid, points, dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all, dlog_self, dlog_dt
+    return Integrals(
+        mass, log_mass, centroid, points, dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all, dlog_self, dlog_dt
+    )

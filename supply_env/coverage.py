@@ -1,9 +1,17 @@
 """Cell masses, centroids, costs and their derivatives: the quantities of eqs. (3), (9), (10).
 
-`evaluate` is the one entry point: given a `Scenario` and robot positions it builds the
-Voronoi cells of every partition (`supply_env.geometry`), integrates the log-space density
-(`supply_env.density`) over them with adaptive quadrature (`supply_env.quadrature`), and
-returns a `Coverage` of arrays indexed ``[j, i]`` (partition, robot).
+One engine, `evaluate_batch`: given a `ScenarioBatch` of E scenarios ("copies", padded to
+common sizes) and robot positions (E, N, 2) it builds the Voronoi cells of every partition
+(`supply_env.geometry`), integrates the log-space density (`supply_env.density`) over them with
+adaptive quadrature (`supply_env.quadrature`), and returns a `BatchCoverage` of arrays indexed
+``[e, j, i]`` (copy, partition, robot). `evaluate` is that engine run on a batch of one copy:
+it returns copy 0 as a `Coverage` of arrays indexed ``[j, i]``.
+
+The work items are the (copy, partition) pairs, each integrated by the same compiled code
+(`supply_env._batch_kernels`): in parallel on numba's threads for `evaluate_batch`, one after
+the other for `evaluate`. An item's results depend only on its own copy, never on E or on the
+other copies. Padding: robots ``i >= num_robots[e]`` and partitions ``j >= num_demands[e]`` are
+non-members (zero mass and cost, centroid at the position given).
 
 Derivatives follow docs/maths.md §5 (the corrected appendix). For a cell V = V_i^j with mass m and
 centroid c, and e_il the edge shared with neighbour l at distance n_il = |p_l - p_i|::
@@ -27,27 +35,52 @@ quadrature points, so no intermediate overflows or underflows. The scale is retu
 ``log_mass``, with the mass derivatives relative to the mass (``dlog_mass_*``) and the cost
 derivatives per unit mass (``dcost_*_over_mass``): these are finite on any arena. The
 plain-unit fields carry the scale (masses span ~1e-19 ... 1e7 on the paper's scenarios,
-beyond 1e308 on arenas from ~7 m with sigma 0.12; see `Coverage`). On large arenas the fan
-triangles are first halved recursively and pruned (`_refine`), then split uniformly
-(`_prune`), so the work near each cell's density peak grows like the log of log phi's range.
+beyond 1e308 on arenas from ~7 m with sigma 0.12; see `Coverage`). On large arenas an item's
+fan triangles are first split and pruned in numpy (`supply_env.presplit`), so the work near
+each cell's density peak grows like the log of log phi's range.
+
+Threads: `evaluate_batch` uses ``num_threads`` (an argument) or numba's default, which is the
+``NUMBA_NUM_THREADS`` environment variable or the number of cores. A process that also runs
+torch should call `supply_env.numba_threading.use_torch_friendly_threading` first. `evaluate`
+never starts numba's threads.
 """
 
 from __future__ import annotations
 
+import weakref
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
+import numba
 import numpy as np
 
-from supply_env import _kernels, density, kernel_cache, quadrature
+from supply_env import _batch_kernels, _kernels, density, kernel_cache, presplit, quadrature
 from supply_env.geometry import voronoi_tolerances
-from supply_env.scenario import Scenario
+from supply_env.numba_threading import MAX_THREADS
+from supply_env.scenario import INSIDE_RTOL, Scenario
 from supply_env.validation import boolean, instance, one_of, optional_positive_number, planar_points
 
-__all__ = ["Coverage", "evaluate", "mass_weights", "TIME_MODES", "LOG_SAFE_RANGE"]
+__all__ = [
+    "Coverage",
+    "BatchCoverage",
+    "ScenarioBatch",
+    "evaluate",
+    "evaluate_batch",
+    "mass_weights",
+    "TIME_MODES",
+    "LOG_SAFE_RANGE",
+]
 
 #: Time-derivative modes (docs/maths.md §5.2): "paper" (domain held fixed, all robots of the partition),
 #: "full" (adds the moving shared edges), "none" (zero).
 TIME_MODES = ("paper", "full", "none")
+_TIME_CODES = {"none": 0, "paper": 1, "full": 2}  # as `_kernels.Request.time_mode` takes them
+
+#: Cells with ``|log_mass| > LOG_SAFE_RANGE`` (mass beyond 1e+-260) get their plain-unit fields
+#: (mass, cost and their derivatives) from the log fields; the margin to float64's 1e+-308
+#: leaves room for the derivatives' factors (|p - c|, |grad log phi|, ... up to ~1e40).
+LOG_SAFE_RANGE = 600.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,7 +133,7 @@ class Coverage:
     quantity, i.e. +-inf past 1.8e308 and 0 or subnormal below 2.2e-308, and exactly 0 where
     the per-mass value is 0 (never NaN). ``total_cost`` is their sum (inf if any is). The log
     and per-mass fields are authoritative there. Every other cell (every cell of the paper's
-    2 m square) gets the plain-unit arithmetic bit for bit as before the log fields existed.
+    2 m square) gets the plain-unit arithmetic of the kernels.
     """
 
     member: np.ndarray
@@ -130,159 +163,171 @@ class Coverage:
     dcost_dt_over_mass: np.ndarray | None = None
 
 
-# Fan triangles across which log phi may change by more than this many nats are first
-# split coarsely, and pieces whose density is below exp(-_PRUNE_NATS) times the cell's peak are
-# dropped before the fine rule is applied (they hold < 1e-20 of the cell's mass). This keeps
-# large arenas (log phi spanning hundreds of nats) cheap; on the paper's square it rarely acts.
-_PRUNE_RANGE = 100.0
-_PRUNE_NATS = 60.0
-_PRUNE_STEP = 25.0  # nats per piece of the coarse split
-# Most coarse pieces one partition may need from the uniform split. Its inputs span at most
-# _REFINE_RANGE nats each (see `_refine`), so this holds ~300 of them near the cells' peaks.
-_MAX_PIECES = 2e6
-# Fan triangles across which log phi may change by more than this are first halved
-# recursively (`_refine`), dropping the halves that hold nothing, before the uniform split of
-# `_prune`: on large arenas (log phi spanning up to ~3e5 nats on a 100 m square with sigma
-# 0.12) the uniform split alone needs ~(range / _PRUNE_STEP)^2 pieces per triangle, 1e8 and
-# more. Below this range `_refine` leaves the triangles alone, so the paper's 2 m square
-# (ranges < 150 nats) and the 9 m x 3 m hardware arena (< 1600) get exactly the pieces they
-# always did.
-_REFINE_RANGE = 2000.0
-# Largest change of log phi across one cell that `evaluate` integrates (a 100 m square with
-# sigma = 0.12 has ~3.3e5). Beyond it the shared edges alone would need more than 1e6 / 12.5
-# = 8e4 Gauss sub-segments each; e.g. Sigma = 1e-10 I on the 2 m square would need ~1e10.
-_MAX_NATS = 1e6
-# log of the largest float64: a cell mass beyond exp(this) is not representable.
-_LOG_FLOAT64_MAX = float(np.log(np.finfo(np.float64).max))
-#: Cells with ``|log_mass| > LOG_SAFE_RANGE`` (mass beyond 1e+-260) get their plain-unit fields
-#: (mass, cost and their derivatives) from the log fields; the margin to float64's 1e+-308
-#: leaves room for the derivatives' factors (|p - c|, |grad log phi|, ... up to ~1e40).
-LOG_SAFE_RANGE = 600.0
+class ScenarioBatch:
+    """E scenarios packed into padded arrays for `evaluate_batch`.
 
+    Args:
+        scenarios: the E scenarios (copy e is ``scenarios[e]``).
+        max_robots, max_demands: padding sizes N and M (default: the largest given); a later
+            `set` must fit them.
+        max_vertices: padding of the region polygons (default: the largest given, at least 8).
 
-def _times(scale: np.ndarray, value: np.ndarray) -> np.ndarray:
-    """``scale * value`` with 0 where ``value`` is 0 (never inf * 0 = NaN): float64's nearest
-    to the exact product when ``scale = exp(log m)`` overflows to inf."""
-    with np.errstate(over="ignore", invalid="ignore"):
-        return np.where(value == 0.0, 0.0, scale * value)
-
-
-def _check_sharpness(bound, longest, precision_norm, span):
-    """ValueError if log phi may change by more than _MAX_NATS across one fan triangle."""
-    with np.errstate(over="ignore", invalid="ignore"):
-        worst = float(np.max(bound * longest, initial=0.0))
-    if not worst <= _MAX_NATS:  # (also catches inf and NaN)
-        raise ValueError(
-            f"the density of eqs. (6)-(8) is too sharp to integrate on this region: log phi may change "
-            f"by {worst:.3g} nats across one cell (||Sigma^-1 / sigma||_2 = {precision_norm:.3g} per m^2); "
-            f"the quadrature would need {worst / span:.3g} pieces along one cell edge (limit "
-            f"{_MAX_NATS / span:.3g}). Use a larger sigma or Sigma, or a smaller region."
-        )
-
-
-def _refine(corners, owner, bound, longest, n_cells, base, kernels, precision_norm, mu, sites):
-    """Halve triangles over which log phi spans > _REFINE_RANGE until none does, dropping the
-    pieces that cannot matter.
-
-    Each level splits every active triangle into its 4 midpoint children. A child's log phi
-    is at most its value at the centroid plus ``G * h`` (G its local gradient bound, h its
-    longest side, `density.local_gradient_bound`); the cell's peak is at least the largest
-    centroid value seen. Children whose bound is _PRUNE_NATS below that peak are dropped (they
-    hold < exp(-_PRUNE_NATS) of the peak density on their area), the others stay active until
-    they span at most _PRUNE_STEP nats, the piece size of `_prune`'s uniform split (which
-    then leaves them alone). Only the pieces near each cell's peak survive, so the work grows
-    like the number of levels, log2(range / _PRUNE_STEP), not like the range squared.
-    Triangles spanning at most _REFINE_RANGE are returned unchanged (and never dropped here).
-    Takes and returns triangles as (T, 3, 2) corners, owner, bound, longest side, like `_prune`.
+    Attributes (read them, do not write them; `set` keeps them consistent):
+        scenarios: list of the E scenarios.
+        num_robots, num_demands: (E,) int.
+        member: (E, M, N) bool, eq. (5), False for partitions the engine skips (no member or
+            no demand) and for padding.
+        origin: (E, 2) the region's centre (the engine works relative to it: it keeps the
+            density's affine constants small and the Voronoi bisectors free of cancellation).
+        region: (E, V, 2) the region relative to ``origin``; ``num_vertices`` (E,) real rows.
+        base: (E, M, 3) the demand part of `density.affine_terms`; log_weights (E, M, N).
+        precision: (E, 2, 2); precision_norm (E,); tolerances (E, 3) (`voronoi_tolerances`).
     """
-    big = bound * longest > _REFINE_RANGE
-    if not np.any(big):
-        return corners, owner, bound, longest
-    peak = np.full(n_cells, -np.inf)
-    np.maximum.at(peak, owner, density.log_density(corners.mean(axis=1), base, kernels))
-    out = [(corners[~big], owner[~big], bound[~big], longest[~big], np.full(int(np.sum(~big)), np.inf))]
-    active = (corners[big], owner[big])
-    while len(active[0]):
-        tri, tri_owner = active
-        a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-        ab, bc, ca = 0.5 * (a + b), 0.5 * (b + c), 0.5 * (c + a)
-        children = np.concatenate([np.stack(t, axis=1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (bc, ca, ab))])
-        child_owner = np.repeat(tri_owner[None], 4, axis=0).reshape(-1)
-        child_bound = density.local_gradient_bound(children, kernels, precision_norm, mu, sites)
-        side = np.max(np.linalg.norm(children - np.roll(children, 1, axis=1), axis=-1), axis=1)
-        value = density.log_density(children.mean(axis=1), base, kernels)
-        np.maximum.at(peak, child_owner, value)
-        upper = value + child_bound * side
-        keep = upper >= peak[child_owner] - _PRUNE_NATS
-        # once refining, go on down to the uniform split's piece size: that is where it would end
-        done = keep & (child_bound * side <= _PRUNE_STEP)
-        out.append((children[done], child_owner[done], child_bound[done], side[done], upper[done]))
-        more = keep & ~done
-        if np.sum(more) > _MAX_PIECES:
+
+    def __init__(
+        self,
+        scenarios: Sequence[Scenario],
+        *,
+        max_robots: int | None = None,
+        max_demands: int | None = None,
+        max_vertices: int | None = None,
+    ) -> None:
+        scenarios = list(scenarios)
+        if not scenarios:
+            raise ValueError("scenarios must hold at least one Scenario, got an empty sequence")
+        for e, sc in enumerate(scenarios):
+            if not isinstance(sc, Scenario):
+                raise TypeError(f"scenarios[{e}] must be a supply_env.Scenario, got {type(sc).__name__}")
+        e_count = len(scenarios)
+        self.max_robots = max_robots or max(sc.num_robots for sc in scenarios)
+        self.max_demands = max_demands or max(sc.num_demands for sc in scenarios)
+        self.max_vertices = max_vertices or max(8, *(len(sc.region) for sc in scenarios))
+        n, m, v = self.max_robots, self.max_demands, self.max_vertices
+        self.scenarios: list[Scenario] = [None] * e_count  # type: ignore[list-item]
+        self.num_robots = np.zeros(e_count, dtype=np.int64)
+        self.num_demands = np.zeros(e_count, dtype=np.int64)
+        self.member = np.zeros((e_count, m, n), dtype=bool)
+        self.origin = np.zeros((e_count, 2))
+        self.region = np.zeros((e_count, v, 2))
+        self.num_vertices = np.zeros(e_count, dtype=np.int64)
+        self.demand_locations = np.zeros((e_count, m, 2))  # relative to origin
+        self.base = np.zeros((e_count, m, 3))
+        self.log_weights = np.zeros((e_count, m, n))
+        self.precision = np.zeros((e_count, 2, 2))
+        self.precision_norm = np.zeros(e_count)
+        self.tolerances = np.zeros((e_count, 3))
+        # for the inside test of `Scenario.contains`
+        self.region_absolute = np.zeros((e_count, v, 2))
+        self.edge_normals = np.zeros((e_count, v, 2))
+        self.vertex_present = np.zeros((e_count, v), dtype=bool)
+        self.inside_tolerance = np.zeros(e_count)
+        for e, sc in enumerate(scenarios):
+            self.set(e, sc)
+
+    @property
+    def num_copies(self) -> int:
+        """E."""
+        return len(self.scenarios)
+
+    def take(self, indices) -> ScenarioBatch:
+        """A new batch of the copies ``indices`` (in that order), sharing nothing with this one."""
+        indices = np.asarray(indices, dtype=np.int64)
+        out = object.__new__(ScenarioBatch)
+        for name, value in vars(self).items():
+            if isinstance(value, np.ndarray):
+                setattr(out, name, value[indices].copy())
+            elif name == "scenarios":
+                setattr(out, name, [value[i] for i in indices])
+            else:
+                setattr(out, name, value)
+        return out
+
+    def set(self, index: int, scenario: Scenario) -> None:
+        """Make copy ``index`` hold ``scenario`` (e.g. at that copy's reset)."""
+        if not isinstance(scenario, Scenario):
+            raise TypeError(f"scenario must be a supply_env.Scenario, got {type(scenario).__name__}")
+        if scenario.num_robots > self.max_robots:
+            raise ValueError(f"scenario has {scenario.num_robots} robots, the batch is padded for {self.max_robots}")
+        if scenario.num_demands > self.max_demands:
+            raise ValueError(f"scenario has {scenario.num_demands} demands, the batch is padded for {self.max_demands}")
+        if len(scenario.region) > self.max_vertices:
             raise ValueError(
-                f"the density of eqs. (6)-(8) is too sharp to integrate on this region: the quadrature "
-                f"would need {float(np.sum(more)):.3g} pieces near the cells' peaks (limit {_MAX_PIECES:.0e})"
+                f"scenario's region has {len(scenario.region)} vertices, the batch is padded for {self.max_vertices}"
             )
-        active = (children[more], child_owner[more])
-    corners, owner, bound, longest, upper = (np.concatenate(parts) for parts in zip(*out))
-    # the peak only grew: drop what the final estimate shows to be negligible
-    keep = upper >= peak[owner] - _PRUNE_NATS
-    return corners[keep], owner[keep], bound[keep], longest[keep]
+        e = index
+        v = self.max_vertices
+        n, m = scenario.num_robots, scenario.num_demands
+        self.scenarios[e] = scenario
+        self.num_robots[e], self.num_demands[e] = n, m
+        origin = scenario.region.mean(axis=0)
+        precision = scenario.precision
+        a00, a01, a11 = precision[0, 0], precision[0, 1], precision[1, 1]
+        self.precision_norm[e] = float(0.5 * (a00 + a11) + np.hypot(0.5 * (a00 - a11), a01))
+        self.precision[e] = precision
+        self.origin[e] = origin
+        self.region[e] = 0.0
+        self.region[e, : len(scenario.region)] = scenario.region - origin
+        self.num_vertices[e] = len(scenario.region)
+        self.tolerances[e] = voronoi_tolerances(scenario.diameter)
+        nv = len(scenario.region)
+        self.region_absolute[e] = 0.0
+        self.region_absolute[e, :nv] = scenario.region
+        self.edge_normals[e] = 0.0
+        self.edge_normals[e, :nv] = scenario.edge_normals
+        self.vertex_present[e] = np.arange(v) < nv
+        self.inside_tolerance[e] = INSIDE_RTOL * scenario.diameter
+        self.member[e] = False
+        self.base[e] = 0.0
+        self.log_weights[e] = 0.0
+        self.demand_locations[e] = 0.0
+        weights, total_demand = scenario.kernel_weights, scenario.total_demand
+        for j in range(m):
+            idx = np.flatnonzero(scenario.membership[j])
+            mu = scenario.demand_locations[j] - origin
+            self.demand_locations[e, j] = mu
+            if idx.size == 0 or total_demand[j] <= 0.0:
+                continue  # skipped: no member or no demand
+            self.member[e, j, idx] = True
+            self.base[e, j] = density.affine_terms(precision, mu, total_demand[j], np.zeros((0, 2)), np.ones(0))[0]
+            self.log_weights[e, j, idx] = np.log(weights[j, idx])
 
 
-def _prune(corners, owner, bound, longest, n_cells, base, kernels, precision_norm, mu, sites):
-    """Split triangles over which log phi spans > _PRUNE_RANGE and drop negligible pieces.
+@dataclass(frozen=True, eq=False)
+class BatchCoverage:
+    """What `evaluate_batch` computes, as float64 arrays indexed ``[e, j, i]``.
 
-    Each piece's log phi is within ``G * h_piece`` of its value at the centroid (G bounds the
-    gradient on the piece), which gives a rigorous upper bound; the cell's peak is at least
-    the largest centroid value. Pieces whose upper bound is _PRUNE_NATS below the peak are
-    dropped. Takes and returns triangles as (T, 3, 2) corners, owner, bound, longest side.
+    The fields mean what `Coverage`'s do, with a leading copy axis and padding (non-members:
+    zero mass, cost and derivatives, centroid at the robot's position); copy e's block
+    ``[e, :M_e, :N_e]`` is what `evaluate` returns for that copy alone. ``total_cost`` and
+    ``log_total_cost`` are (E,). ``cells`` (with ``cells=True``) is ``cells[e][j][i]``, copy
+    e's `Coverage.cells`; the pairwise derivatives come with ``pairwise=True``.
     """
-    big = bound * longest > _PRUNE_RANGE
-    if not np.any(big):  # `_refine` may have left nothing to split
-        return corners, owner, bound, longest
-    small = ~big
-    n_float = np.ceil(bound[big] * longest[big] / _PRUNE_STEP)
-    with np.errstate(over="ignore"):  # inf pieces are rejected just below
-        pieces = float(np.sum(n_float * n_float))
-    if not pieces <= _MAX_PIECES:  # (also catches inf and NaN)
-        raise ValueError(
-            f"the density of eqs. (6)-(8) is too sharp to integrate on this region: log phi may change "
-            f"by {float(np.max(bound * longest)):.3g} nats across one cell (||Sigma^-1 / sigma||_2 = "
-            f"{precision_norm:.3g} per m^2); the quadrature would need {pieces:.3g} pieces (limit "
-            f"{_MAX_PIECES:.0e}). Use a larger sigma or Sigma, or a smaller region."
-        )  # (after `_refine` its inputs span <= _REFINE_RANGE nats: ~300 triangles near the peaks)
-    n_coarse = n_float.astype(np.int64)
-    big_corners, big_owner = corners[big], owner[big]
-    parts, part_owner = [], []
-    for n in np.unique(n_coarse):
-        sel = n_coarse == n
-        ref = quadrature.subtriangles(int(n))  # (S, 3, 2)
-        a = big_corners[sel, 0]
-        e1, e2 = big_corners[sel, 1] - a, big_corners[sel, 2] - a
-        sub = (
-            a[:, None, None, :]
-            + ref[None, :, :, :1] * e1[:, None, None, :]
-            + ref[None, :, :, 1:] * e2[:, None, None, :]
-        )
-        parts.append(sub.reshape(-1, 3, 2))
-        part_owner.append(np.repeat(big_owner[sel], len(ref)))
-    pieces = np.concatenate(parts)
-    piece_owner = np.concatenate(part_owner)
-    piece_bound = density.local_gradient_bound(pieces, kernels, precision_norm, mu, sites)
-    side = np.max(np.linalg.norm(pieces - np.roll(pieces, 1, axis=1), axis=-1), axis=1)
-    slack = piece_bound * side
-    # peak estimate per cell from the centroids of the pieces and of the small triangles
-    values = density.log_density(np.concatenate([pieces.mean(axis=1), corners[small].mean(axis=1)]), base, kernels)
-    peak = np.full(n_cells, -np.inf)
-    np.maximum.at(peak, np.concatenate([piece_owner, owner[small]]), values)
-    keep = values[: len(pieces)] + slack >= peak[piece_owner] - _PRUNE_NATS
-    return (
-        np.concatenate([corners[small], pieces[keep]]),
-        np.concatenate([owner[small], piece_owner[keep]]),
-        np.concatenate([bound[small], piece_bound[keep]]),
-        np.concatenate([longest[small], side[keep]]),
-    )
+
+    member: np.ndarray
+    mass: np.ndarray
+    centroid: np.ndarray
+    cost: np.ndarray
+    total_cost: np.ndarray
+    neighbours: np.ndarray
+    degenerate: np.ndarray
+    num_points: np.ndarray
+    dmass_dp: np.ndarray | None = None
+    dcentroid_dp: np.ndarray | None = None
+    dcost_dp: np.ndarray | None = None
+    dmass_dt: np.ndarray | None = None
+    dcentroid_dt: np.ndarray | None = None
+    dcost_dt: np.ndarray | None = None
+    time_mode: str = "paper"
+    log_mass: np.ndarray | None = None
+    log_cost: np.ndarray | None = None
+    log_total_cost: np.ndarray | None = None
+    dmass_dp_all: np.ndarray | None = None
+    dcentroid_dp_all: np.ndarray | None = None
+    dlog_mass_dp: np.ndarray | None = None
+    dlog_mass_dt: np.ndarray | None = None
+    dcost_dp_over_mass: np.ndarray | None = None
+    dcost_dt_over_mass: np.ndarray | None = None
+    cells: tuple | None = None
 
 
 def evaluate(
@@ -329,7 +374,7 @@ def evaluate(
         TypeError, ValueError: invalid arguments (the message names the argument and value).
         ValueError: the density is too sharp to integrate on the region (log phi changing by
             over 1e6 nats across a cell, e.g. ``Sigma = 1e-10 I`` on the 2 m square: the edge
-            integrals alone would need 8e4 Gauss pieces per edge); it used to hang.
+            integrals alone would need 8e4 Gauss pieces per edge).
         ValueError: ``pairwise=True`` where a pairwise mass derivative exceeds float64 (cell
             masses near 1e300 and beyond: the pairwise arrays exist in plain units only).
 
@@ -341,224 +386,365 @@ def evaluate(
     2.2e-308 (docs/large_arenas.md).
     """
     instance("scenario", scenario, Scenario, "a supply_env.Scenario", show_type=True)
-    kernel_cache.notice_if_cold()
-    n_robots, n_demands = scenario.num_robots, scenario.num_demands
+    n_robots = scenario.num_robots
     p = planar_points("positions", positions, n_robots)
     outside = ~scenario.contains(p)
     if np.any(outside):
         k = int(np.flatnonzero(outside)[0])
         raise ValueError(f"positions[{k}] = {p[k].tolist()} lies outside the region")
-    cell_p = p if cell_positions is None else planar_points("cell_positions", cell_positions, n_robots)
+    cell_p = None if cell_positions is None else planar_points("cell_positions", cell_positions, n_robots)
     v = np.zeros((n_robots, 2)) if velocities is None else planar_points("velocities", velocities, n_robots)
     one_of("time_mode", time_mode, TIME_MODES)
     tau = optional_positive_number("tau", tau)
-    tau = quadrature.DEFAULT_TAU if tau is None else tau
     for name, flag in (("derivatives", derivatives), ("neighbours_only", neighbours_only), ("pairwise", pairwise)):
         boolean(name, flag)
     if pairwise and not derivatives:
         raise ValueError("pairwise=True needs derivatives=True (the pairwise arrays are derivatives)")
+    fields = _engine(
+        _batch_of_one(scenario),
+        p[None],
+        v[None],
+        None if cell_p is None else cell_p[None],
+        derivatives=bool(derivatives),
+        time_mode=time_mode,
+        tau=quadrature.DEFAULT_TAU if tau is None else tau,
+        neighbours_only=bool(neighbours_only),
+        pairwise=bool(pairwise),
+        cells=True,
+        parallel=False,
+        num_threads=None,
+    )
+    copy0: dict[str, Any] = {}  # the batch of one's copy 0
+    for name, value in fields.items():
+        copy0[name] = value if name == "time_mode" or value is None else value[0]
+    copy0["total_cost"] = float(copy0["total_cost"])
+    copy0["log_total_cost"] = float(copy0["log_total_cost"])
+    return Coverage(**copy0)
 
-    member = scenario.membership.copy()
-    total_demand = scenario.total_demand
-    weights = scenario.kernel_weights
-    precision = scenario.precision
-    # ||A||_2 of the symmetric 2x2 A: its larger eigenvalue (np.linalg.norm(A, 2) runs an SVD)
-    a00, a01, a11 = precision[0, 0], precision[0, 1], precision[1, 1]
-    precision_norm = float(0.5 * (a00 + a11) + np.hypot(0.5 * (a00 - a11), a01))
-    two_a = 2.0 * precision
-    diameter = scenario.diameter
-    # Work relative to the region's centre: keeps the affine constants of `density` small
-    # (and the bisector offsets of the Voronoi cells free of cancellation).
-    origin = scenario.region.mean(axis=0)
-    region = scenario.region - origin
-    p_rel = p - origin
-    cell_rel = p_rel if cell_positions is None else cell_p - origin
-    rule, wide_rule = _area_rules()
-    tolerances = voronoi_tolerances(diameter)
+
+# The batch of one copy of each scenario `evaluate` was called with, while the scenario lives: a
+# Scenario is immutable, and packing it costs about as much as integrating a paper scenario.
+_ONE_COPY: weakref.WeakKeyDictionary[Scenario, ScenarioBatch] = weakref.WeakKeyDictionary()
+
+
+def _batch_of_one(scenario: Scenario) -> ScenarioBatch:
+    """``ScenarioBatch([scenario])``, packed once per scenario (never modified: `_engine` reads it)."""
+    batch = _ONE_COPY.get(scenario)
+    if batch is None:
+        batch = _ONE_COPY[scenario] = ScenarioBatch([scenario])
+    return batch
+
+
+def evaluate_batch(
+    batch: ScenarioBatch,
+    positions,
+    velocities=None,
+    *,
+    derivatives: bool = False,
+    time_mode: str = "paper",
+    tau: float | None = None,
+    neighbours_only: bool = False,
+    num_threads: int | None = None,
+    pairwise: bool = False,
+    cell_positions=None,
+    cells: bool = False,
+) -> BatchCoverage:
+    """`evaluate` of every copy of ``batch``, with the copies' partitions run in parallel.
+
+    Args:
+        batch: the scenarios (`ScenarioBatch`).
+        positions: (E, N, 2) robot positions; rows ``i >= num_robots[e]`` are ignored.
+        velocities: (E, N, 2) previous velocities (time derivatives only), None for zero.
+        derivatives, time_mode, tau, neighbours_only, pairwise: as `evaluate`.
+        num_threads: threads of the parallel loop (default: numba's, i.e.
+            ``NUMBA_NUM_THREADS`` or the number of cores).
+        cell_positions: (E, N, 2) generators of the Voronoi cells, if not ``positions`` (as
+            `evaluate`'s).
+        cells: also return the cell polygons (``BatchCoverage.cells``).
+
+    Returns:
+        A `BatchCoverage`; copy e's entries ``[e, :M_e, :N_e]`` are `evaluate` of
+        ``batch.scenarios[e]`` at ``positions[e, :N_e]``, bit for bit, whatever the other copies.
+
+    Raises:
+        TypeError, ValueError: bad arguments (named); a position outside its region; as
+            `evaluate`, a density too sharp to integrate or pairwise derivatives past float64.
+    """
+    if not isinstance(batch, ScenarioBatch):
+        raise TypeError(f"batch must be a supply_env.coverage.ScenarioBatch, got {type(batch).__name__}")
+    p = _check_batch_points("positions", positions, batch)
+    v = np.zeros_like(p) if velocities is None else _check_batch_points("velocities", velocities, batch)
+    cell_p = None if cell_positions is None else _check_batch_points("cell_positions", cell_positions, batch)
+    one_of("time_mode", time_mode, TIME_MODES)
+    tau = optional_positive_number("tau", tau)  # the one rule of supply_env.validation, as evaluate
+    for name, flag in (
+        ("derivatives", derivatives),
+        ("neighbours_only", neighbours_only),
+        ("pairwise", pairwise),
+        ("cells", cells),
+    ):
+        boolean(name, flag)
+    if pairwise and not derivatives:
+        raise ValueError("pairwise=True needs derivatives=True (the pairwise arrays are derivatives)")
+    if num_threads is not None:
+        if isinstance(num_threads, bool) or not isinstance(num_threads, (int, np.integer)):
+            raise TypeError(f"num_threads must be an int or None, got {num_threads!r}")
+        if not 1 <= num_threads <= MAX_THREADS:
+            raise ValueError(f"num_threads must be in 1..{MAX_THREADS} (NUMBA_NUM_THREADS), got {num_threads!r}")
+    _check_inside(batch, p)
+    fields = _engine(
+        batch,
+        p,
+        v,
+        cell_p,
+        derivatives=bool(derivatives),
+        time_mode=time_mode,
+        tau=quadrature.DEFAULT_TAU if tau is None else tau,
+        neighbours_only=bool(neighbours_only),
+        pairwise=bool(pairwise),
+        cells=bool(cells),
+        parallel=True,
+        num_threads=None if num_threads is None else int(num_threads),
+    )
+    return BatchCoverage(**fields)
+
+
+def _engine(
+    batch, p, v, cell_p, *, derivatives, time_mode, tau, neighbours_only, pairwise, cells, parallel, num_threads
+) -> dict[str, Any]:
+    """The one evaluation: every (copy, partition) item integrated, then the copies' fields.
+
+    ``p``, ``v``, ``cell_p`` (E, N, 2) validated (``cell_p`` None: the cells of ``p``).
+    ``parallel`` False runs the items in this thread without touching numba's thread pool
+    (`evaluate`); True runs them on numba's threads, ``num_threads`` of them if not None
+    (`evaluate_batch`). Returns the fields of a `BatchCoverage` as a dict.
+    """
+    kernel_cache.notice_if_cold(parallel)
+    p = np.array(p, dtype=np.float64)  # own writeable C arrays: the compiled driver's one signature
+    v = np.array(v, dtype=np.float64)
+    p_rel = p - batch.origin[:, None, :]
+    diff = p_rel[:, None, :, :] - batch.demand_locations[:, :, None, :]
+    copies = _batch_kernels.Copies(
+        positions=p,
+        cell_positions=p if cell_p is None else np.array(cell_p, dtype=np.float64),
+        velocities=v,
+        origin=batch.origin,
+        region=batch.region,
+        num_vertices=batch.num_vertices,
+        member=batch.member,
+        num_robots=batch.num_robots,
+        base=batch.base,
+        # the density's affine terms of every (copy, partition, robot), `density.affine_terms`'s
+        kernels=density.kernel_terms(batch.precision[:, None], p_rel[:, None], batch.log_weights),  # (E, M, 3, N)
+        reach=np.hypot(diff[..., 0], diff[..., 1]),
+        precision_norm=batch.precision_norm,
+        two_a=2.0 * batch.precision,
+        tolerances=batch.tolerances,
+    )
     nodes, node_weights = quadrature.segment_rule(quadrature.EDGE_PIECES, quadrature.EDGE_ORDER)
-    span = quadrature.piece_nats(tau)  # nats per sub-triangle and per edge sub-segment
-    pairwise = bool(pairwise)
-    time_code = {"none": 0, "paper": 1, "full": 2}[time_mode]  # as `_kernels.partition_integrals` takes it
+    rules = _kernels.Quadrature(
+        area_rule=quadrature.area_rule(),
+        wide_rule=quadrature.wide_rule(),
+        edge_nodes=nodes,
+        edge_weights=node_weights,
+        piece_nats=quadrature.piece_nats(tau),
+        wide_piece_nats=quadrature.wide_piece_nats(tau),
+        relevance_nats=float(density.RELEVANCE_NATS),
+    )
+    request = _kernels.Request(derivatives, _TIME_CODES[time_mode], neighbours_only, pairwise)
+    item_copy, item_partition = (np.ascontiguousarray(a, dtype=np.int64) for a in np.nonzero(batch.member.any(axis=2)))
+    out = _outputs(batch, p, len(item_copy), derivatives, pairwise, cells)
+    _integrate(batch, item_copy, item_partition, copies, rules, request, out, parallel, num_threads)
+    fields = _assemble(batch, p, out, derivatives, pairwise)
+    if cells:
+        fields["cells"] = _cell_polygons(batch, out)
+    fields["time_mode"] = time_mode
+    return fields
 
-    shape = (n_demands, n_robots)
-    mass = np.zeros(shape)
-    log_mass = np.full(shape, -np.inf)
-    centroid = np.broadcast_to(p, (n_demands, n_robots, 2)).copy()
-    neighbours = np.zeros((n_demands, n_robots, n_robots), dtype=bool)
-    degenerate = np.zeros(shape, dtype=bool)
-    num_points = np.zeros(shape, dtype=np.int64)
-    cells_out = []
-    if derivatives:
-        dm_self = np.zeros((n_demands, n_robots, 2))
-        dc_self = np.zeros((n_demands, n_robots, 2, 2))
-        dm_dt = np.zeros(shape)
-        dc_dt = np.zeros((n_demands, n_robots, 2))
-        dlog_m = np.zeros((n_demands, n_robots, 2))
-        dlog_m_dt = np.zeros(shape)
-        if pairwise:
-            dm_all = np.zeros((n_demands, n_robots, n_robots, 2))
-            dc_all = np.zeros((n_demands, n_robots, n_robots, 2, 2))
-    local = np.full(n_robots, -1, dtype=np.int64)  # global robot index -> index in the partition
 
-    for j in range(n_demands):
-        idx = np.flatnonzero(member[j])
-        if idx.size == 0 or total_demand[j] <= 0.0:
-            member[j] = False
-            cells_out.append((None,) * n_robots)
-            continue
-        n_cells = len(idx)
-        local[:] = -1
-        local[idx] = np.arange(n_cells)
-        sites = np.ascontiguousarray(p_rel[idx])
-        mu = scenario.demand_locations[j] - origin
-        base, kernels = density.affine_terms(precision, mu, total_demand[j], sites, weights[j, idx])
-        reach = np.hypot(*(sites - mu).T)  # |mu - p_l|, for the local gradient bounds
-        vertices, tags, counts, degen, adjacent, corners, owner, bound, longest = _kernels.partition_setup(
-            region,
-            np.ascontiguousarray(cell_rel[idx]),
-            idx,
-            local,
-            *tolerances,
-            kernels,
-            reach,
-            precision_norm,
-            density.RELEVANCE_NATS,
+def _outputs(batch: ScenarioBatch, p: np.ndarray, n_items: int, derivatives, pairwise, cells) -> _batch_kernels.Outputs:
+    """The driver's output arrays, initialised as non-members read them (zero-sized if not asked)."""
+    e_count, m, n = batch.num_copies, batch.max_demands, batch.max_robots
+    d = (e_count, m, n) if derivatives else (0, 0, 0)
+    pair = (e_count, m, n, n) if pairwise else (0, 0, 0, 0)
+    c = (e_count, m, n) if cells else (0, 0, 0)
+    cap = batch.max_vertices + batch.max_robots + 2  # `_kernels.voronoi`'s vertices per cell
+    return _batch_kernels.Outputs(
+        mass=np.zeros((e_count, m, n)),
+        log_mass=np.full((e_count, m, n), -np.inf),
+        centroid=np.broadcast_to(p[:, None], (e_count, m, n, 2)).copy(),
+        num_points=np.zeros((e_count, m, n), dtype=np.int64),
+        neighbours=np.zeros((e_count, m, n, n), dtype=bool),
+        degenerate=np.zeros((e_count, m, n), dtype=bool),
+        dmass_dp=np.zeros((*d, 2)),
+        dcentroid_dp=np.zeros((*d, 2, 2)),
+        dmass_dt=np.zeros(d),
+        dcentroid_dt=np.zeros((*d, 2)),
+        dlog_mass_dp=np.zeros((*d, 2)),
+        dlog_mass_dt=np.zeros(d),
+        dmass_dp_all=np.zeros((*pair, 2)),
+        dcentroid_dp_all=np.zeros((*pair, 2, 2)),
+        cell_vertices=np.zeros((*c, cap if cells else 0, 2)),
+        cell_counts=np.zeros(c, dtype=np.int64),
+        needs_presplit=np.zeros(n_items, dtype=bool),
+    )
+
+
+def _integrate(batch, item_copy, item_partition, copies, rules, request, out, parallel, num_threads) -> None:
+    """Run the compiled driver on every item, then once more on the items that needed the
+    large-arena pre-split, with their triangles split and pruned here (`presplit.split`)."""
+    run = _batch_kernels.evaluate_items if parallel else _batch_kernels.evaluate_items_serially
+    previous = None
+    try:
+        if parallel and num_threads is not None:
+            previous = numba.get_num_threads()
+            numba.set_num_threads(num_threads)
+        none_given = _given([], len(item_copy))
+        run(item_copy, item_partition, copies, rules, request, presplit.PRESPLIT_NATS, none_given, out)
+        flagged = np.flatnonzero(out.needs_presplit)
+        if flagged.size:
+            pieces = []
+            for w in flagged:  # in item order, so the first too-sharp partition is the one named
+                e, j = int(item_copy[w]), int(item_partition[w])
+                part, triangles = _batch_kernels.partition_triangles(e, j, copies, rules.relevance_nats)
+                mu = batch.demand_locations[e, j]
+                pieces.append(presplit.split(triangles, len(part.sites), part, mu, rules.piece_nats))
+            again = out._replace(needs_presplit=np.zeros(flagged.size, dtype=bool))
+            given = _given(pieces, flagged.size)
+            run(
+                item_copy[flagged],
+                item_partition[flagged],
+                copies,
+                rules,
+                request,
+                presplit.PRESPLIT_NATS,
+                given,
+                again,
+            )
+    finally:
+        if previous is not None:
+            numba.set_num_threads(previous)
+
+
+def _given(pieces: list, n_items: int) -> _batch_kernels.GivenTriangles:
+    """``pieces[w]`` (`_kernels.Triangles`) as the driver's `GivenTriangles` for items 0..n-1;
+    no pieces: none given."""
+    if not pieces:
+        none = np.zeros(n_items, dtype=bool)
+        start = np.zeros(n_items + 1, dtype=np.int64)
+        return _batch_kernels.GivenTriangles(
+            none, start, np.zeros((0, 3, 2)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0)
         )
-        absolute = vertices + origin
-        absolute.flags.writeable = False
-        row = [None] * n_robots
-        for k, i in enumerate(idx):
-            row[i] = absolute[k, : counts[k]]
-        cells_out.append(tuple(row))
-        neighbours[j][np.ix_(idx, idx)] = adjacent
-        degenerate[j, idx] = degen
+    start = np.concatenate([[0], np.cumsum([len(t.owner) for t in pieces])]).astype(np.int64)
+    joined = (np.ascontiguousarray(np.concatenate(parts)) for parts in zip(*pieces))
+    return _batch_kernels.GivenTriangles(np.ones(n_items, dtype=bool), start, *joined)
 
-        # --- area integrals (eq. 3) ------------------------------------------------------
-        if np.any(bound * longest > _PRUNE_RANGE):  # large arenas only
-            _check_sharpness(bound, longest, precision_norm, span)
-            corners, owner, bound, longest = _refine(
-                corners, owner, bound, longest, n_cells, base, kernels, precision_norm, mu, sites
-            )
-            corners, owner, bound, longest = _prune(
-                corners, owner, bound, longest, n_cells, base, kernels, precision_norm, mu, sites
-            )
-        (cell_mass, cell_log_mass, c_rel, points, d_m, d_c, d_m_dt, d_c_dt, d_m_all, d_c_all, d_log_m, d_log_m_dt) = (
-            _kernels.partition_integrals(
-                vertices,
-                counts,
-                tags,
-                local,
-                corners,
-                owner,
-                bound,
-                longest,
-                span,
-                quadrature.wide_piece_nats(tau),
-                rule,
-                wide_rule,
-                nodes,
-                node_weights,
-                base,
-                kernels,
-                reach,
-                sites,
-                precision_norm,
-                density.RELEVANCE_NATS,
-                two_a,
-                np.ascontiguousarray(v[idx]),
-                adjacent,
-                degen,
-                derivatives,
-                time_code,
-                neighbours_only,
-                pairwise,
-            )
-        )
-        mass[j, idx] = cell_mass
-        log_mass[j, idx] = cell_log_mass
-        centroid[j, idx] = c_rel + origin
-        num_points[j, idx] = points
-        if derivatives:
-            dm_self[j, idx], dc_self[j, idx] = d_m, d_c
-            dm_dt[j, idx], dc_dt[j, idx] = d_m_dt, d_c_dt
-            dlog_m[j, idx], dlog_m_dt[j, idx] = d_log_m, d_log_m_dt
-            if pairwise:
-                dm_all[np.ix_(np.array([j]), idx, idx)] = d_m_all[None]
-                dc_all[np.ix_(np.array([j]), idx, idx)] = d_c_all[None]
 
-    log_mass = np.where(member, log_mass, -np.inf)
+def _assemble(
+    batch: ScenarioBatch, p: np.ndarray, out: _batch_kernels.Outputs, derivatives, pairwise
+) -> dict[str, Any]:
+    """The copies' fields from the items' integrals: costs, derivative assembly, the plain-unit
+    fields of extreme cells rebuilt from the log fields, team totals (docs/maths.md §5, §11)."""
+    member = batch.member.copy()
+    log_mass = np.where(member, out.log_mass, -np.inf)
     # Cells whose mass lies far outside float64's comfortable range (docs/maths.md §11): their
-    # plain-unit fields are rebuilt from the log and per-mass fields below, so nothing comes
-    # back as inf * 0 = NaN or as a subnormal with a few digits left; all other cells keep the
-    # kernels' plain-unit arithmetic bit for bit (on the paper's 2 m square: every cell).
+    # plain-unit fields are rebuilt from the log and per-mass fields, so nothing comes back as
+    # inf * 0 = NaN or as a subnormal with a few digits left; all other cells keep the
+    # kernels' plain-unit arithmetic (on the paper's 2 m square: every cell).
     extreme = np.isfinite(log_mass) & (np.abs(log_mass) > LOG_SAFE_RANGE)
-    offset = p[None, :, :] - centroid  # p_i - c_i^j
+    any_extreme = bool(np.any(extreme))
+    offset = p[:, None, :, :] - out.centroid  # p_i - c_i^j
     sq = np.sum(offset * offset, axis=-1)
     with np.errstate(divide="ignore"):  # log 0 = -inf: a robot exactly at its centroid
         log_cost = np.where(member, np.log(0.5) + log_mass + np.log(sq), -np.inf)
-    with np.errstate(over="ignore"):  # exp of a huge log mass: inf, which is the float64 answer
-        scale = np.where(extreme, np.exp(np.where(extreme, log_mass, 0.0)), 1.0)
-    mass = np.where(extreme, scale, mass)
-    cost = np.where(member, np.where(extreme, _times(scale, 0.5 * sq), 0.5 * mass * sq), 0.0)
-    extra = {}
+    mass = out.mass
+    if any_extreme:
+        with np.errstate(over="ignore"):  # exp of a huge log mass: inf, which is the float64 answer
+            scale = np.where(extreme, np.exp(np.where(extreme, log_mass, 0.0)), 1.0)
+        mass = np.where(extreme, scale, mass)
+        cost = np.where(member, np.where(extreme, _times(scale, 0.5 * sq), 0.5 * mass * sq), 0.0)
+    else:
+        cost = np.where(member, 0.5 * mass * sq, 0.0)
+    fields: dict[str, Any] = {}
     if derivatives:
-        live = member & ~degenerate  # undefined at coincident robots: 0 (see Coverage.degenerate)
+        live = member & ~out.degenerate  # undefined at coincident robots: 0 (see Coverage.degenerate)
+        dc_self, dc_dt, dlog_m, dlog_m_dt = out.dcentroid_dp, out.dcentroid_dt, out.dlog_mass_dp, out.dlog_mass_dt
+        moved = offset - np.einsum("emna,emnab->emnb", offset, dc_self)  # (p - c)^T (I - dc/dp_i)
+        along = np.einsum("emna,emna->emn", offset, dc_dt)  # (p - c)^T dc/dt
         # dJ/dp_i / m = (p - c)^T (I - dc/dp_i) + 1/2 |p - c|^2 dlog m/dp_i (and likewise d/dt)
-        dcost_dp_over_mass = offset - np.einsum("mna,mnab->mnb", offset, dc_self) + 0.5 * sq[..., None] * dlog_m
-        dcost_dt_over_mass = 0.5 * sq * dlog_m_dt - np.einsum("mna,mna->mn", offset, dc_dt)
-        dcost_dp_over_mass = np.where(live[..., None], dcost_dp_over_mass, 0.0)
-        dcost_dt_over_mass = np.where(live, dcost_dt_over_mass, 0.0)
+        dcost_dp_over_mass = np.where(live[..., None], moved + 0.5 * sq[..., None] * dlog_m, 0.0)
+        dcost_dt_over_mass = np.where(live, 0.5 * sq * dlog_m_dt - along, 0.0)
+        dmass_dp, dmass_dt = out.dmass_dp, out.dmass_dt
         with np.errstate(over="ignore", invalid="ignore"):  # the extreme cells are replaced below
             # dJ/dp_i = m (p - c)^T (I - dc/dp_i) + 1/2 |p - c|^2 dm/dp_i
-            dcost_dp = (
-                mass[..., None] * (offset - np.einsum("mna,mnab->mnb", offset, dc_self)) + 0.5 * sq[..., None] * dm_self
-            )
-            dcost_dt = 0.5 * sq * dm_dt - mass * np.einsum("mna,mna->mn", offset, dc_dt)
-        wide = extreme[..., None]
-        extra = dict(
-            dmass_dp=np.where(wide, _times(scale[..., None], dlog_m), dm_self),
+            dcost_dp = np.where(live[..., None], mass[..., None] * moved + 0.5 * sq[..., None] * dmass_dp, 0.0)
+            dcost_dt = np.where(live, 0.5 * sq * dmass_dt - mass * along, 0.0)
+        if any_extreme:
+            wide = extreme[..., None]
+            dmass_dp = np.where(wide, _times(scale[..., None], dlog_m), dmass_dp)
+            dcost_dp = np.where(wide, _times(scale[..., None], dcost_dp_over_mass), dcost_dp)
+            dmass_dt = np.where(extreme, _times(scale, dlog_m_dt), dmass_dt)
+            dcost_dt = np.where(extreme, _times(scale, dcost_dt_over_mass), dcost_dt)
+        fields.update(
+            dmass_dp=dmass_dp,
             dcentroid_dp=dc_self,
-            dcost_dp=np.where(
-                wide, _times(scale[..., None], dcost_dp_over_mass), np.where(live[..., None], dcost_dp, 0.0)
-            ),
-            dmass_dt=np.where(extreme, _times(scale, dlog_m_dt), dm_dt),
+            dcost_dp=dcost_dp,
+            dmass_dt=dmass_dt,
             dcentroid_dt=dc_dt,
-            dcost_dt=np.where(extreme, _times(scale, dcost_dt_over_mass), np.where(live, dcost_dt, 0.0)),
+            dcost_dt=dcost_dt,
             dlog_mass_dp=dlog_m,
             dlog_mass_dt=dlog_m_dt,
             dcost_dp_over_mass=dcost_dp_over_mass,
             dcost_dt_over_mass=dcost_dt_over_mass,
         )
         if pairwise:
-            bad = ~np.all(np.isfinite(dm_all), axis=(2, 3))
-            if np.any(bad):  # the kernels return these in plain units only
-                j, i = np.argwhere(bad)[0]
-                raise ValueError(
-                    f"pairwise=True needs the pairwise mass derivatives to fit float64, but robot {int(i)}'s "
-                    f"cell mass in partition {int(j)} is exp({float(log_mass[j, i]):.6g}) (the self derivatives "
-                    f"dlog_mass_dp and dcost_dp_over_mass have no such limit)"
-                )
-            extra.update(dmass_dp_all=dm_all, dcentroid_dp_all=dc_all)
-    for name, value in (("mass", mass), ("cost", cost), *extra.items()):
+            _check_pairwise(out.dmass_dp_all, log_mass)
+            fields.update(dmass_dp_all=out.dmass_dp_all, dcentroid_dp_all=out.dcentroid_dp_all)
+    for name, value in (("mass", mass), ("cost", cost), *fields.items()):
         if np.any(np.isnan(value)):  # a bug, not a property of the scenario: say so loudly
             raise FloatingPointError(f"{name} holds NaN (largest log mass {float(log_mass.max()):.6g})")
-    finite = log_cost[np.isfinite(log_cost)]
-    log_total = float(np.logaddexp.reduce(finite)) if finite.size else -np.inf
-    return Coverage(
+    fields.update(
         member=member,
         mass=mass,
-        centroid=centroid,
+        centroid=out.centroid,
         cost=cost,
-        total_cost=float(cost.sum()),
-        log_total_cost=log_total,
-        neighbours=neighbours,
-        degenerate=degenerate,
-        cells=tuple(cells_out),
-        num_points=num_points,
-        time_mode=time_mode,
+        total_cost=_team_totals(cost, batch),
         log_mass=log_mass,
         log_cost=log_cost,
-        **extra,
+        log_total_cost=_log_totals(log_cost),
+        neighbours=out.neighbours,
+        degenerate=out.degenerate,
+        num_points=out.num_points,
+    )
+    return fields
+
+
+def _check_pairwise(dmass_dp_all: np.ndarray, log_mass: np.ndarray) -> None:
+    """ValueError if a pairwise mass derivative is past float64 (they exist in plain units only)."""
+    bad = ~np.all(np.isfinite(dmass_dp_all), axis=(3, 4))
+    if np.any(bad):
+        e, j, i = (int(k) for k in np.argwhere(bad)[0])
+        copy = "" if log_mass.shape[0] == 1 else f" of copy {e}"
+        raise ValueError(
+            f"pairwise=True needs the pairwise mass derivatives to fit float64, but robot {i}'s "
+            f"cell mass in partition {j}{copy} is exp({float(log_mass[e, j, i]):.6g}) (the self derivatives "
+            f"dlog_mass_dp and dcost_dp_over_mass have no such limit)"
+        )
+
+
+def _cell_polygons(batch: ScenarioBatch, out: _batch_kernels.Outputs) -> tuple:
+    """``cells[e][j][i]``: the read-only (V, 2) polygon of each member's cell, None otherwise."""
+    vertices = out.cell_vertices
+    vertices.flags.writeable = False
+    return tuple(
+        tuple(
+            tuple(
+                vertices[e, j, i, : out.cell_counts[e, j, i]] if batch.member[e, j, i] else None
+                for i in range(batch.num_robots[e])
+            )
+            for j in range(batch.num_demands[e])
+        )
+        for e in range(batch.num_copies)
     )
 
 
@@ -581,6 +767,62 @@ def mass_weights(member: np.ndarray, mass: np.ndarray, log_mass: np.ndarray) -> 
     return np.where(wide, scaled, plain)
 
 
-def _area_rules() -> tuple[np.ndarray, np.ndarray]:
-    """(R, 3) u, v, weight of the two area rules (`quadrature.area_rule`, `quadrature.wide_rule`)."""
-    return quadrature.area_rule(), quadrature.wide_rule()
+def _times(scale: np.ndarray, value: np.ndarray) -> np.ndarray:
+    """``scale * value`` with 0 where ``value`` is 0 (never inf * 0 = NaN): float64's nearest
+    to the exact product when ``scale = exp(log m)`` overflows to inf."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return np.where(value == 0.0, 0.0, scale * value)
+
+
+def _check_batch_points(name: str, value, batch: ScenarioBatch) -> np.ndarray:
+    shape = (batch.num_copies, batch.max_robots, 2)
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a numeric array of shape {shape}, got {type(value).__name__}") from exc
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got shape {arr.shape}")
+    present = np.arange(batch.max_robots)[None, :] < batch.num_robots[:, None]
+    bad = present & ~np.all(np.isfinite(arr), axis=-1)
+    if np.any(bad):
+        e, i = np.argwhere(bad)[0]
+        raise ValueError(f"{name}[{e}, {i}] must be finite, got {arr[e, i].tolist()}")
+    return np.ascontiguousarray(arr)
+
+
+def _team_totals(cost: np.ndarray, batch: ScenarioBatch) -> np.ndarray:
+    """(E,) ``cost[e, :M_e, :N_e].sum()`` with numpy's own summation order for each copy.
+
+    numpy sums a contiguous array pairwise, so the rounding depends on its length: the padded
+    rows cannot simply be summed. The copies of each block size (M_e, N_e) are summed at once,
+    each block made contiguous first (one numpy call per distinct size, not per copy).
+    """
+    total = np.empty(batch.num_copies)
+    size = batch.num_demands * (batch.max_robots + 1) + batch.num_robots  # one key per (M_e, N_e)
+    for key in set(size.tolist()):
+        sel = np.flatnonzero(size == key)
+        m, n = batch.num_demands[sel[0]], batch.num_robots[sel[0]]
+        total[sel] = np.ascontiguousarray(cost[sel, :m, :n]).reshape(len(sel), -1).sum(axis=1)
+    return total
+
+
+def _check_inside(batch: ScenarioBatch, p: np.ndarray) -> None:
+    """Every present robot inside its copy's region, by `Scenario.contains`'s test."""
+    rel = p[:, :, None, :] - batch.region_absolute[:, None, :, :]  # (E, N, V, 2)
+    beyond = rel[..., 0] * batch.edge_normals[:, None, :, 0] + rel[..., 1] * batch.edge_normals[:, None, :, 1]
+    beyond = np.where(batch.vertex_present[:, None, :], beyond, -np.inf)
+    outside = np.max(beyond, axis=2) > batch.inside_tolerance[:, None]
+    outside &= np.arange(batch.max_robots)[None, :] < batch.num_robots[:, None]
+    if np.any(outside):
+        e, i = np.argwhere(outside)[0]
+        raise ValueError(f"positions[{e}, {i}] = {p[e, i].tolist()} lies outside copy {e}'s region")
+
+
+def _log_totals(log_cost: np.ndarray) -> np.ndarray:
+    """(E,) log J of every copy: `coverage.evaluate`'s log-sum-exp over the finite log costs."""
+    out = np.full(log_cost.shape[0], -np.inf)
+    for e in range(log_cost.shape[0]):
+        finite = log_cost[e][np.isfinite(log_cost[e])]
+        if finite.size:
+            out[e] = float(np.logaddexp.reduce(finite))
+    return out

@@ -1,27 +1,49 @@
-"""`evaluate_batch` gives every copy exactly what `coverage.evaluate` gives it alone."""
+"""Copy independence of the one engine: copy e's results do not depend on E or on the other copies.
+
+`coverage.evaluate` is the engine run on a batch of one copy, so "alone" below is that; the
+batch runs the same compiled code on every item in parallel, hence equal bit for bit.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from supply_env import coverage, density, scenarios
+from supply_env import density, scenarios
 from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
 from supply_env.coverage import evaluate
 from tests.cases import maths_cases
 
-_FIELDS = ("member", "mass", "centroid", "cost", "degenerate", "num_points")
-_DERIVATIVES = ("dmass_dp", "dcentroid_dp", "dcost_dp", "dmass_dt", "dcentroid_dt", "dcost_dt")
+_FIELDS = ("member", "mass", "centroid", "cost", "degenerate", "num_points", "log_mass", "log_cost")
+_DERIVATIVES = (
+    "dmass_dp",
+    "dcentroid_dp",
+    "dcost_dp",
+    "dmass_dt",
+    "dcentroid_dt",
+    "dcost_dt",
+    "dlog_mass_dp",
+    "dlog_mass_dt",
+    "dcost_dp_over_mass",
+    "dcost_dt_over_mass",
+)
+_PAIRWISE = ("dmass_dp_all", "dcentroid_dp_all")
 
 
 def _assert_copy_equals_evaluate(batch_cov, e, scenario, positions, velocities, **kwargs):
+    """Copy e of ``batch_cov`` holds what `evaluate` (the engine on that copy alone) gives."""
     n, m = scenario.num_robots, scenario.num_demands
     cov = evaluate(scenario, positions, velocities, **kwargs)
-    for name in _FIELDS + (_DERIVATIVES if kwargs.get("derivatives") else ()):
+    names = _FIELDS + (_DERIVATIVES if kwargs.get("derivatives") else ())
+    for name in names:
         got, want = getattr(batch_cov, name)[e, :m, :n], getattr(cov, name)
         assert np.array_equal(got, want), f"copy {e}: {name} differs by {np.max(np.abs(got - want))}"
+    for name in _PAIRWISE if kwargs.get("pairwise") else ():
+        got, want = getattr(batch_cov, name)[e, :m, :n, :n], getattr(cov, name)
+        assert np.array_equal(got, want), f"copy {e}: {name} differs"
     assert np.array_equal(batch_cov.neighbours[e, :m, :n, :n], cov.neighbours)
     assert batch_cov.total_cost[e] == cov.total_cost
+    assert batch_cov.log_total_cost[e] == cov.log_total_cost
     # padding: nothing outside the copy's own block
     assert not batch_cov.member[e, m:].any() and not batch_cov.member[e, :, n:].any()
     assert np.all(batch_cov.cost[e, m:] == 0.0) and np.all(batch_cov.cost[e, :, n:] == 0.0)
@@ -35,7 +57,7 @@ def _inside_positions(scenario, rng):
 
 @pytest.mark.parametrize("derivatives", [False, True])
 @pytest.mark.parametrize("time_mode", ["paper", "full"])
-def test_every_copy_bit_identical_to_evaluate(derivatives, time_mode):
+def test_every_copy_independent_of_the_others(derivatives, time_mode):
     # variable teams (paper 1: N in 5..15) and variable M (paper 2: 2..4) in one batch, plus
     # the maths cases (pentagon, non-identity Sigma, bunched, on the boundary, a robot in no
     # partition, a single-robot partition) padded to the largest
@@ -72,25 +94,64 @@ def _max_threads():
     return numba.config.NUMBA_NUM_THREADS
 
 
-def test_large_arena_copies_fall_back_to_evaluate(monkeypatch):
-    # the hardware arena needs evaluate's numpy pre-split; those copies are evaluated alone
-    calls = []
+def test_copies_do_not_depend_on_the_batch_size_or_order():
+    """Copy e's block is the same in batches of 1, 3 and 7 copies, padded more or less, and in
+    any order (`ScenarioBatch.take`)."""
+    scs = [scenarios.paper(2, seed=s) for s in range(3)] + [scenarios.paper(1, seed=s) for s in range(4)]
+    rng = np.random.default_rng(4)
+    big = ScenarioBatch(scs, max_robots=16, max_demands=5)
+    p = np.zeros((len(scs), 16, 2))
+    v = np.zeros_like(p)
+    for e, sc in enumerate(scs):
+        p[e, : sc.num_robots] = sc.positions
+        v[e, : sc.num_robots] = 0.1 * rng.normal(size=(sc.num_robots, 2))
+    kwargs = dict(derivatives=True, time_mode="full", pairwise=True)
+    full = evaluate_batch(big, p, v, **kwargs)
+    order = np.array([6, 0, 3])
+    part = evaluate_batch(big.take(order), p[order], v[order], **kwargs)
+    for k, e in enumerate(order):
+        n, m = scs[e].num_robots, scs[e].num_demands
+        one = evaluate_batch(ScenarioBatch([scs[e]]), p[e : e + 1, :n], v[e : e + 1, :n], **kwargs)
+        for name in _FIELDS + _DERIVATIVES:
+            want = getattr(one, name)[0]
+            assert np.array_equal(getattr(full, name)[e, :m, :n], want), name
+            assert np.array_equal(getattr(part, name)[k, :m, :n], want), name
+        for name in _PAIRWISE:
+            want = getattr(one, name)[0]
+            assert np.array_equal(getattr(full, name)[e, :m, :n, :n], want), name
+            assert np.array_equal(getattr(part, name)[k, :m, :n, :n], want), name
+        assert full.total_cost[e] == part.total_cost[k] == one.total_cost[0]
+        assert full.log_total_cost[e] == part.log_total_cost[k] == one.log_total_cost[0]
 
-    def spy(scenario, *args, **kwargs):
-        calls.append(scenario)
-        return evaluate(scenario, *args, **kwargs)
 
-    monkeypatch.setattr(coverage, "evaluate", spy)
-    hw = maths_cases()["hardware"]
-    scs = [scenarios.paper(1, seed=1), hw, scenarios.paper(1, seed=2)]
+def test_pairwise_cells_and_cell_positions_as_evaluate():
+    """Everything `evaluate` offers, per copy: the pairwise derivatives, the domain-fixed cells
+    of ``cell_positions`` and the cell polygons."""
+    scs = [maths_cases()["pentagon"], scenarios.paper(1, seed=5), scenarios.paper(2, seed=1)]
     batch = ScenarioBatch(scs)
+    rng = np.random.default_rng(8)
     p = np.zeros((3, batch.max_robots, 2))
     for e, sc in enumerate(scs):
         p[e, : sc.num_robots] = sc.positions
-    cov = evaluate_batch(batch, p, derivatives=True)
+    shifted = p + np.where(np.arange(batch.max_robots)[None, :, None] < batch.num_robots[:, None, None], 1e-3, 0.0)
     for e, sc in enumerate(scs):
-        _assert_copy_equals_evaluate(cov, e, sc, sc.positions, None, derivatives=True)
-    assert calls == [hw]  # only the arena's copy went through evaluate itself
+        inside = sc.contains(shifted[e, : sc.num_robots])
+        shifted[e, : sc.num_robots][~inside] = p[e, : sc.num_robots][~inside]
+    v = 0.05 * rng.normal(size=p.shape)
+    kwargs = dict(derivatives=True, time_mode="paper", pairwise=True)
+    cov = evaluate_batch(batch, p, v, cell_positions=shifted, cells=True, **kwargs)
+    for e, sc in enumerate(scs):
+        n = sc.num_robots
+        _assert_copy_equals_evaluate(cov, e, sc, p[e, :n], v[e, :n], cell_positions=shifted[e, :n], **kwargs)
+        alone = evaluate(sc, p[e, :n], v[e, :n], cell_positions=shifted[e, :n], **kwargs)
+        assert len(cov.cells[e]) == len(alone.cells) == sc.num_demands
+        for row, want in zip(cov.cells[e], alone.cells, strict=True):
+            assert len(row) == len(want) == n
+            for got, poly in zip(row, want, strict=True):
+                assert (got is None) == (poly is None)
+                if poly is not None:
+                    assert np.array_equal(got, poly) and not got.flags.writeable
+    assert evaluate_batch(batch, p).cells is None  # only when asked
 
 
 def test_set_replaces_one_copy():
@@ -140,6 +201,9 @@ def test_kernel_terms_batched_equal_one_partition_at_a_time():
         (lambda b, p: evaluate_batch(b, p, time_mode="x"), ValueError, "time_mode must be"),
         (lambda b, p: evaluate_batch(b, p, num_threads=0), ValueError, "num_threads must be in"),
         (lambda b, p: evaluate_batch(b, p, num_threads=1.5), TypeError, "num_threads must be an int"),
+        (lambda b, p: evaluate_batch(b, p, pairwise=True), ValueError, "pairwise=True needs derivatives=True"),
+        (lambda b, p: evaluate_batch(b, p, cells=1), TypeError, "cells must be a bool"),
+        (lambda b, p: evaluate_batch(b, p, cell_positions=p[:1]), ValueError, "cell_positions must have shape"),
         (lambda b, p: evaluate_batch("b", p), TypeError, "batch must be"),
         (lambda b, p: b.set(0, "s"), TypeError, "scenario must be"),
         (lambda b, p: ScenarioBatch([]), ValueError, "at least one"),

@@ -18,7 +18,7 @@ def test_cache_location_holds_the_compiled_kernels_after_an_evaluation():
 
 
 def test_a_cold_cache_prints_one_line_once(monkeypatch, capsys, tmp_path):
-    monkeypatch.setattr(kernel_cache, "_index_files", lambda: [Path(tmp_path) / "missing.nbi"])
+    monkeypatch.setattr(kernel_cache, "_index_files", lambda parallel=False: [Path(tmp_path) / "missing.nbi"])
     kernel_cache.notice_if_cold.cache_clear()
     try:
         assert kernel_cache.is_cold()
@@ -34,6 +34,7 @@ def test_warmup_command_reports_the_cache(capsys):
     assert warmup([]) == 0
     out = capsys.readouterr().out
     assert "numba kernels" in out and str(kernel_cache.cache_location()) in out
+    assert not kernel_cache.is_cold() and not kernel_cache.is_cold(parallel=True)  # both drivers compiled
 
 
 def _fake_dispatcher(index: Path):
@@ -44,7 +45,7 @@ def _fake_dispatcher(index: Path):
 
 
 def test_a_cached_caller_older_than_the_kernels_is_dropped(tmp_path):
-    """numba keys a cached function by its own file, so _batch_kernels.evaluate_items' index is
+    """numba keys a cached function by its own file, so the index of a _batch_kernels driver is
     removed when _kernels.py is newer (it holds compiled copies of the kernels), kept otherwise."""
     import os
 

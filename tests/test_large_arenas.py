@@ -16,12 +16,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from supply_env import Scenario, coverage, scenarios
+from supply_env import Scenario, presplit, scenarios
 from supply_env.arenas import LAYOUTS, square_arena
 from supply_env.batch_controllers import lloyd_velocities_batch, qp_velocities_batch
 from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
 from supply_env.controllers import LloydController, QPController
-from supply_env.coverage import evaluate
+from supply_env.coverage import LOG_SAFE_RANGE, evaluate
 from supply_env.env import parallel_env
 from supply_env.layouts import LOG10_RANGE
 from supply_env.rewards import blended_cost
@@ -306,13 +306,13 @@ def test_blended_cost_is_the_plain_arithmetic_where_it_fits():
 
 
 def test_recursive_refinement_matches_the_uniform_split(monkeypatch):
-    """`coverage._refine` drops only what cannot matter: on a 15 m spread square (fan triangles
+    """`presplit.refine` drops only what cannot matter: on a 15 m spread square (fan triangles
     spanning up to ~3000 nats, where the uniform split alone is still affordable) evaluating
     with and without it agrees to the quadrature's accuracy (tau = 4: ~1e-11)."""
     sc = square_arena(15.0, "spread", num_robots=6, seed=2)
     v = np.full_like(sc.positions, 0.03)
     refined = evaluate(sc, sc.positions, v, derivatives=True, tau=4.0)
-    monkeypatch.setattr(coverage, "_REFINE_RANGE", np.inf)  # uniform split only, as before
+    monkeypatch.setattr(presplit, "REFINE_NATS", np.inf)  # the uniform split of `presplit.prune` only
     uniform = evaluate(sc, sc.positions, v, derivatives=True, tau=4.0)
     member = sc.membership
     assert np.sum(refined.num_points) != np.sum(uniform.num_points)  # the refinement acted
@@ -324,9 +324,8 @@ def test_recursive_refinement_matches_the_uniform_split(monkeypatch):
 
 
 def test_batched_evaluate_and_controllers_on_a_large_arena():
-    """`evaluate_batch` and the batched controllers: a 20 m copy beside a paper copy. The large
-    copy goes through `evaluate` (its log fields are evaluate's), the paper copy keeps the
-    compiled batch path, and the batched QP and Lloyd velocities are finite."""
+    """`evaluate_batch` and the batched controllers: a 20 m copy beside a paper copy. Each copy
+    gets what it gets alone, and the batched QP and Lloyd velocities are finite."""
     large = square_arena(20.0, "corner")
     paper = scenarios.paper(1, seed=3).replace(
         supplies=large.supplies[:8], positions=scenarios.paper(1, 3).positions[:8]
@@ -343,3 +342,35 @@ def test_batched_evaluate_and_controllers_on_a_large_arena():
     np.testing.assert_array_equal(u[1], QPController().velocities(large, large.positions))
     u, _ = lloyd_velocities_batch(batch, positions)
     assert np.all(np.isfinite(u))
+
+
+def test_large_arena_and_extreme_copies_in_one_batch_match_the_raster():
+    """No whole-copy fallback: beside paper copies, the pre-split items of a 20 m copy whose
+    masses are beyond float64 (demands x 1e300) and of a 50 m copy are integrated by the engine
+    item by item and meet the raster reference of `test_log_mass_and_centroid_match_log_raster`
+    (same tolerances); the plain masses are float64's nearest values (inf past 1.8e308) and the
+    per-mass fields come with them."""
+    extreme = _near_demand_team(20.0, 0.3, n=6, factor=1e300)
+    large = _near_demand_team(50.0, 0.15, n=3)
+    copies = [scenarios.paper(1, seed=2), extreme, scenarios.paper(2, seed=3), large]
+    batch = ScenarioBatch(copies)
+    p = np.zeros((len(copies), batch.max_robots, 2))
+    for e, sc in enumerate(copies):
+        p[e, : sc.num_robots] = sc.positions
+    cov = evaluate_batch(batch, p, derivatives=True)
+    for e in (1, 3):
+        sc = copies[e]
+        n, m = sc.num_robots, sc.num_demands
+        log_mass, centroid = cov.log_mass[e, :m, :n], cov.centroid[e, :m, :n]
+        log_m, c, log_b = log_raster(sc, sc.positions)
+        member = sc.membership
+        rel_bound = np.exp(log_b - log_m)
+        tol = np.log1p(2.0 * rel_bound + 4e-3)
+        assert np.all(np.abs(log_mass - log_m)[member] <= tol[member])
+        err_c = np.hypot(*(centroid - c).transpose(2, 0, 1))
+        assert np.all(err_c[member] <= ((2.0 * rel_bound + 4e-3) * sc.diameter)[member])
+        assert np.array_equal(np.isinf(cov.mass[e, :m, :n]), log_mass > LOG_FLOAT64_MAX)
+        for name in ("dlog_mass_dp", "dcost_dp_over_mass", "dcentroid_dp"):
+            assert np.all(np.isfinite(getattr(cov, name)[e])), name
+    assert np.any(cov.log_mass[1] > LOG_FLOAT64_MAX)  # the extreme copy is beyond float64
+    assert np.all(np.abs(cov.log_mass[0][cov.member[0]]) < LOG_SAFE_RANGE)  # and the paper copies are not
