@@ -599,18 +599,13 @@ def _integrate(batch, item_copy, item_partition, copies, rules, request, out, pa
         if parallel and num_threads is not None:
             previous = numba.get_num_threads()
             numba.set_num_threads(num_threads)
-        none_given = _given([], len(item_copy))
-        run(item_copy, item_partition, copies, rules, request, presplit.PRESPLIT_NATS, none_given, out)
+        run(item_copy, item_partition, copies, rules, request, presplit.PRESPLIT_NATS, _none_given(len(item_copy)), out)
         flagged = np.flatnonzero(out.needs_presplit)
         if flagged.size:
-            pieces = []
-            for w in flagged:  # in item order, so the first too-sharp partition is the one named
-                e, j = int(item_copy[w]), int(item_partition[w])
-                part, triangles = _batch_kernels.partition_triangles(e, j, copies, rules.relevance_nats)
-                mu = batch.demand_locations[e, j]
-                pieces.append(presplit.split(triangles, len(part.sites), part, mu, rules.piece_nats))
+            given = _given(
+                [_presplit(batch, int(item_copy[w]), int(item_partition[w]), copies, rules) for w in flagged]
+            )
             again = out._replace(needs_presplit=np.zeros(flagged.size, dtype=bool))
-            given = _given(pieces, flagged.size)
             run(
                 item_copy[flagged],
                 item_partition[flagged],
@@ -626,18 +621,24 @@ def _integrate(batch, item_copy, item_partition, copies, rules, request, out, pa
             numba.set_num_threads(previous)
 
 
-def _given(pieces: list, n_items: int) -> _batch_kernels.GivenTriangles:
-    """``pieces[w]`` (`_kernels.Triangles`) as the driver's `GivenTriangles` for items 0..n-1;
-    no pieces: none given."""
-    if not pieces:
-        none = np.zeros(n_items, dtype=bool)
-        start = np.zeros(n_items + 1, dtype=np.int64)
-        return _batch_kernels.GivenTriangles(
-            none, start, np.zeros((0, 3, 2)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0)
-        )
+def _presplit(batch, e: int, j: int, copies, rules) -> _kernels.Triangles:
+    """Partition j of copy e's fan triangles, split and pruned (`presplit.split`). Called in
+    item order, so a too-sharp density names the first partition that has it."""
+    part, triangles = _batch_kernels.partition_triangles(e, j, copies, rules.relevance_nats)
+    return presplit.split(triangles, len(part.sites), part, batch.demand_locations[e, j], rules.piece_nats)
+
+
+def _none_given(n_items: int) -> _batch_kernels.GivenTriangles:
+    """The driver's `GivenTriangles` when every item uses its own fan triangles."""
+    empty = _kernels.Triangles(np.zeros((0, 3, 2)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+    return _batch_kernels.GivenTriangles(np.zeros(n_items, dtype=bool), np.zeros(n_items + 1, dtype=np.int64), *empty)
+
+
+def _given(pieces: list) -> _batch_kernels.GivenTriangles:
+    """``pieces[w]`` (`_kernels.Triangles`) as the driver's `GivenTriangles` for items w = 0, 1, ..."""
     start = np.concatenate([[0], np.cumsum([len(t.owner) for t in pieces])]).astype(np.int64)
     joined = (np.ascontiguousarray(np.concatenate(parts)) for parts in zip(*pieces))
-    return _batch_kernels.GivenTriangles(np.ones(n_items, dtype=bool), start, *joined)
+    return _batch_kernels.GivenTriangles(np.ones(len(pieces), dtype=bool), start, *joined)
 
 
 def _assemble(
