@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from supply_env import density, scenarios
+from supply_env import density, presplit, scenarios
 from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
 from supply_env.coverage import evaluate
 from tests.cases import maths_cases
@@ -152,6 +152,31 @@ def test_pairwise_cells_and_cell_positions_as_evaluate():
                 if poly is not None:
                     assert np.array_equal(got, poly) and not got.flags.writeable
     assert evaluate_batch(batch, p).cells is None  # only when asked
+
+
+def test_the_pre_split_is_per_item(monkeypatch):
+    """Only the hardware arena's partitions (fan triangles spanning > `presplit.PRESPLIT_NATS`)
+    are split in numpy, one call per (copy, partition) item, beside untouched paper copies; each
+    copy still gets what it gets alone."""
+    calls = []
+    split = presplit.split
+
+    def spy(triangles, n_cells, partition, mu, span):
+        calls.append(n_cells)
+        return split(triangles, n_cells, partition, mu, span)
+
+    monkeypatch.setattr(presplit, "split", spy)
+    hw = maths_cases()["hardware"]
+    scs = [scenarios.paper(1, seed=1), hw, scenarios.paper(1, seed=2)]
+    batch = ScenarioBatch(scs)
+    p = np.zeros((3, batch.max_robots, 2))
+    for e, sc in enumerate(scs):
+        p[e, : sc.num_robots] = sc.positions
+    cov = evaluate_batch(batch, p, derivatives=True)
+    members = hw.membership.sum(axis=1)
+    assert 0 < len(calls) <= hw.num_demands and all(n in members for n in calls)
+    for e, sc in enumerate(scs):
+        _assert_copy_equals_evaluate(cov, e, sc, sc.positions, None, derivatives=True)
 
 
 def test_set_replaces_one_copy():
