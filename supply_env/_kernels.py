@@ -18,7 +18,7 @@ Contents:
     area_moments     quadrature moments over the cells (masses, centroids, derivatives)
     edge_moments     Gauss-Legendre moments over the shared edges (Reynolds transport)
     assemble         the derivative formulas of docs/maths.md §5 from those moments
-    partition_integrals  area_moments, edge_moments and assemble in one call (what coverage uses)
+    partition_integrals  area_moments, edge_moments and assemble in one call (`_batch_kernels` runs it)
 
 `partition_integrals` takes its inputs bundled (the NamedTuples below; numba passes them as
 plain structs): the partition's cells, its fan triangles, its density, the quadrature's rules
@@ -93,20 +93,22 @@ class Request(NamedTuple):
 
 
 class Integrals(NamedTuple):
-    """What `partition_integrals` returns for the n cells of one partition."""
+    """What `partition_integrals` returns for the n cells of one partition. The derivatives are
+    `assemble`'s outputs: zero-sized without ``Request.derivatives``, the pairwise ones
+    (n, 0, ...) without ``Request.pairwise``."""
 
     mass: np.ndarray  # (n,) inf past float64's range
     log_mass: np.ndarray  # (n,) -inf when empty
     centroid: np.ndarray  # (n, 2) relative to the region's centre; the site when empty
     num_points: np.ndarray  # (n,) area quadrature points
-    dmass_dp: np.ndarray  # (n, 2), and the rest as `assemble` returns them (zero-sized
-    dcentroid_dp: np.ndarray  # (n, 2, 2)   without derivatives; the pairwise ones
-    dmass_dt: np.ndarray  # (n,)           (n, 0, ...) without pairwise)
+    dmass_dp: np.ndarray  # (n, 2)
+    dcentroid_dp: np.ndarray  # (n, 2, 2)
+    dmass_dt: np.ndarray  # (n,)
     dcentroid_dt: np.ndarray  # (n, 2)
     dmass_dp_all: np.ndarray  # (n, n, 2)
     dcentroid_dp_all: np.ndarray  # (n, n, 2, 2)
-    dlog_mass_dp: np.ndarray  # (n, 2)
-    dlog_mass_dt: np.ndarray  # (n,)
+    dlog_mass_dp: np.ndarray  # (n, 2) dmass_dp / mass, finite where the mass is not
+    dlog_mass_dt: np.ndarray  # (n,) likewise
 
 
 # -- exp -------------------------------------------------------------------------------------
