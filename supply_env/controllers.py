@@ -5,6 +5,16 @@ moved with during the previous step to one planar velocity per robot::
 
     u = controller.velocities(scenario, positions, previous_velocities)   # (N, 2)
 
+Every controller also computes all copies of a `ScenarioBatch` at once::
+
+    out = controller.compute_batch(batch, positions, previous_velocities)  # velocities (E, N, 2)
+
+Each idea is written once, over a leading copy axis: the eq. (10) rows (`QPController.rows`),
+the Lloyd target and the QP solve take the fields of a `Coverage` ``[j, i]`` or of a
+`BatchCoverage` ``[e, j, i]`` alike, so copy e of ``compute_batch`` is ``compute`` of
+``batch.scenarios[e]`` alone, bit for bit; padding slots (robots ``i >= num_robots[e]``) get 0.
+The per-robot options (OSQP, collision avoidance) are solved copy by copy inside the same code.
+
 Controllers are stateless except `RandomController`, whose generator `reset(seed)` rewinds.
 Robots that belong to no partition (eq. 5) always get ``u = 0``.
 
@@ -26,9 +36,12 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 
+from supply_env.batch_coverage import BatchCoverage, ScenarioBatch, evaluate_batch
 from supply_env.coverage import LOG_SAFE_RANGE, TIME_MODES, Coverage, evaluate, mass_weights
 from supply_env.motion import BOUNDARY_MARGIN
 from supply_env.qp import SPEED_LIMITS, limit_speed, solve_halfspace_qp, solve_halfspace_qp_osqp
@@ -52,6 +65,7 @@ __all__ = [
     "LloydController",
     "StationaryController",
     "RandomController",
+    "hidden_batch",
     "solve_halfspace_qp",
     "solve_halfspace_qp_osqp",
 ]
@@ -78,23 +92,95 @@ def _assigned(scenario: Scenario) -> np.ndarray:
     return np.any(np.asarray(scenario.membership, dtype=bool), axis=0)
 
 
+def _check_batch(batch: ScenarioBatch, positions, previous_velocities):
+    """``(positions, previous_velocities)`` as (E, N, 2) float64 (`evaluate_batch` checks values)."""
+    instance("batch", batch, ScenarioBatch, "a supply_env.batch_coverage.ScenarioBatch", show_type=True)
+    shape = (batch.num_copies, batch.max_robots, 2)
+    positions = np.asarray(positions, dtype=np.float64)
+    if positions.shape != shape:
+        raise ValueError(f"positions must have shape {shape}, got shape {positions.shape}")
+    if previous_velocities is None:
+        return positions, np.zeros(shape)
+    previous_velocities = np.asarray(previous_velocities, dtype=np.float64)
+    if previous_velocities.shape != shape:
+        raise ValueError(f"previous_velocities must have shape {shape}, got shape {previous_velocities.shape}")
+    return positions, previous_velocities
+
+
+def _present(batch: ScenarioBatch) -> np.ndarray:
+    """(E, N) bool: slot i of copy e holds a robot."""
+    return np.arange(batch.max_robots)[None, :] < batch.num_robots[:, None]
+
+
+def _per_copy(batch: ScenarioBatch, name: str) -> np.ndarray:
+    """(E,) float64 attribute ``name`` (``v_max``, ``dt``) of every copy's scenario."""
+    return np.array([getattr(sc, name) for sc in batch.scenarios], dtype=np.float64)
+
+
+def hidden_batch(batch: ScenarioBatch) -> ScenarioBatch:
+    """The Hidden Capacity copy (`Scenario.hidden`) of every copy of ``batch``, same padding."""
+    return ScenarioBatch(
+        [sc.hidden() for sc in batch.scenarios],
+        max_robots=batch.max_robots,
+        max_demands=batch.max_demands,
+        max_vertices=batch.max_vertices,
+    )
+
+
+class _HiddenCopies:
+    """`hidden_batch` of the batches a controller is given, kept in step with them.
+
+    Copy e's hidden scenario is rebuilt only when ``batch.scenarios[e]`` is another object than
+    at the last call (a reset, a delivery), so a rollout packs each hidden scenario once.
+    """
+
+    def __init__(self) -> None:
+        self._batch: ScenarioBatch | None = None
+        self._of: list[Scenario] = []
+
+    def of(self, batch: ScenarioBatch) -> ScenarioBatch:
+        hidden, current = self._batch, batch.scenarios
+        sizes = (batch.max_robots, batch.max_demands, batch.max_vertices)
+        if (
+            hidden is None
+            or len(self._of) != len(current)
+            or sizes
+            != (
+                hidden.max_robots,
+                hidden.max_demands,
+                hidden.max_vertices,
+            )
+        ):
+            self._batch, self._of = hidden_batch(batch), list(current)
+            return self._batch
+        for e, sc in enumerate(current):
+            if sc is not self._of[e]:
+                hidden.set(e, sc.hidden())
+                self._of[e] = sc
+        return hidden
+
+    def __deepcopy__(self, memo) -> _HiddenCopies:
+        return _HiddenCopies()  # a cache: a copied controller starts with an empty one
+
+
 # --------------------------------------------------------------------------------------------
 # Controller classes
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ControlOutput:
-    """What a controller computed for one step.
+    """What a controller computed for one step (of one scenario, or of every copy of a batch).
 
     Attributes:
-        velocities: (N, 2) commanded velocities.
+        velocities: (N, 2) commanded velocities; (E, N, 2) from `Controller.compute_batch`.
         coverage: the coverage of the *true* scenario at the given positions if the controller
-            computed it as a by-product (None otherwise); `simulate` reuses its ``total_cost``
-            instead of evaluating again when it was computed with the same ``tau``.
+            computed it as a by-product (None otherwise): a `Coverage`, or a `BatchCoverage`
+            from ``compute_batch``; `simulate` reuses its ``total_cost`` instead of evaluating
+            again when it was computed with the same ``tau``.
         tau: quadrature accuracy ``coverage`` was computed with.
     """
 
     velocities: np.ndarray
-    coverage: Coverage | None = None
+    coverage: Coverage | BatchCoverage | None = None
     tau: float | None = None
 
 
@@ -141,6 +227,24 @@ class Controller:
         (the QP's time derivatives) use them.
         """
         return self.compute(scenario, positions, previous_velocities).velocities
+
+    def compute_batch(
+        self, batch: ScenarioBatch, positions, previous_velocities=None, *, num_threads: int | None = None
+    ) -> ControlOutput:
+        """`compute` of every copy of ``batch``: velocities (E, N, 2), padding slots 0.
+
+        ``positions`` and ``previous_velocities`` are (E, N, 2) (None: zeros); rows
+        ``i >= num_robots[e]`` are ignored; ``num_threads`` is passed to `evaluate_batch`.
+        This default runs `compute` copy by copy, in copy order (a `RandomController` draws
+        copy 0's velocities first); the coverage controllers override it with one compiled
+        evaluation of all copies (unless a subclass replaces their `compute`).
+        """
+        positions, previous_velocities = _check_batch(batch, positions, previous_velocities)
+        u = np.zeros_like(positions)
+        for e, sc in enumerate(batch.scenarios):
+            n = sc.num_robots
+            u[e, :n] = self.compute(sc, positions[e, :n], previous_velocities[e, :n]).velocities
+        return ControlOutput(velocities=u)
 
     def reset(self, seed=None) -> None:
         """Rewind any internal randomness (no-op for deterministic controllers)."""
@@ -251,6 +355,7 @@ class QPController(Controller):
             "a supply_env.safety.CollisionAvoidance or None",
             allow_none=True,
         )
+        self._hidden = _HiddenCopies()
 
     def __repr__(self) -> str:
         return (
@@ -273,90 +378,126 @@ class QPController(Controller):
             raise ValueError(f"alpha must return an array of shape {np.shape(cost)}, got shape {value.shape}")
         return -value
 
-    def scaled_decay(self, cov: Coverage, log_scale: np.ndarray) -> np.ndarray:
-        """``-alpha(-J_i^j) exp(-log_scale[i])`` for every cell (M, N), from ``log_cost``.
+    def scaled_decay(self, cov: Coverage | BatchCoverage, log_scale: np.ndarray) -> np.ndarray:
+        """``-alpha(-J_i^j) exp(-log_scale[i])`` for every cell (..., M, N), from ``log_cost``.
 
-        For cbrt it is ``exp(log J / 3 - s)``, for linear ``gain exp(log J - s)``: no J is
-        formed, so it is finite where J overflows. A callable alpha needs J itself: it gets the
-        float64 costs, and a cost past float64 (inf) raises FloatingPointError naming the cell.
+        ``log_scale`` is (..., N), one per robot. For cbrt it is ``exp(log J / 3 - s)``, for
+        linear ``gain exp(log J - s)``: no J is formed, so it is finite where J overflows. A
+        callable alpha needs J itself: it gets the float64 costs, and a cost past float64
+        (inf) raises FloatingPointError naming the cell.
         """
         assert cov.log_cost is not None  # every Coverage from evaluate has it
+        per_cell = log_scale[..., None, :]
         if self.alpha == "cbrt":
-            return np.exp(cov.log_cost / 3.0 - log_scale)
+            return np.exp(cov.log_cost / 3.0 - per_cell)
         if self.alpha == "linear":
-            return self.alpha_gain * np.exp(cov.log_cost - log_scale)
+            return self.alpha_gain * np.exp(cov.log_cost - per_cell)
         if not np.all(np.isfinite(cov.cost)):
-            j, i = np.argwhere(~np.isfinite(cov.cost))[0]
+            *copy_index, j, i = (int(k) for k in np.argwhere(~np.isfinite(cov.cost))[0])
+            where = "".join(f"copy {k}: " for k in copy_index)
             raise FloatingPointError(
-                f"alpha is a callable and J of robot {int(i)} in partition {int(j)} is exp({float(cov.log_cost[j, i]):.6g}), "
-                f'beyond float64: a callable alpha needs J as a number (use alpha="cbrt" or "linear", which work from log J)'
+                f"{where}alpha is a callable and J of robot {i} in partition {j} is "
+                f"exp({float(cov.log_cost[(*copy_index, j, i)]):.6g}), beyond float64: a callable "
+                f'alpha needs J as a number (use alpha="cbrt" or "linear", which work from log J)'
             )
         with np.errstate(over="ignore", under="ignore"):
-            return self.decay(cov.cost) * np.exp(-log_scale)
+            return self.decay(cov.cost) * np.exp(-per_cell)
 
-    def _log_space_rows(self, cov: Coverage) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _log_space_rows(self, cov) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every robot's eq. (10) row divided by ``|a_i|``, from the log fields (docs/maths.md §11).
 
         With ``s_i = max_j log m_i^j``: ``a_i exp(-s_i) = -sum_j exp(log m_i^j - s_i) dJ_i^j/dp_i / m``
         (weights <= 1, one of them 1), so ``log |a_i| = s_i + log |a_i exp(-s_i)|``; then
         ``b_i / |a_i|`` takes alpha's term from ``log J`` (`scaled_decay`) and the time term
-        from ``dJ/dt / m``. Returns the unit normals (N, 2), ``b / |a|`` (N,) clipped to
-        +-_ROW_CAP, and ``log |a|`` (N,). A robot with ``a = 0`` gets a zero row (u = 0).
+        from ``dJ/dt / m``. Returns the unit normals (..., N, 2), ``b / |a|`` (..., N) clipped
+        to +-_ROW_CAP, and ``log |a|`` (..., N). A robot with ``a = 0`` gets a zero row (u = 0).
         """
         assert cov.dcost_dp_over_mass is not None and cov.dcost_dt_over_mass is not None and cov.log_mass is not None
-        top = np.max(np.where(cov.member, cov.log_mass, -np.inf), axis=0)
+        top = np.max(np.where(cov.member, cov.log_mass, -np.inf), axis=-2)
         top = np.where(np.isfinite(top), top, 0.0)  # robots without mass: rows of zeros below
-        weight = np.exp(cov.log_mass - top)  # 0 for non-members and empty cells (log m = -inf)
-        a_top = -np.sum(weight[..., None] * cov.dcost_dp_over_mass, axis=0)
-        norm = np.hypot(a_top[:, 0], a_top[:, 1])
+        weight = np.exp(cov.log_mass - top[..., None, :])  # 0 for non-members and empty cells (log m = -inf)
+        a_top = -np.sum(weight[..., None] * cov.dcost_dp_over_mass, axis=-3)
+        norm = np.hypot(a_top[..., 0], a_top[..., 1])
         moving = norm > 0
         safe = np.where(moving, norm, 1.0)
         log_norm = top + np.log(safe)
         with np.errstate(over="ignore"):  # alpha(J) / |a| past float64: clipped, as any b >= v_max |a|
             decay = np.where(cov.member, self.scaled_decay(cov, log_norm), 0.0)
-            b = np.sum(decay + (weight / safe) * cov.dcost_dt_over_mass, axis=0)
+            b = np.sum(decay + (weight / safe[..., None, :]) * cov.dcost_dt_over_mass, axis=-2)
         b = np.where(moving, np.clip(b, -_ROW_CAP, _ROW_CAP), 0.0)
-        return a_top / safe[:, None], b, log_norm
+        return a_top / safe[..., None], b, log_norm
+
+    def rows(self, cov: Coverage | BatchCoverage) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Eq. (10)'s ``(a, b, log_scale)`` of every robot from an evaluation with derivatives.
+
+        ``cov`` is a `Coverage` (rows (N, 2), (N,), (N,)) or a `BatchCoverage` (a leading copy
+        axis); partitions are axis -2 of its (..., M, N) fields. See `CoverageConstraint` for
+        the scaling. Raises FloatingPointError for a non-finite row, naming the robot.
+        """
+        assert cov.dcost_dp is not None and cov.dcost_dt is not None and cov.log_mass is not None  # derivatives=True
+        extreme = np.isfinite(cov.log_mass) & (np.abs(cov.log_mass) > LOG_SAFE_RANGE)
+        wide = np.any(extreme, axis=-2)  # robots whose row is built in log space
+        plain = cov.member & ~wide[..., None, :]
+        with np.errstate(over="ignore", invalid="ignore"):  # wide robots' plain sums are replaced
+            # eq. (10) left side: -sum_j dJ_i^j/dp_i, i.e. minus the gradient of J_i (docs/maths.md §7)
+            a = -np.sum(np.where(plain[..., None], cov.dcost_dp, 0.0), axis=-3)
+            # eq. (10) right side: sum_j -alpha(-J_i^j) + dJ_i^j/dt
+            b = np.sum(np.where(plain, self.decay(cov.cost) + cov.dcost_dt, 0.0), axis=-2)
+        log_scale = np.zeros(wide.shape)
+        if np.any(wide):
+            a[wide], b[wide], log_scale[wide] = (x[wide] for x in self._log_space_rows(cov))
+        finite = np.isfinite(a).all(axis=-1) & np.isfinite(b)
+        if not np.all(finite):
+            if finite.ndim == 1:
+                raise FloatingPointError(f"non-finite QP constraint for robots {np.flatnonzero(~finite).tolist()}")
+            e, i = np.argwhere(~finite)[0]
+            raise FloatingPointError(f"copy {int(e)}: non-finite QP constraint for robot {int(i)}")
+        return a, b, log_scale
 
     def constraint(self, scenario: Scenario, positions, previous_velocities=None) -> CoverageConstraint:
         """The half-space ``a_i^T u >= b_i`` of eq. (10) for every robot (no speed limit)."""
         positions, previous_velocities = _check_inputs(scenario, positions, previous_velocities)
         seen = scenario.hidden() if self.hidden_capacity else scenario
         cov = evaluate(seen, positions, previous_velocities, derivatives=True, time_mode=self.time_mode, tau=self.tau)
-        assert cov.dcost_dp is not None and cov.dcost_dt is not None  # derivatives=True
-        assert cov.dcost_dp_over_mass is not None and cov.dcost_dt_over_mass is not None and cov.log_mass is not None
-        extreme = np.isfinite(cov.log_mass) & (np.abs(cov.log_mass) > LOG_SAFE_RANGE)
-        wide = np.any(extreme, axis=0)  # robots whose row is built in log space
-        plain = cov.member & ~wide
-        with np.errstate(over="ignore", invalid="ignore"):  # wide robots' plain sums are replaced
-            # eq. (10) left side: -sum_j dJ_i^j/dp_i, i.e. minus the gradient of J_i (docs/maths.md §7)
-            a = -np.sum(np.where(plain[..., None], cov.dcost_dp, 0.0), axis=0)
-            # eq. (10) right side: sum_j -alpha(-J_i^j) + dJ_i^j/dt
-            b = np.sum(np.where(plain, self.decay(cov.cost) + cov.dcost_dt, 0.0), axis=0)
-        log_scale = np.zeros(len(positions))
-        if np.any(wide):
-            a[wide], b[wide], log_scale[wide] = (x[wide] for x in self._log_space_rows(cov))
-        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
-            bad = np.flatnonzero(~(np.isfinite(a).all(axis=1) & np.isfinite(b)))
-            raise FloatingPointError(f"non-finite QP constraint for robots {bad.tolist()}")
+        a, b, log_scale = self.rows(cov)
         assigned = np.any(cov.member, axis=0)
         return CoverageConstraint(a=a, b=b, assigned=assigned, coverage=cov, log_scale=log_scale)
 
-    def compute(self, scenario: Scenario, positions, previous_velocities=None) -> ControlOutput:
-        """Solve eq. (10) for every robot; see the class docstring."""
-        positions, previous_velocities = _check_inputs(scenario, positions, previous_velocities)
-        con = self.constraint(scenario, positions, previous_velocities)
-        v_max = scenario.v_max if self.v_max is None else self.v_max
+    def _solve(self, a, b, log_scale, assigned, scenarios: list[Scenario], positions) -> np.ndarray:
+        """The QP of eq. (10) for rows (E, N, 2), (E, N) of the copies ``scenarios``; (E, N, 2).
+
+        The closed form is per robot: all robots of all copies in one call, each with its own
+        copy's ``v_max``. OSQP and collision avoidance (pairwise within a copy, the region's
+        walls) are solved copy by copy on that copy's robots.
+        """
+        v_max = np.array([sc.v_max if self.v_max is None else self.v_max for sc in scenarios])
         slack = self.slack_weight
-        if slack is not None and con.log_scale is not None and np.any(con.log_scale):
+        if slack is not None and np.any(log_scale):
             # kappa delta is in J's units: a row divided by exp(s) needs kappa exp(s)
             with np.errstate(over="ignore"):
-                slack = slack * np.exp(con.log_scale)
+                slack = slack * np.exp(log_scale)
+        e_count, n = b.shape
+        if self.collision_avoidance is None and self.backend == "closed_form":
+            flat_slack = slack.reshape(-1) if isinstance(slack, np.ndarray) else slack
+            limit = np.broadcast_to(v_max[:, None], (e_count, n)).reshape(-1)
+            u = solve_halfspace_qp(
+                a.reshape(-1, 2), b.reshape(-1), limit, speed_limit=self.speed_limit, slack_weight=flat_slack
+            ).reshape(e_count, n, 2)  # pyright: ignore
+        else:
+            u = np.zeros((e_count, n, 2))
+            for e, sc in enumerate(scenarios):
+                k = sc.num_robots
+                copy_slack = slack[e, :k] if isinstance(slack, np.ndarray) else slack
+                u[e, :k] = self._solve_copy(a[e, :k], b[e, :k], copy_slack, float(v_max[e]), sc, positions[e, :k])
+        return np.where(assigned[..., None], u, 0.0)
+
+    def _solve_copy(self, a, b, slack, v_max: float, scenario: Scenario, positions) -> np.ndarray:
+        """The per-robot-only options on one copy: OSQP, or collision avoidance."""
         if self.collision_avoidance is not None:
-            u = self.collision_avoidance.solve(
+            return self.collision_avoidance.solve(
                 positions,
-                con.a,
-                con.b,
+                a,
+                b,
                 v_max=v_max,
                 dt=scenario.dt,
                 speed_limit=self.speed_limit,
@@ -364,12 +505,77 @@ class QPController(Controller):
                 region=scenario.region,
                 margin=BOUNDARY_MARGIN * scenario.diameter,
             )
-        else:
-            solve = solve_halfspace_qp if self.backend == "closed_form" else solve_halfspace_qp_osqp
-            u = solve(con.a, con.b, v_max, speed_limit=self.speed_limit, slack_weight=slack)
-        u = np.where(con.assigned[:, None], u, 0.0)
+        return solve_halfspace_qp_osqp(a, b, v_max, speed_limit=self.speed_limit, slack_weight=slack)
+
+    def compute(self, scenario: Scenario, positions, previous_velocities=None) -> ControlOutput:
+        """Solve eq. (10) for every robot; see the class docstring."""
+        positions, previous_velocities = _check_inputs(scenario, positions, previous_velocities)
+        con = self.constraint(scenario, positions, previous_velocities)
+        assert con.log_scale is not None  # constraint() always sets it
+        u = self._solve(con.a[None], con.b[None], con.log_scale[None], con.assigned[None], [scenario], positions[None])
         true_coverage = None if self.hidden_capacity else con.coverage
-        return ControlOutput(velocities=u, coverage=true_coverage, tau=self.tau)
+        return ControlOutput(velocities=u[0], coverage=true_coverage, tau=self.tau)
+
+    def compute_batch(
+        self,
+        batch: ScenarioBatch,
+        positions,
+        previous_velocities=None,
+        *,
+        seen: ScenarioBatch | None = None,
+        num_threads: int | None = None,
+    ) -> ControlOutput:
+        """`compute` of every copy, from one compiled evaluation; see `Controller.compute_batch`.
+
+        ``seen``: the scenarios evaluated (None: ``batch``, or its hidden copy with
+        ``hidden_capacity``); the speed limits are ``batch``'s. When given, the output's
+        ``coverage`` is the evaluation of ``seen``.
+        """
+        if type(self).compute is not QPController.compute:  # a subclass's own step: run it per copy
+            return super().compute_batch(batch, positions, previous_velocities, num_threads=num_threads)
+        positions, previous_velocities = _check_batch(batch, positions, previous_velocities)
+        explicit = seen is not None
+        if seen is None:
+            seen = self._hidden.of(batch) if self.hidden_capacity else batch
+        cov = evaluate_batch(
+            seen,
+            positions,
+            previous_velocities,
+            derivatives=True,
+            time_mode=self.time_mode,
+            tau=self.tau,
+            num_threads=num_threads,
+        )
+        with_log_fields = _with_per_mass_fields(cov, seen, positions, previous_velocities, self.time_mode, self.tau)
+        a, b, log_scale = self.rows(with_log_fields)
+        u = self._solve(a, b, log_scale, np.any(cov.member, axis=1), batch.scenarios, positions)
+        return ControlOutput(
+            velocities=u, coverage=None if self.hidden_capacity and not explicit else cov, tau=self.tau
+        )
+
+
+def _with_per_mass_fields(cov: BatchCoverage, seen: ScenarioBatch, positions, velocities, time_mode, tau) -> Any:
+    """``cov`` with the per-mass derivative fields that `QPController.rows` reads for robots
+    whose row is built in log space (``|log_mass| > LOG_SAFE_RANGE``).
+
+    A `BatchCoverage` that carries ``dcost_dp_over_mass`` and ``dcost_dt_over_mass`` is
+    returned as is. Otherwise (an `evaluate_batch` without those fields) the copies that need
+    them get them from `evaluate`, the evaluation `evaluate_batch` itself runs for such copies;
+    every other copy's entries are never read (their rows are the plain sums).
+    """
+    if getattr(cov, "dcost_dp_over_mass", None) is not None:
+        return cov
+    assert cov.log_mass is not None
+    extreme = np.isfinite(cov.log_mass) & (np.abs(cov.log_mass) > LOG_SAFE_RANGE)
+    copies = np.flatnonzero(np.any(extreme, axis=(1, 2)))
+    dp = np.zeros((*cov.log_mass.shape, 2))
+    dt = np.zeros(cov.log_mass.shape)
+    for e in copies:
+        sc = seen.scenarios[e]
+        n, m = sc.num_robots, sc.num_demands
+        alone = evaluate(sc, positions[e, :n], velocities[e, :n], derivatives=True, time_mode=time_mode, tau=tau)
+        dp[e, :m, :n], dt[e, :m, :n] = alone.dcost_dp_over_mass, alone.dcost_dt_over_mass
+    return SimpleNamespace(**vars(cov), dcost_dp_over_mass=dp, dcost_dt_over_mass=dt)
 
 
 class LloydController(Controller):
@@ -399,6 +605,7 @@ class LloydController(Controller):
         self.tau = optional_positive_number("tau", tau)
         self.gain = optional_positive_number("gain", gain)
         self.v_max = optional_positive_number("v_max", v_max)
+        self._hidden = _HiddenCopies()
 
     def __repr__(self) -> str:
         return (
@@ -406,21 +613,51 @@ class LloydController(Controller):
             f"gain={self.gain}, v_max={self.v_max})"
         )
 
+    def _velocities(self, cov: Coverage | BatchCoverage, positions, dt, v_max) -> np.ndarray:
+        """``gain (c_i - p_i)``, speed-limited, for fields (..., M, N) and positions (..., N, 2);
+        ``dt`` and ``v_max`` are numbers or broadcast against (..., N, 2)."""
+        assert cov.log_mass is not None  # every evaluation has it
+        mass = mass_weights(cov.member, cov.mass, cov.log_mass)  # (..., M, N), finite on any arena
+        total = mass.sum(axis=-2)  # (..., N)
+        weighted = np.einsum("...jn,...jnk->...nk", mass, cov.centroid)
+        moving = total > 0
+        target = np.where(moving[..., None], weighted / np.where(moving, total, 1.0)[..., None], positions)
+        gain = 1.0 / dt if self.gain is None else self.gain
+        return limit_speed(gain * (target - positions), v_max)  # pyright: ignore
+
     def compute(self, scenario: Scenario, positions, previous_velocities=None) -> ControlOutput:
         """Move each robot towards its mass-weighted centroid; see the class docstring."""
         positions, _ = _check_inputs(scenario, positions, previous_velocities)
         seen = scenario.hidden() if self.hidden_capacity else scenario
         cov = evaluate(seen, positions, tau=self.tau)
-        assert cov.log_mass is not None
-        mass = mass_weights(cov.member, cov.mass, cov.log_mass)  # (M, N), finite on any arena
-        total = mass.sum(axis=0)  # (N,)
-        weighted = np.einsum("jn,jnk->nk", mass, cov.centroid)
-        moving = total > 0
-        target = np.where(moving[:, None], weighted / np.where(moving, total, 1.0)[:, None], positions)
-        gain = 1.0 / scenario.dt if self.gain is None else self.gain
         v_max = scenario.v_max if self.v_max is None else self.v_max
-        u = limit_speed(gain * (target - positions), v_max)
+        u = self._velocities(cov, positions, scenario.dt, v_max)
         return ControlOutput(velocities=u, coverage=None if self.hidden_capacity else cov, tau=self.tau)
+
+    def compute_batch(
+        self,
+        batch: ScenarioBatch,
+        positions,
+        previous_velocities=None,
+        *,
+        seen: ScenarioBatch | None = None,
+        num_threads: int | None = None,
+    ) -> ControlOutput:
+        """`compute` of every copy, from one compiled evaluation; ``seen`` as for
+        `QPController.compute_batch`."""
+        if type(self).compute is not LloydController.compute:  # a subclass's own step: run it per copy
+            return super().compute_batch(batch, positions, previous_velocities, num_threads=num_threads)
+        positions, _ = _check_batch(batch, positions, previous_velocities)
+        explicit = seen is not None
+        if seen is None:
+            seen = self._hidden.of(batch) if self.hidden_capacity else batch
+        cov = evaluate_batch(seen, positions, tau=self.tau, num_threads=num_threads)
+        v_max = _per_copy(batch, "v_max") if self.v_max is None else np.full(batch.num_copies, self.v_max)
+        u = self._velocities(cov, positions, _per_copy(batch, "dt")[:, None, None], v_max[:, None, None])
+        u[~_present(batch)] = 0.0
+        return ControlOutput(
+            velocities=u, coverage=None if self.hidden_capacity and not explicit else cov, tau=self.tau
+        )
 
 
 class StationaryController(Controller):

@@ -30,7 +30,7 @@ def limit_speed(velocities: np.ndarray, v_max: float) -> np.ndarray:
 def solve_halfspace_qp(
     a: np.ndarray,
     b: np.ndarray,
-    v_max: float,
+    v_max: float | np.ndarray,
     *,
     speed_limit: str = "euclidean",
     slack_weight: float | np.ndarray | None = None,
@@ -40,7 +40,7 @@ def solve_halfspace_qp(
     Args:
         a: (N, 2) constraint normals.
         b: (N,) right-hand sides.
-        v_max: speed limit.
+        v_max: speed limit, a number or one per robot (N,) (robots of several copies).
         speed_limit: ``"euclidean"`` (``|u|_2 <= v_max``) or ``"box"`` (``|u|_inf <= v_max``).
         slack_weight: kappa of eq. (12) (``delta >= 0`` with cost ``kappa * delta``), a
             number or one per robot (N,); None for the hard constraint of eq. (10).
@@ -81,7 +81,7 @@ def solve_halfspace_qp(
     return _box_solution(a / scale[:, None], demand / scale, v_max, cap)  # a -> a / s
 
 
-def _box_solution(a: np.ndarray, demand: np.ndarray, v: float, cap: np.ndarray | float) -> np.ndarray:
+def _box_solution(a: np.ndarray, demand: np.ndarray, v: float | np.ndarray, cap: np.ndarray | float) -> np.ndarray:
     """Exact minimiser under the box limit: ``u = sign(a) min(mu |a|, v)`` componentwise.
 
     ``g(mu) = sum_k |a_k| min(mu |a_k|, v)`` is piecewise linear and increasing; with
@@ -101,7 +101,7 @@ def _box_solution(a: np.ndarray, demand: np.ndarray, v: float, cap: np.ndarray |
     mu = np.where(in_first, mu_first, np.where(in_second, mu_second, np.inf))
     mu = np.minimum(mu, cap)
     with np.errstate(invalid="ignore"):
-        magnitude = np.minimum(mu[:, None] * abs_a, v)
+        magnitude = np.minimum(mu[:, None] * abs_a, np.asarray(v)[..., None] if np.ndim(v) else v)
     magnitude = np.where(abs_a > 0, magnitude, 0.0)  # inf * 0 and a = 0
     return np.sign(a) * magnitude
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from supply_env import Scenario, scenarios
+from supply_env.batch_coverage import ScenarioBatch
 from supply_env.controllers import (
     LloydController,
     QPController,
@@ -15,6 +16,7 @@ from supply_env.controllers import (
     solve_halfspace_qp_osqp,
 )
 from supply_env.coverage import evaluate
+from supply_env.safety import CollisionAvoidance
 from supply_env.simulation import simulate
 
 TAU = 16.0  # coarse quadrature keeps the tests fast; the identities below hold at any tau
@@ -332,3 +334,63 @@ def test_controllers_reject_bad_positions():
         RandomController(seed=-1)
     with pytest.raises(ValueError, match="gain"):
         LloydController(gain=0.0)
+
+
+# ------------------------------------------------------------------ every copy of a batch ---
+BATCHED = {
+    "qp": lambda: QPController(tau=TAU),
+    "qp-hidden": lambda: QPController(True, tau=TAU),
+    "qp-box-slack-linear": lambda: QPController(
+        tau=TAU, speed_limit="box", slack_weight=5.0, alpha="linear", alpha_gain=2.0
+    ),
+    "qp-callable-full-time": lambda: QPController(tau=TAU, alpha=lambda x: 0.5 * x, time_mode="full"),
+    "qp-osqp": lambda: QPController(tau=TAU, backend="osqp"),
+    "qp-collision-avoidance": lambda: QPController(tau=TAU, collision_avoidance=CollisionAvoidance(0.1)),
+    "lloyd": lambda: LloydController(tau=TAU),
+    "lloyd-hidden-gain": lambda: LloydController(True, tau=TAU, gain=3.0),
+    "stationary": lambda: StationaryController(),
+    "random": lambda: RandomController(seed=4),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BATCHED))
+def test_compute_batch_gives_each_copy_its_own_velocities(name):
+    """Copy e of ``compute_batch`` (three copies, two team sizes) does not depend on the other
+    copies or on E: it equals the batch of copy e alone and ``compute`` of copy e, bit for bit;
+    whatever the padding slots hold, their velocities are 0."""
+    draws = [scenarios.paper(1, seed=s) for s in (3, 4)] + [scenarios.paper(2, seed=5)]
+    batch = ScenarioBatch(draws)
+    rng = np.random.default_rng(2)
+    positions = np.full((3, batch.max_robots, 2), 0.25)  # padding: any point
+    previous = rng.uniform(-V, V, size=positions.shape)
+    for e, sc in enumerate(draws):
+        positions[e, : sc.num_robots] = sc.positions
+    u = BATCHED[name]().compute_batch(batch, positions, previous).velocities
+    assert u.shape == positions.shape and np.any(u != 0.0) == (name != "stationary")
+    for e, sc in enumerate(draws):
+        n = sc.num_robots
+        controller = BATCHED[name]()  # a fresh one: the random controller's draws start anew
+        if name == "random":  # its one generator draws copy by copy: copy e alone is copy 0
+            alone = controller.compute_batch(batch.take([e]), positions[[e]], previous[[e]]).velocities[0]
+            assert np.array_equal(alone[:n], BATCHED[name]().compute(sc, positions[e, :n]).velocities)
+            continue
+        alone = controller.compute_batch(batch.take([e]), positions[[e]], previous[[e]]).velocities[0]
+        assert np.array_equal(u[e], alone), e
+        assert np.array_equal(u[e, :n], BATCHED[name]().compute(sc, positions[e, :n], previous[e, :n]).velocities)
+        assert np.all(u[e, n:] == 0.0)
+
+
+def test_compute_batch_reports_the_coverage_it_evaluated():
+    """Known capacities: the output's coverage is the evaluation at the controller's tau (so
+    `simulate` reuses its J); hidden capacities: None (that evaluation is not of the truth)."""
+    draws = [scenarios.paper(2, seed=1), scenarios.paper(2, seed=2)]
+    batch = ScenarioBatch(draws)
+    positions = np.stack([sc.positions for sc in draws])
+    for controller in (QPController(tau=TAU), LloydController(tau=TAU)):
+        out = controller.compute_batch(batch, positions)
+        assert out.tau == TAU and out.coverage is not None
+        for e, sc in enumerate(draws):
+            assert out.coverage.total_cost[e] == evaluate(sc, sc.positions, tau=TAU).total_cost
+    assert QPController(True, tau=TAU).compute_batch(batch, positions).coverage is None
+    with pytest.raises(ValueError, match="positions must have shape"):
+        QPController(tau=TAU).compute_batch(batch, positions[:1])
