@@ -1,17 +1,27 @@
 """Single-integrator motion inside a convex region (eq. 4): the step every simulator and env takes.
 
 Pure functions on arrays, below the controllers and the environments: `supply_env.simulate` and
-the environments move robots with `step_positions`, and the collision-avoidance layer keeps its
-steps inside the same inset region (`BOUNDARY_MARGIN`).
+the environments move robots with `step_positions` (one scenario) or `step_positions_batch`
+(every copy of a batch, the same step), and the collision-avoidance layer keeps its steps
+inside the same inset region (`BOUNDARY_MARGIN`).
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 
 from supply_env.scenario import Scenario
 
-__all__ = ["BOUNDARY_MARGIN", "keep_inside", "project_to_region", "step_positions"]
+__all__ = [
+    "BOUNDARY_MARGIN",
+    "keep_inside",
+    "keep_inside_batch",
+    "project_to_region",
+    "step_positions",
+    "step_positions_batch",
+]
 
 
 #: Robots are kept this far inside the region (relative to its diameter) when a step is
@@ -83,6 +93,40 @@ def step_positions(scenario: Scenario, positions, velocities) -> np.ndarray:
         if not np.all(np.isfinite(value)):
             raise ValueError(f"{name} must be finite, got {value!r}")
     return keep_inside(scenario, positions + scenario.dt * velocities)
+
+
+def step_positions_batch(
+    regions: Sequence[Scenario], positions: np.ndarray, velocities: np.ndarray, dt: np.ndarray, present: np.ndarray
+) -> np.ndarray:
+    """`step_positions` of every copy: ``p + dt u`` (E, N, 2), kept inside copy e's region.
+
+    Args:
+        regions: per copy, a scenario with its region (`keep_inside_batch`).
+        positions, velocities: (E, N, 2); rows of absent slots are ignored.
+        dt: (E,) step of each copy.
+        present: (E, N) bool, slot i of copy e holds a robot.
+
+    Returns:
+        (E, N, 2) new positions, absent slots 0; copy e's present rows are `step_positions` of
+        its scenario, bit for bit (the same arithmetic, point by point).
+    """
+    return keep_inside_batch(regions, positions + dt[:, None, None] * velocities, present)
+
+
+def keep_inside_batch(regions: Sequence[Scenario], proposed: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """`keep_inside` of every copy's present points (E, N, 2); absent slots 0.
+
+    ``regions[e]`` supplies copy e's region; `keep_inside` treats each point on its own, so
+    copies given the same `Scenario` object share one call (pass one object per distinct
+    region to make that one call per region).
+    """
+    moved = proposed.copy()
+    moved[~present] = 0.0
+    keys = np.array([id(sc) for sc in regions])
+    for first in np.unique(keys, return_index=True)[1]:
+        rows = present & (keys == keys[first])[:, None]
+        moved[rows] = keep_inside(regions[first], proposed[rows])
+    return moved
 
 
 def keep_inside(scenario: Scenario, proposed: np.ndarray) -> np.ndarray:
