@@ -24,26 +24,40 @@ With ``delivery=`` (`supply_env.delivery.Delivery`, beyond the paper) the quanti
 too: after the move to ``p_{t+1}`` each robot within reach of a demand hands over supply
 (`supply_env.delivery.deliver`), and step ``t + 1``'s controller and cost see the remaining
 supplies and demands. The trajectory records them at every step.
+
+`simulate_batch` runs E such simulations side by side (one controller setting, one
+`supply_env.batch_coverage.evaluate_batch` call per step for all copies). `simulate` is the
+same loop on a batch of one: copy e's `Trajectory` is the one `simulate` returns for
+``scenarios[e]`` alone, bit for bit.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from supply_env.controllers import Controller
-from supply_env.coverage import evaluate
+from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
+from supply_env.controllers import ALPHAS, Controller, LloydController, QPController
 from supply_env.delivery import Delivery, as_delivery, deliver, with_quantities
-from supply_env.motion import BOUNDARY_MARGIN, keep_inside, project_to_region, step_positions
+from supply_env.motion import (
+    BOUNDARY_MARGIN,
+    keep_inside_batch,
+    project_to_region,
+    step_positions,
+    step_positions_batch,
+)
 from supply_env.scenario import Scenario
 from supply_env.validation import instance, optional_positive_number, positive_int, positive_number
 
 # step_positions, project_to_region and BOUNDARY_MARGIN live in supply_env.motion (re-exported here)
 __all__ = [
+    "BATCH_CONTROLLERS",
     "Trajectory",
     "Unicycle",
     "simulate",
+    "simulate_batch",
     "step_positions",
     "project_to_region",
     "pairwise_min_distance",
@@ -80,12 +94,12 @@ class Unicycle:
         return headings
 
     def commands(self, headings: np.ndarray, desired: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Steering law: linear speeds ``v`` (N,) and turn rates ``omega`` (N,) for the
-        desired planar velocities (N, 2)."""
-        forward = np.stack([np.cos(headings), np.sin(headings)], axis=1)
-        left = np.stack([-np.sin(headings), np.cos(headings)], axis=1)
-        along = np.einsum("nk,nk->n", forward, desired)
-        across = np.einsum("nk,nk->n", left, desired)
+        """Steering law: linear speeds ``v`` (..., N) and turn rates ``omega`` (..., N) for
+        headings (..., N) and desired planar velocities (..., N, 2)."""
+        forward = np.stack([np.cos(headings), np.sin(headings)], axis=-1)
+        left = np.stack([-np.sin(headings), np.cos(headings)], axis=-1)
+        along = np.einsum("...k,...k->...", forward, desired)
+        across = np.einsum("...k,...k->...", left, desired)
         # atan2, not atan(across / along): the ratio loses the quadrant (a command behind the
         # robot would turn it the wrong way) and divides by zero for a sideways command
         return self.k_v * along, self.k_omega * np.arctan2(across, along)
@@ -210,60 +224,155 @@ def simulate(
     instance("dynamics", dynamics, Unicycle, "None or a Unicycle", allow_none=True)
     cost_every = positive_int("cost_every", cost_every, minimum=1)
     delivery = as_delivery(delivery)
-    n, dt = scenario.num_robots, scenario.dt
     controller.reset(seed)
-    initial = scenario
-    supplies = demands = None
-    if delivery is not None:
-        supplies = np.empty((steps + 1, *scenario.supplies.shape))
-        demands = np.empty((steps + 1, *scenario.demands.shape))
-        supplies[0], demands[0] = scenario.supplies, scenario.demands
+    return _rollout([scenario], controller, steps, tau, dynamics, np.array([cost_every]), delivery, None)[0]
 
-    positions = np.empty((steps + 1, n, 2))
-    realised = np.empty((steps, n, 2))
-    commands = np.empty((steps, n, 2))
-    cost = np.full(steps + 1, np.nan)
+
+BATCH_CONTROLLERS = ("qp", "lloyd")
+"""Controller names `simulate_batch` builds: `QPController` and `LloydController`."""
+
+
+def simulate_batch(
+    scenarios: Sequence[Scenario],
+    controller: str,
+    steps: int,
+    *,
+    hidden_capacity: bool = False,
+    tau: float | None = None,
+    controller_tau: float | None = None,
+    alpha="cbrt",
+    alpha_gain: float = 1.0,
+    cost_every: int | Sequence[int] = 1,
+    dynamics: Unicycle | None = None,
+    delivery: Delivery | None = None,
+    num_threads: int | None = None,
+) -> list[Trajectory]:
+    """`simulate` of every scenario under one controller setting; one `Trajectory` per copy.
+
+    Args:
+        scenarios: the E true scenarios (robots start at their ``positions``).
+        controller: ``"qp"`` (``QPController(hidden_capacity, tau=controller_tau, alpha=...,
+            alpha_gain=...)``) or ``"lloyd"`` (``LloydController(hidden_capacity,
+            tau=controller_tau)``).
+        steps: steps of each scenario's ``dt``.
+        hidden_capacity: the Hidden Capacity baseline (the controllers see `Scenario.hidden`).
+        tau: accuracy of the reported cost, as `simulate`'s.
+        controller_tau: the controller's accuracy (the reproduction uses ``tau`` for both).
+        alpha, alpha_gain: the QP's class-K function (as `QPController`; the gain only with
+            ``"linear"``).
+        cost_every: `simulate`'s ``cost_every``, one for all or one per copy.
+        dynamics, delivery: as `simulate`'s, for every copy.
+        num_threads: threads of the compiled evaluations.
+    """
+    scenarios = list(scenarios)
+    if controller not in BATCH_CONTROLLERS:
+        raise ValueError(f"controller must be one of {BATCH_CONTROLLERS}, got {controller!r}")
+    if not callable(alpha) and alpha not in ALPHAS:
+        raise ValueError(f"alpha must be one of {ALPHAS} or a callable, got {alpha!r}")
+    steps = positive_int("steps", steps, minimum=0)
+    tau = optional_positive_number("tau", tau)
+    controller_tau = optional_positive_number("controller_tau", controller_tau)
+    every = np.broadcast_to(np.asarray(cost_every), (len(scenarios),)).astype(np.int64)
+    for k in every:
+        positive_int("cost_every", int(k), minimum=1)
+    instance("dynamics", dynamics, Unicycle, "None or a Unicycle", allow_none=True)
+    if controller == "qp":
+        gain = alpha_gain if alpha == "linear" else None
+        built: Controller = QPController(hidden_capacity, tau=controller_tau, alpha=alpha, alpha_gain=gain)
+    else:
+        built = LloydController(hidden_capacity, tau=controller_tau)
+    return _rollout(scenarios, built, steps, tau, dynamics, every, as_delivery(delivery), num_threads)
+
+
+def _rollout(
+    scenarios: list[Scenario],
+    controller: Controller,
+    steps: int,
+    tau: float | None,
+    dynamics: Unicycle | None,
+    every: np.ndarray,
+    delivery: Delivery | None,
+    num_threads: int | None,
+) -> list[Trajectory]:
+    """The closed loop of the module docstring for every copy (arguments checked by the caller)."""
+    batch = ScenarioBatch(scenarios)
+    e_count, n = batch.num_copies, batch.max_robots
+    present = np.arange(n)[None, :] < batch.num_robots[:, None]
+    dt = np.array([sc.dt for sc in scenarios])
+    regions = _one_per_region(scenarios)
+    current = list(scenarios)  # each copy's quantities change with delivery
+
+    positions = np.zeros((steps + 1, e_count, n, 2))
+    for e, sc in enumerate(scenarios):
+        positions[0, e, : sc.num_robots] = sc.positions
+    realised = np.zeros((steps, e_count, n, 2))
+    commands = np.zeros((steps, e_count, n, 2))
+    cost = np.full((steps + 1, e_count), np.nan)
     headings = None
     if dynamics is not None:
-        headings = np.empty((steps + 1, n))
-        headings[0] = dynamics.headings(n)
-    positions[0] = scenario.positions
-    previous = np.zeros((n, 2))
+        headings = np.zeros((steps + 1, e_count, n))
+        for e, sc in enumerate(scenarios):
+            headings[0, e, : sc.num_robots] = dynamics.headings(sc.num_robots)
+    supplies: list[np.ndarray] = []
+    demands: list[np.ndarray] = []
+    if delivery is not None:
+        for sc in scenarios:
+            supplies.append(np.empty((steps + 1, *sc.supplies.shape)))
+            demands.append(np.empty((steps + 1, *sc.demands.shape)))
+            supplies[-1][0], demands[-1][0] = sc.supplies, sc.demands
+    previous = np.zeros((e_count, n, 2))
 
     for t in range(steps):
         p = positions[t]
-        out = controller.compute(scenario, p, previous)
+        out = controller.compute_batch(batch, p, previous, num_threads=num_threads)
         if out.coverage is not None and out.tau == tau:  # the controller's own evaluation
             cost[t] = out.coverage.total_cost
-        elif t % cost_every == 0:
-            cost[t] = evaluate(scenario, p, tau=tau).total_cost
+        else:
+            due = t % every == 0
+            if np.any(due):
+                part = batch if np.all(due) else batch.take(np.flatnonzero(due))
+                cost[t, due] = evaluate_batch(part, p[due], tau=tau, num_threads=num_threads).total_cost
         u = out.velocities
         commands[t] = u
-        if dynamics is None:
-            positions[t + 1] = step_positions(scenario, p, u)
+        if headings is None:
+            positions[t + 1] = step_positions_batch(regions, p, u, dt, present)
         else:
-            assert headings is not None  # allocated with the dynamics
+            assert dynamics is not None  # headings are allocated with the dynamics
             theta = headings[t]
             speed, turn = dynamics.commands(theta, u)
-            forward = np.stack([np.cos(theta), np.sin(theta)], axis=1)
-            positions[t + 1] = keep_inside(scenario, p + dt * speed[:, None] * forward)
-            headings[t + 1] = np.angle(np.exp(1j * (theta + dt * turn)))  # wrap to (-pi, pi]
-        previous = (positions[t + 1] - p) / dt
+            forward = np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+            positions[t + 1] = keep_inside_batch(regions, p + dt[:, None, None] * speed[..., None] * forward, present)
+            headings[t + 1] = np.angle(np.exp(1j * (theta + dt[:, None] * turn)))  # wrap to (-pi, pi]
+        previous = (positions[t + 1] - p) / dt[:, None, None]
         realised[t] = previous
         if delivery is not None:  # hand over at the new positions; step t + 1 sees what is left
-            scenario = with_quantities(scenario, deliver(scenario, positions[t + 1], delivery))
-            assert supplies is not None and demands is not None  # allocated with the delivery
-            supplies[t + 1], demands[t + 1] = scenario.supplies, scenario.demands
-    cost[steps] = evaluate(scenario, positions[steps], tau=tau).total_cost
-    return Trajectory(
-        scenario=initial,
-        positions=positions,
-        velocities=realised,
-        commands=commands,
-        total_cost=cost,
-        headings=headings,
-        tau=tau,
-        supplies=supplies,
-        demands=demands,
-        delivery=delivery,
-    )
+            for e, sc in enumerate(current):
+                sc = current[e] = with_quantities(sc, deliver(sc, positions[t + 1, e, : sc.num_robots], delivery))
+                batch.set(e, sc)
+                supplies[e][t + 1], demands[e][t + 1] = sc.supplies, sc.demands
+    cost[steps] = evaluate_batch(batch, positions[steps], tau=tau, num_threads=num_threads).total_cost
+    out = []
+    for e, sc in enumerate(scenarios):
+        k = sc.num_robots
+        out.append(
+            Trajectory(
+                scenario=sc,
+                positions=positions[:, e, :k].copy(),
+                velocities=realised[:, e, :k].copy(),
+                commands=commands[:, e, :k].copy(),
+                total_cost=cost[:, e].copy(),
+                headings=None if headings is None else headings[:, e, :k].copy(),
+                tau=tau,
+                supplies=supplies[e] if delivery is not None else None,
+                demands=demands[e] if delivery is not None else None,
+                delivery=delivery,
+            )
+        )
+    return out
+
+
+def _one_per_region(scenarios: list[Scenario]) -> list[Scenario]:
+    """Per copy, the first scenario with its region: `keep_inside_batch` makes one call per
+    distinct object, so copies sharing a region share the call."""
+    first: dict[bytes, Scenario] = {}
+    return [first.setdefault(sc.region.tobytes(), sc) for sc in scenarios]
