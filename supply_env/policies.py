@@ -15,10 +15,18 @@ returns the joint action vector. Policies are *privileged*: they read the enviro
 state (scenario, positions, last velocities) through ``env.unwrapped`` rather than the
 observations, exactly as the controllers in `supply_env.simulate` do, so rolling out
 `QPPolicy` through the environment reproduces `supply_env.simulate` with a `QPController`.
+
+The batched policies (`BatchedQPPolicy`, ...) are the same policies for every copy of a
+`supply_env.vector.SupplyCoverageVectorEnv` at once: ``policy()`` returns the actions
+(E, N, 2) for the env's current state (absent slots 0). Both kinds wrap the one controller
+(`supply_env.controllers`): the single policies call `Controller.compute`, the batched ones
+`Controller.compute_batch` (one compiled evaluation of all copies), so the batched policy's
+actions for copy e are the single policy's on that copy's ParallelEnv, bit for bit.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -32,8 +40,25 @@ from supply_env.controllers import (
 )
 from supply_env.env import SupplyCoverageParallelEnv
 from supply_env.gym_env import SupplyCoverageEnv
+from supply_env.vector import SupplyCoverageVectorEnv
 
-__all__ = ["ScriptedPolicy", "QPPolicy", "LloydPolicy", "StationaryPolicy", "RandomPolicy"]
+__all__ = [
+    "ScriptedPolicy",
+    "QPPolicy",
+    "LloydPolicy",
+    "StationaryPolicy",
+    "RandomPolicy",
+    "BatchedScriptedPolicy",
+    "BatchedQPPolicy",
+    "BatchedLloydPolicy",
+    "BatchedStationaryPolicy",
+    "BatchedRandomPolicy",
+]
+
+
+def _qp_controller(env_time_mode: str, hidden_capacity: bool, time_mode: str | None, tau: float | None) -> QPController:
+    """The controller of `QPPolicy` and `BatchedQPPolicy`: the env's time model unless given."""
+    return QPController(hidden_capacity, time_mode=env_time_mode if time_mode is None else time_mode, tau=tau)
 
 
 class ScriptedPolicy:
@@ -120,8 +145,7 @@ class QPPolicy(ScriptedPolicy):
     ) -> None:
         base = getattr(env, "unwrapped", env)
         core = getattr(base, "parallel_env", base)
-        mode = getattr(core, "time_mode", "paper") if time_mode is None else time_mode
-        super().__init__(env, QPController(hidden_capacity, time_mode=mode, tau=tau))
+        super().__init__(env, _qp_controller(getattr(core, "time_mode", "paper"), hidden_capacity, time_mode, tau))
 
 
 class LloydPolicy(ScriptedPolicy):
@@ -161,3 +185,142 @@ class RandomPolicy(ScriptedPolicy):
     def __init__(self, env: Any, seed: Any = None) -> None:
         seed = np.random.SeedSequence() if seed is None else seed
         super().__init__(env, RandomController(seed))
+
+
+class BatchedScriptedPolicy:
+    """A controller acting on every copy of a vector env (`ScriptedPolicy` over the batch).
+
+    Args:
+        venv: the `SupplyCoverageVectorEnv` (the policy reads its true state: scenarios,
+            positions, last velocities).
+        controller: the `supply_env.controllers.Controller`; its `Controller.compute_batch`
+            computes the velocities of all copies.
+    """
+
+    def __init__(self, venv: SupplyCoverageVectorEnv, controller: Controller) -> None:
+        if not isinstance(venv, SupplyCoverageVectorEnv):
+            raise TypeError(f"venv must be a SupplyCoverageVectorEnv, got {type(venv).__name__}")
+        if not isinstance(controller, Controller):
+            raise TypeError(f"controller must be a supply_env.controllers.Controller, got {controller!r}")
+        self.venv = venv
+        self.controller = controller
+
+    @property
+    def hidden_capacity(self) -> bool:
+        """The controller sees binarised capacities (`Scenario.hidden`)."""
+        return bool(getattr(self.controller, "hidden_capacity", False))
+
+    def velocities(self) -> np.ndarray:
+        """(E, N, 2) commanded velocities at the env's current state (absent slots 0)."""
+        venv = self.venv
+        positions, velocities = np.array(venv.positions), np.array(venv.velocities)
+        return self.controller.compute_batch(
+            venv.scenario_batch, positions, velocities, num_threads=venv.num_threads
+        ).velocities
+
+    def __call__(self, observations: Any = None) -> np.ndarray:
+        """Actions (E, N, 2) for the current state (``observations`` is ignored)."""
+        fractions = self.velocities() / self.venv.v_max[:, None, None]  # ScriptedPolicy.actions
+        fractions[~self.venv.present] = 0.0
+        return fractions
+
+    def reset(self, seeds: Any = None) -> None:
+        """Rewind any randomness (only `BatchedRandomPolicy` has any)."""
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(num_envs={self.venv.num_envs}, {self.controller!r})"
+
+
+class BatchedQPPolicy(BatchedScriptedPolicy):
+    """`QPPolicy` (the QP controller of eq. 10) for every copy.
+
+    Args:
+        venv: the vector env.
+        hidden_capacity: the Hidden Capacity baseline (the controller sees binarised supplies
+            and demands; the reward still uses the true ones).
+        time_mode: time-derivative model; None uses the env's ``time_mode``.
+        tau: the controller's quadrature accuracy (None: `evaluate`'s default, as `QPPolicy`).
+    """
+
+    def __init__(
+        self,
+        venv: SupplyCoverageVectorEnv,
+        hidden_capacity: bool = False,
+        *,
+        time_mode: str | None = None,
+        tau: float | None = None,
+    ) -> None:
+        mode = getattr(venv, "time_mode", "paper")
+        super().__init__(venv, _qp_controller(mode, hidden_capacity, time_mode, tau))
+
+
+class BatchedLloydPolicy(BatchedScriptedPolicy):
+    """`LloydPolicy` for every copy.
+
+    Args:
+        venv: the vector env.
+        hidden_capacity: compute the centroids with binarised capacities (`Scenario.hidden`).
+        tau: quadrature accuracy (None: `evaluate`'s default, as `LloydPolicy`).
+        gain: proportional gain in 1/s (None: ``1 / dt``).
+    """
+
+    def __init__(
+        self,
+        venv: SupplyCoverageVectorEnv,
+        hidden_capacity: bool = False,
+        *,
+        tau: float | None = None,
+        gain: float | None = None,
+    ) -> None:
+        super().__init__(venv, LloydController(hidden_capacity, tau=tau, gain=gain))
+
+
+class BatchedStationaryPolicy(BatchedScriptedPolicy):
+    """Every robot of every copy stays put (zero actions)."""
+
+    def __init__(self, venv: SupplyCoverageVectorEnv) -> None:
+        super().__init__(venv, StationaryController())
+
+
+class BatchedRandomPolicy(BatchedScriptedPolicy):
+    """E `RandomPolicy`s: velocities uniform on the speed disk, one generator per copy.
+
+    Args:
+        venv: the vector env.
+        seeds: one seed per copy (int, SeedSequence or Generator), or None for fresh entropy;
+            `reset(seeds)` re-seeds them (e.g. with each copy's episode seed).
+    """
+
+    def __init__(self, venv: SupplyCoverageVectorEnv, seeds: Sequence[Any] | None = None) -> None:
+        super().__init__(venv, StationaryController())  # replaced by one RandomController per copy
+        if seeds is None:
+            seeds = [np.random.SeedSequence() for _ in range(venv.num_envs)]
+        self._controllers = [RandomController(s) for s in self._check_seeds(seeds)]
+
+    def _check_seeds(self, seeds: Sequence[Any]) -> list[Any]:
+        seeds = list(seeds)
+        if len(seeds) != self.venv.num_envs:
+            raise ValueError(f"seeds must hold num_envs = {self.venv.num_envs} seeds, got {len(seeds)}")
+        return seeds
+
+    def reset(self, seeds: Any = None) -> None:
+        """Rewind every copy's generator (None) or re-seed them (one seed per copy)."""
+        if seeds is None:
+            for controller in self._controllers:
+                controller.reset()
+            return
+        for controller, seed in zip(self._controllers, self._check_seeds(seeds)):
+            controller.reset(seed)
+
+    def velocities(self) -> np.ndarray:
+        # no coverage work: copy e's draws come from copy e's generator, as RandomController's
+        venv = self.venv
+        out = np.zeros((venv.num_envs, venv.num_agents, 2))
+        positions = np.array(venv.positions)
+        for e, (controller, scenario) in enumerate(zip(self._controllers, venv.scenarios)):
+            n = scenario.num_robots
+            out[e, :n] = controller.velocities(scenario, positions[e, :n])
+        return out
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(num_envs={self.venv.num_envs})"

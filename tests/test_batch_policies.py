@@ -1,4 +1,4 @@
-"""The batched scripted policies give every copy the per-env policy's actions, bit for bit."""
+"""The batched scripted policies: copy e's actions do not depend on E or on the other copies."""
 
 from __future__ import annotations
 
@@ -12,77 +12,82 @@ from supply_env.batch_policies import (
     BatchedRandomPolicy,
     BatchedStationaryPolicy,
 )
-from supply_env.env import SupplyCoverageParallelEnv
-from supply_env.policies import LloydPolicy, QPPolicy, RandomPolicy, StationaryPolicy
+from supply_env.controllers import QPController
 
-# (batched class, per-env class, keyword arguments of both)
+# (batched class, keyword arguments)
 CASES = {
-    "qp": (BatchedQPPolicy, QPPolicy, dict(hidden_capacity=False, tau=32.0)),
-    "qp-hidden": (BatchedQPPolicy, QPPolicy, dict(hidden_capacity=True, tau=32.0)),
-    "qp-full-time": (BatchedQPPolicy, QPPolicy, dict(hidden_capacity=False, tau=32.0, time_mode="full")),
-    "lloyd": (BatchedLloydPolicy, LloydPolicy, dict(hidden_capacity=False, tau=32.0)),
-    "lloyd-hidden": (BatchedLloydPolicy, LloydPolicy, dict(hidden_capacity=True, tau=32.0)),
-    "stationary": (BatchedStationaryPolicy, StationaryPolicy, {}),
+    "qp": (BatchedQPPolicy, dict(hidden_capacity=False, tau=32.0)),
+    "qp-hidden": (BatchedQPPolicy, dict(hidden_capacity=True, tau=32.0)),
+    "qp-full-time": (BatchedQPPolicy, dict(hidden_capacity=False, tau=32.0, time_mode="full")),
+    "lloyd": (BatchedLloydPolicy, dict(hidden_capacity=False, tau=32.0)),
+    "lloyd-hidden": (BatchedLloydPolicy, dict(hidden_capacity=True, tau=32.0)),
+    "stationary": (BatchedStationaryPolicy, {}),
 }
+ENV_KWARGS = dict(max_cycles=5, tau=32.0)
 
 
-def _compare(batched, per_env, venv, envs, steps):
-    """Step the vector env with ``batched`` and the ParallelEnvs with ``per_env``; return the
-    largest displacement seen (the robots must really move for the test to mean anything)."""
-    moved = 0.0
-    for t in range(steps):
-        actions = batched()
-        for e, (env, policy) in enumerate(zip(envs, per_env)):
-            want = policy()
-            n = env.scenario.num_robots
-            assert np.array_equal(actions[e, :n], np.stack([want[a] for a in env.agents])), (t, e)
-            assert np.all(actions[e, n:] == 0.0)
-            env.step(want)
-            if not env.agents:
-                env.reset()
-                if hasattr(policy, "reset"):
-                    policy.reset()
-        before = np.array(venv.positions)
-        venv.step(actions)
+def _rollout(make_policy, num_envs: int, seeds: list[int], steps: int, scenario: str):
+    """Actions (steps, E, N, 2), positions (steps + 1, E, N, 2) and the env of a policy-driven
+    vector env; ``env.moved`` (E,) is the largest step of a copy not reset in that step."""
+    venv = supply_env.vector_env(num_envs=num_envs, scenario=scenario, **ENV_KWARGS)
+    policy = make_policy(venv)
+    venv.reset(seed=seeds)
+    actions, positions = [], [np.array(venv.positions)]
+    venv.moved = np.zeros(num_envs)  # type: ignore[attr-defined]
+    for _ in range(steps):
+        actions.append(policy())
+        venv.step(actions[-1])
+        positions.append(np.array(venv.positions))
         kept = venv.num_steps > 0  # copies not reset in this step (a reset jumps the robots)
-        moved = max(moved, float(np.max(np.abs(np.array(venv.positions) - before)[kept], initial=0.0)))
-        for e, env in enumerate(envs):
-            assert np.array_equal(venv.positions[e, : env.scenario.num_robots], env.positions)
-    return moved
+        step = np.abs(positions[-1] - positions[-2]).max(axis=(1, 2))
+        venv.moved = np.maximum(venv.moved, np.where(kept, step, 0.0))  # type: ignore[attr-defined]
+    return np.array(actions), np.array(positions), venv
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
 @pytest.mark.parametrize("scenario", ["paper1", "paper2"])
-def test_batched_policy_equals_the_per_env_policy_per_copy(case, scenario):
-    batched_cls, per_env_cls, kwargs = CASES[case]
-    num_envs, seed = 3, 21
-    env_kwargs = dict(scenario=scenario, max_cycles=5, tau=32.0)
-    venv = supply_env.vector_env(num_envs=num_envs, **env_kwargs)
-    batched = batched_cls(venv, **kwargs)
-    # the variable roster: the per-env policy's action dict covers exactly the present robots
-    envs = [SupplyCoverageParallelEnv(roster="variable", **env_kwargs) for _ in range(num_envs)]
-    per_env = [per_env_cls(env, **kwargs) for env in envs]
-    venv.reset(seed=seed)
-    for e, env in enumerate(envs):
-        env.reset(seed=seed + e)
-    moved = _compare(batched, per_env, venv, envs, steps=12)  # two autoresets per copy
-    assert (moved > 0.0) == (case != "stationary")
+def test_each_copy_acts_as_if_alone(case, scenario):
+    """Three copies stepped together (variable teams, two autoresets each) act and move as
+    each copy in a vector env of its own, bit for bit; actions stay on the unit disk, absent
+    slots are 0, and the robots move unless the policy is the stationary one."""
+    cls, kwargs = CASES[case]
+    seeds, steps = [21, 22, 23], 12
+    actions, positions, venv = _rollout(lambda v: cls(v, **kwargs), 3, seeds, steps, scenario)
+    for e, seed in enumerate(seeds):
+        alone, moved, _ = _rollout(lambda v: cls(v, **kwargs), 1, [seed], steps, scenario)
+        assert np.array_equal(actions[:, e], alone[:, 0]), e
+        assert np.array_equal(positions[:, e], moved[:, 0]), e
+    assert np.all(np.hypot(actions[..., 0], actions[..., 1]) <= 1.0 + 1e-12)
+    assert np.all(actions[-1][~venv.present] == 0.0)
+    assert np.all(venv.moved > 0.0) == (case != "stationary") and np.all(venv.moved >= 0.0)
+
+
+def test_qp_policy_actions_are_the_controller_velocities_over_v_max():
+    """Copy e's action is ``QPController.compute`` of that copy's scenario and state / v_max."""
+    venv = supply_env.vector_env(num_envs=2, scenario="paper1", **ENV_KWARGS)
+    policy = BatchedQPPolicy(venv, tau=32.0)
+    venv.reset(seed=3)
+    venv.step(policy())
+    actions = policy()
+    for e, sc in enumerate(venv.scenarios):
+        n = sc.num_robots
+        want = QPController(tau=32.0).velocities(sc, venv.positions[e, :n], venv.velocities[e, :n]) / sc.v_max
+        assert np.array_equal(actions[e, :n], want)
 
 
 def test_batched_random_policy_follows_each_copys_seed():
-    num_envs, seed = 2, 5
-    env_kwargs = dict(scenario="paper1", max_cycles=20, tau=32.0)
-    venv = supply_env.vector_env(num_envs=num_envs, **env_kwargs)
-    batched = BatchedRandomPolicy(venv, seeds=[100, 101])
-    envs = [SupplyCoverageParallelEnv(roster="variable", **env_kwargs) for _ in range(num_envs)]
-    per_env = [RandomPolicy(env, seed=100 + e) for e, env in enumerate(envs)]
-    venv.reset(seed=seed)
-    for e, env in enumerate(envs):
-        env.reset(seed=seed + e)
-    assert _compare(batched, per_env, venv, envs, steps=6) > 0.0
-    batched.reset([7, 8])
-    again = BatchedRandomPolicy(venv, seeds=[7, 8])
-    assert np.array_equal(batched(), again())
+    seeds = [100, 101]
+    actions, _, venv = _rollout(lambda v: BatchedRandomPolicy(v, seeds=seeds), 2, [5, 6], 6, "paper1")
+    for e, seed in enumerate(seeds):
+        alone, _, _ = _rollout(lambda v: BatchedRandomPolicy(v, seeds=[seed]), 1, [5 + e], 6, "paper1")
+        assert np.array_equal(actions[:, e], alone[:, 0])
+    policy = BatchedRandomPolicy(venv, seeds=[1, 2])
+    first = policy()
+    assert not np.array_equal(first, policy())  # every call draws anew
+    policy.reset()  # rewinds to the construction seeds
+    assert np.array_equal(policy(), first)
+    policy.reset([7, 8])
+    assert np.array_equal(policy(), BatchedRandomPolicy(venv, seeds=[7, 8])())
 
 
 def test_bad_arguments():
