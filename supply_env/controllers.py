@@ -137,27 +137,17 @@ class _HiddenCopies:
     def __init__(self) -> None:
         self._batch: ScenarioBatch | None = None
         self._of: list[Scenario] = []
+        self._shape: tuple = ()
 
     def of(self, batch: ScenarioBatch) -> ScenarioBatch:
-        hidden, current = self._batch, batch.scenarios
-        sizes = (batch.max_robots, batch.max_demands, batch.max_vertices)
-        if (
-            hidden is None
-            or len(self._of) != len(current)
-            or sizes
-            != (
-                hidden.max_robots,
-                hidden.max_demands,
-                hidden.max_vertices,
-            )
-        ):
-            self._batch, self._of = hidden_batch(batch), list(current)
-            return self._batch
-        for e, sc in enumerate(current):
+        shape = (batch.num_copies, batch.max_robots, batch.max_demands, batch.max_vertices)
+        if self._batch is None or shape != self._shape:
+            self._batch, self._of, self._shape = hidden_batch(batch), list(batch.scenarios), shape
+        for e, sc in enumerate(batch.scenarios):
             if sc is not self._of[e]:
-                hidden.set(e, sc.hidden())
+                self._batch.set(e, sc.hidden())
                 self._of[e] = sc
-        return hidden
+        return self._batch
 
     def __deepcopy__(self, memo) -> _HiddenCopies:
         return _HiddenCopies()  # a cache: a copied controller starts with an empty one
@@ -531,7 +521,8 @@ class QPController(Controller):
         ``hidden_capacity``); the speed limits are ``batch``'s. When given, the output's
         ``coverage`` is the evaluation of ``seen``.
         """
-        if type(self).compute is not QPController.compute:  # a subclass's own step: run it per copy
+        own = type(self).compute is QPController.compute and type(self).constraint is QPController.constraint
+        if not own:  # a subclass's own step: run it per copy
             return super().compute_batch(batch, positions, previous_velocities, num_threads=num_threads)
         positions, previous_velocities = _check_batch(batch, positions, previous_velocities)
         explicit = seen is not None
