@@ -97,14 +97,11 @@ def _check_batch(batch: ScenarioBatch, positions, previous_velocities):
     instance("batch", batch, ScenarioBatch, "a supply_env.batch_coverage.ScenarioBatch", show_type=True)
     shape = (batch.num_copies, batch.max_robots, 2)
     positions = np.asarray(positions, dtype=np.float64)
-    if positions.shape != shape:
-        raise ValueError(f"positions must have shape {shape}, got shape {positions.shape}")
-    if previous_velocities is None:
-        return positions, np.zeros(shape)
-    previous_velocities = np.asarray(previous_velocities, dtype=np.float64)
-    if previous_velocities.shape != shape:
-        raise ValueError(f"previous_velocities must have shape {shape}, got shape {previous_velocities.shape}")
-    return positions, previous_velocities
+    previous = np.zeros(shape) if previous_velocities is None else np.asarray(previous_velocities, dtype=np.float64)
+    for name, value in (("positions", positions), ("previous_velocities", previous)):
+        if value.shape != shape:
+            raise ValueError(f"{name} must have shape {shape}, got shape {value.shape}")
+    return positions, previous
 
 
 def _present(batch: ScenarioBatch) -> np.ndarray:
