@@ -36,8 +36,6 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
-from types import SimpleNamespace
-from typing import Any
 
 import numpy as np
 
@@ -534,36 +532,11 @@ class QPController(Controller):
             tau=self.tau,
             num_threads=num_threads,
         )
-        with_log_fields = _with_per_mass_fields(cov, seen, positions, previous_velocities, self.time_mode, self.tau)
-        a, b, log_scale = self.rows(with_log_fields)
+        a, b, log_scale = self.rows(cov)
         u = self._solve(a, b, log_scale, np.any(cov.member, axis=1), batch.scenarios, positions)
         return ControlOutput(
             velocities=u, coverage=None if self.hidden_capacity and not explicit else cov, tau=self.tau
         )
-
-
-def _with_per_mass_fields(cov: BatchCoverage, seen: ScenarioBatch, positions, velocities, time_mode, tau) -> Any:
-    """``cov`` with the per-mass derivative fields that `QPController.rows` reads for robots
-    whose row is built in log space (``|log_mass| > LOG_SAFE_RANGE``).
-
-    A `BatchCoverage` that carries ``dcost_dp_over_mass`` and ``dcost_dt_over_mass`` is
-    returned as is. Otherwise (an `evaluate_batch` without those fields) the copies that need
-    them get them from `evaluate`, the evaluation `evaluate_batch` itself runs for such copies;
-    every other copy's entries are never read (their rows are the plain sums).
-    """
-    if getattr(cov, "dcost_dp_over_mass", None) is not None:
-        return cov
-    assert cov.log_mass is not None
-    extreme = np.isfinite(cov.log_mass) & (np.abs(cov.log_mass) > LOG_SAFE_RANGE)
-    copies = np.flatnonzero(np.any(extreme, axis=(1, 2)))
-    dp = np.zeros((*cov.log_mass.shape, 2))
-    dt = np.zeros(cov.log_mass.shape)
-    for e in copies:
-        sc = seen.scenarios[e]
-        n, m = sc.num_robots, sc.num_demands
-        alone = evaluate(sc, positions[e, :n], velocities[e, :n], derivatives=True, time_mode=time_mode, tau=tau)
-        dp[e, :m, :n], dt[e, :m, :n] = alone.dcost_dp_over_mass, alone.dcost_dt_over_mass
-    return SimpleNamespace(**vars(cov), dcost_dp_over_mass=dp, dcost_dt_over_mass=dt)
 
 
 class LloydController(Controller):

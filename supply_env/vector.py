@@ -45,7 +45,7 @@ from supply_env.batch_coverage import BatchCoverage, ScenarioBatch, evaluate_bat
 from supply_env.delivery import all_met, deliver, with_quantities
 from supply_env.env_config import EnvSettings, reset_scenario
 from supply_env.layouts import EpisodeArrays, Frame, build_observations_batch, build_state_batch
-from supply_env.motion import keep_inside
+from supply_env.motion import step_positions_batch
 from supply_env.rewards import blended_cost
 from supply_env.scenario import Scenario
 from supply_env.validation import check_kwargs, positive_int
@@ -201,8 +201,8 @@ class SupplyCoverageVectorEnv:
         previous = self._positions
         # supply_env.motion.step_positions of every copy: p + dt (v_max a), kept in the region
         commanded = self._episode.v_max[:, None, None] * fractions
-        proposed = previous + self._dt[:, None, None] * commanded
-        self._positions = self._keep_inside(proposed, present)
+        regions = [self._region_scenario[group] for group in self._region_group]
+        self._positions = step_positions_batch(regions, previous, commanded, self._dt, present)
         self._velocities = (self._positions - previous) / self._dt[:, None, None]
         met = self._deliver()
         self._steps += 1
@@ -404,16 +404,6 @@ class SupplyCoverageVectorEnv:
 
     def _evaluate(self, batch: ScenarioBatch, positions: np.ndarray) -> BatchCoverage:
         return evaluate_batch(batch, positions, tau=self.tau, num_threads=self.num_threads)
-
-    def _keep_inside(self, proposed: np.ndarray, present: np.ndarray) -> np.ndarray:
-        """`supply_env.motion.keep_inside` for every copy: one call per distinct region (each
-        point is projected on its own, so copies sharing a region share the call)."""
-        moved = proposed.copy()
-        moved[~present] = 0.0
-        for group in np.unique(self._region_group):
-            rows = present & (self._region_group == group)[:, None]
-            moved[rows] = keep_inside(self._region_scenario[group], proposed[rows])
-        return moved
 
     def _action_array(self, actions, present: np.ndarray) -> np.ndarray:
         """(E, N, 2) float64 actions scaled onto the unit disk; absent slots read 0."""
