@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, cast
 import numpy as np
 
 if TYPE_CHECKING:
-    from supply_env.env import SupplyCoverageParallelEnv
+    from supply_env.envs.parallel import SupplyCoverageParallelEnv
 
 __all__ = ["POLICIES", "EpisodeSpec", "run_episode", "run_delivery", "markdown", "remaining_figure"]
 
@@ -57,7 +57,7 @@ def _make_env(spec: EpisodeSpec) -> SupplyCoverageParallelEnv:
 
 
 def _make_policy(name: str, env, seed: int, tau: float | None):
-    from supply_env import policies
+    from supply_env.policies import scripted as policies
 
     if name == "qp":
         return policies.QPPolicy(env, tau=tau)

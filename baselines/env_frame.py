@@ -10,8 +10,8 @@ import argparse
 import matplotlib.image
 import numpy as np
 
-from supply_env.env import parallel_env
-from supply_env.policies import QPPolicy
+from supply_env.envs.parallel import parallel_env
+from supply_env.policies.scripted import QPPolicy
 
 __all__ = ["save_env_frame"]
 

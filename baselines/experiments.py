@@ -16,15 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from supply_env import scenarios
-from supply_env.batch_simulation import simulate_batch
-from supply_env.controllers import ALPHAS, Controller, LloydController, QPController
-from supply_env.coverage import evaluate
-from supply_env.files import atomic_write_text, complete_lines
-from supply_env.safety import CollisionAvoidance
-from supply_env.scenario import Scenario
-from supply_env.simulation import Trajectory, pairwise_min_distance, project_to_region, simulate
-from supply_env.validation import positive_int
+from supply_env.control.controllers import ALPHAS, Controller, LloydController, QPController
+from supply_env.control.safety import CollisionAvoidance
+from supply_env.control.simulation import Trajectory, pairwise_min_distance, project_to_region, simulate, simulate_batch
+from supply_env.maths.coverage import evaluate
+from supply_env.problem import scenarios
+from supply_env.problem.scenario import Scenario
+from supply_env.utils.files import atomic_write_text, complete_lines
+from supply_env.utils.validation import positive_int
 
 __all__ = [
     "TrialSpec",
@@ -56,7 +55,7 @@ class TrialSpec:
         capacity: ``"known"`` (the paper's controller) or ``"hidden"`` (Hidden Capacity baseline).
         steps: simulated steps of ``dt`` (the scenario's, 0.1 s).
         tau: quadrature accuracy for both the controller and the reported cost.
-        safety_distance: ``r`` of `supply_env.safety.CollisionAvoidance`, or None (off).
+        safety_distance: ``r`` of `supply_env.control.safety.CollisionAvoidance`, or None (off).
         cost_every: record ``J`` at least every this many steps (see `simulate`).
         keep_trajectory: return the whole `Trajectory` (for figures), not only summaries.
         perturbation: standard deviation (m) of a Gaussian nudge of the initial positions,
@@ -68,7 +67,7 @@ class TrialSpec:
             avoidance experiment uses it: a barrier keeps a safe start safe, but no controller
             can undo a start that already violates it.
         controller: ``"qp"`` (eq. 10, the paper's) or ``"lloyd"`` (move to the mass-weighted
-            centroid, `supply_env.controllers.LloydController`).
+            centroid, `supply_env.control.controllers.LloydController`).
         alpha, alpha_gain: the QP's class-K function (`QPController`): ``"cbrt"`` (the
             paper's) or ``"linear"`` with its gain.
         sigma: the density's width sigma of eq. (6), replacing the scenario's (None: keep it;
@@ -162,7 +161,7 @@ def batch_key(spec: TrialSpec) -> tuple | None:
 
 def run_trial_batch(specs: list[TrialSpec]) -> list[dict]:
     """`run_trial` of trials sharing one `batch_key`, simulated side by side as copies
-    (`supply_env.batch_simulation.simulate_batch`): the same rows, except ``wall_time_s``,
+    (`supply_env.control.simulation.simulate_batch`): the same rows, except ``wall_time_s``,
     which is the batch's wall time shared equally among its trials."""
     keys = {batch_key(spec) for spec in specs}
     if None in keys or len(keys) != 1:

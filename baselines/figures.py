@@ -1,7 +1,7 @@
 """Figures of the reproduction (matplotlib, Agg backend, PNG files).
 
 The configuration panels (density, Voronoi boundaries, robots and demands with their
-quantities) are drawn by `supply_env.plotting`; this module lays out the paper's figures.
+quantities) are drawn by `supply_env.viz.plotting`; this module lays out the paper's figures.
 """
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from supply_env.files import atomic_path
-from supply_env.scenario import Scenario
+from supply_env.problem.scenario import Scenario
+from supply_env.utils.files import atomic_path
 
 __all__ = ["fig2_boxplot", "cost_curves", "configuration_figure", "hardware_figure"]
 
@@ -102,10 +102,10 @@ def configuration_figure(
 ) -> Path:
     """Final configurations (one panel each: ``(label, scenario, positions)``) and a cost plot.
 
-    The configuration panels use `supply_env.plotting.draw_configuration` (density on a log
+    The configuration panels use `supply_env.viz.plotting.draw_configuration` (density on a log
     colour scale, Voronoi boundaries per partition, robots and demands with their quantities).
     """
-    from supply_env import plotting
+    from supply_env.viz import plotting
 
     plt = _pyplot()
     n = len(panels)
@@ -157,7 +157,7 @@ def hardware_figure(
     The curves are ``J(t) / J(0)`` on a log axis, so controllers and sigma readings whose costs
     differ by 50 orders of magnitude share one plot (J(0) is in each label).
     """
-    from supply_env import plotting
+    from supply_env.viz import plotting
 
     plt = _pyplot()
     n = len(panels)

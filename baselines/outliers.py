@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from supply_env.coverage import evaluate
-from supply_env.files import atomic_write_text
+from supply_env.maths.coverage import evaluate
+from supply_env.utils.files import atomic_write_text
 
 from .experiments import TrialSpec, run_trials
 

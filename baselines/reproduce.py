@@ -17,11 +17,11 @@ Parts (``--parts``, default all but ``tau``):
   Lloyd, and the QP with cbrt at each ``--hardware-sigmas`` reading of the unstated sigma;
   final configurations and cost curves (Fig. 4 style) per experiment.
 * ``safety``   -- the first ``--safety-trials`` trials of each scenario with and without collision
-  avoidance (`supply_env.safety`) from the same start, with every pair at least ``r`` apart
+  avoidance (`supply_env.control.safety`) from the same start, with every pair at least ``r`` apart
   (a Table I draw that puts two robots closer has its positions redrawn): minimum distance
   seen and final cost, known vs hidden, with and without it.
 * ``delivery`` -- beyond the paper (not run by default): supplies are handed over and demands
-  used up (`supply_env.delivery`); time to meet all demand and demand left at the horizon
+  used up (`supply_env.control.delivery`); time to meet all demand and demand left at the horizon
   for QP, QP-hidden, Lloyd and random over ``--trials`` episodes of each Table I scenario, or
   of the ``--scenario`` file's scenario (`supply_env.baselines.delivery`).
 * ``tau``      -- the quadrature check that justifies ``--tau``: errors of ``J`` and of the
@@ -48,10 +48,10 @@ from typing import Annotated, Any, Literal
 import numpy as np
 import tyro
 
-from supply_env.files import atomic_path, atomic_write_text
-from supply_env.flags import ConfigError, Flag
-from supply_env.flags import parse as parse_flags
-from supply_env.scenario_files import load_scenario
+from supply_env.problem.scenario_files import load_scenario
+from supply_env.utils.files import atomic_path, atomic_write_text
+from supply_env.utils.flags import ConfigError, Flag
+from supply_env.utils.flags import parse as parse_flags
 
 from . import delivery, figures
 from .experiments import (
@@ -414,9 +414,9 @@ def run_tau(cfg: Config, report: dict) -> None:
        controller's trajectories are sensitive, so a single trial's final ``J`` moves by more
        under a nudge than under the change of tau.
     """
-    from supply_env.controllers import QPController
-    from supply_env.coverage import evaluate
-    from supply_env.simulation import simulate
+    from supply_env.control.controllers import QPController
+    from supply_env.control.simulation import simulate
+    from supply_env.maths.coverage import evaluate
 
     from .experiments import build_scenario
 

@@ -42,8 +42,10 @@ import argparse
 import numpy as np
 from tqdm import tqdm
 
-from supply_env import _kernels, density, presplit, quadrature, scenarios
-from supply_env.geometry import voronoi_tolerances
+from supply_env.maths import density, presplit, quadrature
+from supply_env.maths._compiled import kernels as _kernels
+from supply_env.maths.geometry import voronoi_tolerances
+from supply_env.problem import scenarios
 
 
 def _rows(points_weights) -> np.ndarray:

@@ -15,7 +15,7 @@ demands), in episodes of 50 steps so that resets are included:
   (one joint tensor per step, no per-agent conversion), and ``gym view`` (bare) beside it;
 - ``batched E=k`` and ``torchrl native E=k``: the batched env (`supply_env.vector_env`, k
   copies of the same draw) bare, and behind the native TorchRL env
-  (`supply_env.torchrl_env.SupplyCoverageTorchRLEnv`, stepped with ``step_and_maybe_reset``);
+  (`supply_env.envs.torchrl.SupplyCoverageTorchRLEnv`, stepped with ``step_and_maybe_reset``);
   their steps/s count env steps, k per call (E = 1 is the like-for-like comparison with
   ``torchrl``, TorchRL's PettingZooWrapper on one env);
 - ``rllib``: RLlib's ``ParallelPettingZooEnv``. RLlib pins its own gymnasium, so it runs in
@@ -42,7 +42,7 @@ from collections.abc import Callable
 import numpy as np
 import pettingzoo
 
-from supply_env import scenarios  # importing supply_env registers the ids
+from supply_env.problem import scenarios  # importing supply_env registers the ids
 
 ENV_ID = "supply_env/SupplyCoveragePaper2-v0"
 SCENARIO = scenarios.paper(2, seed=0)
@@ -163,7 +163,7 @@ def batched_stepper(actions: np.ndarray, copies: int, torchrl: bool) -> Callable
         return step_bare
     import torch
 
-    from supply_env.torchrl_env import SupplyCoverageTorchRLEnv
+    from supply_env.envs.torchrl import SupplyCoverageTorchRLEnv
 
     env = SupplyCoverageTorchRLEnv(venv)
     env.set_seed(0)
@@ -218,7 +218,7 @@ def main() -> None:
     if args.seconds <= 0 or args.rounds < 1:
         parser.error(f"--seconds must be > 0 and --rounds >= 1, got {args.seconds} and {args.rounds}")
 
-    from supply_env.batch_coverage import use_torch_friendly_threading
+    from supply_env.maths.threads import use_torch_friendly_threading
 
     use_torch_friendly_threading()  # torch and the batched kernels share this process
     robots = len(parallel_env().possible_agents)

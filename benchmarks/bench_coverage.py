@@ -1,4 +1,4 @@
-"""Cost and accuracy of `supply_env.coverage.evaluate` on paper scenario 1 (Table I).
+"""Cost and accuracy of `supply_env.maths.coverage.evaluate` on paper scenario 1 (Table I).
 
 For N = 10 (the issue's reference point) and N = 5, 15, 50, 100 robots (scenario 1's demand
 data, supplies uniform in [0, 20], positions uniform in Q, M = 2), prints milliseconds per
@@ -30,9 +30,9 @@ import time
 
 import numpy as np
 
-from supply_env import scenarios
-from supply_env.coverage import evaluate
-from supply_env.quadrature import DEFAULT_TAU
+from supply_env.maths.coverage import evaluate
+from supply_env.maths.quadrature import DEFAULT_TAU
+from supply_env.problem import scenarios
 
 SIZES = (10, 5, 15, 50, 100)
 

@@ -28,10 +28,10 @@ import time
 
 import numpy as np
 
-from supply_env import scenarios
-from supply_env.env import DEFAULT_TAU, parallel_env
-from supply_env.policies import QPPolicy
-from supply_env.quadrature import DEFAULT_TAU as EVALUATE_TAU
+from supply_env.envs.parallel import DEFAULT_TAU, parallel_env
+from supply_env.maths.quadrature import DEFAULT_TAU as EVALUATE_TAU
+from supply_env.policies.scripted import QPPolicy
+from supply_env.problem import scenarios
 
 
 def paper1_with_ten_robots():

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from supply_env import Scenario
-from supply_env.coverage import evaluate
+from supply_env.maths.coverage import evaluate
 
 # tests/cases.py's smallest valid scenario, which the reliability test changes
 GOOD = dict(

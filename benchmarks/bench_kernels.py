@@ -1,11 +1,11 @@
 """Where the batched evaluation's speed comes from: vector width, the wide rule, the code itself.
 
-Times `supply_env.batch_coverage.evaluate_batch` (no derivatives, what a vector-env step runs)
+Times `supply_env.maths.coverage.evaluate_batch` (no derivatives, what a vector-env step runs)
 on the same 64 paper-2 states (10 snapshots of a random-action batch, E = 64, one thread) in
 child processes, one per variant, ``--rounds`` interleaved rounds, the best of each:
 
 - 512-bit or 256-bit vectors: ``NUMBA_CPU_FEATURES`` set to the host's features with or
-  without ``-prefer-256-bit`` (what `supply_env._numba_target` sets on AVX-512 CPUs, and
+  without ``-prefer-256-bit`` (what `supply_env.maths._compiled.target` sets on AVX-512 CPUs, and
   LLVM's default for them);
 - ``wide rule`` on or off: `quadrature.WIDE_SPAN_FACTOR` as shipped, or 1 (the plan without
   the degree-29 rule: a wide triangle is then never fewer points);
@@ -32,8 +32,8 @@ CHILD = r"""
 import json, sys, time
 import numpy as np
 import supply_env
-from supply_env import quadrature
-from supply_env.batch_coverage import evaluate_batch
+from supply_env.maths import quadrature
+from supply_env.maths.coverage import evaluate_batch
 tau, wide_rule = float(sys.argv[1]), sys.argv[2] == "1"
 if not wide_rule and hasattr(quadrature, "WIDE_SPAN_FACTOR"):
     quadrature.WIDE_SPAN_FACTOR = 1.0

@@ -1,6 +1,6 @@
 """`evaluate` on large square arenas: time as a ratio to the 9 m arena's, in one run.
 
-For squares of side 9, 20, 50 and 100 m (`supply_env.arenas.square_arena`: the paper's
+For squares of side 9, 20, 50 and 100 m (`supply_env.problem.arenas.square_arena`: the paper's
 scenario 1 scaled up, sigma = 0.12, Sigma = I, 8 robots) and each team layout (bunched at the
 centre, spread uniformly, clustered in one corner), prints the median CPU time of one
 `evaluate` with derivatives (the call the QP controller makes every step), the area quadrature
@@ -22,9 +22,9 @@ import time
 
 import numpy as np
 
-from supply_env.arenas import LAYOUTS, square_arena
-from supply_env.coverage import evaluate
-from supply_env.quadrature import DEFAULT_TAU
+from supply_env.maths.coverage import evaluate
+from supply_env.maths.quadrature import DEFAULT_TAU
+from supply_env.problem.arenas import LAYOUTS, square_arena
 
 SIDES = (9.0, 20.0, 50.0, 100.0)
 

@@ -1,6 +1,6 @@
 """Time of one ``rgb_array`` frame on every named scenario, against the 100 ms budget.
 
-For each scenario of `supply_env.env.SCENARIO_NAMES`: reset, draw the first frame (it draws
+For each scenario of `supply_env.envs.parallel.SCENARIO_NAMES`: reset, draw the first frame (it draws
 the static background), then ``--frames`` steps of seeded random actions, timing each
 ``env.render()`` in this process's CPU time (the steadier figure on a shared machine). Prints
 the median per scenario and exits with status 1 if one exceeds the budget. Moved here from
@@ -21,7 +21,7 @@ matplotlib.use("Agg")
 
 import numpy as np  # noqa: E402
 
-from supply_env.env import SCENARIO_NAMES, parallel_env  # noqa: E402
+from supply_env.envs.parallel import SCENARIO_NAMES, parallel_env  # noqa: E402
 
 
 def frame_times(scenario: str, frames: int) -> list[float]:

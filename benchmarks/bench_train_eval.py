@@ -18,7 +18,7 @@ from supply_env.training.config import TrainConfig
 from supply_env.training.evaluate import ModelPolicy, model_path
 from supply_env.training.sb3_backend import evaluation_rows
 
-from supply_env.batch_coverage import use_torch_friendly_threading
+from supply_env.maths.threads import use_torch_friendly_threading
 
 
 def main() -> None:

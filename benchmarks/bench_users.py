@@ -123,7 +123,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1, help="--workers of the Fig. 2 runs")
     args = parser.parse_args()
 
-    from supply_env.batch_coverage import use_torch_friendly_threading
+    from supply_env.maths.threads import use_torch_friendly_threading
 
     use_torch_friendly_threading()  # torch (training, the model) and the batched kernels share this process
     cases = {

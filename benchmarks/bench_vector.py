@@ -42,7 +42,7 @@ import numpy as np
 from tqdm import tqdm
 
 import supply_env
-from supply_env.env import DEFAULT_TAU, SupplyCoverageParallelEnv
+from supply_env.envs.parallel import DEFAULT_TAU, SupplyCoverageParallelEnv
 
 TAUS = {"env default": DEFAULT_TAU, "training": 32.0}
 

@@ -15,9 +15,10 @@ import argparse
 import numpy as np
 from tqdm import tqdm
 
-from supply_env import quadrature, scenarios
-from supply_env.controllers import QPController
-from supply_env.simulation import simulate
+from supply_env.control.controllers import QPController
+from supply_env.control.simulation import simulate
+from supply_env.maths import quadrature
+from supply_env.problem import scenarios
 
 STEPS = (0, 10, 33, 100)
 

@@ -40,7 +40,7 @@ import numpy as np
 from tqdm import tqdm
 
 import supply_env
-from supply_env.env import DEFAULT_TAU
+from supply_env.envs.parallel import DEFAULT_TAU
 
 FAMILIES = ("paper1", "paper2", "hardware1", "hardware2")
 STYLES = ("uniform", "huge", "push", "still")

@@ -9,7 +9,7 @@ For many episodes, tables and plots use `supply-env evaluate` instead.
 import numpy as np
 
 import supply_env
-from supply_env.policies import LloydPolicy, QPPolicy
+from supply_env.policies.scripted import LloydPolicy, QPPolicy
 
 SEEDS = range(10000, 10003)  # held-out seeds, as `supply-env evaluate` uses
 POLICIES = {

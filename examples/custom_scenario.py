@@ -13,9 +13,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from supply_env import Scenario, simulate  # noqa: E402
-from supply_env.controllers import LloydController, QPController  # noqa: E402
-from supply_env.coverage import evaluate  # noqa: E402
-from supply_env.plotting import draw_configuration  # noqa: E402
+from supply_env.control.controllers import LloydController, QPController  # noqa: E402
+from supply_env.maths.coverage import evaluate  # noqa: E402
+from supply_env.viz.plotting import draw_configuration  # noqa: E402
 
 corridor = Scenario(
     region=[[0, 0], [4, 0], [4, 1.5], [0, 1.5]],  # counter-clockwise convex polygon (m)

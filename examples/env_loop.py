@@ -7,7 +7,7 @@ analytic reference), so it works with any observation layout.
 """
 
 import supply_env
-from supply_env.policies import QPPolicy
+from supply_env.policies.scripted import QPPolicy
 
 env = supply_env.parallel_env(scenario="paper1", max_cycles=100)
 policy = QPPolicy(env)

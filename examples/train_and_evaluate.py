@@ -14,7 +14,7 @@ from pathlib import Path
 from supply_env.training.evaluate import ModelPolicy
 
 import supply_env
-from supply_env.policies import QPPolicy
+from supply_env.policies.scripted import QPPolicy
 
 out = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(tempfile.mkdtemp(prefix="supply_env_example_"))
 command = [

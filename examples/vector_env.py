@@ -9,7 +9,7 @@ envs). Robots absent from a copy's team have zero observations and reward.
 import numpy as np
 
 import supply_env
-from supply_env.batch_policies import BatchedQPPolicy
+from supply_env.policies.scripted import BatchedQPPolicy
 
 venv = supply_env.vector_env(scenario="paper1", num_envs=8, max_cycles=50)
 policy = BatchedQPPolicy(venv)

@@ -7,12 +7,12 @@ minimum-energy QP controller.
 
 Layers (data flows one way, top to bottom):
 
-* ``supply_env.scenario`` / ``supply_env.scenarios`` -- the problem data (`Scenario`).
-* ``supply_env.geometry``, ``supply_env.density``, ``supply_env.quadrature``,
-  ``supply_env.coverage`` -- the maths as pure functions on arrays.
-* ``supply_env.controllers`` / ``supply_env.simulation`` -- the paper's QP controller,
+* ``supply_env.problem.scenario`` / ``supply_env.problem.scenarios`` -- the problem data (`Scenario`).
+* ``supply_env.maths.geometry``, ``supply_env.maths.density``, ``supply_env.maths.quadrature``,
+  ``supply_env.maths.coverage`` -- the maths as pure functions on arrays.
+* ``supply_env.control.controllers`` / ``supply_env.control.simulation`` -- the paper's QP controller,
   baselines and a simulator.
-* ``supply_env.env`` / ``supply_env.policies`` -- the PettingZoo / Gymnasium environments and
+* ``supply_env.envs.parallel`` / ``supply_env.policies.scripted`` -- the PettingZoo / Gymnasium environments and
   scripted policies.
 
 Heavier modules are imported lazily so ``import supply_env`` stays cheap; the Gymnasium and
@@ -26,8 +26,9 @@ from importlib.metadata import PackageNotFoundError
 from importlib.metadata import version as _version
 from typing import Any
 
-from supply_env import registration, scenarios
-from supply_env.scenario import Scenario
+from supply_env import _moved, registration
+from supply_env.problem import scenarios
+from supply_env.problem.scenario import Scenario
 
 #: The installed distribution's version (declared once, in pyproject.toml). A source tree on
 #: sys.path that was never installed has no metadata: say so rather than guess a number.
@@ -38,16 +39,16 @@ except PackageNotFoundError:
 
 # public name -> module that defines it (imported on first access)
 _LAZY = {
-    "coverage": "supply_env.coverage",
-    "controllers": "supply_env.controllers",
+    "coverage": "supply_env.maths.coverage",
+    "controllers": "supply_env.control.controllers",
     "policies": "supply_env.policies",
-    "simulate": "supply_env.simulation",
-    "Trajectory": "supply_env.simulation",
-    "parallel_env": "supply_env.env",
-    "aec_env": "supply_env.env",
-    "SupplyCoverageParallelEnv": "supply_env.env",
-    "vector_env": "supply_env.vector",
-    "SupplyCoverageVectorEnv": "supply_env.vector",
+    "simulate": "supply_env.control.simulation",
+    "Trajectory": "supply_env.control.simulation",
+    "parallel_env": "supply_env.envs.parallel",
+    "aec_env": "supply_env.envs.parallel",
+    "SupplyCoverageParallelEnv": "supply_env.envs.parallel",
+    "vector_env": "supply_env.envs.vector",
+    "SupplyCoverageVectorEnv": "supply_env.envs.vector",
 }
 
 # pyright cannot follow the unpacking; the lazy names are the keys of _LAZY
@@ -64,4 +65,5 @@ def __getattr__(name: str) -> Any:
     return value
 
 
+_moved.install()  # the old public module paths (supply_env.coverage, ...)
 registration.register_all()

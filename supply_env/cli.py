@@ -5,12 +5,12 @@ Subcommands (each takes its own ``--help``)::
     supply-env reproduce [...]   # the paper's experiments (supply_env.baselines.reproduce)
     supply-env train [...]       # RL training (supply_env.training.train)
     supply-env evaluate [...]    # evaluation of trained policies (supply_env.training.evaluate)
-    supply-env warmup            # compile the numba kernels ahead of first use (supply_env.warmup)
+    supply-env warmup            # compile the numba kernels ahead of first use (supply_env.maths.warmup)
 
 Each subcommand's module is imported only when it is chosen, so ``supply-env reproduce``
 never imports torch.
 
-Every command's options are a dataclass parsed by tyro (`supply_env.flags`). Errors in what
+Every command's options are a dataclass parsed by tyro (`supply_env.utils.flags`). Errors in what
 the user gave (a misspelt flag or command, with a suggestion; a bad value or type; a file that
 cannot be read or written; a missing optional dependency) are one line on stderr and exit
 status 2, never a traceback; set ``SUPPLY_ENV_TRACEBACK=1`` to see the traceback instead.
@@ -33,7 +33,7 @@ COMMANDS = {
     "reproduce": ("supply_env.baselines.reproduce", "reproduce the paper's Figs. 1-4"),
     "train": ("supply_env.training.train", "train an RL policy on the environment"),
     "evaluate": ("supply_env.training.evaluate", "evaluate trained policies against the baselines"),
-    "warmup": ("supply_env.warmup", "compile the numba kernels now (once per install, ~20 s)"),
+    "warmup": ("supply_env.maths.warmup", "compile the numba kernels now (once per install, ~20 s)"),
 }
 
 

@@ -3,11 +3,11 @@
 Every id exists in three registries, with string entry points (nothing is imported until an
 environment is made):
 
-- Gymnasium: the centralised single-agent view `supply_env.gym_env.SupplyCoverageEnv` (made by
-  `supply_env.gym_env.gym_env`, which names the accepted keywords on a typo),
+- Gymnasium: the centralised single-agent view `supply_env.envs.gym.SupplyCoverageEnv` (made by
+  `supply_env.envs.gym.gym_env`, which names the accepted keywords on a typo),
   ``gymnasium.make("supply_env/SupplyCoverage-v0")``, with ``max_episode_steps``.
-- PettingZoo, parallel: `supply_env.env.parallel_env`, ``pettingzoo.make("parallel", id)``.
-- PettingZoo, AEC: `supply_env.env.aec_env`, ``pettingzoo.make("aec", id)``.
+- PettingZoo, parallel: `supply_env.envs.parallel.parallel_env`, ``pettingzoo.make("parallel", id)``.
+- PettingZoo, AEC: `supply_env.envs.parallel.aec_env`, ``pettingzoo.make("aec", id)``.
 
 ==================================  ==============  ===========  ====================
 id (namespace ``supply_env/``)      scenario        steps        reward_transform
@@ -20,7 +20,7 @@ id (namespace ``supply_env/``)      scenario        steps        reward_transfor
 ==================================  ==============  ===========  ====================
 
 `DELIVERY_IDS` (beyond the paper, docs/delivery.md) are the same environments with
-``delivery=True`` (the `supply_env.delivery.Delivery` defaults): supplies are handed over
+``delivery=True`` (the `supply_env.control.delivery.Delivery` defaults): supplies are handed over
 and demands used up, and an episode terminates once every demand is met.
 
 ==================================  ==============  ====square. The hardware arena is 9 m wide and the robots start at its centre, about 3 m from
@@ -75,12 +75,14 @@ def register_all() -> None:
         if env_id not in gymnasium.registry:
             gymnasium.register(
                 id=env_id,
-                entry_point="supply_env.gym_env:gym_env",
+                entry_point="supply_env.envs.gym:gym_env",
                 max_episode_steps=steps,
                 # the env itself ends there too, so that stepping past the end raises
                 kwargs={**kwargs, "max_cycles": steps},
             )
         if env_id not in pettingzoo.parallel_registry:
-            pettingzoo.register("parallel", env_id, "supply_env.env:parallel_env", max_cycles=steps, kwargs=kwargs)
+            pettingzoo.register(
+                "parallel", env_id, "supply_env.envs.parallel:parallel_env", max_cycles=steps, kwargs=kwargs
+            )
         if env_id not in pettingzoo.aec_registry:
-            pettingzoo.register("aec", env_id, "supply_env.env:aec_env", max_cycles=steps, kwargs=kwargs)
+            pettingzoo.register("aec", env_id, "supply_env.envs.parallel:aec_env", max_cycles=steps, kwargs=kwargs)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from supply_env import Scenario, scenarios
+from supply_env import Scenario
+from supply_env.problem import scenarios
 
 PENTAGON = np.array([[-1.0, -0.8], [0.9, -1.0], [1.2, 0.3], [0.1, 1.1], [-1.1, 0.5]])
 

@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from supply_env import density, presplit, scenarios
-from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
-from supply_env.coverage import evaluate
+from supply_env.maths import density, presplit
+from supply_env.maths.coverage import ScenarioBatch, evaluate, evaluate_batch
+from supply_env.problem import scenarios
 from tests.cases import maths_cases
 
 _FIELDS = ("member", "mass", "centroid", "cost", "degenerate", "num_points", "log_mass", "log_cost")

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 import supply_env
-from supply_env.batch_policies import (
+from supply_env.control.controllers import QPController
+from supply_env.policies.scripted import (
     BatchedLloydPolicy,
     BatchedQPPolicy,
     BatchedRandomPolicy,
     BatchedStationaryPolicy,
 )
-from supply_env.controllers import QPController
 
 # (batched class, keyword arguments)
 CASES = {

@@ -9,10 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from supply_env import scenarios
-from supply_env.batch_simulation import simulate_batch
-from supply_env.controllers import LloydController, QPController
-from supply_env.simulation import Trajectory, Unicycle, simulate
+from supply_env.control.controllers import LloydController, QPController
+from supply_env.control.simulation import Trajectory, Unicycle, simulate, simulate_batch
+from supply_env.problem import scenarios
 
 SETTINGS = {
     "qp": ("qp", False, {}),

@@ -35,7 +35,7 @@ def target() -> str:
     from numba.core import config
     from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
 
-    import supply_env.coverage  # noqa: F401  (applies supply_env's numba target choice first)
+    import supply_env.maths.coverage  # noqa: F401  (applies supply_env's numba target choice first)
 
     name = config.CPU_NAME or llvm.get_host_cpu_name()
     features = config.CPU_FEATURES or (llvm.get_host_cpu_features().flatten() if config.CPU_NAME is None else "")
@@ -88,7 +88,8 @@ def vector_rollout():
 
 
 def evaluate_all():
-    from supply_env import coverage, scenarios
+    from supply_env.maths import coverage
+    from supply_env.problem import scenarios
 
     out = []
     for k in (1, 2):
@@ -123,9 +124,10 @@ def evaluate_all():
 
 
 def simulate_pair():
-    from supply_env import scenarios, simulate
-    from supply_env.controllers import QPController
-    from supply_env.safety import CollisionAvoidance
+    from supply_env import simulate
+    from supply_env.control.controllers import QPController
+    from supply_env.control.safety import CollisionAvoidance
+    from supply_env.problem import scenarios
 
     sc = scenarios.paper(1, seed=4)
     t1 = simulate(sc, QPController(), 40)
@@ -140,7 +142,7 @@ def simulate_pair():
 
 def qp_policy_episode():
     import supply_env
-    from supply_env.policies import QPPolicy
+    from supply_env.policies.scripted import QPPolicy
 
     env = supply_env.parallel_env(scenario="paper2", max_cycles=30)
     pol = QPPolicy(env)

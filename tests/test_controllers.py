@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from supply_env import Scenario, scenarios
-from supply_env.batch_coverage import ScenarioBatch
-from supply_env.controllers import (
+from supply_env import Scenario
+from supply_env.control.controllers import (
     LloydController,
     QPController,
     RandomController,
@@ -15,9 +14,10 @@ from supply_env.controllers import (
     solve_halfspace_qp,
     solve_halfspace_qp_osqp,
 )
-from supply_env.coverage import evaluate
-from supply_env.safety import CollisionAvoidance
-from supply_env.simulation import simulate
+from supply_env.control.safety import CollisionAvoidance
+from supply_env.control.simulation import simulate
+from supply_env.maths.coverage import ScenarioBatch, evaluate
+from supply_env.problem import scenarios
 
 TAU = 16.0  # coarse quadrature keeps the tests fast; the identities below hold at any tau
 V = 0.1

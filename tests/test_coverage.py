@@ -1,4 +1,4 @@
-"""The maths of supply_env.coverage against independent references.
+"""The maths of supply_env.maths.coverage against independent references.
 
 * a brute-force nearest-robot raster (no polygons, no adaptive quadrature),
 * eq. (9) recomputed from the returned masses and centroids,
@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from supply_env import scenarios
-from supply_env.coverage import evaluate
-from supply_env.geometry import polygon_area
+from supply_env.maths.coverage import evaluate
+from supply_env.maths.geometry import polygon_area
+from supply_env.problem import scenarios
 from tests.cases import maths_cases
 
 CASES = maths_cases()
@@ -336,10 +336,10 @@ def test_hardware_arena_finite_and_huge_masses_are_real():
 
 
 def test_compiled_exp_matches_numpy():
-    """The kernel loop's vectorisable exp (supply_env._kernels): ~3e-14 relative where the terms
+    """The kernel loop's vectorisable exp (supply_env.maths._compiled.kernels): ~3e-14 relative where the terms
     of a log-sum-exp matter (within 10 nats of the largest), far below the quadrature's error;
     looser but still < 1e-10 down to -80, below which it floors (terms < 2e-35 of the largest)."""
-    from supply_env import _kernels
+    from supply_env.maths._compiled import kernels as _kernels
 
     x = np.concatenate([-np.logspace(-12, 1, 2000), np.linspace(-80.0, -10.0, 2000)])
     approx = np.array([_kernels._exp_nonpositive(v) for v in x])

@@ -1,4 +1,4 @@
-"""Delivery dynamics (supply_env.delivery): conservation, bounds, eq. (5) re-evaluated, hooks."""
+"""Delivery dynamics (supply_env.control.delivery): conservation, bounds, eq. (5) re-evaluated, hooks."""
 
 from __future__ import annotations
 
@@ -15,11 +15,12 @@ from hypothesis import strategies as st
 from pettingzoo.test import parallel_api_test
 
 import supply_env
-from supply_env import Scenario, scenarios, simulate
-from supply_env.controllers import LloydController, QPController, RandomController
-from supply_env.coverage import evaluate
-from supply_env.delivery import Delivery, all_met, as_delivery, deliver, transfer, with_quantities
-from supply_env.policies import LloydPolicy, QPPolicy, RandomPolicy
+from supply_env import Scenario, simulate
+from supply_env.control.controllers import LloydController, QPController, RandomController
+from supply_env.control.delivery import Delivery, all_met, as_delivery, deliver, transfer, with_quantities
+from supply_env.maths.coverage import evaluate
+from supply_env.policies.scripted import LloydPolicy, QPPolicy, RandomPolicy
+from supply_env.problem import scenarios
 from supply_env.registration import DELIVERY_IDS
 
 # Sums of n float64 terms of size <= x are exact to within n * eps * x; 1e-12 relative is

@@ -31,8 +31,8 @@ CHILD = r"""
 import hashlib, json, sys
 import numpy as np
 import supply_env
-from supply_env import scenarios
-from supply_env.controllers import QPController
+from supply_env.problem import scenarios
+from supply_env.control.controllers import QPController
 
 seed, steps, tau = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
 env = supply_env.parallel_env(scenario="paper1", tau=tau, max_cycles=None, reward=0.5)

@@ -14,9 +14,9 @@ import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test, state_test
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from supply_env import Scenario, scenarios
-from supply_env.coverage import evaluate
-from supply_env.env import (
+from supply_env import Scenario
+from supply_env.control.motion import step_positions
+from supply_env.envs.parallel import (
     DEFAULT_TAU,
     LOG10_RANGE,
     SCENARIO_NAMES,
@@ -24,7 +24,8 @@ from supply_env.env import (
     aec_env,
     parallel_env,
 )
-from supply_env.motion import step_positions
+from supply_env.maths.coverage import evaluate
+from supply_env.problem import scenarios
 from supply_env.registration import ENV_IDS
 from tests.cases import maths_cases
 

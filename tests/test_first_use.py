@@ -4,16 +4,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from supply_env import kernel_cache, scenarios
-from supply_env.coverage import evaluate
-from supply_env.warmup import main as warmup
+from supply_env.maths._compiled import cache as kernel_cache
+from supply_env.maths.coverage import evaluate
+from supply_env.maths.warmup import main as warmup
+from supply_env.problem import scenarios
 
 
 def test_cache_location_holds_the_compiled_kernels_after_an_evaluation():
     sc = scenarios.paper(1, seed=0)
     evaluate(sc, sc.positions)
     location = kernel_cache.cache_location()
-    assert location is not None and any(location.glob("_kernels.partition_integrals-*.nbi"))
+    assert location is not None and any(location.glob("driver.evaluate_items_serially-*.nbi"))
     assert not kernel_cache.is_cold()
 
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from supply_env import Scenario, scenarios
-from supply_env.geometry import BOUNDARY, polygon_area, voronoi_cells
+from supply_env import Scenario
+from supply_env.maths.geometry import BOUNDARY, polygon_area, voronoi_cells
+from supply_env.problem import scenarios
 from tests.cases import PENTAGON
 
 

@@ -4,7 +4,7 @@
   polygons, no triangles, no adaptive quadrature: nearest-robot pixels and the textbook
   density of eqs. 6-8);
 * finiteness of every field, the controllers and the env up to 100 m, for the three layouts
-  of `supply_env.arenas` (bunched, spread, one corner);
+  of `supply_env.problem.arenas` (bunched, spread, one corner);
 * exact identities of the log fields: scaling the demands by a factor F shifts every log mass
   by log F and leaves every scale-free field as it was, so a scenario whose masses are beyond
   float64 must give the numbers of its representable twin;
@@ -16,15 +16,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from supply_env import Scenario, presplit, scenarios
-from supply_env.arenas import LAYOUTS, square_arena
-from supply_env.batch_controllers import lloyd_velocities_batch, qp_velocities_batch
-from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
-from supply_env.controllers import LloydController, QPController
-from supply_env.coverage import LOG_SAFE_RANGE, evaluate
-from supply_env.env import parallel_env
-from supply_env.layouts import LOG10_RANGE
-from supply_env.rewards import blended_cost
+from supply_env import Scenario
+from supply_env.control.controllers import LloydController, QPController
+from supply_env.envs.layouts import LOG10_RANGE
+from supply_env.envs.parallel import parallel_env
+from supply_env.envs.rewards import blended_cost
+from supply_env.maths import presplit
+from supply_env.maths.coverage import LOG_SAFE_RANGE, ScenarioBatch, evaluate, evaluate_batch
+from supply_env.problem import scenarios
+from supply_env.problem.arenas import LAYOUTS, square_arena
 
 LOG_FLOAT64_MAX = float(np.log(np.finfo(float).max))
 
@@ -337,10 +337,10 @@ def test_batched_evaluate_and_controllers_on_a_large_arena():
         alone = evaluate(sc, sc.positions)
         assert np.array_equal(cov.log_mass[e], alone.log_mass) and np.array_equal(cov.centroid[e], alone.centroid)
         assert cov.log_total_cost[e] == alone.log_total_cost
-    u, _ = qp_velocities_batch(batch, positions, np.zeros_like(positions))
+    u = QPController().compute_batch(batch, positions, np.zeros_like(positions)).velocities
     assert np.all(np.isfinite(u)) and np.all(np.hypot(u[..., 0], u[..., 1]) <= 0.1 * (1 + 1e-12))
     np.testing.assert_array_equal(u[1], QPController().velocities(large, large.positions))
-    u, _ = lloyd_velocities_batch(batch, positions)
+    u = LloydController().compute_batch(batch, positions, None).velocities
     assert np.all(np.isfinite(u))
 
 

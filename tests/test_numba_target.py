@@ -1,4 +1,4 @@
-"""`supply_env._numba_target`: 512-bit vectors only where the CPU has them and the user chose nothing.
+"""`supply_env.maths._compiled.target`: 512-bit vectors only where the CPU has them and the user chose nothing.
 
 Each case runs in a fresh interpreter: numba's target is fixed once per process.
 """
@@ -16,9 +16,9 @@ import pytest
 PROBE = """
 import json, sys
 {before}
-import supply_env._kernels
+import supply_env.maths._compiled.kernels
 from numba.core import config
-from supply_env import _numba_target
+from supply_env.maths._compiled import target as _numba_target
 print(json.dumps({{"enabled": _numba_target.wide_vectors_enabled(), "features": config.CPU_FEATURES}}))
 """
 

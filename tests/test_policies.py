@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 
 import supply_env  # noqa: F401  (registers the ids)
-from supply_env import scenarios, simulate
-from supply_env.controllers import LloydController, QPController, RandomController
-from supply_env.env import DEFAULT_TAU, parallel_env
-from supply_env.gym_env import SupplyCoverageEnv
-from supply_env.policies import LloydPolicy, QPPolicy, RandomPolicy, StationaryPolicy
+from supply_env import simulate
+from supply_env.control.controllers import LloydController, QPController, RandomController
+from supply_env.envs.gym import SupplyCoverageEnv
+from supply_env.envs.parallel import DEFAULT_TAU, parallel_env
+from supply_env.policies.scripted import LloydPolicy, QPPolicy, RandomPolicy, StationaryPolicy
+from supply_env.problem import scenarios
 
 TAU = DEFAULT_TAU  # the env's default accuracy, for controller and simulator alike (speed)
 

@@ -29,9 +29,9 @@ from shapely.geometry import Polygon
 
 import supply_env
 from supply_env import Scenario
-from supply_env.controllers import QPController
-from supply_env.coverage import evaluate
-from supply_env.geometry import polygon_area
+from supply_env.control.controllers import QPController
+from supply_env.maths.coverage import evaluate
+from supply_env.maths.geometry import polygon_area
 from tests.cases import COVERAGE_ARRAYS
 
 SETTINGS = settings(

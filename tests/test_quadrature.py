@@ -12,10 +12,12 @@ from math import factorial
 import numpy as np
 import pytest
 
-from supply_env import _kernels, quadrature, scenarios
-from supply_env.controllers import QPController
-from supply_env.env import DEFAULT_TAU as ENV_TAU
-from supply_env.simulation import simulate
+from supply_env.control.controllers import QPController
+from supply_env.control.simulation import simulate
+from supply_env.envs.parallel import DEFAULT_TAU as ENV_TAU
+from supply_env.maths import quadrature
+from supply_env.maths._compiled import kernels as _kernels
+from supply_env.problem import scenarios
 
 
 def _monomial_errors(points, weights, degree):

@@ -11,8 +11,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import supply_env
-from supply_env.env import SupplyCoverageParallelEnv
-from supply_env.gym_env import SupplyCoverageEnv
+from supply_env.envs.gym import SupplyCoverageEnv
+from supply_env.envs.parallel import SupplyCoverageParallelEnv
 from supply_env.registration import ENV_IDS, ID_KWARGS, register_all
 
 IDS = list(ENV_IDS)
@@ -22,13 +22,13 @@ def test_every_id_is_registered_with_string_entry_points():
     assert "supply_env/SupplyCoverage-v0" in IDS
     for env_id, (scenario, steps) in ENV_IDS.items():
         spec = gymnasium.spec(env_id)
-        assert spec.entry_point == "supply_env.gym_env:gym_env"
+        assert spec.entry_point == "supply_env.envs.gym:gym_env"
         extra = ID_KWARGS.get(env_id, {})
         assert spec.max_episode_steps == steps
         assert spec.kwargs == {"scenario": scenario, "max_cycles": steps, **extra}
         assert pettingzoo.spec("parallel", env_id).kwargs == {"scenario": scenario, **extra}
-        assert pettingzoo.spec("parallel", env_id).entry_point == "supply_env.env:parallel_env"
-        assert pettingzoo.spec("aec", env_id).entry_point == "supply_env.env:aec_env"
+        assert pettingzoo.spec("parallel", env_id).entry_point == "supply_env.envs.parallel:parallel_env"
+        assert pettingzoo.spec("aec", env_id).entry_point == "supply_env.envs.parallel:aec_env"
         assert pettingzoo.spec("parallel", env_id).max_cycles == steps
 
 

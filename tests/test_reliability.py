@@ -22,11 +22,12 @@ import numpy as np
 import pytest
 
 import supply_env
-from supply_env import Scenario, scenarios
-from supply_env.controllers import QPController
-from supply_env.coverage import evaluate
-from supply_env.geometry import polygon_area
-from supply_env.simulation import BOUNDARY_MARGIN, simulate, step_positions
+from supply_env import Scenario
+from supply_env.control.controllers import QPController
+from supply_env.control.simulation import BOUNDARY_MARGIN, simulate, step_positions
+from supply_env.maths.coverage import evaluate
+from supply_env.maths.geometry import polygon_area
+from supply_env.problem import scenarios
 from tests.cases import COVERAGE_ARRAYS, GOOD
 
 SC = Scenario(**GOOD)

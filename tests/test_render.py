@@ -23,9 +23,10 @@ from gymnasium.utils.passive_env_checker import env_render_passive_checker  # no
 from matplotlib.figure import Figure  # noqa: E402
 
 import supply_env  # noqa: E402, F401
-from supply_env import plotting, scenarios  # noqa: E402
-from supply_env.coverage import evaluate  # noqa: E402
-from supply_env.env import SCENARIO_NAMES, parallel_env  # noqa: E402
+from supply_env.envs.parallel import SCENARIO_NAMES, parallel_env  # noqa: E402
+from supply_env.maths.coverage import evaluate  # noqa: E402
+from supply_env.problem import scenarios
+from supply_env.viz import plotting  # noqa: E402
 
 # --- "human": a live pyplot window under a virtual display, and refused without one -------------
 # PettingZoo's render_test builds the env with render_mode="human" first, and Gymnasium's checker

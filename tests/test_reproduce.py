@@ -18,9 +18,10 @@ from supply_env.baselines.experiments import (
     run_trial,
 )
 
-from supply_env import cli, scenarios
-from supply_env.controllers import LloydController, QPController
-from supply_env.simulation import Trajectory, pairwise_min_distance, simulate
+from supply_env import cli
+from supply_env.control.controllers import LloydController, QPController
+from supply_env.control.simulation import Trajectory, pairwise_min_distance, simulate
+from supply_env.problem import scenarios
 
 TINY = [
     "--trials",

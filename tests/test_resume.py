@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from supply_env import cli
-from supply_env.files import atomic_path, atomic_write_text, complete_lines
+from supply_env.utils.files import atomic_path, atomic_write_text, complete_lines
 
 HAS_TRAIN = all(importlib.util.find_spec(m) is not None for m in ("stable_baselines3", "torch", "yaml"))
 needs_train = pytest.mark.skipif(not HAS_TRAIN, reason="needs the train extra")

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from supply_env import scenarios
-from supply_env.controllers import QPController, solve_halfspace_qp
-from supply_env.safety import CollisionAvoidance
-from supply_env.simulation import simulate
+from supply_env.control.controllers import QPController, solve_halfspace_qp
+from supply_env.control.safety import CollisionAvoidance
+from supply_env.control.simulation import simulate
+from supply_env.problem import scenarios
 
 TAU = 16.0
 V, DT = 0.1, 0.1

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from supply_env import Scenario, scenarios
+from supply_env import Scenario
+from supply_env.problem import scenarios
 from tests.cases import GOOD
 
 

@@ -1,4 +1,4 @@
-"""Scenario files (supply_env.scenario_files): dict form, YAML/JSON round trips, validation, CLIs."""
+"""Scenario files (supply_env.problem.scenario_files): dict form, YAML/JSON round trips, validation, CLIs."""
 
 from __future__ import annotations
 
@@ -10,8 +10,9 @@ import pytest
 import yaml
 
 import supply_env
-from supply_env import Scenario, scenarios
-from supply_env.scenario_files import is_scenario_file, load_scenario, read_scenario_data, save_scenario
+from supply_env import Scenario
+from supply_env.problem import scenarios
+from supply_env.problem.scenario_files import is_scenario_file, load_scenario, read_scenario_data, save_scenario
 from tests.cases import GOOD
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "scenarios" / "two_sites.yaml"

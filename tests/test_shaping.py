@@ -91,7 +91,7 @@ def test_neighbourhood_reward_is_minus_log_of_the_neighbourhood_cost():
 
 
 def test_difference_reward_is_the_team_cost_against_robot_i_standing_still():
-    from supply_env.coverage import evaluate
+    from supply_env.maths.coverage import evaluate
 
     eps = 1e-5
     env = make_parallel_env("paper1", 4, "difference", {"tau": 32.0}, "log_delta", eps)

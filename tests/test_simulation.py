@@ -5,16 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from supply_env import Scenario, scenarios
-from supply_env.controllers import LloydController, QPController, RandomController, StationaryController
-from supply_env.coverage import evaluate
-from supply_env.simulation import (
+from supply_env import Scenario
+from supply_env.control.controllers import LloydController, QPController, RandomController, StationaryController
+from supply_env.control.simulation import (
     BOUNDARY_MARGIN,
     Unicycle,
     project_to_region,
     simulate,
     step_positions,
 )
+from supply_env.maths.coverage import evaluate
+from supply_env.problem import scenarios
 
 TAU = 16.0
 

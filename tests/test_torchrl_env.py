@@ -11,7 +11,7 @@ import torch  # noqa: E402
 from torchrl.envs.utils import check_env_specs  # noqa: E402
 
 import supply_env  # noqa: E402
-from supply_env.torchrl_env import SupplyCoverageTorchRLEnv, torchrl_env  # noqa: E402
+from supply_env.envs.torchrl import SupplyCoverageTorchRLEnv, torchrl_env  # noqa: E402
 
 
 @pytest.mark.parametrize("scenario", ["paper1", "paper2"])

@@ -29,7 +29,7 @@ from supply_env.training.vec_env import (  # noqa: E402
     attach_active_mask,
 )
 
-HAS_SUPPLY_ENV = importlib.util.find_spec("supply_env.env") is not None
+HAS_SUPPLY_ENV = importlib.util.find_spec("supply_env.envs.parallel") is not None
 
 
 class ToyTeamEnv(ParallelEnv):
@@ -358,7 +358,7 @@ def test_imitation_data_and_evaluation_rows_are_the_same_with_both_rosters():
     from supply_env.training.evaluate import run_episode
     from supply_env.training.imitation import collect
 
-    from supply_env.policies import LloydPolicy
+    from supply_env.policies.scripted import LloydPolicy
 
     data, rows = {}, {}
     for roster in ("fixed", "variable"):
@@ -592,7 +592,7 @@ def test_learning_curves_plot_from_a_run_folder(tmp_path):
     assert out.stat().st_size > 10_000
 
 
-@pytest.mark.skipif(not HAS_SUPPLY_ENV, reason="supply_env.env not available")
+@pytest.mark.skipif(not HAS_SUPPLY_ENV, reason="supply_env.envs.parallel not available")
 def test_paper1_smoke_with_dagger_warm_start_reload_and_evaluate(tmp_path):
     """The real env end to end: DAgger warm start from Lloyd, a PPO update on padded teams,
     reload, and one evaluation episode against the QP controller on the same scenario."""

@@ -1,7 +1,7 @@
 """Numpy and compiled twins agree: each formula that exists twice is pinned here.
 
-`supply_env.coverage` uses numpy versions of three pieces of maths to prune and split large
-arenas, and the compiled loops of `supply_env._kernels` use their own copies at every
+`supply_env.maths.coverage` uses numpy versions of three pieces of maths to prune and split large
+arenas, and the compiled loops of `supply_env.maths._compiled.kernels` use their own copies at every
 quadrature point:
 
 * the log-density of eqs. (6)-(8), `density.log_density` vs `_kernels._kernel_block`
@@ -22,7 +22,8 @@ import numpy as np
 import pytest
 from scipy.special import softmax
 
-from supply_env import _kernels, density, quadrature
+from supply_env.maths import density, quadrature
+from supply_env.maths._compiled import kernels as _kernels
 
 EPS = np.finfo(np.float64).eps
 DRAWS = 60

@@ -11,9 +11,9 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import supply_env
-from supply_env import scenarios
-from supply_env.env import SupplyCoverageParallelEnv
-from supply_env.vector import SupplyCoverageVectorEnv
+from supply_env.envs.parallel import SupplyCoverageParallelEnv
+from supply_env.envs.vector import SupplyCoverageVectorEnv
+from supply_env.problem import scenarios
 
 
 def _rows(mapping, agents):
@@ -110,7 +110,7 @@ def test_seed_sequence_and_reproducibility():
 
 
 def test_factory_is_the_same_from_the_package_and_its_module():
-    from supply_env.vector import vector_env
+    from supply_env.envs.vector import vector_env
 
     assert supply_env.vector_env is vector_env
     assert isinstance(vector_env(scenario="paper2", num_envs=2), SupplyCoverageVectorEnv)

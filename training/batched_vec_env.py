@@ -37,7 +37,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from supply_env.vector import SupplyCoverageVectorEnv, vector_env
+from supply_env.envs.vector import SupplyCoverageVectorEnv, vector_env
 
 from .config import OBS_FEATURES, TRAINING_REWARDS, ConfigError
 from .envs import batched_unsupported, vector_kwargs

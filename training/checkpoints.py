@@ -1,7 +1,7 @@
 """Resumable training checkpoints and logs that a resumed run appends to.
 
 A checkpoint ``<run>/checkpoints/ppo_<t>`` is five files, each written atomically
-(`supply_env.files`):
+(`supply_env.utils.files`):
 
 * ``.zip`` -- SB3's ``PPO.save``: policy and value weights, the Adam state, the timestep
   count, the learning-rate and clip schedules, the last observation and episode starts,
@@ -43,7 +43,7 @@ import cloudpickle
 import numpy as np
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat, make_output_format
 
-from supply_env.files import atomic_write_bytes, atomic_write_text, complete_lines, remove_temporaries
+from supply_env.utils.files import atomic_write_bytes, atomic_write_text, complete_lines, remove_temporaries
 
 from .config import ConfigError
 from .runs import LOG_FILES, csv_rows, truncate_csv

@@ -11,7 +11,7 @@ exact command line (``command.txt``), so a run can be regenerated. Hyperparamete
 YAML scalars and lists only, never ``eval``. Every value is type-checked and range-checked;
 an error names the field and the offending value.
 
-Command-line flags are the dataclass fields, parsed by tyro (`supply_env.flags`):
+Command-line flags are the dataclass fields, parsed by tyro (`supply_env.utils.flags`):
 ``--total-timesteps 1000`` or ``--total_timesteps 1000``, and ``--help`` shows the docstring
 written under each field with the value it takes. YAML values are read by the same parser.
 """
@@ -31,9 +31,9 @@ from typing import Annotated, Any
 import numpy as np
 import yaml
 
-from supply_env.flags import ConfigError, Flag, JsonDict, optional_value
-from supply_env.flags import parse as parse_flags
-from supply_env.scenario_files import is_scenario_file, load_scenario
+from supply_env.problem.scenario_files import is_scenario_file, load_scenario
+from supply_env.utils.flags import ConfigError, Flag, JsonDict, optional_value
+from supply_env.utils.flags import parse as parse_flags
 
 SUPPLY_SCENARIOS = ("paper1", "paper2", "hardware1", "hardware2")
 """Named scenarios of ``supply_env.parallel_env``."""
@@ -66,7 +66,7 @@ VEC_ENVS = ("auto", "batched", "loop")
 
 TRAINING_BACKENDS = ("sb3", "rllib")
 """Training libraries of ``supply-env train --backend`` (not the QP solvers of
-`supply_env.controllers.BACKENDS`)."""
+`supply_env.control.controllers.BACKENDS`)."""
 
 ACTIVATIONS = ("tanh", "relu", "elu")
 """Names of the hidden-layer activations (mapped to ``torch.nn`` classes in ``train.py``)."""

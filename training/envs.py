@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
 
-from supply_env.vector import VECTOR_ENV_KWARGS
+from supply_env.envs.vector import VECTOR_ENV_KWARGS
 
 from .config import (
     OBS_FEATURES,

@@ -13,7 +13,7 @@ Policies (any list, in any order):
 * an RLlib run folder of ``supply-env train --backend rllib`` (its final checkpoint) or one of
   its ``checkpoints/rllib_<t>`` folders, labelled ``rllib:<run folder>`` (``rllib_policy.py``);
 * ``qp`` / ``qp-hidden`` -- the paper's QP controller with known / hidden capacities;
-* ``lloyd``, ``stationary``, ``random`` -- the scripted baselines of ``supply_env.policies``.
+* ``lloyd``, ``stationary``, ``random`` -- the scripted baselines of ``supply_env.policies.scripted``.
 
 Episode ``e`` of every policy is reset with ``seed + e``, so all policies face the same drawn
 scenarios (the initial cost J of each episode is checked to agree across policies). The
@@ -54,8 +54,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from supply_env.batch_coverage import use_torch_friendly_threading
-from supply_env.files import atomic_path, atomic_write_text, complete_lines, remove_temporaries, remove_tree
+from supply_env.maths.threads import use_torch_friendly_threading
+from supply_env.utils.files import atomic_path, atomic_write_text, complete_lines, remove_temporaries, remove_tree
 
 from .config import (
     OBS_FEATURES,
@@ -168,7 +168,7 @@ class ModelPolicy:
 
 
 class _SampledRandomPolicy:
-    """Uniform random actions from a seeded generator (for envs without supply_env.policies)."""
+    """Uniform random actions from a seeded generator (for envs without supply_env.policies.scripted)."""
 
     def __init__(self, env: Any, seed: int):
         self.env = env
@@ -187,12 +187,12 @@ class _SampledRandomPolicy:
 
 def make_scripted(name: str, env: Any, scenario: str, seed: int, tau: float | None = None) -> Any:
     """A scripted policy (callable obs-dict -> action-dict) bound to ``env``; ``tau`` is the
-    controllers' quadrature accuracy (None: ``supply_env.coverage.evaluate``'s default)."""
+    controllers' quadrature accuracy (None: ``supply_env.maths.coverage.evaluate``'s default)."""
     if not is_supply_scenario(scenario):
         if name == "random":
             return _SampledRandomPolicy(env, seed)
         raise ConfigError(f"EvalConfig.policies: {name!r} is only available for {SUPPLY_SCENARIOS}, not {scenario!r}")
-    from supply_env import policies
+    from supply_env.policies import scripted as policies
 
     if name == "qp":
         return policies.QPPolicy(env, hidden_capacity=False, tau=tau)
@@ -414,18 +414,18 @@ def run_episode(env: Any, policy: Any, seed: int) -> dict[str, Any]:
 
 def scripted_batched_policy(name: str, venv: Any, tau: float | None) -> Any:
     """The batched version of `make_scripted`'s policy ``name`` bound to ``venv``."""
-    from supply_env import batch_policies
+    from supply_env.policies import scripted as policies
 
     if name == "qp":
-        return batch_policies.BatchedQPPolicy(venv, hidden_capacity=False, tau=tau)
+        return policies.BatchedQPPolicy(venv, hidden_capacity=False, tau=tau)
     if name == "qp-hidden":
-        return batch_policies.BatchedQPPolicy(venv, hidden_capacity=True, tau=tau)
+        return policies.BatchedQPPolicy(venv, hidden_capacity=True, tau=tau)
     if name == "lloyd":
-        return batch_policies.BatchedLloydPolicy(venv, tau=tau)
+        return policies.BatchedLloydPolicy(venv, tau=tau)
     if name == "stationary":
-        return batch_policies.BatchedStationaryPolicy(venv)
+        return policies.BatchedStationaryPolicy(venv)
     if name == "random":
-        return batch_policies.BatchedRandomPolicy(venv, seeds=[0] * venv.num_envs)
+        return policies.BatchedRandomPolicy(venv, seeds=[0] * venv.num_envs)
     raise ValueError(f"no batched policy {name!r}")
 
 

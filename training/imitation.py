@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from supply_env.files import atomic_write_text
+from supply_env.utils.files import atomic_write_text
 
 TEACHERS = ("lloyd", "qp")
 """Scripted teachers available for the warm start."""

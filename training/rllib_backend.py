@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from supply_env.files import atomic_path, atomic_write_text, remove_tree
+from supply_env.utils.files import atomic_path, atomic_write_text, remove_tree
 
 from .config import ConfigError, TrainConfig
 from .curves import plot_learning_curves

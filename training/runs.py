@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from supply_env.files import atomic_write_text, complete_lines, remove_tree
+from supply_env.utils.files import atomic_write_text, complete_lines, remove_tree
 
 from .config import ConfigError, TrainConfig, to_dict
 

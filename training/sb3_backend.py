@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from supply_env.files import atomic_path, remove_tree
+from supply_env.utils.files import atomic_path, remove_tree
 
 from .config import ConfigError, TrainConfig
 from .curves import plot_learning_curves
@@ -326,7 +326,7 @@ def make_vec_env(cfg: TrainConfig) -> Any:
     """The SB3 VecEnv of `vec_env_kind`: `training.batched_vec_env.BatchedVecEnv` (all copies
     in one `supply_env.vector_env`) or `training.vec_env.ParallelEnvVecEnv` (a loop over
     ParallelEnvs); both give the same transitions."""
-    from supply_env.batch_coverage import use_torch_friendly_threading
+    from supply_env.maths.threads import use_torch_friendly_threading
 
     from .batched_vec_env import make_batched_vec_env
     from .envs import env_arguments, env_factories

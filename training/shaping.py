@@ -6,7 +6,7 @@ with its own cost a robot profits from pushing its cell's mass onto its neighbou
 *direction* -- the observation holds each cell's centroid and log-mass separately, so the
 mass-weighted direction that lowers the robot's cost is a nonlinear function of it.
 
-Costs (eq. 9, J_i^j = 1/2 m_i^j |p_i - c_i^j|^2; arrays ``[j, i]`` as `supply_env.coverage.Coverage`):
+Costs (eq. 9, J_i^j = 1/2 m_i^j |p_i - c_i^j|^2; arrays ``[j, i]`` as `supply_env.maths.coverage.Coverage`):
 
 * ``neighbourhood_cost``: robot i's own cost plus that of its Voronoi neighbours in each of
   its partitions. Mass pushed onto a neighbour stays in the sum, so shedding does not pay.
@@ -51,7 +51,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo.utils import BaseParallelWrapper
 
-from supply_env.batch_coverage import ScenarioBatch, evaluate_batch
+from supply_env.maths.coverage import ScenarioBatch, evaluate_batch
 
 from .config import OBS_FEATURES  # values of obs_features: the env's layout, or CentroidFeature appended
 
@@ -358,7 +358,7 @@ class ShapingFields:
 
 def shaping_vector_env(fields: tuple[str, ...] = (), **env_kwargs: Any) -> Any:
     """A `supply_env.vector_env` (``env_kwargs``) whose ``info`` holds the `ShapingFields` ``fields``."""
-    from supply_env.vector import vector_env
+    from supply_env.envs.vector import vector_env
 
     venv = vector_env(**env_kwargs)
     venv.info_hook = ShapingFields(fields)

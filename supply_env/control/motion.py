@@ -1,0 +1,147 @@
+"""Single-integrator motion inside a convex region (eq. 4): the step every simulator and env takes.
+
+Pure functions on arrays, below the controllers and the environments: `supply_env.simulate` and
+the environments move robots with `step_positions` (one scenario) or `step_positions_batch`
+(every copy of a batch, the same step), and the collision-avoidance layer keeps its steps
+inside the same inset region (`BOUNDARY_MARGIN`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from supply_env.problem.scenario import Scenario
+
+__all__ = [
+    "BOUNDARY_MARGIN",
+    "keep_inside",
+    "keep_inside_batch",
+    "project_to_region",
+    "step_positions",
+    "step_positions_batch",
+]
+
+
+#: Robots are kept this far inside the region (relative to its diameter) when a step is
+#: projected back, so no robot sits exactly on the boundary, where its cell's edges along the
+#: wall degenerate (docs/maths.md §4, §9).
+BOUNDARY_MARGIN = 1e-6
+
+
+def _inset_polygon(region: np.ndarray, margin: float) -> np.ndarray:
+    """Vertices of the CCW convex ``region`` with every edge moved inwards by ``margin``."""
+    edges = np.roll(region, -1, axis=0) - region
+    inward = np.stack([-edges[:, 1], edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1)[:, None]
+    # Vertex k moves to the intersection of shifted edges k-1 and k: the offset d with
+    # d . n_{k-1} = d . n_k = margin is margin (n_{k-1} + n_k) / (1 + n_{k-1} . n_k). Unlike
+    # intersecting the two lines, this stays exact when the edges are parallel (a vertex in
+    # the middle of a straight side, which made the line intersection 0/0 = NaN).
+    prev = np.roll(inward, 1, axis=0)
+    cos_turn = np.einsum("vk,vk->v", prev, inward)  # > -1 for a convex polygon
+    return region + margin * (prev + inward) / (1.0 + cos_turn)[:, None]
+
+
+def project_to_region(region: np.ndarray, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """Euclidean projection of (P, 2) points onto a CCW convex polygon shrunk by ``margin``.
+
+    Points already inside are returned unchanged (bit for bit); the others move to the
+    closest point of the (shrunk) polygon's boundary.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    poly = _inset_polygon(region, margin) if margin > 0 else np.asarray(region, dtype=np.float64)
+    starts = poly
+    edges = np.roll(poly, -1, axis=0) - poly
+    # inside test: left of (or on) every edge of the CCW polygon
+    rel = points[:, None, :] - starts[None]  # (P, V, 2)
+    cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
+    inside = np.all(cross >= 0.0, axis=1)
+    if np.all(inside):
+        return points.copy()
+    # closest point on each edge segment, then the nearest of them
+    t = np.clip(np.einsum("pvk,vk->pv", rel, edges) / np.einsum("vk,vk->v", edges, edges), 0.0, 1.0)
+    closest = starts[None] + t[..., None] * edges[None]
+    dist = np.einsum("pvk,pvk->pv", closest - points[:, None], closest - points[:, None])
+    nearest = closest[np.arange(len(points)), np.argmin(dist, axis=1)]
+    return np.where(inside[:, None], points, nearest)
+
+
+def step_positions(scenario: Scenario, positions, velocities) -> np.ndarray:
+    """One single-integrator step (eq. 4): ``p + dt u``, kept inside the region.
+
+    A robot whose new point ``p + dt u`` is not strictly inside the region is projected onto
+    the region shrunk by ``BOUNDARY_MARGIN * diameter`` (the closest admissible point, so it
+    slides along the wall instead of stopping). All other robots move exactly to ``p + dt u``. `simulate` uses this function; an
+    environment that wants to reproduce `simulate` bit for bit should too, and should feed
+    ``(new - old) / scenario.dt`` back as the previous velocities.
+
+    Args:
+        scenario: supplies the region and ``dt``.
+        positions: (N, 2) current positions.
+        velocities: (N, 2) commanded velocities.
+
+    Returns:
+        (N, 2) new positions.
+    """
+    n = scenario.num_robots
+    positions = np.asarray(positions, dtype=np.float64)
+    velocities = np.asarray(velocities, dtype=np.float64)
+    for name, value in (("positions", positions), ("velocities", velocities)):
+        if value.shape != (n, 2):
+            raise ValueError(f"{name} must have shape ({n}, 2), got {value.shape}")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"{name} must be finite, got {value!r}")
+    return keep_inside(scenario, positions + scenario.dt * velocities)
+
+
+def step_positions_batch(
+    regions: Sequence[Scenario], positions: np.ndarray, velocities: np.ndarray, dt: np.ndarray, present: np.ndarray
+) -> np.ndarray:
+    """`step_positions` of every copy: ``p + dt u`` (E, N, 2), kept inside copy e's region.
+
+    Args:
+        regions: per copy, a scenario with its region (`keep_inside_batch`).
+        positions, velocities: (E, N, 2); rows of absent slots are ignored.
+        dt: (E,) step of each copy.
+        present: (E, N) bool, slot i of copy e holds a robot.
+
+    Returns:
+        (E, N, 2) new positions, absent slots 0; copy e's present rows are `step_positions` of
+        its scenario, bit for bit (the same arithmetic, point by point).
+    """
+    return keep_inside_batch(regions, positions + dt[:, None, None] * velocities, present)
+
+
+def keep_inside_batch(regions: Sequence[Scenario], proposed: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """`keep_inside` of every copy's present points (E, N, 2); absent slots 0.
+
+    ``regions[e]`` supplies copy e's region; `keep_inside` treats each point on its own, so
+    copies given the same `Scenario` object share one call (pass one object per distinct
+    region to make that one call per region).
+    """
+    moved = proposed.copy()
+    moved[~present] = 0.0
+    keys = np.array([id(sc) for sc in regions])
+    for first in np.unique(keys, return_index=True)[1]:
+        rows = present & (keys == keys[first])[:, None]
+        moved[rows] = keep_inside(regions[first], proposed[rows])
+    return moved
+
+
+def keep_inside(scenario: Scenario, proposed: np.ndarray) -> np.ndarray:
+    """``proposed`` (N, 2) with every point not strictly inside moved onto the inset region."""
+    margin = BOUNDARY_MARGIN * scenario.diameter
+    outside = ~_strictly_inside(scenario.region, proposed)
+    if not np.any(outside):
+        return proposed
+    moved = proposed.copy()
+    moved[outside] = project_to_region(scenario.region, proposed[outside], margin)
+    return moved
+
+
+def _strictly_inside(region: np.ndarray, points: np.ndarray) -> np.ndarray:
+    edges = np.roll(region, -1, axis=0) - region
+    rel = points[:, None, :] - region[None]
+    cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
+    return np.all(cross > 0.0, axis=1)

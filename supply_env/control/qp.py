@@ -1,0 +1,177 @@
+"""The per-robot quadratic program of the QP controller, solved in closed form or with OSQP.
+
+``min |u|^2 (+ kappa delta)  s.t.  a^T u (+ delta) >= b`` with a Euclidean or box speed limit:
+the minimum-energy problem of eq. (10), optionally with the slack of eq. (12). Pure functions on
+arrays; `supply_env.control.controllers` builds ``a`` and ``b`` from the coverage and
+`supply_env.control.safety` adds collision-avoidance rows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+__all__ = ["SPEED_LIMITS", "limit_speed", "solve_halfspace_qp", "solve_halfspace_qp_osqp"]
+
+SPEED_LIMITS = ("euclidean", "box")
+
+
+def limit_speed(velocities: np.ndarray, v_max: float) -> np.ndarray:
+    """Scale each row of ``velocities`` (N, 2) down to Euclidean norm at most ``v_max``."""
+    speed = np.linalg.norm(velocities, axis=-1, keepdims=True)
+    scale = np.minimum(1.0, v_max / np.maximum(speed, np.finfo(float).tiny))
+    return velocities * scale
+
+
+# --------------------------------------------------------------------------------------------
+# The per-robot QP  min |u|^2 (+ kappa delta)  s.t.  a^T u (+ delta) >= b, speed limit
+# --------------------------------------------------------------------------------------------
+def solve_halfspace_qp(
+    a: np.ndarray,
+    b: np.ndarray,
+    v_max: float | np.ndarray,
+    *,
+    speed_limit: str = "euclidean",
+    slack_weight: float | np.ndarray | None = None,
+) -> np.ndarray:
+    """Closed-form solution of ``min |u|^2 (+ kappa delta)  s.t.  a^T u (+ delta) >= b``, batched.
+
+    Args:
+        a: (N, 2) constraint normals.
+        b: (N,) right-hand sides.
+        v_max: speed limit, a number or one per robot (N,) (robots of several copies).
+        speed_limit: ``"euclidean"`` (``|u|_2 <= v_max``) or ``"box"`` (``|u|_inf <= v_max``).
+        slack_weight: kappa of eq. (12) (``delta >= 0`` with cost ``kappa * delta``), a
+            number or one per robot (N,); None for the hard constraint of eq. (10).
+
+    Returns:
+        (N, 2) velocities. Per robot, with ``t = max(b, 0) / |a|^2`` (docs/maths.md §7):
+
+        * Euclidean: ``u = t a`` scaled to ``|u| <= v_max`` -- exact when ``t |a| <= v_max``,
+          otherwise the least-violation point of the (then infeasible) constraint.
+        * Box: ``u = clip(mu a, -v, v)`` with ``a^T u = b`` (solved exactly: in 2-D at most one
+          component saturates before the other); ``u = v sign(a)`` if ``v |a|_1 < b``.
+        * Slack (eq. 12): the multiplier is capped, ``t -> min(t, kappa / 2)``; with the box
+          limit ``mu -> min(mu, kappa / 2)``. Both are the exact minimisers.
+        * ``a = 0``: ``u = 0`` (the constraint is either void or infeasible).
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if speed_limit not in SPEED_LIMITS:
+        raise ValueError(f"speed_limit must be one of {SPEED_LIMITS}, got {speed_limit!r}")
+    # work with |a| and a / |a| rather than |a|^2: |a| spans ~1e-25 ... 1e53 on the paper's
+    # scenarios and the hardware arena, and |a|^2 would under/overflow long before |a| does
+    norm = np.hypot(a[:, 0], a[:, 1])
+    nonzero = norm > 0
+    demand = np.maximum(b, 0.0)
+    cap = np.inf if slack_weight is None else 0.5 * slack_weight
+    if speed_limit == "euclidean":
+        safe_norm = np.where(nonzero, norm, 1.0)
+        # speed along a: t |a| = max(b, 0) / |a|, capped by the slack (t <= kappa / 2) and v_max
+        speed = np.where(nonzero, demand / safe_norm, 0.0)
+        if slack_weight is not None:
+            speed = np.minimum(speed, cap * norm)
+        speed = np.minimum(speed, v_max)
+        # speed times the unit normal: (speed / |a|) * a overflows to inf (and inf * 0 = NaN)
+        # when |a| is subnormal, e.g. |a| ~ 1e-313 for a demand of 1e-320
+        return speed[:, None] * (a / safe_norm[:, None])
+    scale = np.where(nonzero, np.abs(a).max(axis=1), 1.0)  # the box problem is invariant under
+    cap = cap * scale if slack_weight is not None else np.inf
+    return _box_solution(a / scale[:, None], demand / scale, v_max, cap)  # a -> a / s
+
+
+def _box_solution(a: np.ndarray, demand: np.ndarray, v: float | np.ndarray, cap: np.ndarray | float) -> np.ndarray:
+    """Exact minimiser under the box limit: ``u = sign(a) min(mu |a|, v)`` componentwise.
+
+    ``g(mu) = sum_k |a_k| min(mu |a_k|, v)`` is piecewise linear and increasing; with
+    ``|a_big| >= |a_small|`` its first segment is ``mu |a|^2`` (nothing saturated) and its
+    second ``v |a_big| + mu a_small^2`` (the larger component saturated). The multiplier is
+    ``mu = g^{-1}(demand)`` (infinite when ``v |a|_1 < demand``), capped at ``cap`` (eq. 12).
+    """
+    # (the caller scales a to |a|_inf = 1, b and the cap with it, so nothing here overflows)
+    abs_a = np.abs(a)
+    a_big, a_small = abs_a.max(axis=1), abs_a.min(axis=1)
+    a_sq = a_big**2 + a_small**2
+    with np.errstate(divide="ignore", invalid="ignore"):  # a = 0 rows are zeroed below
+        mu_first = demand / a_sq
+        mu_second = (demand - v * a_big) / a_small**2
+        in_first = mu_first * a_big <= v
+    in_second = (a_small > 0) & (demand <= v * (a_big + a_small))
+    mu = np.where(in_first, mu_first, np.where(in_second, mu_second, np.inf))
+    mu = np.minimum(mu, cap)
+    with np.errstate(invalid="ignore"):
+        magnitude = np.minimum(mu[:, None] * abs_a, np.asarray(v)[..., None] if np.ndim(v) else v)
+    magnitude = np.where(abs_a > 0, magnitude, 0.0)  # inf * 0 and a = 0
+    return np.sign(a) * magnitude
+
+
+def solve_halfspace_qp_osqp(
+    a: np.ndarray,
+    b: np.ndarray,
+    v_max: float,
+    *,
+    speed_limit: str = "euclidean",
+    slack_weight: float | np.ndarray | None = None,
+    eps: float = 1e-10,
+) -> np.ndarray:
+    """The same QP as `solve_halfspace_qp`, solved robot by robot with OSQP.
+
+    The box limit is a set of linear constraints of the QP. The Euclidean limit is not linear;
+    as in the closed form it is applied after solving (``u`` scaled down to ``v_max``), which is
+    exact whenever the speed-limited problem is feasible. An infeasible box problem (OSQP
+    reports primal infeasibility) falls back to the least-violation answer ``v sign(a)``.
+
+    OSQP works on a normalised problem -- speeds in units of ``v_max`` (``u = v_max w``), the
+    constraint divided by ``|a|`` -- so its tolerance ``eps`` is relative to the speed limit;
+    polishing then recovers the exact active set.
+    """
+    if speed_limit not in SPEED_LIMITS:
+        raise ValueError(f"speed_limit must be one of {SPEED_LIMITS}, got {speed_limit!r}")
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    out = np.zeros_like(a)
+    # one kappa per robot allowed (the controller scales it with log-space rows)
+    kappa = None if slack_weight is None else np.broadcast_to(np.asarray(slack_weight, dtype=np.float64), (len(a),))
+    settings = dict(verbose=False, eps_abs=eps, eps_rel=eps, polishing=True, max_iter=200_000)
+    n_var = 2 if slack_weight is None else 3  # (w, [delta])
+    for i in range(len(a)):
+        norm = float(np.linalg.norm(a[i]))
+        if norm == 0.0:
+            continue  # the convention of the closed form: u = 0
+        # a^T u + delta >= b  ->  a_hat^T w + delta' >= b / (|a| v_max), delta = |a| v_max delta'
+        rows = [np.r_[a[i] / norm, [1.0] * (n_var - 2)]]
+        lower, upper = [b[i] / (norm * v_max)], [np.inf]
+        q = np.zeros(n_var)
+        if kappa is not None:
+            rows.append(np.array([0.0, 0.0, 1.0]))
+            lower.append(0.0)
+            upper.append(np.inf)
+            # kappa delta = kappa |a| v_max delta', and the objective is divided by v_max^2
+            q[2] = kappa[i] * norm / v_max
+        if speed_limit == "box":
+            for k in range(2):
+                row = np.zeros(n_var)
+                row[k] = 1.0
+                rows.append(row)
+                lower.append(-1.0)
+                upper.append(1.0)
+        solver = osqp.OSQP()
+        solver.setup(
+            sp.csc_matrix(np.diag([2.0, 2.0, 0.0][:n_var])),
+            q,
+            sp.csc_matrix(np.array(rows)),
+            np.array(lower),
+            np.array(upper),
+            **settings,
+        )
+        result = solver.solve(raise_error=False)
+        if result.info.status_val == 1:  # solved
+            out[i] = v_max * result.x[:2]
+        elif speed_limit == "box" and result.info.status_val in (3, 4):  # primal infeasible
+            out[i] = v_max * np.sign(a[i])  # least violation
+        else:
+            raise RuntimeError(f"OSQP failed for robot {i}: {result.info.status}")
+    if speed_limit == "euclidean":
+        out = limit_speed(out, v_max)
+    return out

@@ -1,0 +1,194 @@
+"""The environment's settings, validated once: what the engine and its views share.
+
+`EnvSettings` turns the keyword arguments of `supply_env.envs.parallel.SupplyCoverageParallelEnv` and
+`supply_env.envs.vector.SupplyCoverageVectorEnv` (the episode source, padding, reward, quadrature
+accuracy, delivery) into checked values and the fixed-roster layouts. Both classes build one
+and read it; neither reads the other's internals.
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from supply_env.control.delivery import Delivery, as_delivery
+from supply_env.envs.layouts import FLOAT32_MAX, ObservationLayout, StateLayout
+from supply_env.envs.rewards import REWARD_TRANSFORMS
+from supply_env.maths.coverage import TIME_MODES
+from supply_env.problem.scenario import Scenario
+from supply_env.problem.sources import ScenarioSource, resolve_source
+from supply_env.utils.validation import (
+    is_number,
+    one_of,
+    optional_nonnegative_number,
+    optional_positive_number,
+    positive_int,
+)
+
+__all__ = [
+    "EnvSettings",
+    "DEFAULT_TAU",
+    "DEFAULT_NUM_NEIGHBOURS",
+    "RESET_OPTIONS",
+    "check_reset_options",
+    "reset_scenario",
+    "parse_reward",
+]
+
+#: Quadrature accuracy the environment uses by default (``evaluate``'s ``tau``; larger is
+#: coarser and faster). Coarser than `supply_env.maths.quadrature.DEFAULT_TAU` (12): the QP
+#: controller's velocities stay within 1e-5 v_max of a tight evaluation along the paper's
+#: trajectories and every robot's cost within 1e-4 relative (docs/accuracy.md;
+#: ``tests/test_env.py::test_default_tau_reward_accuracy``).
+DEFAULT_TAU = 24.0
+
+#: Nearest robots in each observation by default: the mean number of Voronoi neighbours of a
+#: planar point set is 6, so this covers a typical cell's neighbourhood.
+DEFAULT_NUM_NEIGHBOURS = 6
+
+#: Keys of ``reset(options=...)`` the environment reads.
+RESET_OPTIONS = ("scenario",)
+
+
+def check_reset_options(others: Mapping[str, Any]) -> None:
+    """Reject near-misses of a supported reset option (typos); other keys belong to other layers."""
+    for key in others:
+        if isinstance(key, str):
+            close = difflib.get_close_matches(key.lower(), RESET_OPTIONS, n=1, cutoff=0.75)
+            if close:
+                raise ValueError(
+                    f"reset() got options key {key!r}; did you mean {close[0]!r}? supported: {RESET_OPTIONS}"
+                )
+
+
+def reset_scenario(options: Mapping[str, Any] | None) -> Scenario | None:
+    """The ``options["scenario"]`` of a reset (None without), the other keys checked for typos."""
+    options = dict(options) if options else {}
+    scenario = options.pop("scenario", None)
+    check_reset_options(options)
+    if scenario is not None and not isinstance(scenario, Scenario):
+        raise TypeError(f"options['scenario'] must be a Scenario, got {type(scenario).__name__}")
+    return scenario
+
+
+def parse_reward(reward: Any) -> float:
+    """The weight of the individual cost in the reward (MPE's local_ratio)."""
+    if isinstance(reward, str):
+        if reward == "individual":
+            return 1.0
+        if reward == "team":
+            return 0.0
+        raise ValueError(f"reward must be 'individual', 'team' or a float in [0, 1], got {reward!r}")
+    if not is_number(reward):
+        raise TypeError(f"reward must be 'individual', 'team' or a float in [0, 1], got {reward!r}")
+    if not 0.0 <= float(reward) <= 1.0:
+        raise ValueError(f"reward as a blend weight must lie in [0, 1], got {reward!r}")
+    return float(reward)
+
+
+@dataclass(frozen=True, eq=False)
+class EnvSettings:
+    """Validated environment arguments (see `supply_env.envs.parallel.SupplyCoverageParallelEnv`).
+
+    ``local_ratio`` is the individual cost's weight in the reward; ``observation_layout`` is
+    the fixed roster's (with the presence flag).
+    """
+
+    source: ScenarioSource
+    max_cycles: int | None
+    reward: str | float
+    local_ratio: float
+    reward_transform: str
+    num_neighbours: int
+    tau: float | None
+    time_mode: str
+    terminate_below_cost: float | None
+    delivery: Delivery | None
+    max_robots: int
+    max_demands: int
+    observation_layout: ObservationLayout
+    state_layout: StateLayout
+
+    @classmethod
+    def create(
+        cls,
+        *,
+        scenario: str | Scenario | Callable[[np.random.Generator], Scenario] = "paper1",
+        max_cycles: int | None = 500,
+        reward: str | float = "individual",
+        reward_transform: str = "none",
+        num_neighbours: int = DEFAULT_NUM_NEIGHBOURS,
+        tau: float | None = DEFAULT_TAU,
+        time_mode: str = "paper",
+        terminate_below_cost: float | None = None,
+        max_robots: int | None = None,
+        max_demands: int | None = None,
+        delivery: Delivery | Mapping | bool | None = None,
+    ) -> EnvSettings:
+        """Check every argument (a one-line error naming it) and derive the layouts."""
+        source = resolve_source(scenario)
+        max_cycles = positive_int("max_cycles", max_cycles, allow_none=True)
+        local_ratio = parse_reward(reward)
+        reward_transform = one_of("reward_transform", reward_transform, REWARD_TRANSFORMS)
+        num_neighbours = positive_int("num_neighbours", num_neighbours, minimum=0)
+        tau = optional_positive_number("tau", tau)
+        time_mode = one_of("time_mode", time_mode, TIME_MODES)
+        terminate_below_cost = optional_nonnegative_number("terminate_below_cost", terminate_below_cost)
+        parsed_delivery = as_delivery(delivery)
+        robots = positive_int("max_robots", max_robots, allow_none=True) or source.max_robots
+        demands = positive_int("max_demands", max_demands, allow_none=True) or source.max_demands
+        if robots < source.max_robots:
+            raise ValueError(f"max_robots must be >= {source.max_robots} (the scenario's largest team), got {robots}")
+        if demands < source.max_demands:
+            raise ValueError(f"max_demands must be >= {source.max_demands} (the scenario's largest M), got {demands}")
+        assert num_neighbours is not None  # (not allow_none)
+        return cls(
+            source=source,
+            max_cycles=max_cycles,
+            reward=reward,
+            local_ratio=local_ratio,
+            reward_transform=reward_transform,
+            num_neighbours=num_neighbours,
+            tau=tau,
+            time_mode=time_mode,
+            terminate_below_cost=terminate_below_cost,
+            delivery=parsed_delivery,
+            max_robots=robots,
+            max_demands=demands,
+            observation_layout=ObservationLayout(source.num_resources, demands, num_neighbours, presence=True),
+            state_layout=StateLayout(source.num_resources, robots, demands),
+        )
+
+    def check_fits(self, scenario: Scenario) -> None:
+        """Raise ``ValueError`` if ``scenario`` does not fit the padding and the spaces."""
+        lay = self.observation_layout
+        if scenario.num_robots > self.max_robots:
+            raise ValueError(
+                f"scenario has {scenario.num_robots} robots but the env is padded for {self.max_robots}; pass max_robots"
+            )
+        if scenario.num_demands > lay.num_demand_slots:
+            raise ValueError(
+                f"scenario has {scenario.num_demands} demands but the env is padded for {lay.num_demand_slots}; pass max_demands"
+            )
+        if scenario.num_resources != lay.num_resources:
+            raise ValueError(
+                f"scenario has {scenario.num_resources} resource types but the env's spaces were built for {lay.num_resources}"
+            )
+        for name in ("supplies", "demands"):  # observed raw, as float32: beyond its range they read inf
+            largest = float(np.max(getattr(scenario, name)))
+            if largest > FLOAT32_MAX:
+                raise ValueError(
+                    f"scenario {name} reach {largest!r}, beyond float32's range ({FLOAT32_MAX:.3g}) of the observations"
+                )
+
+    def draw(self, rng: np.random.Generator) -> Scenario:
+        """The next episode's scenario from the source, checked to fit."""
+        scenario = self.source.draw(rng)
+        if not isinstance(scenario, Scenario):
+            raise TypeError(f"scenario callable must return a Scenario, got {type(scenario).__name__}")
+        self.check_fits(scenario)
+        return scenario

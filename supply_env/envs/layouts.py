@@ -1,0 +1,493 @@
+"""Observation and state vectors: where each quantity sits, and the pure functions that build them.
+
+A robot's observation (`ObservationLayout`) has three blocks -- the robot itself, one slot per
+demand, one slot per nearest robot -- and, with a fixed roster, one trailing presence entry. The
+global state (`StateLayout`) has a block per possible robot, per demand slot and per
+(demand, robot) cell. `build_observations_batch` and `build_state_batch` fill them for E copies
+from the copies' scenarios (`EpisodeArrays`), the robot positions and velocities and the step's
+coverage arrays; the environment's engine (`supply_env.envs.vector`) is a thin wrapper around them. Offsets inside a block are the module constants, so that policies never use magic indices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from supply_env.problem.scenario import Scenario
+
+__all__ = [
+    "ObservationLayout",
+    "StateLayout",
+    "Frame",
+    "EpisodeArrays",
+    "build_observations_batch",
+    "build_state_batch",
+    "LOG10_RANGE",
+    "FLOAT32_MAX",
+]
+
+#: Bound of the log-scale observations (log10 of cell mass and cost). It covers every positive
+#: float64 (1e-323 ... 1e308): the hardware arena's costs reach 1e52, and a member's empty cell
+#: (mass exactly 0) reads as log10 of the smallest float64, about -323.3. Non-members read 0.
+#: The entries come from `Coverage.log_mass` / ``log_cost`` where the plain value is not a
+#: float64 (large arenas); beyond 1e+-330 they saturate at +-LOG10_RANGE (e.g. a 20 m square
+#: with sigma 0.12 reaches 1e2500: the exact value is in ``Coverage.log_mass``).
+LOG10_RANGE = 330.0
+
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+_SMALLEST = float(np.finfo(np.float64).smallest_subnormal)
+_TINY = float(np.finfo(np.float64).tiny)  # smallest normal float64, 2.2e-308
+
+# --- observation layout (offsets inside each block; K-sized fields come last) -------------
+#: Own block: normalised position (x, y).
+OBS_POSITION = slice(0, 2)
+#: Own block: last velocity as a fraction of v_max (x, y).
+OBS_VELOCITY = slice(2, 4)
+#: Own block: first of the K own supplies.
+OBS_SUPPLIES_START = 4
+#: Demand slot: 1 if the slot holds a demand of this episode, 0 for padding.
+DEMAND_PRESENT = 0
+#: Demand slot: 1 if the robot is in this demand's partition (eq. 5).
+DEMAND_MEMBER = 1
+#: Demand slot: demand location minus own position, normalised (x, y).
+DEMAND_RELATIVE_LOCATION = slice(2, 4)
+#: Demand slot: own cell's centroid minus own position, normalised (0 if not a member).
+DEMAND_RELATIVE_CENTROID = slice(4, 6)
+#: Demand slot: log10 of own cell mass m_i^j (0 if not a member).
+DEMAND_LOG_MASS = 6
+#: Demand slot: log10 of own cost J_i^j (0 if not a member).
+DEMAND_LOG_COST = 7
+#: Demand slot: number of Voronoi neighbours of own cell in this partition.
+DEMAND_NEIGHBOUR_COUNT = 8
+#: Demand slot: first of the K demanded quantities d[j, :].
+DEMAND_QUANTITIES_START = 9
+#: Neighbour slot: 1 if the slot holds a robot, 0 for padding.
+NEIGHBOUR_PRESENT = 0
+#: Neighbour slot: that robot's position minus own position, normalised (x, y).
+NEIGHBOUR_RELATIVE_POSITION = slice(1, 3)
+#: Neighbour slot: first of that robot's K supplies.
+NEIGHBOUR_SUPPLIES_START = 3
+
+# --- state layout -------------------------------------------------------------------------
+#: Robot block: 1 if the robot takes part in this episode.
+ROBOT_PRESENT = 0
+#: Robot block: normalised position.
+ROBOT_POSITION = slice(1, 3)
+#: Robot block: last velocity as a fraction of v_max.
+ROBOT_VELOCITY = slice(3, 5)
+#: Robot block: first of the K supplies.
+ROBOT_SUPPLIES_START = 5
+#: Demand block (state): 1 if present.
+STATE_DEMAND_PRESENT = 0
+#: Demand block (state): normalised location.
+STATE_DEMAND_LOCATION = slice(1, 3)
+#: Demand block (state): first of the K demanded quantities.
+STATE_DEMAND_QUANTITIES_START = 3
+#: Cell block (one per demand j and robot i): 1 if robot i is in partition j.
+CELL_MEMBER = 0
+#: Cell block: centroid minus robot position, normalised.
+CELL_RELATIVE_CENTROID = slice(1, 3)
+#: Cell block: log10 mass.
+CELL_LOG_MASS = 3
+#: Cell block: log10 cost.
+CELL_LOG_COST = 4
+_CELL_SIZE = 5
+
+
+def _log10(x: np.ndarray, member: np.ndarray, log_x: np.ndarray | None = None) -> np.ndarray:
+    """log10 of a member's value (0 maps to about -323.3), 0 for non-members, clipped to +-R.
+
+    ``log_x`` (natural log, `Coverage.log_mass` / ``log_cost``) is used where ``x`` is not a
+    normal float64 but its log is finite: x = inf past 1.8e308, 0 or subnormal below 2.2e-308
+    (large arenas). Elsewhere ``log10(x)`` itself, bit for bit as before the log fields.
+    """
+    with np.errstate(divide="ignore"):
+        logs = np.log10(np.maximum(x, _SMALLEST))
+    if log_x is not None:
+        outside = np.isfinite(log_x) & ~((x >= _TINY) & (x < np.inf))
+        logs = np.where(outside, log_x / np.log(10.0), logs)
+    return np.where(member, np.clip(logs, -LOG10_RANGE, LOG10_RANGE), 0.0)
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Where each quantity sits in a robot's observation vector.
+
+    Three blocks, one after the other: the robot itself (``4 + K`` entries), one slot per
+    demand (``num_demand_slots`` slots of ``9 + K``), one slot per nearest robot
+    (``num_neighbours`` slots of ``3 + K``). With ``presence=True`` (the environments' fixed
+    roster) one more entry follows, at `presence_index`: 1 for a robot that takes part in the
+    episode, 0 for an absent one (whose observation is all zeros). Offsets inside a block are
+    the module constants ``OBS_*``, ``DEMAND_*`` and ``NEIGHBOUR_*``; `unpack` splits a (batch
+    of) observation(s) into named arrays so that policies never need magic indices.
+    """
+
+    num_resources: int
+    num_demand_slots: int
+    num_neighbours: int
+    presence: bool = False
+
+    @property
+    def own_size(self) -> int:
+        return OBS_SUPPLIES_START + self.num_resources
+
+    @property
+    def demand_slot_size(self) -> int:
+        return DEMAND_QUANTITIES_START + self.num_resources
+
+    @property
+    def neighbour_slot_size(self) -> int:
+        return NEIGHBOUR_SUPPLIES_START + self.num_resources
+
+    @property
+    def demands_start(self) -> int:
+        return self.own_size
+
+    @property
+    def neighbours_start(self) -> int:
+        return self.demands_start + self.num_demand_slots * self.demand_slot_size
+
+    @property
+    def features_size(self) -> int:
+        """Entries before the presence flag (the whole vector without one)."""
+        return self.neighbours_start + self.num_neighbours * self.neighbour_slot_size
+
+    @property
+    def presence_index(self) -> int:
+        """Index of the presence flag (only with ``presence=True``)."""
+        if not self.presence:
+            raise AttributeError("this layout has no presence flag (presence=False)")
+        return self.features_size
+
+    @property
+    def size(self) -> int:
+        return self.features_size + int(self.presence)
+
+    @property
+    def supplies(self) -> slice:
+        return slice(OBS_SUPPLIES_START, OBS_SUPPLIES_START + self.num_resources)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) of the observation Box, float32."""
+        k = self.num_resources
+        own_lo = np.r_[[-1.0, -1.0, -1.0, -1.0], np.zeros(k)]
+        own_hi = np.r_[[1.0, 1.0, 1.0, 1.0], np.full(k, FLOAT32_MAX)]
+        # Relative vectors between two points of the region are within +-2 once normalised.
+        dem_lo = np.r_[[0.0, 0.0, -2.0, -2.0, -2.0, -2.0, -LOG10_RANGE, -LOG10_RANGE, 0.0], np.zeros(k)]
+        dem_hi = np.r_[[1.0, 1.0, 2.0, 2.0, 2.0, 2.0, LOG10_RANGE, LOG10_RANGE, FLOAT32_MAX], np.full(k, FLOAT32_MAX)]
+        nb_lo = np.r_[[0.0, -2.0, -2.0], np.zeros(k)]
+        nb_hi = np.r_[[1.0, 2.0, 2.0], np.full(k, FLOAT32_MAX)]
+        flag_lo, flag_hi = np.zeros(int(self.presence)), np.ones(int(self.presence))
+        low = np.concatenate(
+            [own_lo, np.tile(dem_lo, self.num_demand_slots), np.tile(nb_lo, self.num_neighbours), flag_lo]
+        )
+        high = np.concatenate(
+            [own_hi, np.tile(dem_hi, self.num_demand_slots), np.tile(nb_hi, self.num_neighbours), flag_hi]
+        )
+        return low.astype(np.float32), high.astype(np.float32)
+
+    def unpack(self, observation: np.ndarray) -> dict[str, np.ndarray]:
+        """Split observations of shape ``(..., size)`` into named arrays (views).
+
+        Returns ``position`` (..., 2), ``velocity`` (..., 2), ``supplies`` (..., K),
+        ``demand_present``, ``demand_member``, ``demand_log_mass``, ``demand_log_cost``,
+        ``demand_neighbour_count`` (..., M), ``demand_relative_location``,
+        ``demand_relative_centroid`` (..., M, 2), ``demand_quantities`` (..., M, K),
+        ``neighbour_present`` (..., L), ``neighbour_relative_position`` (..., L, 2),
+        ``neighbour_supplies`` (..., L, K), with M = ``num_demand_slots`` and
+        L = ``num_neighbours``; with ``presence=True`` also ``present`` (...).
+        """
+        obs = np.asarray(observation)
+        if obs.shape[-1:] != (self.size,):
+            raise ValueError(f"observation must have shape (..., {self.size}), got {obs.shape}")
+        batch = obs.shape[:-1]
+        dem = obs[..., self.demands_start : self.neighbours_start].reshape(
+            *batch, self.num_demand_slots, self.demand_slot_size
+        )
+        nb = obs[..., self.neighbours_start : self.features_size].reshape(
+            *batch, self.num_neighbours, self.neighbour_slot_size
+        )
+        fields = {
+            "position": obs[..., OBS_POSITION],
+            "velocity": obs[..., OBS_VELOCITY],
+            "supplies": obs[..., self.supplies],
+            "demand_present": dem[..., DEMAND_PRESENT],
+            "demand_member": dem[..., DEMAND_MEMBER],
+            "demand_relative_location": dem[..., DEMAND_RELATIVE_LOCATION],
+            "demand_relative_centroid": dem[..., DEMAND_RELATIVE_CENTROID],
+            "demand_log_mass": dem[..., DEMAND_LOG_MASS],
+            "demand_log_cost": dem[..., DEMAND_LOG_COST],
+            "demand_neighbour_count": dem[..., DEMAND_NEIGHBOUR_COUNT],
+            "demand_quantities": dem[..., DEMAND_QUANTITIES_START:],
+            "neighbour_present": nb[..., NEIGHBOUR_PRESENT],
+            "neighbour_relative_position": nb[..., NEIGHBOUR_RELATIVE_POSITION],
+            "neighbour_supplies": nb[..., NEIGHBOUR_SUPPLIES_START:],
+        }
+        if self.presence:
+            fields["present"] = obs[..., self.presence_index]
+        return fields
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Where each quantity sits in the global state vector (for centralised critics).
+
+    Three blocks: one per possible robot (``5 + K`` entries: ``ROBOT_*``), one per demand
+    slot (``3 + K``: ``STATE_DEMAND_*``), and one per (demand slot j, robot i) cell, j-major
+    (5 entries: ``CELL_*``). Absent robots, padded demands and non-member cells are zeros.
+    """
+
+    num_resources: int
+    num_robot_slots: int
+    num_demand_slots: int
+
+    @property
+    def robot_size(self) -> int:
+        return ROBOT_SUPPLIES_START + self.num_resources
+
+    @property
+    def demand_size(self) -> int:
+        return STATE_DEMAND_QUANTITIES_START + self.num_resources
+
+    @property
+    def demands_start(self) -> int:
+        return self.num_robot_slots * self.robot_size
+
+    @property
+    def cells_start(self) -> int:
+        return self.demands_start + self.num_demand_slots * self.demand_size
+
+    @property
+    def size(self) -> int:
+        return self.cells_start + self.num_demand_slots * self.num_robot_slots * _CELL_SIZE
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) of the state Box, float32."""
+        k = self.num_resources
+        rob_lo = np.r_[[0.0, -1.0, -1.0, -1.0, -1.0], np.zeros(k)]
+        rob_hi = np.r_[[1.0, 1.0, 1.0, 1.0, 1.0], np.full(k, FLOAT32_MAX)]
+        dem_lo = np.r_[[0.0, -1.0, -1.0], np.zeros(k)]
+        dem_hi = np.r_[[1.0, 1.0, 1.0], np.full(k, FLOAT32_MAX)]
+        cell_lo = np.array([0.0, -2.0, -2.0, -LOG10_RANGE, -LOG10_RANGE])
+        cell_hi = np.array([1.0, 2.0, 2.0, LOG10_RANGE, LOG10_RANGE])
+        cells = self.num_demand_slots * self.num_robot_slots
+        low = np.concatenate(
+            [np.tile(rob_lo, self.num_robot_slots), np.tile(dem_lo, self.num_demand_slots), np.tile(cell_lo, cells)]
+        )
+        high = np.concatenate(
+            [np.tile(rob_hi, self.num_robot_slots), np.tile(dem_hi, self.num_demand_slots), np.tile(cell_hi, cells)]
+        )
+        return low.astype(np.float32), high.astype(np.float32)
+
+    def unpack(self, state: np.ndarray) -> dict[str, np.ndarray]:
+        """Split states of shape ``(..., size)`` into named arrays (views).
+
+        Returns ``robot_present`` (..., N), ``robot_position``, ``robot_velocity`` (..., N, 2),
+        ``robot_supplies`` (..., N, K), ``demand_present`` (..., M), ``demand_location``
+        (..., M, 2), ``demand_quantities`` (..., M, K), ``cell_member``, ``cell_log_mass``,
+        ``cell_log_cost`` (..., M, N) and ``cell_relative_centroid`` (..., M, N, 2).
+        """
+        st = np.asarray(state)
+        if st.shape[-1:] != (self.size,):
+            raise ValueError(f"state must have shape (..., {self.size}), got {st.shape}")
+        batch = st.shape[:-1]
+        rob = st[..., : self.demands_start].reshape(*batch, self.num_robot_slots, self.robot_size)
+        dem = st[..., self.demands_start : self.cells_start].reshape(*batch, self.num_demand_slots, self.demand_size)
+        cell = st[..., self.cells_start :].reshape(*batch, self.num_demand_slots, self.num_robot_slots, _CELL_SIZE)
+        return {
+            "robot_present": rob[..., ROBOT_PRESENT],
+            "robot_position": rob[..., ROBOT_POSITION],
+            "robot_velocity": rob[..., ROBOT_VELOCITY],
+            "robot_supplies": rob[..., ROBOT_SUPPLIES_START:],
+            "demand_present": dem[..., STATE_DEMAND_PRESENT],
+            "demand_location": dem[..., STATE_DEMAND_LOCATION],
+            "demand_quantities": dem[..., STATE_DEMAND_QUANTITIES_START:],
+            "cell_member": cell[..., CELL_MEMBER],
+            "cell_relative_centroid": cell[..., CELL_RELATIVE_CENTROID],
+            "cell_log_mass": cell[..., CELL_LOG_MASS],
+            "cell_log_cost": cell[..., CELL_LOG_COST],
+        }
+
+
+@dataclass(frozen=True)
+class Frame:
+    """The normalisation of positions: ``(p - centre) / scale``.
+
+    ``centre`` is the centre of the region's bounding box and ``scale`` half its longer side, so
+    points of the region map into [-1, 1] and differences of two points into [-2, 2].
+    """
+
+    centre: np.ndarray
+    scale: float
+
+    @classmethod
+    def of(cls, scenario: Scenario) -> Frame:
+        xmin, ymin, xmax, ymax = scenario.bounds
+        return cls(np.array([(xmin + xmax) / 2.0, (ymin + ymax) / 2.0]), max(xmax - xmin, ymax - ymin) / 2.0)
+
+    def normalise(self, points: np.ndarray) -> np.ndarray:
+        return (points - self.centre) / self.scale
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeArrays:
+    """What the builders read from E copies' scenarios and frames, padded to N robots, M demands.
+
+    Rows ``i >= num_robots[e]`` (absent robots) and ``j >= num_demands[e]`` (padded demands) are
+    zeros. The arrays are written in place by `set` (one copy at its reset).
+    """
+
+    num_robots: np.ndarray  # (E,) int
+    num_demands: np.ndarray  # (E,) int
+    v_max: np.ndarray  # (E,)
+    supplies: np.ndarray  # (E, N, K)
+    demand_locations: np.ndarray  # (E, M, 2)
+    demands: np.ndarray  # (E, M, K)
+    centre: np.ndarray  # (E, 2), `Frame.centre`
+    scale: np.ndarray  # (E,), `Frame.scale`
+
+    @classmethod
+    def empty(cls, num_copies: int, num_robots: int, num_demands: int, num_resources: int) -> EpisodeArrays:
+        e, n, m, k = num_copies, num_robots, num_demands, num_resources
+        return cls(
+            np.zeros(e, dtype=np.int64),
+            np.zeros(e, dtype=np.int64),
+            np.ones(e),
+            np.zeros((e, n, k)),
+            np.zeros((e, m, 2)),
+            np.zeros((e, m, k)),
+            np.zeros((e, 2)),
+            np.ones(e),
+        )
+
+    def set(self, index: int, scenario: Scenario, frame: Frame) -> None:
+        """Copy ``index`` now holds ``scenario`` (normalised by ``frame``)."""
+        n, m = scenario.num_robots, scenario.num_demands
+        self.num_robots[index], self.num_demands[index] = n, m
+        self.v_max[index] = scenario.v_max
+        self.supplies[index] = 0.0
+        self.supplies[index, :n] = scenario.supplies
+        self.demand_locations[index] = 0.0
+        self.demand_locations[index, :m] = scenario.demand_locations
+        self.demands[index] = 0.0
+        self.demands[index, :m] = scenario.demands
+        self.centre[index] = frame.centre
+        self.scale[index] = frame.scale
+
+
+def build_observations_batch(
+    layout: ObservationLayout,
+    episode: EpisodeArrays,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    member: np.ndarray,
+    centroid: np.ndarray,
+    mass: np.ndarray,
+    cost: np.ndarray,
+    neighbours: np.ndarray,
+    *,
+    log_mass: np.ndarray | None = None,
+    log_cost: np.ndarray | None = None,
+) -> np.ndarray:
+    """Observations of every robot of E copies at once, float32 ``(E, N, layout.size)``.
+
+    ``positions``, ``velocities`` (E, N, 2); the coverage arrays ``member``, ``mass``,
+    ``cost`` (E, M, N), ``centroid`` (E, M, N, 2), ``neighbours`` (E, M, N, N) and optional
+    ``log_mass``, ``log_cost`` (E, M, N) as `supply_env.maths.coverage.Coverage` holds them
+    (non-members' centroid at the robot), with M <= ``layout.num_demand_slots``. The log10
+    entries come from the log fields where ``mass`` / ``cost`` is inf or below 2.2e-308
+    (`LOG10_RANGE`). Rows of absent robots are zeros. Elementwise numpy over the batch: each
+    copy's rows are the float32 numbers of that copy alone.
+    """
+    lay, ep = layout, episode
+    e_count, n = positions.shape[:2]
+    m = member.shape[1]
+    present = np.arange(n)[None, :] < ep.num_robots[:, None]  # (E, N)
+    demand_present = np.arange(m)[None, :] < ep.num_demands[:, None]  # (E, M)
+    scale = ep.scale[:, None, None]
+    p = (positions - ep.centre[:, None, :]) / scale
+    obs = np.zeros((e_count, n, lay.features_size))
+    obs[..., OBS_POSITION] = p
+    obs[..., OBS_VELOCITY] = np.clip(velocities / ep.v_max[:, None, None], -1.0, 1.0)  # projection adds ~1e-6
+    obs[..., lay.supplies] = ep.supplies
+
+    dem = np.zeros((e_count, n, lay.num_demand_slots, lay.demand_slot_size))
+    dem[:, :, :m, DEMAND_PRESENT] = demand_present[:, None, :]
+    dem[:, :, :m, DEMAND_MEMBER] = member.transpose(0, 2, 1)
+    locations = (ep.demand_locations[:, :m] - ep.centre[:, None, :]) / scale
+    relative = locations[:, None, :, :] - p[:, :, None, :]
+    dem[:, :, :m, DEMAND_RELATIVE_LOCATION] = np.where(demand_present[:, None, :, None], relative, 0.0)
+    # Non-members have centroid = own position, so their relative centroid is 0.
+    dem[:, :, :m, DEMAND_RELATIVE_CENTROID] = (centroid - positions[:, None]).transpose(0, 2, 1, 3) / scale[..., None]
+    dem[:, :, :m, DEMAND_LOG_MASS] = _log10(mass, member, log_mass).transpose(0, 2, 1)
+    dem[:, :, :m, DEMAND_LOG_COST] = _log10(cost, member, log_cost).transpose(0, 2, 1)
+    dem[:, :, :m, DEMAND_NEIGHBOUR_COUNT] = neighbours.sum(axis=3).transpose(0, 2, 1)
+    dem[:, :, :m, DEMAND_QUANTITIES_START:] = ep.demands[:, None, :m]
+    obs[..., lay.demands_start : lay.neighbours_start] = dem.reshape(e_count, n, -1)
+
+    slots = min(lay.num_neighbours, n - 1)
+    if slots > 0:
+        diff = p[:, None, :, :] - p[:, :, None, :]  # [e, i, l] = p_l - p_i
+        dist = np.hypot(diff[..., 0], diff[..., 1])
+        dist[:, np.arange(n), np.arange(n)] = np.inf
+        dist[~np.broadcast_to(present[:, None, :], dist.shape)] = np.inf  # absent robots sort last
+        nearest = np.argsort(dist, axis=2, kind="stable")[..., :slots]
+        filled = np.arange(slots)[None, :] < np.minimum(lay.num_neighbours, ep.num_robots - 1)[:, None]  # (E, L)
+        copy, row = np.arange(e_count)[:, None, None], np.arange(n)[None, :, None]
+        nb = np.zeros((e_count, n, lay.num_neighbours, lay.neighbour_slot_size))
+        nb[:, :, :slots, NEIGHBOUR_PRESENT] = filled[:, None, :]
+        nb[:, :, :slots, NEIGHBOUR_RELATIVE_POSITION] = np.where(
+            filled[:, None, :, None], diff[copy, row, nearest], 0.0
+        )
+        nb[:, :, :slots, NEIGHBOUR_SUPPLIES_START:] = np.where(
+            filled[:, None, :, None], ep.supplies[copy, nearest], 0.0
+        )
+        obs[..., lay.neighbours_start : lay.features_size] = nb.reshape(e_count, n, -1)
+    out = np.zeros((e_count, n, lay.size), dtype=np.float32)
+    out[..., : lay.features_size] = obs  # float64 -> float32 once, as the observation space is
+    if lay.presence:
+        out[..., lay.presence_index] = 1.0
+    out[~present] = 0.0
+    return out
+
+
+def build_state_batch(
+    layout: StateLayout,
+    episode: EpisodeArrays,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    member: np.ndarray,
+    centroid: np.ndarray,
+    mass: np.ndarray,
+    cost: np.ndarray,
+    *,
+    log_mass: np.ndarray | None = None,
+    log_cost: np.ndarray | None = None,
+) -> np.ndarray:
+    """The global states of E copies, float32 ``(E, layout.size)``; arguments as
+    `build_observations_batch` (N <= ``num_robot_slots``, M <= ``num_demand_slots``)."""
+    lay, ep = layout, episode
+    e_count, n = positions.shape[:2]
+    m = member.shape[1]
+    present = (np.arange(n)[None, :] < ep.num_robots[:, None])[..., None]
+    demand_present = (np.arange(m)[None, :] < ep.num_demands[:, None])[..., None]
+    scale = ep.scale[:, None, None]
+    robots = np.zeros((e_count, lay.num_robot_slots, lay.robot_size))
+    robots[:, :n, ROBOT_PRESENT] = present[..., 0]
+    robots[:, :n, ROBOT_POSITION] = np.where(present, (positions - ep.centre[:, None, :]) / scale, 0.0)
+    velocity = np.clip(velocities / ep.v_max[:, None, None], -1.0, 1.0)  # projection can add ~1e-6
+    robots[:, :n, ROBOT_VELOCITY] = np.where(present, velocity, 0.0)
+    robots[:, :n, ROBOT_SUPPLIES_START:] = ep.supplies[:, :n]
+    demands = np.zeros((e_count, lay.num_demand_slots, lay.demand_size))
+    demands[:, :m, STATE_DEMAND_PRESENT] = demand_present[..., 0]
+    location = (ep.demand_locations[:, :m] - ep.centre[:, None, :]) / scale
+    demands[:, :m, STATE_DEMAND_LOCATION] = np.where(demand_present, location, 0.0)
+    demands[:, :m, STATE_DEMAND_QUANTITIES_START:] = ep.demands[:, :m]
+    cells = np.zeros((e_count, lay.num_demand_slots, lay.num_robot_slots, _CELL_SIZE))
+    cells[:, :m, :n, CELL_MEMBER] = member
+    cells[:, :m, :n, CELL_RELATIVE_CENTROID] = (centroid - positions[:, None]) / scale[..., None]
+    cells[:, :m, :n, CELL_LOG_MASS] = _log10(mass, member, log_mass)
+    cells[:, :m, :n, CELL_LOG_COST] = _log10(cost, member, log_cost)
+    flat = [robots.reshape(e_count, -1), demands.reshape(e_count, -1), cells.reshape(e_count, -1)]
+    return np.concatenate(flat, axis=1).astype(np.float32)

@@ -1,0 +1,1 @@
+"""The maths as pure functions on arrays with a leading copy axis: cells, density, quadrature, coverage."""

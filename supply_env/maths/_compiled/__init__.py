@@ -1,0 +1,1 @@
+"""The numba-compiled loops behind `supply_env.maths` (private: call the maths modules)."""

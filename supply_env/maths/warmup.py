@@ -1,0 +1,37 @@
+"""``supply-env warmup``: compile the numba kernels now, so the first real run starts at once.
+
+Evaluates one paper scenario with every derivative through both drivers of the engine (the
+one-copy `evaluate` of the ParallelEnv and the controllers, and the parallel `evaluate_batch` of
+the vector env, training and ``supply-env evaluate``), and the hardware arena, whose items take
+the large-arena pre-split; prints how long it took and where numba cached the result
+(`supply_env.maths._compiled.cache`). Run it once after installing, or after an upgrade.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from supply_env.maths._compiled import cache as kernel_cache
+from supply_env.maths.coverage import ScenarioBatch, evaluate, evaluate_batch
+from supply_env.problem import scenarios
+
+__all__ = ["main"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point; returns the exit status."""
+    parser = argparse.ArgumentParser(prog="supply-env warmup", description=(__doc__ or "").splitlines()[0])
+    parser.parse_args(argv)
+    cold = kernel_cache.is_cold() or kernel_cache.is_cold(parallel=True)
+    start = time.perf_counter()
+    sc = scenarios.paper(1, seed=0)
+    evaluate(sc, sc.positions, sc.positions * 0.0, derivatives=True, pairwise=True, time_mode="full")
+    evaluate(sc, sc.positions)
+    evaluate_batch(ScenarioBatch([sc]), sc.positions[None], derivatives=True)
+    arena = scenarios.hardware(1)
+    evaluate(arena, arena.positions)
+    seconds = time.perf_counter() - start
+    state = "compiled" if cold else "already compiled; loaded"
+    print(f"numba kernels {state} in {seconds:.1f} s; cache: {kernel_cache.cache_location()}")
+    return 0

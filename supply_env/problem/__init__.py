@@ -1,0 +1,1 @@
+"""The problem's data: `Scenario` (validated), the paper's scenarios, scenario files and sources."""

@@ -1,0 +1,111 @@
+"""The paper's scenarios: Table I (simulations) and section V (hardware), as read in docs/maths.md §10."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from supply_env.problem.scenario import Scenario
+from supply_env.utils.validation import int_choice, positive_int
+
+__all__ = ["paper", "hardware", "SQUARE", "HARDWARE_ARENA", "PAPER_MAX_ROBOTS", "PAPER_MAX_DEMANDS"]
+
+#: The simulations' region Q = [-1, 1]^2 (counter-clockwise).
+SQUARE = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+
+#: Hardware arena (not given in the paper): an 9 m x 3 m rectangle holding both demand
+#: locations (2, 1) and (7, 2) with a 1 m margin around them.
+HARDWARE_ARENA = np.array([[0.0, 0.0], [9.0, 0.0], [9.0, 3.0], [0.0, 3.0]])
+
+#: Largest team / number of demands a paper scenario can draw (for padding observations).
+PAPER_MAX_ROBOTS = {1: 15, 2: 10}
+PAPER_MAX_DEMANDS = {1: 2, 2: 4}
+
+_SCENARIO2_POSITIONS = np.array(
+    [
+        [-0.9, -0.9],
+        [-0.5, -0.9],
+        [0.5, -0.9],
+        [0.9, -0.9],
+        [0.9, 0.0],
+        [0.9, 0.9],
+        [0.5, 0.9],
+        [-0.5, 0.9],
+        [-0.9, 0.9],
+        [-0.9, 0.0],
+    ]
+)
+_SCENARIO2_SUPPLIES = np.array(
+    [[1, 2], [0, 4], [5, 0], [3, 1], [15, 1], [20, 1], [16, 1], [18, 1], [1, 15], [1, 20]], dtype=np.float64
+)
+
+
+def _rng(seed) -> np.random.Generator:
+    if isinstance(seed, np.random.Generator):
+        return seed
+    # numpy's own message for a negative seed ("expected non-negative integer") names neither
+    return np.random.default_rng(positive_int("seed", seed, minimum=0, expected="an int or a numpy Generator"))
+
+
+def paper(scenario: int, seed: int | np.random.Generator = 0) -> Scenario:
+    """A random draw of the paper's simulation scenario 1 or 2 (Table I).
+
+    Scenario 1, randomised team: K = 2, mu = (-0.5, -0.5), (0.5, 0.5), d = [[75, 0], [20, 60]];
+    N uniform in {5..15}, s[i, k] uniform in [0, 20], p_i uniform in Q.
+    Scenario 2, randomised demand: the fixed team of 10 robots of Table I; M uniform in {2..4},
+    mu_j uniform in Q, d[j, k] uniform in [0, 50].
+
+    Both use Q = [-1, 1]^2, sigma = 0.12, Sigma = I, v_max = 0.1 m/s and dt = 0.1 s.
+
+    Args:
+        scenario: 1 or 2.
+        seed: an int seed or a ``np.random.Generator`` to draw from (the generator is advanced).
+    """
+    int_choice("scenario", scenario, (1, 2), "Table I")
+    rng = _rng(seed)
+    if scenario == 1:
+        n = int(rng.integers(5, 16))
+        supplies = rng.uniform(0.0, 20.0, size=(n, 2))
+        positions = rng.uniform(-1.0, 1.0, size=(n, 2))
+        return Scenario(
+            region=SQUARE,
+            demand_locations=np.array([[-0.5, -0.5], [0.5, 0.5]]),
+            demands=np.array([[75.0, 0.0], [20.0, 60.0]]),
+            supplies=supplies,
+            positions=positions,
+            name="paper1",
+        )
+    # scenario 2
+    m = int(rng.integers(2, 5))
+    locations = rng.uniform(-1.0, 1.0, size=(m, 2))
+    demands = rng.uniform(0.0, 50.0, size=(m, 2))
+    return Scenario(
+        region=SQUARE,
+        demand_locations=locations,
+        demands=demands,
+        supplies=_SCENARIO2_SUPPLIES,
+        positions=_SCENARIO2_POSITIONS,
+        name="paper2",
+    )
+
+
+def hardware(experiment: int) -> Scenario:
+    """The hardware-in-the-loop experiment 1 or 2 of section V (Figs. 1 and 4).
+
+    Five robots, one resource type, s = (15, 10, 20, 5, 10); mu_1 = (2, 1), mu_2 = (7, 2);
+    experiment 1: d = (30, 15); experiment 2 swaps them to (15, 30). The arena is not given in
+    the paper: `HARDWARE_ARENA`, a 9 m x 3 m rectangle, holds both demands with 1 m to spare.
+    The robots start in a small cluster (0.3 m spacing) at the arena's centre (4.5, 1.5).
+    The paper's claim: the robot with s = 20 (index 2) ends at the centroid of the larger demand.
+    """
+    int_choice("experiment", experiment, (1, 2), "section V")
+    demands = np.array([[30.0], [15.0]]) if experiment == 1 else np.array([[15.0], [30.0]])
+    centre = np.array([4.5, 1.5])
+    offsets = 0.3 * np.array([[-1.0, -0.5], [-1.0, 0.5], [0.0, 0.0], [1.0, -0.5], [1.0, 0.5]])
+    return Scenario(
+        region=HARDWARE_ARENA,
+        demand_locations=np.array([[2.0, 1.0], [7.0, 2.0]]),
+        demands=demands,
+        supplies=np.array([[15.0], [10.0], [20.0], [5.0], [10.0]]),
+        positions=centre + offsets,
+        name=f"hardware{experiment}",
+    )

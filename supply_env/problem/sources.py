@@ -1,0 +1,131 @@
+"""Where an environment's episodes come from: a named scenario family, a fixed `Scenario`, a
+scenario file (`supply_env.problem.scenario_files`), or a callable drawing one from the reset seed's
+generator, with the largest sizes it can produce.
+
+The environments size their observation and state spaces from a `ScenarioSource` once, at
+construction, and call its ``draw`` at every reset. Every piece is a plain picklable object (no
+lambdas), so environments can be copied into subprocesses.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+
+from supply_env.problem import scenarios
+from supply_env.problem.scenario import Scenario
+from supply_env.problem.scenario_files import draws_positions, is_scenario_file, load_scenario, read_scenario_data
+
+__all__ = ["SCENARIO_NAMES", "ScenarioSource", "resolve_source"]
+
+#: Names accepted by the environments' ``scenario=`` argument.
+SCENARIO_NAMES = ("paper1", "paper2", "hardware1", "hardware2")
+
+
+@dataclass(frozen=True)
+class ScenarioSource:
+    """How an episode's scenario is obtained, and the largest sizes it can have."""
+
+    label: str
+    draw: Callable[[np.random.Generator], Scenario]
+    max_robots: int
+    max_demands: int
+    num_resources: int
+
+
+@dataclass(frozen=True)
+class _PaperDraw:
+    """A fresh Table I scenario of the paper's scenario ``which`` from the given generator."""
+
+    which: int
+
+    def __call__(self, rng: np.random.Generator) -> Scenario:
+        return scenarios.paper(self.which, seed=rng)
+
+
+@dataclass(frozen=True)
+class _FixedDraw:
+    """The same scenario every episode."""
+
+    scenario: Scenario
+
+    def __call__(self, rng: np.random.Generator) -> Scenario:
+        return self.scenario
+
+
+@dataclass(frozen=True)
+class _FileDraw:
+    """A scenario file whose start positions are drawn anew from the reset seed's generator."""
+
+    data: dict
+
+    def __call__(self, rng: np.random.Generator) -> Scenario:
+        return Scenario.from_dict(self.data, rng=rng)
+
+
+def _file_source(path: str | os.PathLike) -> ScenarioSource:
+    label = Path(path).stem
+    data = read_scenario_data(path)
+    if not draws_positions(data):
+        return _fixed_source(load_scenario(path), label)
+    probe = load_scenario(path, rng=np.random.default_rng(0))  # validates; the sizes are fixed per file
+    return ScenarioSource(label, _FileDraw(data), probe.num_robots, probe.num_demands, probe.num_resources)
+
+
+def _named_source(name: str) -> ScenarioSource:
+    if name in ("paper1", "paper2"):
+        which = int(name[-1])
+        # Draw once only to read K (fixed per family); the sizes come from the family's bounds.
+        k = scenarios.paper(which, seed=0).num_resources
+        return ScenarioSource(
+            label=name,
+            draw=_PaperDraw(which),
+            max_robots=scenarios.PAPER_MAX_ROBOTS[which],
+            max_demands=scenarios.PAPER_MAX_DEMANDS[which],
+            num_resources=k,
+        )
+    return _fixed_source(scenarios.hardware(int(name[-1])), name)
+
+
+def _fixed_source(scenario: Scenario, label: str) -> ScenarioSource:
+    return ScenarioSource(
+        label=label,
+        draw=_FixedDraw(scenario),
+        max_robots=scenario.num_robots,
+        max_demands=scenario.num_demands,
+        num_resources=scenario.num_resources,
+    )
+
+
+def resolve_source(scenario: Any) -> ScenarioSource:
+    """The `ScenarioSource` of an environment's ``scenario=`` argument (a name of
+    `SCENARIO_NAMES`, the path of a ``.yaml``/``.yml``/``.json`` scenario file, a `Scenario`, or
+    a callable ``rng -> Scenario``)."""
+    if is_scenario_file(scenario):
+        return _file_source(scenario)
+    if isinstance(scenario, str):
+        if scenario not in SCENARIO_NAMES:
+            raise ValueError(
+                f"scenario must be one of {SCENARIO_NAMES}, a scenario file (.yaml, .yml, .json), a Scenario "
+                f"or a callable rng -> Scenario, got {scenario!r}"
+            )
+        return _named_source(scenario)
+    if isinstance(scenario, Scenario):
+        return _fixed_source(scenario, scenario.name or "custom")
+    if callable(scenario):
+        # Only the sizes are read from this probe draw (a fixed seed, so construction stays
+        # deterministic); every episode draws from the reset seed's generator.
+        probe = scenario(np.random.default_rng(0))
+        if not isinstance(probe, Scenario):
+            raise TypeError(f"scenario callable must return a Scenario, got {type(probe).__name__}")
+        label = getattr(scenario, "__name__", "callable")
+        draw = cast(Callable[[np.random.Generator], Scenario], scenario)  # checked on the probe
+        return ScenarioSource(label, draw, probe.num_robots, probe.num_demands, probe.num_resources)
+    raise TypeError(
+        f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
+    )

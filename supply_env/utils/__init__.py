@@ -1,0 +1,1 @@
+"""Argument checks and bounded file reading, used by every layer."""

@@ -1,0 +1,1 @@
+"""Drawing configurations as the paper's figures look."""
