@@ -369,3 +369,23 @@ def test_log_mass_and_log_cost_are_the_logs(name):
     positive = cov.cost > 0
     np.testing.assert_allclose(cov.log_cost[positive], np.log(cov.cost[positive]), rtol=0, atol=1e-12)
     assert np.all(np.isneginf(cov.log_cost[~positive]))
+
+
+def test_evaluate_keeps_no_scenario_alive_beyond_a_bounded_cache():
+    """`evaluate` packs a one-copy batch per scenario and reuses it; the cache must not keep
+    every scenario ever evaluated (an env draws a new one at each reset)."""
+    import gc
+    import weakref
+
+    from supply_env.maths import coverage as engine
+
+    refs = []
+    for seed in range(engine._ONE_COPY_SIZE + 10):
+        sc = scenarios.paper(1, seed=seed)
+        engine.evaluate(sc, sc.positions)
+        refs.append(weakref.ref(sc))
+    del sc
+    gc.collect()
+    alive = sum(r() is not None for r in refs)
+    assert alive <= engine._ONE_COPY_SIZE
+    assert refs[0]() is None  # the oldest is gone

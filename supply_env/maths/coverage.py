@@ -47,7 +47,7 @@ never starts numba's threads.
 
 from __future__ import annotations
 
-import weakref
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -425,16 +425,25 @@ def evaluate(
     return Coverage(**copy0)
 
 
-# The batch of one copy of each scenario `evaluate` was called with, while the scenario lives: a
-# Scenario is immutable, and packing it costs about as much as integrating a paper scenario.
-_ONE_COPY: weakref.WeakKeyDictionary[Scenario, ScenarioBatch] = weakref.WeakKeyDictionary()
+# The batches of one copy of the scenarios `evaluate` was called with last: a Scenario is
+# immutable, and packing it costs about as much as integrating a paper scenario. Bounded, since a
+# batch holds its scenario (a weak-keyed cache would keep every scenario ever evaluated alive).
+_ONE_COPY: OrderedDict[int, ScenarioBatch] = OrderedDict()
+_ONE_COPY_SIZE = 16
 
 
 def _batch_of_one(scenario: Scenario) -> ScenarioBatch:
-    """``ScenarioBatch([scenario])``, packed once per scenario (never modified: `_engine` reads it)."""
-    batch = _ONE_COPY.get(scenario)
-    if batch is None:
-        batch = _ONE_COPY[scenario] = ScenarioBatch([scenario])
+    """``ScenarioBatch([scenario])``, packed once while the scenario is among the last evaluated
+    (never modified: `_engine` reads it)."""
+    key = id(scenario)
+    batch = _ONE_COPY.get(key)
+    if batch is not None and batch.scenarios[0] is scenario:  # the same object, not a reused id
+        _ONE_COPY.move_to_end(key)
+        return batch
+    batch = _ONE_COPY[key] = ScenarioBatch([scenario])
+    _ONE_COPY.move_to_end(key)
+    if len(_ONE_COPY) > _ONE_COPY_SIZE:
+        _ONE_COPY.popitem(last=False)
     return batch
 
 
