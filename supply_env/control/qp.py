@@ -46,15 +46,17 @@ def solve_halfspace_qp(
             number or one per robot (N,); None for the hard constraint of eq. (10).
 
     Returns:
-        (N, 2) velocities. Per robot, with ``t = max(b, 0) / |a|^2`` (docs/maths.md §7):
+        (N, 2) velocities; per robot, with ``t = max(b, 0) / |a|^2`` (docs/maths.md §7), as below.
 
-        * Euclidean: ``u = t a`` scaled to ``|u| <= v_max`` -- exact when ``t |a| <= v_max``,
-          otherwise the least-violation point of the (then infeasible) constraint.
-        * Box: ``u = clip(mu a, -v, v)`` with ``a^T u = b`` (solved exactly: in 2-D at most one
-          component saturates before the other); ``u = v sign(a)`` if ``v |a|_1 < b``.
-        * Slack (eq. 12): the multiplier is capped, ``t -> min(t, kappa / 2)``; with the box
-          limit ``mu -> min(mu, kappa / 2)``. Both are the exact minimisers.
-        * ``a = 0``: ``u = 0`` (the constraint is either void or infeasible).
+    Per robot:
+
+    * Euclidean: ``u = t a`` scaled to ``|u| <= v_max`` -- exact when ``t |a| <= v_max``,
+      otherwise the least-violation point of the (then infeasible) constraint.
+    * Box: ``u = clip(mu a, -v, v)`` with ``a^T u = b`` (solved exactly: in 2-D at most one
+      component saturates before the other); ``u = v sign(a)`` if ``v |a|_1 < b``.
+    * Slack (eq. 12): the multiplier is capped, ``t -> min(t, kappa / 2)``; with the box
+      limit ``mu -> min(mu, kappa / 2)``. Both are the exact minimisers.
+    * ``a = 0``: ``u = 0`` (the constraint is either void or infeasible).
     """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
