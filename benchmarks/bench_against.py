@@ -46,16 +46,17 @@ else:
     step = lambda k: env.step(actions[k % 64])
 for k in range(5):
     step(k)
-count, start = 0, time.perf_counter()
+count, start, cpu = 0, time.perf_counter(), time.process_time()
 while time.perf_counter() - start < seconds:
     step(count)
     count += 1
-elapsed = time.perf_counter() - start
-print(json.dumps({"rate": count * (1 if kind == "parallel" else copies) / elapsed}))
+elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
+steps = count * (1 if kind == "parallel" else copies)
+print(json.dumps({"wall": steps / elapsed, "cpu": steps / cpu}))
 """
 
 
-def measure(tree: Path, kind: str, scenario: str, copies: int, seconds: float, threads: int) -> float:
+def measure(tree: Path, kind: str, scenario: str, copies: int, seconds: float, threads: int) -> dict[str, float]:
     env = {**os.environ, "PYTHONPATH": str(tree), "NUMBA_NUM_THREADS": str(threads), "OMP_NUM_THREADS": "1"}
     out = subprocess.run(
         [sys.executable, "-c", CHILD, kind, scenario, str(copies), str(seconds)],
@@ -65,7 +66,7 @@ def measure(tree: Path, kind: str, scenario: str, copies: int, seconds: float, t
         text=True,
         check=True,
     )
-    return json.loads(out.stdout.strip().splitlines()[-1])["rate"]
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main() -> int:
@@ -94,14 +95,22 @@ def main() -> int:
     print(
         f"threads: {args.threads} (NUMBA_NUM_THREADS); median of {args.rounds} interleaved rounds of {args.seconds} s"
     )
-    print("| env | scenario | E | old steps/s | new steps/s | new / old |")
-    print("| --- | --- | ---: | ---: | ---: | ---: |")
+    print("steps per second of process CPU time (the steadier figure on a shared machine), and wall time")
+    print("| env | scenario | E | old (CPU) | new (CPU) | new / old (CPU) | new / old (wall) |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
     results = []
     for (kind, scenario, copies), by_tree in rates.items():
-        old, new = statistics.median(by_tree["old"]), statistics.median(by_tree["new"])
-        results.append(dict(env=kind, scenario=scenario, copies=copies, old=old, new=new, ratio=new / old))
+        row: dict = dict(env=kind, scenario=scenario, copies=copies, raw=by_tree)
+        for clock in ("cpu", "wall"):
+            old = statistics.median(r[clock] for r in by_tree["old"])
+            new = statistics.median(r[clock] for r in by_tree["new"])
+            row.update({f"old_{clock}": old, f"new_{clock}": new, f"ratio_{clock}": new / old})
+        results.append(row)
         e = copies if kind == "vector" else "-"
-        print(f"| {kind} | {scenario} | {e} | {old:.0f} | {new:.0f} | {new / old:.3f} |")
+        print(
+            f"| {kind} | {scenario} | {e} | {row['old_cpu']:.0f} | {row['new_cpu']:.0f} | "
+            f"{row['ratio_cpu']:.3f} | {row['ratio_wall']:.3f} |"
+        )
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
     return 0
