@@ -5,6 +5,7 @@ Subcommands (each takes its own ``--help``)::
     supply-env reproduce [...]   # the paper's experiments (supply_env.baselines.reproduce)
     supply-env train [...]       # RL training (supply_env.training.train)
     supply-env evaluate [...]    # evaluation of trained policies (supply_env.training.evaluate)
+    supply-env render [...]      # a GIF or mp4 of one episode of a policy (supply_env.training.render)
     supply-env warmup            # compile the numba kernels ahead of first use (supply_env.maths.warmup)
 
 Each subcommand's module is imported only when it is chosen, so ``supply-env reproduce``
@@ -33,6 +34,7 @@ COMMANDS = {
     "reproduce": ("supply_env.baselines.reproduce", "reproduce the paper's Figs. 1-4"),
     "train": ("supply_env.training.train", "train an RL policy on the environment"),
     "evaluate": ("supply_env.training.evaluate", "evaluate trained policies against the baselines"),
+    "render": ("supply_env.training.render", "record one episode of a policy as a GIF or mp4"),
     "warmup": ("supply_env.maths.warmup", "compile the numba kernels now (once per install, ~20 s)"),
 }
 
@@ -103,10 +105,10 @@ def main(argv: list[str] | None = None) -> int:
     return int(status or 0)
 
 
-#: ``TrainConfig.n_envs`` / ``EvalConfig.policies`` in a message: the field as the config names
+#: ``TrainConfig.n_envs`` / ``EvalConfig.policies`` / ``RenderConfig.out`` in a message: the field as the config names
 #: it (right for Python callers); on the command line it is the flag ``--n-envs``
-_FIELD = re.compile(r"\b(?:Train|Eval)Config\.(\w+)")
-_CLASS = re.compile(r"\b(?:Train|Eval)Config: ")
+_FIELD = re.compile(r"\b(?:Train|Eval|Render)Config\.(\w+)")
+_CLASS = re.compile(r"\b(?:Train|Eval|Render)Config: ")
 
 
 def as_flags(message: str) -> str:
