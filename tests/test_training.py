@@ -22,12 +22,8 @@ pytest.importorskip("torch")
 
 from pettingzoo import ParallelEnv  # noqa: E402
 from supply_env.training import config as config_mod  # noqa: E402
-from supply_env.training.vec_env import (  # noqa: E402
-    MaskedRolloutBuffer,
-    MaskedVecNormalize,
-    ParallelEnvVecEnv,
-    attach_active_mask,
-)
+from supply_env.training.pettingzoo_vec_env import ParallelEnvVecEnv  # noqa: E402
+from supply_env.training.vec_env import MaskedRolloutBuffer, MaskedVecNormalize, attach_active_mask  # noqa: E402
 
 HAS_SUPPLY_ENV = importlib.util.find_spec("supply_env.envs.parallel") is not None
 

@@ -94,7 +94,7 @@ class TrainConfig:
     n_envs: int = 4
     """Environment copies; SB3 sees n_envs * len(possible_agents) sub-environments (padding included)."""
     vec_env: str = "auto"
-    """SB3 adapter: "batched" (all copies in one supply_env.vector_env, one compiled coverage call per step; fixed roster), "loop" (n_envs ParallelEnvs stepped in sequence, training/vec_env.py), or "auto" (batched where it applies: supply_env scenarios with the fixed roster; loop otherwise). Both give the same transitions."""
+    """SB3 adapter, decided by the env kind: "auto" (the one that runs), "batched" (supply_env scenarios: all copies in one supply_env.vector_env, training/vec_env.py) or "loop" (other PettingZoo envs, e.g. mpe2_simple_spread: n_envs ParallelEnvs stepped in sequence, training/pettingzoo_vec_env.py); naming the other one is an error."""
 
     # --- run ----------------------------------------------------------------------------------
     seed: int = 0

@@ -26,7 +26,7 @@ import numpy as np
 
 from supply_env.utils.files import atomic_path, remove_tree
 
-from .config import ConfigError, TrainConfig
+from .config import ConfigError, TrainConfig, is_supply_scenario
 from .curves import plot_learning_curves
 from .runs import (
     Schedule,
@@ -300,44 +300,33 @@ def evaluation_rows(model: Any, cfg: TrainConfig, env_cache: dict[str, Any]) -> 
     return runs_evaluation_rows(PolicyEntry("sb3", model=policy, obs_features=cfg.obs_features), cfg, env_cache)
 
 
-def vec_env_choice(cfg: TrainConfig) -> tuple[str, str | None]:
-    """The SB3 adapter ``cfg.vec_env`` stands for, "batched" or "loop", and why "auto" fell back
-    to "loop" (None where it did not). "auto" is batched where the batched env applies, with
-    the shaping of training/shaping.py computed over the batch (its BatchedShaping).
-    An explicit "batched" it cannot run is a ConfigError."""
-    from .envs import batched_unsupported
-
-    reason = batched_unsupported(cfg.scenario, cfg.env_kwargs)
-    if cfg.vec_env == "batched" and reason is not None:
-        raise ConfigError(f"TrainConfig.vec_env='batched': {reason}; use --vec-env loop")
-    if cfg.vec_env == "loop":
-        return "loop", None
-    if reason is not None:
-        return "loop", reason
-    return "batched", None
-
-
 def vec_env_kind(cfg: TrainConfig) -> str:
-    """The SB3 adapter ``cfg.vec_env`` stands for: "batched" or "loop" (`vec_env_choice`)."""
-    return vec_env_choice(cfg)[0]
+    """The SB3 adapter of ``cfg``, decided by the env kind alone: "batched" for a supply_env
+    scenario (`training.vec_env.SupplyVecEnv`, every configuration), "loop" for another
+    PettingZoo env (`training.pettingzoo_vec_env.ParallelEnvVecEnv`). A ``cfg.vec_env`` naming
+    the other adapter is a ConfigError ("auto" names the one that runs)."""
+    kind = "batched" if is_supply_scenario(cfg.scenario) else "loop"
+    if cfg.vec_env not in ("auto", kind):
+        raise ConfigError(
+            f"TrainConfig.vec_env={cfg.vec_env!r}: scenario {cfg.scenario!r} trains on the {kind!r} adapter "
+            f"(a supply_env scenario on the vector env, another PettingZoo env on the loop); use 'auto'"
+        )
+    return kind
 
 
 def make_vec_env(cfg: TrainConfig) -> Any:
-    """The SB3 VecEnv of `vec_env_kind`: `training.batched_vec_env.BatchedVecEnv` (all copies
-    in one `supply_env.vector_env`) or `training.vec_env.ParallelEnvVecEnv` (a loop over
-    ParallelEnvs); both give the same transitions."""
+    """The SB3 VecEnv of `vec_env_kind`: `training.vec_env.SupplyVecEnv` (all copies in one
+    `supply_env.vector_env`) or `training.pettingzoo_vec_env.ParallelEnvVecEnv` (a loop over
+    the ParallelEnvs of another PettingZoo env)."""
     from supply_env.maths.threads import use_torch_friendly_threading
 
-    from .batched_vec_env import make_batched_vec_env
     from .envs import env_arguments, env_factories
-    from .vec_env import ParallelEnvVecEnv
+    from .pettingzoo_vec_env import ParallelEnvVecEnv
+    from .vec_env import make_supply_vec_env
 
-    kind, fallback = vec_env_choice(cfg)
-    if fallback is not None:
-        print(f"note: --vec-env auto runs the loop adapter (training/vec_env.py): {fallback}", file=sys.stderr)
-    if kind == "batched":
+    if vec_env_kind(cfg) == "batched":
         use_torch_friendly_threading()  # numba's default OpenMP layer slows torch 10-80x
-        return make_batched_vec_env(cfg.n_envs, **env_arguments(cfg))
+        return make_supply_vec_env(cfg.n_envs, **env_arguments(cfg))
     return ParallelEnvVecEnv(env_factories(cfg.n_envs, **env_arguments(cfg)))
 
 

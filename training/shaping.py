@@ -37,10 +37,10 @@ Every formula is written once, over a leading copy axis E (`neighbourhood_cost_b
 `centroid_offset_batch`, `centroid_feature_batch`, `counterfactual_positions`); the ParallelEnv
 wrappers (`ShapedCostReward`, `CentroidFeature`) apply it to their one copy, and
 `BatchedShaping` to every copy of a `supply_env.vector_env` (the SB3 adapter
-`training.batched_vec_env.BatchedVecEnv`). The vector env gives what the shaping reads through
+`training.vec_env.SupplyVecEnv`). The vector env gives what the shaping reads through
 its public ``info_hook`` (`ShapingFields`): because ``info`` is built before a same-step
 autoreset, ``info["final_info"]`` holds it for the state an episode ended in.
-``tests/test_batched_vec_env.py`` checks that the two adapters give the same transitions.
+``tests/test_sb3_vec_env.py`` checks that the adapter gives the ParallelEnv wrappers' transitions.
 """
 
 from __future__ import annotations

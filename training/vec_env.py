@@ -1,44 +1,43 @@
-"""PettingZoo ParallelEnv -> stable-baselines3 VecEnv with parameter sharing, and masking.
+"""supply_env as a stable-baselines3 VecEnv with parameter sharing, and the masking of padding.
 
-Every agent *slot* of ``num_copies`` ParallelEnvs becomes one SB3 sub-environment, so one
-SB3 policy is shared by all robots (parameter sharing). Slot ``c * A + a`` is agent
-``possible_agents[a]`` of copy ``c`` (``A = len(possible_agents)``).
+`SupplyVecEnv` is the one SB3 adapter of supply_env (`make_supply_vec_env` builds it for every
+`training.envs.make_parallel_env` configuration of a supply_env scenario): one
+`SupplyCoverageVectorEnv` holds all copies, and every robot slot of every copy is one SB3
+sub-environment (slot ``c * N + i`` is robot ``i`` of copy ``c``), so one SB3 policy is shared
+by all robots. ``seed(s)`` seeds copy ``c`` with ``s + c`` at the next ``reset()``; later
+(automatic) resets are unseeded and continue each copy's own stream. A truncated slot gets
+``info["TimeLimit.truncated"]`` and ``info["terminal_observation"]`` (the vector env's
+``final_obs``), so SB3 bootstraps ``gamma * V(terminal_observation)``; SB3's
+``info["episode"] = {"r", "l", "t"}`` is written for present slots only (no ``VecMonitor``),
+and ``info["active"]`` for every slot.
 
-Why not SuperSuit's ``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1``? It has three
-traps for SB3, all handled here (and tested in ``tests/test_training.py``):
+Absent robots (the slots of the fixed roster that are not in this episode's team; paper
+scenario 1 draws N in [5, 15]) are padding: zero observation, zero reward, their actions are
+ignored, and they are *excluded from learning*: ``active`` / ``transition_active`` mark them,
+`MaskedRolloutBuffer` drops them from every minibatch (SB3's own buffer would train the policy
+and the value function on the padding) and `MaskedVecNormalize` keeps them out of the running
+observation / return statistics. When a copy's episode ends the vector env has already reset
+it (same-step autoreset): all its slots report ``done``; the present ones carry the final
+observation.
 
-1. SB3 calls ``VecEnv.seed(seed)``; SuperSuit's vec env lacks it. Here ``seed(s)`` seeds copy
-   ``c`` with ``s + c`` at the next ``reset()`` (all slots of a copy share one env seed); later
-   automatic resets are unseeded and continue each env's own ``np_random`` stream.
-2. SuperSuit folds truncation into ``done`` without ``TimeLimit.truncated``, so SB3 treats the
-   time limit as a terminal state and does not bootstrap. Here every slot that ends with
-   ``truncated and not terminated`` gets ``info["TimeLimit.truncated"] = True`` and
-   ``info["terminal_observation"]``, which is exactly what SB3's ``collect_rollouts`` needs to
-   add ``gamma * V(terminal_observation)`` to the last reward.
-3. Variable team sizes (paper scenario 1 draws N in [5, 15]): either ``agents`` a subset of
-   ``possible_agents`` (supply_env's ``roster="variable"``), or every possible agent live with the
-   absent ones flagged ``info[agent]["present"] = False`` (supply_env's default fixed roster).
-   SB3 has a fixed number of sub-environments, so the slots of agents that are not live or not
-   present are padding, the same in both cases:
-   zero observation, zero reward, their actions are ignored, and they are *excluded from
-   learning*: ``MaskedRolloutBuffer`` drops them from every minibatch (SB3's own buffer would
-   train the policy and the value function on the padding) and ``MaskedVecNormalize`` keeps
-   them out of the running observation / return statistics.
+``roster="variable"`` (the ParallelEnv's agents are the episode's robots only) is the same
+data: its present robots are the fixed roster's first N slots with the same observation but
+the presence flag, and the loop over ParallelEnvs padded the other slots exactly as absent
+robots are padded here. So with that roster the adapter drops the presence entry and gives
+what the ParallelEnv gives (``tests/test_sb3_vec_env.py``).
 
-The adapter also writes SB3's ``info["episode"] = {"r", "l", "t"}`` for active slots only (so
-no ``VecMonitor`` is needed, and padded slots do not pollute ``ep_rew_mean``), and
-``info["active"]`` (whether the slot acted in this step) for every slot.
-
-Episode boundaries: a copy resets when its ``agents`` list is empty; every slot of that copy
-then reports ``done = True`` (inactive ones without ``terminal_observation``, so nothing is
-bootstrapped for them). A slot whose agent leaves mid-episode reports ``done`` once and is
-padding until its copy resets.
+``cost_transform="log"`` is `training.envs.LogCostReward` over the batch; the shaped rewards and
+the centroid feature of `training.shaping` (rewards "neighbourhood" and "difference",
+``cost_transform="log_delta"``, ``obs_features="centroid"``) are `training.shaping.
+BatchedShaping` over the batch. Other PettingZoo envs (MPE2) have their own adapter,
+`training.pettingzoo_vec_env.ParallelEnvVecEnv`, which pads and masks the same way;
+`training.sb3_backend.vec_env_kind` picks one by the env kind.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Generator, Iterable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from typing import Any
 
 import numpy as np
@@ -48,14 +47,27 @@ from stable_baselines3.common.type_aliases import RolloutBufferSamples
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
+from supply_env.envs.parallel import ROSTERS
+from supply_env.envs.vector import SupplyCoverageVectorEnv, vector_env
+
+from .config import OBS_FEATURES, TRAINING_REWARDS, ConfigError, is_supply_scenario
+from .envs import VECTOR_KWARGS
+from .shaping import BatchedShaping, shaping_vector_env
+
 __all__ = [
-    "ParallelEnvVecEnv",
     "MaskedRolloutBuffer",
+    "MaskedVecEnv",
     "MaskedVecNormalize",
-    "attach_active_mask",
+    "SupplyVecEnv",
     "active_masks",
+    "attach_active_mask",
+    "make_supply_vec_env",
     "slot_seeds",
 ]
+
+ADAPTER_TRANSFORMS = ("none", "log")
+"""The values of `training.config.COST_TRANSFORMS` that `SupplyVecEnv` applies to the env's own
+reward (the shaped costs and "log_delta" are a `BatchedShaping`)."""
 
 
 def slot_seeds(seed: int | None, num_slots: int, agents_per_env: int) -> list[int | None]:
@@ -67,50 +79,121 @@ def slot_seeds(seed: int | None, num_slots: int, agents_per_env: int) -> list[in
     return [seed + slot // agents_per_env for slot in range(num_slots)]
 
 
-class ParallelEnvVecEnv(VecEnv):
-    """One SB3 sub-environment per agent slot of ``len(env_fns)`` PettingZoo ParallelEnvs.
+class MaskedVecEnv(VecEnv):
+    """A VecEnv of agent slots, some of them padding: the masks `active_masks` reads.
 
-    :param env_fns: callables each returning a new ``pettingzoo.ParallelEnv``. All copies must
-        have the same ``possible_agents``, and every agent the same observation and action
-        space (a requirement of parameter sharing); a mismatch raises ``ValueError``.
-
-    Attributes beyond the SB3 ``VecEnv`` API:
-
-    * ``active`` -- ``(num_envs,)`` bool, slots whose *current* observation is a live agent.
-    * ``transition_active`` -- ``(num_envs,)`` bool, slots that acted in the last ``step``
-      (the mask of the transition SB3 stores in its rollout buffer after that step).
-    * ``envs``, ``agent_ids`` (``possible_agents``), ``agents_per_env``.
+    ``active`` -- ``(num_envs,)`` bool, slots whose *current* observation is a live agent;
+    ``transition_active`` -- ``(num_envs,)`` bool, slots that acted in the last ``step`` (the
+    mask of the transition SB3 stores in its rollout buffer after that step).
     """
 
-    def __init__(self, env_fns: Sequence[Callable[[], Any]]):
-        if len(env_fns) == 0:
-            raise ValueError("env_fns must contain at least one environment factory, got none")
-        self.envs = [fn() for fn in env_fns]
-        if len({id(env) for env in self.envs}) != len(self.envs):
-            raise ValueError("env_fns returned the same environment instance twice; each must build a new one")
-        self.agent_ids = list(self.envs[0].possible_agents)
-        self.agents_per_env = len(self.agent_ids)
-        obs_space = self.envs[0].observation_space(self.agent_ids[0])
-        act_space = self.envs[0].action_space(self.agent_ids[0])
-        if not isinstance(obs_space, spaces.Box) or not isinstance(act_space, spaces.Box):
-            raise ValueError(
-                f"ParallelEnvVecEnv supports Box observation and action spaces, got {obs_space} and {act_space}"
-            )
-        for c, env in enumerate(self.envs):
-            if list(env.possible_agents) != self.agent_ids:
-                raise ValueError(f"env copy {c} has possible_agents {env.possible_agents}, expected {self.agent_ids}")
-            for agent in self.agent_ids:
-                if env.observation_space(agent) != obs_space or env.action_space(agent) != act_space:
-                    raise ValueError(
-                        f"parameter sharing needs identical spaces for every agent; agent {agent!r} of copy {c} "
-                        f"has {env.observation_space(agent)} / {env.action_space(agent)}, "
-                        f"expected {obs_space} / {act_space}"
-                    )
-        self._slot = {agent: a for a, agent in enumerate(self.agent_ids)}
-        num_envs = len(self.envs) * self.agents_per_env
-        super().__init__(num_envs, obs_space, act_space)
+    active: np.ndarray
+    transition_active: np.ndarray
 
-        self._obs = np.zeros((num_envs, *obs_space.shape), dtype=obs_space.dtype)
+
+def make_supply_vec_env(
+    num_copies: int,
+    scenario: str,
+    max_cycles: int,
+    reward: Any = "team",
+    env_kwargs: dict | None = None,
+    cost_transform: str = "none",
+    log_eps: float = 1e-5,
+    obs_features: str = "none",
+) -> SupplyVecEnv:
+    """`SupplyVecEnv` of ``num_copies`` copies standing in for ``num_copies`` ParallelEnvs of
+    `training.envs.make_parallel_env` with the same arguments (a supply_env ``scenario``).
+
+    The rewards and features of `training.shaping` that `training.envs.make_parallel_env`
+    wraps around each ParallelEnv (rewards "neighbourhood" and "difference", cost_transform
+    "log_delta", obs_features "centroid") are a `training.shaping.BatchedShaping`.
+    """
+    if not is_supply_scenario(scenario):
+        raise ConfigError(f"TrainConfig.scenario: the supply_env adapter needs a supply_env scenario, got {scenario!r}")
+    if obs_features not in OBS_FEATURES:
+        raise ConfigError(f"TrainConfig.obs_features must be one of {OBS_FEATURES}, got {obs_features!r}")
+    kwargs = dict(env_kwargs or {})
+    roster = kwargs.pop("roster", "fixed")
+    if roster not in ROSTERS:
+        raise ConfigError(f"TrainConfig.env_kwargs roster must be one of {ROSTERS}, got {roster!r}")
+    other = sorted(k for k in kwargs if k not in VECTOR_KWARGS)
+    if other:
+        raise ConfigError(f"TrainConfig.env_kwargs: training does not take {other} (they render or are unknown)")
+    if cost_transform == "log" and kwargs.get("reward_transform", "none") != "none":
+        raise ConfigError(
+            "TrainConfig.cost_transform='log' needs the env's raw cost, got env_kwargs "
+            f"reward_transform={kwargs['reward_transform']!r}"
+        )
+    shaped_cost = None
+    if reward in TRAINING_REWARDS or cost_transform == "log_delta":  # as make_parallel_env
+        shaped_cost, reward = reward, "team"
+    centroid = obs_features == "centroid"
+    env_args: dict[str, Any] = dict(scenario=scenario, max_cycles=max_cycles, reward=reward, **kwargs)
+    if shaped_cost is None and not centroid:
+        venv = vector_env(num_envs=num_copies, **env_args)
+        return SupplyVecEnv(venv, cost_transform=cost_transform, log_eps=log_eps, roster=roster)
+    fields = BatchedShaping.required_fields(shaped_cost, centroid)
+    venv = shaping_vector_env(fields, num_envs=num_copies, **env_args)
+    try:
+        shaping = BatchedShaping(venv, shaped_cost, cost_transform, log_eps, centroid)
+    except ValueError as exc:
+        raise ConfigError(f"TrainConfig: {exc}") from None
+    # the shaped cost replaces the env's reward (LogCostReward applies to the env's reward only)
+    transform = "none" if shaped_cost else cost_transform
+    return SupplyVecEnv(venv, cost_transform=transform, log_eps=log_eps, shaping=shaping, roster=roster)
+
+
+class SupplyVecEnv(MaskedVecEnv):
+    """One SB3 sub-environment per robot slot of a `SupplyCoverageVectorEnv`.
+
+    :param venv: the vector env (its ``num_envs`` copies x ``num_agents`` slots become
+        ``num_envs`` of this VecEnv).
+    :param cost_transform: ``"none"`` (the env's reward) or ``"log"`` (``-log(cost + log_eps)``
+        of the env's raw cost ``-reward``, as `training.envs.LogCostReward`).
+    :param log_eps: ``eps`` of the log.
+    :param shaping: a `training.shaping.BatchedShaping` of ``venv`` (shaped rewards,
+        observation features), applied after ``cost_transform``; None for none.
+    :param roster: ``"fixed"`` (observations end with the presence flag) or ``"variable"``
+        (the flag dropped: the observation layout of ``roster="variable"``'s ParallelEnv).
+
+    Attributes beyond the SB3 ``VecEnv`` API: ``active`` (slots whose current observation is
+    a present robot), ``transition_active`` (slots that acted in the last step), ``venv``,
+    ``agent_ids``, ``agents_per_env``, ``num_copies``.
+    """
+
+    def __init__(  # noqa: D107
+        self,
+        venv: SupplyCoverageVectorEnv,
+        cost_transform: str = "none",
+        log_eps: float = 1e-5,
+        shaping: BatchedShaping | None = None,
+        roster: str = "fixed",
+    ):
+        if not isinstance(venv, SupplyCoverageVectorEnv):
+            raise TypeError(f"venv must be a SupplyCoverageVectorEnv, got {type(venv).__name__}")
+        if cost_transform not in ADAPTER_TRANSFORMS:
+            raise ConfigError(f"TrainConfig.cost_transform must be 'none' or 'log', got {cost_transform!r}")
+        if not log_eps > 0:
+            raise ConfigError(f"TrainConfig.log_eps must be > 0, got {log_eps!r}")
+        if roster not in ROSTERS:
+            raise ValueError(f"roster must be one of {ROSTERS}, got {roster!r}")
+        if shaping is not None and shaping.venv is not venv:
+            raise ValueError("shaping must be a BatchedShaping of the same venv")
+        self.cost_transform = cost_transform
+        self.log_eps = float(log_eps)
+        self.shaping = shaping
+        self.roster = roster
+        self.venv = venv
+        self.agent_ids = list(venv.possible_agents)
+        self.agents_per_env = venv.num_agents
+        self.num_copies = venv.num_envs
+        num_envs = self.num_copies * self.agents_per_env
+        space = venv.single_observation_space
+        # the variable roster's observation is the fixed one without its last entry, the flag
+        self._features = venv.observation_layout.features_size if roster == "variable" else space.shape[0]
+        space = spaces.Box(space.low[: self._features], space.high[: self._features], dtype=space.dtype)
+        obs_space = space if shaping is None else shaping.observation_space(space)
+        VecEnv.__init__(self, num_envs, obs_space, venv.single_action_space)
         self.active = np.zeros(num_envs, dtype=bool)
         self.transition_active = np.zeros(num_envs, dtype=bool)
         self._episode_return = np.zeros(num_envs, dtype=np.float64)
@@ -118,53 +201,29 @@ class ParallelEnvVecEnv(VecEnv):
         self._t0 = time.time()
         self._actions: np.ndarray | None = None
 
-    # -- helpers ---------------------------------------------------------------------------
-    def _copy_slots(self, c: int) -> slice:
-        return slice(c * self.agents_per_env, (c + 1) * self.agents_per_env)
+    def _roster(self, obs: np.ndarray) -> np.ndarray:
+        """``obs`` (E, N, D) in this roster's layout."""
+        return obs if self.roster == "fixed" else obs[..., : self._features]
 
-    def _load_copy(self, c: int, observations: dict[str, np.ndarray], agents: Iterable[str]) -> None:
-        """Write copy ``c``'s observations into the buffer; padding slots get zeros."""
-        base = c * self.agents_per_env
-        self._obs[self._copy_slots(c)] = 0
-        self.active[self._copy_slots(c)] = False
-        for agent in agents:
-            slot = base + self._slot[agent]
-            self._obs[slot] = observations[agent]
-            self.active[slot] = True
-
-    @staticmethod
-    def _present(agents: Iterable[str], infos: dict[str, dict]) -> list[str]:
-        """The live agents that take part in the episode (absent ones of a fixed roster report
-        ``info["present"] = False``; envs without the key have every live agent present)."""
-        return [agent for agent in agents if infos.get(agent, {}).get("present", True)]
-
-    def _reset_copy(self, c: int, seed: int | None, options: dict | None) -> dict[str, dict]:
-        kwargs: dict[str, Any] = {"seed": seed}
-        if options:
-            kwargs["options"] = options
-        observations, infos = self.envs[c].reset(**kwargs)
-        self._load_copy(c, observations, self._present(self.envs[c].agents, infos))
-        base = c * self.agents_per_env
-        for a, agent in enumerate(self.agent_ids):
-            self.reset_infos[base + a] = dict(infos.get(agent, {}))
-        self._episode_return[self._copy_slots(c)] = 0.0
-        self._episode_length[self._copy_slots(c)] = 0
-        return infos
-
-    # -- SB3 VecEnv API --------------------------------------------------------------------
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Seed copy ``c`` with ``seed + c`` at the next ``reset()`` (returned per slot)."""
         self._seeds = slot_seeds(seed, self.num_envs, self.agents_per_env)
         return self._seeds
 
     def reset(self) -> np.ndarray:
-        for c in range(len(self.envs)):
-            first = c * self.agents_per_env
-            self._reset_copy(c, self._seeds[first], self._options[first])
+        seeds = [self._seeds[c * self.agents_per_env] for c in range(self.num_copies)]
+        obs, info = self.venv.reset(seed=seeds)
+        obs = self._roster(obs)
+        if self.shaping is not None:
+            obs = self.shaping.reset(obs, info)
         self._reset_seeds()
         self._reset_options()
+        self.active = info["present"].reshape(-1).copy()
         self.transition_active[:] = False
-        return self._obs.copy()
+        self._episode_return[:] = 0.0
+        self._episode_length[:] = 0
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return obs.reshape(self.num_envs, -1)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
@@ -172,80 +231,76 @@ class ParallelEnvVecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         if self._actions is None:
             raise RuntimeError("step_wait() called without a pending step_async(actions)")
-        shape = self.action_space.shape or ()  # a Box: never None
-        actions = self._actions.reshape(self.num_envs, *shape).astype(self.action_space.dtype)
+        actions = self._actions.reshape(self.num_copies, self.agents_per_env, 2).astype(np.float64)
         self._actions = None
-        rewards = np.zeros(self.num_envs, dtype=np.float32)
-        dones = np.zeros(self.num_envs, dtype=bool)
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         self.transition_active = self.active.copy()
-
-        for c, env in enumerate(self.envs):
-            base = c * self.agents_per_env
-            # every live agent acts (an absent one's action is ignored by the env); only the
-            # slots that were active before the step report a transition
-            acting = [agent for agent in env.agents if self.transition_active[base + self._slot[agent]]]
-            observations, rew, terminated, truncated, env_infos = env.step(
-                {agent: actions[base + self._slot[agent]] for agent in env.agents}
-            )
-            for agent in acting:
-                slot = base + self._slot[agent]
-                info = dict(env_infos.get(agent, {}))
-                rewards[slot] = rew[agent]
-                self._episode_return[slot] += float(rew[agent])
-                self._episode_length[slot] += 1
-                term, trunc = bool(terminated[agent]), bool(truncated[agent])
-                if term or trunc:
-                    dones[slot] = True
-                    info["TimeLimit.truncated"] = trunc and not term
-                    info["terminal_observation"] = np.asarray(observations[agent], dtype=self.observation_space.dtype)
-                    info["episode"] = {
-                        "r": float(self._episode_return[slot]),
-                        "l": int(self._episode_length[slot]),
-                        "t": round(time.time() - self._t0, 6),
-                    }
-                infos[slot] = info
-
-            if not env.agents:  # episode over for the whole copy: auto-reset (unseeded)
-                dones[self._copy_slots(c)] = True
-                self._reset_copy(c, None, None)
-            else:
-                self._load_copy(c, observations, self._present(env.agents, env_infos))
-
-        for slot in range(self.num_envs):
-            infos[slot]["active"] = bool(self.transition_active[slot])
-        return self._obs.copy(), rewards, dones, infos
+        obs, rewards, terms, truncs, info = self.venv.step(actions)
+        if self.cost_transform == "log":  # LogCostReward; absent slots keep their reward 0
+            present = self.transition_active.reshape(rewards.shape)
+            rewards = np.where(present, -np.log(np.maximum(-rewards, 0.0) + self.log_eps), 0.0)
+        obs, final_obs = self._roster(obs), info.get("final_obs")
+        final_obs = None if final_obs is None else self._roster(final_obs)
+        if self.shaping is not None:
+            if final_obs is not None:  # the shaping extends the final observations it is given
+                info = {**info, "final_obs": final_obs}
+            acted_before = self.transition_active.reshape(rewards.shape)
+            obs, rewards, final_obs = self.shaping.step(obs, rewards, info, acted_before)
+        flat_rewards = rewards.reshape(-1).astype(np.float32)
+        acted = self.transition_active
+        self._episode_return[acted] += rewards.reshape(-1)[acted]
+        self._episode_length[acted] += 1
+        ended = np.asarray(info.get("_final_obs", np.zeros(self.num_copies, dtype=bool)))
+        dones = np.repeat(ended, self.agents_per_env)
+        # the ParallelEnv's info of the step (the ended episode's for copies just reset)
+        ended_info = info.get("final_info", info)
+        cost = np.where(ended[:, None], ended_info["cost"], info["cost"]).reshape(-1)
+        team = np.repeat(np.where(ended, ended_info["team_cost"], info["team_cost"]), self.agents_per_env)
+        infos: list[dict[str, Any]] = [{"active": False} for _ in acted]
+        for slot in np.flatnonzero(acted):
+            infos[slot] = {"present": True, "cost": float(cost[slot]), "team_cost": float(team[slot]), "active": True}
+        if np.any(ended):
+            assert final_obs is not None  # the vector env gives it whenever a copy ended
+            final_obs = final_obs.reshape(self.num_envs, -1)
+            terminated = terms.reshape(-1)
+            now = round(time.time() - self._t0, 6)
+            for slot in np.flatnonzero(dones & acted):
+                infos[slot]["TimeLimit.truncated"] = not bool(terminated[slot])
+                infos[slot]["terminal_observation"] = final_obs[slot].copy()
+                infos[slot]["episode"] = {
+                    "r": float(self._episode_return[slot]),
+                    "l": int(self._episode_length[slot]),
+                    "t": now,
+                }
+            self._episode_return[dones] = 0.0
+            self._episode_length[dones] = 0
+        self.active = info["present"].reshape(-1).copy()
+        return obs.reshape(self.num_envs, -1), flat_rewards, dones, infos
 
     def close(self) -> None:
-        for env in self.envs:
-            env.close()
-
-    def _copies(self, indices: VecEnvIndices) -> list[Any]:
-        return [self.envs[slot // self.agents_per_env] for slot in self._get_indices(indices)]
+        self.venv.close()
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        """Attribute of the ParallelEnv copy that owns each slot."""
-        return [getattr(env, attr_name) for env in self._copies(indices)]
+        """Attribute of the vector env, once per slot."""
+        return [getattr(self.venv, attr_name) for _ in self._get_indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        for env in {id(e): e for e in self._copies(indices)}.values():
-            setattr(env, attr_name, value)
+        setattr(self.venv, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
-        """Call a method once per slot on the copy that owns it."""
-        return [getattr(env, method_name)(*method_args, **method_kwargs) for env in self._copies(indices)]
+        """Call a method of the vector env, once per slot."""
+        return [getattr(self.venv, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
-        return [env.render() for env in self.envs]
+        return [None] * self.num_copies
 
 
 def active_masks(venv: VecEnv) -> tuple[np.ndarray, np.ndarray]:
     """``(active, transition_active)`` of the innermost VecEnv; all True if it has no mask."""
     inner = venv.unwrapped
-    if isinstance(inner, ParallelEnvVecEnv):
+    if isinstance(inner, MaskedVecEnv):
         return inner.active, inner.transition_active
     ones = np.ones(venv.num_envs, dtype=bool)
     return ones, ones

@@ -1,0 +1,226 @@
+"""A PettingZoo ParallelEnv that is not supply_env (MPE2) -> stable-baselines3 VecEnv.
+
+supply_env itself has `training.vec_env.SupplyVecEnv` (all copies in one vector env); this is
+the loop over ``num_copies`` ParallelEnvs for the other PettingZoo envs training runs on
+(``mpe2_simple_spread``), with the same slots, seeding, bootstrapping and masking, so that
+`training.vec_env.MaskedRolloutBuffer` and `training.vec_env.MaskedVecNormalize` serve both.
+Every agent *slot* of the copies becomes one SB3 sub-environment, so one SB3 policy is shared
+by all agents (parameter sharing). Slot ``c * A + a`` is agent ``possible_agents[a]`` of copy
+``c`` (``A = len(possible_agents)``).
+
+Why not SuperSuit's ``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1``? It has three
+traps for SB3, all handled here (and tested in ``tests/test_training.py``):
+
+1. SB3 calls ``VecEnv.seed(seed)``; SuperSuit's vec env lacks it. Here ``seed(s)`` seeds copy
+   ``c`` with ``s + c`` at the next ``reset()`` (all slots of a copy share one env seed); later
+   automatic resets are unseeded and continue each env's own ``np_random`` stream.
+2. SuperSuit folds truncation into ``done`` without ``TimeLimit.truncated``, so SB3 treats the
+   time limit as a terminal state and does not bootstrap. Here every slot that ends with
+   ``truncated and not terminated`` gets ``info["TimeLimit.truncated"] = True`` and
+   ``info["terminal_observation"]``, which is exactly what SB3's ``collect_rollouts`` needs to
+   add ``gamma * V(terminal_observation)`` to the last reward.
+3. Variable teams: either ``agents`` a subset of ``possible_agents``, or every possible agent
+   live with the absent ones flagged ``info[agent]["present"] = False``. SB3 has a fixed number
+   of sub-environments, so the slots of agents that are not live or not present are padding,
+   the same in both cases: zero observation, zero reward, their actions are ignored, and they
+   are *excluded from learning* (``active`` / ``transition_active``, read by
+   `training.vec_env.active_masks`).
+
+The adapter also writes SB3's ``info["episode"] = {"r", "l", "t"}`` for active slots only (so
+no ``VecMonitor`` is needed, and padded slots do not pollute ``ep_rew_mean``), and
+``info["active"]`` (whether the slot acted in this step) for every slot.
+
+Episode boundaries: a copy resets when its ``agents`` list is empty; every slot of that copy
+then reports ``done = True`` (inactive ones without ``terminal_observation``, so nothing is
+bootstrapped for them). A slot whose agent leaves mid-episode reports ``done`` once and is
+padding until its copy resets.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
+
+from .vec_env import MaskedVecEnv, slot_seeds
+
+__all__ = ["ParallelEnvVecEnv"]
+
+
+class ParallelEnvVecEnv(MaskedVecEnv):
+    """One SB3 sub-environment per agent slot of ``len(env_fns)`` PettingZoo ParallelEnvs.
+
+    :param env_fns: callables each returning a new ``pettingzoo.ParallelEnv``. All copies must
+        have the same ``possible_agents``, and every agent the same observation and action
+        space (a requirement of parameter sharing); a mismatch raises ``ValueError``.
+
+    Attributes beyond the SB3 ``VecEnv`` API:
+
+    * ``active`` -- ``(num_envs,)`` bool, slots whose *current* observation is a live agent.
+    * ``transition_active`` -- ``(num_envs,)`` bool, slots that acted in the last ``step``
+      (the mask of the transition SB3 stores in its rollout buffer after that step).
+    * ``envs``, ``agent_ids`` (``possible_agents``), ``agents_per_env``.
+    """
+
+    def __init__(self, env_fns: Sequence[Callable[[], Any]]):
+        if len(env_fns) == 0:
+            raise ValueError("env_fns must contain at least one environment factory, got none")
+        self.envs = [fn() for fn in env_fns]
+        if len({id(env) for env in self.envs}) != len(self.envs):
+            raise ValueError("env_fns returned the same environment instance twice; each must build a new one")
+        self.agent_ids = list(self.envs[0].possible_agents)
+        self.agents_per_env = len(self.agent_ids)
+        obs_space = self.envs[0].observation_space(self.agent_ids[0])
+        act_space = self.envs[0].action_space(self.agent_ids[0])
+        if not isinstance(obs_space, spaces.Box) or not isinstance(act_space, spaces.Box):
+            raise ValueError(
+                f"ParallelEnvVecEnv supports Box observation and action spaces, got {obs_space} and {act_space}"
+            )
+        for c, env in enumerate(self.envs):
+            if list(env.possible_agents) != self.agent_ids:
+                raise ValueError(f"env copy {c} has possible_agents {env.possible_agents}, expected {self.agent_ids}")
+            for agent in self.agent_ids:
+                if env.observation_space(agent) != obs_space or env.action_space(agent) != act_space:
+                    raise ValueError(
+                        f"parameter sharing needs identical spaces for every agent; agent {agent!r} of copy {c} "
+                        f"has {env.observation_space(agent)} / {env.action_space(agent)}, "
+                        f"expected {obs_space} / {act_space}"
+                    )
+        self._slot = {agent: a for a, agent in enumerate(self.agent_ids)}
+        num_envs = len(self.envs) * self.agents_per_env
+        super().__init__(num_envs, obs_space, act_space)
+
+        self._obs = np.zeros((num_envs, *obs_space.shape), dtype=obs_space.dtype)
+        self.active = np.zeros(num_envs, dtype=bool)
+        self.transition_active = np.zeros(num_envs, dtype=bool)
+        self._episode_return = np.zeros(num_envs, dtype=np.float64)
+        self._episode_length = np.zeros(num_envs, dtype=np.int64)
+        self._t0 = time.time()
+        self._actions: np.ndarray | None = None
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _copy_slots(self, c: int) -> slice:
+        return slice(c * self.agents_per_env, (c + 1) * self.agents_per_env)
+
+    def _load_copy(self, c: int, observations: dict[str, np.ndarray], agents: Iterable[str]) -> None:
+        """Write copy ``c``'s observations into the buffer; padding slots get zeros."""
+        base = c * self.agents_per_env
+        self._obs[self._copy_slots(c)] = 0
+        self.active[self._copy_slots(c)] = False
+        for agent in agents:
+            slot = base + self._slot[agent]
+            self._obs[slot] = observations[agent]
+            self.active[slot] = True
+
+    @staticmethod
+    def _present(agents: Iterable[str], infos: dict[str, dict]) -> list[str]:
+        """The live agents that take part in the episode (absent ones of a fixed roster report
+        ``info["present"] = False``; envs without the key have every live agent present)."""
+        return [agent for agent in agents if infos.get(agent, {}).get("present", True)]
+
+    def _reset_copy(self, c: int, seed: int | None, options: dict | None) -> dict[str, dict]:
+        kwargs: dict[str, Any] = {"seed": seed}
+        if options:
+            kwargs["options"] = options
+        observations, infos = self.envs[c].reset(**kwargs)
+        self._load_copy(c, observations, self._present(self.envs[c].agents, infos))
+        base = c * self.agents_per_env
+        for a, agent in enumerate(self.agent_ids):
+            self.reset_infos[base + a] = dict(infos.get(agent, {}))
+        self._episode_return[self._copy_slots(c)] = 0.0
+        self._episode_length[self._copy_slots(c)] = 0
+        return infos
+
+    # -- SB3 VecEnv API --------------------------------------------------------------------
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed copy ``c`` with ``seed + c`` at the next ``reset()`` (returned per slot)."""
+        self._seeds = slot_seeds(seed, self.num_envs, self.agents_per_env)
+        return self._seeds
+
+    def reset(self) -> np.ndarray:
+        for c in range(len(self.envs)):
+            first = c * self.agents_per_env
+            self._reset_copy(c, self._seeds[first], self._options[first])
+        self._reset_seeds()
+        self._reset_options()
+        self.transition_active[:] = False
+        return self._obs.copy()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without a pending step_async(actions)")
+        shape = self.action_space.shape or ()  # a Box: never None
+        actions = self._actions.reshape(self.num_envs, *shape).astype(self.action_space.dtype)
+        self._actions = None
+        rewards = np.zeros(self.num_envs, dtype=np.float32)
+        dones = np.zeros(self.num_envs, dtype=bool)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        self.transition_active = self.active.copy()
+
+        for c, env in enumerate(self.envs):
+            base = c * self.agents_per_env
+            # every live agent acts (an absent one's action is ignored by the env); only the
+            # slots that were active before the step report a transition
+            acting = [agent for agent in env.agents if self.transition_active[base + self._slot[agent]]]
+            observations, rew, terminated, truncated, env_infos = env.step(
+                {agent: actions[base + self._slot[agent]] for agent in env.agents}
+            )
+            for agent in acting:
+                slot = base + self._slot[agent]
+                info = dict(env_infos.get(agent, {}))
+                rewards[slot] = rew[agent]
+                self._episode_return[slot] += float(rew[agent])
+                self._episode_length[slot] += 1
+                term, trunc = bool(terminated[agent]), bool(truncated[agent])
+                if term or trunc:
+                    dones[slot] = True
+                    info["TimeLimit.truncated"] = trunc and not term
+                    info["terminal_observation"] = np.asarray(observations[agent], dtype=self.observation_space.dtype)
+                    info["episode"] = {
+                        "r": float(self._episode_return[slot]),
+                        "l": int(self._episode_length[slot]),
+                        "t": round(time.time() - self._t0, 6),
+                    }
+                infos[slot] = info
+
+            if not env.agents:  # episode over for the whole copy: auto-reset (unseeded)
+                dones[self._copy_slots(c)] = True
+                self._reset_copy(c, None, None)
+            else:
+                self._load_copy(c, observations, self._present(env.agents, env_infos))
+
+        for slot in range(self.num_envs):
+            infos[slot]["active"] = bool(self.transition_active[slot])
+        return self._obs.copy(), rewards, dones, infos
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+    def _copies(self, indices: VecEnvIndices) -> list[Any]:
+        return [self.envs[slot // self.agents_per_env] for slot in self._get_indices(indices)]
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """Attribute of the ParallelEnv copy that owns each slot."""
+        return [getattr(env, attr_name) for env in self._copies(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        for env in {id(e): e for e in self._copies(indices)}.values():
+            setattr(env, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        """Call a method once per slot on the copy that owns it."""
+        return [getattr(env, method_name)(*method_args, **method_kwargs) for env in self._copies(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [env.render() for env in self.envs]
