@@ -202,7 +202,7 @@ class EvalConfig:
     """Evaluate learned and scripted policies on the same seeded episodes."""
 
     policies: list[str] = field(default_factory=lambda: ["default", "qp", "qp-hidden", "lloyd", "stationary", "random"])
-    """Policies: a trained model .zip path, "default" (the committed best model, today "scratch"), "scratch" (the committed PPO-from-scratch model), "imitation" (the committed imitation + PPO model), "scratch-paper2" (PPO from scratch on paper2), qp, qp-hidden, lloyd, random, stationary."""
+    """Policies: a trained model .zip path, "default" (the committed model trained on the scenario: "scratch" on paper1, "scratch-paper2" on paper2; left out with a note on other scenarios), "scratch" (the committed PPO-from-scratch model), "imitation" (the committed imitation + PPO model), "scratch-paper2" (PPO from scratch on paper2), qp, qp-hidden, lloyd, random, stationary."""
     scenario: str = "paper1"
     """Scenario of every episode: paper1, paper2, hardware1, hardware2 or a scenario file .yaml/.json (docs/scenario_files.md); a model must have been trained on a scenario with the same observation layout."""
     episodes: int = 50
@@ -213,8 +213,8 @@ class EvalConfig:
     """Episode length (the paper's horizon: 500 steps of dt = 0.1 s)."""
     env_kwargs: JsonDict = field(default_factory=dict)
     """Keyword arguments of supply_env.parallel_env for every policy; a model also keeps its training ones (its observation layout) except tau."""
-    out_dir: str = "runs/eval"
-    """Folder for the table (results.md, summary.csv), per-episode costs (episodes.csv) and box plot (boxplot.png)."""
+    out_dir: str | None = None
+    """Folder for the table (results.md, summary.csv), per-episode costs (episodes.csv) and box plot (boxplot.png); None: runs/eval/<scenario>, or the first of runs/eval/<scenario>-2, -3, ... that holds no results (--resume: the last one)."""
     controller_tau: float | None = None
     """Quadrature accuracy of the scripted controllers (qp, qp-hidden, lloyd); None = the env's own tau (its cost is within 1e-5 relative of an accurate evaluation)."""
     deterministic: Flag = True

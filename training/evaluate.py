@@ -8,10 +8,14 @@ Policies (any list, in any order):
 
 * a trained model ``.zip`` (its ``.vecnormalize.pkl`` and ``.json`` beside it are used: the
   observation statistics, and the env keywords it was trained with), or a committed model's
-  name: ``default`` (the best one), ``scratch`` (``training/models/paper1_ppo_scratch.zip``, PPO
-  from scratch, which is also the default) or ``imitation`` (``training/models/paper1_ppo.zip``);
-* an RLlib run folder of ``supply-env train --backend rllib`` (its final checkpoint) or one of
-  its ``checkpoints/rllib_<t>`` folders, labelled ``rllib:<run folder>`` (``rllib_policy.py``);
+  name: ``default`` (the committed model trained on the evaluated scenario: ``scratch`` on
+  paper1, ``scratch-paper2`` on paper2; on a scenario without one it is left out with a note),
+  ``scratch`` (``training/models/paper1_ppo_scratch.zip``, PPO from scratch), ``imitation``
+  (``training/models/paper1_ppo.zip``) or ``scratch-paper2``; a model whose observation layout
+  differs from the scenario's is an error naming both;
+* an RLlib run folder of ``supply-env train --backend rllib`` (its final checkpoint), one of
+  its ``checkpoints/rllib_<t>`` folders, or the ``rllib_checkpoint.json`` file inside either,
+  labelled ``rllib:<run folder>`` (``rllib_policy.py``);
 * ``qp`` / ``qp-hidden`` -- the paper's QP controller with known / hidden capacities;
 * ``lloyd``, ``stationary``, ``random`` -- the scripted baselines of ``supply_env.policies.scripted``.
 
@@ -19,14 +23,15 @@ Episode ``e`` of every policy is reset with ``seed + e``, so all policies face t
 scenarios (the initial cost J of each episode is checked to agree across policies). The
 defaults (seeds 10000, 10001, ...) are disjoint from the training seeds (0 .. n_envs-1).
 
-Outputs in ``out_dir``: ``episodes.csv`` (one row per policy and episode), ``summary.csv`` and
-``results.md`` (the table below, also printed), ``boxplot.png`` (final J per policy, log
+Outputs in ``out_dir`` (default ``runs/eval/<scenario>``, or the first of ``<scenario>-2``,
+``<scenario>-3``, ... that holds no results, so repeated runs never collide): ``episodes.csv``
+(one row per policy and episode), ``summary.csv`` and ``results.md`` (the table below, also printed), ``boxplot.png`` (final J per policy, log
 scale) and ``config.yaml`` + ``command.txt``. They are written into ``<out_dir>.partial``
 (episodes.csv row by row as episodes finish) and moved to ``out_dir`` when complete; an
 ``out_dir`` that holds results is an error without ``--overwrite`` (replace them) or
 ``--resume`` (keep every completed episode of an interrupted run and run the rest). Any
 Python callable can join the scripted policies through `evaluate` (``policies=``). Table
-columns:
+columns (lower J is better; the table's legend says so):
 
 * final J -- the paper's team cost (eq. 9, true capacities) after the last step: median and
   quartiles over episodes;
@@ -38,6 +43,7 @@ columns:
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import io
 import json
@@ -89,6 +95,88 @@ NAMED_MODELS = {
 kind), ``scratch`` (PPO from scratch, no imitation) and ``imitation`` (DAgger imitation of Lloyd
 plus PPO fine-tuning), all trained on paper1, and ``scratch-paper2`` (PPO from scratch on
 paper2); docs/training.md."""
+
+
+def model_meta(name: str) -> dict[str, Any]:
+    """The metadata (``<model>.json``) of a committed model (`NAMED_MODELS`)."""
+    meta = default_model_path(name).with_suffix(".json")
+    return json.loads(meta.read_text()) if meta.is_file() else {}
+
+
+def scenario_model(scenario: str) -> str | None:
+    """The committed model ``default`` stands for on ``scenario``: the one trained on it
+    (``default`` itself on paper1), None if no committed model was."""
+    for name in NAMED_MODELS:
+        if model_meta(name).get("scenario") == scenario:
+            return name
+    return None
+
+
+def scenario_policies(cfg: EvalConfig) -> EvalConfig:
+    """``cfg`` with ``default`` in its policies replaced by the scenario's committed model
+    (`scenario_model`), or left out with a one-line note when there is none."""
+    if "default" not in cfg.policies:
+        return cfg
+    name = scenario_model(cfg.scenario)
+    if name == "default":
+        return cfg
+    if name is not None:
+        policies = [name if spec == "default" else spec for spec in cfg.policies]
+    else:
+        policies = [spec for spec in cfg.policies if spec != "default"]
+        trained = sorted({model_meta(n).get("scenario", "?") for n in NAMED_MODELS})
+        print(
+            f"note: policy 'default' left out: no committed model was trained on {cfg.scenario!r} "
+            f"(they were trained on {', '.join(trained)})",
+            file=sys.stderr,
+        )
+        if not policies:
+            raise ConfigError(
+                f"EvalConfig.policies: no committed model was trained on {cfg.scenario!r} and no other policy is listed"
+            )
+    return dataclasses.replace(cfg, policies=policies)
+
+
+def observation_size(env: Any) -> int:
+    """Observation features per robot of a ParallelEnv."""
+    return int(np.prod(env.observation_space(env.possible_agents[0]).shape))
+
+
+def model_observation_size(entry: PolicyEntry) -> int | None:
+    """Observation features per robot a loaded model reads (None: not known)."""
+    model = entry.model
+    space = getattr(getattr(model, "model", None), "observation_space", None)  # SB3
+    if space is None:
+        space = getattr(getattr(model, "module", None), "observation_space", None)  # RLlib
+    return None if space is None or space.shape is None else int(np.prod(space.shape))
+
+
+def check_layout(entry: PolicyEntry, cfg: EvalConfig) -> None:
+    """A model (`resolve_policy`) reads the observation layout ``cfg.scenario`` gives it, else a
+    one-line error naming the model and both layouts."""
+    if entry.kind not in ("sb3", "rllib"):
+        return
+    wanted = model_observation_size(entry)
+    if wanted is None:
+        return
+    env = make_parallel_env(
+        cfg.scenario, cfg.max_cycles, "team", entry.env_kwargs(cfg.env_kwargs), obs_features=entry.obs_features
+    )
+    try:
+        given = observation_size(env)
+    finally:
+        env.close()
+    if given != wanted:
+        trained_on = entry.model.meta.get("scenario", "?")
+        name = (
+            f"{entry.spec!r} ({model_path(entry.spec).name})" if entry.spec in NAMED_MODELS else repr(str(entry.spec))
+        )
+        raise ConfigError(
+            f"EvalConfig.policies: model {name} reads {wanted} observation features per robot "
+            f"(its layout on {trained_on!r}, obs_features {entry.obs_features!r}), but {cfg.scenario!r} gives "
+            f"{given}; evaluate it on a scenario with its layout"
+        )
+
 
 COST_INFO_KEYS = ("team_cost", "total_cost", "J")
 """Per-agent ``info`` keys searched (in order) for the team cost J."""
@@ -352,7 +440,9 @@ class PolicyEntry:
 def resolve_policy(spec: Any, deterministic: bool = True) -> PolicyEntry:
     """The `PolicyEntry` of a ``--policies`` entry: a scripted name (`SCRIPTED`), a committed
     model's name (`NAMED_MODELS`) or a model ``.zip``, an RLlib run folder or checkpoint, or a
-    Python callable. Models are loaded here, once."""
+    Python callable (a `PolicyEntry` is returned as it is). Models are loaded here, once."""
+    if isinstance(spec, PolicyEntry):
+        return spec
     if callable(spec):
         return PolicyEntry("callable", spec)
     if spec in SCRIPTED:
@@ -398,8 +488,9 @@ def episode_row(seed: int, team_size: int, costs: list[float]) -> dict[str, Any]
     }
 
 
-def run_episode(env: Any, policy: Any, seed: int) -> dict[str, Any]:
-    """Roll ``policy`` out for one episode of a ParallelEnv reset with ``seed``: its `episode_row`."""
+def run_episode(env: Any, policy: Any, seed: int, on_step: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Roll ``policy`` out for one episode of a ParallelEnv reset with ``seed``: its `episode_row`
+    (``on_step(1)`` after every step)."""
     observations, infos = env.reset(seed=seed)
     if hasattr(policy, "reset"):
         policy.reset(seed)  # scripted randomness (RandomPolicy) drawn from the episode's seed
@@ -409,6 +500,8 @@ def run_episode(env: Any, policy: Any, seed: int) -> dict[str, Any]:
         actions = policy(observations)
         observations, rewards, _, _, infos = env.step(actions)
         costs.append(team_cost(infos, rewards))
+        if on_step is not None:
+            on_step(1)
     return episode_row(seed, team_size, costs)
 
 
@@ -435,6 +528,7 @@ def run_batched_episodes(
     seeds: Sequence[int],
     num_envs: int,
     on_chunk: Callable[[list[dict[str, Any]]], None] | None = None,
+    on_step: Callable[[int], None] | None = None,
 ) -> list[dict[str, Any]]:
     """One episode per seed as copies of one vector env, ``num_envs`` at a time; rows as
     `run_episode` makes them, the same numbers (copy k of the vector env is the ParallelEnv
@@ -447,6 +541,8 @@ def run_batched_episodes(
         seeds: the episodes' reset seeds.
         num_envs: most episodes stepped together.
         on_chunk: called with the rows of every finished group of episodes.
+        on_step: called after every step of the vector env with the number of episodes it
+            advanced (episode-steps, for a progress bar that moves within a group).
     """
     rows: list[dict[str, Any]] = []
     venv = policy = None
@@ -458,7 +554,7 @@ def run_batched_episodes(
             venv = make_venv(len(chunk))
             policy = make_policy(venv)
         assert policy is not None
-        found = _run_chunk(venv, policy, chunk)
+        found = _run_chunk(venv, policy, chunk, on_step)
         rows.extend(found)
         if on_chunk is not None:
             on_chunk(found)
@@ -467,7 +563,9 @@ def run_batched_episodes(
     return rows
 
 
-def _run_chunk(venv: Any, policy: Any, seeds: list[int]) -> list[dict[str, Any]]:
+def _run_chunk(
+    venv: Any, policy: Any, seeds: list[int], on_step: Callable[[int], None] | None = None
+) -> list[dict[str, Any]]:
     """The episodes of ``seeds`` as copies of ``venv`` (one copy per seed)."""
     observations, info = venv.reset(seed=seeds)
     if hasattr(policy, "reset"):
@@ -486,6 +584,8 @@ def _run_chunk(venv: Any, policy: Any, seeds: list[int]) -> list[dict[str, Any]]
         )
         for e in np.flatnonzero(running):
             costs[e].append(float(team[e]))
+        if on_step is not None:
+            on_step(int(running.sum()))
         running &= ~ended
     return [episode_row(seed, team_size[e], costs[e]) for e, seed in enumerate(seeds)]
 
@@ -500,12 +600,14 @@ def run_episodes(
     tau: float | None = None,
     on_rows: Callable[[list[dict[str, Any]]], None] | None = None,
     env_cache: dict[str, Any] | None = None,
+    on_step: Callable[[int], None] | None = None,
 ) -> list[dict[str, Any]]:
     """The episodes of ``seeds`` for one policy, as `supply-env evaluate` and the training runs'
     periodic evaluations run them: as copies of one vector env (``num_envs`` at a time) where
     the policy and the env allow it (`PolicyEntry.per_copy`, `envs.batched_unsupported`), else
     one ParallelEnv episode after the other (kept in ``env_cache["env"]`` if given). Both give
-    the same rows. ``on_rows`` is called with the rows of every finished group of episodes."""
+    the same rows. ``on_rows`` is called with the rows of every finished group of episodes,
+    ``on_step(n)`` after every step with the number of episodes it advanced."""
     kwargs = entry.env_kwargs(env_kwargs)
     features = entry.obs_features
     if entry.kind in ("sb3", "rllib") and entry.spec is not None:
@@ -519,6 +621,7 @@ def run_episodes(
             seeds,
             num_envs,
             on_chunk=on_rows,
+            on_step=on_step,
         )
     cache = {} if env_cache is None else env_cache
     if "env" not in cache:
@@ -526,7 +629,7 @@ def run_episodes(
     policy = entry.per_env(cache["env"], scenario, seeds[0] if seeds else 0, tau) if seeds else None
     rows = []
     for seed in seeds:
-        rows.append(run_episode(cache["env"], policy, seed))
+        rows.append(run_episode(cache["env"], policy, seed, on_step))
         if on_rows is not None:
             on_rows(rows[-1:])
     if env_cache is None:
@@ -558,7 +661,9 @@ def evaluate_policy(
     done: dict[int, dict[str, Any]] | None = None,
 ) -> list[dict[str, Any]]:
     """All ``cfg.episodes`` episodes of one policy (`run_episodes`; ``on_episode(row)`` is called
-    after each episode run here; episodes in ``done`` (by index) are taken as they are)."""
+    after each episode run here; episodes in ``done`` (by index) are taken as they are).
+    ``progress`` (a tqdm bar over ``cfg.episodes * cfg.max_cycles`` episode-steps) advances by
+    one for every step of every episode, so it moves while a group of batched episodes runs."""
     label = label or policy_label(spec)
     done = done or {}
     todo = [e for e in range(cfg.episodes) if e not in done]
@@ -570,14 +675,22 @@ def evaluate_policy(
             found[episode] = {"policy": label, "episode": episode, **row}
             if on_episode is not None:
                 on_episode(found[episode])
-            if progress is not None:
-                progress.update(1)
+            if progress is not None and row["steps"] < cfg.max_cycles:
+                progress.update(cfg.max_cycles - row["steps"])  # ended early: its remaining steps
 
     if todo:
         entry = resolve_policy(spec, cfg.deterministic)
         seeds = [cfg.seed + e for e in todo]
         run_episodes(
-            entry, cfg.scenario, cfg.max_cycles, cfg.env_kwargs, seeds, cfg.num_envs, cfg.controller_tau, finished
+            entry,
+            cfg.scenario,
+            cfg.max_cycles,
+            cfg.env_kwargs,
+            seeds,
+            cfg.num_envs,
+            cfg.controller_tau,
+            finished,
+            on_step=None if progress is None else progress.update,
         )
     return [done[e] if e in done else found[e] for e in range(cfg.episodes)]
 
@@ -624,6 +737,13 @@ def markdown_table(summary: list[dict[str, Any]], reference: str, cfg: EvalConfi
             f"| {s['policy']} | {s['final_J_median']:.4g} | {s['final_J_q1']:.4g} | {s['final_J_q3']:.4g} "
             f"| {s['mean_J_median']:.4g} | {s[f'win_rate_vs_{reference}']:.2f} |"
         )
+    lines += [
+        "",
+        "Lower J is better. final J: the cost after the last step, median and quartiles (Q1, Q3) over "
+        "the episodes; mean J: the cost averaged over an episode's steps, median over the episodes; "
+        f"win rate vs {reference}: the fraction of episodes whose final J is below {reference}'s on the "
+        f"same episode, ties counting 1/2 (so {reference} itself scores 0.50).",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -736,10 +856,40 @@ def staging_folder(out_dir: Path) -> Path:
     return out_dir.with_name(out_dir.name + ".partial")
 
 
+DEFAULT_OUT = Path("runs/eval")
+"""Parent of the default output folders (`with_out_dir`)."""
+
+
+def _holds_results(folder: Path) -> bool:
+    return folder.is_dir() and any(folder.iterdir())
+
+
+def with_out_dir(cfg: EvalConfig) -> EvalConfig:
+    """``cfg`` with its output folder set: ``cfg.out_dir`` if given, else ``runs/eval/<scenario>``
+    or the first of ``<scenario>-2``, ``<scenario>-3``, ... that is free, so that repeated runs
+    with the default do not collide. With ``--resume`` the default is the last of them that
+    exists (the interrupted one), with ``--overwrite`` the first."""
+    if cfg.out_dir is not None:
+        return cfg
+    stem = Path(cfg.scenario).stem
+    candidates = (DEFAULT_OUT / (stem if k == 1 else f"{stem}-{k}") for k in range(1, 10_000))
+    chosen, taken = DEFAULT_OUT / stem, []
+    for folder in candidates:
+        if not (_holds_results(folder) or staging_folder(folder).exists()):
+            chosen = folder
+            break
+        taken.append(folder)
+    if cfg.overwrite:
+        chosen = DEFAULT_OUT / stem
+    elif cfg.resume and taken:
+        chosen = taken[-1]
+    return dataclasses.replace(cfg, out_dir=str(chosen))
+
+
 def prepare_output(cfg: EvalConfig) -> tuple[Path, Path, list[Path]]:
     """(out_dir, staging folder, folders whose episodes a resume reuses). Refuses to touch
     earlier results without ``--overwrite`` or ``--resume``."""
-    out_dir = Path(cfg.out_dir)
+    out_dir = Path(with_out_dir(cfg).out_dir or "")
     work = staging_folder(out_dir)
     has_results = out_dir.is_dir() and any(out_dir.iterdir())
     if work.exists() and not cfg.resume:
@@ -775,6 +925,7 @@ def evaluate(
     leaves a folder that mixes old and new files.
     """
     custom = dict(policies or {})
+    cfg = with_out_dir(scenario_policies(cfg))
     check_policies(cfg)
     # before any batched episode: a model (torch) may run after scripted policies have started
     # numba's threads, and numba's default OpenMP layer slows torch 10-80x
@@ -785,7 +936,44 @@ def evaluate(
     labels = policy_labels(cfg.policies) + list(custom)
     if len(set(labels)) != len(labels):
         raise ConfigError(f"evaluate: duplicate policy label in {labels!r}")
+    # every model loaded and checked against the scenario's layout before anything is written
+    entries = [resolve_policy(spec, cfg.deterministic) for spec in cfg.policies]
+    for entry in entries:
+        check_layout(entry, cfg)
+    note_fixed_episodes(cfg)
     out_dir, work, sources = prepare_output(cfg)
+    try:
+        return _evaluate_into(cfg, command, custom, labels, entries, out_dir, work, sources)
+    except BaseException:
+        if not read_episodes(work / "episodes.csv"):
+            remove_tree(work)  # nothing to resume: a retry starts afresh, not with "add --resume"
+        raise
+
+
+def note_fixed_episodes(cfg: EvalConfig) -> None:
+    """One line when every episode starts from the same state (a scenario file with fixed start
+    positions): the deterministic policies' episodes are then all the same."""
+    from supply_env.problem.scenario_files import draws_positions, is_scenario_file, read_scenario_data
+
+    if cfg.episodes > 1 and is_scenario_file(cfg.scenario) and not draws_positions(read_scenario_data(cfg.scenario)):
+        print(
+            f"note: {cfg.scenario} has fixed start positions, so all {cfg.episodes} episodes start from the same "
+            "state and a deterministic policy repeats one episode (--episodes 1 gives the same table)",
+            file=sys.stderr,
+        )
+
+
+def _evaluate_into(
+    cfg: EvalConfig,
+    command: str,
+    custom: dict[str, Callable[..., Any]],
+    labels: list[str],
+    entries: list[PolicyEntry],
+    out_dir: Path,
+    work: Path,
+    sources: list[Path],
+) -> tuple[list[dict[str, Any]], str]:
+    """`evaluate` once its policies are checked and its folders chosen."""
 
     # what a resume or --reuse provides (rows of the staging folder, then of out_dir)
     done: dict[str, dict[int, dict[str, Any]]] = {}
@@ -814,7 +1002,7 @@ def evaluate(
             writer.writerow(row)
             fh.flush()
 
-        for spec, label in zip([*cfg.policies, *custom.values()], labels):
+        for spec, label in zip([*entries, *custom.values()], labels):
             reused = {} if label in custom else done.get(label, {})
             if reused:
                 print(f"note: reusing {len(reused)} of the {cfg.episodes} episodes of {label!r}", file=sys.stderr)
@@ -822,7 +1010,13 @@ def evaluate(
             if cfg.progress_bar:
                 from tqdm.auto import tqdm
 
-                progress = tqdm(total=cfg.episodes, initial=len(reused), desc=label, unit="episode")
+                progress = tqdm(
+                    total=cfg.episodes * cfg.max_cycles,
+                    initial=len(reused) * cfg.max_cycles,
+                    desc=f"{label} ({cfg.episodes} episodes x {cfg.max_cycles} steps)",
+                    unit="step",
+                    unit_scale=True,
+                )
             rows.extend(evaluate_policy(spec, cfg, progress, on_episode=write, label=label, done=reused))
             if progress is not None:
                 progress.close()
@@ -857,7 +1051,7 @@ def write_csv(path: Path, rows: list[dict[str, Any]], fields: list[str]) -> None
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point (``supply-env evaluate ...``); returns the exit status."""
-    cfg = parse_args(argv)
+    cfg = with_out_dir(parse_args(argv))
     command = shlex.join(["supply-env", "evaluate", *(sys.argv[1:] if argv is None else argv)])
     _, table = evaluate(cfg, command=command)
     print(table)

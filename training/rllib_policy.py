@@ -32,9 +32,12 @@ MODULE_PATH = ("learner_group", "learner", "rl_module")
 
 
 def checkpoint_folder(spec: str | Path) -> Path | None:
-    """The RLlib checkpoint folder ``spec`` names (a run folder: its final ``model/``), or None
-    if ``spec`` is not one."""
+    """The RLlib checkpoint folder ``spec`` names (a run folder: its final ``model/``; a file
+    inside a checkpoint folder, such as the ``rllib_checkpoint.json`` RLlib writes: that
+    folder), or None if ``spec`` is not one."""
     path = Path(spec)
+    if path.is_file():
+        path = path.parent
     for folder in (path, path / FINAL):
         if (folder / META).is_file() and (folder / "rllib_checkpoint.json").is_file():
             return folder

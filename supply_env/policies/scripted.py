@@ -14,7 +14,9 @@ Gymnasium view (`supply_env.envs.gym.SupplyCoverageEnv`, e.g. from ``gymnasium.m
 returns the joint action vector. Policies are *privileged*: they read the environment's true
 state (scenario, positions, last velocities) through ``env.unwrapped`` rather than the
 observations, exactly as the controllers in `supply_env.simulate` do, so rolling out
-`QPPolicy` through the environment reproduces `supply_env.simulate` with a `QPController`.
+`QPPolicy` through the environment reproduces `supply_env.simulate` with a `QPController` of the
+same ``tau``. `QPPolicy` and `LloydPolicy` run their controller at the env's ``tau`` unless
+given one (as ``supply-env evaluate``'s ``qp`` and ``lloyd`` do, so both give the same numbers).
 
 The batched policies (`BatchedQPPolicy`, ...) are the same policies for every copy of a
 `supply_env.envs.vector.SupplyCoverageVectorEnv` at once: ``policy()`` returns the actions
@@ -59,6 +61,18 @@ __all__ = [
 def _qp_controller(env_time_mode: str, hidden_capacity: bool, time_mode: str | None, tau: float | None) -> QPController:
     """The controller of `QPPolicy` and `BatchedQPPolicy`: the env's time model unless given."""
     return QPController(hidden_capacity, time_mode=env_time_mode if time_mode is None else time_mode, tau=tau)
+
+
+def _core_of(env: Any) -> Any:
+    """The ParallelEnv behind ``env`` (a wrapper's ``unwrapped``, the Gymnasium view's ``parallel_env``)."""
+    base = getattr(env, "unwrapped", env)
+    return getattr(base, "parallel_env", base)
+
+
+def _env_tau(env: Any, tau: float | None) -> float | None:
+    """A controller's quadrature accuracy: ``tau`` if given, else the env's own (one default
+    accuracy per controller, the one ``supply-env evaluate`` runs it at)."""
+    return getattr(env, "tau", None) if tau is None else tau
 
 
 class ScriptedPolicy:
@@ -136,16 +150,16 @@ class QPPolicy(ScriptedPolicy):
         hidden_capacity: the paper's Hidden Capacity baseline: the controller sees
             binarised supplies and demands (the reward still uses the true ones).
         time_mode: time-derivative model; None uses the env's ``time_mode``.
-        tau: the controller's quadrature accuracy; None uses `evaluate`'s default (more
-            accurate and slower than the env's; pass ``env.tau`` to trade accuracy for speed).
+        tau: the controller's quadrature accuracy; None uses the env's ``tau`` (as
+            ``supply-env evaluate``'s ``qp`` does, so both give the same numbers).
     """
 
     def __init__(
         self, env: Any, hidden_capacity: bool = False, *, time_mode: str | None = None, tau: float | None = None
     ) -> None:
-        base = getattr(env, "unwrapped", env)
-        core = getattr(base, "parallel_env", base)
-        super().__init__(env, _qp_controller(getattr(core, "time_mode", "paper"), hidden_capacity, time_mode, tau))
+        core = _core_of(env)
+        mode = getattr(core, "time_mode", "paper")
+        super().__init__(env, _qp_controller(mode, hidden_capacity, time_mode, _env_tau(core, tau)))
 
 
 class LloydPolicy(ScriptedPolicy):
@@ -154,14 +168,14 @@ class LloydPolicy(ScriptedPolicy):
     Args:
         env: the environment (see `ScriptedPolicy`).
         hidden_capacity: compute the centroids with binarised capacities.
-        tau: quadrature accuracy (None: `evaluate`'s default).
+        tau: quadrature accuracy (None: the env's ``tau``, as `QPPolicy`).
         gain: proportional gain in 1/s (None: ``1 / dt``, i.e. jump to the centroid when in reach).
     """
 
     def __init__(
         self, env: Any, hidden_capacity: bool = False, *, tau: float | None = None, gain: float | None = None
     ) -> None:
-        super().__init__(env, LloydController(hidden_capacity, tau=tau, gain=gain))
+        super().__init__(env, LloydController(hidden_capacity, tau=_env_tau(_core_of(env), tau), gain=gain))
 
 
 class StationaryPolicy(ScriptedPolicy):
@@ -239,7 +253,7 @@ class BatchedQPPolicy(BatchedScriptedPolicy):
         hidden_capacity: the Hidden Capacity baseline (the controller sees binarised supplies
             and demands; the reward still uses the true ones).
         time_mode: time-derivative model; None uses the env's ``time_mode``.
-        tau: the controller's quadrature accuracy (None: `evaluate`'s default, as `QPPolicy`).
+        tau: the controller's quadrature accuracy (None: the env's ``tau``, as `QPPolicy`).
     """
 
     def __init__(
@@ -251,7 +265,7 @@ class BatchedQPPolicy(BatchedScriptedPolicy):
         tau: float | None = None,
     ) -> None:
         mode = getattr(venv, "time_mode", "paper")
-        super().__init__(venv, _qp_controller(mode, hidden_capacity, time_mode, tau))
+        super().__init__(venv, _qp_controller(mode, hidden_capacity, time_mode, _env_tau(venv, tau)))
 
 
 class BatchedLloydPolicy(BatchedScriptedPolicy):
@@ -260,7 +274,7 @@ class BatchedLloydPolicy(BatchedScriptedPolicy):
     Args:
         venv: the vector env.
         hidden_capacity: compute the centroids with binarised capacities (`Scenario.hidden`).
-        tau: quadrature accuracy (None: `evaluate`'s default, as `LloydPolicy`).
+        tau: quadrature accuracy (None: the env's ``tau``, as `LloydPolicy`).
         gain: proportional gain in 1/s (None: ``1 / dt``).
     """
 
@@ -272,7 +286,7 @@ class BatchedLloydPolicy(BatchedScriptedPolicy):
         tau: float | None = None,
         gain: float | None = None,
     ) -> None:
-        super().__init__(venv, LloydController(hidden_capacity, tau=tau, gain=gain))
+        super().__init__(venv, LloydController(hidden_capacity, tau=_env_tau(venv, tau), gain=gain))
 
 
 class BatchedStationaryPolicy(BatchedScriptedPolicy):
