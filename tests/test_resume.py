@@ -261,7 +261,7 @@ def test_evaluate_resume_reuses_completed_episodes_and_gives_the_same_tables(tmp
     seeds = []
     real, real_batched = evaluate.run_episode, evaluate.run_batched_episodes
     monkeypatch.setattr(
-        evaluate, "run_episode", lambda env, policy, seed: seeds.append(seed) or real(env, policy, seed)
+        evaluate, "run_episode", lambda env, policy, seed, *rest: seeds.append(seed) or real(env, policy, seed, *rest)
     )
     # paper1 episodes run as copies of the batched env (--num-envs): count those too
     monkeypatch.setattr(
@@ -292,20 +292,20 @@ def test_failed_evaluate_leaves_earlier_results_untouched(tmp_path, monkeypatch)
     calls = []
     real = evaluate.run_episode
 
-    def failing(env, policy, seed):
+    def failing(env, policy, seed, on_step=None):
         calls.append(seed)
         if len(calls) == 2:
             raise RuntimeError("the machine ran out of memory")
-        return real(env, policy, seed)
+        return real(env, policy, seed, on_step)
 
     monkeypatch.setattr(evaluate, "run_episode", failing)
     real_batched = evaluate.run_batched_episodes
 
-    def failing_batched(make_venv, make_policy, seeds, num_envs, on_chunk=None):
+    def failing_batched(make_venv, make_policy, seeds, num_envs, on_chunk=None, on_step=None):
         calls.append(seeds)
         if len(calls) == 2:  # the second policy (paper1 runs its episodes as batched copies)
             raise RuntimeError("the machine ran out of memory")
-        return real_batched(make_venv, make_policy, seeds, num_envs, on_chunk)
+        return real_batched(make_venv, make_policy, seeds, num_envs, on_chunk, on_step)
 
     monkeypatch.setattr(evaluate, "run_batched_episodes", failing_batched)
     with pytest.raises(RuntimeError):
@@ -350,13 +350,13 @@ def test_models_with_the_same_file_name_are_labelled_by_their_run_folders(tmp_pa
 
 
 @needs_train
-def test_evaluate_progress_bars_count_episodes_per_policy(tmp_path, capsys):
+def test_evaluate_progress_bars_count_episode_steps_per_policy(tmp_path, capsys):
     args = [a if a != "false" else "true" for a in EVAL]
     assert _evaluate([*args, "--out-dir", str(tmp_path / "e")]) == 0
     err = capsys.readouterr().err
-    for label in ("qp", "lloyd", "random"):
-        assert f"{label}: 100%" in err and "3/3" in err
-    assert "9/9" not in err
+    for label in ("qp", "lloyd", "random"):  # 3 episodes x 4 steps each, one bar per policy
+        assert f"{label} (3 episodes x 4 steps): 100%" in err and "12/12" in err
+    assert "36/36" not in err
 
 
 @needs_train

@@ -1015,7 +1015,6 @@ def _evaluate_into(
                     initial=len(reused) * cfg.max_cycles,
                     desc=f"{label} ({cfg.episodes} episodes x {cfg.max_cycles} steps)",
                     unit="step",
-                    unit_scale=True,
                 )
             rows.extend(evaluate_policy(spec, cfg, progress, on_episode=write, label=label, done=reused))
             if progress is not None:
