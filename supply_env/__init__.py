@@ -24,7 +24,7 @@ from __future__ import annotations
 import importlib
 from importlib.metadata import PackageNotFoundError
 from importlib.metadata import version as _version
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from supply_env import _moved, registration
 from supply_env.problem import scenarios
@@ -50,6 +50,13 @@ _LAZY = {
     "vector_env": "supply_env.envs.vector",
     "SupplyCoverageVectorEnv": "supply_env.envs.vector",
 }
+
+if TYPE_CHECKING:  # what editors and type checkers see of the lazy names: their signatures
+    from supply_env.envs.parallel import SupplyCoverageParallelEnv as SupplyCoverageParallelEnv
+    from supply_env.envs.parallel import aec_env as aec_env
+    from supply_env.envs.parallel import parallel_env as parallel_env
+    from supply_env.envs.vector import SupplyCoverageVectorEnv as SupplyCoverageVectorEnv
+    from supply_env.envs.vector import vector_env as vector_env
 
 # pyright cannot follow the unpacking; the lazy names are the keys of _LAZY
 __all__ = ["Scenario", "scenarios", "__version__", *_LAZY]  # pyright: ignore[reportUnsupportedDunderAll]

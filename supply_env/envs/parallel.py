@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable, Mapping
-from typing import Any, cast
+from typing import Any, Never, cast
 
 import numpy as np
 from gymnasium import logger, spaces
@@ -530,10 +530,42 @@ class SupplyCoverageParallelEnv(ParallelEnv):
 _PARAMETERS = tuple(name for name in inspect.signature(SupplyCoverageParallelEnv.__init__).parameters if name != "self")
 
 
-def parallel_env(**kwargs: Any) -> SupplyCoverageParallelEnv:
-    """Create the PettingZoo ParallelEnv (see `SupplyCoverageParallelEnv` for the arguments)."""
-    check_kwargs(kwargs, _PARAMETERS, "parallel_env()")
-    return SupplyCoverageParallelEnv(**kwargs)
+def parallel_env(
+    *,
+    scenario: str | Scenario | Callable[[np.random.Generator], Scenario] = "paper1",
+    max_cycles: int | None = 500,
+    reward: str | float = "individual",
+    reward_transform: str = "none",
+    num_neighbours: int = DEFAULT_NUM_NEIGHBOURS,
+    tau: float | None = DEFAULT_TAU,
+    time_mode: str = "paper",
+    terminate_below_cost: float | None = None,
+    max_robots: int | None = None,
+    max_demands: int | None = None,
+    roster: str = "fixed",
+    delivery: Delivery | Mapping | bool | None = None,
+    render_mode: str | None = None,
+    **unexpected: Never,
+) -> SupplyCoverageParallelEnv:
+    """Create the PettingZoo ParallelEnv; the arguments are `SupplyCoverageParallelEnv`'s (see
+    there), spelt out so that editors and type checkers show them. Any other keyword raises
+    ``TypeError`` listing the accepted ones."""
+    check_kwargs(unexpected, _PARAMETERS, "parallel_env()")
+    return SupplyCoverageParallelEnv(
+        scenario=scenario,
+        max_cycles=max_cycles,
+        reward=reward,
+        reward_transform=reward_transform,
+        num_neighbours=num_neighbours,
+        tau=tau,
+        time_mode=time_mode,
+        terminate_below_cost=terminate_below_cost,
+        max_robots=max_robots,
+        max_demands=max_demands,
+        roster=roster,
+        delivery=delivery,
+        render_mode=render_mode,
+    )
 
 
 def aec_env(**kwargs: Any):

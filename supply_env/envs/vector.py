@@ -34,16 +34,16 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, Never
 
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 
-from supply_env.control.delivery import all_met, deliver, with_quantities
+from supply_env.control.delivery import Delivery, all_met, deliver, with_quantities
 from supply_env.control.motion import step_positions_batch
-from supply_env.envs.config import EnvSettings, reset_scenario
+from supply_env.envs.config import DEFAULT_NUM_NEIGHBOURS, DEFAULT_TAU, EnvSettings, reset_scenario
 from supply_env.envs.layouts import EpisodeArrays, Frame, build_observations_batch, build_state_batch
 from supply_env.envs.rewards import blended_cost
 from supply_env.maths.coverage import BatchCoverage, ScenarioBatch, evaluate_batch
@@ -499,10 +499,48 @@ def _readonly(array: np.ndarray) -> np.ndarray:
     return view
 
 
-def vector_env(scenario: Any = "paper1", num_envs: int = 64, **env_kwargs: Any) -> SupplyCoverageVectorEnv:
+def vector_env(
+    scenario: str | Scenario | Callable[[np.random.Generator], Scenario] = "paper1",
+    num_envs: int = 64,
+    *,
+    num_threads: int | None = None,
+    autoreset: bool = True,
+    max_cycles: int | None = 500,
+    reward: str | float = "individual",
+    reward_transform: str = "none",
+    num_neighbours: int = DEFAULT_NUM_NEIGHBOURS,
+    tau: float | None = DEFAULT_TAU,
+    time_mode: str = "paper",
+    terminate_below_cost: float | None = None,
+    max_robots: int | None = None,
+    max_demands: int | None = None,
+    delivery: Delivery | Mapping | bool | None = None,
+    **unexpected: Never,
+) -> SupplyCoverageVectorEnv:
     """E = ``num_envs`` copies of the environment as one `SupplyCoverageVectorEnv`.
 
-    ``env_kwargs`` are the ParallelEnv's (`supply_env.envs.parallel.SupplyCoverageParallelEnv`) plus
-    ``num_threads`` and ``autoreset``; the roster is always fixed.
+    ``num_threads`` and ``autoreset`` are the vector env's; the other arguments are the
+    ParallelEnv's (`supply_env.envs.parallel.SupplyCoverageParallelEnv`), with the same meaning
+    and defaults; the roster is always fixed. Any other keyword raises ``TypeError`` listing
+    the accepted ones.
     """
-    return SupplyCoverageVectorEnv(scenario=scenario, num_envs=num_envs, **env_kwargs)
+    check_kwargs(unexpected, _VECTOR_ENV_PARAMETERS, "vector_env()")
+    return SupplyCoverageVectorEnv(
+        num_envs=num_envs,
+        num_threads=num_threads,
+        autoreset=autoreset,
+        scenario=scenario,
+        max_cycles=max_cycles,
+        reward=reward,
+        reward_transform=reward_transform,
+        num_neighbours=num_neighbours,
+        tau=tau,
+        time_mode=time_mode,
+        terminate_below_cost=terminate_below_cost,
+        max_robots=max_robots,
+        max_demands=max_demands,
+        delivery=delivery,
+    )
+
+
+_VECTOR_ENV_PARAMETERS = tuple(inspect.signature(vector_env).parameters)[:-1]  # all but **unexpected
