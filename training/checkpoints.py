@@ -228,9 +228,9 @@ def capture_state(model: Any, run_dir: Path, callbacks: dict[str, Any]) -> dict[
     }
 
 
-def save_checkpoint(model: Any, stem: Path, meta: dict[str, Any], state: dict[str, Any] | None) -> Path:
-    """Write ``<stem>.zip``, ``.vecnormalize.pkl``, ``.state.pkl`` (if ``state``) and, last,
-    ``.json`` with their digests; each file atomically. Returns the ``.zip`` path."""
+def checkpoint_files(model: Any, state: dict[str, Any] | None) -> dict[str, bytes]:
+    """The bytes of a checkpoint's files (suffix -> bytes) as of now: ``.zip``,
+    ``.vecnormalize.pkl`` (if the env normalises) and ``.state.pkl`` (if ``state``)."""
     files: dict[str, bytes] = {}
     buffer = io.BytesIO()
     model.save(buffer)
@@ -240,11 +240,23 @@ def save_checkpoint(model: Any, stem: Path, meta: dict[str, Any], state: dict[st
         files[VECNORM_SUFFIX] = pickle.dumps(vecnorm)  # what VecNormalize.save writes
     if state is not None:
         files[STATE_SUFFIX] = cloudpickle.dumps(state)
+    return files
+
+
+def write_checkpoint(stem: Path, files: dict[str, bytes], meta: dict[str, Any]) -> Path:
+    """Write the `checkpoint_files` ``files`` as ``<stem><suffix>`` and, last, ``<stem>.json``
+    with their digests; each file atomically. Returns the ``.zip`` path."""
     for suffix, data in files.items():
         atomic_write_bytes(str(stem) + suffix, data)
     digests = {suffix: _sha256(data) for suffix, data in files.items()}
     atomic_write_text(str(stem) + META_SUFFIX, json.dumps(meta | {"files_sha256": digests}, indent=2) + "\n")
     return Path(str(stem) + MODEL_SUFFIX)
+
+
+def save_checkpoint(model: Any, stem: Path, meta: dict[str, Any], state: dict[str, Any] | None) -> Path:
+    """Write ``<stem>.zip``, ``.vecnormalize.pkl``, ``.state.pkl`` (if ``state``) and, last,
+    ``.json`` with their digests (`write_checkpoint`). Returns the ``.zip`` path."""
+    return write_checkpoint(stem, checkpoint_files(model, state), meta)
 
 
 # --------------------------------------------------------------------------------------------

@@ -43,7 +43,8 @@ def read_references(summary_csv: str | Path | None) -> dict[str, tuple[float, fl
 def plot_learning_curves(
     run_dir: str | Path, out_png: str | Path, title: str = "", references: dict[str, tuple[float, float]] | None = None
 ) -> Path:
-    """Write the learning-curve figure of ``run_dir`` to ``out_png`` and return its path."""
+    """Write the learning-curve figure of ``run_dir`` to ``out_png`` and return its path.
+    ``references`` None: the run's own ``eval_reference.csv`` (`runs.reference_levels`), if any."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -52,7 +53,8 @@ def plot_learning_curves(
     run_dir = Path(run_dir)
     progress = _read_csv(run_dir / "progress.csv")
     evals = _read_csv(run_dir / "eval.csv")
-    references = references or {}
+    if references is None:
+        references = read_references(run_dir / "eval_reference.csv")
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), constrained_layout=True)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
@@ -68,7 +70,7 @@ def plot_learning_curves(
         if (y.size and np.all(y > 0)) or references:
             ax.set_yscale("log")
         ax.set_title(label, fontsize=10)
-        ax.legend(fontsize=8)
+        _legend(ax)
 
     x, y = _series(progress, "time/total_timesteps", "rollout/ep_rew_mean")
     axes[1, 0].plot(x, y, lw=1.2, color=colours[0])
@@ -124,8 +126,15 @@ def plot_seed_curves(
         ax.set_title(label, fontsize=10)
         ax.set_xlabel("timesteps (robot slots)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        _legend(ax)
     return _save(fig, out_png, title)
+
+
+def _legend(ax: Any) -> None:
+    """A legend of the labelled lines, or none where nothing was drawn (a run without
+    evaluations): matplotlib warns on an empty legend."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,11 +145,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "run_dirs", nargs="+", help="training run folder (progress.csv, eval.csv); several: one figure of their evals"
     )
-    parser.add_argument("--reference", default=None, help="summary.csv of an evaluation on the periodic-eval seeds")
+    parser.add_argument(
+        "--reference",
+        default=None,
+        help="summary.csv of an evaluation on the periodic-eval seeds (default: the run's eval_reference.csv)",
+    )
     parser.add_argument("--out", default=None, help="PNG path (default: <run_dir>/learning_curves.png)")
     parser.add_argument("--title", default="", help="figure title")
     args = parser.parse_args(argv)
-    references = read_references(args.reference)
+    references = read_references(args.reference) if args.reference else None
     if len(args.run_dirs) > 1:
         if args.out is None:
             parser.error("--out is required with several run folders")

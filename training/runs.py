@@ -7,6 +7,7 @@
     command.txt            every command line the run was started or resumed with
     progress.csv, tb/      one row / TensorBoard scalars per update, appended to on resume
     eval.csv               periodic held-out evaluation (`append_eval_row`), appended to on resume
+    eval_reference.csv     the scripted policies on the same held-out episodes (`reference_levels`)
     checkpoints/           the backend's resumable checkpoints
     model...               the final model and its metadata (`model_metadata`)
     learning_curves.png
@@ -15,13 +16,15 @@ A run folder is never silently reused: an existing ``--run-name`` is an error un
 ``--resume`` (continue it) or ``--overwrite`` (delete it and start again).
 
 Checkpoints and periodic evaluations follow a `Schedule` in timesteps (one robot slot of one
-env step); both backends count them alike.
+env step); both backends count them alike. A run shorter than `EVALUATIONS_AT_LEAST` times its
+``eval_freq`` evaluates more often (`eval_every`), so that a short try still draws a curve.
 """
 
 from __future__ import annotations
 
 import csv
 import datetime as _dt
+import json
 import shlex
 import sys
 from collections.abc import Sequence
@@ -199,6 +202,68 @@ def append_eval_row(run_dir: Path, cfg: TrainConfig, timesteps: int, rows: list[
     return {"eval/final_J": final, "eval/mean_J": mean}
 
 
+REFERENCE_POLICIES = ("qp", "lloyd")
+"""Scripted policies whose median J on the periodic-evaluation episodes a run is measured against."""
+
+REFERENCE_FILE = "eval_reference.csv"
+
+
+def reference_levels(cfg: TrainConfig, run_dir: Path) -> dict[str, tuple[float, float]]:
+    """policy -> (median final J, median episode-mean J) of the `REFERENCE_POLICIES` on the
+    periodic evaluation's episodes (`evaluation_rows`, the training env's layout and keywords):
+    the levels the learned policy's eval/final_J is read against. Computed once per run into
+    ``<run>/eval_reference.csv`` (the columns of an evaluation's summary.csv, so
+    ``curves.read_references`` reads it) and read from there on resume. Empty for an env the
+    scripted controllers do not drive (MPE2) or with ``eval_freq`` 0."""
+    from .config import is_supply_scenario
+    from .curves import read_references
+    from .evaluate import PolicyEntry
+
+    path = run_dir / REFERENCE_FILE
+    if not cfg.eval_freq or not is_supply_scenario(cfg.scenario):
+        return {}
+    if path.is_file():
+        return read_references(path)
+    print(
+        f"evaluation: running {', '.join(REFERENCE_POLICIES)} on those episodes to compare with "
+        f"(once per run: {REFERENCE_FILE})",
+        file=sys.stderr,
+    )
+    levels = {}
+    for name in REFERENCE_POLICIES:
+        rows = evaluation_rows(PolicyEntry("scripted", spec=name), cfg, {})
+        levels[name] = (float(np.median([r["J_final"] for r in rows])), float(np.median([r["J_mean"] for r in rows])))
+    header = "policy,final_J_median,mean_J_median\n"
+    atomic_write_text(path, header + "".join(f"{n},{f!r},{m!r}\n" for n, (f, m) in levels.items()))
+    return levels
+
+
+def eval_line(timesteps: int, scalars: dict[str, float], references: dict[str, tuple[float, float]]) -> str:
+    """One line on a periodic evaluation: the learned policy's median final J and the
+    reference levels on the same episodes."""
+    against = ", ".join(f"{name} {final:.4g}" for name, (final, _) in references.items())
+    return f"eval at {timesteps} timesteps: final J {scalars['eval/final_J']:.4g}" + (
+        f" (same episodes: {against}; lower is better)" if against else " (lower is better)"
+    )
+
+
+def next_commands(cfg: TrainConfig, run_dir: Path) -> list[str]:
+    """What to run after a training: evaluate its final model against the scripted policies on
+    the scenario it was trained on (with its env keywords, the quadrature accuracy aside), and
+    look at its logs in TensorBoard."""
+    commands = []
+    model = run_dir / "model.zip"
+    if model.is_file():
+        words = ["supply-env", "evaluate", "--policies", str(model), *REFERENCE_POLICIES, "--scenario", cfg.scenario]
+        kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "tau"}
+        if kwargs:
+            words += ["--env-kwargs", json.dumps(kwargs)]
+        commands.append(shlex.join([*words, "--out-dir", str(run_dir / "eval")]))
+    if (run_dir / "tb").is_dir():
+        commands.append(shlex.join(["tensorboard", "--logdir", str(run_dir / "tb")]))
+    return commands
+
+
 # --------------------------------------------------------------------------------------------
 # schedules
 # --------------------------------------------------------------------------------------------
@@ -222,6 +287,19 @@ class Schedule:
         while self.next_at <= timesteps:
             self.next_at += self.every
         return True
+
+
+EVALUATIONS_AT_LEAST = 4
+"""Periodic evaluations (after the one at the start) a run of any length gets at least, as far
+as its iterations allow (`eval_every`)."""
+
+
+def eval_every(eval_freq: int, total_timesteps: int) -> int:
+    """The evaluation interval of a run: ``eval_freq``, or for a run shorter than
+    `EVALUATIONS_AT_LEAST` intervals ``total_timesteps // EVALUATIONS_AT_LEAST`` (0: never)."""
+    if not eval_freq:
+        return 0
+    return max(min(eval_freq, total_timesteps // EVALUATIONS_AT_LEAST), 1)
 
 
 def planned_end(total_timesteps: int, batch: int, start: int) -> int:

@@ -12,13 +12,26 @@ The run folder is `training.runs`'; this backend's files in it::
 ``model.json`` holds what evaluation needs to rebuild the env the model was trained on
 (`runs.model_metadata`). Time steps are SB3's: one per agent slot per env step, padding slots
 of smaller teams included. ``--resume`` continues a run exactly (``training/checkpoints.py``).
+
+What the run prints (stderr): how a rollout is cut into mini-batches, when it evaluates, and
+after every evaluation the deterministic policy's median final J next to the scripted
+policies' on the same episodes (`runs.reference_levels`). Evaluations fall between two PPO
+iterations, so each one is of a different policy, and the last one is of the final model.
+Ctrl-C (SIGINT) writes the checkpoint of the last iteration boundary (kept in memory at
+every one), prints the ``--resume`` command that continues from it and raises
+KeyboardInterrupt again (the command line exits with 130).
 """
 
 from __future__ import annotations
 
 import json
+import shlex
+import signal
 import sys
 import time
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -29,11 +42,15 @@ from supply_env.utils.files import atomic_path, remove_tree
 from .config import ConfigError, TrainConfig
 from .curves import plot_learning_curves
 from .runs import (
+    EVALUATIONS_AT_LEAST,
     Schedule,
     append_eval_row,
+    eval_every,
+    eval_line,
     model_metadata,
     planned_end,
     record_invocation,
+    reference_levels,
     refuse_unsupported,
     run_folder,
     start_run_folder,
@@ -141,41 +158,57 @@ def ckpt_json_is_ours(path: Path) -> bool:
 # --------------------------------------------------------------------------------------------
 # callbacks
 # --------------------------------------------------------------------------------------------
-def make_callbacks(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None) -> list[Any]:
-    """Checkpointing, periodic evaluation, the extra logs (final team cost, masked explained
-    variance) and the progress bar; their schedules continue from a checkpoint's ``state``."""
+def make_callbacks(
+    cfg: TrainConfig,
+    run_dir: Path,
+    state: dict[str, Any] | None,
+    references: dict[str, tuple[float, float]] | None = None,
+) -> list[Any]:
+    """Checkpointing, periodic evaluation (printed against ``references``, `runs.eval_line`), the
+    extra logs (final team cost, masked explained variance) and the progress bar; their
+    schedules continue from a checkpoint's ``state``. The first callback is the
+    `CheckpointCallback` whose ``snapshot`` an interrupt writes (`save_interrupted`)."""
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import explained_variance
+    from tqdm.auto import tqdm
 
-    from .checkpoints import capture_state, save_checkpoint
+    from .checkpoints import capture_state, checkpoint_files, write_checkpoint
     from .vec_env import MaskedRolloutBuffer
 
     saved = {} if state is None else state["callbacks"]
 
     class CheckpointCallback(BaseCallback):
         """Every ``checkpoint_freq`` timesteps, between two PPO iterations (after the update,
-        before the next rollout, where nothing is half done): a resumable checkpoint."""
+        before the next rollout, where nothing is half done): a resumable checkpoint. At every
+        iteration boundary the checkpoint's files are also kept in memory (``snapshot``:
+        timesteps, files) for an interrupt to write."""
 
         def __init__(self) -> None:
             super().__init__()
             self.schedule = Schedule(cfg.checkpoint_freq, saved.get("checkpoint_next_at", cfg.checkpoint_freq))
+            self.snapshot: tuple[int, dict[str, bytes]] | None = None
 
         def _on_step(self) -> bool:
             return True
 
         def _on_rollout_start(self) -> None:
-            self.maybe_save()
+            self.boundary(keep=True)
 
         def _on_training_end(self) -> None:
-            self.maybe_save()
+            self.boundary(keep=False)
 
-        def maybe_save(self) -> None:
-            if not self.schedule.due(self.num_timesteps):
+        def boundary(self, keep: bool) -> None:
+            due = self.schedule.due(self.model.num_timesteps)
+            if not (due or keep):
                 return
-            stem = run_dir / "checkpoints" / f"ppo_{self.num_timesteps}"
+            timesteps = self.model.num_timesteps
             schedules = {"checkpoint_next_at": self.schedule.next_at, "eval_next_at": evaluation.schedule.next_at}
-            state = capture_state(self.model, run_dir, schedules)
-            save_checkpoint(self.model, stem, sb3_metadata(cfg, self.num_timesteps), state)
+            files = checkpoint_files(self.model, capture_state(self.model, run_dir, schedules))
+            if keep:
+                self.snapshot = (timesteps, files)
+            if due:
+                stem = run_dir / "checkpoints" / f"ppo_{timesteps}"
+                write_checkpoint(stem, files, sb3_metadata(cfg, timesteps))
 
     class ExtraLogsCallback(BaseCallback):
         """rollout/final_J: median team cost J at the end of the episodes that ended in the
@@ -214,36 +247,43 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None
                 self.logger.record("rollout/active_fraction", float(mask.mean()))
 
     class PeriodicEvalCallback(BaseCallback):
-        """Every ``eval_freq`` timesteps: the deterministic policy (with the current, frozen
-        observation statistics) on ``eval_episodes`` held-out seeded episodes. Logs
-        eval/final_J (median team cost J after the last step) and eval/mean_J (median over
-        episodes of the episode-averaged J), and appends them to <run>/eval.csv."""
+        """At the first iteration boundary after every `runs.eval_every` timesteps (the first
+        at 0, before any update) and at the end of training: the deterministic policy (with
+        the current, frozen observation statistics) on ``eval_episodes`` held-out seeded
+        episodes. Logs eval/final_J (median team cost J after the last step) and eval/mean_J
+        (median over episodes of the episode-averaged J), appends them to <run>/eval.csv and
+        prints them next to ``references``."""
 
         def __init__(self) -> None:
             super().__init__()
-            self.schedule = Schedule(cfg.eval_freq, saved.get("eval_next_at", 0))  # 0: before the first update
+            every = eval_every(cfg.eval_freq, cfg.total_timesteps)
+            self.schedule = Schedule(every, saved.get("eval_next_at", 0))  # 0: before the first update
             self.env_cache: dict[str, Any] = {}  # the ParallelEnv of episode-by-episode evaluations
 
-        def _on_training_start(self) -> None:
-            self._on_step()
-
         def _on_step(self) -> bool:
-            if self.schedule.due(self.num_timesteps):
-                self.evaluate()
             return True
 
+        def _on_rollout_start(self) -> None:
+            if self.schedule.due(self.model.num_timesteps):
+                self.evaluate()
+
+        def _on_training_end(self) -> None:
+            if self.schedule.every:
+                self.evaluate()  # the final model (no rollout starts at the end)
+
         def evaluate(self) -> None:
+            timesteps = self.model.num_timesteps
             rows = evaluation_rows(self.model, cfg, self.env_cache)
-            for key, value in append_eval_row(run_dir, cfg, self.num_timesteps, rows).items():
+            scalars = append_eval_row(run_dir, cfg, timesteps, rows)
+            for key, value in scalars.items():
                 self.logger.record(key, value)
+            tqdm.write(eval_line(timesteps, scalars, references or {}), file=sys.stderr)
 
     class TimestepBar(BaseCallback):
         """A tqdm bar over the timesteps this run will really reach: PPO collects whole
         rollouts, so the end is total_timesteps rounded up to a whole rollout."""
 
         def _on_training_start(self) -> None:
-            from tqdm.auto import tqdm
-
             env = self.model.get_env()
             assert env is not None  # PPO is built with its VecEnv
             self.num_envs = env.num_envs
@@ -263,6 +303,127 @@ def make_callbacks(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None
     evaluation = PeriodicEvalCallback()
     callbacks = [CheckpointCallback(), ExtraLogsCallback(), evaluation]
     return callbacks + [TimestepBar()] if cfg.progress_bar else callbacks
+
+
+# --------------------------------------------------------------------------------------------
+# what the run says
+# --------------------------------------------------------------------------------------------
+MINI_BATCH_WARNING = r"You have specified a mini-batch size"
+"""SB3's warning (on building or loading PPO) that ``n_steps * n_envs`` is no multiple of
+``batch_size``. It counts SB3's sub-envs, the robot slots of every env copy, and the masked
+buffer cuts its mini-batches from the active transitions only: `plan_lines` says instead what
+a rollout is and how it is cut."""
+
+
+@contextmanager
+def no_mini_batch_warning() -> Iterator[None]:
+    """Silence `MINI_BATCH_WARNING` (and nothing else) inside the block."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=MINI_BATCH_WARNING, category=UserWarning)
+        yield
+
+
+def plan_lines(cfg: TrainConfig, num_envs: int, n_steps: int, batch_size: int, start: int) -> list[str]:
+    """What the run will do, in its own terms: the sub-envs behind a rollout and its
+    mini-batches, and when it evaluates against what."""
+    slots = num_envs // cfg.n_envs
+    rollout = n_steps * num_envs
+    batches, last = -(-rollout // batch_size), rollout % batch_size
+    if batches == 1:
+        cut = f"one mini-batch of {rollout} per epoch"
+    elif last:
+        cut = f"{batches} mini-batches per epoch ({batches - 1} of {batch_size}, one of {last})"
+    else:
+        cut = f"{batches} mini-batches of {batch_size} per epoch"
+    lines = [
+        f"training: {cfg.n_envs} env copies x {slots} robot slots = {num_envs} sub-envs; a rollout is {n_steps} "
+        f"steps x {num_envs} = {rollout} timesteps, cut into {cut} (fewer where padding slots are left out)"
+    ]
+    every = eval_every(cfg.eval_freq, cfg.total_timesteps)
+    if not every:
+        return [*lines, "evaluation: none (eval_freq 0)"]
+    last_seed = cfg.eval_seed + cfg.eval_episodes - 1
+    seeds = f"seed {cfg.eval_seed}" if cfg.eval_episodes == 1 else f"seeds {cfg.eval_seed}-{last_seed}"
+    start_at = "before training, " if start == 0 else ""
+    lines.append(
+        f"evaluation: the deterministic policy on {cfg.eval_episodes} held-out episode"
+        f"{'s' if cfg.eval_episodes != 1 else ''} ({seeds}) {start_at}at the first iteration boundary after every "
+        f"{every} timesteps, and at the end (eval.csv, TensorBoard eval/)"
+    )
+    if every < cfg.eval_freq:
+        lines.append(
+            f"note: eval_freq={cfg.eval_freq} gives fewer than {EVALUATIONS_AT_LEAST} evaluations in "
+            f"total_timesteps={cfg.total_timesteps}: evaluating every {every} timesteps instead"
+        )
+    return lines
+
+
+# --------------------------------------------------------------------------------------------
+# Ctrl-C
+# --------------------------------------------------------------------------------------------
+@contextmanager
+def sigint_ignored() -> Iterator[None]:
+    """No second Ctrl-C while the checkpoint of the first one is written (main thread only;
+    elsewhere signals cannot be handled anyway)."""
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextmanager
+def checkpoint_on_interrupt(
+    cfg: TrainConfig, run_dir: Path, model: Any, venv: Any, callbacks: list[Any]
+) -> Iterator[None]:
+    """On a KeyboardInterrupt inside the block: `save_interrupted` (``callbacks``: those of the
+    learning, once made), close the logs and the env, and raise it again."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        save_interrupted(cfg, run_dir, callbacks, model.num_timesteps)
+        model.logger.close()
+        venv.close()
+        raise
+
+
+def resume_command(run_dir: Path) -> str:
+    """The command line that continues the run of ``run_dir`` from its latest complete checkpoint."""
+    return shlex.join(["supply-env", "train", "--resume", str(run_dir)])
+
+
+def save_interrupted(cfg: TrainConfig, run_dir: Path, callbacks: list[Any], timesteps: int) -> None:
+    """After a KeyboardInterrupt at ``timesteps``: write the checkpoint of the last iteration
+    boundary (the first callback's ``snapshot``) unless it is on disk already, and say how to
+    continue."""
+    from .checkpoints import is_complete, latest_complete, write_checkpoint
+
+    for callback in callbacks:
+        if hasattr(callback, "bar"):
+            callback.bar.close()
+    snapshot = callbacks[0].snapshot if callbacks else None
+    with sigint_ignored():
+        if snapshot is not None:
+            at, files = snapshot
+            stem = run_dir / "checkpoints" / f"ppo_{at}"
+            if not is_complete(stem):
+                write_checkpoint(stem, files, sb3_metadata(cfg, at))
+        stem = latest_complete(run_dir)
+    if stem is None:
+        print(f"interrupted at {timesteps} timesteps, before the first iteration: nothing saved", file=sys.stderr)
+        print(f"start it again with: {resume_command(run_dir)}", file=sys.stderr)
+        return
+    saved = json.loads(Path(str(stem) + ".json").read_text())["num_timesteps"]
+    print(
+        f"interrupted at {timesteps} timesteps; saved checkpoint {stem}.zip ({saved} timesteps, "
+        "the last iteration boundary)",
+        file=sys.stderr,
+    )
+    print(f"continue it with: {resume_command(run_dir)}", file=sys.stderr)
 
 
 def start_from_model(model: Any, venv: Any, path: Path, log_std: float | None) -> None:
@@ -399,77 +560,86 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     activation = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}[cfg.activation]
     if resume is not None:
         exact = state is not None and state["env"] is not None
-        model = PPO.load(str(resume) + MODEL_SUFFIX, env=venv, device=cfg.device, force_reset=not exact)
+        with no_mini_batch_warning():
+            model = PPO.load(str(resume) + MODEL_SUFFIX, env=venv, device=cfg.device, force_reset=not exact)
     else:
         learning_rate: Any = cfg.learning_rate
         if cfg.learning_rate_schedule == "linear":
             learning_rate = LinearSchedule(cfg.learning_rate, 0.0, 1.0)
-        model = PPO(
-            "MlpPolicy",
-            venv,
-            learning_rate=learning_rate,
-            n_steps=cfg.n_steps,
-            batch_size=cfg.batch_size,
-            n_epochs=cfg.n_epochs,
-            gamma=cfg.gamma,
-            gae_lambda=cfg.gae_lambda,
-            clip_range=cfg.clip_range,
-            ent_coef=cfg.ent_coef,
-            vf_coef=cfg.vf_coef,
-            max_grad_norm=cfg.max_grad_norm,
-            target_kl=cfg.target_kl,
-            rollout_buffer_class=MaskedRolloutBuffer,
-            policy_kwargs={
-                "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
-                "activation_fn": activation,
-                "log_std_init": cfg.log_std_init,
-            },
-            seed=cfg.seed,
-            device=cfg.device,
-            verbose=cfg.verbose,
-        )
+        with no_mini_batch_warning():
+            model = PPO(
+                "MlpPolicy",
+                venv,
+                learning_rate=learning_rate,
+                n_steps=cfg.n_steps,
+                batch_size=cfg.batch_size,
+                n_epochs=cfg.n_epochs,
+                gamma=cfg.gamma,
+                gae_lambda=cfg.gae_lambda,
+                clip_range=cfg.clip_range,
+                ent_coef=cfg.ent_coef,
+                vf_coef=cfg.vf_coef,
+                max_grad_norm=cfg.max_grad_norm,
+                target_kl=cfg.target_kl,
+                rollout_buffer_class=MaskedRolloutBuffer,
+                policy_kwargs={
+                    "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
+                    "activation_fn": activation,
+                    "log_std_init": cfg.log_std_init,
+                },
+                seed=cfg.seed,
+                device=cfg.device,
+                verbose=cfg.verbose,
+            )
     attach_active_mask(model)
     model.set_logger(ckpt.make_logger(run_dir, cfg.tensorboard, cfg.verbose, state))
 
-    # 4a. optional second phase: weights and normalisation statistics of an earlier model
-    if cfg.init_from is not None and resume is None:
-        start_from_model(model, venv, Path(cfg.init_from), cfg.init_log_std)
+    # from here on, Ctrl-C writes the checkpoint of the last iteration boundary and says how to go on
+    callbacks: list[Any] = []
+    with checkpoint_on_interrupt(cfg, run_dir, model, venv, callbacks):
+        # 4a. optional second phase: weights and normalisation statistics of an earlier model
+        if cfg.init_from is not None and resume is None:
+            start_from_model(model, venv, Path(cfg.init_from), cfg.init_log_std)
 
-    # 4b. optional warm start of the actor by imitation of a scripted teacher (DAgger),
-    #     checkpointed (resumable) before PPO starts
-    if cfg.bc_teacher is not None and resume is None:
-        from .imitation import dagger_warm_start
+        # 4b. optional warm start of the actor by imitation of a scripted teacher (DAgger),
+        #     checkpointed (resumable) before PPO starts
+        if cfg.bc_teacher is not None and resume is None:
+            from .imitation import dagger_warm_start
 
-        dagger_warm_start(cfg, model, run_dir)
-        if cfg.bc_log_std is not None:
-            with torch.no_grad():
-                model.policy.log_std.fill_(cfg.bc_log_std)
-        ckpt.save_checkpoint(
-            model,
-            run_dir / "checkpoints" / "ppo_0_bc",
-            sb3_metadata(cfg, 0),
-            ckpt.capture_state(model, run_dir, {}),
+            dagger_warm_start(cfg, model, run_dir)
+            if cfg.bc_log_std is not None:
+                with torch.no_grad():
+                    model.policy.log_std.fill_(cfg.bc_log_std)
+            ckpt.save_checkpoint(
+                model,
+                run_dir / "checkpoints" / "ppo_0_bc",
+                sb3_metadata(cfg, 0),
+                ckpt.capture_state(model, run_dir, {}),
+            )
+
+        # 5. learn (whole rollouts: the run ends at total_timesteps rounded up to one); the
+        #    scripted policies' levels first, to read the evaluations against
+        rollout = model.n_steps * venv.num_envs
+        end = planned_end(cfg.total_timesteps, rollout, model.num_timesteps)
+        for line in plan_lines(cfg, venv.num_envs, model.n_steps, model.batch_size, model.num_timesteps):
+            print(line, file=sys.stderr)
+        if end != cfg.total_timesteps and model.num_timesteps < cfg.total_timesteps:
+            print(
+                f"note: PPO collects whole rollouts of {rollout} timesteps (n_steps x sub-envs): "
+                f"this run ends at {end}, not total_timesteps={cfg.total_timesteps}",
+                file=sys.stderr,
+            )
+        references = reference_levels(cfg, run_dir)
+        callbacks.extend(make_callbacks(cfg, run_dir, state, references))
+        if state is not None:
+            ckpt.restore_random_state(model, state)
+        start = time.time()
+        model.learn(
+            total_timesteps=max(cfg.total_timesteps - model.num_timesteps, 0),
+            callback=callbacks,
+            progress_bar=False,  # TimestepBar counts the timesteps the run really reaches
+            reset_num_timesteps=resume is None,
         )
-
-    # 5. learn (whole rollouts: the run ends at total_timesteps rounded up to one)
-    callbacks = make_callbacks(cfg, run_dir, state)
-    rollout = model.n_steps * venv.num_envs
-    end = planned_end(cfg.total_timesteps, rollout, model.num_timesteps)
-    if end != cfg.total_timesteps and model.num_timesteps < cfg.total_timesteps:
-        print(
-            f"note: PPO collects whole rollouts of {rollout} timesteps (n_steps x sub-envs): "
-            f"this run ends at {end}, not total_timesteps={cfg.total_timesteps}",
-            file=sys.stderr,
-        )
-    if state is not None:
-        ckpt.restore_random_state(model, state)
-    start = time.time()
-    model.learn(
-        total_timesteps=max(cfg.total_timesteps - model.num_timesteps, 0),
-        callback=callbacks,
-        progress_bar=False,  # TimestepBar counts the timesteps the run really reaches
-        reset_num_timesteps=resume is None,
-    )
     wall = time.time() - start
     model.logger.dump(step=model.num_timesteps)  # SB3 logs an update's losses only at the next dump
 

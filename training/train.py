@@ -27,6 +27,7 @@ from .config import (
     parse,
     validate_train,
 )
+from .runs import next_commands
 
 RESUME_MAY_CHANGE = (
     *("total_timesteps", "progress_bar", "verbose", "resume", "overwrite", "out_dir", "run_name"),
@@ -109,6 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     command = shlex.join(["supply-env", "train", *(sys.argv[1:] if argv is None else argv)])
     run_dir = train(cfg, command=command)
     print(f"run folder: {run_dir}")
+    commands = next_commands(cfg, run_dir)
+    if commands:
+        print("next:\n" + "\n".join(f"  {c}" for c in commands))
     return 0
 
 
