@@ -287,9 +287,18 @@ def test_qp_policy_through_the_env_reproduces_simulate_with_delivery():
         remaining.append(next(iter(infos.values()))["demand_remaining"])
         positions.append(np.array(env.positions))
     traj = simulate(start, QPController(tau=32.0), len(remaining) - 1, tau=32.0, delivery=delivery)
-    # as without delivery (tests/test_policies.py): the env's action is u / v_max, scaled back by
-    # v_max, which rounds; the saturated QP dynamics grow that to ~1e-8 m over tens of steps
-    np.testing.assert_allclose(np.array(positions), traj.positions, rtol=0, atol=1e-7)
+    # The env's action is u / v_max, scaled back by v_max: each step can put at most one rounding
+    # of a position (ulp <= eps * 1 m = 2.2e-16 m in this region) between the env and simulate.
+    # How this closed loop grows such a difference is a measured property of the trajectory, not
+    # of a CPU: starts perturbed by 2e-16 and 1e-15 m (4 random directions each, simulate only)
+    # deviate by at most 190x the perturbation up to step 25, then robots 5 and 9 amplify it by
+    # ~e^0.6 per step until the deviation saturates near 4e-5 m by step 60, whatever its size
+    # (2e-16 to 1e-12 m all end there). So: up to step 25, 25 steps x 2.2e-16 m x 190 ~ 1e-12 m;
+    # over the whole episode, the saturated spread 4e-5 m with a 2.5x margin. The demands follow
+    # the positions only through the radius test, and were equal in every perturbed run.
+    positions = np.array(positions)
+    np.testing.assert_allclose(positions[:26], traj.positions[:26], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(positions, traj.positions, rtol=0, atol=1e-4)
     np.testing.assert_allclose(remaining, traj.demand_remaining, rtol=1e-7)
     assert remaining[-1] < remaining[0]  # something was delivered
 

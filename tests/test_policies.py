@@ -15,14 +15,20 @@ from supply_env.policies import LloydPolicy, QPPolicy, RandomPolicy, StationaryP
 
 TAU = DEFAULT_TAU  # the env's default accuracy, for controller and simulator alike (speed)
 
-# Actions are fractions a = u / v_max and the env applies v_max * a, so each commanded velocity
-# can differ from the controller's by one rounding (~1e-17 m/s). The closed loop amplifies such
-# differences while robots pass close to their centroids (|u| ~ |p - c|^(-1/3), docs/maths.md §7):
-# measured at most 3.2e-9 in position (cost 1.3e-10 relative) over 300 steps on paper
-# scenarios 1 and 2 at the env's tau. Rounding the actions to float32 instead already moves the
-# robots by 1e-5 within 90 steps (test below).
-POSITION_ATOL = 1e-7
-COST_RTOL = 1e-8
+# Actions are fractions a = u / v_max and the env applies v_max * a, so each step can put one
+# rounding of a position (<= eps * 1 m) between the env and simulate; which steps do depends on
+# the CPU's rounding. Two things grow it (measured with simulate alone, starts perturbed by
+# 2e-16 m in 3 random directions, on each test's scenario and horizon):
+# - the closed loop: on paper1 the spread stays below 3e-10 m over 120 steps (120 x 2.2e-16 m
+#   x a growth of at most 1.3e6);
+# - the adaptive quadrature's discrete choices (pieces, pruning): where one flips, a command
+#   moves by that tau's quadrature error (docs/accuracy.md: ~1e-5 v_max at tau 24), a position
+#   by dt x that = 1e-7 m; on paper2 seed 1 this spread grows to 4.8e-7 m in 40 steps.
+# POSITION_ATOL allows that spread with a 2x margin. J moved by at most 2.4 (relative) per metre
+# of that spread (1.1e-6 at 4.8e-7 m): 2.4e-6 at POSITION_ATOL, and COST_RTOL is 4x that. Rounding the actions to float32 instead
+# moves the robots by more than 10 POSITION_ATOL within 90 steps (test below).
+POSITION_ATOL = 1e-6
+COST_RTOL = 1e-5
 
 
 def _rollout(env, policy, steps):
