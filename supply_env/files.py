@@ -1,4 +1,4 @@
-"""Files that survive a kill: atomic writes and append-only journals.
+"""Files that survive a kill (atomic writes, append-only journals) and bounded reads of input.
 
 A process killed while it writes a file (SIGKILL, out of memory, a full queue on a shared
 machine) must leave either the previous complete file or the new complete one, never half
@@ -7,18 +7,40 @@ same folder and renamed over the target (``os.replace`` is atomic on POSIX and W
 within one file system). Journals (one JSON or CSV line per finished unit of work) are
 appended and flushed line by line; a kill can only cut the last line, which
 `complete_lines` drops.
+
+Input documents (scenario files, hyperparameter YAML, model metadata, ``--env-kwargs`` JSON)
+may come from someone else, so `load_yaml_bounded` / `load_json_bounded` read them with limits
+that hold before anything large is built: the file's size is checked before it is read, YAML
+aliases are refused (``yaml.safe_load`` is safe against code, not against a few hundred bytes
+of nested aliases that expand to gigabytes), and nesting depth and node count are capped. Each
+refusal is a one-line `InputLimitError` (a ``ValueError``) naming the file and the limit.
+YAML scalars are resolved as YAML 1.2 does for numbers: ``3e-1`` is the float 0.3 (YAML 1.1,
+PyYAML's default, reads it as the string ``"3e-1"``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 __all__ = [
+    "InputLimitError",
+    "MAX_INPUT_BYTES",
+    "MAX_INPUT_DEPTH",
+    "MAX_INPUT_NODES",
+    "load_json_bounded",
+    "load_yaml_bounded",
+    "loads_json_bounded",
+    "loads_yaml_bounded",
+    "read_text_bounded",
+    "yaml_module",
     "atomic_path",
     "atomic_write_text",
     "atomic_write_bytes",
@@ -93,3 +115,195 @@ def remove_tree(path: str | Path) -> None:
         shutil.rmtree(path)
     elif path.exists() or path.is_symlink():
         path.unlink()
+
+
+# --------------------------------------------------------------------------------------------
+# bounded reads of input documents
+# --------------------------------------------------------------------------------------------
+MAX_INPUT_BYTES = 1 << 20
+"""Largest input document read (1 MiB): a scenario with a thousand robots and demands is
+under 100 kB, the project's hyperparameter and metadata files under 10 kB."""
+
+MAX_INPUT_DEPTH = 32
+"""Deepest nesting of lists and mappings in an input document (a scenario file needs 3)."""
+
+MAX_INPUT_NODES = 200_000
+"""Most scalars, lists and mappings in one input document: parsing is then well under a
+second and a few tens of MB, and every array limit of `supply_env.scenario` fits in it."""
+
+
+class InputLimitError(ValueError):
+    """An input document broke a limit of `load_yaml_bounded` / `load_json_bounded`, or is not
+    valid YAML or JSON. The message is one line naming the source and the limit."""
+
+
+def read_text_bounded(path: str | os.PathLike, *, max_bytes: int = MAX_INPUT_BYTES, what: str = "file") -> str:
+    """The text of ``path``, refused before reading when it is larger than ``max_bytes``.
+
+    Reads at most ``max_bytes + 1`` bytes, so a file that grows (or a FIFO) cannot get past the
+    limit either. Raises `FileNotFoundError` naming ``what`` and the path if it does not exist.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} {str(path)!r} does not exist")
+    size = path.stat().st_size
+    if size > max_bytes:
+        raise InputLimitError(f"{path}: {what} is {size} bytes, more than the limit of {max_bytes} bytes")
+    with path.open("rb") as handle:
+        data = handle.read(max_bytes + 1)
+    if len(data) > max_bytes:
+        raise InputLimitError(f"{path}: {what} is more than the limit of {max_bytes} bytes")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise InputLimitError(f"{path}: {what} is not UTF-8 text ({error.reason} at byte {error.start})") from error
+
+
+def yaml_module():
+    """PyYAML, or an ImportError that says how to install it."""
+    try:
+        import yaml  # optional: the dev and train extras install it
+    except ImportError as error:  # pragma: no cover - depends on the installation
+        raise ImportError("YAML files need PyYAML: pip install pyyaml (or use a .json file)") from error
+    return yaml
+
+
+# YAML 1.2's float (core schema): digits with an optional point and an optional exponent, so
+# `3e-1` and `1e6` are numbers; YAML 1.1 wants a point in the mantissa and a sign in the exponent
+_YAML12_FLOAT = re.compile(
+    r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+    |[-+]?\.(?:inf|Inf|INF)
+    |\.(?:nan|NaN|NAN))$""",
+    re.X,
+)
+
+_LOADER = None
+
+
+def _bounded_loader():
+    """A ``yaml.SafeLoader`` subclass that refuses aliases and caps depth and node count."""
+    global _LOADER
+    if _LOADER is not None:
+        return _LOADER
+    yaml = yaml_module()
+
+    class BoundedLoader(yaml.SafeLoader):
+        max_depth = MAX_INPUT_DEPTH
+        max_nodes = MAX_INPUT_NODES
+
+        def __init__(self, stream):
+            super().__init__(stream)
+            self._depth = 0
+            self._nodes = 0
+
+        def compose_node(self, parent, index):
+            if self.check_event(yaml.AliasEvent):
+                mark = self.peek_event().start_mark
+                raise InputLimitError(f"YAML aliases (*name) are not accepted (line {mark.line + 1})")
+            self._nodes += 1
+            if self._nodes > self.max_nodes:
+                raise InputLimitError(f"more than the limit of {self.max_nodes} YAML nodes")
+            self._depth += 1
+            if self._depth > self.max_depth:
+                mark = self.peek_event().start_mark
+                raise InputLimitError(f"nested deeper than the limit of {self.max_depth} (line {mark.line + 1})")
+            try:
+                return super().compose_node(parent, index)
+            finally:
+                self._depth -= 1
+
+    # the float resolver of YAML 1.2 in place of 1.1's (resolvers are per class: a copy)
+    BoundedLoader.yaml_implicit_resolvers = {
+        key: [(tag, regexp) for tag, regexp in resolvers if tag != "tag:yaml.org,2002:float"]
+        for key, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+    }
+    BoundedLoader.add_implicit_resolver("tag:yaml.org,2002:float", _YAML12_FLOAT, list("-+0123456789."))
+    _LOADER = BoundedLoader
+    return BoundedLoader
+
+
+def loads_yaml_bounded(text: str, source: str = "<string>", *, max_bytes: int = MAX_INPUT_BYTES) -> Any:
+    """``yaml.safe_load(text)`` within the module's limits (aliases refused, depth, nodes).
+
+    Errors are one-line `InputLimitError`s prefixed by ``source``.
+    """
+    if len(text) > max_bytes:
+        raise InputLimitError(f"{source}: {len(text)} characters, more than the limit of {max_bytes}")
+    yaml = yaml_module()
+    loader = None
+    try:
+        loader = _bounded_loader()(text)  # (its reader already refuses control characters)
+        return loader.get_single_data()
+    except InputLimitError as error:
+        raise InputLimitError(f"{source}: {error}") from None
+    except yaml.YAMLError as error:
+        raise InputLimitError(f"{source}: not valid YAML: {' '.join(str(error).split())}") from None
+    except RecursionError:  # pragma: no cover - the depth limit comes first
+        raise InputLimitError(f"{source}: nested too deeply") from None
+    finally:
+        if loader is not None:
+            loader.dispose()
+
+
+def _json_depth_ok(text: str, max_depth: int) -> bool:
+    """Whether the brackets of a JSON text (outside strings) nest at most ``max_depth`` deep."""
+    depth = 0
+    for match in re.finditer(r'"(?:[^"\\]|\\.)*"|[\[\]{}]', text):
+        token = match.group()
+        if token in "[{":
+            depth += 1
+            if depth > max_depth:
+                return False
+        elif token in "]}":
+            depth -= 1
+    return True
+
+
+def loads_json_bounded(text: str, source: str = "<string>", *, max_bytes: int = MAX_INPUT_BYTES) -> Any:
+    """``json.loads(text)`` within the module's limits (size, depth, node count); errors are
+    one-line `InputLimitError`s prefixed by ``source`` that say where the JSON broke."""
+    if len(text) > max_bytes:
+        raise InputLimitError(f"{source}: {len(text)} characters, more than the limit of {max_bytes}")
+    if not _json_depth_ok(text, MAX_INPUT_DEPTH):
+        raise InputLimitError(f"{source}: nested deeper than the limit of {MAX_INPUT_DEPTH}")
+    nodes = 0
+
+    def count(value):
+        nonlocal nodes
+        nodes += 1
+        if nodes > MAX_INPUT_NODES:
+            raise InputLimitError(f"{source}: more than the limit of {MAX_INPUT_NODES} JSON values")
+        return value
+
+    def count_container(pairs):
+        count(None)
+        return dict(pairs)
+
+    try:
+        return json.loads(
+            text,
+            object_pairs_hook=count_container,
+            parse_float=lambda x: count(float(x)),
+            parse_int=lambda x: count(int(x)),
+            parse_constant=lambda x: count(float(x)),
+        )
+    except json.JSONDecodeError as error:
+        raise InputLimitError(f"{source}: not valid JSON: {error}") from None
+    except RecursionError:  # pragma: no cover - the depth check comes first
+        raise InputLimitError(f"{source}: nested too deeply") from None
+    except ValueError as error:  # e.g. an integer literal longer than Python's digit limit
+        if isinstance(error, InputLimitError):
+            raise
+        raise InputLimitError(f"{source}: not valid JSON: {error}") from None
+
+
+def load_yaml_bounded(path: str | os.PathLike, *, max_bytes: int = MAX_INPUT_BYTES, what: str = "YAML file") -> Any:
+    """The data of a YAML file, read with `read_text_bounded` and `loads_yaml_bounded`."""
+    return loads_yaml_bounded(read_text_bounded(path, max_bytes=max_bytes, what=what), str(path), max_bytes=max_bytes)
+
+
+def load_json_bounded(path: str | os.PathLike, *, max_bytes: int = MAX_INPUT_BYTES, what: str = "JSON file") -> Any:
+    """The data of a JSON file, read with `read_text_bounded` and `loads_json_bounded`."""
+    return loads_json_bounded(read_text_bounded(path, max_bytes=max_bytes, what=what), str(path), max_bytes=max_bytes)

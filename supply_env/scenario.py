@@ -108,6 +108,25 @@ DICT_FIELDS = (
     "dt",
 )
 _REQUIRED = ("region", "demand_locations", "demands", "supplies", "positions")
+#: Most rows of each array field in a scenario's dict form (`Scenario.from_dict`): robots,
+#: demands and region vertices. The paper's scenarios have at most 15 robots, 5 demands and 5
+#: vertices; the limits refuse a hostile file before its arrays are built, and keep the
+#: engine's per-(demand, robot) arrays under a million entries, not real problems.
+MAX_ROBOTS = 4096
+MAX_DEMANDS = 256
+MAX_VERTICES = 1024
+#: Most resource types (columns of ``supplies`` and ``demands``) in the dict form.
+MAX_RESOURCES = 64
+# (field, most rows, most columns, what a row is) for the dict form's size check
+_DICT_LIMITS = (
+    ("region", MAX_VERTICES, 2, "vertices"),
+    ("demand_locations", MAX_DEMANDS, 2, "demands"),
+    ("demands", MAX_DEMANDS, MAX_RESOURCES, "demands"),
+    ("supplies", MAX_ROBOTS, MAX_RESOURCES, "robots"),
+    ("positions", MAX_ROBOTS, 2, "robots"),
+)
+#: Scalar fields of the dict form that may be given as numeric strings (as array entries may).
+_DICT_SCALARS = ("sigma", "v_max", "dt")
 #: Keys of a random-draw spec given as ``positions`` (`Scenario.from_dict`).
 DRAW_KEYS = ("draw", "seed")
 _DRAWS = ("uniform",)
@@ -124,6 +143,29 @@ def _uniform_in_region(region: np.ndarray, count: int, rng: np.random.Generator)
         if len(points) >= count:
             return points[:count]
     raise ValueError(f"Scenario.region is too thin to draw {count} positions in it by rejection: {region.tolist()}")
+
+
+def _check_dict_size(name: str, value: Any, max_rows: int, max_columns: int, rows: str) -> None:
+    """Refuse an array field of the dict form with more rows or columns than its limit, from
+    the lengths alone (before numpy builds anything from it)."""
+    if isinstance(value, (str, bytes, Mapping)) or not hasattr(value, "__len__"):
+        return  # not an array: the constructor names the field and the value
+    if len(value) > max_rows:
+        raise ValueError(f"Scenario.{name} has {len(value)} rows, more than the limit of {max_rows} {rows}")
+    for row in value:
+        if hasattr(row, "__len__") and not isinstance(row, (str, bytes)) and len(row) > max_columns:
+            raise ValueError(f"Scenario.{name} has a row of {len(row)} entries, more than the limit of {max_columns}")
+
+
+def _number_from_string(value: Any) -> Any:
+    """A numeric string as its float (``"3e-1"`` -> 0.3), as array entries are read; anything
+    else unchanged (the constructor then names the field and the value)."""
+    if isinstance(value, str):
+        try:
+            return float(value.strip())
+        except ValueError:
+            return value
+    return value
 
 
 def _draw_positions(spec: Mapping, region, count: int, rng: np.random.Generator | None) -> np.ndarray:
@@ -348,6 +390,9 @@ class Scenario:
         one start per robot (row of ``supplies``) uniformly in the region from ``rng``, or from
         ``{"draw": "uniform", "seed": 3}``'s own seed. Bad values raise the constructor's
         messages (naming the field and the value); unknown or missing keys name the key.
+        Numeric strings are numbers (``sigma: "3e-1"``), in scalars as in arrays. Arrays longer
+        than `MAX_ROBOTS`, `MAX_DEMANDS`, `MAX_VERTICES` rows or `MAX_RESOURCES` columns are
+        refused before they are built.
         """
         if not isinstance(data, Mapping):
             raise TypeError(f"Scenario.from_dict needs a mapping of field -> value, got {type(data).__name__}")
@@ -358,6 +403,11 @@ class Scenario:
         if missing:
             raise ValueError(f"Scenario.{missing[0]} is missing (required fields: {list(_REQUIRED)})")
         values = dict(data)
+        for name, max_rows, max_columns, rows in _DICT_LIMITS:
+            _check_dict_size(name, values[name], max_rows, max_columns, rows)
+        for name in _DICT_SCALARS:
+            if name in values:
+                values[name] = _number_from_string(values[name])
         if isinstance(values["positions"], Mapping):
             count = _as_array("supplies", values["supplies"], "(N, K)", 2).shape[0]
             values["positions"] = _draw_positions(values["positions"], values["region"], count, rng)

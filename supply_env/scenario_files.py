@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from supply_env.files import load_json_bounded, load_yaml_bounded, yaml_module
 from supply_env.scenario import Scenario
 
 __all__ = ["SUFFIXES", "is_scenario_file", "read_scenario_data", "load_scenario", "save_scenario", "draws_positions"]
@@ -33,30 +34,16 @@ def is_scenario_file(value: Any) -> bool:
     return isinstance(value, (str, os.PathLike)) and Path(value).suffix.lower() in SUFFIXES
 
 
-def _yaml():
-    try:
-        import yaml  # optional: the dev and train extras install it
-    except ImportError as error:  # pragma: no cover - depends on the installation
-        raise ImportError("YAML scenario files need PyYAML: pip install pyyaml (or use a .json file)") from error
-    return yaml
-
-
 def read_scenario_data(path: str | os.PathLike) -> dict[str, Any]:
-    """The raw mapping of a scenario file (before `Scenario.from_dict`)."""
+    """The raw mapping of a scenario file (before `Scenario.from_dict`), read within the limits
+    of `supply_env.files.load_yaml_bounded` (size, no YAML aliases, depth, node count)."""
     if not is_scenario_file(path):
         raise ValueError(f"scenario file must end in one of {SUFFIXES}, got {str(path)!r}")
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"scenario file {str(path)!r} does not exist")
-    text = path.read_text()
-    try:
-        data = json.loads(text) if path.suffix.lower() == ".json" else _yaml().safe_load(text)
-    except ValueError as error:  # json.JSONDecodeError
-        raise ValueError(f"{path}: not valid JSON: {error}") from error
-    except Exception as error:  # yaml.YAMLError: one line, no traceback in the CLIs
-        if type(error).__module__.startswith("yaml"):
-            raise ValueError(f"{path}: not valid YAML: {' '.join(str(error).split())}") from error
-        raise
+    if path.suffix.lower() == ".json":
+        data = load_json_bounded(path, what="scenario file")
+    else:
+        data = load_yaml_bounded(path, what="scenario file")
     if not isinstance(data, Mapping):
         raise ValueError(f"{path}: a scenario file holds a mapping of field -> value, got {type(data).__name__}")
     return dict(data)
@@ -96,6 +83,6 @@ def save_scenario(scenario: Scenario, path: str | os.PathLike, *, overwrite: boo
     if path.suffix.lower() == ".json":
         text = json.dumps(data, indent=2) + "\n"
     else:  # lists of numbers in flow style: one row per line
-        text = _yaml().safe_dump(data, sort_keys=False, default_flow_style=None)
+        text = yaml_module().safe_dump(data, sort_keys=False, default_flow_style=None)
     path.write_text(text)
     return path

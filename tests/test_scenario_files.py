@@ -166,3 +166,201 @@ def test_evaluate_train_and_reproduce_take_a_scenario_file(tmp_path, capsys):
         with pytest.raises(SystemExit) as exit_info:
             reproduce.parse_args(argv)
         assert exit_info.value.code == 2 and message in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------------
+# hostile and broken files (supply_env.files' bounded loaders; issue 26)
+# --------------------------------------------------------------------------------------------
+# The child imports everything first, then caps its address space at what it has mapped plus
+# EXTRA_BYTES: a file that made the loader build anything large would hit the cap
+# (MemoryError) instead of its one-line refusal. No timing is asserted.
+EXTRA_BYTES = 100 * 2**20
+_CAPPED = r"""
+import contextlib, importlib, io, json, resource, sys
+for name in sys.argv[2].split(","):
+    importlib.import_module(name)
+def mapped():
+    with open("/proc/self/status") as status:
+        return next(int(line.split()[1]) * 1024 for line in status if line.startswith("VmSize:"))
+cap = mapped() + int(sys.argv[1])
+resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+if sys.argv[3] == "cli":
+    from supply_env.cli import main
+    sys.exit(main(sys.argv[4:]))
+from supply_env.scenario_files import load_scenario
+results = []
+for path in sys.argv[4:]:
+    try:
+        load_scenario(path)
+        results.append("loaded")
+    except (ValueError, TypeError, OSError) as error:
+        results.append(f"{type(error).__name__}: {error}")
+print(json.dumps(results))
+"""
+_CHILD_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _capped(mode: str, modules: str, *args: str):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, **_CHILD_ENV}
+    return subprocess.run(
+        [sys.executable, "-c", _CAPPED, str(EXTRA_BYTES), modules, mode, *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
+
+
+def _good() -> dict:
+    """tests.cases.GOOD as plain lists (what a file holds)."""
+    return {key: np.asarray(value).tolist() for key, value in GOOD.items()}
+
+
+def _alias_bomb(levels: int = 9) -> str:
+    """A few hundred bytes whose aliases expand to 9^levels strings (9^9 = 387 million)."""
+    lines = ['l0: &l0 ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+    for k in range(1, levels):
+        lines.append(f"l{k}: &l{k} [" + ",".join([f"*l{k - 1}"] * 9) + "]")
+    return "\n".join(lines) + f"\nregion: *l{levels - 1}\n"
+
+
+def _hostile_files(folder: Path) -> dict[str, tuple[Path, str]]:
+    """name -> (file, the start of its one-line refusal)."""
+    from supply_env.files import MAX_INPUT_BYTES
+    from supply_env.scenario import MAX_ROBOTS
+
+    good = yaml.safe_dump(_good(), default_flow_style=None)
+    files = {
+        "alias bomb": ("bomb.yaml", _alias_bomb(), "YAML aliases (*name) are not accepted"),
+        "huge file": (
+            "huge.yaml",
+            good + "# " + "x" * MAX_INPUT_BYTES + "\n",
+            f"more than the limit of {MAX_INPUT_BYTES} bytes",
+        ),
+        "long supplies": (
+            "long.yaml",
+            good.split("supplies:")[0] + "supplies:\n" + "- [1.0, 1.0]\n" * (MAX_ROBOTS + 1),
+            f"Scenario.supplies has {MAX_ROBOTS + 1} rows, more than the limit of {MAX_ROBOTS} robots",
+        ),
+        "wide row": (
+            "wide.json",
+            json.dumps({**_good(), "demands": [[1.0] * 100_000]}),
+            "Scenario.demands has a row of 100000 entries, more than the limit of 64",
+        ),
+        "deep nesting": ("deep.yaml", "region: " + "[" * 5000 + "]" * 5000 + "\n", "nested deeper than the limit"),
+        "deep JSON": ("deep.json", "[" * 100_000 + "]" * 100_000, "nested deeper than the limit"),
+        "truncated": ("cut.yaml", good[: good.index("supplies") + 14], "not valid YAML"),
+        "corrupted": ("bad.yaml", good[:20] + "\x00\x07{[" + good[20:], "not valid YAML"),
+        "not UTF-8": ("binary.yaml", "", "is not UTF-8 text"),
+        "wrong type": ("list.json", "[1, 2, 3]", "a scenario file holds a mapping of field -> value, got list"),
+        "wrong field type": (
+            "typed.yaml",
+            yaml.safe_dump({**_good(), "region": "five"}),
+            "Scenario.region must be a numeric array",
+        ),
+    }
+    out = {}
+    for name, (filename, text, message) in files.items():
+        path = folder / filename
+        if name == "not UTF-8":
+            path.write_bytes(b"region: \xff\xfe\xfa\n")
+        else:
+            path.write_text(text)
+        out[name] = (path, message)
+    return out
+
+
+def test_hostile_and_broken_files_are_refused_in_one_line_within_a_memory_cap(tmp_path):
+    cases = _hostile_files(tmp_path)
+    run = _capped("load", "numpy,yaml,supply_env,supply_env.scenario_files", *(str(p) for p, _ in cases.values()))
+    assert run.returncode == 0, run.stderr[-2000:]
+    results = json.loads(run.stdout)
+    for (name, (path, message)), result in zip(cases.items(), results):
+        assert result.startswith(("ValueError", "TypeError", "InputLimitError")), (name, result[:300])
+        assert message in result, (name, result[:300])
+        assert "\n" not in result and len(result) < 400, (name, result[:300])
+        assert str(path) in result, (name, result[:300])  # names the file
+
+
+@pytest.mark.parametrize("name", ["alias bomb", "huge file", "long supplies"])
+def test_the_cli_refuses_hostile_scenario_files_with_exit_code_2(tmp_path, name):
+    path, message = _hostile_files(tmp_path)[name]
+    run = _capped(
+        "cli",
+        "numpy,yaml,supply_env,supply_env.cli,supply_env.training.evaluate",
+        "evaluate",
+        "--scenario",
+        str(path),
+        "--policies",
+        "qp",
+        "--episodes",
+        "1",
+        "--out-dir",
+        str(tmp_path / "eval"),
+    )
+    assert run.returncode == 2, (run.returncode, run.stderr[-2000:])
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], run.stderr[-2000:]
+    assert not (tmp_path / "eval").exists()
+
+
+def test_a_truncated_or_corrupted_file_loads_or_is_refused_in_one_line(tmp_path):
+    """Every prefix of a valid file, and the file with each byte replaced by a bracket, either
+    loads (a valid scenario) or raises ValueError / TypeError with one line naming the file."""
+    text = EXAMPLE.read_text()
+    path = tmp_path / "x.yaml"
+    variants = [text[:cut] for cut in range(0, len(text), max(1, len(text) // 60))]
+    variants += [text[:k] + "[" + text[k + 1 :] for k in range(0, len(text), max(1, len(text) // 40))]
+    for variant in variants:
+        path.write_text(variant)
+        try:
+            scenario = load_scenario(path, rng=np.random.default_rng(0))
+        except (ValueError, TypeError) as error:
+            message = str(error)
+            assert "\n" not in message and str(path) in message, message
+        else:
+            assert isinstance(scenario, Scenario)
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["sigma: 3e-1\n", "sigma: '3e-1'\n", "sigma: 0.3\n", "sigma: 3.0e-1\n"],
+)
+def test_scalars_given_as_numeric_strings_load_as_numbers(tmp_path, text):
+    base = yaml.safe_dump(_good(), default_flow_style=None)
+    path = tmp_path / "s.yaml"
+    path.write_text(base + text + "v_max: 1e-1\ndt: '5e-2'\n")
+    scenario = load_scenario(path)
+    assert (scenario.sigma, scenario.v_max, scenario.dt) == (0.3, 0.1, 0.05)
+    as_json = tmp_path / "s.json"
+    as_json.write_text(json.dumps({**_good(), "sigma": "3e-1"}))
+    assert load_scenario(as_json).sigma == 0.3
+    path.write_text(base + "sigma: three\n")
+    with pytest.raises(TypeError, match=r"Scenario.sigma must be a positive number, got 'three'"):
+        load_scenario(path)
+
+
+def test_hyperparameters_and_env_kwargs_are_read_with_the_same_limits(tmp_path):
+    from supply_env.training.config import ConfigError, coerce, load_hyperparams
+
+    from supply_env.files import MAX_INPUT_BYTES
+
+    bomb = tmp_path / "hp.yml"
+    bomb.write_text(_alias_bomb().replace("region:", "paper1:"))
+    with pytest.raises(ValueError, match=r"hp.yml: YAML aliases \(\*name\) are not accepted"):
+        load_hyperparams("paper1", str(bomb))
+    huge = tmp_path / "huge.yml"
+    huge.write_text("# " + "x" * MAX_INPUT_BYTES)
+    with pytest.raises(ValueError, match=f"more than the limit of {MAX_INPUT_BYTES} bytes"):
+        load_hyperparams("paper1", str(huge))
+    hp = tmp_path / "ok.yml"
+    hp.write_text("paper1:\n  learning_rate: 3e-4\n")
+    assert load_hyperparams("paper1", str(hp))["learning_rate"] == 3e-4
+    with pytest.raises(ConfigError, match=r"not valid JSON: Expecting"):
+        coerce("EvalConfig", "env_kwargs", '{"tau": 12', dict)
+    with pytest.raises(ConfigError, match=r"nested deeper than the limit"):
+        coerce("EvalConfig", "env_kwargs", "[" * 1000 + "]" * 1000, dict)

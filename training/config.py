@@ -31,8 +31,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from supply_env.files import InputLimitError, loads_json_bounded, loads_yaml_bounded, read_text_bounded
 from supply_env.scenario_files import is_scenario_file, load_scenario
 
 SUPPLY_SCENARIOS = ("paper1", "paper2", "hardware1", "hardware2")
@@ -296,10 +296,12 @@ def coerce(cls_name: str, name: str, value: Any, tp: Any) -> Any:
             return list(value)
         if base is dict:
             if isinstance(value, str):
-                value = json.loads(value)
+                value = loads_json_bounded(value, where)
             if not isinstance(value, dict):
                 raise ValueError
             return dict(value)
+    except InputLimitError as error:  # says where the JSON broke, or which limit
+        raise ConfigError(str(error)) from None
     except (TypeError, ValueError, json.JSONDecodeError):
         pass
     else:
@@ -328,9 +330,9 @@ def load_hyperparams(scenario: str, path: str | None = None) -> dict[str, Any]:
         text = resources.files("supply_env.training").joinpath("hyperparams/ppo.yml").read_text()
         source = "training/hyperparams/ppo.yml"
     else:
-        text = Path(path).read_text()
+        text = read_text_bounded(path, what="hyperparameter file")
         source = str(path)
-    table = yaml.safe_load(text) or {}
+    table = loads_yaml_bounded(text, source) or {}
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: expected a mapping of scenario -> hyperparameters")
     entry = dict(table.get("defaults") or {})

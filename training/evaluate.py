@@ -54,7 +54,14 @@ import numpy as np
 import yaml
 
 from supply_env.batch_coverage import use_torch_friendly_threading
-from supply_env.files import atomic_path, atomic_write_text, complete_lines, remove_temporaries, remove_tree
+from supply_env.files import (
+    atomic_path,
+    atomic_write_text,
+    complete_lines,
+    load_json_bounded,
+    remove_temporaries,
+    remove_tree,
+)
 
 from .batched_episodes import batched_unsupported, evaluation_vector_env, run_batched_episodes, scripted_batched_policy
 from .config import (
@@ -133,7 +140,7 @@ class ModelPolicy:
                 self.vecnorm = pickle.load(fh)  # SB3's own format (VecNormalize.save pickles itself)
             self.vecnorm.training = False
         meta_path = Path(str(stem) + ".json")
-        self.meta: dict[str, Any] = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+        self.meta: dict[str, Any] = load_json_bounded(meta_path, what="model metadata") if meta_path.is_file() else {}
 
     def act(self, x: np.ndarray) -> np.ndarray:
         """Actions for stacked observations (robots, D) float32."""

@@ -10,11 +10,12 @@ space the way RLlib's env runners do (``[-1, 1]`` -> the box, clipped).
 from __future__ import annotations
 
 import hashlib
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from supply_env.files import load_json_bounded
 
 from .config import ConfigError
 
@@ -122,6 +123,6 @@ def load_rllib_policy(spec: str | Path, deterministic: bool = True) -> RLlibPoli
     if folder is None:
         raise ConfigError(f"EvalConfig.policies: {str(spec)!r} is not an RLlib run folder or checkpoint")
     module = RLModule.from_checkpoint(str(folder.joinpath(*MODULE_PATH, SHARED)))
-    policy = RLlibPolicy(module, deterministic, json.loads((folder / META).read_text()))
+    policy = RLlibPolicy(module, deterministic, load_json_bounded(folder / META, what="RLlib run metadata"))
     policy.path = folder
     return policy
