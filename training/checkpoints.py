@@ -43,7 +43,13 @@ import cloudpickle
 import numpy as np
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat, make_output_format
 
-from supply_env.files import atomic_write_bytes, atomic_write_text, complete_lines, remove_temporaries
+from supply_env.files import (
+    atomic_write_bytes,
+    atomic_write_text,
+    complete_lines,
+    load_json_bounded,
+    remove_temporaries,
+)
 
 from .config import ConfigError
 
@@ -274,8 +280,8 @@ def _digests(stem: Path) -> dict[str, str] | None:
     if not meta_path.is_file():
         return None
     try:
-        return json.loads(meta_path.read_text()).get("files_sha256")
-    except json.JSONDecodeError:
+        return load_json_bounded(meta_path, what="checkpoint metadata").get("files_sha256")
+    except ValueError:  # not JSON, or past a limit (json.JSONDecodeError is a ValueError)
         return None
 
 

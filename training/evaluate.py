@@ -59,6 +59,7 @@ from supply_env.files import (
     atomic_write_text,
     complete_lines,
     load_json_bounded,
+    load_yaml_bounded,
     remove_temporaries,
     remove_tree,
 )
@@ -570,7 +571,7 @@ def reusable_rows(cfg: EvalConfig, folders: list[Path] | None = None, strict: bo
             if strict:
                 continue  # killed before its first episode: nothing to reuse
             raise ConfigError(f"EvalConfig.reuse: {str(folder)!r} has no config.yaml + episodes.csv")
-        old = yaml.safe_load((folder / "config.yaml").read_text())
+        old = load_yaml_bounded(folder / "config.yaml", what="evaluation config")
         mismatch = [k for k in REUSE_KEYS if old.get(k) != getattr(cfg, k)]
         if mismatch:
             if strict:
@@ -580,7 +581,11 @@ def reusable_rows(cfg: EvalConfig, folders: list[Path] | None = None, strict: bo
                 )
             print(f"note: not reusing {folder} (different {', '.join(mismatch)})", file=sys.stderr)
             continue
-        old_digests = json.loads((folder / "models.json").read_text()) if (folder / "models.json").is_file() else {}
+        old_digests = (
+            load_json_bounded(folder / "models.json", what="model digests")
+            if (folder / "models.json").is_file()
+            else {}
+        )
         for row in read_episodes(folder / "episodes.csv"):
             label = row["policy"]
             same_model = label in digests and old_digests.get(label) == digests[label]

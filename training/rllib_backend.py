@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from supply_env.files import atomic_path, atomic_write_text, remove_tree
+from supply_env.files import atomic_path, atomic_write_text, load_json_bounded, remove_tree
 
 from .config import ConfigError, TrainConfig
 from .curves import plot_learning_curves
@@ -198,7 +198,7 @@ def complete_checkpoints(run_dir: Path) -> list[tuple[int, Path]]:
         folder = meta.with_suffix("")
         if folder.is_dir() and (folder / META).is_file():
             try:
-                found.append((int(json.loads(meta.read_text())["num_timesteps"]), folder))
+                found.append((int(load_json_bounded(meta, what="checkpoint metadata")["num_timesteps"]), folder))
             except (ValueError, KeyError, json.JSONDecodeError):
                 continue  # cut by a kill while written: incomplete
     return sorted(found)
@@ -216,7 +216,10 @@ def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
         start_run_folder(cfg, run_dir)
         return run_dir, None, False
     final = run_dir / (FINAL + ".json")
-    if final.is_file() and json.loads(final.read_text()).get("num_timesteps", -1) >= cfg.total_timesteps:
+    if (
+        final.is_file()
+        and load_json_bounded(final, what="model metadata").get("num_timesteps", -1) >= cfg.total_timesteps
+    ):
         return run_dir, None, True
     checkpoints = complete_checkpoints(run_dir)
     if not checkpoints:
@@ -430,7 +433,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
         return run_dir
     for name in (FINAL, FINAL + ".json", "learning_curves.png"):
         remove_tree(run_dir / name)  # a final model from before the checkpoint's future
-    meta = None if resume is None else json.loads(resume.with_suffix(".json").read_text())
+    meta = None if resume is None else load_json_bounded(resume.with_suffix(".json"), what="checkpoint metadata")
     log_rows = {} if meta is None else meta["log_rows"]
     for name in ("progress.csv", "eval.csv"):
         cut_csv(run_dir / name, log_rows.get(name, 0))

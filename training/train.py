@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import json
 import math
 import shlex
 import sys
@@ -43,7 +42,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from supply_env.files import atomic_path, atomic_write_text, remove_tree
+from supply_env.files import atomic_path, atomic_write_text, load_json_bounded, load_yaml_bounded, remove_tree
 
 from .config import (
     ConfigError,
@@ -113,7 +112,7 @@ def resumed_layer(cli: dict[str, Any]) -> dict[str, Any] | None:
             )
         if "run_name" in cli and cli["run_name"] != run_dir.name:
             raise ConfigError(f"TrainConfig.run_name: {cli['run_name']!r} is not the resumed run's {run_dir.name!r}")
-    saved = from_mapping(TrainConfig, yaml.safe_load(config.read_text()) or {}, str(config))
+    saved = from_mapping(TrainConfig, load_yaml_bounded(config, what="run config") or {}, str(config))
     for key, value in cli.items():
         if key not in RESUME_MAY_CHANGE and saved.get(key) != value:
             raise ConfigError(
@@ -165,7 +164,7 @@ def run_is_complete(run_dir: Path, total_timesteps: int) -> bool:
     meta = run_dir / "model.json"
     if not meta.is_file() or not files_intact(run_dir / "model"):
         return False
-    return json.loads(meta.read_text()).get("num_timesteps", -1) >= total_timesteps
+    return load_json_bounded(meta, what="model metadata").get("num_timesteps", -1) >= total_timesteps
 
 
 def start_run_folder(cfg: TrainConfig, run_dir: Path) -> None:
@@ -221,8 +220,8 @@ def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
 def ckpt_json_is_ours(path: Path) -> bool:
     """A checkpoint metadata file written by this version (it lists its files' digests)."""
     try:
-        return "files_sha256" in json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+        return "files_sha256" in load_json_bounded(path, what="checkpoint metadata")
+    except (OSError, ValueError):  # (json.JSONDecodeError is a ValueError)
         return True  # cut by a kill while written: one of ours, incomplete
 
 
