@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import supply_env
 from supply_env import Scenario, scenarios
@@ -324,6 +326,30 @@ def test_a_truncated_or_corrupted_file_loads_or_is_refused_in_one_line(tmp_path)
             assert "\n" not in message and str(path) in message, message
         else:
             assert isinstance(scenario, Scenario)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    cut=st.integers(min_value=0, max_value=10_000),
+    junk=st.text(alphabet=st.sampled_from(list("&*[]{}:-!|>'\"#,\n\t 0123456789.eE+xyz")), max_size=12),
+    suffix=st.sampled_from([".yaml", ".json"]),
+)
+def test_fuzzed_scenario_files_load_or_are_refused_in_one_line(tmp_path, cut, junk, suffix):
+    """A valid document with junk spliced in at any point (YAML and JSON punctuation, anchors,
+    aliases, tags, digits) loads as a valid Scenario or raises ValueError / TypeError with one
+    line naming the file: never another exception, never a traceback's worth of text."""
+    data = _good()
+    text = json.dumps(data) if suffix == ".json" else yaml.safe_dump(data, default_flow_style=None)
+    cut %= len(text) + 1
+    path = tmp_path / f"fuzz{suffix}"
+    path.write_text(text[:cut] + junk + text[cut:])
+    try:
+        scenario = load_scenario(path, rng=np.random.default_rng(0))
+    except (ValueError, TypeError) as error:
+        message = str(error)
+        assert "\n" not in message and str(path) in message and len(message) < 2000, message
+    else:
+        assert isinstance(scenario, Scenario)
 
 
 @pytest.mark.parametrize(
