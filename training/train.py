@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import yaml
+from supply_env.utils.files import load_yaml_bounded
 
 from .config import (
     ConfigError,
@@ -62,7 +62,7 @@ def resumed_layer(cli: dict[str, Any]) -> dict[str, Any] | None:
             )
         if "run_name" in cli and cli["run_name"] != run_dir.name:
             raise ConfigError(f"TrainConfig.run_name: {cli['run_name']!r} is not the resumed run's {run_dir.name!r}")
-    saved = from_mapping(TrainConfig, yaml.safe_load(config.read_text()) or {}, str(config))
+    saved = from_mapping(TrainConfig, load_yaml_bounded(config, what="run config") or {}, str(config))
     for key, value in cli.items():
         if key not in RESUME_MAY_CHANGE and saved.get(key) != value:
             raise ConfigError(
