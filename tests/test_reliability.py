@@ -412,7 +412,7 @@ BAD_INPUTS = [
         "qp collision_avoidance not a CollisionAvoidance",
         lambda: QPController(collision_avoidance=0.1),
         TypeError,
-        r"collision_avoidance must be a supply_env\.safety\.CollisionAvoidance or None, got 0\.1",
+        r"collision_avoidance must be a supply_env\.control\.safety\.CollisionAvoidance or None, got 0\.1",
     ),
     (
         "qp backend",
@@ -474,7 +474,7 @@ BAD_INPUTS = [
         "simulate controller",
         lambda: simulate(SC, "qp", 1),
         TypeError,
-        r"controller must be a supply_env\.controllers\.Controller, got 'qp'",
+        r"controller must be a supply_env\.control\.controllers\.Controller, got 'qp'",
     ),
     (
         "simulate tau NaN",

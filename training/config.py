@@ -283,8 +283,10 @@ def load_hyperparams(scenario: str, path: str | None = None) -> dict[str, Any]:
             text = read_text_bounded(path, what="hyperparameter file")
         except InputLimitError as error:
             raise ConfigError(f"TrainConfig.hyperparams: {error}") from None
+        except FileNotFoundError:
+            raise ConfigError(f"TrainConfig.hyperparams: cannot read {path!r} (No such file or directory)") from None
         except OSError as error:
-            raise ConfigError(f"TrainConfig.hyperparams: cannot read {path!r} ({error.strerror})") from None
+            raise ConfigError(f"TrainConfig.hyperparams: cannot read {path!r} ({error.strerror or error})") from None
         source = str(path)
     try:
         table = loads_yaml_bounded(text, source) or {}
