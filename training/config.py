@@ -29,9 +29,9 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-import yaml
 
 from supply_env.problem.scenario_files import is_scenario_file, load_scenario
+from supply_env.utils.files import InputLimitError, loads_yaml_bounded, read_text_bounded
 from supply_env.utils.flags import ConfigError, Flag, JsonDict, optional_value
 from supply_env.utils.flags import parse as parse_flags
 
@@ -280,16 +280,18 @@ def load_hyperparams(scenario: str, path: str | None = None) -> dict[str, Any]:
         source = "training/hyperparams/ppo.yml"
     else:
         try:
-            text = Path(path).read_text()
+            text = read_text_bounded(path, what="hyperparameter file")
+        except InputLimitError as error:
+            raise ConfigError(f"TrainConfig.hyperparams: {error}") from None
+        except FileNotFoundError:
+            raise ConfigError(f"TrainConfig.hyperparams: cannot read {path!r} (No such file or directory)") from None
         except OSError as error:
-            raise ConfigError(f"TrainConfig.hyperparams: cannot read {path!r} ({error.strerror})") from None
+            raise ConfigError(f"TrainConfig.hyperparams: cannot read {path!r} ({error.strerror or error})") from None
         source = str(path)
     try:
-        table = yaml.safe_load(text) or {}
-    except yaml.YAMLError as error:
-        raise ConfigError(
-            f"TrainConfig.hyperparams: {source} is not valid YAML ({' '.join(str(error).split())})"
-        ) from None
+        table = loads_yaml_bounded(text, source) or {}
+    except InputLimitError as error:
+        raise ConfigError(f"TrainConfig.hyperparams: {error}") from None
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: expected a mapping of scenario -> hyperparameters")
     entry = dict(table.get("defaults") or {})

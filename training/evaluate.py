@@ -61,7 +61,15 @@ import numpy as np
 import yaml
 
 from supply_env.maths.threads import use_torch_friendly_threading
-from supply_env.utils.files import atomic_path, atomic_write_text, complete_lines, remove_temporaries, remove_tree
+from supply_env.utils.files import (
+    atomic_path,
+    atomic_write_text,
+    complete_lines,
+    load_json_bounded,
+    load_yaml_bounded,
+    remove_temporaries,
+    remove_tree,
+)
 
 from .config import (
     OBS_FEATURES,
@@ -221,7 +229,7 @@ class ModelPolicy:
                 self.vecnorm = pickle.load(fh)  # SB3's own format (VecNormalize.save pickles itself)
             self.vecnorm.training = False
         meta_path = Path(str(stem) + ".json")
-        self.meta: dict[str, Any] = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+        self.meta: dict[str, Any] = load_json_bounded(meta_path, what="model metadata") if meta_path.is_file() else {}
 
     @classmethod
     def of_model(cls, model: Any, vecnorm: Any, deterministic: bool = True) -> ModelPolicy:
@@ -831,7 +839,7 @@ def reusable_rows(cfg: EvalConfig, folders: list[Path] | None = None, strict: bo
             if strict:
                 continue  # killed before its first episode: nothing to reuse
             raise ConfigError(f"EvalConfig.reuse: {str(folder)!r} has no config.yaml + episodes.csv")
-        old = yaml.safe_load((folder / "config.yaml").read_text())
+        old = load_yaml_bounded(folder / "config.yaml", what="evaluation config")
         mismatch = [k for k in REUSE_KEYS if old.get(k) != getattr(cfg, k)]
         if mismatch:
             if strict:
@@ -841,7 +849,11 @@ def reusable_rows(cfg: EvalConfig, folders: list[Path] | None = None, strict: bo
                 )
             print(f"note: not reusing {folder} (different {', '.join(mismatch)})", file=sys.stderr)
             continue
-        old_digests = json.loads((folder / "models.json").read_text()) if (folder / "models.json").is_file() else {}
+        old_digests = (
+            load_json_bounded(folder / "models.json", what="model digests")
+            if (folder / "models.json").is_file()
+            else {}
+        )
         for row in read_episodes(folder / "episodes.csv"):
             label = row["policy"]
             same_model = label in digests and old_digests.get(label) == digests[label]

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from supply_env.utils.files import atomic_path, remove_tree
+from supply_env.utils.files import atomic_path, load_json_bounded, remove_tree
 
 from .config import ConfigError, TrainConfig, is_supply_scenario
 from .curves import plot_learning_curves
@@ -105,7 +105,7 @@ def run_is_complete(run_dir: Path, total_timesteps: int) -> bool:
     meta = run_dir / "model.json"
     if not meta.is_file() or not files_intact(run_dir / "model"):
         return False
-    return json.loads(meta.read_text()).get("num_timesteps", -1) >= total_timesteps
+    return load_json_bounded(meta, what="model metadata").get("num_timesteps", -1) >= total_timesteps
 
 
 def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
@@ -150,7 +150,7 @@ def sb3_metadata(cfg: TrainConfig, num_timesteps: int) -> dict[str, Any]:
 def ckpt_json_is_ours(path: Path) -> bool:
     """A checkpoint metadata file written by this version (it lists its files' digests)."""
     try:
-        return "files_sha256" in json.loads(path.read_text())
+        return "files_sha256" in load_json_bounded(path, what="checkpoint metadata")
     except (OSError, json.JSONDecodeError):
         return True  # cut by a kill while written: one of ours, incomplete
 

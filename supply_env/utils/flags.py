@@ -34,6 +34,8 @@ from typing import Annotated, Any, TypeVar
 import tyro
 from tyro.constructors import ConstructorRegistry, PrimitiveConstructorSpec, PrimitiveTypeInfo
 
+from supply_env.utils.files import InputLimitError, loads_json_bounded
+
 __all__ = ["ConfigError", "Flag", "JsonDict", "optional_value", "parse", "NONE_WORDS"]
 
 T = TypeVar("T")
@@ -75,10 +77,10 @@ Flag = Annotated[
 
 def _json_object(args: list[str]) -> dict:
     text = args[0]
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as error:  # its str() names the line, column and character
-        raise ValueError(f"not valid JSON ({error}) in {text!r}") from None
+    try:  # bounded like every input document (size, depth, values); the error says where it broke
+        value = loads_json_bounded(text, "JSON")
+    except InputLimitError as error:
+        raise ValueError(f"{str(error).removeprefix('JSON: ')} in {text[:200]!r}") from None
     if not isinstance(value, dict):
         raise ValueError(f"must be a JSON object {{...}}, got {text!r}")
     return value
