@@ -42,7 +42,6 @@ import hashlib
 import io
 import json
 import os
-import pickle
 import shlex
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -69,6 +68,7 @@ from .config import (
 )
 from .envs import batched_unsupported, make_parallel_env, make_vector_env
 from .imitation import learner_actions
+from .model_files import load_model
 from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, rllib_digest, rllib_label
 
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
@@ -113,27 +113,19 @@ class ModelPolicy:
     """A saved SB3 PPO model acting for every robot with shared parameters.
 
     Observations are normalised with the saved ``VecNormalize`` statistics (frozen), exactly as
-    in training; ``deterministic`` uses the Gaussian's mean action.
+    in training; ``deterministic`` uses the Gaussian's mean action. Loading goes through
+    `training.model_files.load_model`: a model file may run code when loaded (pickle) unless
+    its metadata allows the array-only path; a file failing its recorded digest is refused.
     """
 
     def __init__(self, path: str | Path, deterministic: bool = True):
-        from stable_baselines3 import PPO
-
         path = Path(path)
         if not path.is_file():
             raise ConfigError(f"EvalConfig.policies: model file {str(path)!r} does not exist")
-        stem = path.with_suffix("")
         self.path = path
-        self.model = PPO.load(str(path), device="cpu")
+        # digests checked; no unpickling where the metadata allows it (training/model_files.py)
+        self.model, self.vecnorm, self.meta = load_model(path)
         self.deterministic = deterministic
-        self.vecnorm = None
-        vecnorm_path = Path(str(stem) + ".vecnormalize.pkl")
-        if vecnorm_path.is_file():
-            with open(vecnorm_path, "rb") as fh:
-                self.vecnorm = pickle.load(fh)  # SB3's own format (VecNormalize.save pickles itself)
-            self.vecnorm.training = False
-        meta_path = Path(str(stem) + ".json")
-        self.meta: dict[str, Any] = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
 
     @classmethod
     def of_model(cls, model: Any, vecnorm: Any, deterministic: bool = True) -> ModelPolicy:

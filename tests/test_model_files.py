@@ -1,0 +1,162 @@
+"""Model files: digests checked on load, and the committed models read without unpickling."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from supply_env.training import model_files  # noqa: E402
+from supply_env.training.evaluate import NAMED_MODELS, ModelPolicy, default_model_path  # noqa: E402
+
+COMMITTED = sorted(set(NAMED_MODELS.values()))
+
+
+def _copy_model(name: str, folder: Path) -> Path:
+    source = default_model_path(next(k for k, v in NAMED_MODELS.items() if v == name)).with_suffix("")
+    for file in source.parent.glob(source.name + ".*"):
+        shutil.copy(file, folder / file.name)
+    return folder / name
+
+
+def _observations(vecnorm, count: int, seed: int) -> np.ndarray:
+    """Observations around the training statistics, some far enough out to be clipped."""
+    rng = np.random.default_rng(seed)
+    mean, std = vecnorm.obs_rms.mean, np.sqrt(vecnorm.obs_rms.var)
+    return (mean + std * rng.normal(0.0, 4.0, (count, mean.size))).astype(np.float32)
+
+
+@pytest.mark.parametrize("name", COMMITTED)
+def test_committed_model_loads_without_unpickling(name, monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("pickle used")
+
+    monkeypatch.setattr(pickle, "load", refuse)
+    monkeypatch.setattr(pickle, "loads", refuse)
+    monkeypatch.setattr("stable_baselines3.PPO.load", refuse)
+    policy = ModelPolicy(default_model_path(next(k for k, v in NAMED_MODELS.items() if v == name)))
+    assert isinstance(policy.model, model_files._WeightsOnlyModel)
+    assert policy.vecnorm is not None and not policy.vecnorm.training
+
+
+@pytest.mark.parametrize("name", COMMITTED)
+def test_array_path_acts_bit_identically_to_the_pickle_path(name):
+    from stable_baselines3 import PPO
+    from supply_env.training.imitation import learner_actions
+
+    path = default_model_path(next(k for k, v in NAMED_MODELS.items() if v == name))
+    safe = ModelPolicy(path)
+    pickled_model = PPO.load(str(path), device="cpu")
+    with open(path.with_suffix(".vecnormalize.pkl"), "rb") as fh:
+        pickled_vecnorm = pickle.load(fh)
+    pickled_vecnorm.training = False
+    for key in ("mean", "var"):
+        assert np.array_equal(getattr(safe.vecnorm.obs_rms, key), getattr(pickled_vecnorm.obs_rms, key))
+    assert safe.vecnorm.obs_rms.count == pickled_vecnorm.obs_rms.count
+    assert (safe.vecnorm.clip_obs, safe.vecnorm.epsilon) == (pickled_vecnorm.clip_obs, pickled_vecnorm.epsilon)
+    x = _observations(pickled_vecnorm, 257, seed=0)
+    expected = learner_actions(pickled_model, pickled_vecnorm, x)
+    got = safe.act(x)
+    assert got.dtype == expected.dtype and got.shape == expected.shape == (257, 2)
+    assert np.array_equal(got, expected)  # bit for bit
+    # one robot too (torch's matmul may round differently for another batch size, on both paths)
+    assert np.array_equal(safe.act(x[:1]), learner_actions(pickled_model, pickled_vecnorm, x[:1]))
+
+
+def _first_line_error(excinfo) -> str:
+    message = str(excinfo.value)
+    assert "\n" not in message
+    return message
+
+
+@pytest.mark.parametrize("suffix", [".zip", ".vecnormalize.npz"])
+def test_a_changed_file_is_refused_naming_it(tmp_path, suffix):
+    path = _copy_model(COMMITTED[0], tmp_path)
+    target = path.with_suffix("").with_name(path.stem + suffix)
+    data = bytearray(target.read_bytes())
+    data[len(data) // 2] ^= 0x01  # one bit
+    target.write_bytes(bytes(data))
+    with pytest.raises(model_files.ModelFileError) as excinfo:
+        ModelPolicy(path)
+    message = _first_line_error(excinfo)
+    assert str(target) in message and "sha256" in message
+
+
+def test_a_truncated_file_is_refused_naming_it(tmp_path):
+    path = _copy_model(COMMITTED[0], tmp_path)
+    path.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(model_files.ModelFileError) as excinfo:
+        ModelPolicy(path)
+    assert str(path) in _first_line_error(excinfo)
+
+
+def test_a_truncated_file_without_digests_is_refused_in_one_line(tmp_path):
+    """No metadata: the pickle path, whose damage still reads as one line naming the file."""
+    path = _copy_model(COMMITTED[0], tmp_path)
+    path.with_suffix(".json").unlink()
+    path.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(model_files.ModelFileError) as excinfo:
+        ModelPolicy(path)
+    assert str(path) in _first_line_error(excinfo)
+
+
+def test_bad_arrays_without_digests_are_refused_in_one_line(tmp_path):
+    path = _copy_model(COMMITTED[0], tmp_path)
+    meta = json.loads(path.with_suffix(".json").read_text())
+    del meta[model_files.DIGESTS_KEY]
+    path.with_suffix(".json").write_text(json.dumps(meta))
+    arrays = path.with_suffix("").with_name(path.stem + model_files.VECNORM_ARRAYS_SUFFIX)
+    arrays.write_bytes(arrays.read_bytes()[:200])
+    with pytest.raises(model_files.ModelFileError) as excinfo:
+        ModelPolicy(path)
+    assert str(arrays) in _first_line_error(excinfo)
+
+
+def test_a_pickle_inside_the_arrays_is_not_run(tmp_path):
+    """An object array (pickled) in the .npz is refused by allow_pickle=False, not unpickled."""
+    path = _copy_model(COMMITTED[0], tmp_path)
+    meta = json.loads(path.with_suffix(".json").read_text())
+    del meta[model_files.DIGESTS_KEY]
+    path.with_suffix(".json").write_text(json.dumps(meta))
+    arrays = path.with_suffix("").with_name(path.stem + model_files.VECNORM_ARRAYS_SUFFIX)
+    with np.load(arrays) as data:
+        content = {k: data[k] for k in data.files}
+    content["obs_mean"] = np.array([_Boom(tmp_path / "boom")], dtype=object)
+    np.savez(arrays, **content)
+    with pytest.raises(model_files.ModelFileError) as excinfo:
+        ModelPolicy(path)
+    assert str(arrays) in _first_line_error(excinfo)
+    assert not (tmp_path / "boom").exists()
+
+
+class _Boom:
+    """Unpickling it creates the file ``target``: the sign that code ran."""
+
+    def __init__(self, target: Path):
+        self.target = target
+
+    def __reduce__(self):
+        return (Path.touch, (self.target,))
+
+
+def test_add_array_files_round_trip(tmp_path):
+    """A pickled-only model (as SB3 saves it) converted by add_array_files loads without pickle."""
+    path = _copy_model(COMMITTED[0], tmp_path)
+    arrays = path.with_suffix("").with_name(path.stem + model_files.VECNORM_ARRAYS_SUFFIX)
+    arrays.unlink()
+    meta = json.loads(path.with_suffix(".json").read_text())
+    del meta[model_files.DIGESTS_KEY], meta[model_files.POLICY_KEY]
+    path.with_suffix(".json").write_text(json.dumps(meta))
+    before = ModelPolicy(path)
+    assert not isinstance(before.model, model_files._WeightsOnlyModel)
+    model_files.add_array_files(path)
+    after = ModelPolicy(path)
+    assert isinstance(after.model, model_files._WeightsOnlyModel)
+    x = _observations(before.vecnorm, 64, seed=1)
+    assert np.array_equal(after.act(x), before.act(x))

@@ -1,0 +1,283 @@
+"""Loading saved SB3 models: digests checked first, and no unpickling where arrays serve.
+
+**Trust boundary.** An SB3 model ``.zip`` (its ``data`` member holds cloudpickled objects), a
+``.vecnormalize.pkl`` and a checkpoint's ``.state.pkl`` are pickles: loading one runs whatever
+code its author put in it. Load such files only from people you trust (docs/reliability.md).
+
+Two formats carry no code and serve for evaluation:
+
+* ``.vecnormalize.npz`` -- the observation normaliser's statistics (mean, var, count, clip,
+  epsilon, gamma, ...) as plain arrays, read with ``np.load(allow_pickle=False)``;
+* the ``policy.pth`` member of the model zip -- a torch state dict of tensors, read with
+  ``torch.load(weights_only=True)``, which refuses anything but tensors and plain containers --
+  into a network built from the ``"policy"`` entry of the model's ``.json`` metadata (layer
+  sizes, activation, observation and action sizes).
+
+`load_model` uses that path whenever the metadata describes the network and the statistics
+are in ``.npz`` form (the committed models in training/models/, and every model the project
+saves from now on); otherwise it falls back to ``PPO.load`` and pickle. Either way, when the
+``.json`` lists ``"files_sha256"`` (every save of the project does: `checkpoints.save_checkpoint`),
+each listed file is checked against its digest first, and a mismatch, a missing file or a file
+that cannot be parsed is refused with one line naming the file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import ConfigError
+
+DIGESTS_KEY = "files_sha256"
+"""The metadata entry mapping a file suffix (``".zip"``, ...) to that file's sha256 hex digest."""
+
+POLICY_KEY = "policy"
+"""The metadata entry describing the network (`policy_spec`), for loading without pickle."""
+
+VECNORM_ARRAYS_SUFFIX = ".vecnormalize.npz"
+VECNORM_PICKLE_SUFFIX = ".vecnormalize.pkl"
+WEIGHTS_MEMBER = "policy.pth"
+
+_ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "SiLU", "GELU")
+_SCALARS = ("clip_obs", "clip_reward", "epsilon", "gamma")
+_FLAGS = ("norm_obs", "norm_reward")
+
+
+class ModelFileError(ConfigError):
+    """A model file that is missing, does not match its recorded digest, or cannot be parsed."""
+
+
+def sha256_file(path: str | Path) -> str:
+    """The sha256 hex digest of the file at ``path``."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def read_metadata(stem: Path) -> dict[str, Any]:
+    """``<stem>.json`` as a dict ({} if there is none)."""
+    path = Path(str(stem) + ".json")
+    if not path.is_file():
+        return {}
+    try:
+        meta = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ModelFileError(f"model metadata {str(path)!r} is not valid JSON ({error})") from None
+    if not isinstance(meta, dict):
+        raise ModelFileError(f"model metadata {str(path)!r} must hold a JSON object, got {type(meta).__name__}")
+    return meta
+
+
+def check_digests(stem: Path, meta: dict[str, Any]) -> None:
+    """Every file ``meta["files_sha256"]`` lists exists beside ``stem`` and matches its digest."""
+    digests = meta.get(DIGESTS_KEY) or {}
+    if not isinstance(digests, dict):
+        raise ModelFileError(f"model metadata {str(stem) + '.json'!r}: {DIGESTS_KEY} must be an object")
+    for suffix, digest in digests.items():
+        path = Path(str(stem) + str(suffix))
+        if not path.is_file():
+            raise ModelFileError(f"model file {str(path)!r} is listed in {str(stem) + '.json'!r} but missing")
+        if sha256_file(path) != digest:
+            raise ModelFileError(
+                f"model file {str(path)!r} does not match the sha256 recorded in {str(stem) + '.json'!r} "
+                "(changed or truncated); refusing to load it"
+            )
+
+
+def policy_spec(model: Any) -> dict[str, Any]:
+    """What `load_model` needs to rebuild ``model``'s network without unpickling: layer sizes,
+    activation, observation size and the action box (its dtype decides the actions' dtype)."""
+    policy = model.policy
+    low, high = np.unique(policy.action_space.low), np.unique(policy.action_space.high)
+    if low.size != 1 or high.size != 1:
+        raise ValueError("policy_spec supports action boxes with one bound for every entry")
+    net_arch = policy.net_arch
+    return {
+        "class": type(policy).__name__,
+        "net_arch": {"pi": list(net_arch["pi"]), "vf": list(net_arch["vf"])}
+        if isinstance(net_arch, dict)
+        else list(net_arch),
+        "activation": policy.activation_fn.__name__,
+        "observation_dim": int(np.prod(policy.observation_space.shape)),
+        "action_dim": int(np.prod(policy.action_space.shape)),
+        "action_low": float(low[0]),
+        "action_high": float(high[0]),
+        "action_dtype": np.dtype(policy.action_space.dtype).name,
+    }
+
+
+def vecnorm_arrays(vecnorm: Any) -> bytes:
+    """The ``.vecnormalize.npz`` bytes of a ``VecNormalize``: its statistics and settings."""
+    if vecnorm.norm_obs_keys is not None or isinstance(vecnorm.obs_rms, dict):
+        raise ValueError("vecnorm_arrays supports Box observations only")
+    arrays: dict[str, np.ndarray] = {
+        "obs_mean": np.asarray(vecnorm.obs_rms.mean),
+        "obs_var": np.asarray(vecnorm.obs_rms.var),
+        "obs_count": np.asarray(vecnorm.obs_rms.count, dtype=np.float64),
+        "ret_mean": np.asarray(vecnorm.ret_rms.mean),
+        "ret_var": np.asarray(vecnorm.ret_rms.var),
+        "ret_count": np.asarray(vecnorm.ret_rms.count, dtype=np.float64),
+    }
+    arrays |= {name: np.asarray(getattr(vecnorm, name), dtype=np.float64) for name in _SCALARS}
+    arrays |= {name: np.asarray(bool(getattr(vecnorm, name))) for name in _FLAGS}
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return buffer.getvalue()
+
+
+def load_vecnorm_arrays(path: Path) -> Any:
+    """A frozen ``VecNormalize`` (no wrapped env; ``normalize_obs`` only) from a ``.npz`` of
+    `vecnorm_arrays`, read without pickle; SB3's own ``normalize_obs`` then does the maths."""
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+        vecnorm = VecNormalize.__new__(VecNormalize)
+        obs_rms = RunningMeanStd(shape=arrays["obs_mean"].shape)
+        obs_rms.mean, obs_rms.var, obs_rms.count = arrays["obs_mean"], arrays["obs_var"], float(arrays["obs_count"])
+        ret_rms = RunningMeanStd(shape=arrays["ret_mean"].shape)
+        ret_rms.mean, ret_rms.var, ret_rms.count = arrays["ret_mean"], arrays["ret_var"], float(arrays["ret_count"])
+        state: dict[str, Any] = {"obs_rms": obs_rms, "ret_rms": ret_rms, "norm_obs_keys": None, "training": False}
+        state |= {name: float(arrays[name]) for name in _SCALARS}
+        state |= {name: bool(arrays[name]) for name in _FLAGS}
+    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, EOFError) as error:
+        raise ModelFileError(
+            f"model file {str(path)!r} is not a valid statistics .npz ({_first_line(error)})"
+        ) from None
+    vecnorm.__dict__.update(state)
+    vecnorm.venv = None
+    return vecnorm
+
+
+class _WeightsOnlyModel:
+    """The part of ``PPO`` evaluation uses (``predict``, ``policy``), around a network whose
+    weights came from ``torch.load(weights_only=True)``."""
+
+    def __init__(self, policy: Any):
+        self.policy = policy
+
+    def predict(self, observation: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, None]:
+        """``PPO.predict``: it hands over to the policy's ``predict``."""
+        return self.policy.predict(observation, deterministic=deterministic)
+
+
+def load_policy_weights(path: Path, spec: dict[str, Any]) -> Any:
+    """The network of ``spec`` (`policy_spec`) with the weights of the zip's ``policy.pth``,
+    read with ``torch.load(weights_only=True)`` (no code runs); a `_WeightsOnlyModel`."""
+    import torch
+    from gymnasium import spaces
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    where = f"model metadata {str(path.with_suffix('.json'))!r}: {POLICY_KEY}"
+    if spec.get("class") != "ActorCriticPolicy":
+        raise ModelFileError(f"{where}.class must be 'ActorCriticPolicy', got {spec.get('class')!r}")
+    if spec.get("activation") not in _ACTIVATIONS:
+        raise ModelFileError(f"{where}.activation must be one of {_ACTIVATIONS}, got {spec.get('activation')!r}")
+    try:
+        observation_space = spaces.Box(-np.inf, np.inf, (int(spec["observation_dim"]),), np.float32)
+        action_space = spaces.Box(
+            float(spec["action_low"]),
+            float(spec["action_high"]),
+            (int(spec["action_dim"]),),
+            np.dtype(str(spec["action_dtype"])),  # type: ignore[arg-type]
+        )
+        net_arch = spec["net_arch"]
+    except (KeyError, TypeError, ValueError) as error:
+        raise ModelFileError(f"{where} is incomplete or malformed ({_first_line(error)})") from None
+    try:
+        with zipfile.ZipFile(path) as archive:
+            raw = archive.read(WEIGHTS_MEMBER)
+        state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
+    except (OSError, KeyError, RuntimeError, EOFError, ValueError, zipfile.BadZipFile) as error:
+        raise ModelFileError(
+            f"model file {str(path)!r}: cannot read its {WEIGHTS_MEMBER} ({_first_line(error)})"
+        ) from None
+    policy = ActorCriticPolicy(
+        observation_space,
+        action_space,
+        lambda _: 0.0,  # the learning-rate schedule: no optimiser step is taken
+        net_arch=net_arch,
+        activation_fn=getattr(torch.nn, spec["activation"]),
+    )
+    try:
+        policy.load_state_dict(state, strict=True)
+    except (RuntimeError, TypeError) as error:
+        raise ModelFileError(
+            f"model file {str(path)!r}: its {WEIGHTS_MEMBER} does not fit {where} ({_first_line(error)})"
+        ) from None
+    policy.set_training_mode(False)
+    return _WeightsOnlyModel(policy)
+
+
+def load_model(path: Path) -> tuple[Any, Any, dict[str, Any]]:
+    """``(model, vecnorm or None, metadata)`` of the model ``path`` (a ``.zip``), digests checked.
+
+    Without unpickling when the metadata has a `POLICY_KEY` entry and the statistics (if any)
+    are in ``.vecnormalize.npz`` form; else through ``PPO.load`` and pickle (code execution:
+    the module docstring). Raises `ModelFileError` (one line naming the file) for a file that
+    fails its digest or cannot be parsed."""
+    stem = path.with_suffix("")
+    meta = read_metadata(stem)
+    check_digests(stem, meta)
+    arrays = Path(str(stem) + VECNORM_ARRAYS_SUFFIX)
+    pickled = Path(str(stem) + VECNORM_PICKLE_SUFFIX)
+    spec = meta.get(POLICY_KEY)
+    if isinstance(spec, dict) and (arrays.is_file() or not pickled.is_file()):
+        model = load_policy_weights(path, spec)
+        return model, load_vecnorm_arrays(arrays) if arrays.is_file() else None, meta
+    return _load_pickled(path), _load_pickled_vecnorm(pickled) if pickled.is_file() else None, meta
+
+
+def add_array_files(path: Path) -> dict[str, Any]:
+    """For a model ``path`` you trust (it is unpickled): write its ``.vecnormalize.npz``, and
+    add `POLICY_KEY` and the digests of the model's files to its ``.json``, so that `load_model`
+    reads it without pickle from then on. Returns the new metadata."""
+    stem = path.with_suffix("")
+    meta = read_metadata(stem)
+    check_digests(stem, meta)
+    pickled = Path(str(stem) + VECNORM_PICKLE_SUFFIX)
+    model = _load_pickled(path)
+    suffixes = [".zip"]
+    if pickled.is_file():
+        Path(str(stem) + VECNORM_ARRAYS_SUFFIX).write_bytes(vecnorm_arrays(_load_pickled_vecnorm(pickled)))
+        suffixes += [VECNORM_ARRAYS_SUFFIX, VECNORM_PICKLE_SUFFIX]
+    meta[POLICY_KEY] = policy_spec(model)
+    meta[DIGESTS_KEY] = {suffix: sha256_file(str(stem) + suffix) for suffix in suffixes}
+    Path(str(stem) + ".json").write_text(json.dumps(meta, indent=2) + "\n")
+    return meta
+
+
+def _load_pickled(path: Path) -> Any:
+    from stable_baselines3 import PPO
+
+    try:
+        return PPO.load(str(path), device="cpu")
+    except Exception as error:  # whatever a damaged zip or pickle raises, as one line naming the file
+        raise ModelFileError(f"model file {str(path)!r} cannot be loaded ({_first_line(error)})") from None
+
+
+def _load_pickled_vecnorm(path: Path) -> Any:
+    import pickle
+
+    try:
+        with open(path, "rb") as fh:
+            vecnorm = pickle.load(fh)  # SB3's own format (VecNormalize.save pickles itself)
+    except Exception as error:  # as in _load_pickled
+        raise ModelFileError(f"model file {str(path)!r} cannot be loaded ({_first_line(error)})") from None
+    vecnorm.training = False
+    return vecnorm
+
+
+def _first_line(error: BaseException) -> str:
+    text = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {text[0]}" if text else type(error).__name__
