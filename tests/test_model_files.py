@@ -160,3 +160,32 @@ def test_add_array_files_round_trip(tmp_path):
     assert isinstance(after.model, model_files._WeightsOnlyModel)
     x = _observations(before.vecnorm, 64, seed=1)
     assert np.array_equal(after.act(x), before.act(x))
+
+
+def test_the_projects_saves_load_without_pickle_and_act_alike(tmp_path, monkeypatch):
+    """save_checkpoint (every model and checkpoint a training writes) records the network and
+    the .npz statistics, so its files load on the array path, acting as the pickle path does."""
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from supply_env.training import checkpoints
+
+    venv = VecNormalize(DummyVecEnv([lambda: gym.make("Pendulum-v1")]))
+    venv.obs_rms.mean, venv.obs_rms.var = np.array([0.1, -0.2, 0.3]), np.array([0.5, 2.0, 9.0])
+    model = PPO("MlpPolicy", venv, policy_kwargs={"net_arch": [16, 8]}, seed=0, device="cpu")
+    stem = tmp_path / "model"
+    checkpoints.save_checkpoint(model, stem, {"algo": "ppo"}, None)
+    meta = json.loads((tmp_path / "model.json").read_text())
+    assert set(meta[model_files.DIGESTS_KEY]) == {".zip", ".vecnormalize.pkl", ".vecnormalize.npz"}
+    assert meta[model_files.POLICY_KEY]["net_arch"] == [16, 8]
+    safe = ModelPolicy(tmp_path / "model.zip")
+    assert isinstance(safe.model, model_files._WeightsOnlyModel)
+    x = np.random.default_rng(2).normal(0.0, 3.0, (33, 3)).astype(np.float32)
+    from supply_env.training.imitation import learner_actions
+
+    venv.training = False
+    assert np.array_equal(safe.act(x), learner_actions(model, venv, x))
+    # the pickle path on the same files (no policy entry) agrees too
+    del meta[model_files.POLICY_KEY]
+    (tmp_path / "model.json").write_text(json.dumps(meta))
+    assert np.array_equal(ModelPolicy(tmp_path / "model.zip").act(x), safe.act(x))

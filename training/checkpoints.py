@@ -7,15 +7,18 @@ A checkpoint ``<run>/checkpoints/ppo_<t>`` is five files, each written atomicall
   count, the learning-rate and clip schedules, the last observation and episode starts,
   the episode-statistics window. SB3 does not save the env, the rollout buffer or the
   random generators;
-* ``.vecnormalize.pkl`` -- the observation and return statistics (SB3's own format);
+* ``.vecnormalize.pkl`` -- the observation and return statistics (SB3's own format), and the
+  same statistics as ``.vecnormalize.npz`` arrays, which evaluation reads without unpickling
+  (`model_files`);
 * ``.state.pkl`` -- what SB3 leaves out and an exact continuation needs: the env copies
   (each scenario draw in progress, its step count and random generator), the return
   accumulators of the reward normalisation, the random states of Python, NumPy and torch
   (PPO's action sampling and minibatch permutations), the logger's values not yet written,
   the callbacks' next checkpoint and evaluation times, and how many rows the logs had;
-* ``.json`` -- the metadata of `runs.model_metadata` plus the sha256 of the three files
-  above. It is written last: a checkpoint is *complete* when its ``.json`` exists and the
-  digests match, so a kill in the middle of a checkpoint leaves the previous one in charge.
+* ``.json`` -- the metadata of `runs.model_metadata` plus the sha256 of the files above and,
+  for evaluation without pickle, the network's description (`model_files.policy_spec`). It
+  is written last: a checkpoint is *complete* when its ``.json`` exists and the digests
+  match, so a kill in the middle of a checkpoint leaves the previous one in charge.
 
 Checkpoints are taken between PPO iterations (after an update, before the next rollout),
 where the rollout buffer is empty, so resuming from checkpoint ``t`` replays exactly the
@@ -46,6 +49,7 @@ from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoard
 from supply_env.utils.files import atomic_write_bytes, atomic_write_text, complete_lines, remove_temporaries
 
 from .config import ConfigError
+from .model_files import POLICY_KEY, VECNORM_ARRAYS_SUFFIX, array_form
 from .runs import LOG_FILES, csv_rows, truncate_csv
 
 MODEL_SUFFIX = ".zip"
@@ -238,11 +242,15 @@ def save_checkpoint(model: Any, stem: Path, meta: dict[str, Any], state: dict[st
     vecnorm = model.get_vec_normalize_env()
     if vecnorm is not None:
         files[VECNORM_SUFFIX] = pickle.dumps(vecnorm)  # what VecNormalize.save writes
+    spec, arrays = array_form(model)  # what evaluation reads without unpickling (model_files.py)
+    if arrays is not None:
+        files[VECNORM_ARRAYS_SUFFIX] = arrays
     if state is not None:
         files[STATE_SUFFIX] = cloudpickle.dumps(state)
     for suffix, data in files.items():
         atomic_write_bytes(str(stem) + suffix, data)
     digests = {suffix: _sha256(data) for suffix, data in files.items()}
+    meta = meta | ({} if spec is None else {POLICY_KEY: spec})
     atomic_write_text(str(stem) + META_SUFFIX, json.dumps(meta | {"files_sha256": digests}, indent=2) + "\n")
     return Path(str(stem) + MODEL_SUFFIX)
 

@@ -114,14 +114,33 @@ def policy_spec(model: Any) -> dict[str, Any]:
     }
 
 
+def array_form(model: Any) -> tuple[dict[str, Any] | None, bytes | None]:
+    """``(policy_spec, .vecnormalize.npz bytes)`` of a model being saved, each None where the
+    array form does not serve (another policy class, Dict observations, no normaliser)."""
+    try:
+        spec = policy_spec(model) if type(model.policy).__name__ == "ActorCriticPolicy" else None
+    except (AttributeError, TypeError, ValueError):
+        spec = None
+    vecnorm = model.get_vec_normalize_env()
+    try:
+        arrays = None if vecnorm is None else vecnorm_arrays(vecnorm)
+    except ValueError:
+        arrays = None
+    return spec, arrays
+
+
 def vecnorm_arrays(vecnorm: Any) -> bytes:
     """The ``.vecnormalize.npz`` bytes of a ``VecNormalize``: its statistics and settings."""
-    if vecnorm.norm_obs_keys is not None or isinstance(vecnorm.obs_rms, dict):
+    if vecnorm.norm_obs_keys is not None or isinstance(getattr(vecnorm, "obs_rms", None), dict):
         raise ValueError("vecnorm_arrays supports Box observations only")
-    arrays: dict[str, np.ndarray] = {
-        "obs_mean": np.asarray(vecnorm.obs_rms.mean),
-        "obs_var": np.asarray(vecnorm.obs_rms.var),
-        "obs_count": np.asarray(vecnorm.obs_rms.count, dtype=np.float64),
+    arrays: dict[str, np.ndarray] = {}
+    if vecnorm.norm_obs:  # SB3 keeps observation statistics only then
+        arrays |= {
+            "obs_mean": np.asarray(vecnorm.obs_rms.mean),
+            "obs_var": np.asarray(vecnorm.obs_rms.var),
+            "obs_count": np.asarray(vecnorm.obs_rms.count, dtype=np.float64),
+        }
+    arrays |= {
         "ret_mean": np.asarray(vecnorm.ret_rms.mean),
         "ret_var": np.asarray(vecnorm.ret_rms.var),
         "ret_count": np.asarray(vecnorm.ret_rms.count, dtype=np.float64),
@@ -143,13 +162,19 @@ def load_vecnorm_arrays(path: Path) -> Any:
         with np.load(path, allow_pickle=False) as data:
             arrays = {name: data[name] for name in data.files}
         vecnorm = VecNormalize.__new__(VecNormalize)
-        obs_rms = RunningMeanStd(shape=arrays["obs_mean"].shape)
-        obs_rms.mean, obs_rms.var, obs_rms.count = arrays["obs_mean"], arrays["obs_var"], float(arrays["obs_count"])
         ret_rms = RunningMeanStd(shape=arrays["ret_mean"].shape)
         ret_rms.mean, ret_rms.var, ret_rms.count = arrays["ret_mean"], arrays["ret_var"], float(arrays["ret_count"])
-        state: dict[str, Any] = {"obs_rms": obs_rms, "ret_rms": ret_rms, "norm_obs_keys": None, "training": False}
+        state: dict[str, Any] = {"ret_rms": ret_rms, "norm_obs_keys": None, "training": False}
         state |= {name: float(arrays[name]) for name in _SCALARS}
         state |= {name: bool(arrays[name]) for name in _FLAGS}
+        if state["norm_obs"]:
+            obs_rms = RunningMeanStd(shape=arrays["obs_mean"].shape)
+            obs_rms.mean, obs_rms.var = arrays["obs_mean"], arrays["obs_var"]
+            obs_rms.count = float(arrays["obs_count"])
+            state["obs_rms"] = obs_rms
+        for name in ("obs_mean", "obs_var", "ret_mean", "ret_var"):
+            if name in arrays and arrays[name].dtype.kind != "f":
+                raise ValueError(f"{name} must hold floats, got dtype {arrays[name].dtype}")
     except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, EOFError) as error:
         raise ModelFileError(
             f"model file {str(path)!r} is not a valid statistics .npz ({_first_line(error)})"

@@ -6,8 +6,8 @@ the final model with its VecNormalize statistics and metadata, and plot the lear
 The run folder is `training.runs`'; this backend's files in it::
 
     progress.csv, tb/      SB3 logger output (CSV and TensorBoard), appended to on resume
-    checkpoints/ppo_<t>.{zip,vecnormalize.pkl,state.pkl,json}   resumable (checkpoints.py)
-    model.zip, model.vecnormalize.pkl, model.json   final model, normalisation statistics, metadata
+    checkpoints/ppo_<t>.{zip,vecnormalize.pkl,vecnormalize.npz,state.pkl,json}   resumable (checkpoints.py)
+    model.zip, model.vecnormalize.{pkl,npz}, model.json   final model, normalisation statistics, metadata
 
 ``model.json`` holds what evaluation needs to rebuild the env the model was trained on
 (`runs.model_metadata`). Time steps are SB3's: one per agent slot per env step, padding slots
@@ -372,7 +372,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
         with atomic_path(run_dir / "learning_curves.png") as tmp:
             plot_learning_curves(run_dir, tmp, title=run_dir.name)
         return run_dir
-    for name in ("model.json", "model.zip", "model.vecnormalize.pkl", "learning_curves.png"):
+    for name in ("model.json", "model.zip", "model.vecnormalize.pkl", "model.vecnormalize.npz", "learning_curves.png"):
         (run_dir / name).unlink(missing_ok=True)  # a final model from before the checkpoint's future
     state = None
     if resume is not None:
