@@ -151,7 +151,7 @@ def _figures(run: dict[str, Any], finished: bool) -> dict[str, Any]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     parser.add_argument("--copy-steps", type=int, default=1_000_000)
     parser.add_argument("--num-envs", type=int, default=64)
     parser.add_argument("--max-cycles", type=int, default=25)

@@ -148,7 +148,7 @@ def vecnorm_arrays(vecnorm: Any) -> bytes:
     arrays |= {name: np.asarray(getattr(vecnorm, name), dtype=np.float64) for name in _SCALARS}
     arrays |= {name: np.asarray(bool(getattr(vecnorm, name))) for name in _FLAGS}
     buffer = io.BytesIO()
-    np.savez(buffer, **arrays)
+    np.savez(buffer, allow_pickle=False, **arrays)
     return buffer.getvalue()
 
 
@@ -179,7 +179,8 @@ def load_vecnorm_arrays(path: Path) -> Any:
         raise ModelFileError(
             f"model file {str(path)!r} is not a valid statistics .npz ({_first_line(error)})"
         ) from None
-    vecnorm.__dict__.update(state)
+    for name, value in state.items():  # what VecNormalize.__setstate__ restores, read from arrays
+        setattr(vecnorm, name, value)
     vecnorm.venv = None
     return vecnorm
 
