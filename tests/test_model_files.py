@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import pickle
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -189,3 +190,28 @@ def test_the_projects_saves_load_without_pickle_and_act_alike(tmp_path, monkeypa
     del meta[model_files.POLICY_KEY]
     (tmp_path / "model.json").write_text(json.dumps(meta))
     assert np.array_equal(ModelPolicy(tmp_path / "model.zip").act(x), safe.act(x))
+
+
+def test_the_cli_refuses_a_changed_model_in_one_line_with_exit_code_2(tmp_path):
+    import subprocess
+
+    path = _copy_model(COMMITTED[0], tmp_path)
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    path.write_bytes(bytes(data))
+    command = [
+        sys.executable,
+        "-m",
+        "supply_env.cli",
+        "evaluate",
+        "--policies",
+        str(path),
+        "--episodes",
+        "1",
+        "--progress-bar",
+        "false",
+    ]
+    run = subprocess.run([*command, "--out-dir", str(tmp_path / "out")], capture_output=True, text=True)
+    assert run.returncode == 2
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(path) in lines[0] and "sha256" in lines[0]
