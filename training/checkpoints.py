@@ -7,15 +7,18 @@ A checkpoint ``<run>/checkpoints/ppo_<t>`` is five files, each written atomicall
   count, the learning-rate and clip schedules, the last observation and episode starts,
   the episode-statistics window. SB3 does not save the env, the rollout buffer or the
   random generators;
-* ``.vecnormalize.pkl`` -- the observation and return statistics (SB3's own format);
+* ``.vecnormalize.pkl`` -- the observation and return statistics (SB3's own format), and the
+  same statistics as ``.vecnormalize.npz`` arrays, which evaluation reads without unpickling
+  (`model_files`);
 * ``.state.pkl`` -- what SB3 leaves out and an exact continuation needs: the env copies
   (each scenario draw in progress, its step count and random generator), the return
   accumulators of the reward normalisation, the random states of Python, NumPy and torch
   (PPO's action sampling and minibatch permutations), the logger's values not yet written,
   the callbacks' next checkpoint and evaluation times, and how many rows the logs had;
-* ``.json`` -- the metadata of `runs.model_metadata` plus the sha256 of the three files
-  above. It is written last: a checkpoint is *complete* when its ``.json`` exists and the
-  digests match, so a kill in the middle of a checkpoint leaves the previous one in charge.
+* ``.json`` -- the metadata of `runs.model_metadata` plus the sha256 of the files above and,
+  for evaluation without pickle, the network's description (`model_files.policy_spec`). It
+  is written last: a checkpoint is *complete* when its ``.json`` exists and the digests
+  match, so a kill in the middle of a checkpoint leaves the previous one in charge.
 
 Checkpoints are taken between PPO iterations (after an update, before the next rollout),
 where the rollout buffer is empty, so resuming from checkpoint ``t`` replays exactly the
@@ -37,7 +40,7 @@ import pickle
 import random
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import cloudpickle
 import numpy as np
@@ -52,6 +55,7 @@ from supply_env.utils.files import (
 )
 
 from .config import ConfigError
+from .model_files import POLICY_KEY, VECNORM_ARRAYS_SUFFIX, array_form
 from .runs import LOG_FILES, csv_rows, truncate_csv
 
 MODEL_SUFFIX = ".zip"
@@ -234,9 +238,17 @@ def capture_state(model: Any, run_dir: Path, callbacks: dict[str, Any]) -> dict[
     }
 
 
-def checkpoint_files(model: Any, state: dict[str, Any] | None) -> dict[str, bytes]:
-    """The bytes of a checkpoint's files (suffix -> bytes) as of now: ``.zip``,
-    ``.vecnormalize.pkl`` (if the env normalises) and ``.state.pkl`` (if ``state``)."""
+class CheckpointFiles(NamedTuple):
+    """A checkpoint as of one moment, not yet written: its files' bytes (suffix -> bytes) and the
+    network's description for loading without pickle (None where the model has none)."""
+
+    files: dict[str, bytes]
+    policy_spec: dict[str, Any] | None
+
+
+def checkpoint_files(model: Any, state: dict[str, Any] | None) -> CheckpointFiles:
+    """The checkpoint's files as of now: ``.zip``, ``.vecnormalize.pkl`` and its array form
+    ``.vecnormalize.npz`` (if the env normalises), ``.state.pkl`` (if ``state``)."""
     files: dict[str, bytes] = {}
     buffer = io.BytesIO()
     model.save(buffer)
@@ -244,17 +256,22 @@ def checkpoint_files(model: Any, state: dict[str, Any] | None) -> dict[str, byte
     vecnorm = model.get_vec_normalize_env()
     if vecnorm is not None:
         files[VECNORM_SUFFIX] = pickle.dumps(vecnorm)  # what VecNormalize.save writes
+    spec, arrays = array_form(model)  # what evaluation reads without unpickling (model_files.py)
+    if arrays is not None:
+        files[VECNORM_ARRAYS_SUFFIX] = arrays
     if state is not None:
         files[STATE_SUFFIX] = cloudpickle.dumps(state)
-    return files
+    return CheckpointFiles(files, spec)
 
 
-def write_checkpoint(stem: Path, files: dict[str, bytes], meta: dict[str, Any]) -> Path:
-    """Write the `checkpoint_files` ``files`` as ``<stem><suffix>`` and, last, ``<stem>.json``
-    with their digests; each file atomically. Returns the ``.zip`` path."""
-    for suffix, data in files.items():
+def write_checkpoint(stem: Path, checkpoint: CheckpointFiles, meta: dict[str, Any]) -> Path:
+    """Write the `checkpoint_files` as ``<stem><suffix>`` and, last, ``<stem>.json`` with their
+    digests and the network's description; each file atomically. Returns the ``.zip`` path."""
+    for suffix, data in checkpoint.files.items():
         atomic_write_bytes(str(stem) + suffix, data)
-    digests = {suffix: _sha256(data) for suffix, data in files.items()}
+    digests = {suffix: _sha256(data) for suffix, data in checkpoint.files.items()}
+    spec = checkpoint.policy_spec
+    meta = meta | ({} if spec is None else {POLICY_KEY: spec})
     atomic_write_text(str(stem) + META_SUFFIX, json.dumps(meta | {"files_sha256": digests}, indent=2) + "\n")
     return Path(str(stem) + MODEL_SUFFIX)
 

@@ -6,8 +6,8 @@ the final model with its VecNormalize statistics and metadata, and plot the lear
 The run folder is `training.runs`'; this backend's files in it::
 
     progress.csv, tb/      SB3 logger output (CSV and TensorBoard), appended to on resume
-    checkpoints/ppo_<t>.{zip,vecnormalize.pkl,state.pkl,json}   resumable (checkpoints.py)
-    model.zip, model.vecnormalize.pkl, model.json   final model, normalisation statistics, metadata
+    checkpoints/ppo_<t>.{zip,vecnormalize.pkl,vecnormalize.npz,state.pkl,json}   resumable (checkpoints.py)
+    model.zip, model.vecnormalize.{pkl,npz}, model.json   final model, normalisation statistics, metadata
 
 ``model.json`` holds what evaluation needs to rebuild the env the model was trained on
 (`runs.model_metadata`). Time steps are SB3's: one per agent slot per env step, padding slots
@@ -186,7 +186,7 @@ def make_callbacks(
         def __init__(self) -> None:
             super().__init__()
             self.schedule = Schedule(cfg.checkpoint_freq, saved.get("checkpoint_next_at", cfg.checkpoint_freq))
-            self.snapshot: tuple[int, dict[str, bytes]] | None = None
+            self.snapshot: tuple[int, Any] | None = None  # (timesteps, checkpoints.CheckpointFiles)
 
         def _on_step(self) -> bool:
             return True
@@ -522,7 +522,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
         with atomic_path(run_dir / "learning_curves.png") as tmp:
             plot_learning_curves(run_dir, tmp, title=run_dir.name)
         return run_dir
-    for name in ("model.json", "model.zip", "model.vecnormalize.pkl", "learning_curves.png"):
+    for name in ("model.json", "model.zip", "model.vecnormalize.pkl", "model.vecnormalize.npz", "learning_curves.png"):
         (run_dir / name).unlink(missing_ok=True)  # a final model from before the checkpoint's future
     state = None
     if resume is not None:
