@@ -122,6 +122,9 @@ def scratch_run(tmp_path_factory):
     stdout, stderr = io.StringIO(), io.StringIO()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
+        # Python's default filters hide ResourceWarning from users, and the garbage collector
+        # raises it wherever it happens to run (here: files an earlier test left unclosed)
+        warnings.simplefilter("ignore", ResourceWarning)
         for message in LIBRARY_WARNINGS:
             warnings.filterwarnings("error", message=message)
         with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
