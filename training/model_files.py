@@ -193,6 +193,9 @@ class _WeightsOnlyModel:
 
     def __init__(self, policy: Any):
         self.policy = policy
+        # read by the observation-layout checks of evaluate and render, as on a PPO model
+        self.observation_space = policy.observation_space
+        self.action_space = policy.action_space
 
     def predict(self, observation: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, None]:
         """``PPO.predict``: it hands over to the policy's ``predict``."""
