@@ -49,7 +49,7 @@ def test_committed_model_loads_without_unpickling(name, monkeypatch):
 @pytest.mark.parametrize("name", COMMITTED)
 def test_array_path_acts_bit_identically_to_the_pickle_path(name):
     from stable_baselines3 import PPO
-    from supply_env.training.imitation import learner_actions
+    from supply_env.training.model_files import learner_actions
 
     path = default_model_path(next(k for k, v in NAMED_MODELS.items() if v == name))
     safe = ModelPolicy(path)
@@ -182,7 +182,7 @@ def test_the_projects_saves_load_without_pickle_and_act_alike(tmp_path, monkeypa
     safe = ModelPolicy(tmp_path / "model.zip")
     assert isinstance(safe.model, model_files._WeightsOnlyModel)
     x = np.random.default_rng(2).normal(0.0, 3.0, (33, 3)).astype(np.float32)
-    from supply_env.training.imitation import learner_actions
+    from supply_env.training.model_files import learner_actions
 
     venv.training = False
     assert np.array_equal(safe.act(x), learner_actions(model, venv, x))

@@ -81,8 +81,7 @@ from .config import (
     validate_eval,
 )
 from .envs import batched_unsupported, make_parallel_env, make_vector_env
-from .imitation import learner_actions
-from .model_files import load_model
+from .model_files import learner_actions, load_model
 from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, rllib_digest, rllib_label
 
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")

@@ -26,6 +26,8 @@ import numpy as np
 
 from supply_env.utils.files import atomic_write_text
 
+from .model_files import learner_actions
+
 TEACHERS = ("lloyd", "qp")
 """Scripted teachers available for the warm start."""
 
@@ -38,16 +40,6 @@ def make_teacher(name: str, env: Any, scenario: str) -> Any:
     if name not in TEACHERS:
         raise ValueError(f"TrainConfig.bc_teacher must be one of {TEACHERS}, got {name!r}")
     return resolve_policy(name).per_env(env, scenario, 0, getattr(env.unwrapped, "tau", None))
-
-
-def learner_actions(model: Any, vecnorm: Any, x: np.ndarray, deterministic: bool = True) -> np.ndarray:
-    """The model's actions (n, 2) for stacked observations ``x`` (n, D), normalised by
-    ``vecnorm`` (None: as they are); ``deterministic`` takes the Gaussian's mean."""
-    x = np.asarray(x, dtype=np.float32)
-    if vecnorm is not None:
-        x = vecnorm.normalize_obs(x)
-    actions, _ = model.predict(x, deterministic=deterministic)
-    return actions
 
 
 def learner_policy(model: Any, vecnorm: Any):

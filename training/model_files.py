@@ -312,3 +312,13 @@ def _load_pickled_vecnorm(path: Path) -> Any:
 def _first_line(error: BaseException) -> str:
     text = str(error).strip().splitlines()
     return f"{type(error).__name__}: {text[0]}" if text else type(error).__name__
+
+
+def learner_actions(model: Any, vecnorm: Any, x: np.ndarray, deterministic: bool = True) -> np.ndarray:
+    """The model's actions (n, 2) for stacked observations ``x`` (n, D), normalised by
+    ``vecnorm`` (None: as they are); ``deterministic`` takes the Gaussian's mean."""
+    x = np.asarray(x, dtype=np.float32)
+    if vecnorm is not None:
+        x = vecnorm.normalize_obs(x)
+    actions, _ = model.predict(x, deterministic=deterministic)
+    return actions

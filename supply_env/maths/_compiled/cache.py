@@ -16,6 +16,7 @@ import sys
 from functools import cache
 from pathlib import Path
 
+from supply_env.maths._compiled import driver as _batch_kernels
 from supply_env.maths._compiled import kernels as _kernels
 
 __all__ = ["cache_location", "drop_if_older_than", "is_cold", "notice_if_cold"]
@@ -23,16 +24,12 @@ __all__ = ["cache_location", "drop_if_older_than", "is_cold", "notice_if_cold"]
 
 def _entry_point(parallel: bool):
     """The driver the engine runs: `evaluate_batch`'s parallel one or `evaluate`'s serial one
-    (the rest compiles into it). Imported here: `_batch_kernels` imports this module."""
-    from supply_env.maths._compiled import driver as _batch_kernels
-
+    (the rest compiles into it)."""
     return _batch_kernels.evaluate_items if parallel else _batch_kernels.evaluate_items_serially
 
 
 def _sources() -> list[Path]:
     """The files whose change makes numba compile the drivers again."""
-    from supply_env.maths._compiled import driver as _batch_kernels
-
     return [Path(_kernels.__file__), Path(_batch_kernels.__file__)]
 
 
@@ -100,3 +97,13 @@ def drop_if_older_than(dispatcher, source: str | Path) -> bool:
     except OSError:  # no index yet, or not ours to remove
         return False
     return True
+
+
+# numba does not see that the drivers hold compiled copies of _kernels' functions: drop their
+# cached copies when _kernels.py is newer, before their first call loads them.
+for _dispatcher in (
+    _batch_kernels.evaluate_items,
+    _batch_kernels.evaluate_items_serially,
+    _batch_kernels.partition_triangles,
+):
+    drop_if_older_than(_dispatcher, _kernels.__file__)

@@ -25,7 +25,6 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from supply_env.maths._compiled import cache as kernel_cache
 from supply_env.maths._compiled import kernels as _kernels
 from supply_env.maths._compiled.kernels import Cells, PartitionDensity, Triangles
 
@@ -222,9 +221,3 @@ def evaluate_items_serially(item_copy, item_partition, copies, quadrature, reque
     """`evaluate_items` in this thread, one item after the other (numba's threads untouched)."""
     for w in range(item_copy.shape[0]):
         _evaluate_item(w, item_copy[w], item_partition[w], copies, quadrature, request, presplit_nats, given, out)
-
-
-# numba does not see that these hold compiled copies of _kernels' functions: drop their cached
-# copies when _kernels.py is newer (kernel_cache.drop_if_older_than).
-for _dispatcher in (evaluate_items, evaluate_items_serially, partition_triangles):
-    kernel_cache.drop_if_older_than(_dispatcher, _kernels.__file__)
