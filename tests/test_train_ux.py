@@ -236,6 +236,21 @@ def _progress(run: Path) -> list[dict[str, str]]:
 
 
 @needs_train
+def test_a_ctrl_c_while_a_checkpoint_is_written_waits_for_the_checkpoint():
+    # the CI failure this guards: SIGINT inside torch.save left its zip writer half done, and
+    # the RuntimeError it then raised replaced the KeyboardInterrupt (exit 1, nothing saved)
+    from supply_env.training.sb3_backend import sigint_deferred
+
+    written = []
+    with pytest.raises(KeyboardInterrupt):
+        with sigint_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            written.append("the rest of the checkpoint")
+    assert written == ["the rest of the checkpoint"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+@needs_train
 def test_ctrl_c_saves_a_checkpoint_and_its_resume_command_continues_exactly(tmp_path):
     from supply_env.training import train
     from supply_env.training.checkpoints import checkpoint_stems, is_complete

@@ -201,6 +201,10 @@ def make_callbacks(
             due = self.schedule.due(self.model.num_timesteps)
             if not (due or keep):
                 return
+            with sigint_deferred():  # a Ctrl-C here would leave torch's zip writer half done
+                self.write_boundary(keep, due)
+
+        def write_boundary(self, keep: bool, due: bool) -> None:
             timesteps = self.model.num_timesteps
             schedules = {"checkpoint_next_at": self.schedule.next_at, "eval_next_at": evaluation.schedule.next_at}
             files = checkpoint_files(self.model, capture_state(self.model, run_dir, schedules))
@@ -374,6 +378,24 @@ def sigint_ignored() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+@contextmanager
+def sigint_deferred() -> Iterator[None]:
+    """A Ctrl-C inside the block raises KeyboardInterrupt only when the block is done, so that
+    what it writes (a checkpoint, in memory or on disk) is whole (main thread only)."""
+    caught: list[int] = []
+    try:
+        previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
 
 
 @contextmanager
