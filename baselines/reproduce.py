@@ -70,7 +70,7 @@ DEFAULT_PARTS: tuple[Part, ...] = ("fig2", "fig3", "hardware", "safety")
 #: Quadrature accuracy of the reproduction (the ``tau`` part measures it): at 16 the cost is
 #: within 4e-6 and the controller's velocities within 6e-4 v_max of a tight reference on states
 #: along the paper's trajectories, while at 24 the velocity error reaches 1e-2 v_max.
-DEFAULT_TAU = 16.0
+TRIAL_TAU = 16.0
 
 
 @dataclass(frozen=True)
@@ -86,7 +86,7 @@ class Config:
     """Steps of dt = 0.1 s per simulation (500 = 50 s)."""
     hardware_steps: int = 1000
     """Steps for the hardware experiments (1000 = 100 s)."""
-    tau: float | None = DEFAULT_TAU
+    tau: float | None = TRIAL_TAU
     """Quadrature accuracy for controller and cost (larger = coarser); 0 or none: evaluate's default."""
     seed: int = 0
     """Trial t draws its scenario with seed + t."""

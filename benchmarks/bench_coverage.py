@@ -13,7 +13,7 @@ With ``--against DIR`` (a source tree of another version, e.g. ``git worktree ad
 50378a2``) both versions are measured in one run, each in its own child process (numba
 compiles each tree's kernels into its own cache), alternating over ``--rounds`` rounds, and the
 table of ratios (this version over the other) is printed after the two tables. ``--tau`` and
-``--tau-against`` default to each version's own `quadrature.DEFAULT_TAU`.
+``--tau-against`` default to each version's own `quadrature.EVALUATE_TAU`.
 
     python benchmarks/bench_coverage.py [--tau TAU] [--repeats R] [--seeds S]
         [--against DIR [--tau-against TAU] [--rounds 3]]
@@ -31,7 +31,7 @@ import time
 import numpy as np
 
 from supply_env.maths.coverage import evaluate
-from supply_env.maths.quadrature import DEFAULT_TAU
+from supply_env.maths.quadrature import EVALUATE_TAU
 from supply_env.problem import scenarios
 
 SIZES = (10, 5, 15, 50, 100)
@@ -127,7 +127,7 @@ def main() -> None:
         print(json.dumps(rows))
         return
     if args.against is None:
-        tau = DEFAULT_TAU if args.tau is None else args.tau
+        tau = EVALUATE_TAU if args.tau is None else args.tau
         print_table(
             f"evaluate() on paper scenario 1, M = 2, tau = {tau}; reference tau = 4",
             measure(tau, args.repeats, args.seeds),

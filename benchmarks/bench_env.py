@@ -28,8 +28,8 @@ import time
 
 import numpy as np
 
-from supply_env.envs.parallel import DEFAULT_TAU, parallel_env
-from supply_env.maths.quadrature import DEFAULT_TAU as EVALUATE_TAU
+from supply_env.envs.parallel import ENV_TAU, parallel_env
+from supply_env.maths.quadrature import EVALUATE_TAU
 from supply_env.policies.scripted import QPPolicy
 from supply_env.problem import scenarios
 
@@ -87,8 +87,8 @@ def main() -> None:
     sc1, seed1 = paper1_with_ten_robots()
     sc2 = scenarios.paper(2, seed=0)
     envs = {
-        f"paper1 N=10 (seed {seed1}), env tau={DEFAULT_TAU:g}": parallel_env(scenario=sc1, max_cycles=None),
-        f"paper2 M={sc2.num_demands} (seed 0), env tau={DEFAULT_TAU:g}": parallel_env(scenario=sc2, max_cycles=None),
+        f"paper1 N=10 (seed {seed1}), env tau={ENV_TAU:g}": parallel_env(scenario=sc1, max_cycles=None),
+        f"paper2 M={sc2.num_demands} (seed 0), env tau={ENV_TAU:g}": parallel_env(scenario=sc2, max_cycles=None),
         f"paper1 N=10, evaluate's tau={EVALUATE_TAU:g}": parallel_env(scenario=sc1, max_cycles=None, tau=None),
         "MPE2 simple_spread_v3 N=10 continuous": simple_spread_v3.parallel_env(
             N=10, continuous_actions=True, max_cycles=10**9
@@ -110,8 +110,8 @@ def main() -> None:
         print(f"{name:48s} {wall:13.1f} {cpu:12.1f} {cpu / mpe[1]:13.2f}x")
 
     extra = {}
-    for label, tau in ((f"tau={DEFAULT_TAU:g}", DEFAULT_TAU), (f"evaluate's tau={EVALUATE_TAU:g}", None)):
-        env = parallel_env(scenario=sc1, tau=DEFAULT_TAU)
+    for label, tau in ((f"tau={ENV_TAU:g}", ENV_TAU), (f"evaluate's tau={EVALUATE_TAU:g}", None)):
+        env = parallel_env(scenario=sc1, tau=ENV_TAU)
         env.reset(seed=0)
         policy = QPPolicy(env, tau=tau)
         for _ in range(3):

@@ -23,7 +23,7 @@ import time
 import numpy as np
 
 from supply_env.maths.coverage import evaluate
-from supply_env.maths.quadrature import DEFAULT_TAU
+from supply_env.maths.quadrature import EVALUATE_TAU
 from supply_env.problem.arenas import LAYOUTS, square_arena
 
 SIDES = (9.0, 20.0, 50.0, 100.0)
@@ -32,7 +32,7 @@ SIDES = (9.0, 20.0, 50.0, 100.0)
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--tau", type=float, default=DEFAULT_TAU, help="quadrature accuracy (default: evaluate's)")
+    parser.add_argument("--tau", type=float, default=EVALUATE_TAU, help="quadrature accuracy (default: evaluate's)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the supplies and positions")
     args = parser.parse_args()
     if args.repeats < 1:

@@ -1,7 +1,7 @@
 """Throughput of the batched env against looped ParallelEnvs, VMAS and MPE2; memory per copy.
 
 For E in ``--batch`` (default 1, 4, 16, 64, 256), on paper scenarios 1 and 2, at the env's
-default quadrature accuracy (`env.DEFAULT_TAU`) and the training accuracy (tau = 32,
+default quadrature accuracy (`envs.config.ENV_TAU`) and the training accuracy (tau = 32,
 ``training/hyperparams/ppo.yml``), measures in one run:
 
 - ``vector``: `supply_env.vector_env` with E copies (one compiled coverage call per step);
@@ -42,9 +42,9 @@ import numpy as np
 from tqdm import tqdm
 
 import supply_env
-from supply_env.envs.parallel import DEFAULT_TAU, SupplyCoverageParallelEnv
+from supply_env.envs.parallel import ENV_TAU, SupplyCoverageParallelEnv
 
-TAUS = {"env default": DEFAULT_TAU, "training": 32.0}
+TAUS = {"env default": ENV_TAU, "training": 32.0}
 
 
 def _rss_mb() -> float:

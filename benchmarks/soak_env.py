@@ -40,7 +40,7 @@ import numpy as np
 from tqdm import tqdm
 
 import supply_env
-from supply_env.envs.parallel import DEFAULT_TAU
+from supply_env.envs.parallel import ENV_TAU
 
 FAMILIES = ("paper1", "paper2", "hardware1", "hardware2")
 STYLES = ("uniform", "huge", "push", "still")
@@ -191,9 +191,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100_000, help="total env steps (default 100000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the run's generator (default 0)")
-    parser.add_argument(
-        "--tau", type=float, default=DEFAULT_TAU, help=f"env quadrature accuracy (default {DEFAULT_TAU})"
-    )
+    parser.add_argument("--tau", type=float, default=ENV_TAU, help=f"env quadrature accuracy (default {ENV_TAU})")
     parser.add_argument("--out", default=None, help="also write the JSON summary to this file")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     args = parser.parse_args(argv)

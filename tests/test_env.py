@@ -17,7 +17,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from supply_env import Scenario
 from supply_env.control.motion import step_positions
 from supply_env.envs.parallel import (
-    DEFAULT_TAU,
+    ENV_TAU,
     LOG10_RANGE,
     SCENARIO_NAMES,
     SupplyCoverageParallelEnv,
@@ -336,7 +336,7 @@ def test_default_tau_reward_accuracy():
         cases[name + "_moved"] = env.scenario.replace(positions=env.positions)
     worst_team = worst_robot = 0.0
     for name, sc in cases.items():
-        coarse = evaluate(sc, sc.positions, tau=DEFAULT_TAU)
+        coarse = evaluate(sc, sc.positions, tau=ENV_TAU)
         fine = evaluate(sc, sc.positions, tau=2.0)
         team_err = abs(coarse.total_cost - fine.total_cost) / fine.total_cost
         robot = fine.cost.sum(axis=0)
@@ -344,7 +344,7 @@ def test_default_tau_reward_accuracy():
         robot_err = np.max(np.abs(coarse.cost.sum(axis=0) - robot)[active] / robot[active])
         assert team_err < 1e-4 and robot_err < 1e-4, (name, team_err, robot_err)
         worst_team, worst_robot = max(worst_team, team_err), max(worst_robot, robot_err)
-    print(f"worst relative error at tau={DEFAULT_TAU}: team {worst_team:.2e}, robot {worst_robot:.2e}")
+    print(f"worst relative error at tau={ENV_TAU}: team {worst_team:.2e}, robot {worst_robot:.2e}")
 
 
 # --- dynamics and actions ------------------------------------------------------------------------

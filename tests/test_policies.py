@@ -10,11 +10,11 @@ import supply_env  # noqa: F401  (registers the ids)
 from supply_env import simulate
 from supply_env.control.controllers import LloydController, QPController, RandomController
 from supply_env.envs.gym import SupplyCoverageEnv
-from supply_env.envs.parallel import DEFAULT_TAU, parallel_env
+from supply_env.envs.parallel import ENV_TAU, parallel_env
 from supply_env.policies.scripted import LloydPolicy, QPPolicy, RandomPolicy, StationaryPolicy
 from supply_env.problem import scenarios
 
-TAU = DEFAULT_TAU  # the env's default accuracy, for controller and simulator alike (speed)
+TAU = ENV_TAU  # the env's default accuracy, for controller and simulator alike (speed)
 
 # Actions are fractions a = u / v_max and the env applies v_max * a, so each step can put one
 # rounding of a position (<= eps * 1 m) between the env and simulate; which steps do depends on

@@ -14,7 +14,7 @@ import pytest
 
 from supply_env.control.controllers import QPController
 from supply_env.control.simulation import simulate
-from supply_env.envs.parallel import DEFAULT_TAU as ENV_TAU
+from supply_env.envs.parallel import ENV_TAU
 from supply_env.maths import quadrature
 from supply_env.maths._compiled import kernels as _kernels
 from supply_env.problem import scenarios

@@ -31,7 +31,7 @@ from supply_env.utils.validation import (
 
 __all__ = [
     "EnvSettings",
-    "DEFAULT_TAU",
+    "ENV_TAU",
     "DEFAULT_NUM_NEIGHBOURS",
     "RESET_OPTIONS",
     "check_reset_options",
@@ -40,11 +40,11 @@ __all__ = [
 ]
 
 #: Quadrature accuracy the environment uses by default (``evaluate``'s ``tau``; larger is
-#: coarser and faster). Coarser than `supply_env.maths.quadrature.DEFAULT_TAU` (12): the QP
+#: coarser and faster). Coarser than `supply_env.maths.quadrature.EVALUATE_TAU` (12): the QP
 #: controller's velocities stay within 1e-5 v_max of a tight evaluation along the paper's
 #: trajectories and every robot's cost within 1e-4 relative (docs/accuracy.md;
 #: ``tests/test_env.py::test_default_tau_reward_accuracy``).
-DEFAULT_TAU = 24.0
+ENV_TAU = 24.0
 
 #: Nearest robots in each observation by default: the mean number of Voronoi neighbours of a
 #: planar point set is 6, so this covers a typical cell's neighbourhood.
@@ -122,7 +122,7 @@ class EnvSettings:
         reward: str | float = "individual",
         reward_transform: str = "none",
         num_neighbours: int = DEFAULT_NUM_NEIGHBOURS,
-        tau: float | None = DEFAULT_TAU,
+        tau: float | None = ENV_TAU,
         time_mode: str = "paper",
         terminate_below_cost: float | None = None,
         max_robots: int | None = None,

@@ -25,7 +25,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from supply_env.envs.parallel import DEFAULT_NUM_NEIGHBOURS, DEFAULT_TAU, SupplyCoverageParallelEnv
+from supply_env.envs.parallel import DEFAULT_NUM_NEIGHBOURS, ENV_TAU, SupplyCoverageParallelEnv
 from supply_env.maths.coverage import Coverage
 from supply_env.problem.scenario import Scenario
 from supply_env.utils.validation import check_kwargs, one_of
@@ -103,7 +103,7 @@ class SupplyCoverageEnv(gymnasium.Env):
         observation: str = "joint",
         reward_transform: str = "none",
         num_neighbours: int = DEFAULT_NUM_NEIGHBOURS,
-        tau: float | None = DEFAULT_TAU,
+        tau: float | None = ENV_TAU,
         time_mode: str = "paper",
         terminate_below_cost: float | None = None,
         max_robots: int | None = None,

@@ -41,7 +41,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from supply_env.control.delivery import Delivery
 from supply_env.envs.config import (
     DEFAULT_NUM_NEIGHBOURS,
-    DEFAULT_TAU,
+    ENV_TAU,
     RESET_OPTIONS,
     reset_scenario,
 )
@@ -61,7 +61,7 @@ __all__ = [
     "SCENARIO_NAMES",
     "ROSTERS",
     "RESET_OPTIONS",
-    "DEFAULT_TAU",
+    "ENV_TAU",
     "DEFAULT_NUM_NEIGHBOURS",
     "LOG10_RANGE",
 ]
@@ -193,7 +193,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     - ``reward_transform``: ``"none"`` (default) or ``"log1p"``.
     - ``num_neighbours``: nearest robots in each observation (default 6).
     - ``tau``: quadrature accuracy passed to `supply_env.maths.coverage.evaluate` (smaller is more
-      accurate; default `DEFAULT_TAU`, coarser than evaluate's own default, see there).
+      accurate; default `ENV_TAU`, coarser than evaluate's own default, see there).
     - ``time_mode``: ``"paper"``, ``"full"`` or ``"none"``, the time-derivative model of the
       built-in `supply_env.policies.scripted.QPPolicy` (the reward and observation do not use
       derivatives).
@@ -243,7 +243,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         reward: str | float = "individual",
         reward_transform: str = "none",
         num_neighbours: int = DEFAULT_NUM_NEIGHBOURS,
-        tau: float | None = DEFAULT_TAU,
+        tau: float | None = ENV_TAU,
         time_mode: str = "paper",
         terminate_below_cost: float | None = None,
         max_robots: int | None = None,
@@ -537,7 +537,7 @@ def parallel_env(
     reward: str | float = "individual",
     reward_transform: str = "none",
     num_neighbours: int = DEFAULT_NUM_NEIGHBOURS,
-    tau: float | None = DEFAULT_TAU,
+    tau: float | None = ENV_TAU,
     time_mode: str = "paper",
     terminate_below_cost: float | None = None,
     max_robots: int | None = None,

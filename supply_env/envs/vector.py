@@ -43,7 +43,7 @@ from gymnasium.vector import AutoresetMode
 
 from supply_env.control.delivery import Delivery, all_met, deliver, with_quantities
 from supply_env.control.motion import step_positions_batch
-from supply_env.envs.config import DEFAULT_NUM_NEIGHBOURS, DEFAULT_TAU, EnvSettings, reset_scenario
+from supply_env.envs.config import DEFAULT_NUM_NEIGHBOURS, ENV_TAU, EnvSettings, reset_scenario
 from supply_env.envs.layouts import EpisodeArrays, Frame, build_observations_batch, build_state_batch
 from supply_env.envs.rewards import blended_cost
 from supply_env.maths.coverage import BatchCoverage, ScenarioBatch, evaluate_batch
@@ -509,7 +509,7 @@ def vector_env(
     reward: str | float = "individual",
     reward_transform: str = "none",
     num_neighbours: int = DEFAULT_NUM_NEIGHBOURS,
-    tau: float | None = DEFAULT_TAU,
+    tau: float | None = ENV_TAU,
     time_mode: str = "paper",
     terminate_below_cost: float | None = None,
     max_robots: int | None = None,

@@ -357,7 +357,7 @@ def evaluate(
             robot of the partition), "full" (also the motion of the shared edges), or "none".
         tau: quadrature accuracy, nats of log-density per 8 quadrature nodes along a
             sub-triangle over 1.5 (`quadrature.piece_nats`); smaller is more accurate and
-            slower (points ~ 1/tau^2). None uses `quadrature.DEFAULT_TAU`.
+            slower (points ~ 1/tau^2). None uses `quadrature.EVALUATE_TAU`.
         neighbours_only: with time_mode "paper", sum the time derivative over Voronoi
             neighbours only, as the paper's appendix literally writes (docs/maths.md §5.2 explains why
             the default sums over the whole partition).
@@ -410,7 +410,7 @@ def evaluate(
         None if cell_p is None else cell_p[None],
         derivatives=bool(derivatives),
         time_mode=time_mode,
-        tau=quadrature.DEFAULT_TAU if tau is None else tau,
+        tau=quadrature.EVALUATE_TAU if tau is None else tau,
         neighbours_only=bool(neighbours_only),
         pairwise=bool(pairwise),
         cells=True,
@@ -511,7 +511,7 @@ def evaluate_batch(
         cell_p,
         derivatives=bool(derivatives),
         time_mode=time_mode,
-        tau=quadrature.DEFAULT_TAU if tau is None else tau,
+        tau=quadrature.EVALUATE_TAU if tau is None else tau,
         neighbours_only=bool(neighbours_only),
         pairwise=bool(pairwise),
         cells=bool(cells),

@@ -41,7 +41,7 @@ relative error than the masses. With ``order`` points a piece across which log p
 sub-segment in two pieces, tau = 16). Edge points are ~1-2 % of the area points.
 
 ``tau`` is the one accuracy parameter: smaller is more accurate and slower (points grow like
-``1 / tau^2``). See `DEFAULT_TAU` and docs/accuracy.md for the measured trade-off.
+``1 / tau^2``). See `EVALUATE_TAU` and docs/accuracy.md for the measured trade-off.
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ from scipy.special import roots_jacobi, roots_legendre
 from supply_env.maths._compiled import triangle_rule as _triangle_rule
 
 __all__ = [
-    "DEFAULT_TAU",
+    "EVALUATE_TAU",
     "AREA_DEGREE",
     "WIDE_DEGREE",
     "PIECE_NATS_PER_TAU",
@@ -73,7 +73,7 @@ __all__ = [
 
 #: Default accuracy of `coverage.evaluate`: sub-triangles of ``piece_nats(12) = 18`` nats.
 #: Measured by ``benchmarks/accuracy_study.py`` and ``bench_coverage.py`` (docs/accuracy.md).
-DEFAULT_TAU = 12.0
+EVALUATE_TAU = 12.0
 
 #: Polynomial degree of the area rule on each sub-triangle (`triangle_rule`, 120 points).
 AREA_DEGREE = _triangle_rule.DEGREE
