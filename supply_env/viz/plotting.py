@@ -276,76 +276,91 @@ def draw_configuration(
         raise ValueError(f"positions must have shape ({scenario.num_robots}, 2), got {positions.shape}")
     if coverage is None and (show_cells or show_centroids):
         coverage = evaluate(scenario, positions, tau=tau)
-    xmin, ymin, xmax, ymax = scenario.bounds
-    width, height = xmax - xmin, ymax - ymin
-    artists: dict[str, Any] = {
-        "density": None,
-        "cells": [],
-        "robots": None,
-        "demands": None,
-        "centroids": None,
-        "centroid_lines": None,
-        "robot_labels": [],
-        "demand_labels": [],
-        "label_boxes": None,
-        "colorbar": None,
-        "legend": None,
-    }
-
+    artists: dict[str, Any] = dict.fromkeys(
+        ("density", "robots", "demands", "centroids", "centroid_lines", "label_boxes", "colorbar", "legend")
+    )
+    artists.update(cells=[], robot_labels=[], demand_labels=[])
     if show_density:
-        values, top = _density_image(scenario, positions, density_resolution)
-        norm = LogNorm(vmin=top * 10.0**-density_decades, vmax=top, clip=True)
-        cmap = matplotlib.colormaps["viridis"].with_extremes(bad="white")
-        artists["density"] = ax.imshow(
-            values,
-            origin="lower",
-            extent=(xmin, xmax, ymin, ymax),
-            norm=norm,
-            cmap=cmap,
-            interpolation="none",
-            zorder=0,
-        )
-        if colorbar is not False:
-            kwargs = {"cax": colorbar} if colorbar is not True else {"ax": ax}
-            artists["colorbar"] = ax.figure.colorbar(artists["density"], label=r"density $\sum_j \phi_j$", **kwargs)
-
+        _draw_density(ax, scenario, positions, density_resolution, density_decades, colorbar, artists)
     region = np.vstack([scenario.region, scenario.region[:1]])
     ax.plot(region[:, 0], region[:, 1], color="black", linewidth=1.5, zorder=1)
-
-    member = scenario.membership
     if show_cells and coverage is not None:
         for j, rings in enumerate(_cell_rings(coverage)):
-            colour = PARTITION_COLOURS[j % len(PARTITION_COLOURS)]
-            # partitions overlap; different dash patterns keep coincident edges apart
-            lc = LineCollection(
-                rings, colors=colour, linewidths=1.2, linestyles="solid" if j == 0 else (0, (4, 2 + j)), zorder=2
-            )
+            lc = LineCollection(rings, colors=_colour(j), linewidths=1.2, linestyles=_dashes(j), zorder=2)
             ax.add_collection(lc)
             artists["cells"].append(lc)
-
     if show_centroids and coverage is not None:
-        js, segments = _centroid_segments(coverage, positions)
-        if len(js):
-            colours = [PARTITION_COLOURS[j % len(PARTITION_COLOURS)] for j in js]
-            artists["centroid_lines"] = ax.add_collection(
-                # matplotlib takes an (N, 2, 2) array; its stub says Sequence only
-                LineCollection(segments, colors=colours, linewidths=0.8, zorder=3)  # pyright: ignore[reportArgumentType]
-            )
-            artists["centroids"] = ax.scatter(
-                segments[:, 1, 0], segments[:, 1, 1], s=14, c=colours, edgecolors="black", linewidths=0.5, zorder=4
-            )
+        _draw_centroids(ax, coverage, positions, artists)
+    _draw_markers(ax, scenario, positions, artists)
+    _set_frame(ax, scenario, title)
+    if show_labels:
+        _draw_labels(ax, scenario, positions, artists)
+    if legend:
+        artists["legend"] = _legend(ax, scenario, legend)
+    return artists
 
-    demand_colours = [PARTITION_COLOURS[j % len(PARTITION_COLOURS)] for j in range(scenario.num_demands)]
+
+def _colour(j: int) -> str:
+    """Line and marker colour of partition j."""
+    return PARTITION_COLOURS[j % len(PARTITION_COLOURS)]
+
+
+def _dashes(j: int) -> Any:
+    """Line style of partition j's boundaries: partitions overlap, and different dash patterns
+    keep coincident edges apart."""
+    return "solid" if j == 0 else (0, (4, 2 + j))
+
+
+def _draw_density(ax, scenario: Scenario, positions, resolution: int, decades: float, colorbar, artists) -> None:
+    """The heat map of ``sum_j phi_j`` on a log scale ``decades`` deep, and its colour bar."""
+    xmin, ymin, xmax, ymax = scenario.bounds
+    values, top = _density_image(scenario, positions, resolution)
+    artists["density"] = ax.imshow(
+        values,
+        origin="lower",
+        extent=(xmin, xmax, ymin, ymax),
+        norm=LogNorm(vmin=top * 10.0**-decades, vmax=top, clip=True),
+        cmap=matplotlib.colormaps["viridis"].with_extremes(bad="white"),
+        interpolation="none",
+        zorder=0,
+    )
+    if colorbar is not False:
+        kwargs = {"cax": colorbar} if colorbar is not True else {"ax": ax}
+        artists["colorbar"] = ax.figure.colorbar(artists["density"], label=r"density $\sum_j \phi_j$", **kwargs)
+
+
+def _draw_centroids(ax, coverage: Coverage, positions: np.ndarray, artists) -> None:
+    """Each member cell's centroid, joined to its robot, in its partition's colour."""
+    js, segments = _centroid_segments(coverage, positions)
+    if not len(js):
+        return
+    colours = [_colour(j) for j in js]
+    artists["centroid_lines"] = ax.add_collection(
+        # matplotlib takes an (N, 2, 2) array; its stub says Sequence only
+        LineCollection(segments, colors=colours, linewidths=0.8, zorder=3)  # pyright: ignore[reportArgumentType]
+    )
+    artists["centroids"] = ax.scatter(
+        segments[:, 1, 0], segments[:, 1, 1], s=14, c=colours, edgecolors="black", linewidths=0.5, zorder=4
+    )
+
+
+def _draw_markers(ax, scenario: Scenario, positions: np.ndarray, artists) -> None:
+    """Demands as outlined crosses in their partition's colour, robots as discs."""
     mu = scenario.demand_locations
     ax.scatter(mu[:, 0], mu[:, 1], marker="x", s=110, c="black", linewidths=4.0, zorder=5)
-    artists["demands"] = ax.scatter(mu[:, 0], mu[:, 1], marker="x", s=90, c=demand_colours, linewidths=2.2, zorder=6)
+    colours = [_colour(j) for j in range(scenario.num_demands)]
+    artists["demands"] = ax.scatter(mu[:, 0], mu[:, 1], marker="x", s=90, c=colours, linewidths=2.2, zorder=6)
     # robots in no partition are drawn grey: they contribute nothing and do not move
-    faces = np.where(member.any(axis=0), "white", "0.6")
+    faces = np.where(scenario.membership.any(axis=0), "white", "0.6")
     artists["robots"] = ax.scatter(
         positions[:, 0], positions[:, 1], s=55, c=faces, edgecolors="black", linewidths=1.0, zorder=7
     )
 
-    pad = 0.02 * max(width, height)
+
+def _set_frame(ax, scenario: Scenario, title: str | None) -> None:
+    """Limits with a small margin around the region, equal aspect, axis labels in metres."""
+    xmin, ymin, xmax, ymax = scenario.bounds
+    pad = 0.02 * max(xmax - xmin, ymax - ymin)
     ax.set_xlim(xmin - pad, xmax + pad)
     ax.set_ylim(ymin - pad, ymax + pad)
     ax.set_aspect("equal")
@@ -354,25 +369,24 @@ def draw_configuration(
     if title is not None:
         ax.set_title(title, fontsize=9)
 
-    if show_labels:
-        for points, quantities, key, style in (
-            (mu, scenario.demands, "demand_labels", {"fontsize": 8, "fontweight": "bold"}),
-            (positions, scenario.supplies, "robot_labels", {"fontsize": 7}),
-        ):
-            for (x, y), q in zip(points, quantities):
-                artists[key].append(ax.text(x, y, _quantities(q), va="center", zorder=8, **style))
-        boxes = _arrange_labels(ax, artists, scenario, positions)
-        artists["label_boxes"] = PolyCollection(  # an (N, 4, 2) array, which the stub's Sequence omits
-            _rectangles(boxes),  # pyright: ignore[reportArgumentType]
-            facecolors="white",
-            alpha=0.7,
-            linewidths=0,
-            zorder=7.5,
-        )
-        ax.add_collection(artists["label_boxes"])
-    if legend:
-        artists["legend"] = _legend(ax, scenario, legend)
-    return artists
+
+def _draw_labels(ax, scenario: Scenario, positions: np.ndarray, artists) -> None:
+    """The demands' and robots' quantities, placed by `place_labels` on white boxes."""
+    for points, quantities, key, style in (
+        (scenario.demand_locations, scenario.demands, "demand_labels", {"fontsize": 8, "fontweight": "bold"}),
+        (positions, scenario.supplies, "robot_labels", {"fontsize": 7}),
+    ):
+        for (x, y), q in zip(points, quantities):
+            artists[key].append(ax.text(x, y, _quantities(q), va="center", zorder=8, **style))
+    boxes = _arrange_labels(ax, artists, scenario, positions)
+    artists["label_boxes"] = PolyCollection(  # an (N, 4, 2) array, which the stub's Sequence omits
+        _rectangles(boxes),  # pyright: ignore[reportArgumentType]
+        facecolors="white",
+        alpha=0.7,
+        linewidths=0,
+        zorder=7.5,
+    )
+    ax.add_collection(artists["label_boxes"])
 
 
 def _rectangles(boxes: np.ndarray) -> np.ndarray:
@@ -400,9 +414,7 @@ def _legend(ax, scenario: Scenario, where: Any):
             Line2D([], [], marker="o", ls="none", ms=7, mfc="0.6", mec="black", label="robot in no partition")
         )
     for j in range(scenario.num_demands):
-        style = "solid" if j == 0 else (0, (4, 2 + j))
-        colour = PARTITION_COLOURS[j % len(PARTITION_COLOURS)]
-        handles.append(Line2D([], [], color=colour, lw=1.2, ls=style, label=f"cells, demand {j}"))
+        handles.append(Line2D([], [], color=_colour(j), lw=1.2, ls=_dashes(j), label=f"cells, demand {j}"))
     common = dict(handles=handles, fontsize=7, ncol=4, facecolor="0.4", framealpha=1.0, labelcolor="white")
     if where is True:
         return ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), **common)
