@@ -1,12 +1,12 @@
-"""The per-robot quadratic program of the QP controller, solved in closed form or with OSQP.
+"""The per-robot QP of eq. (10) (with eq. 12's optional slack), in closed form or with OSQP.
 
-``min |u|^2 (+ kappa delta)  s.t.  a^T u (+ delta) >= b`` with a Euclidean or box speed limit:
-the minimum-energy problem of eq. (10), optionally with the slack of eq. (12). Pure functions on
-arrays; `supply_env.control.controllers` builds ``a`` and ``b`` from the coverage and
-`supply_env.control.safety` adds collision-avoidance rows.
+Pure functions on arrays: `supply_env.control.controllers` builds the rows ``a^T u >= b`` from
+the coverage and `supply_env.control.safety` adds collision-avoidance rows.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 import osqp
@@ -24,9 +24,6 @@ def limit_speed(velocities: np.ndarray, v_max: float) -> np.ndarray:
     return velocities * scale
 
 
-# --------------------------------------------------------------------------------------------
-# The per-robot QP  min |u|^2 (+ kappa delta)  s.t.  a^T u (+ delta) >= b, speed limit
-# --------------------------------------------------------------------------------------------
 def solve_halfspace_qp(
     a: np.ndarray,
     b: np.ndarray,
@@ -108,6 +105,30 @@ def _box_solution(a: np.ndarray, demand: np.ndarray, v: float | np.ndarray, cap:
     return np.sign(a) * magnitude
 
 
+def osqp_solve(n_var: int, q, rows, lower, upper, *, box: bool, **settings) -> Any:
+    """OSQP's result for ``min w^T w + q^T x`` over ``x = (w, [delta])`` (the first two of
+    ``n_var`` variables carry the quadratic cost), ``lower <= rows x <= upper``, and with
+    ``box`` also ``|w_k| <= 1`` (the box speed limit in units of ``v_max``)."""
+    rows, lower, upper = list(rows), list(lower), list(upper)
+    if box:
+        for k in range(2):
+            row = np.zeros(n_var)
+            row[k] = 1.0
+            rows.append(row)
+            lower.append(-1.0)
+            upper.append(1.0)
+    solver = osqp.OSQP()
+    solver.setup(
+        sp.csc_matrix(np.diag([2.0, 2.0, 0.0][:n_var])),
+        np.asarray(q, dtype=np.float64),
+        sp.csc_matrix(np.array(rows, dtype=np.float64)),
+        np.array(lower, dtype=np.float64),
+        np.array(upper, dtype=np.float64),
+        **settings,
+    )
+    return solver.solve(raise_error=False)
+
+
 def solve_halfspace_qp_osqp(
     a: np.ndarray,
     b: np.ndarray,
@@ -151,23 +172,7 @@ def solve_halfspace_qp_osqp(
             upper.append(np.inf)
             # kappa delta = kappa |a| v_max delta', and the objective is divided by v_max^2
             q[2] = kappa[i] * norm / v_max
-        if speed_limit == "box":
-            for k in range(2):
-                row = np.zeros(n_var)
-                row[k] = 1.0
-                rows.append(row)
-                lower.append(-1.0)
-                upper.append(1.0)
-        solver = osqp.OSQP()
-        solver.setup(
-            sp.csc_matrix(np.diag([2.0, 2.0, 0.0][:n_var])),
-            q,
-            sp.csc_matrix(np.array(rows)),
-            np.array(lower),
-            np.array(upper),
-            **settings,
-        )
-        result = solver.solve(raise_error=False)
+        result = osqp_solve(n_var, q, rows, lower, upper, box=speed_limit == "box", **settings)
         if result.info.status_val == 1:  # solved
             out[i] = v_max * result.x[:2]
         elif speed_limit == "box" and result.info.status_val in (3, 4):  # primal infeasible

@@ -1,40 +1,14 @@
 """Optional pairwise collision avoidance across partitions (control barrier functions).
 
 Robots of different partitions never share a Voronoi edge, so nothing in the paper keeps them
-apart (its section II names the gap). `CollisionAvoidance` adds, for every pair of robots
-within the sensing range ``R`` -- whatever their partitions -- the barrier
-
-    h_il = |p_i - p_l|^2 - r^2 >= 0,     dh/dt + gamma h^3 >= 0            (class-K: gamma h^3)
-
-split between the two robots (each takes half): robot i enforces
-
-    2 (p_i - p_l)^T u_i >= -gamma h_il^3 / 2
-
-and solves, with OSQP, the paper's QP (eq. 10) together with these constraints, the coverage
-constraint relaxed by a slack ``delta >= 0`` (cost ``slack_weight * delta``) for when both
-cannot hold::
-
-    min |u|^2 + kappa delta   s.t.  a^T u + delta >= b,   barriers,   speed limit
-
-Robots with no other robot within ``R`` get the closed form of eq. (10) unchanged, so with
-nobody near anybody this is exactly the paper's controller.
-
-Discrete-time guarantee (single integrators, step ``dt``). Because ``|x|^2`` is convex,
-``h(t+1) >= h(t) + dt dh/dt >= h(t) (1 - dt gamma h(t)^2)``, which stays >= 0 whenever
-``dt gamma h^2 <= 1``; for pairs within range ``h <= R^2 - r^2``, hence the default
-``gamma = 1 / (dt (R^2 - r^2)^2)``. A pair outside the range closes at most ``2 v_max dt``
-per step, so ``R >= r + 2 v_max dt`` keeps it from jumping past ``r`` unseen. A robot whose
-velocity is zero (e.g. one in no partition) satisfies its own half trivially. Under these
-conditions no two robots that start at least ``r`` apart ever come closer than ``r``; pairs
-that start closer are pushed apart (the barrier's right side is then positive). A robot with
-a neighbour in range also keeps its step inside the region (wall rows in its QP), because the
-simulator's projection back into the region would change the motion after the barriers were
-checked; robots with nobody in range may be projected, which moves them no farther than the
-step. Not covered: unicycle dynamics.
-
-The Euclidean speed limit is not a linear constraint: as in the closed form, the solution is
-scaled down to ``v_max`` afterwards, which keeps every barrier with ``h >= 0`` satisfied
-(their right sides are <= 0, so ``u -> lambda u`` with ``0 <= lambda <= 1`` preserves them).
+apart. `CollisionAvoidance` gives every pair within the sensing range ``R`` the barrier
+``h_il = |p_i - p_l|^2 - r^2 >= 0`` with ``dh/dt + gamma h^3 >= 0``, split equally: robot i
+enforces ``2 (p_i - p_l)^T u_i >= -gamma h_il^3 / 2``. A robot with a neighbour in range solves
+eq. (10) with these rows, wall rows and a coverage slack with OSQP; the others get eq. (10)'s
+closed form unchanged. The discrete-time guarantee (no two robots that start at least ``r``
+apart come closer than ``r``, for single integrators under `CollisionAvoidance.guaranteed`) and
+the defaults of ``R`` and ``gamma`` are derived in docs/maths.md §8. The Euclidean speed limit
+is applied by scaling afterwards, which keeps every barrier with ``h >= 0`` (right side <= 0).
 """
 
 from __future__ import annotations
@@ -42,10 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import osqp
-import scipy.sparse as sp
 
-from supply_env.control.qp import limit_speed, solve_halfspace_qp
+from supply_env.control.qp import limit_speed, osqp_solve, solve_halfspace_qp
 from supply_env.utils.validation import optional_positive_number, positive_number
 
 __all__ = ["CollisionAvoidance"]
@@ -63,7 +35,7 @@ class CollisionAvoidance:
             of ``2 r`` and ``r + 4 v_max dt``. Must be > ``r``; the guarantee needs
             ``R >= r + 2 v_max dt``.
         gamma: gain of the class-K term ``gamma h^3``; None: ``1 / (dt (R^2 - r^2)^2)``, the
-            largest value that keeps the discrete-time guarantee (module docstring).
+            largest value that keeps the discrete-time guarantee (docs/maths.md §8).
         slack_weight: cost per unit of coverage slack, in units where speeds are measured in
             ``v_max`` and the constraint is normalised by ``|a|``. With the default 1e3 the slack
             only opens when the barriers block the coverage direction almost completely. When
@@ -94,7 +66,7 @@ class CollisionAvoidance:
         return big_r, gamma
 
     def guaranteed(self, v_max: float, dt: float) -> bool:
-        """Whether the discrete-time no-collision guarantee of the module docstring holds."""
+        """Whether the discrete-time no-collision guarantee (docs/maths.md §8) holds."""
         big_r, gamma = self.resolved(v_max, dt)
         r = self.min_distance
         return big_r >= r + 2.0 * v_max * dt and dt * gamma * (big_r**2 - r**2) ** 2 <= 1.0 + 1e-12
@@ -201,20 +173,10 @@ class CollisionAvoidance:
             constraint_rows.append([row[0], row[1]] + [0.0] * (n_var - 2))
             lower.append(g)
             upper.append(np.inf)
-        if speed_limit == "box":
-            for k in range(2):
-                row = [0.0] * n_var
-                row[k] = 1.0
-                constraint_rows.append(row)
-                lower.append(-1.0)
-                upper.append(1.0)
-        P = sp.csc_matrix(np.diag([2.0, 2.0, 0.0][:n_var]))
         q = np.zeros(n_var)
         if n_var == 3:
             q[2] = weight
-        solver = osqp.OSQP()
-        solver.setup(P, q, sp.csc_matrix(np.array(constraint_rows)), np.array(lower), np.array(upper), **_OSQP_SETTINGS)
-        result = solver.solve(raise_error=False)
+        result = osqp_solve(n_var, q, constraint_rows, lower, upper, box=speed_limit == "box", **_OSQP_SETTINGS)
         if result.info.status_val not in (1, 2):
             return np.zeros(2)  # barriers infeasible (robots already too close): stop
         w = np.asarray(result.x[:2], dtype=np.float64)
@@ -236,33 +198,15 @@ class CollisionAvoidance:
             rows, rhs = self.barriers(positions, i, v_max, dt)
             if len(rows) == 0 or np.all(rows @ nominal[i] >= rhs):
                 continue
-            A, lower, upper = rows, rhs / v_max, np.full(len(rows), np.inf)
-            if speed_limit == "box":
-                A = np.vstack([A, np.eye(2)])
-                lower = np.r_[lower, -1.0, -1.0]
-                upper = np.r_[upper, 1.0, 1.0]
-            solver = osqp.OSQP()
-            solver.setup(
-                sp.csc_matrix(2.0 * np.eye(2)),
-                -2.0 * nominal[i] / v_max,
-                sp.csc_matrix(A),
-                lower,
-                upper,
-                **_OSQP_SETTINGS,
-            )
-            result = solver.solve(raise_error=False)
+            upper = np.full(len(rows), np.inf)
+            q = -2.0 * nominal[i] / v_max
+            result = osqp_solve(2, q, rows, rhs / v_max, upper, box=speed_limit == "box", **_OSQP_SETTINGS)
             if result.info.status_val not in (1, 2):
                 out[i] = 0.0
                 continue
             w = limit_speed(np.asarray(result.x, dtype=np.float64)[None], 1.0)[0]
             out[i] = v_max * _repair(w, rows, rhs / v_max)
         return out
-
-    def __repr__(self) -> str:
-        return (
-            f"CollisionAvoidance(min_distance={self.min_distance}, sensing_range="
-            f"{self.sensing_range}, gamma={self.gamma}, slack_weight={self.slack_weight})"
-        )
 
 
 def _repair(w: np.ndarray, rows: np.ndarray, rhs: np.ndarray) -> np.ndarray:
