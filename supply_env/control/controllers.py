@@ -1,35 +1,12 @@
 """Controllers: the paper's minimum-energy QP controller (eq. 10) and scripted baselines.
 
-Every controller maps a scenario, the current robot positions and the velocities the robots
-moved with during the previous step to one planar velocity per robot::
-
-    u = controller.velocities(scenario, positions, previous_velocities)   # (N, 2)
-
-Every controller also computes all copies of a `ScenarioBatch` at once::
-
-    out = controller.compute_batch(batch, positions, previous_velocities)  # velocities (E, N, 2)
-
-Each idea is written once, over a leading copy axis: the eq. (10) rows (`QPController.rows`),
-the Lloyd target and the QP solve take the fields of a `Coverage` ``[j, i]`` or of a
-`BatchCoverage` ``[e, j, i]`` alike, so copy e of ``compute_batch`` is ``compute`` of
-``batch.scenarios[e]`` alone, bit for bit; padding slots (robots ``i >= num_robots[e]``) get 0.
-The per-robot options (OSQP, collision avoidance) are solved copy by copy inside the same code.
-
-Controllers are stateless except `RandomController`, whose generator `reset(seed)` rewinds.
-Robots that belong to no partition (eq. 5) always get ``u = 0``.
-
-Controllers here:
-
-* `QPController` -- eq. (10): per robot, ``min |u|^2  s.t.  a_i^T u >= b_i`` with
-  ``a_i = -sum_j dJ_i^j/dp_i`` and ``b_i = sum_j (-alpha(-J_i^j) + dJ_i^j/dt)`` (alpha = cbrt by
-  default, or linear, or any callable) over the
-  partitions ``j`` that contain robot ``i``; closed form (default) or OSQP; Euclidean speed
-  limit (default) or box limit; optional eq. (12) slack; optional collision avoidance
-  (`supply_env.control.safety.CollisionAvoidance`). ``hidden_capacity=True`` is the paper's Hidden
-  Capacity baseline (section IV).
-* `LloydController` -- classic move-to-centroid, mass-weighted over the robot's partitions.
-* `StationaryController` -- ``u = 0``.
-* `RandomController` -- uniform in the speed disc, from an explicit seed or Generator.
+Every controller maps a scenario, the robot positions and the velocities the robots moved with
+during the previous step to one planar velocity per robot (`Controller.velocities`), and every
+copy of a `ScenarioBatch` at once (`Controller.compute_batch`). Each idea is written once over a
+leading copy axis: the eq. (10) rows, the Lloyd target and the QP solve take a `Coverage`
+``[j, i]`` or a `BatchCoverage` ``[e, j, i]`` alike, so copy e of ``compute_batch`` is
+``compute`` of ``batch.scenarios[e]`` alone, bit for bit; padding slots get 0. Robots in no
+partition (eq. 5) always get ``u = 0``.
 """
 
 from __future__ import annotations
@@ -71,7 +48,6 @@ __all__ = [
     "LloydController",
     "StationaryController",
     "RandomController",
-    "hidden_batch",
     "solve_halfspace_qp",
     "solve_halfspace_qp_osqp",
 ]
@@ -79,9 +55,6 @@ __all__ = [
 BACKENDS = ("closed_form", "osqp")
 
 
-# --------------------------------------------------------------------------------------------
-# Input checking shared by all controllers
-# --------------------------------------------------------------------------------------------
 def _check_inputs(scenario: Scenario, positions, previous_velocities):
     instance("scenario", scenario, Scenario, "a supply_env.Scenario", show_type=True)
     n = scenario.num_robots
@@ -120,18 +93,9 @@ def _per_copy(batch: ScenarioBatch, name: str) -> np.ndarray:
     return np.array([getattr(sc, name) for sc in batch.scenarios], dtype=np.float64)
 
 
-def hidden_batch(batch: ScenarioBatch) -> ScenarioBatch:
-    """The Hidden Capacity copy (`Scenario.hidden`) of every copy of ``batch``, same padding."""
-    return ScenarioBatch(
-        [sc.hidden() for sc in batch.scenarios],
-        max_robots=batch.max_robots,
-        max_demands=batch.max_demands,
-        max_vertices=batch.max_vertices,
-    )
-
-
 class _HiddenCopies:
-    """`hidden_batch` of the batches a controller is given, kept in step with them.
+    """The Hidden Capacity copy (`Scenario.hidden`) of the batches a controller is given, same
+    padding, kept in step with them.
 
     Copy e's hidden scenario is rebuilt only when ``batch.scenarios[e]`` is another object than
     at the last call (a reset, a delivery), so a rollout packs each hidden scenario once.
@@ -145,7 +109,9 @@ class _HiddenCopies:
     def of(self, batch: ScenarioBatch) -> ScenarioBatch:
         shape = (batch.num_copies, batch.max_robots, batch.max_demands, batch.max_vertices)
         if self._batch is None or shape != self._shape:
-            self._batch, self._of, self._shape = hidden_batch(batch), list(batch.scenarios), shape
+            hidden = [sc.hidden() for sc in batch.scenarios]
+            self._batch = ScenarioBatch(hidden, max_robots=shape[1], max_demands=shape[2], max_vertices=shape[3])
+            self._of, self._shape = list(batch.scenarios), shape
         for e, sc in enumerate(batch.scenarios):
             if sc is not self._of[e]:
                 self._batch.set(e, sc.hidden())
@@ -156,9 +122,16 @@ class _HiddenCopies:
         return _HiddenCopies()  # a cache: a copied controller starts with an empty one
 
 
-# --------------------------------------------------------------------------------------------
-# Controller classes
-# --------------------------------------------------------------------------------------------
+def _seen(controller, batch: ScenarioBatch, seen: ScenarioBatch | None) -> tuple[ScenarioBatch, bool]:
+    """The scenarios ``controller`` evaluates, and whether to report their coverage: a given
+    ``seen`` is reported, the hidden copy of ``batch`` (``hidden_capacity``) is not."""
+    if seen is not None:
+        return seen, True
+    if controller.hidden_capacity:
+        return controller._hidden.of(batch), False
+    return batch, True
+
+
 @dataclass(frozen=True)
 class ControlOutput:
     """What a controller computed for one step (of one scenario, or of every copy of a batch).
@@ -245,6 +218,12 @@ class Controller:
 
 ALPHAS = ("cbrt", "linear")
 
+
+def _settings_repr(controller, *names: str) -> str:
+    """``Name(setting=value, ...)`` of the named attributes."""
+    return f"{type(controller).__name__}({', '.join(f'{n}={getattr(controller, n)!r}' for n in names)})"
+
+
 #: ``b / |a|`` of a log-space row is clipped to this: it is the speed the constraint asks for
 #: along ``a``, and any value beyond the speed limit gives the same velocity.
 _ROW_CAP = 1e300
@@ -281,13 +260,11 @@ class QPController(Controller):
 
     The time derivatives ``dJ_i^j/dt`` come from the other robots' previous-step velocities.
 
-    The class-K function ``alpha`` sets how fast the cost must fall. The paper's
-    ``alpha(x) = cbrt(x)`` is not invariant to the density's scale: where eq. (10)'s constraint
-    is active the speed is ``cbrt(J) / |grad J|``, which falls like ``scale^(-2/3)`` when the
-    density (hence J and grad J) is multiplied by ``scale``. On the paper's 2 m square J is
-    ~1e-3 ... 1e2 and robots move; on a 9 m arena with ``sigma = 0.12`` J reaches ~1e51 and the
-    commanded speed ~1e-36 m/s. ``alpha(x) = gain * x`` ("linear") asks the cost to decay like
-    ``exp(-gain t)``; its speed ``gain J / |grad J|`` does not depend on the scale.
+    The paper's ``alpha(x) = cbrt(x)`` is not invariant to the density's scale: where the
+    constraint is active the speed is ``cbrt(J) / |grad J|``, which falls like ``scale^(-2/3)``
+    when the density is multiplied by ``scale`` (robots all but stop on large arenas,
+    docs/large_arenas.md). ``alpha(x) = gain * x`` ("linear") asks the cost to decay like
+    ``exp(-gain t)`` at a speed ``gain J / |grad J|`` that does not depend on the scale.
 
     Args:
         hidden_capacity: the paper's Hidden Capacity baseline (section IV): the controller sees
@@ -351,13 +328,8 @@ class QPController(Controller):
         self._hidden = _HiddenCopies()
 
     def __repr__(self) -> str:
-        return (
-            f"QPController(hidden_capacity={self.hidden_capacity}, time_mode={self.time_mode!r}, "
-            f"tau={self.tau}, speed_limit={self.speed_limit!r}, v_max={self.v_max}, "
-            f"slack_weight={self.slack_weight}, backend={self.backend!r}, "
-            f"collision_avoidance={self.collision_avoidance!r}, alpha={self.alpha!r}, "
-            f"alpha_gain={self.alpha_gain})"
-        )
+        names = ("hidden_capacity", "time_mode", "tau", "speed_limit", "v_max", "slack_weight", "backend")
+        return _settings_repr(self, *names, "collision_avoidance", "alpha", "alpha_gain")
 
     def decay(self, cost: np.ndarray) -> np.ndarray:
         """``-alpha(-J)`` of eq. (10) for an array of costs ``J >= 0`` (same shape)."""
@@ -441,10 +413,9 @@ class QPController(Controller):
             a[wide], b[wide], log_scale[wide] = (x[wide] for x in self._log_space_rows(cov))
         finite = np.isfinite(a).all(axis=-1) & np.isfinite(b)
         if not np.all(finite):
-            if finite.ndim == 1:
-                raise FloatingPointError(f"non-finite QP constraint for robots {np.flatnonzero(~finite).tolist()}")
-            e, i = np.argwhere(~finite)[0]
-            raise FloatingPointError(f"copy {int(e)}: non-finite QP constraint for robot {int(i)}")
+            *copy_index, i = (int(k) for k in np.argwhere(~finite)[0])
+            where = "".join(f"copy {k}: " for k in copy_index)
+            raise FloatingPointError(f"{where}non-finite QP constraint for robot {i}")
         return a, b, log_scale
 
     def constraint(self, scenario: Scenario, positions, previous_velocities=None) -> CoverageConstraint:
@@ -528,9 +499,7 @@ class QPController(Controller):
         if not own:  # a subclass's own step: run it per copy
             return super().compute_batch(batch, positions, previous_velocities, num_threads=num_threads)
         positions, previous_velocities = _check_batch(batch, positions, previous_velocities)
-        explicit = seen is not None
-        if seen is None:
-            seen = self._hidden.of(batch) if self.hidden_capacity else batch
+        seen, true = _seen(self, batch, seen)
         cov = evaluate_batch(
             seen,
             positions,
@@ -542,9 +511,7 @@ class QPController(Controller):
         )
         a, b, log_scale = self.rows(cov)
         u = self._solve(a, b, log_scale, np.any(cov.member, axis=1), batch.scenarios, positions)
-        return ControlOutput(
-            velocities=u, coverage=None if self.hidden_capacity and not explicit else cov, tau=self.tau
-        )
+        return ControlOutput(velocities=u, coverage=cov if true else None, tau=self.tau)
 
 
 class LloydController(Controller):
@@ -577,10 +544,7 @@ class LloydController(Controller):
         self._hidden = _HiddenCopies()
 
     def __repr__(self) -> str:
-        return (
-            f"LloydController(hidden_capacity={self.hidden_capacity}, tau={self.tau}, "
-            f"gain={self.gain}, v_max={self.v_max})"
-        )
+        return _settings_repr(self, "hidden_capacity", "tau", "gain", "v_max")
 
     def _velocities(self, cov: Coverage | BatchCoverage, positions, dt, v_max) -> np.ndarray:
         """``gain (c_i - p_i)``, speed-limited, for fields (..., M, N) and positions (..., N, 2);
@@ -617,16 +581,12 @@ class LloydController(Controller):
         if type(self).compute is not LloydController.compute:  # a subclass's own step: run it per copy
             return super().compute_batch(batch, positions, previous_velocities, num_threads=num_threads)
         positions, _ = _check_batch(batch, positions, previous_velocities)
-        explicit = seen is not None
-        if seen is None:
-            seen = self._hidden.of(batch) if self.hidden_capacity else batch
+        seen, true = _seen(self, batch, seen)
         cov = evaluate_batch(seen, positions, tau=self.tau, num_threads=num_threads)
         v_max = _per_copy(batch, "v_max") if self.v_max is None else np.full(batch.num_copies, self.v_max)
         u = self._velocities(cov, positions, _per_copy(batch, "dt")[:, None, None], v_max[:, None, None])
         u[~_present(batch)] = 0.0
-        return ControlOutput(
-            velocities=u, coverage=None if self.hidden_capacity and not explicit else cov, tau=self.tau
-        )
+        return ControlOutput(velocities=u, coverage=cov if true else None, tau=self.tau)
 
 
 class StationaryController(Controller):
