@@ -1,30 +1,20 @@
 """Delivery dynamics (beyond the paper): robots hand over what they carry and demands are used up.
 
-The paper's demands ``d`` and supplies ``s`` never change. With a `Delivery` they do: at every
-step of ``dt`` seconds, each robot within ``radius`` of a demand that still asks for a resource
-it carries hands that resource over at a bounded rate. Per resource type ``k``:
+At every step of ``dt`` seconds, per resource type ``k`` (docs/delivery.md, "The rule"):
 
-1. Robot ``i`` serves, for resource ``k``, the *nearest* demand ``j`` within ``radius`` with
-   ``d[j, k] > 0`` (ties by the lower index), if it has ``s[i, k] > 0``. It offers
-   ``o_i = min(s[i, k], rate * dt)``.
-2. A demand whose robots offer no more than it still asks for takes every offer in full.
-   Otherwise each offer is scaled by the same factor ``d[j, k] / sum_i o_i``, so the demand is
-   met exactly and no robot gives more than the share it offered.
+1. Robot ``i`` with ``s[i, k] > 0`` serves the *nearest* demand ``j`` within ``radius`` with
+   ``d[j, k] > 0`` (ties by the lower index) and offers ``o_i = min(s[i, k], rate * dt)``.
+2. A demand offered no more than it asks for takes every offer in full; otherwise every offer
+   is scaled by ``d[j, k] / sum_i o_i``, so the demand is met exactly.
 3. ``s[i, k] -= t_i`` and ``d[j, k] -= sum_i t_i`` with the transfers ``t_i <= o_i <= s[i, k]``.
-4. A quantity left below the residue ``1e-9 * rate * dt`` is set to 0 (it counts as handed
-   over, or as met). Without this, float64 rounding (``2.0 - 0.2 - ... - 0.2 = 1e-16``) would
-   leave a robot carrying 1e-16 units, and so still in its partitions (eq. 5 asks ``s > 0``),
-   forever once it has moved out of reach.
+4. A quantity left below the residue ``1e-9 * rate * dt`` is set to 0: float64 rounding would
+   otherwise leave a robot carrying 1e-16 units, and so in its partitions (eq. 5) forever.
 
-Hence, step by step: nothing becomes negative; no robot gives more than it carries, nor more
-than ``rate * dt`` (plus that residue) of a resource; what the demands lose equals what the
-robots gave, up to float64 rounding and the residues of step 4 (at most ``1e-9 * rate * dt``
-per robot or demand and resource, when it empties).
-
-The remaining quantities give a new `Scenario` (`with_quantities`): eq. (5)'s membership is
-re-evaluated on them, so a robot that has handed over all of a resource leaves the partitions
-that only needed that resource, and a met demand's partition is empty (no member, zero cost).
-The density of eqs. (6)-(8) then reflects remaining demand and remaining supply.
+Hence nothing becomes negative, no robot gives more than it carries nor more than ``rate * dt``
+(plus the residue), and what the demands lose is what the robots gave, up to rounding and the
+residues. `with_quantities` turns the remaining quantities into a new `Scenario`: eq. (5)'s
+membership is re-evaluated, so an emptied robot leaves the partitions that only needed that
+resource, and a met demand's partition is empty (no member, zero cost).
 """
 
 from __future__ import annotations
@@ -50,9 +40,7 @@ class Delivery:
 
     Attributes:
         radius: a robot hands over supply only within this distance (m) of a demand location
-            (> 0). Default 0.3 m, about the kernel width ``sqrt(sigma) = 0.35`` m of the paper's
-            density: the coverage controllers settle robots some 0.2-0.25 m from a demand on
-            the paper's 2 m square, so a much smaller reach rarely delivers (docs/delivery.md).
+            (> 0); the default 0.3 m is chosen in docs/delivery.md.
         rate: units of each resource type a robot can hand over per second (> 0).
         reward_weight: weight ``w >= 0`` of the delivery term of the environments' reward:
             robot ``i`` gets ``-cost + w * delivered`` with ``delivered`` the units it (or, for

@@ -1,9 +1,8 @@
 """Single-integrator motion inside a convex region (eq. 4): the step every simulator and env takes.
 
-Pure functions on arrays, below the controllers and the environments: `supply_env.simulate` and
-the environments move robots with `step_positions` (one scenario) or `step_positions_batch`
-(every copy of a batch, the same step), and the collision-avoidance layer keeps its steps
-inside the same inset region (`BOUNDARY_MARGIN`).
+`step_positions` moves the robots of one scenario, `step_positions_batch` those of every copy of
+a batch with the same arithmetic; the collision-avoidance layer keeps its steps inside the same
+inset region (`BOUNDARY_MARGIN`).
 """
 
 from __future__ import annotations
@@ -51,17 +50,12 @@ def project_to_region(region: np.ndarray, points: np.ndarray, margin: float = 0.
     """
     points = np.asarray(points, dtype=np.float64)
     poly = _inset_polygon(region, margin) if margin > 0 else np.asarray(region, dtype=np.float64)
-    starts = poly
-    edges = np.roll(poly, -1, axis=0) - poly
-    # inside test: left of (or on) every edge of the CCW polygon
-    rel = points[:, None, :] - starts[None]  # (P, V, 2)
-    cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
-    inside = np.all(cross >= 0.0, axis=1)
+    inside, rel, edges = _inside(poly, points, strict=False)
     if np.all(inside):
         return points.copy()
     # closest point on each edge segment, then the nearest of them
     t = np.clip(np.einsum("pvk,vk->pv", rel, edges) / np.einsum("vk,vk->v", edges, edges), 0.0, 1.0)
-    closest = starts[None] + t[..., None] * edges[None]
+    closest = poly[None] + t[..., None] * edges[None]
     dist = np.einsum("pvk,pvk->pv", closest - points[:, None], closest - points[:, None])
     nearest = closest[np.arange(len(points)), np.argmin(dist, axis=1)]
     return np.where(inside[:, None], points, nearest)
@@ -72,9 +66,9 @@ def step_positions(scenario: Scenario, positions, velocities) -> np.ndarray:
 
     A robot whose new point ``p + dt u`` is not strictly inside the region is projected onto
     the region shrunk by ``BOUNDARY_MARGIN * diameter`` (the closest admissible point, so it
-    slides along the wall instead of stopping). All other robots move exactly to ``p + dt u``. `simulate` uses this function; an
-    environment that wants to reproduce `simulate` bit for bit should too, and should feed
-    ``(new - old) / scenario.dt`` back as the previous velocities.
+    slides along the wall instead of stopping). All other robots move exactly to ``p + dt u``.
+    To reproduce `simulate` bit for bit, feed ``(new - old) / scenario.dt`` back as the previous
+    velocities.
 
     Args:
         scenario: supplies the region and ``dt``.
@@ -98,18 +92,9 @@ def step_positions(scenario: Scenario, positions, velocities) -> np.ndarray:
 def step_positions_batch(
     regions: Sequence[Scenario], positions: np.ndarray, velocities: np.ndarray, dt: np.ndarray, present: np.ndarray
 ) -> np.ndarray:
-    """`step_positions` of every copy: ``p + dt u`` (E, N, 2), kept inside copy e's region.
-
-    Args:
-        regions: per copy, a scenario with its region (`keep_inside_batch`).
-        positions, velocities: (E, N, 2); rows of absent slots are ignored.
-        dt: (E,) step of each copy.
-        present: (E, N) bool, slot i of copy e holds a robot.
-
-    Returns:
-        (E, N, 2) new positions, absent slots 0; copy e's present rows are `step_positions` of
-        its scenario, bit for bit (the same arithmetic, point by point).
-    """
+    """`step_positions` of every copy, bit for bit: ``p + dt u`` for positions and velocities
+    (E, N, 2) and steps ``dt`` (E,), kept inside copy e's region (``regions`` and the (E, N)
+    mask ``present`` as for `keep_inside_batch`); absent slots 0."""
     return keep_inside_batch(regions, positions + dt[:, None, None] * velocities, present)
 
 
@@ -132,7 +117,7 @@ def keep_inside_batch(regions: Sequence[Scenario], proposed: np.ndarray, present
 def keep_inside(scenario: Scenario, proposed: np.ndarray) -> np.ndarray:
     """``proposed`` (N, 2) with every point not strictly inside moved onto the inset region."""
     margin = BOUNDARY_MARGIN * scenario.diameter
-    outside = ~_strictly_inside(scenario.region, proposed)
+    outside = ~_inside(scenario.region, proposed, strict=True)[0]
     if not np.any(outside):
         return proposed
     moved = proposed.copy()
@@ -140,8 +125,10 @@ def keep_inside(scenario: Scenario, proposed: np.ndarray) -> np.ndarray:
     return moved
 
 
-def _strictly_inside(region: np.ndarray, points: np.ndarray) -> np.ndarray:
+def _inside(region: np.ndarray, points: np.ndarray, *, strict: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(P,) points left of every edge of the CCW ``region`` (strictly, or on an edge too), with
+    the points relative to each vertex (P, V, 2) and the edges (V, 2)."""
     edges = np.roll(region, -1, axis=0) - region
     rel = points[:, None, :] - region[None]
     cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
-    return np.all(cross > 0.0, axis=1)
+    return np.all(cross > 0.0 if strict else cross >= 0.0, axis=1), rel, edges

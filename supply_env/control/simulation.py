@@ -6,29 +6,14 @@ One step (``dt = scenario.dt``), for single-integrator robots (eq. 4, the paper'
     p_{t+1} = step_positions(scenario, p_t, u_t)                   # p_t + dt u_t, kept in Q
     v_t     = (p_{t+1} - p_t) / dt                                 # what the robots really did
 
-``v_t`` is what the next step's controller receives as ``previous_velocities`` (the QP's time
-derivatives model the other robots' motion with it); it differs from ``u_t`` only for a
-robot whose step was projected back into the region, or for unicycle robots.
+``v_t`` is the next step's ``previous_velocities``; it differs from ``u_t`` only for a robot
+whose step was projected back into the region, or for `Unicycle` robots (the paper's steering
+law, section V). The reported cost is ``J`` of eq. (9) with the *true* capacities, whatever the
+controller sees. With ``delivery=`` (`supply_env.control.delivery`) each robot within reach of a
+demand hands over supply after the move, and step ``t + 1`` sees the remaining quantities.
 
-With `Unicycle` dynamics the planar command ``u_t`` is turned into the paper's steering law
-(section V, with atan2, docs/maths.md §9)::
-
-    v     = k_v [cos th, sin th] u_t
-    omega = k_omega atan2([-sin th, cos th] u_t, [cos th, sin th] u_t)
-    p_{t+1} = p_t + dt v [cos th, sin th]   (kept in Q),   th_{t+1} = th_t + dt omega
-
-The reported cost is always ``J`` of eq. (9) with the *true* capacities, whatever the
-controller sees (the Hidden Capacity baseline sees binarised ones).
-
-With ``delivery=`` (`supply_env.control.delivery.Delivery`, beyond the paper) the quantities change
-too: after the move to ``p_{t+1}`` each robot within reach of a demand hands over supply
-(`supply_env.control.delivery.deliver`), and step ``t + 1``'s controller and cost see the remaining
-supplies and demands. The trajectory records them at every step.
-
-`simulate_batch` runs E such simulations side by side (one controller setting, one
-`supply_env.maths.coverage.evaluate_batch` call per step for all copies). `simulate` is the
-same loop on a batch of one: copy e's `Trajectory` is the one `simulate` returns for
-``scenarios[e]`` alone, bit for bit.
+`simulate_batch` runs E such simulations with one `evaluate_batch` call per step; `simulate` is
+the same loop on a batch of one, so copy e's `Trajectory` is `simulate` of ``scenarios[e]``.
 """
 
 from __future__ import annotations
@@ -51,7 +36,7 @@ from supply_env.maths.coverage import ScenarioBatch, evaluate_batch
 from supply_env.problem.scenario import Scenario
 from supply_env.utils.validation import instance, optional_positive_number, positive_int, positive_number
 
-# step_positions, project_to_region and BOUNDARY_MARGIN live in supply_env.control.motion (re-exported here)
+# step_positions, project_to_region, BOUNDARY_MARGIN: supply_env.control.motion's, re-exported
 __all__ = [
     "BATCH_CONTROLLERS",
     "Trajectory",
@@ -68,6 +53,11 @@ __all__ = [
 @dataclass(frozen=True)
 class Unicycle:
     """Unicycle robots driven by the paper's steering law (section V; atan2, docs/maths.md §9).
+
+    For heading ``th`` and planar command ``u``::
+
+        v = k_v [cos th, sin th] u,    omega = k_omega atan2([-sin th, cos th] u, [cos th, sin th] u)
+        p' = p + dt v [cos th, sin th]  (kept in Q),    th' = th + dt omega
 
     Args:
         k_v: linear-velocity gain (dimensionless; 1 keeps ``|v| <= |u| <= v_max``).
