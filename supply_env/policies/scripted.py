@@ -9,21 +9,12 @@ actions, so it drops into any RL evaluation loop::
     while env.agents:
         observations, rewards, terminations, truncations, infos = env.step(policy(observations))
 
-With the PettingZoo env a policy returns ``{agent: action}``; with the single-agent
-Gymnasium view (`supply_env.envs.gym.SupplyCoverageEnv`, e.g. from ``gymnasium.make``) it
-returns the joint action vector. Policies are *privileged*: they read the environment's true
-state (scenario, positions, last velocities) through ``env.unwrapped`` rather than the
-observations, exactly as the controllers in `supply_env.simulate` do, so rolling out
-`QPPolicy` through the environment reproduces `supply_env.simulate` with a `QPController` of the
-same ``tau``. `QPPolicy` and `LloydPolicy` run their controller at the env's ``tau`` unless
-given one (as ``supply-env evaluate``'s ``qp`` and ``lloyd`` do, so both give the same numbers).
-
-The batched policies (`BatchedQPPolicy`, ...) are the same policies for every copy of a
-`supply_env.envs.vector.SupplyCoverageVectorEnv` at once: ``policy()`` returns the actions
-(E, N, 2) for the env's current state (absent slots 0). Both kinds wrap the one controller
-(`supply_env.control.controllers`): the single policies call `Controller.compute`, the batched ones
-`Controller.compute_batch` (one compiled evaluation of all copies), so the batched policy's
-actions for copy e are the single policy's on that copy's ParallelEnv, bit for bit.
+Policies are *privileged*: they read the environment's true state (scenario, positions, last
+velocities), not the observations, so `QPPolicy` through the env reproduces `supply_env.simulate`
+with a `QPController` of the same ``tau`` (by default the env's, as ``supply-env evaluate``).
+The batched policies (`BatchedQPPolicy`, ...) act on every copy of a
+`supply_env.envs.vector.SupplyCoverageVectorEnv` through `Controller.compute_batch`: their
+actions for copy e are the single policy's on that copy, bit for bit.
 """
 
 from __future__ import annotations
@@ -58,9 +49,10 @@ __all__ = [
 ]
 
 
-def _qp_controller(env_time_mode: str, hidden_capacity: bool, time_mode: str | None, tau: float | None) -> QPController:
+def _qp_controller(env: Any, hidden_capacity: bool, time_mode: str | None, tau: float | None) -> QPController:
     """The controller of `QPPolicy` and `BatchedQPPolicy`: the env's time model unless given."""
-    return QPController(hidden_capacity, time_mode=env_time_mode if time_mode is None else time_mode, tau=tau)
+    mode = getattr(env, "time_mode", "paper") if time_mode is None else time_mode
+    return QPController(hidden_capacity, time_mode=mode, tau=_env_tau(env, tau))
 
 
 def _core_of(env: Any) -> Any:
@@ -157,9 +149,7 @@ class QPPolicy(ScriptedPolicy):
     def __init__(
         self, env: Any, hidden_capacity: bool = False, *, time_mode: str | None = None, tau: float | None = None
     ) -> None:
-        core = _core_of(env)
-        mode = getattr(core, "time_mode", "paper")
-        super().__init__(env, _qp_controller(mode, hidden_capacity, time_mode, _env_tau(core, tau)))
+        super().__init__(env, _qp_controller(_core_of(env), hidden_capacity, time_mode, tau))
 
 
 class LloydPolicy(ScriptedPolicy):
@@ -219,11 +209,6 @@ class BatchedScriptedPolicy:
         self.venv = venv
         self.controller = controller
 
-    @property
-    def hidden_capacity(self) -> bool:
-        """The controller sees binarised capacities (`Scenario.hidden`)."""
-        return bool(getattr(self.controller, "hidden_capacity", False))
-
     def velocities(self) -> np.ndarray:
         """(E, N, 2) commanded velocities at the env's current state (absent slots 0)."""
         venv = self.venv
@@ -246,15 +231,8 @@ class BatchedScriptedPolicy:
 
 
 class BatchedQPPolicy(BatchedScriptedPolicy):
-    """`QPPolicy` (the QP controller of eq. 10) for every copy.
-
-    Args:
-        venv: the vector env.
-        hidden_capacity: the Hidden Capacity baseline (the controller sees binarised supplies
-            and demands; the reward still uses the true ones).
-        time_mode: time-derivative model; None uses the env's ``time_mode``.
-        tau: the controller's quadrature accuracy (None: the env's ``tau``, as `QPPolicy`).
-    """
+    """`QPPolicy` (the QP controller of eq. 10) for every copy of the vector env ``venv``; the
+    other arguments are `QPPolicy`'s."""
 
     def __init__(
         self,
@@ -264,19 +242,12 @@ class BatchedQPPolicy(BatchedScriptedPolicy):
         time_mode: str | None = None,
         tau: float | None = None,
     ) -> None:
-        mode = getattr(venv, "time_mode", "paper")
-        super().__init__(venv, _qp_controller(mode, hidden_capacity, time_mode, _env_tau(venv, tau)))
+        super().__init__(venv, _qp_controller(venv, hidden_capacity, time_mode, tau))
 
 
 class BatchedLloydPolicy(BatchedScriptedPolicy):
-    """`LloydPolicy` for every copy.
-
-    Args:
-        venv: the vector env.
-        hidden_capacity: compute the centroids with binarised capacities (`Scenario.hidden`).
-        tau: quadrature accuracy (None: the env's ``tau``, as `LloydPolicy`).
-        gain: proportional gain in 1/s (None: ``1 / dt``).
-    """
+    """`LloydPolicy` for every copy of the vector env ``venv``; the other arguments are
+    `LloydPolicy`'s."""
 
     def __init__(
         self,
