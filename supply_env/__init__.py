@@ -3,17 +3,8 @@
 Implements Coffey & Pierson, "Heterogeneous Coverage and Multi-Resource Allocation in
 Supply-Constrained Teams": robots carrying several resource types deploy to several demand
 locations through per-demand Voronoi partitions, a position-dependent density and a
-minimum-energy QP controller.
-
-Layers (data flows one way, top to bottom):
-
-* ``supply_env.problem.scenario`` / ``supply_env.problem.scenarios`` -- the problem data (`Scenario`).
-* ``supply_env.maths.geometry``, ``supply_env.maths.density``, ``supply_env.maths.quadrature``,
-  ``supply_env.maths.coverage`` -- the maths as pure functions on arrays.
-* ``supply_env.control.controllers`` / ``supply_env.control.simulation`` -- the paper's QP controller,
-  baselines and a simulator.
-* ``supply_env.envs.parallel`` / ``supply_env.policies.scripted`` -- the PettingZoo / Gymnasium environments and
-  scripted policies.
+minimum-energy QP controller. The subpackages are layers, imported only downward (README,
+"Layout"): ``policies > envs > viz > control > maths > problem > utils``.
 
 Heavier modules are imported lazily so ``import supply_env`` stays cheap; the Gymnasium and
 PettingZoo ids are registered on import (string entry points, nothing is built).

@@ -1,21 +1,11 @@
-"""The ``supply-env`` console script.
+"""The ``supply-env`` console script: ``supply-env COMMAND [...]`` for the commands of `COMMANDS`.
 
-Subcommands (each takes its own ``--help``)::
-
-    supply-env reproduce [...]   # the paper's experiments (supply_env.baselines.reproduce)
-    supply-env train [...]       # RL training (supply_env.training.train)
-    supply-env evaluate [...]    # evaluation of trained policies (supply_env.training.evaluate)
-    supply-env render [...]      # a GIF or mp4 of one episode of a policy (supply_env.training.render)
-    supply-env warmup            # compile the numba kernels ahead of first use (supply_env.maths.warmup)
-
-Each subcommand's module is imported only when it is chosen, so ``supply-env reproduce``
-never imports torch.
-
-Every command's options are a dataclass parsed by tyro (`supply_env.utils.flags`). Errors in what
-the user gave (a misspelt flag or command, with a suggestion; a bad value or type; a file that
-cannot be read or written; a missing optional dependency) are one line on stderr and exit
-status 2, never a traceback; set ``SUPPLY_ENV_TRACEBACK=1`` to see the traceback instead.
-Messages name the flag (``--gamma``), not the config field (``TrainConfig.gamma``).
+A command's module is imported only when it is chosen, so ``supply-env reproduce`` never imports
+torch. Every command's options are a dataclass parsed by tyro (`supply_env.utils.flags`). Errors
+in what the user gave (a misspelt flag or command, with a suggestion; a bad value or type; a
+file that cannot be read or written; a missing optional dependency) are one line on stderr and
+exit status 2, never a traceback (``SUPPLY_ENV_TRACEBACK=1`` shows it). Messages name the flag
+(``--gamma``), not the config field (``TrainConfig.gamma``).
 """
 
 from __future__ import annotations

@@ -23,9 +23,17 @@ id (namespace ``supply_env/``)      scenario        steps        reward_transfor
 ``delivery=True`` (the `supply_env.control.delivery.Delivery` defaults): supplies are handed over
 and demands used up, and an episode terminates once every demand is met.
 
-==================================  ==============  ====square. The hardware arena is 9 m wide and the robots start at its centre, about 3 m from
-the demands: at 0.1 m/s the trip alone takes about 300 steps, hence twice the horizon.
-There the cost starts near 1e52, beyond float32 (3.4e38), the dtype RL libraries store rewards
+==================================  ==============  ===========
+id (namespace ``supply_env/``)      scenario        steps
+==================================  ==============  ===========
+``SupplyDelivery-v0``               ``"paper1"``    500
+``SupplyDeliveryPaper1-v0``         ``"paper1"``    500
+``SupplyDeliveryPaper2-v0``         ``"paper2"``    500
+==================================  ==============  ===========
+
+Episodes are 500 steps on the paper's 2 m square. The hardware arena is 9 m wide and the robots
+start at its centre, about 3 m from the demands: at 0.1 m/s the trip alone takes about 300
+steps, hence twice the horizon. There the cost starts near 1e52, beyond float32 (3.4e38), the dtype RL libraries store rewards
 in (SuperSuit, SB3's buffers, TorchRL's reward spec): a raw reward would become -inf and the
 learner NaN, so those ids reward ``-log(1 + cost)``. ``info`` keeps the raw cost, and
 ``reward_transform="none"`` restores the raw reward.
