@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from supply_env.problem.scenario import Scenario
-from supply_env.utils.validation import is_number
+from supply_env.utils.validation import instance, is_number, planar_points, positive_number
 
 #: Quantities left below this fraction of ``rate * dt`` are set to 0 (module docstring, step 4).
 _RESIDUE = 1e-9
@@ -160,16 +160,10 @@ def deliver(scenario: Scenario, positions, delivery: Delivery, dt: float | None 
 
     ``dt`` defaults to ``scenario.dt``.
     """
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a supply_env.Scenario, got {type(scenario).__name__}")
-    if not isinstance(delivery, Delivery):
-        raise TypeError(f"delivery must be a supply_env.control.delivery.Delivery, got {delivery!r}")
-    dt = scenario.dt if dt is None else dt
-    if not is_number(dt) or not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
-    positions = np.asarray(positions, dtype=np.float64)
-    if positions.shape != (scenario.num_robots, 2) or not np.all(np.isfinite(positions)):
-        raise ValueError(f"positions must be finite with shape ({scenario.num_robots}, 2), got {positions!r}")
+    instance("scenario", scenario, Scenario, "a supply_env.Scenario", show_type=True)
+    instance("delivery", delivery, Delivery, "a supply_env.control.delivery.Delivery")
+    dt = scenario.dt if dt is None else positive_number("dt", dt)
+    positions = planar_points("positions", positions, scenario.num_robots)
     return transfer(
         scenario.supplies, scenario.demands, positions, scenario.demand_locations, delivery.radius, delivery.rate * dt
     )

@@ -207,15 +207,11 @@ def simulate(
     Returns:
         A `Trajectory`.
     """
-    steps = positive_int("steps", steps, minimum=0)
     instance("controller", controller, Controller, "a supply_env.control.controllers.Controller")
     instance("scenario", scenario, Scenario, "a supply_env.Scenario", show_type=True)
-    tau = optional_positive_number("tau", tau)
-    instance("dynamics", dynamics, Unicycle, "None or a Unicycle", allow_none=True)
-    cost_every = positive_int("cost_every", cost_every, minimum=1)
-    delivery = as_delivery(delivery)
+    args = _checked([scenario], steps, tau, dynamics, cost_every, delivery)
     controller.reset(seed)
-    return _rollout([scenario], controller, steps, tau, dynamics, np.array([cost_every]), delivery, None)[0]
+    return _rollout([scenario], controller, *args, None)[0]
 
 
 BATCH_CONTROLLERS = ("qp", "lloyd")
@@ -259,19 +255,29 @@ def simulate_batch(
         raise ValueError(f"controller must be one of {BATCH_CONTROLLERS}, got {controller!r}")
     if not callable(alpha) and alpha not in ALPHAS:
         raise ValueError(f"alpha must be one of {ALPHAS} or a callable, got {alpha!r}")
-    steps = positive_int("steps", steps, minimum=0)
-    tau = optional_positive_number("tau", tau)
+    args = _checked(scenarios, steps, tau, dynamics, cost_every, delivery)
     controller_tau = optional_positive_number("controller_tau", controller_tau)
-    every = np.broadcast_to(np.asarray(cost_every), (len(scenarios),)).astype(np.int64)
-    for k in every:
-        positive_int("cost_every", int(k), minimum=1)
-    instance("dynamics", dynamics, Unicycle, "None or a Unicycle", allow_none=True)
     if controller == "qp":
         gain = alpha_gain if alpha == "linear" else None
         built: Controller = QPController(hidden_capacity, tau=controller_tau, alpha=alpha, alpha_gain=gain)
     else:
         built = LloydController(hidden_capacity, tau=controller_tau)
-    return _rollout(scenarios, built, steps, tau, dynamics, every, as_delivery(delivery), num_threads)
+    return _rollout(scenarios, built, *args, num_threads)
+
+
+def _checked(scenarios: list[Scenario], steps, tau, dynamics, cost_every, delivery) -> tuple:
+    """The checked ``(steps, tau, dynamics, every, delivery)`` of `_rollout`; ``every`` (E,)."""
+    steps = positive_int("steps", steps, minimum=0)
+    tau = optional_positive_number("tau", tau)
+    instance("dynamics", dynamics, Unicycle, "None or a Unicycle", allow_none=True)
+    try:
+        each = np.broadcast_to(np.asarray(cost_every, dtype=object), (len(scenarios),))
+    except ValueError:
+        raise ValueError(
+            f"cost_every must be one int or one per scenario ({len(scenarios)}), got {cost_every!r}"
+        ) from None
+    every = np.array([positive_int("cost_every", k, minimum=1) for k in each], dtype=np.int64)
+    return steps, tau, dynamics, every, as_delivery(delivery)
 
 
 def _rollout(
@@ -284,7 +290,7 @@ def _rollout(
     delivery: Delivery | None,
     num_threads: int | None,
 ) -> list[Trajectory]:
-    """The closed loop of the module docstring for every copy (arguments checked by the caller)."""
+    """The closed loop of the module docstring for every copy (arguments checked by `_checked`)."""
     batch = ScenarioBatch(scenarios)
     e_count, n = batch.num_copies, batch.max_robots
     present = np.arange(n)[None, :] < batch.num_robots[:, None]
