@@ -34,6 +34,7 @@ from supply_env.control.controllers import (
 from supply_env.envs.gym import SupplyCoverageEnv
 from supply_env.envs.parallel import SupplyCoverageParallelEnv
 from supply_env.envs.vector import SupplyCoverageVectorEnv
+from supply_env.utils.validation import instance
 
 __all__ = [
     "ScriptedPolicy",
@@ -90,8 +91,7 @@ class ScriptedPolicy:
                 "env must be a supply_env SupplyCoverageParallelEnv or SupplyCoverageEnv (or wrap one), "
                 f"got {type(env).__name__}"
             )
-        if not isinstance(controller, Controller):
-            raise TypeError(f"controller must be a supply_env.control.controllers.Controller, got {controller!r}")
+        instance("controller", controller, Controller, "a supply_env.control.controllers.Controller")
         self.env = env
         self.controller = controller
 
@@ -202,10 +202,8 @@ class BatchedScriptedPolicy:
     """
 
     def __init__(self, venv: SupplyCoverageVectorEnv, controller: Controller) -> None:
-        if not isinstance(venv, SupplyCoverageVectorEnv):
-            raise TypeError(f"venv must be a SupplyCoverageVectorEnv, got {type(venv).__name__}")
-        if not isinstance(controller, Controller):
-            raise TypeError(f"controller must be a supply_env.control.controllers.Controller, got {controller!r}")
+        instance("venv", venv, SupplyCoverageVectorEnv, "a SupplyCoverageVectorEnv", show_type=True)
+        instance("controller", controller, Controller, "a supply_env.control.controllers.Controller")
         self.venv = venv
         self.controller = controller
 
