@@ -533,7 +533,7 @@ class ConfigurationRenderer:
             )
             ax.tick_params(labelsize=7)
             cax.tick_params(labelsize=7)
-            static = self._static_children(ax)
+            static = [ax.xaxis, ax.yaxis, ax.patch, *ax.spines.values()]  # never change within a scenario
             self._dynamic = [a for a in ax.get_children() if a not in static]
             for artist in self._dynamic:
                 artist.set_animated(True)
@@ -554,11 +554,6 @@ class ConfigurationRenderer:
                 plt.pause(1.0 / self.fps)
             return None
         return np.asarray(canvas.buffer_rgba())[..., :3].copy()  # pyright: ignore[reportAttributeAccessIssue]  (Agg canvas)
-
-    @staticmethod
-    def _static_children(ax: Axes) -> list:
-        """Axes children that never change within a scenario: axis lines, ticks, spines."""
-        return [ax.xaxis, ax.yaxis, ax.patch, *ax.spines.values()]
 
     def _update(
         self, ax: Axes, scenario: Scenario, positions: np.ndarray, coverage: Coverage, title: str | None
