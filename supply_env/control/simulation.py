@@ -265,7 +265,9 @@ def simulate_batch(
     return _rollout(scenarios, built, *args, num_threads)
 
 
-def _checked(scenarios: list[Scenario], steps, tau, dynamics, cost_every, delivery) -> tuple:
+def _checked(
+    scenarios: list[Scenario], steps, tau, dynamics, cost_every, delivery
+) -> tuple[int, float | None, Unicycle | None, np.ndarray, Delivery | None]:
     """The checked ``(steps, tau, dynamics, every, delivery)`` of `_rollout`; ``every`` (E,)."""
     steps = positive_int("steps", steps, minimum=0)
     tau = optional_positive_number("tau", tau)
