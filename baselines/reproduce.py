@@ -506,145 +506,166 @@ def summary_markdown(report: dict, cfg: Config) -> str:
     """The summary tables (Markdown) of whatever parts ran."""
     lines = []
     if "fig2" in report:
-        f2 = report["fig2"]
-        lines += [
-            f"Fig. 2 -- final cost J after {cfg.steps} steps of 0.1 s, {cfg.trials} trials per "
-            f"scenario, tau = {cfg.tau} ({f2['simulations']} simulations, "
-            f"{f2['wall_time_s']:.0f} s wall time with {f2['workers']} worker(s)); brackets: "
-            f"bootstrap 95 % intervals ({cfg.bootstrap} paired resamples, seed {cfg.seed}):",
-            "",
-            "| scenario | known median [95 % CI] | hidden median [95 % CI] | median hidden/known [95 % CI] "
-            "| known < hidden (paired) [95 % CI] | Wilcoxon p |",
-            "| --- | --- | --- | --- | --- | --- |",
-        ]
-        for sc in (1, 2):
-            s = f2["summary"][f"scenario{sc}"]
-            k, h, ci = s["known"], s["hidden"], s.get("ci", {})
-
-            def interval(name, fmt=_fmt, ci=ci):
-                return f"[{fmt(ci[name][0])}, {fmt(ci[name][1])}]" if name in ci else ""
-
-            p = "n/a" if s["wilcoxon_p"] is None else f"{s['wilcoxon_p']:.2g}"
-            lines.append(
-                f"| {sc} | {_fmt(k['median'])} {interval('known_median')} | "
-                f"{_fmt(h['median'])} {interval('hidden_median')} | "
-                f"{s['median_ratio_hidden_over_known']:.3g} "
-                f"{interval('median_ratio_hidden_over_known', lambda x: f'{x:.3g}')} | "
-                f"{s['known_wins']:.0%} of {k['n']} {interval('known_wins', lambda x: f'{x:.0%}')} | {p} |"
-            )
-        lines += [
-            "",
-            "Quartiles [q1, q3] of the final cost, and the paper's QP (known capacities) against Lloyd "
-            "from the same draws:",
-            "",
-            "| scenario | known [q1, q3] | hidden [q1, q3] | Lloyd median [q1, q3] | median QP/Lloyd "
-            "| QP > 10x Lloyd | those trials: N, stalled robots, J(0), supply/demand (median) "
-            "| other trials: same |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- |",
-        ]
-        for sc in (1, 2):
-            s = f2["summary"][f"scenario{sc}"]
-            k, h, ll = s["known"], s["hidden"], s["lloyd"]
-            lq = ll["final_cost"]
-
-            def traits(d):
-                if not d:
-                    return "none"
-                return (
-                    f"{d['num_robots']:.0f}, {d['qp_robots_stalled']:.0f}, {_fmt(d['initial_cost'])}, "
-                    f"{d['supply_over_demand']:.2f}"
-                )
-
-            lines.append(
-                f"| {sc} | [{_fmt(k['q1'])}, {_fmt(k['q3'])}] | [{_fmt(h['q1'])}, {_fmt(h['q3'])}] | "
-                f"{_fmt(lq['median'])} [{_fmt(lq['q1'])}, {_fmt(lq['q3'])}] | "
-                f"{ll['median_ratio_qp_over_lloyd']:.3g} | {ll['fraction_above']:.1%} of {ll['pairs']} | "
-                f"{traits(ll['above'])} | {traits(ll['rest'])} |"
-            )
-        lines.append("")
+        lines += _fig2_lines(report["fig2"], cfg)
     if "hardware" in report:
-        lines += [
-            f"Hardware experiments ({cfg.hardware_steps} steps of 0.1 s) -- claim: the robot "
-            "with the largest supply ends at the centroid of the larger demand:",
-            "",
-            "| experiment | controller | sigma | robot (supply) | larger demand | final position "
-            "| distance to demands (start -> end) | nearest centroid | J(0) -> J(end) | claim holds |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
-        ]
-        for c in report["hardware"]["claims"]:
-            dist = ", ".join(
-                f"{a:.2f} -> {b:.2f}" for a, b in zip(c["initial_distance_to_demands"], c["distance_to_demands"])
-            )
-            lines.append(
-                f"| {c['experiment']} | {c.get('label', 'QP')} | {c.get('sigma', float('nan')):g} | "
-                f"{c['robot']} ({c['robot_supply']:g}) | {c['larger_demand']} | "
-                f"({c['final_position'][0]:.2f}, {c['final_position'][1]:.2f}) | {dist} | "
-                f"{c['nearest_centroid']} | {c['initial_cost']:.3g} -> {c['final_cost']:.3g} | "
-                f"{'yes' if c['holds'] else 'no'} |"
-            )
-        lines.append("")
+        lines += _hardware_lines(report["hardware"], cfg)
     if "safety" in report:
-        sf = report["safety"]
-        lines += [
-            f"Collision avoidance (r = {sf['min_distance']} m, {cfg.safety_trials} trials per "
-            f"scenario, every pair starting >= r apart, {sf['wall_time_s']:.0f} s wall time with it on):",
-            "",
-            "| scenario | capacity | starts redrawn | min distance off / on | trials < r off / on "
-            "| median final J off / on | median ratio on/off |",
-            "| --- | --- | --- | --- | --- | --- | --- |",
-        ]
-        for sc in (1, 2):
-            for cap in ("known", "hidden"):
-                e = sf["summary"][f"scenario{sc}"][cap]
-                lines.append(
-                    f"| {sc} | {cap} | {e['starts_redrawn']} | {e['min_distance_off']:.3g} / "
-                    f"{e['min_distance_on']:.3g} | {e['trials_below_r_off']} / {e['trials_below_r_on']} | "
-                    f"{_fmt(e['final_cost_off']['median'])} / "
-                    f"{_fmt(e['final_cost_on']['median'])} | {e['median_ratio_on_over_off']:.3g} |"
-                )
-        for sc in (1, 2):
-            lines.append(
-                f"\nScenario {sc} with collision avoidance: known < hidden in "
-                f"{sf['summary'][f'scenario{sc}']['known_wins_on']:.0%} of paired trials."
-            )
-        lines.append("")
+        lines += _safety_lines(report["safety"], cfg)
     if "tau" in report:
-        tr = report["tau"]
-        lines += [
-            f"Quadrature check -- errors against tau = {tr['reference_tau']} on "
-            f"{tr['accuracy'][0]['states']} states sampled along trajectories (u in units of v_max):",
-            "",
-            "| tau | J rel. error max / median | u error max known / hidden | u error median "
-            "| CPU ms per state (J + 2 controllers) |",
-            "| --- | --- | --- | --- | --- |",
-        ]
-        for row in tr["accuracy"]:
-            lines.append(
-                f"| {row['tau']} | {row['J_rel_err_max']:.2g} / {row['J_rel_err_median']:.2g} | "
-                f"{row['u_known_err_max']:.2g} / {row['u_hidden_err_max']:.2g} | "
-                f"{row['u_err_median']:.2g} | {row['cpu_ms_per_state']:.1f} |"
-            )
-        lines += (
-            []
-            if not tr["sensitivity"]
-            else [
-                "",
-                f"Trajectory sensitivity (trial 0, {cfg.steps} steps): final J at the default tau, "
-                f"at tau = {cfg.tau}, and its range at tau = {cfg.tau} when the start is nudged by 1e-9 m:",
-                "",
-                "| scenario | capacity | default tau | tau | nudged min ... max |",
-                "| --- | --- | --- | --- | --- |",
-            ]
-        )
-        for row in tr["sensitivity"]:
-            lines.append(
-                f"| {row['scenario']} | {row['capacity']} | {_fmt(row['final_cost_default_tau'])} | "
-                f"{_fmt(row['final_cost_tau'])} | {_fmt(row['nudged_min'])} ... {_fmt(row['nudged_max'])} |"
-            )
-        lines.append("")
+        lines += _tau_lines(report["tau"], cfg)
     if "delivery" in report:
         lines += [report["delivery"]["markdown"]]
     return "\n".join(lines)
+
+
+def _fig2_lines(f2: dict, cfg: Config) -> list[str]:
+    """Fig. 2: the final-cost table and the quartiles / QP-against-Lloyd table."""
+    lines = [
+        f"Fig. 2 -- final cost J after {cfg.steps} steps of 0.1 s, {cfg.trials} trials per "
+        f"scenario, tau = {cfg.tau} ({f2['simulations']} simulations, "
+        f"{f2['wall_time_s']:.0f} s wall time with {f2['workers']} worker(s)); brackets: "
+        f"bootstrap 95 % intervals ({cfg.bootstrap} paired resamples, seed {cfg.seed}):",
+        "",
+        "| scenario | known median [95 % CI] | hidden median [95 % CI] | median hidden/known [95 % CI] "
+        "| known < hidden (paired) [95 % CI] | Wilcoxon p |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for sc in (1, 2):
+        s = f2["summary"][f"scenario{sc}"]
+        k, h, ci = s["known"], s["hidden"], s.get("ci", {})
+
+        def interval(name, fmt=_fmt, ci=ci):
+            return f"[{fmt(ci[name][0])}, {fmt(ci[name][1])}]" if name in ci else ""
+
+        p = "n/a" if s["wilcoxon_p"] is None else f"{s['wilcoxon_p']:.2g}"
+        lines.append(
+            f"| {sc} | {_fmt(k['median'])} {interval('known_median')} | "
+            f"{_fmt(h['median'])} {interval('hidden_median')} | "
+            f"{s['median_ratio_hidden_over_known']:.3g} "
+            f"{interval('median_ratio_hidden_over_known', lambda x: f'{x:.3g}')} | "
+            f"{s['known_wins']:.0%} of {k['n']} {interval('known_wins', lambda x: f'{x:.0%}')} | {p} |"
+        )
+    lines += [
+        "",
+        "Quartiles [q1, q3] of the final cost, and the paper's QP (known capacities) against Lloyd "
+        "from the same draws:",
+        "",
+        "| scenario | known [q1, q3] | hidden [q1, q3] | Lloyd median [q1, q3] | median QP/Lloyd "
+        "| QP > 10x Lloyd | those trials: N, stalled robots, J(0), supply/demand (median) "
+        "| other trials: same |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for sc in (1, 2):
+        s = f2["summary"][f"scenario{sc}"]
+        k, h, ll = s["known"], s["hidden"], s["lloyd"]
+        lq = ll["final_cost"]
+
+        def traits(d):
+            if not d:
+                return "none"
+            return (
+                f"{d['num_robots']:.0f}, {d['qp_robots_stalled']:.0f}, {_fmt(d['initial_cost'])}, "
+                f"{d['supply_over_demand']:.2f}"
+            )
+
+        lines.append(
+            f"| {sc} | [{_fmt(k['q1'])}, {_fmt(k['q3'])}] | [{_fmt(h['q1'])}, {_fmt(h['q3'])}] | "
+            f"{_fmt(lq['median'])} [{_fmt(lq['q1'])}, {_fmt(lq['q3'])}] | "
+            f"{ll['median_ratio_qp_over_lloyd']:.3g} | {ll['fraction_above']:.1%} of {ll['pairs']} | "
+            f"{traits(ll['above'])} | {traits(ll['rest'])} |"
+        )
+    lines.append("")
+    return lines
+
+
+def _hardware_lines(hw: dict, cfg: Config) -> list[str]:
+    """The hardware experiments' claim table."""
+    lines = [
+        f"Hardware experiments ({cfg.hardware_steps} steps of 0.1 s) -- claim: the robot "
+        "with the largest supply ends at the centroid of the larger demand:",
+        "",
+        "| experiment | controller | sigma | robot (supply) | larger demand | final position "
+        "| distance to demands (start -> end) | nearest centroid | J(0) -> J(end) | claim holds |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for c in hw["claims"]:
+        dist = ", ".join(
+            f"{a:.2f} -> {b:.2f}" for a, b in zip(c["initial_distance_to_demands"], c["distance_to_demands"])
+        )
+        lines.append(
+            f"| {c['experiment']} | {c.get('label', 'QP')} | {c.get('sigma', float('nan')):g} | "
+            f"{c['robot']} ({c['robot_supply']:g}) | {c['larger_demand']} | "
+            f"({c['final_position'][0]:.2f}, {c['final_position'][1]:.2f}) | {dist} | "
+            f"{c['nearest_centroid']} | {c['initial_cost']:.3g} -> {c['final_cost']:.3g} | "
+            f"{'yes' if c['holds'] else 'no'} |"
+        )
+    lines.append("")
+    return lines
+
+
+def _safety_lines(sf: dict, cfg: Config) -> list[str]:
+    """The collision-avoidance table."""
+    lines = [
+        f"Collision avoidance (r = {sf['min_distance']} m, {cfg.safety_trials} trials per "
+        f"scenario, every pair starting >= r apart, {sf['wall_time_s']:.0f} s wall time with it on):",
+        "",
+        "| scenario | capacity | starts redrawn | min distance off / on | trials < r off / on "
+        "| median final J off / on | median ratio on/off |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for sc in (1, 2):
+        for cap in ("known", "hidden"):
+            e = sf["summary"][f"scenario{sc}"][cap]
+            lines.append(
+                f"| {sc} | {cap} | {e['starts_redrawn']} | {e['min_distance_off']:.3g} / "
+                f"{e['min_distance_on']:.3g} | {e['trials_below_r_off']} / {e['trials_below_r_on']} | "
+                f"{_fmt(e['final_cost_off']['median'])} / "
+                f"{_fmt(e['final_cost_on']['median'])} | {e['median_ratio_on_over_off']:.3g} |"
+            )
+    for sc in (1, 2):
+        lines.append(
+            f"\nScenario {sc} with collision avoidance: known < hidden in "
+            f"{sf['summary'][f'scenario{sc}']['known_wins_on']:.0%} of paired trials."
+        )
+    lines.append("")
+    return lines
+
+
+def _tau_lines(tr: dict, cfg: Config) -> list[str]:
+    """The quadrature-accuracy table and the trajectory-sensitivity table."""
+    lines = [
+        f"Quadrature check -- errors against tau = {tr['reference_tau']} on "
+        f"{tr['accuracy'][0]['states']} states sampled along trajectories (u in units of v_max):",
+        "",
+        "| tau | J rel. error max / median | u error max known / hidden | u error median "
+        "| CPU ms per state (J + 2 controllers) |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for row in tr["accuracy"]:
+        lines.append(
+            f"| {row['tau']} | {row['J_rel_err_max']:.2g} / {row['J_rel_err_median']:.2g} | "
+            f"{row['u_known_err_max']:.2g} / {row['u_hidden_err_max']:.2g} | "
+            f"{row['u_err_median']:.2g} | {row['cpu_ms_per_state']:.1f} |"
+        )
+    lines += (
+        []
+        if not tr["sensitivity"]
+        else [
+            "",
+            f"Trajectory sensitivity (trial 0, {cfg.steps} steps): final J at the default tau, "
+            f"at tau = {cfg.tau}, and its range at tau = {cfg.tau} when the start is nudged by 1e-9 m:",
+            "",
+            "| scenario | capacity | default tau | tau | nudged min ... max |",
+            "| --- | --- | --- | --- | --- |",
+        ]
+    )
+    for row in tr["sensitivity"]:
+        lines.append(
+            f"| {row['scenario']} | {row['capacity']} | {_fmt(row['final_cost_default_tau'])} | "
+            f"{_fmt(row['final_cost_tau'])} | {_fmt(row['nudged_min'])} ... {_fmt(row['nudged_max'])} |"
+        )
+    lines.append("")
+    return lines
 
 
 def _git_state() -> dict:

@@ -166,23 +166,24 @@ def make_callbacks(
 ) -> list[Any]:
     """Checkpointing, periodic evaluation (printed against ``references``, `runs.eval_line`), the
     extra logs (final team cost, masked explained variance) and the progress bar; their
-    schedules continue from a checkpoint's ``state``. The first callback is the
-    `CheckpointCallback` whose ``snapshot`` an interrupt writes (`save_interrupted`)."""
+    schedules continue from a checkpoint's ``state``. The first callback is the checkpoint
+    callback whose ``snapshot`` an interrupt writes (`save_interrupted`)."""
+    saved = {} if state is None else state["callbacks"]
+    evaluation = periodic_eval_callback(cfg, run_dir, saved, references or {})
+    callbacks = [checkpoint_callback(cfg, run_dir, saved, evaluation.schedule), extra_logs_callback(), evaluation]
+    return callbacks + [timestep_bar(cfg)] if cfg.progress_bar else callbacks
+
+
+def checkpoint_callback(cfg: TrainConfig, run_dir: Path, saved: dict[str, Any], eval_schedule: Schedule) -> Any:
+    """Every ``checkpoint_freq`` timesteps, between two PPO iterations (after the update, before
+    the next rollout, where nothing is half done): a resumable checkpoint. At every iteration
+    boundary the checkpoint's files are also kept in memory (``snapshot``: timesteps, files)
+    for an interrupt to write."""
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.utils import explained_variance
-    from tqdm.auto import tqdm
 
     from .checkpoints import capture_state, checkpoint_files, write_checkpoint
-    from .vec_env import MaskedRolloutBuffer
-
-    saved = {} if state is None else state["callbacks"]
 
     class CheckpointCallback(BaseCallback):
-        """Every ``checkpoint_freq`` timesteps, between two PPO iterations (after the update,
-        before the next rollout, where nothing is half done): a resumable checkpoint. At every
-        iteration boundary the checkpoint's files are also kept in memory (``snapshot``:
-        timesteps, files) for an interrupt to write."""
-
         def __init__(self) -> None:
             super().__init__()
             self.schedule = Schedule(cfg.checkpoint_freq, saved.get("checkpoint_next_at", cfg.checkpoint_freq))
@@ -202,62 +203,67 @@ def make_callbacks(
             if not (due or keep):
                 return
             with sigint_deferred():  # a Ctrl-C here would leave torch's zip writer half done
-                self.write_boundary(keep, due)
+                timesteps = self.model.num_timesteps
+                schedules = {"checkpoint_next_at": self.schedule.next_at, "eval_next_at": eval_schedule.next_at}
+                files = checkpoint_files(self.model, capture_state(self.model, run_dir, schedules))
+                if keep:
+                    self.snapshot = (timesteps, files)
+                if due:
+                    write_checkpoint(run_dir / "checkpoints" / f"ppo_{timesteps}", files, sb3_metadata(cfg, timesteps))
 
-        def write_boundary(self, keep: bool, due: bool) -> None:
-            timesteps = self.model.num_timesteps
-            schedules = {"checkpoint_next_at": self.schedule.next_at, "eval_next_at": evaluation.schedule.next_at}
-            files = checkpoint_files(self.model, capture_state(self.model, run_dir, schedules))
-            if keep:
-                self.snapshot = (timesteps, files)
-            if due:
-                stem = run_dir / "checkpoints" / f"ppo_{timesteps}"
-                write_checkpoint(stem, files, sb3_metadata(cfg, timesteps))
+    return CheckpointCallback()
+
+
+def extra_logs_callback() -> Any:
+    """rollout/final_J: median team cost J at the end of the episodes that ended in the rollout
+    (raw, from ``info``); train/explained_variance_active: explained variance of the value
+    function over active (non-padding) transitions only; rollout/active_fraction."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.utils import explained_variance
+
+    from .vec_env import MaskedRolloutBuffer
 
     class ExtraLogsCallback(BaseCallback):
-        """rollout/final_J: median team cost J at the end of the episodes that ended in the
-        rollout (raw, from ``info``); train/explained_variance_active: explained variance of
-        the value function over active (non-padding) transitions only."""
-
         def _on_rollout_start(self) -> None:
             self.final_costs: dict[tuple[int, int], float] = {}
 
         def _on_step(self) -> bool:
             infos, dones = self.locals["infos"], self.locals["dones"]
-            env = self.training_env.unwrapped
-            per_copy = getattr(env, "agents_per_env", 1)
+            per_copy = getattr(self.training_env.unwrapped, "agents_per_env", 1)
             for slot in np.flatnonzero(dones):
                 info = infos[slot]
-                if "episode" not in info:
-                    continue
-                for key in COST_INFO_KEYS:
-                    if key in info:
-                        # one value per env copy and episode (every robot reports the same J)
-                        self.final_costs[(int(slot // per_copy), self.model.num_timesteps)] = float(info[key])
-                        break
+                key = next((k for k in COST_INFO_KEYS if k in info), None)
+                if "episode" in info and key is not None:
+                    # one value per env copy and episode (every robot reports the same J)
+                    self.final_costs[(int(slot // per_copy), self.model.num_timesteps)] = float(info[key])
             return True
 
         def _on_rollout_end(self) -> None:
             if self.final_costs:
-                values = np.array(list(self.final_costs.values()))
-                self.logger.record("rollout/final_J", float(np.median(values)))
+                self.logger.record("rollout/final_J", float(np.median(list(self.final_costs.values()))))
             buffer = getattr(self.model, "rollout_buffer", None)  # on-policy algorithms (PPO) only
             if isinstance(buffer, MaskedRolloutBuffer):
                 mask = buffer.active
-                self.logger.record(
-                    "train/explained_variance_active",
-                    float(explained_variance(buffer.values[mask], buffer.returns[mask])),
-                )
+                variance = explained_variance(buffer.values[mask], buffer.returns[mask])
+                self.logger.record("train/explained_variance_active", float(variance))
                 self.logger.record("rollout/active_fraction", float(mask.mean()))
 
-    class PeriodicEvalCallback(BaseCallback):
-        """At the first iteration boundary after every `runs.eval_every` timesteps (the first
-        at 0, before any update) and at the end of training: the deterministic policy (with
-        the current, frozen observation statistics) on ``eval_episodes`` held-out seeded
-        episodes. Logs eval/final_J (median team cost J after the last step) and eval/mean_J
-        (median over episodes of the episode-averaged J), appends them to <run>/eval.csv and
-        prints them next to ``references``."""
+    return ExtraLogsCallback()
 
+
+def periodic_eval_callback(
+    cfg: TrainConfig, run_dir: Path, saved: dict[str, Any], references: dict[str, tuple[float, float]]
+) -> Any:
+    """At the first iteration boundary after every `runs.eval_every` timesteps (the first at 0,
+    before any update) and at the end of training: the deterministic policy (with the current,
+    frozen observation statistics) on ``eval_episodes`` held-out seeded episodes. Logs
+    eval/final_J (median team cost J after the last step) and eval/mean_J (median over episodes
+    of the episode-averaged J), appends them to <run>/eval.csv and prints them next to
+    ``references``."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm.auto import tqdm
+
+    class PeriodicEvalCallback(BaseCallback):
         def __init__(self) -> None:
             super().__init__()
             every = eval_every(cfg.eval_freq, cfg.total_timesteps)
@@ -281,12 +287,18 @@ def make_callbacks(
             scalars = append_eval_row(run_dir, cfg, timesteps, rows)
             for key, value in scalars.items():
                 self.logger.record(key, value)
-            tqdm.write(eval_line(timesteps, scalars, references or {}), file=sys.stderr)
+            tqdm.write(eval_line(timesteps, scalars, references), file=sys.stderr)
+
+    return PeriodicEvalCallback()
+
+
+def timestep_bar(cfg: TrainConfig) -> Any:
+    """A tqdm bar over the timesteps this run will really reach: PPO collects whole rollouts, so
+    the end is total_timesteps rounded up to a whole rollout."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm.auto import tqdm
 
     class TimestepBar(BaseCallback):
-        """A tqdm bar over the timesteps this run will really reach: PPO collects whole
-        rollouts, so the end is total_timesteps rounded up to a whole rollout."""
-
         def _on_training_start(self) -> None:
             env = self.model.get_env()
             assert env is not None  # PPO is built with its VecEnv
@@ -304,9 +316,7 @@ def make_callbacks(
         def _on_training_end(self) -> None:
             self.bar.close()
 
-    evaluation = PeriodicEvalCallback()
-    callbacks = [CheckpointCallback(), ExtraLogsCallback(), evaluation]
-    return callbacks + [TimestepBar()] if cfg.progress_bar else callbacks
+    return TimestepBar()
 
 
 # --------------------------------------------------------------------------------------------
@@ -518,25 +528,21 @@ def make_vec_env(cfg: TrainConfig) -> Any:
 # --------------------------------------------------------------------------------------------
 def train(cfg: TrainConfig, command: str = "") -> Path:
     """Run one training (or continue an interrupted one) and return the run folder."""
-    import pickle
-
     import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.utils import LinearSchedule, set_random_seed
+    from stable_baselines3.common.utils import set_random_seed
 
     from . import checkpoints as ckpt
-    from .vec_env import MaskedRolloutBuffer, MaskedVecNormalize, attach_active_mask
 
     check_config(cfg)  # a field this backend would ignore fails before anything is touched
 
-    # 1. seeding first (Python, NumPy, torch), and a fixed thread count for reproducibility;
+    # seeding first (Python, NumPy, torch), and a fixed thread count for reproducibility;
     #    a resumed run restores the checkpoint's random states just before learning
     set_random_seed(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
 
     vec_env_kind(cfg)  # a --vec-env that cannot run fails before the run folder is touched
 
-    # 2. run folder (new, replaced with --overwrite, or resumed): resolved config + command line
+    # run folder (new, replaced with --overwrite, or resumed): resolved config + command line
     run_dir, resume, complete = prepare_run_folder(cfg)
     record_invocation(cfg, run_dir, command)
     if complete:
@@ -552,109 +558,18 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
         print(f"note: resuming {run_dir} from {resume.name} ({state['num_timesteps']} timesteps)", file=sys.stderr)
     ckpt.cut_logs(run_dir, state)
 
-    # 3. vectorised env: every robot slot of every copy is one SB3 sub-env; a resumed run
-    #    continues the checkpoint's env copies mid-episode
-    venv: Any = make_vec_env(cfg)
-    if state is not None:
-        venv = ckpt.restore_env(state, venv)
-    vecnorm_file = None if resume is None else Path(str(resume) + ckpt.VECNORM_SUFFIX)
-    if vecnorm_file is not None and vecnorm_file.is_file():
-        vecnorm = pickle.loads(vecnorm_file.read_bytes())  # SB3's VecNormalize.load, from the checked bytes
-        vecnorm.set_venv(venv)
-        vecnorm.training = True
-        venv = vecnorm
-    elif cfg.normalize_obs or cfg.normalize_reward:
-        venv = MaskedVecNormalize(venv, norm_obs=cfg.normalize_obs, norm_reward=cfg.normalize_reward, gamma=cfg.gamma)
-
-    # 4. model: new, or the checkpoint's (its saved hyperparameters, last observation and
-    #    episode starts; force_reset=False keeps them so no episode is restarted)
-    activation = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}[cfg.activation]
-    if resume is not None:
-        exact = state is not None and state["env"] is not None
-        with no_mini_batch_warning():
-            model = PPO.load(str(resume) + MODEL_SUFFIX, env=venv, device=cfg.device, force_reset=not exact)
-    else:
-        learning_rate: Any = cfg.learning_rate
-        if cfg.learning_rate_schedule == "linear":
-            learning_rate = LinearSchedule(cfg.learning_rate, 0.0, 1.0)
-        with no_mini_batch_warning():
-            model = PPO(
-                "MlpPolicy",
-                venv,
-                learning_rate=learning_rate,
-                n_steps=cfg.n_steps,
-                batch_size=cfg.batch_size,
-                n_epochs=cfg.n_epochs,
-                gamma=cfg.gamma,
-                gae_lambda=cfg.gae_lambda,
-                clip_range=cfg.clip_range,
-                ent_coef=cfg.ent_coef,
-                vf_coef=cfg.vf_coef,
-                max_grad_norm=cfg.max_grad_norm,
-                target_kl=cfg.target_kl,
-                rollout_buffer_class=MaskedRolloutBuffer,
-                policy_kwargs={
-                    "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
-                    "activation_fn": activation,
-                    "log_std_init": cfg.log_std_init,
-                },
-                seed=cfg.seed,
-                device=cfg.device,
-                verbose=cfg.verbose,
-            )
-    attach_active_mask(model)
+    venv = training_vec_env(cfg, resume, state)
+    model = build_model(cfg, venv, resume, state)
     model.set_logger(ckpt.make_logger(run_dir, cfg.tensorboard, cfg.verbose, state))
 
     # from here on, Ctrl-C writes the checkpoint of the last iteration boundary and says how to go on
     callbacks: list[Any] = []
     with checkpoint_on_interrupt(cfg, run_dir, model, venv, callbacks):
-        # 4a. optional second phase: weights and normalisation statistics of an earlier model
-        if cfg.init_from is not None and resume is None:
-            start_from_model(model, venv, Path(cfg.init_from), cfg.init_log_std)
+        if resume is None:
+            warm_start(cfg, model, venv, run_dir)
+        wall = learn(cfg, model, venv, run_dir, state, callbacks)
 
-        # 4b. optional warm start of the actor by imitation of a scripted teacher (DAgger),
-        #     checkpointed (resumable) before PPO starts
-        if cfg.bc_teacher is not None and resume is None:
-            from .imitation import dagger_warm_start
-
-            dagger_warm_start(cfg, model, run_dir)
-            if cfg.bc_log_std is not None:
-                with torch.no_grad():
-                    model.policy.log_std.fill_(cfg.bc_log_std)
-            ckpt.save_checkpoint(
-                model,
-                run_dir / "checkpoints" / "ppo_0_bc",
-                sb3_metadata(cfg, 0),
-                ckpt.capture_state(model, run_dir, {}),
-            )
-
-        # 5. learn (whole rollouts: the run ends at total_timesteps rounded up to one); the
-        #    scripted policies' levels first, to read the evaluations against
-        rollout = model.n_steps * venv.num_envs
-        end = planned_end(cfg.total_timesteps, rollout, model.num_timesteps)
-        for line in plan_lines(cfg, venv.num_envs, model.n_steps, model.batch_size, model.num_timesteps):
-            print(line, file=sys.stderr)
-        if end != cfg.total_timesteps and model.num_timesteps < cfg.total_timesteps:
-            print(
-                f"note: PPO collects whole rollouts of {rollout} timesteps (n_steps x sub-envs): "
-                f"this run ends at {end}, not total_timesteps={cfg.total_timesteps}",
-                file=sys.stderr,
-            )
-        references = reference_levels(cfg, run_dir)
-        callbacks.extend(make_callbacks(cfg, run_dir, state, references))
-        if state is not None:
-            ckpt.restore_random_state(model, state)
-        start = time.time()
-        model.learn(
-            total_timesteps=max(cfg.total_timesteps - model.num_timesteps, 0),
-            callback=callbacks,
-            progress_bar=False,  # TimestepBar counts the timesteps the run really reaches
-            reset_num_timesteps=resume is None,
-        )
-    wall = time.time() - start
-    model.logger.dump(step=model.num_timesteps)  # SB3 logs an update's losses only at the next dump
-
-    # 6. final model + statistics + metadata (written last, atomically), learning curves
+    # final model + statistics + metadata (written last, atomically), learning curves
     meta = sb3_metadata(cfg, model.num_timesteps) | {
         "wall_time_s": round(wall, 1),
         "resumed_from": None if resume is None else resume.name,
@@ -665,3 +580,130 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
         plot_learning_curves(run_dir, tmp, title=run_dir.name)
     venv.close()
     return run_dir
+
+
+def training_vec_env(cfg: TrainConfig, resume: Path | None, state: dict[str, Any] | None) -> Any:
+    """The vectorised env (every robot slot of every copy one SB3 sub-env) under its
+    normalisation; a resumed run continues the checkpoint's env copies mid-episode and its
+    statistics."""
+    import pickle
+
+    from . import checkpoints as ckpt
+    from .vec_env import MaskedVecNormalize
+
+    venv: Any = make_vec_env(cfg)
+    if state is not None:
+        venv = ckpt.restore_env(state, venv)
+    vecnorm_file = None if resume is None else Path(str(resume) + ckpt.VECNORM_SUFFIX)
+    if vecnorm_file is not None and vecnorm_file.is_file():
+        vecnorm = pickle.loads(vecnorm_file.read_bytes())  # SB3's VecNormalize.load, from the checked bytes
+        vecnorm.set_venv(venv)
+        vecnorm.training = True
+        return vecnorm
+    if cfg.normalize_obs or cfg.normalize_reward:
+        return MaskedVecNormalize(venv, norm_obs=cfg.normalize_obs, norm_reward=cfg.normalize_reward, gamma=cfg.gamma)
+    return venv
+
+
+def build_model(cfg: TrainConfig, venv: Any, resume: Path | None, state: dict[str, Any] | None) -> Any:
+    """The PPO model: new, or the checkpoint's (its saved hyperparameters, last observation
+    and episode starts; force_reset=False keeps them so no episode is restarted), its rollout
+    buffer reading the env's padding mask."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.utils import LinearSchedule
+
+    from .vec_env import MaskedRolloutBuffer, attach_active_mask
+
+    if resume is not None:
+        exact = state is not None and state["env"] is not None
+        with no_mini_batch_warning():
+            model = PPO.load(str(resume) + MODEL_SUFFIX, env=venv, device=cfg.device, force_reset=not exact)
+        attach_active_mask(model)
+        return model
+    activation = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}[cfg.activation]
+    learning_rate: Any = cfg.learning_rate
+    if cfg.learning_rate_schedule == "linear":
+        learning_rate = LinearSchedule(cfg.learning_rate, 0.0, 1.0)
+    with no_mini_batch_warning():
+        model = PPO(
+            "MlpPolicy",
+            venv,
+            learning_rate=learning_rate,
+            n_steps=cfg.n_steps,
+            batch_size=cfg.batch_size,
+            n_epochs=cfg.n_epochs,
+            gamma=cfg.gamma,
+            gae_lambda=cfg.gae_lambda,
+            clip_range=cfg.clip_range,
+            ent_coef=cfg.ent_coef,
+            vf_coef=cfg.vf_coef,
+            max_grad_norm=cfg.max_grad_norm,
+            target_kl=cfg.target_kl,
+            rollout_buffer_class=MaskedRolloutBuffer,
+            policy_kwargs={
+                "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
+                "activation_fn": activation,
+                "log_std_init": cfg.log_std_init,
+            },
+            seed=cfg.seed,
+            device=cfg.device,
+            verbose=cfg.verbose,
+        )
+    attach_active_mask(model)
+    return model
+
+
+def warm_start(cfg: TrainConfig, model: Any, venv: Any, run_dir: Path) -> None:
+    """A new run's optional second phase (weights and normalisation statistics of an earlier
+    model), and its optional warm start of the actor by imitation of a scripted teacher
+    (DAgger), checkpointed (resumable) before PPO starts."""
+    import torch
+
+    from . import checkpoints as ckpt
+
+    if cfg.init_from is not None:
+        start_from_model(model, venv, Path(cfg.init_from), cfg.init_log_std)
+    if cfg.bc_teacher is not None:
+        from .imitation import dagger_warm_start
+
+        dagger_warm_start(cfg, model, run_dir)
+        if cfg.bc_log_std is not None:
+            with torch.no_grad():
+                model.policy.log_std.fill_(cfg.bc_log_std)
+        stem = run_dir / "checkpoints" / "ppo_0_bc"
+        ckpt.save_checkpoint(model, stem, sb3_metadata(cfg, 0), ckpt.capture_state(model, run_dir, {}))
+
+
+def learn(
+    cfg: TrainConfig, model: Any, venv: Any, run_dir: Path, state: dict[str, Any] | None, callbacks: list[Any]
+) -> float:
+    """Learn (whole rollouts: the run ends at total_timesteps rounded up to one), the scripted
+    policies' levels first, to read the evaluations against; ``callbacks`` (empty) receives the
+    learning's callbacks for an interrupt. Returns the wall time in seconds."""
+    from . import checkpoints as ckpt
+
+    rollout = model.n_steps * venv.num_envs
+    end = planned_end(cfg.total_timesteps, rollout, model.num_timesteps)
+    for line in plan_lines(cfg, venv.num_envs, model.n_steps, model.batch_size, model.num_timesteps):
+        print(line, file=sys.stderr)
+    if end != cfg.total_timesteps and model.num_timesteps < cfg.total_timesteps:
+        print(
+            f"note: PPO collects whole rollouts of {rollout} timesteps (n_steps x sub-envs): "
+            f"this run ends at {end}, not total_timesteps={cfg.total_timesteps}",
+            file=sys.stderr,
+        )
+    references = reference_levels(cfg, run_dir)
+    callbacks.extend(make_callbacks(cfg, run_dir, state, references))
+    if state is not None:
+        ckpt.restore_random_state(model, state)
+    start = time.time()
+    model.learn(
+        total_timesteps=max(cfg.total_timesteps - model.num_timesteps, 0),
+        callback=callbacks,
+        progress_bar=False,  # TimestepBar counts the timesteps the run really reaches
+        reset_num_timesteps=state is None,
+    )
+    wall = time.time() - start
+    model.logger.dump(step=model.num_timesteps)  # SB3 logs an update's losses only at the next dump
+    return wall
