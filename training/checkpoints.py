@@ -1,34 +1,12 @@
 """Resumable training checkpoints and logs that a resumed run appends to.
 
-A checkpoint ``<run>/checkpoints/ppo_<t>`` is five files, each written atomically
-(`supply_env.utils.files`):
-
-* ``.zip`` -- SB3's ``PPO.save``: policy and value weights, the Adam state, the timestep
-  count, the learning-rate and clip schedules, the last observation and episode starts,
-  the episode-statistics window. SB3 does not save the env, the rollout buffer or the
-  random generators;
-* ``.vecnormalize.pkl`` -- the observation and return statistics (SB3's own format), and the
-  same statistics as ``.vecnormalize.npz`` arrays, which evaluation reads without unpickling
-  (`model_files`);
-* ``.state.pkl`` -- what SB3 leaves out and an exact continuation needs: the env copies
-  (each scenario draw in progress, its step count and random generator), the return
-  accumulators of the reward normalisation, the random states of Python, NumPy and torch
-  (PPO's action sampling and minibatch permutations), the logger's values not yet written,
-  the callbacks' next checkpoint and evaluation times, and how many rows the logs had;
-* ``.json`` -- the metadata of `runs.model_metadata` plus the sha256 of the files above and,
-  for evaluation without pickle, the network's description (`model_files.policy_spec`). It
-  is written last: a checkpoint is *complete* when its ``.json`` exists and the digests
-  match, so a kill in the middle of a checkpoint leaves the previous one in charge.
-
-Checkpoints are taken between PPO iterations (after an update, before the next rollout),
-where the rollout buffer is empty, so resuming from checkpoint ``t`` replays exactly the
-iterations the uninterrupted run did after ``t``: same weights, same log rows (wall-clock
-columns ``time/fps`` and ``time/time_elapsed`` aside).
-
-On resume the logs are cut back to the rows they had at the checkpoint (rows a killed run
-wrote after it are dropped, the resumed run writes them again) and then appended to:
-``progress.csv`` and ``eval.csv`` by row count, TensorBoard by ``purge_step`` (events after
-the checkpoint are hidden, as TensorBoard documents for crashed runs).
+A checkpoint ``<run>/checkpoints/ppo_<t>`` is ``.zip`` (``PPO.save``), ``.vecnormalize.pkl``
+and ``.npz`` (the statistics, the latter read without pickle, `model_files`), ``.state.pkl``
+(what SB3 leaves out: env copies, random states, pending log values, schedules, log row
+counts) and, written last, ``.json`` (metadata and the files' sha256): a checkpoint is
+complete when its ``.json`` exists and the digests match. Checkpoints are taken between PPO
+iterations, so a resumed run replays the uninterrupted one exactly; its logs are cut back to
+the checkpoint first (docs/training.md, "What a checkpoint holds").
 """
 
 from __future__ import annotations

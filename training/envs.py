@@ -31,15 +31,10 @@ from .shaping import CentroidFeature, CentroidFeatureVectorEnv, ShapedCostReward
 class LogCostReward(BaseParallelWrapper):
     """Reward ``-log(cost + eps)`` with ``cost = -reward`` of the wrapped env (its raw cost).
 
-    supply_env's reward is minus the paper's cost, unscaled, and that cost spans many decades
-    (on paper scenario 1 the team cost J runs from about 1e-3 for settled teams to 1e5 for
-    robots stuck with a heavy cell). A learner on the raw value only sees the largest costs;
-    on a log scale a tenfold improvement is worth the same everywhere, which is what the
-    final-cost metric needs. ``eps`` bounds the reward where the cost reaches 0 (a robot in
-    no partition, or exactly at its centroid), and caps the gain of driving a robot's own cost
-    far below ``eps`` (e.g. by leaving its cell's mass to the others). ``info`` is unchanged
-    (it carries the raw ``cost`` and ``team_cost``). Absent robots of a fixed roster
-    (``info["present"]`` False) keep their reward 0: they have no cost to transform.
+    The cost spans many decades (docs/training.md), so on a log scale a tenfold improvement is
+    worth the same everywhere; ``eps`` bounds the reward where the cost reaches 0 and caps the
+    gain of driving a robot's own cost far below it. ``info`` is unchanged; absent robots of a
+    fixed roster keep their reward 0.
     """
 
     def __init__(self, env: Any, eps: float):
@@ -55,6 +50,24 @@ class LogCostReward(BaseParallelWrapper):
             for a, r in rewards.items()
         }
         return observations, rewards, terminations, truncations, infos
+
+
+def shaped_reward(reward: Any, cost_transform: str) -> tuple[Any, Any]:
+    """``(shaped cost or None, the env's reward mode)``: the costs of `training.shaping` (rewards
+    "neighbourhood" and "difference", cost_transform "log_delta") are computed from the env
+    built with reward "team"."""
+    if reward in TRAINING_REWARDS or cost_transform == "log_delta":
+        return reward, "team"
+    return None, reward
+
+
+def check_raw_cost(cost_transform: str, env_kwargs: dict[str, Any]) -> None:
+    """cost_transform "log" transforms the env's raw cost: no env reward_transform under it."""
+    if cost_transform == "log" and env_kwargs.get("reward_transform", "none") != "none":
+        raise ConfigError(
+            "TrainConfig.cost_transform='log' needs the env's raw cost, got env_kwargs "
+            f"reward_transform={env_kwargs['reward_transform']!r}"
+        )
 
 
 def make_parallel_env(
@@ -83,13 +96,11 @@ def make_parallel_env(
         saved in its ``model.json``.
     """
     env_kwargs = dict(env_kwargs or {})
-    shaped_cost = None
-    if reward in TRAINING_REWARDS or cost_transform == "log_delta":
-        if not is_supply_scenario(scenario):
-            raise ConfigError(
-                f"TrainConfig.reward {reward!r} / cost_transform {cost_transform!r} need a supply_env scenario"
-            )
-        shaped_cost, reward = reward, "team"
+    shaped_cost, reward = shaped_reward(reward, cost_transform)
+    if shaped_cost is not None and not is_supply_scenario(scenario):
+        raise ConfigError(
+            f"TrainConfig.reward {shaped_cost!r} / cost_transform {cost_transform!r} need a supply_env scenario"
+        )
     if obs_features not in OBS_FEATURES or (obs_features != "none" and not is_supply_scenario(scenario)):
         raise ConfigError(
             f"TrainConfig.obs_features must be one of {OBS_FEATURES} (features need a supply_env scenario), "
@@ -98,11 +109,7 @@ def make_parallel_env(
     if is_supply_scenario(scenario):
         import supply_env
 
-        if cost_transform == "log" and env_kwargs.get("reward_transform", "none") != "none":
-            raise ConfigError(
-                "TrainConfig.cost_transform='log' needs the env's raw cost, got env_kwargs "
-                f"reward_transform={env_kwargs['reward_transform']!r}"
-            )
+        check_raw_cost(cost_transform, env_kwargs)
         env = supply_env.parallel_env(scenario=scenario, max_cycles=max_cycles, reward=reward, **env_kwargs)
     elif scenario == "mpe2_simple_spread":
         from mpe2 import simple_spread_v3

@@ -2,42 +2,14 @@
 
     supply-env evaluate --policies default qp qp-hidden lloyd stationary random --episodes 50
     supply-env evaluate --policies runs/<run>/model.zip qp --scenario paper1 --seed 10000
-    supply-env evaluate --policies qp qp-hidden lloyd --scenario examples/scenarios/two_sites.yaml
 
-Policies (any list, in any order):
-
-* a trained model ``.zip`` (its ``.vecnormalize.pkl`` and ``.json`` beside it are used: the
-  observation statistics, and the env keywords it was trained with), or a committed model's
-  name: ``default`` (the committed model trained on the evaluated scenario: ``scratch`` on
-  paper1, ``scratch-paper2`` on paper2; on a scenario without one it is left out with a note),
-  ``scratch`` (``training/models/paper1_ppo_scratch.zip``, PPO from scratch), ``imitation``
-  (``training/models/paper1_ppo.zip``) or ``scratch-paper2``; a model whose observation layout
-  differs from the scenario's is an error naming both;
-* an RLlib run folder of ``supply-env train --backend rllib`` (its final checkpoint), one of
-  its ``checkpoints/rllib_<t>`` folders, or the ``rllib_checkpoint.json`` file inside either,
-  labelled ``rllib:<run folder>`` (``rllib_policy.py``);
-* ``qp`` / ``qp-hidden`` -- the paper's QP controller with known / hidden capacities;
-* ``lloyd``, ``stationary``, ``random`` -- the scripted baselines of ``supply_env.policies.scripted``.
-
-Episode ``e`` of every policy is reset with ``seed + e``, so all policies face the same drawn
-scenarios (the initial cost J of each episode is checked to agree across policies). The
-defaults (seeds 10000, 10001, ...) are disjoint from the training seeds (0 .. n_envs-1).
-
-Outputs in ``out_dir`` (default ``runs/eval/<scenario>``, or the first of ``<scenario>-2``,
-``<scenario>-3``, ... that holds no results, so repeated runs never collide): ``episodes.csv``
-(one row per policy and episode), ``summary.csv`` and ``results.md`` (the table below, also printed), ``boxplot.png`` (final J per policy, log
-scale) and ``config.yaml`` + ``command.txt``. They are written into ``<out_dir>.partial``
-(episodes.csv row by row as episodes finish) and moved to ``out_dir`` when complete; an
-``out_dir`` that holds results is an error without ``--overwrite`` (replace them) or
-``--resume`` (keep every completed episode of an interrupted run and run the rest). Any
-Python callable can join the scripted policies through `evaluate` (``policies=``). Table
-columns (lower J is better; the table's legend says so):
-
-* final J -- the paper's team cost (eq. 9, true capacities) after the last step: median and
-  quartiles over episodes;
-* mean J -- the cost averaged over the episode's steps (0 .. max_cycles), median over episodes;
-* win rate vs <ref> -- fraction of episodes whose final J is lower than the reference
-  policy's (``qp`` if evaluated, else the first policy) on the same episode; ties count 1/2.
+Policies (`resolve_policy`): a model ``.zip`` or a committed model's name (`NAMED_MODELS`), an
+RLlib run folder or checkpoint (``rllib_policy.py``), the scripted `SCRIPTED`, or a Python
+callable (`evaluate`). Episode ``e`` of every policy is reset with ``seed + e``, so all
+policies face the same drawn scenarios. The outputs (episodes.csv, summary.csv, results.md,
+boxplot.png, config.yaml, command.txt) are written into ``<out_dir>.partial`` and moved to
+``out_dir`` when complete; ``--resume`` and ``--reuse`` keep completed episodes
+(docs/training.md). The table (`markdown_table`) carries its own legend.
 """
 
 from __future__ import annotations
@@ -227,13 +199,8 @@ class ModelPolicy:
         """A model being trained (its current weights; ``vecnorm``: its VecNormalize or None,
         whose statistics are read, not updated), for the training runs' periodic evaluation."""
         policy = cls.__new__(cls)
-        policy.path, policy.model, policy.deterministic, policy.vecnorm, policy.meta = (
-            None,
-            model,
-            deterministic,
-            vecnorm,
-            {},
-        )
+        policy.path, policy.model, policy.vecnorm, policy.meta = None, model, vecnorm, {}
+        policy.deterministic = deterministic
         return policy
 
     def act(self, x: np.ndarray) -> np.ndarray:
@@ -241,11 +208,7 @@ class ModelPolicy:
         return learner_actions(self.model, self.vecnorm, x, self.deterministic)
 
     def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        agents = list(observations)
-        if not agents:
-            return {}
-        actions = self.act(np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents]))
-        return {agent: actions[i] for i, agent in enumerate(agents)}
+        return stacked_call(self.act, observations)
 
     def per_copy(self, observations: np.ndarray) -> np.ndarray:
         """Actions (E, N, 2) for the batched env's observations (E, N, D): one `act` call per
@@ -279,18 +242,26 @@ def make_scripted(name: str, env: Any, scenario: str, seed: int, tau: float | No
         if name == "random":
             return _SampledRandomPolicy(env, seed)
         raise ConfigError(f"EvalConfig.policies: {name!r} is only available for {SUPPLY_SCENARIOS}, not {scenario!r}")
-    from supply_env.policies import scripted as policies
+    return scripted_policy(name, env, tau, batched=False, seed=seed)
 
-    if name == "qp":
-        return policies.QPPolicy(env, hidden_capacity=False, tau=tau)
-    if name == "qp-hidden":
-        return policies.QPPolicy(env, hidden_capacity=True, tau=tau)
+
+def scripted_policy(name: str, env: Any, tau: float | None, batched: bool, seed: int = 0) -> Any:
+    """Scripted policy ``name`` of `supply_env.policies.scripted` bound to a supply_env
+    ParallelEnv, or (``batched``) its batched form bound to a vector env."""
+    from supply_env.policies import scripted as p
+
+    if batched:
+        qp, lloyd, stationary = p.BatchedQPPolicy, p.BatchedLloydPolicy, p.BatchedStationaryPolicy
+    else:
+        qp, lloyd, stationary = p.QPPolicy, p.LloydPolicy, p.StationaryPolicy
+    if name in ("qp", "qp-hidden"):
+        return qp(env, hidden_capacity=name == "qp-hidden", tau=tau)
     if name == "lloyd":
-        return policies.LloydPolicy(env, tau=tau)
+        return lloyd(env, tau=tau)
     if name == "stationary":
-        return policies.StationaryPolicy(env)
+        return stationary(env)
     if name == "random":
-        return policies.RandomPolicy(env, seed=seed)
+        return p.BatchedRandomPolicy(env, seeds=[0] * env.num_envs) if batched else p.RandomPolicy(env, seed=seed)
     raise ConfigError(f"EvalConfig.policies: unknown policy {name!r}")
 
 
@@ -334,23 +305,18 @@ def policy_labels(specs: list[str]) -> list[str]:
     clashing = {label for label in labels.values() if list(labels.values()).count(label) > 1}
     labels = {spec: f"rllib:{spec}" if label in clashing else label for spec, label in labels.items()}
     paths = {spec: path for spec, path in paths.items() if spec not in rllib}
+
+    def tail(path: Path, depth: int) -> str:
+        """The file stem under its ``depth`` innermost folders."""
+        return "/".join([*path.parent.parts[len(path.parent.parts) - depth :], path.stem])
+
     for spec, path in paths.items():
         depth = 0
-        while True:
-            name = "/".join([*path.parent.parts[len(path.parent.parts) - depth :], path.stem] if depth else [path.stem])
-            clash = [
-                other
-                for other in paths.values()
-                if other != path
-                and "/".join(
-                    [*other.parent.parts[len(other.parent.parts) - depth :], other.stem] if depth else [other.stem]
-                )
-                == name
-            ]
-            if not clash or depth >= len(path.parent.parts):
-                break
+        while depth < len(path.parent.parts) and any(
+            other != path and tail(other, depth) == tail(path, depth) for other in paths.values()
+        ):
             depth += 1
-        labels[spec] = f"ppo:{name}"
+        labels[spec] = f"ppo:{tail(path, depth)}"
     return [spec if spec in SCRIPTED else labels[spec] for spec in specs]
 
 
@@ -376,12 +342,16 @@ class BatchedPolicy:
             self.fn.reset(seed)
 
     def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        agents = list(observations)
-        if not agents:
-            return {}
-        x = np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])
-        actions = np.asarray(self.fn(x))
-        return {agent: actions[i] for i, agent in enumerate(agents)}
+        return stacked_call(self.fn, observations)
+
+
+def stacked_call(act: Callable[[np.ndarray], Any], observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``act`` on the robots' observations stacked (n, D) float32, its (n, 2) actions as a dict."""
+    agents = list(observations)
+    if not agents:
+        return {}
+    actions = np.asarray(act(np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])))
+    return {agent: actions[i] for i, agent in enumerate(agents)}
 
 
 # --------------------------------------------------------------------------------------------
@@ -430,7 +400,7 @@ class PolicyEntry:
         """The policy on the copies of a vector env: (E, N, D) -> (E, N, 2), each copy's
         actions those `per_env` gives its ParallelEnv (`batchable` policies only)."""
         if self.kind == "scripted":
-            return scripted_batched_policy(self.spec, venv, venv.tau if tau is None else tau)
+            return scripted_policy(self.spec, venv, venv.tau if tau is None else tau, batched=True)
         if not self.batchable():
             raise ValueError(f"a {self.kind} policy acts one env at a time")
         return self.model.per_copy
@@ -502,23 +472,6 @@ def run_episode(env: Any, policy: Any, seed: int, on_step: Callable[[int], None]
         if on_step is not None:
             on_step(1)
     return episode_row(seed, team_size, costs)
-
-
-def scripted_batched_policy(name: str, venv: Any, tau: float | None) -> Any:
-    """The batched version of `make_scripted`'s policy ``name`` bound to ``venv``."""
-    from supply_env.policies import scripted as policies
-
-    if name == "qp":
-        return policies.BatchedQPPolicy(venv, hidden_capacity=False, tau=tau)
-    if name == "qp-hidden":
-        return policies.BatchedQPPolicy(venv, hidden_capacity=True, tau=tau)
-    if name == "lloyd":
-        return policies.BatchedLloydPolicy(venv, tau=tau)
-    if name == "stationary":
-        return policies.BatchedStationaryPolicy(venv)
-    if name == "random":
-        return policies.BatchedRandomPolicy(venv, seeds=[0] * venv.num_envs)
-    raise ValueError(f"no batched policy {name!r}")
 
 
 def run_batched_episodes(

@@ -1,24 +1,12 @@
 """Loading saved SB3 models: digests checked first, and no unpickling where arrays serve.
 
-**Trust boundary.** An SB3 model ``.zip`` (its ``data`` member holds cloudpickled objects), a
-``.vecnormalize.pkl`` and a checkpoint's ``.state.pkl`` are pickles: loading one runs whatever
-code its author put in it. Load such files only from people you trust (docs/reliability.md).
-
-Two formats carry no code and serve for evaluation:
-
-* ``.vecnormalize.npz`` -- the observation normaliser's statistics (mean, var, count, clip,
-  epsilon, gamma, ...) as plain arrays, read with ``np.load(allow_pickle=False)``;
-* the ``policy.pth`` member of the model zip -- a torch state dict of tensors, read with
-  ``torch.load(weights_only=True)``, which refuses anything but tensors and plain containers --
-  into a network built from the ``"policy"`` entry of the model's ``.json`` metadata (layer
-  sizes, activation, observation and action sizes).
-
-`load_model` uses that path whenever the metadata describes the network and the statistics
-are in ``.npz`` form (the committed models in training/models/, and every model the project
-saves from now on); otherwise it falls back to ``PPO.load`` and pickle. Either way, when the
-``.json`` lists ``"files_sha256"`` (every save of the project does: `checkpoints.save_checkpoint`),
-each listed file is checked against its digest first, and a mismatch, a missing file or a file
-that cannot be parsed is refused with one line naming the file.
+A model ``.zip``, a ``.vecnormalize.pkl`` and a ``.state.pkl`` are pickles: loading one runs
+whatever code its author put in it (docs/reliability.md). `load_model` reads instead, where the
+metadata allows, the statistics from ``.vecnormalize.npz`` (``np.load(allow_pickle=False)``) and
+the weights from the zip's ``policy.pth`` (``torch.load(weights_only=True)``) into a network
+built from the ``"policy"`` entry of the ``.json``. Either way every file the ``.json`` lists in
+``"files_sha256"`` is checked first; a mismatch, a missing file or one that cannot be parsed is
+refused with one line naming the file.
 """
 
 from __future__ import annotations

@@ -1,39 +1,12 @@
 """A PettingZoo ParallelEnv that is not supply_env (MPE2) -> stable-baselines3 VecEnv.
 
-supply_env itself has `training.vec_env.SupplyVecEnv` (all copies in one vector env); this is
-the loop over ``num_copies`` ParallelEnvs for the other PettingZoo envs training runs on
-(``mpe2_simple_spread``), with the same slots, seeding, bootstrapping and masking, so that
-`training.vec_env.MaskedRolloutBuffer` and `training.vec_env.MaskedVecNormalize` serve both.
-Every agent *slot* of the copies becomes one SB3 sub-environment, so one SB3 policy is shared
-by all agents (parameter sharing). Slot ``c * A + a`` is agent ``possible_agents[a]`` of copy
-``c`` (``A = len(possible_agents)``).
-
-Why not SuperSuit's ``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1``? It has three
-traps for SB3, all handled here (and tested in ``tests/test_training.py``):
-
-1. SB3 calls ``VecEnv.seed(seed)``; SuperSuit's vec env lacks it. Here ``seed(s)`` seeds copy
-   ``c`` with ``s + c`` at the next ``reset()`` (all slots of a copy share one env seed); later
-   automatic resets are unseeded and continue each env's own ``np_random`` stream.
-2. SuperSuit folds truncation into ``done`` without ``TimeLimit.truncated``, so SB3 treats the
-   time limit as a terminal state and does not bootstrap. Here every slot that ends with
-   ``truncated and not terminated`` gets ``info["TimeLimit.truncated"] = True`` and
-   ``info["terminal_observation"]``, which is exactly what SB3's ``collect_rollouts`` needs to
-   add ``gamma * V(terminal_observation)`` to the last reward.
-3. Variable teams: either ``agents`` a subset of ``possible_agents``, or every possible agent
-   live with the absent ones flagged ``info[agent]["present"] = False``. SB3 has a fixed number
-   of sub-environments, so the slots of agents that are not live or not present are padding,
-   the same in both cases: zero observation, zero reward, their actions are ignored, and they
-   are *excluded from learning* (``active`` / ``transition_active``, read by
-   `training.vec_env.active_masks`).
-
-The adapter also writes SB3's ``info["episode"] = {"r", "l", "t"}`` for active slots only (so
-no ``VecMonitor`` is needed, and padded slots do not pollute ``ep_rew_mean``), and
-``info["active"]`` (whether the slot acted in this step) for every slot.
-
-Episode boundaries: a copy resets when its ``agents`` list is empty; every slot of that copy
-then reports ``done = True`` (inactive ones without ``terminal_observation``, so nothing is
-bootstrapped for them). A slot whose agent leaves mid-episode reports ``done`` once and is
-padding until its copy resets.
+The loop over ``num_copies`` ParallelEnvs with the slots, seeding, bootstrapping and masking of
+`training.vec_env.SupplyVecEnv`, so that `training.vec_env.MaskedRolloutBuffer` and
+`training.vec_env.MaskedVecNormalize` serve both. Slot ``c * A + a`` is agent
+``possible_agents[a]`` of copy ``c``. Unlike SuperSuit's vec env it has ``seed`` (copy ``c`` gets
+``s + c``), marks ``TimeLimit.truncated`` so SB3 bootstraps at the time limit, and pads agents
+that are not live or not present (zero observation and reward, excluded from learning). A copy
+resets when its ``agents`` list is empty, and every slot of it then reports ``done``.
 """
 
 from __future__ import annotations
@@ -48,8 +21,6 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 
 from .vec_env import MaskedVecEnv, slot_seeds
 
-__all__ = ["ParallelEnvVecEnv"]
-
 
 class ParallelEnvVecEnv(MaskedVecEnv):
     """One SB3 sub-environment per agent slot of ``len(env_fns)`` PettingZoo ParallelEnvs.
@@ -58,12 +29,8 @@ class ParallelEnvVecEnv(MaskedVecEnv):
         have the same ``possible_agents``, and every agent the same observation and action
         space (a requirement of parameter sharing); a mismatch raises ``ValueError``.
 
-    Attributes beyond the SB3 ``VecEnv`` API:
-
-    * ``active`` -- ``(num_envs,)`` bool, slots whose *current* observation is a live agent.
-    * ``transition_active`` -- ``(num_envs,)`` bool, slots that acted in the last ``step``
-      (the mask of the transition SB3 stores in its rollout buffer after that step).
-    * ``envs``, ``agent_ids`` (``possible_agents``), ``agents_per_env``.
+    Attributes beyond the SB3 ``VecEnv`` API: the masks of `MaskedVecEnv`, ``envs``,
+    ``agent_ids`` (``possible_agents``), ``agents_per_env``.
     """
 
     def __init__(self, env_fns: Sequence[Callable[[], Any]]):

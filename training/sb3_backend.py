@@ -1,25 +1,12 @@
 """Train the shared PPO policy with stable-baselines3 (parameter sharing): the default backend.
 
 Build the vectorised env (every robot slot one SB3 sub-env, padding masked), build or resume
-the model, learn with a progress bar, TensorBoard/CSV logging and periodic checkpoints, save
-the final model with its VecNormalize statistics and metadata, and plot the learning curves.
-The run folder is `training.runs`'; this backend's files in it::
-
-    progress.csv, tb/      SB3 logger output (CSV and TensorBoard), appended to on resume
-    checkpoints/ppo_<t>.{zip,vecnormalize.pkl,vecnormalize.npz,state.pkl,json}   resumable (checkpoints.py)
-    model.zip, model.vecnormalize.{pkl,npz}, model.json   final model, normalisation statistics, metadata
-
-``model.json`` holds what evaluation needs to rebuild the env the model was trained on
-(`runs.model_metadata`). Time steps are SB3's: one per agent slot per env step, padding slots
-of smaller teams included. ``--resume`` continues a run exactly (``training/checkpoints.py``).
-
-What the run prints (stderr): how a rollout is cut into mini-batches, when it evaluates, and
-after every evaluation the deterministic policy's median final J next to the scripted
-policies' on the same episodes (`runs.reference_levels`). Evaluations fall between two PPO
-iterations, so each one is of a different policy, and the last one is of the final model.
-Ctrl-C (SIGINT) writes the checkpoint of the last iteration boundary (kept in memory at
-every one), prints the ``--resume`` command that continues from it and raises
-KeyboardInterrupt again (the command line exits with 130).
+the model, learn with a progress bar, logs, periodic checkpoints (``checkpoints.py``) and
+evaluations, save the final model (``model.zip``, ``model.vecnormalize.{pkl,npz}``,
+``model.json``: `runs.model_metadata`) and plot the learning curves, in the run folder of
+`training.runs`. Time steps are SB3's: one per agent slot per env step, padding included.
+Ctrl-C writes the checkpoint of the last iteration boundary, prints the ``--resume`` command
+and raises KeyboardInterrupt again (exit 130).
 """
 
 from __future__ import annotations
@@ -31,7 +18,7 @@ import sys
 import time
 import warnings
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -376,11 +363,11 @@ def plan_lines(cfg: TrainConfig, num_envs: int, n_steps: int, batch_size: int, s
 # Ctrl-C
 # --------------------------------------------------------------------------------------------
 @contextmanager
-def sigint_ignored() -> Iterator[None]:
-    """No second Ctrl-C while the checkpoint of the first one is written (main thread only;
-    elsewhere signals cannot be handled anyway)."""
+def sigint_handled(handler: Any) -> Iterator[None]:
+    """SIGINT goes to ``handler`` inside the block (main thread only; elsewhere signals cannot be
+    handled anyway)."""
     try:
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        previous = signal.signal(signal.SIGINT, handler)
     except ValueError:  # not the main thread
         yield
         return
@@ -388,6 +375,11 @@ def sigint_ignored() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def sigint_ignored() -> AbstractContextManager[None]:
+    """No second Ctrl-C while the checkpoint of the first one is written."""
+    return sigint_handled(signal.SIG_IGN)
 
 
 @contextmanager
@@ -395,15 +387,8 @@ def sigint_deferred() -> Iterator[None]:
     """A Ctrl-C inside the block raises KeyboardInterrupt only when the block is done, so that
     what it writes (a checkpoint, in memory or on disk) is whole (main thread only)."""
     caught: list[int] = []
-    try:
-        previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
-    except ValueError:  # not the main thread
+    with sigint_handled(lambda signum, frame: caught.append(signum)):
         yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
     if caught:
         raise KeyboardInterrupt
 

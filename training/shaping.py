@@ -33,14 +33,10 @@ Features (`CentroidFeature`), appended after the env's observation:
   to ``o log(1 + |o|) / |o|`` (linear below one step, logarithmic far away), 2 entries. It is
   computed from the robot's own cells only, like the observation's per-demand centroids.
 
-Every formula is written once, over a leading copy axis E (`neighbourhood_cost_batch`,
-`centroid_offset_batch`, `centroid_feature_batch`, `counterfactual_positions`); the ParallelEnv
-wrappers (`ShapedCostReward`, `CentroidFeature`) apply it to their one copy, and
-`BatchedShaping` to every copy of a `supply_env.vector_env` (the SB3 adapter
-`training.vec_env.SupplyVecEnv`). The vector env gives what the shaping reads through
-its public ``info_hook`` (`ShapingFields`): because ``info`` is built before a same-step
-autoreset, ``info["final_info"]`` holds it for the state an episode ended in.
-``tests/test_sb3_vec_env.py`` checks that the adapter gives the ParallelEnv wrappers' transitions.
+Every formula is written once, over a leading copy axis E; the ParallelEnv wrappers
+(`ShapedCostReward`, `CentroidFeature`) apply it to their one copy, `BatchedShaping` to every
+copy of a vector env, reading what the vector env's ``info_hook`` (`ShapingFields`) puts in
+``info`` (``tests/test_sb3_vec_env.py`` checks that both give the same transitions).
 """
 
 from __future__ import annotations
@@ -52,27 +48,6 @@ from gymnasium import spaces
 from pettingzoo.utils import BaseParallelWrapper
 
 from supply_env.maths.coverage import ScenarioBatch, evaluate_batch
-
-from .config import OBS_FEATURES  # values of obs_features: the env's layout, or CentroidFeature appended
-
-__all__ = [
-    "SHAPED_TRANSFORMS",
-    "OBS_FEATURES",
-    "BatchedShaping",
-    "CentroidFeature",
-    "CentroidFeatureVectorEnv",
-    "ShapedCostReward",
-    "ShapingFields",
-    "centroid_feature_batch",
-    "centroid_offset",
-    "centroid_offset_batch",
-    "counterfactual_costs",
-    "counterfactual_positions",
-    "neighbourhood_cost",
-    "neighbourhood_cost_batch",
-    "shaping_vector_env",
-    "squash",
-]
 
 SHAPED_TRANSFORMS = ("log", "log_delta")
 """The values of `training.config.COST_TRANSFORMS` that `ShapedCostReward` applies to a shaped cost."""
@@ -192,6 +167,16 @@ def with_feature(space: spaces.Box) -> spaces.Box:
     )
 
 
+def check_shaping(cost: str | None, transform: str, eps: float) -> None:
+    """A ValueError naming the argument unless ``transform`` (with a ``cost``) and ``eps`` fit."""
+    if cost is not None and transform not in SHAPED_TRANSFORMS:
+        raise ValueError(f"transform must be one of {SHAPED_TRANSFORMS}, got {transform!r}")
+    if cost == "difference" and transform != "log_delta":
+        raise ValueError(f"cost 'difference' needs transform 'log_delta', got {transform!r}")
+    if not eps > 0:
+        raise ValueError(f"eps must be > 0, got {eps!r}")
+
+
 def _present_flags(infos: dict[str, dict]) -> dict[str, bool]:
     return {a: bool(info.get("present", True)) for a, info in infos.items()}
 
@@ -215,12 +200,7 @@ class ShapedCostReward(BaseParallelWrapper):
         super().__init__(env)
         if cost not in SHAPED_COSTS:
             raise ValueError(f"cost must be one of {SHAPED_COSTS}, got {cost!r}")
-        if transform not in SHAPED_TRANSFORMS:
-            raise ValueError(f"transform must be one of {SHAPED_TRANSFORMS}, got {transform!r}")
-        if cost == "difference" and transform != "log_delta":
-            raise ValueError(f"cost 'difference' needs transform 'log_delta', got {transform!r}")
-        if not eps > 0:
-            raise ValueError(f"eps must be > 0, got {eps!r}")
+        check_shaping(cost, transform, eps)
         self.cost, self.transform, self.eps = cost, transform, float(eps)
         self._previous: dict[str, float] = {}
         self._positions = np.zeros((0, 2))  # before the step ("difference")
@@ -283,8 +263,6 @@ class CentroidFeature(BaseParallelWrapper):
     Absent robots (fixed roster: an all-zero observation) get zeros. The observation space
     grows by `FEATURE_SIZE` entries, bounded by `FEATURE_BOUND` in each.
     """
-
-    SIZE = FEATURE_SIZE
 
     def __init__(self, env: Any):
         super().__init__(env)
@@ -428,12 +406,7 @@ class BatchedShaping:
     def __init__(self, venv: Any, cost: str | None, transform: str, eps: float, centroid: bool):
         if cost is not None and cost not in SHAPED_COSTS:
             raise ValueError(f"cost must be None or one of {SHAPED_COSTS}, got {cost!r}")
-        if cost is not None and transform not in SHAPED_TRANSFORMS:
-            raise ValueError(f"transform must be one of {SHAPED_TRANSFORMS}, got {transform!r}")
-        if cost == "difference" and transform != "log_delta":
-            raise ValueError(f"cost 'difference' needs transform 'log_delta', got {transform!r}")
-        if not eps > 0:
-            raise ValueError(f"eps must be > 0, got {eps!r}")
+        check_shaping(cost, transform, eps)
         missing = sorted(set(self.required_fields(cost, centroid)) - set(shaping_fields(venv)))
         if missing:
             raise ValueError(f"venv must be a shaping_vector_env with fields {missing}, got {shaping_fields(venv)}")

@@ -1,37 +1,14 @@
 """supply_env as a stable-baselines3 VecEnv with parameter sharing, and the masking of padding.
 
-`SupplyVecEnv` is the one SB3 adapter of supply_env (`make_supply_vec_env` builds it for every
-`training.envs.make_parallel_env` configuration of a supply_env scenario): one
-`SupplyCoverageVectorEnv` holds all copies, and every robot slot of every copy is one SB3
-sub-environment (slot ``c * N + i`` is robot ``i`` of copy ``c``), so one SB3 policy is shared
-by all robots. ``seed(s)`` seeds copy ``c`` with ``s + c`` at the next ``reset()``; later
-(automatic) resets are unseeded and continue each copy's own stream. A truncated slot gets
-``info["TimeLimit.truncated"]`` and ``info["terminal_observation"]`` (the vector env's
-``final_obs``), so SB3 bootstraps ``gamma * V(terminal_observation)``; SB3's
-``info["episode"] = {"r", "l", "t"}`` is written for present slots only (no ``VecMonitor``),
-and ``info["active"]`` for every slot.
-
-Absent robots (the slots of the fixed roster that are not in this episode's team; paper
-scenario 1 draws N in [5, 15]) are padding: zero observation, zero reward, their actions are
-ignored, and they are *excluded from learning*: ``active`` / ``transition_active`` mark them,
-`MaskedRolloutBuffer` drops them from every minibatch (SB3's own buffer would train the policy
-and the value function on the padding) and `MaskedVecNormalize` keeps them out of the running
-observation / return statistics. When a copy's episode ends the vector env has already reset
-it (same-step autoreset): all its slots report ``done``; the present ones carry the final
-observation.
-
-``roster="variable"`` (the ParallelEnv's agents are the episode's robots only) is the same
-data: its present robots are the fixed roster's first N slots with the same observation but
-the presence flag, and the loop over ParallelEnvs padded the other slots exactly as absent
-robots are padded here. So with that roster the adapter drops the presence entry and gives
-what the ParallelEnv gives (``tests/test_sb3_vec_env.py``).
-
-``cost_transform="log"`` is `training.envs.LogCostReward` over the batch; the shaped rewards and
-the centroid feature of `training.shaping` (rewards "neighbourhood" and "difference",
-``cost_transform="log_delta"``, ``obs_features="centroid"``) are `training.shaping.
-BatchedShaping` over the batch. Other PettingZoo envs (MPE2) have their own adapter,
-`training.pettingzoo_vec_env.ParallelEnvVecEnv`, which pads and masks the same way;
-`training.sb3_backend.vec_env_kind` picks one by the env kind.
+`SupplyVecEnv` (built by `make_supply_vec_env`) holds all copies in one
+`SupplyCoverageVectorEnv`; slot ``c * N + i`` is robot ``i`` of copy ``c``, one SB3
+sub-environment each. Absent robots of the fixed roster are padding, excluded from learning by
+`MaskedRolloutBuffer` and from the statistics by `MaskedVecNormalize`; truncated slots carry
+``TimeLimit.truncated`` and ``terminal_observation`` so SB3 bootstraps. With
+``roster="variable"`` the presence flag is dropped, giving what that ParallelEnv gives
+(``tests/test_sb3_vec_env.py``). Rewards "neighbourhood"/"difference", ``cost_transform``
+"log_delta" and ``obs_features`` "centroid" are a `training.shaping.BatchedShaping`.
+docs/training.md and docs/vector_env.md describe the contract.
 """
 
 from __future__ import annotations
@@ -50,20 +27,9 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 from supply_env.envs.parallel import ROSTERS
 from supply_env.envs.vector import SupplyCoverageVectorEnv, vector_env
 
-from .config import OBS_FEATURES, TRAINING_REWARDS, ConfigError, is_supply_scenario
-from .envs import VECTOR_KWARGS
+from .config import OBS_FEATURES, ConfigError, is_supply_scenario
+from .envs import VECTOR_KWARGS, check_raw_cost, shaped_reward
 from .shaping import BatchedShaping, shaping_vector_env
-
-__all__ = [
-    "MaskedRolloutBuffer",
-    "MaskedVecEnv",
-    "MaskedVecNormalize",
-    "SupplyVecEnv",
-    "active_masks",
-    "attach_active_mask",
-    "make_supply_vec_env",
-    "slot_seeds",
-]
 
 ADAPTER_TRANSFORMS = ("none", "log")
 """The values of `training.config.COST_TRANSFORMS` that `SupplyVecEnv` applies to the env's own
@@ -119,14 +85,8 @@ def make_supply_vec_env(
     other = sorted(k for k in kwargs if k not in VECTOR_KWARGS)
     if other:
         raise ConfigError(f"TrainConfig.env_kwargs: training does not take {other} (they render or are unknown)")
-    if cost_transform == "log" and kwargs.get("reward_transform", "none") != "none":
-        raise ConfigError(
-            "TrainConfig.cost_transform='log' needs the env's raw cost, got env_kwargs "
-            f"reward_transform={kwargs['reward_transform']!r}"
-        )
-    shaped_cost = None
-    if reward in TRAINING_REWARDS or cost_transform == "log_delta":  # as make_parallel_env
-        shaped_cost, reward = reward, "team"
+    check_raw_cost(cost_transform, kwargs)
+    shaped_cost, reward = shaped_reward(reward, cost_transform)
     centroid = obs_features == "centroid"
     env_args: dict[str, Any] = dict(scenario=scenario, max_cycles=max_cycles, reward=reward, **kwargs)
     if shaped_cost is None and not centroid:
@@ -156,8 +116,7 @@ class SupplyVecEnv(MaskedVecEnv):
     :param roster: ``"fixed"`` (observations end with the presence flag) or ``"variable"``
         (the flag dropped: the observation layout of ``roster="variable"``'s ParallelEnv).
 
-    Attributes beyond the SB3 ``VecEnv`` API: ``active`` (slots whose current observation is
-    a present robot), ``transition_active`` (slots that acted in the last step), ``venv``,
+    Attributes beyond the SB3 ``VecEnv`` API: the masks of `MaskedVecEnv`, ``venv``,
     ``agent_ids``, ``agents_per_env``, ``num_copies``.
     """
 
