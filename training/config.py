@@ -1,19 +1,10 @@
 """Typed configuration for training and evaluation: dataclasses, YAML hyperparameters, CLI.
 
-Resolution order (lowest to highest precedence), as in RL Baselines3 Zoo:
-
-1. the dataclass defaults below,
-2. ``training/hyperparams/ppo.yml`` (or ``--hyperparams PATH``) under the key of the scenario,
-3. flags given on the command line.
-
-The resolved configuration is saved in every run folder (``config.yaml``) together with the
-exact command line (``command.txt``), so a run can be regenerated. Hyperparameters are data:
-YAML scalars and lists only, never ``eval``. Every value is type-checked and range-checked;
-an error names the field and the offending value.
-
-Command-line flags are the dataclass fields, parsed by tyro (`supply_env.utils.flags`):
-``--total-timesteps 1000`` or ``--total_timesteps 1000``, and ``--help`` shows the docstring
-written under each field with the value it takes. YAML values are read by the same parser.
+Resolution (lowest to highest precedence, as in RL Baselines3 Zoo): the dataclass defaults, the
+scenario's entry of ``training/hyperparams/ppo.yml`` (or ``--hyperparams PATH``), the command
+line's flags, parsed by tyro (`supply_env.utils.flags`; YAML values by the same parser, plain
+data only). Every value is type- and range-checked; an error names the field and the value.
+The resolved configuration and the command line are saved in every run folder.
 """
 
 from __future__ import annotations

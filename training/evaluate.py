@@ -482,20 +482,11 @@ def run_batched_episodes(
     on_chunk: Callable[[list[dict[str, Any]]], None] | None = None,
     on_step: Callable[[int], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """One episode per seed as copies of one vector env, ``num_envs`` at a time; rows as
-    `run_episode` makes them, the same numbers (copy k of the vector env is the ParallelEnv
-    reset with its seed, bit for bit, and the batched policies act as the per-env ones).
-
-    Args:
-        make_venv: ``E -> SupplyCoverageVectorEnv`` with E copies.
-        make_policy: ``venv -> policy``; ``policy(obs (E, N, D)) -> actions (E, N, 2)``, with
-            an optional ``reset(seeds)`` called with the copies' episode seeds.
-        seeds: the episodes' reset seeds.
-        num_envs: most episodes stepped together.
-        on_chunk: called with the rows of every finished group of episodes.
-        on_step: called after every step of the vector env with the number of episodes it
-            advanced (episode-steps, for a progress bar that moves within a group).
-    """
+    """One episode per seed as copies of one vector env (``make_venv(E)``), ``num_envs`` at a
+    time, acted on by ``make_policy(venv)`` ((E, N, D) -> (E, N, 2), with an optional
+    ``reset(seeds)``); rows as `run_episode` makes them, the same numbers (copy k is the
+    ParallelEnv reset with its seed, bit for bit). ``on_chunk`` gets the rows of every finished
+    group, ``on_step(n)`` is called after every step with the episodes it advanced."""
     rows: list[dict[str, Any]] = []
     venv = policy = None
     for start in range(0, len(seeds), num_envs):
@@ -590,9 +581,8 @@ def run_episodes(
 
 
 EVAL_ONLY_KWARGS = ("tau",)
-"""Env keywords that do not change the observation layout and are set by the evaluation, not
-the model: the quadrature accuracy (training may use a coarser one for speed; J is reported
-at the evaluation's accuracy for every policy alike)."""
+"""Env keywords the evaluation sets, not the model (they do not change the observation layout):
+J is reported at the evaluation's quadrature accuracy for every policy alike."""
 
 
 def make_policy(spec: Any, cfg: EvalConfig) -> tuple[Any, Any]:

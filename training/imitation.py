@@ -1,20 +1,13 @@
 """Warm start of the shared PPO actor by imitation (DAgger) of a scripted teacher.
 
-PPO from scratch on paper scenario 1 did not learn within this machine's budget (see
-docs/training.md: the held-out cost rose above the do-nothing policy's in both
-reward designs tried). The Lloyd baseline's action, a move to the mass-weighted centroid of
-the robot's own cells, is a function of the robot's *local observation* (the relative centroids
-and log masses of its cells are in it), so the policy class can represent it exactly. This
-module fits the actor's mean to the teacher's actions on the states the learner visits:
-
-* round 0 rolls the teacher out and records ``(observation, teacher action)`` for every robot;
-* round r > 0 rolls the current learner out (deterministic) and labels each visited state with
-  the teacher's action at that state (DAgger: the data then covers the learner's own mistakes);
-* after each round the actor is refit on all data so far (MSE between the Gaussian's mean and
-  the teacher's action, the observation statistics of VecNormalize updated with the data).
-
-PPO then fine-tunes from this actor. All episodes are reset with explicit seeds
-(``seed + 1000 + k``), disjoint from the training copies' seeds and from the evaluation seeds.
+The Lloyd baseline's action (a move to the mass-weighted centroid of the robot's own cells) is a
+function of the robot's local observation, so the policy class can represent it exactly
+(docs/training.md says why PPO from scratch needs the help). Round 0 rolls the teacher out and
+records ``(observation, teacher action)`` for every robot; round r > 0 rolls the deterministic
+learner out and labels each visited state with the teacher's action (DAgger: the data covers
+the learner's own mistakes); after each round the actor's mean is refit (MSE) on all data so
+far, the VecNormalize statistics updated with it. Episodes are reset with ``seed + 1000 + k``,
+disjoint from the training and evaluation seeds.
 """
 
 from __future__ import annotations
