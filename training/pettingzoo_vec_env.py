@@ -11,7 +11,6 @@ resets when its ``agents`` list is empty, and every slot of it then reports ``do
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
@@ -19,7 +18,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from .vec_env import MaskedVecEnv, slot_seeds
+from .vec_env import MaskedVecEnv
 
 
 class ParallelEnvVecEnv(MaskedVecEnv):
@@ -62,12 +61,6 @@ class ParallelEnvVecEnv(MaskedVecEnv):
         super().__init__(num_envs, obs_space, act_space)
 
         self._obs = np.zeros((num_envs, *obs_space.shape), dtype=obs_space.dtype)
-        self.active = np.zeros(num_envs, dtype=bool)
-        self.transition_active = np.zeros(num_envs, dtype=bool)
-        self._episode_return = np.zeros(num_envs, dtype=np.float64)
-        self._episode_length = np.zeros(num_envs, dtype=np.int64)
-        self._t0 = time.time()
-        self._actions: np.ndarray | None = None
 
     # -- helpers ---------------------------------------------------------------------------
     def _copy_slots(self, c: int) -> slice:
@@ -103,11 +96,6 @@ class ParallelEnvVecEnv(MaskedVecEnv):
         return infos
 
     # -- SB3 VecEnv API --------------------------------------------------------------------
-    def seed(self, seed: int | None = None) -> Sequence[int | None]:
-        """Seed copy ``c`` with ``seed + c`` at the next ``reset()`` (returned per slot)."""
-        self._seeds = slot_seeds(seed, self.num_envs, self.agents_per_env)
-        return self._seeds
-
     def reset(self) -> np.ndarray:
         for c in range(len(self.envs)):
             first = c * self.agents_per_env
@@ -117,15 +105,9 @@ class ParallelEnvVecEnv(MaskedVecEnv):
         self.transition_active[:] = False
         return self._obs.copy()
 
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
-
     def step_wait(self) -> VecEnvStepReturn:
-        if self._actions is None:
-            raise RuntimeError("step_wait() called without a pending step_async(actions)")
         shape = self.action_space.shape or ()  # a Box: never None
-        actions = self._actions.reshape(self.num_envs, *shape).astype(self.action_space.dtype)
-        self._actions = None
+        actions = self._take_actions().reshape(self.num_envs, *shape).astype(self.action_space.dtype)
         rewards = np.zeros(self.num_envs, dtype=np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
@@ -150,11 +132,7 @@ class ParallelEnvVecEnv(MaskedVecEnv):
                     dones[slot] = True
                     info["TimeLimit.truncated"] = trunc and not term
                     info["terminal_observation"] = np.asarray(observations[agent], dtype=self.observation_space.dtype)
-                    info["episode"] = {
-                        "r": float(self._episode_return[slot]),
-                        "l": int(self._episode_length[slot]),
-                        "t": round(time.time() - self._t0, 6),
-                    }
+                    info["episode"] = self._episode(slot)
                 infos[slot] = info
 
             if not env.agents:  # episode over for the whole copy: auto-reset (unseeded)
@@ -185,9 +163,6 @@ class ParallelEnvVecEnv(MaskedVecEnv):
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
         """Call a method once per slot on the copy that owns it."""
         return [getattr(env, method_name)(*method_args, **method_kwargs) for env in self._copies(indices)]
-
-    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [env.render() for env in self.envs]

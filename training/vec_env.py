@@ -55,6 +55,42 @@ class MaskedVecEnv(VecEnv):
 
     active: np.ndarray
     transition_active: np.ndarray
+    agents_per_env: int
+
+    def __init__(self, num_envs: int, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        super().__init__(num_envs, observation_space, action_space)
+        self.active = np.zeros(num_envs, dtype=bool)
+        self.transition_active = np.zeros(num_envs, dtype=bool)
+        self._episode_return = np.zeros(num_envs, dtype=np.float64)
+        self._episode_length = np.zeros(num_envs, dtype=np.int64)
+        self._t0 = time.time()
+        self._actions: np.ndarray | None = None
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed copy ``c`` with ``seed + c`` at the next ``reset()`` (returned per slot)."""
+        self._seeds = slot_seeds(seed, self.num_envs, self.agents_per_env)
+        return self._seeds
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def _take_actions(self) -> np.ndarray:
+        """The actions of the pending ``step_async``."""
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without a pending step_async(actions)")
+        actions, self._actions = self._actions, None
+        return actions
+
+    def _episode(self, slot: int) -> dict[str, Any]:
+        """SB3's ``info["episode"]`` of the episode slot ``slot`` has just ended."""
+        return {
+            "r": float(self._episode_return[slot]),
+            "l": int(self._episode_length[slot]),
+            "t": round(time.time() - self._t0, 6),
+        }
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
 
 
 def make_supply_vec_env(
@@ -152,22 +188,11 @@ class SupplyVecEnv(MaskedVecEnv):
         self._features = venv.observation_layout.features_size if roster == "variable" else space.shape[0]
         space = spaces.Box(space.low[: self._features], space.high[: self._features], dtype=space.dtype)
         obs_space = space if shaping is None else shaping.observation_space(space)
-        VecEnv.__init__(self, num_envs, obs_space, venv.single_action_space)
-        self.active = np.zeros(num_envs, dtype=bool)
-        self.transition_active = np.zeros(num_envs, dtype=bool)
-        self._episode_return = np.zeros(num_envs, dtype=np.float64)
-        self._episode_length = np.zeros(num_envs, dtype=np.int64)
-        self._t0 = time.time()
-        self._actions: np.ndarray | None = None
+        super().__init__(num_envs, obs_space, venv.single_action_space)
 
     def _roster(self, obs: np.ndarray) -> np.ndarray:
         """``obs`` (E, N, D) in this roster's layout."""
         return obs if self.roster == "fixed" else obs[..., : self._features]
-
-    def seed(self, seed: int | None = None) -> Sequence[int | None]:
-        """Seed copy ``c`` with ``seed + c`` at the next ``reset()`` (returned per slot)."""
-        self._seeds = slot_seeds(seed, self.num_envs, self.agents_per_env)
-        return self._seeds
 
     def reset(self) -> np.ndarray:
         seeds = [self._seeds[c * self.agents_per_env] for c in range(self.num_copies)]
@@ -184,14 +209,8 @@ class SupplyVecEnv(MaskedVecEnv):
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return obs.reshape(self.num_envs, -1)
 
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
-
     def step_wait(self) -> VecEnvStepReturn:
-        if self._actions is None:
-            raise RuntimeError("step_wait() called without a pending step_async(actions)")
-        actions = self._actions.reshape(self.num_copies, self.agents_per_env, 2).astype(np.float64)
-        self._actions = None
+        actions = self._take_actions().reshape(self.num_copies, self.agents_per_env, 2).astype(np.float64)
         self.transition_active = self.active.copy()
         obs, rewards, terms, truncs, info = self.venv.step(actions)
         if self.cost_transform == "log":  # LogCostReward; absent slots keep their reward 0
@@ -221,15 +240,10 @@ class SupplyVecEnv(MaskedVecEnv):
             assert final_obs is not None  # the vector env gives it whenever a copy ended
             final_obs = final_obs.reshape(self.num_envs, -1)
             terminated = terms.reshape(-1)
-            now = round(time.time() - self._t0, 6)
             for slot in np.flatnonzero(dones & acted):
                 infos[slot]["TimeLimit.truncated"] = not bool(terminated[slot])
                 infos[slot]["terminal_observation"] = final_obs[slot].copy()
-                infos[slot]["episode"] = {
-                    "r": float(self._episode_return[slot]),
-                    "l": int(self._episode_length[slot]),
-                    "t": now,
-                }
+                infos[slot]["episode"] = self._episode(int(slot))
             self._episode_return[dones] = 0.0
             self._episode_length[dones] = 0
         self.active = info["present"].reshape(-1).copy()
@@ -248,9 +262,6 @@ class SupplyVecEnv(MaskedVecEnv):
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
         """Call a method of the vector env, once per slot."""
         return [getattr(self.venv, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None] * self.num_copies
