@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import hashlib
 import io
 import json
 import os
@@ -53,7 +52,7 @@ from .config import (
     validate_eval,
 )
 from .envs import batched_unsupported, make_parallel_env, make_vector_env
-from .model_files import learner_actions, load_model
+from .model_files import learner_actions, load_model, sha256_file
 from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, rllib_digest, rllib_label
 
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
@@ -116,33 +115,21 @@ def scenario_policies(cfg: EvalConfig) -> EvalConfig:
     return dataclasses.replace(cfg, policies=policies)
 
 
-def observation_size(env: Any) -> int:
-    """Observation features per robot of a ParallelEnv."""
-    return int(np.prod(env.observation_space(env.possible_agents[0]).shape))
-
-
-def model_observation_size(entry: PolicyEntry) -> int | None:
-    """Observation features per robot a loaded model reads (None: not known)."""
+def check_layout(entry: PolicyEntry, cfg: EvalConfig) -> None:
+    """A model (`resolve_policy`) reads the observation layout ``cfg.scenario`` gives it, else a
+    one-line error naming the model and both layouts."""
     model = entry.model
     space = getattr(getattr(model, "model", None), "observation_space", None)  # SB3
     if space is None:
         space = getattr(getattr(model, "module", None), "observation_space", None)  # RLlib
-    return None if space is None or space.shape is None else int(np.prod(space.shape))
-
-
-def check_layout(entry: PolicyEntry, cfg: EvalConfig) -> None:
-    """A model (`resolve_policy`) reads the observation layout ``cfg.scenario`` gives it, else a
-    one-line error naming the model and both layouts."""
-    if entry.kind not in ("sb3", "rllib"):
+    if entry.kind not in ("sb3", "rllib") or space is None or space.shape is None:
         return
-    wanted = model_observation_size(entry)
-    if wanted is None:
-        return
+    wanted = int(np.prod(space.shape))
     env = make_parallel_env(
         cfg.scenario, cfg.max_cycles, "team", entry.env_kwargs(cfg.env_kwargs), obs_features=entry.obs_features
     )
     try:
-        given = observation_size(env)
+        given = int(np.prod(env.observation_space(env.possible_agents[0]).shape))
     finally:
         env.close()
     if given != wanted:
@@ -742,7 +729,7 @@ def model_digests(cfg: EvalConfig) -> dict[str, str]:
         if spec not in SCRIPTED and is_rllib_spec(spec):
             digests[label] = rllib_digest(spec)
         elif spec not in SCRIPTED and model_path(spec).is_file():
-            digests[label] = hashlib.sha256(model_path(spec).read_bytes()).hexdigest()
+            digests[label] = sha256_file(model_path(spec))
     return digests
 
 
@@ -837,7 +824,7 @@ def prepare_output(cfg: EvalConfig) -> tuple[Path, Path, list[Path]]:
     earlier results without ``--overwrite`` or ``--resume``."""
     out_dir = Path(with_out_dir(cfg).out_dir or "")
     work = staging_folder(out_dir)
-    has_results = out_dir.is_dir() and any(out_dir.iterdir())
+    has_results = _holds_results(out_dir)
     if work.exists() and not cfg.resume:
         if not cfg.overwrite:
             raise ConfigError(

@@ -19,8 +19,6 @@ import numpy as np
 
 from supply_env.utils.files import atomic_write_text
 
-from .model_files import learner_actions
-
 TEACHERS = ("lloyd", "qp")
 """Scripted teachers available for the warm start."""
 
@@ -33,17 +31,6 @@ def make_teacher(name: str, env: Any, scenario: str) -> Any:
     if name not in TEACHERS:
         raise ValueError(f"TrainConfig.bc_teacher must be one of {TEACHERS}, got {name!r}")
     return resolve_policy(name).per_env(env, scenario, 0, getattr(env.unwrapped, "tau", None))
-
-
-def learner_policy(model: Any, vecnorm: Any):
-    """The model's deterministic action dict for a dict of observations (normalised by ``vecnorm``)."""
-
-    def act(observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        agents = list(observations)
-        actions = learner_actions(model, vecnorm, np.stack([observations[a] for a in agents]))
-        return {a: actions[i] for i, a in enumerate(agents)}
-
-    return act
 
 
 def collect(env: Any, teacher: Any, actor: Any, seeds: list[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -108,6 +95,7 @@ def dagger_warm_start(cfg: Any, model: Any, run_dir: Path) -> list[dict[str, flo
     """Run ``cfg.bc_rounds`` DAgger rounds with ``cfg.bc_teacher``; log them to <run>/bc.csv."""
     from .config import reward_argument
     from .envs import make_parallel_env
+    from .evaluate import ModelPolicy
 
     env = make_parallel_env(cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
     teacher = make_teacher(cfg.bc_teacher, env, cfg.scenario)
@@ -118,7 +106,7 @@ def dagger_warm_start(cfg: Any, model: Any, run_dir: Path) -> list[dict[str, flo
     for r in range(cfg.bc_rounds):
         seeds = list(range(next_seed, next_seed + cfg.bc_episodes))
         next_seed += cfg.bc_episodes
-        actor = None if r == 0 else learner_policy(model, vecnorm)
+        actor = None if r == 0 else ModelPolicy.of_model(model, vecnorm)  # deterministic
         x, y = collect(env, teacher, actor, seeds)
         xs.append(x)
         ys.append(y)

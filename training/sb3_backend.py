@@ -28,6 +28,7 @@ from supply_env.utils.files import atomic_path, load_json_bounded, remove_tree
 
 from .config import ConfigError, TrainConfig, is_supply_scenario
 from .curves import plot_learning_curves
+from .evaluate import COST_INFO_KEYS
 from .runs import (
     EVALUATIONS_AT_LEAST,
     Schedule,
@@ -45,8 +46,6 @@ from .runs import (
 from .runs import evaluation_rows as runs_evaluation_rows
 
 MODEL_SUFFIX = ".zip"
-COST_INFO_KEYS = ("team_cost", "total_cost", "J")
-"""Per-agent ``info`` keys searched (in order) for the team cost J logged as rollout/final_J."""
 
 HONOURED = frozenset(
     {
