@@ -33,7 +33,7 @@ from supply_env.utils.files import (
 )
 
 from .config import ConfigError
-from .model_files import POLICY_KEY, VECNORM_ARRAYS_SUFFIX, array_form
+from .model_files import DIGESTS_KEY, POLICY_KEY, VECNORM_ARRAYS_SUFFIX, array_form, sha256_file
 from .runs import LOG_FILES, csv_rows, truncate_csv
 
 MODEL_SUFFIX = ".zip"
@@ -250,7 +250,7 @@ def write_checkpoint(stem: Path, checkpoint: CheckpointFiles, meta: dict[str, An
     digests = {suffix: _sha256(data) for suffix, data in checkpoint.files.items()}
     spec = checkpoint.policy_spec
     meta = meta | ({} if spec is None else {POLICY_KEY: spec})
-    atomic_write_text(str(stem) + META_SUFFIX, json.dumps(meta | {"files_sha256": digests}, indent=2) + "\n")
+    atomic_write_text(str(stem) + META_SUFFIX, json.dumps(meta | {DIGESTS_KEY: digests}, indent=2) + "\n")
     return Path(str(stem) + MODEL_SUFFIX)
 
 
@@ -268,21 +268,16 @@ def _digests(stem: Path) -> dict[str, str] | None:
     if not meta_path.is_file():
         return None
     try:
-        return load_json_bounded(meta_path, what="checkpoint metadata").get("files_sha256")
+        return load_json_bounded(meta_path, what="checkpoint metadata").get(DIGESTS_KEY)
     except ValueError:  # not JSON, or past a limit (json.JSONDecodeError is a ValueError)
         return None
 
 
 def files_intact(stem: Path) -> bool:
     """``<stem>.json`` exists and the sha256 of every file it lists matches."""
-    digests = _digests(stem)
-    if not digests:
-        return False
-    for suffix, digest in digests.items():
-        path = Path(str(stem) + suffix)
-        if not path.is_file() or _sha256(path.read_bytes()) != digest:
-            return False
-    return True
+    digests = _digests(stem) or {}
+    paths = {Path(str(stem) + suffix): digest for suffix, digest in digests.items()}
+    return bool(paths) and all(path.is_file() and sha256_file(path) == digest for path, digest in paths.items())
 
 
 def is_complete(stem: Path) -> bool:

@@ -914,10 +914,8 @@ def _evaluate_into(
         for label, rows in found.items():
             for row in rows:
                 done.setdefault(label, {}).setdefault(row["episode"], row)
-    previous = ""
-    for folder in sources:
-        if not previous and (folder / "command.txt").is_file():
-            previous = (folder / "command.txt").read_text()
+    commands = [folder / "command.txt" for folder in sources if (folder / "command.txt").is_file()]
+    previous = commands[0].read_text() if commands else ""
     atomic_write_text(work / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
     atomic_write_text(work / "command.txt", previous + f"{command or shlex.join(sys.argv)}\n")
     atomic_write_text(work / "models.json", json.dumps(model_digests(cfg), indent=2) + "\n")
