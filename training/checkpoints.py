@@ -1,34 +1,12 @@
 """Resumable training checkpoints and logs that a resumed run appends to.
 
-A checkpoint ``<run>/checkpoints/ppo_<t>`` is five files, each written atomically
-(`supply_env.utils.files`):
-
-* ``.zip`` -- SB3's ``PPO.save``: policy and value weights, the Adam state, the timestep
-  count, the learning-rate and clip schedules, the last observation and episode starts,
-  the episode-statistics window. SB3 does not save the env, the rollout buffer or the
-  random generators;
-* ``.vecnormalize.pkl`` -- the observation and return statistics (SB3's own format), and the
-  same statistics as ``.vecnormalize.npz`` arrays, which evaluation reads without unpickling
-  (`model_files`);
-* ``.state.pkl`` -- what SB3 leaves out and an exact continuation needs: the env copies
-  (each scenario draw in progress, its step count and random generator), the return
-  accumulators of the reward normalisation, the random states of Python, NumPy and torch
-  (PPO's action sampling and minibatch permutations), the logger's values not yet written,
-  the callbacks' next checkpoint and evaluation times, and how many rows the logs had;
-* ``.json`` -- the metadata of `runs.model_metadata` plus the sha256 of the files above and,
-  for evaluation without pickle, the network's description (`model_files.policy_spec`). It
-  is written last: a checkpoint is *complete* when its ``.json`` exists and the digests
-  match, so a kill in the middle of a checkpoint leaves the previous one in charge.
-
-Checkpoints are taken between PPO iterations (after an update, before the next rollout),
-where the rollout buffer is empty, so resuming from checkpoint ``t`` replays exactly the
-iterations the uninterrupted run did after ``t``: same weights, same log rows (wall-clock
-columns ``time/fps`` and ``time/time_elapsed`` aside).
-
-On resume the logs are cut back to the rows they had at the checkpoint (rows a killed run
-wrote after it are dropped, the resumed run writes them again) and then appended to:
-``progress.csv`` and ``eval.csv`` by row count, TensorBoard by ``purge_step`` (events after
-the checkpoint are hidden, as TensorBoard documents for crashed runs).
+A checkpoint ``<run>/checkpoints/ppo_<t>`` is ``.zip`` (``PPO.save``), ``.vecnormalize.pkl``
+and ``.npz`` (the statistics, the latter read without pickle, `model_files`), ``.state.pkl``
+(what SB3 leaves out: env copies, random states, pending log values, schedules, log row
+counts) and, written last, ``.json`` (metadata and the files' sha256): a checkpoint is
+complete when its ``.json`` exists and the digests match. Checkpoints are taken between PPO
+iterations, so a resumed run replays the uninterrupted one exactly; its logs are cut back to
+the checkpoint first (docs/training.md, "What a checkpoint holds").
 """
 
 from __future__ import annotations
@@ -55,7 +33,7 @@ from supply_env.utils.files import (
 )
 
 from .config import ConfigError
-from .model_files import POLICY_KEY, VECNORM_ARRAYS_SUFFIX, array_form
+from .model_files import DIGESTS_KEY, POLICY_KEY, VECNORM_ARRAYS_SUFFIX, array_form, sha256_file
 from .runs import LOG_FILES, csv_rows, truncate_csv
 
 MODEL_SUFFIX = ".zip"
@@ -272,7 +250,7 @@ def write_checkpoint(stem: Path, checkpoint: CheckpointFiles, meta: dict[str, An
     digests = {suffix: _sha256(data) for suffix, data in checkpoint.files.items()}
     spec = checkpoint.policy_spec
     meta = meta | ({} if spec is None else {POLICY_KEY: spec})
-    atomic_write_text(str(stem) + META_SUFFIX, json.dumps(meta | {"files_sha256": digests}, indent=2) + "\n")
+    atomic_write_text(str(stem) + META_SUFFIX, json.dumps(meta | {DIGESTS_KEY: digests}, indent=2) + "\n")
     return Path(str(stem) + MODEL_SUFFIX)
 
 
@@ -290,21 +268,16 @@ def _digests(stem: Path) -> dict[str, str] | None:
     if not meta_path.is_file():
         return None
     try:
-        return load_json_bounded(meta_path, what="checkpoint metadata").get("files_sha256")
+        return load_json_bounded(meta_path, what="checkpoint metadata").get(DIGESTS_KEY)
     except ValueError:  # not JSON, or past a limit (json.JSONDecodeError is a ValueError)
         return None
 
 
 def files_intact(stem: Path) -> bool:
     """``<stem>.json`` exists and the sha256 of every file it lists matches."""
-    digests = _digests(stem)
-    if not digests:
-        return False
-    for suffix, digest in digests.items():
-        path = Path(str(stem) + suffix)
-        if not path.is_file() or _sha256(path.read_bytes()) != digest:
-            return False
-    return True
+    digests = _digests(stem) or {}
+    paths = {Path(str(stem) + suffix): digest for suffix, digest in digests.items()}
+    return bool(paths) and all(path.is_file() and sha256_file(path) == digest for path, digest in paths.items())
 
 
 def is_complete(stem: Path) -> bool:

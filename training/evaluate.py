@@ -2,49 +2,20 @@
 
     supply-env evaluate --policies default qp qp-hidden lloyd stationary random --episodes 50
     supply-env evaluate --policies runs/<run>/model.zip qp --scenario paper1 --seed 10000
-    supply-env evaluate --policies qp qp-hidden lloyd --scenario examples/scenarios/two_sites.yaml
 
-Policies (any list, in any order):
-
-* a trained model ``.zip`` (its ``.vecnormalize.pkl`` and ``.json`` beside it are used: the
-  observation statistics, and the env keywords it was trained with), or a committed model's
-  name: ``default`` (the committed model trained on the evaluated scenario: ``scratch`` on
-  paper1, ``scratch-paper2`` on paper2; on a scenario without one it is left out with a note),
-  ``scratch`` (``training/models/paper1_ppo_scratch.zip``, PPO from scratch), ``imitation``
-  (``training/models/paper1_ppo.zip``) or ``scratch-paper2``; a model whose observation layout
-  differs from the scenario's is an error naming both;
-* an RLlib run folder of ``supply-env train --backend rllib`` (its final checkpoint), one of
-  its ``checkpoints/rllib_<t>`` folders, or the ``rllib_checkpoint.json`` file inside either,
-  labelled ``rllib:<run folder>`` (``rllib_policy.py``);
-* ``qp`` / ``qp-hidden`` -- the paper's QP controller with known / hidden capacities;
-* ``lloyd``, ``stationary``, ``random`` -- the scripted baselines of ``supply_env.policies.scripted``.
-
-Episode ``e`` of every policy is reset with ``seed + e``, so all policies face the same drawn
-scenarios (the initial cost J of each episode is checked to agree across policies). The
-defaults (seeds 10000, 10001, ...) are disjoint from the training seeds (0 .. n_envs-1).
-
-Outputs in ``out_dir`` (default ``runs/eval/<scenario>``, or the first of ``<scenario>-2``,
-``<scenario>-3``, ... that holds no results, so repeated runs never collide): ``episodes.csv``
-(one row per policy and episode), ``summary.csv`` and ``results.md`` (the table below, also printed), ``boxplot.png`` (final J per policy, log
-scale) and ``config.yaml`` + ``command.txt``. They are written into ``<out_dir>.partial``
-(episodes.csv row by row as episodes finish) and moved to ``out_dir`` when complete; an
-``out_dir`` that holds results is an error without ``--overwrite`` (replace them) or
-``--resume`` (keep every completed episode of an interrupted run and run the rest). Any
-Python callable can join the scripted policies through `evaluate` (``policies=``). Table
-columns (lower J is better; the table's legend says so):
-
-* final J -- the paper's team cost (eq. 9, true capacities) after the last step: median and
-  quartiles over episodes;
-* mean J -- the cost averaged over the episode's steps (0 .. max_cycles), median over episodes;
-* win rate vs <ref> -- fraction of episodes whose final J is lower than the reference
-  policy's (``qp`` if evaluated, else the first policy) on the same episode; ties count 1/2.
+Policies (`resolve_policy`): a model ``.zip`` or a committed model's name (`NAMED_MODELS`), an
+RLlib run folder or checkpoint (``rllib_policy.py``), the scripted `SCRIPTED`, or a Python
+callable (`evaluate`). Episode ``e`` of every policy is reset with ``seed + e``, so all
+policies face the same drawn scenarios. The outputs (episodes.csv, summary.csv, results.md,
+boxplot.png, config.yaml, command.txt) are written into ``<out_dir>.partial`` and moved to
+``out_dir`` when complete; ``--resume`` and ``--reuse`` keep completed episodes
+(docs/training.md). The table (`markdown_table`) carries its own legend.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
-import hashlib
 import io
 import json
 import os
@@ -81,7 +52,7 @@ from .config import (
     validate_eval,
 )
 from .envs import batched_unsupported, make_parallel_env, make_vector_env
-from .model_files import learner_actions, load_model
+from .model_files import learner_actions, load_model, sha256_file
 from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, rllib_digest, rllib_label
 
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
@@ -144,33 +115,21 @@ def scenario_policies(cfg: EvalConfig) -> EvalConfig:
     return dataclasses.replace(cfg, policies=policies)
 
 
-def observation_size(env: Any) -> int:
-    """Observation features per robot of a ParallelEnv."""
-    return int(np.prod(env.observation_space(env.possible_agents[0]).shape))
-
-
-def model_observation_size(entry: PolicyEntry) -> int | None:
-    """Observation features per robot a loaded model reads (None: not known)."""
+def check_layout(entry: PolicyEntry, cfg: EvalConfig) -> None:
+    """A model (`resolve_policy`) reads the observation layout ``cfg.scenario`` gives it, else a
+    one-line error naming the model and both layouts."""
     model = entry.model
     space = getattr(getattr(model, "model", None), "observation_space", None)  # SB3
     if space is None:
         space = getattr(getattr(model, "module", None), "observation_space", None)  # RLlib
-    return None if space is None or space.shape is None else int(np.prod(space.shape))
-
-
-def check_layout(entry: PolicyEntry, cfg: EvalConfig) -> None:
-    """A model (`resolve_policy`) reads the observation layout ``cfg.scenario`` gives it, else a
-    one-line error naming the model and both layouts."""
-    if entry.kind not in ("sb3", "rllib"):
+    if entry.kind not in ("sb3", "rllib") or space is None or space.shape is None:
         return
-    wanted = model_observation_size(entry)
-    if wanted is None:
-        return
+    wanted = int(np.prod(space.shape))
     env = make_parallel_env(
         cfg.scenario, cfg.max_cycles, "team", entry.env_kwargs(cfg.env_kwargs), obs_features=entry.obs_features
     )
     try:
-        given = observation_size(env)
+        given = int(np.prod(env.observation_space(env.possible_agents[0]).shape))
     finally:
         env.close()
     if given != wanted:
@@ -227,13 +186,8 @@ class ModelPolicy:
         """A model being trained (its current weights; ``vecnorm``: its VecNormalize or None,
         whose statistics are read, not updated), for the training runs' periodic evaluation."""
         policy = cls.__new__(cls)
-        policy.path, policy.model, policy.deterministic, policy.vecnorm, policy.meta = (
-            None,
-            model,
-            deterministic,
-            vecnorm,
-            {},
-        )
+        policy.path, policy.model, policy.vecnorm, policy.meta = None, model, vecnorm, {}
+        policy.deterministic = deterministic
         return policy
 
     def act(self, x: np.ndarray) -> np.ndarray:
@@ -241,11 +195,7 @@ class ModelPolicy:
         return learner_actions(self.model, self.vecnorm, x, self.deterministic)
 
     def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        agents = list(observations)
-        if not agents:
-            return {}
-        actions = self.act(np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents]))
-        return {agent: actions[i] for i, agent in enumerate(agents)}
+        return stacked_call(self.act, observations)
 
     def per_copy(self, observations: np.ndarray) -> np.ndarray:
         """Actions (E, N, 2) for the batched env's observations (E, N, D): one `act` call per
@@ -279,18 +229,26 @@ def make_scripted(name: str, env: Any, scenario: str, seed: int, tau: float | No
         if name == "random":
             return _SampledRandomPolicy(env, seed)
         raise ConfigError(f"EvalConfig.policies: {name!r} is only available for {SUPPLY_SCENARIOS}, not {scenario!r}")
-    from supply_env.policies import scripted as policies
+    return scripted_policy(name, env, tau, batched=False, seed=seed)
 
-    if name == "qp":
-        return policies.QPPolicy(env, hidden_capacity=False, tau=tau)
-    if name == "qp-hidden":
-        return policies.QPPolicy(env, hidden_capacity=True, tau=tau)
+
+def scripted_policy(name: str, env: Any, tau: float | None, batched: bool, seed: int = 0) -> Any:
+    """Scripted policy ``name`` of `supply_env.policies.scripted` bound to a supply_env
+    ParallelEnv, or (``batched``) its batched form bound to a vector env."""
+    from supply_env.policies import scripted as p
+
+    if batched:
+        qp, lloyd, stationary = p.BatchedQPPolicy, p.BatchedLloydPolicy, p.BatchedStationaryPolicy
+    else:
+        qp, lloyd, stationary = p.QPPolicy, p.LloydPolicy, p.StationaryPolicy
+    if name in ("qp", "qp-hidden"):
+        return qp(env, hidden_capacity=name == "qp-hidden", tau=tau)
     if name == "lloyd":
-        return policies.LloydPolicy(env, tau=tau)
+        return lloyd(env, tau=tau)
     if name == "stationary":
-        return policies.StationaryPolicy(env)
+        return stationary(env)
     if name == "random":
-        return policies.RandomPolicy(env, seed=seed)
+        return p.BatchedRandomPolicy(env, seeds=[0] * env.num_envs) if batched else p.RandomPolicy(env, seed=seed)
     raise ConfigError(f"EvalConfig.policies: unknown policy {name!r}")
 
 
@@ -334,23 +292,18 @@ def policy_labels(specs: list[str]) -> list[str]:
     clashing = {label for label in labels.values() if list(labels.values()).count(label) > 1}
     labels = {spec: f"rllib:{spec}" if label in clashing else label for spec, label in labels.items()}
     paths = {spec: path for spec, path in paths.items() if spec not in rllib}
+
+    def tail(path: Path, depth: int) -> str:
+        """The file stem under its ``depth`` innermost folders."""
+        return "/".join([*path.parent.parts[len(path.parent.parts) - depth :], path.stem])
+
     for spec, path in paths.items():
         depth = 0
-        while True:
-            name = "/".join([*path.parent.parts[len(path.parent.parts) - depth :], path.stem] if depth else [path.stem])
-            clash = [
-                other
-                for other in paths.values()
-                if other != path
-                and "/".join(
-                    [*other.parent.parts[len(other.parent.parts) - depth :], other.stem] if depth else [other.stem]
-                )
-                == name
-            ]
-            if not clash or depth >= len(path.parent.parts):
-                break
+        while depth < len(path.parent.parts) and any(
+            other != path and tail(other, depth) == tail(path, depth) for other in paths.values()
+        ):
             depth += 1
-        labels[spec] = f"ppo:{name}"
+        labels[spec] = f"ppo:{tail(path, depth)}"
     return [spec if spec in SCRIPTED else labels[spec] for spec in specs]
 
 
@@ -376,12 +329,16 @@ class BatchedPolicy:
             self.fn.reset(seed)
 
     def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        agents = list(observations)
-        if not agents:
-            return {}
-        x = np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])
-        actions = np.asarray(self.fn(x))
-        return {agent: actions[i] for i, agent in enumerate(agents)}
+        return stacked_call(self.fn, observations)
+
+
+def stacked_call(act: Callable[[np.ndarray], Any], observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``act`` on the robots' observations stacked (n, D) float32, its (n, 2) actions as a dict."""
+    agents = list(observations)
+    if not agents:
+        return {}
+    actions = np.asarray(act(np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])))
+    return {agent: actions[i] for i, agent in enumerate(agents)}
 
 
 # --------------------------------------------------------------------------------------------
@@ -430,7 +387,7 @@ class PolicyEntry:
         """The policy on the copies of a vector env: (E, N, D) -> (E, N, 2), each copy's
         actions those `per_env` gives its ParallelEnv (`batchable` policies only)."""
         if self.kind == "scripted":
-            return scripted_batched_policy(self.spec, venv, venv.tau if tau is None else tau)
+            return scripted_policy(self.spec, venv, venv.tau if tau is None else tau, batched=True)
         if not self.batchable():
             raise ValueError(f"a {self.kind} policy acts one env at a time")
         return self.model.per_copy
@@ -504,23 +461,6 @@ def run_episode(env: Any, policy: Any, seed: int, on_step: Callable[[int], None]
     return episode_row(seed, team_size, costs)
 
 
-def scripted_batched_policy(name: str, venv: Any, tau: float | None) -> Any:
-    """The batched version of `make_scripted`'s policy ``name`` bound to ``venv``."""
-    from supply_env.policies import scripted as policies
-
-    if name == "qp":
-        return policies.BatchedQPPolicy(venv, hidden_capacity=False, tau=tau)
-    if name == "qp-hidden":
-        return policies.BatchedQPPolicy(venv, hidden_capacity=True, tau=tau)
-    if name == "lloyd":
-        return policies.BatchedLloydPolicy(venv, tau=tau)
-    if name == "stationary":
-        return policies.BatchedStationaryPolicy(venv)
-    if name == "random":
-        return policies.BatchedRandomPolicy(venv, seeds=[0] * venv.num_envs)
-    raise ValueError(f"no batched policy {name!r}")
-
-
 def run_batched_episodes(
     make_venv: Callable[[int], Any],
     make_policy: Callable[[Any], Any],
@@ -529,20 +469,11 @@ def run_batched_episodes(
     on_chunk: Callable[[list[dict[str, Any]]], None] | None = None,
     on_step: Callable[[int], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """One episode per seed as copies of one vector env, ``num_envs`` at a time; rows as
-    `run_episode` makes them, the same numbers (copy k of the vector env is the ParallelEnv
-    reset with its seed, bit for bit, and the batched policies act as the per-env ones).
-
-    Args:
-        make_venv: ``E -> SupplyCoverageVectorEnv`` with E copies.
-        make_policy: ``venv -> policy``; ``policy(obs (E, N, D)) -> actions (E, N, 2)``, with
-            an optional ``reset(seeds)`` called with the copies' episode seeds.
-        seeds: the episodes' reset seeds.
-        num_envs: most episodes stepped together.
-        on_chunk: called with the rows of every finished group of episodes.
-        on_step: called after every step of the vector env with the number of episodes it
-            advanced (episode-steps, for a progress bar that moves within a group).
-    """
+    """One episode per seed as copies of one vector env (``make_venv(E)``), ``num_envs`` at a
+    time, acted on by ``make_policy(venv)`` ((E, N, D) -> (E, N, 2), with an optional
+    ``reset(seeds)``); rows as `run_episode` makes them, the same numbers (copy k is the
+    ParallelEnv reset with its seed, bit for bit). ``on_chunk`` gets the rows of every finished
+    group, ``on_step(n)`` is called after every step with the episodes it advanced."""
     rows: list[dict[str, Any]] = []
     venv = policy = None
     for start in range(0, len(seeds), num_envs):
@@ -637,9 +568,8 @@ def run_episodes(
 
 
 EVAL_ONLY_KWARGS = ("tau",)
-"""Env keywords that do not change the observation layout and are set by the evaluation, not
-the model: the quadrature accuracy (training may use a coarser one for speed; J is reported
-at the evaluation's accuracy for every policy alike)."""
+"""Env keywords the evaluation sets, not the model (they do not change the observation layout):
+J is reported at the evaluation's quadrature accuracy for every policy alike."""
 
 
 def make_policy(spec: Any, cfg: EvalConfig) -> tuple[Any, Any]:
@@ -799,7 +729,7 @@ def model_digests(cfg: EvalConfig) -> dict[str, str]:
         if spec not in SCRIPTED and is_rllib_spec(spec):
             digests[label] = rllib_digest(spec)
         elif spec not in SCRIPTED and model_path(spec).is_file():
-            digests[label] = hashlib.sha256(model_path(spec).read_bytes()).hexdigest()
+            digests[label] = sha256_file(model_path(spec))
     return digests
 
 
@@ -894,7 +824,7 @@ def prepare_output(cfg: EvalConfig) -> tuple[Path, Path, list[Path]]:
     earlier results without ``--overwrite`` or ``--resume``."""
     out_dir = Path(with_out_dir(cfg).out_dir or "")
     work = staging_folder(out_dir)
-    has_results = out_dir.is_dir() and any(out_dir.iterdir())
+    has_results = _holds_results(out_dir)
     if work.exists() and not cfg.resume:
         if not cfg.overwrite:
             raise ConfigError(
@@ -984,10 +914,8 @@ def _evaluate_into(
         for label, rows in found.items():
             for row in rows:
                 done.setdefault(label, {}).setdefault(row["episode"], row)
-    previous = ""
-    for folder in sources:
-        if not previous and (folder / "command.txt").is_file():
-            previous = (folder / "command.txt").read_text()
+    commands = [folder / "command.txt" for folder in sources if (folder / "command.txt").is_file()]
+    previous = commands[0].read_text() if commands else ""
     atomic_write_text(work / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
     atomic_write_text(work / "command.txt", previous + f"{command or shlex.join(sys.argv)}\n")
     atomic_write_text(work / "models.json", json.dumps(model_digests(cfg), indent=2) + "\n")

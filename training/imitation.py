@@ -1,20 +1,13 @@
 """Warm start of the shared PPO actor by imitation (DAgger) of a scripted teacher.
 
-PPO from scratch on paper scenario 1 did not learn within this machine's budget (see
-docs/training.md: the held-out cost rose above the do-nothing policy's in both
-reward designs tried). The Lloyd baseline's action, a move to the mass-weighted centroid of
-the robot's own cells, is a function of the robot's *local observation* (the relative centroids
-and log masses of its cells are in it), so the policy class can represent it exactly. This
-module fits the actor's mean to the teacher's actions on the states the learner visits:
-
-* round 0 rolls the teacher out and records ``(observation, teacher action)`` for every robot;
-* round r > 0 rolls the current learner out (deterministic) and labels each visited state with
-  the teacher's action at that state (DAgger: the data then covers the learner's own mistakes);
-* after each round the actor is refit on all data so far (MSE between the Gaussian's mean and
-  the teacher's action, the observation statistics of VecNormalize updated with the data).
-
-PPO then fine-tunes from this actor. All episodes are reset with explicit seeds
-(``seed + 1000 + k``), disjoint from the training copies' seeds and from the evaluation seeds.
+The Lloyd baseline's action (a move to the mass-weighted centroid of the robot's own cells) is a
+function of the robot's local observation, so the policy class can represent it exactly
+(docs/training.md says why PPO from scratch needs the help). Round 0 rolls the teacher out and
+records ``(observation, teacher action)`` for every robot; round r > 0 rolls the deterministic
+learner out and labels each visited state with the teacher's action (DAgger: the data covers
+the learner's own mistakes); after each round the actor's mean is refit (MSE) on all data so
+far, the VecNormalize statistics updated with it. Episodes are reset with ``seed + 1000 + k``,
+disjoint from the training and evaluation seeds.
 """
 
 from __future__ import annotations
@@ -25,8 +18,6 @@ from typing import Any
 import numpy as np
 
 from supply_env.utils.files import atomic_write_text
-
-from .model_files import learner_actions
 
 TEACHERS = ("lloyd", "qp")
 """Scripted teachers available for the warm start."""
@@ -40,17 +31,6 @@ def make_teacher(name: str, env: Any, scenario: str) -> Any:
     if name not in TEACHERS:
         raise ValueError(f"TrainConfig.bc_teacher must be one of {TEACHERS}, got {name!r}")
     return resolve_policy(name).per_env(env, scenario, 0, getattr(env.unwrapped, "tau", None))
-
-
-def learner_policy(model: Any, vecnorm: Any):
-    """The model's deterministic action dict for a dict of observations (normalised by ``vecnorm``)."""
-
-    def act(observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        agents = list(observations)
-        actions = learner_actions(model, vecnorm, np.stack([observations[a] for a in agents]))
-        return {a: actions[i] for i, a in enumerate(agents)}
-
-    return act
 
 
 def collect(env: Any, teacher: Any, actor: Any, seeds: list[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -115,6 +95,7 @@ def dagger_warm_start(cfg: Any, model: Any, run_dir: Path) -> list[dict[str, flo
     """Run ``cfg.bc_rounds`` DAgger rounds with ``cfg.bc_teacher``; log them to <run>/bc.csv."""
     from .config import reward_argument
     from .envs import make_parallel_env
+    from .evaluate import ModelPolicy
 
     env = make_parallel_env(cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
     teacher = make_teacher(cfg.bc_teacher, env, cfg.scenario)
@@ -125,7 +106,7 @@ def dagger_warm_start(cfg: Any, model: Any, run_dir: Path) -> list[dict[str, flo
     for r in range(cfg.bc_rounds):
         seeds = list(range(next_seed, next_seed + cfg.bc_episodes))
         next_seed += cfg.bc_episodes
-        actor = None if r == 0 else learner_policy(model, vecnorm)
+        actor = None if r == 0 else ModelPolicy.of_model(model, vecnorm)  # deterministic
         x, y = collect(env, teacher, actor, seeds)
         xs.append(x)
         ys.append(y)

@@ -1,44 +1,16 @@
 """A PettingZoo ParallelEnv that is not supply_env (MPE2) -> stable-baselines3 VecEnv.
 
-supply_env itself has `training.vec_env.SupplyVecEnv` (all copies in one vector env); this is
-the loop over ``num_copies`` ParallelEnvs for the other PettingZoo envs training runs on
-(``mpe2_simple_spread``), with the same slots, seeding, bootstrapping and masking, so that
-`training.vec_env.MaskedRolloutBuffer` and `training.vec_env.MaskedVecNormalize` serve both.
-Every agent *slot* of the copies becomes one SB3 sub-environment, so one SB3 policy is shared
-by all agents (parameter sharing). Slot ``c * A + a`` is agent ``possible_agents[a]`` of copy
-``c`` (``A = len(possible_agents)``).
-
-Why not SuperSuit's ``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1``? It has three
-traps for SB3, all handled here (and tested in ``tests/test_training.py``):
-
-1. SB3 calls ``VecEnv.seed(seed)``; SuperSuit's vec env lacks it. Here ``seed(s)`` seeds copy
-   ``c`` with ``s + c`` at the next ``reset()`` (all slots of a copy share one env seed); later
-   automatic resets are unseeded and continue each env's own ``np_random`` stream.
-2. SuperSuit folds truncation into ``done`` without ``TimeLimit.truncated``, so SB3 treats the
-   time limit as a terminal state and does not bootstrap. Here every slot that ends with
-   ``truncated and not terminated`` gets ``info["TimeLimit.truncated"] = True`` and
-   ``info["terminal_observation"]``, which is exactly what SB3's ``collect_rollouts`` needs to
-   add ``gamma * V(terminal_observation)`` to the last reward.
-3. Variable teams: either ``agents`` a subset of ``possible_agents``, or every possible agent
-   live with the absent ones flagged ``info[agent]["present"] = False``. SB3 has a fixed number
-   of sub-environments, so the slots of agents that are not live or not present are padding,
-   the same in both cases: zero observation, zero reward, their actions are ignored, and they
-   are *excluded from learning* (``active`` / ``transition_active``, read by
-   `training.vec_env.active_masks`).
-
-The adapter also writes SB3's ``info["episode"] = {"r", "l", "t"}`` for active slots only (so
-no ``VecMonitor`` is needed, and padded slots do not pollute ``ep_rew_mean``), and
-``info["active"]`` (whether the slot acted in this step) for every slot.
-
-Episode boundaries: a copy resets when its ``agents`` list is empty; every slot of that copy
-then reports ``done = True`` (inactive ones without ``terminal_observation``, so nothing is
-bootstrapped for them). A slot whose agent leaves mid-episode reports ``done`` once and is
-padding until its copy resets.
+The loop over ``num_copies`` ParallelEnvs with the slots, seeding, bootstrapping and masking of
+`training.vec_env.SupplyVecEnv`, so that `training.vec_env.MaskedRolloutBuffer` and
+`training.vec_env.MaskedVecNormalize` serve both. Slot ``c * A + a`` is agent
+``possible_agents[a]`` of copy ``c``. Unlike SuperSuit's vec env it has ``seed`` (copy ``c`` gets
+``s + c``), marks ``TimeLimit.truncated`` so SB3 bootstraps at the time limit, and pads agents
+that are not live or not present (zero observation and reward, excluded from learning). A copy
+resets when its ``agents`` list is empty, and every slot of it then reports ``done``.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
@@ -46,9 +18,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from .vec_env import MaskedVecEnv, slot_seeds
-
-__all__ = ["ParallelEnvVecEnv"]
+from .vec_env import MaskedVecEnv
 
 
 class ParallelEnvVecEnv(MaskedVecEnv):
@@ -58,12 +28,8 @@ class ParallelEnvVecEnv(MaskedVecEnv):
         have the same ``possible_agents``, and every agent the same observation and action
         space (a requirement of parameter sharing); a mismatch raises ``ValueError``.
 
-    Attributes beyond the SB3 ``VecEnv`` API:
-
-    * ``active`` -- ``(num_envs,)`` bool, slots whose *current* observation is a live agent.
-    * ``transition_active`` -- ``(num_envs,)`` bool, slots that acted in the last ``step``
-      (the mask of the transition SB3 stores in its rollout buffer after that step).
-    * ``envs``, ``agent_ids`` (``possible_agents``), ``agents_per_env``.
+    Attributes beyond the SB3 ``VecEnv`` API: the masks of `MaskedVecEnv`, ``envs``,
+    ``agent_ids`` (``possible_agents``), ``agents_per_env``.
     """
 
     def __init__(self, env_fns: Sequence[Callable[[], Any]]):
@@ -95,12 +61,6 @@ class ParallelEnvVecEnv(MaskedVecEnv):
         super().__init__(num_envs, obs_space, act_space)
 
         self._obs = np.zeros((num_envs, *obs_space.shape), dtype=obs_space.dtype)
-        self.active = np.zeros(num_envs, dtype=bool)
-        self.transition_active = np.zeros(num_envs, dtype=bool)
-        self._episode_return = np.zeros(num_envs, dtype=np.float64)
-        self._episode_length = np.zeros(num_envs, dtype=np.int64)
-        self._t0 = time.time()
-        self._actions: np.ndarray | None = None
 
     # -- helpers ---------------------------------------------------------------------------
     def _copy_slots(self, c: int) -> slice:
@@ -136,11 +96,6 @@ class ParallelEnvVecEnv(MaskedVecEnv):
         return infos
 
     # -- SB3 VecEnv API --------------------------------------------------------------------
-    def seed(self, seed: int | None = None) -> Sequence[int | None]:
-        """Seed copy ``c`` with ``seed + c`` at the next ``reset()`` (returned per slot)."""
-        self._seeds = slot_seeds(seed, self.num_envs, self.agents_per_env)
-        return self._seeds
-
     def reset(self) -> np.ndarray:
         for c in range(len(self.envs)):
             first = c * self.agents_per_env
@@ -150,15 +105,9 @@ class ParallelEnvVecEnv(MaskedVecEnv):
         self.transition_active[:] = False
         return self._obs.copy()
 
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
-
     def step_wait(self) -> VecEnvStepReturn:
-        if self._actions is None:
-            raise RuntimeError("step_wait() called without a pending step_async(actions)")
         shape = self.action_space.shape or ()  # a Box: never None
-        actions = self._actions.reshape(self.num_envs, *shape).astype(self.action_space.dtype)
-        self._actions = None
+        actions = self._take_actions().reshape(self.num_envs, *shape).astype(self.action_space.dtype)
         rewards = np.zeros(self.num_envs, dtype=np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
@@ -183,11 +132,7 @@ class ParallelEnvVecEnv(MaskedVecEnv):
                     dones[slot] = True
                     info["TimeLimit.truncated"] = trunc and not term
                     info["terminal_observation"] = np.asarray(observations[agent], dtype=self.observation_space.dtype)
-                    info["episode"] = {
-                        "r": float(self._episode_return[slot]),
-                        "l": int(self._episode_length[slot]),
-                        "t": round(time.time() - self._t0, 6),
-                    }
+                    info["episode"] = self._episode(slot)
                 infos[slot] = info
 
             if not env.agents:  # episode over for the whole copy: auto-reset (unseeded)
@@ -218,9 +163,6 @@ class ParallelEnvVecEnv(MaskedVecEnv):
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
         """Call a method once per slot on the copy that owns it."""
         return [getattr(env, method_name)(*method_args, **method_kwargs) for env in self._copies(indices)]
-
-    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [env.render() for env in self.envs]

@@ -1,37 +1,14 @@
 """supply_env as a stable-baselines3 VecEnv with parameter sharing, and the masking of padding.
 
-`SupplyVecEnv` is the one SB3 adapter of supply_env (`make_supply_vec_env` builds it for every
-`training.envs.make_parallel_env` configuration of a supply_env scenario): one
-`SupplyCoverageVectorEnv` holds all copies, and every robot slot of every copy is one SB3
-sub-environment (slot ``c * N + i`` is robot ``i`` of copy ``c``), so one SB3 policy is shared
-by all robots. ``seed(s)`` seeds copy ``c`` with ``s + c`` at the next ``reset()``; later
-(automatic) resets are unseeded and continue each copy's own stream. A truncated slot gets
-``info["TimeLimit.truncated"]`` and ``info["terminal_observation"]`` (the vector env's
-``final_obs``), so SB3 bootstraps ``gamma * V(terminal_observation)``; SB3's
-``info["episode"] = {"r", "l", "t"}`` is written for present slots only (no ``VecMonitor``),
-and ``info["active"]`` for every slot.
-
-Absent robots (the slots of the fixed roster that are not in this episode's team; paper
-scenario 1 draws N in [5, 15]) are padding: zero observation, zero reward, their actions are
-ignored, and they are *excluded from learning*: ``active`` / ``transition_active`` mark them,
-`MaskedRolloutBuffer` drops them from every minibatch (SB3's own buffer would train the policy
-and the value function on the padding) and `MaskedVecNormalize` keeps them out of the running
-observation / return statistics. When a copy's episode ends the vector env has already reset
-it (same-step autoreset): all its slots report ``done``; the present ones carry the final
-observation.
-
-``roster="variable"`` (the ParallelEnv's agents are the episode's robots only) is the same
-data: its present robots are the fixed roster's first N slots with the same observation but
-the presence flag, and the loop over ParallelEnvs padded the other slots exactly as absent
-robots are padded here. So with that roster the adapter drops the presence entry and gives
-what the ParallelEnv gives (``tests/test_sb3_vec_env.py``).
-
-``cost_transform="log"`` is `training.envs.LogCostReward` over the batch; the shaped rewards and
-the centroid feature of `training.shaping` (rewards "neighbourhood" and "difference",
-``cost_transform="log_delta"``, ``obs_features="centroid"``) are `training.shaping.
-BatchedShaping` over the batch. Other PettingZoo envs (MPE2) have their own adapter,
-`training.pettingzoo_vec_env.ParallelEnvVecEnv`, which pads and masks the same way;
-`training.sb3_backend.vec_env_kind` picks one by the env kind.
+`SupplyVecEnv` (built by `make_supply_vec_env`) holds all copies in one
+`SupplyCoverageVectorEnv`; slot ``c * N + i`` is robot ``i`` of copy ``c``, one SB3
+sub-environment each. Absent robots of the fixed roster are padding, excluded from learning by
+`MaskedRolloutBuffer` and from the statistics by `MaskedVecNormalize`; truncated slots carry
+``TimeLimit.truncated`` and ``terminal_observation`` so SB3 bootstraps. With
+``roster="variable"`` the presence flag is dropped, giving what that ParallelEnv gives
+(``tests/test_sb3_vec_env.py``). Rewards "neighbourhood"/"difference", ``cost_transform``
+"log_delta" and ``obs_features`` "centroid" are a `training.shaping.BatchedShaping`.
+docs/training.md and docs/vector_env.md describe the contract.
 """
 
 from __future__ import annotations
@@ -50,20 +27,9 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 from supply_env.envs.parallel import ROSTERS
 from supply_env.envs.vector import SupplyCoverageVectorEnv, vector_env
 
-from .config import OBS_FEATURES, TRAINING_REWARDS, ConfigError, is_supply_scenario
-from .envs import VECTOR_KWARGS
+from .config import OBS_FEATURES, ConfigError, is_supply_scenario
+from .envs import VECTOR_KWARGS, check_raw_cost, shaped_reward
 from .shaping import BatchedShaping, shaping_vector_env
-
-__all__ = [
-    "MaskedRolloutBuffer",
-    "MaskedVecEnv",
-    "MaskedVecNormalize",
-    "SupplyVecEnv",
-    "active_masks",
-    "attach_active_mask",
-    "make_supply_vec_env",
-    "slot_seeds",
-]
 
 ADAPTER_TRANSFORMS = ("none", "log")
 """The values of `training.config.COST_TRANSFORMS` that `SupplyVecEnv` applies to the env's own
@@ -89,6 +55,42 @@ class MaskedVecEnv(VecEnv):
 
     active: np.ndarray
     transition_active: np.ndarray
+    agents_per_env: int
+
+    def __init__(self, num_envs: int, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        super().__init__(num_envs, observation_space, action_space)
+        self.active = np.zeros(num_envs, dtype=bool)
+        self.transition_active = np.zeros(num_envs, dtype=bool)
+        self._episode_return = np.zeros(num_envs, dtype=np.float64)
+        self._episode_length = np.zeros(num_envs, dtype=np.int64)
+        self._t0 = time.time()
+        self._actions: np.ndarray | None = None
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed copy ``c`` with ``seed + c`` at the next ``reset()`` (returned per slot)."""
+        self._seeds = slot_seeds(seed, self.num_envs, self.agents_per_env)
+        return self._seeds
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def _take_actions(self) -> np.ndarray:
+        """The actions of the pending ``step_async``."""
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without a pending step_async(actions)")
+        actions, self._actions = self._actions, None
+        return actions
+
+    def _episode(self, slot: int) -> dict[str, Any]:
+        """SB3's ``info["episode"]`` of the episode slot ``slot`` has just ended."""
+        return {
+            "r": float(self._episode_return[slot]),
+            "l": int(self._episode_length[slot]),
+            "t": round(time.time() - self._t0, 6),
+        }
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
 
 
 def make_supply_vec_env(
@@ -119,14 +121,8 @@ def make_supply_vec_env(
     other = sorted(k for k in kwargs if k not in VECTOR_KWARGS)
     if other:
         raise ConfigError(f"TrainConfig.env_kwargs: training does not take {other} (they render or are unknown)")
-    if cost_transform == "log" and kwargs.get("reward_transform", "none") != "none":
-        raise ConfigError(
-            "TrainConfig.cost_transform='log' needs the env's raw cost, got env_kwargs "
-            f"reward_transform={kwargs['reward_transform']!r}"
-        )
-    shaped_cost = None
-    if reward in TRAINING_REWARDS or cost_transform == "log_delta":  # as make_parallel_env
-        shaped_cost, reward = reward, "team"
+    check_raw_cost(cost_transform, kwargs)
+    shaped_cost, reward = shaped_reward(reward, cost_transform)
     centroid = obs_features == "centroid"
     env_args: dict[str, Any] = dict(scenario=scenario, max_cycles=max_cycles, reward=reward, **kwargs)
     if shaped_cost is None and not centroid:
@@ -156,8 +152,7 @@ class SupplyVecEnv(MaskedVecEnv):
     :param roster: ``"fixed"`` (observations end with the presence flag) or ``"variable"``
         (the flag dropped: the observation layout of ``roster="variable"``'s ParallelEnv).
 
-    Attributes beyond the SB3 ``VecEnv`` API: ``active`` (slots whose current observation is
-    a present robot), ``transition_active`` (slots that acted in the last step), ``venv``,
+    Attributes beyond the SB3 ``VecEnv`` API: the masks of `MaskedVecEnv`, ``venv``,
     ``agent_ids``, ``agents_per_env``, ``num_copies``.
     """
 
@@ -193,22 +188,11 @@ class SupplyVecEnv(MaskedVecEnv):
         self._features = venv.observation_layout.features_size if roster == "variable" else space.shape[0]
         space = spaces.Box(space.low[: self._features], space.high[: self._features], dtype=space.dtype)
         obs_space = space if shaping is None else shaping.observation_space(space)
-        VecEnv.__init__(self, num_envs, obs_space, venv.single_action_space)
-        self.active = np.zeros(num_envs, dtype=bool)
-        self.transition_active = np.zeros(num_envs, dtype=bool)
-        self._episode_return = np.zeros(num_envs, dtype=np.float64)
-        self._episode_length = np.zeros(num_envs, dtype=np.int64)
-        self._t0 = time.time()
-        self._actions: np.ndarray | None = None
+        super().__init__(num_envs, obs_space, venv.single_action_space)
 
     def _roster(self, obs: np.ndarray) -> np.ndarray:
         """``obs`` (E, N, D) in this roster's layout."""
         return obs if self.roster == "fixed" else obs[..., : self._features]
-
-    def seed(self, seed: int | None = None) -> Sequence[int | None]:
-        """Seed copy ``c`` with ``seed + c`` at the next ``reset()`` (returned per slot)."""
-        self._seeds = slot_seeds(seed, self.num_envs, self.agents_per_env)
-        return self._seeds
 
     def reset(self) -> np.ndarray:
         seeds = [self._seeds[c * self.agents_per_env] for c in range(self.num_copies)]
@@ -225,14 +209,8 @@ class SupplyVecEnv(MaskedVecEnv):
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return obs.reshape(self.num_envs, -1)
 
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
-
     def step_wait(self) -> VecEnvStepReturn:
-        if self._actions is None:
-            raise RuntimeError("step_wait() called without a pending step_async(actions)")
-        actions = self._actions.reshape(self.num_copies, self.agents_per_env, 2).astype(np.float64)
-        self._actions = None
+        actions = self._take_actions().reshape(self.num_copies, self.agents_per_env, 2).astype(np.float64)
         self.transition_active = self.active.copy()
         obs, rewards, terms, truncs, info = self.venv.step(actions)
         if self.cost_transform == "log":  # LogCostReward; absent slots keep their reward 0
@@ -262,15 +240,10 @@ class SupplyVecEnv(MaskedVecEnv):
             assert final_obs is not None  # the vector env gives it whenever a copy ended
             final_obs = final_obs.reshape(self.num_envs, -1)
             terminated = terms.reshape(-1)
-            now = round(time.time() - self._t0, 6)
             for slot in np.flatnonzero(dones & acted):
                 infos[slot]["TimeLimit.truncated"] = not bool(terminated[slot])
                 infos[slot]["terminal_observation"] = final_obs[slot].copy()
-                infos[slot]["episode"] = {
-                    "r": float(self._episode_return[slot]),
-                    "l": int(self._episode_length[slot]),
-                    "t": now,
-                }
+                infos[slot]["episode"] = self._episode(int(slot))
             self._episode_return[dones] = 0.0
             self._episode_length[dones] = 0
         self.active = info["present"].reshape(-1).copy()
@@ -289,9 +262,6 @@ class SupplyVecEnv(MaskedVecEnv):
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
         """Call a method of the vector env, once per slot."""
         return [getattr(self.venv, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None] * self.num_copies
