@@ -27,7 +27,7 @@ swapped):
 - ``now``: as ``xg25``, except that a fan triangle that needs ``n >= 2`` sub-triangles per
   side may take the degree-29 wide rule (159 points) instead, each of its sub-triangles
   spanning ``--wide-factor`` times the nats, where that is fewer points
-  (`_kernels.subdivisions`, what `evaluate` does).
+  (`loops.subdivisions`, what `evaluate` does).
 
 Reference: the collapsed order-8 rule at ``tau = 1`` sized by ``max(G, S)``, edges with 4 x 16
 Gauss-Legendre points per sub-segment (a different rule from every scheme measured).
@@ -43,7 +43,7 @@ import numpy as np
 from tqdm import tqdm
 
 from supply_env.maths import density, presplit, quadrature
-from supply_env.maths._compiled import kernels as _kernels
+from supply_env.maths._compiled import loops
 from supply_env.maths.geometry import voronoi_tolerances
 from supply_env.problem import scenarios
 
@@ -117,63 +117,37 @@ def integrate(scenario, positions, tau: float, scheme, edge_rule) -> list[dict]:
             precision, mu, scenario.total_demand[j], sites, scenario.kernel_weights[j, idx]
         )
         reach = np.hypot(*(sites - mu).T)
-        vertices, tags, counts, degenerate, _, corners, owner, bound, longest = _kernels.partition_setup(
-            region, sites, idx, local, *voronoi_tolerances(scenario.diameter), kernels, reach, precision_norm, relevance
-        )
+        part = loops.PartitionDensity(base, kernels, sites, reach, precision_norm, two_a)
+        tolerances = np.array(voronoi_tolerances(scenario.diameter))
+        cells, triangles = loops.partition_setup(region, sites, idx, local, tolerances, part, relevance)
+        corners, owner, bound, longest = triangles
         if np.any(bound * longest > presplit.PRESPLIT_NATS):
-            corners, owner, bound, longest = presplit.prune(
-                corners, owner, bound, longest, n, base, kernels, precision_norm, mu, sites
+            triangles = loops.Triangles(
+                *presplit.prune(corners, owner, bound, longest, n, base, kernels, precision_norm, mu, sites)
             )
         second_rule = rule if wide_rule is None else wide_rule
+        wide_span = span if wide_rule is None else quadrature.WIDE_SPAN_FACTOR * span
+        rules = loops.Quadrature(rule, second_rule, nodes, weights, span, wide_span, relevance)
         if sharp:  # the plan of evaluate; without a wide rule it never wins (same span, same points)
-            wide_span = span if wide_rule is None else quadrature.WIDE_SPAN_FACTOR * span
-            n_sub, wide = _kernels.subdivisions(
-                corners, bound, longest, kernels, relevance, span, wide_span, len(rule), len(second_rule)
-            )
+            n_sub, wide = loops.subdivisions(triangles, kernels, rules)
         else:
-            n_sub = np.maximum(1, np.ceil(bound * longest / span)).astype(np.int64)
-            wide = np.zeros(len(bound), dtype=np.bool_)
+            n_sub = np.maximum(1, np.ceil(triangles.bound * triangles.longest / span)).astype(np.int64)
+            wide = np.zeros(len(triangles.bound), dtype=np.bool_)
         still, none = np.zeros((n, 2)), np.zeros((n, n), dtype=np.bool_)
-        shift, moments, self_moments, time_moments, pair_moments, points = _kernels.area_moments(
-            corners, owner, n_sub, wide, n, rule, second_rule, base, kernels, sites, still, none, True, False
+        corners, owner = triangles.corners, triangles.owner
+        area = loops.AreaMoments(
+            *loops.area_moments(
+                corners, owner, n_sub, wide, n, rule, second_rule, base, kernels, sites, still, none, True, False
+            )
         )
-        edges = _kernels.edge_moments(
-            vertices,
-            counts,
-            tags,
-            local,
-            sites,
-            base,
-            kernels,
-            reach,
-            precision_norm,
-            relevance,
-            span,
-            shift,
-            nodes,
-            weights,
-        )
-        dead = degenerate | ~(moments[:, 0] > 0)
-        e_cell, e_nb, e_dist, e_mom = edges
+        shift, moments, points = area.shift, area.moments, area.num_points
+        edges = loops.edge_moments(cells, part, rules, shift)
+        dead = cells.degenerate | ~(moments[:, 0] > 0)
+        e_cell = edges.cell
 
         def assemble(upto):  # the derivatives from the area moments and the first `upto` edges
-            return _kernels.assemble(
-                moments,
-                self_moments,
-                time_moments,
-                pair_moments,
-                shift,
-                sites,
-                two_a,
-                e_cell[:upto],
-                e_nb[:upto],
-                e_dist[:upto],
-                e_mom[:upto],
-                still,
-                dead,
-                False,
-                False,
-            )[:2]
+            first = loops.EdgeMoments(*(field[:upto] for field in edges))
+            return loops.assemble(area, first, part, still, dead, False, False)[:2]
 
         dm_in, dc_in = assemble(0)
         dm, dc = assemble(len(e_cell))

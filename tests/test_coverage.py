@@ -336,18 +336,18 @@ def test_hardware_arena_finite_and_huge_masses_are_real():
 
 
 def test_compiled_exp_matches_numpy():
-    """The kernel loop's vectorisable exp (supply_env.maths._compiled.kernels): ~3e-14 relative where the terms
+    """The kernel loop's vectorisable exp (supply_env.maths._compiled.loops): ~3e-14 relative where the terms
     of a log-sum-exp matter (within 10 nats of the largest), far below the quadrature's error;
     looser but still < 1e-10 down to -80, below which it floors (terms < 2e-35 of the largest)."""
-    from supply_env.maths._compiled import kernels as _kernels
+    from supply_env.maths._compiled import loops
 
     x = np.concatenate([-np.logspace(-12, 1, 2000), np.linspace(-80.0, -10.0, 2000)])
-    approx = np.array([_kernels._exp_nonpositive(v) for v in x])
+    approx = np.array([loops._exp_nonpositive(v) for v in x])
     rel = np.abs(approx - np.exp(x)) / np.exp(x)
     assert rel[np.abs(x) <= 10.0].max() < 5e-14
     assert rel.max() < 1e-10
-    assert _kernels._exp_nonpositive(0.0) == 1.0
-    assert 0.0 < _kernels._exp_nonpositive(-1e4) <= np.exp(-80.0) * (1 + 1e-10)
+    assert loops._exp_nonpositive(0.0) == 1.0
+    assert 0.0 < loops._exp_nonpositive(-1e4) <= np.exp(-80.0) * (1 + 1e-10)
 
 
 def test_pairwise_needs_derivatives():

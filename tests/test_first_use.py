@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from supply_env.maths._compiled import cache as kernel_cache
+from supply_env.maths._compiled import cache as compiled_cache
 from supply_env.maths.coverage import evaluate
 from supply_env.maths.warmup import main as warmup
 from supply_env.problem import scenarios
@@ -13,29 +13,29 @@ from supply_env.problem import scenarios
 def test_cache_location_holds_the_compiled_kernels_after_an_evaluation():
     sc = scenarios.paper(1, seed=0)
     evaluate(sc, sc.positions)
-    location = kernel_cache.cache_location()
-    assert location is not None and any(location.glob("driver.evaluate_items_serially-*.nbi"))
-    assert not kernel_cache.is_cold()
+    location = compiled_cache.cache_location()
+    assert location is not None and any(location.glob("driver.integrate_items_serially-*.nbi"))
+    assert not compiled_cache.is_cold()
 
 
 def test_a_cold_cache_prints_one_line_once(monkeypatch, capsys, tmp_path):
-    monkeypatch.setattr(kernel_cache, "_index_files", lambda parallel=False: [Path(tmp_path) / "missing.nbi"])
-    kernel_cache.notice_if_cold.cache_clear()
+    monkeypatch.setattr(compiled_cache, "_index_files", lambda parallel=False: [Path(tmp_path) / "missing.nbi"])
+    compiled_cache.notice_if_cold.cache_clear()
     try:
-        assert kernel_cache.is_cold()
-        kernel_cache.notice_if_cold()
-        kernel_cache.notice_if_cold()
+        assert compiled_cache.is_cold()
+        compiled_cache.notice_if_cold()
+        compiled_cache.notice_if_cold()
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "compiling the numba kernels" in err and str(tmp_path) in err
     finally:
-        kernel_cache.notice_if_cold.cache_clear()
+        compiled_cache.notice_if_cold.cache_clear()
 
 
 def test_warmup_command_reports_the_cache(capsys):
     assert warmup([]) == 0
     out = capsys.readouterr().out
-    assert "numba kernels" in out and str(kernel_cache.cache_location()) in out
-    assert not kernel_cache.is_cold() and not kernel_cache.is_cold(parallel=True)  # both drivers compiled
+    assert "numba kernels" in out and str(compiled_cache.cache_location()) in out
+    assert not compiled_cache.is_cold() and not compiled_cache.is_cold(parallel=True)  # both drivers compiled
 
 
 def _fake_dispatcher(index: Path):
@@ -46,20 +46,20 @@ def _fake_dispatcher(index: Path):
 
 
 def test_a_cached_caller_older_than_the_kernels_is_dropped(tmp_path):
-    """numba keys a cached function by its own file, so the index of a _batch_kernels driver is
-    removed when _kernels.py is newer (it holds compiled copies of the kernels), kept otherwise."""
+    """numba keys a cached function by its own file, so the index of a driver dispatcher is
+    removed when loops.py is newer (it holds compiled copies of the kernels), kept otherwise."""
     import os
 
-    index, source = tmp_path / "caller.nbi", tmp_path / "kernels.py"
+    index, source = tmp_path / "caller.nbi", tmp_path / "loops.py"
     index.write_text("index")
     source.write_text("source")
     os.utime(index, (1_000_000, 1_000_000))
     os.utime(source, (2_000_000, 2_000_000))
-    assert kernel_cache.drop_if_older_than(_fake_dispatcher(index), source)
+    assert compiled_cache.drop_if_older_than(_fake_dispatcher(index), source)
     assert not index.exists()
-    assert not kernel_cache.drop_if_older_than(_fake_dispatcher(index), source)  # nothing left to drop
+    assert not compiled_cache.drop_if_older_than(_fake_dispatcher(index), source)  # nothing left to drop
     index.write_text("index")  # written after the source: current
     os.utime(index, (3_000_000, 3_000_000))
-    assert not kernel_cache.drop_if_older_than(_fake_dispatcher(index), source)
+    assert not compiled_cache.drop_if_older_than(_fake_dispatcher(index), source)
     assert index.exists()
-    assert not kernel_cache.drop_if_older_than(object(), source)  # another numba's layout: no-op
+    assert not compiled_cache.drop_if_older_than(object(), source)  # another numba's layout: no-op

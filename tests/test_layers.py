@@ -74,8 +74,8 @@ def test_no_module_uses_another_packages_private_names():
 
 def test_the_check_sees_a_private_import():
     assert not allowed("supply_env.envs.vector", False, "supply_env.problem.scenario._INSIDE_RTOL")
-    assert allowed("supply_env.maths.coverage", False, "supply_env.maths._compiled.kernels")
-    assert not allowed("supply_env.envs.vector", False, "supply_env.maths._compiled.kernels")
+    assert allowed("supply_env.maths.coverage", False, "supply_env.maths._compiled.loops")
+    assert not allowed("supply_env.envs.vector", False, "supply_env.maths._compiled.loops")
 
 
 def test_old_public_module_paths_are_the_moved_modules():

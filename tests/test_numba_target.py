@@ -16,10 +16,10 @@ import pytest
 PROBE = """
 import json, sys
 {before}
-import supply_env.maths._compiled.kernels
+import supply_env.maths._compiled.loops
 from numba.core import config
 from supply_env.maths._compiled import target as _numba_target
-print(json.dumps({{"enabled": _numba_target.wide_vectors_enabled(), "features": config.CPU_FEATURES}}))
+print(json.dumps({{"enabled": _numba_target.prefers_512_bit_vectors(), "features": config.CPU_FEATURES}}))
 """
 
 HAS_AVX512 = bool(llvm.get_host_cpu_features().get("avx512f", False))

@@ -16,7 +16,7 @@ from supply_env.control.controllers import QPController
 from supply_env.control.simulation import simulate
 from supply_env.envs.parallel import ENV_TAU
 from supply_env.maths import quadrature
-from supply_env.maths._compiled import kernels as _kernels
+from supply_env.maths._compiled import loops
 from supply_env.problem import scenarios
 
 
@@ -59,8 +59,10 @@ def test_subdivisions_take_the_plan_with_fewer_points():
     longest = np.full(len(x), np.sqrt(2.0))
     span = 10.0
     bound = x * span / longest
-    kernels = np.zeros((3, 1))
-    n_sub, wide = _kernels.subdivisions(corners, bound, longest, kernels, 40.0, span, 1.25 * span, 120, 159)
+    triangles = loops.Triangles(corners, np.zeros(len(x), np.int64), bound, longest)
+    edge = np.zeros(0)
+    rules = loops.Quadrature(quadrature.area_rule(), quadrature.wide_rule(), edge, edge, span, 1.25 * span, 40.0)
+    n_sub, wide = loops.subdivisions(triangles, np.zeros((3, 1)), rules)
     # x = 1.1: one wide (159) < 4 x 120; x = 1.5: 4 x 159 > 4 x 120; x = 2.5: 4 x 159 < 9 x 120 ...
     np.testing.assert_array_equal(n_sub, [1, 1, 2, 2, 3, 7])
     np.testing.assert_array_equal(wide, [False, True, False, True, True, True])

@@ -1,15 +1,15 @@
 """Numpy and compiled twins agree: each formula that exists twice is pinned here.
 
 `supply_env.maths.coverage` uses numpy versions of three pieces of maths to prune and split large
-arenas, and the compiled loops of `supply_env.maths._compiled.kernels` use their own copies at every
+arenas, and the compiled loops of `supply_env.maths._compiled.loops` use their own copies at every
 quadrature point:
 
-* the log-density of eqs. (6)-(8), `density.log_density` vs `_kernels._kernel_block`
+* the log-density of eqs. (6)-(8), `density.log_density` vs `loops._kernel_block`
   (which also gives the responsibilities ``r_l``);
 * the local bound on ``|grad log phi|``, `density.local_gradient_bound` vs
-  `_kernels._piece_bound`;
+  `loops._piece_bound`;
 * the layout of a triangle's ``n^2`` sub-triangles, `quadrature.subtriangles` (with the rule of
-  `quadrature.triangle_rule`) vs the loop inside `_kernels.area_moments`.
+  `quadrature.triangle_rule`) vs the loop inside `loops.area_moments`.
 
 Each pair is compared on seeded random inputs (densities from smooth to sharp, regions of 2 to
 8 m); the tolerances come from the arithmetic (see each test), so a changed formula or layout
@@ -23,7 +23,7 @@ import pytest
 from scipy.special import softmax
 
 from supply_env.maths import density, quadrature
-from supply_env.maths._compiled import kernels as _kernels
+from supply_env.maths._compiled import loops
 
 EPS = np.finfo(np.float64).eps
 DRAWS = 60
@@ -65,7 +65,7 @@ def test_log_density_and_responsibilities_agree_with_the_kernel_block(half_width
         points = rng.uniform(-half_width, half_width, (257, 2))
         n_k, n_p = kernels.shape[1], len(points)
         resp, total, log_bound = np.empty((n_k, n_p)), np.empty(n_p), np.empty(n_p)
-        _kernels._kernel_block(points[:, 0].copy(), points[:, 1].copy(), kernels, base, resp, total, log_bound)
+        loops._kernel_block(points[:, 0].copy(), points[:, 1].copy(), kernels, base, resp, total, log_bound)
         compiled = log_bound - np.log(total)
         tolerance = 1e-13 + 16 * EPS * _scale(points, base, kernels)
         np.testing.assert_array_less(np.abs(compiled - density.log_density(points, base, kernels)), tolerance)
@@ -89,9 +89,9 @@ def test_local_gradient_bound_agrees_with_the_compiled_piece_bound(half_width):
             corners = rng.uniform(-half_width, half_width, (40, k, 2))
             numpy_bound = density.local_gradient_bound(corners, kernels, norm, mu, sites)
             reach = np.hypot(*(sites - mu).T)
+            part = loops.PartitionDensity(np.zeros(3), kernels, sites, reach, norm, 2.0 * precision)
             compiled = [
-                _kernels._piece_bound(c[:, 0].copy(), c[:, 1].copy(), kernels, reach, norm, density.RELEVANCE_NATS)
-                for c in corners
+                loops._piece_bound(c[:, 0].copy(), c[:, 1].copy(), part, density.RELEVANCE_NATS) for c in corners
             ]
             np.testing.assert_allclose(compiled, numpy_bound, rtol=1e-14, atol=0)
             # and the bound is one: |grad log phi| = |2 A (mu - sum_l r_l p_l)| at the corners
@@ -119,7 +119,7 @@ def _numpy_moments(triangle, n, rule, base, kernels, shift):
 
 
 def test_area_moments_lay_out_the_same_sub_triangles_as_quadrature():
-    """`_kernels.area_moments` places its sub-triangles in the loop; the numpy layout
+    """`loops.area_moments` places its sub-triangles in the loop; the numpy layout
     (`quadrature.subtriangles`) is what the pruning of large arenas splits with. The same points
     and weights give moments that agree to summation rounding and the compiled exp (1e-11
     relative here). The triangles are sized as `coverage` sizes them at the environment's
@@ -146,7 +146,7 @@ def test_area_moments_lay_out_the_same_sub_triangles_as_quadrature():
         n = int(min(np.ceil(bound[0] * longest / 16.0), 40))
         n_k = kernels.shape[1]
         wide = draw % 4 >= 2  # every other pair of draws goes through the wide rule's branch
-        shift, moments, *_, num_points = _kernels.area_moments(
+        shift, moments, *_, num_points = loops.area_moments(
             triangle[None],
             np.zeros(1, np.int64),
             np.array([n], np.int64),

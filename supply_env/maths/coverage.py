@@ -28,37 +28,32 @@ with ``dphi/dp_l = -2 phi r_l (q - p_l)^T A``. All the area integrals reduce to 
 The time derivatives need only ``sum_l (d/dp_l) v_l``, so the velocities are folded into the
 integrand: with ``s(q) = sum_{l != i} r_l (q - p_l)^T 2A v_l``, the interior part of dm/dt is
 ``-int_V phi s`` and of dc/dt ``-(1/m) int_V (q - c) phi s`` -- one pass, no (N, N) moments.
-The loops themselves are compiled (`supply_env.maths._compiled.kernels`).
+The loops themselves are compiled (`supply_env.maths._compiled.loops`).
 
 Numerics (docs/maths.md §11): each cell's integrand is scaled by ``exp(-max log phi)`` over its
 quadrature points, so no intermediate overflows or underflows. The scale is returned as
 ``log_mass``, with the mass derivatives relative to the mass (``dlog_mass_*``) and the cost
-derivatives per unit mass (``dcost_*_over_mass``): these are finite on any arena. The
-plain-unit fields carry the scale (masses span ~1e-19 ... 1e7 on the paper's scenarios,
-beyond 1e308 on arenas from ~7 m with sigma 0.12; see `Coverage`). On large arenas an item's
-fan triangles are first split and pruned in numpy (`supply_env.maths.presplit`), so the work near
-each cell's density peak grows like the log of log phi's range.
+derivatives per unit mass (``dcost_*_over_mass``): these are finite on any arena, where the
+plain-unit fields may not be (see `Coverage`). On large arenas an item's fan triangles are
+first split and pruned in numpy (`supply_env.maths.presplit`).
 
-Threads: `evaluate_batch` uses ``num_threads`` (an argument) or numba's default, which is the
-``NUMBA_NUM_THREADS`` environment variable or the number of cores. A process that also runs
-torch should call `supply_env.maths.threads.use_torch_friendly_threading` first. `evaluate`
-never starts numba's threads.
+Threads: `evaluate_batch` uses ``num_threads`` or numba's default (`supply_env.maths.threads`);
+`evaluate` never starts numba's threads.
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
 
 from supply_env.maths import density, presplit, quadrature
-from supply_env.maths._compiled import cache as kernel_cache
-from supply_env.maths._compiled import driver as _batch_kernels
-from supply_env.maths._compiled import kernels as _kernels
+from supply_env.maths._compiled import cache as compiled_cache
+from supply_env.maths._compiled import driver, loops
 from supply_env.maths.geometry import voronoi_tolerances
 from supply_env.maths.threads import MAX_THREADS
 from supply_env.problem.scenario import INSIDE_RTOL, Scenario
@@ -78,7 +73,7 @@ __all__ = [
 #: Time-derivative modes (docs/maths.md §5.2): "paper" (domain held fixed, all robots of the partition),
 #: "full" (adds the moving shared edges), "none" (zero).
 TIME_MODES = ("paper", "full", "none")
-_TIME_CODES = {"none": 0, "paper": 1, "full": 2}  # as `_kernels.Request.time_mode` takes them
+_TIME_CODES = {"none": 0, "paper": 1, "full": 2}  # as `loops.Request.time_mode` takes them
 
 #: Cells with ``|log_mass| > LOG_SAFE_RANGE`` (mass beyond 1e+-260) get their plain-unit fields
 #: (mass, cost and their derivatives) from the log fields; the margin to float64's 1e+-308
@@ -86,8 +81,36 @@ _TIME_CODES = {"none": 0, "paper": 1, "full": 2}  # as `_kernels.Request.time_mo
 LOG_SAFE_RANGE = 600.0
 
 
-@dataclass(frozen=True, eq=False)
-class Coverage:
+@dataclass(frozen=True, eq=False, kw_only=True)
+class _Fields:
+    """The fields `Coverage` and `BatchCoverage` share (documented in `Coverage`)."""
+
+    member: np.ndarray
+    mass: np.ndarray
+    centroid: np.ndarray
+    cost: np.ndarray
+    neighbours: np.ndarray
+    degenerate: np.ndarray
+    num_points: np.ndarray
+    time_mode: str = "paper"
+    log_mass: np.ndarray | None = None
+    log_cost: np.ndarray | None = None
+    dmass_dp: np.ndarray | None = None
+    dcentroid_dp: np.ndarray | None = None
+    dcost_dp: np.ndarray | None = None
+    dmass_dt: np.ndarray | None = None
+    dcentroid_dt: np.ndarray | None = None
+    dcost_dt: np.ndarray | None = None
+    dmass_dp_all: np.ndarray | None = None
+    dcentroid_dp_all: np.ndarray | None = None
+    dlog_mass_dp: np.ndarray | None = None
+    dlog_mass_dt: np.ndarray | None = None
+    dcost_dp_over_mass: np.ndarray | None = None
+    dcost_dt_over_mass: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Coverage(_Fields):
     """Everything `evaluate` computes, as float64 arrays indexed ``[j, i]`` (partition, robot).
 
     Non-members (``member[j, i]`` False) have zero mass, cost and derivatives, and their
@@ -136,34 +159,12 @@ class Coverage:
     quantity, i.e. +-inf past 1.8e308 and 0 or subnormal below 2.2e-308, and exactly 0 where
     the per-mass value is 0 (never NaN). ``total_cost`` is their sum (inf if any is). The log
     and per-mass fields are authoritative there. Every other cell (every cell of the paper's
-    2 m square) gets the plain-unit arithmetic of the kernels.
+    2 m square) gets the plain-unit arithmetic of the compiled loops.
     """
 
-    member: np.ndarray
-    mass: np.ndarray
-    centroid: np.ndarray
-    cost: np.ndarray
     total_cost: float
-    neighbours: np.ndarray
-    degenerate: np.ndarray
     cells: tuple
-    num_points: np.ndarray
-    dmass_dp: np.ndarray | None = None
-    dcentroid_dp: np.ndarray | None = None
-    dcost_dp: np.ndarray | None = None
-    dmass_dt: np.ndarray | None = None
-    dcentroid_dt: np.ndarray | None = None
-    dcost_dt: np.ndarray | None = None
-    dmass_dp_all: np.ndarray | None = None
-    dcentroid_dp_all: np.ndarray | None = None
-    time_mode: str = field(default="paper")
-    log_mass: np.ndarray | None = None
-    log_cost: np.ndarray | None = None
     log_total_cost: float = -np.inf
-    dlog_mass_dp: np.ndarray | None = None
-    dlog_mass_dt: np.ndarray | None = None
-    dcost_dp_over_mass: np.ndarray | None = None
-    dcost_dt_over_mass: np.ndarray | None = None
 
 
 class ScenarioBatch:
@@ -295,8 +296,8 @@ class ScenarioBatch:
             self.log_weights[e, j, idx] = np.log(weights[j, idx])
 
 
-@dataclass(frozen=True, eq=False)
-class BatchCoverage:
+@dataclass(frozen=True, eq=False, kw_only=True)
+class BatchCoverage(_Fields):
     """What `evaluate_batch` computes, as float64 arrays indexed ``[e, j, i]``.
 
     The fields mean what `Coverage`'s do, with a leading copy axis and padding (non-members:
@@ -306,30 +307,8 @@ class BatchCoverage:
     e's `Coverage.cells`; the pairwise derivatives come with ``pairwise=True``.
     """
 
-    member: np.ndarray
-    mass: np.ndarray
-    centroid: np.ndarray
-    cost: np.ndarray
     total_cost: np.ndarray
-    neighbours: np.ndarray
-    degenerate: np.ndarray
-    num_points: np.ndarray
-    dmass_dp: np.ndarray | None = None
-    dcentroid_dp: np.ndarray | None = None
-    dcost_dp: np.ndarray | None = None
-    dmass_dt: np.ndarray | None = None
-    dcentroid_dt: np.ndarray | None = None
-    dcost_dt: np.ndarray | None = None
-    time_mode: str = "paper"
-    log_mass: np.ndarray | None = None
-    log_cost: np.ndarray | None = None
     log_total_cost: np.ndarray | None = None
-    dmass_dp_all: np.ndarray | None = None
-    dcentroid_dp_all: np.ndarray | None = None
-    dlog_mass_dp: np.ndarray | None = None
-    dlog_mass_dt: np.ndarray | None = None
-    dcost_dp_over_mass: np.ndarray | None = None
-    dcost_dt_over_mass: np.ndarray | None = None
     cells: tuple | None = None
 
 
@@ -382,11 +361,8 @@ def evaluate(
             masses near 1e300 and beyond: the pairwise arrays exist in plain units only).
 
     Masses beyond float64 (log phi > 709 somewhere, e.g. ``sigma = 0.12`` on arenas from
-    ~7 m): nothing raises. ``log_mass``, ``log_cost``, ``log_total_cost``, ``centroid``,
-    ``dcentroid_*``, ``dlog_mass_*`` and ``dcost_*_over_mass`` are finite and authoritative;
-    the plain-unit ``mass``, ``cost``, ``total_cost``, ``dmass_*``, ``dcost_*`` hold float64's
-    nearest value of the exact quantity: +-inf past 1.8e308, 0 (or a subnormal) below
-    2.2e-308 (docs/large_arenas.md).
+    ~7 m): nothing raises; the log and per-mass fields are authoritative (see `Coverage`,
+    docs/large_arenas.md).
     """
     instance("scenario", scenario, Scenario, "a supply_env.Scenario", show_type=True)
     n_robots = scenario.num_robots
@@ -395,34 +371,40 @@ def evaluate(
     if np.any(outside):
         k = int(np.flatnonzero(outside)[0])
         raise ValueError(f"positions[{k}] = {p[k].tolist()} lies outside the region")
-    cell_p = None if cell_positions is None else planar_points("cell_positions", cell_positions, n_robots)
+    cell_p = None if cell_positions is None else planar_points("cell_positions", cell_positions, n_robots)[None]
     v = np.zeros((n_robots, 2)) if velocities is None else planar_points("velocities", velocities, n_robots)
-    one_of("time_mode", time_mode, TIME_MODES)
-    tau = optional_positive_number("tau", tau)
-    for name, flag in (("derivatives", derivatives), ("neighbours_only", neighbours_only), ("pairwise", pairwise)):
-        boolean(name, flag)
-    if pairwise and not derivatives:
-        raise ValueError("pairwise=True needs derivatives=True (the pairwise arrays are derivatives)")
-    fields = _engine(
-        _batch_of_one(scenario),
-        p[None],
-        v[None],
-        None if cell_p is None else cell_p[None],
-        derivatives=bool(derivatives),
-        time_mode=time_mode,
-        tau=quadrature.EVALUATE_TAU if tau is None else tau,
-        neighbours_only=bool(neighbours_only),
-        pairwise=bool(pairwise),
-        cells=True,
-        parallel=False,
-        num_threads=None,
-    )
+    options = _options(derivatives, time_mode, tau, neighbours_only, pairwise, cells=True)
+    fields = _engine(_batch_of_one(scenario), p[None], v[None], cell_p, options, parallel=False, num_threads=None)
     copy0: dict[str, Any] = {}  # the batch of one's copy 0
     for name, value in fields.items():
         copy0[name] = value if name == "time_mode" or value is None else value[0]
     copy0["total_cost"] = float(copy0["total_cost"])
     copy0["log_total_cost"] = float(copy0["log_total_cost"])
     return Coverage(**copy0)
+
+
+class _Options(NamedTuple):
+    """The validated options of `evaluate` and `evaluate_batch`."""
+
+    derivatives: bool
+    time_mode: str
+    tau: float
+    neighbours_only: bool
+    pairwise: bool
+    cells: bool
+
+
+def _options(derivatives, time_mode, tau, neighbours_only, pairwise, cells) -> _Options:
+    """The options checked as `evaluate` documents them (`tau` None: `quadrature.EVALUATE_TAU`)."""
+    one_of("time_mode", time_mode, TIME_MODES)
+    tau = optional_positive_number("tau", tau)
+    flags = {"derivatives": derivatives, "neighbours_only": neighbours_only, "pairwise": pairwise, "cells": cells}
+    for name, flag in flags.items():
+        boolean(name, flag)
+    if pairwise and not derivatives:
+        raise ValueError("pairwise=True needs derivatives=True (the pairwise arrays are derivatives)")
+    tau = quadrature.EVALUATE_TAU if tau is None else tau
+    return _Options(bool(derivatives), time_mode, tau, bool(neighbours_only), bool(pairwise), bool(cells))
 
 
 # The batches of one copy of the scenarios `evaluate` was called with last: a Scenario is
@@ -461,69 +443,32 @@ def evaluate_batch(
     cell_positions=None,
     cells: bool = False,
 ) -> BatchCoverage:
-    """`evaluate` of every copy of ``batch``, with the copies' partitions run in parallel.
+    """`evaluate` of every copy of a `ScenarioBatch`, the items run in parallel on numba's threads.
 
-    Args:
-        batch: the scenarios (`ScenarioBatch`).
-        positions: (E, N, 2) robot positions; rows ``i >= num_robots[e]`` are ignored.
-        velocities: (E, N, 2) previous velocities (time derivatives only), None for zero.
-        derivatives, time_mode, tau, neighbours_only, pairwise: as `evaluate`.
-        num_threads: threads of the parallel loop (default: numba's, i.e.
-            ``NUMBA_NUM_THREADS`` or the number of cores).
-        cell_positions: (E, N, 2) generators of the Voronoi cells, if not ``positions`` (as
-            `evaluate`'s).
-        cells: also return the cell polygons (``BatchCoverage.cells``).
+    ``positions``, ``velocities`` and ``cell_positions`` are (E, N, 2), rows ``i >= num_robots[e]``
+    ignored; the other arguments are `evaluate`'s, plus ``num_threads`` (default: numba's,
+    ``NUMBA_NUM_THREADS`` or the number of cores) and ``cells`` (also return the cell polygons).
 
-    Returns:
-        A `BatchCoverage`; copy e's entries ``[e, :M_e, :N_e]`` are `evaluate` of
-        ``batch.scenarios[e]`` at ``positions[e, :N_e]``, bit for bit, whatever the other copies.
-
-    Raises:
-        TypeError, ValueError: bad arguments (named); a position outside its region; as
-            `evaluate`, a density too sharp to integrate or pairwise derivatives past float64.
+    Returns a `BatchCoverage`: copy e's ``[e, :M_e, :N_e]`` is `evaluate` of ``batch.scenarios[e]``
+    at ``positions[e, :N_e]``, bit for bit, whatever the other copies. Raises as `evaluate` does.
     """
     if not isinstance(batch, ScenarioBatch):
         raise TypeError(f"batch must be a supply_env.maths.coverage.ScenarioBatch, got {type(batch).__name__}")
     p = _check_batch_points("positions", positions, batch)
     v = np.zeros_like(p) if velocities is None else _check_batch_points("velocities", velocities, batch)
     cell_p = None if cell_positions is None else _check_batch_points("cell_positions", cell_positions, batch)
-    one_of("time_mode", time_mode, TIME_MODES)
-    tau = optional_positive_number("tau", tau)  # the one rule of supply_env.utils.validation, as evaluate
-    for name, flag in (
-        ("derivatives", derivatives),
-        ("neighbours_only", neighbours_only),
-        ("pairwise", pairwise),
-        ("cells", cells),
-    ):
-        boolean(name, flag)
-    if pairwise and not derivatives:
-        raise ValueError("pairwise=True needs derivatives=True (the pairwise arrays are derivatives)")
+    options = _options(derivatives, time_mode, tau, neighbours_only, pairwise, cells)
     if num_threads is not None:
         if isinstance(num_threads, bool) or not isinstance(num_threads, (int, np.integer)):
             raise TypeError(f"num_threads must be an int or None, got {num_threads!r}")
         if not 1 <= num_threads <= MAX_THREADS:
             raise ValueError(f"num_threads must be in 1..{MAX_THREADS} (NUMBA_NUM_THREADS), got {num_threads!r}")
+        num_threads = int(num_threads)
     _check_inside(batch, p)
-    fields = _engine(
-        batch,
-        p,
-        v,
-        cell_p,
-        derivatives=bool(derivatives),
-        time_mode=time_mode,
-        tau=quadrature.EVALUATE_TAU if tau is None else tau,
-        neighbours_only=bool(neighbours_only),
-        pairwise=bool(pairwise),
-        cells=bool(cells),
-        parallel=True,
-        num_threads=None if num_threads is None else int(num_threads),
-    )
-    return BatchCoverage(**fields)
+    return BatchCoverage(**_engine(batch, p, v, cell_p, options, parallel=True, num_threads=num_threads))
 
 
-def _engine(
-    batch, p, v, cell_p, *, derivatives, time_mode, tau, neighbours_only, pairwise, cells, parallel, num_threads
-) -> dict[str, Any]:
+def _engine(batch, p, v, cell_p, options: _Options, parallel: bool, num_threads: int | None) -> dict[str, Any]:
     """The one evaluation: every (copy, partition) item integrated, then the copies' fields.
 
     ``p``, ``v``, ``cell_p`` (E, N, 2) validated (``cell_p`` None: the cells of ``p``).
@@ -531,12 +476,13 @@ def _engine(
     (`evaluate`); True runs them on numba's threads, ``num_threads`` of them if not None
     (`evaluate_batch`). Returns the fields of a `BatchCoverage` as a dict.
     """
-    kernel_cache.notice_if_cold(parallel)
+    derivatives, time_mode, tau, neighbours_only, pairwise, cells = options
+    compiled_cache.notice_if_cold(parallel)
     p = np.array(p, dtype=np.float64)  # own writeable C arrays: the compiled driver's one signature
     v = np.array(v, dtype=np.float64)
     p_rel = p - batch.origin[:, None, :]
     diff = p_rel[:, None, :, :] - batch.demand_locations[:, :, None, :]
-    copies = _batch_kernels.Copies(
+    copies = driver.Copies(
         positions=p,
         cell_positions=p if cell_p is None else np.array(cell_p, dtype=np.float64),
         velocities=v,
@@ -554,7 +500,7 @@ def _engine(
         tolerances=batch.tolerances,
     )
     nodes, node_weights = quadrature.segment_rule(quadrature.EDGE_PIECES, quadrature.EDGE_ORDER)
-    rules = _kernels.Quadrature(
+    rules = loops.Quadrature(
         area_rule=quadrature.area_rule(),
         wide_rule=quadrature.wide_rule(),
         edge_nodes=nodes,
@@ -563,7 +509,7 @@ def _engine(
         wide_piece_nats=quadrature.wide_piece_nats(tau),
         relevance_nats=float(density.RELEVANCE_NATS),
     )
-    request = _kernels.Request(derivatives, _TIME_CODES[time_mode], neighbours_only, pairwise)
+    request = loops.Request(derivatives, _TIME_CODES[time_mode], neighbours_only, pairwise)
     item_copy, item_partition = (np.ascontiguousarray(a, dtype=np.int64) for a in np.nonzero(batch.member.any(axis=2)))
     out = _outputs(batch, p, len(item_copy), derivatives, pairwise, cells)
     _integrate(batch, item_copy, item_partition, copies, rules, request, out, parallel, num_threads)
@@ -574,14 +520,14 @@ def _engine(
     return fields
 
 
-def _outputs(batch: ScenarioBatch, p: np.ndarray, n_items: int, derivatives, pairwise, cells) -> _batch_kernels.Outputs:
+def _outputs(batch: ScenarioBatch, p: np.ndarray, n_items: int, derivatives, pairwise, cells) -> driver.Outputs:
     """The driver's output arrays, initialised as non-members read them (zero-sized if not asked)."""
     e_count, m, n = batch.num_copies, batch.max_demands, batch.max_robots
     d = (e_count, m, n) if derivatives else (0, 0, 0)
     pair = (e_count, m, n, n) if pairwise else (0, 0, 0, 0)
     c = (e_count, m, n) if cells else (0, 0, 0)
-    cap = batch.max_vertices + batch.max_robots + 2  # `_kernels.voronoi`'s vertices per cell
-    return _batch_kernels.Outputs(
+    cap = batch.max_vertices + batch.max_robots + 2  # `loops.voronoi`'s vertices per cell
+    return driver.Outputs(
         mass=np.zeros((e_count, m, n)),
         log_mass=np.full((e_count, m, n), -np.inf),
         centroid=np.broadcast_to(p[:, None], (e_count, m, n, 2)).copy(),
@@ -605,7 +551,7 @@ def _outputs(batch: ScenarioBatch, p: np.ndarray, n_items: int, derivatives, pai
 def _integrate(batch, item_copy, item_partition, copies, rules, request, out, parallel, num_threads) -> None:
     """Run the compiled driver on every item, then once more on the items that needed the
     large-arena pre-split, with their triangles split and pruned here (`presplit.split`)."""
-    run = _batch_kernels.evaluate_items if parallel else _batch_kernels.evaluate_items_serially
+    run = driver.integrate_items if parallel else driver.integrate_items_serially
     previous = None
     try:
         if parallel and num_threads is not None:
@@ -633,37 +579,33 @@ def _integrate(batch, item_copy, item_partition, copies, rules, request, out, pa
             numba.set_num_threads(previous)
 
 
-def _presplit(batch, e: int, j: int, copies, rules) -> _kernels.Triangles:
+def _presplit(batch, e: int, j: int, copies, rules) -> loops.Triangles:
     """Partition j of copy e's fan triangles, split and pruned (`presplit.split`). Called in
     item order, so a too-sharp density names the first partition that has it."""
-    part, triangles = _batch_kernels.partition_triangles(e, j, copies, rules.relevance_nats)
+    part, triangles = driver.partition_triangles(e, j, copies, rules.relevance_nats)
     return presplit.split(triangles, len(part.sites), part, batch.demand_locations[e, j], rules.piece_nats)
 
 
-def _none_given(n_items: int) -> _batch_kernels.GivenTriangles:
+def _none_given(n_items: int) -> driver.GivenTriangles:
     """The driver's `GivenTriangles` when every item uses its own fan triangles."""
-    empty = _kernels.Triangles(np.zeros((0, 3, 2)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
-    return _batch_kernels.GivenTriangles(np.zeros(n_items, dtype=bool), np.zeros(n_items + 1, dtype=np.int64), *empty)
+    empty = loops.Triangles(np.zeros((0, 3, 2)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+    return driver.GivenTriangles(np.zeros(n_items, dtype=bool), np.zeros(n_items + 1, dtype=np.int64), *empty)
 
 
-def _given(pieces: list) -> _batch_kernels.GivenTriangles:
-    """``pieces[w]`` (`_kernels.Triangles`) as the driver's `GivenTriangles` for items w = 0, 1, ..."""
+def _given(pieces: list) -> driver.GivenTriangles:
+    """``pieces[w]`` (`loops.Triangles`) as the driver's `GivenTriangles` for items w = 0, 1, ..."""
     start = np.concatenate([[0], np.cumsum([len(t.owner) for t in pieces])]).astype(np.int64)
     joined = (np.ascontiguousarray(np.concatenate(parts)) for parts in zip(*pieces))
-    return _batch_kernels.GivenTriangles(np.ones(len(pieces), dtype=bool), start, *joined)
+    return driver.GivenTriangles(np.ones(len(pieces), dtype=bool), start, *joined)
 
 
-def _assemble(
-    batch: ScenarioBatch, p: np.ndarray, out: _batch_kernels.Outputs, derivatives, pairwise
-) -> dict[str, Any]:
+def _assemble(batch: ScenarioBatch, p: np.ndarray, out: driver.Outputs, derivatives, pairwise) -> dict[str, Any]:
     """The copies' fields from the items' integrals: costs, derivative assembly, the plain-unit
     fields of extreme cells rebuilt from the log fields, team totals (docs/maths.md §5, §11)."""
     member = batch.member.copy()
     log_mass = np.where(member, out.log_mass, -np.inf)
-    # Cells whose mass lies far outside float64's comfortable range (docs/maths.md §11): their
-    # plain-unit fields are rebuilt from the log and per-mass fields, so nothing comes back as
-    # inf * 0 = NaN or as a subnormal with a few digits left; all other cells keep the
-    # kernels' plain-unit arithmetic (on the paper's 2 m square: every cell).
+    # Cells past LOG_SAFE_RANGE get their plain-unit fields from the log and per-mass fields, so
+    # nothing comes back as inf * 0 = NaN or as a subnormal with a few digits left.
     extreme = np.isfinite(log_mass) & (np.abs(log_mass) > LOG_SAFE_RANGE)
     any_extreme = bool(np.any(extreme))
     offset = p[:, None, :, :] - out.centroid  # p_i - c_i^j
@@ -693,9 +635,9 @@ def _assemble(
             dcost_dp = np.where(live[..., None], mass[..., None] * moved + 0.5 * sq[..., None] * dmass_dp, 0.0)
             dcost_dt = np.where(live, 0.5 * sq * dmass_dt - mass * along, 0.0)
         if any_extreme:
-            wide = extreme[..., None]
-            dmass_dp = np.where(wide, _times(scale[..., None], dlog_m), dmass_dp)
-            dcost_dp = np.where(wide, _times(scale[..., None], dcost_dp_over_mass), dcost_dp)
+            extreme_xy = extreme[..., None]
+            dmass_dp = np.where(extreme_xy, _times(scale[..., None], dlog_m), dmass_dp)
+            dcost_dp = np.where(extreme_xy, _times(scale[..., None], dcost_dp_over_mass), dcost_dp)
             dmass_dt = np.where(extreme, _times(scale, dlog_m_dt), dmass_dt)
             dcost_dt = np.where(extreme, _times(scale, dcost_dt_over_mass), dcost_dt)
         fields.update(
@@ -745,7 +687,7 @@ def _check_pairwise(dmass_dp_all: np.ndarray, log_mass: np.ndarray) -> None:
         )
 
 
-def _cell_polygons(batch: ScenarioBatch, out: _batch_kernels.Outputs) -> tuple:
+def _cell_polygons(batch: ScenarioBatch, out: driver.Outputs) -> tuple:
     """``cells[e][j][i]``: the read-only (V, 2) polygon of each member's cell, None otherwise."""
     vertices = out.cell_vertices
     vertices.flags.writeable = False
@@ -771,13 +713,13 @@ def mass_weights(member: np.ndarray, mass: np.ndarray, log_mass: np.ndarray) -> 
     weights are finite and the largest is 1 where ``mass`` would be inf or 0. Non-members: 0.
     """
     extreme = np.isfinite(log_mass) & (np.abs(log_mass) > LOG_SAFE_RANGE)
-    wide = np.any(extreme, axis=-2, keepdims=True)
+    rescaled = np.any(extreme, axis=-2, keepdims=True)  # the robots with an extreme cell
     plain = np.where(member, mass, 0.0)
-    if not np.any(wide):
+    if not np.any(rescaled):
         return plain
     top = np.max(np.where(member, log_mass, -np.inf), axis=-2, keepdims=True)
     scaled = np.where(member, np.exp(log_mass - np.where(np.isfinite(top), top, 0.0)), 0.0)
-    return np.where(wide, scaled, plain)
+    return np.where(rescaled, scaled, plain)
 
 
 def _times(scale: np.ndarray, value: np.ndarray) -> np.ndarray:

@@ -87,7 +87,7 @@ def log_density(points: np.ndarray, base: np.ndarray, kernels: np.ndarray) -> np
 
     Kernels run along the first axis: numpy reduces fastest over a short leading axis, and a
     thin (P, 2) @ (2, n) matrix product is far slower than three broadcasts. The compiled
-    twin, used at every quadrature point, is `supply_env.maths._compiled.kernels._kernel_block`
+    twin, used at every quadrature point, is `supply_env.maths._compiled.loops._kernel_block`
     (tests/test_twins.py pins the two together).
     """
     x, y = points[:, 0], points[:, 1]
@@ -113,7 +113,7 @@ def local_gradient_bound(
     mean lies in their convex hull, whose farthest point from mu_j is a site), up to a
     relative ``exp(-RELEVANCE_NATS)``. Where one robot dominates this is far tighter than the
     global bound ``2 ||A|| max_l |mu_j - p_l|``, e.g. on large arenas. The compiled twin is
-    `supply_env.maths._compiled.kernels._piece_bound` (tests/test_twins.py pins the two together).
+    `supply_env.maths._compiled.loops._piece_bound` (tests/test_twins.py pins the two together).
 
     Args:
         corners: (T, k, 2) corners of T pieces (relative to the origin, like ``sites``).

@@ -6,7 +6,7 @@ Every edge of the result is tagged with the robot on its other side, or `BOUNDAR
 lies on the region's boundary; the tags give the neighbour sets N_i^j and the edges e_il that
 the derivatives (Reynolds transport) integrate over.
 
-The clipping itself is compiled (`supply_env.maths._compiled.kernels.voronoi`, which `supply_env.maths.coverage`
+The clipping itself is compiled (`supply_env.maths._compiled.loops.voronoi`, which the engine
 calls directly); `voronoi_cells` wraps its output in `Cell` objects.
 """
 
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from supply_env.maths._compiled import kernels as _kernels
+from supply_env.maths._compiled import loops
 
 __all__ = ["BOUNDARY", "Cell", "voronoi_cells", "voronoi_tolerances", "polygon_area"]
 
@@ -61,7 +61,7 @@ def polygon_area(vertices: np.ndarray) -> float:
 
 
 def voronoi_tolerances(diameter: float) -> tuple[float, float, float]:
-    """(coincide, eps, dup) of `_kernels.voronoi` for a region of this diameter (see there)."""
+    """(coincide, eps, dup) of `loops.voronoi` for a region of this diameter (see there)."""
     return _COINCIDENT_RTOL * diameter, _HALF_PLANE_RTOL * diameter, _DUPLICATE_RTOL * diameter
 
 
@@ -78,8 +78,7 @@ def voronoi_cells(region: np.ndarray, positions: np.ndarray, members: np.ndarray
 
     Each cell is the region clipped by the half-planes ``(p_l - p_i) . q <= (|p_l|^2 -
     |p_i|^2) / 2`` of the other robots, nearest first, stopping once the next bisector misses
-    the disc around p_i that holds the cell. Points within 1e-13 x the diameter of a bisector
-    count as on it, and vertices closer than 1e-12 x the diameter are merged.
+    the disc around p_i that holds the cell (tolerances: `voronoi_tolerances`).
 
     Coincident robots (closer than 1e-12 x the region's diameter) are separated by the line
     through their common position with normal ``(cos a, sin a)``, ``a = 1 + 0.5 * (index of
@@ -95,7 +94,7 @@ def voronoi_cells(region: np.ndarray, positions: np.ndarray, members: np.ndarray
     diameter = float(np.sqrt(np.max(np.sum(diff * diff, axis=-1))))
     members = np.asarray(members, dtype=np.int64)
     sites = np.asarray(positions, dtype=np.float64)[members] - centre
-    vertices, tags, counts, degenerate = _kernels.voronoi(
+    vertices, tags, counts, degenerate = loops.voronoi(
         np.ascontiguousarray(region - centre), np.ascontiguousarray(sites), members, *voronoi_tolerances(diameter)
     )
     return [

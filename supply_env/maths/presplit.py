@@ -1,7 +1,7 @@
 """The large-arena pre-split: fan triangles over which log phi changes a lot, split and pruned.
 
 On the paper's 2 m square a fan triangle spans tens of nats of log phi and the compiled
-quadrature sizes its sub-triangles directly (`supply_env.maths._compiled.kernels.subdivisions`). On large
+quadrature sizes its sub-triangles directly (`supply_env.maths._compiled.loops.subdivisions`). On large
 arenas (log phi spanning hundreds to ~3e5 nats across a cell) that would need ~(range / 25)^2
 sub-triangles per fan triangle, nearly all where the density is negligible. An item of the
 engine (one partition of one copy, `supply_env.maths.coverage.evaluate_batch`) whose fan triangles
@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from supply_env.maths import density, quadrature
-from supply_env.maths._compiled.kernels import PartitionDensity, Triangles
+from supply_env.maths._compiled.loops import PartitionDensity, Triangles
 
 __all__ = ["PRESPLIT_NATS", "REFINE_NATS", "MAX_NATS", "split", "refine", "prune", "check_sharpness"]
 
@@ -31,11 +31,9 @@ PIECE_NATS = 25.0  # nats per piece of the coarse split
 # REFINE_NATS nats each (see `refine`), so this holds ~300 of them near the cells' peaks.
 MAX_PIECES = 2e6
 #: Fan triangles across which log phi may change by more than this are first halved
-#: recursively (`refine`), dropping the halves that hold nothing, before the uniform split of
-#: `prune`: on large arenas (log phi spanning up to ~3e5 nats on a 100 m square with sigma
-#: 0.12) the uniform split alone needs ~(range / PIECE_NATS)^2 pieces per triangle, 1e8 and
-#: more. Below this range `refine` leaves the triangles alone, so the paper's 2 m square
-#: (ranges < 150 nats) and the 9 m x 3 m hardware arena (< 1600) get the uniform split only.
+#: recursively (`refine`) before the uniform split of `prune`, which alone would need
+#: ~(range / PIECE_NATS)^2 pieces per triangle (1e8 and more on a 100 m square). The paper's
+#: square (ranges < 150 nats) and the hardware arena (< 1600) get the uniform split only.
 REFINE_NATS = 2000.0
 #: Largest change of log phi across one cell that the engine integrates (a 100 m square with
 #: sigma = 0.12 has ~3.3e5). Beyond it the shared edges alone would need more than 1e6 / 12.5
@@ -43,17 +41,27 @@ REFINE_NATS = 2000.0
 MAX_NATS = 1e6
 
 
+def _too_sharp(worst: float, precision_norm: float, need: str) -> ValueError:
+    """The one-line error of a density too sharp to integrate: ``need`` says what it would take."""
+    return ValueError(
+        f"the density of eqs. (6)-(8) is too sharp to integrate on this region: log phi may change "
+        f"by {worst:.3g} nats across one cell (||Sigma^-1 / sigma||_2 = {precision_norm:.3g} per m^2); "
+        f"the quadrature would need {need}. Use a larger sigma or Sigma, or a smaller region."
+    )
+
+
+def _longest_sides(triangles: np.ndarray) -> np.ndarray:
+    """(T,) the longest side of each of the (T, 3, 2) triangles."""
+    return np.max(np.linalg.norm(triangles - np.roll(triangles, 1, axis=1), axis=-1), axis=1)
+
+
 def check_sharpness(bound, longest, precision_norm, span):
     """ValueError if log phi may change by more than MAX_NATS across one fan triangle."""
     with np.errstate(over="ignore", invalid="ignore"):
         worst = float(np.max(bound * longest, initial=0.0))
     if not worst <= MAX_NATS:  # (also catches inf and NaN)
-        raise ValueError(
-            f"the density of eqs. (6)-(8) is too sharp to integrate on this region: log phi may change "
-            f"by {worst:.3g} nats across one cell (||Sigma^-1 / sigma||_2 = {precision_norm:.3g} per m^2); "
-            f"the quadrature would need {worst / span:.3g} pieces along one cell edge (limit "
-            f"{MAX_NATS / span:.3g}). Use a larger sigma or Sigma, or a smaller region."
-        )
+        need = f"{worst / span:.3g} pieces along one cell edge (limit {MAX_NATS / span:.3g})"
+        raise _too_sharp(worst, precision_norm, need)
 
 
 def refine(corners, owner, bound, longest, n_cells, base, kernels, precision_norm, mu, sites):
@@ -62,14 +70,11 @@ def refine(corners, owner, bound, longest, n_cells, base, kernels, precision_nor
 
     Each level splits every active triangle into its 4 midpoint children. A child's log phi
     is at most its value at the centroid plus ``G * h`` (G its local gradient bound, h its
-    longest side, `density.local_gradient_bound`); the cell's peak is at least the largest
-    centroid value seen. Children whose bound is PRUNE_NATS below that peak are dropped (they
-    hold < exp(-PRUNE_NATS) of the peak density on their area), the others stay active until
-    they span at most PIECE_NATS nats, the piece size of `prune`'s uniform split (which
-    then leaves them alone). Only the pieces near each cell's peak survive, so the work grows
-    like the number of levels, log2(range / PIECE_NATS), not like the range squared.
-    Triangles spanning at most REFINE_NATS are returned unchanged (and never dropped here).
-    Takes and returns triangles as (T, 3, 2) corners, owner, bound, longest side, like `prune`.
+    longest side); the cell's peak is at least the largest centroid value seen. Children whose
+    bound is PRUNE_NATS below that peak are dropped, the others stay active until they span at
+    most PIECE_NATS nats (`prune` then leaves them alone): the work grows like the number of
+    levels, log2(range / PIECE_NATS), not like the range squared. Triangles spanning at most
+    REFINE_NATS are returned unchanged. Triangles in and out as `prune`'s.
     """
     big = bound * longest > REFINE_NATS
     if not np.any(big):
@@ -85,7 +90,7 @@ def refine(corners, owner, bound, longest, n_cells, base, kernels, precision_nor
         children = np.concatenate([np.stack(t, axis=1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (bc, ca, ab))])
         child_owner = np.repeat(tri_owner[None], 4, axis=0).reshape(-1)
         child_bound = density.local_gradient_bound(children, kernels, precision_norm, mu, sites)
-        side = np.max(np.linalg.norm(children - np.roll(children, 1, axis=1), axis=-1), axis=1)
+        side = _longest_sides(children)
         value = density.log_density(children.mean(axis=1), base, kernels)
         np.maximum.at(peak, child_owner, value)
         upper = value + child_bound * side
@@ -121,13 +126,10 @@ def prune(corners, owner, bound, longest, n_cells, base, kernels, precision_norm
     n_float = np.ceil(bound[big] * longest[big] / PIECE_NATS)
     with np.errstate(over="ignore"):  # inf pieces are rejected just below
         pieces = float(np.sum(n_float * n_float))
-    if not pieces <= MAX_PIECES:  # (also catches inf and NaN)
-        raise ValueError(
-            f"the density of eqs. (6)-(8) is too sharp to integrate on this region: log phi may change "
-            f"by {float(np.max(bound * longest)):.3g} nats across one cell (||Sigma^-1 / sigma||_2 = "
-            f"{precision_norm:.3g} per m^2); the quadrature would need {pieces:.3g} pieces (limit "
-            f"{MAX_PIECES:.0e}). Use a larger sigma or Sigma, or a smaller region."
-        )  # (after `refine` its inputs span <= REFINE_NATS nats: ~300 triangles near the peaks)
+    if not pieces <= MAX_PIECES:  # (also catches inf and NaN; after `refine` only ~300 triangles need splitting)
+        raise _too_sharp(
+            float(np.max(bound * longest)), precision_norm, f"{pieces:.3g} pieces (limit {MAX_PIECES:.0e})"
+        )
     n_coarse = n_float.astype(np.int64)
     big_corners, big_owner = corners[big], owner[big]
     parts, part_owner = [], []
@@ -146,7 +148,7 @@ def prune(corners, owner, bound, longest, n_cells, base, kernels, precision_norm
     pieces = np.concatenate(parts)
     piece_owner = np.concatenate(part_owner)
     piece_bound = density.local_gradient_bound(pieces, kernels, precision_norm, mu, sites)
-    side = np.max(np.linalg.norm(pieces - np.roll(pieces, 1, axis=1), axis=-1), axis=1)
+    side = _longest_sides(pieces)
     slack = piece_bound * side
     # peak estimate per cell from the centroids of the pieces and of the small triangles
     values = density.log_density(np.concatenate([pieces.mean(axis=1), corners[small].mean(axis=1)]), base, kernels)
@@ -165,7 +167,7 @@ def split(triangles: Triangles, n_cells: int, partition: PartitionDensity, mu: n
     """The pre-split of one partition's fan triangles: `check_sharpness`, `refine`, `prune`.
 
     Args:
-        triangles: the partition's fan triangles (`supply_env.maths._compiled.kernels.partition_setup`).
+        triangles: the partition's fan triangles (`supply_env.maths._compiled.loops.partition_setup`).
         n_cells: its number of cells (robots).
         partition: its density (relative to the region's centre, as the triangles).
         mu: (2,) its demand location, likewise.

@@ -11,37 +11,23 @@ triangle's longest side and ``B`` the larger of two local bounds (per metre) on 
   derivatives integrate ``phi r_i``, and ``r_i`` is a softmax of the ``y_l``: it turns over
   where two kernels cross, within ``~1 / S`` metres, and its complex poles lie ``pi / S`` from
   the real plane. Where two far-apart robots share the demand's slope (``G`` small), only
-  ``S`` sees that turn, and a rule sized by ``G`` alone converged slowly there (the paper-2
-  derivative errors of docs/accuracy.md).
+  ``S`` sees that turn.
 
-The points are laid out on the fly by the compiled loop `supply_env.maths._compiled.kernels.area_moments`
-(this module supplies the rules). Each sub-triangle gets the symmetric Xiao-Gimbutas rule of
-degree 25 (`triangle_rule`: 120 points, all weights positive, points inside), which integrates
-the near-exponential integrands far better per point than the collapsed (Duffy) Gauss rule of
-degree 19 (100 points) used before: at equal points per nat^2 (120 / 1.5^2 = 53 against
-100 / 1.25^2 = 64) the degree-25 rule is more accurate, and more degree per point is exactly
-what a large sub-triangle needs. ``tau`` counts nats per sub-triangle over
-``PIECE_NATS_PER_TAU = 1.5``.
-
-A fan triangle that needs ``n >= 2`` sub-triangles per side may take the degree-29 rule
-(`wide_rule`, 159 points) instead, ``m = ceil(B h / wide_piece_nats(tau))`` per side with
-``wide_piece_nats = WIDE_SPAN_FACTOR x piece_nats = 1.25 x``, whenever that plan has fewer
-points (`_kernels.subdivisions`): mostly one 159-point triangle in place of four 120-point
-ones. The factor 1.25 was measured (docs/accuracy.md, "The wide rule"): twice the nats cost
-accuracy on bunched teams and non-identity Sigma; 1.25 keeps every state family's errors but
-the paper family's derivatives (within their limits) at 0.73x the points at the env's tau.
+Each sub-triangle gets the symmetric Xiao-Gimbutas rule of degree 25 (`area_rule`, 120
+points); a fan triangle that needs ``n >= 2`` per side may take ``m = ceil(B h /
+wide_piece_nats(tau))`` per side of the degree-29 `wide_rule` (159 points) instead, whenever
+that plan has fewer points. The points are laid out by the compiled
+`supply_env.maths._compiled.loops.area_moments`; this module supplies the rules and sizes.
 
 Edge integrals: Gauss-Legendre with ``EDGE_PIECES x EDGE_ORDER`` points on each of
 ``ceil(G * len / piece_nats(tau))`` sub-segments. The edges carry only the derivatives
 (Reynolds transport, docs/maths.md §5), yet they set their accuracy: the shared-edge terms
 and the interior terms of ``dm/dp_i`` cancel to a few percent, so the edges need a far smaller
 relative error than the masses. With ``order`` points a piece across which log phi changes by
-``c`` nats has relative error ~ ``(order!)^4 / ((2 order + 1) ((2 order)!)^3) c^(2 order + 1)``:
-2e-3 for 6 points on 10 nats, 1e-13 for 12 points on 10 nats, 1e-11 on 12 nats (a 24-nat
-sub-segment in two pieces, tau = 16). Edge points are ~1-2 % of the area points.
+``c`` nats has relative error ~ ``(order!)^4 / ((2 order + 1) ((2 order)!)^3) c^(2 order + 1)``.
 
 ``tau`` is the one accuracy parameter: smaller is more accurate and slower (points grow like
-``1 / tau^2``). See `EVALUATE_TAU` and docs/accuracy.md for the measured trade-off.
+``1 / tau^2``); docs/accuracy.md has the measured trade-off and the choice of each constant.
 """
 
 from __future__ import annotations
@@ -72,7 +58,6 @@ __all__ = [
 ]
 
 #: Default accuracy of `coverage.evaluate`: sub-triangles of ``piece_nats(12) = 18`` nats.
-#: Measured by ``benchmarks/accuracy_study.py`` and ``bench_coverage.py`` (docs/accuracy.md).
 EVALUATE_TAU = 12.0
 
 #: Polynomial degree of the area rule on each sub-triangle (`triangle_rule`, 120 points).
@@ -87,8 +72,7 @@ WIDE_SPAN_FACTOR = 1.25
 #: Nats of log phi (or of the responsibilities' sharpness) per sub-triangle, per unit of tau.
 PIECE_NATS_PER_TAU = 1.5
 
-#: Gauss-Legendre points per edge piece (degree 23; see the module docstring and
-#: ``benchmarks/accuracy_study.py``).
+#: Gauss-Legendre points per edge piece (degree 23).
 EDGE_ORDER = 12
 
 #: Edge pieces per edge sub-segment of ``piece_nats(tau)`` nats.
@@ -107,33 +91,24 @@ def piece_nats(tau: float) -> float:
 
 
 @cache
-def _duffy_rule(order: int) -> tuple[np.ndarray, np.ndarray]:
-    """Collapsed Gauss rule on the reference triangle (0,0), (1,0), (0,1): (points, weights).
+def collapsed_gauss_rule(order: int) -> tuple[np.ndarray, np.ndarray]:
+    """The collapsed (Duffy) Gauss rule of ``order^2`` points on the reference triangle (0, 0),
+    (1, 0), (0, 1): read-only (points, weights), weights summing to 1/2 (for the comparisons of
+    ``benchmarks/accuracy_study.py``).
 
     ``(u, v) = (s (1 - t), t)``; Gauss-Legendre in s, Gauss-Jacobi with weight (1 - t) in t
-    (absorbing the Jacobian), so the rule is exact to total degree 2*order - 1. Weights sum to 1/2.
+    (absorbing the Jacobian), so the rule is exact to total degree 2*order - 1.
     """
-    xs, ws = roots_legendre(order)
-    xt, wt = roots_jacobi(order, 1.0, 0.0)  # weight (1 - x) on [-1, 1]
+    xs, ws = roots_legendre(int(order))
+    xt, wt = roots_jacobi(int(order), 1.0, 0.0)  # weight (1 - x) on [-1, 1]
     s, t = (xs + 1.0) / 2.0, (xt + 1.0) / 2.0
     w_s, w_t = ws / 2.0, wt / 4.0  # int_0^1 f(t) (1 - t) dt = 1/4 sum wt f
     S, T = np.meshgrid(s, t, indexing="ij")
     W = np.outer(w_s, w_t)
-    points = np.stack([S * (1.0 - T), T], axis=-1).reshape(-1, 2)
-    return points, W.reshape(-1)
-
-
-def collapsed_gauss_rule(order: int) -> tuple[np.ndarray, np.ndarray]:
-    """The collapsed (Duffy) Gauss rule of ``order^2`` points (degree ``2 order - 1``), read-only.
-
-    The area rule before the Xiao-Gimbutas one; kept for ``benchmarks/accuracy_study.py``'s
-    comparison. Weights sum to 1/2.
-    """
-    base_pts, base_w = _duffy_rule(int(order))
-    pts, w = np.array(base_pts, dtype=np.float64), np.array(base_w, dtype=np.float64)
-    pts.setflags(write=False)
-    w.setflags(write=False)
-    return pts, w
+    points, weights = np.stack([S * (1.0 - T), T], axis=-1).reshape(-1, 2), W.reshape(-1)
+    points.setflags(write=False)
+    weights.setflags(write=False)
+    return points, weights
 
 
 def triangle_rule() -> tuple[np.ndarray, np.ndarray]:
@@ -141,25 +116,20 @@ def triangle_rule() -> tuple[np.ndarray, np.ndarray]:
 
     Xiao-Gimbutas, degree `AREA_DEGREE` = 25: read-only (points (120, 2), weights (120,)),
     weights positive and summing to 1/2 (the area). The sub-triangles themselves are laid
-    out by `_kernels.area_moments` (and `subtriangles`).
+    out by `loops.area_moments` (and `subtriangles`).
     """
     return _triangle_rule.RULE[:, :2], _triangle_rule.RULE[:, 2]
 
 
 def area_rule() -> np.ndarray:
-    """`triangle_rule` as the (R, 3) rows u, v, weight that `_kernels.area_moments` takes."""
+    """`triangle_rule` as the (R, 3) rows u, v, weight that `loops.area_moments` takes."""
     return _triangle_rule.RULE
 
 
 def wide_rule() -> np.ndarray:
-    """The rule of the fan triangles sized at two or more sub-triangles per side, as `area_rule`.
-
-    Xiao-Gimbutas, degree `WIDE_DEGREE` = 29 (159 points, weights positive, points inside).
-    One sub-triangle of it spans `wide_piece_nats` (``WIDE_SPAN_FACTOR`` x `piece_nats`): a
-    fan triangle that needs ``n >= 2`` sub-triangles per side of `area_rule` takes ``m``
-    per side of this rule instead where that is fewer points (one of 159 points instead of
-    four of 120 at ``n = 2``, ``m = 1``; `_kernels.subdivisions`, docs/accuracy.md).
-    """
+    """The degree-29 rule (`WIDE_DEGREE`, 159 points), as `area_rule`: the rule of the fan
+    triangles it carries more cheaply than ``n >= 2`` sub-triangles per side of `area_rule`
+    (one sub-triangle of it spans `wide_piece_nats`; `loops.subdivisions`)."""
     return _triangle_rule.WIDE_RULE
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from supply_env.maths._compiled import cache as kernel_cache
+from supply_env.maths._compiled import cache as compiled_cache
 from supply_env.maths.coverage import ScenarioBatch, evaluate, evaluate_batch
 from supply_env.problem import scenarios
 
@@ -23,7 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     """Command line entry point; returns the exit status."""
     parser = argparse.ArgumentParser(prog="supply-env warmup", description=(__doc__ or "").splitlines()[0])
     parser.parse_args(argv)
-    cold = kernel_cache.is_cold() or kernel_cache.is_cold(parallel=True)
+    cold = compiled_cache.is_cold() or compiled_cache.is_cold(parallel=True)
     start = time.perf_counter()
     sc = scenarios.paper(1, seed=0)
     evaluate(sc, sc.positions, sc.positions * 0.0, derivatives=True, pairwise=True, time_mode="full")
@@ -33,5 +33,5 @@ def main(argv: list[str] | None = None) -> int:
     evaluate(arena, arena.positions)
     seconds = time.perf_counter() - start
     state = "compiled" if cold else "already compiled; loaded"
-    print(f"numba kernels {state} in {seconds:.1f} s; cache: {kernel_cache.cache_location()}")
+    print(f"numba kernels {state} in {seconds:.1f} s; cache: {compiled_cache.cache_location()}")
     return 0

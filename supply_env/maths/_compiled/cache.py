@@ -1,13 +1,11 @@
-"""Where numba keeps the compiled kernels, and a one-line notice when it must compile them.
+"""Where numba keeps the compiled loops, and a one-line notice when it must compile them.
 
-The loops of `supply_env.maths._compiled.kernels` and the engine's driver (`supply_env.maths._compiled.driver`) are
-compiled on first use (~20 s each) and cached on disk, by default in ``supply_env/__pycache__``
-beside the sources (``_kernels.*.nbi`` / ``*.nbc``);
+The loops of `supply_env.maths._compiled.loops` and the driver (`supply_env.maths._compiled.driver`)
+are compiled on first use and cached on disk, by default in ``__pycache__`` beside the sources;
 ``NUMBA_CACHE_DIR`` moves the cache, and numba falls back to a per-user directory when the
-package folder is read-only. `cache_location` asks numba itself where that is for this
-install. `notice_if_cold` prints one line on stderr before the first evaluation of a process
-whose cache is missing or older than the sources, so a first run does not look hung;
-``supply-env warmup`` compiles ahead of time.
+package folder is read-only. `notice_if_cold` prints one line on stderr before the first
+evaluation of a process whose cache is missing or older than the sources, so a first run does
+not look hung; ``supply-env warmup`` compiles ahead of time.
 """
 
 from __future__ import annotations
@@ -16,57 +14,45 @@ import sys
 from functools import cache
 from pathlib import Path
 
-from supply_env.maths._compiled import driver as _batch_kernels
-from supply_env.maths._compiled import kernels as _kernels
+from supply_env.maths._compiled import driver, loops
 
 __all__ = ["cache_location", "drop_if_older_than", "is_cold", "notice_if_cold"]
 
 
-def _entry_point(parallel: bool):
-    """The driver the engine runs: `evaluate_batch`'s parallel one or `evaluate`'s serial one
-    (the rest compiles into it)."""
-    return _batch_kernels.evaluate_items if parallel else _batch_kernels.evaluate_items_serially
-
-
-def _sources() -> list[Path]:
-    """The files whose change makes numba compile the drivers again."""
-    return [Path(_kernels.__file__), Path(_batch_kernels.__file__)]
-
-
 def _index_path(dispatcher) -> Path:
-    """numba's cache index file of one dispatcher (its FunctionCache's own idea of where its cache
-    lives; private attributes, absent from numba's type hints). AttributeError on another layout."""
+    """numba's cache index file of one dispatcher (private attributes of its FunctionCache, absent
+    from numba's type hints). AttributeError on another numba's layout."""
     return Path(dispatcher._cache._cache_file._index_path)
 
 
 def _index_files(parallel: bool = False) -> list[Path] | None:
-    """numba's index file of the driver, or None if numba's layout is not the expected one."""
+    """The index file of the driver the engine runs (``parallel``: `evaluate_batch`'s, else
+    `evaluate`'s; the rest compiles into it), or None on another numba's layout."""
     try:
-        return [_index_path(_entry_point(parallel))]
-    except AttributeError:  # another numba version's internals: no notice rather than a wrong one
+        return [_index_path(driver.integrate_items if parallel else driver.integrate_items_serially)]
+    except AttributeError:  # no notice rather than a wrong one
         return None
 
 
 def cache_location() -> Path | None:
-    """The folder holding the compiled kernels (None if numba's layout is unknown)."""
+    """The folder holding the compiled loops (None if numba's layout is unknown)."""
     files = _index_files()
     return None if files is None else files[0].parent
 
 
 def is_cold(parallel: bool = False) -> bool:
-    """True if the next evaluation will compile: the index file of its driver (``parallel``:
-    `evaluate_batch`'s, else `evaluate`'s) is missing or older than ``_kernels.py`` or
-    ``_batch_kernels.py`` (numba then recompiles). False when it cannot tell."""
+    """True if the next evaluation will compile: the index file of its driver (as `_index_files`)
+    is missing or older than ``loops.py`` or ``driver.py``. False when it cannot tell."""
     files = _index_files(parallel)
     if files is None:
         return False
-    source = max(f.stat().st_mtime for f in _sources())
+    source = max(Path(path).stat().st_mtime for path in (loops.__file__, driver.__file__))
     return any(not f.exists() or f.stat().st_mtime < source for f in files)
 
 
 @cache
 def notice_if_cold(parallel: bool = False) -> None:
-    """Once per process and driver: say on stderr that the kernels are being compiled, if they are."""
+    """Once per process and driver: say on stderr that the loops are being compiled, if they are."""
     if is_cold(parallel):
         print(
             f"supply_env: compiling the numba kernels for first use (about 20-30 s of CPU, once; cache: {cache_location()})",
@@ -78,13 +64,11 @@ def notice_if_cold(parallel: bool = False) -> None:
 def drop_if_older_than(dispatcher, source: str | Path) -> bool:
     """Remove ``dispatcher``'s numba cache index if it is older than ``source``; True if removed.
 
-    numba keys a cached function by its own file only. `_batch_kernels`' drivers compile
-    `_kernels`' functions into themselves, so after a change to ``_kernels.py`` alone (an edit, a
-    ``git pull`` or ``checkout``) its cached copy would still hold the old kernels, and a process
-    that then also compiled the new ones crashed ("NRT_adapt_ndarray_to_python: descr is NULL").
-    Without its index, numba compiles it afresh and writes a new one. Does nothing when numba's
-    layout is not the expected one or the file cannot be removed (a read-only install is never
-    edited in place).
+    numba keys a cached function by its own file only, but the drivers compile ``loops.py``'s
+    functions into themselves: after a change to ``loops.py`` alone their cached copies would
+    still hold the old loops, and a process that then also compiled the new ones crashed
+    ("NRT_adapt_ndarray_to_python: descr is NULL"). Without its index, numba compiles afresh.
+    Does nothing on another numba's layout or when the file cannot be removed.
     """
     try:
         index = _index_path(dispatcher)
@@ -99,11 +83,6 @@ def drop_if_older_than(dispatcher, source: str | Path) -> bool:
     return True
 
 
-# numba does not see that the drivers hold compiled copies of _kernels' functions: drop their
-# cached copies when _kernels.py is newer, before their first call loads them.
-for _dispatcher in (
-    _batch_kernels.evaluate_items,
-    _batch_kernels.evaluate_items_serially,
-    _batch_kernels.partition_triangles,
-):
-    drop_if_older_than(_dispatcher, _kernels.__file__)
+# before the drivers' first call loads their cached copies
+for _dispatcher in (driver.integrate_items, driver.integrate_items_serially, driver.partition_triangles):
+    drop_if_older_than(_dispatcher, loops.__file__)

@@ -1,11 +1,11 @@
 """The compiled driver of `supply_env.maths.coverage.evaluate_batch`: many copies' partitions per call.
 
-One work item is one partition ``j`` of one copy ``e``. `evaluate_items` runs the items in
-parallel (numba ``prange``), `evaluate_items_serially` one after the other (the one-copy
+One work item is one partition ``j`` of one copy ``e``. `integrate_items` runs the items in
+parallel (numba ``prange``), `integrate_items_serially` one after the other (the one-copy
 `coverage.evaluate`, which must not start numba's thread pool in a process that also runs
-torch); both run `_evaluate_item` on each. An item gathers its partition's robots out of the
-padded batch arrays (`Copies`), builds the cells and fan triangles (`_kernels.partition_setup`),
-integrates (`_kernels.partition_integrals`) and scatters the results into `Outputs`. No maths
+torch); both run `_integrate_item` on each. An item gathers its partition's robots out of the
+padded batch arrays (`Copies`), builds the cells and fan triangles (`loops.partition_setup`),
+integrates (`loops.partition_integrals`) and scatters the results into `Outputs`. No maths
 is implemented here.
 
 Large arenas: an item whose fan triangles span more than ``presplit_nats`` nats of log phi is
@@ -15,7 +15,7 @@ and runs the driver again on those items with the triangles in `GivenTriangles`:
 integrated by the same compiled path.
 
 Caching: only the three entry points are cached (``cache=True``). The helpers are compiled into
-them, so no cached helper can outlive a change to `_kernels` (see the end of this module).
+them, so no cached helper can outlive a change to `loops` (see `cache`).
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from supply_env.maths._compiled import kernels as _kernels
-from supply_env.maths._compiled.kernels import Cells, PartitionDensity, Triangles
+from supply_env.maths._compiled import loops
+from supply_env.maths._compiled.loops import PartitionDensity, Triangles
 
 
 class Copies(NamedTuple):
@@ -118,37 +118,17 @@ def _partition(e, j, copies):
     return ids, local, cell_sites, density, velocities, region
 
 
-@nb.njit
-def _setup(e, copies, ids, local, cell_sites, density, region, relevance_nats):
-    """The partition's `Cells` and fan `Triangles` (`_kernels.partition_setup`)."""
-    tol = copies.tolerances
-    vertices, tags, counts, degenerate, adjacent, corners, owner, bound, longest = _kernels.partition_setup(
-        region,
-        cell_sites,
-        ids,
-        local,
-        tol[e, 0],
-        tol[e, 1],
-        tol[e, 2],
-        density.kernels,
-        density.reach,
-        density.precision_norm,
-        relevance_nats,
-    )
-    return Cells(vertices, tags, counts, local, adjacent, degenerate), Triangles(corners, owner, bound, longest)
-
-
 @nb.njit(cache=True)
 def partition_triangles(e, j, copies, relevance_nats):
     """The density and fan triangles of partition j of copy e, for the pre-split in numpy."""
     ids, local, cell_sites, density, _, region = _partition(e, j, copies)
-    _, triangles = _setup(e, copies, ids, local, cell_sites, density, region, relevance_nats)
+    _, triangles = loops.partition_setup(region, cell_sites, ids, local, copies.tolerances[e], density, relevance_nats)
     return density, triangles
 
 
 @nb.njit
 def _scatter(e, j, ids, cells, result, origin, request, out):
-    """Write one item's `_kernels.Integrals` (and its cells, if asked) at ``[e, j, ids]``."""
+    """Write one item's `loops.Integrals` (and its cells, if asked) at ``[e, j, ids]``."""
     n = ids.shape[0]
     with_cells = out.cell_counts.shape[0] > 0
     for k in range(n):
@@ -186,10 +166,12 @@ def _scatter(e, j, ids, cells, result, origin, request, out):
 
 
 @nb.njit
-def _evaluate_item(w, e, j, copies, quadrature, request, presplit_nats, given, out):
+def _integrate_item(w, e, j, copies, quadrature, request, presplit_nats, given, out):
     """Item w (partition j of copy e): cells, triangles, integrals, scattered into ``out``."""
     ids, local, cell_sites, density, velocities, region = _partition(e, j, copies)
-    cells, triangles = _setup(e, copies, ids, local, cell_sites, density, region, quadrature.relevance_nats)
+    cells, triangles = loops.partition_setup(
+        region, cell_sites, ids, local, copies.tolerances[e], density, quadrature.relevance_nats
+    )
     if given.given[w]:
         a, b = given.start[w], given.start[w + 1]
         triangles = Triangles(
@@ -200,24 +182,24 @@ def _evaluate_item(w, e, j, copies, quadrature, request, presplit_nats, given, o
             if triangles.bound[t] * triangles.longest[t] > presplit_nats:
                 out.needs_presplit[w] = True
                 return
-    result = _kernels.partition_integrals(cells, triangles, density, quadrature, request, velocities)
+    result = loops.partition_integrals(cells, triangles, density, quadrature, request, velocities)
     _scatter(e, j, ids, cells, result, copies.origin, request, out)
 
 
 @nb.njit(cache=True, parallel=True)
-def evaluate_items(item_copy, item_partition, copies, quadrature, request, presplit_nats, given, out):
-    """`_evaluate_item` of every item (``item_copy[w]``, ``item_partition[w]``), in parallel.
+def integrate_items(item_copy, item_partition, copies, quadrature, request, presplit_nats, given, out):
+    """`_integrate_item` of every item (``item_copy[w]``, ``item_partition[w]``), in parallel.
 
-    ``copies`` `Copies`; ``quadrature`` `_kernels.Quadrature`; ``request`` `_kernels.Request`;
+    ``copies`` `Copies`; ``quadrature`` `loops.Quadrature`; ``request`` `loops.Request`;
     items whose fan triangles span more than ``presplit_nats`` nats and have no `GivenTriangles`
     are only flagged in ``out.needs_presplit``; ``out`` `Outputs`.
     """
     for w in nb.prange(item_copy.shape[0]):
-        _evaluate_item(w, item_copy[w], item_partition[w], copies, quadrature, request, presplit_nats, given, out)
+        _integrate_item(w, item_copy[w], item_partition[w], copies, quadrature, request, presplit_nats, given, out)
 
 
 @nb.njit(cache=True)
-def evaluate_items_serially(item_copy, item_partition, copies, quadrature, request, presplit_nats, given, out):
-    """`evaluate_items` in this thread, one item after the other (numba's threads untouched)."""
+def integrate_items_serially(item_copy, item_partition, copies, quadrature, request, presplit_nats, given, out):
+    """`integrate_items` in this thread, one item after the other (numba's threads untouched)."""
     for w in range(item_copy.shape[0]):
-        _evaluate_item(w, item_copy[w], item_partition[w], copies, quadrature, request, presplit_nats, given, out)
+        _integrate_item(w, item_copy[w], item_partition[w], copies, quadrature, request, presplit_nats, given, out)

@@ -2,27 +2,16 @@
 
 Everything here works on one partition at a time, in coordinates relative to the region's
 centre, on plain float64 / int64 arrays; the public modules validate input, hold the maths'
-documentation and assemble the results. The functions are compiled on first use and cached
-on disk (``cache=True``), so only the first import on a machine pays the compile time.
+documentation and assemble the results. Compiled because every quadrature point needs the
+log-sum-exp of every robot's kernel (eq. 7) over cells built by clipping half-planes.
 
-Why compiled: one `coverage.evaluate` on a paper scenario integrates the density at ~25-40k
-points, each needing the log-sum-exp of every robot's kernel (eq. 7), over cells built by
-clipping half-planes. In numpy the temporaries and the per-cell Python loops cost ~5x the
-arithmetic (see ``benchmarks/bench_coverage.py``).
+    voronoi, partition_setup   the tagged Voronoi cells and their fan triangles
+    subdivisions               sub-triangles per fan triangle (gradient bound and sharpness)
+    area_moments, edge_moments quadrature moments over the cells and their shared edges
+    assemble                   the derivative formulas of docs/maths.md §5 from those moments
+    partition_integrals        the last three in one call (the driver's)
 
-Contents:
-    voronoi          exact tagged Voronoi cells of one partition (half-plane clipping)
-    partition_setup  the cells, their neighbour matrix and the fan triangles at once
-    fan_triangles    fan triangulation of the cells with a local bound on |grad log phi|
-    subdivisions     sub-triangles per fan triangle, from that bound and the softmax's sharpness
-    area_moments     quadrature moments over the cells (masses, centroids, derivatives)
-    edge_moments     Gauss-Legendre moments over the shared edges (Reynolds transport)
-    assemble         the derivative formulas of docs/maths.md §5 from those moments
-    partition_integrals  area_moments, edge_moments and assemble in one call (`_batch_kernels` runs it)
-
-`partition_integrals` takes its inputs bundled (the NamedTuples below; numba passes them as
-plain structs): the partition's cells, its fan triangles, its density, the quadrature's rules
-and what to compute.
+Inputs and outputs go bundled in the NamedTuples below (numba passes them as plain structs).
 """
 
 from __future__ import annotations
@@ -35,7 +24,7 @@ import numpy as np
 from supply_env.maths._compiled import target as _numba_target
 
 # Before anything here compiles: 512-bit vectors where the CPU has them (see that module).
-_numba_target.prefer_wide_vectors()
+_numba_target.prefer_512_bit_vectors()
 
 # -- the bundles of partition_integrals ---------------------------------------------------
 
@@ -111,6 +100,26 @@ class Integrals(NamedTuple):
     dlog_mass_dt: np.ndarray  # (n,) likewise
 
 
+class AreaMoments(NamedTuple):
+    """What `area_moments` accumulates per cell (its docstring says which sums)."""
+
+    shift: np.ndarray  # (n,) the per-cell scale: every moment is scaled by exp(-shift)
+    moments: np.ndarray  # (n, 3)
+    self_moments: np.ndarray  # (n, 6), (n, 0) without derivatives
+    time_moments: np.ndarray  # (n, 3), (n, 0) without derivatives
+    pair_moments: np.ndarray  # (n, n, 6), (n, 0, 6) without pairwise
+    num_points: np.ndarray  # (n,) int
+
+
+class EdgeMoments(NamedTuple):
+    """The shared edges of a partition's cells and their moments (`edge_moments`)."""
+
+    cell: np.ndarray  # (E,) the cell (local index) the edge belongs to
+    neighbour: np.ndarray  # (E,) the robot (local index) across it
+    dist: np.ndarray  # (E,) the distance between the two sites
+    moments: np.ndarray  # (E, 6)
+
+
 # -- exp -------------------------------------------------------------------------------------
 # The kernel loop needs exp(x) for x <= 0 (log-sum-exp after subtracting the maximum). libm's
 # exp cannot be vectorised by LLVM; this one is plain arithmetic, so it is: exp(x) =
@@ -123,6 +132,9 @@ _EXP_FLOOR = -80.0
 
 @nb.njit(cache=True, fastmath=True, inline="always")
 def _exp_nonpositive(x):
+    # one expression, squared seven times in line: inlined into the loops of the moment sums,
+    # the same arithmetic written as Horner steps and a loop of squarings vectorised
+    # those sums differently and changed their last bits
     r = max(x, _EXP_FLOOR) * 0.0078125
     p = 1.0 + r * (
         1.0
@@ -348,18 +360,19 @@ def _is_relevant(xs, ys, kernels, l, ref, relevance):
 
 
 @nb.njit(cache=True)
-def _piece_bound(xs, ys, kernels, reach, precision_norm, relevance):
+def _piece_bound(xs, ys, density, relevance):
     """Bound on |grad log phi| over the convex hull of the corners (xs, ys).
 
     Same rule as `density.local_gradient_bound`: grad log phi = 2 A (mu - sum_l r_l p_l);
     robot l is irrelevant on the piece when y_l - y_ref < -relevance at every corner.
     """
+    kernels = density.kernels
     ref = _reference_kernel(xs, ys, kernels)
     bound = 0.0
     for l in range(kernels.shape[1]):
         if _is_relevant(xs, ys, kernels, l, ref, relevance):
-            bound = max(bound, reach[l])
-    return 2.0 * precision_norm * bound
+            bound = max(bound, density.reach[l])
+    return 2.0 * density.precision_norm * bound
 
 
 @nb.njit(cache=True)
@@ -383,9 +396,8 @@ def _piece_sharpness(xs, ys, kernels, relevance):
 
 
 @nb.njit(cache=True)
-def fan_triangles(vertices, counts, kernels, reach, precision_norm, relevance):
-    """Fan triangles of every cell: corners (T, 3, 2), owning cell (T,), gradient bound (T,),
-    longest side (T,)."""
+def fan_triangles(vertices, counts, density, relevance):
+    """The `Triangles` of every cell's fan, with their gradient bounds over ``density``."""
     n_tri = 0
     for k in range(counts.shape[0]):
         n_tri += max(counts[k] - 2, 0)
@@ -401,54 +413,51 @@ def fan_triangles(vertices, counts, kernels, reach, precision_norm, relevance):
                 corners[t, c, 0] = xs[c] = vertices[k, w, 0]
                 corners[t, c, 1] = ys[c] = vertices[k, w, 1]
             owner[t] = k
-            bound[t] = _piece_bound(xs, ys, kernels, reach, precision_norm, relevance)
+            bound[t] = _piece_bound(xs, ys, density, relevance)
             side = 0.0
             for c in range(3):
                 c1 = (c + 1) % 3
                 side = max(side, np.hypot(xs[c1] - xs[c], ys[c1] - ys[c]))
             longest[t] = side
             t += 1
-    return corners, owner, bound, longest
+    return Triangles(corners, owner, bound, longest)
 
 
 @nb.njit(cache=True)
-def partition_setup(region, cell_sites, ids, local, coincide, eps, dup, kernels, reach, precision_norm, relevance):
-    """The cells and fan triangles of one partition, in one call.
-
-    The cells of ``cell_sites`` (as `voronoi`), the local neighbour matrix ``adjacent[k, l]``
-    (cells k and l share an edge; ``local`` maps global robot indices to the partition's), and
-    the fan triangles (as `fan_triangles`, with the density's ``kernels`` from
-    `density.affine_terms` and ``reach[l] = |mu - p_l|``).
-    """
-    vertices, tags, counts, degenerate = voronoi(region, cell_sites, ids, coincide, eps, dup)
+def partition_setup(region, cell_sites, ids, local, tolerances, density, relevance):
+    """The `Cells` of ``cell_sites`` (`voronoi`, with ``tolerances`` its (coincide, eps, dup))
+    and their fan `Triangles` over the `PartitionDensity` (`fan_triangles`)."""
+    vertices, tags, counts, degenerate = voronoi(region, cell_sites, ids, tolerances[0], tolerances[1], tolerances[2])
     n = cell_sites.shape[0]
     adjacent = np.zeros((n, n), dtype=np.bool_)
     for k in range(n):
         for t in range(counts[k]):
             if tags[k, t] >= 0:
                 adjacent[k, local[tags[k, t]]] = True
-    corners, owner, bound, longest = fan_triangles(vertices, counts, kernels, reach, precision_norm, relevance)
-    return vertices, tags, counts, degenerate, adjacent, corners, owner, bound, longest
+    cells = Cells(vertices, tags, counts, local, adjacent, degenerate)
+    return cells, fan_triangles(vertices, counts, density, relevance)
 
 
 @nb.njit(cache=True)
-def subdivisions(corners, bound, longest, kernels, relevance, span, wide_span, narrow_points, wide_points):
+def subdivisions(triangles, kernels, quadrature):
     """How each fan triangle is integrated: ``n_sub[t]^2`` sub-triangles, of the wide rule if ``wide[t]``.
 
     With ``B = max(G, S)`` (``G = bound[t]`` the bound on |grad log phi|, `_piece_bound`; ``S``
     the responsibilities' sharpness, `_piece_sharpness`) and ``h = longest[t]``, the area rule
-    (``narrow_points`` per sub-triangle) needs ``n = ceil(B h / span)`` per side and the wide
-    rule (``wide_points``) ``m = ceil(B h / wide_span)``; ``span`` = `quadrature.piece_nats`,
-    ``wide_span`` = `quadrature.wide_piece_nats`. A triangle takes the plan with fewer points,
-    the area rule on ties and whenever ``n = 1``. Returns n_sub (T,) int64 and wide (T,) bool.
+    needs ``n = ceil(B h / piece_nats)`` per side and the wide rule ``m = ceil(B h /
+    wide_piece_nats)`` (`Quadrature`). A triangle takes the plan with fewer points, the area
+    rule on ties and whenever ``n = 1``. Returns n_sub (T,) int64 and wide (T,) bool.
     """
+    corners, bound, longest = triangles.corners, triangles.bound, triangles.longest
+    span, wide_span = quadrature.piece_nats, quadrature.wide_piece_nats
+    narrow_points, wide_points = quadrature.area_rule.shape[0], quadrature.wide_rule.shape[0]
     n_sub = np.empty(bound.shape[0], dtype=np.int64)
     wide = np.zeros(bound.shape[0], dtype=np.bool_)
     xs, ys = np.empty(3), np.empty(3)
     for t in range(bound.shape[0]):
         for c in range(3):
             xs[c], ys[c] = corners[t, c, 0], corners[t, c, 1]
-        nats = max(bound[t], _piece_sharpness(xs, ys, kernels, relevance)) * longest[t]
+        nats = max(bound[t], _piece_sharpness(xs, ys, kernels, quadrature.relevance_nats)) * longest[t]
         n = max(1, int(np.ceil(nats / span)))
         m = max(1, int(np.ceil(nats / wide_span)))
         if n > 1 and wide_points * m * m < narrow_points * n * n:
@@ -637,30 +646,17 @@ def area_moments(
 
 
 @nb.njit(cache=True, fastmath=True, error_model="numpy")  # no zero-division branch: the loops vectorise
-def edge_moments(
-    vertices,
-    counts,
-    tags,
-    local,
-    sites,
-    base,
-    kernels,
-    reach,
-    precision_norm,
-    relevance,
-    piece_nats,
-    shift,
-    nodes,
-    weights,
-):
-    """Moments sum omega [1, x, y, xx, xy, yy] over every shared edge of every cell.
+def edge_moments(cells, density, quadrature, shift):
+    """Moments sum omega [1, x, y, xx, xy, yy] over every shared edge of every one of the `Cells`.
 
     Edge ``e`` is an edge of cell ``cell[e]`` bordering the partition's robot ``neighbour[e]``
-    (local indices, via ``local`` from global tags), at site distance ``dist[e] > 0`` (edges
-    to a coincident robot are skipped). Each edge gets ``ceil(G len / piece_nats)`` sub-segments of
-    the Gauss-Legendre rule (nodes, weights on [0, 1]), omega = arc weight * phi *
-    exp(-shift[cell]). Returns cell, neighbour, dist, moments (E, 6).
+    (local indices), at site distance ``dist[e] > 0`` (edges to a coincident robot are
+    skipped). Each edge gets ``ceil(G len / piece_nats)`` sub-segments of the `Quadrature`'s
+    Gauss-Legendre rule, omega = arc weight * phi * exp(-shift[cell]). Returns `EdgeMoments`.
     """
+    vertices, counts, tags, local = cells.vertices, cells.counts, cells.tags, cells.local
+    base, kernels, sites = density.base, density.kernels, density.sites
+    nodes, weights, piece_nats = quadrature.edge_nodes, quadrature.edge_weights, quadrature.piece_nats
     n_cells = counts.shape[0]
     n_edges = 0
     for k in range(n_cells):
@@ -692,7 +688,7 @@ def edge_moments(
             xs[1], ys[1] = vertices[k, t1, 0], vertices[k, t1, 1]
             dx, dy = xs[1] - xs[0], ys[1] - ys[0]
             length = np.hypot(dx, dy)
-            bound = _piece_bound(xs, ys, kernels, reach, precision_norm, relevance)
+            bound = _piece_bound(xs, ys, density, quadrature.relevance_nats)
             n = max(1, int(np.ceil(bound * length / piece_nats)))
             cell[e], neighbour[e], dist[e] = k, l, d
             for sub in range(n):
@@ -710,7 +706,7 @@ def edge_moments(
                     moments[e, 4] += omega * x * y
                     moments[e, 5] += omega * y * y
             e += 1
-    return cell[:e], neighbour[:e], dist[:e], moments[:e]
+    return EdgeMoments(cell[:e], neighbour[:e], dist[:e], moments[:e])
 
 
 # -- derivative assembly (docs/maths.md §5) ----------------------------------------------
@@ -735,27 +731,10 @@ def _interior(mom, c, p, m, two_a, dm_out, dc_out):
 
 
 @nb.njit(cache=True)
-def assemble(
-    moments,
-    self_moments,
-    time_moments,
-    pair_moments,
-    shift,
-    sites,
-    two_a,
-    e_cell,
-    e_nb,
-    e_dist,
-    e_moments,
-    velocities,
-    dead,
-    full_time,
-    pairwise,
-):
+def assemble(area, edges, density, velocities, dead, full_time, pairwise):
     """Position and time derivatives of every cell's mass and centroid (docs/maths.md §5).
 
-    ``moments`` etc. come from `area_moments` and `edge_moments` (scaled by exp(-shift));
-    derivatives of the mass are returned in true units, of the centroid scale-free. With
+    From the `AreaMoments` and `EdgeMoments` (scaled by exp(-shift)); derivatives of the mass are returned in true units, of the centroid scale-free. With
     ``full_time`` the time derivative adds the moving shared edges (time_mode "full"); the
     interior part is always ``time_moments`` (whichever robots it was summed over). ``dead``
     cells (no mass, or degenerate) get zeros.
@@ -765,6 +744,10 @@ def assemble(
     (n, 2) and dlog_dt (n,): dm_self / m and dm_dt / m, taken before the scale is applied,
     so they are finite even where exp(shift) is not (zero for dead cells).
     """
+    moments, self_moments, time_moments, shift = area.moments, area.self_moments, area.time_moments, area.shift
+    pair_moments = area.pair_moments
+    e_cell, e_nb, e_dist, e_moments = edges.cell, edges.neighbour, edges.dist, edges.moments
+    sites, two_a = density.sites, density.two_a
     n = moments.shape[0]
     dm_self, dc_self = np.zeros((n, 2)), np.zeros((n, 2, 2))
     dm_dt, dc_dt = np.zeros(n), np.zeros((n, 2))
@@ -847,22 +830,10 @@ def partition_integrals(cells, triangles, density, quadrature, request, velociti
     Returns `Integrals`. Masses past float64's range come back as inf (and their derivatives
     inf or NaN); the caller works from ``log_mass`` and the scale-free ``dlog_mass_*`` there.
     """
-    rule, wide_rule = quadrature.area_rule, quadrature.wide_rule
-    relevance = quadrature.relevance_nats
-    kernels, sites, two_a = density.kernels, density.sites, density.two_a
+    sites, two_a = density.sites, density.two_a
     derivatives, time_mode, pairwise = request.derivatives, request.time_mode, request.pairwise
     n = sites.shape[0]
-    n_sub, wide = subdivisions(
-        triangles.corners,
-        triangles.bound,
-        triangles.longest,
-        kernels,
-        relevance,
-        quadrature.piece_nats,
-        quadrature.wide_piece_nats,
-        rule.shape[0],
-        wide_rule.shape[0],
-    )
+    n_sub, wide = subdivisions(triangles, density.kernels, quadrature)
     time_velocity = np.zeros((n, 2))
     sources = np.zeros((n, n), dtype=np.bool_)
     if derivatives and time_mode != 0:
@@ -870,22 +841,25 @@ def partition_integrals(cells, triangles, density, quadrature, request, velociti
         for k in range(n):
             for l in range(n):
                 sources[k, l] = l != k and (cells.adjacent[k, l] or not (request.neighbours_only and time_mode == 1))
+    # plain arguments: the moment sums are fastmath reductions, whose last bits follow how LLVM
+    # vectorises this exact loop
     shift, moments, self_moments, time_moments, pair_moments, points = area_moments(
         triangles.corners,
         triangles.owner,
         n_sub,
         wide,
         n,
-        rule,
-        wide_rule,
+        quadrature.area_rule,
+        quadrature.wide_rule,
         density.base,
-        kernels,
+        density.kernels,
         sites,
         time_velocity,
         sources,
         derivatives,
         pairwise,
     )
+    area = AreaMoments(shift, moments, self_moments, time_moments, pair_moments, points)
     mass, log_mass, centroid = np.empty(n), np.empty(n), np.empty((n, 2))
     dead = cells.degenerate.copy()
     for k in range(n):
@@ -899,53 +873,12 @@ def partition_integrals(cells, triangles, density, quadrature, request, velociti
             centroid[k, 0], centroid[k, 1] = sites[k, 0], sites[k, 1]
             dead[k] = True
     if not derivatives:
-        empty2, empty3 = np.zeros((0, 2)), np.zeros((0, 2, 2))
-        return Integrals(
-            mass,
-            log_mass,
-            centroid,
-            points,
-            empty2,
-            empty3,
-            np.zeros(0),
-            empty2,
-            np.zeros((0, 0, 2)),
-            np.zeros((0, 0, 2, 2)),
-            empty2,
-            np.zeros(0),
-        )
-    e_cell, e_nb, e_dist, e_moments = edge_moments(
-        cells.vertices,
-        cells.counts,
-        cells.tags,
-        cells.local,
-        sites,
-        density.base,
-        kernels,
-        density.reach,
-        density.precision_norm,
-        relevance,
-        quadrature.piece_nats,
-        shift,
-        quadrature.edge_nodes,
-        quadrature.edge_weights,
-    )
+        e1, e2, e3 = np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2, 2))
+        pair_m, pair_c = np.zeros((0, 0, 2)), np.zeros((0, 0, 2, 2))
+        return Integrals(mass, log_mass, centroid, points, e2, e3, e1, e2, pair_m, pair_c, e2, e1)
+    edges = edge_moments(cells, density, quadrature, shift)
     dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all, dlog_self, dlog_dt = assemble(
-        moments,
-        self_moments,
-        time_moments,
-        pair_moments,
-        shift,
-        sites,
-        two_a,
-        e_cell,
-        e_nb,
-        e_dist,
-        e_moments,
-        velocities,
-        dead,
-        time_mode == 2,
-        pairwise,
+        area, edges, density, velocities, dead, time_mode == 2, pairwise
     )
     return Integrals(
         mass, log_mass, centroid, points, dm_self, dc_self, dm_dt, dc_dt, dm_all, dc_all, dlog_self, dlog_dt

@@ -1,25 +1,13 @@
 """Let numba use 512-bit vectors on CPUs that have them (docs/performance.md, "Vector width").
 
-LLVM's tuning for Intel's AVX-512 server cores (``skylake-avx512`` and later) prefers 256-bit
-vectors even though the 512-bit instructions are there, so numba vectorises the quadrature's
-loops (`_kernels._kernel_block`: an exp per robot per point) four doubles at a time. Turning
-that preference off (the LLVM feature ``-prefer-256-bit``) gives them eight: on this project's
-2-core Xeon a batched evaluation of 64 paper-2 states took about 0.9x the time
-(``benchmarks/bench_kernels.py``, best of 5 rounds; the rounds spread widely).
-
-numba has no per-function switch for this, only the process-wide target features, so
-`prefer_wide_vectors` sets ``numba.core.config.CPU_FEATURES`` once, before the first compilation,
-and only when all of these hold:
-
-- the CPU has AVX-512 (``avx512f``);
-- the user has chosen no target (``NUMBA_CPU_NAME`` and ``NUMBA_CPU_FEATURES`` unset);
-- ``SUPPLY_ENV_WIDE_VECTORS`` is not ``0`` (the opt-out);
-- numba has not compiled anything in this process yet (the target is fixed by then).
-
-The features are the host's own, plus ``-prefer-256-bit``; numba's on-disk cache keys its
-entries by them, so a process with and one without the setting never share compiled code.
-Results are float64 either way; with ``fastmath`` reductions the last bits depend on the
-vector width, as they already differ between an AVX2 and an AVX-512 machine.
+LLVM's tuning for AVX-512 server cores prefers 256-bit vectors, so numba would vectorise the
+quadrature's loops (`kernels._kernel_block`: an exp per robot per point) four doubles at a
+time; the LLVM feature ``-prefer-256-bit`` turned off gives them eight. numba has only
+process-wide target features, so `prefer_512_bit_vectors` sets ``numba.core.config.CPU_FEATURES``
+(the host's own plus that feature) once, before the first compilation, and only when the CPU
+has ``avx512f``, neither ``NUMBA_CPU_NAME`` nor ``NUMBA_CPU_FEATURES`` is set,
+``SUPPLY_ENV_WIDE_VECTORS`` is not ``0`` (the opt-out) and numba has compiled nothing yet.
+numba's disk cache keys its entries by the features, so the two settings never share code.
 """
 
 from __future__ import annotations
@@ -29,7 +17,7 @@ import os
 import llvmlite.binding as llvm
 from numba.core import config, registry
 
-__all__ = ["prefer_wide_vectors", "wide_vectors_enabled"]
+__all__ = ["prefer_512_bit_vectors", "prefers_512_bit_vectors"]
 
 OPT_OUT = "SUPPLY_ENV_WIDE_VECTORS"
 FEATURE = "-prefer-256-bit"
@@ -46,10 +34,10 @@ def _numba_started() -> bool:
     return "_toplevel_target_context" in vars(registry.cpu_target)
 
 
-def prefer_wide_vectors() -> bool:
+def prefer_512_bit_vectors() -> bool:
     """Set numba's target features to the host's plus ``-prefer-256-bit`` where that is safe
     (module docstring). Returns whether the setting is now in force."""
-    if wide_vectors_enabled():
+    if prefers_512_bit_vectors():
         return True
     if os.environ.get(OPT_OUT, "1") == "0":
         return False
@@ -64,7 +52,7 @@ def prefer_wide_vectors() -> bool:
     return True
 
 
-def wide_vectors_enabled() -> bool:
+def prefers_512_bit_vectors() -> bool:
     """Whether numba's target features in this process end with ``-prefer-256-bit``."""
     chosen = _setting("CPU_FEATURES")
     return chosen is not None and chosen.split(",")[-1] == FEATURE
