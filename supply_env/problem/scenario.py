@@ -18,11 +18,10 @@ from supply_env.utils.validation import instance, positive_number
 
 __all__ = ["Scenario"]
 
-# Tolerance for "inside the region": a point may lie this far outside an edge line (relative
-# to the region's diameter) and still count as inside, so robots exactly on the boundary,
-# or pushed there by floating-point rounding, are accepted.
-_INSIDE_RTOL = 1e-9
-INSIDE_RTOL = _INSIDE_RTOL  # public: supply_env.maths.coverage's batched inside test uses it too
+#: Tolerance for "inside the region": a point may lie this far outside an edge line (relative
+#: to the region's diameter) and still count as inside, so robots exactly on the boundary,
+#: or pushed there by floating-point rounding, are accepted (`Scenario.contains`).
+INSIDE_RTOL = 1e-9
 
 
 def _as_array(name: str, value, shape_desc: str, ndim: int, last: int | None = None) -> np.ndarray:
@@ -39,10 +38,6 @@ def _as_array(name: str, value, shape_desc: str, ndim: int, last: int | None = N
     return arr
 
 
-def _as_positive(name: str, value) -> float:
-    return positive_number(f"Scenario.{name}", value)
-
-
 def _convex_ccw(region: np.ndarray) -> np.ndarray:
     """Return the region's vertices counter-clockwise, or raise if not a convex polygon."""
     if region.shape[0] < 3:
@@ -55,8 +50,7 @@ def _convex_ccw(region: np.ndarray) -> np.ndarray:
     if np.any(lengths <= 1e-12 * scale):
         k = int(np.argmin(lengths))
         raise ValueError(f"Scenario.region has a repeated vertex at index {k}: {region[k].tolist()}")
-    rel = region - region[0]  # shoelace relative to a vertex: no cancellation far from the origin
-    area2 = float(np.sum(rel[:, 0] * np.roll(rel[:, 1], -1) - np.roll(rel[:, 0], -1) * rel[:, 1]))
+    area2 = _twice_area(region)
     if abs(area2) <= 1e-12 * scale * scale:
         raise ValueError(f"Scenario.region is degenerate (zero area): {region.tolist()}")
     if area2 < 0.0:  # clockwise: reverse to counter-clockwise
@@ -76,6 +70,12 @@ def _convex_ccw(region: np.ndarray) -> np.ndarray:
         raise ValueError(f"Scenario.region is self-intersecting: {region.tolist()}")
     region.setflags(write=False)
     return region
+
+
+def _twice_area(region: np.ndarray) -> float:
+    """Twice the signed area (shoelace, relative to a vertex: no cancellation far from the origin)."""
+    rel = region - region[0]
+    return float(np.sum(rel[:, 0] * np.roll(rel[:, 1], -1) - np.roll(rel[:, 0], -1) * rel[:, 1]))
 
 
 def _outward_normals(region: np.ndarray) -> np.ndarray:
@@ -270,7 +270,7 @@ class Scenario:
                 f"Scenario.supplies of robot {i} sum to {float(w[j, i])!r} over the resources demand {j} "
                 f"asks for (float64 overflow): {s[i].tolist()}"
             )
-        tol = _INSIDE_RTOL * self._diameter(region)
+        tol = INSIDE_RTOL * self._diameter(region)
         for name, arr in (("positions", p), ("demand_locations", mu)):
             out = _outside_distance(region, arr)
             if np.any(out > tol):
@@ -280,9 +280,8 @@ class Scenario:
         set_("demands", d)
         set_("supplies", s)
         set_("positions", p)
-        set_("sigma", _as_positive("sigma", self.sigma))
-        set_("v_max", _as_positive("v_max", self.v_max))
-        set_("dt", _as_positive("dt", self.dt))
+        for name in ("sigma", "v_max", "dt"):
+            set_(name, positive_number(f"Scenario.{name}", getattr(self, name)))
         cov = _as_array("Sigma", self.Sigma, "(2, 2)", 2, 2)
         if cov.shape != (2, 2):
             raise ValueError(f"Scenario.Sigma must have shape (2, 2), got shape {cov.shape}")
@@ -341,14 +340,9 @@ class Scenario:
         return _readonly(np.linalg.inv(self.Sigma) / self.sigma)
 
     @cached_property
-    def _edge_normals(self) -> np.ndarray:
-        """(V, 2) outward unit normals of the region's edges (edge k: vertex k -> k+1)."""
-        return _readonly(_outward_normals(self.region))
-
-    @property
     def edge_normals(self) -> np.ndarray:
         """(V, 2) outward unit normals of the region's edges (edge k: vertex k -> k+1)."""
-        return self._edge_normals
+        return _readonly(_outward_normals(self.region))
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
@@ -364,15 +358,13 @@ class Scenario:
     @property
     def area(self) -> float:
         """Area of the region."""
-        rel = self.region - self.region[0]  # relative to a vertex: no cancellation far from 0
-        x, y = rel[:, 0], rel[:, 1]
-        return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+        return 0.5 * _twice_area(self.region)
 
     def contains(self, points, tol: float | None = None) -> np.ndarray:
         """Whether each of the (P, 2) points lies in the region (boundary included)."""
         points = np.atleast_2d(np.asarray(points, dtype=np.float64))
-        tol = _INSIDE_RTOL * self.diameter if tol is None else tol
-        return _outside_distance(self.region, points, self._edge_normals) <= tol
+        tol = INSIDE_RTOL * self.diameter if tol is None else tol
+        return _outside_distance(self.region, points, self.edge_normals) <= tol
 
     # --- dict form (scenario files: supply_env.problem.scenario_files) ------------------------------
     def to_dict(self) -> dict[str, Any]:

@@ -74,7 +74,7 @@ def _file_source(path: str | os.PathLike) -> ScenarioSource:
     if not draws_positions(data):
         return _fixed_source(load_scenario(path), label)
     probe = load_scenario(path, rng=np.random.default_rng(0))  # validates; the sizes are fixed per file
-    return ScenarioSource(label, _FileDraw(data), probe.num_robots, probe.num_demands, probe.num_resources)
+    return _sized_like(probe, label, _FileDraw(data))
 
 
 def _named_source(name: str) -> ScenarioSource:
@@ -93,13 +93,12 @@ def _named_source(name: str) -> ScenarioSource:
 
 
 def _fixed_source(scenario: Scenario, label: str) -> ScenarioSource:
-    return ScenarioSource(
-        label=label,
-        draw=_FixedDraw(scenario),
-        max_robots=scenario.num_robots,
-        max_demands=scenario.num_demands,
-        num_resources=scenario.num_resources,
-    )
+    return _sized_like(scenario, label, _FixedDraw(scenario))
+
+
+def _sized_like(probe: Scenario, label: str, draw: Callable[[np.random.Generator], Scenario]) -> ScenarioSource:
+    """A source whose every draw has ``probe``'s sizes."""
+    return ScenarioSource(label, draw, probe.num_robots, probe.num_demands, probe.num_resources)
 
 
 def resolve_source(scenario: Any) -> ScenarioSource:
@@ -125,7 +124,7 @@ def resolve_source(scenario: Any) -> ScenarioSource:
             raise TypeError(f"scenario callable must return a Scenario, got {type(probe).__name__}")
         label = getattr(scenario, "__name__", "callable")
         draw = cast(Callable[[np.random.Generator], Scenario], scenario)  # checked on the probe
-        return ScenarioSource(label, draw, probe.num_robots, probe.num_demands, probe.num_resources)
+        return _sized_like(probe, label, draw)
     raise TypeError(
         f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
     )

@@ -1,26 +1,21 @@
 """Files that survive a kill (atomic writes, append-only journals) and bounded reads of input.
 
 A process killed while it writes a file (SIGKILL, out of memory, a full queue on a shared
-machine) must leave either the previous complete file or the new complete one, never half
-of one. Every result file of the scripts is therefore written to a temporary file in the
-same folder and renamed over the target (``os.replace`` is atomic on POSIX and Windows
-within one file system). Journals (one JSON or CSV line per finished unit of work) are
-appended and flushed line by line; a kill can only cut the last line, which
-`complete_lines` drops.
+machine) must leave either the previous complete file or the new complete one, never half of
+one: result files are written beside the target and renamed over it (`atomic_path`), journals
+are appended line by line (`complete_lines` drops a cut last line).
 
 Input documents (scenario files, hyperparameter YAML, model metadata, ``--env-kwargs`` JSON)
-may come from someone else, so `load_yaml_bounded` / `load_json_bounded` read them with limits
-that hold before anything large is built: the file's size is checked before it is read, YAML
-aliases are refused (``yaml.safe_load`` is safe against code, not against a few hundred bytes
-of nested aliases that expand to gigabytes), and nesting depth and node count are capped. Each
-refusal is a one-line `InputLimitError` (a ``ValueError``) naming the file and the limit.
-YAML scalars are resolved as YAML 1.2 does for numbers: ``3e-1`` is the float 0.3 (YAML 1.1,
-PyYAML's default, reads it as the string ``"3e-1"``).
+may come from someone else, so `load_yaml_bounded` / `load_json_bounded` read them within
+limits that hold before anything large is built (``yaml.safe_load`` is safe against code, not
+against a few hundred bytes of nested aliases that expand to gigabytes). Each refusal is a
+one-line `InputLimitError` (a ``ValueError``) naming the file and the limit.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import re
@@ -101,11 +96,8 @@ def complete_lines(path: str | Path) -> list[str]:
     newline; an unfinished last line (the process was killed while writing it) is dropped.
     A missing file has no lines."""
     path = Path(path)
-    if not path.is_file():
-        return []
-    text = path.read_text()
-    lines = text.split("\n")
-    return lines[:-1]  # the piece after the last newline is empty or an unfinished line
+    # the piece after the last newline is empty or an unfinished line
+    return path.read_text().split("\n")[:-1] if path.is_file() else []
 
 
 def remove_temporaries(folder: str | Path) -> None:
@@ -187,14 +179,10 @@ _YAML12_FLOAT = re.compile(
     re.X,
 )
 
-_LOADER = None
 
-
+@functools.cache
 def _bounded_loader():
     """A ``yaml.SafeLoader`` subclass that refuses aliases and caps depth and node count."""
-    global _LOADER
-    if _LOADER is not None:
-        return _LOADER
     yaml = yaml_module()
 
     class BoundedLoader(yaml.SafeLoader):
@@ -228,15 +216,13 @@ def _bounded_loader():
         for key, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
     }
     BoundedLoader.add_implicit_resolver("tag:yaml.org,2002:float", _YAML12_FLOAT, list("-+0123456789."))
-    _LOADER = BoundedLoader
     return BoundedLoader
 
 
 def loads_yaml_bounded(text: str, source: str = "<string>", *, max_bytes: int = MAX_INPUT_BYTES) -> Any:
-    """``yaml.safe_load(text)`` within the module's limits (aliases refused, depth, nodes).
-
-    Errors are one-line `InputLimitError`s prefixed by ``source``.
-    """
+    """``yaml.safe_load(text)`` within the module's limits (size, no aliases, depth, node count),
+    numbers resolved as YAML 1.2 does (``3e-1`` is 0.3; PyYAML's YAML 1.1 reads it as a string).
+    Errors are one-line `InputLimitError`s prefixed by ``source``."""
     if len(text) > max_bytes:
         raise InputLimitError(f"{source}: {len(text)} characters, more than the limit of {max_bytes}")
     yaml = yaml_module()

@@ -5,15 +5,8 @@ A command's options are a dataclass; `parse` reads them with `tyro.cli`, so each
 ``--help`` text, and ``--help`` shows the value each flag takes when it is not given (the
 ``default`` instance: for ``train``, the dataclass defaults under the hyperparameter YAML).
 
-Field types with the project's conventions, beyond tyro's own:
-
-* `Flag`: a bool; the flag alone means true, and ``--progress-bar false`` (true/false, yes/no,
-  1/0) sets it either way.
-* `JsonDict`: a mapping written as one JSON object, ``--env-kwargs '{"tau": 16}'``; a broken
-  JSON is reported with the line and column where it broke.
-* `optional_value`: a ``str | None`` flag that may also be given alone (``train --resume``
-  alone means ``--resume auto``).
-* ``none`` / ``null`` in any case is None for every optional field.
+Field types with the project's conventions, beyond tyro's own: `Flag`, `JsonDict`,
+`optional_value`; ``none`` / ``null`` in any case is None for every optional field.
 
 Bad input (a misspelt flag, with tyro's suggestion; a value of the wrong type; a missing value)
 raises `ConfigError` with one line rather than printing tyro's box and exiting, so that the
@@ -72,7 +65,7 @@ Flag = Annotated[
         str_from_instance=lambda value: ["true" if value else "false"],
     ),
 ]
-"""A bool flag: alone it means true; ``--flag false`` / ``--flag true`` set it either way."""
+"""A bool flag: alone it means true; ``--flag false`` / ``--flag true`` (or yes/no, 1/0) set it either way."""
 
 
 def _json_object(args: list[str]) -> dict:
@@ -96,7 +89,8 @@ JsonDict = Annotated[
         str_from_instance=lambda value: [json.dumps(value)],
     ),
 ]
-"""A mapping given as one JSON object on the command line."""
+"""A mapping given as one JSON object on the command line (``--env-kwargs '{"tau": 16}'``); a
+broken JSON is reported with the line and column where it broke."""
 
 
 def optional_value(alone: str) -> PrimitiveConstructorSpec:
