@@ -35,7 +35,7 @@ COMMANDS = {
     "train": ("supply_env.training.train", "train an RL policy on the environment"),
     "evaluate": ("supply_env.training.evaluate", "evaluate trained policies against the baselines"),
     "render": ("supply_env.training.render", "record one episode of a policy as a GIF or mp4"),
-    "warmup": ("supply_env.maths.warmup", "compile the numba kernels now (once per install, ~20 s)"),
+    "warmup": ("supply_env.maths.warmup", "compile the numba kernels now (once per install, 1-2 min of CPU)"),
 }
 
 
@@ -85,6 +85,10 @@ def main(argv: list[str] | None = None) -> int:
     command = argv[0]
     module_name, _ = COMMANDS[command]
     try:
+        if not {"-h", "--help"} & set(argv):
+            from supply_env.maths.warmup import notice_if_cold
+
+            notice_if_cold()  # first on stderr, before the command's imports and any compiling
         module = importlib.import_module(module_name)
         status = module.main(argv[1:])
     except ModuleNotFoundError as error:

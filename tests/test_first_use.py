@@ -21,6 +21,7 @@ def test_cache_location_holds_the_compiled_kernels_after_an_evaluation():
 def test_a_cold_cache_prints_one_line_once(monkeypatch, capsys, tmp_path):
     monkeypatch.setattr(kernel_cache, "_index_files", lambda parallel=False: [Path(tmp_path) / "missing.nbi"])
     kernel_cache.notice_if_cold.cache_clear()
+    kernel_cache._announce.cache_clear()
     try:
         assert kernel_cache.is_cold()
         kernel_cache.notice_if_cold()
@@ -29,6 +30,7 @@ def test_a_cold_cache_prints_one_line_once(monkeypatch, capsys, tmp_path):
         assert err.count("\n") == 1 and "compiling the numba kernels" in err and str(tmp_path) in err
     finally:
         kernel_cache.notice_if_cold.cache_clear()
+        kernel_cache._announce.cache_clear()
 
 
 def test_warmup_command_reports_the_cache(capsys):
@@ -63,3 +65,16 @@ def test_a_cached_caller_older_than_the_kernels_is_dropped(tmp_path):
     assert not kernel_cache.drop_if_older_than(_fake_dispatcher(index), source)
     assert index.exists()
     assert not kernel_cache.drop_if_older_than(object(), source)  # another numba's layout: no-op
+
+
+def test_warmup_parses_its_flags_as_every_command_does():
+    """tyro, as the other commands (`supply_env.utils.flags`): a misspelt flag is one-line
+    ConfigError naming it, which the console script reports with exit status 2."""
+    import pytest
+
+    from supply_env.cli import main as cli_main
+    from supply_env.utils.flags import ConfigError
+
+    with pytest.raises(ConfigError, match=r"unknown flag --bogus .*supply-env warmup --help"):
+        warmup(["--bogus"])
+    assert cli_main(["warmup", "--bogus"]) == 2

@@ -9,20 +9,34 @@ the large-arena pre-split; prints how long it took and where numba cached the re
 
 from __future__ import annotations
 
-import argparse
 import time
+from dataclasses import dataclass
 
 from supply_env.maths._compiled import cache as kernel_cache
 from supply_env.maths.coverage import ScenarioBatch, evaluate, evaluate_batch
 from supply_env.problem import scenarios
+from supply_env.utils.flags import parse as parse_flags
 
-__all__ = ["main"]
+__all__ = ["WarmupConfig", "main", "notice_if_cold"]
+
+
+@dataclass(frozen=True)
+class WarmupConfig:
+    """``supply-env warmup`` takes no options (``--help`` only)."""
+
+
+def notice_if_cold() -> None:
+    """One line on stderr if either driver of the engine is not compiled yet (once per process):
+    the console script says it before a command imports its modules, so the notice comes first,
+    before any compiling, and a first run does not look hung."""
+    kernel_cache.notice_if_cold(parallel=False)
+    kernel_cache.notice_if_cold(parallel=True)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point; returns the exit status."""
-    parser = argparse.ArgumentParser(prog="supply-env warmup", description=(__doc__ or "").splitlines()[0])
-    parser.parse_args(argv)
+    description = (__doc__ or "").split("\n\n")[0]
+    parse_flags(WarmupConfig, [] if argv is None else argv, prog="supply-env warmup", description=description)
     cold = kernel_cache.is_cold() or kernel_cache.is_cold(parallel=True)
     start = time.perf_counter()
     sc = scenarios.paper(1, seed=0)

@@ -1,7 +1,7 @@
 """Where numba keeps the compiled kernels, and a one-line notice when it must compile them.
 
 The loops of `supply_env.maths._compiled.kernels` and the engine's driver (`supply_env.maths._compiled.driver`) are
-compiled on first use (~20 s each) and cached on disk, by default in ``supply_env/__pycache__``
+compiled on first use (1-2 min of CPU in all) and cached on disk, by default in ``supply_env/__pycache__``
 beside the sources (``_kernels.*.nbi`` / ``*.nbc``);
 ``NUMBA_CACHE_DIR`` moves the cache, and numba falls back to a per-user directory when the
 package folder is read-only. `cache_location` asks numba itself where that is for this
@@ -66,13 +66,19 @@ def is_cold(parallel: bool = False) -> bool:
 
 @cache
 def notice_if_cold(parallel: bool = False) -> None:
-    """Once per process and driver: say on stderr that the kernels are being compiled, if they are."""
+    """Once per process: say on stderr that the kernels are being compiled, if this driver's are
+    not compiled yet (one line, whichever driver is the first to need it)."""
     if is_cold(parallel):
-        print(
-            f"supply_env: compiling the numba kernels for first use (about 20-30 s of CPU, once; cache: {cache_location()})",
-            file=sys.stderr,
-            flush=True,
-        )
+        _announce()
+
+
+@cache
+def _announce() -> None:
+    print(
+        f"supply_env: compiling the numba kernels for first use (1-2 min of CPU, once; cache: {cache_location()})",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def drop_if_older_than(dispatcher, source: str | Path) -> bool:
