@@ -171,8 +171,8 @@ class ScenarioBatch:
 
     Args:
         scenarios: the E scenarios (copy e is ``scenarios[e]``).
-        max_robots, max_demands: padding sizes N and M (default: the largest given); a later
-            `set` must fit them.
+        max_robots: padding size N (default: the largest given); a later `set` must fit it,
+            and ``max_demands`` (M) likewise.
         max_vertices: padding of the region polygons (default: the largest given, at least 8).
 
     Attributes (read them, do not write them; `set` keeps them consistent):
@@ -467,7 +467,8 @@ def evaluate_batch(
         batch: the scenarios (`ScenarioBatch`).
         positions: (E, N, 2) robot positions; rows ``i >= num_robots[e]`` are ignored.
         velocities: (E, N, 2) previous velocities (time derivatives only), None for zero.
-        derivatives, time_mode, tau, neighbours_only, pairwise: as `evaluate`.
+        derivatives: as `evaluate`, and so are ``time_mode``, ``tau``, ``neighbours_only`` and
+            ``pairwise``.
         num_threads: threads of the parallel loop (default: numba's, i.e.
             ``NUMBA_NUM_THREADS`` or the number of cores).
         cell_positions: (E, N, 2) generators of the Voronoi cells, if not ``positions`` (as
