@@ -6,15 +6,15 @@ shared machine:
 
 - ``train``: timesteps per second of ``supply-env train`` on paper 1 with its packaged
   hyperparameters (``--bc-teacher none``, no evaluations, checkpoints or TensorBoard;
-  ``--total-timesteps`` a few rollouts), ``--vec-env loop`` (the ParallelEnvVecEnv adapter,
-  the former default) against ``--vec-env batched`` (the new default); SB3's own
+  ``--total-timesteps`` a few rollouts), with its one adapter for supply_env scenarios (all
+  copies in one vector env; the former per-copy adapter is gone, so this part has no
+  "before" and reports the "after" rounds alone); SB3's own
   timesteps over the wall time of ``model.learn`` (rollouts and PPO updates), and over its
   CPU time (the process's, all threads: with ``NUMBA_NUM_THREADS=1`` and the one torch
   thread of the recipes, the work done, which the other jobs of a shared machine change
   less than the wall time). With
   ``--hyperparams training/hyperparams/ppo_scratch.yml`` it times the from-scratch recipe,
-  whose shaping (difference reward, centroid feature) runs as ParallelEnv wrappers on the loop
-  and as `training.shaping.BatchedShaping` on the batched adapter;
+  whose shaping (difference reward, centroid feature) runs as `training.shaping.BatchedShaping`;
 - ``evaluate``: wall time of ``supply-env evaluate`` (qp, qp-hidden, lloyd, stationary,
   random and the committed model) on paper 1, the episodes one at a time (the former path:
   ``evaluate.PolicyEntry.batchable`` is False) against ``--num-envs`` of them as copies;
@@ -42,16 +42,14 @@ from unittest import mock
 import numpy as np
 
 
-def time_train(
-    kind: str, timesteps: int, n_envs: int, folder: Path, hyperparams: str | None = None
-) -> dict[str, float]:
+def time_train(timesteps: int, n_envs: int, folder: Path, hyperparams: str | None = None) -> dict[str, float]:
     """Timesteps per second of one ``supply-env train`` run: SB3's count over learn()'s wall
     time (``timesteps/s``) and over its CPU time (``timesteps/CPU s``)."""
     from stable_baselines3 import PPO
     from supply_env.training import train
 
-    name = f"{kind}_{time.monotonic_ns()}"
-    argv = ["--scenario", "paper1", "--bc-teacher", "none", "--vec-env", kind, "--n-envs", str(n_envs)]
+    name = f"train_{time.monotonic_ns()}"
+    argv = ["--scenario", "paper1", "--bc-teacher", "none", "--n-envs", str(n_envs)]
     argv += [] if hyperparams is None else ["--hyperparams", hyperparams]
     argv += ["--total-timesteps", str(timesteps), "--eval-freq", "0", "--checkpoint-freq", "0"]
     argv += ["--tensorboard", "false", "--progress-bar", "false", "--out-dir", str(folder), "--run-name", name]
@@ -129,9 +127,7 @@ def main() -> None:
     cases = {
         "train": (
             "timesteps/s",
-            lambda before, folder: time_train(
-                "loop" if before else "batched", args.train_timesteps, args.n_envs, folder, args.hyperparams
-            ),
+            lambda before, folder: time_train(args.train_timesteps, args.n_envs, folder, args.hyperparams),
         ),
         "evaluate": (
             "wall s",
@@ -150,16 +146,20 @@ def main() -> None:
         for part in args.parts:
             unit, run = cases[part]
             samples: dict[tuple[str, str], list[float]] = {}
+            labels = ("after",) if part == "train" else ("before", "after")  # train: one adapter, no before
             for _ in range(args.rounds):
-                for label in ("before", "after"):
+                for label in labels:
                     found = run(label == "before", folder)
                     for name, value in (found if isinstance(found, dict) else {unit: found}).items():
                         samples.setdefault((name, label), []).append(value)
                         print(f"{part} {label}: {value:.4g} {name}", flush=True)
             for name in dict.fromkeys(n for n, _ in samples):
-                before, after = samples[(name, "before")], samples[(name, "after")]
-                ratios = ", ".join(f"{a / b:.2f}" for a, b in zip(after, before))
-                medians = {"before": float(np.median(before)), "after": float(np.median(after))}
+                before, after = samples.get((name, "before"), []), samples[(name, "after")]
+                ratios = ", ".join(f"{a / b:.2f}" for a, b in zip(after, before)) or "-"
+                medians = {
+                    "before": float(np.median(before)) if before else float("nan"),
+                    "after": float(np.median(after)),
+                }
                 results[f"{part} ({name})"] = (name, medians, ratios)
 
     print(
