@@ -60,6 +60,7 @@ nav:
       - Reproduction of the paper: reproduction.md
       - Performance: performance.md
       - Reliability: reliability.md
+  - Development: development.md
   - API reference:
       - supply_env: api/package.md
       - Scenarios: api/scenario.md
