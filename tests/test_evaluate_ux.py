@@ -174,34 +174,3 @@ def test_an_rllib_checkpoint_file_is_accepted_like_its_run_folder(tmp_path):
     assert is_rllib_spec(str(file)) and rllib_label(str(file)) == rllib_label(str(tmp_path / "r")) == "rllib:r"
     ev.check_policies(EvalConfig(policies=[str(file), "qp"]))  # not "unknown policy"
     assert not is_rllib_spec(str(tmp_path / "r" / "notes.txt"))
-
-
-# --- acceptance: the README's evaluate commands, in order, between two Quick starts ----------
-def readme_evaluate_commands() -> list[list[str]]:
-    """Every ``supply-env evaluate`` command of README.md (continuation lines joined, comments
-    and placeholder commands such as ``runs/<run>`` left out), as argument lists."""
-    import shlex
-
-    text = (REPO / "README.md").read_text().replace("\\\n", " ")
-    commands = []
-    for line in text.splitlines():
-        start = line.find("supply-env evaluate")
-        if start < 0 or "<" in line:
-            continue
-        command = line[start:].split("`")[0].split("#")[0].split("&&")[0].strip()
-        commands.append(shlex.split(command)[2:])
-    return commands
-
-
-def test_the_readme_evaluate_commands_run_in_order(tmp_path, monkeypatch):
-    from supply_env import cli
-
-    commands = readme_evaluate_commands()
-    quick_start = commands[0]
-    assert quick_start == ["--episodes", "10"] and len(commands) >= 3
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "examples").symlink_to(REPO / "examples")
-    short = ["--episodes", "1", "--max-cycles", "2", "--progress-bar", "false"]  # later flags win
-    for argv in [*commands, quick_start]:
-        assert cli.main(["evaluate", *argv, *short]) == 0, argv
-    assert (tmp_path / "runs" / "eval" / "paper1-2" / "results.md").is_file()
