@@ -183,3 +183,22 @@ def test_after_warmup_evaluate_compiles_nothing(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert NOTICE not in done.stderr and "PROBE compiling" not in done.stderr
     assert "PROBE compiles 0" in done.stderr
+
+
+def test_the_layout_table_matches_the_folders():
+    """docs/development.md's Layout table names every subpackage of supply_env/ and the
+    top-level folders, and nothing that is not there."""
+    text = (REPO / "docs" / "development.md").read_text()
+    table = text[text.index("| path (`supply_env/…`)") : text.index("Old module paths")]
+    named = set(re.findall(r"^\| (.*?) \|", table, flags=re.M)[2:])
+    folders = {m for cell in named for m in re.findall(r"`([\w.]+/?)`", cell)}
+    packages = {p.name + "/" for p in (REPO / "supply_env").iterdir() if (p / "__init__.py").is_file()}
+    assert packages <= folders, packages - folders
+    for name in folders:
+        top = (
+            (REPO / name)
+            if name.rstrip("/") in ("baselines", "training", "benchmarks", "tests", "examples", "docs")
+            else None
+        )
+        path = top if top is not None else REPO / "supply_env" / name
+        assert path.exists(), name
