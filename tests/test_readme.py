@@ -100,11 +100,14 @@ def test_every_readme_command_runs_in_order_then_the_quick_start_again(tmp_path)
         if run is not None:
             script += [f"echo {shlex.quote('$ ' + run)} >&2", run]
     copy = _copy_of_the_repository(tmp_path)
-    done = subprocess.run(
-        ["bash", "-c", "\n".join(script)], cwd=copy, env=_shell_env(), capture_output=True, text=True, timeout=3600
-    )
-    assert done.returncode == 0, done.stderr[-4000:]
-    ran = [line[2:] for line in done.stderr.splitlines() if line.startswith("$ ")]
+    log = tmp_path / "readme_commands.log"  # what a user would read, kept while it runs
+    with log.open("w") as out:
+        done = subprocess.run(
+            ["bash", "-c", "\n".join(script)], cwd=copy, env=_shell_env(), stdout=out, stderr=out, timeout=3600
+        )
+    output = log.read_text()
+    assert done.returncode == 0, output[-4000:]
+    ran = [line[2:] for line in output.splitlines() if line.startswith("$ ")]
     assert len(ran) == len(script[1:]) // 2
     assert (copy / "runs" / "eval" / "paper1" / "results.md").is_file()
     assert (copy / "runs" / "eval" / "paper1-2" / "results.md").is_file()  # the second Quick start
