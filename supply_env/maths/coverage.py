@@ -172,8 +172,8 @@ class ScenarioBatch:
 
     Args:
         scenarios: the E scenarios (copy e is ``scenarios[e]``).
-        max_robots, max_demands: padding sizes N and M (default: the largest given); a later
-            `set` must fit them.
+        max_robots: padding size N (default: the largest given); a later `set` must fit it,
+            and ``max_demands`` (M) likewise.
         max_vertices: padding of the region polygons (default: the largest given, at least 8).
 
     Attributes (read them, do not write them; `set` keeps them consistent):

@@ -1,7 +1,8 @@
 """Where numba keeps the compiled loops, and a one-line notice when it must compile them.
 
-The loops of `supply_env.maths._compiled.loops` and the driver (`supply_env.maths._compiled.driver`)
-are compiled on first use and cached on disk, by default in ``__pycache__`` beside the sources;
+The loops of `supply_env.maths._compiled.loops` and the engine's driver (`supply_env.maths._compiled.driver`)
+are compiled on first use (1-2 min of CPU in all) and cached on disk, by default in ``__pycache__``
+beside the sources;
 ``NUMBA_CACHE_DIR`` moves the cache, and numba falls back to a per-user directory when the
 package folder is read-only. `notice_if_cold` prints one line on stderr before the first
 evaluation of a process whose cache is missing or older than the sources, so a first run does
@@ -52,13 +53,19 @@ def is_cold(parallel: bool = False) -> bool:
 
 @cache
 def notice_if_cold(parallel: bool = False) -> None:
-    """Once per process and driver: say on stderr that the loops are being compiled, if they are."""
+    """Once per process: say on stderr that the loops are being compiled, if this driver's are
+    not compiled yet (one line, whichever driver is the first to need it)."""
     if is_cold(parallel):
-        print(
-            f"supply_env: compiling the numba kernels for first use (about 20-30 s of CPU, once; cache: {cache_location()})",
-            file=sys.stderr,
-            flush=True,
-        )
+        _announce()
+
+
+@cache
+def _announce() -> None:
+    print(
+        f"supply_env: compiling the numba kernels for first use (1-2 min of CPU, once; cache: {cache_location()})",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def drop_if_older_than(dispatcher, source: str | Path) -> bool:
