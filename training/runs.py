@@ -26,8 +26,10 @@ import csv
 import datetime as _dt
 import json
 import shlex
+import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -252,8 +254,8 @@ def next_commands(cfg: TrainConfig, run_dir: Path) -> list[str]:
     the scenario it was trained on (with its env keywords, the quadrature accuracy aside), and
     look at its logs in TensorBoard."""
     commands = []
-    model = run_dir / "model.zip"
-    if model.is_file():
+    model = run_dir if cfg.backend == "rllib" else run_dir / "model.zip"  # an RLlib run's folder is its model
+    if (run_dir / "model.json").is_file() and model.exists():
         words = ["supply-env", "evaluate", "--policies", str(model), *REFERENCE_POLICIES, "--scenario", cfg.scenario]
         kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "tau"}
         if kwargs:
@@ -305,3 +307,76 @@ def eval_every(eval_freq: int, total_timesteps: int) -> int:
 def planned_end(total_timesteps: int, batch: int, start: int) -> int:
     """The timestep count a run ends at: it collects whole batches of ``batch`` timesteps."""
     return start + batch * -(-max(total_timesteps - start, 0) // batch)
+
+
+def eval_plan_lines(cfg: TrainConfig, start: int) -> list[str]:
+    """What the run prints about its periodic evaluation (`eval_every`): on which episodes,
+    when, and whether a short run evaluates more often than ``eval_freq``."""
+    every = eval_every(cfg.eval_freq, cfg.total_timesteps)
+    if not every:
+        return ["evaluation: none (eval_freq 0)"]
+    last_seed = cfg.eval_seed + cfg.eval_episodes - 1
+    seeds = f"seed {cfg.eval_seed}" if cfg.eval_episodes == 1 else f"seeds {cfg.eval_seed}-{last_seed}"
+    start_at = "before training, " if start == 0 else ""
+    lines = [
+        f"evaluation: the deterministic policy on {cfg.eval_episodes} held-out episode"
+        f"{'s' if cfg.eval_episodes != 1 else ''} ({seeds}) {start_at}at the first iteration boundary after every "
+        f"{every} timesteps, and at the end (eval.csv, TensorBoard eval/)"
+    ]
+    if every < cfg.eval_freq:
+        lines.append(
+            f"note: eval_freq={cfg.eval_freq} gives fewer than {EVALUATIONS_AT_LEAST} evaluations in "
+            f"total_timesteps={cfg.total_timesteps}: evaluating every {every} timesteps instead"
+        )
+    return lines
+
+
+# --------------------------------------------------------------------------------------------
+# Ctrl-C
+# --------------------------------------------------------------------------------------------
+@contextmanager
+def sigint_ignored() -> Iterator[None]:
+    """No second Ctrl-C while the checkpoint of the first one is written (main thread only;
+    elsewhere signals cannot be handled anyway)."""
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextmanager
+def sigint_deferred(notice: str | None = None) -> Iterator[None]:
+    """A Ctrl-C inside the block raises KeyboardInterrupt only when the block is done, so that
+    what it writes (a checkpoint, in memory or on disk) is whole (main thread only). With a
+    ``notice``, the first Ctrl-C prints it and a second one raises at once."""
+    caught: list[int] = []
+
+    def handler(signum: int, frame: Any) -> None:
+        caught.append(signum)
+        if notice is None:
+            return
+        if len(caught) > 1:
+            raise KeyboardInterrupt
+        print(notice, file=sys.stderr, flush=True)
+
+    try:
+        previous = signal.signal(signal.SIGINT, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
+
+
+def resume_command(run_dir: Path) -> str:
+    """The command line that continues the run of ``run_dir`` from its latest complete checkpoint."""
+    return shlex.join(["supply-env", "train", "--resume", str(run_dir)])

@@ -25,8 +25,6 @@ KeyboardInterrupt again (the command line exits with 130).
 from __future__ import annotations
 
 import json
-import shlex
-import signal
 import sys
 import time
 import warnings
@@ -42,17 +40,20 @@ from supply_env.utils.files import atomic_path, load_json_bounded, remove_tree
 from .config import ConfigError, TrainConfig, is_supply_scenario
 from .curves import plot_learning_curves
 from .runs import (
-    EVALUATIONS_AT_LEAST,
     Schedule,
     append_eval_row,
     eval_every,
     eval_line,
+    eval_plan_lines,
     model_metadata,
     planned_end,
     record_invocation,
     reference_levels,
     refuse_unsupported,
+    resume_command,
     run_folder,
+    sigint_deferred,
+    sigint_ignored,
     start_run_folder,
 )
 from .runs import evaluation_rows as runs_evaluation_rows
@@ -343,61 +344,12 @@ def plan_lines(cfg: TrainConfig, num_envs: int, n_steps: int, batch_size: int, s
         f"training: {cfg.n_envs} env copies x {slots} robot slots = {num_envs} sub-envs; a rollout is {n_steps} "
         f"steps x {num_envs} = {rollout} timesteps, cut into {cut} (fewer where padding slots are left out)"
     ]
-    every = eval_every(cfg.eval_freq, cfg.total_timesteps)
-    if not every:
-        return [*lines, "evaluation: none (eval_freq 0)"]
-    last_seed = cfg.eval_seed + cfg.eval_episodes - 1
-    seeds = f"seed {cfg.eval_seed}" if cfg.eval_episodes == 1 else f"seeds {cfg.eval_seed}-{last_seed}"
-    start_at = "before training, " if start == 0 else ""
-    lines.append(
-        f"evaluation: the deterministic policy on {cfg.eval_episodes} held-out episode"
-        f"{'s' if cfg.eval_episodes != 1 else ''} ({seeds}) {start_at}at the first iteration boundary after every "
-        f"{every} timesteps, and at the end (eval.csv, TensorBoard eval/)"
-    )
-    if every < cfg.eval_freq:
-        lines.append(
-            f"note: eval_freq={cfg.eval_freq} gives fewer than {EVALUATIONS_AT_LEAST} evaluations in "
-            f"total_timesteps={cfg.total_timesteps}: evaluating every {every} timesteps instead"
-        )
-    return lines
+    return lines + eval_plan_lines(cfg, start)
 
 
 # --------------------------------------------------------------------------------------------
 # Ctrl-C
 # --------------------------------------------------------------------------------------------
-@contextmanager
-def sigint_ignored() -> Iterator[None]:
-    """No second Ctrl-C while the checkpoint of the first one is written (main thread only;
-    elsewhere signals cannot be handled anyway)."""
-    try:
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except ValueError:  # not the main thread
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-@contextmanager
-def sigint_deferred() -> Iterator[None]:
-    """A Ctrl-C inside the block raises KeyboardInterrupt only when the block is done, so that
-    what it writes (a checkpoint, in memory or on disk) is whole (main thread only)."""
-    caught: list[int] = []
-    try:
-        previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
-    except ValueError:  # not the main thread
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    if caught:
-        raise KeyboardInterrupt
-
-
 @contextmanager
 def checkpoint_on_interrupt(
     cfg: TrainConfig, run_dir: Path, model: Any, venv: Any, callbacks: list[Any]
@@ -411,11 +363,6 @@ def checkpoint_on_interrupt(
         model.logger.close()
         venv.close()
         raise
-
-
-def resume_command(run_dir: Path) -> str:
-    """The command line that continues the run of ``run_dir`` from its latest complete checkpoint."""
-    return shlex.join(["supply-env", "train", "--resume", str(run_dir)])
 
 
 def save_interrupted(cfg: TrainConfig, run_dir: Path, callbacks: list[Any], timesteps: int) -> None:
