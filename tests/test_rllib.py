@@ -12,9 +12,14 @@ import csv
 import importlib
 import json
 import os
+import re
+import shlex
 import shutil
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pettingzoo
@@ -42,6 +47,48 @@ def test_docs_rllib_snippet_runs_verbatim():
     _require_ray()
     out = run_snippet(doc_snippets()["rllib"])
     assert int(float(out.split()[-1])) >= 200  # the snippet prints the env steps sampled
+
+
+def _progress_rows(run: Path) -> list[dict[str, str]]:
+    return list(csv.DictReader(open(run / "progress.csv"))) if (run / "progress.csv").is_file() else []
+
+
+def test_ctrl_c_stops_at_an_iteration_boundary_saves_it_and_the_printed_command_resumes(tmp_path):
+    """The SB3 path's Ctrl-C (exit 130, a checkpoint, the ``--resume`` command), here at the
+    next iteration boundary. Its own processes and Ray, before the module's Ray starts."""
+    _require_ray()
+    batch = FAULT_STEPS * FAULT_COPIES * 15
+    run = tmp_path / "cut"
+    flags = [*FAULT_FLAGS, "--num-env-runners", "1", "--eval-freq", "0", "--checkpoint-freq", "0"]
+    command = [sys.executable, "-m", "supply_env.cli", "train", "--backend", "rllib", *flags]
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1"}
+    out = ["--out-dir", str(tmp_path), "--run-name", "cut", "--total-timesteps", str(200 * batch)]
+    process = subprocess.Popen([*command, *out], stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.monotonic() + 600
+    while process.poll() is None and time.monotonic() < deadline and len(_progress_rows(run)) < 2:
+        time.sleep(0.1)
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=300)
+    assert process.returncode == 130, err
+    assert err.rstrip().endswith("supply-env train: interrupted")
+    rows = _progress_rows(run)
+    last = int(rows[-1]["time/total_timesteps"])
+    assert 2 <= len(rows) < 200 and last == len(rows) * batch
+    saved = run / "checkpoints" / f"rllib_{last}"
+    assert saved.is_dir() and saved.with_suffix(".json").is_file()
+    assert f"saved checkpoint {saved} ({last} timesteps, this iteration boundary)" in err
+    hint = re.search(r"^continue it with: (.*)$", err, re.MULTILINE)
+    assert hint is not None, err
+    assert shlex.split(hint.group(1)) == ["supply-env", "train", "--resume", str(run)]
+    more = ["--total-timesteps", str(last + batch)]
+    resumed = subprocess.run(
+        [*command[:3], *shlex.split(hint.group(1))[1:], *more], capture_output=True, text=True, env=env
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"from rllib_{last} ({last} timesteps)" in resumed.stderr
+    assert [int(r["time/total_timesteps"]) for r in _progress_rows(run)] == [
+        batch * (i + 1) for i in range(len(rows) + 1)
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -156,6 +203,34 @@ def test_rllib_env_has_the_team_as_agents_and_disjoint_seeds():
     assert env.agents == []
 
 
+CONNECTORS = ("env_to_module_connector", "module_to_env_connector")
+
+
+def _state(checkpoint: Path, part: str):
+    """One component's state in an RLlib checkpoint, without its timers (wall-clock averages)."""
+    import pickle
+
+    state = pickle.loads((checkpoint / part).read_bytes())
+    state.pop("metrics_logger", None)
+    return state
+
+
+def _assert_same(a, b, where: str) -> None:
+    """Nested dicts / lists of arrays, tensors and scalars equal bit for bit."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for key in a:
+            _assert_same(a[key], b[key], f"{where}/{key}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_same(x, y, f"{where}[{i}]")
+    elif hasattr(a, "shape"):
+        assert np.array_equal(np.asarray(a), np.asarray(b)), where
+    else:
+        assert a == b, where
+
+
 def _train(*flags):
     from supply_env.cli import main
 
@@ -182,7 +257,12 @@ def test_train_backend_rllib_checkpoints_resumes_and_evaluates(local_ray, tmp_pa
         *("--out-dir", str(tmp_path), "--run-name", "run"),
     ]
     assert _train(*flags, "--total-timesteps", str(2 * batch)) == 0
+    err = capsys.readouterr().err
+    # the SB3 path's schedule and lines: before training, at each boundary, against QP/Lloyd
+    for t in (0, batch, 2 * batch):
+        assert re.search(rf"^eval at {t} timesteps: final J \S+ \(same episodes: qp \S+, lloyd \S+; lower", err, re.M)
     run = tmp_path / "run"
+    assert [int(r["timesteps"]) for r in csv.DictReader(open(run / "eval.csv"))] == [0, batch, 2 * batch]
     first, second = run / "checkpoints" / f"rllib_{batch}", run / "checkpoints" / f"rllib_{2 * batch}"
     assert (run / "model.json").is_file() and second.is_dir() and (run / "learning_curves.png").is_file()
     assert any((run / "tb").iterdir())
@@ -208,6 +288,10 @@ def test_train_backend_rllib_checkpoints_resumes_and_evaluates(local_ray, tmp_pa
     assert restored.keys() == saved.keys()
     for key in saved:
         assert torch.equal(restored[key], saved[key]), key
+    # ... and so does the rest of what RLlib restores: Adam's moments and step counts, the
+    # connector states (empty: no observation filter), the runner's sampled-steps counter
+    for part in ("learner_group/learner/state.pkl", *(f"env_runner/{c}/state.pkl" for c in CONNECTORS)):
+        _assert_same(_state(first, part), _state(run / "model", part), part)
     # ... and continuing it counts on from the checkpoint; the logs hold each iteration once
     (run / "model.json").unlink()
     shutil.rmtree(run / "model")
@@ -218,7 +302,7 @@ def test_train_backend_rllib_checkpoints_resumes_and_evaluates(local_ray, tmp_pa
     rows = list(csv.DictReader(open(run / "progress.csv")))
     assert [int(r["time/iterations"]) for r in rows] == [1, 2]
     assert [int(r["time/env_steps"]) for r in rows] == [steps * copies, 2 * steps * copies]
-    assert [int(r["timesteps"]) for r in csv.DictReader(open(run / "eval.csv"))] == [batch, 2 * batch]
+    assert [int(r["timesteps"]) for r in csv.DictReader(open(run / "eval.csv"))] == [0, batch, 2 * batch]
     assert json.loads((run / "model.json").read_text())["resumed_from"] == first.name
 
     # the policy is the module's Gaussian mean (the action space is the box [-1, 1]^2)
@@ -251,3 +335,72 @@ def test_train_backend_rllib_checkpoints_resumes_and_evaluates(local_ray, tmp_pa
     assert "reusing 2 of the 2 episodes of 'rllib:run'" in capsys.readouterr().err
     reused = {r["episode"]: r["J_final"] for r in csv.DictReader(open(again / "episodes.csv"))}
     assert reused == {e: by[("rllib:run", e)]["J_final"] for e in ("0", "1")}
+
+
+# --------------------------------------------------------------------------------------------
+# faults: a runner killed mid-episode, Ctrl-C, what a resume restores
+# --------------------------------------------------------------------------------------------
+FAULT_STEPS, FAULT_COPIES = 8, 2  # an iteration: 16 env steps, 8 from each of two runners
+FAULT_FLAGS = [
+    *("--scenario", "paper1", "--bc-teacher", "none", "--max-cycles", "40", "--env-kwargs", '{"tau": 32.0}'),
+    *("--normalize-obs", "false", "--normalize-reward", "false", "--n-epochs", "1", "--batch-size", "32"),
+    *("--n-steps", str(FAULT_STEPS), "--n-envs", str(FAULT_COPIES), "--progress-bar", "false"),
+]
+
+
+def _killer(marker: Path, at_step: int):
+    """RLlib's ``on_episode_step`` callback: runner 1 SIGKILLs itself at its ``at_step``-th env
+    step, once (``marker`` tells its re-created self not to)."""
+
+    def kill(*, env_runner, _steps=[0], **kwargs):  # noqa: B006 (the runner process's own count)
+        if env_runner.worker_index != 1 or marker.exists():
+            return
+        _steps[0] += 1
+        if _steps[0] == at_step:
+            marker.write_text(str(os.getpid()))
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    return kill
+
+
+def test_a_runner_killed_mid_episode_is_restarted_and_only_returned_steps_are_counted(local_ray, tmp_path):
+    """Runner 1 dies at its 12th env step: inside its second ``sample()`` call (fragments of 8)
+    and in the middle of its first episode (40 steps). Ray re-creates it; its 4 steps of that
+    call are lost, runner 2 samples the batch's rest, and progress.csv counts returned steps only,
+    with the loss and its bound on the lost steps."""
+    from ray.tune.registry import register_env
+    from supply_env.training import rllib_backend as rb
+    from supply_env.training.rllib_env import SupplyMultiAgentEnv
+    from supply_env.training.train import parse_args
+
+    batch = FAULT_STEPS * FAULT_COPIES
+    cfg = parse_args(
+        [*FAULT_FLAGS, "--num-env-runners", "2", "--total-timesteps", str(4 * batch * 15)]
+        + ["--eval-freq", "0", "--checkpoint-freq", "0", "--tensorboard", "false"]
+        + ["--out-dir", str(tmp_path), "--run-name", "kill"]
+    )
+    register_env(rb.ENV_NAME, SupplyMultiAgentEnv)
+    marker = tmp_path / "killed"
+    algo = rb.rllib_ppo_config(cfg, 15).callbacks(on_episode_step=_killer(marker, 12)).build_algo()
+    run = tmp_path / "kill"
+    run.mkdir()
+    try:
+        counts = rb.Loop(cfg, run, algo, None).run()
+        for _ in range(30):  # Ray re-creates the runner in its own time; RLlib restores it at an iteration's start
+            algo.train()
+            if algo.env_runner_group.num_remote_worker_restarts():
+                break
+        back = algo.env_runner_group.healthy_env_runner_ids()
+    finally:
+        algo.stop()
+    assert marker.exists(), "runner 1 was not killed"
+    rows = list(csv.DictReader(open(run / "progress.csv")))
+    env_steps = [int(r["time/env_steps"]) for r in rows]
+    fragment = batch // 2
+    # every iteration still trained on at least a whole batch, and on whole fragments only:
+    # the killed call's 4 steps are in no count
+    assert all(b - a >= batch for a, b in zip([0, *env_steps], env_steps, strict=False)), env_steps
+    assert all(n % fragment == 0 for n in env_steps), env_steps
+    assert int(rows[-1]["faults/env_runner_losses"]) == 1 == counts.losses
+    assert int(rows[-1]["faults/env_steps_lost_at_most"]) == fragment
+    assert sorted(back) == [1, 2], "the killed runner was not re-created"

@@ -20,9 +20,15 @@ The run folder is `training.runs`'; this backend's files in it::
     model/ + model.json          final checkpoint and what evaluation needs to rebuild the env
     learning_curves.png
 
+Faults (docs/ray.md): a dead env runner is re-created by Ray (`MAX_RUNNER_RESTARTS`), the
+samples of its unfinished ``sample()`` call are lost and re-sampled by the others, so every
+iteration still trains on ``n_steps * n_envs`` env steps and the timesteps column counts
+exactly what was trained on; progress.csv logs the restarts and a bound on the lost steps.
 ``--resume auto`` (or the run folder) continues from the latest complete checkpoint: the
-learner's weights and optimiser state, the counters, the logs cut back to that checkpoint.
-Unlike the SB3 path the env copies restart their episodes (RLlib does not checkpoint envs).
+learner's weights and optimiser state, the connector states and the counters are RLlib's
+exactly, the logs are cut back to that checkpoint; the env runners start new episodes from
+the run's seeds (RLlib saves neither the envs nor the runners' random states). Ctrl-C stops
+at the next iteration boundary, saves a checkpoint there and prints the ``--resume`` command.
 
 ray is imported inside the functions (the rllib extra lives in its own venv, ``.ci/run``; the
 type checker of the main venv is told so at each import).
@@ -35,6 +41,8 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -51,19 +59,39 @@ from .runs import (
     Schedule,
     append_csv,
     append_eval_row,
+    eval_every,
+    eval_line,
+    eval_plan_lines,
     evaluation_rows,
     log_rows,
     model_metadata,
     planned_end,
     record_invocation,
+    reference_levels,
     refuse_unsupported,
+    resume_command,
     run_folder,
+    sigint_deferred,
+    sigint_ignored,
     start_run_folder,
     truncate_csv,
 )
 
 ENV_NAME = "supply_env_rllib"
 """Name the env creator is registered under with Ray Tune's registry."""
+
+SAMPLE_TIMEOUT_S = 600.0
+"""How long an iteration waits for a runner's ``sample()`` (RLlib's default is 60 s). A late
+runner's samples are dropped, not waited for: a first call that compiles the kernels on a
+loaded machine ran past 60 s. A dead runner does not wait for it (its call fails at once)."""
+
+MAX_RUNNER_RESTARTS = 100
+"""Times Ray re-creates a dead env runner (the actor's ``max_restarts``) before the run goes on
+without it; RLlib's default is 1000."""
+
+RESTART_DELAY_S = 1.0
+"""RLlib's wait before a runner that raised exits to be re-created (its default 60 s); a killed
+runner is re-created by Ray at once."""
 
 HONOURED = frozenset(
     {
@@ -108,6 +136,9 @@ PROGRESS_FIELDS = (
     "train/approx_kl",
     "train/learning_rate",
     "time/env_steps_per_s",
+    "faults/env_runner_losses",
+    "faults/env_runner_restarts",
+    "faults/env_steps_lost_at_most",
 )
 """Columns of progress.csv: the names of the SB3 path's logger where one exists (so that
 ``curves.py`` plots both kinds of run)."""
@@ -179,6 +210,13 @@ def rllib_ppo_config(cfg: TrainConfig, slots: int) -> Any:
             num_env_runners=cfg.num_env_runners,
             num_envs_per_env_runner=cfg.num_envs_per_env_runner,
             rollout_fragment_length="auto",  # the batch split over the runners and their copies
+            sample_timeout_s=SAMPLE_TIMEOUT_S,
+        )
+        .fault_tolerance(
+            restart_failed_env_runners=True,
+            ignore_env_runner_failures=False,
+            max_num_env_runner_restarts=MAX_RUNNER_RESTARTS,
+            delay_between_env_runner_restarts_s=RESTART_DELAY_S,
         )
         .learners(num_learners=0)  # the learner runs in this (the driver's) process
         .multi_agent(policies={SHARED}, policy_mapping_fn=policy_mapping)
@@ -251,8 +289,8 @@ def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
     return run_dir, checkpoints[-1][1], False
 
 
-def run_metadata(cfg: TrainConfig, timesteps: int, env_steps: int, rows: dict[str, int]) -> dict[str, Any]:
-    """`runs.model_metadata` (what evaluation needs to rebuild the training env), the counts
+def run_metadata(cfg: TrainConfig, counts: Counts, rows: dict[str, int]) -> dict[str, Any]:
+    """`runs.model_metadata` (what evaluation needs to rebuild the training env), the `Counts`
     reached and the log rows written by then (cut back to on resume)."""
     import ray  # pyright: ignore[reportMissingImports]
 
@@ -260,12 +298,8 @@ def run_metadata(cfg: TrainConfig, timesteps: int, env_steps: int, rows: dict[st
     first = cfg.seed + (
         cfg.num_envs_per_env_runner if cfg.num_env_runners else 0
     )  # runner w seeds its copies from seed + w * copies
-    return model_metadata(cfg, timesteps, range(first, first + copies)) | {
-        "backend": "rllib",
-        "ray_version": ray.__version__,
-        "env_steps": int(env_steps),
-        "log_rows": dict(rows),
-    }
+    meta = model_metadata(cfg, counts.timesteps, range(first, first + copies)) | {"counts": asdict(counts)}
+    return meta | {"backend": "rllib", "ray_version": ray.__version__, "log_rows": dict(rows)}
 
 
 def save_checkpoint(algo: Any, folder: Path, meta: dict[str, Any]) -> None:
@@ -282,9 +316,12 @@ def save_checkpoint(algo: Any, folder: Path, meta: dict[str, Any]) -> None:
     atomic_write_text(folder.with_suffix(".json"), text)
 
 
-def progress_row(result: dict[str, Any], slots: int, iterations: int, elapsed: float) -> dict[str, Any]:
-    """One progress.csv row from an ``Algorithm.train()`` result (NaN where RLlib reported
-    nothing, e.g. no episode ended in the iteration)."""
+def progress_row(result: dict[str, Any], slots: int, counts: Counts) -> dict[str, Any]:
+    """One progress.csv row from an ``Algorithm.train()`` result and the run's `Counts` (NaN
+    where RLlib reported nothing, e.g. no episode ended in the iteration). The env steps are
+    those the runners returned, which are those the learner trained on: RLlib counts a runner's
+    steps from the metrics it returns with its samples, so a runner killed in ``sample()``
+    adds neither (its at most `Loop.fragment_env_steps` are re-sampled by the others)."""
     runners = result.get("env_runners", {})
     learner = result.get("learners", {}).get(SHARED, {})
     env_steps = int(result.get("num_env_steps_sampled_lifetime", runners.get("num_env_steps_sampled_lifetime", 0)))
@@ -293,10 +330,10 @@ def progress_row(result: dict[str, Any], slots: int, iterations: int, elapsed: f
     nan = float("nan")
     values = {
         "time/total_timesteps": env_steps * slots,
-        "time/iterations": iterations,
+        "time/iterations": int(result.get("training_iteration", 0)),  # RLlib's, restored on resume
         "time/env_steps": env_steps,
         "time/agent_steps": int(sum(agent_steps.values())) if isinstance(agent_steps, dict) else int(agent_steps),
-        "time/time_elapsed": round(elapsed, 3),
+        "time/time_elapsed": round(counts.elapsed_s, 3),
         "rollout/ep_rew_mean": float(np.mean(returns)) if returns else nan,  # per robot, as SB3's per slot
         "rollout/episodes": int(runners.get("num_episodes_lifetime", 0)),
         "train/explained_variance_active": float(learner.get("vf_explained_var", nan)),
@@ -307,6 +344,9 @@ def progress_row(result: dict[str, Any], slots: int, iterations: int, elapsed: f
         "train/learning_rate": float(learner.get("default_optimizer_learning_rate", nan)),
         "time/env_steps_per_s": float(runners.get("num_env_steps_sampled", 0))
         / max(result.get("time_this_iter_s", nan), 1e-9),
+        "faults/env_runner_losses": counts.losses,
+        "faults/env_runner_restarts": counts.restarts,
+        "faults/env_steps_lost_at_most": counts.lost_at_most,
     }
     return {k: values[k] for k in PROGRESS_FIELDS}
 
@@ -334,7 +374,7 @@ def set_log_std(algo: Any, value: float) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# main
+# Ray
 # --------------------------------------------------------------------------------------------
 def check_address(address: str | None, timeout: float = 10.0) -> None:
     """A ``host:port`` Ray address accepts connections (ray.init itself retries for minutes)."""
@@ -354,13 +394,50 @@ def check_address(address: str | None, timeout: float = 10.0) -> None:
         ) from error
 
 
-def start_ray(cfg: TrainConfig) -> bool:
-    """Join the cluster at ``cfg.ray_address`` or start a local Ray; True if this call started
-    (and so must stop) the connection. numba's threading layer is set in every worker."""
+GUARD = """
+import os, signal, sys, threading, time
+driver, seen, said = int(sys.argv[1]), {}, []
+def table():
+    rows = {}
+    for name in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            rows[int(name)] = open(f"/proc/{name}/stat").read().rsplit(")", 1)[1].split()
+        except OSError:
+            pass
+    return rows
+threading.Thread(target=lambda: said.append(sys.stdin.read()), daemon=True).start()
+while not said:
+    rows, frontier, below = table(), [driver], set()
+    while frontier:
+        parent = str(frontier.pop())
+        for pid, fields in rows.items():
+            if fields[1] == parent and pid not in below:
+                below.add(pid)
+                seen[pid] = fields[19]
+                frontier.append(pid)
+    time.sleep(1.0)
+if said[0] != "stopped":
+    for pid, started in seen.items():
+        if table().get(pid, [""] * 20)[19] == started:
+            os.kill(pid, signal.SIGKILL)
+"""
+"""The guard of a local Ray (`start_ray`), run as ``python -c GUARD <driver pid>`` in a session
+of its own: every second it notes the processes below the driver (Ray's GCS, raylet, agents and
+workers; pid and start time). If its stdin closes without ``stopped`` (the driver was killed,
+so no ``ray.shutdown`` ran) it SIGKILLs those still alive: without it, Ray's dashboard and
+runtime-env agents outlive a SIGKILLed driver. Linux (/proc); elsewhere no guard is started."""
+
+
+def start_ray(cfg: TrainConfig) -> Callable[[], None] | None:
+    """Join the cluster at ``cfg.ray_address`` or start a local Ray (with its `GUARD`); the
+    function that stops what this call started (None: Ray was running already). numba's
+    threading layer is set in every worker."""
+    import subprocess
+
     import ray  # pyright: ignore[reportMissingImports]
 
     if ray.is_initialized():
-        return False
+        return None
     env_vars = {"NUMBA_THREADING_LAYER": "workqueue", "OPENBLAS_NUM_THREADS": "1"}
     try:
         ray.init(
@@ -373,19 +450,251 @@ def start_ray(cfg: TrainConfig) -> bool:
         raise ConfigError(
             f"TrainConfig.ray_address: cannot join a Ray cluster at {cfg.ray_address!r} ({error})"
         ) from error
-    return True
+    guard = None
+    if cfg.ray_address is None and Path("/proc/self/stat").is_file():
+        command = [sys.executable, "-c", GUARD, str(os.getpid())]
+        guard = subprocess.Popen(command, stdin=subprocess.PIPE, text=True, start_new_session=True)
+
+    def stop() -> None:
+        ray.shutdown()
+        if guard is not None:
+            guard.communicate("stopped", timeout=60)
+
+    return stop
+
+
+# --------------------------------------------------------------------------------------------
+# the training loop
+# --------------------------------------------------------------------------------------------
+STOP_NOTICE = "stopping after this iteration and saving a checkpoint (Ctrl-C again: stop now, without it)"
+
+
+@dataclass
+class Counts:
+    """What the run has done, kept in each checkpoint's metadata (``counts``): env steps
+    trained on (timesteps: times the robot slots), runners lost and re-created, the env steps
+    the losses may have taken (`Loop.fragment_env_steps` each), seconds, the last evaluation."""
+
+    timesteps: int = 0
+    env_steps: int = 0
+    losses: int = 0
+    restarts: int = 0
+    lost_at_most: int = 0
+    elapsed_s: float = 0.0
+    evaluated_at: int = -1
+
+    @classmethod
+    def of(cls, meta: dict[str, Any] | None) -> Counts:
+        """The counts of a checkpoint's metadata (None: a new run; a checkpoint of an older
+        version holds the first two)."""
+        if meta is None:
+            return cls()
+        return cls(**meta["counts"]) if "counts" in meta else cls(meta["num_timesteps"], meta["env_steps"])
+
+
+class Loop:
+    """The training loop of one process: `algo.train()` iterations, each logged (progress.csv,
+    TensorBoard, the bar), evaluated and checkpointed on its schedule (`runs.eval_every`,
+    ``checkpoint_freq``), as the SB3 path; a Ctrl-C ends it at the next iteration boundary."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path, algo: Any, meta: dict[str, Any] | None) -> None:
+        self.cfg, self.run_dir, self.algo = cfg, run_dir, algo
+        self.slots = slots_of(cfg)
+        self.counts = Counts.of(meta)
+        self.start = self.counts.timesteps
+        self.end = planned_end(cfg.total_timesteps, cfg.n_steps * cfg.n_envs * self.slots, self.start)
+        self.checkpoints = Schedule.after(cfg.checkpoint_freq, self.start)
+        self.evaluations = Schedule.after(eval_every(cfg.eval_freq, cfg.total_timesteps), self.start)
+        self.at_boundary = True
+        self.restarts0 = self.counts.restarts  # restarts before this process (its algo counts from 0)
+        self.healthy = set(algo.env_runner_group.healthy_env_runner_ids())
+        self.env_cache: dict[str, Any] = {}
+        self.references: dict[str, tuple[float, float]] = {}
+        self.writer: Any = None
+        if cfg.tensorboard:
+            from tensorboardX import SummaryWriter  # pyright: ignore[reportMissingImports]
+
+            purge = None if meta is None else self.start + 1
+            self.writer = SummaryWriter(str(run_dir / "tb"), purge_step=purge)
+        self.bar: Any = None
+        self.clock = time.time()
+
+    def plan_lines(self) -> list[str]:
+        """What the run will do: the batch of an iteration, its split over the runners, the
+        fault handling, and `runs.eval_plan_lines`."""
+        cfg, batch = self.cfg, self.cfg.n_steps * self.cfg.n_envs
+        runners = (
+            f"{cfg.num_env_runners} env runners x {cfg.num_envs_per_env_runner} copies"
+            if cfg.num_env_runners
+            else "the driver"
+        )
+        lines = [
+            f"training: an iteration samples {batch} env steps (n_steps x n_envs) = {batch * self.slots} timesteps "
+            f"({self.slots} robot slots) in {runners}; a lost runner is restarted, its unreturned samples re-sampled"
+        ]
+        if self.end != cfg.total_timesteps and self.start < cfg.total_timesteps:
+            lines.append(
+                f"note: whole iterations: this run ends at about {self.end}, not total_timesteps={cfg.total_timesteps}"
+            )
+        return lines + eval_plan_lines(cfg, self.start)
+
+    def run(self) -> Counts:
+        """Iterate to ``total_timesteps`` (evaluating first for a new run and last at the end)."""
+        for line in self.plan_lines():
+            print(line, file=sys.stderr)
+        self.references = reference_levels(self.cfg, self.run_dir)
+        if self.cfg.progress_bar:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=self.end, initial=self.start, desc="timesteps", unit="step")
+        try:
+            with sigint_deferred(STOP_NOTICE):
+                if self.start == 0 and self.evaluations.every:
+                    self.evaluate()
+            while self.counts.timesteps < self.cfg.total_timesteps:
+                with sigint_deferred(STOP_NOTICE):
+                    self.iterate()
+            with sigint_deferred(STOP_NOTICE):
+                if self.evaluations.every and self.counts.evaluated_at != self.counts.timesteps:
+                    self.evaluate()
+        except KeyboardInterrupt:
+            self.close()
+            self.save_interrupted()
+            raise
+        self.close()
+        return self.counts
+
+    def iterate(self) -> None:
+        """One ``algo.train()``: a progress row, then the evaluation and checkpoint if due."""
+        self.at_boundary = False
+        result = self.algo.train()
+        counts = self.counts
+        counts.elapsed_s += time.time() - self.clock
+        self.clock = time.time()
+        group = self.algo.env_runner_group
+        healthy = set(group.healthy_env_runner_ids())
+        counts.losses += len(self.healthy - healthy)  # taken out of service in this iteration
+        counts.lost_at_most = counts.losses * self.fragment_env_steps()
+        counts.restarts = self.restarts0 + int(group.num_remote_worker_restarts())
+        self.healthy = healthy
+        row = progress_row(result, self.slots, counts)
+        if row["time/env_steps"] == counts.env_steps and self.cfg.num_env_runners and not healthy:
+            raise ConnectionError(
+                f"every env runner is lost ({counts.losses} losses, at most {MAX_RUNNER_RESTARTS} restarts each); "
+                f"continue with: {resume_command(self.run_dir)}"
+            )
+        if self.bar is not None:
+            self.bar.total = max(self.bar.total, row["time/total_timesteps"])
+            self.bar.update(row["time/total_timesteps"] - counts.timesteps)
+        counts.timesteps, counts.env_steps = int(row["time/total_timesteps"]), int(row["time/env_steps"])
+        append_csv(self.run_dir / "progress.csv", row)
+        self.log({k: v for k, v in row.items() if isinstance(v, (int, float)) and np.isfinite(v)})
+        if self.evaluations.due(counts.timesteps):
+            self.evaluate()
+        if self.checkpoints.due(counts.timesteps):
+            self.save(self.run_dir / "checkpoints" / checkpoint_name(counts.timesteps))
+        self.at_boundary = True
+
+    def fragment_env_steps(self) -> int:
+        """Env steps one runner samples per ``sample()`` call: what a runner killed in one takes with it, at most."""
+        config = self.algo.config
+        runners = range(1, max(config.num_env_runners, 1) + 1)
+        return max(int(config.get_rollout_fragment_length(w)) for w in runners) * config.num_envs_per_env_runner
+
+    def evaluate(self) -> None:
+        """`periodic_eval` now, printed against the reference levels (`runs.eval_line`)."""
+        timesteps = self.counts.timesteps
+        scalars = periodic_eval(self.cfg, self.algo.get_module(SHARED), timesteps, self.run_dir, self.env_cache)
+        self.counts.evaluated_at = timesteps
+        line = eval_line(timesteps, scalars, self.references)
+        if self.bar is not None:
+            self.bar.write(line, file=sys.stderr)
+        else:
+            print(line, file=sys.stderr)
+        self.log(scalars)
+
+    def log(self, scalars: dict[str, float]) -> None:
+        if self.writer is not None:
+            for key, value in scalars.items():
+                self.writer.add_scalar(key, value, global_step=self.counts.timesteps)
+            self.writer.flush()
+
+    def save(self, folder: Path) -> None:
+        """A checkpoint of the algorithm now (an iteration boundary) with the run's counts."""
+        meta = run_metadata(self.cfg, self.counts, log_rows(self.run_dir))
+        save_checkpoint(self.algo, folder, meta)
+
+    def save_interrupted(self) -> None:
+        """After a Ctrl-C: the checkpoint of this iteration boundary (unless on disk already, or
+        the interrupt came inside an iteration), and how to continue (`runs.resume_command`)."""
+        timesteps = self.counts.timesteps
+        folder = self.run_dir / "checkpoints" / checkpoint_name(timesteps)
+        with sigint_ignored():
+            if self.at_boundary and timesteps > 0 and folder not in dict(complete_checkpoints(self.run_dir)).values():
+                self.save(folder)
+        found = complete_checkpoints(self.run_dir)
+        if not found:
+            print(f"interrupted at {timesteps} timesteps, before the first checkpoint: nothing saved", file=sys.stderr)
+            print(f"start it again with: {resume_command(self.run_dir)}", file=sys.stderr)
+            return
+        saved, latest = found[-1]
+        which = "this iteration boundary" if saved == timesteps else "the latest complete one"
+        print(
+            f"interrupted at {timesteps} timesteps; saved checkpoint {latest} ({saved} timesteps, {which})",
+            file=sys.stderr,
+        )
+        print(f"continue it with: {resume_command(self.run_dir)}", file=sys.stderr)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+        if "env" in self.env_cache:
+            self.env_cache.pop("env").close()
+
+
+# --------------------------------------------------------------------------------------------
+# main
+# --------------------------------------------------------------------------------------------
+def cut_back(run_dir: Path, resume: Path | None) -> dict[str, Any] | None:
+    """Remove what lies after the checkpoint a run resumes from (the final model, the logs'
+    later rows, TensorBoard of a new run) and return that checkpoint's metadata (None: new run)."""
+    for name in (FINAL, FINAL + ".json", "learning_curves.png"):
+        remove_tree(run_dir / name)
+    meta = None if resume is None else load_json_bounded(resume.with_suffix(".json"), what="checkpoint metadata")
+    saved_rows = {} if meta is None else meta["log_rows"]
+    for name in LOG_FILES:
+        truncate_csv(run_dir / name, saved_rows.get(name, 0))
+    if meta is None:
+        remove_tree(run_dir / "tb")
+    return meta
+
+
+def build_algo(cfg: TrainConfig, run_dir: Path, resume: Path | None, meta: dict[str, Any] | None) -> Any:
+    """The PPO algorithm of `rllib_ppo_config`: restored from ``resume``, or new with its log std set."""
+    from ray.tune.registry import register_env  # pyright: ignore[reportMissingImports]
+
+    from .rllib_env import SupplyMultiAgentEnv
+
+    register_env(ENV_NAME, SupplyMultiAgentEnv)
+    algo = rllib_ppo_config(cfg, slots_of(cfg)).build_algo()
+    if resume is not None and meta is not None:
+        algo.restore_from_path(str(resume.resolve()))
+        print(f"note: resuming {run_dir} from {resume.name} ({meta['num_timesteps']} timesteps)", file=sys.stderr)
+    elif cfg.log_std_init != 0.0:
+        set_log_std(algo, cfg.log_std_init)
+    return algo
 
 
 def train(cfg: TrainConfig, command: str = "") -> Path:
     """Run one RLlib training (or continue an interrupted one) and return the run folder."""
     os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")  # the kernels and torch in one process
-    import ray  # pyright: ignore[reportMissingImports]
+    import ray  # noqa: F401  # pyright: ignore[reportMissingImports]  (without the rllib extra: fail before anything is written)
     import torch
-    from ray.tune.registry import register_env  # pyright: ignore[reportMissingImports]
 
-    from .rllib_env import SupplyMultiAgentEnv
-
-    # 1. run folder (new, replaced with --overwrite, or resumed): resolved config + command line
     check_config(cfg)
     check_address(cfg.ray_address)
     run_dir, resume, complete = prepare_run_folder(cfg)
@@ -399,105 +708,30 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     if complete:
         print(f"note: {run_dir} is complete ({cfg.total_timesteps} timesteps); nothing to resume", file=sys.stderr)
         return run_dir
-    for name in (FINAL, FINAL + ".json", "learning_curves.png"):
-        remove_tree(run_dir / name)  # a final model from before the checkpoint's future
-    meta = None if resume is None else load_json_bounded(resume.with_suffix(".json"), what="checkpoint metadata")
-    saved_rows = {} if meta is None else meta["log_rows"]
-    for name in LOG_FILES:
-        truncate_csv(run_dir / name, saved_rows.get(name, 0))
-    if meta is None:
-        remove_tree(run_dir / "tb")
-
-    # 2. Ray (local or the cluster's) and the algorithm; a resumed run restores its checkpoint
+    meta = cut_back(run_dir, resume)
     torch.set_num_threads(cfg.torch_threads)  # the learner's (and a local env runner's) process
     try:
-        started = start_ray(cfg)
+        stop = start_ray(cfg)
     except ConfigError:
         if resume is None:
             remove_tree(run_dir)  # nothing but the config written: no run to keep
         raise
-    slots = slots_of(cfg)
     algo = None
-    writer = None
     try:
-        register_env(ENV_NAME, SupplyMultiAgentEnv)
-        algo = rllib_ppo_config(cfg, slots).build_algo()
-        if resume is not None and meta is not None:
-            algo.restore_from_path(str(resume.resolve()))
-            print(f"note: resuming {run_dir} from {resume.name} ({meta['num_timesteps']} timesteps)", file=sys.stderr)
-        elif cfg.log_std_init != 0.0:
-            set_log_std(algo, cfg.log_std_init)
-        if cfg.tensorboard:
-            from tensorboardX import SummaryWriter  # pyright: ignore[reportMissingImports]
-
-            purge = None if meta is None else meta["num_timesteps"] + 1
-            writer = SummaryWriter(str(run_dir / "tb"), purge_step=purge)
-
-        # 3. learn: whole iterations of n_steps * n_envs env steps, checkpoints and evaluations
-        #    on their timestep schedules, as the SB3 path
-        batch = cfg.n_steps * cfg.n_envs * slots
-        timesteps = 0 if meta is None else int(meta["num_timesteps"])
-        env_steps = 0 if meta is None else int(meta["env_steps"])
-        end = planned_end(cfg.total_timesteps, batch, timesteps)
-        if end != cfg.total_timesteps and timesteps < cfg.total_timesteps:
-            print(
-                f"note: an RLlib iteration samples {batch} timesteps (n_steps x n_envs x {slots} robot slots): "
-                f"this run ends at about {end}, not total_timesteps={cfg.total_timesteps}",
-                file=sys.stderr,
-            )
-        checkpoints = Schedule.after(cfg.checkpoint_freq, timesteps)
-        evaluations = Schedule.after(cfg.eval_freq, timesteps)
-        iterations = int(algo.iteration or 0)
-        bar = None
-        if cfg.progress_bar:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=end, initial=timesteps, desc="timesteps", unit="step")
-        env_cache: dict[str, Any] = {}
-        start = time.time()
-        elapsed0 = 0.0 if meta is None else float(meta.get("elapsed_s", 0.0))
-        while timesteps < cfg.total_timesteps:
-            result = algo.train()
-            iterations += 1
-            row = progress_row(result, slots, iterations, elapsed0 + time.time() - start)
-            env_steps = int(row["time/env_steps"])
-            if bar is not None:
-                bar.total = max(bar.total, row["time/total_timesteps"])
-                bar.update(row["time/total_timesteps"] - timesteps)
-            timesteps = int(row["time/total_timesteps"])
-            append_csv(run_dir / "progress.csv", row)
-            scalars = {k: v for k, v in row.items() if isinstance(v, (int, float)) and np.isfinite(v)}
-            if evaluations.due(timesteps):
-                scalars |= periodic_eval(cfg, algo.get_module(SHARED), timesteps, run_dir, env_cache)
-            if writer is not None:
-                for key, value in scalars.items():
-                    writer.add_scalar(key, value, global_step=timesteps)
-                writer.flush()
-            if checkpoints.due(timesteps):
-                ckpt_meta = run_metadata(cfg, timesteps, env_steps, log_rows(run_dir)) | {
-                    "elapsed_s": round(elapsed0 + time.time() - start, 1)
-                }
-                save_checkpoint(algo, run_dir / "checkpoints" / checkpoint_name(timesteps), ckpt_meta)
-        if bar is not None:
-            bar.close()
-        wall = time.time() - start
-
-        # 4. final checkpoint + metadata (written last), learning curves
-        final_meta = run_metadata(cfg, timesteps, env_steps, log_rows(run_dir)) | {
-            "wall_time_s": round(wall, 1),
-            "elapsed_s": round(elapsed0 + wall, 1),
+        algo = build_algo(cfg, run_dir, resume, meta)
+        loop = Loop(cfg, run_dir, algo, meta)
+        wall = time.time()
+        loop.run()
+        final = run_metadata(cfg, loop.counts, log_rows(run_dir)) | {
+            "wall_time_s": round(time.time() - wall, 1),
             "resumed_from": None if resume is None else resume.name,
         }
-        save_checkpoint(algo, run_dir / FINAL, final_meta)
-        if "env" in env_cache:
-            env_cache["env"].close()
+        save_checkpoint(algo, run_dir / FINAL, final)
     finally:
-        if writer is not None:
-            writer.close()
         if algo is not None:
             algo.stop()
-        if started:
-            ray.shutdown()
+        if stop is not None:
+            stop()
     with atomic_path(run_dir / "learning_curves.png") as tmp:
         plot_learning_curves(run_dir, tmp, title=run_dir.name)
     return run_dir
