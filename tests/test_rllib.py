@@ -167,6 +167,47 @@ def test_without_ray_the_cli_names_the_rllib_extra(tmp_path):
     ]
 
 
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="the guard reads /proc (Linux)")
+@pytest.mark.parametrize("stopped", [False, True])
+def test_the_guard_of_a_local_ray_ends_a_killed_drivers_processes(tmp_path, stopped):
+    """`rllib_backend.GUARD` as `start_ray` starts it, under a stand-in driver whose child and
+    grandchild play raylet and agent: SIGKILLing the driver takes both down (Ray's own fate
+    sharing misses the agents), and a driver that said "stopped" (after ``ray.shutdown``) takes
+    nothing down."""
+    from supply_env.training.rllib_backend import GUARD
+
+    driver = (
+        "import subprocess, sys, os, time\n"
+        f"guard = subprocess.Popen([sys.executable, '-c', {GUARD!r}, str(os.getpid())], stdin=subprocess.PIPE, "
+        "text=True, start_new_session=True)\n"
+        "tree = subprocess.Popen(['sh', '-c', 'sleep 600 & echo $!; wait'], stdout=subprocess.PIPE, text=True)\n"
+        "print(guard.pid, tree.pid, tree.stdout.readline().strip(), flush=True)\n"
+        f"time.sleep(3)\nif {stopped}:\n    guard.communicate('stopped')\ntime.sleep(600)\n"
+    )
+    process = subprocess.Popen([sys.executable, "-c", driver], stdout=subprocess.PIPE, text=True)
+    guard, child, grandchild = map(int, process.stdout.readline().split())
+    try:
+        time.sleep(5)  # the guard has looked at the tree (every second), and been told "stopped" or not
+        process.kill()
+        process.wait()
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and (_alive(child) or _alive(grandchild)) and not stopped:
+            time.sleep(0.2)
+        assert _alive(child) == _alive(grandchild) == stopped
+        assert not _alive(guard)
+    finally:
+        for pid in (child, grandchild, guard):
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
 def test_rllib_env_has_the_team_as_agents_and_disjoint_seeds():
     _require_ray()
     from supply_env.training.rllib_env import SupplyMultiAgentEnv

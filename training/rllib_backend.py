@@ -122,23 +122,10 @@ that value's (no observation or reward normalisation, no early stop, no warm sta
 fields that act only with one of them (`runs.DEPENDENT_FIELDS`) go with it."""
 
 PROGRESS_FIELDS = (
-    "time/total_timesteps",
-    "time/iterations",
-    "time/env_steps",
-    "time/agent_steps",
-    "time/time_elapsed",
-    "rollout/ep_rew_mean",
-    "rollout/episodes",
-    "train/explained_variance_active",
-    "train/policy_loss",
-    "train/value_loss",
-    "train/entropy",
-    "train/approx_kl",
-    "train/learning_rate",
-    "time/env_steps_per_s",
-    "faults/env_runner_losses",
-    "faults/env_runner_restarts",
-    "faults/env_steps_lost_at_most",
+    *("time/total_timesteps", "time/iterations", "time/env_steps", "time/agent_steps", "time/time_elapsed"),
+    *("rollout/ep_rew_mean", "rollout/episodes", "train/explained_variance_active", "train/policy_loss"),
+    *("train/value_loss", "train/entropy", "train/approx_kl", "train/learning_rate", "time/env_steps_per_s"),
+    *("faults/env_runner_losses", "faults/env_runner_restarts", "faults/env_steps_lost_at_most"),
 )
 """Columns of progress.csv: the names of the SB3 path's logger where one exists (so that
 ``curves.py`` plots both kinds of run)."""
@@ -411,7 +398,7 @@ while not said:
     while frontier:
         parent = str(frontier.pop())
         for pid, fields in rows.items():
-            if fields[1] == parent and pid not in below:
+            if fields[1] == parent and pid not in below and pid != os.getpid():
                 below.add(pid)
                 seen[pid] = fields[19]
                 frontier.append(pid)
@@ -517,7 +504,7 @@ class Loop:
             purge = None if meta is None else self.start + 1
             self.writer = SummaryWriter(str(run_dir / "tb"), purge_step=purge)
         self.bar: Any = None
-        self.clock = time.time()
+        self.clock = self.sampled_at = time.time()
 
     def plan_lines(self) -> list[str]:
         """What the run will do: the batch of an iteration, its split over the runners, the
@@ -573,16 +560,23 @@ class Loop:
         self.clock = time.time()
         group = self.algo.env_runner_group
         healthy = set(group.healthy_env_runner_ids())
-        counts.losses += len(self.healthy - healthy)  # taken out of service in this iteration
-        counts.lost_at_most = counts.losses * self.fragment_env_steps()
+        lost = len(self.healthy - healthy)  # taken out of service in this iteration
+        counts.losses, counts.lost_at_most = (
+            counts.losses + lost,
+            counts.lost_at_most + lost * self.fragment_env_steps(),
+        )
         counts.restarts = self.restarts0 + int(group.num_remote_worker_restarts())
         self.healthy = healthy
         row = progress_row(result, self.slots, counts)
-        if row["time/env_steps"] == counts.env_steps and self.cfg.num_env_runners and not healthy:
-            raise ConnectionError(
-                f"every env runner is lost ({counts.losses} losses, at most {MAX_RUNNER_RESTARTS} restarts each); "
-                f"continue with: {resume_command(self.run_dir)}"
-            )
+        self.at_boundary = True
+        if row["time/env_steps"] == counts.env_steps:  # every runner lost: no update; wait for Ray to re-create one
+            if time.time() - self.sampled_at > SAMPLE_TIMEOUT_S:
+                raise ConnectionError(
+                    f"no env runner has sampled for {SAMPLE_TIMEOUT_S:.0f} s ({counts.losses} lost, "
+                    f"{counts.restarts} re-created); continue with: {resume_command(self.run_dir)}"
+                )
+            return
+        self.sampled_at = time.time()
         if self.bar is not None:
             self.bar.total = max(self.bar.total, row["time/total_timesteps"])
             self.bar.update(row["time/total_timesteps"] - counts.timesteps)
@@ -593,7 +587,6 @@ class Loop:
             self.evaluate()
         if self.checkpoints.due(counts.timesteps):
             self.save(self.run_dir / "checkpoints" / checkpoint_name(counts.timesteps))
-        self.at_boundary = True
 
     def fragment_env_steps(self) -> int:
         """Env steps one runner samples per ``sample()`` call: what a runner killed in one takes with it, at most."""
