@@ -298,7 +298,9 @@ def test_train_backend_rllib_checkpoints_resumes_and_evaluates(local_ray, tmp_pa
         *("--out-dir", str(tmp_path), "--run-name", "run"),
     ]
     assert _train(*flags, "--total-timesteps", str(2 * batch)) == 0
-    err = capsys.readouterr().err
+    out, err = capsys.readouterr()
+    # ... and ends with the next commands, the run folder being its model
+    assert f"  supply-env evaluate --policies {tmp_path / 'run'} qp lloyd --scenario paper1" in out
     # the SB3 path's schedule and lines: before training, at each boundary, against QP/Lloyd
     for t in (0, batch, 2 * batch):
         assert re.search(rf"^eval at {t} timesteps: final J \S+ \(same episodes: qp \S+, lloyd \S+; lower", err, re.M)
