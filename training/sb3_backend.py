@@ -12,13 +12,11 @@ and raises KeyboardInterrupt again (exit 130).
 from __future__ import annotations
 
 import json
-import shlex
-import signal
 import sys
 import time
 import warnings
 from collections.abc import Iterator
-from contextlib import AbstractContextManager, contextmanager
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -30,17 +28,20 @@ from .config import ConfigError, TrainConfig, is_supply_scenario
 from .curves import plot_learning_curves
 from .evaluate import COST_INFO_KEYS
 from .runs import (
-    EVALUATIONS_AT_LEAST,
     Schedule,
     append_eval_row,
     eval_every,
     eval_line,
+    eval_plan_lines,
     model_metadata,
     planned_end,
     record_invocation,
     reference_levels,
     refuse_unsupported,
+    resume_command,
     run_folder,
+    sigint_deferred,
+    sigint_ignored,
     start_run_folder,
 )
 from .runs import evaluation_rows as runs_evaluation_rows
@@ -339,59 +340,12 @@ def plan_lines(cfg: TrainConfig, num_envs: int, n_steps: int, batch_size: int, s
         f"training: {cfg.n_envs} env copies x {slots} robot slots = {num_envs} sub-envs; a rollout is {n_steps} "
         f"steps x {num_envs} = {rollout} timesteps, cut into {cut} (fewer where padding slots are left out)"
     ]
-    every = eval_every(cfg.eval_freq, cfg.total_timesteps)
-    if not every:
-        return [*lines, "evaluation: none (eval_freq 0)"]
-    last_seed = cfg.eval_seed + cfg.eval_episodes - 1
-    seeds = f"seed {cfg.eval_seed}" if cfg.eval_episodes == 1 else f"seeds {cfg.eval_seed}-{last_seed}"
-    start_at = "before training, " if start == 0 else ""
-    lines.append(
-        f"evaluation: the deterministic policy on {cfg.eval_episodes} held-out episode"
-        f"{'s' if cfg.eval_episodes != 1 else ''} ({seeds}) {start_at}at the first iteration boundary after every "
-        f"{every} timesteps, and at the end (eval.csv, TensorBoard eval/)"
-    )
-    if every < cfg.eval_freq:
-        lines.append(
-            f"note: eval_freq={cfg.eval_freq} gives fewer than {EVALUATIONS_AT_LEAST} evaluations in "
-            f"total_timesteps={cfg.total_timesteps}: evaluating every {every} timesteps instead"
-        )
-    return lines
+    return lines + eval_plan_lines(cfg, start)
 
 
 # --------------------------------------------------------------------------------------------
 # Ctrl-C
 # --------------------------------------------------------------------------------------------
-@contextmanager
-def sigint_handled(handler: Any) -> Iterator[None]:
-    """SIGINT goes to ``handler`` inside the block (main thread only; elsewhere signals cannot be
-    handled anyway)."""
-    try:
-        previous = signal.signal(signal.SIGINT, handler)
-    except ValueError:  # not the main thread
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-def sigint_ignored() -> AbstractContextManager[None]:
-    """No second Ctrl-C while the checkpoint of the first one is written."""
-    return sigint_handled(signal.SIG_IGN)
-
-
-@contextmanager
-def sigint_deferred() -> Iterator[None]:
-    """A Ctrl-C inside the block raises KeyboardInterrupt only when the block is done, so that
-    what it writes (a checkpoint, in memory or on disk) is whole (main thread only)."""
-    caught: list[int] = []
-    with sigint_handled(lambda signum, frame: caught.append(signum)):
-        yield
-    if caught:
-        raise KeyboardInterrupt
-
-
 @contextmanager
 def checkpoint_on_interrupt(
     cfg: TrainConfig, run_dir: Path, model: Any, venv: Any, callbacks: list[Any]
@@ -405,11 +359,6 @@ def checkpoint_on_interrupt(
         model.logger.close()
         venv.close()
         raise
-
-
-def resume_command(run_dir: Path) -> str:
-    """The command line that continues the run of ``run_dir`` from its latest complete checkpoint."""
-    return shlex.join(["supply-env", "train", "--resume", str(run_dir)])
 
 
 def save_interrupted(cfg: TrainConfig, run_dir: Path, callbacks: list[Any], timesteps: int) -> None:
