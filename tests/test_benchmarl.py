@@ -24,7 +24,8 @@ import torch  # noqa: E402
 from benchmarl.algorithms import MappoConfig  # noqa: E402
 from benchmarl.experiment import Callback, Experiment, ExperimentConfig  # noqa: E402
 from benchmarl.models import MlpConfig  # noqa: E402
-from supply_env.training.evaluate import resolve_policy, run_episodes  # noqa: E402
+from supply_env.training.envs import make_vector_env  # noqa: E402
+from supply_env.training.evaluate import resolve_policy, run_batched_episodes, run_episodes  # noqa: E402
 from torchrl.envs.utils import check_env_specs  # noqa: E402
 
 import supply_env  # noqa: E402
@@ -167,6 +168,14 @@ def test_tiny_mappo_experiment_end_to_end_and_its_checkpoint_as_a_policy(tmp_pat
     assert [r["seed"] for r in rows] == [10000, 10001] and all(r["steps"] == 5 for r in rows)
     assert all(math.isfinite(r["J_final"]) and r["J_final"] > 0 for r in rows)
     assert all(5 <= r["num_robots"] <= 15 for r in rows)
+    # the harness's batched path (benchmarks/benchmarl_results.py's held-out table) gives the same rows
+    batched = run_batched_episodes(
+        lambda count: make_vector_env("paper1", count, 5, {"tau": 32.0}, "none"),
+        lambda venv: policy.per_copy,
+        [10000, 10001],
+        num_envs=2,
+    )
+    assert batched == rows
 
 
 def test_a_missing_checkpoint_is_a_one_line_error(tmp_path):

@@ -1,0 +1,246 @@
+"""BenchMARL's MAPPO, IPPO and MASAC on supply_env's paper scenario 1: runs, table and curves.
+
+``run`` trains one experiment (BenchMARL's default algorithm, model and experiment configs, but
+for the budget, the evaluation schedule and CSV logging, given here as flags) on
+`supply_env.benchmarl.SupplyEnvTask.PAPER1` and writes BenchMARL's own outputs (its JSON of
+evaluation returns, CSV logs, checkpoints) under ``<out>/<algorithm>_s<seed>/``::
+
+    python benchmarks/benchmarl_results.py run --algorithm mappo --seed 0 --frames 120000
+
+``report`` evaluates every run's final checkpoint on the held-out episodes of docs/training.md
+(paper1, seeds 10000-10049, 500 steps, ``tau = 16``) through the project's harness
+(`supply_env.training.evaluate.run_episodes`), and writes the table (markdown and CSV, mean +- sd
+over seeds of the median final J) and the return curves from BenchMARL's JSON files (PNG)::
+
+    python benchmarks/benchmarl_results.py report --out runs/benchmarl \\
+        --figure docs/figures/benchmarl_paper1.png
+
+Needs the ``benchmarl`` extra (its own venv: docs/benchmarl.md) and matplotlib.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ALGORITHMS = ("mappo", "ippo", "masac")
+HELDOUT = {"scenario": "paper1", "max_cycles": 500, "env_kwargs": {"tau": 16.0}, "seed": 10000, "episodes": 50}
+"""The held-out episodes of docs/training.md's tables (``supply-env evaluate --episodes 50
+--seed 10000 --env-kwargs '{"tau": 16.0}'``, 500 steps)."""
+
+
+def algorithm_config(name: str) -> Any:
+    """BenchMARL's default config of algorithm ``name`` (its YAML file)."""
+    from benchmarl.algorithms import IppoConfig, MappoConfig, MasacConfig
+
+    return {"mappo": MappoConfig, "ippo": IppoConfig, "masac": MasacConfig}[name].get_from_yaml()
+
+
+def run(args: argparse.Namespace) -> None:
+    """Train one experiment; print its folder and wall time."""
+    import torch
+    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.models import MlpConfig
+
+    from supply_env.benchmarl import SupplyEnvTask
+
+    torch.set_num_threads(1)
+    folder = Path(args.out) / f"{args.algorithm}_s{args.seed}"
+    folder.mkdir(parents=True, exist_ok=True)
+    config = ExperimentConfig.get_from_yaml()
+    config.max_n_frames = args.frames
+    config.evaluation_interval = args.eval_interval
+    config.evaluation_episodes = args.eval_episodes
+    config.checkpoint_interval = args.eval_interval
+    config.checkpoint_at_end = True
+    config.loggers = ["csv"]  # BenchMARL's default adds wandb, which needs an account
+    config.render = False
+    config.save_folder = str(folder)
+    for name in ("on_policy_collected_frames_per_batch", "off_policy_collected_frames_per_batch"):
+        if args.frames_per_batch:
+            setattr(config, name, args.frames_per_batch)
+    experiment = Experiment(
+        task=SupplyEnvTask.PAPER1.get_from_yaml(),
+        algorithm_config=algorithm_config(args.algorithm),
+        model_config=MlpConfig.get_from_yaml(),
+        critic_model_config=MlpConfig.get_from_yaml(),
+        seed=args.seed,
+        config=config,
+    )
+    start = time.perf_counter()
+    experiment.run()
+    wall = time.perf_counter() - start
+    (Path(experiment.folder_name) / "wall_time.json").write_text(
+        json.dumps({"wall_s": wall, "frames": experiment.total_frames, "cpu_s": time.process_time()}) + "\n"
+    )
+    print(f"{experiment.folder_name}: {experiment.total_frames} frames in {wall:.0f} s")
+
+
+def experiment_folders(out: Path) -> dict[tuple[str, int], Path]:
+    """(algorithm, seed) -> the BenchMARL experiment folder of each finished run under ``out``."""
+    found = {}
+    for algorithm in ALGORITHMS:
+        for run_dir in sorted(out.glob(f"{algorithm}_s*")):
+            seed = int(run_dir.name.rsplit("_s", 1)[1])
+            finished = [p.parent for p in run_dir.glob("*/wall_time.json")]
+            if finished:
+                found[(algorithm, seed)] = finished[-1]
+    return found
+
+
+def final_checkpoint(folder: Path) -> Path:
+    """The experiment's last checkpoint (the most frames)."""
+    checkpoints = sorted((folder / "checkpoints").glob("checkpoint_*.pt"), key=lambda p: int(p.stem.split("_")[-1]))
+    if not checkpoints:
+        raise SystemExit(f"no checkpoint in {folder / 'checkpoints'}")
+    return checkpoints[-1]
+
+
+def curve(folder: Path) -> tuple[list[int], list[float]]:
+    """(frames, mean evaluation return) from BenchMARL's JSON of the experiment."""
+    (path,) = [p for p in folder.glob("*.json") if p.name != "wall_time.json"]
+    data = json.loads(path.read_text())
+    runs = next(iter(next(iter(next(iter(data.values())).values())).values()))
+    (run_data,) = runs.values()
+    steps = sorted((k for k in run_data if k.startswith("step_")), key=lambda k: int(k.split("_")[1]))
+    frames = [int(run_data[k]["step_count"]) for k in steps]
+    returns = [float(statistics.fmean(run_data[k]["return"])) for k in steps]
+    return frames, returns
+
+
+def heldout_rows(checkpoint: Path) -> list[dict[str, Any]]:
+    """The held-out episodes' rows of a checkpoint's policy, from the project's harness: its
+    batched path (`run_batched_episodes`, 50 copies at once), whose rows are those of
+    `run_episodes`' one-env-at-a-time path (tests/test_benchmarl.py checks both agree)."""
+    from supply_env.training.envs import make_vector_env
+    from supply_env.training.evaluate import run_batched_episodes
+
+    from supply_env.benchmarl import BenchMARLPolicy
+
+    policy = BenchMARLPolicy(checkpoint)
+    seeds = list(range(HELDOUT["seed"], HELDOUT["seed"] + HELDOUT["episodes"]))
+    return run_batched_episodes(
+        lambda count: make_vector_env(HELDOUT["scenario"], count, HELDOUT["max_cycles"], HELDOUT["env_kwargs"], "none"),
+        lambda venv: policy.per_copy,
+        seeds,
+        num_envs=len(seeds),
+    )
+
+
+def report(args: argparse.Namespace) -> None:
+    """Evaluate the runs' final policies, write the table and draw the curves."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(args.out)
+    runs = experiment_folders(out)
+    if not runs:
+        raise SystemExit(f"no finished run under {out}")
+    cache = out / "heldout.json"
+    done = json.loads(cache.read_text()) if cache.exists() else {}
+    rows = []
+    for (algorithm, seed), folder in sorted(runs.items()):
+        checkpoint = final_checkpoint(folder)
+        key = f"{algorithm}_s{seed}:{checkpoint.name}"
+        if key not in done:
+            start = time.perf_counter()
+            episodes = heldout_rows(checkpoint)
+            done[key] = {"J_final": [r["J_final"] for r in episodes], "J_mean": [r["J_mean"] for r in episodes]}
+            cache.write_text(json.dumps(done, indent=1) + "\n")
+            print(f"{key}: held-out evaluation in {time.perf_counter() - start:.0f} s", file=sys.stderr)
+        wall = json.loads((folder / "wall_time.json").read_text())
+        finals = done[key]["J_final"]
+        rows.append(
+            {
+                "algorithm": algorithm,
+                "seed": seed,
+                "frames": wall["frames"],
+                "wall_s": round(wall["wall_s"]),
+                "checkpoint": checkpoint.name,
+                "J_final_median": statistics.median(finals),
+                "J_final_q1": statistics.quantiles(finals, n=4)[0],
+                "J_final_q3": statistics.quantiles(finals, n=4)[2],
+                "J_mean_median": statistics.median(done[key]["J_mean"]),
+                "eval_return_last": curve(folder)[1][-1],
+            }
+        )
+    with open(out / "table.csv", "w", newline="", encoding="utf-8") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = [
+        "| algorithm | seeds | frames per run | final J median, mean ± sd over seeds | per seed | "
+        "BenchMARL eval return (last), mean ± sd |",
+        "| --- | ---: | ---: | ---: | --- | ---: |",
+    ]
+    for algorithm in ALGORITHMS:
+        mine = [r for r in rows if r["algorithm"] == algorithm]
+        if not mine:
+            continue
+        medians = [r["J_final_median"] for r in mine]
+        returns = [r["eval_return_last"] for r in mine]
+        sd = statistics.stdev(medians) if len(medians) > 1 else float("nan")
+        rsd = statistics.stdev(returns) if len(returns) > 1 else float("nan")
+        per_seed = ", ".join(f"{m:.4g}" for m in medians)
+        lines.append(
+            f"| {algorithm.upper()} | {len(mine)} | {mine[0]['frames']} | {statistics.fmean(medians):.4g} ± {sd:.2g} "
+            f"| {per_seed} | {statistics.fmean(returns):.4g} ± {rsd:.2g} |"
+        )
+    table = "\n".join(lines) + "\n"
+    (out / "table.md").write_text(table)
+    print(table)
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    colours = {"mappo": "tab:blue", "ippo": "tab:orange", "masac": "tab:green"}
+    for (algorithm, seed), folder in sorted(runs.items()):
+        frames, returns = curve(folder)
+        ax.plot(
+            frames,
+            returns,
+            color=colours[algorithm],
+            marker="o",
+            ms=3,
+            alpha=0.8,
+            label=algorithm.upper() if seed == min(s for a, s in runs if a == algorithm) else None,
+        )
+    ax.set_xlabel("frames (env steps of one copy)")
+    ax.set_ylabel("evaluation return (mean over robot slots)")
+    ax.set_title("BenchMARL on supply_env paper1: evaluation episodes (10 per point), 3 seeds")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.figure, dpi=120)
+    print(f"wrote {out / 'table.md'}, {out / 'table.csv'}, {args.figure}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p_run = sub.add_parser("run", help="train one experiment")
+    p_run.add_argument("--algorithm", choices=ALGORITHMS, required=True)
+    p_run.add_argument("--seed", type=int, default=0)
+    p_run.add_argument("--frames", type=int, default=120_000, help="BenchMARL's max_n_frames")
+    p_run.add_argument("--frames-per-batch", type=int, default=0, help="0: BenchMARL's default (6000)")
+    p_run.add_argument("--eval-interval", type=int, default=12_000, help="frames between evaluations")
+    p_run.add_argument("--eval-episodes", type=int, default=10)
+    p_run.add_argument("--out", default="runs/benchmarl")
+    p_rep = sub.add_parser("report", help="held-out table and curves of the runs")
+    p_rep.add_argument("--out", default="runs/benchmarl")
+    p_rep.add_argument("--figure", default="docs/figures/benchmarl_paper1.png")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    run(args) if args.command == "run" else report(args)
+
+
+if __name__ == "__main__":
+    main()
