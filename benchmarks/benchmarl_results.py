@@ -66,6 +66,10 @@ def run(args: argparse.Namespace) -> None:
     for name in ("on_policy_collected_frames_per_batch", "off_policy_collected_frames_per_batch"):
         if args.frames_per_batch:
             setattr(config, name, args.frames_per_batch)
+    if args.minibatch_iters:
+        config.on_policy_n_minibatch_iters = args.minibatch_iters
+    if args.optimizer_steps:
+        config.off_policy_n_optimizer_steps = args.optimizer_steps
     experiment = Experiment(
         task=SupplyEnvTask.PAPER1.get_from_yaml(),
         algorithm_config=algorithm_config(args.algorithm),
@@ -137,6 +141,7 @@ def heldout_rows(checkpoint: Path) -> list[dict[str, Any]]:
 def report(args: argparse.Namespace) -> None:
     """Evaluate the runs' final policies, write the table and draw the curves."""
     import matplotlib
+    import numpy as np
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -166,9 +171,10 @@ def report(args: argparse.Namespace) -> None:
                 "frames": wall["frames"],
                 "wall_s": round(wall["wall_s"]),
                 "checkpoint": checkpoint.name,
-                "J_final_median": statistics.median(finals),
-                "J_final_q1": statistics.quantiles(finals, n=4)[0],
-                "J_final_q3": statistics.quantiles(finals, n=4)[2],
+                # percentiles as supply-env evaluate's summary takes them (numpy's linear rule)
+                "J_final_median": float(np.percentile(finals, 50)),
+                "J_final_q1": float(np.percentile(finals, 25)),
+                "J_final_q3": float(np.percentile(finals, 75)),
                 "J_mean_median": statistics.median(done[key]["J_mean"]),
                 "eval_return_last": curve(folder)[1][-1],
             }
@@ -195,6 +201,11 @@ def report(args: argparse.Namespace) -> None:
             f"| {algorithm.upper()} | {len(mine)} | {mine[0]['frames']} | {statistics.fmean(medians):.4g} ± {sd:.2g} "
             f"| {per_seed} | {statistics.fmean(returns):.4g} ± {rsd:.2g} |"
         )
+    if args.baselines:  # a `supply-env evaluate` of the same held-out episodes: its summary.csv
+        with open(Path(args.baselines) / "summary.csv", newline="", encoding="utf-8") as handle:
+            for row in csv.DictReader(handle):
+                median = float(row["final_J_median"])
+                lines.append(f"| {row['policy']} (supply-env evaluate) | | | {median:.4g} | | |")
     table = "\n".join(lines) + "\n"
     (out / "table.md").write_text(table)
     print(table)
@@ -231,11 +242,16 @@ def main(argv: list[str] | None = None) -> None:
     p_run.add_argument("--seed", type=int, default=0)
     p_run.add_argument("--frames", type=int, default=120_000, help="BenchMARL's max_n_frames")
     p_run.add_argument("--frames-per-batch", type=int, default=0, help="0: BenchMARL's default (6000)")
+    p_run.add_argument("--minibatch-iters", type=int, default=0, help="on-policy epochs per batch; 0: BenchMARL's (45)")
+    p_run.add_argument(
+        "--optimizer-steps", type=int, default=0, help="off-policy steps per batch; 0: BenchMARL's (1000)"
+    )
     p_run.add_argument("--eval-interval", type=int, default=12_000, help="frames between evaluations")
     p_run.add_argument("--eval-episodes", type=int, default=10)
     p_run.add_argument("--out", default="runs/benchmarl")
     p_rep = sub.add_parser("report", help="held-out table and curves of the runs")
     p_rep.add_argument("--out", default="runs/benchmarl")
+    p_rep.add_argument("--baselines", default="", help="a supply-env evaluate --out-dir of the held-out episodes")
     p_rep.add_argument("--figure", default="docs/figures/benchmarl_paper1.png")
     args = parser.parse_args(argv)
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")

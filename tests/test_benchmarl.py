@@ -4,6 +4,7 @@ checkpoint then acts as a policy in the project's evaluation harness."""
 
 from __future__ import annotations
 
+import csv
 import importlib.util
 import json
 import math
@@ -29,6 +30,7 @@ from supply_env.training.evaluate import resolve_policy, run_batched_episodes, r
 from torchrl.envs.utils import check_env_specs  # noqa: E402
 
 import supply_env  # noqa: E402
+from supply_env import cli  # noqa: E402
 from supply_env.benchmarl import BenchMARLPolicy, SupplyEnvTask  # noqa: E402
 from supply_env.envs.torchrl import SupplyCoverageTorchRLEnv  # noqa: E402
 from supply_env.utils.flags import ConfigError  # noqa: E402
@@ -176,6 +178,16 @@ def test_tiny_mappo_experiment_end_to_end_and_its_checkpoint_as_a_policy(tmp_pat
         num_envs=2,
     )
     assert batched == rows
+    # supply-env evaluate takes the checkpoint as benchmarl:<path> (the one policy registry)
+    out = tmp_path / "eval"
+    argv = ["evaluate", "--policies", f"benchmarl:{checkpoint}", "--episodes", "2", "--seed", "10000"]
+    assert cli.main([*argv, "--max-cycles", "5", "--env-kwargs", '{"tau": 32.0}', "--out-dir", str(out)]) == 0
+    with open(out / "episodes.csv", newline="") as handle:
+        written = list(csv.DictReader(handle))
+    assert {r["policy"] for r in written} == {f"benchmarl:{folder.name}/{checkpoint.stem}"}
+    assert [float(r["J_final"]) for r in written] == [r["J_final"] for r in rows]
+    missing = tmp_path / "nothing.pt"
+    assert cli.main(["evaluate", "--policies", f"benchmarl:{missing}", "--out-dir", str(out)]) == 2
 
 
 def test_a_missing_checkpoint_is_a_one_line_error(tmp_path):

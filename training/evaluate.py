@@ -16,6 +16,8 @@ Policies (any list, in any order):
 * an RLlib run folder of ``supply-env train --backend rllib`` (its final checkpoint), one of
   its ``checkpoints/rllib_<t>`` folders, or the ``rllib_checkpoint.json`` file inside either,
   labelled ``rllib:<run folder>`` (``rllib_policy.py``);
+* ``benchmarl:<experiment>/checkpoints/checkpoint_<n>.pt``, a BenchMARL checkpoint of a
+  ``supply_env.benchmarl`` task (the benchmarl extra; ``benchmarl_policy.py``);
 * ``qp`` / ``qp-hidden`` -- the paper's QP controller with known / hidden capacities;
 * ``lloyd``, ``stationary``, ``random`` -- the scripted baselines of ``supply_env.policies.scripted``.
 
@@ -70,6 +72,13 @@ from supply_env.utils.files import (
     remove_tree,
 )
 
+from .benchmarl_policy import (
+    benchmarl_checkpoint,
+    benchmarl_digest,
+    benchmarl_label,
+    is_benchmarl_spec,
+    load_benchmarl_policy,
+)
 from .config import (
     OBS_FEATURES,
     SUPPLY_SCENARIOS,
@@ -311,6 +320,9 @@ def check_policies(cfg: EvalConfig) -> None:
             continue
         if is_rllib_spec(spec):  # an RLlib run folder or checkpoint (rllib_policy.py)
             continue
+        if is_benchmarl_spec(spec):  # benchmarl:<checkpoint.pt> (benchmarl_policy.py)
+            benchmarl_checkpoint(spec)
+            continue
         if spec not in NAMED_MODELS and Path(spec).suffix != ".zip":
             raise ConfigError(
                 f"EvalConfig.policies: unknown policy {spec!r} (valid: {valid}, a model .zip file, or an RLlib "
@@ -324,15 +336,17 @@ def policy_labels(specs: list[str]) -> list[str]:
     """Table labels: the scripted name, or ``ppo:<file stem>`` for a model; models whose stems
     clash (``runs/a/model.zip``, ``runs/b/model.zip``) are labelled by as many parent folders
     as tell them apart (``ppo:a/model``, ``ppo:b/model``). The same policy twice is an error."""
-    rllib = {spec: checkpoint_folder(spec) for spec in specs if spec not in SCRIPTED and is_rllib_spec(spec)}
+    rllib: dict[str, Any] = {s: checkpoint_folder(s) for s in specs if s not in SCRIPTED and is_rllib_spec(s)}
+    rllib |= {spec: benchmarl_checkpoint(spec) for spec in specs if is_benchmarl_spec(spec)}
     paths = {spec: model_path(spec).resolve() for spec in specs if spec not in SCRIPTED and spec not in rllib}
     paths |= {spec: Path(str(folder)).resolve() for spec, folder in rllib.items()}
     if len(set(specs)) != len(specs) or len(set(paths.values())) != len(paths):
         raise ConfigError(f"EvalConfig.policies: the same policy is listed twice in {specs!r}")
     # RLlib runs: rllib:<run folder>[/<checkpoint>], or the path given where two run folders share a name
-    labels = {spec: rllib_label(spec) for spec in rllib}
+    labels = {spec: benchmarl_label(spec) if is_benchmarl_spec(spec) else rllib_label(spec) for spec in rllib}
     clashing = {label for label in labels.values() if list(labels.values()).count(label) > 1}
-    labels = {spec: f"rllib:{spec}" if label in clashing else label for spec, label in labels.items()}
+    clash = {spec: spec if is_benchmarl_spec(spec) else f"rllib:{spec}" for spec in labels}
+    labels = {spec: clash[spec] if label in clashing else label for spec, label in labels.items()}
     paths = {spec: path for spec, path in paths.items() if spec not in rllib}
     for spec, path in paths.items():
         depth = 0
@@ -424,7 +438,7 @@ class PolicyEntry:
     def batchable(self) -> bool:
         """It has a `per_copy` form: scripted controllers and SB3 models of a known layout
         (RLlib modules and Python callables act one env at a time)."""
-        return self.kind == "scripted" or (self.kind == "sb3" and self.obs_features in OBS_FEATURES)
+        return self.kind in ("scripted", "benchmarl") or (self.kind == "sb3" and self.obs_features in OBS_FEATURES)
 
     def per_copy(self, venv: Any, tau: float | None) -> Any:
         """The policy on the copies of a vector env: (E, N, D) -> (E, N, 2), each copy's
@@ -446,6 +460,8 @@ def resolve_policy(spec: Any, deterministic: bool = True) -> PolicyEntry:
         return PolicyEntry("callable", spec)
     if spec in SCRIPTED:
         return PolicyEntry("scripted", spec)
+    if is_benchmarl_spec(spec):
+        return PolicyEntry("benchmarl", spec, load_benchmarl_policy(spec, deterministic))
     if is_rllib_spec(spec):
         model: Any = load_rllib_policy(spec, deterministic=deterministic)
         kind = "rllib"
@@ -796,7 +812,9 @@ def model_digests(cfg: EvalConfig) -> dict[str, str]:
     """label -> sha256 of the model file (an RLlib policy's module weights), for every model policy of ``cfg``."""
     digests = {}
     for spec, label in zip(cfg.policies, policy_labels(cfg.policies)):
-        if spec not in SCRIPTED and is_rllib_spec(spec):
+        if is_benchmarl_spec(spec):
+            digests[label] = benchmarl_digest(spec)
+        elif spec not in SCRIPTED and is_rllib_spec(spec):
             digests[label] = rllib_digest(spec)
         elif spec not in SCRIPTED and model_path(spec).is_file():
             digests[label] = hashlib.sha256(model_path(spec).read_bytes()).hexdigest()

@@ -52,7 +52,7 @@ from typing import Any
 
 try:
     import torch
-    from benchmarl.environments.common import Task, TaskClass
+    from benchmarl.environments.common import Task, TaskClass  # pyright: ignore[reportMissingImports]
     from tensordict import TensorDict, TensorDictBase
     from torchrl.data import Composite
     from torchrl.envs import EnvBase
@@ -240,7 +240,7 @@ class BenchMARLPolicy:
     """
 
     def __init__(self, checkpoint: str | Path, deterministic: bool = True) -> None:
-        from benchmarl.experiment import Experiment
+        from benchmarl.experiment import Experiment  # pyright: ignore[reportMissingImports]
 
         checkpoint = Path(checkpoint)
         if not checkpoint.is_file():
