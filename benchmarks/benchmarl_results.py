@@ -70,6 +70,10 @@ def run(args: argparse.Namespace) -> None:
         config.on_policy_n_minibatch_iters = args.minibatch_iters
     if args.optimizer_steps:
         config.off_policy_n_optimizer_steps = args.optimizer_steps
+    # a replay buffer that holds every frame of the run samples as BenchMARL's 1M-frame default
+    # does, without allocating (and checkpointing) 1M frames of 15 robots' data (GBs)
+    config.off_policy_memory_size = min(config.off_policy_memory_size, args.frames)
+    config.exclude_buffer_from_checkpoint = True
     experiment = Experiment(
         task=SupplyEnvTask.PAPER1.get_from_yaml(),
         algorithm_config=algorithm_config(args.algorithm),
@@ -91,7 +95,7 @@ def experiment_folders(out: Path) -> dict[tuple[str, int], Path]:
     """(algorithm, seed) -> the BenchMARL experiment folder of each finished run under ``out``."""
     found = {}
     for algorithm in ALGORITHMS:
-        for run_dir in sorted(out.glob(f"{algorithm}_s*")):
+        for run_dir in sorted(p for p in out.glob(f"{algorithm}_s*") if p.is_dir()):
             seed = int(run_dir.name.rsplit("_s", 1)[1])
             finished = [p.parent for p in run_dir.glob("*/wall_time.json")]
             if finished:
@@ -225,7 +229,8 @@ def report(args: argparse.Namespace) -> None:
         )
     ax.set_xlabel("frames (env steps of one copy)")
     ax.set_ylabel("evaluation return (mean over robot slots)")
-    ax.set_title("BenchMARL on supply_env paper1: evaluation episodes (10 per point), 3 seeds")
+    seeds = len({seed for _, seed in runs})
+    ax.set_title(f"BenchMARL on supply_env paper1: evaluation return, {seeds} seeds per algorithm", fontsize=10)
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
