@@ -52,6 +52,7 @@ nav:
       - Delivery: delivery.md
       - Training: training.md
       - Training on Ray: ray.md
+      - BenchMARL: benchmarl.md
   - The maths:
       - Equations: maths.md
       - Accuracy: accuracy.md
