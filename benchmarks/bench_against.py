@@ -1,19 +1,32 @@
-"""Env and vector-env throughput of this tree against another source tree, interleaved.
+"""Env and vector-env throughput of this tree against another source tree, paired.
 
-For a change that must not cost speed (issue 22: each rate at least 0.97x of before), this runs
-the same measurements on both trees in alternating child processes (old, new, old, new, ...),
-so both see the machine in the same state, and reports the median rate of each and their ratio:
+For a change that must not cost speed (issue 22: each rate at least 0.97x of before), this
+measures the same cells on both trees:
 
 - the ParallelEnv (`supply_env.parallel_env`) with random actions, steps per second;
 - the vector env (`supply_env.vector_env`) at E copies, env-steps (copy-steps) per second;
 
-on paper scenario 1 and 2 (the first seeded draws), at the env's default accuracy. Children run
-with ``NUMBA_NUM_THREADS`` set (``--threads``, default 1: core for core) and import
-``supply_env`` from their tree (``PYTHONPATH``); each tree keeps its own numba cache, warmed
-before the first round.
+on paper scenario 1 and 2 (the first seeded draws), at the env's default accuracy, with
+``NUMBA_NUM_THREADS`` set (``--threads``, default 1) and ``supply_env`` imported from each tree
+(``PYTHONPATH``). Two methods:
+
+- ``--method time`` (default): one long-lived child per tree holds every cell's env. In each
+  round the parent asks both children, back to back (the order alternating between rounds),
+  to take the same next K steps of a cell, and records old time / new time: a paired ratio,
+  so a change of load between rounds cancels. It reports the median ratio over the rounds with
+  its quartiles, for process CPU time and wall time. Both trees step the same seeded episode
+  with the same actions, so they time the same states.
+- ``--method instructions``: each cell in one child per tree under
+  ``valgrind --tool=callgrind``, counting the instructions of ``--steps`` steps (after five
+  warm-up steps; all cells of a tree in one valgrind run, instrumented only while counting, by
+  client requests from a small C helper compiled here). A deterministic proxy, blind to cache misses and vector width, and
+  independent of the machine's load. numba's compiled code is reused from each tree's cache
+  (the children pin ``NUMBA_CPU_NAME``/``NUMBA_CPU_FEATURES`` to the host's, so running under
+  valgrind does not change numba's cache key).
 
     git worktree add --detach /tmp/old 9d4be70
-    python benchmarks/bench_against.py --against /tmp/old [--rounds 5] [--seconds 2]
+    python benchmarks/bench_against.py --against /tmp/old [--rounds 21] [--seconds 0.3]
+    python benchmarks/bench_against.py --against /tmp/old --method instructions [--steps 200]
 """
 
 from __future__ import annotations
@@ -21,96 +34,245 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parents[1]
 
-CHILD = r"""
+# Builds every cell's env, then answers "cell steps" lines with the CPU and wall seconds of
+# the next `steps` steps of that cell.
+SERVER = r"""
 import json, sys, time
 import numpy as np
 import supply_env
-kind, scenario, copies, seconds = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
-rng = np.random.default_rng(0)
-if kind == "parallel":
-    env = supply_env.parallel_env(scenario=scenario, max_cycles=None)
-    env.reset(seed=0)
-    actions = [{a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents} for _ in range(64)]
-    step = lambda k: env.step(actions[k % 64])
-else:
-    env = supply_env.vector_env(scenario=scenario, num_envs=copies, max_cycles=None)
-    env.reset(seed=0)
-    actions = rng.uniform(-1, 1, (64, *env.action_space.shape)).astype(np.float32)
-    step = lambda k: env.step(actions[k % 64])
-for k in range(5):
-    step(k)
-count, start, cpu = 0, time.perf_counter(), time.process_time()
-while time.perf_counter() - start < seconds:
-    step(count)
-    count += 1
-elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
-steps = count * (1 if kind == "parallel" else copies)
-print(json.dumps({"wall": steps / elapsed, "cpu": steps / cpu}))
+def make(kind, scenario, copies):
+    rng = np.random.default_rng(0)
+    if kind == "parallel":
+        env = supply_env.parallel_env(scenario=scenario, max_cycles=None)
+        env.reset(seed=0)
+        actions = [{a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents} for _ in range(64)]
+    else:
+        env = supply_env.vector_env(scenario=scenario, num_envs=copies, max_cycles=None)
+        env.reset(seed=0)
+        actions = rng.uniform(-1, 1, (64, *env.action_space.shape)).astype(np.float32)
+    state = [0]
+    def run(steps):
+        for _ in range(steps):
+            env.step(actions[state[0] % 64])
+            state[0] += 1
+    run(5)
+    return run
+cells = [make(kind, scenario, copies) for kind, scenario, copies in json.loads(sys.argv[1])]
+print("ready", flush=True)
+for line in sys.stdin:
+    cell, steps = map(int, line.split())
+    wall, cpu = time.perf_counter(), time.process_time()
+    cells[cell](steps)
+    print(json.dumps({"wall": time.perf_counter() - wall, "cpu": time.process_time() - cpu}), flush=True)
+"""
+
+# Every cell under one callgrind: per cell, warm up, then count the instructions of its steps only
+# (instrumented and dumped under the cell's index by the C helper).
+COUNTED = r"""
+import ctypes, json, sys
+import numpy as np
+import supply_env
+lib = ctypes.CDLL(sys.argv[2])
+for index, (kind, scenario, copies, steps) in enumerate(json.loads(sys.argv[1])):
+    rng = np.random.default_rng(0)
+    if kind == "parallel":
+        env = supply_env.parallel_env(scenario=scenario, max_cycles=None)
+        env.reset(seed=0)
+        actions = [{a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents} for _ in range(64)]
+    else:
+        env = supply_env.vector_env(scenario=scenario, num_envs=copies, max_cycles=None)
+        env.reset(seed=0)
+        actions = rng.uniform(-1, 1, (64, *env.action_space.shape)).astype(np.float32)
+    for k in range(5):
+        env.step(actions[k % 64])
+    lib.counted_start()
+    for k in range(5, 5 + steps):
+        env.step(actions[k % 64])
+    lib.counted_stop(f"cell {index}".encode())
+"""
+
+HELPER_C = r"""
+#include <valgrind/callgrind.h>
+void counted_start(void) { CALLGRIND_START_INSTRUMENTATION; CALLGRIND_ZERO_STATS; }
+void counted_stop(const char *name) { CALLGRIND_DUMP_STATS_AT(name); CALLGRIND_STOP_INSTRUMENTATION; }
 """
 
 
-def measure(tree: Path, kind: str, scenario: str, copies: int, seconds: float, threads: int) -> dict[str, float]:
-    env = {**os.environ, "PYTHONPATH": str(tree), "NUMBA_NUM_THREADS": str(threads), "OMP_NUM_THREADS": "1"}
-    out = subprocess.run(
-        [sys.executable, "-c", CHILD, kind, scenario, str(copies), str(seconds)],
-        env=env,
+def child_env(tree: Path, threads: int) -> dict[str, str]:
+    """The environment of a child importing ``supply_env`` from ``tree``."""
+    return {**os.environ, "PYTHONPATH": str(tree), "NUMBA_NUM_THREADS": str(threads), "OMP_NUM_THREADS": "1"}
+
+
+class Server:
+    """A child process holding every cell's env of one tree."""
+
+    def __init__(self, tree: Path, cells: list[tuple[str, str, int]], threads: int) -> None:
+        self.process = subprocess.Popen(
+            [sys.executable, "-c", SERVER, json.dumps(cells)],
+            env=child_env(tree, threads),
+            cwd=tree,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        assert self.process.stdout is not None and self.process.stdin is not None
+        self.stdin, self.stdout = self.process.stdin, self.process.stdout
+        if self.stdout.readline().strip() != "ready":
+            raise RuntimeError(f"the child of {tree} did not start")
+
+    def run(self, cell: int, steps: int) -> dict[str, float]:
+        self.stdin.write(f"{cell} {steps}\n")
+        self.stdin.flush()
+        return json.loads(self.stdout.readline())
+
+    def close(self) -> None:
+        self.stdin.close()
+        self.process.wait()
+
+
+def quartiles(values: list[float]) -> tuple[float, float, float]:
+    q1, median, q3 = statistics.quantiles(values, n=4, method="inclusive")
+    return q1, median, q3
+
+
+def paired_times(args, trees: dict[str, Path], cells: list[tuple[str, str, int]]) -> list[dict]:
+    servers = {name: Server(tree, cells, args.threads) for name, tree in trees.items()}
+    try:
+        results = []
+        for index, (kind, scenario, copies) in enumerate(cells):
+            # K steps per round: about --seconds on the new tree (same K for both trees).
+            probe = servers["new"].run(index, 2)
+            servers["old"].run(index, 2)
+            steps = max(2, round(args.seconds / max(probe["wall"] / 2, 1e-6)))
+            rounds: dict[str, list[dict[str, float]]] = {"old": [], "new": []}
+            for r in range(args.rounds):
+                for name in ("old", "new") if r % 2 == 0 else ("new", "old"):
+                    rounds[name].append(servers[name].run(index, steps))
+            row: dict = dict(env=kind, scenario=scenario, copies=copies, steps=steps, raw=rounds)
+            per = steps * (1 if kind == "parallel" else copies)
+            for clock in ("cpu", "wall"):
+                ratios = [o[clock] / n[clock] for o, n in zip(rounds["old"], rounds["new"])]
+                row[f"ratio_{clock}"] = quartiles(ratios)
+                for name in trees:
+                    row[f"{name}_{clock}"] = statistics.median(per / t[clock] for t in rounds[name])
+            results.append(row)
+            print(f"{kind} {scenario} E={copies} done", file=sys.stderr, flush=True)
+    finally:
+        for server in servers.values():
+            server.close()
+    print(
+        f"threads: {args.threads} (NUMBA_NUM_THREADS); {args.rounds} paired rounds of ~{args.seconds} s per cell"
+        f" (old and new back to back, order alternating); load before: {os.getloadavg()[0]:.2f}"
+    )
+    print("new / old: median of the per-round ratios old time / new time [quartiles]; rates are medians")
+    print("| env | scenario | E | steps/round | old (CPU) | new (CPU) | new / old (CPU) | new / old (wall) |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for row in results:
+        e = row["copies"] if row["env"] == "vector" else "-"
+        cpu, wall = row["ratio_cpu"], row["ratio_wall"]
+        print(
+            f"| {row['env']} | {row['scenario']} | {e} | {row['steps']} | {row['old_cpu']:.0f} | {row['new_cpu']:.0f}"
+            f" | {cpu[1]:.3f} [{cpu[0]:.3f}, {cpu[2]:.3f}] | {wall[1]:.3f} [{wall[0]:.3f}, {wall[2]:.3f}] |"
+        )
+    return results
+
+
+def host_target() -> dict[str, str]:
+    """numba's target for this host, as the variables that pin it (numba's cache key)."""
+    import llvmlite.binding as llvm
+
+    return {"NUMBA_CPU_NAME": llvm.get_host_cpu_name(), "NUMBA_CPU_FEATURES": llvm.get_host_cpu_features().flatten()}
+
+
+def counted(tree: Path, cells: list[tuple[str, str, int, int]], threads: int, helper: Path, out: Path) -> list[int]:
+    """Instructions of each cell's ``steps`` steps on ``tree`` (callgrind's total of its dump)."""
+    for old in out.glob("cg.out*"):
+        old.unlink()
+    subprocess.run(
+        ["valgrind", "--tool=callgrind", "--instr-atstart=no", f"--callgrind-out-file={out / 'cg.out'}"]
+        + [sys.executable, "-c", COUNTED, json.dumps(cells), str(helper)],
+        env={**child_env(tree, threads), **host_target(), "PYTHONHASHSEED": "0"},
         cwd=tree,
         capture_output=True,
         text=True,
         check=True,
     )
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    totals: dict[int, int] = {}
+    for path in out.glob("cg.out*"):
+        text = path.read_text(errors="replace")
+        cell = re.search(r"^desc: Trigger: Client Request: cell (\d+)$", text, re.MULTILINE)
+        total = re.search(r"^(?:summary|totals): (\d+)", text, re.MULTILINE)
+        if cell and total:
+            totals[int(cell.group(1))] = int(total.group(1))
+    if sorted(totals) != list(range(len(cells))):
+        raise RuntimeError(f"callgrind dumps of cells {sorted(totals)} in {out}, expected {len(cells)}")
+    return [totals[i] for i in range(len(cells))]
+
+
+def instructions(args, trees: dict[str, Path], cells: list[tuple[str, str, int]]) -> list[dict]:
+    counts = [
+        (kind, scenario, copies, args.steps if kind == "parallel" else max(2, args.steps // copies))
+        for kind, scenario, copies in cells
+    ]
+    with tempfile.TemporaryDirectory() as folder:
+        out = Path(folder)
+        helper = out / "counted.so"
+        (out / "counted.c").write_text(HELPER_C)
+        subprocess.run(["cc", "-shared", "-fPIC", "-O1", "-o", str(helper), str(out / "counted.c")], check=True)
+        totals = {}
+        for name, tree in trees.items():
+            totals[name] = counted(tree, counts, args.threads, helper, out)
+            print(f"{name} counted", file=sys.stderr, flush=True)
+    results = []
+    for i, (kind, scenario, copies, steps) in enumerate(counts):
+        per = steps * (1 if kind == "parallel" else copies)
+        row: dict = dict(env=kind, scenario=scenario, copies=copies, steps=steps)
+        row.update({name: totals[name][i] / per for name in trees})
+        row["ratio"] = row["old"] / row["new"]
+        results.append(row)
+    print(f"threads: {args.threads} (NUMBA_NUM_THREADS); instructions per env-step under callgrind")
+    print("new / old: old instructions / new instructions (above 1: the new tree does less work)")
+    print("| env | scenario | E | steps | old (instr./env-step) | new (instr./env-step) | new / old |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
+    for row in results:
+        e = row["copies"] if row["env"] == "vector" else "-"
+        print(
+            f"| {row['env']} | {row['scenario']} | {e} | {row['steps']} | {row['old'] / 1e6:.2f} M"
+            f" | {row['new'] / 1e6:.2f} M | {row['ratio']:.3f} |"
+        )
+    return results
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--against", required=True, type=Path, help="the other source tree (e.g. a git worktree)")
-    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds (median)")
-    parser.add_argument("--seconds", type=float, default=2.0, help="length of one measurement")
+    parser.add_argument("--method", choices=("time", "instructions"), default="time")
+    parser.add_argument("--rounds", type=int, default=21, help="paired rounds per cell (time)")
+    parser.add_argument("--seconds", type=float, default=0.3, help="length of one round on one tree (time)")
+    parser.add_argument("--steps", type=int, default=200, help="counted env-steps per cell (instructions)")
     parser.add_argument("--threads", type=int, default=1, help="NUMBA_NUM_THREADS of the children")
     parser.add_argument("--batch", type=int, nargs="+", default=[1, 16, 64], help="vector env copies E")
     parser.add_argument("--scenarios", nargs="+", default=["paper1", "paper2"])
+    parser.add_argument("--parallel", action=argparse.BooleanOptionalAction, default=True, help="ParallelEnv cells")
     parser.add_argument("--json", type=Path, help="also write the results here")
     args = parser.parse_args()
     trees = {"old": args.against.resolve(), "new": HERE}
-    cells = [("parallel", s, 1) for s in args.scenarios] + [
+    cells = [("parallel", s, 1) for s in args.scenarios if args.parallel] + [
         ("vector", s, e) for s in args.scenarios for e in args.batch
     ]
-    for name, tree in trees.items():  # compile each tree's kernels once, outside the timing
-        measure(tree, "vector", "paper1", 2, 0.1, args.threads)
-        print(f"{name}: {tree} warmed", file=sys.stderr, flush=True)
-    rates = {cell: {name: [] for name in trees} for cell in cells}
-    for r in range(args.rounds):
-        for cell in cells:
-            for name in ("old", "new") if r % 2 == 0 else ("new", "old"):
-                rates[cell][name].append(measure(trees[name], *cell, args.seconds, args.threads))
-        print(f"round {r + 1}/{args.rounds} done", file=sys.stderr, flush=True)
-    print(
-        f"threads: {args.threads} (NUMBA_NUM_THREADS); median of {args.rounds} interleaved rounds of {args.seconds} s"
-    )
-    print("steps per second of process CPU time (the steadier figure on a shared machine), and wall time")
-    print("| env | scenario | E | old (CPU) | new (CPU) | new / old (CPU) | new / old (wall) |")
-    print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
-    results = []
-    for (kind, scenario, copies), by_tree in rates.items():
-        row: dict = dict(env=kind, scenario=scenario, copies=copies, raw=by_tree)
-        for clock in ("cpu", "wall"):
-            old = statistics.median(r[clock] for r in by_tree["old"])
-            new = statistics.median(r[clock] for r in by_tree["new"])
-            row.update({f"old_{clock}": old, f"new_{clock}": new, f"ratio_{clock}": new / old})
-        results.append(row)
-        e = copies if kind == "vector" else "-"
-        print(
-            f"| {kind} | {scenario} | {e} | {row['old_cpu']:.0f} | {row['new_cpu']:.0f} | "
-            f"{row['ratio_cpu']:.3f} | {row['ratio_wall']:.3f} |"
-        )
+    started = time.perf_counter()
+    results = (paired_times if args.method == "time" else instructions)(args, trees, cells)
+    print(f"({time.perf_counter() - started:.0f} s)", file=sys.stderr)
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
     return 0
