@@ -7,8 +7,8 @@
   matplotlib's empty legend).
 * Ctrl-C writes a checkpoint and prints the ``--resume`` command; that command continues the
   run exactly (the same weights and logs as an uninterrupted run).
-* ``parallel_env`` and ``vector_env`` spell out their arguments (an editor shows them) and the
-  package ships ``py.typed``.
+* ``parallel_env`` and ``vector_env`` type their keywords with the env's TypedDicts (an editor
+  shows them) and the package ships ``py.typed``.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ import subprocess
 import sys
 import time
 import tomllib
+import typing
 import warnings
 import zipfile
 from pathlib import Path
@@ -34,8 +35,8 @@ import numpy as np
 import pytest
 
 import supply_env
-from supply_env.envs.config import EnvSettings
-from supply_env.envs.parallel import SupplyCoverageParallelEnv
+from supply_env.envs.config import EnvOptions, EnvSettings, ParallelEnvKwargs
+from supply_env.envs.parallel import PARALLEL_ENV_KWARGS, SupplyCoverageParallelEnv
 from supply_env.envs.vector import SupplyCoverageVectorEnv
 
 REPOSITORY = Path(__file__).resolve().parent.parent
@@ -51,28 +52,36 @@ def _parameters(function, skip=("self",)):
 
 
 def test_parallel_env_shows_the_envs_arguments():
-    """Every argument of the env, keyword-only, with its default and annotation; only the
-    catch-all that rejects unknown keywords comes on top."""
-    factory = _parameters(supply_env.parallel_env)
-    env = _parameters(SupplyCoverageParallelEnv.__init__)
-    assert factory[-1].kind is inspect.Parameter.VAR_KEYWORD
-    assert [(p.name, p.kind, p.default, p.annotation) for p in factory[:-1]] == [
-        (p.name, p.kind, p.default, p.annotation) for p in env
+    """The factory types its keywords with one TypedDict (PEP 692, shown by editors, checked by
+    type checkers): every argument `EnvSettings.create` validates, with its annotation, and the
+    view's own ``roster`` and ``render_mode``, in the order errors list them."""
+    (factory,) = _parameters(supply_env.parallel_env)
+    assert (factory.kind, factory.annotation) == (inspect.Parameter.VAR_KEYWORD, "Unpack[ParallelEnvKwargs]")
+    typed = typing.get_type_hints(ParallelEnvKwargs)
+    settings = typing.get_type_hints(EnvSettings.create)
+    del settings["return"]
+    own = typing.get_type_hints(SupplyCoverageParallelEnv.__init__)
+    assert typed == settings | {"roster": own["roster"], "render_mode": own["render_mode"]}
+    assert list(PARALLEL_ENV_KWARGS) == [p.name for p in _parameters(EnvSettings.create, skip=("cls",))] + [
+        "roster",
+        "render_mode",
     ]
-    assert all(p.kind is inspect.Parameter.KEYWORD_ONLY for p in factory[:-1])
-    assert factory[-1].annotation == "Never"  # a type checker flags any unknown keyword
 
 
 def test_vector_env_shows_the_vector_envs_arguments():
     factory = {p.name: p for p in _parameters(supply_env.vector_env)}
-    assert list(factory)[:4] == ["scenario", "num_envs", "num_threads", "autoreset"]
-    assert list(factory)[-1] == "unexpected" and factory["unexpected"].kind is inspect.Parameter.VAR_KEYWORD
+    assert list(factory) == ["scenario", "num_envs", "num_threads", "autoreset", "options"]
+    assert factory["options"].annotation == "Unpack[EnvOptions]"
     own = {p.name: p for p in _parameters(SupplyCoverageVectorEnv.__init__) if p.kind is not p.VAR_KEYWORD}
     settings = {p.name: p for p in _parameters(EnvSettings.create, skip=("cls",))}
-    expected = own | settings
-    assert set(factory) - {"unexpected"} == set(expected)
-    for name, parameter in expected.items():
-        assert (factory[name].default, factory[name].annotation) == (parameter.default, parameter.annotation), name
+    for name in ("num_envs", "num_threads", "autoreset"):
+        assert (factory[name].default, factory[name].annotation) == (own[name].default, own[name].annotation), name
+    assert factory["scenario"].default == settings["scenario"].default
+    assert factory["scenario"].annotation == settings["scenario"].annotation
+    typed = typing.get_type_hints(EnvOptions)
+    assert {"scenario", *typed} == set(settings)
+    hints = typing.get_type_hints(EnvSettings.create)
+    assert all(typed[name] == hints[name] for name in typed)
 
 
 def test_the_factories_still_build_the_env_and_reject_unknown_keywords():

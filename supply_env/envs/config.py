@@ -11,7 +11,7 @@ from __future__ import annotations
 import difflib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -31,6 +31,10 @@ from supply_env.utils.validation import (
 
 __all__ = [
     "EnvSettings",
+    "EnvOptions",
+    "EnvKwargs",
+    "ParallelEnvKwargs",
+    "ENV_KWARGS",
     "ENV_TAU",
     "DEFAULT_NUM_NEIGHBOURS",
     "RESET_OPTIONS",
@@ -88,6 +92,40 @@ def parse_reward(reward: Any) -> float:
     if not 0.0 <= float(reward) <= 1.0:
         raise ValueError(f"reward as a blend weight must lie in [0, 1], got {reward!r}")
     return float(reward)
+
+
+class EnvOptions(TypedDict, total=False):
+    """The environment's keyword arguments besides ``scenario``, typed once (PEP 692: the envs take
+    ``**kwargs: Unpack[...]``); meanings in `supply_env.envs.parallel.SupplyCoverageParallelEnv`,
+    defaults in `EnvSettings.create`."""
+
+    max_cycles: int | None
+    reward: str | float
+    reward_transform: str
+    num_neighbours: int
+    tau: float | None
+    time_mode: str
+    terminate_below_cost: float | None
+    max_robots: int | None
+    max_demands: int | None
+    delivery: Delivery | Mapping | bool | None
+
+
+class EnvKwargs(EnvOptions, total=False):
+    """`EnvOptions` and ``scenario``: the keywords of `EnvSettings.create` and the vector env."""
+
+    scenario: str | Scenario | Callable[[np.random.Generator], Scenario]
+
+
+class ParallelEnvKwargs(EnvKwargs, total=False):
+    """`EnvKwargs` and the view's own ``roster`` and ``render_mode``: the ParallelEnv's keywords."""
+
+    roster: str
+    render_mode: str | None
+
+
+#: The keywords of `EnvKwargs`, ``scenario`` first (the order error messages list them in).
+ENV_KWARGS = ("scenario", *EnvOptions.__annotations__)
 
 
 @dataclass(frozen=True, eq=False)

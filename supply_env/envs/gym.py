@@ -17,15 +17,14 @@ velocity and receives the team reward ``-J`` (eq. 9). Useful for single-agent RL
 
 from __future__ import annotations
 
-import inspect
-from collections.abc import Callable
-from typing import Any
+from typing import Any, Unpack
 
 import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from supply_env.envs.parallel import DEFAULT_NUM_NEIGHBOURS, ENV_TAU, SupplyCoverageParallelEnv
+from supply_env.envs.config import ParallelEnvKwargs
+from supply_env.envs.parallel import PARALLEL_ENV_KWARGS, SupplyCoverageParallelEnv
 from supply_env.maths.coverage import Coverage
 from supply_env.problem.scenario import Scenario
 from supply_env.utils.validation import check_kwargs, one_of
@@ -34,6 +33,10 @@ __all__ = ["SupplyCoverageEnv", "OBSERVATION_MODES", "gym_env"]
 
 #: Values of ``observation=``.
 OBSERVATION_MODES = ("joint", "state")
+
+
+#: The parallel env's keywords this view passes on (its reward is always the team's).
+_PARAMETERS = tuple(name for name in PARALLEL_ENV_KWARGS if name != "reward")
 
 
 class SupplyCoverageEnv(gymnasium.Env):
@@ -95,42 +98,13 @@ class SupplyCoverageEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": SupplyCoverageParallelEnv.metadata["render_fps"]}
 
-    def __init__(
-        self,
-        *,
-        scenario: str | Scenario | Callable[[np.random.Generator], Scenario] = "paper1",
-        max_cycles: int | None = None,
-        observation: str = "joint",
-        reward_transform: str = "none",
-        num_neighbours: int = DEFAULT_NUM_NEIGHBOURS,
-        tau: float | None = ENV_TAU,
-        time_mode: str = "paper",
-        terminate_below_cost: float | None = None,
-        max_robots: int | None = None,
-        max_demands: int | None = None,
-        roster: str = "fixed",
-        delivery: Any = None,
-        render_mode: str | None = None,
-    ) -> None:
+    def __init__(self, *, observation: str = "joint", **env_kwargs: Unpack[ParallelEnvKwargs]) -> None:
         one_of("observation", observation, OBSERVATION_MODES)
-        self.parallel_env = SupplyCoverageParallelEnv(
-            scenario=scenario,
-            max_cycles=max_cycles,
-            reward="team",
-            reward_transform=reward_transform,
-            num_neighbours=num_neighbours,
-            tau=tau,
-            time_mode=time_mode,
-            terminate_below_cost=terminate_below_cost,
-            max_robots=max_robots,
-            max_demands=max_demands,
-            roster=roster,
-            delivery=delivery,
-            render_mode=render_mode,
-        )
-        self.roster = roster
+        check_kwargs(env_kwargs, _PARAMETERS, "supply_env's Gymnasium env")  # the reward is always "team"
+        self.parallel_env = SupplyCoverageParallelEnv(**{"max_cycles": None, **env_kwargs, "reward": "team"})
+        self.roster = roster = self.parallel_env.roster
         self.observation_mode = observation
-        self.render_mode = render_mode
+        self.render_mode = self.parallel_env.render_mode
         self.num_slots = len(self.parallel_env.possible_agents)
         agent_space = self.parallel_env.observation_space(self.parallel_env.possible_agents[0])
         if observation == "joint" and roster == "fixed":
@@ -243,13 +217,10 @@ class SupplyCoverageEnv(gymnasium.Env):
         return out
 
 
-_PARAMETERS = tuple(name for name in inspect.signature(SupplyCoverageEnv.__init__).parameters if name != "self")
-
-
 def gym_env(**kwargs: Any) -> SupplyCoverageEnv:
     """Create the Gymnasium view (the registered ids' entry point); unknown keywords raise
     ``TypeError`` listing the accepted ones."""
-    check_kwargs(kwargs, _PARAMETERS, "supply_env's Gymnasium env")
+    check_kwargs(kwargs, (*_PARAMETERS, "observation"), "supply_env's Gymnasium env")
     return SupplyCoverageEnv(**kwargs)
 
 

@@ -14,12 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from supply_env.maths.coverage import BatchCoverage
 from supply_env.problem.scenario import Scenario
 
 __all__ = [
     "ObservationLayout",
     "StateLayout",
-    "Frame",
     "EpisodeArrays",
     "build_observations_batch",
     "build_state_batch",
@@ -310,32 +310,14 @@ class StateLayout:
         }
 
 
-@dataclass(frozen=True)
-class Frame:
-    """The normalisation of positions: ``(p - centre) / scale``.
-
-    ``centre`` is the centre of the region's bounding box and ``scale`` half its longer side, so
-    points of the region map into [-1, 1] and differences of two points into [-2, 2].
-    """
-
-    centre: np.ndarray
-    scale: float
-
-    @classmethod
-    def of(cls, scenario: Scenario) -> Frame:
-        xmin, ymin, xmax, ymax = scenario.bounds
-        return cls(np.array([(xmin + xmax) / 2.0, (ymin + ymax) / 2.0]), max(xmax - xmin, ymax - ymin) / 2.0)
-
-    def normalise(self, points: np.ndarray) -> np.ndarray:
-        return (points - self.centre) / self.scale
-
-
 @dataclass(frozen=True, eq=False)
 class EpisodeArrays:
-    """What the builders read from E copies' scenarios and frames, padded to N robots, M demands.
+    """What the builders read from E copies' scenarios, padded to N robots, M demands.
 
     Rows ``i >= num_robots[e]`` (absent robots) and ``j >= num_demands[e]`` (padded demands) are
-    zeros. The arrays are written in place by `set` (one copy at its reset).
+    zeros. The arrays are written in place by `set` (one copy at its reset). Positions are
+    normalised as ``(p - centre) / scale``: the centre of the region's bounding box and half its
+    longer side, so points of the region map into [-1, 1] and differences of two into [-2, 2].
     """
 
     num_robots: np.ndarray  # (E,) int
@@ -344,8 +326,8 @@ class EpisodeArrays:
     supplies: np.ndarray  # (E, N, K)
     demand_locations: np.ndarray  # (E, M, 2)
     demands: np.ndarray  # (E, M, K)
-    centre: np.ndarray  # (E, 2), `Frame.centre`
-    scale: np.ndarray  # (E,), `Frame.scale`
+    centre: np.ndarray  # (E, 2)
+    scale: np.ndarray  # (E,)
 
     @classmethod
     def empty(cls, num_copies: int, num_robots: int, num_demands: int, num_resources: int) -> EpisodeArrays:
@@ -361,8 +343,8 @@ class EpisodeArrays:
             np.ones(e),
         )
 
-    def set(self, index: int, scenario: Scenario, frame: Frame) -> None:
-        """Copy ``index`` now holds ``scenario`` (normalised by ``frame``)."""
+    def set(self, index: int, scenario: Scenario) -> None:
+        """Copy ``index`` now holds ``scenario``."""
         n, m = scenario.num_robots, scenario.num_demands
         self.num_robots[index], self.num_demands[index] = n, m
         self.v_max[index] = scenario.v_max
@@ -372,8 +354,9 @@ class EpisodeArrays:
         self.demand_locations[index, :m] = scenario.demand_locations
         self.demands[index] = 0.0
         self.demands[index, :m] = scenario.demands
-        self.centre[index] = frame.centre
-        self.scale[index] = frame.scale
+        xmin, ymin, xmax, ymax = scenario.bounds
+        self.centre[index] = (xmin + xmax) / 2.0, (ymin + ymax) / 2.0
+        self.scale[index] = max(xmax - xmin, ymax - ymin) / 2.0
 
 
 def build_observations_batch(
@@ -381,26 +364,19 @@ def build_observations_batch(
     episode: EpisodeArrays,
     positions: np.ndarray,
     velocities: np.ndarray,
-    member: np.ndarray,
-    centroid: np.ndarray,
-    mass: np.ndarray,
-    cost: np.ndarray,
-    neighbours: np.ndarray,
-    *,
-    log_mass: np.ndarray | None = None,
-    log_cost: np.ndarray | None = None,
+    coverage: BatchCoverage,
 ) -> np.ndarray:
     """Observations of every robot of E copies at once, float32 ``(E, N, layout.size)``.
 
-    ``positions``, ``velocities`` (E, N, 2); the coverage arrays ``member``, ``mass``,
-    ``cost`` (E, M, N), ``centroid`` (E, M, N, 2), ``neighbours`` (E, M, N, N) and optional
-    ``log_mass``, ``log_cost`` (E, M, N) as `supply_env.maths.coverage.Coverage` holds them
-    (non-members' centroid at the robot), with M <= ``layout.num_demand_slots``. The log10
-    entries come from the log fields where ``mass`` / ``cost`` is inf or below 2.2e-308
-    (`LOG10_RANGE`). Rows of absent robots are zeros. Elementwise numpy over the batch: each
-    copy's rows are the float32 numbers of that copy alone.
+    ``positions``, ``velocities`` (E, N, 2); ``coverage`` of those positions, whose ``member``,
+    ``mass``, ``cost`` (E, M, N), ``centroid`` (E, M, N, 2), ``neighbours`` (E, M, N, N) and
+    ``log_mass``, ``log_cost`` are read (non-members' centroid at the robot), with M <=
+    ``layout.num_demand_slots``. The log10 entries come from the log fields where ``mass`` /
+    ``cost`` is inf or below 2.2e-308 (`LOG10_RANGE`). Rows of absent robots are zeros.
+    Elementwise numpy over the batch: each copy's rows are the float32 numbers of that copy alone.
     """
     lay, ep = layout, episode
+    member, centroid, neighbours = coverage.member, coverage.centroid, coverage.neighbours
     e_count, n = positions.shape[:2]
     m = member.shape[1]
     present = np.arange(n)[None, :] < ep.num_robots[:, None]  # (E, N)
@@ -420,8 +396,8 @@ def build_observations_batch(
     dem[:, :, :m, DEMAND_RELATIVE_LOCATION] = np.where(demand_present[:, None, :, None], relative, 0.0)
     # Non-members have centroid = own position, so their relative centroid is 0.
     dem[:, :, :m, DEMAND_RELATIVE_CENTROID] = (centroid - positions[:, None]).transpose(0, 2, 1, 3) / scale[..., None]
-    dem[:, :, :m, DEMAND_LOG_MASS] = _log10(mass, member, log_mass).transpose(0, 2, 1)
-    dem[:, :, :m, DEMAND_LOG_COST] = _log10(cost, member, log_cost).transpose(0, 2, 1)
+    dem[:, :, :m, DEMAND_LOG_MASS] = _log10(coverage.mass, member, coverage.log_mass).transpose(0, 2, 1)
+    dem[:, :, :m, DEMAND_LOG_COST] = _log10(coverage.cost, member, coverage.log_cost).transpose(0, 2, 1)
     dem[:, :, :m, DEMAND_NEIGHBOUR_COUNT] = neighbours.sum(axis=3).transpose(0, 2, 1)
     dem[:, :, :m, DEMAND_QUANTITIES_START:] = ep.demands[:, None, :m]
     obs[..., lay.demands_start : lay.neighbours_start] = dem.reshape(e_count, n, -1)
@@ -453,21 +429,12 @@ def build_observations_batch(
 
 
 def build_state_batch(
-    layout: StateLayout,
-    episode: EpisodeArrays,
-    positions: np.ndarray,
-    velocities: np.ndarray,
-    member: np.ndarray,
-    centroid: np.ndarray,
-    mass: np.ndarray,
-    cost: np.ndarray,
-    *,
-    log_mass: np.ndarray | None = None,
-    log_cost: np.ndarray | None = None,
+    layout: StateLayout, episode: EpisodeArrays, positions: np.ndarray, velocities: np.ndarray, coverage: BatchCoverage
 ) -> np.ndarray:
     """The global states of E copies, float32 ``(E, layout.size)``; arguments as
     `build_observations_batch` (N <= ``num_robot_slots``, M <= ``num_demand_slots``)."""
     lay, ep = layout, episode
+    member = coverage.member
     e_count, n = positions.shape[:2]
     m = member.shape[1]
     present = (np.arange(n)[None, :] < ep.num_robots[:, None])[..., None]
@@ -486,8 +453,8 @@ def build_state_batch(
     demands[:, :m, STATE_DEMAND_QUANTITIES_START:] = ep.demands[:, :m]
     cells = np.zeros((e_count, lay.num_demand_slots, lay.num_robot_slots, _CELL_SIZE))
     cells[:, :m, :n, CELL_MEMBER] = member
-    cells[:, :m, :n, CELL_RELATIVE_CENTROID] = (centroid - positions[:, None]) / scale[..., None]
-    cells[:, :m, :n, CELL_LOG_MASS] = _log10(mass, member, log_mass)
-    cells[:, :m, :n, CELL_LOG_COST] = _log10(cost, member, log_cost)
+    cells[:, :m, :n, CELL_RELATIVE_CENTROID] = (coverage.centroid - positions[:, None]) / scale[..., None]
+    cells[:, :m, :n, CELL_LOG_MASS] = _log10(coverage.mass, member, coverage.log_mass)
+    cells[:, :m, :n, CELL_LOG_COST] = _log10(coverage.cost, member, coverage.log_cost)
     flat = [robots.reshape(e_count, -1), demands.reshape(e_count, -1), cells.reshape(e_count, -1)]
     return np.concatenate(flat, axis=1).astype(np.float32)

@@ -28,9 +28,8 @@ Use::
 
 from __future__ import annotations
 
-import inspect
-from collections.abc import Callable, Mapping
-from typing import Any, Never, cast
+from collections.abc import Mapping
+from typing import Any, Unpack, cast
 
 import numpy as np
 from gymnasium import logger, spaces
@@ -38,11 +37,13 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from supply_env.control.delivery import Delivery
 from supply_env.envs.config import (
     DEFAULT_NUM_NEIGHBOURS,
+    ENV_KWARGS,
     ENV_TAU,
     RESET_OPTIONS,
+    EnvKwargs,
+    ParallelEnvKwargs,
     reset_scenario,
 )
 from supply_env.envs.layouts import LOG10_RANGE, ObservationLayout, StateLayout
@@ -64,6 +65,7 @@ __all__ = [
     "ENV_TAU",
     "DEFAULT_NUM_NEIGHBOURS",
     "LOG10_RANGE",
+    "PARALLEL_ENV_KWARGS",
 ]
 
 #: Values of ``roster=``: ``"fixed"`` keeps every possible robot an agent (absent ones flagged),
@@ -236,40 +238,12 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     }
 
     def __init__(
-        self,
-        *,
-        scenario: str | Scenario | Callable[[np.random.Generator], Scenario] = "paper1",
-        max_cycles: int | None = 500,
-        reward: str | float = "individual",
-        reward_transform: str = "none",
-        num_neighbours: int = DEFAULT_NUM_NEIGHBOURS,
-        tau: float | None = ENV_TAU,
-        time_mode: str = "paper",
-        terminate_below_cost: float | None = None,
-        max_robots: int | None = None,
-        max_demands: int | None = None,
-        roster: str = "fixed",
-        delivery: Delivery | Mapping | bool | None = None,
-        render_mode: str | None = None,
+        self, *, roster: str = "fixed", render_mode: str | None = None, **env_kwargs: Unpack[EnvKwargs]
     ) -> None:
         super().__init__()
         self.roster = one_of("roster", roster, ROSTERS)
         # One copy, reset by this view: the engine validates every other argument.
-        self._engine = SupplyCoverageVectorEnv(
-            num_envs=1,
-            autoreset=False,
-            scenario=scenario,
-            max_cycles=max_cycles,
-            reward=reward,
-            reward_transform=reward_transform,
-            num_neighbours=num_neighbours,
-            tau=tau,
-            time_mode=time_mode,
-            terminate_below_cost=terminate_below_cost,
-            max_robots=max_robots,
-            max_demands=max_demands,
-            delivery=delivery,
-        )
+        self._engine = SupplyCoverageVectorEnv(num_envs=1, autoreset=False, **env_kwargs)
         settings = self._engine.settings
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             error = ValueError if isinstance(render_mode, str) else TypeError
@@ -527,48 +501,19 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         return self.metadata["name"]
 
 
-_PARAMETERS = tuple(name for name in inspect.signature(SupplyCoverageParallelEnv.__init__).parameters if name != "self")
+#: The keywords of `ParallelEnvKwargs` (the order error messages list them in).
+PARALLEL_ENV_KWARGS = (*ENV_KWARGS, "roster", "render_mode")
 
 
-def parallel_env(
-    *,
-    scenario: str | Scenario | Callable[[np.random.Generator], Scenario] = "paper1",
-    max_cycles: int | None = 500,
-    reward: str | float = "individual",
-    reward_transform: str = "none",
-    num_neighbours: int = DEFAULT_NUM_NEIGHBOURS,
-    tau: float | None = ENV_TAU,
-    time_mode: str = "paper",
-    terminate_below_cost: float | None = None,
-    max_robots: int | None = None,
-    max_demands: int | None = None,
-    roster: str = "fixed",
-    delivery: Delivery | Mapping | bool | None = None,
-    render_mode: str | None = None,
-    **unexpected: Never,
-) -> SupplyCoverageParallelEnv:
+def parallel_env(**kwargs: Unpack[ParallelEnvKwargs]) -> SupplyCoverageParallelEnv:
     """Create the PettingZoo ParallelEnv; the arguments are `SupplyCoverageParallelEnv`'s (see
-    there), spelt out so that editors and type checkers show them. Any other keyword raises
-    ``TypeError`` listing the accepted ones."""
-    check_kwargs(unexpected, _PARAMETERS, "parallel_env()")
-    return SupplyCoverageParallelEnv(
-        scenario=scenario,
-        max_cycles=max_cycles,
-        reward=reward,
-        reward_transform=reward_transform,
-        num_neighbours=num_neighbours,
-        tau=tau,
-        time_mode=time_mode,
-        terminate_below_cost=terminate_below_cost,
-        max_robots=max_robots,
-        max_demands=max_demands,
-        roster=roster,
-        delivery=delivery,
-        render_mode=render_mode,
-    )
+    there), typed by `ParallelEnvKwargs` so that editors and type checkers show them. Any other
+    keyword raises ``TypeError`` listing the accepted ones."""
+    check_kwargs(kwargs, PARALLEL_ENV_KWARGS, "parallel_env()")
+    return SupplyCoverageParallelEnv(**kwargs)
 
 
-def aec_env(**kwargs: Any):
+def aec_env(**kwargs: Unpack[ParallelEnvKwargs]):
     """The same environment as a PettingZoo AECEnv (``parallel_to_aec`` of `parallel_env`)."""
-    check_kwargs(kwargs, _PARAMETERS, "aec_env()")
+    check_kwargs(kwargs, PARALLEL_ENV_KWARGS, "aec_env()")
     return parallel_to_aec(SupplyCoverageParallelEnv(**kwargs))

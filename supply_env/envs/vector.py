@@ -32,19 +32,19 @@ last state until the caller resets it with `reset_at` (as VMAS leaves it to the 
 
 from __future__ import annotations
 
-import inspect
+import dataclasses
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, Never
+from typing import Any, Unpack
 
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 
-from supply_env.control.delivery import Delivery, all_met, deliver, with_quantities
+from supply_env.control.delivery import all_met, deliver, with_quantities
 from supply_env.control.motion import step_positions_batch
-from supply_env.envs.config import DEFAULT_NUM_NEIGHBOURS, ENV_TAU, EnvSettings, reset_scenario
-from supply_env.envs.layouts import EpisodeArrays, Frame, build_observations_batch, build_state_batch
+from supply_env.envs.config import ENV_KWARGS, EnvKwargs, EnvOptions, EnvSettings, reset_scenario
+from supply_env.envs.layouts import EpisodeArrays, build_observations_batch, build_state_batch
 from supply_env.envs.rewards import blended_cost
 from supply_env.maths.coverage import BatchCoverage, ScenarioBatch, evaluate_batch
 from supply_env.problem.scenario import Scenario
@@ -52,9 +52,8 @@ from supply_env.utils.validation import check_kwargs, positive_int
 
 __all__ = ["SupplyCoverageVectorEnv", "vector_env", "VECTOR_ENV_KWARGS"]
 
-#: The ParallelEnv arguments a vector env takes (roster is always "fixed", no rendering): those
-#: of `EnvSettings.create`.
-VECTOR_ENV_KWARGS = tuple(inspect.signature(EnvSettings.create).parameters)
+#: The ParallelEnv arguments a vector env takes (roster is always "fixed", no rendering): `EnvKwargs`.
+VECTOR_ENV_KWARGS = ENV_KWARGS
 
 
 class SupplyCoverageVectorEnv:
@@ -66,10 +65,9 @@ class SupplyCoverageVectorEnv:
             ``NUMBA_NUM_THREADS`` or the number of cores).
         autoreset: reset a copy in the step that ends its episode (default True); False
             leaves it to `reset_at`.
-        **env_kwargs: `supply_env.envs.parallel.SupplyCoverageParallelEnv`'s arguments ``scenario``,
-            ``max_cycles``, ``reward``, ``reward_transform``, ``num_neighbours``, ``tau``,
-            ``time_mode``, ``terminate_below_cost``, ``max_robots``, ``max_demands``,
-            ``delivery``, with the same meaning and defaults (``roster`` is always ``"fixed"``).
+        **env_kwargs: `supply_env.envs.config.EnvKwargs`, the arguments of
+            `supply_env.envs.parallel.SupplyCoverageParallelEnv` with the same meaning and
+            defaults, but ``roster`` (always ``"fixed"``) and ``render_mode``.
 
     Arrays (N = ``num_agents``, the family's largest team; D = ``single_observation_space``'s
     size, with the presence flag last):
@@ -107,7 +105,12 @@ class SupplyCoverageVectorEnv:
     render_mode = None  # no rendering (gymnasium's VectorEnv and SB3 read this attribute)
 
     def __init__(
-        self, *, num_envs: int = 64, num_threads: int | None = None, autoreset: bool = True, **env_kwargs: Any
+        self,
+        *,
+        num_envs: int = 64,
+        num_threads: int | None = None,
+        autoreset: bool = True,
+        **env_kwargs: Unpack[EnvKwargs],
     ) -> None:
         check_kwargs(env_kwargs, VECTOR_ENV_KWARGS, "SupplyCoverageVectorEnv()")
         count = positive_int("num_envs", num_envs)
@@ -241,19 +244,7 @@ class SupplyCoverageVectorEnv:
         """(E, S) float32: every copy's global state (`supply_env.envs.layouts.StateLayout`)."""
         if self._coverage is None:
             raise RuntimeError("state() called before reset()")
-        cov = self._coverage
-        return build_state_batch(
-            self.state_layout,
-            self._episode,
-            self._positions,
-            self._velocities,
-            cov.member,
-            cov.centroid,
-            cov.mass,
-            cov.cost,
-            log_mass=cov.log_mass,
-            log_cost=cov.log_cost,
-        )
+        return build_state_batch(self.state_layout, self._episode, self._positions, self._velocities, self._coverage)
 
     def close(self) -> None:
         """Nothing to release (no rendering, no subprocesses)."""
@@ -381,7 +372,7 @@ class SupplyCoverageVectorEnv:
             )
         else:
             self._batch.set(e, scenario)
-        self._episode.set(e, scenario, Frame.of(scenario))
+        self._episode.set(e, scenario)
 
     def _deliver(self) -> np.ndarray:
         """With ``delivery``: every copy hands over supply at its new positions and keeps what
@@ -428,20 +419,9 @@ class SupplyCoverageVectorEnv:
         return out
 
     def _observations(self) -> np.ndarray:
-        cov = self._coverage
-        assert cov is not None
+        assert self._coverage is not None
         return build_observations_batch(
-            self.observation_layout,
-            self._episode,
-            self._positions,
-            self._velocities,
-            cov.member,
-            cov.centroid,
-            cov.mass,
-            cov.cost,
-            cov.neighbours,
-            log_mass=cov.log_mass,
-            log_cost=cov.log_cost,
+            self.observation_layout, self._episode, self._positions, self._velocities, self._coverage
         )
 
     def _info(self) -> dict[str, Any]:
@@ -472,25 +452,14 @@ class SupplyCoverageVectorEnv:
 
 
 def _scatter(full: BatchCoverage, part: BatchCoverage, rows: np.ndarray) -> BatchCoverage:
-    """``full`` with copies ``rows`` replaced by ``part``'s (fields without derivatives)."""
+    """``full`` with copies ``rows`` replaced by ``part``'s (every array field both hold)."""
     fields = {}
-    for name in (
-        "member",
-        "mass",
-        "centroid",
-        "cost",
-        "total_cost",
-        "neighbours",
-        "degenerate",
-        "num_points",
-        "log_mass",
-        "log_cost",
-        "log_total_cost",
-    ):
-        array = getattr(full, name).copy()
-        array[rows] = getattr(part, name)
-        fields[name] = array
-    return BatchCoverage(**fields, time_mode=full.time_mode)
+    for field in dataclasses.fields(full):
+        array, fresh = getattr(full, field.name), getattr(part, field.name)
+        if isinstance(array, np.ndarray) and isinstance(fresh, np.ndarray):
+            fields[field.name] = array.copy()
+            fields[field.name][rows] = fresh
+    return dataclasses.replace(full, **fields)
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:
@@ -505,42 +474,19 @@ def vector_env(
     *,
     num_threads: int | None = None,
     autoreset: bool = True,
-    max_cycles: int | None = 500,
-    reward: str | float = "individual",
-    reward_transform: str = "none",
-    num_neighbours: int = DEFAULT_NUM_NEIGHBOURS,
-    tau: float | None = ENV_TAU,
-    time_mode: str = "paper",
-    terminate_below_cost: float | None = None,
-    max_robots: int | None = None,
-    max_demands: int | None = None,
-    delivery: Delivery | Mapping | bool | None = None,
-    **unexpected: Never,
+    **options: Unpack[EnvOptions],
 ) -> SupplyCoverageVectorEnv:
     """E = ``num_envs`` copies of the environment as one `SupplyCoverageVectorEnv`.
 
-    ``num_threads`` and ``autoreset`` are the vector env's; the other arguments are the
-    ParallelEnv's (`supply_env.envs.parallel.SupplyCoverageParallelEnv`), with the same meaning
-    and defaults; the roster is always fixed. Any other keyword raises ``TypeError`` listing
-    the accepted ones.
+    ``num_threads`` and ``autoreset`` are the vector env's; the other arguments (`EnvOptions`)
+    are the ParallelEnv's (`supply_env.envs.parallel.SupplyCoverageParallelEnv`), with the same
+    meaning and defaults; the roster is always fixed. Any other keyword raises ``TypeError``
+    listing the accepted ones.
     """
-    check_kwargs(unexpected, _VECTOR_ENV_PARAMETERS, "vector_env()")
+    check_kwargs(options, _VECTOR_ENV_PARAMETERS, "vector_env()")
     return SupplyCoverageVectorEnv(
-        num_envs=num_envs,
-        num_threads=num_threads,
-        autoreset=autoreset,
-        scenario=scenario,
-        max_cycles=max_cycles,
-        reward=reward,
-        reward_transform=reward_transform,
-        num_neighbours=num_neighbours,
-        tau=tau,
-        time_mode=time_mode,
-        terminate_below_cost=terminate_below_cost,
-        max_robots=max_robots,
-        max_demands=max_demands,
-        delivery=delivery,
+        num_envs=num_envs, num_threads=num_threads, autoreset=autoreset, scenario=scenario, **options
     )
 
 
-_VECTOR_ENV_PARAMETERS = tuple(inspect.signature(vector_env).parameters)[:-1]  # all but **unexpected
+_VECTOR_ENV_PARAMETERS = ("scenario", "num_envs", "num_threads", "autoreset", *VECTOR_ENV_KWARGS[1:])
