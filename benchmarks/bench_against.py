@@ -194,19 +194,21 @@ def host_target() -> dict[str, str]:
     return {"NUMBA_CPU_NAME": llvm.get_host_cpu_name(), "NUMBA_CPU_FEATURES": llvm.get_host_cpu_features().flatten()}
 
 
-def counted(tree: Path, cells: list[tuple[str, str, int, int]], threads: int, helper: Path, out: Path) -> list[int]:
-    """Instructions of each cell's ``steps`` steps on ``tree`` (callgrind's total of its dump)."""
-    for old in out.glob("cg.out*"):
-        old.unlink()
-    subprocess.run(
+def counted(tree: Path, cells: list[tuple[str, str, int, int]], threads: int, helper: Path, out: Path):
+    """Start ``tree``'s callgrind run of every cell's ``steps`` steps, dumping into ``out``."""
+    return subprocess.Popen(
         ["valgrind", "--tool=callgrind", "--instr-atstart=no", f"--callgrind-out-file={out / 'cg.out'}"]
         + [sys.executable, "-c", COUNTED, json.dumps(cells), str(helper)],
         env={**child_env(tree, threads), **host_target(), "PYTHONHASHSEED": "0"},
         cwd=tree,
-        capture_output=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
         text=True,
-        check=True,
     )
+
+
+def dumped_totals(out: Path, count: int) -> list[int]:
+    """Each cell's instruction total from the callgrind dumps in ``out``."""
     totals: dict[int, int] = {}
     for path in out.glob("cg.out*"):
         text = path.read_text(errors="replace")
@@ -214,9 +216,9 @@ def counted(tree: Path, cells: list[tuple[str, str, int, int]], threads: int, he
         total = re.search(r"^(?:summary|totals): (\d+)", text, re.MULTILINE)
         if cell and total:
             totals[int(cell.group(1))] = int(total.group(1))
-    if sorted(totals) != list(range(len(cells))):
-        raise RuntimeError(f"callgrind dumps of cells {sorted(totals)} in {out}, expected {len(cells)}")
-    return [totals[i] for i in range(len(cells))]
+    if sorted(totals) != list(range(count)):
+        raise RuntimeError(f"callgrind dumps of cells {sorted(totals)} in {out}, expected {count}")
+    return [totals[i] for i in range(count)]
 
 
 def instructions(args, trees: dict[str, Path], cells: list[tuple[str, str, int]]) -> list[dict]:
@@ -229,10 +231,17 @@ def instructions(args, trees: dict[str, Path], cells: list[tuple[str, str, int]]
         helper = out / "counted.so"
         (out / "counted.c").write_text(HELPER_C)
         subprocess.run(["cc", "-shared", "-fPIC", "-O1", "-o", str(helper), str(out / "counted.c")], check=True)
-        totals = {}
+        # Both trees at once: the counts do not depend on the load.
+        runs = {}
         for name, tree in trees.items():
-            totals[name] = counted(tree, counts, args.threads, helper, out)
-            print(f"{name} counted", file=sys.stderr, flush=True)
+            (out / name).mkdir()
+            runs[name] = counted(tree, counts, args.threads, helper, out / name)
+        totals = {}
+        for name, run in runs.items():
+            _, errors = run.communicate()
+            if run.returncode:
+                raise RuntimeError(f"the callgrind run of {trees[name]} failed:\n{errors[-2000:]}")
+            totals[name] = dumped_totals(out / name, len(counts))
     results = []
     for i, (kind, scenario, copies, steps) in enumerate(counts):
         per = steps * (1 if kind == "parallel" else copies)

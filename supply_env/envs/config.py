@@ -38,7 +38,6 @@ __all__ = [
     "ENV_TAU",
     "DEFAULT_NUM_NEIGHBOURS",
     "RESET_OPTIONS",
-    "check_reset_options",
     "reset_scenario",
     "parse_reward",
 ]
@@ -58,22 +57,15 @@ DEFAULT_NUM_NEIGHBOURS = 6
 RESET_OPTIONS = ("scenario",)
 
 
-def check_reset_options(others: Mapping[str, Any]) -> None:
-    """Reject near-misses of a supported reset option (typos); other keys belong to other layers."""
-    for key in others:
-        if isinstance(key, str):
-            close = difflib.get_close_matches(key.lower(), RESET_OPTIONS, n=1, cutoff=0.75)
-            if close:
-                raise ValueError(
-                    f"reset() got options key {key!r}; did you mean {close[0]!r}? supported: {RESET_OPTIONS}"
-                )
-
-
 def reset_scenario(options: Mapping[str, Any] | None) -> Scenario | None:
-    """The ``options["scenario"]`` of a reset (None without), the other keys checked for typos."""
+    """The ``options["scenario"]`` of a reset (None without). Near-misses of a supported key are
+    typos (``ValueError``); other keys belong to other layers sharing the options dict."""
     options = dict(options) if options else {}
     scenario = options.pop("scenario", None)
-    check_reset_options(options)
+    for key in options:
+        close = difflib.get_close_matches(key.lower(), RESET_OPTIONS, n=1, cutoff=0.75) if isinstance(key, str) else []
+        if close:
+            raise ValueError(f"reset() got options key {key!r}; did you mean {close[0]!r}? supported: {RESET_OPTIONS}")
     if scenario is not None and not isinstance(scenario, Scenario):
         raise TypeError(f"options['scenario'] must be a Scenario, got {type(scenario).__name__}")
     return scenario

@@ -1,20 +1,10 @@
 """The PettingZoo ``ParallelEnv``: robots with supplies covering demand locations.
 
-One robot per agent, all acting at once. The environment runs in its engine,
+One robot per agent, all acting at once; agents, spaces, rewards and options are described in
+`SupplyCoverageParallelEnv`. The environment runs in its engine,
 `supply_env.envs.vector.SupplyCoverageVectorEnv`, here with one copy and no autoreset; this class
-is a dict view of that copy (agent names, the variable roster, rendering). The maths (Voronoi
-partitions, the density of eqs. (6)-(8), cell masses, centroids and the cost of eq. (9))
-lives in `supply_env.maths.coverage` and `supply_env.maths.coverage`.
-
-==========  ===============================================================================
-Agents      ``robot_0`` ... ``robot_{N-1}`` with N the family's largest team; all of them
-            at every reset (robots not drawn this episode are absent, see Starting State)
-Actions     ``Box(-1, 1, (2,), float32)`` per robot: velocity as a fraction of ``v_max``
-Observation ``Box(float32)`` of `ObservationLayout.size` entries, the same for every robot
-State       ``Box(float32)`` of `StateLayout.size` entries (positions, supplies, demands,
-            every cell's centroid, mass and cost)
-Reward      ``-cost`` of eq. (9): individual, team or a blend (``reward``)
-==========  ===============================================================================
+is a dict view of that copy (agent names, the variable roster, rendering). The maths lives in
+`supply_env.maths.coverage`.
 
 Use::
 
