@@ -263,7 +263,7 @@ def instructions(args, trees: dict[str, Path], cells: list[tuple[str, str, int]]
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     parser.add_argument("--against", required=True, type=Path, help="the other source tree (e.g. a git worktree)")
     parser.add_argument("--method", choices=("time", "instructions"), default="time")
     parser.add_argument("--rounds", type=int, default=21, help="paired rounds per cell (time)")

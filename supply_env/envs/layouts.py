@@ -407,7 +407,7 @@ def build_observations_batch(
         diff = p[:, None, :, :] - p[:, :, None, :]  # [e, i, l] = p_l - p_i
         dist = np.hypot(diff[..., 0], diff[..., 1])
         dist[:, np.arange(n), np.arange(n)] = np.inf
-        dist[~np.broadcast_to(present[:, None, :], dist.shape)] = np.inf  # absent robots sort last
+        dist = np.where(present[:, None, :], dist, np.inf)  # absent robots sort last
         nearest = np.argsort(dist, axis=2, kind="stable")[..., :slots]
         filled = np.arange(slots)[None, :] < np.minimum(lay.num_neighbours, ep.num_robots - 1)[:, None]  # (E, L)
         copy, row = np.arange(e_count)[:, None, None], np.arange(n)[None, :, None]

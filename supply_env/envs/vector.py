@@ -156,9 +156,10 @@ class SupplyCoverageVectorEnv:
         self._steps = np.zeros(e, dtype=np.int64)
         self._given = np.zeros((e, n))  # units each robot handed over in the last step (delivery)
         self._team_given = np.zeros(e)
-        self._region_group = np.zeros(e, dtype=np.int64)
-        self._region_ids: dict[bytes, int] = {}
-        self._region_scenario: list[Scenario] = []
+        self._present = np.zeros((e, n), dtype=bool)
+        # Per copy, one Scenario object per distinct region: keep_inside_batch shares their call.
+        self._regions: list[Scenario] = []
+        self._region_of: dict[bytes, Scenario] = {}
         self._coverage: BatchCoverage | None = None
         self.info_hook: Callable[[SupplyCoverageVectorEnv], Mapping[str, Any]] | None = None
         """Called with the env whenever its ``info`` is built (after reset and every step, before
@@ -199,13 +200,12 @@ class SupplyCoverageVectorEnv:
         """Move every copy's robots; returns ``(obs, rewards, terminations, truncations, info)``."""
         if self._coverage is None or self._batch is None:
             raise RuntimeError("step() called before reset()")
-        present = self.present
+        present = self._present
         fractions = self._action_array(actions, present)
         previous = self._positions
         # supply_env.control.motion.step_positions of every copy: p + dt (v_max a), kept in the region
         commanded = self._episode.v_max[:, None, None] * fractions
-        regions = [self._region_scenario[group] for group in self._region_group]
-        self._positions = step_positions_batch(regions, previous, commanded, self._dt, present)
+        self._positions = step_positions_batch(self._regions, previous, commanded, self._dt, present)
         self._velocities = (self._positions - previous) / self._dt[:, None, None]
         met = self._deliver()
         self._steps += 1
@@ -233,8 +233,8 @@ class SupplyCoverageVectorEnv:
             truncated = self._steps >= self.max_cycles
         observations, info = self._observations(), self._info()
         shape = (self.num_envs, self.num_agents)
-        terminations = np.broadcast_to(terminated[:, None], shape).copy()
-        truncations = np.broadcast_to(truncated[:, None], shape).copy()
+        terminations = np.repeat(terminated[:, None], shape[1], axis=1)
+        truncations = np.repeat(truncated[:, None], shape[1], axis=1)
         ended = terminated | truncated
         if self.autoreset and np.any(ended):
             observations, info = self._autoreset(np.flatnonzero(ended), observations, info)
@@ -263,7 +263,7 @@ class SupplyCoverageVectorEnv:
     @property
     def present(self) -> np.ndarray:
         """(E, N) bool: the robot slot takes part in its copy's episode."""
-        return np.arange(self.num_agents)[None, :] < self._episode.num_robots[:, None]
+        return self._present.copy()
 
     @property
     def coverage(self) -> BatchCoverage:
@@ -352,11 +352,12 @@ class SupplyCoverageVectorEnv:
         self._steps[e] = 0
         self._given[e] = 0.0
         self._team_given[e] = 0.0
-        key = scenario.region.tobytes()
-        if key not in self._region_ids:
-            self._region_ids[key] = len(self._region_scenario)
-            self._region_scenario.append(scenario)
-        self._region_group[e] = self._region_ids[key]
+        self._present[e] = np.arange(self.num_agents) < n
+        region = self._region_of.setdefault(scenario.region.tobytes(), scenario)
+        if len(self._regions) < self.num_envs:  # the first reset fills the copies in order
+            self._regions.append(region)
+        else:
+            self._regions[e] = region
 
     def _hold(self, e: int, scenario: Scenario) -> None:
         """Copy ``e``'s arrays hold ``scenario`` (its region may need wider vertex padding)."""
@@ -408,9 +409,9 @@ class SupplyCoverageVectorEnv:
         if out.shape != (self.num_envs, self.num_agents, 2):
             raise ValueError(f"actions must have shape {(self.num_envs, self.num_agents, 2)}, got shape {out.shape}")
         out[~present] = 0.0
-        bad = ~np.all(np.isfinite(out), axis=-1)
-        if np.any(bad):
-            e, i = np.argwhere(bad)[0]
+        finite = np.isfinite(out)
+        if not finite.all():
+            e, i = np.argwhere(~finite.all(axis=-1))[0]
             raise ValueError(f"action of copy {e}, robot_{i} must be finite, got {out[e, i].tolist()}")
         # Scale onto the unit disk only where needed, so in-disk actions pass through bit-exact.
         norm = np.hypot(out[..., 0], out[..., 1])
@@ -425,10 +426,10 @@ class SupplyCoverageVectorEnv:
         )
 
     def _info(self) -> dict[str, Any]:
-        present, cov = self.present, self._coverage
+        present, cov = self._present, self._coverage
         assert cov is not None
         info = {
-            "present": present,
+            "present": present.copy(),
             "cost": np.where(present, cov.cost.sum(axis=1), 0.0),
             "team_cost": cov.total_cost.copy(),
         }
