@@ -11,7 +11,7 @@ from __future__ import annotations
 import difflib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -31,10 +31,13 @@ from supply_env.utils.validation import (
 
 __all__ = [
     "EnvSettings",
+    "EnvOptions",
+    "EnvKwargs",
+    "ParallelEnvKwargs",
+    "ENV_KWARGS",
     "ENV_TAU",
     "DEFAULT_NUM_NEIGHBOURS",
     "RESET_OPTIONS",
-    "check_reset_options",
     "reset_scenario",
     "parse_reward",
 ]
@@ -54,22 +57,15 @@ DEFAULT_NUM_NEIGHBOURS = 6
 RESET_OPTIONS = ("scenario",)
 
 
-def check_reset_options(others: Mapping[str, Any]) -> None:
-    """Reject near-misses of a supported reset option (typos); other keys belong to other layers."""
-    for key in others:
-        if isinstance(key, str):
-            close = difflib.get_close_matches(key.lower(), RESET_OPTIONS, n=1, cutoff=0.75)
-            if close:
-                raise ValueError(
-                    f"reset() got options key {key!r}; did you mean {close[0]!r}? supported: {RESET_OPTIONS}"
-                )
-
-
 def reset_scenario(options: Mapping[str, Any] | None) -> Scenario | None:
-    """The ``options["scenario"]`` of a reset (None without), the other keys checked for typos."""
+    """The ``options["scenario"]`` of a reset (None without). Near-misses of a supported key are
+    typos (``ValueError``); other keys belong to other layers sharing the options dict."""
     options = dict(options) if options else {}
     scenario = options.pop("scenario", None)
-    check_reset_options(options)
+    for key in options:
+        close = difflib.get_close_matches(key.lower(), RESET_OPTIONS, n=1, cutoff=0.75) if isinstance(key, str) else []
+        if close:
+            raise ValueError(f"reset() got options key {key!r}; did you mean {close[0]!r}? supported: {RESET_OPTIONS}")
     if scenario is not None and not isinstance(scenario, Scenario):
         raise TypeError(f"options['scenario'] must be a Scenario, got {type(scenario).__name__}")
     return scenario
@@ -88,6 +84,40 @@ def parse_reward(reward: Any) -> float:
     if not 0.0 <= float(reward) <= 1.0:
         raise ValueError(f"reward as a blend weight must lie in [0, 1], got {reward!r}")
     return float(reward)
+
+
+class EnvOptions(TypedDict, total=False):
+    """The environment's keyword arguments besides ``scenario``, typed once (PEP 692: the envs take
+    ``**kwargs: Unpack[...]``); meanings in `supply_env.envs.parallel.SupplyCoverageParallelEnv`,
+    defaults in `EnvSettings.create`."""
+
+    max_cycles: int | None
+    reward: str | float
+    reward_transform: str
+    num_neighbours: int
+    tau: float | None
+    time_mode: str
+    terminate_below_cost: float | None
+    max_robots: int | None
+    max_demands: int | None
+    delivery: Delivery | Mapping | bool | None
+
+
+class EnvKwargs(EnvOptions, total=False):
+    """`EnvOptions` and ``scenario``: the keywords of `EnvSettings.create` and the vector env."""
+
+    scenario: str | Scenario | Callable[[np.random.Generator], Scenario]
+
+
+class ParallelEnvKwargs(EnvKwargs, total=False):
+    """`EnvKwargs` and the view's own ``roster`` and ``render_mode``: the ParallelEnv's keywords."""
+
+    roster: str
+    render_mode: str | None
+
+
+#: The keywords of `EnvKwargs`, ``scenario`` first (the order error messages list them in).
+ENV_KWARGS = ("scenario", *EnvOptions.__annotations__)
 
 
 @dataclass(frozen=True, eq=False)
