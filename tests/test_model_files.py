@@ -213,5 +213,6 @@ def test_the_cli_refuses_a_changed_model_in_one_line_with_exit_code_2(tmp_path):
     ]
     run = subprocess.run([*command, "--out-dir", str(tmp_path / "out")], capture_output=True, text=True)
     assert run.returncode == 2
-    lines = run.stderr.strip().splitlines()
+    # on a cold numba cache the console script says first that it will compile (docs/performance.md)
+    lines = [line for line in run.stderr.strip().splitlines() if not line.startswith("supply_env: compiling")]
     assert len(lines) == 1 and str(path) in lines[0] and "sha256" in lines[0]

@@ -307,7 +307,8 @@ def test_the_cli_refuses_hostile_scenario_files_with_exit_code_2(tmp_path, name)
         str(tmp_path / "eval"),
     )
     assert run.returncode == 2, (run.returncode, run.stderr[-2000:])
-    lines = run.stderr.strip().splitlines()
+    # on a cold numba cache the console script says first that it will compile (docs/performance.md)
+    lines = [line for line in run.stderr.strip().splitlines() if not line.startswith("supply_env: compiling")]
     assert len(lines) == 1 and message in lines[0], run.stderr[-2000:]
     assert not (tmp_path / "eval").exists()
 
