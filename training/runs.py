@@ -335,11 +335,11 @@ def eval_plan_lines(cfg: TrainConfig, start: int) -> list[str]:
 # Ctrl-C
 # --------------------------------------------------------------------------------------------
 @contextmanager
-def sigint_ignored() -> Iterator[None]:
-    """No second Ctrl-C while the checkpoint of the first one is written (main thread only;
-    elsewhere signals cannot be handled anyway)."""
+def sigint_handled(handler: Any) -> Iterator[None]:
+    """SIGINT goes to ``handler`` inside the block (main thread only; elsewhere signals cannot be
+    handled anyway)."""
     try:
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        previous = signal.signal(signal.SIGINT, handler)
     except ValueError:  # not the main thread
         yield
         return
@@ -347,6 +347,13 @@ def sigint_ignored() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+@contextmanager
+def sigint_ignored() -> Iterator[None]:
+    """No second Ctrl-C while the checkpoint of the first one is written."""
+    with sigint_handled(signal.SIG_IGN):
+        yield
 
 
 @contextmanager
@@ -364,15 +371,8 @@ def sigint_deferred(notice: str | None = None) -> Iterator[None]:
             raise KeyboardInterrupt
         print(notice, file=sys.stderr, flush=True)
 
-    try:
-        previous = signal.signal(signal.SIGINT, handler)
-    except ValueError:  # not the main thread
+    with sigint_handled(handler):
         yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
     if caught:
         raise KeyboardInterrupt
 
