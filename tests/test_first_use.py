@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from supply_env.maths._compiled import cache as compiled_cache
@@ -16,6 +17,30 @@ def test_cache_location_holds_the_compiled_kernels_after_an_evaluation():
     location = compiled_cache.cache_location()
     assert location is not None and any(location.glob("driver.integrate_items_serially-*.nbi"))
     assert not compiled_cache.is_cold()
+
+
+def test_the_index_paths_are_numbas_own_without_importing_numba(tmp_path):
+    """`cache` computes numba's index file names itself (so the console script can ask before
+    numba is imported): they must be the ones numba's dispatchers use, in the source tree and
+    under a NUMBA_CACHE_DIR, and the module must not import numba."""
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys\n"
+        "from supply_env.maths._compiled import cache\n"
+        "light = [cache._index_files(), cache._index_files(parallel=True)]\n"
+        "assert 'numba' not in sys.modules, 'cache imported numba'\n"
+        "from supply_env.maths._compiled import driver\n"
+        "own = [[cache.index_path(driver.integrate_items_serially)], [cache.index_path(driver.integrate_items)]]\n"
+        "assert light == own, (light, own)\n"
+    )
+    for cache_dir in (None, str(tmp_path)):
+        env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+        if cache_dir is not None:
+            env["NUMBA_CACHE_DIR"] = cache_dir
+        done = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, done.stderr[-2000:]
 
 
 def test_a_cold_cache_prints_one_line_once(monkeypatch, capsys, tmp_path):
@@ -50,7 +75,6 @@ def _fake_dispatcher(index: Path):
 def test_a_cached_caller_older_than_the_kernels_is_dropped(tmp_path):
     """numba keys a cached function by its own file, so the index of a driver dispatcher is
     removed when loops.py is newer (it holds compiled copies of the kernels), kept otherwise."""
-    import os
 
     index, source = tmp_path / "caller.nbi", tmp_path / "loops.py"
     index.write_text("index")

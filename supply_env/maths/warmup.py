@@ -12,10 +12,9 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+# numba-free: the console script imports this module for `notice_if_cold` before anything heavy
+# (main imports the engine, the scenarios and tyro when it runs)
 from supply_env.maths._compiled import cache as compiled_cache
-from supply_env.maths.coverage import ScenarioBatch, evaluate, evaluate_batch
-from supply_env.problem import scenarios
-from supply_env.utils.flags import parse as parse_flags
 
 __all__ = ["WarmupConfig", "main", "notice_if_cold"]
 
@@ -35,6 +34,10 @@ def notice_if_cold() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point; returns the exit status."""
+    from supply_env.maths.coverage import ScenarioBatch, evaluate, evaluate_batch
+    from supply_env.problem import scenarios
+    from supply_env.utils.flags import parse as parse_flags
+
     description = (__doc__ or "").split("\n\n")[0]
     parse_flags(WarmupConfig, [] if argv is None else argv, prog="supply-env warmup", description=description)
     cold = compiled_cache.is_cold() or compiled_cache.is_cold(parallel=True)

@@ -11,32 +11,65 @@ not look hung; ``supply-env warmup`` compiles ahead of time.
 
 from __future__ import annotations
 
+import ast
+import hashlib
+import os
 import sys
 from functools import cache
 from pathlib import Path
 
-from supply_env.maths._compiled import driver, loops
+__all__ = ["cache_location", "drop_if_older_than", "index_path", "is_cold", "notice_if_cold"]
 
-__all__ = ["cache_location", "drop_if_older_than", "is_cold", "notice_if_cold"]
+# This module imports neither numba nor the loops: the console script asks `is_cold` before a
+# command imports anything heavy (numba alone takes about a second to import), so the paths of
+# numba's cache files are computed here as numba computes them (numba/core/caching.py), and a
+# test checks them against the dispatchers' own.
+_HERE = Path(__file__).parent
+_DRIVER = _HERE / "driver.py"
+_SOURCES = (_HERE / "loops.py", _DRIVER)
 
 
-def _index_path(dispatcher) -> Path:
+def index_path(dispatcher) -> Path:
     """numba's cache index file of one dispatcher (private attributes of its FunctionCache, absent
     from numba's type hints). AttributeError on another numba's layout."""
     return Path(dispatcher._cache._cache_file._index_path)
 
 
+def _first_line(function: str) -> int:
+    """``co_firstlineno`` of ``driver.<function>`` (its first decorator's line), numba's key for it."""
+    for node in ast.parse(_DRIVER.read_text()).body:
+        if isinstance(node, ast.FunctionDef) and node.name == function:
+            return min([decorator.lineno for decorator in node.decorator_list] + [node.lineno])
+    raise LookupError(function)
+
+
+def _cache_folder() -> Path | None:
+    """Where numba caches driver.py's functions: under ``NUMBA_CACHE_DIR`` if set (numba's
+    `_UserProvidedCacheLocator`), else ``__pycache__`` beside the sources if writable (its
+    `_InTreeCacheLocator`); None where numba would fall back to a per-user folder."""
+    source_folder = os.path.dirname(os.path.abspath(_DRIVER))
+    custom = os.environ.get("NUMBA_CACHE_DIR")
+    if custom:
+        digest = hashlib.sha1(source_folder.encode()).hexdigest()
+        return Path(custom) / f"{os.path.basename(source_folder)}_{digest}"
+    in_tree = Path(source_folder) / "__pycache__"
+    writable = os.access(in_tree, os.W_OK) if in_tree.exists() else os.access(source_folder, os.W_OK)
+    return in_tree if writable else None
+
+
 def _index_files(parallel: bool = False) -> list[Path] | None:
     """The index file of the driver the engine runs (``parallel``: `evaluate_batch`'s, else
-    `evaluate`'s; the rest compiles into it), or None on another numba's layout."""
-    try:
-        return [_index_path(driver.integrate_items if parallel else driver.integrate_items_serially)]
-    except AttributeError:  # no notice rather than a wrong one
+    `evaluate`'s; the rest compiles into it), or None when it cannot be told without numba."""
+    folder = _cache_folder()
+    if folder is None:
         return None
+    function = "integrate_items" if parallel else "integrate_items_serially"
+    version = f"py{sys.version_info[0]}{sys.version_info[1]}{getattr(sys, 'abiflags', '')}"
+    return [folder / f"driver.{function}-{_first_line(function)}.{version}.nbi"]
 
 
 def cache_location() -> Path | None:
-    """The folder holding the compiled loops (None if numba's layout is unknown)."""
+    """The folder holding the compiled loops (None if it cannot be told)."""
     files = _index_files()
     return None if files is None else files[0].parent
 
@@ -47,7 +80,7 @@ def is_cold(parallel: bool = False) -> bool:
     files = _index_files(parallel)
     if files is None:
         return False
-    source = max(Path(path).stat().st_mtime for path in (loops.__file__, driver.__file__))
+    source = max(path.stat().st_mtime for path in _SOURCES)
     return any(not f.exists() or f.stat().st_mtime < source for f in files)
 
 
@@ -78,7 +111,7 @@ def drop_if_older_than(dispatcher, source: str | Path) -> bool:
     Does nothing on another numba's layout or when the file cannot be removed.
     """
     try:
-        index = _index_path(dispatcher)
+        index = index_path(dispatcher)
     except AttributeError:
         return False
     try:
@@ -88,8 +121,3 @@ def drop_if_older_than(dispatcher, source: str | Path) -> bool:
     except OSError:  # no index yet, or not ours to remove
         return False
     return True
-
-
-# before the drivers' first call loads their cached copies
-for _dispatcher in (driver.integrate_items, driver.integrate_items_serially, driver.partition_triangles):
-    drop_if_older_than(_dispatcher, loops.__file__)
