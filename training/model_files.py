@@ -190,6 +190,12 @@ class _WeightsOnlyModel:
         return self.policy.predict(observation, deterministic=deterministic)
 
 
+def _no_optimiser(parameters: Any, lr: float, **kwargs: Any) -> None:
+    """What a loaded policy gets for an optimiser: nothing (it takes no step). Any torch optimiser
+    would import ``torch._dynamo`` on construction, seconds before an evaluation's first step."""
+    return None
+
+
 def load_policy_weights(path: Path, spec: dict[str, Any]) -> Any:
     """The network of ``spec`` (`policy_spec`) with the weights of the zip's ``policy.pth``,
     read with ``torch.load(weights_only=True)`` (no code runs); a `_WeightsOnlyModel`."""
@@ -227,6 +233,7 @@ def load_policy_weights(path: Path, spec: dict[str, Any]) -> Any:
         lambda _: 0.0,  # the learning-rate schedule: no optimiser step is taken
         net_arch=net_arch,
         activation_fn=getattr(torch.nn, spec["activation"]),
+        optimizer_class=_no_optimiser,  # pyright: ignore[reportArgumentType]
     )
     try:
         policy.load_state_dict(state, strict=True)
