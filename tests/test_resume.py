@@ -289,6 +289,11 @@ def test_failed_evaluate_leaves_earlier_results_untouched(tmp_path, monkeypatch)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     with pytest.raises(ConfigError, match="already holds results.*--overwrite.*--resume"):
         _evaluate([*EVAL, "--out-dir", str(out)])
+    # the refusal comes before any policy is loaded (a model takes seconds: torch)
+    monkeypatch.setattr(evaluate, "resolve_policy", lambda *a, **k: pytest.fail("a policy was loaded first"))
+    with pytest.raises(ConfigError, match="already holds results"):
+        _evaluate([*EVAL, "--out-dir", str(out)])
+    monkeypatch.undo()
     calls = []
     real = evaluate.run_episode
 

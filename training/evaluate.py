@@ -836,24 +836,31 @@ def with_out_dir(cfg: EvalConfig) -> EvalConfig:
     return dataclasses.replace(cfg, out_dir=str(chosen))
 
 
-def prepare_output(cfg: EvalConfig) -> tuple[Path, Path, list[Path]]:
-    """(out_dir, staging folder, folders whose episodes a resume reuses). Refuses to touch
-    earlier results without ``--overwrite`` or ``--resume``."""
+def check_output(cfg: EvalConfig) -> None:
+    """Refuse to touch earlier results (a finished or an interrupted evaluation in ``out_dir``)
+    without ``--overwrite`` or ``--resume``: before any model is loaded, so the refusal is
+    immediate."""
     out_dir = Path(with_out_dir(cfg).out_dir or "")
-    work = staging_folder(out_dir)
-    has_results = _holds_results(out_dir)
-    if work.exists() and not cfg.resume:
-        if not cfg.overwrite:
-            raise ConfigError(
-                f"EvalConfig.out_dir: {str(work)!r} holds an interrupted evaluation; add --resume to "
-                "continue it or --overwrite to discard it"
-            )
-        remove_tree(work)
-    if has_results and not (cfg.resume or cfg.overwrite):
+    if staging_folder(out_dir).exists() and not (cfg.resume or cfg.overwrite):
+        raise ConfigError(
+            f"EvalConfig.out_dir: {str(staging_folder(out_dir))!r} holds an interrupted evaluation; add --resume "
+            "to continue it or --overwrite to discard it"
+        )
+    if _holds_results(out_dir) and not (cfg.resume or cfg.overwrite):
         raise ConfigError(
             f"EvalConfig.out_dir: {str(out_dir)!r} already holds results; choose another --out-dir, or add "
             "--overwrite to replace them or --resume to complete them"
         )
+
+
+def prepare_output(cfg: EvalConfig) -> tuple[Path, Path, list[Path]]:
+    """(out_dir, staging folder, folders whose episodes a resume reuses), as `check_output` allows."""
+    check_output(cfg)
+    out_dir = Path(with_out_dir(cfg).out_dir or "")
+    work = staging_folder(out_dir)
+    has_results = _holds_results(out_dir)
+    if work.exists() and not cfg.resume:
+        remove_tree(work)  # --overwrite
     work.mkdir(parents=True, exist_ok=True)
     remove_temporaries(work)
     sources = [work] + ([out_dir] if has_results and cfg.resume else [])
@@ -887,6 +894,7 @@ def evaluate(
     if len(set(labels)) != len(labels):
         raise ConfigError(f"evaluate: duplicate policy label in {labels!r}")
     # every model loaded and checked against the scenario's layout before anything is written
+    check_output(cfg)
     entries = [resolve_policy(spec, cfg.deterministic) for spec in cfg.policies]
     for entry in entries:
         check_layout(entry, cfg)
