@@ -24,7 +24,6 @@ from supply_env.problem.sources import ScenarioSource, resolve_source
 from supply_env.utils.validation import (
     is_number,
     one_of,
-    optional_nonnegative_number,
     optional_positive_number,
     positive_int,
 )
@@ -167,7 +166,7 @@ class EnvSettings:
         num_neighbours = positive_int("num_neighbours", num_neighbours, minimum=0)
         tau = optional_positive_number("tau", tau)
         time_mode = one_of("time_mode", time_mode, TIME_MODES)
-        terminate_below_cost = optional_nonnegative_number("terminate_below_cost", terminate_below_cost)
+        terminate_below_cost = optional_positive_number("terminate_below_cost", terminate_below_cost, or_zero=True)
         parsed_delivery = as_delivery(delivery)
         robots = positive_int("max_robots", max_robots, allow_none=True) or source.max_robots
         demands = positive_int("max_demands", max_demands, allow_none=True) or source.max_demands

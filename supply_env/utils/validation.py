@@ -21,7 +21,6 @@ __all__ = [
     "seeded_generator",
     "positive_number",
     "optional_positive_number",
-    "optional_nonnegative_number",
     "one_of",
     "planar_points",
     "check_kwargs",
@@ -126,25 +125,14 @@ def positive_number(name: str, value: Any) -> float:
     return x
 
 
-def optional_positive_number(name: str, value: Any) -> float | None:
-    """``value`` as a finite float > 0, or None."""
+def optional_positive_number(name: str, value: Any, *, or_zero: bool = False) -> float | None:
+    """``value`` as a finite float > 0 (>= 0 with ``or_zero``), or None."""
     if value is None:
         return None
     if not is_number(value):
-        raise TypeError(f"{name} must be a positive number or None, got {value!r}")
-    if not (np.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a finite number > 0 or None, got {value!r}")
-    return float(value)
-
-
-def optional_nonnegative_number(name: str, value: Any) -> float | None:
-    """``value`` as a finite float >= 0, or None."""
-    if value is None:
-        return None
-    if not is_number(value):
-        raise TypeError(f"{name} must be a number or None, got {value!r}")
-    if not (np.isfinite(value) and value >= 0):
-        raise ValueError(f"{name} must be a finite number >= 0 or None, got {value!r}")
+        raise TypeError(f"{name} must be a {'' if or_zero else 'positive '}number or None, got {value!r}")
+    if not (np.isfinite(value) and (value >= 0 if or_zero else value > 0)):
+        raise ValueError(f"{name} must be a finite number {'>=' if or_zero else '>'} 0 or None, got {value!r}")
     return float(value)
 
 
