@@ -294,26 +294,26 @@ def load_hyperparams(scenario: str, path: str | None = None) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------------
 # validation
 # --------------------------------------------------------------------------------------------
-def _check(ok: bool, cls: str, name: str, value: Any, requirement: str) -> None:
+def check_field(cfg: Any, ok: bool, name: str, requirement: str) -> None:
+    """A `ConfigError` naming ``cfg``'s field ``name``, its value and the ``requirement`` unless ``ok``."""
     if not ok:
-        raise ConfigError(f"{cls}.{name} {requirement}, got {value!r}")
+        raise ConfigError(f"{type(cfg).__name__}.{name} {requirement}, got {getattr(cfg, name)!r}")
 
 
-def _check_scenario(cls: str, scenario: str) -> None:
-    """A named scenario family, a test scenario, or a file that exists and holds a valid
-    scenario (its error names the field)."""
-    _check(
-        is_supply_scenario(scenario) or scenario in TEST_SCENARIOS,
-        cls,
+def check_scenario(cfg: Any) -> None:
+    """``cfg.scenario`` is a named scenario family, a test scenario, or a file that exists and
+    holds a valid scenario (its error names the field)."""
+    check_field(
+        cfg,
+        is_supply_scenario(cfg.scenario) or cfg.scenario in TEST_SCENARIOS,
         "scenario",
-        scenario,
         f"must be one of {SUPPLY_SCENARIOS + TEST_SCENARIOS} or a scenario file (.yaml, .yml, .json)",
     )
-    if is_scenario_file(scenario):
+    if is_scenario_file(cfg.scenario):
         try:
-            load_scenario(scenario, rng=np.random.default_rng(0))
+            load_scenario(cfg.scenario, rng=np.random.default_rng(0))
         except (OSError, ValueError, TypeError) as error:
-            raise ConfigError(f"{cls}.scenario: {error}") from error
+            raise ConfigError(f"{type(cfg).__name__}.scenario: {error}") from error
 
 
 def _is_weight(value: str) -> bool:
@@ -347,12 +347,11 @@ _NONNEGATIVE = ("checkpoint_freq", "eval_freq", "num_env_runners", "ent_coef", "
 
 def validate_train(cfg: TrainConfig) -> TrainConfig:
     """Range checks for ``TrainConfig``; returns ``cfg``."""
-    c = "TrainConfig"
 
     def check(ok: bool, name: str, requirement: str) -> None:
-        _check(ok, c, name, getattr(cfg, name), requirement)
+        check_field(cfg, ok, name, requirement)
 
-    _check_scenario(c, cfg.scenario)
+    check_scenario(cfg)
     rewards = REWARDS + TRAINING_REWARDS
     check(cfg.reward in rewards or _is_weight(cfg.reward), "reward", f"must be one of {rewards} or a number in [0, 1]")
     for name, choices in _CHOICES.items():
@@ -400,13 +399,12 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
 
 def validate_eval(cfg: EvalConfig) -> EvalConfig:
     """Range checks for ``EvalConfig``; returns ``cfg``."""
-    c = "EvalConfig"
-    _check_scenario(c, cfg.scenario)
-    _check(cfg.episodes > 0, c, "episodes", cfg.episodes, "must be a positive integer")
-    _check(cfg.max_cycles > 0, c, "max_cycles", cfg.max_cycles, "must be a positive integer")
-    _check(len(cfg.policies) > 0, c, "policies", cfg.policies, "must name at least one policy")
-    _check(cfg.num_envs > 0, c, "num_envs", cfg.num_envs, "must be a positive integer")
-    _check(not (cfg.resume and cfg.overwrite), c, "overwrite", cfg.overwrite, "cannot be combined with resume")
+    check_scenario(cfg)
+    check_field(cfg, cfg.episodes > 0, "episodes", "must be a positive integer")
+    check_field(cfg, cfg.max_cycles > 0, "max_cycles", "must be a positive integer")
+    check_field(cfg, len(cfg.policies) > 0, "policies", "must name at least one policy")
+    check_field(cfg, cfg.num_envs > 0, "num_envs", "must be a positive integer")
+    check_field(cfg, not (cfg.resume and cfg.overwrite), "overwrite", "cannot be combined with resume")
     return cfg
 
 

@@ -27,7 +27,7 @@ from supply_env.utils.flags import ConfigError, Flag, JsonDict
 from supply_env.utils.flags import parse as parse_flags
 from supply_env.viz.video import VideoWriter, missing_writer
 
-from .config import SUPPLY_SCENARIOS, _check, _check_scenario, is_supply_scenario
+from .config import SUPPLY_SCENARIOS, check_field, check_scenario, is_supply_scenario
 from .envs import make_parallel_env
 from .evaluate import NAMED_MODELS, SCRIPTED, model_path, policy_label, resolve_policy
 from .rllib_policy import is_rllib_spec
@@ -68,28 +68,17 @@ class RenderConfig:
 
 def validate_render(cfg: RenderConfig) -> RenderConfig:
     """Range checks for ``RenderConfig`` (before any env is built); returns ``cfg``."""
-    c = "RenderConfig"
-    _check_scenario(c, cfg.scenario)
-    _check(
-        is_supply_scenario(cfg.scenario),
-        c,
-        "scenario",
-        cfg.scenario,
-        f"must be one of {SUPPLY_SCENARIOS} or a scenario file",
+    check_scenario(cfg)
+    check_field(
+        cfg, is_supply_scenario(cfg.scenario), "scenario", f"must be one of {SUPPLY_SCENARIOS} or a scenario file"
     )
-    _check(cfg.max_cycles > 0, c, "max_cycles", cfg.max_cycles, "must be a positive integer")
-    _check(cfg.every > 0, c, "every", cfg.every, "must be a positive integer")
-    _check(cfg.fps > 0, c, "fps", cfg.fps, "must be a positive number")
+    check_field(cfg, cfg.max_cycles > 0, "max_cycles", "must be a positive integer")
+    check_field(cfg, cfg.every > 0, "every", "must be a positive integer")
+    check_field(cfg, cfg.fps > 0, "fps", "must be a positive number")
     problem = missing_writer(cfg.out)
     if problem is not None:
-        raise ConfigError(f"{c}.out {problem}")
-    _check(
-        "render_mode" not in cfg.env_kwargs,
-        c,
-        "env_kwargs",
-        cfg.env_kwargs,
-        "must not set render_mode (it is rgb_array)",
-    )
+        raise ConfigError(f"RenderConfig.out {problem}")
+    check_field(cfg, "render_mode" not in cfg.env_kwargs, "env_kwargs", "must not set render_mode (it is rgb_array)")
     policy_spec(cfg.policy)
     return cfg
 
