@@ -69,6 +69,7 @@ from .runs import (
     record_invocation,
     reference_levels,
     refuse_unsupported,
+    report_interrupted,
     resume_command,
     run_folder,
     sigint_deferred,
@@ -626,17 +627,9 @@ class Loop:
             if self.at_boundary and timesteps > 0 and folder not in dict(complete_checkpoints(self.run_dir)).values():
                 self.save(folder)
         found = complete_checkpoints(self.run_dir)
-        if not found:
-            print(f"interrupted at {timesteps} timesteps, before the first checkpoint: nothing saved", file=sys.stderr)
-            print(f"start it again with: {resume_command(self.run_dir)}", file=sys.stderr)
-            return
-        saved, latest = found[-1]
-        which = "this iteration boundary" if saved == timesteps else "the latest complete one"
-        print(
-            f"interrupted at {timesteps} timesteps; saved checkpoint {latest} ({saved} timesteps, {which})",
-            file=sys.stderr,
-        )
-        print(f"continue it with: {resume_command(self.run_dir)}", file=sys.stderr)
+        saved = (found[-1][0], str(found[-1][1])) if found else None
+        which = "this iteration boundary" if saved and saved[0] == timesteps else "the latest complete one"
+        report_interrupted(self.run_dir, timesteps, saved, "checkpoint", which)
 
     def close(self) -> None:
         if self.bar is not None:

@@ -380,3 +380,18 @@ def sigint_deferred(notice: str | None = None) -> Iterator[None]:
 def resume_command(run_dir: Path) -> str:
     """The command line that continues the run of ``run_dir`` from its latest complete checkpoint."""
     return shlex.join(["supply-env", "train", "--resume", str(run_dir)])
+
+
+def report_interrupted(run_dir: Path, timesteps: int, saved: tuple[int, str] | None, before: str, which: str) -> None:
+    """Say on stderr what a run stopped by Ctrl-C at ``timesteps`` saved (``saved``: the
+    checkpoint's timesteps and name, None: nothing ``before`` the first one; ``which`` says
+    which checkpoint it is) and the command that continues it (`resume_command`)."""
+    if saved is None:
+        print(f"interrupted at {timesteps} timesteps, before the first {before}: nothing saved", file=sys.stderr)
+        print(f"start it again with: {resume_command(run_dir)}", file=sys.stderr)
+        return
+    print(
+        f"interrupted at {timesteps} timesteps; saved checkpoint {saved[1]} ({saved[0]} timesteps, {which})",
+        file=sys.stderr,
+    )
+    print(f"continue it with: {resume_command(run_dir)}", file=sys.stderr)

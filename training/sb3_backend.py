@@ -38,7 +38,7 @@ from .runs import (
     record_invocation,
     reference_levels,
     refuse_unsupported,
-    resume_command,
+    report_interrupted,
     run_folder,
     sigint_deferred,
     sigint_ignored,
@@ -378,17 +378,10 @@ def save_interrupted(cfg: TrainConfig, run_dir: Path, callbacks: list[Any], time
             if not is_complete(stem):
                 write_checkpoint(stem, files, sb3_metadata(cfg, at))
         stem = latest_complete(run_dir)
-    if stem is None:
-        print(f"interrupted at {timesteps} timesteps, before the first iteration: nothing saved", file=sys.stderr)
-        print(f"start it again with: {resume_command(run_dir)}", file=sys.stderr)
-        return
-    saved = json.loads(Path(str(stem) + ".json").read_text())["num_timesteps"]
-    print(
-        f"interrupted at {timesteps} timesteps; saved checkpoint {stem}.zip ({saved} timesteps, "
-        "the last iteration boundary)",
-        file=sys.stderr,
+    saved = (
+        None if stem is None else (json.loads(Path(str(stem) + ".json").read_text())["num_timesteps"], f"{stem}.zip")
     )
-    print(f"continue it with: {resume_command(run_dir)}", file=sys.stderr)
+    report_interrupted(run_dir, timesteps, saved, "iteration", "the last iteration boundary")
 
 
 def start_from_model(model: Any, venv: Any, path: Path, log_std: float | None) -> None:
