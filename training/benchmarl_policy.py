@@ -9,11 +9,12 @@ lives in a venv of its own (docs/benchmarl.md).
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 from typing import Any
 
 from supply_env.utils.flags import ConfigError
+
+from .model_files import sha256_file
 
 PREFIX = "benchmarl:"
 
@@ -39,7 +40,7 @@ def benchmarl_label(spec: str) -> str:
 
 def benchmarl_digest(spec: str) -> str:
     """sha256 of the checkpoint file (evaluate reuses episodes only for the same weights)."""
-    return hashlib.sha256(benchmarl_checkpoint(spec).read_bytes()).hexdigest()
+    return sha256_file(benchmarl_checkpoint(spec))
 
 
 def load_benchmarl_policy(spec: str, deterministic: bool = True) -> Any:

@@ -9,7 +9,6 @@ space the way RLlib's env runners do (``[-1, 1]`` -> the box, clipped).
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +17,7 @@ import numpy as np
 from supply_env.utils.files import load_json_bounded
 
 from .config import ConfigError
+from .model_files import sha256_file
 
 FINAL = "model"
 """Folder of a run's final checkpoint."""
@@ -71,7 +71,7 @@ def rllib_digest(spec: str | Path) -> str:
     folder = checkpoint_folder(spec)
     if folder is None:
         raise ConfigError(f"EvalConfig.policies: {str(spec)!r} is not an RLlib run folder or checkpoint")
-    return hashlib.sha256(folder.joinpath(*MODULE_PATH, SHARED, "module_state.pkl").read_bytes()).hexdigest()
+    return sha256_file(folder.joinpath(*MODULE_PATH, SHARED, "module_state.pkl"))
 
 
 class RLlibPolicy:
