@@ -123,9 +123,9 @@ def scenario_policies(cfg: EvalConfig) -> EvalConfig:
     return dataclasses.replace(cfg, policies=policies)
 
 
-def check_layout(entry: PolicyEntry, cfg: EvalConfig) -> None:
-    """A model (`resolve_policy`) reads the observation layout ``cfg.scenario`` gives it, else a
-    one-line error naming the model and both layouts."""
+def check_layout(entry: PolicyEntry, cfg: Any, field: str = "EvalConfig.policies") -> None:
+    """A model (`resolve_policy`) reads the observation layout ``cfg.scenario`` gives it (with
+    ``cfg.env_kwargs``), else a one-line error naming ``field``, the model and both layouts."""
     model = entry.model
     space = getattr(getattr(model, "model", None), "observation_space", None)  # SB3
     if space is None:
@@ -146,9 +146,9 @@ def check_layout(entry: PolicyEntry, cfg: EvalConfig) -> None:
             f"{entry.spec!r} ({model_path(entry.spec).name})" if entry.spec in NAMED_MODELS else repr(str(entry.spec))
         )
         raise ConfigError(
-            f"EvalConfig.policies: model {name} reads {wanted} observation features per robot "
+            f"{field}: model {name} reads {wanted} observation features per robot "
             f"(its layout on {trained_on!r}, obs_features {entry.obs_features!r}), but {cfg.scenario!r} gives "
-            f"{given}; evaluate it on a scenario with its layout"
+            f"{given}; use a scenario with its layout"
         )
 
 
@@ -228,16 +228,6 @@ class _SampledRandomPolicy:
             space = self.env.action_space(agent)
             out[agent] = self.rng.uniform(space.low, space.high).astype(space.dtype)
         return out
-
-
-def make_scripted(name: str, env: Any, scenario: str, seed: int, tau: float | None = None) -> Any:
-    """A scripted policy (callable obs-dict -> action-dict) bound to ``env``; ``tau`` is the
-    controllers' quadrature accuracy (None: ``supply_env.maths.coverage.evaluate``'s default)."""
-    if not is_supply_scenario(scenario):
-        if name == "random":
-            return _SampledRandomPolicy(env, seed)
-        raise ConfigError(f"EvalConfig.policies: {name!r} is only available for {SUPPLY_SCENARIOS}, not {scenario!r}")
-    return scripted_policy(name, env, tau, batched=False, seed=seed)
 
 
 def scripted_policy(name: str, env: Any, tau: float | None, batched: bool, seed: int = 0) -> Any:
@@ -386,9 +376,15 @@ class PolicyEntry:
     def per_env(self, env: Any, scenario: str, seed: int, tau: float | None) -> Any:
         """The policy on one ParallelEnv: observations dict -> actions dict (``tau``: the
         scripted controllers' quadrature accuracy, None: the env's)."""
+        if self.kind == "scripted" and not is_supply_scenario(scenario):
+            if self.spec == "random":
+                return _SampledRandomPolicy(env, seed)
+            raise ConfigError(
+                f"EvalConfig.policies: {self.spec!r} is only available for {SUPPLY_SCENARIOS}, not {scenario!r}"
+            )
         if self.kind == "scripted":
             tau = getattr(env.unwrapped, "tau", None) if tau is None else tau
-            return make_scripted(self.spec, env, scenario, seed, tau)
+            return scripted_policy(self.spec, env, tau, batched=False, seed=seed)
         return self.spec if self.kind == "callable" else self.model
 
     def batchable(self) -> bool:
