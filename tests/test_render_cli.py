@@ -86,7 +86,7 @@ def test_a_model_on_another_observation_layout_is_one_line(tmp_path, capsys):
     pytest.importorskip("stable_baselines3")
     argv = ["render", "--policy", "scratch-paper2", "--scenario", "paper1", "--max-cycles", "2"]
     assert cli.main([*argv, "--out", str(tmp_path / "x.gif"), "--progress-bar", "false"]) == 2
-    assert "--policy: 'scratch-paper2' was trained on observations of shape" in one_error_line(capsys)
+    assert "--policy: model 'scratch-paper2' (paper2_ppo_scratch.zip) reads" in one_error_line(capsys)
     assert not (tmp_path / "x.gif").exists()
 
 

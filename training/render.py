@@ -29,7 +29,7 @@ from supply_env.viz.video import VideoWriter, missing_writer
 
 from .config import SUPPLY_SCENARIOS, check_field, check_scenario, is_supply_scenario
 from .envs import make_parallel_env
-from .evaluate import NAMED_MODELS, SCRIPTED, model_path, policy_label, resolve_policy
+from .evaluate import NAMED_MODELS, SCRIPTED, check_layout, model_path, policy_label, resolve_policy
 from .rllib_policy import is_rllib_spec
 
 __all__ = ["RenderConfig", "parse_args", "policy_spec", "render", "main"]
@@ -110,19 +110,6 @@ def parse_args(argv: list[str] | None = None) -> RenderConfig:
     return validate_render(parse_flags(RenderConfig, argv, prog="supply-env render", description=description))
 
 
-def _check_layout(entry: Any, env: Any, cfg: RenderConfig) -> None:
-    """A model's observation size is the scenario's (else its first action fails deep in torch)."""
-    model = getattr(getattr(entry.model, "model", None), "observation_space", None)
-    if model is None or not env.possible_agents:
-        return
-    expected, got = tuple(model.shape), tuple(env.observation_space(env.possible_agents[0]).shape)
-    if expected != got:
-        raise ConfigError(
-            f"RenderConfig.policy: {cfg.policy!r} was trained on observations of shape {expected}, "
-            f"scenario {cfg.scenario!r} gives {got} (render it on the scenario it was trained on)"
-        )
-
-
 def render(cfg: RenderConfig) -> dict[str, Any]:
     """Roll ``cfg.policy`` out for one episode and write its frames to ``cfg.out``.
 
@@ -134,9 +121,9 @@ def render(cfg: RenderConfig) -> dict[str, Any]:
     spec = policy_spec(cfg.policy)
     use_torch_friendly_threading()
     entry = resolve_policy(spec, cfg.deterministic)
+    check_layout(entry, cfg, "RenderConfig.policy")
     env_kwargs = {**entry.env_kwargs(cfg.env_kwargs), "render_mode": "rgb_array"}
     env = make_parallel_env(cfg.scenario, cfg.max_cycles, "team", env_kwargs, obs_features=entry.obs_features)
-    _check_layout(entry, env, cfg)
     policy = entry.per_env(env, cfg.scenario, cfg.seed, cfg.controller_tau)
     bar = None
     if cfg.progress_bar:
