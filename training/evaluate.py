@@ -874,7 +874,7 @@ def evaluate(
     cfg = with_out_dir(scenario_policies(cfg))
     check_policies(cfg)
     # before any batched episode: a model (torch) may run after scripted policies have started
-    # numba's threads, and numba's default OpenMP layer slows torch 10-80x
+    # numba's threads, and numba's default OpenMP layer slows torch
     use_torch_friendly_threading()
     for label, fn in custom.items():
         if not callable(fn):

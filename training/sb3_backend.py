@@ -444,7 +444,7 @@ def make_vec_env(cfg: TrainConfig) -> Any:
     from .vec_env import make_supply_vec_env
 
     if vec_env_kind(cfg) == "batched":
-        use_torch_friendly_threading()  # numba's default OpenMP layer slows torch 10-80x
+        use_torch_friendly_threading()  # numba's default OpenMP layer slows torch
         return make_supply_vec_env(cfg.n_envs, **env_arguments(cfg))
     return ParallelEnvVecEnv(env_factories(cfg.n_envs, **env_arguments(cfg)))
 

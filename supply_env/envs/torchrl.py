@@ -29,7 +29,7 @@ A reset without ``"_reset"`` resets every copy (with the seed of `set_seed`, if 
 
 Needs the ``clients`` extra (torchrl, tensordict, torch); ``import supply_env`` never imports
 this module. numba's workqueue threading layer is selected before the first evaluation
-(`supply_env.maths.threads.use_torch_friendly_threading`): the OpenMP one slows torch 10-80x.
+(`supply_env.maths.threads.use_torch_friendly_threading`): the OpenMP one slows torch.
 """
 
 from __future__ import annotations

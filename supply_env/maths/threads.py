@@ -2,8 +2,7 @@
 
 `supply_env.maths.coverage.evaluate_batch` runs its items on numba's thread pool (``num_threads``, or
 numba's default: the ``NUMBA_NUM_THREADS`` environment variable or the number of cores). A
-process that also runs torch should call `use_torch_friendly_threading` first: numba's default
-OpenMP layer slows torch 10-80x there.
+process that also runs torch should call `use_torch_friendly_threading` first.
 """
 
 from __future__ import annotations
@@ -21,8 +20,8 @@ MAX_THREADS: int = numba.config.NUMBA_NUM_THREADS  # pyright: ignore
 def use_torch_friendly_threading() -> str:
     """Run numba's parallel loops on its ``workqueue`` threading layer; returns the layer used.
 
-    With numba's OpenMP layer (its default where available) torch in the same process was
-    measured 10-80x slower on this project's 2-core machine (docs/vector_env.md). Call this
+    With numba's OpenMP layer (its default where available) torch in the same process runs
+    many times slower (docs/vector_env.md has the measurement). Call this
     before the first `supply_env.maths.coverage.evaluate_batch` in any process that also uses torch
     (training, TorchRL). It changes nothing when ``NUMBA_THREADING_LAYER`` is set (the user's
     choice wins) or when numba has already started its threads (the layer is then fixed; it is
