@@ -217,14 +217,9 @@ def test_variable_roster_gives_the_parallel_envs_transitions(reward, cost_transf
 
 
 def test_batch_shaping_functions_equal_the_per_copy_ones():
-    """`neighbourhood_cost_batch` and `centroid_offset_batch` on a vector env's coverage equal
-    `training.shaping`'s functions on each copy's unpadded arrays, bit for bit (float64)."""
-    from supply_env.training.shaping import (
-        centroid_offset,
-        centroid_offset_batch,
-        neighbourhood_cost,
-        neighbourhood_cost_batch,
-    )
+    """`neighbourhood_cost_batch` and `centroid_offset_batch` on a vector env's padded coverage
+    equal the same functions on each copy's unpadded arrays alone, bit for bit (float64)."""
+    from supply_env.training.shaping import centroid_offset_batch, neighbourhood_cost_batch
 
     venv = supply_env.vector_env(scenario="paper1", num_envs=8, max_cycles=4, tau=32.0)
     venv.reset(seed=2)
@@ -236,10 +231,16 @@ def test_batch_shaping_functions_equal_the_per_copy_ones():
         offsets = centroid_offset_batch(cov.mass, cov.centroid, cov.member, positions)
         for e, (n, m) in enumerate(zip(team, venv.scenario_batch.num_demands)):
             cut = (e, slice(0, m), slice(0, n))
-            alone = neighbourhood_cost(cov.cost[cut], cov.member[cut], cov.neighbours[cut + (slice(0, n),)])
+            cost, member, neighbours = (
+                cov.cost[cut][None],
+                cov.member[cut][None],
+                cov.neighbours[cut + (slice(0, n),)][None],
+            )
+            alone = neighbourhood_cost_batch(cost, member, neighbours, np.array([n]))[0]
             assert np.array_equal(around[e, :n], alone) and np.all(around[e, n:] == 0.0)
             assert np.array_equal(
-                offsets[e, :n], centroid_offset(cov.mass[cut], cov.centroid[cut], cov.member[cut], positions[e, :n])
+                offsets[e, :n],
+                centroid_offset_batch(cov.mass[cut][None], cov.centroid[cut][None], member, positions[e, :n][None])[0],
             )
             sizes.add(int(n))
         venv.step(rng.uniform(-1, 1, (8, venv.num_agents, 2)))

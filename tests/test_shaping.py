@@ -8,7 +8,17 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from supply_env.training.envs import make_parallel_env  # noqa: E402
-from supply_env.training.shaping import centroid_offset, neighbourhood_cost, squash  # noqa: E402
+from supply_env.training.shaping import centroid_offset_batch, neighbourhood_cost_batch, squash  # noqa: E402
+
+
+def neighbourhood_cost(cost, member, neighbours):
+    """`neighbourhood_cost_batch` of one copy: (M, N) cost and member, (M, N, N) neighbours."""
+    return neighbourhood_cost_batch(cost[None], member[None], neighbours[None], np.array([cost.shape[1]]))[0]
+
+
+def centroid_offset(mass, centroid, member, positions):
+    """`centroid_offset_batch` of one copy."""
+    return centroid_offset_batch(mass[None], centroid[None], member[None], positions[None])[0]
 
 
 def test_neighbourhood_cost_sums_own_and_neighbours_per_partition():

@@ -8,7 +8,7 @@ mass-weighted direction that lowers the robot's cost is a nonlinear function of 
 
 Costs (eq. 9, J_i^j = 1/2 m_i^j |p_i - c_i^j|^2; arrays ``[j, i]`` as `supply_env.maths.coverage.Coverage`):
 
-* ``neighbourhood_cost``: robot i's own cost plus that of its Voronoi neighbours in each of
+* ``"neighbourhood"`` (`neighbourhood_cost_batch`): robot i's own cost plus that of its Voronoi neighbours in each of
   its partitions. Mass pushed onto a neighbour stays in the sum, so shedding does not pay.
 * ``"difference"`` (a difference reward, Wolpert & Tumer): the team cost J_{t+1}^{-i} that the
   team would have reached had robot i alone stayed where it was (every other robot making its
@@ -33,10 +33,10 @@ Features (`CentroidFeature`), appended after the env's observation:
   to ``o log(1 + |o|) / |o|`` (linear below one step, logarithmic far away), 2 entries. It is
   computed from the robot's own cells only, like the observation's per-demand centroids.
 
-Every formula is written once, over a leading copy axis E; the ParallelEnv wrappers
-(`ShapedCostReward`, `CentroidFeature`) apply it to their one copy, `BatchedShaping` to every
-copy of a vector env, reading what the vector env's ``info_hook`` (`ShapingFields`) puts in
-``info`` (``tests/test_sb3_vec_env.py`` checks that both give the same transitions).
+Every formula is written once, over a leading copy axis E, and read through `ShapingFields`:
+the ParallelEnv wrappers (`ShapedCostReward`, `CentroidFeature`) call it on their env's one-copy
+engine, `BatchedShaping` reads what it puts in a vector env's ``info`` (``info_hook``)
+(``tests/test_sb3_vec_env.py`` checks that both give the same transitions).
 """
 
 from __future__ import annotations
@@ -88,11 +88,6 @@ def neighbourhood_cost_batch(
     return out
 
 
-def neighbourhood_cost(cost: np.ndarray, member: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
-    """(N,) `neighbourhood_cost_batch` of one copy: (M, N) ``cost``, ``member``, (M, N, N) ``neighbours``."""
-    return neighbourhood_cost_batch(cost[None], member[None], neighbours[None], np.array([cost.shape[1]]))[0]
-
-
 def centroid_offset_batch(
     mass: np.ndarray, centroid: np.ndarray, member: np.ndarray, positions: np.ndarray
 ) -> np.ndarray:
@@ -106,12 +101,6 @@ def centroid_offset_batch(
     offsets = np.einsum("eji,ejik->eik", weights, centroid - positions[:, None])
     safe = np.where(total > 0, total, 1.0)
     return np.where((total > 0)[..., None], offsets / safe[..., None], 0.0)
-
-
-def centroid_offset(mass: np.ndarray, centroid: np.ndarray, member: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """(N, 2) `centroid_offset_batch` of one copy: (M, N) ``mass``, ``member``, (M, N, 2)
-    ``centroid``, (N, 2) ``positions``."""
-    return centroid_offset_batch(mass[None], centroid[None], member[None], positions[None])[0]
 
 
 def squash(offsets: np.ndarray) -> np.ndarray:
@@ -188,7 +177,7 @@ class ShapedCostReward(BaseParallelWrapper):
     """Reward from the team cost J, the neighbourhood cost or the difference reward (module doc).
 
     :param env: a supply_env ParallelEnv (or a wrapper of one); its own reward is ignored.
-    :param cost: ``"team"`` (J from ``info``), ``"neighbourhood"`` (`neighbourhood_cost`) or
+    :param cost: ``"team"`` (J from ``info``), ``"neighbourhood"`` (`neighbourhood_cost_batch`) or
         ``"difference"`` (`counterfactual_costs`; transform ``"log_delta"`` only).
     :param transform: one of `SHAPED_TRANSFORMS`.
     :param eps: floor inside the log (> 0).
@@ -207,12 +196,11 @@ class ShapedCostReward(BaseParallelWrapper):
         self._batch: ScenarioBatch | None = None
 
     def _log_costs(self, infos: dict[str, dict]) -> dict[str, float]:
-        base: Any = self.env.unwrapped  # the supply_env ParallelEnv (its coverage, positions)
+        base: Any = self.env.unwrapped  # the supply_env ParallelEnv (its engine's coverage)
         if self.cost == "team":
             team = next(iter(infos.values()))["team_cost"]
             return {a: float(np.log(team + self.eps)) for a in base.present_agents}
-        cov = base.coverage
-        values = neighbourhood_cost(cov.cost, cov.member, cov.neighbours)
+        values = ShapingFields(("neighbourhood_cost",))(base.engine)["neighbourhood_cost"][0]
         return {a: float(np.log(values[i] + self.eps)) for i, a in enumerate(base.present_agents)}
 
     def _difference(self, infos: dict[str, dict]) -> dict[str, float]:
@@ -272,11 +260,8 @@ class CentroidFeature(BaseParallelWrapper):
         return self._space
 
     def _features(self) -> dict[str, np.ndarray]:
-        base: Any = self.env.unwrapped  # the supply_env ParallelEnv (its coverage, positions)
-        cov, scenario = base.coverage, base.scenario
-        step = np.array([float(scenario.v_max) * float(scenario.dt)])
-        positions = np.asarray(base.positions)[None]
-        values = centroid_feature_batch(cov.mass[None], cov.centroid[None], cov.member[None], positions, step)[0]
+        base: Any = self.env.unwrapped  # the supply_env ParallelEnv (its engine's coverage)
+        values = ShapingFields(("centroid_feature",))(base.engine)["centroid_feature"][0]
         return {a: values[i] for i, a in enumerate(base.present_agents)}
 
     def _extend(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
