@@ -216,6 +216,19 @@ def test_variable_roster_gives_the_parallel_envs_transitions(reward, cost_transf
     _assert_same_transitions(adapter, ParallelEnvVecEnv(env_factories(*args)), steps=8)
 
 
+def test_difference_reward_with_delivery_gives_the_parallel_envs_transitions():
+    """With delivery the supplies change every step; the difference reward's counterfactual
+    teams are evaluated on the step's remaining supplies on both sides (the adapter takes them
+    from each step's `ShapingFields` ``"scenarios"``), bit for bit, through autoresets."""
+    from supply_env.training.envs import env_factories
+    from supply_env.training.pettingzoo_vec_env import ParallelEnvVecEnv
+
+    kwargs = {"tau": 32.0, "roster": "variable", "delivery": {"radius": 0.6}}
+    args = (2, "paper1", 6, "difference", kwargs, "log_delta", 1e-5, "none")
+    adapter = make_supply_vec_env(*args)
+    _assert_same_transitions(adapter, ParallelEnvVecEnv(env_factories(*args)), steps=14)
+
+
 def test_batch_shaping_functions_equal_the_per_copy_ones():
     """`neighbourhood_cost_batch` and `centroid_offset_batch` on a vector env's padded coverage
     equal the same functions on each copy's unpadded arrays alone, bit for bit (float64)."""

@@ -289,13 +289,14 @@ class ShapingFields:
 
     :param fields: any of ``"positions"`` ((E, N, 2) robot positions), ``"neighbourhood_cost"``
         ((E, N) `neighbourhood_cost_batch`, 0 for absent robots), ``"centroid_feature"``
-        ((E, N, 2) `centroid_feature_batch`, 0 for absent robots).
+        ((E, N, 2) `centroid_feature_batch`, 0 for absent robots), ``"scenarios"`` (a
+        `ScenarioBatch` snapshot of the copies' scenarios: with delivery, what remains).
 
     Set as ``venv.info_hook``, the fields are in ``info`` after ``reset`` and ``step``, and in
     ``info["final_info"]`` (the state an episode ended in) after an autoreset.
     """
 
-    FIELDS = ("positions", "neighbourhood_cost", "centroid_feature")
+    FIELDS = ("positions", "neighbourhood_cost", "centroid_feature", "scenarios")
 
     def __init__(self, fields: tuple[str, ...] = ()) -> None:
         unknown = sorted(set(fields) - set(self.FIELDS))
@@ -303,11 +304,13 @@ class ShapingFields:
             raise ValueError(f"fields must be among {self.FIELDS}, got {unknown}")
         self.fields = tuple(fields)
 
-    def __call__(self, venv: Any) -> dict[str, np.ndarray]:
+    def __call__(self, venv: Any) -> dict[str, Any]:
         cov, present = venv.coverage, venv.present
-        out: dict[str, np.ndarray] = {}
+        out: dict[str, Any] = {}
         if "positions" in self.fields:
             out["positions"] = np.array(venv.positions)
+        if "scenarios" in self.fields:  # a copy: delivery and autoresets change the env's batch in place
+            out["scenarios"] = venv.scenario_batch.take(np.arange(venv.num_envs))
         if "neighbourhood_cost" in self.fields:
             out["neighbourhood_cost"] = neighbourhood_cost_batch(
                 cov.cost, cov.member, cov.neighbours, present.sum(axis=1)
@@ -392,7 +395,8 @@ class BatchedShaping:
         if cost is not None and cost not in SHAPED_COSTS:
             raise ValueError(f"cost must be None or one of {SHAPED_COSTS}, got {cost!r}")
         check_shaping(cost, transform, eps)
-        missing = sorted(set(self.required_fields(cost, centroid)) - set(shaping_fields(venv)))
+        required = self.required_fields(cost, centroid, delivery=venv.delivery is not None)
+        missing = sorted(set(required) - set(shaping_fields(venv)))
         if missing:
             raise ValueError(f"venv must be a shaping_vector_env with fields {missing}, got {shaping_fields(venv)}")
         self.venv, self.cost, self.transform, self.eps, self.centroid = venv, cost, transform, float(eps), centroid
@@ -402,9 +406,11 @@ class BatchedShaping:
         self._alone: ScenarioBatch | None = None
 
     @staticmethod
-    def required_fields(cost: str | None, centroid: bool) -> tuple[str, ...]:
-        """The `ShapingFields` this shaping reads."""
-        fields = {"difference": ("positions",), "neighbourhood": ("neighbourhood_cost",)}.get(cost or "", ())
+    def required_fields(cost: str | None, centroid: bool, delivery: bool = False) -> tuple[str, ...]:
+        """The `ShapingFields` this shaping reads (``delivery``: the vector env hands over supply,
+        so the difference reward's counterfactual teams need each step's scenarios)."""
+        difference = ("positions", "scenarios") if delivery else ("positions",)
+        fields = {"difference": difference, "neighbourhood": ("neighbourhood_cost",)}.get(cost or "", ())
         return fields + (("centroid_feature",) if centroid else ())
 
     def observation_space(self, space: spaces.Box) -> spaces.Box:
@@ -444,6 +450,8 @@ class BatchedShaping:
         if self.cost == "difference":
             copy, robot = self._pairs
             positions = counterfactual_positions(self._before, final["positions"], copy, robot)
+            if "scenarios" in final:  # delivery: the supplies after this step's handover, as J's
+                self._alone = final["scenarios"].take(copy)
             assert self._alone is not None  # built by _start
             alone = evaluate_batch(self._alone, positions, tau=self.venv.tau, num_threads=self.venv.num_threads)
             team = np.log(final["team_cost"] + self.eps)

@@ -24,6 +24,7 @@ from stable_baselines3.common.type_aliases import RolloutBufferSamples
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
+from supply_env.control.delivery import as_delivery
 from supply_env.envs.parallel import ROSTERS
 from supply_env.envs.vector import SupplyCoverageVectorEnv, vector_env
 
@@ -128,7 +129,9 @@ def make_supply_vec_env(
     if shaped_cost is None and not centroid:
         venv = vector_env(num_envs=num_copies, **env_args)
         return SupplyVecEnv(venv, cost_transform=cost_transform, log_eps=log_eps, roster=roster)
-    fields = BatchedShaping.required_fields(shaped_cost, centroid)
+    fields = BatchedShaping.required_fields(
+        shaped_cost, centroid, delivery=as_delivery(kwargs.get("delivery")) is not None
+    )
     venv = shaping_vector_env(fields, num_envs=num_copies, **env_args)
     try:
         shaping = BatchedShaping(venv, shaped_cost, cost_transform, log_eps, centroid)
