@@ -120,8 +120,12 @@ def test_the_readme_python_snippets_run_in_order(tmp_path):
     snippets = blocks("python")
     assert len(snippets) >= 3
     script = "\n\n".join(snippets)
+    # PYTHONSAFEPATH: `python -c` would put the copy's folder first on sys.path and import the
+    # copy's sources, whose numba cache is empty (minutes of compiling); a user's snippet runs
+    # the installed package, as the README's commands do
+    env = _shell_env() | {"PYTHONSAFEPATH": "1"}
     done = subprocess.run(
-        [sys.executable, "-c", script], cwd=copy, env=_shell_env(), capture_output=True, text=True, timeout=900
+        [sys.executable, "-c", script], cwd=copy, env=env, capture_output=True, text=True, timeout=900
     )
     assert done.returncode == 0, done.stderr[-4000:]
 
