@@ -819,6 +819,30 @@ def assemble(area, edges, density, velocities, dead, full_time, pairwise):
 
 
 @nb.njit(cache=True)
+def _area_moments(triangles, n_sub, wide, quadrature, density, time_velocity, sources, derivatives, pairwise):
+    """`area_moments` of one partition as `AreaMoments`."""
+    # plain arguments: the moment sums are fastmath reductions, whose last bits follow how LLVM
+    # vectorises this exact loop
+    shift, moments, self_moments, time_moments, pair_moments, points = area_moments(
+        triangles.corners,
+        triangles.owner,
+        n_sub,
+        wide,
+        density.sites.shape[0],
+        quadrature.area_rule,
+        quadrature.wide_rule,
+        density.base,
+        density.kernels,
+        density.sites,
+        time_velocity,
+        sources,
+        derivatives,
+        pairwise,
+    )
+    return AreaMoments(shift, moments, self_moments, time_moments, pair_moments, points)
+
+
+@nb.njit(cache=True)
 def partition_integrals(cells, triangles, density, quadrature, request, velocities):
     """`area_moments`, `edge_moments` and `assemble` for one partition, in one call.
 
@@ -841,25 +865,12 @@ def partition_integrals(cells, triangles, density, quadrature, request, velociti
         for k in range(n):
             for l in range(n):
                 sources[k, l] = l != k and (cells.adjacent[k, l] or not (request.neighbours_only and time_mode == 1))
-    # plain arguments: the moment sums are fastmath reductions, whose last bits follow how LLVM
-    # vectorises this exact loop
-    shift, moments, self_moments, time_moments, pair_moments, points = area_moments(
-        triangles.corners,
-        triangles.owner,
-        n_sub,
-        wide,
-        n,
-        quadrature.area_rule,
-        quadrature.wide_rule,
-        density.base,
-        density.kernels,
-        sites,
-        time_velocity,
-        sources,
-        derivatives,
-        pairwise,
-    )
-    area = AreaMoments(shift, moments, self_moments, time_moments, pair_moments, points)
+    # A literal False compiles area_moments without its pairwise branches (the env's case).
+    if pairwise:
+        area = _area_moments(triangles, n_sub, wide, quadrature, density, time_velocity, sources, derivatives, pairwise)
+    else:
+        area = _area_moments(triangles, n_sub, wide, quadrature, density, time_velocity, sources, derivatives, False)
+    shift, moments, points = area.shift, area.moments, area.num_points
     mass, log_mass, centroid = np.empty(n), np.empty(n), np.empty((n, 2))
     dead = cells.degenerate.copy()
     for k in range(n):
