@@ -20,13 +20,15 @@ on paper scenario 1 and 2 (the first seeded draws), at the env's default accurac
   ``valgrind --tool=callgrind``, counting the instructions of ``--steps`` steps (after five
   warm-up steps; all cells of a tree in one valgrind run, instrumented only while counting, by
   client requests from a small C helper compiled here). A deterministic proxy, blind to cache misses and vector width, and
-  independent of the machine's load. numba's compiled code is reused from each tree's cache
+  independent of the machine's load. With ``--cache-sim`` callgrind also simulates the caches
+  and branch predictors and the table adds D1 and LL misses and branch mispredicts per
+  env-step (simulated: deterministic, but only a proxy of the real core's). numba's compiled code is reused from each tree's cache
   (the children pin ``NUMBA_CPU_NAME``/``NUMBA_CPU_FEATURES`` to the host's, so running under
   valgrind does not change numba's cache key).
 
     git worktree add --detach /tmp/old 9d4be70
     python benchmarks/bench_against.py --against /tmp/old [--rounds 21] [--seconds 0.3]
-    python benchmarks/bench_against.py --against /tmp/old --method instructions [--steps 200]
+    python benchmarks/bench_against.py --against /tmp/old --method instructions [--steps 200] [--cache-sim]
 """
 
 from __future__ import annotations
@@ -194,10 +196,12 @@ def host_target() -> dict[str, str]:
     return {"NUMBA_CPU_NAME": llvm.get_host_cpu_name(), "NUMBA_CPU_FEATURES": llvm.get_host_cpu_features().flatten()}
 
 
-def counted(tree: Path, cells: list[tuple[str, str, int, int]], threads: int, helper: Path, out: Path):
-    """Start ``tree``'s callgrind run of every cell's ``steps`` steps, dumping into ``out``."""
+def counted(tree: Path, cells: list[tuple[str, str, int, int]], threads: int, helper: Path, out: Path, sim: bool):
+    """Start ``tree``'s callgrind run of every cell's ``steps`` steps, dumping into ``out``
+    (``sim``: with the cache and branch simulation)."""
+    simulate = ["--cache-sim=yes", "--branch-sim=yes"] if sim else []
     return subprocess.Popen(
-        ["valgrind", "--tool=callgrind", "--instr-atstart=no", f"--callgrind-out-file={out / 'cg.out'}"]
+        ["valgrind", "--tool=callgrind", "--instr-atstart=no", *simulate, f"--callgrind-out-file={out / 'cg.out'}"]
         + [sys.executable, "-c", COUNTED, json.dumps(cells), str(helper)],
         env={**child_env(tree, threads), **host_target(), "PYTHONHASHSEED": "0"},
         cwd=tree,
@@ -207,15 +211,30 @@ def counted(tree: Path, cells: list[tuple[str, str, int, int]], threads: int, he
     )
 
 
-def dumped_totals(out: Path, count: int) -> list[int]:
-    """Each cell's instruction total from the callgrind dumps in ``out``."""
-    totals: dict[int, int] = {}
+# The table's counts: callgrind's events summed (Ir alone without the simulation).
+COUNTS = {
+    "instr.": ("Ir",),
+    "D1 misses": ("D1mr", "D1mw"),
+    "LL misses": ("DLmr", "DLmw"),
+    "mispredicts": ("Bcm", "Bim"),
+}
+
+
+def dumped_totals(out: Path, count: int) -> list[dict[str, int]]:
+    """Each cell's event totals (`COUNTS` that were recorded) from the callgrind dumps in ``out``."""
+    totals: dict[int, dict[str, int]] = {}
     for path in out.glob("cg.out*"):
         text = path.read_text(errors="replace")
         cell = re.search(r"^desc: Trigger: Client Request: cell (\d+)$", text, re.MULTILINE)
-        total = re.search(r"^(?:summary|totals): (\d+)", text, re.MULTILINE)
-        if cell and total:
-            totals[int(cell.group(1))] = int(total.group(1))
+        events = re.search(r"^events: (.+)$", text, re.MULTILINE)
+        total = re.search(r"^(?:summary|totals): ([\d ]+)$", text, re.MULTILINE)
+        if cell and events and total:
+            recorded = dict(zip(events.group(1).split(), map(int, total.group(1).split())))
+            totals[int(cell.group(1))] = {
+                name: sum(recorded[e] for e in parts)
+                for name, parts in COUNTS.items()
+                if all(e in recorded for e in parts)
+            }
     if sorted(totals) != list(range(count)):
         raise RuntimeError(f"callgrind dumps of cells {sorted(totals)} in {out}, expected {count}")
     return [totals[i] for i in range(count)]
@@ -235,7 +254,7 @@ def instructions(args, trees: dict[str, Path], cells: list[tuple[str, str, int]]
         runs = {}
         for name, tree in trees.items():
             (out / name).mkdir()
-            runs[name] = counted(tree, counts, args.threads, helper, out / name)
+            runs[name] = counted(tree, counts, args.threads, helper, out / name, args.cache_sim)
         totals = {}
         for name, run in runs.items():
             _, errors = run.communicate()
@@ -243,23 +262,30 @@ def instructions(args, trees: dict[str, Path], cells: list[tuple[str, str, int]]
                 raise RuntimeError(f"the callgrind run of {trees[name]} failed:\n{errors[-2000:]}")
             totals[name] = dumped_totals(out / name, len(counts))
     results = []
+    names = [name for name in COUNTS if all(name in t for t in totals["old"] + totals["new"])]
     for i, (kind, scenario, copies, steps) in enumerate(counts):
         per = steps * (1 if kind == "parallel" else copies)
         row: dict = dict(env=kind, scenario=scenario, copies=copies, steps=steps)
-        row.update({name: totals[name][i] / per for name in trees})
-        row["ratio"] = row["old"] / row["new"]
+        for name in names:
+            old, new = totals["old"][i][name] / per, totals["new"][i][name] / per
+            row[name] = {"old": old, "new": new, "ratio": old / new if new else float("nan")}
         results.append(row)
-    print(f"threads: {args.threads} (NUMBA_NUM_THREADS); instructions per env-step under callgrind")
-    print("new / old: old instructions / new instructions (above 1: the new tree does less work)")
-    print("| env | scenario | E | steps | old (instr./env-step) | new (instr./env-step) | new / old |")
-    print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
+    print(f"threads: {args.threads} (NUMBA_NUM_THREADS); callgrind counts per env-step")
+    print("new / old: old count / new count (above 1: the new tree does less)")
+    header = "".join(f" {name} old | {name} new | new / old |" for name in names)
+    print(f"| env | scenario | E | steps |{header}")
+    print("| --- | --- | ---: | ---: |" + " ---: | ---: | ---: |" * len(names))
     for row in results:
         e = row["copies"] if row["env"] == "vector" else "-"
-        print(
-            f"| {row['env']} | {row['scenario']} | {e} | {row['steps']} | {row['old'] / 1e6:.2f} M"
-            f" | {row['new'] / 1e6:.2f} M | {row['ratio']:.3f} |"
+        cells_text = "".join(
+            f" {_count(row[name]['old'])} | {_count(row[name]['new'])} | {row[name]['ratio']:.3f} |" for name in names
         )
+        print(f"| {row['env']} | {row['scenario']} | {e} | {row['steps']} |{cells_text}")
     return results
+
+
+def _count(value: float) -> str:
+    return f"{value / 1e6:.2f} M" if value >= 1e5 else f"{value:.0f}"
 
 
 def main() -> int:
@@ -269,6 +295,7 @@ def main() -> int:
     parser.add_argument("--rounds", type=int, default=21, help="paired rounds per cell (time)")
     parser.add_argument("--seconds", type=float, default=0.3, help="length of one round on one tree (time)")
     parser.add_argument("--steps", type=int, default=200, help="counted env-steps per cell (instructions)")
+    parser.add_argument("--cache-sim", action="store_true", help="also simulate caches and branches (instructions)")
     parser.add_argument("--threads", type=int, default=1, help="NUMBA_NUM_THREADS of the children")
     parser.add_argument("--batch", type=int, nargs="+", default=[1, 16, 64], help="vector env copies E")
     parser.add_argument("--scenarios", nargs="+", default=["paper1", "paper2"])
