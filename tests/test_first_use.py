@@ -43,6 +43,16 @@ def test_the_index_paths_are_numbas_own_without_importing_numba(tmp_path):
         assert done.returncode == 0, done.stderr[-2000:]
 
 
+def test_a_read_only_package_folder_asks_numba_for_the_index(monkeypatch):
+    """Where numba would not cache beside the sources, `cache` asks the dispatcher (numba's
+    per-user folder) instead of guessing: the same path as the dispatcher's own."""
+    from supply_env.maths._compiled import driver
+
+    monkeypatch.setattr(compiled_cache, "_cache_folder", lambda: None)
+    assert compiled_cache._index_files() == [compiled_cache.index_path(driver.integrate_items_serially)]
+    assert compiled_cache._index_files(parallel=True) == [compiled_cache.index_path(driver.integrate_items)]
+
+
 def test_a_cold_cache_prints_one_line_once(monkeypatch, capsys, tmp_path):
     monkeypatch.setattr(compiled_cache, "_index_files", lambda parallel=False: [Path(tmp_path) / "missing.nbi"])
     compiled_cache.notice_if_cold.cache_clear()

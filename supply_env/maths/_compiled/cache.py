@@ -59,11 +59,16 @@ def _cache_folder() -> Path | None:
 
 def _index_files(parallel: bool = False) -> list[Path] | None:
     """The index file of the driver the engine runs (``parallel``: `evaluate_batch`'s, else
-    `evaluate`'s; the rest compiles into it), or None when it cannot be told without numba."""
-    folder = _cache_folder()
-    if folder is None:
-        return None
+    `evaluate`'s; the rest compiles into it), or None on another numba's layout."""
     function = "integrate_items" if parallel else "integrate_items_serially"
+    folder = _cache_folder()
+    if folder is None:  # numba's per-user folder: ask the dispatcher (this imports numba)
+        from supply_env.maths._compiled import driver
+
+        try:
+            return [index_path(getattr(driver, function))]
+        except AttributeError:
+            return None
     version = f"py{sys.version_info[0]}{sys.version_info[1]}{getattr(sys, 'abiflags', '')}"
     return [folder / f"driver.{function}-{_first_line(function)}.{version}.nbi"]
 
