@@ -20,10 +20,11 @@ from pathlib import Path
 
 __all__ = ["cache_location", "drop_if_older_than", "index_path", "is_cold", "notice_if_cold"]
 
-# This module imports neither numba nor the loops: the console script asks `is_cold` before a
-# command imports anything heavy (numba alone takes about a second to import), so the paths of
-# numba's cache files are computed here as numba computes them (numba/core/caching.py), and a
-# test checks them against the dispatchers' own.
+# This module does not import numba or the loops at import time: the console script asks
+# `is_cold` before a command imports anything heavy (numba alone takes about a second to
+# import), so the paths of numba's cache files are computed here as numba computes them
+# (numba/core/caching.py), and a test checks them against the dispatchers' own. Only where numba
+# would use its per-user folder (a read-only package) is the dispatcher asked.
 _HERE = Path(__file__).parent
 _DRIVER = _HERE / "driver.py"
 _SOURCES = (_HERE / "loops.py", _DRIVER)
