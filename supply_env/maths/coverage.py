@@ -59,6 +59,11 @@ from supply_env.maths.threads import MAX_THREADS
 from supply_env.problem.scenario import INSIDE_RTOL, Scenario
 from supply_env.utils.validation import boolean, instance, one_of, optional_positive_number, planar_points
 
+# before the compiled entry points' first call loads their cached copies: numba keys a cached
+# function by its own file only (`compiled_cache.drop_if_older_than`)
+for _dispatcher in (driver.integrate_items, driver.integrate_items_serially, driver.partition_triangles):
+    compiled_cache.drop_if_older_than(_dispatcher, loops.__file__)
+
 __all__ = [
     "Coverage",
     "BatchCoverage",

@@ -15,7 +15,8 @@ and runs the driver again on those items with the triangles in `GivenTriangles`:
 integrated by the same compiled path.
 
 Caching: only the three entry points are cached (``cache=True``). The helpers are compiled into
-them, so no cached helper can outlive a change to `loops` (see `cache.drop_if_older_than`).
+them, so no cached helper can outlive a change to `loops` (`coverage` applies
+`cache.drop_if_older_than` to them before their first call).
 """
 
 from __future__ import annotations
@@ -26,7 +27,6 @@ import numba as nb
 import numpy as np
 
 from supply_env.maths._compiled import loops
-from supply_env.maths._compiled.cache import drop_if_older_than
 from supply_env.maths._compiled.loops import PartitionDensity, Triangles
 
 
@@ -204,8 +204,3 @@ def integrate_items_serially(item_copy, item_partition, copies, quadrature, requ
     """`integrate_items` in this thread, one item after the other (numba's threads untouched)."""
     for w in range(item_copy.shape[0]):
         _integrate_item(w, item_copy[w], item_partition[w], copies, quadrature, request, presplit_nats, given, out)
-
-
-# before the entry points' first call loads their cached copies (see `cache.drop_if_older_than`)
-for _dispatcher in (integrate_items, integrate_items_serially, partition_triangles):
-    drop_if_older_than(_dispatcher, loops.__file__)
