@@ -46,10 +46,10 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parents[1]
 
-# Builds every cell's env, then answers "cell steps" lines with the CPU and wall seconds of
-# the next `steps` steps of that cell.
-SERVER = r"""
-import json, sys, time
+# One cell's env, its 64 seeded actions and its first 5 (warm-up) steps: the start of both
+# child scripts below, so the timed and the counted steps are the same states.
+MAKE_CELL = r"""
+import ctypes, json, sys, time
 import numpy as np
 import supply_env
 def make(kind, scenario, copies):
@@ -69,6 +69,13 @@ def make(kind, scenario, copies):
             state[0] += 1
     run(5)
     return run
+"""
+
+# Builds every cell's env, then answers "cell steps" lines with the CPU and wall seconds of
+# the next `steps` steps of that cell.
+SERVER = (
+    MAKE_CELL
+    + r"""
 cells = [make(kind, scenario, copies) for kind, scenario, copies in json.loads(sys.argv[1])]
 print("ready", flush=True)
 for line in sys.stdin:
@@ -77,31 +84,21 @@ for line in sys.stdin:
     cells[cell](steps)
     print(json.dumps({"wall": time.perf_counter() - wall, "cpu": time.process_time() - cpu}), flush=True)
 """
+)
 
 # Every cell under one callgrind: per cell, warm up, then count the instructions of its steps only
 # (instrumented and dumped under the cell's index by the C helper).
-COUNTED = r"""
-import ctypes, json, sys
-import numpy as np
-import supply_env
+COUNTED = (
+    MAKE_CELL
+    + r"""
 lib = ctypes.CDLL(sys.argv[2])
 for index, (kind, scenario, copies, steps) in enumerate(json.loads(sys.argv[1])):
-    rng = np.random.default_rng(0)
-    if kind == "parallel":
-        env = supply_env.parallel_env(scenario=scenario, max_cycles=None)
-        env.reset(seed=0)
-        actions = [{a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents} for _ in range(64)]
-    else:
-        env = supply_env.vector_env(scenario=scenario, num_envs=copies, max_cycles=None)
-        env.reset(seed=0)
-        actions = rng.uniform(-1, 1, (64, *env.action_space.shape)).astype(np.float32)
-    for k in range(5):
-        env.step(actions[k % 64])
+    run = make(kind, scenario, copies)
     lib.counted_start()
-    for k in range(5, 5 + steps):
-        env.step(actions[k % 64])
+    run(steps)
     lib.counted_stop(f"cell {index}".encode())
 """
+)
 
 HELPER_C = r"""
 #include <valgrind/callgrind.h>
