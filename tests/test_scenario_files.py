@@ -233,7 +233,7 @@ def _alias_bomb(levels: int = 9) -> str:
 def _hostile_files(folder: Path) -> dict[str, tuple[Path, str]]:
     """name -> (file, the start of its one-line refusal)."""
     from supply_env.problem.scenario import MAX_ROBOTS
-    from supply_env.utils.files import MAX_INPUT_BYTES
+    from supply_env.utils.files import MAX_INPUT_BYTES, MAX_INPUT_NODES
 
     good = yaml.safe_dump(_good(), default_flow_style=None)
     files = {
@@ -250,10 +250,17 @@ def _hostile_files(folder: Path) -> dict[str, tuple[Path, str]]:
         ),
         "wide row": (
             "wide.json",
-            json.dumps({**_good(), "demands": [[1.0] * 100_000]}),
-            "Scenario.demands has a row of 100000 entries, more than the limit of 64",
+            json.dumps({**_good(), "demands": [[1.0] * 10_000]}),
+            "Scenario.demands has a row of 10000 entries, more than the limit of 64",
         ),
-        "deep nesting": ("deep.yaml", "region: " + "[" * 5000 + "]" * 5000 + "\n", "nested deeper than the limit"),
+        "many nodes": (
+            "many.yaml",
+            "region: [" + "0," * MAX_INPUT_NODES + "0]\n",
+            f"more than the limit of {MAX_INPUT_NODES} YAML nodes",
+        ),
+        "deep nesting": ("deep.yaml", "region: " + "[" * 500 + "]" * 500 + "\n", "nested deeper than the limit"),
+        # libyaml refuses beyond its own limit (1000) first, in words of its own
+        "deeper nesting": ("deeper.yaml", "region: " + "[" * 5000 + "]" * 5000 + "\n", "nest"),
         "deep JSON": ("deep.json", "[" * 100_000 + "]" * 100_000, "nested deeper than the limit"),
         "truncated": ("cut.yaml", good[: good.index("supplies") + 14], "not valid YAML"),
         "corrupted": ("bad.yaml", good[:20] + "\x00\x07{[" + good[20:], "not valid YAML"),
@@ -288,6 +295,40 @@ def test_hostile_and_broken_files_are_refused_in_one_line_within_a_memory_cap(tm
         assert message in result, (name, result[:300])
         assert "\n" not in result and len(result) < 400, (name, result[:300])
         assert str(path) in result, (name, result[:300])  # names the file
+
+
+@pytest.mark.parametrize("parser", ["libyaml", "pure Python"])
+def test_both_yaml_parsers_keep_the_limits_and_read_the_same_data(monkeypatch, parser):
+    """PyYAML without libyaml (no ``CSafeLoader``) falls back to its pure-Python parser: the
+    same refusals, and the same data for a valid document."""
+    from supply_env.utils import files
+
+    if parser == "pure Python":
+        monkeypatch.delattr(yaml, "CSafeLoader", raising=False)
+    elif not hasattr(yaml, "CSafeLoader"):
+        pytest.skip("this PyYAML has no libyaml")
+    files._bounded_loader.cache_clear()
+    try:
+        expected = "CSafeLoader" if parser == "libyaml" else "SafeLoader"
+        assert files._bounded_loader().__mro__[1].__name__ == expected
+        text = EXAMPLE.read_text() + "extra: [3e-1, 1e6, .5, '3e-1', yes, ~, 7, -0x1f]\n"
+        data = files.loads_yaml_bounded(text)
+        assert data["extra"] == [0.3, 1e6, 0.5, "3e-1", True, None, 7, -31]
+        assert data["supplies"] == yaml.safe_load(EXAMPLE.read_text())["supplies"]
+        refusals = {
+            _alias_bomb(): "YAML aliases (*name) are not accepted (line 2)",
+            "a: " + "[" * 40 + "]" * 40: "nested deeper than the limit of 32 (line 1)",
+            "a: [" + "0," * files.MAX_INPUT_NODES + "0]": f"more than the limit of {files.MAX_INPUT_NODES} YAML nodes",
+            "a: [1, 2": "not valid YAML",
+            "a: 1\n---\nb: 2\n": "not valid YAML",
+        }
+        for text, message in refusals.items():
+            with pytest.raises(files.InputLimitError) as error:
+                files.loads_yaml_bounded(text, "doc.yaml")
+            assert str(error.value).startswith("doc.yaml: ") and message in str(error.value), str(error.value)
+            assert "\n" not in str(error.value)
+    finally:
+        files._bounded_loader.cache_clear()
 
 
 @pytest.mark.parametrize("name", ["alias bomb", "huge file", "long supplies"])

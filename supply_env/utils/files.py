@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import gc
 import json
 import os
 import re
@@ -127,9 +128,12 @@ under 100 kB, the project's hyperparameter and metadata files under 10 kB."""
 MAX_INPUT_DEPTH = 32
 """Deepest nesting of lists and mappings in an input document (a scenario file needs 3)."""
 
-MAX_INPUT_NODES = 200_000
-"""Most scalars, lists and mappings in one input document: parsing is then well under a
-second and a few tens of MB, and every array limit of `supply_env.problem.scenario` fits in it."""
+MAX_INPUT_NODES = 50_000
+"""Most scalars, lists and mappings in one input document. A scenario file of N robots with K
+resource types holds about N (K + 4) nodes, so `supply_env.problem.scenario.MAX_ROBOTS` (4096)
+robots fit with up to 8 types. At the limit, PyYAML's libyaml parser (in its wheels) reads a
+document in well under a second (docs/reliability.md, ``benchmarks/bench_input_files.py``);
+its pure-Python parser, where libyaml is missing, takes a few seconds."""
 
 
 class InputLimitError(ValueError):
@@ -182,33 +186,13 @@ _YAML12_FLOAT = re.compile(
 
 @functools.cache
 def _bounded_loader():
-    """A ``yaml.SafeLoader`` subclass that refuses aliases and caps depth and node count."""
+    """PyYAML's safe loader (libyaml's where PyYAML has it) with YAML 1.2's float resolver."""
     yaml = yaml_module()
 
-    class BoundedLoader(yaml.SafeLoader):
-        max_depth = MAX_INPUT_DEPTH
-        max_nodes = MAX_INPUT_NODES
+    base: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
-        def __init__(self, stream):
-            super().__init__(stream)
-            self._depth = 0
-            self._nodes = 0
-
-        def compose_node(self, parent, index):
-            if self.check_event(yaml.AliasEvent):
-                mark = self.peek_event().start_mark
-                raise InputLimitError(f"YAML aliases (*name) are not accepted (line {mark.line + 1})")
-            self._nodes += 1
-            if self._nodes > self.max_nodes:
-                raise InputLimitError(f"more than the limit of {self.max_nodes} YAML nodes")
-            self._depth += 1
-            if self._depth > self.max_depth:
-                mark = self.peek_event().start_mark
-                raise InputLimitError(f"nested deeper than the limit of {self.max_depth} (line {mark.line + 1})")
-            try:
-                return super().compose_node(parent, index)
-            finally:
-                self._depth -= 1
+    class BoundedLoader(base):
+        pass
 
     # the float resolver of YAML 1.2 in place of 1.1's (resolvers are per class: a copy)
     BoundedLoader.yaml_implicit_resolvers = {
@@ -217,6 +201,41 @@ def _bounded_loader():
     }
     BoundedLoader.add_implicit_resolver("tag:yaml.org,2002:float", _YAML12_FLOAT, list("-+0123456789."))
     return BoundedLoader
+
+
+def _check_events(loader) -> None:
+    """Refuse a document's aliases, depth and node count from its parser's events, before any
+    node is composed: an alias bomb is a few hundred bytes of events, however far it expands."""
+    from yaml.events import AliasEvent, CollectionEndEvent, CollectionStartEvent, ScalarEvent
+
+    depth = nodes = 0
+    while loader.check_event():
+        event = loader.get_event()
+        if isinstance(event, AliasEvent):
+            raise InputLimitError(f"YAML aliases (*name) are not accepted (line {event.start_mark.line + 1})")
+        if isinstance(event, (ScalarEvent, CollectionStartEvent)):
+            nodes += 1
+            if nodes > MAX_INPUT_NODES:
+                raise InputLimitError(f"more than the limit of {MAX_INPUT_NODES} YAML nodes")
+        if isinstance(event, CollectionStartEvent):
+            depth += 1
+            if depth > MAX_INPUT_DEPTH:
+                line = event.start_mark.line + 1
+                raise InputLimitError(f"nested deeper than the limit of {MAX_INPUT_DEPTH} (line {line})")
+        elif isinstance(event, CollectionEndEvent):
+            depth -= 1
+
+
+@contextlib.contextmanager
+def _gc_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector off inside the block (and back on if it was on)."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 def loads_yaml_bounded(text: str, source: str = "<string>", *, max_bytes: int = MAX_INPUT_BYTES) -> Any:
@@ -228,8 +247,15 @@ def loads_yaml_bounded(text: str, source: str = "<string>", *, max_bytes: int = 
     yaml = yaml_module()
     loader = None
     try:
-        loader = _bounded_loader()(text)  # (its reader already refuses control characters)
-        return loader.get_single_data()
+        # two passes: the events within the limits first, then the data
+        for last in (False, True):
+            if loader is not None:
+                loader.dispose()
+            loader = _bounded_loader()(text)  # (its reader already refuses control characters)
+            if not last:
+                _check_events(loader)
+        with _gc_paused():  # the collector would rescan the growing document ~70 times
+            return loader.get_single_data()
     except InputLimitError as error:
         raise InputLimitError(f"{source}: {error}") from None
     except yaml.YAMLError as error:
