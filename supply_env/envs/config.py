@@ -22,6 +22,7 @@ from supply_env.maths.coverage import TIME_MODES
 from supply_env.problem.scenario import Scenario
 from supply_env.problem.sources import ScenarioSource, resolve_source
 from supply_env.utils.validation import (
+    boolean,
     is_number,
     one_of,
     optional_positive_number,
@@ -100,6 +101,9 @@ class EnvOptions(TypedDict, total=False):
     max_robots: int | None
     max_demands: int | None
     delivery: Delivery | Mapping | bool | None
+    comm_radius: float | None
+    demand_slots: int | None
+    hidden_capacity: bool
 
 
 class EnvKwargs(EnvOptions, total=False):
@@ -124,7 +128,10 @@ class EnvSettings:
     """Validated environment arguments (see `supply_env.envs.parallel.SupplyCoverageParallelEnv`).
 
     ``local_ratio`` is the individual cost's weight in the reward; ``observation_layout`` is
-    the fixed roster's (with the presence flag).
+    the fixed roster's (with the presence flag). ``max_demands`` pads the engine's arrays,
+    ``demand_slots`` (the observation's demand slots) may be smaller or larger: with fewer
+    slots than ``max_demands`` each robot's slots hold its nearest demands
+    (`supply_env.envs.layouts.build_observations_batch`).
     """
 
     source: ScenarioSource
@@ -139,6 +146,9 @@ class EnvSettings:
     delivery: Delivery | None
     max_robots: int
     max_demands: int
+    comm_radius: float | None
+    demand_slots: int
+    hidden_capacity: bool
     observation_layout: ObservationLayout
     state_layout: StateLayout
 
@@ -157,6 +167,9 @@ class EnvSettings:
         max_robots: int | None = None,
         max_demands: int | None = None,
         delivery: Delivery | Mapping | bool | None = None,
+        comm_radius: float | None = None,
+        demand_slots: int | None = None,
+        hidden_capacity: bool = False,
     ) -> EnvSettings:
         """Check every argument (a one-line error naming it) and derive the layouts."""
         source = resolve_source(scenario)
@@ -175,6 +188,9 @@ class EnvSettings:
         if demands < source.max_demands:
             raise ValueError(f"max_demands must be >= {source.max_demands} (the scenario's largest M), got {demands}")
         assert num_neighbours is not None  # (not allow_none)
+        comm_radius = optional_positive_number("comm_radius", comm_radius)
+        slots = positive_int("demand_slots", demand_slots, allow_none=True) or demands
+        hidden = boolean("hidden_capacity", hidden_capacity)
         return cls(
             source=source,
             max_cycles=max_cycles,
@@ -188,7 +204,10 @@ class EnvSettings:
             delivery=parsed_delivery,
             max_robots=robots,
             max_demands=demands,
-            observation_layout=ObservationLayout(source.num_resources, demands, num_neighbours, presence=True),
+            comm_radius=comm_radius,
+            demand_slots=slots,
+            hidden_capacity=hidden,
+            observation_layout=ObservationLayout(source.num_resources, slots, num_neighbours, presence=True),
             state_layout=StateLayout(source.num_resources, robots, demands),
         )
 
@@ -199,9 +218,9 @@ class EnvSettings:
             raise ValueError(
                 f"scenario has {scenario.num_robots} robots but the env is padded for {self.max_robots}; pass max_robots"
             )
-        if scenario.num_demands > lay.num_demand_slots:
+        if scenario.num_demands > self.max_demands:
             raise ValueError(
-                f"scenario has {scenario.num_demands} demands but the env is padded for {lay.num_demand_slots}; pass max_demands"
+                f"scenario has {scenario.num_demands} demands but the env is padded for {self.max_demands}; pass max_demands"
             )
         if scenario.num_resources != lay.num_resources:
             raise ValueError(

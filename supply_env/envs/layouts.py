@@ -365,14 +365,22 @@ def build_observations_batch(
     positions: np.ndarray,
     velocities: np.ndarray,
     coverage: BatchCoverage,
+    *,
+    comm_radius: float | None = None,
 ) -> np.ndarray:
     """Observations of every robot of E copies at once, float32 ``(E, N, layout.size)``.
 
     ``positions``, ``velocities`` (E, N, 2); ``coverage`` of those positions, whose ``member``,
     ``mass``, ``cost`` (E, M, N), ``centroid`` (E, M, N, 2), ``neighbours`` (E, M, N, N) and
-    ``log_mass``, ``log_cost`` are read (non-members' centroid at the robot), with M <=
-    ``layout.num_demand_slots``. The log10 entries come from the log fields where ``mass`` /
-    ``cost`` is inf or below 2.2e-308 (`LOG10_RANGE`). Rows of absent robots are zeros.
+    ``log_mass``, ``log_cost`` are read (non-members' centroid at the robot). The log10 entries
+    come from the log fields where ``mass`` / ``cost`` is inf or below 2.2e-308
+    (`LOG10_RANGE`). Rows of absent robots are zeros.
+
+    Demand slots: with M <= ``layout.num_demand_slots`` slot j holds demand j and the rest are
+    padding; with more demands than slots each robot's slots hold the ``num_demand_slots``
+    demands nearest to it, nearest first (ties by index), so that one layout serves any M.
+    Neighbour slots hold the nearest other robots, nearest first; with ``comm_radius``
+    (metres) only those within that distance, the other slots padding.
     Elementwise numpy over the batch: each copy's rows are the float32 numbers of that copy alone.
     """
     lay, ep = layout, episode
@@ -388,18 +396,25 @@ def build_observations_batch(
     obs[..., OBS_VELOCITY] = np.clip(velocities / ep.v_max[:, None, None], -1.0, 1.0)  # projection adds ~1e-6
     obs[..., lay.supplies] = ep.supplies
 
-    dem = np.zeros((e_count, n, lay.num_demand_slots, lay.demand_slot_size))
-    dem[:, :, :m, DEMAND_PRESENT] = demand_present[:, None, :]
-    dem[:, :, :m, DEMAND_MEMBER] = member.transpose(0, 2, 1)
+    tokens = np.zeros((e_count, n, m, lay.demand_slot_size))
+    tokens[..., DEMAND_PRESENT] = demand_present[:, None, :]
+    tokens[..., DEMAND_MEMBER] = member.transpose(0, 2, 1)
     locations = (ep.demand_locations[:, :m] - ep.centre[:, None, :]) / scale
     relative = locations[:, None, :, :] - p[:, :, None, :]
-    dem[:, :, :m, DEMAND_RELATIVE_LOCATION] = np.where(demand_present[:, None, :, None], relative, 0.0)
+    tokens[..., DEMAND_RELATIVE_LOCATION] = np.where(demand_present[:, None, :, None], relative, 0.0)
     # Non-members have centroid = own position, so their relative centroid is 0.
-    dem[:, :, :m, DEMAND_RELATIVE_CENTROID] = (centroid - positions[:, None]).transpose(0, 2, 1, 3) / scale[..., None]
-    dem[:, :, :m, DEMAND_LOG_MASS] = _log10(coverage.mass, member, coverage.log_mass).transpose(0, 2, 1)
-    dem[:, :, :m, DEMAND_LOG_COST] = _log10(coverage.cost, member, coverage.log_cost).transpose(0, 2, 1)
-    dem[:, :, :m, DEMAND_NEIGHBOUR_COUNT] = neighbours.sum(axis=3).transpose(0, 2, 1)
-    dem[:, :, :m, DEMAND_QUANTITIES_START:] = ep.demands[:, None, :m]
+    tokens[..., DEMAND_RELATIVE_CENTROID] = (centroid - positions[:, None]).transpose(0, 2, 1, 3) / scale[..., None]
+    tokens[..., DEMAND_LOG_MASS] = _log10(coverage.mass, member, coverage.log_mass).transpose(0, 2, 1)
+    tokens[..., DEMAND_LOG_COST] = _log10(coverage.cost, member, coverage.log_cost).transpose(0, 2, 1)
+    tokens[..., DEMAND_NEIGHBOUR_COUNT] = neighbours.sum(axis=3).transpose(0, 2, 1)
+    tokens[..., DEMAND_QUANTITIES_START:] = ep.demands[:, None, :m]
+    dem = np.zeros((e_count, n, lay.num_demand_slots, lay.demand_slot_size))
+    if m <= lay.num_demand_slots:
+        dem[:, :, :m] = tokens
+    else:
+        far = np.where(demand_present[:, None, :], np.hypot(relative[..., 0], relative[..., 1]), np.inf)
+        nearest = np.argsort(far, axis=2, kind="stable")[..., : lay.num_demand_slots]
+        dem[:] = np.take_along_axis(tokens, nearest[..., None], axis=2)
     obs[..., lay.demands_start : lay.neighbours_start] = dem.reshape(e_count, n, -1)
 
     slots = min(lay.num_neighbours, n - 1)
@@ -411,14 +426,14 @@ def build_observations_batch(
         nearest = np.argsort(dist, axis=2, kind="stable")[..., :slots]
         filled = np.arange(slots)[None, :] < np.minimum(lay.num_neighbours, ep.num_robots - 1)[:, None]  # (E, L)
         copy, row = np.arange(e_count)[:, None, None], np.arange(n)[None, :, None]
+        filled = np.broadcast_to(filled[:, None, :], (e_count, n, slots))
+        if comm_radius is not None:  # in metres: the distance of the unnormalised positions
+            offset = positions[copy, nearest] - positions[:, :, None, :]
+            filled = filled & (np.hypot(offset[..., 0], offset[..., 1]) <= comm_radius)
         nb = np.zeros((e_count, n, lay.num_neighbours, lay.neighbour_slot_size))
-        nb[:, :, :slots, NEIGHBOUR_PRESENT] = filled[:, None, :]
-        nb[:, :, :slots, NEIGHBOUR_RELATIVE_POSITION] = np.where(
-            filled[:, None, :, None], diff[copy, row, nearest], 0.0
-        )
-        nb[:, :, :slots, NEIGHBOUR_SUPPLIES_START:] = np.where(
-            filled[:, None, :, None], ep.supplies[copy, nearest], 0.0
-        )
+        nb[:, :, :slots, NEIGHBOUR_PRESENT] = filled
+        nb[:, :, :slots, NEIGHBOUR_RELATIVE_POSITION] = np.where(filled[..., None], diff[copy, row, nearest], 0.0)
+        nb[:, :, :slots, NEIGHBOUR_SUPPLIES_START:] = np.where(filled[..., None], ep.supplies[copy, nearest], 0.0)
         obs[..., lay.neighbours_start : lay.features_size] = nb.reshape(e_count, n, -1)
     out = np.zeros((e_count, n, lay.size), dtype=np.float32)
     out[..., : lay.features_size] = obs  # float64 -> float32 once, as the observation space is

@@ -191,6 +191,16 @@ class SupplyCoverageParallelEnv(ParallelEnv):
       derivatives).
     - ``terminate_below_cost``: optional team-cost threshold for termination.
     - ``max_robots``, ``max_demands``: padding sizes (default: the family's largest).
+    - ``comm_radius``: None (default) or a distance in metres: the neighbour slots hold only
+      the robots within it (nearest first, up to ``num_neighbours``), the rest padding.
+    - ``demand_slots``: demand slots of the observation (default ``max_demands``). With fewer
+      slots than demands, each robot's slots hold its nearest demands, nearest first; with
+      ``demand_slots`` and ``num_neighbours`` fixed, one observation size serves any N and M
+      of the same K (positions are normalised by the region alone).
+    - ``hidden_capacity``: False (default) or True, the paper's Hidden Capacity information
+      model for the observations: supplies and demands are seen as ``1[s > 0]``,
+      ``1[d > 0]`` and the cells (centroid, mass, cost) are computed from those
+      (`Scenario.hidden`); rewards, ``info`` and ``state()`` keep the true capacities.
     - ``roster``: ``"fixed"`` (default) or ``"variable"`` (see Starting State).
     - ``delivery``: None (default, the paper's fixed quantities) or a
       `supply_env.control.delivery.Delivery` (True: its defaults; a dict: its fields). Robots near a
@@ -260,7 +270,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             settings.observation_layout
             if fixed
             else ObservationLayout(
-                settings.source.num_resources, settings.max_demands, self.num_neighbours, presence=False
+                settings.source.num_resources, settings.demand_slots, self.num_neighbours, presence=False
             )
         )
         self.state_layout = settings.state_layout

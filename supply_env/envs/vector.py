@@ -147,9 +147,16 @@ class SupplyCoverageVectorEnv:
 
         self.np_randoms: list[np.random.Generator | None] = [None] * e
         self._batch: ScenarioBatch | None = None
-        self._episode = EpisodeArrays.empty(
-            e, n, self.observation_layout.num_demand_slots, self.observation_layout.num_resources
+        self._episode = EpisodeArrays.empty(e, n, settings.max_demands, self.observation_layout.num_resources)
+        # hidden_capacity: what the observations see, `Scenario.hidden` of each copy (eq. 5's
+        # partitions unchanged, cells weighted by 1[s > 0], 1[d > 0]); else the true arrays.
+        self._seen_episode = (
+            EpisodeArrays.empty(e, n, settings.max_demands, self.observation_layout.num_resources)
+            if settings.hidden_capacity
+            else self._episode
         )
+        self._seen_batch: ScenarioBatch | None = None
+        self._seen_coverage: BatchCoverage | None = None
         self._positions = np.zeros((e, n, 2))
         self._velocities = np.zeros((e, n, 2))
         self._dt = np.ones(e)
@@ -209,7 +216,9 @@ class SupplyCoverageVectorEnv:
         self._velocities = (self._positions - previous) / self._dt[:, None, None]
         met = self._deliver()
         self._steps += 1
-        cov = self._coverage = self._evaluate(self._batch, self._positions)
+        self._evaluate_all()
+        cov = self._coverage
+        assert cov is not None  # set by _evaluate_all
         team = cov.total_cost
         assert cov.log_cost is not None  # every BatchCoverage from evaluate_batch has it
         # (E, N): -(w J_i + (1 - w) J), or log1p of it (`supply_env.envs.rewards`)
@@ -325,17 +334,21 @@ class SupplyCoverageVectorEnv:
             self.settings.check_fits(scenario)
         scenarios = [self._draw(e) if scenario is None else scenario for e in copies]
         if self._batch is None:  # the first reset: every copy (reset_at refuses otherwise)
-            self._batch = ScenarioBatch(
-                scenarios, max_robots=self.num_agents, max_demands=self.observation_layout.num_demand_slots
-            )
+            self._batch = self._pack(scenarios, None)
+            if self.settings.hidden_capacity:
+                self._seen_batch = self._pack([sc.hidden() for sc in scenarios], None)
         for e, sc in zip(copies, scenarios):
             self._start_episode(e, sc)
         if len(copies) == self.num_envs:
-            self._coverage = self._evaluate(self._batch, self._positions)
+            self._evaluate_all()
         else:
             assert self._coverage is not None  # reset_at needs a first reset when E > 1
             fresh = self._evaluate(self._batch.take(copies), self._positions[copies])
             self._coverage = _scatter(self._coverage, fresh, copies)
+            if self._seen_batch is not None:
+                assert self._seen_coverage is not None
+                fresh = self._evaluate(self._seen_batch.take(copies), self._positions[copies])
+                self._seen_coverage = _scatter(self._seen_coverage, fresh, copies)
 
     def _draw(self, e: int) -> Scenario:
         rng = self.np_randoms[e]
@@ -365,15 +378,31 @@ class SupplyCoverageVectorEnv:
         if len(scenario.region) > self._batch.max_vertices:
             held = list(self._batch.scenarios)
             held[e] = scenario
-            self._batch = ScenarioBatch(
-                held,
-                max_robots=self.num_agents,
-                max_demands=self.observation_layout.num_demand_slots,
-                max_vertices=len(scenario.region),
-            )
+            self._batch = self._pack(held, len(scenario.region))
         else:
             self._batch.set(e, scenario)
         self._episode.set(e, scenario)
+        if self._seen_batch is not None:
+            hidden = scenario.hidden()
+            if self._seen_batch.max_vertices != self._batch.max_vertices:
+                held = list(self._seen_batch.scenarios)
+                held[e] = hidden
+                self._seen_batch = self._pack(held, self._batch.max_vertices)
+            else:
+                self._seen_batch.set(e, hidden)
+            self._seen_episode.set(e, hidden)
+
+    def _pack(self, scenarios: list[Scenario], max_vertices: int | None) -> ScenarioBatch:
+        return ScenarioBatch(
+            scenarios, max_robots=self.num_agents, max_demands=self.settings.max_demands, max_vertices=max_vertices
+        )
+
+    def _evaluate_all(self) -> None:
+        """Every copy's coverage (and, with ``hidden_capacity``, that of the hidden copies)."""
+        assert self._batch is not None  # built by reset
+        self._coverage = self._evaluate(self._batch, self._positions)
+        if self._seen_batch is not None:
+            self._seen_coverage = self._evaluate(self._seen_batch, self._positions)
 
     def _deliver(self) -> np.ndarray:
         """With ``delivery``: every copy hands over supply at its new positions and keeps what
@@ -420,9 +449,15 @@ class SupplyCoverageVectorEnv:
         return out
 
     def _observations(self) -> np.ndarray:
-        assert self._coverage is not None
+        seen = self._seen_coverage if self.settings.hidden_capacity else self._coverage
+        assert seen is not None
         return build_observations_batch(
-            self.observation_layout, self._episode, self._positions, self._velocities, self._coverage
+            self.observation_layout,
+            self._seen_episode,
+            self._positions,
+            self._velocities,
+            seen,
+            comm_radius=self.settings.comm_radius,
         )
 
     def _info(self) -> dict[str, Any]:
