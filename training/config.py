@@ -62,6 +62,10 @@ TRAINING_BACKENDS = ("sb3", "rllib")
 ACTIVATIONS = ("tanh", "relu", "elu")
 """Names of the hidden-layer activations (mapped to ``torch.nn`` classes in ``train.py``)."""
 
+POLICY_ARCHS = ("mlp", "set")
+"""Values of TrainConfig.policy_arch: SB3's MLP over the flat observation, or the
+permutation-invariant set extractor of training/set_policy.py."""
+
 
 @dataclass
 class TrainConfig:
@@ -178,6 +182,8 @@ class TrainConfig:
     """Hidden layer widths, shared shape for the separate policy and value networks."""
     activation: str = "tanh"
     """Hidden activation: tanh, relu or elu."""
+    policy_arch: str = "mlp"
+    """Network: "mlp" (an MLP over the flat observation) or "set" (training/set_policy.py: per-token encoders and masked attention over the demand and neighbour slots, invariant to their order and padding, so one model serves any team size and demand count of the layout; net_arch are then its heads; needs a supply_env scenario, obs_features "none" and normalize_obs false, docs/training.md)."""
     log_std_init: float = 0.0
     """Initial log standard deviation of the Gaussian policy (actions are in [-1, 1])."""
     normalize_obs: Flag = True
@@ -333,6 +339,7 @@ _CHOICES = {
     "obs_features": OBS_FEATURES,
     "vec_env": VEC_ENVS,
     "activation": ACTIVATIONS,
+    "policy_arch": POLICY_ARCHS,
     "learning_rate_schedule": ("constant", "linear"),
     "backend": TRAINING_BACKENDS,
     "bc_teacher": (None, "lloyd", "qp"),
@@ -385,6 +392,18 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         len(cfg.net_arch) > 0 and all(isinstance(w, int) and w > 0 for w in cfg.net_arch),
         "net_arch",
         "must be a non-empty list of positive integers",
+    )
+    set_policy = cfg.policy_arch == "set"
+    check(
+        not set_policy or is_supply_scenario(cfg.scenario),
+        "scenario",
+        "must be a supply_env scenario with policy_arch 'set'",
+    )
+    check(not set_policy or cfg.obs_features == "none", "obs_features", "must be 'none' with policy_arch 'set'")
+    check(
+        not set_policy or not cfg.normalize_obs,
+        "normalize_obs",
+        "must be false with policy_arch 'set' (per-entry statistics differ from slot to slot; the set policy scales its inputs itself)",
     )
     resume = cfg.resume
     check(

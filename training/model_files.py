@@ -90,7 +90,8 @@ def policy_spec(model: Any) -> dict[str, Any]:
     if low.size != 1 or high.size != 1:
         raise ValueError("policy_spec supports action boxes with one bound for every entry")
     net_arch = policy.net_arch
-    return {
+    extractor = _extractor_spec(policy)
+    return extractor | {
         "class": type(policy).__name__,
         "net_arch": {"pi": list(net_arch["pi"]), "vf": list(net_arch["vf"])}
         if isinstance(net_arch, dict)
@@ -102,6 +103,45 @@ def policy_spec(model: Any) -> dict[str, Any]:
         "action_high": float(high[0]),
         "action_dtype": np.dtype(policy.action_space.dtype).name,
     }
+
+
+_EXTRACTOR_KEY = "features_extractor"
+
+
+def _extractor_spec(policy: Any) -> dict[str, Any]:
+    """``{"features_extractor": {"class", "kwargs"}}`` for a `training.set_policy.SetFeaturesExtractor`,
+    {} for SB3's default flattening (the specs of the MLP models stay as they were)."""
+    kwargs = policy.features_extractor_kwargs
+    name = policy.features_extractor_class.__name__
+    if name == "FlattenExtractor" and not kwargs:
+        return {}
+    if name != "SetFeaturesExtractor":
+        raise ValueError(f"policy_spec supports SB3's FlattenExtractor and SetFeaturesExtractor, got {name}")
+    return {_EXTRACTOR_KEY: {"class": name, "kwargs": dict(kwargs)}}
+
+
+def _extractor_arguments(spec: dict[str, Any], where: str) -> dict[str, Any]:
+    """The ``features_extractor_class`` / ``_kwargs`` of ``spec``'s `_EXTRACTOR_KEY` entry (none: {})."""
+    entry = spec.get(_EXTRACTOR_KEY)
+    if entry is None:
+        return {}
+    from .set_policy import ACTIVATIONS, SetFeaturesExtractor
+
+    where = f"{where}.{_EXTRACTOR_KEY}"
+    if not isinstance(entry, dict) or entry.get("class") != "SetFeaturesExtractor":
+        raise ModelFileError(f"{where}.class must be 'SetFeaturesExtractor', got {entry!r}")
+    kwargs = entry.get("kwargs")
+    counts = ("num_resources", "num_demand_slots", "num_neighbours", "embed_dim")
+    ok = (
+        isinstance(kwargs, dict)
+        and set(kwargs) == {*counts, "presence", "activation"}
+        and all(type(kwargs[name]) is int and kwargs[name] >= 0 for name in counts)
+        and type(kwargs["presence"]) is bool
+        and kwargs["activation"] in ACTIVATIONS
+    )
+    if not ok or not isinstance(kwargs, dict):
+        raise ModelFileError(f"{where}.kwargs is incomplete or malformed, got {kwargs!r}")
+    return {"features_extractor_class": SetFeaturesExtractor, "features_extractor_kwargs": dict(kwargs)}
 
 
 def array_form(model: Any) -> tuple[dict[str, Any] | None, bytes | None]:
@@ -219,6 +259,7 @@ def load_policy_weights(path: Path, spec: dict[str, Any]) -> Any:
         net_arch = spec["net_arch"]
     except (KeyError, TypeError, ValueError) as error:
         raise ModelFileError(f"{where} is incomplete or malformed ({_first_line(error)})") from None
+    extractor = _extractor_arguments(spec, where)
     try:
         with zipfile.ZipFile(path) as archive:
             raw = archive.read(WEIGHTS_MEMBER)
@@ -227,14 +268,18 @@ def load_policy_weights(path: Path, spec: dict[str, Any]) -> Any:
         raise ModelFileError(
             f"model file {str(path)!r}: cannot read its {WEIGHTS_MEMBER} ({_first_line(error)})"
         ) from None
-    policy = ActorCriticPolicy(
-        observation_space,
-        action_space,
-        lambda _: 0.0,  # the learning-rate schedule: no optimiser step is taken
-        net_arch=net_arch,
-        activation_fn=getattr(torch.nn, spec["activation"]),
-        optimizer_class=_no_optimiser,  # pyright: ignore[reportArgumentType]
-    )
+    try:
+        policy = ActorCriticPolicy(
+            observation_space,
+            action_space,
+            lambda _: 0.0,  # the learning-rate schedule: no optimiser step is taken
+            net_arch=net_arch,
+            activation_fn=getattr(torch.nn, spec["activation"]),
+            optimizer_class=_no_optimiser,  # pyright: ignore[reportArgumentType]
+            **extractor,
+        )
+    except ValueError as error:  # the extractor's layout does not fit observation_dim
+        raise ModelFileError(f"{where} is inconsistent ({_first_line(error)})") from None
     try:
         policy.load_state_dict(state, strict=True)
     except (RuntimeError, TypeError) as error:

@@ -117,6 +117,7 @@ UNSUPPORTED = {
     "init_from": (None, "starting from an SB3 model is the sb3 backend's"),
     "vec_env": ("auto", "it picks SB3's adapter; RLlib's env runners step their own copies"),
     "device": ("cpu", "the learner runs on the CPU of the driver"),
+    "policy_arch": ("mlp", "the set policy is an SB3 features extractor (training/set_policy.py)"),
 }
 """Fields without an RLlib counterpart: (the only value accepted, why). RLlib's semantics are
 that value's (no observation or reward normalisation, no early stop, no warm start); the

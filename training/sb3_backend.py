@@ -58,7 +58,7 @@ HONOURED = frozenset(
         *("init_from", "init_log_std"),
         *("learning_rate", "learning_rate_schedule", "n_steps", "batch_size", "n_epochs", "gamma"),
         *("gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm", "target_kl", "net_arch"),
-        *("activation", "log_std_init", "normalize_obs", "normalize_reward", "device"),
+        *("activation", "log_std_init", "normalize_obs", "normalize_reward", "device", "policy_arch"),
     }
 )
 """TrainConfig fields this backend acts on; every other one is in `UNSUPPORTED`."""
@@ -551,6 +551,13 @@ def build_model(cfg: TrainConfig, venv: Any, resume: Path | None, state: dict[st
     learning_rate: Any = cfg.learning_rate
     if cfg.learning_rate_schedule == "linear":
         learning_rate = LinearSchedule(cfg.learning_rate, 0.0, 1.0)
+    policy_kwargs: dict[str, Any] = {
+        "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
+        "activation_fn": activation,
+        "log_std_init": cfg.log_std_init,
+    }
+    if cfg.policy_arch == "set":
+        policy_kwargs |= set_policy_kwargs(cfg, venv)
     with no_mini_batch_warning():
         model = PPO(
             "MlpPolicy",
@@ -567,17 +574,33 @@ def build_model(cfg: TrainConfig, venv: Any, resume: Path | None, state: dict[st
             max_grad_norm=cfg.max_grad_norm,
             target_kl=cfg.target_kl,
             rollout_buffer_class=MaskedRolloutBuffer,
-            policy_kwargs={
-                "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
-                "activation_fn": activation,
-                "log_std_init": cfg.log_std_init,
-            },
+            policy_kwargs=policy_kwargs,
             seed=cfg.seed,
             device=cfg.device,
             verbose=cfg.verbose,
         )
     attach_active_mask(model)
     return model
+
+
+def set_policy_kwargs(cfg: TrainConfig, venv: Any) -> dict[str, Any]:
+    """The ``policy_kwargs`` entries of ``policy_arch="set"``: `training.set_policy.SetFeaturesExtractor`
+    on the observation layout of ``venv`` (a `training.vec_env.SupplyVecEnv`, maybe wrapped)."""
+    import dataclasses
+
+    from .set_policy import SetFeaturesExtractor, set_extractor_kwargs
+    from .vec_env import SupplyVecEnv
+
+    inner = venv.unwrapped if hasattr(venv, "unwrapped") else venv
+    if not isinstance(inner, SupplyVecEnv) or inner.shaping is not None and inner.shaping.centroid:
+        raise ConfigError(
+            f"TrainConfig.policy_arch='set' needs a supply_env scenario without obs_features, got {cfg.scenario!r}"
+        )
+    layout = dataclasses.replace(inner.venv.observation_layout, presence=inner.roster == "fixed")
+    return {
+        "features_extractor_class": SetFeaturesExtractor,
+        "features_extractor_kwargs": set_extractor_kwargs(layout, cfg.activation),
+    }
 
 
 def warm_start(cfg: TrainConfig, model: Any, venv: Any, run_dir: Path) -> None:
