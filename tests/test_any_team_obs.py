@@ -30,6 +30,12 @@ def team(n: int, m: int, seed: int, k: int = 2) -> Scenario:
     )
 
 
+def half_side(scenario: Scenario) -> float:
+    """The observations' position scale: half the longer side of the region's bounding box."""
+    xmin, ymin, xmax, ymax = scenario.bounds
+    return max(xmax - xmin, ymax - ymin) / 2.0
+
+
 def rollout(venv, steps: int, seed: int = 0) -> Iterator[np.ndarray]:
     """Observations of a seeded random rollout (the actions are the same for every env), each
     yielded while ``venv`` is in the state it was built from."""
@@ -62,7 +68,7 @@ def test_comm_radius_keeps_the_nearest_robots_within_reach(radius):
         positions, present = venv.positions, venv.present
         for e in range(venv.num_envs):
             n = int(present[e].sum())
-            scale = venv._episode.scale[e]
+            scale = half_side(venv.scenarios[e])
             for i in range(n):
                 others = [l for l in range(n) if l != i]
                 dist = np.array([np.hypot(*(positions[e, l] - positions[e, i])) for l in others])
@@ -100,7 +106,7 @@ def test_fewer_demand_slots_hold_each_robot_s_nearest_demands():
             for i in range(scenario.num_robots):
                 offsets = scenario.demand_locations - venv.positions[e, i]
                 order = np.argsort(np.hypot(*offsets.T), kind="stable")[:2]
-                scale = venv._episode.scale[e]
+                scale = half_side(scenario)
                 # float32 entries of |x| <= 2: within 2.4e-7 each, times the scale (1 m)
                 np.testing.assert_allclose(fields["demand_relative_location"][e, i] * scale, offsets[order], atol=1e-6)
                 np.testing.assert_allclose(
@@ -138,6 +144,22 @@ def test_hidden_capacity_observes_the_hidden_scenario_and_rewards_the_true_one()
         assert not np.array_equal(oh, ot)
     supplies = hidden.observation_layout.unpack(oh)["neighbour_supplies"]
     assert set(np.unique(supplies)) <= {0.0, 1.0}
+
+
+def test_hidden_capacity_follows_the_remaining_quantities_under_delivery():
+    venv = supply_env.vector_env("paper1", num_envs=2, hidden_capacity=True, delivery=True, max_cycles=100)
+    lay = venv.observation_layout
+    initial = None
+    for obs in rollout(venv, 60):
+        initial = [sc.supplies.sum() for sc in venv.scenarios] if initial is None else initial
+        fields = lay.unpack(obs)
+        for e, scenario in enumerate(venv.scenarios):
+            n, m = scenario.num_robots, scenario.num_demands
+            np.testing.assert_array_equal(fields["supplies"][e, :n], (scenario.supplies > 0).astype(np.float32))
+            np.testing.assert_array_equal(
+                fields["demand_quantities"][e, 0, :m], (scenario.demands > 0).astype(np.float32)
+            )
+    assert any(sc.supplies.sum() < before for sc, before in zip(venv.scenarios, initial))  # supply was handed over
 
 
 def test_parallel_env_variable_roster_takes_the_options():

@@ -209,6 +209,7 @@ def test_a_malformed_extractor_entry_is_refused_in_one_line(model, tmp_path):
         ({"obs_features": "centroid"}, "obs_features"),
         ({"scenario": "mpe2_simple_spread"}, "scenario"),
         ({"policy_arch": "graph"}, "policy_arch"),
+        ({"policy_arch": "mlp", "obs_features": "centroid", "env_kwargs": {"hidden_capacity": True}}, "obs_features"),
     ],
 )
 def test_config_refuses_what_the_set_policy_cannot_do(changes, field):
@@ -219,3 +220,28 @@ def test_config_refuses_what_the_set_policy_cannot_do(changes, field):
 
 def test_the_default_architecture_is_unchanged():
     assert TrainConfig().policy_arch == "mlp"
+
+
+def test_supply_env_train_and_evaluate_with_the_set_policy(tmp_path):
+    """`supply-env train` with ppo_set.yml (a tiny run) writes a model that `supply-env evaluate`
+    loads and runs on paper2, where it trained, and on paper1 (same K, same layout)."""
+    from pathlib import Path
+
+    from supply_env.training import evaluate, train
+
+    recipe = Path(__file__).parents[1] / "training" / "hyperparams" / "ppo_set.yml"
+    args = ["--hyperparams", str(recipe), "--scenario", "paper2", "--total-timesteps", "640", "--n-envs", "2"]
+    args += ["--n-steps", "16", "--batch-size", "160", "--n-epochs", "2", "--eval-freq", "0"]
+    args += ["--checkpoint-freq", "0", "--progress-bar", "false", "--tensorboard", "false"]
+    assert train.main([*args, "--out-dir", str(tmp_path), "--run-name", "set"]) == 0
+    model = tmp_path / "set" / "model.zip"
+    meta = json.loads(model.with_suffix(".json").read_text())
+    assert (
+        meta["config"]["policy_arch"] == "set"
+        and meta["policy"]["features_extractor"]["kwargs"]["num_demand_slots"] == 4
+    )
+    for scenario in ("paper2", "paper1"):
+        out = tmp_path / f"eval_{scenario}"
+        common = ["--policies", str(model), "--scenario", scenario, "--episodes", "2", "--max-cycles", "5"]
+        assert evaluate.main([*common, "--progress-bar", "false", "--out-dir", str(out)]) == 0
+        assert "ppo:model" in (out / "results.md").read_text()

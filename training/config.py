@@ -393,6 +393,11 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         "net_arch",
         "must be a non-empty list of positive integers",
     )
+    check(
+        cfg.obs_features == "none" or not cfg.env_kwargs.get("hidden_capacity"),
+        "obs_features",
+        "must be 'none' with env_kwargs hidden_capacity (the centroid feature reads the true-capacity cells)",
+    )
     set_policy = cfg.policy_arch == "set"
     check(
         not set_policy or is_supply_scenario(cfg.scenario),
