@@ -96,8 +96,8 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     ## Observation Space
 
     ``Box(float32)`` of ``4 + K + M (9 + K) + L (3 + K) + P`` entries, identical for every
-    robot, with K resource types, M = the family's largest number of demands, L =
-    ``num_neighbours`` and P = 1 with the fixed roster (the presence flag), 0 with the variable
+    robot, with K resource types, M = ``demand_slots`` (default: the family's largest number of
+    demands), L = ``num_neighbours`` and P = 1 with the fixed roster (the presence flag), 0 with the variable
     one (paper scenario 1: K = 2, M = 2, L = 6 gives 59, or 58). Positions are
     normalised to the region: ``(p - centre) / h`` with the centre of the region's bounding
     box and ``h`` half its longer side, so positions lie in [-1, 1] and differences of two
@@ -123,7 +123,9 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     | last (fixed roster) | 1: robot takes part in this episode, 0: absent      | 0   | 1   |
 
     with ``b_j = 4 + K + j (9 + K)`` for demand slots j = 0 .. M-1, ``n_l = 4 + K + M (9 + K)
-    + l (3 + K)`` for neighbour slots l = 0 .. L-1 (nearest first, ties by index), and
+    + l (3 + K)`` for neighbour slots l = 0 .. L-1 (nearest first, ties by index; with
+    ``comm_radius`` only those within it), demand slot j holding demand j (with more demands
+    than slots: the robot's j-th nearest), and
     ``R = LOG10_RANGE`` (a member's zero mass reads about -323). "inf" is float32's largest
     value. Every entry is something robot i can know from its own cells and its neighbours
     (cells of one partition are computed from the positions of the partition's robots). An
