@@ -83,8 +83,8 @@ class SupplyCoverageEnv(gymnasium.Env):
     ## Arguments
 
     ``scenario``, ``reward_transform``, ``num_neighbours``, ``tau``, ``time_mode``,
-    ``terminate_below_cost``, ``max_robots``, ``max_demands``, ``roster``, ``delivery`` and
-    ``render_mode`` as for `SupplyCoverageParallelEnv` (with ``delivery``, ``info`` also has
+    ``terminate_below_cost``, ``max_robots``, ``max_demands``, ``roster``, ``delivery``,
+    ``comm_radius``, ``demand_slots``, ``hidden_capacity`` and ``render_mode`` as for `SupplyCoverageParallelEnv` (with ``delivery``, ``info`` also has
     ``team_delivered`` and ``demand_remaining``, and the episode terminates once every demand
     is met); ``max_cycles`` (default None) and ``observation`` (``"joint"`` or ``"state"``).
     Unknown arguments raise ``TypeError`` listing the accepted ones (through `gym_env`, the
