@@ -96,8 +96,8 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     ## Observation Space
 
     ``Box(float32)`` of ``4 + K + M (9 + K) + L (3 + K) + P`` entries, identical for every
-    robot, with K resource types, M = the family's largest number of demands, L =
-    ``num_neighbours`` and P = 1 with the fixed roster (the presence flag), 0 with the variable
+    robot, with K resource types, M = ``demand_slots`` (default: the family's largest number of
+    demands), L = ``num_neighbours`` and P = 1 with the fixed roster (the presence flag), 0 with the variable
     one (paper scenario 1: K = 2, M = 2, L = 6 gives 59, or 58). Positions are
     normalised to the region: ``(p - centre) / h`` with the centre of the region's bounding
     box and ``h`` half its longer side, so positions lie in [-1, 1] and differences of two
@@ -123,7 +123,9 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     | last (fixed roster) | 1: robot takes part in this episode, 0: absent      | 0   | 1   |
 
     with ``b_j = 4 + K + j (9 + K)`` for demand slots j = 0 .. M-1, ``n_l = 4 + K + M (9 + K)
-    + l (3 + K)`` for neighbour slots l = 0 .. L-1 (nearest first, ties by index), and
+    + l (3 + K)`` for neighbour slots l = 0 .. L-1 (nearest first, ties by index; with
+    ``comm_radius`` only those within it), demand slot j holding demand j (with more demands
+    than slots: the robot's j-th nearest), and
     ``R = LOG10_RANGE`` (a member's zero mass reads about -323). "inf" is float32's largest
     value. Every entry is something robot i can know from its own cells and its neighbours
     (cells of one partition are computed from the positions of the partition's robots). An
@@ -191,6 +193,16 @@ class SupplyCoverageParallelEnv(ParallelEnv):
       derivatives).
     - ``terminate_below_cost``: optional team-cost threshold for termination.
     - ``max_robots``, ``max_demands``: padding sizes (default: the family's largest).
+    - ``comm_radius``: None (default) or a distance in metres: the neighbour slots hold only
+      the robots within it (nearest first, up to ``num_neighbours``), the rest padding.
+    - ``demand_slots``: demand slots of the observation (default ``max_demands``). With fewer
+      slots than demands, each robot's slots hold its nearest demands, nearest first; with
+      ``demand_slots`` and ``num_neighbours`` fixed, one observation size serves any N and M
+      of the same K (positions are normalised by the region alone).
+    - ``hidden_capacity``: False (default) or True, the paper's Hidden Capacity information
+      model for the observations: supplies and demands are seen as ``1[s > 0]``,
+      ``1[d > 0]`` and the cells (centroid, mass, cost) are computed from those
+      (`Scenario.hidden`); rewards, ``info`` and ``state()`` keep the true capacities.
     - ``roster``: ``"fixed"`` (default) or ``"variable"`` (see Starting State).
     - ``delivery``: None (default, the paper's fixed quantities) or a
       `supply_env.control.delivery.Delivery` (True: its defaults; a dict: its fields). Robots near a
@@ -260,7 +272,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             settings.observation_layout
             if fixed
             else ObservationLayout(
-                settings.source.num_resources, settings.max_demands, self.num_neighbours, presence=False
+                settings.source.num_resources, settings.demand_slots, self.num_neighbours, presence=False
             )
         )
         self.state_layout = settings.state_layout
