@@ -52,7 +52,7 @@ SET_EMBED_DIM = 64
 
 LOG10_SCALE = 10.0
 """Divisor of the log10 cell mass and cost: on the paper's square they span about -26 ... +24
-(SPEC section 2), so this brings them to order one."""
+(docs/maths.md §3.1), so this brings them to order one."""
 
 _MEAN_VORONOI_NEIGHBOURS = 6.0  # the mean number of Voronoi neighbours of a planar point set
 
