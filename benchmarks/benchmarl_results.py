@@ -205,16 +205,17 @@ def report(args: argparse.Namespace) -> None:
             f"| {algorithm.upper()} | {len(mine)} | {mine[0]['frames']} | {statistics.fmean(medians):.4g} ± {sd:.2g} "
             f"| {per_seed} | {statistics.fmean(returns):.4g} ± {rsd:.2g} |"
         )
+    baselines: list[tuple[str, float]] = []
     if args.baselines:  # a `supply-env evaluate` of the same held-out episodes: its summary.csv
         with open(Path(args.baselines) / "summary.csv", newline="", encoding="utf-8") as handle:
             for row in csv.DictReader(handle):
-                median = float(row["final_J_median"])
-                lines.append(f"| {row['policy']} (supply-env evaluate) | | | {median:.4g} | | |")
+                baselines.append((row["policy"], float(row["final_J_median"])))
+                lines.append(f"| {row['policy']} (supply-env evaluate) | | | {baselines[-1][1]:.4g} | | |")
     table = "\n".join(lines) + "\n"
     (out / "table.md").write_text(table)
     print(table)
 
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, (ax, ax_j) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [3, 2]})
     colours = {"mappo": "tab:blue", "ippo": "tab:orange", "masac": "tab:green"}
     for (algorithm, seed), folder in sorted(runs.items()):
         frames, returns = curve(folder)
@@ -230,9 +231,24 @@ def report(args: argparse.Namespace) -> None:
     ax.set_xlabel("frames (env steps of one copy)")
     ax.set_ylabel("evaluation return (mean over robot slots)")
     seeds = len({seed for _, seed in runs})
-    ax.set_title(f"BenchMARL on supply_env paper1: evaluation return, {seeds} seeds per algorithm", fontsize=10)
-    ax.legend()
+    ax.set_title(f"BenchMARL's evaluation return, {seeds} seeds per algorithm", fontsize=10)
+    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.14), ncol=3, fontsize=8, frameon=False)
     ax.grid(alpha=0.3)
+    # right: the project's metric, one dot per run, beside the baselines' medians
+    names = [a for a in ALGORITHMS if any(r["algorithm"] == a for r in rows)]
+    for x, algorithm in enumerate(names):
+        medians = [r["J_final_median"] for r in rows if r["algorithm"] == algorithm]
+        ax_j.scatter([x] * len(medians), medians, color=colours[algorithm], zorder=3)
+    for k, (policy, median) in enumerate(baselines):
+        ax_j.axhline(median, color=f"C{k + 3}", lw=1, ls="--", label=policy)
+    ax_j.set_xticks(range(len(names)), [a.upper() for a in names])
+    ax_j.set_xlim(-0.5, len(names) - 0.5)
+    ax_j.set_yscale("log")
+    ax_j.set_ylabel("held-out median final J (lower is better)")
+    ax_j.set_title("final J, 50 held-out episodes: a dot per run", fontsize=10)
+    if baselines:
+        ax_j.legend(loc="upper left", bbox_to_anchor=(0.0, -0.08), ncol=3, fontsize=8, frameon=False)
+    ax_j.grid(alpha=0.3, which="both", axis="y")
     fig.tight_layout()
     Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.figure, dpi=120)
