@@ -245,26 +245,27 @@ def loads_yaml_bounded(text: str, source: str = "<string>", *, max_bytes: int = 
     if len(text) > max_bytes:
         raise InputLimitError(f"{source}: {len(text)} characters, more than the limit of {max_bytes}")
     yaml = yaml_module()
-    loader = None
+    loader_class = _bounded_loader()
     try:
-        # two passes: the events within the limits first, then the data
-        for last in (False, True):
-            if loader is not None:
-                loader.dispose()
-            loader = _bounded_loader()(text)  # (its reader already refuses control characters)
-            if not last:
-                _check_events(loader)
-        with _gc_paused():  # the collector would rescan the growing document ~70 times
-            return loader.get_single_data()
+        checker = loader_class(text)  # (its reader already refuses control characters)
+        try:
+            _check_events(checker)  # the limits first, on the events: no node exists yet
+        finally:
+            checker.dispose()
+        loader = loader_class(text)
+        try:
+            # without the pause, the collector's rescans of the growing document about
+            # double the time of a document at the value limit (docs/reliability.md)
+            with _gc_paused():
+                return loader.get_single_data()
+        finally:
+            loader.dispose()
     except InputLimitError as error:
         raise InputLimitError(f"{source}: {error}") from None
     except yaml.YAMLError as error:
         raise InputLimitError(f"{source}: not valid YAML: {' '.join(str(error).split())}") from None
     except RecursionError:  # pragma: no cover - the depth limit comes first
         raise InputLimitError(f"{source}: nested too deeply") from None
-    finally:
-        if loader is not None:
-            loader.dispose()
 
 
 def _json_depth_ok(text: str, max_depth: int) -> bool:
