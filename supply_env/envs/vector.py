@@ -373,24 +373,24 @@ class SupplyCoverageVectorEnv:
             self._regions[e] = region
 
     def _hold(self, e: int, scenario: Scenario) -> None:
-        """Copy ``e``'s arrays hold ``scenario`` (its region may need wider vertex padding)."""
+        """Copy ``e``'s arrays hold ``scenario`` (and, with ``hidden_capacity``, its hidden view)."""
         assert self._batch is not None  # built by the first reset
-        if len(scenario.region) > self._batch.max_vertices:
-            held = list(self._batch.scenarios)
-            held[e] = scenario
-            self._batch = self._pack(held, len(scenario.region))
-        else:
-            self._batch.set(e, scenario)
+        self._batch = self._placed(self._batch, e, scenario)
         self._episode.set(e, scenario)
         if self._seen_batch is not None:
             hidden = scenario.hidden()
-            if self._seen_batch.max_vertices != self._batch.max_vertices:
-                held = list(self._seen_batch.scenarios)
-                held[e] = hidden
-                self._seen_batch = self._pack(held, self._batch.max_vertices)
-            else:
-                self._seen_batch.set(e, hidden)
+            self._seen_batch = self._placed(self._seen_batch, e, hidden)
             self._seen_episode.set(e, hidden)
+
+    def _placed(self, batch: ScenarioBatch, e: int, scenario: Scenario) -> ScenarioBatch:
+        """``batch`` with copy ``e`` holding ``scenario``: set in place, or packed anew when its
+        region needs wider vertex padding."""
+        if len(scenario.region) <= batch.max_vertices:
+            batch.set(e, scenario)
+            return batch
+        held = list(batch.scenarios)
+        held[e] = scenario
+        return self._pack(held, len(scenario.region))
 
     def _pack(self, scenarios: list[Scenario], max_vertices: int | None) -> ScenarioBatch:
         return ScenarioBatch(
