@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import yaml
+from yaml.events import CollectionStartEvent, ScalarEvent
 
 from supply_env.problem.scenario import MAX_ROBOTS
 from supply_env.problem.scenario_files import load_scenario
@@ -33,7 +34,7 @@ HEADER = (
     "region: [[0, 0], [1, 0], [1, 1], [0, 1]]\ndemand_locations: [[0.5, 0.5]]\ndemands: [[1.0, 1.0]]\n"
     "positions: [[0.5, 0.5]]\n"
 )
-HEADER_NODES = 30  # the mapping, its 4 keys and the four arrays' lists and numbers
+HEADER_NODES = sum(isinstance(e, (ScalarEvent, CollectionStartEvent)) for e in yaml.parse(HEADER))
 
 
 def cases() -> dict[str, str]:
