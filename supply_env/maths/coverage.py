@@ -1,44 +1,13 @@
 """Cell masses, centroids, costs and their derivatives: the quantities of eqs. (3), (9), (10).
 
 One engine, `evaluate_batch`: given a `ScenarioBatch` of E scenarios ("copies", padded to
-common sizes) and robot positions (E, N, 2) it builds the Voronoi cells of every partition
-(`supply_env.maths.geometry`), integrates the log-space density (`supply_env.maths.density`) over them with
-adaptive quadrature (`supply_env.maths.quadrature`), and returns a `BatchCoverage` of arrays indexed
-``[e, j, i]`` (copy, partition, robot). `evaluate` is that engine run on a batch of one copy:
-it returns copy 0 as a `Coverage` of arrays indexed ``[j, i]``.
-
+common sizes) and robot positions (E, N, 2) it returns a `BatchCoverage` of arrays indexed
+``[e, j, i]`` (copy, partition, robot). `evaluate` is that engine run on a batch of one copy.
 The work items are the (copy, partition) pairs, each integrated by the same compiled code
-(`supply_env.maths._compiled.driver`): in parallel on numba's threads for `evaluate_batch`, one after
-the other for `evaluate`. An item's results depend only on its own copy, never on E or on the
-other copies. Padding: robots ``i >= num_robots[e]`` and partitions ``j >= num_demands[e]`` are
-non-members (zero mass and cost, centroid at the position given).
+(`supply_env.maths._compiled.driver`), so an item's results depend only on its own copy.
 
-Derivatives follow docs/maths.md §5 (the corrected appendix). For a cell V = V_i^j with mass m and
-centroid c, and e_il the edge shared with neighbour l at distance n_il = |p_l - p_i|::
-
-    dm/dp_l = int_V dphi/dp_l + [l in N_i] (1/n_il) int_{e_il} phi (p_l - q)^T ds        (l != i)
-    dm/dp_i = int_V dphi/dp_i + sum_{l in N_i} (1/n_il) int_{e_il} phi (q - p_i)^T ds
-    dc/dp_l = (1/m) [int_V (q - c) dphi/dp_l + [l in N_i] (1/n_il) int_{e_il} phi (q - c)(p_l - q)^T ds]
-    dc/dp_i = (1/m) [int_V (q - c) dphi/dp_i + sum_{l in N_i} (1/n_il) int_{e_il} phi (q - c)(q - p_i)^T ds]
-    dJ/dp_i = m (p_i - c)^T (I - dc/dp_i) + 1/2 |p_i - c|^2 dm/dp_i
-    dJ/dt   = 1/2 |p_i - c|^2 dm/dt - m (p_i - c)^T dc/dt
-
-with ``dphi/dp_l = -2 phi r_l (q - p_l)^T A``. All the area integrals reduce to the moments
-``int_V phi r_l [1, q, q q^T]`` and the edge integrals to ``int_e phi [1, q, q q^T] ds``.
-The time derivatives need only ``sum_l (d/dp_l) v_l``, so the velocities are folded into the
-integrand: with ``s(q) = sum_{l != i} r_l (q - p_l)^T 2A v_l``, the interior part of dm/dt is
-``-int_V phi s`` and of dc/dt ``-(1/m) int_V (q - c) phi s`` -- one pass, no (N, N) moments.
-The loops themselves are compiled (`supply_env.maths._compiled.loops`).
-
-Numerics (docs/maths.md §11): each cell's integrand is scaled by ``exp(-max log phi)`` over its
-quadrature points, so no intermediate overflows or underflows. The scale is returned as
-``log_mass``, with the mass derivatives relative to the mass (``dlog_mass_*``) and the cost
-derivatives per unit mass (``dcost_*_over_mass``): these are finite on any arena, where the
-plain-unit fields may not be (see `Coverage`). On large arenas an item's fan triangles are
-first split and pruned in numpy (`supply_env.maths.presplit`).
-
-Threads: `evaluate_batch` uses ``num_threads`` or numba's default (`supply_env.maths.threads`);
-`evaluate` never starts numba's threads.
+The derivative formulas are docs/maths.md §5 (the corrected appendix); the log-space
+numerics and the large-arena pre-split (`supply_env.maths.presplit`) are §11.
 """
 
 from __future__ import annotations
@@ -352,7 +321,7 @@ def evaluate(
         pairwise: with ``derivatives``, also return ``dmass_dp_all`` and ``dcentroid_dp_all``
             (every cell's derivative with respect to every robot of its partition). Off by
             default: they cost ~6 moments per robot at every point, and neither the
-            controller nor the time derivatives need them (see the module docstring).
+            controller nor the time derivatives need them (docs/maths.md §5.2).
 
     Returns:
         A `Coverage`.
@@ -474,13 +443,8 @@ def evaluate_batch(
 
 
 def _engine(batch, p, v, cell_p, options: _Options, parallel: bool, num_threads: int | None) -> dict[str, Any]:
-    """The one evaluation: every (copy, partition) item integrated, then the copies' fields.
-
-    ``p``, ``v``, ``cell_p`` (E, N, 2) validated (``cell_p`` None: the cells of ``p``).
-    ``parallel`` False runs the items in this thread without touching numba's thread pool
-    (`evaluate`); True runs them on numba's threads, ``num_threads`` of them if not None
-    (`evaluate_batch`). Returns the fields of a `BatchCoverage` as a dict.
-    """
+    """The fields of a `BatchCoverage` at validated (E, N, 2) ``p``, ``v``, ``cell_p`` (None: the
+    cells of ``p``). ``parallel`` False runs the items in this thread, numba's pool untouched."""
     derivatives, time_mode, tau, neighbours_only, pairwise, cells = options
     compiled_cache.notice_if_cold(parallel)
     p = np.array(p, dtype=np.float64)  # own writeable C arrays: the compiled driver's one signature

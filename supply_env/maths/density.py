@@ -1,21 +1,13 @@
-"""The position-dependent density phi_j of eqs. (6)-(8), evaluated in log space.
+"""The position-dependent density phi_j of eqs. (6)-(8), evaluated in log space (docs/maths.md §3).
 
-With ``A = Sigma^{-1} / sigma``, ``dbar_j = sum_k d[j,k]`` and ``w_l = sum_{k: d[j,k]>0} s[l,k]``::
-
-    phi_j(q) = dbar_j exp(-(q-mu_j)^T A (q-mu_j)) / sum_{l in P_j} w_l exp(-(q-p_l)^T A (q-p_l))
-
-The quadratic ``q^T A q`` cancels between numerator and denominator, leaving an affine
-function of q minus a log-sum-exp of affine functions of q::
+With ``A = Sigma^{-1} / sigma`` the quadratic ``q^T A q`` cancels between numerator and
+denominator, leaving an affine function of q minus a log-sum-exp of affine functions of q::
 
     log phi_j(q) = b_j(q) - logsumexp_l y_l(q)
     b_j(q) = log dbar_j - mu_j^T A mu_j + 2 q^T A mu_j
     y_l(q) = log w_l    - p_l^T A p_l   + 2 q^T A p_l
 
-so one matrix product ``[q, 1] @ W`` gives every kernel at every point. Coordinates are taken
-relative to an ``origin`` (the region's centre) to keep the constants small. The
-responsibilities ``r_l(q) = softmax_l y_l(q)`` give the density's derivatives (docs/maths.md §3.2)::
-
-    d phi_j / d p_l = -2 phi_j(q) r_l(q) (q - p_l)^T A
+Coordinates are taken relative to an origin (the region's centre) to keep the constants small.
 """
 
 from __future__ import annotations
@@ -106,14 +98,9 @@ def local_gradient_bound(
 ) -> np.ndarray:
     """A bound on |grad log phi_j| over each convex piece (triangle or segment) of the region.
 
-    grad log phi = 2 A (mu_j - sum_l r_l p_l). On a piece, robot l is irrelevant when
-    ``y_l - y_k < -RELEVANCE_NATS`` at every corner for some robot k (``y_l - y_k`` is affine,
-    so its maximum over the piece is at a corner, and ``r_l <= exp(y_l - y_k)``); the
-    remaining robots bound ``|mu_j - sum_l r_l p_l|`` by ``max_l |mu_j - p_l|`` (the weighted
-    mean lies in their convex hull, whose farthest point from mu_j is a site), up to a
-    relative ``exp(-RELEVANCE_NATS)``. Where one robot dominates this is far tighter than the
-    global bound ``2 ||A|| max_l |mu_j - p_l|``, e.g. on large arenas. The compiled twin is
-    `supply_env.maths._compiled.loops._piece_bound` (tests/test_twins.py pins the two together).
+    ``2 ||A|| max_l |mu_j - p_l|`` over the robots l that are relevant on the piece: ``y_l - y_k
+    >= -RELEVANCE_NATS`` at some corner for the robot k best at its centroid (docs/maths.md §3.3).
+    The compiled twin is `supply_env.maths._compiled.loops._piece_bound` (tests/test_twins.py).
 
     Args:
         corners: (T, k, 2) corners of T pieces (relative to the origin, like ``sites``).

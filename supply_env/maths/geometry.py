@@ -1,13 +1,10 @@
-"""Exact Voronoi cells per partition, clipped to the convex region, with tagged edges.
+"""Exact Voronoi cells per partition, clipped to the convex region, with tagged edges (eq. 1).
 
-Each cell V_i^j is built by clipping the region with the half-planes
-``{q : |q - p_i| <= |q - p_l|}`` of the other robots l of the partition (eq. 1 / section III-A).
-Every edge of the result is tagged with the robot on its other side, or `BOUNDARY` when it
-lies on the region's boundary; the tags give the neighbour sets N_i^j and the edges e_il that
-the derivatives (Reynolds transport) integrate over.
-
-The clipping itself is compiled (`supply_env.maths._compiled.loops.voronoi`, which the engine
-calls directly); `voronoi_cells` wraps its output in `Cell` objects.
+Every edge is tagged with the robot on its other side, or `BOUNDARY` on the region's boundary;
+the tags give the neighbour sets N_i^j and the shared edges e_il that the derivatives
+(Reynolds transport) integrate over. The clipping is compiled
+(`supply_env.maths._compiled.loops.voronoi`, which the engine calls directly); `voronoi_cells`
+wraps its output in `Cell` objects.
 """
 
 from __future__ import annotations
@@ -76,18 +73,13 @@ def voronoi_cells(region: np.ndarray, positions: np.ndarray, members: np.ndarray
     Returns:
         One `Cell` per member, in the order of ``members``. The cells tile the region.
 
-    Each cell is the region clipped by the half-planes ``(p_l - p_i) . q <= (|p_l|^2 -
-    |p_i|^2) / 2`` of the other robots, nearest first, stopping once the next bisector misses
-    the disc around p_i that holds the cell (tolerances: `voronoi_tolerances`).
-
     Coincident robots (closer than 1e-12 x the region's diameter) are separated by the line
     through their common position with normal ``(cos a, sin a)``, ``a = 1 + 0.5 * (index of
     the later robot)`` radians, the lower index taking the negative side: the limit of nudging
     the later robot by an infinitesimal step along that normal. Both cells are marked
     ``degenerate``.
     """
-    # Work relative to the region's centre: the bisector offsets (|p_b|^2 - |p_a|^2) / 2 lose
-    # everything to cancellation far from the origin (4 % mass errors at 5e6 m, UTM northings).
+    # relative to the region's centre: far from the origin the bisector offsets cancel
     region = np.asarray(region, dtype=np.float64)
     centre = region.mean(axis=0)
     diff = region[:, None, :] - region[None, :, :]

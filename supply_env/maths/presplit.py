@@ -1,14 +1,9 @@
 """The large-arena pre-split: fan triangles over which log phi changes a lot, split and pruned.
 
-On the paper's 2 m square a fan triangle spans tens of nats of log phi and the compiled
-quadrature sizes its sub-triangles directly (`supply_env.maths._compiled.loops.subdivisions`). On large
-arenas (log phi spanning hundreds to ~3e5 nats across a cell) that would need ~(range / 25)^2
-sub-triangles per fan triangle, nearly all where the density is negligible. An item of the
-engine (one partition of one copy, `supply_env.maths.coverage.evaluate_batch`) whose fan triangles
-span more than `PRESPLIT_NATS` therefore gets `split` here first, in numpy: the triangles are
-halved recursively and pruned (`refine`), then split uniformly and pruned (`prune`), so the
-work near each cell's density peak grows like the log of log phi's range (docs/large_arenas.md).
-The result goes back to the same compiled integration as every other item.
+An item of the engine (one partition of one copy) whose fan triangles span more than
+`PRESPLIT_NATS` gets `split` here first, in numpy, so that the work near each cell's density
+peak grows like the log of log phi's range, not like its square (docs/maths.md §11.3,
+docs/large_arenas.md). The result goes back to the same compiled integration as every item.
 """
 
 from __future__ import annotations
@@ -22,8 +17,7 @@ __all__ = ["PRESPLIT_NATS", "REFINE_NATS", "MAX_NATS", "split", "refine", "prune
 
 #: Fan triangles across which log phi may change by more than this many nats are first split
 #: coarsely, and pieces whose density is below exp(-PRUNE_NATS) times the cell's peak are
-#: dropped before the fine rule is applied (they hold < 1e-20 of the cell's mass). This keeps
-#: large arenas (log phi spanning hundreds of nats) cheap; on the paper's square it rarely acts.
+#: dropped before the fine rule is applied (they hold < 1e-20 of the cell's mass).
 PRESPLIT_NATS = 100.0
 PRUNE_NATS = 60.0
 PIECE_NATS = 25.0  # nats per piece of the coarse split
@@ -31,9 +25,7 @@ PIECE_NATS = 25.0  # nats per piece of the coarse split
 # REFINE_NATS nats each (see `refine`), so this holds ~300 of them near the cells' peaks.
 MAX_PIECES = 2e6
 #: Fan triangles across which log phi may change by more than this are first halved
-#: recursively (`refine`) before the uniform split of `prune`, which alone would need
-#: ~(range / PIECE_NATS)^2 pieces per triangle (1e8 and more on a 100 m square). The paper's
-#: square (ranges < 150 nats) and the hardware arena (< 1600) get the uniform split only.
+#: recursively (`refine`) before the uniform split of `prune` (docs/maths.md §11.3).
 REFINE_NATS = 2000.0
 #: Largest change of log phi across one cell that the engine integrates (a 100 m square with
 #: sigma = 0.12 has ~3.3e5). Beyond it the shared edges alone would need more than 1e6 / 12.5
@@ -65,16 +57,9 @@ def check_sharpness(bound, longest, precision_norm, span):
 
 
 def refine(corners, owner, bound, longest, n_cells, base, kernels, precision_norm, mu, sites):
-    """Halve triangles over which log phi spans > REFINE_NATS until none does, dropping the
-    pieces that cannot matter.
-
-    Each level splits every active triangle into its 4 midpoint children. A child's log phi
-    is at most its value at the centroid plus ``G * h`` (G its local gradient bound, h its
-    longest side); the cell's peak is at least the largest centroid value seen. Children whose
-    bound is PRUNE_NATS below that peak are dropped, the others stay active until they span at
-    most PIECE_NATS nats (`prune` then leaves them alone): the work grows like the number of
-    levels, log2(range / PIECE_NATS), not like the range squared. Triangles spanning at most
-    REFINE_NATS are returned unchanged. Triangles in and out as `prune`'s.
+    """Halve triangles over which log phi spans > REFINE_NATS into their 4 midpoint children,
+    dropping those PRUNE_NATS below the cell's peak, until they span at most PIECE_NATS nats
+    (docs/maths.md §11.3). Triangles in and out as `prune`'s.
     """
     big = bound * longest > REFINE_NATS
     if not np.any(big):
@@ -112,12 +97,9 @@ def refine(corners, owner, bound, longest, n_cells, base, kernels, precision_nor
 
 
 def prune(corners, owner, bound, longest, n_cells, base, kernels, precision_norm, mu, sites):
-    """Split triangles over which log phi spans > PRESPLIT_NATS and drop negligible pieces.
-
-    Each piece's log phi is within ``G * h_piece`` of its value at the centroid (G bounds the
-    gradient on the piece), which gives a rigorous upper bound; the cell's peak is at least
-    the largest centroid value. Pieces whose upper bound is PRUNE_NATS below the peak are
-    dropped. Takes and returns triangles as (T, 3, 2) corners, owner, bound, longest side.
+    """Split triangles over which log phi spans > PRESPLIT_NATS into pieces of PIECE_NATS and drop
+    those whose upper bound (centroid value plus ``G h``) is PRUNE_NATS below the cell's peak
+    (docs/maths.md §6). Takes and returns triangles as (T, 3, 2) corners, owner, bound, longest side.
     """
     big = bound * longest > PRESPLIT_NATS
     if not np.any(big):  # `refine` may have left nothing to split

@@ -1,30 +1,11 @@
 """Quadrature on convex cells and their edges, adaptive to the density (docs/maths.md §6).
 
-Area integrals: each convex cell is triangulated as a fan, and each triangle is split into
-``n^2`` congruent sub-triangles with ``n = ceil(B * h / piece_nats(tau))``, ``h`` the
-triangle's longest side and ``B`` the larger of two local bounds (per metre) on that triangle:
-
-- ``G``, the bound on ``|grad log phi|`` (`density.local_gradient_bound`), which sizes the
-  pieces for the mass: log phi changes by at most ``piece_nats(tau)`` across one;
-- ``S``, the sharpness of the responsibilities: ``max_l |grad (y_l - y_ref)|`` over the robots
-  l that matter on the triangle (``y_l`` the log-kernels, ``ref`` the largest one). The
-  derivatives integrate ``phi r_i``, and ``r_i`` is a softmax of the ``y_l``: it turns over
-  where two kernels cross, within ``~1 / S`` metres, and its complex poles lie ``pi / S`` from
-  the real plane. Where two far-apart robots share the demand's slope (``G`` small), only
-  ``S`` sees that turn.
-
-Each sub-triangle gets the symmetric Xiao-Gimbutas rule of degree 25 (`area_rule`, 120
-points); a fan triangle that needs ``n >= 2`` per side may take ``m = ceil(B h /
-wide_piece_nats(tau))`` per side of the degree-29 `wide_rule` (159 points) instead, whenever
-that plan has fewer points. The points are laid out by the compiled
-`supply_env.maths._compiled.loops.area_moments`; this module supplies the rules and sizes.
-
-Edge integrals: Gauss-Legendre with ``EDGE_PIECES x EDGE_ORDER`` points on each of
-``ceil(G * len / piece_nats(tau))`` sub-segments. The edges carry only the derivatives
-(Reynolds transport, docs/maths.md §5), yet they set their accuracy: the shared-edge terms
-and the interior terms of ``dm/dp_i`` cancel to a few percent, so the edges need a far smaller
-relative error than the masses. With ``order`` points a piece across which log phi changes by
-``c`` nats has relative error ~ ``(order!)^4 / ((2 order + 1) ((2 order)!)^3) c^(2 order + 1)``.
+Area integrals: each fan triangle of a cell is split into ``n^2`` congruent sub-triangles,
+``n = ceil(B h / piece_nats(tau))`` (``h`` its longest side, ``B`` the larger of the local
+gradient bound and the responsibilities' sharpness; `supply_env.maths._compiled.loops.subdivisions`),
+each carrying `area_rule`, or fewer sub-triangles of `wide_rule` where that takes fewer points.
+Edge integrals: `segment_rule` with ``EDGE_PIECES x EDGE_ORDER`` points on each sub-segment.
+The compiled loops lay the points out; this module supplies the rules and sizes.
 
 ``tau`` is the one accuracy parameter: smaller is more accurate and slower (points grow like
 ``1 / tau^2``); docs/accuracy.md has the measured trade-off and the choice of each constant.

@@ -1,9 +1,4 @@
-"""numba's parallel loops beside torch: the threading layer and the pool size.
-
-`supply_env.maths.coverage.evaluate_batch` runs its items on numba's thread pool (``num_threads``, or
-numba's default: the ``NUMBA_NUM_THREADS`` environment variable or the number of cores). A
-process that also runs torch should call `use_torch_friendly_threading` first.
-"""
+"""numba's parallel loops beside torch: the threading layer and the pool size."""
 
 from __future__ import annotations
 

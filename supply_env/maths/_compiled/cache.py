@@ -1,12 +1,8 @@
 """Where numba keeps the compiled loops, and a one-line notice when it must compile them.
 
-The loops of `supply_env.maths._compiled.loops` and the engine's driver (`supply_env.maths._compiled.driver`)
-are compiled on first use (1-2 min of CPU in all) and cached on disk, by default in ``__pycache__``
-beside the sources;
-``NUMBA_CACHE_DIR`` moves the cache, and numba falls back to a per-user directory when the
-package folder is read-only. `notice_if_cold` prints one line on stderr before the first
-evaluation of a process whose cache is missing or older than the sources, so a first run does
-not look hung; ``supply-env warmup`` compiles ahead of time.
+The loops and the engine's driver are compiled on first use (1-2 min of CPU) and cached on
+disk, in ``__pycache__`` beside the sources, under ``NUMBA_CACHE_DIR`` if set, or in numba's
+per-user folder when the package is read-only. ``supply-env warmup`` compiles ahead of time.
 """
 
 from __future__ import annotations
@@ -20,11 +16,8 @@ from pathlib import Path
 
 __all__ = ["cache_location", "drop_if_older_than", "index_path", "is_cold", "notice_if_cold"]
 
-# This module does not import numba or the loops at import time: the console script asks
-# `is_cold` before a command imports anything heavy (numba alone takes about a second to
-# import), so the paths of numba's cache files are computed here as numba computes them
-# (numba/core/caching.py), and a test checks them against the dispatchers' own. Only where numba
-# would use its per-user folder (a read-only package) is the dispatcher asked.
+# numba-free at import: the console script asks `is_cold` before a command imports anything
+# heavy, so the cache paths are computed as numba/core/caching.py does (a test checks them).
 _HERE = Path(__file__).parent
 _DRIVER = _HERE / "driver.py"
 _SOURCES = (_HERE / "loops.py", _DRIVER)

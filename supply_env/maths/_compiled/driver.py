@@ -1,22 +1,13 @@
 """The compiled driver of `supply_env.maths.coverage.evaluate_batch`: many copies' partitions per call.
 
-One work item is one partition ``j`` of one copy ``e``. `integrate_items` runs the items in
-parallel (numba ``prange``), `integrate_items_serially` one after the other (the one-copy
-`coverage.evaluate`, which must not start numba's thread pool in a process that also runs
-torch); both run `_integrate_item` on each. An item gathers its partition's robots out of the
-padded batch arrays (`Copies`), builds the cells and fan triangles (`loops.partition_setup`),
-integrates (`loops.partition_integrals`) and scatters the results into `Outputs`. No maths
-is implemented here.
+One work item is one partition ``j`` of one copy ``e``: `_integrate_item` gathers its robots
+out of the padded `Copies`, integrates them with `loops` and scatters the results into
+`Outputs`. No maths is implemented here. An item whose fan triangles span more than
+``presplit_nats`` is only flagged in ``Outputs.needs_presplit``; the caller splits them in
+numpy (`supply_env.maths.presplit`) and runs the driver again with `GivenTriangles`.
 
-Large arenas: an item whose fan triangles span more than ``presplit_nats`` nats of log phi is
-not integrated on the first pass but flagged in ``Outputs.needs_presplit``. The caller splits
-and prunes that item's triangles in numpy (`supply_env.maths.presplit`, from `partition_triangles`)
-and runs the driver again on those items with the triangles in `GivenTriangles`: every item is
-integrated by the same compiled path.
-
-Caching: only the three entry points are cached (``cache=True``). The helpers are compiled into
-them, so no cached helper can outlive a change to `loops` (`coverage` applies
-`cache.drop_if_older_than` to them before their first call).
+Only the three entry points are cached (``cache=True``): the helpers compile into them, so no
+cached helper outlives a change to `loops` (`cache.drop_if_older_than` guards the entry points).
 """
 
 from __future__ import annotations
@@ -189,12 +180,7 @@ def _integrate_item(w, e, j, copies, quadrature, request, presplit_nats, given, 
 
 @nb.njit(cache=True, parallel=True)
 def integrate_items(item_copy, item_partition, copies, quadrature, request, presplit_nats, given, out):
-    """`_integrate_item` of every item (``item_copy[w]``, ``item_partition[w]``), in parallel.
-
-    ``copies`` `Copies`; ``quadrature`` `loops.Quadrature`; ``request`` `loops.Request`;
-    items whose fan triangles span more than ``presplit_nats`` nats and have no `GivenTriangles`
-    are only flagged in ``out.needs_presplit``; ``out`` `Outputs`.
-    """
+    """`_integrate_item` of every item (``item_copy[w]``, ``item_partition[w]``), in parallel."""
     for w in nb.prange(item_copy.shape[0]):
         _integrate_item(w, item_copy[w], item_partition[w], copies, quadrature, request, presplit_nats, given, out)
 

@@ -1,17 +1,10 @@
 """Compiled inner loops of `supply_env.maths.coverage` and `supply_env.maths.geometry` (numba).
 
 Everything here works on one partition at a time, in coordinates relative to the region's
-centre, on plain float64 / int64 arrays; the public modules validate input, hold the maths'
-documentation and assemble the results. Compiled because every quadrature point needs the
-log-sum-exp of every robot's kernel (eq. 7) over cells built by clipping half-planes.
-
-    voronoi, partition_setup   the tagged Voronoi cells and their fan triangles
-    subdivisions               sub-triangles per fan triangle (gradient bound and sharpness)
-    area_moments, edge_moments quadrature moments over the cells and their shared edges
-    assemble                   the derivative formulas of docs/maths.md §5 from those moments
-    partition_integrals        the last three in one call (the driver's)
-
-Inputs and outputs go bundled in the NamedTuples below (numba passes them as plain structs).
+centre, on plain float64 / int64 arrays bundled in the NamedTuples below (numba passes them as
+plain structs); the public modules validate input, hold the maths' documentation and assemble
+the results. Compiled because every quadrature point needs the log-sum-exp of every robot's
+kernel (eq. 7) over cells built by clipping half-planes. The driver's entry is `partition_integrals`.
 """
 
 from __future__ import annotations
@@ -377,14 +370,8 @@ def _piece_bound(xs, ys, density, relevance):
 
 @nb.njit(cache=True)
 def _piece_sharpness(xs, ys, kernels, relevance):
-    """Bound on how fast the responsibilities turn over on the convex hull of (xs, ys).
-
-    ``max_l |grad (y_l - y_ref)|`` (nats per unit length) over the robots l relevant on the
-    piece (as in `_piece_bound`), ``ref`` the largest kernel at the centroid. r_l is a softmax
-    of the affine y_l: it changes by ``O(1)`` across ``1 / |grad (y_l - y_ref)|`` and its poles
-    lie ``pi / |grad (y_l - y_ref)|`` off the real plane, which `_piece_bound`'s gradient of
-    log phi does not see (two robots either side of the demand: small gradient, sharp turn).
-    """
+    """The responsibilities' sharpness on the convex hull of (xs, ys): ``max_l |grad (y_l - y_ref)|``
+    over the robots l relevant on the piece (as in `_piece_bound`; docs/maths.md §6)."""
     ref = _reference_kernel(xs, ys, kernels)
     top, dx, dy = 0.0, 0.0, 0.0
     for l in range(kernels.shape[1]):
@@ -442,11 +429,9 @@ def partition_setup(region, cell_sites, ids, local, tolerances, density, relevan
 def subdivisions(triangles, kernels, quadrature):
     """How each fan triangle is integrated: ``n_sub[t]^2`` sub-triangles, of the wide rule if ``wide[t]``.
 
-    With ``B = max(G, S)`` (``G = bound[t]`` the bound on |grad log phi|, `_piece_bound`; ``S``
-    the responsibilities' sharpness, `_piece_sharpness`) and ``h = longest[t]``, the area rule
-    needs ``n = ceil(B h / piece_nats)`` per side and the wide rule ``m = ceil(B h /
-    wide_piece_nats)`` (`Quadrature`). A triangle takes the plan with fewer points, the area
-    rule on ties and whenever ``n = 1``. Returns n_sub (T,) int64 and wide (T,) bool.
+    ``n = ceil(B h / piece_nats)`` per side of the area rule or ``m = ceil(B h / wide_piece_nats)``
+    of the wide rule (``B = max(bound[t], _piece_sharpness)``, ``h = longest[t]``), whichever has
+    fewer points; the area rule on ties and whenever ``n = 1``.
     """
     corners, bound, longest = triangles.corners, triangles.bound, triangles.longest
     span, wide_span = quadrature.piece_nats, quadrature.wide_piece_nats
@@ -734,10 +719,9 @@ def _interior(mom, c, p, m, two_a, dm_out, dc_out):
 def assemble(area, edges, density, velocities, dead, full_time, pairwise):
     """Position and time derivatives of every cell's mass and centroid (docs/maths.md §5).
 
-    From the `AreaMoments` and `EdgeMoments` (scaled by exp(-shift)); derivatives of the mass are returned in true units, of the centroid scale-free. With
-    ``full_time`` the time derivative adds the moving shared edges (time_mode "full"); the
-    interior part is always ``time_moments`` (whichever robots it was summed over). ``dead``
-    cells (no mass, or degenerate) get zeros.
+    From the `AreaMoments` and `EdgeMoments` (scaled by exp(-shift)); the mass derivatives come
+    back in true units, the centroid's scale-free. ``full_time`` adds the moving shared edges
+    to the time derivative (time_mode "full"). ``dead`` cells (no mass, or degenerate) get zeros.
 
     Returns dm_self (n, 2), dc_self (n, 2, 2), dm_dt (n,), dc_dt (n, 2), with ``pairwise``
     dm_all (n, n, 2), dc_all (n, n, 2, 2) (``[k, l]`` = d/dp_l of cell k), then dlog_self
@@ -844,15 +828,11 @@ def _area_moments(triangles, n_sub, wide, quadrature, density, time_velocity, so
 
 @nb.njit(cache=True)
 def partition_integrals(cells, triangles, density, quadrature, request, velocities):
-    """`area_moments`, `edge_moments` and `assemble` for one partition, in one call.
+    """`subdivisions`, `area_moments`, `edge_moments` and `assemble` for one partition: its
+    `Integrals`, from its `Cells`, `Triangles`, `PartitionDensity` and (n, 2) velocities.
 
-    Args: the partition's `Cells`, its `Triangles`, its `PartitionDensity`, the `Quadrature`,
-    the `Request` and the (n, 2) velocities of its robots (time derivatives only). Fan
-    triangles are planned by `subdivisions` from ``quadrature.piece_nats`` and
-    ``quadrature.wide_piece_nats``; the edges use ``piece_nats``.
-
-    Returns `Integrals`. Masses past float64's range come back as inf (and their derivatives
-    inf or NaN); the caller works from ``log_mass`` and the scale-free ``dlog_mass_*`` there.
+    Masses past float64's range come back as inf (and their derivatives inf or NaN); the
+    caller works from ``log_mass`` and the scale-free ``dlog_mass_*`` there.
     """
     sites, two_a = density.sites, density.two_a
     derivatives, time_mode, pairwise = request.derivatives, request.time_mode, request.pairwise

@@ -1,13 +1,11 @@
 """Let numba use 512-bit vectors on CPUs that have them (docs/performance.md, "Vector width").
 
 LLVM's tuning for AVX-512 server cores prefers 256-bit vectors, so numba would vectorise the
-quadrature's loops (`kernels._kernel_block`: an exp per robot per point) four doubles at a
-time; the LLVM feature ``-prefer-256-bit`` turned off gives them eight. numba has only
-process-wide target features, so `prefer_512_bit_vectors` sets ``numba.core.config.CPU_FEATURES``
-(the host's own plus that feature) once, before the first compilation, and only when the CPU
-has ``avx512f``, neither ``NUMBA_CPU_NAME`` nor ``NUMBA_CPU_FEATURES`` is set,
-``SUPPLY_ENV_WIDE_VECTORS`` is not ``0`` (the opt-out) and numba has compiled nothing yet.
-numba's disk cache keys its entries by the features, so the two settings never share code.
+quadrature's loops (`loops._kernel_block`: an exp per robot per point) four doubles at a time;
+the LLVM feature ``-prefer-256-bit`` turned off gives them eight. numba has only process-wide
+target features, so `prefer_512_bit_vectors` sets them once, before the first compilation,
+unless the user chose them (``NUMBA_CPU_NAME``, ``NUMBA_CPU_FEATURES``, or the opt-out
+``SUPPLY_ENV_WIDE_VECTORS=0``). numba's disk cache keys its entries by the features.
 """
 
 from __future__ import annotations
