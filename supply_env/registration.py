@@ -1,7 +1,7 @@
 """Environment ids for ``gymnasium.make`` and ``pettingzoo.make`` (registered on import).
 
-Every id exists in three registries, with string entry points (nothing is imported until an
-environment is made):
+Every id of `ENV_IDS` and `DELIVERY_IDS` (README tables them) exists in three registries, with
+string entry points (nothing is imported until an environment is made):
 
 - Gymnasium: the centralised single-agent view `supply_env.envs.gym.SupplyCoverageEnv` (made by
   `supply_env.envs.gym.gym_env`, which names the accepted keywords on a typo),
@@ -9,34 +9,10 @@ environment is made):
 - PettingZoo, parallel: `supply_env.envs.parallel.parallel_env`, ``pettingzoo.make("parallel", id)``.
 - PettingZoo, AEC: `supply_env.envs.parallel.aec_env`, ``pettingzoo.make("aec", id)``.
 
-==================================  ==============  ===========  ====================
-id (namespace ``supply_env/``)      scenario        steps        reward_transform
-==================================  ==============  ===========  ====================
-``SupplyCoverage-v0``               ``"paper1"``    500          ``"none"``
-``SupplyCoveragePaper1-v0``         ``"paper1"``    500          ``"none"``
-``SupplyCoveragePaper2-v0``         ``"paper2"``    500          ``"none"``
-``SupplyCoverageHardware1-v0``      ``"hardware1"`` 1000         ``"log1p"``
-``SupplyCoverageHardware2-v0``      ``"hardware2"`` 1000         ``"log1p"``
-==================================  ==============  ===========  ====================
-
-`DELIVERY_IDS` (beyond the paper, docs/delivery.md) are the same environments with
-``delivery=True`` (the `supply_env.control.delivery.Delivery` defaults): supplies are handed over
-and demands used up, and an episode terminates once every demand is met.
-
-==================================  ==============  ===========
-id (namespace ``supply_env/``)      scenario        steps
-==================================  ==============  ===========
-``SupplyDelivery-v0``               ``"paper1"``    500
-``SupplyDeliveryPaper1-v0``         ``"paper1"``    500
-``SupplyDeliveryPaper2-v0``         ``"paper2"``    500
-==================================  ==============  ===========
-
-Episodes are 500 steps on the paper's 2 m square. The hardware arena is 9 m wide and the robots
-start at its centre, about 3 m from the demands: at 0.1 m/s the trip alone takes about 300
-steps, hence twice the horizon. There the cost starts near 1e52, beyond float32 (3.4e38), the dtype RL libraries store rewards
-in (SuperSuit, SB3's buffers, TorchRL's reward spec): a raw reward would become -inf and the
-learner NaN, so those ids reward ``-log(1 + cost)``. ``info`` keeps the raw cost, and
-``reward_transform="none"`` restores the raw reward.
+The hardware arena is 9 m wide and its robots start about 3 m from the demands, hence twice
+the paper's 500 steps. There the cost starts near 1e52, beyond the float32 that RL libraries
+store rewards in (a raw reward would become -inf), so those ids reward ``-log(1 + cost)``
+(`ID_KWARGS`; ``info`` keeps the raw cost, ``reward_transform="none"`` the raw reward).
 """
 
 from __future__ import annotations
@@ -57,15 +33,15 @@ ENV_IDS: dict[str, tuple[str, int]] = {
     f"{NAMESPACE}/SupplyCoverageHardware2-v0": ("hardware2", 1000),
 }
 
-
-#: id -> (scenario, episode length in steps) of the delivery variant (``delivery=True``).
+#: id -> (scenario, episode length in steps) of the delivery variant: ``delivery=True`` with the
+#: `supply_env.control.delivery.Delivery` defaults (docs/delivery.md).
 DELIVERY_IDS: dict[str, tuple[str, int]] = {
     f"{NAMESPACE}/SupplyDelivery-v0": ("paper1", 500),
     f"{NAMESPACE}/SupplyDeliveryPaper1-v0": ("paper1", 500),
     f"{NAMESPACE}/SupplyDeliveryPaper2-v0": ("paper2", 500),
 }
 
-#: id -> keywords the id passes beyond its scenario and length (see the table above).
+#: id -> keywords the id passes beyond its scenario and length.
 ID_KWARGS: dict[str, dict[str, str]] = {
     f"{NAMESPACE}/SupplyCoverageHardware1-v0": {"reward_transform": "log1p"},
     f"{NAMESPACE}/SupplyCoverageHardware2-v0": {"reward_transform": "log1p"},

@@ -1,13 +1,5 @@
-"""Drawing a coverage configuration, as in the paper's Figs. 1 and 3.
-
-`draw_configuration` draws one configuration on a matplotlib ``Axes``: the density (summed
-over the demands) as a heat map on a logarithmic colour scale, every partition's Voronoi
-boundaries, the robots with their supplies, the demands with theirs, and each cell's
-centroid. `ConfigurationRenderer` turns that into environment frames (off-screen Agg for
-``rgb_array``, a pyplot window for ``human``).
-
-matplotlib is imported here only; nothing else in the package needs it.
-"""
+"""Drawing a coverage configuration, as in the paper's Figs. 1 and 3 (`draw_configuration`), and
+the environments' frames (`ConfigurationRenderer`). matplotlib is imported here only."""
 
 from __future__ import annotations
 
