@@ -1,20 +1,7 @@
 """Delivery dynamics (beyond the paper): robots hand over what they carry and demands are used up.
 
-At every step of ``dt`` seconds, per resource type ``k`` (docs/delivery.md, "The rule"):
-
-1. Robot ``i`` with ``s[i, k] > 0`` serves the *nearest* demand ``j`` within ``radius`` with
-   ``d[j, k] > 0`` (ties by the lower index) and offers ``o_i = min(s[i, k], rate * dt)``.
-2. A demand offered no more than it asks for takes every offer in full; otherwise every offer
-   is scaled by ``d[j, k] / sum_i o_i``, so the demand is met exactly.
-3. ``s[i, k] -= t_i`` and ``d[j, k] -= sum_i t_i`` with the transfers ``t_i <= o_i <= s[i, k]``.
-4. A quantity left below the residue ``1e-9 * rate * dt`` is set to 0: float64 rounding would
-   otherwise leave a robot carrying 1e-16 units, and so in its partitions (eq. 5) forever.
-
-Hence nothing becomes negative, no robot gives more than it carries nor more than ``rate * dt``
-(plus the residue), and what the demands lose is what the robots gave, up to rounding and the
-residues. `with_quantities` turns the remaining quantities into a new `Scenario`: eq. (5)'s
-membership is re-evaluated, so an emptied robot leaves the partitions that only needed that
-resource, and a met demand's partition is empty (no member, zero cost).
+The rule (`transfer`) and what it guarantees are docs/delivery.md, "The rule"; `with_quantities`
+turns the remaining quantities into a new `Scenario`, with eq. (5)'s membership re-evaluated.
 """
 
 from __future__ import annotations
@@ -26,9 +13,9 @@ from typing import Any
 import numpy as np
 
 from supply_env.problem.scenario import Scenario
-from supply_env.utils.validation import instance, is_number, planar_points, positive_number
+from supply_env.utils.validation import boolean, instance, is_number, planar_points, positive_number
 
-#: Quantities left below this fraction of ``rate * dt`` are set to 0 (module docstring, step 4).
+#: Quantities left below this fraction of ``rate * dt`` are set to 0 (docs/delivery.md, rule 4).
 _RESIDUE = 1e-9
 
 __all__ = ["Delivery", "DeliveryStep", "deliver", "transfer", "with_quantities", "as_delivery", "all_met"]
@@ -63,9 +50,7 @@ class Delivery:
             if not np.isfinite(value) or (value <= 0 if minimum == "> 0" else value < 0):
                 raise ValueError(f"Delivery.{name} must be a finite number {minimum}, got {value!r}")
             object.__setattr__(self, name, float(value))
-        if not isinstance(self.terminate_when_met, (bool, np.bool_)):
-            raise TypeError(f"Delivery.terminate_when_met must be a bool, got {self.terminate_when_met!r}")
-        object.__setattr__(self, "terminate_when_met", bool(self.terminate_when_met))
+        object.__setattr__(self, "terminate_when_met", boolean("Delivery.terminate_when_met", self.terminate_when_met))
 
 
 def as_delivery(value: Any) -> Delivery | None:
@@ -114,7 +99,7 @@ def transfer(
     radius: float,
     amount: float,
 ) -> DeliveryStep:
-    """One delivery step on arrays (the module docstring's rule).
+    """One delivery step on arrays (docs/delivery.md, "The rule").
 
     Args:
         supplies: (N, K) carried quantities, >= 0.
@@ -149,7 +134,7 @@ def transfer(
     delivered_sum = flow.sum(axis=1)
     remaining = np.where(saturated, 0.0, np.maximum(d - delivered_sum, 0.0))
     carried = np.maximum(s - given, 0.0)  # given <= s elementwise; the max only guards rounding
-    residue = _RESIDUE * amount  # step 4: what rounding leaves behind is handed over too
+    residue = _RESIDUE * amount  # rule 4: what rounding leaves behind is handed over too
     carried[carried < residue] = 0.0
     remaining[remaining < residue] = 0.0
     return DeliveryStep(supplies=carried, demands=remaining, given=s - carried, delivered=d - remaining)

@@ -1,9 +1,4 @@
-"""Single-integrator motion inside a convex region (eq. 4): the step every simulator and env takes.
-
-`step_positions` moves the robots of one scenario, `step_positions_batch` those of every copy of
-a batch with the same arithmetic; the collision-avoidance layer keeps its steps inside the same
-inset region (`BOUNDARY_MARGIN`).
-"""
+"""Single-integrator motion inside a convex region (eq. 4): the step every simulator and env takes."""
 
 from __future__ import annotations
 
@@ -12,6 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from supply_env.problem.scenario import Scenario
+from supply_env.utils.validation import planar_points
 
 __all__ = [
     "BOUNDARY_MARGIN",
@@ -34,9 +30,8 @@ def _inset_polygon(region: np.ndarray, margin: float) -> np.ndarray:
     edges = np.roll(region, -1, axis=0) - region
     inward = np.stack([-edges[:, 1], edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1)[:, None]
     # Vertex k moves to the intersection of shifted edges k-1 and k: the offset d with
-    # d . n_{k-1} = d . n_k = margin is margin (n_{k-1} + n_k) / (1 + n_{k-1} . n_k). Unlike
-    # intersecting the two lines, this stays exact when the edges are parallel (a vertex in
-    # the middle of a straight side, which made the line intersection 0/0 = NaN).
+    # d . n_{k-1} = d . n_k = margin is margin (n_{k-1} + n_k) / (1 + n_{k-1} . n_k), exact
+    # also for parallel edges (a vertex in the middle of a straight side).
     prev = np.roll(inward, 1, axis=0)
     cos_turn = np.einsum("vk,vk->v", prev, inward)  # > -1 for a convex polygon
     return region + margin * (prev + inward) / (1.0 + cos_turn)[:, None]
@@ -78,14 +73,8 @@ def step_positions(scenario: Scenario, positions, velocities) -> np.ndarray:
     Returns:
         (N, 2) new positions.
     """
-    n = scenario.num_robots
-    positions = np.asarray(positions, dtype=np.float64)
-    velocities = np.asarray(velocities, dtype=np.float64)
-    for name, value in (("positions", positions), ("velocities", velocities)):
-        if value.shape != (n, 2):
-            raise ValueError(f"{name} must have shape ({n}, 2), got {value.shape}")
-        if not np.all(np.isfinite(value)):
-            raise ValueError(f"{name} must be finite, got {value!r}")
+    positions = planar_points("positions", positions, scenario.num_robots)
+    velocities = planar_points("velocities", velocities, scenario.num_robots)
     return keep_inside(scenario, positions + scenario.dt * velocities)
 
 
@@ -99,12 +88,8 @@ def step_positions_batch(
 
 
 def keep_inside_batch(regions: Sequence[Scenario], proposed: np.ndarray, present: np.ndarray) -> np.ndarray:
-    """`keep_inside` of every copy's present points (E, N, 2); absent slots 0.
-
-    ``regions[e]`` supplies copy e's region; `keep_inside` treats each point on its own, so
-    copies given the same `Scenario` object share one call (pass one object per distinct
-    region to make that one call per region).
-    """
+    """`keep_inside` of every copy's present points (E, N, 2), absent slots 0: one call per distinct
+    `Scenario` object of ``regions`` (copy e's region), so pass one object per distinct region."""
     moved = proposed.copy()
     moved[~present] = 0.0
     keys = np.array([id(sc) for sc in regions])

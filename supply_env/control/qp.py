@@ -43,24 +43,15 @@ def solve_halfspace_qp(
             number or one per robot (N,); None for the hard constraint of eq. (10).
 
     Returns:
-        (N, 2) velocities; per robot, with ``t = max(b, 0) / |a|^2`` (docs/maths.md §7), as below.
-
-    Per robot:
-
-    * Euclidean: ``u = t a`` scaled to ``|u| <= v_max`` -- exact when ``t |a| <= v_max``,
-      otherwise the least-violation point of the (then infeasible) constraint.
-    * Box: ``u = clip(mu a, -v, v)`` with ``a^T u = b`` (solved exactly: in 2-D at most one
-      component saturates before the other); ``u = v sign(a)`` if ``v |a|_1 < b``.
-    * Slack (eq. 12): the multiplier is capped, ``t -> min(t, kappa / 2)``; with the box
-      limit ``mu -> min(mu, kappa / 2)``. Both are the exact minimisers.
-    * ``a = 0``: ``u = 0`` (the constraint is either void or infeasible).
+        (N, 2) velocities, each robot's exact minimiser (the formulas are docs/maths.md §7); where
+        the speed limit makes the constraint infeasible, the least-violation point (``v sign(a)``
+        for the box); ``u = 0`` where ``a = 0`` (the constraint is void or infeasible).
     """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     if speed_limit not in SPEED_LIMITS:
         raise ValueError(f"speed_limit must be one of {SPEED_LIMITS}, got {speed_limit!r}")
-    # work with |a| and a / |a| rather than |a|^2: |a| spans ~1e-25 ... 1e53 on the paper's
-    # scenarios and the hardware arena, and |a|^2 would under/overflow long before |a| does
+    # |a| and a / |a|, not |a|^2, which under/overflows long before |a| does
     norm = np.hypot(a[:, 0], a[:, 1])
     nonzero = norm > 0
     demand = np.maximum(b, 0.0)
@@ -72,8 +63,7 @@ def solve_halfspace_qp(
         if slack_weight is not None:
             speed = np.minimum(speed, cap * norm)
         speed = np.minimum(speed, v_max)
-        # speed times the unit normal: (speed / |a|) * a overflows to inf (and inf * 0 = NaN)
-        # when |a| is subnormal, e.g. |a| ~ 1e-313 for a demand of 1e-320
+        # speed times the unit normal: (speed / |a|) * a overflows (inf * 0 = NaN) for a subnormal |a|
         return speed[:, None] * (a / safe_norm[:, None])
     scale = np.where(nonzero, np.abs(a).max(axis=1), 1.0)  # the box problem is invariant under
     cap = cap * scale if slack_weight is not None else np.inf
@@ -81,12 +71,9 @@ def solve_halfspace_qp(
 
 
 def _box_solution(a: np.ndarray, demand: np.ndarray, v: float | np.ndarray, cap: np.ndarray | float) -> np.ndarray:
-    """Exact minimiser under the box limit: ``u = sign(a) min(mu |a|, v)`` componentwise.
-
-    ``g(mu) = sum_k |a_k| min(mu |a_k|, v)`` is piecewise linear and increasing; with
-    ``|a_big| >= |a_small|`` its first segment is ``mu |a|^2`` (nothing saturated) and its
-    second ``v |a_big| + mu a_small^2`` (the larger component saturated). The multiplier is
-    ``mu = g^{-1}(demand)`` (infinite when ``v |a|_1 < demand``), capped at ``cap`` (eq. 12).
+    """Exact minimiser under the box limit: ``u = sign(a) min(mu |a|, v)`` componentwise, with
+    ``mu`` solving ``g(mu) = sum_k |a_k| min(mu |a_k|, v) = demand`` (piecewise linear: ``mu |a|^2``,
+    then ``v |a_big| + mu a_small^2``; infinite when ``v |a|_1 < demand``), capped at ``cap`` (eq. 12).
     """
     # (the caller scales a to |a|_inf = 1, b and the cap with it, so nothing here overflows)
     abs_a = np.abs(a)

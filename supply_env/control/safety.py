@@ -1,14 +1,9 @@
 """Optional pairwise collision avoidance across partitions (control barrier functions).
 
-Robots of different partitions never share a Voronoi edge, so nothing in the paper keeps them
-apart. `CollisionAvoidance` gives every pair within the sensing range ``R`` the barrier
-``h_il = |p_i - p_l|^2 - r^2 >= 0`` with ``dh/dt + gamma h^3 >= 0``, split equally: robot i
-enforces ``2 (p_i - p_l)^T u_i >= -gamma h_il^3 / 2``. A robot with a neighbour in range solves
-eq. (10) with these rows, wall rows and a coverage slack with OSQP; the others get eq. (10)'s
-closed form unchanged. The discrete-time guarantee (no two robots that start at least ``r``
-apart come closer than ``r``, for single integrators under `CollisionAvoidance.guaranteed`) and
-the defaults of ``R`` and ``gamma`` are derived in docs/maths.md §8. The Euclidean speed limit
-is applied by scaling afterwards, which keeps every barrier with ``h >= 0`` (right side <= 0).
+Every pair of robots within the sensing range ``R`` gets the barrier ``h = |p_i - p_l|^2 - r^2 >= 0``
+with ``dh/dt + gamma h^3 >= 0``, split equally between the two; a robot with a neighbour in range
+solves eq. (10) with these rows, wall rows and a coverage slack with OSQP, the others keep eq.
+(10)'s closed form. The rows, the guarantee and the defaults are derived in docs/maths.md §8.
 """
 
 from __future__ import annotations
@@ -57,7 +52,6 @@ class CollisionAvoidance:
         optional_positive_number("gamma", self.gamma)
         positive_number("slack_weight", self.slack_weight)
 
-    # ----------------------------------------------------------------------------------------
     def resolved(self, v_max: float, dt: float) -> tuple[float, float]:
         """``(R, gamma)`` with the defaults filled in for this speed limit and time step."""
         r = float(self.min_distance)
@@ -90,12 +84,9 @@ class CollisionAvoidance:
         rhs = -gamma * h**3 / (4.0 * np.maximum(d, self.min_distance * 1e-6))
         return direction, rhs
 
-    # ----------------------------------------------------------------------------------------
     def walls(self, region: np.ndarray | None, position: np.ndarray, dt: float, margin: float = 0.0):
-        """Rows ``G u >= g`` keeping ``position + dt u`` inside the region (edges moved in by
-        ``margin``), so a step is never projected back at the boundary -- a projection changes
-        the motion after the barriers were checked and can close a gap (``g <= 0`` always:
-        ``u = 0`` stays feasible)."""
+        """Rows ``G u >= g`` (``g <= 0``) keeping ``position + dt u`` inside the region with edges moved
+        in by ``margin``: a projection after the barriers were checked could close a gap."""
         if region is None:
             return np.empty((0, 2)), np.empty(0)
         edges = np.roll(region, -1, axis=0) - region
@@ -162,17 +153,13 @@ class CollisionAvoidance:
                 beta = min(beta, 1.0)  # ask for no more than v_max along a: same as the closed form
             n_var = 3
             weight = self.slack_weight if slack_weight is None else slack_weight * norm / v_max
-            constraint_rows.append([a[0] / norm, a[1] / norm, 1.0])
-            lower.append(beta)
-            upper.append(np.inf)
-            constraint_rows.append([0.0, 0.0, 1.0])
-            lower.append(0.0)
-            upper.append(np.inf)
+            constraint_rows += [[a[0] / norm, a[1] / norm, 1.0], [0.0, 0.0, 1.0]]
+            lower += [beta, 0.0]
+            upper += [np.inf, np.inf]
         scaled_rhs = rhs / v_max
-        for row, g in zip(rows, scaled_rhs):
-            constraint_rows.append([row[0], row[1]] + [0.0] * (n_var - 2))
-            lower.append(g)
-            upper.append(np.inf)
+        constraint_rows += [[row[0], row[1]] + [0.0] * (n_var - 2) for row in rows]
+        lower += list(scaled_rhs)
+        upper += [np.inf] * len(rows)
         q = np.zeros(n_var)
         if n_var == 3:
             q[2] = weight
@@ -210,11 +197,8 @@ class CollisionAvoidance:
 
 
 def _repair(w: np.ndarray, rows: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Scale ``w`` down so every barrier row with ``rhs <= 0`` holds exactly (solver tolerance).
-
-    ``w = 0`` satisfies those rows, so the largest ``lambda`` in [0, 1] with
-    ``rows (lambda w) >= rhs`` exists; rows with ``rhs > 0`` (already too close) are left out.
-    """
+    """Scale ``w`` down so every barrier row with ``rhs <= 0`` (which ``w = 0`` satisfies) holds
+    exactly, not just to the solver's tolerance; rows with ``rhs > 0`` (already too close) are left out."""
     lhs = rows @ w
     violated = (rhs <= 0.0) & (lhs < rhs)
     if not np.any(violated):
