@@ -1,12 +1,9 @@
 """Controllers: the paper's minimum-energy QP controller (eq. 10) and scripted baselines.
 
-Every controller maps a scenario, the robot positions and the velocities the robots moved with
-during the previous step to one planar velocity per robot (`Controller.velocities`), and every
-copy of a `ScenarioBatch` at once (`Controller.compute_batch`). Each idea is written once over a
-leading copy axis: the eq. (10) rows, the Lloyd target and the QP solve take a `Coverage`
-``[j, i]`` or a `BatchCoverage` ``[e, j, i]`` alike, so copy e of ``compute_batch`` is
-``compute`` of ``batch.scenarios[e]`` alone, bit for bit; padding slots get 0. Robots in no
-partition (eq. 5) always get ``u = 0``.
+The eq. (10) rows, the Lloyd target and the QP solve are written once over a leading copy axis
+(a `Coverage` ``[j, i]`` or a `BatchCoverage` ``[e, j, i]`` alike), so copy e of
+`Controller.compute_batch` is `Controller.compute` of ``batch.scenarios[e]`` alone, bit for bit.
+Robots in no partition (eq. 5) always get ``u = 0``.
 """
 
 from __future__ import annotations
@@ -66,11 +63,6 @@ def _check_inputs(scenario: Scenario, positions, previous_velocities):
     return positions, previous_velocities
 
 
-def _assigned(scenario: Scenario) -> np.ndarray:
-    """(N,) bool: robot belongs to at least one partition (eq. 5)."""
-    return np.any(np.asarray(scenario.membership, dtype=bool), axis=0)
-
-
 def _check_batch(batch: ScenarioBatch, positions, previous_velocities):
     """``(positions, previous_velocities)`` as (E, N, 2) float64 (`evaluate_batch` checks values)."""
     instance("batch", batch, ScenarioBatch, "a supply_env.maths.coverage.ScenarioBatch", show_type=True)
@@ -94,12 +86,8 @@ def _per_copy(batch: ScenarioBatch, name: str) -> np.ndarray:
 
 
 class _HiddenCopies:
-    """The Hidden Capacity copy (`Scenario.hidden`) of the batches a controller is given, same
-    padding, kept in step with them.
-
-    Copy e's hidden scenario is rebuilt only when ``batch.scenarios[e]`` is another object than
-    at the last call (a reset, a delivery), so a rollout packs each hidden scenario once.
-    """
+    """The Hidden Capacity copies (`Scenario.hidden`) of the batches a controller is given: copy e
+    is rebuilt only when ``batch.scenarios[e]`` is another object than at the last call."""
 
     def __init__(self) -> None:
         self._batch: ScenarioBatch | None = None
@@ -123,8 +111,7 @@ class _HiddenCopies:
 
 
 def _seen(controller, batch: ScenarioBatch, seen: ScenarioBatch | None) -> tuple[ScenarioBatch, bool]:
-    """The scenarios ``controller`` evaluates, and whether to report their coverage: a given
-    ``seen`` is reported, the hidden copy of ``batch`` (``hidden_capacity``) is not."""
+    """The scenarios ``controller`` evaluates, and whether to report their coverage (not the hidden copy's)."""
     if seen is not None:
         return seen, True
     if controller.hidden_capacity:
@@ -154,13 +141,10 @@ class ControlOutput:
 class CoverageConstraint:
     """The half-space of eq. (10) for every robot: ``a[i]^T u_i >= b[i]``, up to a positive factor.
 
-    Row i is eq. (10)'s constraint divided by ``exp(log_scale[i])``, which leaves the
-    half-space (and the QP's answer) unchanged. ``log_scale[i]`` is 0, so ``a``, ``b`` are
-    eq. (10)'s own numbers, unless some cell of robot i has a mass beyond
-    ``exp(+-coverage.LOG_SAFE_RANGE)`` (large arenas): then it is ``log |a_i|``, the row is
-    built from the log fields of `Coverage` (docs/maths.md §11), ``a[i]`` is a unit vector and
-    ``b[i]`` the speed the constraint asks for along it (clipped to +-1e300, beyond any speed
-    limit), finite on any arena even where J itself is not a float64.
+    Row i is eq. (10)'s constraint divided by ``exp(log_scale[i])``, which leaves the half-space
+    (and the QP's answer) unchanged. ``log_scale[i]`` is 0 (eq. (10)'s own numbers) unless a cell
+    of robot i has a mass beyond ``exp(+-coverage.LOG_SAFE_RANGE)``: then it is ``log |a_i|`` and
+    the row a unit normal and the speed asked along it, from the log fields (docs/maths.md §11.2).
 
     Attributes:
         a: (N, 2) ``-sum_j dJ_i^j/dp_i`` over the partitions containing robot i (scaled).
@@ -344,12 +328,10 @@ class QPController(Controller):
         return -value
 
     def scaled_decay(self, cov: Coverage | BatchCoverage, log_scale: np.ndarray) -> np.ndarray:
-        """``-alpha(-J_i^j) exp(-log_scale[i])`` for every cell (..., M, N), from ``log_cost``.
+        """``-alpha(-J_i^j) exp(-log_scale[i])`` for every cell (..., M, N), ``log_scale`` (..., N).
 
-        ``log_scale`` is (..., N), one per robot. For cbrt it is ``exp(log J / 3 - s)``, for
-        linear ``gain exp(log J - s)``: no J is formed, so it is finite where J overflows. A
-        callable alpha needs J itself: it gets the float64 costs, and a cost past float64
-        (inf) raises FloatingPointError naming the cell.
+        cbrt and linear work from ``log_cost``, finite where J overflows (docs/maths.md §11.2); a
+        callable alpha needs J itself, and a J past float64 raises FloatingPointError naming the cell.
         """
         assert cov.log_cost is not None  # every Coverage from evaluate has it
         per_cell = log_scale[..., None, :]
@@ -369,14 +351,8 @@ class QPController(Controller):
             return self.decay(cov.cost) * np.exp(-per_cell)
 
     def _log_space_rows(self, cov) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Every robot's eq. (10) row divided by ``|a_i|``, from the log fields (docs/maths.md §11).
-
-        With ``s_i = max_j log m_i^j``: ``a_i exp(-s_i) = -sum_j exp(log m_i^j - s_i) dJ_i^j/dp_i / m``
-        (weights <= 1, one of them 1), so ``log |a_i| = s_i + log |a_i exp(-s_i)|``; then
-        ``b_i / |a_i|`` takes alpha's term from ``log J`` (`scaled_decay`) and the time term
-        from ``dJ/dt / m``. Returns the unit normals (..., N, 2), ``b / |a|`` (..., N) clipped
-        to +-_ROW_CAP, and ``log |a|`` (..., N). A robot with ``a = 0`` gets a zero row (u = 0).
-        """
+        """Every robot's eq. (10) row divided by ``|a_i|``, from the log fields (docs/maths.md §11.2):
+        unit normals (..., N, 2), ``b / |a|`` (..., N) clipped to +-_ROW_CAP and ``log |a|`` (..., N)."""
         assert cov.dcost_dp_over_mass is not None and cov.dcost_dt_over_mass is not None and cov.log_mass is not None
         top = np.max(np.where(cov.member, cov.log_mass, -np.inf), axis=-2)
         top = np.where(np.isfinite(top), top, 0.0)  # robots without mass: rows of zeros below
@@ -428,12 +404,8 @@ class QPController(Controller):
         return CoverageConstraint(a=a, b=b, assigned=assigned, coverage=cov, log_scale=log_scale)
 
     def _solve(self, a, b, log_scale, assigned, scenarios: list[Scenario], positions) -> np.ndarray:
-        """The QP of eq. (10) for rows (E, N, 2), (E, N) of the copies ``scenarios``; (E, N, 2).
-
-        The closed form is per robot: all robots of all copies in one call, each with its own
-        copy's ``v_max``. OSQP and collision avoidance (pairwise within a copy, the region's
-        walls) are solved copy by copy on that copy's robots.
-        """
+        """The QP of eq. (10) for rows (E, N, 2), (E, N) of the copies ``scenarios``: the closed form
+        for all robots at once, OSQP and collision avoidance copy by copy."""
         v_max = np.array([sc.v_max if self.v_max is None else self.v_max for sc in scenarios])
         slack = self.slack_weight
         if slack is not None and np.any(log_scale):
@@ -639,5 +611,5 @@ class RandomController(Controller):
         radius = v_max * np.sqrt(self.rng.random(n))
         angle = 2.0 * np.pi * self.rng.random(n)
         u = radius[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
-        u = np.where(_assigned(scenario)[:, None], u, 0.0)
+        u = np.where(np.any(scenario.membership, axis=0)[:, None], u, 0.0)  # eq. (5): in a partition
         return ControlOutput(velocities=u)

@@ -7,13 +7,8 @@ One step (``dt = scenario.dt``), for single-integrator robots (eq. 4, the paper'
     v_t     = (p_{t+1} - p_t) / dt                                 # what the robots really did
 
 ``v_t`` is the next step's ``previous_velocities``; it differs from ``u_t`` only for a robot
-whose step was projected back into the region, or for `Unicycle` robots (the paper's steering
-law, section V). The reported cost is ``J`` of eq. (9) with the *true* capacities, whatever the
-controller sees. With ``delivery=`` (`supply_env.control.delivery`) each robot within reach of a
-demand hands over supply after the move, and step ``t + 1`` sees the remaining quantities.
-
-`simulate_batch` runs E such simulations with one `evaluate_batch` call per step; `simulate` is
-the same loop on a batch of one, so copy e's `Trajectory` is `simulate` of ``scenarios[e]``.
+whose step was projected back into the region, or for `Unicycle` robots. `simulate_batch` runs
+E such loops with one `evaluate_batch` call per step; `simulate` is the same loop on a batch of one.
 """
 
 from __future__ import annotations
@@ -90,8 +85,7 @@ class Unicycle:
         left = np.stack([-np.sin(headings), np.cos(headings)], axis=-1)
         along = np.einsum("...k,...k->...", forward, desired)
         across = np.einsum("...k,...k->...", left, desired)
-        # atan2, not atan(across / along): the ratio loses the quadrant (a command behind the
-        # robot would turn it the wrong way) and divides by zero for a sideways command
+        # atan2, not the paper's atan(across / along), which loses the quadrant (docs/maths.md §9)
         return self.k_v * along, self.k_omega * np.arctan2(across, along)
 
 
@@ -301,23 +295,19 @@ def _rollout(
     current = list(scenarios)  # each copy's quantities change with delivery
 
     positions = np.zeros((steps + 1, e_count, n, 2))
-    for e, sc in enumerate(scenarios):
-        positions[0, e, : sc.num_robots] = sc.positions
     realised = np.zeros((steps, e_count, n, 2))
     commands = np.zeros((steps, e_count, n, 2))
     cost = np.full((steps + 1, e_count), np.nan)
+    supplies = [np.empty((steps + 1, *sc.supplies.shape)) for sc in scenarios]  # recorded with delivery only
+    demands = [np.empty((steps + 1, *sc.demands.shape)) for sc in scenarios]
+    for e, sc in enumerate(scenarios):
+        positions[0, e, : sc.num_robots] = sc.positions
+        supplies[e][0], demands[e][0] = sc.supplies, sc.demands
     headings = None
     if dynamics is not None:
         headings = np.zeros((steps + 1, e_count, n))
         for e, sc in enumerate(scenarios):
             headings[0, e, : sc.num_robots] = dynamics.headings(sc.num_robots)
-    supplies: list[np.ndarray] = []
-    demands: list[np.ndarray] = []
-    if delivery is not None:
-        for sc in scenarios:
-            supplies.append(np.empty((steps + 1, *sc.supplies.shape)))
-            demands.append(np.empty((steps + 1, *sc.demands.shape)))
-            supplies[-1][0], demands[-1][0] = sc.supplies, sc.demands
     previous = np.zeros((e_count, n, 2))
 
     for t in range(steps):
