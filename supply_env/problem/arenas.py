@@ -1,14 +1,8 @@
 """Square arenas of any size with the paper's density: the large-arena cases of docs/large_arenas.md.
 
-`square_arena` scales the layout of the paper's scenario 1 (two demands on the diagonal, two
-resource types) to a square of side ``side`` metres while keeping ``sigma = 0.12`` and
-``Sigma = I``, so the density of eqs. (6)-(8) gets sharper relative to the arena as it grows:
-``log phi`` changes by up to ``|q - p|^2 / sigma`` nats, some 8e4 on a 100 m square. The team
-can be placed three ways (``LAYOUTS``), which exercise different parts of the quadrature:
-
-* ``"bunched"``: the whole team in a 0.6 m cluster at the arena's centre (a few huge cells);
-* ``"spread"``: uniform over the arena;
-* ``"corner"``: the whole team in a 0.6 m cluster in one corner, the demands far away.
+Keeping ``sigma = 0.12`` and ``Sigma = I``, the density of eqs. (6)-(8) gets sharper relative to
+the arena as it grows: ``log phi`` changes by up to ``|q - p|^2 / sigma`` nats, some 8e4 on a
+100 m square.
 """
 
 from __future__ import annotations
@@ -30,12 +24,13 @@ def square_arena(side: float, layout: str = "bunched", *, num_robots: int = 8, s
     """The paper's scenario 1 scaled to the square ``[0, side]^2`` (sigma 0.12, Sigma = I).
 
     Demands ``d = [[75, 0], [20, 60]]`` at ``(side/4, side/4)`` and ``(3 side/4, 3 side/4)``;
-    supplies uniform in [0, 20] (as Table I); positions per ``layout`` (module docstring).
-    v_max and dt are the paper's (0.1 m/s, 0.1 s).
+    supplies uniform in [0, 20] (as Table I); v_max and dt are the paper's (0.1 m/s, 0.1 s).
 
     Args:
         side: the square's side in metres (> 0).
-        layout: one of `LAYOUTS`.
+        layout: one of `LAYOUTS`, which exercise different parts of the quadrature: ``"bunched"``
+            (the team in a 0.6 m cluster at the centre: a few huge cells), ``"spread"`` (uniform),
+            ``"corner"`` (a 0.6 m cluster in one corner, the demands far away).
         num_robots: team size (>= 1).
         seed: int, SeedSequence or Generator for the supplies and positions.
     """

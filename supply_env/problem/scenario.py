@@ -25,6 +25,7 @@ INSIDE_RTOL = 1e-9
 
 
 def _as_array(name: str, value, shape_desc: str, ndim: int, last: int | None = None) -> np.ndarray:
+    """A finite float64 copy of a field, read-only: `Scenario` caches what it derives from it."""
     try:
         arr = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -84,18 +85,14 @@ def _outward_normals(region: np.ndarray) -> np.ndarray:
     return np.stack([e[:, 1], -e[:, 0]], axis=1) / np.hypot(e[:, 0], e[:, 1])[:, None]
 
 
-def _outside_distance(region: np.ndarray, points: np.ndarray, normal: np.ndarray | None = None) -> np.ndarray:
-    """Signed distance beyond the farthest edge line (<= 0 inside a CCW convex region).
-
-    ``normal``: `_outward_normals` of the region, if already known.
-    """
-    if normal is None:
-        normal = _outward_normals(region)
+def _outside_distance(region: np.ndarray, points: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Signed distance beyond the farthest edge line (<= 0 inside a CCW convex region), given the
+    region's `_outward_normals`."""
     rel = points[:, None, :] - region[None]  # relative to each edge's start: no cancellation
     return np.max(rel[..., 0] * normal[:, 0] + rel[..., 1] * normal[:, 1], axis=1)
 
 
-#: Fields of a scenario's dict form (`Scenario.to_dict`), in order; the first five are required.
+#: Fields of a scenario's dict form (`Scenario.to_dict`), in order; ``_REQUIRED`` must be given.
 DICT_FIELDS = (
     "name",
     "region",
@@ -234,6 +231,10 @@ class Scenario:
         d = _as_array("demands", self.demands, "(M, K)", 2)
         s = _as_array("supplies", self.supplies, "(N, K)", 2)
         p = _as_array("positions", self.positions, "(N, 2)", 2, 2)
+        set_("demand_locations", mu)
+        set_("demands", d)
+        set_("supplies", s)
+        set_("positions", p)
         if d.shape[0] != mu.shape[0]:
             raise ValueError(
                 f"Scenario.demands has {d.shape[0]} rows but demand_locations has {mu.shape[0]} (one row per demand)"
@@ -257,8 +258,7 @@ class Scenario:
         # Each entry may be finite while a sum overflows: dbar_j = sum_k d[j,k] (eq. 7) and
         # w_l^j = sum_{k: d[j,k] > 0} s[l,k] (eq. 8) enter the density through their logs.
         with np.errstate(over="ignore"):  # an overflow is what is being detected
-            dbar = d.sum(axis=1)
-            w = (d > 0).astype(np.float64) @ s.T
+            dbar, w = self.total_demand, self.kernel_weights
         if not np.all(np.isfinite(dbar)):
             j = int(np.flatnonzero(~np.isfinite(dbar))[0])
             raise ValueError(
@@ -270,16 +270,12 @@ class Scenario:
                 f"Scenario.supplies of robot {i} sum to {float(w[j, i])!r} over the resources demand {j} "
                 f"asks for (float64 overflow): {s[i].tolist()}"
             )
-        tol = INSIDE_RTOL * self._diameter(region)
+        tol = INSIDE_RTOL * self.diameter
         for name, arr in (("positions", p), ("demand_locations", mu)):
-            out = _outside_distance(region, arr)
+            out = _outside_distance(region, arr, self.edge_normals)
             if np.any(out > tol):
                 k = int(np.argmax(out))
                 raise ValueError(f"Scenario.{name}[{k}] = {arr[k].tolist()} lies outside the region")
-        set_("demand_locations", mu)
-        set_("demands", d)
-        set_("supplies", s)
-        set_("positions", p)
         for name in ("sigma", "v_max", "dt"):
             set_(name, positive_number(f"Scenario.{name}", getattr(self, name)))
         cov = _as_array("Sigma", self.Sigma, "(2, 2)", 2, 2)
@@ -291,15 +287,6 @@ class Scenario:
             raise ValueError(f"Scenario.Sigma must be positive definite, got {cov.tolist()}")
         set_("Sigma", cov)
         instance("Scenario.name", self.name, str, "a str")
-        # Frozen all the way down: the derived quantities below are computed once and cached,
-        # so an in-place change of a field would leave them stale. Use `replace` instead.
-        for name in ("region", "demand_locations", "demands", "supplies", "positions", "Sigma"):
-            getattr(self, name).setflags(write=False)
-
-    @staticmethod
-    def _diameter(region: np.ndarray) -> float:
-        diff = region[:, None, :] - region[None, :, :]
-        return float(np.sqrt(np.max(np.sum(diff * diff, axis=-1))))
 
     # --- sizes -----------------------------------------------------------------------------
     @property
@@ -353,7 +340,8 @@ class Scenario:
     @cached_property
     def diameter(self) -> float:
         """Largest distance between two points of the region."""
-        return self._diameter(self.region)
+        diff = self.region[:, None, :] - self.region[None, :, :]
+        return float(np.sqrt(np.max(np.sum(diff * diff, axis=-1))))
 
     @property
     def area(self) -> float:

@@ -1,13 +1,9 @@
 """Scenario files: a `Scenario` as YAML or JSON (the format is docs/scenario_files.md).
 
-A file holds the mapping of `Scenario.to_dict` -- ``name``, ``region``, ``demand_locations``,
-``demands``, ``supplies``, ``positions`` (or a random-draw spec), ``sigma``, ``Sigma``,
-``v_max``, ``dt`` -- and is read with `Scenario.from_dict`, so a bad field fails with the
-constructor's own message (naming the field and the value), prefixed by the file's path.
-Writing a loaded scenario back gives the same data (``save_scenario(load_scenario(f))``), and
-a file written by `save_scenario` reads back to the same scenario bit for bit.
-
-YAML needs PyYAML (the ``dev`` and ``train`` extras); JSON needs nothing.
+A file holds the mapping of `Scenario.to_dict` and is read with `Scenario.from_dict`, so a bad
+field fails with the constructor's own message, prefixed by the file's path; a file written by
+`save_scenario` reads back to the same scenario bit for bit. YAML needs PyYAML (the ``dev`` and
+``train`` extras); JSON needs nothing.
 """
 
 from __future__ import annotations
@@ -61,10 +57,9 @@ def load_scenario(path: str | os.PathLike, rng: np.random.Generator | None = Non
     asks for them without a seed. Errors name the file, the field and the value."""
     data = read_scenario_data(path)
     try:
-        scenario = Scenario.from_dict(data, rng=rng)
+        return Scenario.from_dict(data, rng=rng)
     except (TypeError, ValueError) as error:
         raise type(error)(f"{path}: {error}") from error
-    return scenario
 
 
 def save_scenario(scenario: Scenario, path: str | os.PathLike, *, overwrite: bool = False) -> Path:

@@ -12,8 +12,7 @@ __all__ = ["paper", "hardware", "SQUARE", "HARDWARE_ARENA", "PAPER_MAX_ROBOTS", 
 #: The simulations' region Q = [-1, 1]^2 (counter-clockwise).
 SQUARE = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
 
-#: Hardware arena (not given in the paper): an 9 m x 3 m rectangle holding both demand
-#: locations (2, 1) and (7, 2) with a 1 m margin around them.
+#: Hardware arena (not given in the paper, `hardware`).
 HARDWARE_ARENA = np.array([[0.0, 0.0], [9.0, 0.0], [9.0, 3.0], [0.0, 3.0]])
 
 #: Largest team / number of demands a paper scenario can draw (for padding observations).

@@ -1,19 +1,18 @@
-"""Where an environment's episodes come from: a named scenario family, a fixed `Scenario`, a
-scenario file (`supply_env.problem.scenario_files`), or a callable drawing one from the reset seed's
-generator, with the largest sizes it can produce.
+"""Where an environment's episodes come from (`resolve_source`), with the largest sizes they can have.
 
-The environments size their observation and state spaces from a `ScenarioSource` once, at
-construction, and call its ``draw`` at every reset. Every piece is a plain picklable object (no
-lambdas), so environments can be copied into subprocesses.
+The environments size their spaces from a `ScenarioSource` once, at construction, and call its
+``draw`` at every reset. Every piece is picklable (no lambdas), so environments can be copied
+into subprocesses.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -39,16 +38,6 @@ class ScenarioSource:
 
 
 @dataclass(frozen=True)
-class _PaperDraw:
-    """A fresh Table I scenario of the paper's scenario ``which`` from the given generator."""
-
-    which: int
-
-    def __call__(self, rng: np.random.Generator) -> Scenario:
-        return scenarios.paper(self.which, seed=rng)
-
-
-@dataclass(frozen=True)
 class _FixedDraw:
     """The same scenario every episode."""
 
@@ -58,46 +47,31 @@ class _FixedDraw:
         return self.scenario
 
 
-@dataclass(frozen=True)
-class _FileDraw:
-    """A scenario file whose start positions are drawn anew from the reset seed's generator."""
-
-    data: dict
-
-    def __call__(self, rng: np.random.Generator) -> Scenario:
-        return Scenario.from_dict(self.data, rng=rng)
-
-
 def _file_source(path: str | os.PathLike) -> ScenarioSource:
     label = Path(path).stem
     data = read_scenario_data(path)
     if not draws_positions(data):
-        return _fixed_source(load_scenario(path), label)
+        return _sized_like(load_scenario(path), label)
     probe = load_scenario(path, rng=np.random.default_rng(0))  # validates; the sizes are fixed per file
-    return _sized_like(probe, label, _FileDraw(data))
+    return _sized_like(probe, label, functools.partial(Scenario.from_dict, data))  # new starts per reset
 
 
 def _named_source(name: str) -> ScenarioSource:
     if name in ("paper1", "paper2"):
         which = int(name[-1])
-        # Draw once only to read K (fixed per family); the sizes come from the family's bounds.
-        k = scenarios.paper(which, seed=0).num_resources
         return ScenarioSource(
             label=name,
-            draw=_PaperDraw(which),
+            draw=functools.partial(scenarios.paper, which),
             max_robots=scenarios.PAPER_MAX_ROBOTS[which],
             max_demands=scenarios.PAPER_MAX_DEMANDS[which],
-            num_resources=k,
+            num_resources=scenarios.paper(which, seed=0).num_resources,  # one draw, to read K (fixed)
         )
-    return _fixed_source(scenarios.hardware(int(name[-1])), name)
+    return _sized_like(scenarios.hardware(int(name[-1])), name)
 
 
-def _fixed_source(scenario: Scenario, label: str) -> ScenarioSource:
-    return _sized_like(scenario, label, _FixedDraw(scenario))
-
-
-def _sized_like(probe: Scenario, label: str, draw: Callable[[np.random.Generator], Scenario]) -> ScenarioSource:
-    """A source whose every draw has ``probe``'s sizes."""
+def _sized_like(probe: Scenario, label: str, draw: Callable[..., Scenario] | None = None) -> ScenarioSource:
+    """A source whose every draw has ``probe``'s sizes (by default: ``probe`` every episode)."""
+    draw = _FixedDraw(probe) if draw is None else draw
     return ScenarioSource(label, draw, probe.num_robots, probe.num_demands, probe.num_resources)
 
 
@@ -115,16 +89,14 @@ def resolve_source(scenario: Any) -> ScenarioSource:
             )
         return _named_source(scenario)
     if isinstance(scenario, Scenario):
-        return _fixed_source(scenario, scenario.name or "custom")
+        return _sized_like(scenario, scenario.name or "custom")
     if callable(scenario):
         # Only the sizes are read from this probe draw (a fixed seed, so construction stays
         # deterministic); every episode draws from the reset seed's generator.
         probe = scenario(np.random.default_rng(0))
         if not isinstance(probe, Scenario):
             raise TypeError(f"scenario callable must return a Scenario, got {type(probe).__name__}")
-        label = getattr(scenario, "__name__", "callable")
-        draw = cast(Callable[[np.random.Generator], Scenario], scenario)  # checked on the probe
-        return _sized_like(probe, label, draw)
+        return _sized_like(probe, getattr(scenario, "__name__", "callable"), scenario)
     raise TypeError(
         f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
     )

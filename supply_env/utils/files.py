@@ -52,12 +52,8 @@ target's suffix kept last so libraries that choose a format by suffix still see 
 
 @contextlib.contextmanager
 def atomic_path(target: str | Path) -> Iterator[Path]:
-    """A temporary path beside ``target``; renamed onto ``target`` when the block succeeds.
-
-    The temporary name ends with the target's suffix (``.boxplot.x1y2.tmp.png``), so
-    matplotlib and SB3 write the right format. If the block raises, the temporary file is
-    removed and ``target`` is untouched.
-    """
+    """A temporary path beside ``target`` (named as `TEMP_MARK` says), renamed onto ``target`` when
+    the block succeeds; if the block raises, the temporary file is removed and ``target`` is untouched."""
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=TEMP_MARK + target.suffix, dir=target.parent)
@@ -97,7 +93,6 @@ def complete_lines(path: str | Path) -> list[str]:
     newline; an unfinished last line (the process was killed while writing it) is dropped.
     A missing file has no lines."""
     path = Path(path)
-    # the piece after the last newline is empty or an unfinished line
     return path.read_text().split("\n")[:-1] if path.is_file() else []
 
 

@@ -1,16 +1,11 @@
 """Command-line flags from dataclasses (tyro), with one-line errors: every ``supply-env`` command.
 
-A command's options are a dataclass; `parse` reads them with `tyro.cli`, so each field is a flag
-(``--total-timesteps`` or ``--total_timesteps``), the docstring written under a field is its
-``--help`` text, and ``--help`` shows the value each flag takes when it is not given (the
-``default`` instance: for ``train``, the dataclass defaults under the hyperparameter YAML).
-
-Field types with the project's conventions, beyond tyro's own: `Flag`, `JsonDict`,
-`optional_value`; ``none`` / ``null`` in any case is None for every optional field.
-
-Bad input (a misspelt flag, with tyro's suggestion; a value of the wrong type; a missing value)
-raises `ConfigError` with one line rather than printing tyro's box and exiting, so that the
-console script reports every error the same way (`supply_env.cli`).
+`parse` reads a command's options dataclass with `tyro.cli`: each field is a flag
+(``--total-timesteps`` or ``--total_timesteps``) whose ``--help`` text is the docstring under the
+field. Beyond tyro's own types: `Flag`, `JsonDict`, `optional_value`; ``none`` / ``null`` in any
+case is None for every optional field. Bad input raises a one-line `ConfigError` (with tyro's
+suggestion for a misspelt flag) in place of tyro's box and exit, so the console script reports
+every error the same way (`supply_env.cli`).
 """
 
 from __future__ import annotations
@@ -188,10 +183,8 @@ _RULE = re.compile(r"^[-─━]{3,}$")
 def _one_line(text: str) -> str:
     """tyro's error box as one line: its message, and the flags it suggests for a misspelt one.
 
-    The box (ASCII, as tyro draws it when its output is not a terminal) is a title, then
-    sections between horizontal rules: the message, optionally "Perhaps you meant:" with the
-    closest flags, the argument's help, and a pointer to ``--help``.
-    """
+    The box is a title, then sections between rules: the message, optionally "Perhaps you meant:"
+    with the closest flags, the argument's help, and a pointer to ``--help``."""
     rows = [_ANSI.sub("", row).strip(" |│╭╮╰╯") for row in text.splitlines()]
     sections: list[list[str]] = [[]]
     for row in rows:
