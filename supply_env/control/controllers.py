@@ -30,7 +30,6 @@ from supply_env.problem.scenario import Scenario
 from supply_env.utils.validation import (
     boolean,
     instance,
-    is_number,
     one_of,
     optional_positive_number,
     planar_points,
@@ -73,11 +72,6 @@ def _check_batch(batch: ScenarioBatch, positions, previous_velocities):
         if value.shape != shape:
             raise ValueError(f"{name} must have shape {shape}, got shape {value.shape}")
     return positions, previous
-
-
-def _present(batch: ScenarioBatch) -> np.ndarray:
-    """(E, N) bool: slot i of copy e holds a robot."""
-    return np.arange(batch.max_robots)[None, :] < batch.num_robots[:, None]
 
 
 def _per_copy(batch: ScenarioBatch, name: str) -> np.ndarray:
@@ -224,13 +218,8 @@ def _check_alpha(alpha, gain):
         raise ValueError(f"alpha_gain is the gain of alpha='linear', got alpha_gain={gain!r} with alpha={alpha!r}")
     if alpha != "linear":
         return alpha, None
-    if gain is None:
-        return alpha, 1.0
-    if not is_number(gain):
-        raise TypeError(f"alpha_gain must be a positive number, got {gain!r}")
-    if not (np.isfinite(gain) and gain > 0):
-        raise ValueError(f"alpha_gain must be a positive finite number, got {gain!r}")
-    return alpha, float(gain)
+    gain = optional_positive_number("alpha_gain", gain)
+    return alpha, 1.0 if gain is None else gain
 
 
 class QPController(Controller):
@@ -557,7 +546,7 @@ class LloydController(Controller):
         cov = evaluate_batch(seen, positions, tau=self.tau, num_threads=num_threads)
         v_max = _per_copy(batch, "v_max") if self.v_max is None else np.full(batch.num_copies, self.v_max)
         u = self._velocities(cov, positions, _per_copy(batch, "dt")[:, None, None], v_max[:, None, None])
-        u[~_present(batch)] = 0.0
+        u[np.arange(batch.max_robots)[None, :] >= batch.num_robots[:, None]] = 0.0  # padding slots
         return ControlOutput(velocities=u, coverage=cov if true else None, tau=self.tau)
 
 
