@@ -580,9 +580,8 @@ class RandomController(Controller):
                 "seed must be an int, SeedSequence or Generator, got None "
                 "(RandomController never uses unseeded randomness)"
             )
-        generator = seeded_generator("seed", seed)
-        self._initial = copy.deepcopy(generator)
-        self.rng = generator
+        self.rng = seeded_generator("seed", seed)
+        self._initial = copy.deepcopy(self.rng)
         self.v_max = optional_positive_number("v_max", v_max)
 
     def __repr__(self) -> str:

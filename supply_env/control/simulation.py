@@ -339,24 +339,21 @@ def _rollout(
                 batch.set(e, sc)
                 supplies[e][t + 1], demands[e][t + 1] = sc.supplies, sc.demands
     cost[steps] = evaluate_batch(batch, positions[steps], tau=tau, num_threads=num_threads).total_cost
-    out = []
-    for e, sc in enumerate(scenarios):
-        k = sc.num_robots
-        out.append(
-            Trajectory(
-                scenario=sc,
-                positions=positions[:, e, :k].copy(),
-                velocities=realised[:, e, :k].copy(),
-                commands=commands[:, e, :k].copy(),
-                total_cost=cost[:, e].copy(),
-                headings=None if headings is None else headings[:, e, :k].copy(),
-                tau=tau,
-                supplies=supplies[e] if delivery is not None else None,
-                demands=demands[e] if delivery is not None else None,
-                delivery=delivery,
-            )
+    return [
+        Trajectory(
+            scenario=sc,
+            positions=positions[:, e, : sc.num_robots].copy(),
+            velocities=realised[:, e, : sc.num_robots].copy(),
+            commands=commands[:, e, : sc.num_robots].copy(),
+            total_cost=cost[:, e].copy(),
+            headings=None if headings is None else headings[:, e, : sc.num_robots].copy(),
+            tau=tau,
+            supplies=supplies[e] if delivery is not None else None,
+            demands=demands[e] if delivery is not None else None,
+            delivery=delivery,
         )
-    return out
+        for e, sc in enumerate(scenarios)
+    ]
 
 
 def _one_per_region(scenarios: list[Scenario]) -> list[Scenario]:

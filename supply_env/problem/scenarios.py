@@ -12,7 +12,7 @@ __all__ = ["paper", "hardware", "SQUARE", "HARDWARE_ARENA", "PAPER_MAX_ROBOTS", 
 #: The simulations' region Q = [-1, 1]^2 (counter-clockwise).
 SQUARE = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
 
-#: Hardware arena (not given in the paper, `hardware`).
+#: Hardware arena (not given in the paper; see `hardware`).
 HARDWARE_ARENA = np.array([[0.0, 0.0], [9.0, 0.0], [9.0, 3.0], [0.0, 3.0]])
 
 #: Largest team / number of demands a paper scenario can draw (for padding observations).
