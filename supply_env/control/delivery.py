@@ -1,7 +1,6 @@
 """Delivery dynamics (beyond the paper): robots hand over what they carry and demands are used up.
 
-The rule (`transfer`) and what it guarantees are docs/delivery.md, "The rule"; `with_quantities`
-turns the remaining quantities into a new `Scenario`, with eq. (5)'s membership re-evaluated.
+The rule (`transfer`), what it guarantees and what the rest of the model sees are docs/delivery.md.
 """
 
 from __future__ import annotations

@@ -12,6 +12,8 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from supply_env.utils.validation import one_of
+
 __all__ = ["SPEED_LIMITS", "limit_speed", "solve_halfspace_qp", "solve_halfspace_qp_osqp"]
 
 SPEED_LIMITS = ("euclidean", "box")
@@ -49,8 +51,7 @@ def solve_halfspace_qp(
     """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    if speed_limit not in SPEED_LIMITS:
-        raise ValueError(f"speed_limit must be one of {SPEED_LIMITS}, got {speed_limit!r}")
+    one_of("speed_limit", speed_limit, SPEED_LIMITS)
     # |a| and a / |a|, not |a|^2, which under/overflows long before |a| does
     norm = np.hypot(a[:, 0], a[:, 1])
     nonzero = norm > 0
@@ -97,13 +98,10 @@ def osqp_solve(n_var: int, q, rows, lower, upper, *, box: bool, **settings) -> A
     ``n_var`` variables carry the quadratic cost), ``lower <= rows x <= upper``, and with
     ``box`` also ``|w_k| <= 1`` (the box speed limit in units of ``v_max``)."""
     rows, lower, upper = list(rows), list(lower), list(upper)
-    if box:
-        for k in range(2):
-            row = np.zeros(n_var)
-            row[k] = 1.0
-            rows.append(row)
-            lower.append(-1.0)
-            upper.append(1.0)
+    if box:  # -1 <= w_k <= 1
+        rows += list(np.eye(2, n_var))
+        lower += [-1.0, -1.0]
+        upper += [1.0, 1.0]
     solver = osqp.OSQP()
     solver.setup(
         sp.csc_matrix(np.diag([2.0, 2.0, 0.0][:n_var])),
@@ -136,8 +134,7 @@ def solve_halfspace_qp_osqp(
     constraint divided by ``|a|`` -- so its tolerance ``eps`` is relative to the speed limit;
     polishing then recovers the exact active set.
     """
-    if speed_limit not in SPEED_LIMITS:
-        raise ValueError(f"speed_limit must be one of {SPEED_LIMITS}, got {speed_limit!r}")
+    one_of("speed_limit", speed_limit, SPEED_LIMITS)
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     out = np.zeros_like(a)
