@@ -7,13 +7,8 @@ One step (``dt = scenario.dt``), for single-integrator robots (eq. 4, the paper'
     v_t     = (p_{t+1} - p_t) / dt                                 # what the robots really did
 
 ``v_t`` is the next step's ``previous_velocities``; it differs from ``u_t`` only for a robot
-whose step was projected back into the region, or for `Unicycle` robots (the paper's steering
-law, section V). The reported cost is ``J`` of eq. (9) with the *true* capacities, whatever the
-controller sees. With ``delivery=`` (`supply_env.control.delivery`) each robot within reach of a
-demand hands over supply after the move, and step ``t + 1`` sees the remaining quantities.
-
-`simulate_batch` runs E such simulations with one `evaluate_batch` call per step; `simulate` is
-the same loop on a batch of one, so copy e's `Trajectory` is `simulate` of ``scenarios[e]``.
+whose step was projected back into the region, or for `Unicycle` robots. `simulate_batch` runs
+E such loops with one `evaluate_batch` call per step; `simulate` is the same loop on a batch of one.
 """
 
 from __future__ import annotations
@@ -90,8 +85,7 @@ class Unicycle:
         left = np.stack([-np.sin(headings), np.cos(headings)], axis=-1)
         along = np.einsum("...k,...k->...", forward, desired)
         across = np.einsum("...k,...k->...", left, desired)
-        # atan2, not atan(across / along): the ratio loses the quadrant (a command behind the
-        # robot would turn it the wrong way) and divides by zero for a sideways command
+        # atan2, not the paper's atan(across / along), which loses the quadrant (docs/maths.md §9)
         return self.k_v * along, self.k_omega * np.arctan2(across, along)
 
 
@@ -301,23 +295,19 @@ def _rollout(
     current = list(scenarios)  # each copy's quantities change with delivery
 
     positions = np.zeros((steps + 1, e_count, n, 2))
-    for e, sc in enumerate(scenarios):
-        positions[0, e, : sc.num_robots] = sc.positions
     realised = np.zeros((steps, e_count, n, 2))
     commands = np.zeros((steps, e_count, n, 2))
     cost = np.full((steps + 1, e_count), np.nan)
+    supplies = [np.empty((steps + 1, *sc.supplies.shape)) for sc in scenarios]  # recorded with delivery only
+    demands = [np.empty((steps + 1, *sc.demands.shape)) for sc in scenarios]
+    for e, sc in enumerate(scenarios):
+        positions[0, e, : sc.num_robots] = sc.positions
+        supplies[e][0], demands[e][0] = sc.supplies, sc.demands
     headings = None
     if dynamics is not None:
         headings = np.zeros((steps + 1, e_count, n))
         for e, sc in enumerate(scenarios):
             headings[0, e, : sc.num_robots] = dynamics.headings(sc.num_robots)
-    supplies: list[np.ndarray] = []
-    demands: list[np.ndarray] = []
-    if delivery is not None:
-        for sc in scenarios:
-            supplies.append(np.empty((steps + 1, *sc.supplies.shape)))
-            demands.append(np.empty((steps + 1, *sc.demands.shape)))
-            supplies[-1][0], demands[-1][0] = sc.supplies, sc.demands
     previous = np.zeros((e_count, n, 2))
 
     for t in range(steps):
@@ -349,24 +339,21 @@ def _rollout(
                 batch.set(e, sc)
                 supplies[e][t + 1], demands[e][t + 1] = sc.supplies, sc.demands
     cost[steps] = evaluate_batch(batch, positions[steps], tau=tau, num_threads=num_threads).total_cost
-    out = []
-    for e, sc in enumerate(scenarios):
-        k = sc.num_robots
-        out.append(
-            Trajectory(
-                scenario=sc,
-                positions=positions[:, e, :k].copy(),
-                velocities=realised[:, e, :k].copy(),
-                commands=commands[:, e, :k].copy(),
-                total_cost=cost[:, e].copy(),
-                headings=None if headings is None else headings[:, e, :k].copy(),
-                tau=tau,
-                supplies=supplies[e] if delivery is not None else None,
-                demands=demands[e] if delivery is not None else None,
-                delivery=delivery,
-            )
+    return [
+        Trajectory(
+            scenario=sc,
+            positions=positions[:, e, : sc.num_robots].copy(),
+            velocities=realised[:, e, : sc.num_robots].copy(),
+            commands=commands[:, e, : sc.num_robots].copy(),
+            total_cost=cost[:, e].copy(),
+            headings=None if headings is None else headings[:, e, : sc.num_robots].copy(),
+            tau=tau,
+            supplies=supplies[e] if delivery is not None else None,
+            demands=demands[e] if delivery is not None else None,
+            delivery=delivery,
         )
-    return out
+        for e, sc in enumerate(scenarios)
+    ]
 
 
 def _one_per_region(scenarios: list[Scenario]) -> list[Scenario]:
