@@ -1,10 +1,5 @@
-"""Rewards that stay the paper's cost but assign credit, and local observation features.
-
-Two things a learner from scratch lacks on paper scenario 1 (ppo.yml): *credit* -- with the
-team cost as every robot's reward, one robot's good move is drowned by fourteen others', and
-with its own cost a robot profits from pushing its cell's mass onto its neighbours -- and a
-*direction* -- the observation holds each cell's centroid and log-mass separately, so the
-mass-weighted direction that lowers the robot's cost is a nonlinear function of it.
+"""Rewards that stay the paper's cost but assign credit, and local observation features (why:
+docs/training.md "PPO from scratch").
 
 Costs (eq. 9, J_i^j = 1/2 m_i^j |p_i - c_i^j|^2; arrays ``[j, i]`` as `supply_env.maths.coverage.Coverage`):
 
@@ -12,7 +7,7 @@ Costs (eq. 9, J_i^j = 1/2 m_i^j |p_i - c_i^j|^2; arrays ``[j, i]`` as `supply_en
   its partitions. Mass pushed onto a neighbour stays in the sum, so shedding does not pay.
 * ``"difference"`` (a difference reward, Wolpert & Tumer): the team cost J_{t+1}^{-i} that the
   team would have reached had robot i alone stayed where it was (every other robot making its
-  move), `counterfactual_costs`. Robot i's reward compares the team cost with that: it is the
+  move), `difference_rewards`. Robot i's reward compares the team cost with that: it is the
   part of the team's improvement that robot i's own move made, so the other robots' moves, the
   noise that drowns a robot's credit in the team reward, cancel out of it.
 
@@ -33,10 +28,9 @@ Features (`CentroidFeature`), appended after the env's observation:
   to ``o log(1 + |o|) / |o|`` (linear below one step, logarithmic far away), 2 entries. It is
   computed from the robot's own cells only, like the observation's per-demand centroids.
 
-Every formula is written once, over a leading copy axis E, and read through `ShapingFields`:
-the ParallelEnv wrappers (`ShapedCostReward`, `CentroidFeature`) call it on their env's one-copy
-engine, `BatchedShaping` reads what it puts in a vector env's ``info`` (``info_hook``)
-(``tests/test_sb3_vec_env.py`` checks that both give the same transitions).
+Every formula is written once, over a leading copy axis E: the ParallelEnv wrappers call
+`ShapingFields` on their env's one-copy engine, `BatchedShaping` reads what it puts in a vector
+env's ``info``.
 """
 
 from __future__ import annotations
@@ -110,41 +104,24 @@ def squash(offsets: np.ndarray) -> np.ndarray:
     return offsets * factor
 
 
-def centroid_feature_batch(
-    mass: np.ndarray, centroid: np.ndarray, member: np.ndarray, positions: np.ndarray, step: np.ndarray
+def difference_rewards(
+    alone: ScenarioBatch, before: np.ndarray, after: np.ndarray, pairs: tuple, team_cost: np.ndarray, eps: float, **kw
 ) -> np.ndarray:
-    """(E, N, 2) the centroid feature (module docstring): `centroid_offset_batch` in units of
-    one step's reach ``step`` (E,) = v_max dt, `squash`ed and clipped to `FEATURE_BOUND`."""
-    offsets = centroid_offset_batch(mass, centroid, member, positions)
-    bound = float(FEATURE_BOUND)
-    return np.clip(squash(offsets / step[:, None, None]), -bound, bound)
+    """(K,) ``log(J^{-i} + eps) - log(J + eps)`` of K (copy e, robot i) ``pairs``: J^{-i} is the team
+    cost of copy e's team after the step with robot i alone back at its position before it.
 
+    All K counterfactual teams are one compiled call (`evaluate_batch` on ``alone``, copy e's
+    scenario once per pair), each bit for bit the `coverage.evaluate` of its positions, so a
+    robot that did not move gets exactly 0.
 
-def counterfactual_positions(before: np.ndarray, after: np.ndarray, copy: np.ndarray, robot: np.ndarray) -> np.ndarray:
-    """(K, N, 2) K counterfactual teams: row k is copy ``copy[k]``'s team after the step, with
-    robot ``robot[k]`` back at its position before the step.
-
-    :param before, after: (E, N, 2) positions before and after the step; :param copy, robot:
-        (K,) int.
+    :param before, after: (E, N, 2) positions before and after the step; :param pairs: (copy,
+        robot), two (K,) int arrays; :param team_cost: (E,) J; ``kw``: `evaluate_batch`'s.
     """
+    copy, robot = pairs
     positions = after[copy].copy()
     positions[np.arange(copy.size), robot] = before[copy, robot]
-    return positions
-
-
-def counterfactual_costs(batch: ScenarioBatch, before: np.ndarray, after: np.ndarray, tau: float | None) -> np.ndarray:
-    """(N,) team cost J had robot i alone stayed at ``before[i]`` while the others moved to ``after``.
-
-    All N counterfactual teams are evaluated in one compiled call (`evaluate_batch` on
-    ``batch``, N copies of the episode's scenario), each bit for bit the `coverage.evaluate` of
-    its positions, so a robot that did not move gets exactly the team cost of ``after``.
-
-    :param batch: `ScenarioBatch` of N copies of the scenario; :param before, after: (N, 2)
-    positions before and after the step; :param tau: the env's quadrature accuracy.
-    """
-    n = before.shape[0]
-    positions = counterfactual_positions(before[None], after[None], np.zeros(n, dtype=np.int64), np.arange(n))
-    return evaluate_batch(batch, positions, tau=tau, num_threads=1).total_cost
+    alone_cost = evaluate_batch(alone, positions, **kw).total_cost
+    return np.log(alone_cost + eps) - np.log(team_cost + eps)[copy]
 
 
 def with_feature(space: spaces.Box) -> spaces.Box:
@@ -178,7 +155,7 @@ class ShapedCostReward(BaseParallelWrapper):
 
     :param env: a supply_env ParallelEnv (or a wrapper of one); its own reward is ignored.
     :param cost: ``"team"`` (J from ``info``), ``"neighbourhood"`` (`neighbourhood_cost_batch`) or
-        ``"difference"`` (`counterfactual_costs`; transform ``"log_delta"`` only).
+        ``"difference"`` (`difference_rewards`; transform ``"log_delta"`` only).
     :param transform: one of `SHAPED_TRANSFORMS`.
     :param eps: floor inside the log (> 0).
 
@@ -209,9 +186,13 @@ class ShapedCostReward(BaseParallelWrapper):
         scenario = base.scenario
         if self._batch is None or self._batch.scenarios[0] is not scenario:
             self._batch = ScenarioBatch([scenario] * scenario.num_robots)
-        alone = counterfactual_costs(self._batch, self._positions, np.asarray(base.positions), base.tau)
-        team = np.log(next(iter(infos.values()))["team_cost"] + self.eps)
-        return {a: float(np.log(alone[i] + self.eps) - team) for i, a in enumerate(base.present_agents)}
+        pairs = (np.zeros(scenario.num_robots, dtype=np.int64), np.arange(scenario.num_robots))
+        team = np.array([next(iter(infos.values()))["team_cost"]])
+        after = np.asarray(base.positions)[None]
+        gains = difference_rewards(
+            self._batch, self._positions[None], after, pairs, team, self.eps, tau=base.tau, num_threads=1
+        )
+        return {a: float(gains[i]) for i, a in enumerate(base.present_agents)}
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         observations, infos = self.env.reset(seed=seed, options=options)
@@ -246,7 +227,7 @@ class ShapedCostReward(BaseParallelWrapper):
 
 
 class CentroidFeature(BaseParallelWrapper):
-    """Append the centroid feature (module docstring, `centroid_feature_batch`) to each observation.
+    """Append the centroid feature (module docstring, `ShapingFields`) to each observation.
 
     Absent robots (fixed roster: an all-zero observation) get zeros. The observation space
     grows by `FEATURE_SIZE` entries, bounded by `FEATURE_BOUND` in each.
@@ -289,7 +270,8 @@ class ShapingFields:
 
     :param fields: any of ``"positions"`` ((E, N, 2) robot positions), ``"neighbourhood_cost"``
         ((E, N) `neighbourhood_cost_batch`, 0 for absent robots), ``"centroid_feature"``
-        ((E, N, 2) `centroid_feature_batch`, 0 for absent robots), ``"scenarios"`` (a
+        ((E, N, 2) `centroid_offset_batch` / (v_max dt), `squash`ed, clipped to `FEATURE_BOUND`,
+        0 for absent robots), ``"scenarios"`` (a
         `ScenarioBatch` snapshot of the copies' scenarios: with delivery, what remains).
 
     Set as ``venv.info_hook``, the fields are in ``info`` after ``reset`` and ``step``, and in
@@ -316,8 +298,9 @@ class ShapingFields:
                 cov.cost, cov.member, cov.neighbours, present.sum(axis=1)
             )
         if "centroid_feature" in self.fields:
-            step = venv.v_max * venv.dt  # one step's reach v_max dt of each copy
-            values = centroid_feature_batch(cov.mass, cov.centroid, cov.member, np.asarray(venv.positions), step)
+            offsets = centroid_offset_batch(cov.mass, cov.centroid, cov.member, np.asarray(venv.positions))
+            step = (venv.v_max * venv.dt)[:, None, None]  # one step's reach v_max dt of each copy
+            values = np.clip(squash(offsets / step), -float(FEATURE_BOUND), float(FEATURE_BOUND))
             out["centroid_feature"] = np.where(present[..., None], values, 0.0)
         return out
 
@@ -329,12 +312,6 @@ def shaping_vector_env(fields: tuple[str, ...] = (), **env_kwargs: Any) -> Any:
     venv = vector_env(**env_kwargs)
     venv.info_hook = ShapingFields(fields)
     return venv
-
-
-def shaping_fields(venv: Any) -> tuple[str, ...]:
-    """The `ShapingFields` a vector env's ``info`` holds (none without the hook)."""
-    hook = getattr(venv, "info_hook", None)
-    return hook.fields if isinstance(hook, ShapingFields) else ()
 
 
 class CentroidFeatureVectorEnv:
@@ -396,9 +373,11 @@ class BatchedShaping:
             raise ValueError(f"cost must be None or one of {SHAPED_COSTS}, got {cost!r}")
         check_shaping(cost, transform, eps)
         required = self.required_fields(cost, centroid, delivery=venv.delivery is not None)
-        missing = sorted(set(required) - set(shaping_fields(venv)))
+        hook = getattr(venv, "info_hook", None)
+        held = hook.fields if isinstance(hook, ShapingFields) else ()
+        missing = sorted(set(required) - set(held))
         if missing:
-            raise ValueError(f"venv must be a shaping_vector_env with fields {missing}, got {shaping_fields(venv)}")
+            raise ValueError(f"venv must be a shaping_vector_env with fields {missing}, got {held}")
         self.venv, self.cost, self.transform, self.eps, self.centroid = venv, cost, transform, float(eps), centroid
         self._previous = np.zeros((venv.num_envs, venv.num_agents))  # log cost after the last step
         self._before = np.zeros((venv.num_envs, venv.num_agents, 2))  # positions ("difference")
@@ -449,14 +428,14 @@ class BatchedShaping:
     def _rewards(self, final: dict[str, Any], acted: np.ndarray) -> np.ndarray:
         if self.cost == "difference":
             copy, robot = self._pairs
-            positions = counterfactual_positions(self._before, final["positions"], copy, robot)
             if "scenarios" in final:  # delivery: the supplies after this step's handover, as J's
                 self._alone = final["scenarios"].take(copy)
             assert self._alone is not None  # built by _start
-            alone = evaluate_batch(self._alone, positions, tau=self.venv.tau, num_threads=self.venv.num_threads)
-            team = np.log(final["team_cost"] + self.eps)
             out = np.zeros(acted.shape)
-            out[copy, robot] = np.log(alone.total_cost + self.eps) - team[copy]
+            kw = {"tau": self.venv.tau, "num_threads": self.venv.num_threads}
+            out[copy, robot] = difference_rewards(
+                self._alone, self._before, final["positions"], self._pairs, final["team_cost"], self.eps, **kw
+            )
             return out
         now = self._log_costs(final)
         return -now if self.transform == "log" else self._previous - now
