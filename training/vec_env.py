@@ -105,11 +105,8 @@ def make_supply_vec_env(
     obs_features: str = "none",
 ) -> SupplyVecEnv:
     """`SupplyVecEnv` of ``num_copies`` copies standing in for ``num_copies`` ParallelEnvs of
-    `training.envs.make_parallel_env` with the same arguments (a supply_env ``scenario``).
-
-    The rewards and features of `training.shaping` that `training.envs.make_parallel_env`
-    wraps around each ParallelEnv (rewards "neighbourhood" and "difference", cost_transform
-    "log_delta", obs_features "centroid") are a `training.shaping.BatchedShaping`.
+    `training.envs.make_parallel_env` with the same arguments (a supply_env ``scenario``; its
+    `training.shaping` wrappers are a `training.shaping.BatchedShaping` here).
     """
     if not is_supply_scenario(scenario):
         raise ConfigError(f"TrainConfig.scenario: the supply_env adapter needs a supply_env scenario, got {scenario!r}")

@@ -2,17 +2,8 @@
 
 One agent controls the whole team: it sees every robot's observation, commands every robot's
 velocity and receives the team reward ``-J`` (eq. 9). Useful for single-agent RL libraries,
-``gymnasium.make`` and Gymnasium's wrappers (``RecordVideo``, ``NormalizeObservation``...).
-
-    import gymnasium as gym
-    import supply_env  # registers the ids
-
-    env = gym.make("supply_env/SupplyCoverage-v0", render_mode="rgb_array")
-    observation, info = env.reset(seed=0)
-    observation, reward, terminated, truncated, info = env.step(env.action_space.sample())
-
-`gym_env` is the factory the registered ids use: it checks the keywords first, so that
-``gym.make(id, unknown=...)`` names the accepted ones.
+``gymnasium.make`` (README "Using the environment") and Gymnasium's wrappers (``RecordVideo``,
+``NormalizeObservation``...).
 """
 
 from __future__ import annotations

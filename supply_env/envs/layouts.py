@@ -1,12 +1,4 @@
-"""Observation and state vectors: where each quantity sits, and the pure functions that build them.
-
-A robot's observation (`ObservationLayout`) has three blocks -- the robot itself, one slot per
-demand, one slot per nearest robot -- and, with a fixed roster, one trailing presence entry. The
-global state (`StateLayout`) has a block per possible robot, per demand slot and per
-(demand, robot) cell. `build_observations_batch` and `build_state_batch` fill them for E copies
-from the copies' scenarios (`EpisodeArrays`), the robot positions and velocities and the step's
-coverage arrays; the environment's engine (`supply_env.envs.vector`) is a thin wrapper around them. Offsets inside a block are the module constants, so that policies never use magic indices.
-"""
+"""Observation and state vectors: where each quantity sits, and the pure functions that build them."""
 
 from __future__ import annotations
 
@@ -28,11 +20,9 @@ __all__ = [
 ]
 
 #: Bound of the log-scale observations (log10 of cell mass and cost). It covers every positive
-#: float64 (1e-323 ... 1e308): the hardware arena's costs reach 1e52, and a member's empty cell
-#: (mass exactly 0) reads as log10 of the smallest float64, about -323.3. Non-members read 0.
-#: The entries come from `Coverage.log_mass` / ``log_cost`` where the plain value is not a
-#: float64 (large arenas); beyond 1e+-330 they saturate at +-LOG10_RANGE (e.g. a 20 m square
-#: with sigma 0.12 reaches 1e2500: the exact value is in ``Coverage.log_mass``).
+#: float64 (1e-323 ... 1e308): a member's empty cell (mass exactly 0) reads about -323.3,
+#: non-members 0. Beyond float64 (large arenas, docs/large_arenas.md) the entries come from
+#: `Coverage.log_mass` / ``log_cost`` and saturate at +-LOG10_RANGE.
 LOG10_RANGE = 330.0
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -96,12 +86,8 @@ _CELL_SIZE = 5
 
 
 def _log10(x: np.ndarray, member: np.ndarray, log_x: np.ndarray | None = None) -> np.ndarray:
-    """log10 of a member's value (0 maps to about -323.3), 0 for non-members, clipped to +-R.
-
-    ``log_x`` (natural log, `Coverage.log_mass` / ``log_cost``) is used where ``x`` is not a
-    normal float64 but its log is finite: x = inf past 1.8e308, 0 or subnormal below 2.2e-308
-    (large arenas). Elsewhere ``log10(x)`` itself, bit for bit as before the log fields.
-    """
+    """log10 of a member's value, 0 for non-members, clipped to +-LOG10_RANGE; from ``log_x``
+    (natural log) where ``x`` is not a normal float64 but its log is finite (large arenas)."""
     with np.errstate(divide="ignore"):
         logs = np.log10(np.maximum(x, _SMALLEST))
     if log_x is not None:

@@ -1,11 +1,5 @@
 """The PettingZoo ``ParallelEnv``: robots with supplies covering demand locations.
 
-One robot per agent, all acting at once; agents, spaces, rewards and options are described in
-`SupplyCoverageParallelEnv`. The environment runs in its engine,
-`supply_env.envs.vector.SupplyCoverageVectorEnv`, here with one copy and no autoreset; this class
-is a dict view of that copy (agent names, the variable roster, rendering). The maths lives in
-`supply_env.maths.coverage`.
-
 Use::
 
     import supply_env
@@ -498,9 +492,6 @@ class SupplyCoverageParallelEnv(ParallelEnv):
         t = int(self._engine.num_steps[0]) * self.scenario.dt
         label = self._engine.settings.source.label
         return f"{label}   t = {t:.1f} s   J = {float(self._engine.coverage.total_cost[0]):.4g}"
-
-    def __str__(self) -> str:
-        return self.metadata["name"]
 
 
 #: The keywords of `ParallelEnvKwargs` (the order error messages list them in).

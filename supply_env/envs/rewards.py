@@ -3,10 +3,9 @@
 Both `supply_env.envs.parallel.SupplyCoverageParallelEnv` and `supply_env.envs.vector.SupplyCoverageVectorEnv`
 reward robot i with ``-B_i``, ``B_i = w J_i + (1 - w) J`` (``J_i = sum_j J_i^j`` its cost, J the
 team's, w the ``local_ratio``), or ``-log(1 + B_i)`` with ``reward_transform="log1p"``. On
-large arenas J passes float64's range (a 20 m square with sigma 0.12 reaches 1e2500), so
-the log1p reward is taken from the log costs there: ``log(1 + B) = logaddexp(0, log B)`` with
-``log B = logaddexp(log w + log J_i, log(1 - w) + log J)``, which needs no J. Wherever the
-plain B is finite the plain arithmetic is used, bit for bit as before the log costs existed.
+large arenas J passes float64's range, so the log1p reward is taken from the log costs there:
+``log(1 + B) = logaddexp(0, log B)`` with ``log B = logaddexp(log w + log J_i, log(1 - w) + log J)``,
+which needs no J. Wherever the plain B is finite the plain arithmetic is used.
 """
 
 from __future__ import annotations

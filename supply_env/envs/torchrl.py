@@ -2,30 +2,10 @@
 
 `SupplyCoverageTorchRLEnv` runs a `SupplyCoverageVectorEnv` of E copies behind TorchRL's
 tensordict API, without TorchRL's PettingZoo conversion layer: one call steps every copy, and
-the arrays go to tensors without a copy per robot. Keys (N = the family's largest team, D one
-robot's observation size; the robots form one group ``"robot"``, the group TorchRL's
-``PettingZooWrapper`` gives robots named ``robot_<i>``):
-
-| key | shape, dtype | meaning |
-| --- | --- | --- |
-| ``("robot", "observation")`` | (E, N, D) float32 | `SupplyCoverageVectorEnv`'s observations (presence flag last) |
-| ``("robot", "action")`` | (E, N, 2) float32 | velocity per robot slot as a fraction of ``v_max`` |
-| ``("robot", "reward")`` | (E, N, 1) float32 | the env's reward; 0 for absent slots |
-| ``("robot", "mask")`` | (E, N) bool | the slot's robot is in this episode's team (``info["present"]``) |
-| ``("robot", "cost")`` | (E, N) float64 | each robot's cost ``J_i`` (eq. 9), 0 when absent |
-| ``"team_cost"`` | (E, 1) float64 | the team cost ``J`` (float64: the hardware arena's ~1e52 fits) |
-| ``"done"``, ``"terminated"``, ``"truncated"`` | (E, 1) bool | one flag per copy |
-
-Resets follow TorchRL's convention: a step that ends a copy's episode returns that episode's
-last observation with ``done``, and the copy starts its next episode at the next
-``reset`` (``step_and_maybe_reset`` and collectors pass ``"_reset"`` for the ended copies).
-The vector env has already drawn that next episode (same-step autoreset, from the copy's own
-generator), so a partial reset only hands out its first observation; a copy asked to
-restart mid-episode starts its next episode then (`SupplyCoverageVectorEnv.reset_at`, the
-next draw of its generator). Copy e follows
+the arrays go to tensors without a copy per robot. Its keys (one group ``"robot"``) and reset
+convention: docs/vector_env.md "TorchRL". Copy e follows
 ``SupplyCoverageParallelEnv(roster="fixed")`` reset with ``seed + e`` and then unseeded,
 episode after episode, bit for bit in its float32 observations (``tests/test_torchrl_env.py``).
-A reset without ``"_reset"`` resets every copy (with the seed of `set_seed`, if one was set).
 
 Needs the ``clients`` extra (torchrl, tensordict, torch); ``import supply_env`` never imports
 this module. numba's workqueue threading layer is selected before the first evaluation

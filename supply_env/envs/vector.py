@@ -1,33 +1,7 @@
 """The environment's engine: E copies stepped together as arrays with a leading copy axis.
 
-`SupplyCoverageVectorEnv` is the one implementation of the environment (fixed roster): every
-step moves all copies, hands over supply (with ``delivery``), evaluates every copy's
-partitions in one compiled call (`supply_env.maths.coverage.evaluate_batch`) and builds every
-observation, reward and info with numpy over the batch
-(`supply_env.envs.layouts.build_observations_batch`). The PettingZoo `supply_env.envs.parallel.
-SupplyCoverageParallelEnv` is a dict view of one copy without autoreset, and
-`supply_env.envs.gym.SupplyCoverageEnv` a view of that.
-
-Copy ``e`` depends only on its own seed and actions: reset with ``seed + e`` it runs the
-episodes of a ParallelEnv reset with ``seed + e``, whatever E and the other copies are
-(``tests/test_vector_env.py``).
-
-Use::
-
-    import supply_env
-    venv = supply_env.vector_env(scenario="paper2", num_envs=64)
-    obs, info = venv.reset(seed=0)                      # obs (64, N_max, D) float32
-    actions = np.random.default_rng(0).uniform(-1, 1, (64, venv.num_agents, 2))
-    obs, rewards, terminations, truncations, info = venv.step(actions)
-
-Autoreset (``autoreset=True``, the default): gymnasium's same-step mode
-(`gymnasium.vector.AutoresetMode.SAME_STEP`, stated in ``metadata["autoreset_mode"]``). In the
-step that ends a copy's episode, that copy is reset at once: the returned observation is the
-first of its next episode, and ``info["final_obs"]``, ``info["final_info"]`` hold the ended
-episode's last observation and info (``info["_final_obs"]`` marks which copies ended), so a
-learner can bootstrap from the final observation at a truncation. Rewards, terminations and
-truncations are those of the ending step. With ``autoreset=False`` an ended copy keeps its
-last state until the caller resets it with `reset_at` (as VMAS leaves it to the caller).
+The one implementation of the environment; `supply_env.envs.parallel.SupplyCoverageParallelEnv`
+is a dict view of one copy without autoreset. Contract, use and tests: docs/vector_env.md.
 """
 
 from __future__ import annotations
@@ -57,7 +31,20 @@ VECTOR_ENV_KWARGS = ENV_KWARGS
 
 
 class SupplyCoverageVectorEnv:
-    """E copies of the fixed-roster environment, stepped as arrays (see the module docstring).
+    """E copies of the fixed-roster environment, stepped as arrays.
+
+    Every copy's partitions are evaluated in one compiled call (`evaluate_batch`). Copy ``e``
+    depends only on its own seed and actions: reset with ``seed + e`` it runs the episodes of a
+    ParallelEnv reset with ``seed + e``, whatever E and the other copies are.
+
+    Autoreset (``autoreset=True``, the default): gymnasium's same-step mode
+    (`gymnasium.vector.AutoresetMode.SAME_STEP`, stated in ``metadata["autoreset_mode"]``). In the
+    step that ends a copy's episode, that copy is reset at once: the returned observation is the
+    first of its next episode, and ``info["final_obs"]``, ``info["final_info"]`` hold the ended
+    episode's last observation and info (``info["_final_obs"]`` marks which copies ended), so a
+    learner can bootstrap from the final observation at a truncation. Rewards, terminations and
+    truncations are those of the ending step. With ``autoreset=False`` an ended copy keeps its
+    last state until the caller resets it with `reset_at` (as VMAS leaves it to the caller).
 
     Args:
         num_envs: E, the number of copies.
