@@ -143,10 +143,6 @@ def check_shaping(cost: str | None, transform: str, eps: float) -> None:
         raise ValueError(f"eps must be > 0, got {eps!r}")
 
 
-def _present_flags(infos: dict[str, dict]) -> dict[str, bool]:
-    return {a: bool(info.get("present", True)) for a, info in infos.items()}
-
-
 # --------------------------------------------------------------------------------------------
 # one ParallelEnv
 # --------------------------------------------------------------------------------------------
@@ -159,71 +155,37 @@ class ShapedCostReward(BaseParallelWrapper):
     :param transform: one of `SHAPED_TRANSFORMS`.
     :param eps: floor inside the log (> 0).
 
-    Absent robots of a fixed roster get reward 0. ``info`` is unchanged.
+    Absent robots of a fixed roster get reward 0. ``info`` is unchanged. The rewards are a
+    `BatchedShaping` of the env's one-copy engine, whose ``info_hook`` this sets.
     """
 
     def __init__(self, env: Any, cost: str, transform: str, eps: float):
         super().__init__(env)
         if cost not in SHAPED_COSTS:
             raise ValueError(f"cost must be one of {SHAPED_COSTS}, got {cost!r}")
-        check_shaping(cost, transform, eps)
         self.cost, self.transform, self.eps = cost, transform, float(eps)
-        self._previous: dict[str, float] = {}
-        self._positions = np.zeros((0, 2))  # before the step ("difference")
-        self._batch: ScenarioBatch | None = None
+        self._base: Any = self.env.unwrapped  # the supply_env ParallelEnv
+        engine = self._base.engine  # its one-copy vector env
+        self._fields = ShapingFields(BatchedShaping.required_fields(cost, False, engine.delivery is not None))
+        engine.info_hook = self._fields
+        self._shaping = BatchedShaping(engine, cost, transform, eps, centroid=False)
 
-    def _log_costs(self, infos: dict[str, dict]) -> dict[str, float]:
-        base: Any = self.env.unwrapped  # the supply_env ParallelEnv (its engine's coverage)
-        if self.cost == "team":
-            team = next(iter(infos.values()))["team_cost"]
-            return {a: float(np.log(team + self.eps)) for a in base.present_agents}
-        values = ShapingFields(("neighbourhood_cost",))(base.engine)["neighbourhood_cost"][0]
-        return {a: float(np.log(values[i] + self.eps)) for i, a in enumerate(base.present_agents)}
-
-    def _difference(self, infos: dict[str, dict]) -> dict[str, float]:
-        """log(J^{-i} + eps) - log(J + eps) per present robot (the step's difference rewards)."""
-        base: Any = self.env.unwrapped
-        scenario = base.scenario
-        if self._batch is None or self._batch.scenarios[0] is not scenario:
-            self._batch = ScenarioBatch([scenario] * scenario.num_robots)
-        pairs = (np.zeros(scenario.num_robots, dtype=np.int64), np.arange(scenario.num_robots))
-        team = np.array([next(iter(infos.values()))["team_cost"]])
-        after = np.asarray(base.positions)[None]
-        gains = difference_rewards(
-            self._batch, self._positions[None], after, pairs, team, self.eps, tau=base.tau, num_threads=1
-        )
-        return {a: float(gains[i]) for i, a in enumerate(base.present_agents)}
+    def _engine_info(self) -> dict[str, Any]:
+        """What the engine's ``info`` holds for the shaping (the ParallelEnv does not pass it on)."""
+        engine = self._base.engine
+        return {"team_cost": engine.coverage.total_cost, "present": engine.present, **self._fields(engine)}
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         observations, infos = self.env.reset(seed=seed, options=options)
-        if self.cost == "difference":
-            base: Any = self.env.unwrapped  # the supply_env ParallelEnv (its positions)
-            self._positions = np.array(base.positions)
-        else:
-            self._previous = self._log_costs(infos)
+        self._shaping.reset(np.zeros(0), self._engine_info())
         return observations, infos
 
     def step(self, actions):
+        acted = self._base.engine.present
         observations, _, terminations, truncations, infos = self.env.step(actions)
-        if self.cost == "difference":
-            gains = self._difference(infos) if infos else {}
-            base: Any = self.env.unwrapped
-            self._positions = np.array(base.positions)
-            present = _present_flags(infos)
-            rewards = {a: gains.get(a, 0.0) if present.get(a, True) else 0.0 for a in terminations}
-            return observations, rewards, terminations, truncations, infos
-        now = self._log_costs(infos)
-        present = _present_flags(infos)
-        rewards = {}
-        for agent in terminations:
-            if not present.get(agent, True) or agent not in now:
-                rewards[agent] = 0.0
-            elif self.transform == "log":
-                rewards[agent] = -now[agent]
-            else:
-                rewards[agent] = self._previous[agent] - now[agent]
-        self._previous = now
-        return observations, rewards, terminations, truncations, infos
+        _, rewards, _ = self._shaping.step(np.zeros(0), np.zeros(acted.shape), self._engine_info(), acted)
+        values = dict(zip(self._base.present_agents, rewards[0].tolist()))
+        return observations, {a: values.get(a, 0.0) for a in terminations}, terminations, truncations, infos
 
 
 class CentroidFeature(BaseParallelWrapper):
