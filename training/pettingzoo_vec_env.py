@@ -1,12 +1,10 @@
 """A PettingZoo ParallelEnv that is not supply_env (MPE2) -> stable-baselines3 VecEnv.
 
-The loop over ``num_copies`` ParallelEnvs with the slots, seeding, bootstrapping and masking of
-`training.vec_env.SupplyVecEnv`, so that `training.vec_env.MaskedRolloutBuffer` and
-`training.vec_env.MaskedVecNormalize` serve both. Slot ``c * A + a`` is agent
-``possible_agents[a]`` of copy ``c``. Unlike SuperSuit's vec env it has ``seed`` (copy ``c`` gets
-``s + c``), marks ``TimeLimit.truncated`` so SB3 bootstraps at the time limit, and pads agents
-that are not live or not present (zero observation and reward, excluded from learning). A copy
-resets when its ``agents`` list is empty, and every slot of it then reports ``done``.
+The slots, seeding, bootstrapping and masking of `training.vec_env.SupplyVecEnv` over a loop of
+ParallelEnvs: slot ``c * A + a`` is agent ``possible_agents[a]`` of copy ``c``. Unlike SuperSuit's
+vec env it seeds copy ``c`` with ``s + c``, marks ``TimeLimit.truncated`` so SB3 bootstraps, and
+pads agents that are not live or not present. A copy resets when its ``agents`` list is empty,
+and every slot of it then reports ``done``.
 """
 
 from __future__ import annotations

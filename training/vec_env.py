@@ -6,9 +6,8 @@ sub-environment each. Absent robots of the fixed roster are padding, excluded fr
 `MaskedRolloutBuffer` and from the statistics by `MaskedVecNormalize`; truncated slots carry
 ``TimeLimit.truncated`` and ``terminal_observation`` so SB3 bootstraps. With
 ``roster="variable"`` the presence flag is dropped, giving what that ParallelEnv gives
-(``tests/test_sb3_vec_env.py``). Rewards "neighbourhood"/"difference", ``cost_transform``
-"log_delta" and ``obs_features`` "centroid" are a `training.shaping.BatchedShaping`.
-docs/training.md and docs/vector_env.md describe the contract.
+(``tests/test_sb3_vec_env.py``). The shaping is a `training.shaping.BatchedShaping`; the
+contract: docs/training.md and docs/vector_env.md.
 """
 
 from __future__ import annotations

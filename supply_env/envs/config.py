@@ -1,9 +1,7 @@
 """The environment's settings, validated once: what the engine and its views share.
 
-`EnvSettings` turns the keyword arguments of `supply_env.envs.parallel.SupplyCoverageParallelEnv` and
-`supply_env.envs.vector.SupplyCoverageVectorEnv` (the episode source, padding, reward, quadrature
-accuracy, delivery) into checked values and the fixed-roster layouts. Both classes build one
-and read it; neither reads the other's internals.
+`EnvSettings` turns the keyword arguments of the ParallelEnv and the vector env into checked
+values and the fixed-roster layouts; neither env reads the other's internals.
 """
 
 from __future__ import annotations

@@ -98,15 +98,12 @@ def _log10(x: np.ndarray, member: np.ndarray, log_x: np.ndarray | None = None) -
 
 @dataclass(frozen=True)
 class ObservationLayout:
-    """Where each quantity sits in a robot's observation vector.
+    """Where each quantity sits in a robot's observation vector (the table of
+    `supply_env.envs.parallel.SupplyCoverageParallelEnv`; ``presence=True`` is its fixed roster).
 
-    Three blocks, one after the other: the robot itself (``4 + K`` entries), one slot per
-    demand (``num_demand_slots`` slots of ``9 + K``), one slot per nearest robot
-    (``num_neighbours`` slots of ``3 + K``). With ``presence=True`` (the environments' fixed
-    roster) one more entry follows, at `presence_index`: 1 for a robot that takes part in the
-    episode, 0 for an absent one (whose observation is all zeros). Offsets inside a block are
-    the module constants ``OBS_*``, ``DEMAND_*`` and ``NEIGHBOUR_*``; `unpack` splits a (batch
-    of) observation(s) into named arrays so that policies never need magic indices.
+    Offsets inside a block are the module constants ``OBS_*``, ``DEMAND_*`` and ``NEIGHBOUR_*``;
+    `unpack` splits a (batch of) observation(s) into named arrays so that policies never need
+    magic indices.
     """
 
     num_resources: int

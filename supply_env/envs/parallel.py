@@ -1,14 +1,4 @@
-"""The PettingZoo ``ParallelEnv``: robots with supplies covering demand locations.
-
-Use::
-
-    import supply_env
-    env = supply_env.parallel_env(scenario="paper1")
-    observations, infos = env.reset(seed=0)
-    while env.agents:
-        actions = {agent: env.action_space(agent).sample() for agent in env.agents}
-        observations, rewards, terminations, truncations, infos = env.step(actions)
-"""
+"""The PettingZoo ``ParallelEnv``: robots with supplies covering demand locations (use: README)."""
 
 from __future__ import annotations
 
