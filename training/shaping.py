@@ -288,7 +288,8 @@ class CentroidFeatureVectorEnv:
 
     def __init__(self, **env_kwargs: Any) -> None:
         self.venv = shaping_vector_env(("centroid_feature",), **env_kwargs)
-        self.single_observation_space = with_feature(self.venv.single_observation_space)
+        self._shaping = BatchedShaping(self.venv, None, "log", 1.0, centroid=True)  # the feature only
+        self.single_observation_space = self._shaping.observation_space(self.venv.single_observation_space)
         e, n, d = self.venv.num_envs, self.venv.num_agents, self.single_observation_space.shape[0]
         low, high = self.single_observation_space.low, self.single_observation_space.high
         self.observation_space = spaces.Box(
@@ -300,17 +301,14 @@ class CentroidFeatureVectorEnv:
             raise AttributeError(name)
         return getattr(self.venv, name)
 
-    @staticmethod
-    def _extend(obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        return np.concatenate([obs, info["centroid_feature"]], axis=-1).astype(np.float32)
-
     def reset(self, seed: Any = None, options: Any = None) -> tuple[np.ndarray, dict[str, Any]]:
         obs, info = self.venv.reset(seed=seed, options=options)
-        return self._extend(obs, info), info
+        return self._shaping.reset(obs, info), info
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         obs, rewards, terminations, truncations, info = self.venv.step(actions)
-        return self._extend(obs, info), rewards, terminations, truncations, info
+        obs = self._shaping.step(obs, rewards, info, self.venv.present)[0]
+        return obs, rewards, terminations, truncations, info
 
     def close(self) -> None:
         self.venv.close()
