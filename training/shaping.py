@@ -133,16 +133,6 @@ def with_feature(space: spaces.Box) -> spaces.Box:
     )
 
 
-def check_shaping(cost: str | None, transform: str, eps: float) -> None:
-    """A ValueError naming the argument unless ``transform`` (with a ``cost``) and ``eps`` fit."""
-    if cost is not None and transform not in SHAPED_TRANSFORMS:
-        raise ValueError(f"transform must be one of {SHAPED_TRANSFORMS}, got {transform!r}")
-    if cost == "difference" and transform != "log_delta":
-        raise ValueError(f"cost 'difference' needs transform 'log_delta', got {transform!r}")
-    if not eps > 0:
-        raise ValueError(f"eps must be > 0, got {eps!r}")
-
-
 # --------------------------------------------------------------------------------------------
 # one ParallelEnv
 # --------------------------------------------------------------------------------------------
@@ -331,7 +321,12 @@ class BatchedShaping:
     def __init__(self, venv: Any, cost: str | None, transform: str, eps: float, centroid: bool):
         if cost is not None and cost not in SHAPED_COSTS:
             raise ValueError(f"cost must be None or one of {SHAPED_COSTS}, got {cost!r}")
-        check_shaping(cost, transform, eps)
+        if cost is not None and transform not in SHAPED_TRANSFORMS:
+            raise ValueError(f"transform must be one of {SHAPED_TRANSFORMS}, got {transform!r}")
+        if cost == "difference" and transform != "log_delta":
+            raise ValueError(f"cost 'difference' needs transform 'log_delta', got {transform!r}")
+        if not eps > 0:
+            raise ValueError(f"eps must be > 0, got {eps!r}")
         required = self.required_fields(cost, centroid, delivery=venv.delivery is not None)
         hook = getattr(venv, "info_hook", None)
         held = hook.fields if isinstance(hook, ShapingFields) else ()
