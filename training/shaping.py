@@ -56,9 +56,7 @@ FEATURE_BOUND = np.float32(np.log1p(1e6))
 """Bound of each centroid feature entry (no physical offset reaches 1e6 steps)."""
 
 
-# --------------------------------------------------------------------------------------------
-# the formulas, over a leading copy axis
-# --------------------------------------------------------------------------------------------
+# --- the formulas, over a leading copy axis -------------------------------------------------
 def neighbourhood_cost_batch(
     cost: np.ndarray, member: np.ndarray, neighbours: np.ndarray, num_robots: np.ndarray
 ) -> np.ndarray:
@@ -133,9 +131,7 @@ def with_feature(space: spaces.Box) -> spaces.Box:
     )
 
 
-# --------------------------------------------------------------------------------------------
-# one ParallelEnv
-# --------------------------------------------------------------------------------------------
+# --- one ParallelEnv ------------------------------------------------------------------------
 class ShapedCostReward(BaseParallelWrapper):
     """Reward from the team cost J, the neighbourhood cost or the difference reward (module doc).
 
@@ -153,7 +149,6 @@ class ShapedCostReward(BaseParallelWrapper):
         super().__init__(env)
         if cost not in SHAPED_COSTS:
             raise ValueError(f"cost must be one of {SHAPED_COSTS}, got {cost!r}")
-        self.cost, self.transform, self.eps = cost, transform, float(eps)
         self._base: Any = self.env.unwrapped  # the supply_env ParallelEnv
         engine = self._base.engine  # its one-copy vector env
         self._fields = ShapingFields(BatchedShaping.required_fields(cost, False, engine.delivery is not None))
@@ -214,9 +209,7 @@ class CentroidFeature(BaseParallelWrapper):
         return self._extend(observations), rewards, terminations, truncations, infos
 
 
-# --------------------------------------------------------------------------------------------
-# every copy of a vector env
-# --------------------------------------------------------------------------------------------
+# --- every copy of a vector env -------------------------------------------------------------
 class ShapingFields:
     """The vector env's ``info_hook`` for the shaping: the per-copy quantities it reads.
 
