@@ -81,10 +81,7 @@ class ParallelEnvVecEnv(MaskedVecEnv):
         return [agent for agent in agents if infos.get(agent, {}).get("present", True)]
 
     def _reset_copy(self, c: int, seed: int | None, options: dict | None) -> dict[str, dict]:
-        kwargs: dict[str, Any] = {"seed": seed}
-        if options:
-            kwargs["options"] = options
-        observations, infos = self.envs[c].reset(**kwargs)
+        observations, infos = self.envs[c].reset(seed=seed, options=options or None)
         self._load_copy(c, observations, self._present(self.envs[c].agents, infos))
         base = c * self.agents_per_env
         for a, agent in enumerate(self.agent_ids):

@@ -63,8 +63,7 @@ def _core_of(env: Any) -> Any:
 
 
 def _env_tau(env: Any, tau: float | None) -> float | None:
-    """A controller's quadrature accuracy: ``tau`` if given, else the env's own (one default
-    accuracy per controller, the one ``supply-env evaluate`` runs it at)."""
+    """A controller's quadrature accuracy: ``tau`` if given, else the env's own (as ``supply-env evaluate``)."""
     return getattr(env, "tau", None) if tau is None else tau
 
 
