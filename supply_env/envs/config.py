@@ -212,14 +212,12 @@ class EnvSettings:
     def check_fits(self, scenario: Scenario) -> None:
         """Raise ``ValueError`` if ``scenario`` does not fit the padding and the spaces."""
         lay = self.observation_layout
-        if scenario.num_robots > self.max_robots:
-            raise ValueError(
-                f"scenario has {scenario.num_robots} robots but the env is padded for {self.max_robots}; pass max_robots"
-            )
-        if scenario.num_demands > self.max_demands:
-            raise ValueError(
-                f"scenario has {scenario.num_demands} demands but the env is padded for {self.max_demands}; pass max_demands"
-            )
+        for name, count, padding in (
+            ("robots", scenario.num_robots, self.max_robots),
+            ("demands", scenario.num_demands, self.max_demands),
+        ):
+            if count > padding:
+                raise ValueError(f"scenario has {count} {name} but the env is padded for {padding}; pass max_{name}")
         if scenario.num_resources != lay.num_resources:
             raise ValueError(
                 f"scenario has {scenario.num_resources} resource types but the env's spaces were built for {lay.num_resources}"

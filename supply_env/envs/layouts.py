@@ -112,10 +112,6 @@ class ObservationLayout:
     presence: bool = False
 
     @property
-    def own_size(self) -> int:
-        return OBS_SUPPLIES_START + self.num_resources
-
-    @property
     def demand_slot_size(self) -> int:
         return DEMAND_QUANTITIES_START + self.num_resources
 
@@ -125,7 +121,8 @@ class ObservationLayout:
 
     @property
     def demands_start(self) -> int:
-        return self.own_size
+        """Entries of the own block, which the demand slots follow."""
+        return OBS_SUPPLIES_START + self.num_resources
 
     @property
     def neighbours_start(self) -> int:
