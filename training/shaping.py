@@ -162,7 +162,7 @@ class ShapedCostReward(BaseParallelWrapper):
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         observations, infos = self.env.reset(seed=seed, options=options)
-        self._shaping.reset(np.zeros(0), self._engine_info())
+        self._shaping.reset(np.zeros(0), self._engine_info())  # no observations: rewards only
         return observations, infos
 
     def step(self, actions):
@@ -216,8 +216,8 @@ class ShapingFields:
     :param fields: any of ``"positions"`` ((E, N, 2) robot positions), ``"neighbourhood_cost"``
         ((E, N) `neighbourhood_cost_batch`, 0 for absent robots), ``"centroid_feature"``
         ((E, N, 2) `centroid_offset_batch` / (v_max dt), `squash`ed, clipped to `FEATURE_BOUND`,
-        0 for absent robots), ``"scenarios"`` (a
-        `ScenarioBatch` snapshot of the copies' scenarios: with delivery, what remains).
+        0 for absent robots), ``"scenarios"`` (a `ScenarioBatch` snapshot of the copies'
+        scenarios: with delivery, what remains).
 
     Set as ``venv.info_hook``, the fields are in ``info`` after ``reset`` and ``step``, and in
     ``info["final_info"]`` (the state an episode ended in) after an autoreset.
