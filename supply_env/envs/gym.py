@@ -98,17 +98,13 @@ class SupplyCoverageEnv(gymnasium.Env):
         self.render_mode = self.parallel_env.render_mode
         self.num_slots = len(self.parallel_env.possible_agents)
         agent_space = self.parallel_env.observation_space(self.parallel_env.possible_agents[0])
-        if observation == "joint" and roster == "fixed":
-            low, high = np.tile(agent_space.low, self.num_slots), np.tile(agent_space.high, self.num_slots)
-            self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        elif observation == "joint":
-            low = np.concatenate(
-                [np.zeros((self.num_slots, 1), np.float32), np.tile(agent_space.low, (self.num_slots, 1))], axis=1
+        if observation == "joint":
+            low, high = agent_space.low, agent_space.high
+            if roster == "variable":  # each slot is [present_i, observation_i]
+                low, high = np.r_[np.float32(0.0), low], np.r_[np.float32(1.0), high]
+            self.observation_space = spaces.Box(
+                np.tile(low, self.num_slots), np.tile(high, self.num_slots), dtype=np.float32
             )
-            high = np.concatenate(
-                [np.ones((self.num_slots, 1), np.float32), np.tile(agent_space.high, (self.num_slots, 1))], axis=1
-            )
-            self.observation_space = spaces.Box(low.ravel(), high.ravel(), dtype=np.float32)
         else:
             state = self.parallel_env.state_space
             self.observation_space = spaces.Box(state.low, state.high, dtype=np.float32)
