@@ -6,9 +6,8 @@ sub-environment each. Absent robots of the fixed roster are padding, excluded fr
 `MaskedRolloutBuffer` and from the statistics by `MaskedVecNormalize`; truncated slots carry
 ``TimeLimit.truncated`` and ``terminal_observation`` so SB3 bootstraps. With
 ``roster="variable"`` the presence flag is dropped, giving what that ParallelEnv gives
-(``tests/test_sb3_vec_env.py``). Rewards "neighbourhood"/"difference", ``cost_transform``
-"log_delta" and ``obs_features`` "centroid" are a `training.shaping.BatchedShaping`.
-docs/training.md and docs/vector_env.md describe the contract.
+(``tests/test_sb3_vec_env.py``). The shaping is a `training.shaping.BatchedShaping`; the
+contract: docs/training.md and docs/vector_env.md.
 """
 
 from __future__ import annotations
@@ -105,11 +104,8 @@ def make_supply_vec_env(
     obs_features: str = "none",
 ) -> SupplyVecEnv:
     """`SupplyVecEnv` of ``num_copies`` copies standing in for ``num_copies`` ParallelEnvs of
-    `training.envs.make_parallel_env` with the same arguments (a supply_env ``scenario``).
-
-    The rewards and features of `training.shaping` that `training.envs.make_parallel_env`
-    wraps around each ParallelEnv (rewards "neighbourhood" and "difference", cost_transform
-    "log_delta", obs_features "centroid") are a `training.shaping.BatchedShaping`.
+    `training.envs.make_parallel_env` with the same arguments (a supply_env ``scenario``; its
+    `training.shaping` wrappers are a `training.shaping.BatchedShaping` here).
     """
     if not is_supply_scenario(scenario):
         raise ConfigError(f"TrainConfig.scenario: the supply_env adapter needs a supply_env scenario, got {scenario!r}")

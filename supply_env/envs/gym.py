@@ -2,17 +2,8 @@
 
 One agent controls the whole team: it sees every robot's observation, commands every robot's
 velocity and receives the team reward ``-J`` (eq. 9). Useful for single-agent RL libraries,
-``gymnasium.make`` and Gymnasium's wrappers (``RecordVideo``, ``NormalizeObservation``...).
-
-    import gymnasium as gym
-    import supply_env  # registers the ids
-
-    env = gym.make("supply_env/SupplyCoverage-v0", render_mode="rgb_array")
-    observation, info = env.reset(seed=0)
-    observation, reward, terminated, truncated, info = env.step(env.action_space.sample())
-
-`gym_env` is the factory the registered ids use: it checks the keywords first, so that
-``gym.make(id, unknown=...)`` names the accepted ones.
+``gymnasium.make`` (README "Using the environment") and Gymnasium's wrappers (``RecordVideo``,
+``NormalizeObservation``...).
 """
 
 from __future__ import annotations
@@ -107,17 +98,13 @@ class SupplyCoverageEnv(gymnasium.Env):
         self.render_mode = self.parallel_env.render_mode
         self.num_slots = len(self.parallel_env.possible_agents)
         agent_space = self.parallel_env.observation_space(self.parallel_env.possible_agents[0])
-        if observation == "joint" and roster == "fixed":
-            low, high = np.tile(agent_space.low, self.num_slots), np.tile(agent_space.high, self.num_slots)
-            self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        elif observation == "joint":
-            low = np.concatenate(
-                [np.zeros((self.num_slots, 1), np.float32), np.tile(agent_space.low, (self.num_slots, 1))], axis=1
+        if observation == "joint":
+            low, high = agent_space.low, agent_space.high
+            if roster == "variable":  # each slot is [present_i, observation_i]
+                low, high = np.r_[np.float32(0.0), low], np.r_[np.float32(1.0), high]
+            self.observation_space = spaces.Box(
+                np.tile(low, self.num_slots), np.tile(high, self.num_slots), dtype=np.float32
             )
-            high = np.concatenate(
-                [np.ones((self.num_slots, 1), np.float32), np.tile(agent_space.high, (self.num_slots, 1))], axis=1
-            )
-            self.observation_space = spaces.Box(low.ravel(), high.ravel(), dtype=np.float32)
         else:
             state = self.parallel_env.state_space
             self.observation_space = spaces.Box(state.low, state.high, dtype=np.float32)
