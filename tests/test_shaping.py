@@ -127,6 +127,17 @@ def test_difference_reward_is_the_team_cost_against_robot_i_standing_still():
             assert rewards[a] == 0.0
 
 
+def test_shaped_reward_refuses_an_engine_whose_info_hook_is_taken():
+    from supply_env.training.shaping import ShapedCostReward
+
+    from supply_env import parallel_env
+
+    env = parallel_env(scenario="paper1")
+    env.engine.info_hook = lambda venv: {}
+    with pytest.raises(ValueError, match="must have no info_hook"):
+        ShapedCostReward(env, "team", "log", 1e-5)
+
+
 def test_difference_reward_needs_the_log_delta_transform():
     from supply_env.training.config import ConfigError, TrainConfig, validate_train
 

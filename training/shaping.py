@@ -151,6 +151,8 @@ class ShapedCostReward(BaseParallelWrapper):
             raise ValueError(f"cost must be one of {SHAPED_COSTS}, got {cost!r}")
         self._base: Any = self.env.unwrapped  # the supply_env ParallelEnv
         engine = self._base.engine  # its one-copy vector env
+        if engine.info_hook is not None:
+            raise ValueError(f"env's engine must have no info_hook (this wrapper sets it), got {engine.info_hook!r}")
         self._fields = ShapingFields(BatchedShaping.required_fields(cost, False, engine.delivery is not None))
         engine.info_hook = self._fields
         self._shaping = BatchedShaping(engine, cost, transform, eps, centroid=False)
@@ -158,7 +160,7 @@ class ShapedCostReward(BaseParallelWrapper):
     def _engine_info(self) -> dict[str, Any]:
         """What the engine's ``info`` holds for the shaping (the ParallelEnv does not pass it on)."""
         engine = self._base.engine
-        return {"team_cost": engine.coverage.total_cost, "present": engine.present, **self._fields(engine)}
+        return {"team_cost": engine.coverage.total_cost, "present": engine.present, **self._fields.last}
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         observations, infos = self.env.reset(seed=seed, options=options)
@@ -220,7 +222,8 @@ class ShapingFields:
         scenarios: with delivery, what remains).
 
     Set as ``venv.info_hook``, the fields are in ``info`` after ``reset`` and ``step``, and in
-    ``info["final_info"]`` (the state an episode ended in) after an autoreset.
+    ``info["final_info"]`` (the state an episode ended in) after an autoreset. ``last`` holds the
+    latest call's fields.
     """
 
     FIELDS = ("positions", "neighbourhood_cost", "centroid_feature", "scenarios")
@@ -230,6 +233,7 @@ class ShapingFields:
         if unknown:
             raise ValueError(f"fields must be among {self.FIELDS}, got {unknown}")
         self.fields = tuple(fields)
+        self.last: dict[str, Any] = {}
 
     def __call__(self, venv: Any) -> dict[str, Any]:
         cov, present = venv.coverage, venv.present
@@ -247,6 +251,7 @@ class ShapingFields:
             step = (venv.v_max * venv.dt)[:, None, None]  # one step's reach v_max dt of each copy
             values = np.clip(squash(offsets / step), -float(FEATURE_BOUND), float(FEATURE_BOUND))
             out["centroid_feature"] = np.where(present[..., None], values, 0.0)
+        self.last = out
         return out
 
 
