@@ -7,6 +7,7 @@ saved beside the model in ``<model>.json``).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -147,21 +148,9 @@ def env_arguments(cfg: TrainConfig) -> dict[str, Any]:
     }
 
 
-def env_factories(
-    num_copies: int,
-    scenario: str,
-    max_cycles: int,
-    reward: Any,
-    env_kwargs: dict | None,
-    cost_transform: str = "none",
-    log_eps: float = 1e-5,
-    obs_features: str = "none",
-) -> list[Callable[[], Any]]:
-    """``num_copies`` factories for ``ParallelEnvVecEnv`` (each builds a new env)."""
-    return [
-        lambda: make_parallel_env(scenario, max_cycles, reward, env_kwargs, cost_transform, log_eps, obs_features)
-        for _ in range(num_copies)
-    ]
+def env_factories(num_copies: int, *args: Any, **kwargs: Any) -> list[Callable[[], Any]]:
+    """``num_copies`` factories for ``ParallelEnvVecEnv``, each building a new ``make_parallel_env(*args, **kwargs)``."""
+    return [functools.partial(make_parallel_env, *args, **kwargs) for _ in range(num_copies)]
 
 
 VECTOR_KWARGS = tuple(k for k in VECTOR_ENV_KWARGS if k != "scenario")
@@ -182,11 +171,6 @@ def batched_unsupported(scenario: str, env_kwargs: dict | None) -> str | None:
     return None
 
 
-def vector_kwargs(env_kwargs: dict | None) -> dict[str, Any]:
-    """``env_kwargs`` for `supply_env.vector_env` (the fixed roster is implied)."""
-    return {k: v for k, v in (env_kwargs or {}).items() if k != "roster"}
-
-
 def make_vector_env(scenario: str, count: int, max_cycles: int, env_kwargs: dict | None, obs_features: str) -> Any:
     """``count`` copies of the vector env standing in for ``make_parallel_env(scenario,
     max_cycles, "team", env_kwargs, obs_features=obs_features)`` (`batched_unsupported` None):
@@ -194,7 +178,7 @@ def make_vector_env(scenario: str, count: int, max_cycles: int, env_kwargs: dict
     (`training.shaping.CentroidFeatureVectorEnv`)."""
     import supply_env
 
-    kwargs = vector_kwargs(env_kwargs)
+    kwargs = {k: v for k, v in (env_kwargs or {}).items() if k != "roster"}  # the fixed roster is implied
     if obs_features == "centroid":
         return CentroidFeatureVectorEnv(scenario=scenario, num_envs=count, max_cycles=max_cycles, **kwargs)
     return supply_env.vector_env(scenario=scenario, num_envs=count, max_cycles=max_cycles, **kwargs)
