@@ -32,22 +32,25 @@ MODULE_PATH = ("learner_group", "learner", "rl_module")
 """Where RLlib's ``Algorithm.save_to_path`` puts the RLModules inside a checkpoint."""
 
 
-def checkpoint_folder(spec: str | Path) -> Path | None:
+def checkpoint_folder(spec: str | Path) -> Path:
     """The RLlib checkpoint folder ``spec`` names (a run folder: its final ``model/``; a file
     inside a checkpoint folder, such as the ``rllib_checkpoint.json`` RLlib writes: that
-    folder), or None if ``spec`` is not one."""
+    folder); a one-line error if ``spec`` is not one."""
     path = Path(spec)
     if path.is_file():
         path = path.parent
     for folder in (path, path / FINAL):
         if (folder / META).is_file() and (folder / "rllib_checkpoint.json").is_file():
             return folder
-    return None
+    raise ConfigError(f"EvalConfig.policies: {str(spec)!r} is not an RLlib run folder or checkpoint")
 
 
 def is_rllib_spec(spec: Any) -> bool:
     """``spec`` (a ``--policies`` entry) names an RLlib run folder or checkpoint."""
-    return isinstance(spec, (str, Path)) and checkpoint_folder(spec) is not None
+    try:
+        return isinstance(spec, (str, Path)) and bool(checkpoint_folder(spec))
+    except ConfigError:
+        return False
 
 
 def run_folder_of(checkpoint: Path) -> Path:
@@ -57,10 +60,7 @@ def run_folder_of(checkpoint: Path) -> Path:
 
 def rllib_label(spec: str | Path) -> str:
     """Table label: ``rllib:<run folder>`` for a run's final model, ``rllib:<run>/<checkpoint>``."""
-    folder = checkpoint_folder(spec)
-    if folder is None:
-        raise ConfigError(f"EvalConfig.policies: {str(spec)!r} is not an RLlib run folder or checkpoint")
-    folder = folder.resolve()
+    folder = checkpoint_folder(spec).resolve()
     run = run_folder_of(folder).name
     return f"rllib:{run}" if folder.name == FINAL else f"rllib:{run}/{folder.name}"
 
@@ -69,8 +69,6 @@ def rllib_digest(spec: str | Path) -> str:
     """sha256 of the shared module's weights file in the checkpoint (evaluate's model digest:
     an evaluation's episodes are reused only for the same weights)."""
     folder = checkpoint_folder(spec)
-    if folder is None:
-        raise ConfigError(f"EvalConfig.policies: {str(spec)!r} is not an RLlib run folder or checkpoint")
     return sha256_file(folder.joinpath(*MODULE_PATH, SHARED, "module_state.pkl"))
 
 
@@ -110,12 +108,9 @@ class RLlibPolicy:
         return np.clip(self.low + (raw + 1.0) * (self.high - self.low) / 2.0, self.low, self.high)
 
     def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        agents = list(observations)
-        if not agents:
-            return {}
-        x = np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])
-        actions = self.actions(x).astype(np.float32)
-        return {agent: actions[i] for i, agent in enumerate(agents)}
+        from .evaluate import stacked_call
+
+        return stacked_call(lambda x: self.actions(x).astype(np.float32), observations)
 
 
 def load_rllib_policy(spec: str | Path, deterministic: bool = True) -> RLlibPolicy:
@@ -123,8 +118,6 @@ def load_rllib_policy(spec: str | Path, deterministic: bool = True) -> RLlibPoli
     from ray.rllib.core.rl_module.rl_module import RLModule  # pyright: ignore[reportMissingImports]
 
     folder = checkpoint_folder(spec)
-    if folder is None:
-        raise ConfigError(f"EvalConfig.policies: {str(spec)!r} is not an RLlib run folder or checkpoint")
     module = RLModule.from_checkpoint(str(folder.joinpath(*MODULE_PATH, SHARED)))
     policy = RLlibPolicy(module, deterministic, load_json_bounded(folder / META, what="RLlib run metadata"))
     policy.path = folder
