@@ -34,7 +34,7 @@ from supply_env.utils.files import (
 
 from .config import ConfigError
 from .model_files import DIGESTS_KEY, POLICY_KEY, VECNORM_ARRAYS_SUFFIX, array_form, sha256_file
-from .runs import LOG_FILES, csv_rows, truncate_csv
+from .runs import csv_rows
 
 MODEL_SUFFIX = ".zip"
 VECNORM_SUFFIX = ".vecnormalize.pkl"
@@ -149,23 +149,9 @@ def make_logger(run_dir: Path, tensorboard: bool, verbose: int, state: dict[str,
     return logger
 
 
-def cut_logs(run_dir: Path, state: dict[str, Any] | None) -> None:
-    """Cut progress.csv and eval.csv back to the checkpoint's rows (everything if None)."""
-    rows = {} if state is None else state["log_rows"]
-    for name in LOG_FILES:
-        truncate_csv(run_dir / name, rows.get(name, 0))
-    if state is None and (run_dir / "tb").is_dir():
-        for events in (run_dir / "tb").iterdir():
-            events.unlink()
-
-
 # --------------------------------------------------------------------------------------------
 # saving
 # --------------------------------------------------------------------------------------------
-def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
 def env_keeps_state(venv: Any) -> bool:
     """Whether pickling the env copies keeps their state. Envs built on gymnasium's
     ``EzPickle`` (MPE2) pickle their constructor arguments only and come back fresh."""
@@ -247,7 +233,7 @@ def write_checkpoint(stem: Path, checkpoint: CheckpointFiles, meta: dict[str, An
     digests and the network's description; each file atomically. Returns the ``.zip`` path."""
     for suffix, data in checkpoint.files.items():
         atomic_write_bytes(str(stem) + suffix, data)
-    digests = {suffix: _sha256(data) for suffix, data in checkpoint.files.items()}
+    digests = {suffix: hashlib.sha256(data).hexdigest() for suffix, data in checkpoint.files.items()}
     spec = checkpoint.policy_spec
     meta = meta | ({} if spec is None else {POLICY_KEY: spec})
     atomic_write_text(str(stem) + META_SUFFIX, json.dumps(meta | {DIGESTS_KEY: digests}, indent=2) + "\n")

@@ -55,10 +55,10 @@ from .curves import plot_learning_curves
 from .envs import env_arguments, make_parallel_env
 from .rllib_policy import FINAL, META, SHARED
 from .runs import (
-    LOG_FILES,
     Schedule,
     append_csv,
     append_eval_row,
+    cut_logs,
     eval_every,
     eval_line,
     eval_plan_lines,
@@ -75,7 +75,6 @@ from .runs import (
     sigint_deferred,
     sigint_ignored,
     start_run_folder,
-    truncate_csv,
 )
 
 ENV_NAME = "supply_env_rllib"
@@ -652,11 +651,7 @@ def cut_back(run_dir: Path, resume: Path | None) -> dict[str, Any] | None:
     for name in (FINAL, FINAL + ".json", "learning_curves.png"):
         remove_tree(run_dir / name)
     meta = None if resume is None else load_json_bounded(resume.with_suffix(".json"), what="checkpoint metadata")
-    saved_rows = {} if meta is None else meta["log_rows"]
-    for name in LOG_FILES:
-        truncate_csv(run_dir / name, saved_rows.get(name, 0))
-    if meta is None:
-        remove_tree(run_dir / "tb")
+    cut_logs(run_dir, None if meta is None else meta["log_rows"])
     return meta
 
 

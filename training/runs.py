@@ -167,6 +167,14 @@ def truncate_csv(path: Path, rows: int) -> None:
     atomic_write_text(path, "\n".join(lines[: rows + 1]) + "\n")
 
 
+def cut_logs(run_dir: Path, rows: dict[str, int] | None) -> None:
+    """Cut `LOG_FILES` back to a checkpoint's ``log_rows`` (None: a new run; tb/ goes too)."""
+    for name in LOG_FILES:
+        truncate_csv(run_dir / name, (rows or {}).get(name, 0))
+    if rows is None:
+        remove_tree(run_dir / "tb")
+
+
 def log_rows(run_dir: Path) -> dict[str, int]:
     """Data rows of each of `LOG_FILES` (what a checkpoint records, to cut back to on resume)."""
     return {name: csv_rows(run_dir / name) for name in LOG_FILES}

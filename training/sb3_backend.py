@@ -30,6 +30,7 @@ from .evaluate import COST_INFO_KEYS
 from .runs import (
     Schedule,
     append_eval_row,
+    cut_logs,
     eval_every,
     eval_line,
     eval_plan_lines,
@@ -98,7 +99,7 @@ def run_is_complete(run_dir: Path, total_timesteps: int) -> bool:
 def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
     """The run folder, created or checked, the checkpoint stem to resume from (None: a new
     run), and whether the run is already complete. Never reuses an existing folder silently."""
-    from .checkpoints import cut_logs, is_complete, latest_complete, remove_later
+    from .checkpoints import is_complete, latest_complete, remove_later
 
     run_dir = run_folder(cfg, "ppo")
     if cfg.resume is None or not (run_dir / "config.yaml").is_file():
@@ -482,7 +483,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     if resume is not None:
         state = ckpt.load_state(resume)
         print(f"note: resuming {run_dir} from {resume.name} ({state['num_timesteps']} timesteps)", file=sys.stderr)
-    ckpt.cut_logs(run_dir, state)
+    cut_logs(run_dir, None if state is None else state["log_rows"])
 
     venv = training_vec_env(cfg, resume, state)
     model = build_model(cfg, venv, resume, state)
