@@ -3,32 +3,10 @@
     supply-env train --backend rllib --scenario paper1 --bc-teacher none --num-env-runners 2
     supply-env train --backend rllib --ray-address 10.0.0.5:6379 --num-env-runners 16 ...
 
-The same ``TrainConfig`` (defaults < ``training/hyperparams/ppo.yml`` < flags) as the SB3 path
-(``sb3_backend.py``), mapped onto RLlib's ``PPOConfig`` where a field has a counterpart
-(`rllib_ppo_config`, `env_config`; listed in `HONOURED`). A field without one (`UNSUPPORTED`)
-set to anything but the value that means "not done" is refused before the run starts.
-One RLModule ("shared") acts for every robot; env runners (Ray actors, on any node of the
-cluster) sample, the learner updates in this process. Counts are the SB3 path's: a timestep
-is one robot slot of one env step (``len(possible_agents)`` per env step), and one update
-consumes ``n_steps * n_envs`` env steps, however many runners sample them, so the learning
-problem does not change with the size of the cluster.
-
-The run folder is `training.runs`'; this backend's files in it::
-
-    progress.csv, tb/            one row / TensorBoard scalars per RLlib iteration
-    checkpoints/rllib_<t>/ + rllib_<t>.json   RLlib checkpoints (Algorithm.save_to_path)
-    model/ + model.json          final checkpoint and what evaluation needs to rebuild the env
-    learning_curves.png
-
-Faults (docs/ray.md): a dead env runner is re-created by Ray (`MAX_RUNNER_RESTARTS`), the
-samples of its unfinished ``sample()`` call are lost and re-sampled by the others, so every
-iteration still trains on ``n_steps * n_envs`` env steps and the timesteps column counts
-exactly what was trained on; progress.csv logs the restarts and a bound on the lost steps.
-``--resume auto`` (or the run folder) continues from the latest complete checkpoint: the
-learner's weights and optimiser state, the connector states and the counters are RLlib's
-exactly, the logs are cut back to that checkpoint; the env runners start new episodes from
-the run's seeds (RLlib saves neither the envs nor the runners' random states). Ctrl-C stops
-at the next iteration boundary, saves a checkpoint there and prints the ``--resume`` command.
+The SB3 path's ``TrainConfig`` mapped onto RLlib's ``PPOConfig`` (`rllib_ppo_config`,
+`env_config`; `HONOURED`, `UNSUPPORTED`). One RLModule ("shared") acts for every robot; env
+runners (Ray actors, on any node of the cluster) sample, the learner updates in this process.
+Counts, the run folder's files, faults and resuming: docs/ray.md.
 
 ray is imported inside the functions (the rllib extra lives in its own venv, ``.ci/run``; the
 type checker of the main venv is told so at each import).

@@ -1,12 +1,8 @@
 """Train the shared PPO policy with stable-baselines3 (parameter sharing): the default backend.
 
-Build the vectorised env (every robot slot one SB3 sub-env, padding masked), build or resume
-the model, learn with a progress bar, logs, periodic checkpoints (``checkpoints.py``) and
-evaluations, save the final model (``model.zip``, ``model.vecnormalize.{pkl,npz}``,
-``model.json``: `runs.model_metadata`) and plot the learning curves, in the run folder of
-`training.runs`. Time steps are SB3's: one per agent slot per env step, padding included.
-Ctrl-C writes the checkpoint of the last iteration boundary, prints the ``--resume`` command
-and raises KeyboardInterrupt again (exit 130).
+Every robot slot is one SB3 sub-env (padding masked); `train` reads top to bottom, writing the
+run folder of `training.runs` and the checkpoints of ``checkpoints.py``. Time steps are SB3's:
+one per agent slot per env step, padding included. Ctrl-C: `checkpoint_on_interrupt`.
 """
 
 from __future__ import annotations
