@@ -23,16 +23,6 @@ TEACHERS = ("lloyd", "qp")
 """Scripted teachers available for the warm start."""
 
 
-def make_teacher(name: str, env: Any, scenario: str) -> Any:
-    """The scripted teacher ``name`` (one of `TEACHERS`) bound to ``env`` (of ``scenario``), from
-    the policy registry (`evaluate.resolve_policy`), its controllers at the env's quadrature accuracy."""
-    from .evaluate import resolve_policy
-
-    if name not in TEACHERS:
-        raise ValueError(f"TrainConfig.bc_teacher must be one of {TEACHERS}, got {name!r}")
-    return resolve_policy(name).per_env(env, scenario, 0, getattr(env.unwrapped, "tau", None))
-
-
 def collect(env: Any, teacher: Any, actor: Any, seeds: list[int]) -> tuple[np.ndarray, np.ndarray]:
     """Roll ``actor`` (or the teacher if ``actor`` is None) out on the seeded episodes; return
     every live robot's observation and the teacher's action at that state."""
@@ -95,10 +85,13 @@ def dagger_warm_start(cfg: Any, model: Any, run_dir: Path) -> list[dict[str, flo
     """Run ``cfg.bc_rounds`` DAgger rounds with ``cfg.bc_teacher``; log them to <run>/bc.csv."""
     from .config import reward_argument
     from .envs import make_parallel_env
-    from .evaluate import ModelPolicy
+    from .evaluate import ModelPolicy, resolve_policy
 
+    if cfg.bc_teacher not in TEACHERS:
+        raise ValueError(f"TrainConfig.bc_teacher must be one of {TEACHERS}, got {cfg.bc_teacher!r}")
     env = make_parallel_env(cfg.scenario, cfg.max_cycles, reward_argument(cfg.reward), cfg.env_kwargs)
-    teacher = make_teacher(cfg.bc_teacher, env, cfg.scenario)
+    # the policy registry's controller, at the env's quadrature accuracy
+    teacher = resolve_policy(cfg.bc_teacher).per_env(env, cfg.scenario, 0, getattr(env.unwrapped, "tau", None))
     vecnorm = model.get_vec_normalize_env()
     rng = np.random.default_rng(cfg.seed)
     xs, ys, log = [], [], []
