@@ -56,22 +56,7 @@ def plot_learning_curves(
     if references is None:
         references = read_references(run_dir / "eval_reference.csv")
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), constrained_layout=True)
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-
-    for ax, key, index, label in (
-        (axes[0, 0], "final_J_median", 0, "held-out eval: final team cost J (median)"),
-        (axes[0, 1], "mean_J_median", 1, "held-out eval: episode-mean J (median)"),
-    ):
-        x, y = _series(evals, "timesteps", key)
-        if x.size:
-            ax.plot(x, y, "o-", ms=3, lw=1.4, color=colours[0], label="PPO (deterministic)")
-        for c, (name, values) in enumerate(references.items(), start=1):
-            ax.axhline(values[index], ls="--", lw=1.0, color=colours[c % len(colours)], label=name)
-        if (y.size and np.all(y > 0)) or references:
-            ax.set_yscale("log")
-        ax.set_title(label, fontsize=10)
-        _legend(ax)
-
+    colours = _eval_panels(axes[0], {"PPO (deterministic)": evals}, references, "held-out eval")
     x, y = _series(progress, "time/total_timesteps", "rollout/ep_rew_mean")
     axes[1, 0].plot(x, y, lw=1.2, color=colours[0])
     axes[1, 0].set_title("training episode return per robot (training reward)", fontsize=10)
@@ -110,24 +95,36 @@ def plot_seed_curves(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    references = references or {}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for ax, key, index, label in (
-        (axes[0], "final_J_median", 0, "validation: final team cost J (median)"),
-        (axes[1], "mean_J_median", 1, "validation: episode-mean J (median)"),
-    ):
-        for r, run_dir in enumerate(run_dirs):
-            x, y = _series(_read_csv(Path(run_dir) / "eval.csv"), "timesteps", key)
-            ax.plot(x, y, "o-", ms=2.5, lw=1.2, color=colours[r % len(colours)], label=Path(run_dir).name)
-        for c, (name, values) in enumerate(references.items(), start=len(run_dirs)):
-            ax.axhline(values[index], ls="--", lw=1.0, color=colours[c % len(colours)], label=name)
-        ax.set_yscale("log")
-        ax.set_title(label, fontsize=10)
+    runs = {Path(run_dir).name: _read_csv(Path(run_dir) / "eval.csv") for run_dir in run_dirs}
+    _eval_panels(axes, runs, references or {}, "validation")
+    for ax in axes:
         ax.set_xlabel("timesteps (robot slots)")
         ax.grid(alpha=0.3)
-        _legend(ax)
     return _save(fig, out_png, title)
+
+
+def _eval_panels(axes: Any, runs: dict[str, list[dict[str, str]]], references: dict, title: str) -> list[str]:
+    """The median final J and episode-mean J of each run's eval.csv rows on two panels (log
+    scale where positive), the references dashed; returns the colour cycle."""
+    import matplotlib.pyplot as plt
+
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, key, index, label in (
+        (axes[0], "final_J_median", 0, "final team cost J"),
+        (axes[1], "mean_J_median", 1, "episode-mean J"),
+    ):
+        ys = [_series(rows, "timesteps", key) for rows in runs.values()]
+        for r, (name, (x, y)) in enumerate(zip(runs, ys)):
+            if x.size:
+                ax.plot(x, y, "o-", ms=3, lw=1.3, color=colours[r % len(colours)], label=name)
+        for c, (name, values) in enumerate(references.items(), start=len(runs)):
+            ax.axhline(values[index], ls="--", lw=1.0, color=colours[c % len(colours)], label=name)
+        if references or any(y.size for _, y in ys) and all(np.all(y > 0) for _, y in ys):
+            ax.set_yscale("log")
+        ax.set_title(f"{title}: {label} (median)", fontsize=10)
+        _legend(ax)
+    return colours
 
 
 def _legend(ax: Any) -> None:
