@@ -46,9 +46,6 @@ WALL_CLOCK_COLUMNS = ("time/fps", "time/time_elapsed")
 """progress.csv columns that measure wall-clock time (they differ between any two runs)."""
 
 
-# --------------------------------------------------------------------------------------------
-# logs
-# --------------------------------------------------------------------------------------------
 class AppendingCSVOutputFormat(CSVOutputFormat):
     """SB3's CSV log, continued when the file exists (its header gives the known columns).
 
@@ -149,9 +146,6 @@ def make_logger(run_dir: Path, tensorboard: bool, verbose: int, state: dict[str,
     return logger
 
 
-# --------------------------------------------------------------------------------------------
-# saving
-# --------------------------------------------------------------------------------------------
 def env_keeps_state(venv: Any) -> bool:
     """Whether pickling the env copies keeps their state. Envs built on gymnasium's
     ``EzPickle`` (MPE2) pickle their constructor arguments only and come back fresh."""
@@ -246,9 +240,6 @@ def save_checkpoint(model: Any, stem: Path, meta: dict[str, Any], state: dict[st
     return write_checkpoint(stem, checkpoint_files(model, state), meta)
 
 
-# --------------------------------------------------------------------------------------------
-# finding and loading
-# --------------------------------------------------------------------------------------------
 def _digests(stem: Path) -> dict[str, str] | None:
     meta_path = Path(str(stem) + META_SUFFIX)
     if not meta_path.is_file():

@@ -228,9 +228,6 @@ class EvalConfig:
     """Episodes of one policy stepped together as copies of one batched env (supply_env.vector_env; supply_env scenarios with the fixed roster, other envs run one episode at a time); the results do not depend on it, 1 steps one episode at a time."""
 
 
-# --------------------------------------------------------------------------------------------
-# values from files (the hyperparameter YAML, a run's config.yaml)
-# --------------------------------------------------------------------------------------------
 def _flag_tokens(name: str, value: Any, annotation: Any) -> list[str]:
     """The flags that give field ``name`` the YAML value ``value`` (so that the command line's
     parser reads and checks both alike: "3e-4", a string in YAML 1.1, is a float here too)."""
@@ -267,9 +264,6 @@ def from_mapping(cls: type, values: dict[str, Any], source: str) -> dict[str, An
     return {key: getattr(parsed, key) for key in values}
 
 
-# --------------------------------------------------------------------------------------------
-# hyperparameters as data
-# --------------------------------------------------------------------------------------------
 def load_hyperparams(scenario: str, path: str | None = None) -> dict[str, Any]:
     """The ``scenario`` entry of the hyperparameter YAML (plain data, merged over ``defaults``)."""
     if path is None:
@@ -297,9 +291,6 @@ def load_hyperparams(scenario: str, path: str | None = None) -> dict[str, Any]:
     return from_mapping(TrainConfig, entry, f"{source} [{scenario}]")
 
 
-# --------------------------------------------------------------------------------------------
-# validation
-# --------------------------------------------------------------------------------------------
 def check_field(cfg: Any, ok: bool, name: str, requirement: str) -> None:
     """A `ConfigError` naming ``cfg``'s field ``name``, its value and the ``requirement`` unless ``ok``."""
     if not ok:
@@ -432,9 +423,6 @@ def validate_eval(cfg: EvalConfig) -> EvalConfig:
     return cfg
 
 
-# --------------------------------------------------------------------------------------------
-# command line
-# --------------------------------------------------------------------------------------------
 def given_fields(cls: type, argv: Sequence[str]) -> list[str]:
     """The fields of ``cls`` that flags in ``argv`` set (``--n-envs 3``, ``--n_envs=3``)."""
     names = {f.name for f in dataclasses.fields(cls)}

@@ -163,9 +163,6 @@ def parse_args(argv: list[str] | None = None) -> EvalConfig:
     )
 
 
-# --------------------------------------------------------------------------------------------
-# policies: callables observations-dict -> actions-dict
-# --------------------------------------------------------------------------------------------
 def default_model_path(name: str = "default") -> Path:
     """Path of a committed model (`NAMED_MODELS`, package data of supply_env.training)."""
     return Path(str(resources.files("supply_env.training").joinpath("models", NAMED_MODELS[name])))
@@ -344,9 +341,6 @@ def stacked_call(act: Callable[[np.ndarray], Any], observations: dict[str, np.nd
     return {agent: actions[i] for i, agent in enumerate(agents)}
 
 
-# --------------------------------------------------------------------------------------------
-# the policy registry: a --policies entry -> what acts, on which env layout
-# --------------------------------------------------------------------------------------------
 @dataclass
 class PolicyEntry:
     """What a policy spec stands for (`resolve_policy`): a scripted controller, an SB3 model, an
@@ -425,9 +419,6 @@ def resolve_policy(spec: Any, deterministic: bool = True) -> PolicyEntry:
     return PolicyEntry(kind, spec, model, features, dict(model.meta.get("env_kwargs", {})))
 
 
-# --------------------------------------------------------------------------------------------
-# the harness: episodes run, and tabulated, one way
-# --------------------------------------------------------------------------------------------
 def team_cost(infos: dict[str, dict], rewards: dict[str, float] | None = None) -> float:
     """Team cost J from the per-agent infos (every robot reports the same J).
 
@@ -635,9 +626,6 @@ def evaluate_policy(
     return [done[e] if e in done else found[e] for e in range(cfg.episodes)]
 
 
-# --------------------------------------------------------------------------------------------
-# summary table and box plot
-# --------------------------------------------------------------------------------------------
 def summarise(rows: list[dict[str, Any]], labels: list[str]) -> tuple[list[dict[str, Any]], str]:
     """Per-policy statistics, and the name of the reference policy of the win rates."""
     reference = "qp" if "qp" in labels else labels[0]

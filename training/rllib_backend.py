@@ -207,9 +207,6 @@ def rllib_ppo_config(cfg: TrainConfig, slots: int) -> Any:
     )
 
 
-# --------------------------------------------------------------------------------------------
-# run folder, checkpoints, logs
-# --------------------------------------------------------------------------------------------
 def checkpoint_name(timesteps: int) -> str:
     """``checkpoints/rllib_<t>``: the checkpoint after ``t`` timesteps."""
     return f"rllib_{timesteps}"
@@ -339,9 +336,6 @@ def set_log_std(algo: Any, value: float) -> None:
     algo.env_runner_group.sync_weights(from_worker_or_learner_group=algo.learner_group, inference_only=True)
 
 
-# --------------------------------------------------------------------------------------------
-# Ray
-# --------------------------------------------------------------------------------------------
 def check_address(address: str | None, timeout: float = 10.0) -> None:
     """A ``host:port`` Ray address accepts connections (ray.init itself retries for minutes)."""
     import socket
@@ -429,9 +423,6 @@ def start_ray(cfg: TrainConfig) -> Callable[[], None] | None:
     return stop
 
 
-# --------------------------------------------------------------------------------------------
-# the training loop
-# --------------------------------------------------------------------------------------------
 STOP_NOTICE = "stopping after this iteration and saving a checkpoint (Ctrl-C again: stop now, without it)"
 
 
@@ -620,9 +611,6 @@ class Loop:
             self.env_cache.pop("env").close()
 
 
-# --------------------------------------------------------------------------------------------
-# main
-# --------------------------------------------------------------------------------------------
 def cut_back(run_dir: Path, resume: Path | None) -> dict[str, Any] | None:
     """Remove what lies after the checkpoint a run resumes from (the final model, the logs'
     later rows, TensorBoard of a new run) and return that checkpoint's metadata (None: new run)."""

@@ -51,9 +51,6 @@ PATH_FIELDS = ("out_dir", "hyperparams", "init_from", "resume")
 """TrainConfig fields holding a file-system path (recorded relative to `REPOSITORY`, or None)."""
 
 
-# --------------------------------------------------------------------------------------------
-# run folder
-# --------------------------------------------------------------------------------------------
 def run_folder(cfg: TrainConfig, kind: str) -> Path:
     """``<out_dir>/<run_name>``; without a run name ``<scenario>__<kind>__<seed>__<UTC time>``."""
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -83,9 +80,6 @@ def record_invocation(cfg: TrainConfig, run_dir: Path, command: str) -> None:
     atomic_write_text(run_dir / "command.txt", previous + entry)
 
 
-# --------------------------------------------------------------------------------------------
-# which fields a backend acts on
-# --------------------------------------------------------------------------------------------
 DEPENDENT_FIELDS = {
     **{name: "bc_teacher" for name in ("bc_rounds", "bc_episodes", "bc_epochs", "bc_learning_rate", "bc_log_std")},
     "init_log_std": "init_from",
@@ -106,9 +100,6 @@ def refuse_unsupported(cfg: TrainConfig, backend: str, unsupported: dict[str, tu
             )
 
 
-# --------------------------------------------------------------------------------------------
-# metadata
-# --------------------------------------------------------------------------------------------
 def repository_path(path: str | Path | None) -> str | None:
     """``path`` relative to `REPOSITORY` (POSIX separators), or None for no path or one outside
     it: a model's metadata names no folder of the machine it was trained on."""
@@ -146,9 +137,6 @@ def model_metadata(cfg: TrainConfig, num_timesteps: int, training_seeds: Sequenc
     }
 
 
-# --------------------------------------------------------------------------------------------
-# logs
-# --------------------------------------------------------------------------------------------
 def csv_rows(path: Path) -> int:
     """Data rows of a CSV log (complete lines after the header)."""
     return max(len(complete_lines(path)) - 1, 0)
@@ -274,9 +262,6 @@ def next_commands(cfg: TrainConfig, run_dir: Path) -> list[str]:
     return commands
 
 
-# --------------------------------------------------------------------------------------------
-# schedules
-# --------------------------------------------------------------------------------------------
 @dataclass
 class Schedule:
     """Every ``every`` timesteps (0: never), the first time at ``next_at``."""
@@ -339,9 +324,6 @@ def eval_plan_lines(cfg: TrainConfig, start: int) -> list[str]:
     return lines
 
 
-# --------------------------------------------------------------------------------------------
-# Ctrl-C
-# --------------------------------------------------------------------------------------------
 @contextmanager
 def sigint_handled(handler: Any) -> Iterator[None]:
     """SIGINT goes to ``handler`` inside the block (main thread only; elsewhere signals cannot be

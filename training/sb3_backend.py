@@ -73,9 +73,6 @@ def check_config(cfg: TrainConfig) -> None:
     refuse_unsupported(cfg, "sb3", UNSUPPORTED, "rllib")
 
 
-# --------------------------------------------------------------------------------------------
-# run folder
-# --------------------------------------------------------------------------------------------
 def stem_of(path: str | Path) -> Path:
     """``runs/x/model.zip`` -> ``runs/x/model`` (the common stem of a model's files)."""
     path = Path(path)
@@ -139,9 +136,6 @@ def ckpt_json_is_ours(path: Path) -> bool:
         return True  # cut by a kill while written: one of ours, incomplete
 
 
-# --------------------------------------------------------------------------------------------
-# callbacks
-# --------------------------------------------------------------------------------------------
 def make_callbacks(
     cfg: TrainConfig,
     run_dir: Path,
@@ -303,9 +297,6 @@ def timestep_bar(cfg: TrainConfig) -> Any:
     return TimestepBar()
 
 
-# --------------------------------------------------------------------------------------------
-# what the run says
-# --------------------------------------------------------------------------------------------
 MINI_BATCH_WARNING = r"You have specified a mini-batch size"
 """SB3's warning (on building or loading PPO) that ``n_steps * n_envs`` is no multiple of
 ``batch_size``. It counts SB3's sub-envs, the robot slots of every env copy, and the masked
@@ -340,9 +331,6 @@ def plan_lines(cfg: TrainConfig, num_envs: int, n_steps: int, batch_size: int, s
     return lines + eval_plan_lines(cfg, start)
 
 
-# --------------------------------------------------------------------------------------------
-# Ctrl-C
-# --------------------------------------------------------------------------------------------
 @contextmanager
 def checkpoint_on_interrupt(
     cfg: TrainConfig, run_dir: Path, model: Any, venv: Any, callbacks: list[Any]
@@ -446,9 +434,6 @@ def make_vec_env(cfg: TrainConfig) -> Any:
     return ParallelEnvVecEnv(env_factories(cfg.n_envs, **env_arguments(cfg)))
 
 
-# --------------------------------------------------------------------------------------------
-# main
-# --------------------------------------------------------------------------------------------
 def train(cfg: TrainConfig, command: str = "") -> Path:
     """Run one training (or continue an interrupted one) and return the run folder."""
     import torch
