@@ -137,15 +137,8 @@ ENV_ARGUMENTS = ("scenario", "max_cycles", "reward", "env_kwargs", "cost_transfo
 def env_arguments(cfg: TrainConfig) -> dict[str, Any]:
     """`make_parallel_env`'s keywords for the training env of ``cfg``, whichever backend trains:
     the scenario, its reward and shaping, and the observation features."""
-    return {
-        "scenario": cfg.scenario,
-        "max_cycles": cfg.max_cycles,
-        "reward": reward_argument(cfg.reward),
-        "env_kwargs": dict(cfg.env_kwargs),
-        "cost_transform": cfg.cost_transform,
-        "log_eps": cfg.log_eps,
-        "obs_features": cfg.obs_features,
-    }
+    values = {name: getattr(cfg, name) for name in ENV_ARGUMENTS}
+    return values | {"reward": reward_argument(cfg.reward), "env_kwargs": dict(cfg.env_kwargs)}
 
 
 def env_factories(num_copies: int, *args: Any, **kwargs: Any) -> list[Callable[[], Any]]:

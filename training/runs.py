@@ -111,29 +111,20 @@ def repository_path(path: str | Path | None) -> str | None:
         return None
 
 
-def portable_config(cfg: TrainConfig) -> dict[str, Any]:
-    """The resolved config with every `PATH_FIELDS` value made `repository_path`."""
-    saved = to_dict(cfg) | {"resume": None, "overwrite": False}
-    return saved | {name: repository_path(saved[name]) for name in PATH_FIELDS}
-
-
 def model_metadata(cfg: TrainConfig, num_timesteps: int, training_seeds: Sequence[int]) -> dict[str, Any]:
-    """What evaluation needs to rebuild the training env, and where the model came from (no
-    machine path: `portable_config`)."""
+    """What evaluation needs to rebuild the training env (`envs.ENV_ARGUMENTS`), and where the
+    model came from: the resolved config, no machine path (`PATH_FIELDS` made `repository_path`)."""
+    from .envs import ENV_ARGUMENTS
+
+    saved = to_dict(cfg) | {"resume": None, "overwrite": False}
     return {
         "algo": "ppo",
-        "scenario": cfg.scenario,
-        "max_cycles": cfg.max_cycles,
-        "reward": cfg.reward,
-        "cost_transform": cfg.cost_transform,
-        "log_eps": cfg.log_eps,
-        "env_kwargs": cfg.env_kwargs,
-        "obs_features": cfg.obs_features,
+        **{name: getattr(cfg, name) for name in ENV_ARGUMENTS},
         "roster": cfg.env_kwargs.get("roster", "fixed"),
         "seed": cfg.seed,
         "num_timesteps": int(num_timesteps),
         "training_seeds": [int(s) for s in training_seeds],
-        "config": portable_config(cfg),
+        "config": saved | {name: repository_path(saved[name]) for name in PATH_FIELDS},
     }
 
 
