@@ -307,11 +307,6 @@ def policy_labels(specs: list[str]) -> list[str]:
     return [spec if spec in SCRIPTED else labels[spec] for spec in specs]
 
 
-def policy_label(spec: str) -> str:
-    """Table label of one policy on its own (see `policy_labels` for a list)."""
-    return policy_labels([spec])[0]
-
-
 class BatchedPolicy:
     """A policy for the harness from a function on stacked observations.
 
@@ -595,7 +590,7 @@ def evaluate_policy(
     after each episode run here; episodes in ``done`` (by index) are taken as they are).
     ``progress`` (a tqdm bar over ``cfg.episodes * cfg.max_cycles`` episode-steps) advances by
     one for every step of every episode, so it moves while a group of batched episodes runs."""
-    label = label or policy_label(spec)
+    label = label or policy_labels([spec])[0]
     done = done or {}
     todo = [e for e in range(cfg.episodes) if e not in done]
     found: dict[int, dict[str, Any]] = {}

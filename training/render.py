@@ -29,7 +29,7 @@ from supply_env.viz.video import VideoWriter, missing_writer
 
 from .config import SUPPLY_SCENARIOS, check_field, check_scenario, is_supply_scenario
 from .envs import make_parallel_env
-from .evaluate import NAMED_MODELS, SCRIPTED, check_layout, model_path, policy_label, resolve_policy
+from .evaluate import NAMED_MODELS, SCRIPTED, check_layout, model_path, policy_labels, resolve_policy
 from .rllib_policy import is_rllib_spec
 
 __all__ = ["RenderConfig", "parse_args", "policy_spec", "render", "main"]
@@ -129,7 +129,7 @@ def render(cfg: RenderConfig) -> dict[str, Any]:
     if cfg.progress_bar:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=cfg.max_cycles, desc=f"render {policy_label(spec)}", unit="step")
+        bar = tqdm(total=cfg.max_cycles, desc=f"render {policy_labels([spec])[0]}", unit="step")
     steps = 0
     try:
         observations, infos = env.reset(seed=cfg.seed)
