@@ -66,21 +66,17 @@ from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, r
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
 """Names of the scripted policies."""
 
-DEFAULT_MODEL = "paper1_ppo_scratch.zip"
-"""File name of the best committed model in training/models/ (the policy name ``default``): the
-PPO-from-scratch model, whose held-out median final J is below the imitation model's
-(docs/training.md)."""
-
 NAMED_MODELS = {
-    "default": DEFAULT_MODEL,
+    "default": "paper1_ppo_scratch.zip",
     "scratch": "paper1_ppo_scratch.zip",
     "imitation": "paper1_ppo.zip",
     "scratch-paper2": "paper2_ppo_scratch.zip",
 }
 """Policy names of committed models in training/models/: ``default`` (the best model of either
-kind), ``scratch`` (PPO from scratch, no imitation) and ``imitation`` (DAgger imitation of Lloyd
-plus PPO fine-tuning), all trained on paper1, and ``scratch-paper2`` (PPO from scratch on
-paper2); docs/training.md."""
+kind: PPO from scratch, whose held-out median final J is below imitation's), ``scratch`` (PPO
+from scratch, no imitation) and ``imitation`` (DAgger imitation of Lloyd plus PPO
+fine-tuning), all trained on paper1, and ``scratch-paper2`` (PPO from scratch on paper2);
+docs/training.md."""
 
 
 def model_meta(name: str) -> dict[str, Any]:
