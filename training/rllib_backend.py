@@ -207,11 +207,6 @@ def rllib_ppo_config(cfg: TrainConfig, slots: int) -> Any:
     )
 
 
-def checkpoint_name(timesteps: int) -> str:
-    """``checkpoints/rllib_<t>``: the checkpoint after ``t`` timesteps."""
-    return f"rllib_{timesteps}"
-
-
 def complete_checkpoints(run_dir: Path) -> list[tuple[int, Path]]:
     """(timesteps, folder) of the run's complete checkpoints (their ``.json`` written last), oldest first."""
     found = []
@@ -556,7 +551,7 @@ class Loop:
         if self.evaluations.due(counts.timesteps):
             self.evaluate()
         if self.checkpoints.due(counts.timesteps):
-            self.save(self.run_dir / "checkpoints" / checkpoint_name(counts.timesteps))
+            self.save(self.run_dir / "checkpoints" / f"rllib_{counts.timesteps}")
 
     def fragment_env_steps(self) -> int:
         """Env steps one runner samples per ``sample()`` call: what a runner killed in one takes with it, at most."""
@@ -591,7 +586,7 @@ class Loop:
         """After a Ctrl-C: the checkpoint of this iteration boundary (unless on disk already, or
         the interrupt came inside an iteration), and how to continue (`runs.resume_command`)."""
         timesteps = self.counts.timesteps
-        folder = self.run_dir / "checkpoints" / checkpoint_name(timesteps)
+        folder = self.run_dir / "checkpoints" / f"rllib_{timesteps}"
         with sigint_ignored():
             if self.at_boundary and timesteps > 0 and folder not in dict(complete_checkpoints(self.run_dir)).values():
                 self.save(folder)

@@ -419,9 +419,7 @@ def vec_env_kind(cfg: TrainConfig) -> str:
 
 
 def make_vec_env(cfg: TrainConfig) -> Any:
-    """The SB3 VecEnv of `vec_env_kind`: `training.vec_env.SupplyVecEnv` (all copies in one
-    `supply_env.vector_env`) or `training.pettingzoo_vec_env.ParallelEnvVecEnv` (a loop over
-    the ParallelEnvs of another PettingZoo env)."""
+    """The SB3 VecEnv of `vec_env_kind`."""
     from supply_env.maths.threads import use_torch_friendly_threading
 
     from .envs import env_arguments, env_factories
