@@ -52,19 +52,9 @@ check their own subset)."""
 OBS_FEATURES = ("none", "centroid")
 """Values of TrainConfig.obs_features (training/shaping.py)."""
 
-VEC_ENVS = ("auto", "batched", "loop")
-"""SB3 adapters of ``supply-env train`` (TrainConfig.vec_env)."""
-
 TRAINING_BACKENDS = ("sb3", "rllib")
 """Training libraries of ``supply-env train --backend`` (not the QP solvers of
 `supply_env.control.controllers.BACKENDS`)."""
-
-ACTIVATIONS = ("tanh", "relu", "elu")
-"""Names of the hidden-layer activations (mapped to ``torch.nn`` classes in ``train.py``)."""
-
-POLICY_ARCHS = ("mlp", "set")
-"""Values of TrainConfig.policy_arch: SB3's MLP over the flat observation, or the
-permutation-invariant set extractor of training/set_policy.py."""
 
 
 @dataclass
@@ -328,14 +318,14 @@ def reward_argument(reward: str) -> str | float:
 _CHOICES = {
     "cost_transform": COST_TRANSFORMS,
     "obs_features": OBS_FEATURES,
-    "vec_env": VEC_ENVS,
-    "activation": ACTIVATIONS,
-    "policy_arch": POLICY_ARCHS,
+    "vec_env": ("auto", "batched", "loop"),
+    "activation": ("tanh", "relu", "elu"),
+    "policy_arch": ("mlp", "set"),
     "learning_rate_schedule": ("constant", "linear"),
     "backend": TRAINING_BACKENDS,
     "bc_teacher": (None, "lloyd", "qp"),
 }
-"""TrainConfig fields that take one of a few values."""
+"""TrainConfig fields that take one of a few values (their docstrings say what each means)."""
 
 _COUNTS = ("max_cycles", "n_envs", "total_timesteps", "n_steps", "batch_size", "n_epochs", "torch_threads")
 _COUNTS += ("bc_rounds", "bc_episodes", "bc_epochs", "eval_episodes", "num_envs_per_env_runner")
@@ -449,8 +439,3 @@ def parse(
         first = parse_flags(cls, [arg for arg in argv if arg not in ("-h", "--help")], prog=prog)
         default = cls(**layers({name: getattr(first, name) for name in given_fields(cls, argv)}))
     return parse_flags(cls, argv, prog=prog, description=description, default=default)
-
-
-def to_dict(cfg: Any) -> dict[str, Any]:
-    """Plain-data view of a config (for config.yaml)."""
-    return dataclasses.asdict(cfg)

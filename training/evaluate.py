@@ -56,7 +56,6 @@ from .config import (
     EvalConfig,
     is_supply_scenario,
     parse,
-    to_dict,
     validate_eval,
 )
 from .envs import batched_unsupported, make_parallel_env, make_vector_env
@@ -916,7 +915,7 @@ def _evaluate_into(
                 done.setdefault(label, {}).setdefault(row["episode"], row)
     commands = [folder / "command.txt" for folder in sources if (folder / "command.txt").is_file()]
     previous = commands[0].read_text() if commands else ""
-    atomic_write_text(work / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    atomic_write_text(work / "config.yaml", yaml.safe_dump(dataclasses.asdict(cfg), sort_keys=False))
     atomic_write_text(work / "command.txt", previous + f"{command or shlex.join(sys.argv)}\n")
     atomic_write_text(work / "models.json", json.dumps(model_digests(cfg), indent=2) + "\n")
 

@@ -23,6 +23,7 @@ env step); both backends count them alike. A run shorter than `EVALUATIONS_AT_LE
 from __future__ import annotations
 
 import csv
+import dataclasses
 import datetime as _dt
 import json
 import shlex
@@ -39,7 +40,7 @@ import yaml
 
 from supply_env.utils.files import atomic_write_text, complete_lines, remove_tree
 
-from .config import ConfigError, TrainConfig, to_dict
+from .config import ConfigError, TrainConfig
 
 LOG_FILES = ("progress.csv", "eval.csv")
 """Logs cut back to their checkpoint's row count on resume (header + rows)."""
@@ -72,7 +73,7 @@ def start_run_folder(cfg: TrainConfig, run_dir: Path) -> None:
 
 def record_invocation(cfg: TrainConfig, run_dir: Path, command: str) -> None:
     """config.yaml (the resolved config, rewritten) and command.txt (one entry per start or resume)."""
-    saved = to_dict(cfg) | {"resume": None, "overwrite": False}
+    saved = dataclasses.asdict(cfg) | {"resume": None, "overwrite": False}
     atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(saved, sort_keys=False))
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     previous = (run_dir / "command.txt").read_text() if (run_dir / "command.txt").is_file() else ""
@@ -116,7 +117,7 @@ def model_metadata(cfg: TrainConfig, num_timesteps: int, training_seeds: Sequenc
     model came from: the resolved config, no machine path (`PATH_FIELDS` made `repository_path`)."""
     from .envs import ENV_ARGUMENTS
 
-    saved = to_dict(cfg) | {"resume": None, "overwrite": False}
+    saved = dataclasses.asdict(cfg) | {"resume": None, "overwrite": False}
     return {
         "algo": "ppo",
         **{name: getattr(cfg, name) for name in ENV_ARGUMENTS},
