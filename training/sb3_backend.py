@@ -515,10 +515,10 @@ def build_model(cfg: TrainConfig, venv: Any, resume: Path | None, state: dict[st
     """The PPO model: new, or the checkpoint's (its saved hyperparameters, last observation
     and episode starts; force_reset=False keeps them so no episode is restarted), its rollout
     buffer reading the env's padding mask."""
-    import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.utils import LinearSchedule
 
+    from .set_policy import ACTIVATIONS
     from .vec_env import MaskedRolloutBuffer, attach_active_mask
 
     if resume is not None:
@@ -527,13 +527,12 @@ def build_model(cfg: TrainConfig, venv: Any, resume: Path | None, state: dict[st
             model = PPO.load(str(resume) + MODEL_SUFFIX, env=venv, device=cfg.device, force_reset=not exact)
         attach_active_mask(model)
         return model
-    activation = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}[cfg.activation]
     learning_rate: Any = cfg.learning_rate
     if cfg.learning_rate_schedule == "linear":
         learning_rate = LinearSchedule(cfg.learning_rate, 0.0, 1.0)
     policy_kwargs: dict[str, Any] = {
         "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
-        "activation_fn": activation,
+        "activation_fn": ACTIVATIONS[cfg.activation],
         "log_std_init": cfg.log_std_init,
     }
     if cfg.policy_arch == "set":
