@@ -8,10 +8,8 @@ the shared policy learns from exactly the transitions the SB3 path keeps unmaske
 roster (the model is evaluated on the same env, ``envs.make_parallel_env``). Actions of the
 absent slots are not needed: the env accepts actions of the present robots alone.
 
-Seeds: RLlib resets sub-env ``i`` of env runner ``w`` with ``seed + w + i`` on its first reset,
-so runner 1's second copy and runner 2's first would play the same scenarios. `SupplyMultiAgentEnv`
-re-maps that to ``seed + w * copies + i`` (``copies``: env copies per runner), disjoint for every
-runner and copy; later resets continue each env's own random stream.
+Seeds: RLlib's first reset of sub-env ``i`` of runner ``w`` (``seed + w + i``) would repeat
+scenarios across runners; `SupplyMultiAgentEnv.own_seed` makes it disjoint.
 
 This module imports ray; only the RLlib backend and its policy loader import it.
 """
