@@ -6,11 +6,10 @@
 Policies (`resolve_policy`): a model ``.zip`` or a committed model's name (`NAMED_MODELS`), an
 RLlib run folder or checkpoint (``rllib_policy.py``), a BenchMARL checkpoint
 (``benchmarl:<experiment>/checkpoints/checkpoint_<n>.pt``, ``benchmarl_policy.py``), the
-scripted `SCRIPTED`, or a Python callable (`evaluate`). Episode ``e`` of every policy is reset with ``seed + e``, so all
-policies face the same drawn scenarios. The outputs (episodes.csv, summary.csv, results.md,
-boxplot.png, config.yaml, command.txt) are written into ``<out_dir>.partial`` and moved to
-``out_dir`` when complete; ``--resume`` and ``--reuse`` keep completed episodes
-(docs/training.md). The table (`markdown_table`) carries its own legend.
+scripted `SCRIPTED`, or a Python callable (`evaluate`). Episode ``e`` of every policy is reset
+with ``seed + e``, so all policies face the same drawn scenarios. The outputs (episodes.csv,
+summary.csv, results.md, boxplot.png, config.yaml, command.txt): `evaluate`; ``--resume`` and
+``--reuse`` keep completed episodes (docs/training.md).
 """
 
 from __future__ import annotations
