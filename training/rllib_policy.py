@@ -98,11 +98,8 @@ class RLlibPolicy:
         torch = self.torch
         with torch.no_grad():
             out = self.module.forward_inference({"obs": torch.as_tensor(x, dtype=torch.float32)})
-            inputs = out["action_dist_inputs"]
-            if self.deterministic:
-                raw = self.module.get_inference_action_dist_cls().from_logits(inputs).to_deterministic().sample()
-            else:
-                raw = self.module.get_inference_action_dist_cls().from_logits(inputs).sample()
+            dist = self.module.get_inference_action_dist_cls().from_logits(out["action_dist_inputs"])
+            raw = (dist.to_deterministic() if self.deterministic else dist).sample()
         raw = raw.numpy().astype(np.float64)
         # RLlib's normalize_actions: the module acts in [-1, 1], unsquashed onto the box and clipped
         return np.clip(self.low + (raw + 1.0) * (self.high - self.low) / 2.0, self.low, self.high)
