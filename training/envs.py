@@ -142,7 +142,7 @@ def env_arguments(cfg: TrainConfig) -> dict[str, Any]:
 
 
 def env_factories(num_copies: int, *args: Any, **kwargs: Any) -> list[Callable[[], Any]]:
-    """``num_copies`` factories for ``ParallelEnvVecEnv``, each building a new ``make_parallel_env(*args, **kwargs)``."""
+    """``num_copies`` factories for ``ParallelEnvVecEnv``, each a new ``make_parallel_env(*args, **kwargs)``."""
     return [functools.partial(make_parallel_env, *args, **kwargs) for _ in range(num_copies)]
 
 
