@@ -6,11 +6,10 @@
 Policies (`resolve_policy`): a model ``.zip`` or a committed model's name (`NAMED_MODELS`), an
 RLlib run folder or checkpoint (``rllib_policy.py``), a BenchMARL checkpoint
 (``benchmarl:<experiment>/checkpoints/checkpoint_<n>.pt``, ``benchmarl_policy.py``), the
-scripted `SCRIPTED`, or a Python callable (`evaluate`). Episode ``e`` of every policy is reset with ``seed + e``, so all
-policies face the same drawn scenarios. The outputs (episodes.csv, summary.csv, results.md,
-boxplot.png, config.yaml, command.txt) are written into ``<out_dir>.partial`` and moved to
-``out_dir`` when complete; ``--resume`` and ``--reuse`` keep completed episodes
-(docs/training.md). The table (`markdown_table`) carries its own legend.
+scripted `SCRIPTED`, or a Python callable (`evaluate`). Episode ``e`` of every policy is reset
+with ``seed + e``, so all policies face the same drawn scenarios. The outputs (episodes.csv,
+summary.csv, results.md, boxplot.png, config.yaml, command.txt): `evaluate`; ``--resume`` and
+``--reuse`` keep completed episodes (docs/training.md).
 """
 
 from __future__ import annotations
@@ -56,7 +55,6 @@ from .config import (
     EvalConfig,
     is_supply_scenario,
     parse,
-    to_dict,
     validate_eval,
 )
 from .envs import batched_unsupported, make_parallel_env, make_vector_env
@@ -66,21 +64,17 @@ from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, r
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
 """Names of the scripted policies."""
 
-DEFAULT_MODEL = "paper1_ppo_scratch.zip"
-"""File name of the best committed model in training/models/ (the policy name ``default``): the
-PPO-from-scratch model, whose held-out median final J is below the imitation model's
-(docs/training.md)."""
-
 NAMED_MODELS = {
-    "default": DEFAULT_MODEL,
+    "default": "paper1_ppo_scratch.zip",
     "scratch": "paper1_ppo_scratch.zip",
     "imitation": "paper1_ppo.zip",
     "scratch-paper2": "paper2_ppo_scratch.zip",
 }
 """Policy names of committed models in training/models/: ``default`` (the best model of either
-kind), ``scratch`` (PPO from scratch, no imitation) and ``imitation`` (DAgger imitation of Lloyd
-plus PPO fine-tuning), all trained on paper1, and ``scratch-paper2`` (PPO from scratch on
-paper2); docs/training.md."""
+kind: PPO from scratch, whose held-out median final J is below imitation's), ``scratch`` (PPO
+from scratch, no imitation) and ``imitation`` (DAgger imitation of Lloyd plus PPO
+fine-tuning), all trained on paper1, and ``scratch-paper2`` (PPO from scratch on paper2);
+docs/training.md."""
 
 
 def model_meta(name: str) -> dict[str, Any]:
@@ -163,9 +157,6 @@ def parse_args(argv: list[str] | None = None) -> EvalConfig:
     )
 
 
-# --------------------------------------------------------------------------------------------
-# policies: callables observations-dict -> actions-dict
-# --------------------------------------------------------------------------------------------
 def default_model_path(name: str = "default") -> Path:
     """Path of a committed model (`NAMED_MODELS`, package data of supply_env.training)."""
     return Path(str(resources.files("supply_env.training").joinpath("models", NAMED_MODELS[name])))
@@ -310,11 +301,6 @@ def policy_labels(specs: list[str]) -> list[str]:
     return [spec if spec in SCRIPTED else labels[spec] for spec in specs]
 
 
-def policy_label(spec: str) -> str:
-    """Table label of one policy on its own (see `policy_labels` for a list)."""
-    return policy_labels([spec])[0]
-
-
 class BatchedPolicy:
     """A policy for the harness from a function on stacked observations.
 
@@ -344,9 +330,6 @@ def stacked_call(act: Callable[[np.ndarray], Any], observations: dict[str, np.nd
     return {agent: actions[i] for i, agent in enumerate(agents)}
 
 
-# --------------------------------------------------------------------------------------------
-# the policy registry: a --policies entry -> what acts, on which env layout
-# --------------------------------------------------------------------------------------------
 @dataclass
 class PolicyEntry:
     """What a policy spec stands for (`resolve_policy`): a scripted controller, an SB3 model, an
@@ -425,9 +408,6 @@ def resolve_policy(spec: Any, deterministic: bool = True) -> PolicyEntry:
     return PolicyEntry(kind, spec, model, features, dict(model.meta.get("env_kwargs", {})))
 
 
-# --------------------------------------------------------------------------------------------
-# the harness: episodes run, and tabulated, one way
-# --------------------------------------------------------------------------------------------
 def team_cost(infos: dict[str, dict], rewards: dict[str, float] | None = None) -> float:
     """Team cost J from the per-agent infos (every robot reports the same J).
 
@@ -604,7 +584,7 @@ def evaluate_policy(
     after each episode run here; episodes in ``done`` (by index) are taken as they are).
     ``progress`` (a tqdm bar over ``cfg.episodes * cfg.max_cycles`` episode-steps) advances by
     one for every step of every episode, so it moves while a group of batched episodes runs."""
-    label = label or policy_label(spec)
+    label = label or policy_labels([spec])[0]
     done = done or {}
     todo = [e for e in range(cfg.episodes) if e not in done]
     found: dict[int, dict[str, Any]] = {}
@@ -635,9 +615,6 @@ def evaluate_policy(
     return [done[e] if e in done else found[e] for e in range(cfg.episodes)]
 
 
-# --------------------------------------------------------------------------------------------
-# summary table and box plot
-# --------------------------------------------------------------------------------------------
 def summarise(rows: list[dict[str, Any]], labels: list[str]) -> tuple[list[dict[str, Any]], str]:
     """Per-policy statistics, and the name of the reference policy of the win rates."""
     reference = "qp" if "qp" in labels else labels[0]
@@ -937,7 +914,7 @@ def _evaluate_into(
                 done.setdefault(label, {}).setdefault(row["episode"], row)
     commands = [folder / "command.txt" for folder in sources if (folder / "command.txt").is_file()]
     previous = commands[0].read_text() if commands else ""
-    atomic_write_text(work / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    atomic_write_text(work / "config.yaml", yaml.safe_dump(dataclasses.asdict(cfg), sort_keys=False))
     atomic_write_text(work / "command.txt", previous + f"{command or shlex.join(sys.argv)}\n")
     atomic_write_text(work / "models.json", json.dumps(model_digests(cfg), indent=2) + "\n")
 

@@ -3,32 +3,10 @@
     supply-env train --backend rllib --scenario paper1 --bc-teacher none --num-env-runners 2
     supply-env train --backend rllib --ray-address 10.0.0.5:6379 --num-env-runners 16 ...
 
-The same ``TrainConfig`` (defaults < ``training/hyperparams/ppo.yml`` < flags) as the SB3 path
-(``sb3_backend.py``), mapped onto RLlib's ``PPOConfig`` where a field has a counterpart
-(`rllib_ppo_config`, `env_config`; listed in `HONOURED`). A field without one (`UNSUPPORTED`)
-set to anything but the value that means "not done" is refused before the run starts.
-One RLModule ("shared") acts for every robot; env runners (Ray actors, on any node of the
-cluster) sample, the learner updates in this process. Counts are the SB3 path's: a timestep
-is one robot slot of one env step (``len(possible_agents)`` per env step), and one update
-consumes ``n_steps * n_envs`` env steps, however many runners sample them, so the learning
-problem does not change with the size of the cluster.
-
-The run folder is `training.runs`'; this backend's files in it::
-
-    progress.csv, tb/            one row / TensorBoard scalars per RLlib iteration
-    checkpoints/rllib_<t>/ + rllib_<t>.json   RLlib checkpoints (Algorithm.save_to_path)
-    model/ + model.json          final checkpoint and what evaluation needs to rebuild the env
-    learning_curves.png
-
-Faults (docs/ray.md): a dead env runner is re-created by Ray (`MAX_RUNNER_RESTARTS`), the
-samples of its unfinished ``sample()`` call are lost and re-sampled by the others, so every
-iteration still trains on ``n_steps * n_envs`` env steps and the timesteps column counts
-exactly what was trained on; progress.csv logs the restarts and a bound on the lost steps.
-``--resume auto`` (or the run folder) continues from the latest complete checkpoint: the
-learner's weights and optimiser state, the connector states and the counters are RLlib's
-exactly, the logs are cut back to that checkpoint; the env runners start new episodes from
-the run's seeds (RLlib saves neither the envs nor the runners' random states). Ctrl-C stops
-at the next iteration boundary, saves a checkpoint there and prints the ``--resume`` command.
+The SB3 path's ``TrainConfig`` mapped onto RLlib's ``PPOConfig`` (`rllib_ppo_config`,
+`env_config`; `HONOURED`, `UNSUPPORTED`). One RLModule ("shared") acts for every robot; env
+runners (Ray actors, on any node of the cluster) sample, the learner updates in this process.
+Counts, the run folder's files, faults and resuming: docs/ray.md.
 
 ray is imported inside the functions (the rllib extra lives in its own venv, ``.ci/run``; the
 type checker of the main venv is told so at each import).
@@ -55,10 +33,10 @@ from .curves import plot_learning_curves
 from .envs import env_arguments, make_parallel_env
 from .rllib_policy import FINAL, META, SHARED
 from .runs import (
-    LOG_FILES,
     Schedule,
     append_csv,
     append_eval_row,
+    cut_logs,
     eval_every,
     eval_line,
     eval_plan_lines,
@@ -75,7 +53,6 @@ from .runs import (
     sigint_deferred,
     sigint_ignored,
     start_run_folder,
-    truncate_csv,
 )
 
 ENV_NAME = "supply_env_rllib"
@@ -230,14 +207,6 @@ def rllib_ppo_config(cfg: TrainConfig, slots: int) -> Any:
     )
 
 
-# --------------------------------------------------------------------------------------------
-# run folder, checkpoints, logs
-# --------------------------------------------------------------------------------------------
-def checkpoint_name(timesteps: int) -> str:
-    """``checkpoints/rllib_<t>``: the checkpoint after ``t`` timesteps."""
-    return f"rllib_{timesteps}"
-
-
 def complete_checkpoints(run_dir: Path) -> list[tuple[int, Path]]:
     """(timesteps, folder) of the run's complete checkpoints (their ``.json`` written last), oldest first."""
     found = []
@@ -362,9 +331,6 @@ def set_log_std(algo: Any, value: float) -> None:
     algo.env_runner_group.sync_weights(from_worker_or_learner_group=algo.learner_group, inference_only=True)
 
 
-# --------------------------------------------------------------------------------------------
-# Ray
-# --------------------------------------------------------------------------------------------
 def check_address(address: str | None, timeout: float = 10.0) -> None:
     """A ``host:port`` Ray address accepts connections (ray.init itself retries for minutes)."""
     import socket
@@ -452,9 +418,6 @@ def start_ray(cfg: TrainConfig) -> Callable[[], None] | None:
     return stop
 
 
-# --------------------------------------------------------------------------------------------
-# the training loop
-# --------------------------------------------------------------------------------------------
 STOP_NOTICE = "stopping after this iteration and saving a checkpoint (Ctrl-C again: stop now, without it)"
 
 
@@ -588,7 +551,7 @@ class Loop:
         if self.evaluations.due(counts.timesteps):
             self.evaluate()
         if self.checkpoints.due(counts.timesteps):
-            self.save(self.run_dir / "checkpoints" / checkpoint_name(counts.timesteps))
+            self.save(self.run_dir / "checkpoints" / f"rllib_{counts.timesteps}")
 
     def fragment_env_steps(self) -> int:
         """Env steps one runner samples per ``sample()`` call: what a runner killed in one takes with it, at most."""
@@ -623,7 +586,7 @@ class Loop:
         """After a Ctrl-C: the checkpoint of this iteration boundary (unless on disk already, or
         the interrupt came inside an iteration), and how to continue (`runs.resume_command`)."""
         timesteps = self.counts.timesteps
-        folder = self.run_dir / "checkpoints" / checkpoint_name(timesteps)
+        folder = self.run_dir / "checkpoints" / f"rllib_{timesteps}"
         with sigint_ignored():
             if self.at_boundary and timesteps > 0 and folder not in dict(complete_checkpoints(self.run_dir)).values():
                 self.save(folder)
@@ -643,20 +606,13 @@ class Loop:
             self.env_cache.pop("env").close()
 
 
-# --------------------------------------------------------------------------------------------
-# main
-# --------------------------------------------------------------------------------------------
 def cut_back(run_dir: Path, resume: Path | None) -> dict[str, Any] | None:
     """Remove what lies after the checkpoint a run resumes from (the final model, the logs'
     later rows, TensorBoard of a new run) and return that checkpoint's metadata (None: new run)."""
     for name in (FINAL, FINAL + ".json", "learning_curves.png"):
         remove_tree(run_dir / name)
     meta = None if resume is None else load_json_bounded(resume.with_suffix(".json"), what="checkpoint metadata")
-    saved_rows = {} if meta is None else meta["log_rows"]
-    for name in LOG_FILES:
-        truncate_csv(run_dir / name, saved_rows.get(name, 0))
-    if meta is None:
-        remove_tree(run_dir / "tb")
+    cut_logs(run_dir, None if meta is None else meta["log_rows"])
     return meta
 
 

@@ -23,6 +23,7 @@ env step); both backends count them alike. A run shorter than `EVALUATIONS_AT_LE
 from __future__ import annotations
 
 import csv
+import dataclasses
 import datetime as _dt
 import json
 import shlex
@@ -39,7 +40,7 @@ import yaml
 
 from supply_env.utils.files import atomic_write_text, complete_lines, remove_tree
 
-from .config import ConfigError, TrainConfig, to_dict
+from .config import ConfigError, TrainConfig
 
 LOG_FILES = ("progress.csv", "eval.csv")
 """Logs cut back to their checkpoint's row count on resume (header + rows)."""
@@ -51,9 +52,6 @@ PATH_FIELDS = ("out_dir", "hyperparams", "init_from", "resume")
 """TrainConfig fields holding a file-system path (recorded relative to `REPOSITORY`, or None)."""
 
 
-# --------------------------------------------------------------------------------------------
-# run folder
-# --------------------------------------------------------------------------------------------
 def run_folder(cfg: TrainConfig, kind: str) -> Path:
     """``<out_dir>/<run_name>``; without a run name ``<scenario>__<kind>__<seed>__<UTC time>``."""
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -75,7 +73,7 @@ def start_run_folder(cfg: TrainConfig, run_dir: Path) -> None:
 
 def record_invocation(cfg: TrainConfig, run_dir: Path, command: str) -> None:
     """config.yaml (the resolved config, rewritten) and command.txt (one entry per start or resume)."""
-    saved = to_dict(cfg) | {"resume": None, "overwrite": False}
+    saved = dataclasses.asdict(cfg) | {"resume": None, "overwrite": False}
     atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(saved, sort_keys=False))
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     previous = (run_dir / "command.txt").read_text() if (run_dir / "command.txt").is_file() else ""
@@ -83,9 +81,6 @@ def record_invocation(cfg: TrainConfig, run_dir: Path, command: str) -> None:
     atomic_write_text(run_dir / "command.txt", previous + entry)
 
 
-# --------------------------------------------------------------------------------------------
-# which fields a backend acts on
-# --------------------------------------------------------------------------------------------
 DEPENDENT_FIELDS = {
     **{name: "bc_teacher" for name in ("bc_rounds", "bc_episodes", "bc_epochs", "bc_learning_rate", "bc_log_std")},
     "init_log_std": "init_from",
@@ -106,9 +101,6 @@ def refuse_unsupported(cfg: TrainConfig, backend: str, unsupported: dict[str, tu
             )
 
 
-# --------------------------------------------------------------------------------------------
-# metadata
-# --------------------------------------------------------------------------------------------
 def repository_path(path: str | Path | None) -> str | None:
     """``path`` relative to `REPOSITORY` (POSIX separators), or None for no path or one outside
     it: a model's metadata names no folder of the machine it was trained on."""
@@ -120,35 +112,23 @@ def repository_path(path: str | Path | None) -> str | None:
         return None
 
 
-def portable_config(cfg: TrainConfig) -> dict[str, Any]:
-    """The resolved config with every `PATH_FIELDS` value made `repository_path`."""
-    saved = to_dict(cfg) | {"resume": None, "overwrite": False}
-    return saved | {name: repository_path(saved[name]) for name in PATH_FIELDS}
-
-
 def model_metadata(cfg: TrainConfig, num_timesteps: int, training_seeds: Sequence[int]) -> dict[str, Any]:
-    """What evaluation needs to rebuild the training env, and where the model came from (no
-    machine path: `portable_config`)."""
+    """What evaluation needs to rebuild the training env (`envs.ENV_ARGUMENTS`), and where the
+    model came from: the resolved config, no machine path (`PATH_FIELDS` made `repository_path`)."""
+    from .envs import ENV_ARGUMENTS
+
+    saved = dataclasses.asdict(cfg) | {"resume": None, "overwrite": False}
     return {
         "algo": "ppo",
-        "scenario": cfg.scenario,
-        "max_cycles": cfg.max_cycles,
-        "reward": cfg.reward,
-        "cost_transform": cfg.cost_transform,
-        "log_eps": cfg.log_eps,
-        "env_kwargs": cfg.env_kwargs,
-        "obs_features": cfg.obs_features,
+        **{name: getattr(cfg, name) for name in ENV_ARGUMENTS},
         "roster": cfg.env_kwargs.get("roster", "fixed"),
         "seed": cfg.seed,
         "num_timesteps": int(num_timesteps),
         "training_seeds": [int(s) for s in training_seeds],
-        "config": portable_config(cfg),
+        "config": saved | {name: repository_path(saved[name]) for name in PATH_FIELDS},
     }
 
 
-# --------------------------------------------------------------------------------------------
-# logs
-# --------------------------------------------------------------------------------------------
 def csv_rows(path: Path) -> int:
     """Data rows of a CSV log (complete lines after the header)."""
     return max(len(complete_lines(path)) - 1, 0)
@@ -165,6 +145,14 @@ def truncate_csv(path: Path, rows: int) -> None:
     if len(lines) - 1 < rows:
         raise ConfigError(f"{path} has {len(lines) - 1} rows, fewer than the {rows} its checkpoint recorded")
     atomic_write_text(path, "\n".join(lines[: rows + 1]) + "\n")
+
+
+def cut_logs(run_dir: Path, rows: dict[str, int] | None) -> None:
+    """Cut `LOG_FILES` back to a checkpoint's ``log_rows`` (None: a new run; tb/ goes too)."""
+    for name in LOG_FILES:
+        truncate_csv(run_dir / name, (rows or {}).get(name, 0))
+    if rows is None:
+        remove_tree(run_dir / "tb")
 
 
 def log_rows(run_dir: Path) -> dict[str, int]:
@@ -266,9 +254,6 @@ def next_commands(cfg: TrainConfig, run_dir: Path) -> list[str]:
     return commands
 
 
-# --------------------------------------------------------------------------------------------
-# schedules
-# --------------------------------------------------------------------------------------------
 @dataclass
 class Schedule:
     """Every ``every`` timesteps (0: never), the first time at ``next_at``."""
@@ -331,9 +316,6 @@ def eval_plan_lines(cfg: TrainConfig, start: int) -> list[str]:
     return lines
 
 
-# --------------------------------------------------------------------------------------------
-# Ctrl-C
-# --------------------------------------------------------------------------------------------
 @contextmanager
 def sigint_handled(handler: Any) -> Iterator[None]:
     """SIGINT goes to ``handler`` inside the block (main thread only; elsewhere signals cannot be

@@ -1,12 +1,8 @@
 """Train the shared PPO policy with stable-baselines3 (parameter sharing): the default backend.
 
-Build the vectorised env (every robot slot one SB3 sub-env, padding masked), build or resume
-the model, learn with a progress bar, logs, periodic checkpoints (``checkpoints.py``) and
-evaluations, save the final model (``model.zip``, ``model.vecnormalize.{pkl,npz}``,
-``model.json``: `runs.model_metadata`) and plot the learning curves, in the run folder of
-`training.runs`. Time steps are SB3's: one per agent slot per env step, padding included.
-Ctrl-C writes the checkpoint of the last iteration boundary, prints the ``--resume`` command
-and raises KeyboardInterrupt again (exit 130).
+Every robot slot is one SB3 sub-env (padding masked); `train` reads top to bottom, writing the
+run folder of `training.runs` and the checkpoints of ``checkpoints.py``. Time steps are SB3's:
+one per agent slot per env step, padding included. Ctrl-C: `checkpoint_on_interrupt`.
 """
 
 from __future__ import annotations
@@ -30,6 +26,7 @@ from .evaluate import COST_INFO_KEYS
 from .runs import (
     Schedule,
     append_eval_row,
+    cut_logs,
     eval_every,
     eval_line,
     eval_plan_lines,
@@ -76,9 +73,6 @@ def check_config(cfg: TrainConfig) -> None:
     refuse_unsupported(cfg, "sb3", UNSUPPORTED, "rllib")
 
 
-# --------------------------------------------------------------------------------------------
-# run folder
-# --------------------------------------------------------------------------------------------
 def stem_of(path: str | Path) -> Path:
     """``runs/x/model.zip`` -> ``runs/x/model`` (the common stem of a model's files)."""
     path = Path(path)
@@ -98,7 +92,7 @@ def run_is_complete(run_dir: Path, total_timesteps: int) -> bool:
 def prepare_run_folder(cfg: TrainConfig) -> tuple[Path, Path | None, bool]:
     """The run folder, created or checked, the checkpoint stem to resume from (None: a new
     run), and whether the run is already complete. Never reuses an existing folder silently."""
-    from .checkpoints import cut_logs, is_complete, latest_complete, remove_later
+    from .checkpoints import is_complete, latest_complete, remove_later
 
     run_dir = run_folder(cfg, "ppo")
     if cfg.resume is None or not (run_dir / "config.yaml").is_file():
@@ -142,9 +136,6 @@ def ckpt_json_is_ours(path: Path) -> bool:
         return True  # cut by a kill while written: one of ours, incomplete
 
 
-# --------------------------------------------------------------------------------------------
-# callbacks
-# --------------------------------------------------------------------------------------------
 def make_callbacks(
     cfg: TrainConfig,
     run_dir: Path,
@@ -306,9 +297,6 @@ def timestep_bar(cfg: TrainConfig) -> Any:
     return TimestepBar()
 
 
-# --------------------------------------------------------------------------------------------
-# what the run says
-# --------------------------------------------------------------------------------------------
 MINI_BATCH_WARNING = r"You have specified a mini-batch size"
 """SB3's warning (on building or loading PPO) that ``n_steps * n_envs`` is no multiple of
 ``batch_size``. It counts SB3's sub-envs, the robot slots of every env copy, and the masked
@@ -343,9 +331,6 @@ def plan_lines(cfg: TrainConfig, num_envs: int, n_steps: int, batch_size: int, s
     return lines + eval_plan_lines(cfg, start)
 
 
-# --------------------------------------------------------------------------------------------
-# Ctrl-C
-# --------------------------------------------------------------------------------------------
 @contextmanager
 def checkpoint_on_interrupt(
     cfg: TrainConfig, run_dir: Path, model: Any, venv: Any, callbacks: list[Any]
@@ -434,9 +419,7 @@ def vec_env_kind(cfg: TrainConfig) -> str:
 
 
 def make_vec_env(cfg: TrainConfig) -> Any:
-    """The SB3 VecEnv of `vec_env_kind`: `training.vec_env.SupplyVecEnv` (all copies in one
-    `supply_env.vector_env`) or `training.pettingzoo_vec_env.ParallelEnvVecEnv` (a loop over
-    the ParallelEnvs of another PettingZoo env)."""
+    """The SB3 VecEnv of `vec_env_kind`."""
     from supply_env.maths.threads import use_torch_friendly_threading
 
     from .envs import env_arguments, env_factories
@@ -449,9 +432,6 @@ def make_vec_env(cfg: TrainConfig) -> Any:
     return ParallelEnvVecEnv(env_factories(cfg.n_envs, **env_arguments(cfg)))
 
 
-# --------------------------------------------------------------------------------------------
-# main
-# --------------------------------------------------------------------------------------------
 def train(cfg: TrainConfig, command: str = "") -> Path:
     """Run one training (or continue an interrupted one) and return the run folder."""
     import torch
@@ -482,7 +462,7 @@ def train(cfg: TrainConfig, command: str = "") -> Path:
     if resume is not None:
         state = ckpt.load_state(resume)
         print(f"note: resuming {run_dir} from {resume.name} ({state['num_timesteps']} timesteps)", file=sys.stderr)
-    ckpt.cut_logs(run_dir, state)
+    cut_logs(run_dir, None if state is None else state["log_rows"])
 
     venv = training_vec_env(cfg, resume, state)
     model = build_model(cfg, venv, resume, state)
@@ -535,10 +515,10 @@ def build_model(cfg: TrainConfig, venv: Any, resume: Path | None, state: dict[st
     """The PPO model: new, or the checkpoint's (its saved hyperparameters, last observation
     and episode starts; force_reset=False keeps them so no episode is restarted), its rollout
     buffer reading the env's padding mask."""
-    import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.utils import LinearSchedule
 
+    from .set_policy import ACTIVATIONS
     from .vec_env import MaskedRolloutBuffer, attach_active_mask
 
     if resume is not None:
@@ -547,13 +527,12 @@ def build_model(cfg: TrainConfig, venv: Any, resume: Path | None, state: dict[st
             model = PPO.load(str(resume) + MODEL_SUFFIX, env=venv, device=cfg.device, force_reset=not exact)
         attach_active_mask(model)
         return model
-    activation = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}[cfg.activation]
     learning_rate: Any = cfg.learning_rate
     if cfg.learning_rate_schedule == "linear":
         learning_rate = LinearSchedule(cfg.learning_rate, 0.0, 1.0)
     policy_kwargs: dict[str, Any] = {
         "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
-        "activation_fn": activation,
+        "activation_fn": ACTIVATIONS[cfg.activation],
         "log_std_init": cfg.log_std_init,
     }
     if cfg.policy_arch == "set":
