@@ -12,7 +12,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -96,7 +96,7 @@ def resolve_source(scenario: Any) -> ScenarioSource:
         probe = scenario(np.random.default_rng(0))
         if not isinstance(probe, Scenario):
             raise TypeError(f"scenario callable must return a Scenario, got {type(probe).__name__}")
-        return _sized_like(probe, getattr(scenario, "__name__", "callable"), scenario)
+        return _sized_like(probe, getattr(scenario, "__name__", "callable"), cast(Callable[..., Scenario], scenario))
     raise TypeError(
         f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
     )
