@@ -82,7 +82,7 @@ def make_parallel_env(
 ) -> Any:
     """A new ``pettingzoo.ParallelEnv`` for ``scenario``.
 
-    :param scenario: ``paper1``/``paper2``/``hardware1``/``hardware2`` or a scenario file's path
+    :param scenario: a name of `SUPPLY_SCENARIOS` or a scenario file's path
         (``supply_env.parallel_env``) or ``mpe2_simple_spread`` (MPE2's ``simple_spread_v3`` with N = 3 and continuous
         actions; a well-known env used to test the training plumbing).
     :param max_cycles: truncation horizon.

@@ -7,7 +7,17 @@ import numpy as np
 from supply_env.problem.scenario import Scenario
 from supply_env.utils.validation import int_choice, positive_int
 
-__all__ = ["paper", "hardware", "SQUARE", "HARDWARE_ARENA", "PAPER_MAX_ROBOTS", "PAPER_MAX_DEMANDS"]
+__all__ = [
+    "paper",
+    "hardware",
+    "mixed",
+    "MIXED_MAX_ROBOTS",
+    "MIXED_MAX_DEMANDS",
+    "SQUARE",
+    "HARDWARE_ARENA",
+    "PAPER_MAX_ROBOTS",
+    "PAPER_MAX_DEMANDS",
+]
 
 #: The simulations' region Q = [-1, 1]^2 (counter-clockwise).
 SQUARE = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
@@ -18,6 +28,10 @@ HARDWARE_ARENA = np.array([[0.0, 0.0], [9.0, 0.0], [9.0, 3.0], [0.0, 3.0]])
 #: Largest team / number of demands a paper scenario can draw (for padding observations).
 PAPER_MAX_ROBOTS = {1: 15, 2: 10}
 PAPER_MAX_DEMANDS = {1: 2, 2: 4}
+
+#: Largest team / number of demands of the `mixed` family (for padding observations).
+MIXED_MAX_ROBOTS = 32
+MIXED_MAX_DEMANDS = 4
 
 _SCENARIO2_POSITIONS = np.array(
     [
@@ -107,4 +121,60 @@ def hardware(experiment: int) -> Scenario:
         supplies=np.array([[15.0], [10.0], [20.0], [5.0], [10.0]]),
         positions=centre + offsets,
         name=f"hardware{experiment}",
+    )
+
+
+def _mixed_region(rng: np.random.Generator) -> np.ndarray:
+    """A convex region of area 4 (the paper's square's) centred at 0: a square, a rectangle of
+    aspect 1-2, or a regular polygon of 5-8 sides, at a random rotation (counter-clockwise)."""
+    kind = int(rng.integers(3))
+    if kind == 2:
+        sides = int(rng.integers(5, 9))
+        angles = rng.uniform(0.0, 2.0 * np.pi) + 2.0 * np.pi * np.arange(sides) / sides
+        radius = np.sqrt(8.0 / (sides * np.sin(2.0 * np.pi / sides)))  # area n r^2 sin(2 pi / n) / 2 = 4
+        return radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    aspect = 1.0 if kind == 0 else float(rng.uniform(1.0, 2.0))
+    w, h = np.sqrt(4.0 * aspect), np.sqrt(4.0 / aspect)
+    corners = 0.5 * np.array([[-w, -h], [w, -h], [w, h], [-w, h]])
+    turn = rng.uniform(0.0, 2.0 * np.pi)
+    rotation = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+    return corners @ rotation.T
+
+
+def _inside(region: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` points uniform in the convex ``region`` (rejection from its bounding box)."""
+    low, high = region.min(axis=0), region.max(axis=0)
+    edges = np.roll(region, -1, axis=0) - region
+    points = np.empty((0, 2))
+    while points.shape[0] < count:
+        q = rng.uniform(low, high, size=(2 * count, 2))
+        rel = q[:, None, :] - region[None]
+        cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
+        points = np.concatenate([points, q[np.all(cross >= 0.0, axis=1)]])
+    return points[:count]
+
+
+def mixed(seed: int | np.random.Generator = 0) -> Scenario:
+    """A draw of the any-team family: team size, demand count, region and supplies all vary.
+
+    N uniform in {4..32}, M uniform in {1..4}, K = 2; the region one of `_mixed_region`'s
+    (area 4, as the paper's square); demand locations and robots uniform in it; s[i, k]
+    uniform in [0, 20] (Table I, scenario 1); d[j, k] uniform in [0, 50] N / 10 (scenario 2's
+    range, scaled with the team so that supply per demand is Table I's). sigma, Sigma, v_max and
+    dt are the paper's.
+
+    Args:
+        seed: an int seed or a ``np.random.Generator`` to draw from (the generator is advanced).
+    """
+    rng = _rng(seed)
+    n = int(rng.integers(4, MIXED_MAX_ROBOTS + 1))
+    m = int(rng.integers(1, MIXED_MAX_DEMANDS + 1))
+    region = _mixed_region(rng)
+    return Scenario(
+        region=region,
+        demand_locations=_inside(region, m, rng),
+        demands=rng.uniform(0.0, 50.0, size=(m, 2)) * (n / 10.0),
+        supplies=rng.uniform(0.0, 20.0, size=(n, 2)),
+        positions=_inside(region, n, rng),
+        name="mixed",
     )

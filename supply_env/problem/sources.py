@@ -23,7 +23,7 @@ from supply_env.problem.scenario_files import draws_positions, is_scenario_file,
 __all__ = ["SCENARIO_NAMES", "ScenarioSource", "resolve_source"]
 
 #: Names accepted by the environments' ``scenario=`` argument.
-SCENARIO_NAMES = ("paper1", "paper2", "hardware1", "hardware2")
+SCENARIO_NAMES = ("paper1", "paper2", "mixed", "hardware1", "hardware2")
 
 
 @dataclass(frozen=True)
@@ -66,6 +66,8 @@ def _named_source(name: str) -> ScenarioSource:
             max_demands=scenarios.PAPER_MAX_DEMANDS[which],
             num_resources=scenarios.paper(which, seed=0).num_resources,  # one draw, to read K (fixed)
         )
+    if name == "mixed":
+        return ScenarioSource(name, scenarios.mixed, scenarios.MIXED_MAX_ROBOTS, scenarios.MIXED_MAX_DEMANDS, 2)
     return _sized_like(scenarios.hardware(int(name[-1])), name)
 
 
