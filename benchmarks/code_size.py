@@ -25,6 +25,7 @@ FEATURE_COMMITS = {
     "e1e2fd9": "Gym env docstring: list comm_radius, demand_slots, hidden_capacity (24)",
     "3500be8": "ParallelEnv docstring: the observation table names demand_slots (24)",
     "e837c1d": "set_policy: cite docs/maths.md (24)",
+    "fe9201e": "scenarios: the mixed family, N 4-32, M 1-4 (24)",
     "3495a8d": "supply_env.benchmarl: BenchMARL tasks (25)",
     "22e4640": "evaluate: benchmarl:<checkpoint.pt> as a policy spec (25)",
     "8358953": "rllib: explicit fault tolerance, counted losses (26)",
