@@ -58,7 +58,7 @@ from .config import (
     validate_eval,
 )
 from .envs import batched_unsupported, make_parallel_env, make_vector_env
-from .model_files import learner_actions, load_model, sha256_file
+from .model_files import learner_actions, load_model, sha256_file, stacked_call
 from .rllib_policy import checkpoint_folder, is_rllib_spec, load_rllib_policy, rllib_digest, rllib_label
 
 SCRIPTED = ("qp", "qp-hidden", "lloyd", "stationary", "random")
@@ -319,15 +319,6 @@ class BatchedPolicy:
 
     def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return stacked_call(self.fn, observations)
-
-
-def stacked_call(act: Callable[[np.ndarray], Any], observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """``act`` on the robots' observations stacked (n, D) float32, its (n, 2) actions as a dict."""
-    agents = list(observations)
-    if not agents:
-        return {}
-    actions = np.asarray(act(np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])))
-    return {agent: actions[i] for i, agent in enumerate(agents)}
 
 
 @dataclass

@@ -15,6 +15,7 @@ import hashlib
 import io
 import json
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -362,3 +363,12 @@ def learner_actions(model: Any, vecnorm: Any, x: np.ndarray, deterministic: bool
         x = vecnorm.normalize_obs(x)
     actions, _ = model.predict(x, deterministic=deterministic)
     return actions
+
+
+def stacked_call(act: Callable[[np.ndarray], Any], observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``act`` on the robots' observations stacked (n, D) float32, its (n, 2) actions as a dict."""
+    agents = list(observations)
+    if not agents:
+        return {}
+    actions = np.asarray(act(np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])))
+    return {agent: actions[i] for i, agent in enumerate(agents)}

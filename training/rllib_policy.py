@@ -17,7 +17,7 @@ import numpy as np
 from supply_env.utils.files import load_json_bounded
 
 from .config import ConfigError
-from .model_files import sha256_file
+from .model_files import sha256_file, stacked_call
 
 FINAL = "model"
 """Folder of a run's final checkpoint."""
@@ -105,8 +105,6 @@ class RLlibPolicy:
         return np.clip(self.low + (raw + 1.0) * (self.high - self.low) / 2.0, self.low, self.high)
 
     def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        from .evaluate import stacked_call
-
         return stacked_call(lambda x: self.actions(x).astype(np.float32), observations)
 
 
