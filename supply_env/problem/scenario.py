@@ -16,7 +16,7 @@ import numpy as np
 
 from supply_env.utils.validation import instance, positive_number
 
-__all__ = ["Scenario"]
+__all__ = ["Scenario", "uniform_in_region"]
 
 #: Tolerance for "inside the region": a point may lie this far outside an edge line (relative
 #: to the region's diameter) and still count as inside, so robots exactly on the boundary,
@@ -130,7 +130,7 @@ DRAW_KEYS = ("draw", "seed")
 _DRAWS = ("uniform",)
 
 
-def _uniform_in_region(region: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+def uniform_in_region(region: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
     """``count`` points uniform in the CCW convex ``region`` (rejection from its bounding box)."""
     lo, hi = region.min(axis=0), region.max(axis=0)
     normal = _outward_normals(region)
@@ -183,7 +183,7 @@ def _draw_positions(spec: Mapping, region, count: int, rng: np.random.Generator 
             f"Scenario.positions is a random-draw spec without a seed ({dict(spec)!r}): pass rng (a numpy Generator)"
         )
     region = _convex_ccw(_as_array("region", region, "(V, 2)", 2, 2).copy())
-    return _uniform_in_region(region, count, rng)
+    return uniform_in_region(region, count, rng)
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:

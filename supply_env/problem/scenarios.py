@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from supply_env.problem.scenario import Scenario
+from supply_env.problem.scenario import Scenario, uniform_in_region
 from supply_env.utils.validation import int_choice, positive_int
 
 __all__ = [
@@ -141,19 +141,6 @@ def _mixed_region(rng: np.random.Generator) -> np.ndarray:
     return corners @ rotation.T
 
 
-def _inside(region: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
-    """``count`` points uniform in the convex ``region`` (rejection from its bounding box)."""
-    low, high = region.min(axis=0), region.max(axis=0)
-    edges = np.roll(region, -1, axis=0) - region
-    points = np.empty((0, 2))
-    while points.shape[0] < count:
-        q = rng.uniform(low, high, size=(2 * count, 2))
-        rel = q[:, None, :] - region[None]
-        cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
-        points = np.concatenate([points, q[np.all(cross >= 0.0, axis=1)]])
-    return points[:count]
-
-
 def mixed(seed: int | np.random.Generator = 0) -> Scenario:
     """A draw of the any-team family: team size, demand count, region and supplies all vary.
 
@@ -172,9 +159,9 @@ def mixed(seed: int | np.random.Generator = 0) -> Scenario:
     region = _mixed_region(rng)
     return Scenario(
         region=region,
-        demand_locations=_inside(region, m, rng),
+        demand_locations=uniform_in_region(region, m, rng),
         demands=rng.uniform(0.0, 50.0, size=(m, 2)) * (n / 10.0),
         supplies=rng.uniform(0.0, 20.0, size=(n, 2)),
-        positions=_inside(region, n, rng),
+        positions=uniform_in_region(region, n, rng),
         name="mixed",
     )
