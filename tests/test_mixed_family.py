@@ -1,11 +1,13 @@
-"""The `mixed` scenario family: every draw inside its stated bounds, one draw per seed."""
+"""The `mixed` scenario family and its held-out variants: every draw inside its stated bounds,
+one draw per seed."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from supply_env import parallel_env
-from supply_env.problem.scenarios import MIXED_MAX_DEMANDS, MIXED_MAX_ROBOTS, mixed
+from supply_env.problem.scenarios import MIXED_HELD_OUT, MIXED_MAX_DEMANDS, MIXED_MAX_ROBOTS, mixed, mixed_held_out
 
 
 def _area(region: np.ndarray) -> float:
@@ -43,3 +45,48 @@ def test_the_env_pads_to_the_family_and_varies_the_team():
         env.reset(seed=seed)
         teams.add(env.scenario.num_robots)
     assert len(teams) > 1
+
+
+def _convex_counter_clockwise(region: np.ndarray) -> bool:
+    edges = np.roll(region, -1, axis=0) - region
+    turns = edges[:, 0] * np.roll(edges[:, 1], -1) - edges[:, 1] * np.roll(edges[:, 0], -1)
+    return bool(np.all(turns > 0))
+
+
+@pytest.mark.parametrize("variant", MIXED_HELD_OUT)
+def test_held_out_draws_leave_the_family_in_one_way_only(variant):
+    robots, demands = MIXED_HELD_OUT[variant]
+    for seed in range(20):
+        s = mixed_held_out(variant, seed)
+        assert s.name == variant and s.num_resources == 2
+        assert s.num_robots == robots if variant in ("mixed-n64", "mixed-n128") else 4 <= s.num_robots <= robots
+        assert s.num_demands == 6 if variant == "mixed-m6" else 1 <= s.num_demands <= demands
+        assert abs(_area(s.region) - 4.0) < 1e-12 and _convex_counter_clockwise(s.region)
+        assert np.all(s.contains(s.positions)) and np.all(s.contains(s.demand_locations))
+        assert np.all((s.demands >= 0.0) & (s.demands <= 50.0 * s.num_robots / 10.0))
+        if variant == "mixed-triangle":
+            sides = np.linalg.norm(np.roll(s.region, -1, axis=0) - s.region, axis=1)
+            assert s.region.shape == (3, 2) and np.ptp(sides) < 1e-12  # equilateral
+        if variant == "mixed-irregular":
+            x, y = s.region[:, 0], s.region[:, 1]
+            cross = x * np.roll(y, -1) - np.roll(x, -1) * y
+            assert abs(np.sum((x + np.roll(x, -1)) * cross)) < 1e-12  # centroid at 0
+            assert 3 <= s.region.shape[0] <= 10
+
+
+def test_held_out_region_shapes_are_not_the_familys():
+    irregular = {mixed_held_out("mixed-irregular", seed).region.shape[0] for seed in range(30)}
+    assert len(irregular) > 2  # a spread of side counts, not one regular shape
+    for seed in range(30):
+        region = mixed_held_out("mixed-irregular", seed).region
+        sides = np.linalg.norm(np.roll(region, -1, axis=0) - region, axis=1)
+        assert np.ptp(sides) > 1e-3  # never a regular polygon
+
+
+def test_the_env_pads_to_a_held_out_variant():
+    env = parallel_env(scenario="mixed-n64")
+    assert len(env.possible_agents) == 64
+    env.reset(seed=3)
+    assert env.scenario.num_robots == 64
+    with pytest.raises(ValueError, match=r"variant must be one of .*got 'mixed-n5'"):
+        mixed_held_out("mixed-n5")

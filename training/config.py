@@ -22,12 +22,12 @@ from typing import Annotated, Any
 import numpy as np
 
 from supply_env.problem.scenario_files import is_scenario_file, load_scenario
-from supply_env.problem.sources import SCENARIO_NAMES
+from supply_env.problem.sources import HELD_OUT_NAMES, SCENARIO_NAMES
 from supply_env.utils.files import InputLimitError, loads_yaml_bounded, read_text_bounded
 from supply_env.utils.flags import ConfigError, Flag, JsonDict, optional_value
 from supply_env.utils.flags import parse as parse_flags
 
-SUPPLY_SCENARIOS = SCENARIO_NAMES
+SUPPLY_SCENARIOS = SCENARIO_NAMES + HELD_OUT_NAMES
 """Named scenarios of ``supply_env.parallel_env``."""
 
 TEST_SCENARIOS = ("mpe2_simple_spread",)

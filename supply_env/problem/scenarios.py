@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import ConvexHull
 
 from supply_env.problem.scenario import Scenario, uniform_in_region
 from supply_env.utils.validation import int_choice, positive_int
@@ -11,6 +12,8 @@ __all__ = [
     "paper",
     "hardware",
     "mixed",
+    "mixed_held_out",
+    "MIXED_HELD_OUT",
     "MIXED_MAX_ROBOTS",
     "MIXED_MAX_DEMANDS",
     "SQUARE",
@@ -32,6 +35,16 @@ PAPER_MAX_DEMANDS = {1: 2, 2: 4}
 #: Largest team / number of demands of the `mixed` family (for padding observations).
 MIXED_MAX_ROBOTS = 32
 MIXED_MAX_DEMANDS = 4
+
+#: The held-out variants of `mixed` (`mixed_held_out`): each takes one thing outside the family's
+#: range, and gives the team and demand counts it pads to.
+MIXED_HELD_OUT = {
+    "mixed-n64": (64, MIXED_MAX_DEMANDS),  # twice the largest training team
+    "mixed-n128": (128, MIXED_MAX_DEMANDS),  # four times
+    "mixed-m6": (MIXED_MAX_ROBOTS, 6),  # more demands than any training episode
+    "mixed-triangle": (MIXED_MAX_ROBOTS, MIXED_MAX_DEMANDS),  # a region shape never trained on
+    "mixed-irregular": (MIXED_MAX_ROBOTS, MIXED_MAX_DEMANDS),  # another: a random convex polygon
+}
 
 _SCENARIO2_POSITIONS = np.array(
     [
@@ -124,15 +137,32 @@ def hardware(experiment: int) -> Scenario:
     )
 
 
+def _regular_polygon(rng: np.random.Generator, sides: int) -> np.ndarray:
+    """A regular polygon of area 4 centred at 0, at a random rotation (counter-clockwise)."""
+    angles = rng.uniform(0.0, 2.0 * np.pi) + 2.0 * np.pi * np.arange(sides) / sides
+    radius = np.sqrt(8.0 / (sides * np.sin(2.0 * np.pi / sides)))  # area n r^2 sin(2 pi / n) / 2 = 4
+    return radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
+def _irregular_polygon(rng: np.random.Generator) -> np.ndarray:
+    """The convex hull of 10 points uniform in the unit disc, moved to centroid 0 and scaled to
+    area 4 (counter-clockwise)."""
+    radius, angle = np.sqrt(rng.uniform(size=10)), rng.uniform(0.0, 2.0 * np.pi, size=10)
+    points = np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1)
+    hull = points[ConvexHull(points).vertices]  # counter-clockwise in 2-D
+    x, y = hull[:, 0], hull[:, 1]
+    cross = x * np.roll(y, -1) - np.roll(x, -1) * y
+    area = cross.sum() / 2.0
+    centroid = np.array([((x + np.roll(x, -1)) * cross).sum(), ((y + np.roll(y, -1)) * cross).sum()]) / (6.0 * area)
+    return (hull - centroid) * np.sqrt(4.0 / area)
+
+
 def _mixed_region(rng: np.random.Generator) -> np.ndarray:
     """A convex region of area 4 (the paper's square's) centred at 0: a square, a rectangle of
     aspect 1-2, or a regular polygon of 5-8 sides, at a random rotation (counter-clockwise)."""
     kind = int(rng.integers(3))
     if kind == 2:
-        sides = int(rng.integers(5, 9))
-        angles = rng.uniform(0.0, 2.0 * np.pi) + 2.0 * np.pi * np.arange(sides) / sides
-        radius = np.sqrt(8.0 / (sides * np.sin(2.0 * np.pi / sides)))  # area n r^2 sin(2 pi / n) / 2 = 4
-        return radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        return _regular_polygon(rng, int(rng.integers(5, 9)))
     aspect = 1.0 if kind == 0 else float(rng.uniform(1.0, 2.0))
     w, h = np.sqrt(4.0 * aspect), np.sqrt(4.0 / aspect)
     corners = 0.5 * np.array([[-w, -h], [w, -h], [w, h], [-w, h]])
@@ -156,12 +186,47 @@ def mixed(seed: int | np.random.Generator = 0) -> Scenario:
     rng = _rng(seed)
     n = int(rng.integers(4, MIXED_MAX_ROBOTS + 1))
     m = int(rng.integers(1, MIXED_MAX_DEMANDS + 1))
-    region = _mixed_region(rng)
+    return _mixed_team(rng, _mixed_region(rng), n, m, "mixed")
+
+
+def mixed_held_out(variant: str, seed: int | np.random.Generator = 0) -> Scenario:
+    """A draw of a held-out variant of `mixed`: the family's draw with one thing outside its range.
+
+    ``"mixed-n64"`` and ``"mixed-n128"``: N = 64 or 128 robots (2x and 4x the family's largest
+    team; demands scaled by N / 10 as in the family). ``"mixed-m6"``: M = 6 demands.
+    ``"mixed-triangle"``: an equilateral triangle; ``"mixed-irregular"``: the convex hull of 10
+    points uniform in a disc (3-10 sides, uneven); both of area 4 and at a random rotation.
+    Everything else is drawn as in `mixed`.
+
+    Args:
+        variant: a key of `MIXED_HELD_OUT`.
+        seed: an int seed or a ``np.random.Generator`` to draw from (the generator is advanced).
+    """
+    if variant not in MIXED_HELD_OUT:
+        raise ValueError(f"variant must be one of {tuple(MIXED_HELD_OUT)}, got {variant!r}")
+    rng = _rng(seed)
+    n = int(rng.integers(4, MIXED_MAX_ROBOTS + 1))
+    m = int(rng.integers(1, MIXED_MAX_DEMANDS + 1))
+    if variant in ("mixed-n64", "mixed-n128"):
+        n = MIXED_HELD_OUT[variant][0]
+    if variant == "mixed-m6":
+        m = 6
+    if variant == "mixed-triangle":
+        region = _regular_polygon(rng, 3)
+    elif variant == "mixed-irregular":
+        region = _irregular_polygon(rng)
+    else:
+        region = _mixed_region(rng)
+    return _mixed_team(rng, region, n, m, variant)
+
+
+def _mixed_team(rng: np.random.Generator, region: np.ndarray, n: int, m: int, name: str) -> Scenario:
+    """The demands, supplies and start points of a `mixed` draw of n robots and m demands in ``region``."""
     return Scenario(
         region=region,
         demand_locations=uniform_in_region(region, m, rng),
         demands=rng.uniform(0.0, 50.0, size=(m, 2)) * (n / 10.0),
         supplies=rng.uniform(0.0, 20.0, size=(n, 2)),
         positions=uniform_in_region(region, n, rng),
-        name="mixed",
+        name=name,
     )

@@ -20,10 +20,13 @@ from supply_env.problem import scenarios
 from supply_env.problem.scenario import Scenario
 from supply_env.problem.scenario_files import draws_positions, is_scenario_file, load_scenario, read_scenario_data
 
-__all__ = ["SCENARIO_NAMES", "ScenarioSource", "resolve_source"]
+__all__ = ["SCENARIO_NAMES", "HELD_OUT_NAMES", "ScenarioSource", "resolve_source"]
 
 #: Names accepted by the environments' ``scenario=`` argument.
 SCENARIO_NAMES = ("paper1", "paper2", "mixed", "hardware1", "hardware2")
+
+#: Also accepted: the held-out variants of ``mixed`` (`scenarios.mixed_held_out`), for evaluation.
+HELD_OUT_NAMES = tuple(scenarios.MIXED_HELD_OUT)
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,9 @@ def _named_source(name: str) -> ScenarioSource:
         )
     if name == "mixed":
         return ScenarioSource(name, scenarios.mixed, scenarios.MIXED_MAX_ROBOTS, scenarios.MIXED_MAX_DEMANDS, 2)
+    if name in HELD_OUT_NAMES:
+        draw = functools.partial(scenarios.mixed_held_out, name)
+        return ScenarioSource(name, draw, *scenarios.MIXED_HELD_OUT[name], 2)
     return _sized_like(scenarios.hardware(int(name[-1])), name)
 
 
@@ -84,9 +90,9 @@ def resolve_source(scenario: Any) -> ScenarioSource:
     if is_scenario_file(scenario):
         return _file_source(scenario)
     if isinstance(scenario, str):
-        if scenario not in SCENARIO_NAMES:
+        if scenario not in SCENARIO_NAMES + HELD_OUT_NAMES:
             raise ValueError(
-                f"scenario must be one of {SCENARIO_NAMES}, a scenario file (.yaml, .yml, .json), a Scenario "
+                f"scenario must be one of {SCENARIO_NAMES + HELD_OUT_NAMES}, a scenario file (.yaml, .yml, .json), a Scenario "
                 f"or a callable rng -> Scenario, got {scenario!r}"
             )
         return _named_source(scenario)
@@ -100,5 +106,5 @@ def resolve_source(scenario: Any) -> ScenarioSource:
             raise TypeError(f"scenario callable must return a Scenario, got {type(probe).__name__}")
         return _sized_like(probe, getattr(scenario, "__name__", "callable"), cast(Callable[..., Scenario], scenario))
     raise TypeError(
-        f"scenario must be one of {SCENARIO_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
+        f"scenario must be one of {SCENARIO_NAMES + HELD_OUT_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
     )
