@@ -17,6 +17,7 @@ import json
 import pickle
 import random
 import re
+import sys
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -315,6 +316,7 @@ def restore_env(state: dict[str, Any], fresh: Any) -> Any:
         print(
             "note: this env does not pickle its state (EzPickle); the resumed run starts new "
             "episodes, so it is not an exact continuation",
+            file=sys.stderr,
         )
         return fresh
     fresh.close()
