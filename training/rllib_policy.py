@@ -53,7 +53,7 @@ def is_rllib_spec(spec: Any) -> bool:
         return False
 
 
-def run_folder_of(checkpoint: Path) -> Path:
+def checkpoint_run_folder(checkpoint: Path) -> Path:
     """The run folder a checkpoint folder belongs to."""
     return checkpoint.parent if checkpoint.name == FINAL else checkpoint.parent.parent
 
@@ -61,7 +61,7 @@ def run_folder_of(checkpoint: Path) -> Path:
 def rllib_label(spec: str | Path) -> str:
     """Table label: ``rllib:<run folder>`` for a run's final model, ``rllib:<run>/<checkpoint>``."""
     folder = checkpoint_folder(spec).resolve()
-    run = run_folder_of(folder).name
+    run = checkpoint_run_folder(folder).name
     return f"rllib:{run}" if folder.name == FINAL else f"rllib:{run}/{folder.name}"
 
 

@@ -36,7 +36,7 @@ RESUME_MAY_CHANGE = (
 """Fields a resumed run may take from the command line; every other one comes from its config.yaml."""
 
 
-def run_folder_of(resume: str, out_dir: str, run_name: str | None) -> Path:
+def resumed_run_folder(resume: str, out_dir: str, run_name: str | None) -> Path:
     """The run folder a ``--resume`` value names ("auto": <out_dir>/<run_name>)."""
     if resume == "auto":
         if run_name is None:
@@ -50,7 +50,7 @@ def resumed_layer(cli: dict[str, Any]) -> dict[str, Any] | None:
     """The saved config of the run ``cli['resume']`` continues (None: "auto" with no run yet).
     Flags other than `RESUME_MAY_CHANGE` must agree with it."""
     out_dir = cli.get("out_dir", TrainConfig.out_dir)
-    run_dir = run_folder_of(cli["resume"], out_dir, cli.get("run_name"))
+    run_dir = resumed_run_folder(cli["resume"], out_dir, cli.get("run_name"))
     config = run_dir / "config.yaml"
     if not config.is_file():
         if cli["resume"] == "auto" and not (run_dir.is_dir() and any(run_dir.iterdir())):
