@@ -45,11 +45,11 @@ def config(**changes) -> TrainConfig:
     return dataclasses.replace(base, **changes)
 
 
-@pytest.fixture(scope="module")
-def model():
+@pytest.fixture(scope="module", params=[None, 100.0], ids=["plain", "centroid_gain"])
+def model(request):
     from supply_env.training import sb3_backend
 
-    cfg = validate_train(config())
+    cfg = validate_train(config(set_centroid_gain=request.param))
     venv = sb3_backend.training_vec_env(cfg, None, None)
     built = sb3_backend.build_model(cfg, venv, None, None)
     with torch.no_grad():  # away from the initial zero-mean head, so that actions differ from robot to robot
@@ -174,6 +174,7 @@ def test_save_and_load_round_trip_bit_for_bit(model, tmp_path, monkeypatch):
     meta = json.loads((tmp_path / "model.json").read_text())
     entry = meta[model_files.POLICY_KEY]["features_extractor"]
     assert entry["class"] == "SetFeaturesExtractor" and entry["kwargs"]["num_demand_slots"] == 4
+    assert entry["kwargs"].get("centroid_gain") == model.policy.features_extractor.centroid_gain
 
     def refuse(*args, **kwargs):
         raise AssertionError("pickle used")
@@ -210,12 +211,29 @@ def test_a_malformed_extractor_entry_is_refused_in_one_line(model, tmp_path):
         ({"scenario": "mpe2_simple_spread"}, "scenario"),
         ({"policy_arch": "graph"}, "policy_arch"),
         ({"policy_arch": "mlp", "obs_features": "centroid", "env_kwargs": {"hidden_capacity": True}}, "obs_features"),
+        ({"policy_arch": "mlp", "normalize_obs": True, "set_centroid_gain": 100.0}, "set_centroid_gain"),
+        ({"set_centroid_gain": 0.0}, "set_centroid_gain"),
     ],
 )
 def test_config_refuses_what_the_set_policy_cannot_do(changes, field):
     with pytest.raises(ConfigError) as error:
         validate_train(config(**changes))
     assert str(error.value).startswith(f"TrainConfig.{field} ")
+
+
+def test_the_centroid_gain_channels_read_the_offset_in_steps(model):
+    extractor = model.policy.features_extractor
+    x, layout = observations(team(12, 3, seed=4))
+    parts = extractor.split(torch.as_tensor(x))
+    offsets = torch.as_tensor(layout.unpack(x)["demand_relative_centroid"])
+    present = parts["demand_mask"][..., None]
+    if extractor.centroid_gain is None:
+        assert parts["demand"].shape[-1] == layout.demand_slot_size - 1
+        return
+    assert parts["demand"].shape[-1] == layout.demand_slot_size + 1
+    expected = torch.where(present, torch.tanh(100.0 * offsets), 0.0)
+    torch.testing.assert_close(parts["demand"][..., -2:], expected, rtol=0, atol=0)
+    assert 0.1 < float(parts["demand"][..., -2:].abs().max()) <= 1.0  # the channel is not saturated flat at 0
 
 
 def test_the_default_architecture_is_unchanged():

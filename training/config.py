@@ -175,6 +175,8 @@ class TrainConfig:
     """Hidden activation: tanh, relu or elu."""
     policy_arch: str = "mlp"
     """Network: "mlp" (an MLP over the flat observation) or "set" (training/set_policy.py: per-token encoders and masked attention over the demand and neighbour slots, invariant to their order and padding, so one model serves any team size and demand count of the layout; net_arch are then its heads; needs a supply_env scenario, obs_features "none" and normalize_obs false, docs/training.md)."""
+    set_centroid_gain: float | None = None
+    """With policy_arch "set": also give each demand token tanh(gain x its centroid offset), the offset in units of the region's half-width (100 is the paper's v_max dt, so the channel reads Lloyd's step in units of a step at full speed); None: not (the layout of models saved before it)."""
     log_std_init: float = 0.0
     """Initial log standard deviation of the Gaussian policy (actions are in [-1, 1])."""
     normalize_obs: Flag = True
@@ -391,6 +393,13 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         not set_policy or not cfg.normalize_obs,
         "normalize_obs",
         "must be false with policy_arch 'set' (per-entry statistics differ from slot to slot; the set policy scales its inputs itself)",
+    )
+    gain = cfg.set_centroid_gain
+    check(gain is None or set_policy, "set_centroid_gain", "needs policy_arch 'set'")
+    check(
+        gain is None or (isinstance(gain, (int, float)) and 0.0 < gain < float("inf")),
+        "set_centroid_gain",
+        "must be a positive number or None",
     )
     resume = cfg.resume
     check(

@@ -135,7 +135,12 @@ def _extractor_arguments(spec: dict[str, Any], where: str) -> dict[str, Any]:
     counts = ("num_resources", "num_demand_slots", "num_neighbours", "embed_dim")
     ok = (
         isinstance(kwargs, dict)
-        and set(kwargs) == {*counts, "presence", "activation"}
+        and set(kwargs) - {"centroid_gain"} == {*counts, "presence", "activation"}
+        and (
+            kwargs.get("centroid_gain") is None
+            or type(kwargs["centroid_gain"]) is float
+            and kwargs["centroid_gain"] > 0
+        )
         and all(type(kwargs[name]) is int and kwargs[name] >= 0 for name in counts)
         and type(kwargs["presence"]) is bool
         and kwargs["activation"] in ACTIVATIONS

@@ -56,6 +56,7 @@ HONOURED = frozenset(
         *("learning_rate", "learning_rate_schedule", "n_steps", "batch_size", "n_epochs", "gamma"),
         *("gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm", "target_kl", "net_arch"),
         *("activation", "log_std_init", "normalize_obs", "normalize_reward", "device", "policy_arch"),
+        "set_centroid_gain",
     }
 )
 """TrainConfig fields this backend acts on; every other one is in `UNSUPPORTED`."""
@@ -578,7 +579,7 @@ def set_policy_kwargs(cfg: TrainConfig, venv: Any) -> dict[str, Any]:
     layout = dataclasses.replace(inner.venv.observation_layout, presence=inner.roster == "fixed")
     return {
         "features_extractor_class": SetFeaturesExtractor,
-        "features_extractor_kwargs": set_extractor_kwargs(layout, cfg.activation),
+        "features_extractor_kwargs": set_extractor_kwargs(layout, cfg.activation, centroid_gain=cfg.set_centroid_gain),
     }
 
 

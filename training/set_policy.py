@@ -60,10 +60,13 @@ ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 """The extractor's hidden activations by ``TrainConfig.activation`` name."""
 
 
-def set_extractor_kwargs(layout: ObservationLayout, activation: str, embed_dim: int = SET_EMBED_DIM) -> dict[str, Any]:
+def set_extractor_kwargs(
+    layout: ObservationLayout, activation: str, embed_dim: int = SET_EMBED_DIM, centroid_gain: float | None = None
+) -> dict[str, Any]:
     """The ``features_extractor_kwargs`` of `SetFeaturesExtractor` for ``layout`` (plain data:
-    they are saved in the model's metadata, `training.model_files.policy_spec`)."""
-    return {
+    they are saved in the model's metadata, `training.model_files.policy_spec`). The key
+    ``centroid_gain`` is present only when set, so models saved before it read as they did."""
+    kwargs: dict[str, Any] = {
         "num_resources": layout.num_resources,
         "num_demand_slots": layout.num_demand_slots,
         "num_neighbours": layout.num_neighbours,
@@ -71,6 +74,9 @@ def set_extractor_kwargs(layout: ObservationLayout, activation: str, embed_dim: 
         "embed_dim": int(embed_dim),
         "activation": activation,
     }
+    if centroid_gain is not None:
+        kwargs["centroid_gain"] = float(centroid_gain)
+    return kwargs
 
 
 def _encoder(inputs: int, width: int, activation: type[nn.Module]) -> nn.Sequential:
@@ -108,6 +114,10 @@ class SetFeaturesExtractor(BaseFeaturesExtractor):
         num_resources, num_demand_slots, num_neighbours, presence: the `ObservationLayout`.
         embed_dim: width of every embedding; the features are ``5 * embed_dim``.
         activation: ``"tanh"``, ``"relu"`` or ``"elu"``.
+        centroid_gain: if set, each demand token also gets ``tanh(centroid_gain * offset)`` of
+            its centroid offset (region-normalised): near convergence the offset is ~1e-3 of the
+            region while Lloyd's step, the offset over ``v_max dt``, is of order one, and a
+            network fed only the raw offset must learn that gain itself.
     """
 
     def __init__(
@@ -119,6 +129,7 @@ class SetFeaturesExtractor(BaseFeaturesExtractor):
         presence: bool = True,
         embed_dim: int = SET_EMBED_DIM,
         activation: str = "tanh",
+        centroid_gain: float | None = None,
     ) -> None:
         layout = ObservationLayout(int(num_resources), int(num_demand_slots), int(num_neighbours), bool(presence))
         if observation_space.shape != (layout.size,):
@@ -129,19 +140,23 @@ class SetFeaturesExtractor(BaseFeaturesExtractor):
             raise ValueError(f"activation must be one of {tuple(ACTIVATIONS)}, got {activation!r}")
         if int(embed_dim) < 1:
             raise ValueError(f"embed_dim must be >= 1, got {embed_dim!r}")
+        if centroid_gain is not None and not 0.0 < float(centroid_gain) < float("inf"):
+            raise ValueError(f"centroid_gain must be a positive number or None, got {centroid_gain!r}")
+        self.centroid_gain = None if centroid_gain is None else float(centroid_gain)
         width = int(embed_dim)
         super().__init__(observation_space, features_dim=5 * width)
         self.layout = layout
         act = ACTIVATIONS[activation]
         k = layout.num_resources
         self.own = _encoder(OBS_SUPPLIES_START + k, width, act)
-        self.demand = _encoder(layout.demand_slot_size - 1, width, act)  # every entry but the flag
+        extra = 0 if self.centroid_gain is None else 2
+        self.demand = _encoder(layout.demand_slot_size - 1 + extra, width, act)  # every entry but the flag
         self.neighbour = _encoder(layout.neighbour_slot_size - 1, width, act)
         self.demand_pool = _AttentionPool(width)
         self.neighbour_pool = _AttentionPool(width)
 
     def split(self, observations: torch.Tensor) -> dict[str, torch.Tensor]:
-        """The scaled own block (B, 4 + K), demand tokens (B, M, 8 + K) and neighbour tokens
+        """The scaled own block (B, 4 + K), demand tokens (B, M, 8 + K; 10 + K with centroid_gain) and neighbour tokens
         (B, L, 2 + K) with their masks (B, M), (B, L); padding tokens are zeros."""
         lay = self.layout
         batch = observations.shape[0]
@@ -175,6 +190,8 @@ class SetFeaturesExtractor(BaseFeaturesExtractor):
             ],
             dim=-1,
         )
+        if self.centroid_gain is not None:  # padding stays 0: tanh(0) = 0
+            demand = torch.cat([demand, torch.tanh(self.centroid_gain * dem[..., DEMAND_RELATIVE_CENTROID])], dim=-1)
         neighbour = torch.cat(
             [
                 nb[..., NEIGHBOUR_RELATIVE_POSITION],
