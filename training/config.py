@@ -176,7 +176,7 @@ class TrainConfig:
     policy_arch: str = "mlp"
     """Network: "mlp" (an MLP over the flat observation) or "set" (training/set_policy.py: per-token encoders and masked attention over the demand and neighbour slots, invariant to their order and padding, so one model serves any team size and demand count of the layout; net_arch are then its heads; needs a supply_env scenario, obs_features "none" and normalize_obs false, docs/training.md)."""
     set_centroid_gain: float | None = None
-    """With policy_arch "set": also give each demand token tanh(gain x its centroid offset), the offset in units of the region's half-width (100 is the paper's v_max dt, so the channel reads Lloyd's step in units of a step at full speed); None: not (the layout of models saved before it)."""
+    """With policy_arch "set": also give each demand token tanh(gain x its centroid offset), the offset in units of the region's half-width (100: the paper's half-width 1 m over v_max dt = 0.01 m, so the channel reads the step to the centroid in units of a full-speed step); None: not (the layout of models saved before it)."""
     log_std_init: float = 0.0
     """Initial log standard deviation of the Gaussian policy (actions are in [-1, 1])."""
     normalize_obs: Flag = True
