@@ -143,7 +143,7 @@ def write_table(out_dir: Path, rows: dict[str, dict[str, Any]], selected: list[t
     """held_out.md and held_out.csv: one row per scenario, the seeds as mean +- sd."""
     lines = [
         "Median final J over the held-out episodes; the model columns are the mean ± sd over the "
-        f"{len(selected)} training seeds of each seed's median (selected checkpoints: "
+        f"{len(selected)} training run{'s' if len(selected) != 1 else ''} of each run's median (selected checkpoints: "
         + ", ".join(f"{run} at {t}" for run, t, _ in selected)
         + ").",
         "",
