@@ -176,6 +176,7 @@ def write_table(out_dir: Path, rows: dict[str, dict[str, Any]], selected: list[t
 def plot(out_dir: Path, rows: dict[str, dict[str, Any]], runs: list[str]) -> Path:
     """held_out.png: per scenario, each seed's median final J over Lloyd's beside QP's and QP-hidden's."""
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -190,6 +191,9 @@ def plot(out_dir: Path, rows: dict[str, dict[str, Any]], runs: list[str]) -> Pat
     ax.axhline(1.0, color="k", lw=1.0, label="Lloyd")
     ax.axhline(0.95, color="k", lw=0.8, ls=":", label="0.95 x Lloyd")
     ax.set_yscale("log")
+    plain = matplotlib.ticker.FuncFormatter(lambda value, _: f"{value:g}")  # 2, 3, not 2 x 10^0
+    ax.yaxis.set_major_formatter(plain)
+    ax.yaxis.set_minor_formatter(plain)
     ax.set_xticks(x, names, rotation=20)
     ax.set_ylabel("median final J / Lloyd's")
     ax.grid(alpha=0.3, axis="y")
