@@ -183,7 +183,7 @@ def plot(out_dir: Path, rows: dict[str, dict[str, Any]], runs: list[str]) -> Pat
 
     names = list(rows)
     x = np.arange(len(names))
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.3 * len(names) + 2.0), 4.2), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.3 * len(names) + 2.0) + 2.0, 4.2), constrained_layout=True)
     for k, run in enumerate(runs):
         ax.plot(x - 0.15 + 0.1 * k, [rows[n]["model_over_lloyd"][k] for n in names], "o", ms=6, label=f"model: {run}")
     ax.plot(x + 0.25, [rows[n]["qp_over_lloyd"] for n in names], "s", color="0.35", label="QP")
@@ -197,7 +197,7 @@ def plot(out_dir: Path, rows: dict[str, dict[str, Any]], runs: list[str]) -> Pat
     ax.set_xticks(x, names, rotation=20)
     ax.set_ylabel("median final J / Lloyd's")
     ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize=8, ncol=2)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # outside: never over a marker
     ax.set_title("held-out episodes: lower is better", fontsize=10)
     fig.savefig(out_dir / "held_out.png", dpi=110)
     plt.close(fig)
