@@ -10,7 +10,8 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from supply_env.utils.flags import ConfigError  # noqa: E402
-from training.held_out import _scenario_specs, best_checkpoint, main, paired_win_rate  # noqa: E402
+from training.evaluate import paired_win_rate  # noqa: E402
+from training.held_out import _scenario_specs, best_checkpoint, main  # noqa: E402
 
 
 def _run(tmp_path: Path, rows: list[tuple[int, float]], checkpoints: list[int], final: bool = True) -> Path:

@@ -606,6 +606,11 @@ def evaluate_policy(
     return [done[e] if e in done else found[e] for e in range(cfg.episodes)]
 
 
+def paired_win_rate(final: np.ndarray, other: np.ndarray) -> float:
+    """Fraction of episodes whose final J is below ``other``'s on the same episode, ties 1/2."""
+    return float(np.mean(np.where(final < other, 1.0, np.where(final == other, 0.5, 0.0))))
+
+
 def summarise(rows: list[dict[str, Any]], labels: list[str]) -> tuple[list[dict[str, Any]], str]:
     """Per-policy statistics, and the name of the reference policy of the win rates."""
     reference = "qp" if "qp" in labels else labels[0]
@@ -615,7 +620,6 @@ def summarise(rows: list[dict[str, Any]], labels: list[str]) -> tuple[list[dict[
     for label in labels:
         final = np.array([r["J_final"] for r in by[label]])
         mean = np.array([r["J_mean"] for r in by[label]])
-        wins = np.where(final < ref_final, 1.0, np.where(final == ref_final, 0.5, 0.0))
         q1, med, q3 = np.percentile(final, [25, 50, 75])
         summary.append(
             {
@@ -625,7 +629,7 @@ def summarise(rows: list[dict[str, Any]], labels: list[str]) -> tuple[list[dict[
                 "final_J_q1": q1,
                 "final_J_q3": q3,
                 "mean_J_median": float(np.median(mean)),
-                f"win_rate_vs_{reference}": float(wins.mean()),
+                f"win_rate_vs_{reference}": paired_win_rate(final, ref_final),
             }
         )
     return summary, reference

@@ -26,9 +26,9 @@ import numpy as np
 from supply_env.utils.flags import ConfigError, Flag, JsonDict
 
 from .config import EvalConfig, parse
-from .evaluate import evaluate, policy_labels, read_episodes
+from .evaluate import evaluate, paired_win_rate, policy_labels, read_episodes
 
-__all__ = ["HeldOutConfig", "DEFAULT_SCENARIOS", "BASELINES", "best_checkpoint", "paired_win_rate", "main"]
+__all__ = ["HeldOutConfig", "DEFAULT_SCENARIOS", "BASELINES", "best_checkpoint", "main"]
 
 #: The held-out scenarios and their episode counts (the largest teams cost the most per episode).
 DEFAULT_SCENARIOS = (
@@ -91,12 +91,6 @@ def best_checkpoint(run_dir: str | Path) -> tuple[int, Path]:
     if not path.exists():
         raise ConfigError(f"HeldOutConfig.runs: {run} has no model for its best evaluation, at {timesteps} timesteps")
     return timesteps, path
-
-
-def paired_win_rate(model: np.ndarray, other: np.ndarray) -> float:
-    """Fraction of episodes whose final J is below ``other``'s on the same episode, ties 1/2
-    (`supply-env evaluate`'s win rate)."""
-    return float(np.mean((model < other) + 0.5 * (model == other)))
 
 
 def _scenario_specs(specs: list[str]) -> list[tuple[str, int]]:
