@@ -105,13 +105,8 @@ def _scenario_specs(specs: list[str]) -> list[tuple[str, int]]:
 
 def _final_costs(folder: Path, labels: list[str]) -> dict[str, np.ndarray]:
     """Each policy's final J per episode, in seed order, from an evaluation's episodes.csv."""
-    rows = read_episodes(folder / "episodes.csv")
-    return {
-        label: np.array(
-            [float(r["J_final"]) for r in sorted(rows, key=lambda r: int(r["seed"])) if r["policy"] == label]
-        )
-        for label in labels
-    }
+    rows = sorted(read_episodes(folder / "episodes.csv"), key=lambda r: int(r["seed"]))
+    return {label: np.array([float(r["J_final"]) for r in rows if r["policy"] == label]) for label in labels}
 
 
 def _mean_sd(values: list[float]) -> str:

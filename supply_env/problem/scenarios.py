@@ -210,7 +210,7 @@ def mixed_held_out(variant: str, seed: int | np.random.Generator = 0) -> Scenari
     if variant in ("mixed-n64", "mixed-n128"):
         n = MIXED_HELD_OUT[variant][0]
     if variant == "mixed-m6":
-        m = 6
+        m = MIXED_HELD_OUT[variant][1]
     if variant == "mixed-triangle":
         region = _regular_polygon(rng, 3)
     elif variant == "mixed-irregular":

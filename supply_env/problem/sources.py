@@ -28,6 +28,8 @@ SCENARIO_NAMES = ("paper1", "paper2", "mixed", "hardware1", "hardware2")
 #: Also accepted: the held-out variants of ``mixed`` (`scenarios.mixed_held_out`), for evaluation.
 HELD_OUT_NAMES = tuple(scenarios.MIXED_HELD_OUT)
 
+_NAMES = SCENARIO_NAMES + HELD_OUT_NAMES  # every name `resolve_source` takes
+
 
 @dataclass(frozen=True)
 class ScenarioSource:
@@ -85,14 +87,14 @@ def _sized_like(probe: Scenario, label: str, draw: Callable[..., Scenario] | Non
 
 def resolve_source(scenario: Any) -> ScenarioSource:
     """The `ScenarioSource` of an environment's ``scenario=`` argument (a name of
-    `SCENARIO_NAMES`, the path of a ``.yaml``/``.yml``/``.json`` scenario file, a `Scenario`, or
+    `SCENARIO_NAMES` or `HELD_OUT_NAMES`, the path of a ``.yaml``/``.yml``/``.json`` scenario file, a `Scenario`, or
     a callable ``rng -> Scenario``)."""
     if is_scenario_file(scenario):
         return _file_source(scenario)
     if isinstance(scenario, str):
-        if scenario not in SCENARIO_NAMES + HELD_OUT_NAMES:
+        if scenario not in _NAMES:
             raise ValueError(
-                f"scenario must be one of {SCENARIO_NAMES + HELD_OUT_NAMES}, a scenario file (.yaml, .yml, .json), a Scenario "
+                f"scenario must be one of {_NAMES}, a scenario file (.yaml, .yml, .json), a Scenario "
                 f"or a callable rng -> Scenario, got {scenario!r}"
             )
         return _named_source(scenario)
@@ -105,6 +107,4 @@ def resolve_source(scenario: Any) -> ScenarioSource:
         if not isinstance(probe, Scenario):
             raise TypeError(f"scenario callable must return a Scenario, got {type(probe).__name__}")
         return _sized_like(probe, getattr(scenario, "__name__", "callable"), cast(Callable[..., Scenario], scenario))
-    raise TypeError(
-        f"scenario must be one of {SCENARIO_NAMES + HELD_OUT_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}"
-    )
+    raise TypeError(f"scenario must be one of {_NAMES}, a Scenario or a callable rng -> Scenario, got {scenario!r}")
