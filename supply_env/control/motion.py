@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from supply_env.problem.scenario import Scenario
+from supply_env.problem.scenario import Scenario, outward_normals
 from supply_env.utils.validation import planar_points
 
 __all__ = [
@@ -27,8 +27,7 @@ BOUNDARY_MARGIN = 1e-6
 
 def _inset_polygon(region: np.ndarray, margin: float) -> np.ndarray:
     """Vertices of the CCW convex ``region`` with every edge moved inwards by ``margin``."""
-    edges = np.roll(region, -1, axis=0) - region
-    inward = np.stack([-edges[:, 1], edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1)[:, None]
+    inward = -outward_normals(region)
     # Vertex k moves to the intersection of shifted edges k-1 and k: the offset d with
     # d . n_{k-1} = d . n_k = margin is margin (n_{k-1} + n_k) / (1 + n_{k-1} . n_k), exact
     # also for parallel edges (a vertex in the middle of a straight side).

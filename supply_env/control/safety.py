@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from supply_env.control.qp import limit_speed, osqp_solve, solve_halfspace_qp
+from supply_env.problem.scenario import outward_normals
 from supply_env.utils.validation import optional_positive_number, positive_number
 
 __all__ = ["CollisionAvoidance"]
@@ -89,8 +90,7 @@ class CollisionAvoidance:
         in by ``margin``: a projection after the barriers were checked could close a gap."""
         if region is None:
             return np.empty((0, 2)), np.empty(0)
-        edges = np.roll(region, -1, axis=0) - region
-        outward = np.stack([edges[:, 1], -edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1)[:, None]
+        outward = outward_normals(region)
         room = np.einsum("vk,vk->v", outward, region - position) - margin  # distance to each wall
         # outward . u <= room / dt   <=>   -outward . u >= -room / dt
         return -outward, -np.maximum(room, 0.0) / dt

@@ -16,7 +16,7 @@ import numpy as np
 
 from supply_env.utils.validation import instance, positive_number
 
-__all__ = ["Scenario", "uniform_in_region"]
+__all__ = ["Scenario", "outward_normals", "uniform_in_region"]
 
 #: Tolerance for "inside the region": a point may lie this far outside an edge line (relative
 #: to the region's diameter) and still count as inside, so robots exactly on the boundary,
@@ -79,15 +79,15 @@ def _twice_area(region: np.ndarray) -> float:
     return float(np.sum(rel[:, 0] * np.roll(rel[:, 1], -1) - np.roll(rel[:, 0], -1) * rel[:, 1]))
 
 
-def _outward_normals(region: np.ndarray) -> np.ndarray:
-    """(V, 2) outward unit normals of a CCW region's edges (edge k: vertex k -> k+1)."""
+def outward_normals(region: np.ndarray) -> np.ndarray:
+    """(V, 2) outward unit normals of a CCW polygon's edges (edge k: vertex k -> k+1)."""
     e = np.roll(region, -1, axis=0) - region
     return np.stack([e[:, 1], -e[:, 0]], axis=1) / np.hypot(e[:, 0], e[:, 1])[:, None]
 
 
 def _outside_distance(region: np.ndarray, points: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """Signed distance beyond the farthest edge line (<= 0 inside a CCW convex region), given the
-    region's `_outward_normals`."""
+    region's `outward_normals`."""
     rel = points[:, None, :] - region[None]  # relative to each edge's start: no cancellation
     return np.max(rel[..., 0] * normal[:, 0] + rel[..., 1] * normal[:, 1], axis=1)
 
@@ -133,7 +133,7 @@ _DRAWS = ("uniform",)
 def uniform_in_region(region: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
     """``count`` points uniform in the CCW convex ``region`` (rejection from its bounding box)."""
     lo, hi = region.min(axis=0), region.max(axis=0)
-    normal = _outward_normals(region)
+    normal = outward_normals(region)
     points = np.empty((0, 2))
     for _ in range(10_000):  # a convex polygon fills > 1/2 of its bounding box unless very thin
         batch = rng.uniform(lo, hi, size=(max(count, 16), 2))
@@ -329,7 +329,7 @@ class Scenario:
     @cached_property
     def edge_normals(self) -> np.ndarray:
         """(V, 2) outward unit normals of the region's edges (edge k: vertex k -> k+1)."""
-        return _readonly(_outward_normals(self.region))
+        return _readonly(outward_normals(self.region))
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
