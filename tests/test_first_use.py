@@ -29,10 +29,10 @@ def test_the_index_paths_are_numbas_own_without_importing_numba(tmp_path):
     probe = (
         "import sys\n"
         "from supply_env.maths._compiled import cache\n"
-        "light = [cache._index_files(), cache._index_files(parallel=True)]\n"
+        "light = [cache._index_file(), cache._index_file(parallel=True)]\n"
         "assert 'numba' not in sys.modules, 'cache imported numba'\n"
         "from supply_env.maths._compiled import driver\n"
-        "own = [[cache.index_path(driver.integrate_items_serially)], [cache.index_path(driver.integrate_items)]]\n"
+        "own = [cache.index_path(driver.integrate_items_serially), cache.index_path(driver.integrate_items)]\n"
         "assert light == own, (light, own)\n"
     )
     for cache_dir in (None, str(tmp_path)):
@@ -49,12 +49,12 @@ def test_a_read_only_package_folder_asks_numba_for_the_index(monkeypatch):
     from supply_env.maths._compiled import driver
 
     monkeypatch.setattr(compiled_cache, "_cache_folder", lambda: None)
-    assert compiled_cache._index_files() == [compiled_cache.index_path(driver.integrate_items_serially)]
-    assert compiled_cache._index_files(parallel=True) == [compiled_cache.index_path(driver.integrate_items)]
+    assert compiled_cache._index_file() == compiled_cache.index_path(driver.integrate_items_serially)
+    assert compiled_cache._index_file(parallel=True) == compiled_cache.index_path(driver.integrate_items)
 
 
 def test_a_cold_cache_prints_one_line_once(monkeypatch, capsys, tmp_path):
-    monkeypatch.setattr(compiled_cache, "_index_files", lambda parallel=False: [Path(tmp_path) / "missing.nbi"])
+    monkeypatch.setattr(compiled_cache, "_index_file", lambda parallel=False: Path(tmp_path) / "missing.nbi")
     compiled_cache.notice_if_cold.cache_clear()
     compiled_cache._announce.cache_clear()
     try:

@@ -51,7 +51,7 @@ def _cache_folder() -> Path | None:
     return in_tree if writable else None
 
 
-def _index_files(parallel: bool = False) -> list[Path] | None:
+def _index_file(parallel: bool = False) -> Path | None:
     """The index file of the driver the engine runs (``parallel``: `evaluate_batch`'s, else
     `evaluate`'s; the rest compiles into it), or None on another numba's layout."""
     function = "integrate_items" if parallel else "integrate_items_serially"
@@ -60,27 +60,27 @@ def _index_files(parallel: bool = False) -> list[Path] | None:
         from supply_env.maths._compiled import driver
 
         try:
-            return [index_path(getattr(driver, function))]
+            return index_path(getattr(driver, function))
         except AttributeError:
             return None
     version = f"py{sys.version_info[0]}{sys.version_info[1]}{getattr(sys, 'abiflags', '')}"
-    return [folder / f"driver.{function}-{_first_line(function)}.{version}.nbi"]
+    return folder / f"driver.{function}-{_first_line(function)}.{version}.nbi"
 
 
 def cache_location() -> Path | None:
     """The folder holding the compiled loops (None if it cannot be told)."""
-    files = _index_files()
-    return None if files is None else files[0].parent
+    index = _index_file()
+    return None if index is None else index.parent
 
 
 def is_cold(parallel: bool = False) -> bool:
-    """True if the next evaluation will compile: the index file of its driver (as `_index_files`)
+    """True if the next evaluation will compile: the index file of its driver (as `_index_file`)
     is missing or older than ``loops.py`` or ``driver.py``. False when it cannot tell."""
-    files = _index_files(parallel)
-    if files is None:
+    index = _index_file(parallel)
+    if index is None:
         return False
     source = max(path.stat().st_mtime for path in _SOURCES)
-    return any(not f.exists() or f.stat().st_mtime < source for f in files)
+    return not index.exists() or index.stat().st_mtime < source
 
 
 @cache
