@@ -9,11 +9,14 @@ On the held-out episodes of ``supply-env evaluate`` (the env's draws for seeds 1
   can be gained near it, with how far the robots had to move;
 - ``descent``: J's own gradient descended from the start, every robot moving along
   ``-dJ/dp_i`` (all cells' costs, not only its own; docs/maths.md §5) over its total mass;
-- ``lloyd+descent``: Lloyd for ``--switch`` steps, then the same descent.
+- ``lloyd+descent``: Lloyd for ``--switch`` steps, then the same descent;
+- ``lloyd+local``: as ``lloyd+descent``, with robot i's gradient summed over its own cells and
+  its Voronoi neighbours' only (the cells a robot can compute from what it observes; the
+  density's pull on farther cells is left out).
 
-The descents need every cell's derivative with respect to every robot (``pairwise=True``), so
-they use the positions of the whole team; they ask whether some controller beats Lloyd, not
-whether a decentralised policy can.
+The descents use every cell's derivative with respect to every robot (``pairwise=True``);
+``lloyd+descent`` uses the whole team's, so it asks whether some controller beats Lloyd, and
+``lloyd+local`` whether one that acts on its neighbourhood does.
 
     python benchmarks/beyond_lloyd.py [--scenario paper1] [--episodes 8] [--switch 300] [--gain 2]
 """
@@ -36,18 +39,22 @@ STEPS = 500
 TAU = 16.0
 
 
-def team_gradient(cov: Coverage, positions: np.ndarray) -> np.ndarray:
+def team_gradient(cov: Coverage, positions: np.ndarray, local: bool = False) -> np.ndarray:
     """(N, 2) dJ/dp_l of the team cost J = sum_(j, i) 1/2 m_i^j |p_i - c_i^j|^2 (eq. 9).
 
     Each cell contributes ``1/2 |p_i - c|^2 dm/dp_l - m (p_i - c)^T dc/dp_l`` through its mass
-    and centroid, and ``m (p_i - c)`` through its own ``p_i`` (l = i).
+    and centroid, and ``m (p_i - c)`` through its own ``p_i`` (l = i). With ``local``, robot l
+    sums only its own cells and those of its Voronoi neighbours in each partition.
     """
     assert cov.dmass_dp_all is not None and cov.dcentroid_dp_all is not None
     member = cov.member
     mass = np.where(member, cov.mass, 0.0)
     offset = np.where(member[..., None], positions[None] - cov.centroid, 0.0)  # (M, N, 2)
-    dm = np.where(member[:, :, None, None], cov.dmass_dp_all, 0.0)  # [j, i, l, :]
-    dc = np.where(member[:, :, None, None, None], cov.dcentroid_dp_all, 0.0)
+    counted = np.broadcast_to(member[:, :, None], cov.neighbours.shape)  # [j, i, l]: cell (j, i) in l's sum
+    if local:
+        counted = counted & (cov.neighbours | np.eye(member.shape[1], dtype=bool))
+    dm = np.where(counted[..., None], cov.dmass_dp_all, 0.0)  # [j, i, l, :]
+    dc = np.where(counted[..., None, None], cov.dcentroid_dp_all, 0.0)
     grad = 0.5 * np.einsum("ji,jila->la", np.sum(offset**2, axis=-1), dm)
     grad -= np.einsum("ji,jib,jilba->la", mass, offset, dc)
     return grad + np.einsum("ji,jia->ia", mass, offset)
@@ -57,14 +64,14 @@ class TeamDescent(Controller):
     """``u_i = -gain dJ/dp_i / sum_j m_i^j``, speed-limited: with only the own cell's term this is
     a proportional move to the centroid at ``gain`` (1/s)."""
 
-    def __init__(self, gain: float, tau: float = TAU) -> None:
-        self.gain, self.tau = gain, tau
+    def __init__(self, gain: float, tau: float = TAU, local: bool = False) -> None:
+        self.gain, self.tau, self.local = gain, tau, local
 
     def compute(self, scenario: Scenario, positions, previous_velocities=None) -> ControlOutput:
         p = np.asarray(positions, dtype=np.float64)
         cov = evaluate(scenario, p, derivatives=True, pairwise=True, tau=self.tau)
         mass = np.where(cov.member, cov.mass, 0.0).sum(axis=0)
-        u = -self.gain * team_gradient(cov, p) / np.where(mass > 0, mass, 1.0)[:, None]
+        u = -self.gain * team_gradient(cov, p, self.local) / np.where(mass > 0, mass, 1.0)[:, None]
         return ControlOutput(velocities=limit_speed(u, scenario.v_max), coverage=cov, tau=self.tau)
 
 
@@ -105,11 +112,13 @@ def episode(scenario: Scenario, switch: int, gain: float) -> dict[str, float]:
     descent = simulate(scenario, TeamDescent(gain), STEPS, tau=TAU, cost_every=STEPS)
     middle = scenario.replace(positions=np.asarray(lloyd.positions[switch]))
     hybrid = simulate(middle, TeamDescent(gain), STEPS - switch, tau=TAU, cost_every=STEPS)
+    local = simulate(middle, TeamDescent(gain, local=True), STEPS - switch, tau=TAU, cost_every=STEPS)
     return {
         "lloyd": lloyd.final_cost,
         "local min": j_min,
         "descent": descent.final_cost,
         "lloyd+descent": hybrid.final_cost,
+        "lloyd+local": local.final_cost,
         "moved": moved,
     }
 
@@ -126,9 +135,7 @@ def main() -> None:
         parser.error(f"need --episodes >= 1, 0 <= --switch <= {STEPS} and --gain > 0")
     env = supply_env.parallel_env(scenario=args.scenario, max_cycles=STEPS, tau=TAU)
     rows = []
-    header = (
-        f"{'seed':>6} {'N':>3} {'lloyd':>10} {'local min':>10} {'descent':>10} {'lloyd+descent':>14} {'moved (m)':>9}"
-    )
+    header = f"{'seed':>6} {'N':>3} {'lloyd':>10} {'local min':>10} {'descent':>10} {'lloyd+descent':>14} {'lloyd+local':>12} {'moved (m)':>9}"
     for k in range(args.episodes):
         env.reset(seed=args.seed + k)
         scenario = env.scenario
@@ -139,11 +146,11 @@ def main() -> None:
         rows.append(row)
         print(
             f"{args.seed + k:>6} {scenario.num_robots:>3} {row['lloyd']:>10.3e} {row['local min']:>10.3e} "
-            f"{row['descent']:>10.3e} {row['lloyd+descent']:>14.3e} {row['moved']:>9.3f}",
+            f"{row['descent']:>10.3e} {row['lloyd+descent']:>14.3e} {row['lloyd+local']:>12.3e} {row['moved']:>9.3f}",
             flush=True,
         )
     lloyd = np.array([r["lloyd"] for r in rows])
-    for key in ("local min", "descent", "lloyd+descent"):
+    for key in ("local min", "descent", "lloyd+descent", "lloyd+local"):
         value = np.array([r[key] for r in rows])
         print(
             f"{key}: median {np.median(value):.3e}, {np.median(value) / np.median(lloyd):.2f}x Lloyd's median; "
