@@ -8,6 +8,7 @@ import os
 import stat
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import supply_env
@@ -85,6 +86,33 @@ def test_a_failed_run_leaves_no_partial_folder_to_resume(tmp_path):
     assert not ev.staging_folder(tmp_path / "b").exists()
     ev.evaluate(quick(tmp_path, policies=["stationary"], out_dir=str(tmp_path / "b")))
     assert (tmp_path / "b" / "results.md").is_file()
+
+
+def test_policies_run_on_one_torch_thread_and_the_count_comes_back(tmp_path):
+    """Evaluations side by side must not compete with torch's per-core threads; the caller's
+    own setting is put back afterwards (even when a policy fails)."""
+    import torch
+
+    before = torch.get_num_threads()
+    seen = []
+
+    def record(observations):
+        seen.append(torch.get_num_threads())
+        return {agent: np.zeros(2, dtype=np.float32) for agent in observations}
+
+    def broken(observations):
+        raise RuntimeError("policy bug")
+
+    torch.set_num_threads(2)
+    try:
+        ev.evaluate(quick(tmp_path, policies=[], episodes=1), policies={"record": record})
+        assert seen and set(seen) == {1}
+        assert torch.get_num_threads() == 2
+        with pytest.raises(RuntimeError, match="policy bug"):
+            ev.evaluate(quick(tmp_path, policies=[], episodes=1, out_dir=str(tmp_path / "b")), policies={"x": broken})
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
 
 
 # --- 2. one accuracy per controller ----------------------------------------------------------

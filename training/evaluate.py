@@ -21,7 +21,8 @@ import json
 import os
 import shlex
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -869,11 +870,31 @@ def evaluate(
     note_fixed_episodes(cfg)
     out_dir, work, sources = prepare_output(cfg)
     try:
-        return _evaluate_into(cfg, command, custom, labels, entries, out_dir, work, sources)
+        with one_torch_thread():
+            return _evaluate_into(cfg, command, custom, labels, entries, out_dir, work, sources)
     except BaseException:
         if not read_episodes(work / "episodes.csv"):
             remove_tree(work)  # nothing to resume: a retry starts afresh, not with "add --resume"
         raise
+
+
+@contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """torch on one intra-op thread while the policies run (if torch is loaded), then as before.
+
+    A policy network's forward pass is far too small to gain from more, and with torch's
+    default of one thread per core, evaluations side by side slow each other down more than
+    twofold (docs/training.md, "Several evaluations at once", has the measurement)."""
+    torch = sys.modules.get("torch")
+    if torch is None:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def note_fixed_episodes(cfg: EvalConfig) -> None:
