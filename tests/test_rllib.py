@@ -27,6 +27,7 @@ import pytest
 
 from supply_env.registration import ENV_IDS  # importing supply_env registers the ids
 from tests.test_clients import doc_snippets, run_snippet
+from training.rllib_backend import SAMPLE_TIMEOUT_S
 
 CYCLES = 4  # short episodes: a 32-step batch spans eight of them, with new teams on paper1
 BATCH = 32
@@ -124,7 +125,8 @@ def test_rllib_ppo_with_one_shared_policy_trains(local_ray, env_id):
     config = (
         PPOConfig()
         .environment(name)
-        .env_runners(num_env_runners=1)
+        # the backend's timeout: RLlib's 60 s default drops the only sample on a loaded machine
+        .env_runners(num_env_runners=1, sample_timeout_s=SAMPLE_TIMEOUT_S)
         .multi_agent(policies={"shared"}, policy_mapping_fn=lambda agent_id, episode, **kwargs: "shared")
         .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={"shared": RLModuleSpec()}))
         .training(train_batch_size_per_learner=BATCH, minibatch_size=BATCH, num_epochs=1)
