@@ -32,6 +32,7 @@ import supply_env
 from supply_env.control.controllers import Controller, ControlOutput, LloydController
 from supply_env.control.qp import limit_speed
 from supply_env.control.simulation import simulate
+from supply_env.maths.cost_gradient import cell_gradient, explicit_gradient
 from supply_env.maths.coverage import Coverage, evaluate
 from supply_env.problem.scenario import Scenario
 
@@ -40,24 +41,19 @@ TAU = 16.0
 
 
 def team_gradient(cov: Coverage, positions: np.ndarray, local: bool = False) -> np.ndarray:
-    """(N, 2) dJ/dp_l of the team cost J = sum_(j, i) 1/2 m_i^j |p_i - c_i^j|^2 (eq. 9).
-
-    Each cell contributes ``1/2 |p_i - c|^2 dm/dp_l - m (p_i - c)^T dc/dp_l`` through its mass
-    and centroid, and ``m (p_i - c)`` through its own ``p_i`` (l = i). With ``local``, robot l
-    sums only its own cells and those of its Voronoi neighbours in each partition.
-    """
+    """(N, 2) dJ/dp_l of the team cost (eq. 9), `supply_env.maths.cost_gradient`'s two parts;
+    with ``local``, robot l sums only its own cells and its Voronoi neighbours'."""
     assert cov.dmass_dp_all is not None and cov.dcentroid_dp_all is not None
-    member = cov.member
-    mass = np.where(member, cov.mass, 0.0)
-    offset = np.where(member[..., None], positions[None] - cov.centroid, 0.0)  # (M, N, 2)
-    counted = np.broadcast_to(member[:, :, None], cov.neighbours.shape)  # [j, i, l]: cell (j, i) in l's sum
-    if local:
-        counted = counted & (cov.neighbours | np.eye(member.shape[1], dtype=bool))
-    dm = np.where(counted[..., None], cov.dmass_dp_all, 0.0)  # [j, i, l, :]
-    dc = np.where(counted[..., None, None], cov.dcentroid_dp_all, 0.0)
-    grad = 0.5 * np.einsum("ji,jila->la", np.sum(offset**2, axis=-1), dm)
-    grad -= np.einsum("ji,jib,jilba->la", mass, offset, dc)
-    return grad + np.einsum("ji,jia->ia", mass, offset)
+    cells = cell_gradient(
+        cov.member,
+        cov.mass,
+        cov.centroid,
+        positions,
+        cov.dmass_dp_all,
+        cov.dcentroid_dp_all,
+        cov.neighbours if local else None,
+    )
+    return cells + explicit_gradient(cov.member, cov.mass, cov.centroid, positions)
 
 
 class TeamDescent(Controller):

@@ -42,6 +42,7 @@ __all__ = [
     "CoverageConstraint",
     "QPController",
     "LloydController",
+    "lloyd_velocities",
     "StationaryController",
     "RandomController",
     "solve_halfspace_qp",
@@ -475,6 +476,20 @@ class QPController(Controller):
         return ControlOutput(velocities=u, coverage=cov if true else None, tau=self.tau)
 
 
+def lloyd_velocities(cov: Coverage | BatchCoverage, positions, dt, v_max, gain: float | None = None) -> np.ndarray:
+    """Lloyd's command ``gain (c_i - p_i)`` towards the mass-weighted centroid ``c_i`` of robot
+    i's cells, speed-limited (`LloydController`), for fields (..., M, N) and positions
+    (..., N, 2); ``dt`` and ``v_max`` are numbers or broadcast against (..., N, 2); ``gain``
+    None is ``1 / dt``. Robots whose cells all have zero mass get 0."""
+    assert cov.log_mass is not None  # every evaluation has it
+    mass = mass_weights(cov.member, cov.mass, cov.log_mass)  # (..., M, N), finite on any arena
+    total = mass.sum(axis=-2)  # (..., N)
+    weighted = np.einsum("...jn,...jnk->...nk", mass, cov.centroid)
+    moving = total > 0
+    target = np.where(moving[..., None], weighted / np.where(moving, total, 1.0)[..., None], positions)
+    return limit_speed((1.0 / dt if gain is None else gain) * (target - positions), v_max)  # pyright: ignore
+
+
 class LloydController(Controller):
     """Classic Lloyd-style move-to-centroid, mass-weighted over the robot's partitions.
 
@@ -508,16 +523,7 @@ class LloydController(Controller):
         return _settings_repr(self, "hidden_capacity", "tau", "gain", "v_max")
 
     def _velocities(self, cov: Coverage | BatchCoverage, positions, dt, v_max) -> np.ndarray:
-        """``gain (c_i - p_i)``, speed-limited, for fields (..., M, N) and positions (..., N, 2);
-        ``dt`` and ``v_max`` are numbers or broadcast against (..., N, 2)."""
-        assert cov.log_mass is not None  # every evaluation has it
-        mass = mass_weights(cov.member, cov.mass, cov.log_mass)  # (..., M, N), finite on any arena
-        total = mass.sum(axis=-2)  # (..., N)
-        weighted = np.einsum("...jn,...jnk->...nk", mass, cov.centroid)
-        moving = total > 0
-        target = np.where(moving[..., None], weighted / np.where(moving, total, 1.0)[..., None], positions)
-        gain = 1.0 / dt if self.gain is None else self.gain
-        return limit_speed(gain * (target - positions), v_max)  # pyright: ignore
+        return lloyd_velocities(cov, positions, dt, v_max, self.gain)
 
     def compute(self, scenario: Scenario, positions, previous_velocities=None) -> ControlOutput:
         """Move each robot towards its mass-weighted centroid; see the class docstring."""
