@@ -102,6 +102,7 @@ class EnvOptions(TypedDict, total=False):
     comm_radius: float | None
     demand_slots: int | None
     hidden_capacity: bool
+    step_features: bool
 
 
 class EnvKwargs(EnvOptions, total=False):
@@ -147,6 +148,7 @@ class EnvSettings:
     comm_radius: float | None
     demand_slots: int
     hidden_capacity: bool
+    step_features: bool
     observation_layout: ObservationLayout
     state_layout: StateLayout
 
@@ -168,6 +170,7 @@ class EnvSettings:
         comm_radius: float | None = None,
         demand_slots: int | None = None,
         hidden_capacity: bool = False,
+        step_features: bool = False,
     ) -> EnvSettings:
         """Check every argument (a one-line error naming it) and derive the layouts."""
         source = resolve_source(scenario)
@@ -189,6 +192,7 @@ class EnvSettings:
         comm_radius = optional_positive_number("comm_radius", comm_radius)
         slots = positive_int("demand_slots", demand_slots, allow_none=True) or demands
         hidden = boolean("hidden_capacity", hidden_capacity)
+        steps = boolean("step_features", step_features)
         return cls(
             source=source,
             max_cycles=max_cycles,
@@ -205,7 +209,10 @@ class EnvSettings:
             comm_radius=comm_radius,
             demand_slots=slots,
             hidden_capacity=hidden,
-            observation_layout=ObservationLayout(source.num_resources, slots, num_neighbours, presence=True),
+            step_features=steps,
+            observation_layout=ObservationLayout(
+                source.num_resources, slots, num_neighbours, presence=True, step_features=steps
+            ),
             state_layout=StateLayout(source.num_resources, robots, demands),
         )
 

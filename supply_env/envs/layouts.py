@@ -6,6 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from supply_env.control.controllers import lloyd_velocities
+from supply_env.control.qp import limit_speed
+from supply_env.maths.cost_gradient import cell_gradient
 from supply_env.maths.coverage import BatchCoverage
 from supply_env.problem.scenario import Scenario
 
@@ -15,6 +18,7 @@ __all__ = [
     "EpisodeArrays",
     "build_observations_batch",
     "build_state_batch",
+    "step_block",
     "LOG10_RANGE",
     "FLOAT32_MAX",
 ]
@@ -58,6 +62,19 @@ NEIGHBOUR_PRESENT = 0
 NEIGHBOUR_RELATIVE_POSITION = slice(1, 3)
 #: Neighbour slot: first of that robot's K supplies.
 NEIGHBOUR_SUPPLIES_START = 3
+#: Step block (``step_features=True``): Lloyd's command, the step to the mass-weighted centroid
+#: of the robot's own cells at gain 1/dt, as a fraction of v_max (x, y; in the unit disk).
+STEP_LLOYD = slice(0, 2)
+#: Step block: the rest of the descent direction -dJ/dp_i, the part through the masses and
+#: centroids of the robot's own and its Voronoi neighbours' cells (docs/maths.md §5), as a
+#: velocity at gain 1/dt per unit of the robot's mass, over v_max, scaled onto the unit disk.
+STEP_COUPLING = slice(2, 4)
+#: Step block: the fraction of the episode elapsed, steps since reset over ``max_cycles`` (0
+#: without a horizon): the robot's clock, the phase of the episode (Lloyd's step converges
+#: within about 100 steps; the descent of the coupling pays after that, docs/training.md).
+STEP_ELAPSED = 4
+#: Entries of the step block.
+STEP_SIZE = 5
 
 # --- state layout -------------------------------------------------------------------------
 #: Robot block: 1 if the robot takes part in this episode.
@@ -110,6 +127,7 @@ class ObservationLayout:
     num_demand_slots: int
     num_neighbours: int
     presence: bool = False
+    step_features: bool = False
 
     @property
     def demand_slot_size(self) -> int:
@@ -129,9 +147,14 @@ class ObservationLayout:
         return self.demands_start + self.num_demand_slots * self.demand_slot_size
 
     @property
+    def steps_start(self) -> int:
+        """Start of the step block (``STEP_*``; the presence flag's index without one)."""
+        return self.neighbours_start + self.num_neighbours * self.neighbour_slot_size
+
+    @property
     def features_size(self) -> int:
         """Entries before the presence flag (the whole vector without one)."""
-        return self.neighbours_start + self.num_neighbours * self.neighbour_slot_size
+        return self.steps_start + STEP_SIZE * int(self.step_features)
 
     @property
     def presence_index(self) -> int:
@@ -158,12 +181,26 @@ class ObservationLayout:
         dem_hi = np.r_[[1.0, 1.0, 2.0, 2.0, 2.0, 2.0, LOG10_RANGE, LOG10_RANGE, FLOAT32_MAX], np.full(k, FLOAT32_MAX)]
         nb_lo = np.r_[[0.0, -2.0, -2.0], np.zeros(k)]
         nb_hi = np.r_[[1.0, 2.0, 2.0], np.full(k, FLOAT32_MAX)]
+        steps = int(self.step_features)  # two vectors in the unit disk, a fraction in [0, 1]
+        step_lo, step_hi = np.tile([-1.0, -1.0, -1.0, -1.0, 0.0], steps), np.ones(STEP_SIZE * steps)
         flag_lo, flag_hi = np.zeros(int(self.presence)), np.ones(int(self.presence))
         low = np.concatenate(
-            [own_lo, np.tile(dem_lo, self.num_demand_slots), np.tile(nb_lo, self.num_neighbours), flag_lo]
+            [
+                own_lo,
+                np.tile(dem_lo, self.num_demand_slots),
+                np.tile(nb_lo, self.num_neighbours),
+                step_lo,
+                flag_lo,
+            ]
         )
         high = np.concatenate(
-            [own_hi, np.tile(dem_hi, self.num_demand_slots), np.tile(nb_hi, self.num_neighbours), flag_hi]
+            [
+                own_hi,
+                np.tile(dem_hi, self.num_demand_slots),
+                np.tile(nb_hi, self.num_neighbours),
+                step_hi,
+                flag_hi,
+            ]
         )
         return low.astype(np.float32), high.astype(np.float32)
 
@@ -176,7 +213,8 @@ class ObservationLayout:
         ``demand_relative_centroid`` (..., M, 2), ``demand_quantities`` (..., M, K),
         ``neighbour_present`` (..., L), ``neighbour_relative_position`` (..., L, 2),
         ``neighbour_supplies`` (..., L, K), with M = ``num_demand_slots`` and
-        L = ``num_neighbours``; with ``presence=True`` also ``present`` (...).
+        L = ``num_neighbours``; with ``step_features=True`` also ``lloyd_step``,
+        ``coupling_step`` (..., 2) and ``elapsed`` (...); with ``presence=True`` also ``present`` (...).
         """
         obs = np.asarray(observation)
         if obs.shape[-1:] != (self.size,):
@@ -185,7 +223,7 @@ class ObservationLayout:
         dem = obs[..., self.demands_start : self.neighbours_start].reshape(
             *batch, self.num_demand_slots, self.demand_slot_size
         )
-        nb = obs[..., self.neighbours_start : self.features_size].reshape(
+        nb = obs[..., self.neighbours_start : self.steps_start].reshape(
             *batch, self.num_neighbours, self.neighbour_slot_size
         )
         fields = {
@@ -204,6 +242,10 @@ class ObservationLayout:
             "neighbour_relative_position": nb[..., NEIGHBOUR_RELATIVE_POSITION],
             "neighbour_supplies": nb[..., NEIGHBOUR_SUPPLIES_START:],
         }
+        if self.step_features:
+            steps = obs[..., self.steps_start : self.features_size]
+            fields["lloyd_step"], fields["coupling_step"] = steps[..., STEP_LLOYD], steps[..., STEP_COUPLING]
+            fields["elapsed"] = steps[..., STEP_ELAPSED]
         if self.presence:
             fields["present"] = obs[..., self.presence_index]
         return fields
@@ -303,6 +345,7 @@ class EpisodeArrays:
     num_robots: np.ndarray  # (E,) int
     num_demands: np.ndarray  # (E,) int
     v_max: np.ndarray  # (E,)
+    dt: np.ndarray  # (E,)
     supplies: np.ndarray  # (E, N, K)
     demand_locations: np.ndarray  # (E, M, 2)
     demands: np.ndarray  # (E, M, K)
@@ -316,6 +359,7 @@ class EpisodeArrays:
             np.zeros(e, dtype=np.int64),
             np.zeros(e, dtype=np.int64),
             np.ones(e),
+            np.ones(e),
             np.zeros((e, n, k)),
             np.zeros((e, m, 2)),
             np.zeros((e, m, k)),
@@ -328,6 +372,7 @@ class EpisodeArrays:
         n, m = scenario.num_robots, scenario.num_demands
         self.num_robots[index], self.num_demands[index] = n, m
         self.v_max[index] = scenario.v_max
+        self.dt[index] = scenario.dt
         self.supplies[index] = 0.0
         self.supplies[index, :n] = scenario.supplies
         self.demand_locations[index] = 0.0
@@ -347,6 +392,7 @@ def build_observations_batch(
     coverage: BatchCoverage,
     *,
     comm_radius: float | None = None,
+    elapsed: np.ndarray | None = None,
 ) -> np.ndarray:
     """Observations of every robot of E copies at once, float32 ``(E, N, layout.size)``.
 
@@ -360,7 +406,9 @@ def build_observations_batch(
     padding; with more demands than slots each robot's slots hold the ``num_demand_slots``
     demands nearest to it, nearest first (ties by index), so that one layout serves any M.
     Neighbour slots hold the nearest other robots, nearest first; with ``comm_radius``
-    (metres) only those within that distance, the other slots padding.
+    (metres) only those within that distance, the other slots padding. With
+    ``layout.step_features`` ``coverage`` must have the pairwise derivatives and ``elapsed``
+    (E,) is each copy's fraction of the episode elapsed (`step_block`).
     Elementwise numpy over the batch: each copy's rows are the float32 numbers of that copy alone.
     """
     lay, ep = layout, episode
@@ -414,12 +462,42 @@ def build_observations_batch(
         nb[:, :, :slots, NEIGHBOUR_PRESENT] = filled
         nb[:, :, :slots, NEIGHBOUR_RELATIVE_POSITION] = np.where(filled[..., None], diff[copy, row, nearest], 0.0)
         nb[:, :, :slots, NEIGHBOUR_SUPPLIES_START:] = np.where(filled[..., None], ep.supplies[copy, nearest], 0.0)
-        obs[..., lay.neighbours_start : lay.features_size] = nb.reshape(e_count, n, -1)
+        obs[..., lay.neighbours_start : lay.steps_start] = nb.reshape(e_count, n, -1)
+    if lay.step_features:
+        assert elapsed is not None, "the step features need the fraction of the episode elapsed"
+        obs[..., lay.steps_start : lay.features_size] = step_block(episode, positions, coverage)
+        obs[..., lay.steps_start + STEP_ELAPSED] = np.clip(elapsed, 0.0, 1.0)[:, None]
     out = np.zeros((e_count, n, lay.size), dtype=np.float32)
     out[..., : lay.features_size] = obs  # float64 -> float32 once, as the observation space is
     if lay.presence:
         out[..., lay.presence_index] = 1.0
     out[~present] = 0.0
+    return out
+
+
+def step_block(episode: EpisodeArrays, positions: np.ndarray, coverage: BatchCoverage) -> np.ndarray:
+    """(E, N, STEP_SIZE) the step vectors of every robot (`STEP_LLOYD`, `STEP_COUPLING`;
+    `STEP_ELAPSED` is left 0 for the caller, who knows the clock).
+
+    Both come from cells a robot computes from its neighbourhood: Lloyd's command from its own,
+    the coupling from ``cell_gradient`` over its own and its Voronoi neighbours' cells (the
+    descent direction Lloyd leaves out: moving p_i moves those cells' edges and the density).
+    Where the coupling is not finite (a cell's mass beyond float64, docs/large_arenas.md) it
+    reads 0.
+    """
+    cov = coverage
+    assert cov.dmass_dp_all is not None and cov.dcentroid_dp_all is not None, "needs pairwise derivatives"
+    v_max, dt = episode.v_max[:, None, None], episode.dt[:, None, None]
+    out = np.zeros((*positions.shape[:2], STEP_SIZE))
+    out[..., STEP_LLOYD] = lloyd_velocities(cov, positions, dt, v_max) / v_max
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        grad = cell_gradient(
+            cov.member, cov.mass, cov.centroid, positions, cov.dmass_dp_all, cov.dcentroid_dp_all, cov.neighbours
+        )
+        mass = np.where(cov.member, cov.mass, 0.0).sum(axis=-2)[..., None]  # (E, N, 1)
+        velocity = -grad / np.where(mass > 0, mass, 1.0) / dt / v_max
+    velocity = np.where(np.isfinite(velocity).all(axis=-1, keepdims=True) & (mass > 0), velocity, 0.0)
+    out[..., STEP_COUPLING] = limit_speed(velocity, 1.0)
     return out
 
 

@@ -79,8 +79,8 @@ class SupplyCoverageParallelEnv(ParallelEnv):
 
     ## Observation Space
 
-    ``Box(float32)`` of ``4 + K + M (9 + K) + L (3 + K) + P`` entries, identical for every
-    robot, with K resource types, M = ``demand_slots`` (default: the family's largest number of
+    ``Box(float32)`` of ``4 + K + M (9 + K) + L (3 + K) + S + P`` entries, identical for every
+    robot, with K resource types, S = 5 with ``step_features`` (else 0), M = ``demand_slots`` (default: the family's largest number of
     demands), L = ``num_neighbours`` and P = 1 with the fixed roster (the presence flag), 0 with the variable
     one (paper scenario 1: K = 2, M = 2, L = 6 gives 59, or 58). Positions are
     normalised to the region: ``(p - centre) / h`` with the centre of the region's bounding
@@ -104,10 +104,13 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     | n_l + 0             | neighbour l present (0: padding)                    | 0   | 1   |
     | n_l + 1, 2          | p_l - p_i of the l-th nearest robot (normalised)    | -2  | 2   |
     | n_l + 3 ... 2+K     | that robot's supplies                               | 0   | inf |
+    | s + 0, 1            | Lloyd's step / v_max (``step_features`` only)       | -1  | 1   |
+    | s + 2, 3            | coupling step / v_max (``step_features`` only)      | -1  | 1   |
+    | s + 4               | steps since reset / max_cycles (0 without; ditto)   | 0   | 1   |
     | last (fixed roster) | 1: robot takes part in this episode, 0: absent      | 0   | 1   |
 
     with ``b_j = 4 + K + j (9 + K)`` for demand slots j = 0 .. M-1, ``n_l = 4 + K + M (9 + K)
-    + l (3 + K)`` for neighbour slots l = 0 .. L-1 (nearest first, ties by index; with
+    + l (3 + K)`` for neighbour slots l = 0 .. L-1, ``s = n_L`` (nearest first, ties by index; with
     ``comm_radius`` only those within it), demand slot j holding demand j (with more demands
     than slots: the robot's j-th nearest), and
     ``R = LOG10_RANGE`` (a member's zero mass reads about -323). "inf" is float32's largest
@@ -188,6 +191,12 @@ class SupplyCoverageParallelEnv(ParallelEnv):
       model for the observations: supplies and demands are seen as ``1[s > 0]``,
       ``1[d > 0]`` and the cells (centroid, mass, cost) are computed from those
       (`Scenario.hidden`); rewards, ``info`` and ``state()`` keep the true capacities.
+    - ``step_features``: False (default) or True: append two velocities and the clock to the
+      observation (`supply_env.envs.layouts.step_block`): Lloyd's step to the centroid of the
+      robot's own cells, the rest of the descent direction -dJ/dp_i through its own and its
+      Voronoi neighbours' cells (docs/maths.md §5; Lloyd leaves it out), and the fraction of
+      the episode elapsed. The env then evaluates the pairwise derivatives at every step
+      (about twice the engine's time without them).
     - ``roster``: ``"fixed"`` (default) or ``"variable"`` (see Starting State).
     - ``delivery``: None (default, the paper's fixed quantities) or a
       `supply_env.control.delivery.Delivery` (True: its defaults; a dict: its fields). Robots near a
@@ -257,7 +266,11 @@ class SupplyCoverageParallelEnv(ParallelEnv):
             settings.observation_layout
             if fixed
             else ObservationLayout(
-                settings.source.num_resources, settings.demand_slots, self.num_neighbours, presence=False
+                settings.source.num_resources,
+                settings.demand_slots,
+                self.num_neighbours,
+                presence=False,
+                step_features=settings.step_features,
             )
         )
         self.state_layout = settings.state_layout

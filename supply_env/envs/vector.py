@@ -411,7 +411,10 @@ class SupplyCoverageVectorEnv:
         return met
 
     def _evaluate(self, batch: ScenarioBatch, positions: np.ndarray) -> BatchCoverage:
-        return evaluate_batch(batch, positions, tau=self.tau, num_threads=self.num_threads)
+        steps = self.settings.step_features  # the step features read the pairwise derivatives
+        return evaluate_batch(
+            batch, positions, derivatives=steps, pairwise=steps, tau=self.tau, num_threads=self.num_threads
+        )
 
     def _action_array(self, actions, present: np.ndarray) -> np.ndarray:
         """(E, N, 2) float64 actions scaled onto the unit disk; absent slots read 0."""
@@ -445,6 +448,7 @@ class SupplyCoverageVectorEnv:
             self._velocities,
             seen,
             comm_radius=self.settings.comm_radius,
+            elapsed=self._steps / self.max_cycles if self.max_cycles is not None else np.zeros(self.num_envs),
         )
 
     def _info(self) -> dict[str, Any]:
