@@ -177,6 +177,8 @@ class TrainConfig:
     """Network: "mlp" (an MLP over the flat observation) or "set" (training/set_policy.py: per-token encoders and masked attention over the demand and neighbour slots, invariant to their order and padding, so one model serves any team size and demand count of the layout; net_arch are then its heads; needs a supply_env scenario, obs_features "none" and normalize_obs false, docs/training.md)."""
     set_centroid_gain: float | None = None
     """With policy_arch "set": also give each demand token tanh(gain x its centroid offset), the offset in units of the region's half-width (100: the paper's half-width 1 m over v_max dt = 0.01 m, so the channel reads the step to the centroid in units of a full-speed step); None: not (the layout of models saved before it)."""
+    residual_lloyd: Flag = False
+    """With policy_arch "set": the mean action is the observation's Lloyd step plus the network's output, which starts at zero (training/residual_policy.py: residual RL, the untrained policy is Lloyd's controller, nothing is imitated); needs env_kwargs step_features true."""
     log_std_init: float = 0.0
     """Initial log standard deviation of the Gaussian policy (actions are in [-1, 1])."""
     normalize_obs: Flag = True
@@ -400,6 +402,12 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         gain is None or (isinstance(gain, (int, float)) and 0.0 < gain < float("inf")),
         "set_centroid_gain",
         "must be a positive number or None",
+    )
+    check(not cfg.residual_lloyd or set_policy, "residual_lloyd", "needs policy_arch 'set'")
+    check(
+        not cfg.residual_lloyd or cfg.env_kwargs.get("step_features") is True,
+        "residual_lloyd",
+        "needs env_kwargs step_features true (the policy reads Lloyd's step from the observation)",
     )
     resume = cfg.resume
     check(

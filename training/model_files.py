@@ -35,6 +35,8 @@ VECNORM_ARRAYS_SUFFIX = ".vecnormalize.npz"
 VECNORM_PICKLE_SUFFIX = ".vecnormalize.pkl"
 WEIGHTS_MEMBER = "policy.pth"
 
+_POLICY_CLASSES = ("ActorCriticPolicy", "ResidualActorCriticPolicy")
+"""The policy classes a ``"policy"`` entry may name (SB3's, and `training.residual_policy`'s)."""
 _ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "SiLU", "GELU")
 _SCALARS = ("clip_obs", "clip_reward", "epsilon", "gamma")
 _FLAGS = ("norm_obs", "norm_reward")
@@ -135,12 +137,13 @@ def _extractor_arguments(spec: dict[str, Any], where: str) -> dict[str, Any]:
     counts = ("num_resources", "num_demand_slots", "num_neighbours", "embed_dim")
     ok = (
         isinstance(kwargs, dict)
-        and set(kwargs) - {"centroid_gain"} == {*counts, "presence", "activation"}
+        and set(kwargs) - {"centroid_gain", "step_features"} == {*counts, "presence", "activation"}
         and (
             kwargs.get("centroid_gain") is None
             or type(kwargs["centroid_gain"]) is float
             and kwargs["centroid_gain"] > 0
         )
+        and type(kwargs.get("step_features", False)) is bool
         and all(type(kwargs[name]) is int and kwargs[name] >= 0 for name in counts)
         and type(kwargs["presence"]) is bool
         and kwargs["activation"] in ACTIVATIONS
@@ -154,7 +157,7 @@ def array_form(model: Any) -> tuple[dict[str, Any] | None, bytes | None]:
     """``(policy_spec, .vecnormalize.npz bytes)`` of a model being saved, each None where the
     array form does not serve (another policy class, Dict observations, no normaliser)."""
     try:
-        spec = policy_spec(model) if type(model.policy).__name__ == "ActorCriticPolicy" else None
+        spec = policy_spec(model) if type(model.policy).__name__ in _POLICY_CLASSES else None
     except (AttributeError, TypeError, ValueError):
         spec = None
     vecnorm = model.get_vec_normalize_env()
@@ -250,8 +253,8 @@ def load_policy_weights(path: Path, spec: dict[str, Any]) -> Any:
     from stable_baselines3.common.policies import ActorCriticPolicy
 
     where = f"model metadata {str(path.with_suffix('.json'))!r}: {POLICY_KEY}"
-    if spec.get("class") != "ActorCriticPolicy":
-        raise ModelFileError(f"{where}.class must be 'ActorCriticPolicy', got {spec.get('class')!r}")
+    if spec.get("class") not in _POLICY_CLASSES:
+        raise ModelFileError(f"{where}.class must be one of {_POLICY_CLASSES}, got {spec.get('class')!r}")
     if spec.get("activation") not in _ACTIVATIONS:
         raise ModelFileError(f"{where}.activation must be one of {_ACTIVATIONS}, got {spec.get('activation')!r}")
     try:
@@ -274,8 +277,13 @@ def load_policy_weights(path: Path, spec: dict[str, Any]) -> Any:
         raise ModelFileError(
             f"model file {str(path)!r}: cannot read its {WEIGHTS_MEMBER} ({_first_line(error)})"
         ) from None
+    policy_class = ActorCriticPolicy
+    if spec["class"] == "ResidualActorCriticPolicy":
+        from .residual_policy import ResidualActorCriticPolicy
+
+        policy_class = ResidualActorCriticPolicy
     try:
-        policy = ActorCriticPolicy(
+        policy = policy_class(
             observation_space,
             action_space,
             lambda _: 0.0,  # the learning-rate schedule: no optimiser step is taken

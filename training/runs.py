@@ -85,6 +85,7 @@ DEPENDENT_FIELDS = {
     **{name: "bc_teacher" for name in ("bc_rounds", "bc_episodes", "bc_epochs", "bc_learning_rate", "bc_log_std")},
     "init_log_std": "init_from",
     "set_centroid_gain": "policy_arch",
+    "residual_lloyd": "policy_arch",
 }
 """Fields that act only together with another one (their docstrings say so): a backend honours
 or refuses them by honouring or refusing that one."""

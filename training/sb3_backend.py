@@ -57,6 +57,7 @@ HONOURED = frozenset(
         *("gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm", "target_kl", "net_arch"),
         *("activation", "log_std_init", "normalize_obs", "normalize_reward", "device", "policy_arch"),
         "set_centroid_gain",
+        "residual_lloyd",
     }
 )
 """TrainConfig fields this backend acts on; every other one is in `UNSUPPORTED`."""
@@ -536,11 +537,16 @@ def build_model(cfg: TrainConfig, venv: Any, resume: Path | None, state: dict[st
         "activation_fn": ACTIVATIONS[cfg.activation],
         "log_std_init": cfg.log_std_init,
     }
+    policy: Any = "MlpPolicy"
     if cfg.policy_arch == "set":
         policy_kwargs |= set_policy_kwargs(cfg, venv)
+    if cfg.residual_lloyd:
+        from .residual_policy import ResidualActorCriticPolicy
+
+        policy = ResidualActorCriticPolicy
     with no_mini_batch_warning():
         model = PPO(
-            "MlpPolicy",
+            policy,
             venv,
             learning_rate=learning_rate,
             n_steps=cfg.n_steps,

@@ -42,6 +42,7 @@ from supply_env.envs.layouts import (
     OBS_POSITION,
     OBS_SUPPLIES_START,
     OBS_VELOCITY,
+    STEP_SIZE,
     ObservationLayout,
 )
 
@@ -64,8 +65,9 @@ def set_extractor_kwargs(
     layout: ObservationLayout, activation: str, embed_dim: int = SET_EMBED_DIM, centroid_gain: float | None = None
 ) -> dict[str, Any]:
     """The ``features_extractor_kwargs`` of `SetFeaturesExtractor` for ``layout`` (plain data:
-    they are saved in the model's metadata, `training.model_files.policy_spec`). The key
-    ``centroid_gain`` is present only when set, so models saved before it read as they did."""
+    they are saved in the model's metadata, `training.model_files.policy_spec`). The keys
+    ``centroid_gain`` and ``step_features`` are present only when set, so models saved before
+    them read as they did."""
     kwargs: dict[str, Any] = {
         "num_resources": layout.num_resources,
         "num_demand_slots": layout.num_demand_slots,
@@ -76,6 +78,8 @@ def set_extractor_kwargs(
     }
     if centroid_gain is not None:
         kwargs["centroid_gain"] = float(centroid_gain)
+    if layout.step_features:
+        kwargs["step_features"] = True
     return kwargs
 
 
@@ -118,6 +122,8 @@ class SetFeaturesExtractor(BaseFeaturesExtractor):
             its centroid offset (region-normalised): near convergence the offset is ~1e-3 of the
             region while Lloyd's step, the offset over ``v_max dt``, is of order one, and a
             network fed only the raw offset must learn that gain itself.
+        step_features: the layout has the step block (`supply_env.envs.layouts.STEP_LLOYD`,
+            ``STEP_COUPLING``); the own embedding reads it (both are in the unit disk).
     """
 
     def __init__(
@@ -130,8 +136,11 @@ class SetFeaturesExtractor(BaseFeaturesExtractor):
         embed_dim: int = SET_EMBED_DIM,
         activation: str = "tanh",
         centroid_gain: float | None = None,
+        step_features: bool = False,
     ) -> None:
-        layout = ObservationLayout(int(num_resources), int(num_demand_slots), int(num_neighbours), bool(presence))
+        layout = ObservationLayout(
+            int(num_resources), int(num_demand_slots), int(num_neighbours), bool(presence), bool(step_features)
+        )
         if observation_space.shape != (layout.size,):
             raise ValueError(
                 f"observation_space must have shape ({layout.size},) for {layout}, got {observation_space.shape}"
@@ -148,7 +157,7 @@ class SetFeaturesExtractor(BaseFeaturesExtractor):
         self.layout = layout
         act = ACTIVATIONS[activation]
         k = layout.num_resources
-        self.own = _encoder(OBS_SUPPLIES_START + k, width, act)
+        self.own = _encoder(OBS_SUPPLIES_START + k + STEP_SIZE * int(layout.step_features), width, act)
         extra = 0 if self.centroid_gain is None else 2
         self.demand = _encoder(layout.demand_slot_size - 1 + extra, width, act)  # every entry but the flag
         self.neighbour = _encoder(layout.neighbour_slot_size - 1, width, act)
@@ -156,14 +165,14 @@ class SetFeaturesExtractor(BaseFeaturesExtractor):
         self.neighbour_pool = _AttentionPool(width)
 
     def split(self, observations: torch.Tensor) -> dict[str, torch.Tensor]:
-        """The scaled own block (B, 4 + K), demand tokens (B, M, 8 + K; 10 + K with centroid_gain) and neighbour tokens
+        """The scaled own block (B, 4 + K; 8 + K with the step features), demand tokens (B, M, 8 + K; 10 + K with centroid_gain) and neighbour tokens
         (B, L, 2 + K) with their masks (B, M), (B, L); padding tokens are zeros."""
         lay = self.layout
         batch = observations.shape[0]
         dem = observations[:, lay.demands_start : lay.neighbours_start].reshape(
             batch, lay.num_demand_slots, lay.demand_slot_size
         )
-        nb = observations[:, lay.neighbours_start : lay.features_size].reshape(
+        nb = observations[:, lay.neighbours_start : lay.steps_start].reshape(
             batch, lay.num_neighbours, lay.neighbour_slot_size
         )
         demand_mask = dem[..., DEMAND_PRESENT] > 0.5
@@ -175,6 +184,7 @@ class SetFeaturesExtractor(BaseFeaturesExtractor):
                 observations[:, OBS_POSITION],
                 observations[:, OBS_VELOCITY],
                 torch.log1p(observations[:, lay.supplies].clamp(min=0.0)),
+                observations[:, lay.steps_start : lay.features_size],  # empty without the step block
             ],
             dim=-1,
         )

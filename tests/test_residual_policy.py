@@ -1,0 +1,154 @@
+"""The residual set policy (training/residual_policy.py): Lloyd's step plus a learned correction.
+
+Untrained, its deterministic action is the observation's Lloyd step, i.e. `LloydController`;
+its log-probabilities are those of a Gaussian around that mean; its files load on the array
+path (no pickle) and act as the trained model; the config refuses it without the step features.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import torch  # noqa: E402
+from supply_env.training import model_files  # noqa: E402
+from supply_env.training.config import ConfigError, TrainConfig, validate_train  # noqa: E402
+from supply_env.training.evaluate import ModelPolicy  # noqa: E402
+from supply_env.training.residual_policy import ResidualActorCriticPolicy  # noqa: E402
+
+import supply_env  # noqa: E402
+
+ENV_KWARGS = {"demand_slots": 4, "step_features": True}
+
+
+def config(**changes) -> TrainConfig:
+    base = TrainConfig(
+        scenario="paper2",
+        policy_arch="set",
+        residual_lloyd=True,
+        normalize_obs=False,
+        n_envs=2,
+        n_steps=8,
+        batch_size=64,
+        env_kwargs=dict(ENV_KWARGS),
+        progress_bar=False,
+        tensorboard=False,
+    )
+    return dataclasses.replace(base, **changes)
+
+
+def build():
+    from supply_env.training import sb3_backend
+
+    cfg = validate_train(config())
+    return sb3_backend.build_model(cfg, sb3_backend.training_vec_env(cfg, None, None), None, None)
+
+
+def observations(seed: int = 4, steps: int = 2) -> tuple[np.ndarray, object]:
+    venv = supply_env.vector_env("paper2", num_envs=1, **ENV_KWARGS)
+    obs, _ = venv.reset(seed=seed)
+    rng = np.random.default_rng(0)
+    for _ in range(steps):
+        obs, *_ = venv.step(rng.uniform(-1.0, 1.0, (1, venv.num_agents, 2)))
+    return obs[0][venv.present[0]], venv.observation_layout
+
+
+def test_untrained_it_acts_as_lloyd():
+    model = build()
+    assert isinstance(model.policy, ResidualActorCriticPolicy)
+    x, layout = observations()
+    actions, _ = model.predict(x, deterministic=True)
+    # the zero network adds exactly 0 to the float32 Lloyd step
+    np.testing.assert_array_equal(actions, np.clip(layout.unpack(x)["lloyd_step"], -1.0, 1.0))
+
+
+def perturbed(seed: int):
+    """A built model with both read-outs away from zero."""
+    model = build()
+    generator = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for net in (model.policy.action_net, model.policy.gain_net):
+            for parameter in net.parameters():
+                parameter.normal_(0.0, 0.1, generator=generator)
+    return model
+
+
+def test_the_optimiser_trains_the_gains_too():
+    policy = build().policy
+    optimised = {id(p) for group in policy.optimizer.param_groups for p in group["params"]}
+    assert {id(p) for p in policy.parameters()} == optimised
+    assert any(id(p) in optimised for p in policy.gain_net.parameters())
+
+
+def test_log_probabilities_are_those_of_the_gaussian_around_the_gained_steps():
+    model = perturbed(0)
+    x, layout = observations()
+    obs = torch.as_tensor(x)
+    policy = model.policy
+    fields = layout.unpack(x)
+    with torch.no_grad():
+        actions, values, log_prob = policy(obs)
+        again_values, again_log_prob, _ = policy.evaluate_actions(obs, actions)
+        latent = policy.mlp_extractor.forward_actor(policy.extract_features(obs))
+        alpha, beta = policy.gain_net(latent).numpy().T
+        correction = policy.action_net(latent).numpy()
+        std = policy.log_std.exp().numpy()
+    mean = (1 + alpha[:, None]) * fields["lloyd_step"] + beta[:, None] * fields["coupling_step"] + correction
+    expected = -0.5 * (((actions.numpy() - mean) / std) ** 2).sum(-1) - np.log(std).sum() - np.log(2 * np.pi)
+    torch.testing.assert_close(again_log_prob, log_prob)
+    torch.testing.assert_close(again_values, values)
+    # float32 throughout: a few ulps of terms of order (a - mean)^2 / std^2
+    np.testing.assert_allclose(log_prob.numpy(), expected, rtol=1e-5, atol=1e-4)
+    deterministic, _ = model.predict(x, deterministic=True)
+    np.testing.assert_allclose(deterministic, np.clip(mean, -1, 1), rtol=0, atol=1e-6)
+
+
+def test_save_and_load_round_trip_bit_for_bit(tmp_path, monkeypatch):
+    from supply_env.training import checkpoints
+
+    model = perturbed(1)
+    checkpoints.save_checkpoint(model, tmp_path / "model", {"algo": "ppo"}, None)
+    meta = json.loads((tmp_path / "model.json").read_text())
+    spec = meta[model_files.POLICY_KEY]
+    assert spec["class"] == "ResidualActorCriticPolicy"
+    assert spec["features_extractor"]["kwargs"]["step_features"] is True
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("pickle used")
+
+    monkeypatch.setattr("stable_baselines3.PPO.load", refuse)
+    loaded = ModelPolicy(tmp_path / "model.zip")
+    assert isinstance(loaded.model.policy, ResidualActorCriticPolicy)
+    x, _ = observations(seed=9)
+    expected, _ = model.predict(x, deterministic=True)
+    np.testing.assert_array_equal(loaded.act(x), expected)
+
+
+def test_a_spec_without_the_step_block_is_refused_in_one_line(tmp_path):
+    from supply_env.training import checkpoints
+
+    checkpoints.save_checkpoint(build(), tmp_path / "model", {"algo": "ppo"}, None)
+    meta = json.loads((tmp_path / "model.json").read_text())
+    del meta[model_files.POLICY_KEY]["features_extractor"]["kwargs"]["step_features"]
+    (tmp_path / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(model_files.ModelFileError) as error:
+        ModelPolicy(tmp_path / "model.zip")
+    assert "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"env_kwargs": {"demand_slots": 4}}, "residual_lloyd"),
+        ({"policy_arch": "mlp", "normalize_obs": True}, "residual_lloyd"),
+    ],
+)
+def test_config_refuses_the_residual_without_what_it_reads(changes, field):
+    with pytest.raises(ConfigError) as error:
+        validate_train(config(**changes))
+    assert str(error.value).startswith(f"TrainConfig.{field} ")

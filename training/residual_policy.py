@@ -1,0 +1,104 @@
+"""A policy that learns a correction to Lloyd's step: residual reinforcement learning.
+
+`ResidualActorCriticPolicy` is SB3's ``ActorCriticPolicy`` with one change, the mean action:
+
+    mean = (1 + alpha) lloyd + beta coupling + r,
+
+with ``lloyd`` and ``coupling`` the observation's two step vectors
+(`supply_env.envs.layouts.STEP_LLOYD`, ``STEP_COUPLING``: the step to the centroid of the
+robot's own cells, and the rest of the local descent direction of J), and ``(alpha, beta)``
+(the gains) and ``r`` (a free correction) linear read-outs of the actor's latent. Both
+read-outs start at zero, so before any update the deterministic policy is Lloyd's controller
+and PPO learns only what improves on it (residual RL: Johannink et al. 2019, "Residual
+Reinforcement Learning for Robot Control"; Silver et al. 2018, "Residual Policy Learning").
+The gains let the network blend the two directions by the state and the episode's clock
+(``alpha = -0.8, beta = 0.2`` is the local descent of J at gain 2/s on the paper's
+``dt = 0.1``). Nothing is imitated: no loss pulls the output towards a teacher, and the learned
+part may undo Lloyd's step entirely. Every input is local, so the policy stays decentralised.
+
+It reads the observation of the step-feature layout (``step_features=True``) through
+`training.set_policy.SetFeaturesExtractor`, and the raw observation (no observation
+normalisation: the step must stay in action units).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
+from stable_baselines3.common.policies import ActorCriticPolicy
+from torch import nn
+
+from supply_env.envs.layouts import STEP_COUPLING, STEP_LLOYD
+
+from .set_policy import SetFeaturesExtractor
+
+__all__ = ["ResidualActorCriticPolicy"]
+
+
+class ResidualActorCriticPolicy(ActorCriticPolicy):
+    """``ActorCriticPolicy`` whose Gaussian mean is ``lloyd_step(obs) + action_net(latent)``.
+
+    Takes ``ActorCriticPolicy``'s arguments; the features extractor must be a
+    `SetFeaturesExtractor` on a layout with the step block, and the action space a Box of 2.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        extractor = self.pi_features_extractor
+        if not isinstance(extractor, SetFeaturesExtractor) or not extractor.layout.step_features:
+            raise ValueError("ResidualActorCriticPolicy needs a SetFeaturesExtractor with step_features=True")
+        if not isinstance(self.action_dist, DiagGaussianDistribution) or self.action_space.shape != (2,):
+            raise ValueError(
+                f"ResidualActorCriticPolicy needs a Box action space of shape (2,), got {self.action_space}"
+            )
+        start = extractor.layout.steps_start
+        self.lloyd_slice = slice(start + STEP_LLOYD.start, start + STEP_LLOYD.stop)
+        self.coupling_slice = slice(start + STEP_COUPLING.start, start + STEP_COUPLING.stop)
+
+    def _build(self, lr_schedule: Any) -> None:
+        """SB3's networks, the gains' read-out, both read-outs at zero (the untrained policy is
+        Lloyd's), and the optimiser over all of them."""
+        super()._build(lr_schedule)
+        assert isinstance(self.action_net, nn.Linear)
+        self.gain_net = nn.Linear(self.action_net.in_features, 2)  # (alpha, beta)
+        for layer in (self.action_net, self.gain_net):
+            nn.init.zeros_(layer.weight)
+            nn.init.zeros_(layer.bias)
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def _distribution(self, latent_pi: torch.Tensor, obs: torch.Tensor) -> Distribution:
+        gains = self.gain_net(latent_pi)
+        lloyd = obs[:, self.lloyd_slice].to(latent_pi.dtype)
+        coupling = obs[:, self.coupling_slice].to(latent_pi.dtype)
+        mean = (1.0 + gains[:, :1]) * lloyd + gains[:, 1:] * coupling + self.action_net(latent_pi)
+        assert isinstance(self.action_dist, DiagGaussianDistribution)
+        return self.action_dist.proba_distribution(mean, self.log_std)
+
+    def _latents(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        features = self.extract_features(obs)
+        if self.share_features_extractor:
+            return self.mlp_extractor(features)
+        pi_features, vf_features = features
+        return self.mlp_extractor.forward_actor(pi_features), self.mlp_extractor.forward_critic(vf_features)
+
+    def forward(
+        self, obs: torch.Tensor, deterministic: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        latent_pi, latent_vf = self._latents(obs)
+        distribution = self._distribution(latent_pi, obs)
+        actions = distribution.get_actions(deterministic=deterministic)
+        log_prob = distribution.log_prob(actions)
+        return actions.reshape((-1, *self.action_space.shape)), self.value_net(latent_vf), log_prob  # pyright: ignore
+
+    def evaluate_actions(  # pyright: ignore[reportIncompatibleMethodOverride]
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        latent_pi, latent_vf = self._latents(obs)
+        distribution = self._distribution(latent_pi, obs)
+        return self.value_net(latent_vf), distribution.log_prob(actions), distribution.entropy()
+
+    def get_distribution(self, obs: torch.Tensor) -> Distribution:  # pyright: ignore[reportIncompatibleMethodOverride]
+        features = super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor)
+        return self._distribution(self.mlp_extractor.forward_actor(features), obs)
