@@ -95,7 +95,7 @@ def test_log_probabilities_are_those_of_the_gaussian_around_the_gained_steps():
         actions, values, log_prob = policy(obs)
         again_values, again_log_prob, _ = policy.evaluate_actions(obs, actions)
         latent = policy.mlp_extractor.forward_actor(policy.extract_features(obs))
-        alpha, beta = policy.gain_net(latent).numpy().T
+        alpha, beta = (policy.gain_scale * policy.gain_net(latent)).numpy().T
         correction = policy.action_net(latent).numpy()
         std = policy.log_std.exp().numpy()
     mean = (1 + alpha[:, None]) * fields["lloyd_step"] + beta[:, None] * fields["coupling_step"] + correction

@@ -34,7 +34,13 @@ from supply_env.envs.layouts import STEP_COUPLING, STEP_LLOYD
 
 from .set_policy import SetFeaturesExtractor
 
-__all__ = ["ResidualActorCriticPolicy"]
+__all__ = ["ResidualActorCriticPolicy", "GAIN_SCALE"]
+
+GAIN_SCALE = 10.0
+"""Factor on the gains' read-out. Adam moves each weight by about the learning rate per step
+whatever its gradient's size, so the factor is the gains' own learning rate: unscaled, 300k
+timesteps of ppo_set_residual.yml moved beta from 0 to 0.04, where the descent needs ~0.2.
+Saved in the weights (the ``gain_scale`` buffer), so a model acts with the factor it learned with."""
 
 
 class ResidualActorCriticPolicy(ActorCriticPolicy):
@@ -62,14 +68,15 @@ class ResidualActorCriticPolicy(ActorCriticPolicy):
         Lloyd's), and the optimiser over all of them."""
         super()._build(lr_schedule)
         assert isinstance(self.action_net, nn.Linear)
-        self.gain_net = nn.Linear(self.action_net.in_features, 2)  # (alpha, beta)
+        self.gain_net = nn.Linear(self.action_net.in_features, 2)  # (alpha, beta) / gain_scale
+        self.register_buffer("gain_scale", torch.tensor(GAIN_SCALE))
         for layer in (self.action_net, self.gain_net):
             nn.init.zeros_(layer.weight)
             nn.init.zeros_(layer.bias)
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
     def _distribution(self, latent_pi: torch.Tensor, obs: torch.Tensor) -> Distribution:
-        gains = self.gain_net(latent_pi)
+        gains = self.gain_scale * self.gain_net(latent_pi)
         lloyd = obs[:, self.lloyd_slice].to(latent_pi.dtype)
         coupling = obs[:, self.coupling_slice].to(latent_pi.dtype)
         mean = (1.0 + gains[:, :1]) * lloyd + gains[:, 1:] * coupling + self.action_net(latent_pi)
