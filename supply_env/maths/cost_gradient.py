@@ -3,9 +3,9 @@
 J = sum_(j, i) 1/2 m_i^j |p_i - c_i^j|^2 (eq. 9) depends on p_l twice: explicitly, through
 robot l's own ``p_l`` in its cells' costs (``m (p_l - c)``, the pull Lloyd's step follows), and
 through every cell's mass and centroid, which move with p_l (its own cells' edges, its Voronoi
-neighbours' shared edges and, through the density, farther cells). docs/maths.md §5 gives those
-derivatives; `cell_gradient` sums the second part. Pure functions on arrays with any leading
-batch axes (a `Coverage` ``[j, i]`` or a `BatchCoverage` ``[e, j, i]``).
+neighbours' shared edges and, through the density, farther cells). docs/maths.md §5.1 gives
+those derivatives and §5.4 the sum; `cell_gradient` is its second part. Pure functions on
+arrays with any leading batch axes (a `Coverage` ``[j, i]`` or a `BatchCoverage` ``[e, j, i]``).
 """
 
 from __future__ import annotations

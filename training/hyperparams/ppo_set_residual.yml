@@ -1,10 +1,11 @@
 # The any-team set policy as residual RL on Lloyd's step (training/residual_policy.py;
 # docs/training.md, "Residual on Lloyd"): ppo_set.yml's recipe, with the step features in the
-# observation (env_kwargs step_features: Lloyd's step and the coupling step, the rest of the
-# local descent direction of J, docs/maths.md §5) and the mean action Lloyd's step plus the
-# network's output, which starts at zero: the untrained policy is Lloyd's controller, and PPO
-# learns the correction. log_std_init -2.5 explores around it (std 0.08 of v_max). Nothing is
-# imitated. The run of docs/training.md is
+# observation (env_kwargs step_features: Lloyd's step, the coupling step, the rest of the local
+# descent direction of J, and the episode's clock; docs/maths.md §5.4) and the mean action
+# (1 + alpha) lloyd + beta coupling + r, the gains (alpha, beta) and r read out of the network
+# from zero: the untrained policy is Lloyd's controller, and PPO learns the correction.
+# log_std_init -2.5 explores around it (std 0.08 of v_max). Nothing is imitated. 600k
+# timesteps: the validation cost is lowest early (docs/training.md). The run of docs/training.md is
 #   supply-env train --hyperparams training/hyperparams/ppo_set_residual.yml --scenario mixed --seed 0
 
 defaults:
