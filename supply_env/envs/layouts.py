@@ -66,7 +66,7 @@ NEIGHBOUR_SUPPLIES_START = 3
 #: of the robot's own cells at gain 1/dt, as a fraction of v_max (x, y; in the unit disk).
 STEP_LLOYD = slice(0, 2)
 #: Step block: the rest of the descent direction -dJ/dp_i, the part through the masses and
-#: centroids of the robot's own and its Voronoi neighbours' cells (docs/maths.md §5), as a
+#: centroids of the robot's own and its Voronoi neighbours' cells (docs/maths.md §5.4), as a
 #: velocity at gain 1/dt per unit of the robot's mass, over v_max, scaled onto the unit disk.
 STEP_COUPLING = slice(2, 4)
 #: Step block: the fraction of the episode elapsed, steps since reset over ``max_cycles`` (0
