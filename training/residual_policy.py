@@ -73,7 +73,7 @@ class ResidualActorCriticPolicy(ActorCriticPolicy):
         for layer in (self.action_net, self.gain_net):
             nn.init.zeros_(layer.weight)
             nn.init.zeros_(layer.bias)
-        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # pyright: ignore[reportCallIssue]
 
     def _distribution(self, latent_pi: torch.Tensor, obs: torch.Tensor) -> Distribution:
         gains = self.gain_scale * self.gain_net(latent_pi)
