@@ -19,6 +19,17 @@ from supply_env.training.evaluate import NAMED_MODELS, ModelPolicy, default_mode
 COMMITTED = sorted(set(NAMED_MODELS.values()))
 
 
+def _normalises_observations(name: str) -> bool:
+    """Whether a committed model keeps observation statistics (the set models scale their inputs)."""
+    stem = default_model_path(next(k for k, v in NAMED_MODELS.items() if v == name)).with_suffix("")
+    with np.load(str(stem) + model_files.VECNORM_ARRAYS_SUFFIX) as arrays:
+        return "obs_mean" in arrays.files
+
+
+#: The committed models with observation statistics.
+NORMALISED = [name for name in COMMITTED if _normalises_observations(name)]
+
+
 def _copy_model(name: str, folder: Path) -> Path:
     source = default_model_path(next(k for k, v in NAMED_MODELS.items() if v == name)).with_suffix("")
     for file in source.parent.glob(source.name + ".*"):
@@ -26,10 +37,14 @@ def _copy_model(name: str, folder: Path) -> Path:
     return folder / name
 
 
-def _observations(vecnorm, count: int, seed: int) -> np.ndarray:
-    """Observations around the training statistics, some far enough out to be clipped."""
+def _observations(vecnorm, count: int, seed: int, size: int) -> np.ndarray:
+    """Observations around the training statistics, some far enough out to be clipped; of order
+    one for a model without observation statistics."""
     rng = np.random.default_rng(seed)
-    mean, std = vecnorm.obs_rms.mean, np.sqrt(vecnorm.obs_rms.var)
+    if vecnorm.norm_obs:
+        mean, std = vecnorm.obs_rms.mean, np.sqrt(vecnorm.obs_rms.var)
+    else:
+        mean, std = np.zeros(size), np.full(size, 0.25)
     return (mean + std * rng.normal(0.0, 4.0, (count, mean.size))).astype(np.float32)
 
 
@@ -57,11 +72,13 @@ def test_array_path_acts_bit_identically_to_the_pickle_path(name):
     with open(path.with_suffix(".vecnormalize.pkl"), "rb") as fh:
         pickled_vecnorm = pickle.load(fh)
     pickled_vecnorm.training = False
-    for key in ("mean", "var"):
-        assert np.array_equal(getattr(safe.vecnorm.obs_rms, key), getattr(pickled_vecnorm.obs_rms, key))
-    assert safe.vecnorm.obs_rms.count == pickled_vecnorm.obs_rms.count
+    assert safe.vecnorm.norm_obs == pickled_vecnorm.norm_obs
+    if pickled_vecnorm.norm_obs:
+        for key in ("mean", "var"):
+            assert np.array_equal(getattr(safe.vecnorm.obs_rms, key), getattr(pickled_vecnorm.obs_rms, key))
+        assert safe.vecnorm.obs_rms.count == pickled_vecnorm.obs_rms.count
     assert (safe.vecnorm.clip_obs, safe.vecnorm.epsilon) == (pickled_vecnorm.clip_obs, pickled_vecnorm.epsilon)
-    x = _observations(pickled_vecnorm, 257, seed=0)
+    x = _observations(pickled_vecnorm, 257, seed=0, size=pickled_model.observation_space.shape[0])
     expected = learner_actions(pickled_model, pickled_vecnorm, x)
     got = safe.act(x)
     assert got.dtype == expected.dtype and got.shape == expected.shape == (257, 2)
@@ -78,7 +95,7 @@ def _first_line_error(excinfo) -> str:
 
 @pytest.mark.parametrize("suffix", [".zip", ".vecnormalize.npz"])
 def test_a_changed_file_is_refused_naming_it(tmp_path, suffix):
-    path = _copy_model(COMMITTED[0], tmp_path)
+    path = _copy_model(NORMALISED[0], tmp_path)
     target = path.with_suffix("").with_name(path.stem + suffix)
     data = bytearray(target.read_bytes())
     data[len(data) // 2] ^= 0x01  # one bit
@@ -90,7 +107,7 @@ def test_a_changed_file_is_refused_naming_it(tmp_path, suffix):
 
 
 def test_a_truncated_file_is_refused_naming_it(tmp_path):
-    path = _copy_model(COMMITTED[0], tmp_path)
+    path = _copy_model(NORMALISED[0], tmp_path)
     path.write_bytes(path.read_bytes()[:1000])
     with pytest.raises(model_files.ModelFileError) as excinfo:
         ModelPolicy(path)
@@ -99,7 +116,7 @@ def test_a_truncated_file_is_refused_naming_it(tmp_path):
 
 def test_a_truncated_file_without_digests_is_refused_in_one_line(tmp_path):
     """No metadata: the pickle path, whose damage still reads as one line naming the file."""
-    path = _copy_model(COMMITTED[0], tmp_path)
+    path = _copy_model(NORMALISED[0], tmp_path)
     path.with_suffix(".json").unlink()
     path.write_bytes(path.read_bytes()[:1000])
     with pytest.raises(model_files.ModelFileError) as excinfo:
@@ -108,7 +125,7 @@ def test_a_truncated_file_without_digests_is_refused_in_one_line(tmp_path):
 
 
 def test_bad_arrays_without_digests_are_refused_in_one_line(tmp_path):
-    path = _copy_model(COMMITTED[0], tmp_path)
+    path = _copy_model(NORMALISED[0], tmp_path)
     meta = json.loads(path.with_suffix(".json").read_text())
     del meta[model_files.DIGESTS_KEY]
     path.with_suffix(".json").write_text(json.dumps(meta))
@@ -121,7 +138,7 @@ def test_bad_arrays_without_digests_are_refused_in_one_line(tmp_path):
 
 def test_a_pickle_inside_the_arrays_is_not_run(tmp_path):
     """An object array (pickled) in the .npz is refused by allow_pickle=False, not unpickled."""
-    path = _copy_model(COMMITTED[0], tmp_path)
+    path = _copy_model(NORMALISED[0], tmp_path)
     meta = json.loads(path.with_suffix(".json").read_text())
     del meta[model_files.DIGESTS_KEY]
     path.with_suffix(".json").write_text(json.dumps(meta))
@@ -148,7 +165,7 @@ class _Boom:
 
 def test_add_array_files_round_trip(tmp_path):
     """A pickled-only model (as SB3 saves it) converted by add_array_files loads without pickle."""
-    path = _copy_model(COMMITTED[0], tmp_path)
+    path = _copy_model(NORMALISED[0], tmp_path)
     arrays = path.with_suffix("").with_name(path.stem + model_files.VECNORM_ARRAYS_SUFFIX)
     arrays.unlink()
     meta = json.loads(path.with_suffix(".json").read_text())
@@ -159,7 +176,7 @@ def test_add_array_files_round_trip(tmp_path):
     model_files.add_array_files(path)
     after = ModelPolicy(path)
     assert isinstance(after.model, model_files._WeightsOnlyModel)
-    x = _observations(before.vecnorm, 64, seed=1)
+    x = _observations(before.vecnorm, 64, seed=1, size=before.model.observation_space.shape[0])
     assert np.array_equal(after.act(x), before.act(x))
 
 
@@ -195,7 +212,7 @@ def test_the_projects_saves_load_without_pickle_and_act_alike(tmp_path, monkeypa
 def test_the_cli_refuses_a_changed_model_in_one_line_with_exit_code_2(tmp_path):
     import subprocess
 
-    path = _copy_model(COMMITTED[0], tmp_path)
+    path = _copy_model(NORMALISED[0], tmp_path)
     data = bytearray(path.read_bytes())
     data[len(data) // 2] ^= 0x01
     path.write_bytes(bytes(data))
