@@ -7,7 +7,6 @@ path (no pickle) and act as the trained model; the config refuses it without the
 
 from __future__ import annotations
 
-import dataclasses
 import json
 
 import numpy as np
@@ -22,24 +21,14 @@ from supply_env.training.evaluate import ModelPolicy  # noqa: E402
 from supply_env.training.residual_policy import ResidualActorCriticPolicy  # noqa: E402
 
 import supply_env  # noqa: E402
+from tests.test_set_policy import config as set_policy_config  # noqa: E402
 
 ENV_KWARGS = {"demand_slots": 4, "step_features": True}
 
 
 def config(**changes) -> TrainConfig:
-    base = TrainConfig(
-        scenario="paper2",
-        policy_arch="set",
-        residual_lloyd=True,
-        normalize_obs=False,
-        n_envs=2,
-        n_steps=8,
-        batch_size=64,
-        env_kwargs=dict(ENV_KWARGS),
-        progress_bar=False,
-        tensorboard=False,
-    )
-    return dataclasses.replace(base, **changes)
+    """test_set_policy's small config, with the residual and the step features."""
+    return set_policy_config(**({"residual_lloyd": True, "env_kwargs": dict(ENV_KWARGS)} | changes))
 
 
 def build():
