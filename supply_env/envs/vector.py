@@ -330,11 +330,11 @@ class SupplyCoverageVectorEnv:
             self._evaluate_all()
         else:
             assert self._coverage is not None  # reset_at needs a first reset when E > 1
-            fresh = self._evaluate(self._batch.take(copies), self._positions[copies])
+            fresh = self._evaluate(self._batch.take(copies), self._positions[copies], self._seen_batch is None)
             self._coverage = _scatter(self._coverage, fresh, copies)
             if self._seen_batch is not None:
                 assert self._seen_coverage is not None
-                fresh = self._evaluate(self._seen_batch.take(copies), self._positions[copies])
+                fresh = self._evaluate(self._seen_batch.take(copies), self._positions[copies], True)
                 self._seen_coverage = _scatter(self._seen_coverage, fresh, copies)
 
     def _draw(self, e: int) -> Scenario:
@@ -387,9 +387,9 @@ class SupplyCoverageVectorEnv:
     def _evaluate_all(self) -> None:
         """Every copy's coverage (and, with ``hidden_capacity``, that of the hidden copies)."""
         assert self._batch is not None  # built by reset
-        self._coverage = self._evaluate(self._batch, self._positions)
+        self._coverage = self._evaluate(self._batch, self._positions, self._seen_batch is None)
         if self._seen_batch is not None:
-            self._seen_coverage = self._evaluate(self._seen_batch, self._positions)
+            self._seen_coverage = self._evaluate(self._seen_batch, self._positions, True)
 
     def _deliver(self) -> np.ndarray:
         """With ``delivery``: every copy hands over supply at its new positions and keeps what
@@ -410,8 +410,11 @@ class SupplyCoverageVectorEnv:
             met[e] = all_met(scenario)
         return met
 
-    def _evaluate(self, batch: ScenarioBatch, positions: np.ndarray) -> BatchCoverage:
-        steps = self.settings.step_features  # the step features read the pairwise derivatives
+    def _evaluate(self, batch: ScenarioBatch, positions: np.ndarray, observed: bool) -> BatchCoverage:
+        """`evaluate_batch` of ``batch``; ``observed``: the observations read this coverage, so
+        with ``step_features`` it carries the pairwise derivatives (with ``hidden_capacity``
+        only the hidden copies' does: the true one serves the rewards and ``info``)."""
+        steps = self.settings.step_features and observed
         return evaluate_batch(
             batch, positions, derivatives=steps, pairwise=steps, tau=self.tau, num_threads=self.num_threads
         )
