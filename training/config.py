@@ -178,7 +178,7 @@ class TrainConfig:
     set_centroid_gain: float | None = None
     """With policy_arch "set": also give each demand token tanh(gain x its centroid offset), the offset in units of the region's half-width (100: the paper's half-width 1 m over v_max dt = 0.01 m, so the channel reads the step to the centroid in units of a full-speed step); None: not (the layout of models saved before it)."""
     residual_lloyd: Flag = False
-    """With policy_arch "set": the mean action is the observation's Lloyd step plus the network's output, which starts at zero (training/residual_policy.py: residual RL, the untrained policy is Lloyd's controller, nothing is imitated); needs env_kwargs step_features true."""
+    """With policy_arch "set": the mean action is (1 + alpha) x the observation's Lloyd step + beta x its coupling step + a correction, the gains and the correction read out of the network from zero (training/residual_policy.py: residual RL, the untrained policy is Lloyd's controller, nothing is imitated); needs env_kwargs step_features true."""
     log_std_init: float = 0.0
     """Initial log standard deviation of the Gaussian policy (actions are in [-1, 1])."""
     normalize_obs: Flag = True

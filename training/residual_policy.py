@@ -44,7 +44,8 @@ Saved in the weights (the ``gain_scale`` buffer), so a model acts with the facto
 
 
 class ResidualActorCriticPolicy(ActorCriticPolicy):
-    """``ActorCriticPolicy`` whose Gaussian mean is ``lloyd_step(obs) + action_net(latent)``.
+    """``ActorCriticPolicy`` whose Gaussian mean is ``(1 + alpha) lloyd + beta coupling + r``
+    (module docstring), ``(alpha, beta) = gain_scale gain_net(latent)``, ``r = action_net(latent)``.
 
     Takes ``ActorCriticPolicy``'s arguments; the features extractor must be a
     `SetFeaturesExtractor` on a layout with the step block, and the action space a Box of 2.

@@ -123,7 +123,8 @@ class SetFeaturesExtractor(BaseFeaturesExtractor):
             region while Lloyd's step, the offset over ``v_max dt``, is of order one, and a
             network fed only the raw offset must learn that gain itself.
         step_features: the layout has the step block (`supply_env.envs.layouts.STEP_LLOYD`,
-            ``STEP_COUPLING``); the own embedding reads it (both are in the unit disk).
+            ``STEP_COUPLING``, ``STEP_ELAPSED``); the own embedding reads it as it is (two
+            vectors in the unit disk and a fraction in [0, 1]).
     """
 
     def __init__(
@@ -165,7 +166,7 @@ class SetFeaturesExtractor(BaseFeaturesExtractor):
         self.neighbour_pool = _AttentionPool(width)
 
     def split(self, observations: torch.Tensor) -> dict[str, torch.Tensor]:
-        """The scaled own block (B, 4 + K; 8 + K with the step features), demand tokens (B, M, 8 + K; 10 + K with centroid_gain) and neighbour tokens
+        """The scaled own block (B, 4 + K; 9 + K with the step features), demand tokens (B, M, 8 + K; 10 + K with centroid_gain) and neighbour tokens
         (B, L, 2 + K) with their masks (B, M), (B, L); padding tokens are zeros."""
         lay = self.layout
         batch = observations.shape[0]

@@ -194,7 +194,7 @@ class SupplyCoverageParallelEnv(ParallelEnv):
     - ``step_features``: False (default) or True: append two velocities and the clock to the
       observation (`supply_env.envs.layouts.step_block`): Lloyd's step to the centroid of the
       robot's own cells, the rest of the descent direction -dJ/dp_i through its own and its
-      Voronoi neighbours' cells (docs/maths.md §5; Lloyd leaves it out), and the fraction of
+      Voronoi neighbours' cells (docs/maths.md §5.4; Lloyd leaves it out), and the fraction of
       the episode elapsed. The env then evaluates the pairwise derivatives at every step
       (about twice the engine's time without them).
     - ``roster``: ``"fixed"`` (default) or ``"variable"`` (see Starting State).
