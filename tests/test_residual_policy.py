@@ -18,7 +18,7 @@ import torch  # noqa: E402
 from supply_env.training import model_files  # noqa: E402
 from supply_env.training.config import ConfigError, TrainConfig, validate_train  # noqa: E402
 from supply_env.training.evaluate import ModelPolicy  # noqa: E402
-from supply_env.training.residual_policy import ResidualActorCriticPolicy  # noqa: E402
+from supply_env.training.residual_policy import ResidualActorCriticPolicy, clock_basis  # noqa: E402
 
 import supply_env  # noqa: E402
 from tests.test_set_policy import config as set_policy_config  # noqa: E402
@@ -31,10 +31,10 @@ def config(**changes) -> TrainConfig:
     return set_policy_config(**({"residual_lloyd": True, "env_kwargs": dict(ENV_KWARGS)} | changes))
 
 
-def build():
+def build(**changes):
     from supply_env.training import sb3_backend
 
-    cfg = validate_train(config())
+    cfg = validate_train(config(**changes))
     return sb3_backend.build_model(cfg, sb3_backend.training_vec_env(cfg, None, None), None, None)
 
 
@@ -47,8 +47,9 @@ def observations(seed: int = 4, steps: int = 2) -> tuple[np.ndarray, object]:
     return obs[0][venv.present[0]], venv.observation_layout
 
 
-def test_untrained_it_acts_as_lloyd():
-    model = build()
+@pytest.mark.parametrize("bins", [0, 11])
+def test_untrained_it_acts_as_lloyd(bins):
+    model = build(residual_gain_bins=bins)
     assert isinstance(model.policy, ResidualActorCriticPolicy)
     x, layout = observations()
     actions, _ = model.predict(x, deterministic=True)
@@ -56,12 +57,13 @@ def test_untrained_it_acts_as_lloyd():
     np.testing.assert_array_equal(actions, np.clip(layout.unpack(x)["lloyd_step"], -1.0, 1.0))
 
 
-def perturbed(seed: int):
-    """A built model with both read-outs away from zero."""
-    model = build()
+def perturbed(seed: int, bins: int = 0):
+    """A built model with its read-outs (and the gains' schedule, with ``bins``) away from zero."""
+    model = build(residual_gain_bins=bins)
     generator = torch.Generator().manual_seed(seed)
+    nets = [model.policy.action_net, model.policy.gain_net] + ([model.policy.schedule] if bins else [])
     with torch.no_grad():
-        for net in (model.policy.action_net, model.policy.gain_net):
+        for net in nets:
             for parameter in net.parameters():
                 parameter.normal_(0.0, 0.1, generator=generator)
     return model
@@ -74,9 +76,21 @@ def test_the_optimiser_trains_the_gains_too():
     assert any(id(p) in optimised for p in policy.gain_net.parameters())
 
 
-def test_log_probabilities_are_those_of_the_gaussian_around_the_gained_steps():
-    model = perturbed(0)
-    x, layout = observations()
+def test_the_clock_basis_interpolates_its_columns():
+    clock = torch.tensor([0.0, 0.05, 0.1, 0.37, 0.999, 1.0, 1.5, -0.2], dtype=torch.float64)
+    basis = clock_basis(clock, 11)
+    assert basis.shape == (8, 11) and bool((basis >= 0).all())
+    torch.testing.assert_close(basis.sum(1), torch.ones(8, dtype=torch.float64), rtol=0, atol=1e-12)
+    # a read-out of the basis is the piecewise-linear interpolation of the columns' values
+    values = torch.arange(11, dtype=torch.float64) ** 2
+    expected = np.interp(clock.clamp(0, 1).numpy(), np.linspace(0, 1, 11), values.numpy())
+    np.testing.assert_allclose((basis @ values).numpy(), expected, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("bins", [0, 6])
+def test_log_probabilities_are_those_of_the_gaussian_around_the_gained_steps(bins):
+    model = perturbed(0, bins)
+    x, layout = observations(steps=60)
     obs = torch.as_tensor(x)
     policy = model.policy
     fields = layout.unpack(x)
@@ -84,7 +98,14 @@ def test_log_probabilities_are_those_of_the_gaussian_around_the_gained_steps():
         actions, values, log_prob = policy(obs)
         again_values, again_log_prob, _ = policy.evaluate_actions(obs, actions)
         latent = policy.mlp_extractor.forward_actor(policy.extract_features(obs))
-        alpha, beta = (policy.gain_scale * policy.gain_net(latent)).numpy().T
+        gains = policy.gain_net(latent)
+        if bins:  # the schedule's columns, interpolated at the clock
+            weights = policy.schedule.weight.numpy()
+            clock = fields["elapsed"]
+            assert len(set(clock.tolist())) == 1 and clock[0] > 0  # one moment, after the start
+            at_clock = [np.interp(clock, np.linspace(0, 1, bins), row) for row in weights]
+            gains = gains + torch.as_tensor(np.stack(at_clock, axis=1), dtype=gains.dtype)
+        alpha, beta = (policy.gain_scale * gains).numpy().T
         correction = policy.action_net(latent).numpy()
         std = policy.log_std.exp().numpy()
     mean = (1 + alpha[:, None]) * fields["lloyd_step"] + beta[:, None] * fields["coupling_step"] + correction
@@ -97,15 +118,17 @@ def test_log_probabilities_are_those_of_the_gaussian_around_the_gained_steps():
     np.testing.assert_allclose(deterministic, np.clip(mean, -1, 1), rtol=0, atol=1e-6)
 
 
-def test_save_and_load_round_trip_bit_for_bit(tmp_path, monkeypatch):
+@pytest.mark.parametrize("bins", [0, 11])
+def test_save_and_load_round_trip_bit_for_bit(tmp_path, monkeypatch, bins):
     from supply_env.training import checkpoints
 
-    model = perturbed(1)
+    model = perturbed(1, bins)
     checkpoints.save_checkpoint(model, tmp_path / "model", {"algo": "ppo"}, None)
     meta = json.loads((tmp_path / "model.json").read_text())
     spec = meta[model_files.POLICY_KEY]
     assert spec["class"] == "ResidualActorCriticPolicy"
     assert spec["features_extractor"]["kwargs"]["step_features"] is True
+    assert spec.get("gain_bins", 0) == bins
 
     def refuse(*args, **kwargs):
         raise AssertionError("pickle used")
@@ -113,9 +136,23 @@ def test_save_and_load_round_trip_bit_for_bit(tmp_path, monkeypatch):
     monkeypatch.setattr("stable_baselines3.PPO.load", refuse)
     loaded = ModelPolicy(tmp_path / "model.zip")
     assert isinstance(loaded.model.policy, ResidualActorCriticPolicy)
-    x, _ = observations(seed=9)
+    assert loaded.model.policy.gain_bins == bins
+    x, _ = observations(seed=9, steps=40)
     expected, _ = model.predict(x, deterministic=True)
     np.testing.assert_array_equal(loaded.act(x), expected)
+
+
+@pytest.mark.parametrize(("bins", "policy_class"), [(1, "ResidualActorCriticPolicy"), (11, "ActorCriticPolicy")])
+def test_a_bad_gain_bins_entry_is_refused_in_one_line(tmp_path, bins, policy_class):
+    from supply_env.training import checkpoints
+
+    checkpoints.save_checkpoint(build(residual_gain_bins=11), tmp_path / "model", {"algo": "ppo"}, None)
+    meta = json.loads((tmp_path / "model.json").read_text())
+    meta[model_files.POLICY_KEY] |= {"gain_bins": bins, "class": policy_class}
+    (tmp_path / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(model_files.ModelFileError, match="gain_bins") as error:
+        ModelPolicy(tmp_path / "model.zip")
+    assert "\n" not in str(error.value)
 
 
 def test_a_spec_without_the_step_block_is_refused_in_one_line(tmp_path):
@@ -135,6 +172,10 @@ def test_a_spec_without_the_step_block_is_refused_in_one_line(tmp_path):
     [
         ({"env_kwargs": {"demand_slots": 4}}, "residual_lloyd"),
         ({"policy_arch": "mlp", "normalize_obs": True}, "residual_lloyd"),
+        ({"residual_gain_bins": 1}, "residual_gain_bins"),
+        ({"residual_gain_bins": -3}, "residual_gain_bins"),
+        ({"residual_gain_bins": 2.5}, "residual_gain_bins"),
+        ({"residual_gain_bins": 4, "residual_lloyd": False}, "residual_gain_bins"),
     ],
 )
 def test_config_refuses_the_residual_without_what_it_reads(changes, field):

@@ -179,6 +179,8 @@ class TrainConfig:
     """With policy_arch "set": also give each demand token tanh(gain x its centroid offset), the offset in units of the region's half-width (100: the paper's half-width 1 m over v_max dt = 0.01 m, so the channel reads the step to the centroid in units of a full-speed step); None: not (the layout of models saved before it)."""
     residual_lloyd: Flag = False
     """With policy_arch "set": the mean action is (1 + alpha) x the observation's Lloyd step + beta x its coupling step + a correction, the gains and the correction read out of the network from zero (training/residual_policy.py: residual RL, the untrained policy is Lloyd's controller, nothing is imitated); needs env_kwargs step_features true."""
+    residual_gain_bins: int = 0
+    """With residual_lloyd: 0, or the number >= 2 of hat functions of the episode's clock whose linear read-out is added to the gains (a learned schedule over the episode, training/residual_policy.py `clock_basis`; 0: the gains read the latent only, as any-team's first model)."""
     log_std_init: float = 0.0
     """Initial log standard deviation of the Gaussian policy (actions are in [-1, 1])."""
     normalize_obs: Flag = True
@@ -409,6 +411,13 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         "residual_lloyd",
         "needs env_kwargs step_features true (the policy reads Lloyd's step from the observation)",
     )
+    bins = cfg.residual_gain_bins
+    check(
+        type(bins) is int and (bins == 0 or 2 <= bins <= 1000),
+        "residual_gain_bins",
+        "must be 0 or an int in [2, 1000]",
+    )
+    check(bins == 0 or cfg.residual_lloyd, "residual_gain_bins", "needs residual_lloyd true")
     resume = cfg.resume
     check(
         resume is None or resume == "auto" or Path(resume).is_dir() or Path(resume).suffix == ".zip",

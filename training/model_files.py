@@ -94,7 +94,7 @@ def policy_spec(model: Any) -> dict[str, Any]:
         raise ValueError("policy_spec supports action boxes with one bound for every entry")
     net_arch = policy.net_arch
     extractor = _extractor_spec(policy)
-    return extractor | {
+    spec = extractor | {
         "class": type(policy).__name__,
         "net_arch": {"pi": list(net_arch["pi"]), "vf": list(net_arch["vf"])}
         if isinstance(net_arch, dict)
@@ -106,6 +106,9 @@ def policy_spec(model: Any) -> dict[str, Any]:
         "action_high": float(high[0]),
         "action_dtype": np.dtype(policy.action_space.dtype).name,
     }
+    if getattr(policy, "gain_bins", 0):  # a residual policy's schedule (absent: none, as before it)
+        spec["gain_bins"] = policy.gain_bins
+    return spec
 
 
 _EXTRACTOR_KEY = "features_extractor"
@@ -277,11 +280,18 @@ def load_policy_weights(path: Path, spec: dict[str, Any]) -> Any:
         raise ModelFileError(
             f"model file {str(path)!r}: cannot read its {WEIGHTS_MEMBER} ({_first_line(error)})"
         ) from None
-    policy_class = ActorCriticPolicy
+    policy_class: Any = ActorCriticPolicy
     if spec["class"] == "ResidualActorCriticPolicy":
         from .residual_policy import ResidualActorCriticPolicy
 
         policy_class = ResidualActorCriticPolicy
+        bins = spec.get("gain_bins", 0)
+        if type(bins) is not int or bins == 1 or not 0 <= bins <= 1000:
+            raise ModelFileError(f"{where}.gain_bins must be 0 or an int in [2, 1000], got {bins!r}")
+        if bins:
+            extractor = extractor | {"gain_bins": bins}
+    elif "gain_bins" in spec:
+        raise ModelFileError(f"{where}.gain_bins is for class 'ResidualActorCriticPolicy', not {spec['class']!r}")
     try:
         policy = policy_class(
             observation_space,

@@ -30,11 +30,11 @@ from stable_baselines3.common.distributions import DiagGaussianDistribution, Dis
 from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
 
-from supply_env.envs.layouts import STEP_COUPLING, STEP_LLOYD
+from supply_env.envs.layouts import STEP_COUPLING, STEP_ELAPSED, STEP_LLOYD
 
 from .set_policy import SetFeaturesExtractor
 
-__all__ = ["ResidualActorCriticPolicy", "GAIN_SCALE"]
+__all__ = ["ResidualActorCriticPolicy", "GAIN_SCALE", "clock_basis"]
 
 GAIN_SCALE = 10.0
 """Factor on the gains' read-out. Adam moves each weight by about the learning rate per step
@@ -43,15 +43,34 @@ timesteps of ppo_set_residual.yml moved beta from 0 to 0.04, where the descent n
 Saved in the weights (the ``gain_scale`` buffer), so a model acts with the factor it learned with."""
 
 
+def clock_basis(clock: torch.Tensor, bins: int) -> torch.Tensor:
+    """(B, bins) hat functions of the episode's clock (B,) in [0, 1], centred on ``k / (bins - 1)``:
+    they sum to 1, and a linear read-out of them is the piecewise-linear interpolation of its
+    ``bins`` columns, so each column is the gains at one moment of the episode."""
+    centres = torch.linspace(0.0, 1.0, bins, dtype=clock.dtype, device=clock.device)
+    return torch.clamp(1.0 - (bins - 1) * torch.abs(clock.clamp(0.0, 1.0)[:, None] - centres), min=0.0)
+
+
 class ResidualActorCriticPolicy(ActorCriticPolicy):
     """``ActorCriticPolicy`` whose Gaussian mean is ``(1 + alpha) lloyd + beta coupling + r``
-    (module docstring), ``(alpha, beta) = gain_scale gain_net(latent)``, ``r = action_net(latent)``.
+    (module docstring), ``(alpha, beta) = gain_scale (gain_net(latent) + schedule(clock))``,
+    ``r = action_net(latent)``.
 
-    Takes ``ActorCriticPolicy``'s arguments; the features extractor must be a
-    `SetFeaturesExtractor` on a layout with the step block, and the action space a Box of 2.
+    Takes ``ActorCriticPolicy``'s arguments and ``gain_bins``: 0 (no schedule, the layout of
+    ``any-team``'s first model) or the number >= 2 of `clock_basis` functions of the schedule, a
+    linear read-out of the clock alone. Why a schedule beside the latent: the gains that help
+    change sign over an episode (Lloyd's step while the cells move, the coupling once they have
+    settled, docs/training.md), and a read-out of the latent sees the clock only through the
+    trained layers, so its bias takes the early and the late gradients at once, and they
+    cancel; each column of the schedule takes only its own part of the episode's.
+    The features extractor must be a `SetFeaturesExtractor` on a layout with the step block, and
+    the action space a Box of 2.
     """
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, gain_bins: int = 0, **kwargs: Any) -> None:
+        if type(gain_bins) is not int or gain_bins == 1 or gain_bins < 0:
+            raise ValueError(f"ResidualActorCriticPolicy: gain_bins must be 0 or an int >= 2, got {gain_bins!r}")
+        self.gain_bins = gain_bins
         super().__init__(*args, **kwargs)
         extractor = self.pi_features_extractor
         if not isinstance(extractor, SetFeaturesExtractor) or not extractor.layout.step_features:
@@ -63,6 +82,10 @@ class ResidualActorCriticPolicy(ActorCriticPolicy):
         start = extractor.layout.steps_start
         self.lloyd_slice = slice(start + STEP_LLOYD.start, start + STEP_LLOYD.stop)
         self.coupling_slice = slice(start + STEP_COUPLING.start, start + STEP_COUPLING.stop)
+        self.clock_index = start + STEP_ELAPSED
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return super()._get_constructor_parameters() | {"gain_bins": self.gain_bins}
 
     def _build(self, lr_schedule: Any) -> None:
         """SB3's networks, the gains' read-out, both read-outs at zero (the untrained policy is
@@ -71,13 +94,21 @@ class ResidualActorCriticPolicy(ActorCriticPolicy):
         assert isinstance(self.action_net, nn.Linear)
         self.gain_net = nn.Linear(self.action_net.in_features, 2)  # (alpha, beta) / gain_scale
         self.register_buffer("gain_scale", torch.tensor(GAIN_SCALE))
-        for layer in (self.action_net, self.gain_net):
+        layers: list[nn.Linear] = [self.action_net, self.gain_net]
+        if self.gain_bins:
+            self.schedule = nn.Linear(self.gain_bins, 2, bias=False)  # the gains at each basis centre
+            layers.append(self.schedule)
+        for layer in layers:
             nn.init.zeros_(layer.weight)
-            nn.init.zeros_(layer.bias)
+            if layer.bias is not None:
+                nn.init.zeros_(layer.bias)
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # pyright: ignore[reportCallIssue]
 
     def _distribution(self, latent_pi: torch.Tensor, obs: torch.Tensor) -> Distribution:
-        gains = self.gain_scale * self.gain_net(latent_pi)
+        gains = self.gain_net(latent_pi)
+        if self.gain_bins:
+            gains = gains + self.schedule(clock_basis(obs[:, self.clock_index].to(latent_pi.dtype), self.gain_bins))
+        gains = self.gain_scale * gains
         lloyd = obs[:, self.lloyd_slice].to(latent_pi.dtype)
         coupling = obs[:, self.coupling_slice].to(latent_pi.dtype)
         mean = (1.0 + gains[:, :1]) * lloyd + gains[:, 1:] * coupling + self.action_net(latent_pi)

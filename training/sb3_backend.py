@@ -58,6 +58,7 @@ HONOURED = frozenset(
         *("activation", "log_std_init", "normalize_obs", "normalize_reward", "device", "policy_arch"),
         "set_centroid_gain",
         "residual_lloyd",
+        "residual_gain_bins",
     }
 )
 """TrainConfig fields this backend acts on; every other one is in `UNSUPPORTED`."""
@@ -544,6 +545,8 @@ def build_model(cfg: TrainConfig, venv: Any, resume: Path | None, state: dict[st
         from .residual_policy import ResidualActorCriticPolicy
 
         policy = ResidualActorCriticPolicy
+        if cfg.residual_gain_bins:
+            policy_kwargs["gain_bins"] = cfg.residual_gain_bins
     with no_mini_batch_warning():
         model = PPO(
             policy,
