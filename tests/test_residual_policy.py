@@ -57,9 +57,9 @@ def test_untrained_it_acts_as_lloyd(bins):
     np.testing.assert_array_equal(actions, np.clip(layout.unpack(x)["lloyd_step"], -1.0, 1.0))
 
 
-def perturbed(seed: int, bins: int = 0):
+def perturbed(seed: int, bins: int = 0, noise: float = 0.0):
     """A built model with its read-outs (and the gains' schedule, with ``bins``) away from zero."""
-    model = build(residual_gain_bins=bins)
+    model = build(residual_gain_bins=bins, residual_gain_noise=noise)
     generator = torch.Generator().manual_seed(seed)
     nets = [model.policy.action_net, model.policy.gain_net] + ([model.policy.schedule] if bins else [])
     with torch.no_grad():
@@ -67,6 +67,27 @@ def perturbed(seed: int, bins: int = 0):
             for parameter in net.parameters():
                 parameter.normal_(0.0, 0.1, generator=generator)
     return model
+
+
+def test_the_gains_noise_has_the_covariance_it_claims():
+    """Samples of the gains' noise: their covariance is diag(s^2) + s_a^2 L L^T + s_b^2 C C^T."""
+    model = perturbed(2, noise=0.5)
+    with torch.no_grad():  # the action's own noise small, as in training (log_std_init -2.5)
+        model.policy.log_std.fill_(-2.5)
+    x, layout = observations(steps=60)
+    fields = layout.unpack(x)
+    robot = int(np.argmax(np.abs(fields["coupling_step"]).sum(1)))  # the longest coupling step
+    obs = torch.as_tensor(np.repeat(x[robot : robot + 1], 40_000, axis=0))
+    torch.manual_seed(3)
+    with torch.no_grad():
+        actions = model.policy.get_distribution(obs).sample().numpy().astype(np.float64)
+    lloyd, coupling = (fields[name][robot].astype(np.float64) for name in ("lloyd_step", "coupling_step"))
+    std = model.policy.log_std.exp().detach().numpy().astype(np.float64)
+    expected = np.diag(std**2) + 0.25 * (np.outer(lloyd, lloyd) + np.outer(coupling, coupling))
+    # an empirical covariance of n samples is off by about sqrt(2 / n) of the scale: 0.7 % at 40k
+    gains_part = 0.25 * np.outer(coupling, coupling)
+    assert np.abs(gains_part).max() > 0.3 * np.abs(expected).max()  # the test sees the coupling's part
+    np.testing.assert_allclose(np.cov(actions.T), expected, rtol=0, atol=0.05 * np.abs(expected).max())
 
 
 def test_the_optimiser_trains_the_gains_too():
@@ -87,9 +108,9 @@ def test_the_clock_basis_interpolates_its_columns():
     np.testing.assert_allclose((basis @ values).numpy(), expected, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("bins", [0, 6])
-def test_log_probabilities_are_those_of_the_gaussian_around_the_gained_steps(bins):
-    model = perturbed(0, bins)
+@pytest.mark.parametrize(("bins", "noise"), [(0, 0.0), (6, 0.0), (0, 0.7)])
+def test_log_probabilities_are_those_of_the_gaussian_around_the_gained_steps(bins, noise):
+    model = perturbed(0, bins, noise)
     x, layout = observations(steps=60)
     obs = torch.as_tensor(x)
     policy = model.policy
@@ -108,8 +129,18 @@ def test_log_probabilities_are_those_of_the_gaussian_around_the_gained_steps(bin
         alpha, beta = (policy.gain_scale * gains).numpy().T
         correction = policy.action_net(latent).numpy()
         std = policy.log_std.exp().numpy()
-    mean = (1 + alpha[:, None]) * fields["lloyd_step"] + beta[:, None] * fields["coupling_step"] + correction
-    expected = -0.5 * (((actions.numpy() - mean) / std) ** 2).sum(-1) - np.log(std).sum() - np.log(2 * np.pi)
+    lloyd, coupling = fields["lloyd_step"].astype(np.float64), fields["coupling_step"].astype(np.float64)
+    mean = (1 + alpha[:, None]) * lloyd + beta[:, None] * coupling + correction
+    # the action's covariance: the action's own noise, and the gains' along the two steps
+    covariance = np.broadcast_to(np.diag(std.astype(np.float64) ** 2), (len(mean), 2, 2))
+    if noise:
+        assert np.abs(coupling).max() > 1e-3  # the gains' noise reaches the action
+        covariance = covariance + noise**2 * (
+            lloyd[:, :, None] * lloyd[:, None, :] + coupling[:, :, None] * coupling[:, None, :]
+        )
+    offset = actions.numpy().astype(np.float64) - mean
+    mahalanobis = np.einsum("bi,bij,bj->b", offset, np.linalg.inv(covariance), offset)
+    expected = -0.5 * mahalanobis - 0.5 * np.log(np.linalg.det(covariance)) - np.log(2 * np.pi)
     torch.testing.assert_close(again_log_prob, log_prob)
     torch.testing.assert_close(again_values, values)
     # float32 throughout: a few ulps of terms of order (a - mean)^2 / std^2
@@ -122,13 +153,14 @@ def test_log_probabilities_are_those_of_the_gaussian_around_the_gained_steps(bin
 def test_save_and_load_round_trip_bit_for_bit(tmp_path, monkeypatch, bins):
     from supply_env.training import checkpoints
 
-    model = perturbed(1, bins)
+    model = perturbed(1, bins, 0.3 if bins else 0.0)
     checkpoints.save_checkpoint(model, tmp_path / "model", {"algo": "ppo"}, None)
     meta = json.loads((tmp_path / "model.json").read_text())
     spec = meta[model_files.POLICY_KEY]
     assert spec["class"] == "ResidualActorCriticPolicy"
     assert spec["features_extractor"]["kwargs"]["step_features"] is True
     assert spec.get("gain_bins", 0) == bins
+    assert spec.get("gain_noise", 0.0) == (0.3 if bins else 0.0)
 
     def refuse(*args, **kwargs):
         raise AssertionError("pickle used")
@@ -137,20 +169,29 @@ def test_save_and_load_round_trip_bit_for_bit(tmp_path, monkeypatch, bins):
     loaded = ModelPolicy(tmp_path / "model.zip")
     assert isinstance(loaded.model.policy, ResidualActorCriticPolicy)
     assert loaded.model.policy.gain_bins == bins
+    torch.testing.assert_close(loaded.model.policy.state_dict(), model.policy.state_dict(), rtol=0, atol=0)
     x, _ = observations(seed=9, steps=40)
     expected, _ = model.predict(x, deterministic=True)
     np.testing.assert_array_equal(loaded.act(x), expected)
 
 
-@pytest.mark.parametrize(("bins", "policy_class"), [(1, "ResidualActorCriticPolicy"), (11, "ActorCriticPolicy")])
-def test_a_bad_gain_bins_entry_is_refused_in_one_line(tmp_path, bins, policy_class):
+@pytest.mark.parametrize(
+    ("entry", "policy_class"),
+    [
+        ({"gain_bins": 1}, "ResidualActorCriticPolicy"),
+        ({"gain_noise": -1.0}, "ResidualActorCriticPolicy"),
+        ({"gain_noise": 1}, "ResidualActorCriticPolicy"),
+        ({"gain_bins": 11}, "ActorCriticPolicy"),
+    ],
+)
+def test_a_bad_gain_entry_is_refused_in_one_line(tmp_path, entry, policy_class):
     from supply_env.training import checkpoints
 
     checkpoints.save_checkpoint(build(residual_gain_bins=11), tmp_path / "model", {"algo": "ppo"}, None)
     meta = json.loads((tmp_path / "model.json").read_text())
-    meta[model_files.POLICY_KEY] |= {"gain_bins": bins, "class": policy_class}
+    meta[model_files.POLICY_KEY] |= entry | {"class": policy_class}
     (tmp_path / "model.json").write_text(json.dumps(meta))
-    with pytest.raises(model_files.ModelFileError, match="gain_bins") as error:
+    with pytest.raises(model_files.ModelFileError, match="gain_") as error:
         ModelPolicy(tmp_path / "model.zip")
     assert "\n" not in str(error.value)
 
@@ -176,6 +217,8 @@ def test_a_spec_without_the_step_block_is_refused_in_one_line(tmp_path):
         ({"residual_gain_bins": -3}, "residual_gain_bins"),
         ({"residual_gain_bins": 2.5}, "residual_gain_bins"),
         ({"residual_gain_bins": 4, "residual_lloyd": False}, "residual_gain_bins"),
+        ({"residual_gain_noise": -0.1}, "residual_gain_noise"),
+        ({"residual_gain_noise": 0.3, "residual_lloyd": False}, "residual_gain_noise"),
     ],
 )
 def test_config_refuses_the_residual_without_what_it_reads(changes, field):

@@ -181,6 +181,8 @@ class TrainConfig:
     """With policy_arch "set": the mean action is (1 + alpha) x the observation's Lloyd step + beta x its coupling step + a correction, the gains and the correction read out of the network from zero (training/residual_policy.py: residual RL, the untrained policy is Lloyd's controller, nothing is imitated); needs env_kwargs step_features true."""
     residual_gain_bins: int = 0
     """With residual_lloyd: 0, or the number >= 2 of hat functions of the episode's clock whose linear read-out is added to the gains (a learned schedule over the episode, training/residual_policy.py `clock_basis`; 0: the gains read the latent only, as any-team's first model)."""
+    residual_gain_noise: float = 0.0
+    """With residual_lloyd: 0, or the initial standard deviation of a noise on the gains as well as on the action (training/residual_policy.py `GainNoiseGaussian`: exploration along Lloyd's and the coupling step, in proportion to their length; learned, like log_std)."""
     log_std_init: float = 0.0
     """Initial log standard deviation of the Gaussian policy (actions are in [-1, 1])."""
     normalize_obs: Flag = True
@@ -418,6 +420,13 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
         "must be 0 or an int in [2, 1000]",
     )
     check(bins == 0 or cfg.residual_lloyd, "residual_gain_bins", "needs residual_lloyd true")
+    noise = cfg.residual_gain_noise
+    check(
+        isinstance(noise, (int, float)) and not isinstance(noise, bool) and 0.0 <= noise <= 10.0,
+        "residual_gain_noise",
+        "must be a number in [0, 10]",
+    )
+    check(noise == 0 or cfg.residual_lloyd, "residual_gain_noise", "needs residual_lloyd true")
     resume = cfg.resume
     check(
         resume is None or resume == "auto" or Path(resume).is_dir() or Path(resume).suffix == ".zip",

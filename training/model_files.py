@@ -106,8 +106,11 @@ def policy_spec(model: Any) -> dict[str, Any]:
         "action_high": float(high[0]),
         "action_dtype": np.dtype(policy.action_space.dtype).name,
     }
-    if getattr(policy, "gain_bins", 0):  # a residual policy's schedule (absent: none, as before it)
+    # a residual policy's schedule and gains' noise (absent: none, the files made before them)
+    if getattr(policy, "gain_bins", 0):
         spec["gain_bins"] = policy.gain_bins
+    if getattr(policy, "gain_noise", 0.0):
+        spec["gain_noise"] = policy.gain_noise
     return spec
 
 
@@ -288,10 +291,14 @@ def load_policy_weights(path: Path, spec: dict[str, Any]) -> Any:
         bins = spec.get("gain_bins", 0)
         if type(bins) is not int or bins == 1 or not 0 <= bins <= 1000:
             raise ModelFileError(f"{where}.gain_bins must be 0 or an int in [2, 1000], got {bins!r}")
-        if bins:
-            extractor = extractor | {"gain_bins": bins}
-    elif "gain_bins" in spec:
-        raise ModelFileError(f"{where}.gain_bins is for class 'ResidualActorCriticPolicy', not {spec['class']!r}")
+        noise = spec.get("gain_noise", 0.0)
+        if type(noise) is not float or not 0.0 <= noise <= 10.0:
+            raise ModelFileError(f"{where}.gain_noise must be a float in [0, 10], got {noise!r}")
+        extractor = extractor | ({"gain_bins": bins} if bins else {}) | ({"gain_noise": noise} if noise else {})
+    elif spec.keys() & {"gain_bins", "gain_noise"}:
+        raise ModelFileError(
+            f"{where}.gain_bins and gain_noise are for class 'ResidualActorCriticPolicy', not {spec['class']!r}"
+        )
     try:
         policy = policy_class(
             observation_space,

@@ -23,6 +23,7 @@ normalisation: the step must stay in action units).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -34,7 +35,7 @@ from supply_env.envs.layouts import STEP_COUPLING, STEP_ELAPSED, STEP_LLOYD
 
 from .set_policy import SetFeaturesExtractor
 
-__all__ = ["ResidualActorCriticPolicy", "GAIN_SCALE", "clock_basis"]
+__all__ = ["ResidualActorCriticPolicy", "GAIN_SCALE", "GainNoiseGaussian", "clock_basis"]
 
 GAIN_SCALE = 10.0
 """Factor on the gains' read-out. Adam moves each weight by about the learning rate per step
@@ -49,6 +50,50 @@ def clock_basis(clock: torch.Tensor, bins: int) -> torch.Tensor:
     ``bins`` columns, so each column is the gains at one moment of the episode."""
     centres = torch.linspace(0.0, 1.0, bins, dtype=clock.dtype, device=clock.device)
     return torch.clamp(1.0 - (bins - 1) * torch.abs(clock.clamp(0.0, 1.0)[:, None] - centres), min=0.0)
+
+
+class GainNoiseGaussian(Distribution):
+    """The action's Gaussian when the gains explore too: ``a = (1 + alpha + e_a) lloyd + (beta +
+    e_b) coupling + r + e``, with ``e_a ~ N(0, s_a^2)``, ``e_b ~ N(0, s_b^2)`` and ``e ~ N(0,
+    diag(s^2))`` independent, is Gaussian with the mean of the noiseless action and the
+    covariance ``diag(s^2) + s_a^2 lloyd lloyd^T + s_b^2 coupling coupling^T`` (2 x 2 per robot).
+
+    Why: with noise on the action alone, the gains learn from its component along the two steps,
+    which is small once the robots have settled (the steps are short, the noise is not: a wider
+    noise costs Lloyd's precision). Noise on the gains explores along the steps in proportion to
+    their length, so a gain's score is ``e_b / s_b^2`` whatever the step's length.
+    """
+
+    distribution: torch.distributions.MultivariateNormal
+
+    def proba_distribution_net(self, *args: Any, **kwargs: Any) -> nn.Module:
+        raise NotImplementedError("GainNoiseGaussian is built by ResidualActorCriticPolicy")
+
+    def proba_distribution(  # pyright: ignore[reportIncompatibleMethodOverride]
+        self, mean: torch.Tensor, covariance: torch.Tensor
+    ) -> GainNoiseGaussian:
+        self.distribution = torch.distributions.MultivariateNormal(mean, scale_tril=torch.linalg.cholesky(covariance))
+        return self
+
+    def log_prob(self, actions: torch.Tensor) -> torch.Tensor:
+        return self.distribution.log_prob(actions)
+
+    def entropy(self) -> torch.Tensor:
+        return self.distribution.entropy()
+
+    def sample(self) -> torch.Tensor:
+        return self.distribution.rsample()
+
+    def mode(self) -> torch.Tensor:
+        return self.distribution.mean
+
+    def actions_from_params(self, *args: Any, deterministic: bool = False, **kwargs: Any) -> torch.Tensor:
+        self.proba_distribution(*args, **kwargs)
+        return self.get_actions(deterministic=deterministic)
+
+    def log_prob_from_params(self, *args: Any, **kwargs: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        actions = self.actions_from_params(*args, **kwargs)
+        return actions, self.log_prob(actions)
 
 
 class ResidualActorCriticPolicy(ActorCriticPolicy):
@@ -67,10 +112,13 @@ class ResidualActorCriticPolicy(ActorCriticPolicy):
     the action space a Box of 2.
     """
 
-    def __init__(self, *args: Any, gain_bins: int = 0, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, gain_bins: int = 0, gain_noise: float = 0.0, **kwargs: Any) -> None:
         if type(gain_bins) is not int or gain_bins == 1 or gain_bins < 0:
             raise ValueError(f"ResidualActorCriticPolicy: gain_bins must be 0 or an int >= 2, got {gain_bins!r}")
+        if not (isinstance(gain_noise, float) and 0.0 <= gain_noise < float("inf")):
+            raise ValueError(f"ResidualActorCriticPolicy: gain_noise must be a float >= 0, got {gain_noise!r}")
         self.gain_bins = gain_bins
+        self.gain_noise = gain_noise
         super().__init__(*args, **kwargs)
         extractor = self.pi_features_extractor
         if not isinstance(extractor, SetFeaturesExtractor) or not extractor.layout.step_features:
@@ -85,7 +133,7 @@ class ResidualActorCriticPolicy(ActorCriticPolicy):
         self.clock_index = start + STEP_ELAPSED
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        return super()._get_constructor_parameters() | {"gain_bins": self.gain_bins}
+        return super()._get_constructor_parameters() | {"gain_bins": self.gain_bins, "gain_noise": self.gain_noise}
 
     def _build(self, lr_schedule: Any) -> None:
         """SB3's networks, the gains' read-out, both read-outs at zero (the untrained policy is
@@ -102,6 +150,8 @@ class ResidualActorCriticPolicy(ActorCriticPolicy):
             nn.init.zeros_(layer.weight)
             if layer.bias is not None:
                 nn.init.zeros_(layer.bias)
+        if self.gain_noise:  # log standard deviations of the gains' noise (alpha, beta)
+            self.gain_log_std = nn.Parameter(torch.full((2,), math.log(self.gain_noise)))
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # pyright: ignore[reportCallIssue]
 
     def _distribution(self, latent_pi: torch.Tensor, obs: torch.Tensor) -> Distribution:
@@ -112,6 +162,14 @@ class ResidualActorCriticPolicy(ActorCriticPolicy):
         lloyd = obs[:, self.lloyd_slice].to(latent_pi.dtype)
         coupling = obs[:, self.coupling_slice].to(latent_pi.dtype)
         mean = (1.0 + gains[:, :1]) * lloyd + gains[:, 1:] * coupling + self.action_net(latent_pi)
+        if self.gain_noise:
+            gain_var = torch.exp(2.0 * self.gain_log_std)
+            covariance = (
+                torch.diag_embed(torch.exp(2.0 * self.log_std).expand_as(mean))
+                + gain_var[0] * lloyd[:, :, None] * lloyd[:, None, :]
+                + gain_var[1] * coupling[:, :, None] * coupling[:, None, :]
+            )
+            return GainNoiseGaussian().proba_distribution(mean, covariance)
         assert isinstance(self.action_dist, DiagGaussianDistribution)
         return self.action_dist.proba_distribution(mean, self.log_std)
 

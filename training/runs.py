@@ -87,6 +87,7 @@ DEPENDENT_FIELDS = {
     "set_centroid_gain": "policy_arch",
     "residual_lloyd": "policy_arch",
     "residual_gain_bins": "policy_arch",
+    "residual_gain_noise": "policy_arch",
 }
 """Fields that act only together with another one (their docstrings say so): a backend honours
 or refuses them by honouring or refusing that one."""

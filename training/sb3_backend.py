@@ -59,6 +59,7 @@ HONOURED = frozenset(
         "set_centroid_gain",
         "residual_lloyd",
         "residual_gain_bins",
+        "residual_gain_noise",
     }
 )
 """TrainConfig fields this backend acts on; every other one is in `UNSUPPORTED`."""
@@ -547,6 +548,8 @@ def build_model(cfg: TrainConfig, venv: Any, resume: Path | None, state: dict[st
         policy = ResidualActorCriticPolicy
         if cfg.residual_gain_bins:
             policy_kwargs["gain_bins"] = cfg.residual_gain_bins
+        if cfg.residual_gain_noise:
+            policy_kwargs["gain_noise"] = float(cfg.residual_gain_noise)
     with no_mini_batch_warning():
         model = PPO(
             policy,
