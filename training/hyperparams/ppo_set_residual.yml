@@ -4,14 +4,20 @@
 # descent direction of J, and the episode's clock; docs/maths.md §5.4) and the mean action
 # (1 + alpha) lloyd + beta coupling + r, the gains (alpha, beta) and r read out of the network
 # from zero: the untrained policy is Lloyd's controller, and PPO learns the correction.
-# log_std_init -2.5 explores around it (std 0.08 of v_max). Nothing is imitated. 600k
-# timesteps: the validation cost is lowest early (docs/training.md). The run of docs/training.md is
-#   supply-env train --hyperparams training/hyperparams/ppo_set_residual.yml --scenario mixed --seed 0
+# log_std_init -2.5 explores around it (std 0.08 of v_max). The gains explore too
+# (residual_gain_noise 0.3: noise on alpha and beta, along Lloyd's and the coupling step) and
+# have a learned schedule over the episode's clock (residual_gain_bins 11); target_kl 0.05
+# brakes the first updates, where one seed diverged without it. Nothing is imitated. 600k
+# timesteps (docs/training.md, "Residual on Lloyd"). The committed any-team is
+#   supply-env train --hyperparams training/hyperparams/ppo_set_residual.yml --scenario mixed --seed 1
 
 defaults:
   policy_arch: set
   set_centroid_gain: 100.0
   residual_lloyd: true
+  residual_gain_noise: 0.3
+  residual_gain_bins: 11
+  target_kl: 0.05
   n_steps: 128
   batch_size: 1024
   n_epochs: 10
