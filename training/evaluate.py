@@ -71,13 +71,16 @@ NAMED_MODELS = {
     "imitation": "paper1_ppo.zip",
     "scratch-paper2": "paper2_ppo_scratch.zip",
     "any-team": "mixed_ppo_set_residual.zip",
+    "any-team-hidden": "mixed_ppo_set_residual_hidden.zip",
 }
 """Policy names of committed models in training/models/: ``default`` (the best model of either
 kind: PPO from scratch, whose held-out median final J is below imitation's), ``scratch`` (PPO
 from scratch, no imitation) and ``imitation`` (DAgger imitation of Lloyd plus PPO
 fine-tuning), all trained on paper1, ``scratch-paper2`` (PPO from scratch on paper2) and
 ``any-team`` (the residual set policy trained on the ``mixed`` family, any team size and
-demand count with K = 2); docs/training.md."""
+demand count with K = 2) and ``any-team-hidden`` (the same under the paper's Hidden Capacity
+information model: it sees neither its neighbours' supplies nor cells of true capacities);
+docs/training.md. ``default`` on ``mixed`` is ``any-team`` (the first listed)."""
 
 
 def model_meta(name: str) -> dict[str, Any]:

@@ -43,7 +43,7 @@ class RenderConfig:
     """Record one episode of a policy on a scenario as a GIF or mp4."""
 
     policy: str = "qp"
-    """The policy: qp, qp-hidden, lloyd, stationary, random, a committed model (default, scratch, imitation, scratch-paper2, any-team), a model .zip, or a run folder of supply-env train (its final model)."""
+    """The policy: qp, qp-hidden, lloyd, stationary, random, a committed model (default, scratch, imitation, scratch-paper2, any-team, any-team-hidden), a model .zip, or a run folder of supply-env train (its final model)."""
     scenario: str = "paper1"
     """Scenario of the episode: paper1, paper2, hardware1, hardware2 or a scenario file .yaml/.json (docs/scenario_files.md); a model must have been trained on a scenario with the same observation layout."""
     seed: int = 10_000
