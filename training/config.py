@@ -46,6 +46,12 @@ REWARDS = ("team", "individual")
 TRAINING_REWARDS = ("neighbourhood", "difference")
 """Reward costs computed by the training wrappers (training/shaping.py), not the env."""
 
+RESIDUAL_GAIN_BINS_MAX = 1000
+"""Largest TrainConfig.residual_gain_bins (and a model file's ``gain_bins``): a bound on the input."""
+
+RESIDUAL_GAIN_NOISE_MAX = 10.0
+"""Largest TrainConfig.residual_gain_noise (and a model file's ``gain_noise``): a bound on the input."""
+
 COST_TRANSFORMS = ("log", "log_delta", "none")
 """Values of TrainConfig.cost_transform (the one list; the wrappers that implement each name
 check their own subset)."""
@@ -415,16 +421,16 @@ def validate_train(cfg: TrainConfig) -> TrainConfig:
     )
     bins = cfg.residual_gain_bins
     check(
-        type(bins) is int and (bins == 0 or 2 <= bins <= 1000),
+        type(bins) is int and (bins == 0 or 2 <= bins <= RESIDUAL_GAIN_BINS_MAX),
         "residual_gain_bins",
-        "must be 0 or an int in [2, 1000]",
+        f"must be 0 or an int in [2, {RESIDUAL_GAIN_BINS_MAX}]",
     )
     check(bins == 0 or cfg.residual_lloyd, "residual_gain_bins", "needs residual_lloyd true")
     noise = cfg.residual_gain_noise
     check(
-        isinstance(noise, (int, float)) and not isinstance(noise, bool) and 0.0 <= noise <= 10.0,
+        isinstance(noise, (int, float)) and not isinstance(noise, bool) and 0.0 <= noise <= RESIDUAL_GAIN_NOISE_MAX,
         "residual_gain_noise",
-        "must be a number in [0, 10]",
+        f"must be a number in [0, {RESIDUAL_GAIN_NOISE_MAX:g}]",
     )
     check(noise == 0 or cfg.residual_lloyd, "residual_gain_noise", "needs residual_lloyd true")
     resume = cfg.resume

@@ -107,12 +107,12 @@ def policy_spec(model: Any) -> dict[str, Any]:
         "action_dtype": np.dtype(policy.action_space.dtype).name,
     }
     # a residual policy's schedule and gains' noise (absent: none, the files made before them)
-    if getattr(policy, "gain_bins", 0):
-        spec["gain_bins"] = policy.gain_bins
-    if getattr(policy, "gain_noise", 0.0):
-        spec["gain_noise"] = policy.gain_noise
+    spec |= {name: getattr(policy, name) for name in _RESIDUAL_OPTIONS if getattr(policy, name, 0)}
     return spec
 
+
+_RESIDUAL_OPTIONS = ("gain_bins", "gain_noise")
+"""`training.residual_policy.ResidualActorCriticPolicy`'s options a model file records (when set)."""
 
 _EXTRACTOR_KEY = "features_extractor"
 
@@ -284,18 +284,14 @@ def load_policy_weights(path: Path, spec: dict[str, Any]) -> Any:
             f"model file {str(path)!r}: cannot read its {WEIGHTS_MEMBER} ({_first_line(error)})"
         ) from None
     policy_class: Any = ActorCriticPolicy
+    arguments = dict(extractor)
+    options = {name: spec[name] for name in _RESIDUAL_OPTIONS if name in spec}
     if spec["class"] == "ResidualActorCriticPolicy":
         from .residual_policy import ResidualActorCriticPolicy
 
         policy_class = ResidualActorCriticPolicy
-        bins = spec.get("gain_bins", 0)
-        if type(bins) is not int or bins == 1 or not 0 <= bins <= 1000:
-            raise ModelFileError(f"{where}.gain_bins must be 0 or an int in [2, 1000], got {bins!r}")
-        noise = spec.get("gain_noise", 0.0)
-        if type(noise) is not float or not 0.0 <= noise <= 10.0:
-            raise ModelFileError(f"{where}.gain_noise must be a float in [0, 10], got {noise!r}")
-        extractor = extractor | ({"gain_bins": bins} if bins else {}) | ({"gain_noise": noise} if noise else {})
-    elif spec.keys() & {"gain_bins", "gain_noise"}:
+        arguments |= options  # checked and bounded by the constructor (a ValueError below)
+    elif options:
         raise ModelFileError(
             f"{where}.gain_bins and gain_noise are for class 'ResidualActorCriticPolicy', not {spec['class']!r}"
         )
@@ -307,9 +303,9 @@ def load_policy_weights(path: Path, spec: dict[str, Any]) -> Any:
             net_arch=net_arch,
             activation_fn=getattr(torch.nn, spec["activation"]),
             optimizer_class=_no_optimiser,  # pyright: ignore[reportArgumentType]
-            **extractor,
+            **arguments,
         )
-    except ValueError as error:  # the extractor's layout does not fit observation_dim
+    except ValueError as error:  # the extractor's layout does not fit observation_dim, a bad option
         raise ModelFileError(f"{where} is inconsistent ({_first_line(error)})") from None
     try:
         policy.load_state_dict(state, strict=True)

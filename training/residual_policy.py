@@ -33,6 +33,7 @@ from torch import nn
 
 from supply_env.envs.layouts import STEP_COUPLING, STEP_ELAPSED, STEP_LLOYD
 
+from .config import RESIDUAL_GAIN_BINS_MAX, RESIDUAL_GAIN_NOISE_MAX
 from .set_policy import SetFeaturesExtractor
 
 __all__ = ["ResidualActorCriticPolicy", "GAIN_SCALE", "GainNoiseGaussian", "clock_basis"]
@@ -101,22 +102,33 @@ class ResidualActorCriticPolicy(ActorCriticPolicy):
     (module docstring), ``(alpha, beta) = gain_scale (gain_net(latent) + schedule(clock))``,
     ``r = action_net(latent)``.
 
-    Takes ``ActorCriticPolicy``'s arguments and ``gain_bins``: 0 (no schedule, the layout of
-    ``any-team``'s first model) or the number >= 2 of `clock_basis` functions of the schedule, a
-    linear read-out of the clock alone. Why a schedule beside the latent: the gains that help
-    change sign over an episode (Lloyd's step while the cells move, the coupling once they have
-    settled, docs/training.md), and a read-out of the latent sees the clock only through the
-    trained layers, so its bias takes the early and the late gradients at once, and they
-    cancel; each column of the schedule takes only its own part of the episode's.
+    Takes ``ActorCriticPolicy``'s arguments and two options, whose defaults give the layout of
+    ``any-team``'s first model:
+
+    * ``gain_bins``: 0 (no schedule) or the number >= 2 of `clock_basis` functions of a learned
+      schedule, a linear read-out of the clock alone added to the gains, so that the early and
+      the late part of an episode each train their own column;
+    * ``gain_noise``: 0 (the noise is on the action only) or the initial standard deviation of
+      a learned noise on the gains too (`GainNoiseGaussian`).
+
+    Both are bounded (`training.config.RESIDUAL_GAIN_BINS_MAX`, ``RESIDUAL_GAIN_NOISE_MAX``),
+    as a model file's entries are inputs. docs/training.md ("Exploring the gains") measures
+    them: the schedule alone does not move, the noise makes the gains learn.
     The features extractor must be a `SetFeaturesExtractor` on a layout with the step block, and
     the action space a Box of 2.
     """
 
     def __init__(self, *args: Any, gain_bins: int = 0, gain_noise: float = 0.0, **kwargs: Any) -> None:
-        if type(gain_bins) is not int or gain_bins == 1 or gain_bins < 0:
-            raise ValueError(f"ResidualActorCriticPolicy: gain_bins must be 0 or an int >= 2, got {gain_bins!r}")
-        if not (isinstance(gain_noise, float) and 0.0 <= gain_noise < float("inf")):
-            raise ValueError(f"ResidualActorCriticPolicy: gain_noise must be a float >= 0, got {gain_noise!r}")
+        if type(gain_bins) is not int or gain_bins == 1 or not 0 <= gain_bins <= RESIDUAL_GAIN_BINS_MAX:
+            raise ValueError(
+                f"ResidualActorCriticPolicy: gain_bins must be 0 or an int in [2, {RESIDUAL_GAIN_BINS_MAX}], "
+                f"got {gain_bins!r}"
+            )
+        if type(gain_noise) is not float or not 0.0 <= gain_noise <= RESIDUAL_GAIN_NOISE_MAX:
+            raise ValueError(
+                f"ResidualActorCriticPolicy: gain_noise must be a float in [0, {RESIDUAL_GAIN_NOISE_MAX:g}], "
+                f"got {gain_noise!r}"
+            )
         self.gain_bins = gain_bins
         self.gain_noise = gain_noise
         super().__init__(*args, **kwargs)
