@@ -7,7 +7,16 @@ import numpy as np
 import pytest
 
 from supply_env import parallel_env
-from supply_env.problem.scenarios import MIXED_HELD_OUT, MIXED_MAX_DEMANDS, MIXED_MAX_ROBOTS, mixed, mixed_held_out
+from supply_env.problem.scenarios import (
+    MIXED_HELD_OUT,
+    MIXED_MAX_DEMANDS,
+    MIXED_MAX_ROBOTS,
+    MIXED_WIDE_DEMAND_FACTOR,
+    MIXED_WIDE_SINGLE_TYPE,
+    mixed,
+    mixed_held_out,
+    mixed_wide,
+)
 
 
 def _area(region: np.ndarray) -> float:
@@ -45,6 +54,36 @@ def test_the_env_pads_to_the_family_and_varies_the_team():
         env.reset(seed=seed)
         teams.add(env.scenario.num_robots)
     assert len(teams) > 1
+
+
+def test_the_wide_family_widens_only_the_demands():
+    low, high = MIXED_WIDE_DEMAND_FACTOR
+    factors, singles, demands = [], 0, 0
+    for seed in range(400):
+        s, base = mixed_wide(seed), mixed(np.random.default_rng(seed))
+        assert s.name == "mixed-wide"
+        for field in ("region", "positions", "supplies", "demand_locations"):
+            assert np.array_equal(getattr(s, field), getattr(base, field))  # drawn first, as in `mixed`
+        kept = s.demands > 0.0
+        ratio = s.demands[kept] / base.demands[kept]
+        assert np.ptp(ratio) <= 1e-12 * ratio[0]  # one factor per episode, up to one rounding
+        assert low <= ratio[0] <= high
+        assert np.all(kept.sum(axis=1) >= 1)  # a demand drops at most one of its two types
+        factors.append(ratio[0])
+        singles += int(np.sum(~kept.all(axis=1)))
+        demands += s.num_demands
+    # log-uniform: the log factor's mean and the single-type share, within 4 standard errors
+    logs = np.log(factors)
+    assert abs(logs.mean() - np.log(low * high) / 2) < 4 * (np.log(high / low) / np.sqrt(12)) / np.sqrt(len(logs))
+    p = MIXED_WIDE_SINGLE_TYPE
+    assert abs(singles / demands - p) < 4 * np.sqrt(p * (1 - p) / demands)
+
+
+def test_the_env_takes_the_wide_family():
+    env = parallel_env(scenario="mixed-wide")
+    assert len(env.possible_agents) == MIXED_MAX_ROBOTS
+    env.reset(seed=2)
+    assert env.scenario.name == "mixed-wide"
 
 
 def _convex_counter_clockwise(region: np.ndarray) -> bool:

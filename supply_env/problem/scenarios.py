@@ -12,10 +12,13 @@ __all__ = [
     "paper",
     "hardware",
     "mixed",
+    "mixed_wide",
     "mixed_held_out",
     "MIXED_HELD_OUT",
     "MIXED_MAX_ROBOTS",
     "MIXED_MAX_DEMANDS",
+    "MIXED_WIDE_DEMAND_FACTOR",
+    "MIXED_WIDE_SINGLE_TYPE",
     "SQUARE",
     "HARDWARE_ARENA",
     "PAPER_MAX_ROBOTS",
@@ -35,6 +38,14 @@ PAPER_MAX_DEMANDS = {1: 2, 2: 4}
 #: Largest team / number of demands of the `mixed` family (for padding observations).
 MIXED_MAX_ROBOTS = 32
 MIXED_MAX_DEMANDS = 4
+
+#: `mixed_wide`'s demand-to-supply factor: log-uniform between these bounds. Paper scenario 1's
+#: fixed demands over its N = 5..15 robots span about 1.3 to 3.8 times `mixed`'s mean ratio.
+MIXED_WIDE_DEMAND_FACTOR = (0.5, 4.0)
+
+#: `mixed_wide`'s chance that a demand asks for one resource type only (as paper scenario 1's
+#: first demand, d = (75, 0)).
+MIXED_WIDE_SINGLE_TYPE = 0.25
 
 #: The held-out variants of `mixed` (`mixed_held_out`): each takes one thing outside the family's
 #: range, and gives the team and demand counts it pads to.
@@ -187,6 +198,30 @@ def mixed(seed: int | np.random.Generator = 0) -> Scenario:
     n = int(rng.integers(4, MIXED_MAX_ROBOTS + 1))
     m = int(rng.integers(1, MIXED_MAX_DEMANDS + 1))
     return _mixed_team(rng, _mixed_region(rng), n, m, "mixed")
+
+
+def mixed_wide(seed: int | np.random.Generator = 0) -> Scenario:
+    """A draw of `mixed` with a wider range of demands: the family the paper's scenario 1 lies in.
+
+    As `mixed`, then every demand is multiplied by one factor per episode, log-uniform in
+    `MIXED_WIDE_DEMAND_FACTOR` (so some teams are short of supply and others have plenty), and
+    each demand asks for one resource type only with probability `MIXED_WIDE_SINGLE_TYPE` (the
+    other type's entry set to 0). `mixed` keeps a fixed demand-to-supply ratio in expectation and
+    never draws a 0, which paper scenario 1 has.
+
+    Args:
+        seed: an int seed or a ``np.random.Generator`` to draw from (the generator is advanced).
+    """
+    rng = _rng(seed)
+    base = mixed(rng)
+    m, k = base.demands.shape
+    low, high = np.log(MIXED_WIDE_DEMAND_FACTOR)
+    factor = np.exp(rng.uniform(low, high))
+    single = rng.random(m) < MIXED_WIDE_SINGLE_TYPE
+    dropped = rng.integers(k, size=m)  # the type a single-type demand does not ask for
+    demands = base.demands * factor
+    demands[single, dropped[single]] = 0.0
+    return base.replace(demands=demands, name="mixed-wide")
 
 
 def mixed_held_out(variant: str, seed: int | np.random.Generator = 0) -> Scenario:

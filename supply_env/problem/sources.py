@@ -23,7 +23,7 @@ from supply_env.problem.scenario_files import draws_positions, is_scenario_file,
 __all__ = ["SCENARIO_NAMES", "HELD_OUT_NAMES", "ScenarioSource", "resolve_source"]
 
 #: Names accepted by the environments' ``scenario=`` argument.
-SCENARIO_NAMES = ("paper1", "paper2", "mixed", "hardware1", "hardware2")
+SCENARIO_NAMES = ("paper1", "paper2", "mixed", "mixed-wide", "hardware1", "hardware2")
 
 #: Also accepted: the held-out variants of ``mixed`` (`scenarios.mixed_held_out`), for evaluation.
 HELD_OUT_NAMES = tuple(scenarios.MIXED_HELD_OUT)
@@ -71,8 +71,9 @@ def _named_source(name: str) -> ScenarioSource:
             max_demands=scenarios.PAPER_MAX_DEMANDS[which],
             num_resources=scenarios.paper(which, seed=0).num_resources,  # one draw, to read K (fixed)
         )
-    if name == "mixed":
-        return ScenarioSource(name, scenarios.mixed, scenarios.MIXED_MAX_ROBOTS, scenarios.MIXED_MAX_DEMANDS, 2)
+    if name in ("mixed", "mixed-wide"):
+        draw = scenarios.mixed if name == "mixed" else scenarios.mixed_wide
+        return ScenarioSource(name, draw, scenarios.MIXED_MAX_ROBOTS, scenarios.MIXED_MAX_DEMANDS, 2)
     if name in HELD_OUT_NAMES:
         draw = functools.partial(scenarios.mixed_held_out, name)
         return ScenarioSource(name, draw, *scenarios.MIXED_HELD_OUT[name], 2)
