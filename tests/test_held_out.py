@@ -58,3 +58,34 @@ def test_scenario_specs_and_the_command_line_errors(tmp_path, capsys):
         _scenario_specs(["paper1"])
     assert main(["--out-dir", str(tmp_path)]) == 2
     assert "give at least one training run folder" in capsys.readouterr().err
+
+
+def test_the_ratio_interval_is_paired_and_covers_the_ratio():
+    from training.held_out import ratio_interval
+
+    rng = np.random.default_rng(3)
+    lloyd = np.exp(rng.normal(0.0, 1.0, 50))  # final costs spread over e^+-2, as held-out episodes
+    # A model at exactly 0.9x Lloyd on every episode: every resample's ratio is 0.9, up to the
+    # rounding of one product and one division.
+    low, high = ratio_interval({"lloyd": lloyd, "a": 0.9 * lloyd}, ["a"])
+    assert 0.9 - 1e-15 <= low <= high <= 0.9 + 1e-15
+    # Unpaired noise of 20 % per episode: the interval widens, and holds the point estimate.
+    noisy = 0.9 * lloyd * np.exp(rng.normal(0.0, 0.2, 50))
+    low, high = ratio_interval({"lloyd": lloyd, "a": noisy, "b": 0.9 * lloyd}, ["a", "b"])
+    point = (np.median(noisy) + np.median(0.9 * lloyd)) / 2.0 / np.median(lloyd)
+    assert low < point < high and high - low > 0.02
+
+
+def test_the_table_and_figure_carry_the_interval(tmp_path):
+    pytest.importorskip("matplotlib")
+    from training.held_out import plot, summarise, write_table
+
+    rng = np.random.default_rng(4)
+    lloyd = np.exp(rng.normal(0.0, 1.0, 20))
+    costs = {"lloyd": lloyd, "qp": 3.0 * lloyd, "qp-hidden": 4.0 * lloyd, "m": 0.8 * lloyd}
+    rows = {"paper1": summarise(costs, ["m"])}
+    low, high = rows["paper1"]["model_over_lloyd_interval"]
+    assert abs(low - 0.8) < 1e-15 and abs(high - 0.8) < 1e-15  # 0.8x on every episode
+    table = write_table(tmp_path, rows, [("run_s0", 100, tmp_path / "m.zip")]).read_text()
+    assert "| 90 % interval, episodes |" in table and "| 0.8-0.8 |" in table
+    assert plot(tmp_path, rows, ["run_s0"]).stat().st_size > 10_000

@@ -115,14 +115,35 @@ def _mean_sd(values: list[float]) -> str:
     return f"{np.mean(values):.3g} ± {np.std(values, ddof=1):.2g}"
 
 
+def ratio_interval(
+    costs: dict[str, np.ndarray], models: list[str], level: float = 0.9, resamples: int = 2000
+) -> tuple[float, float]:
+    """A bootstrap interval of the seeds' mean median-final-J ratio to Lloyd's, over episodes.
+
+    Each resample draws the episodes with replacement, the same draw for every policy (the
+    costs are paired by episode), and takes the mean over ``models`` of median(model) /
+    median(Lloyd). The interval says how far the table's ratio moves with the draw of held-out
+    episodes alone: over 50 episodes the median of 50 final costs is set by the few episodes
+    around it. A fixed generator (seed 0), so the table is reproducible.
+    """
+    lloyd = costs["lloyd"]
+    rng = np.random.default_rng(0)
+    draws = rng.integers(lloyd.size, size=(resamples, lloyd.size))
+    ratios = np.mean([np.median(costs[m][draws], axis=1) for m in models], axis=0) / np.median(lloyd[draws], axis=1)
+    low, high = np.quantile(ratios, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
+    return float(low), float(high)
+
+
 def summarise(costs: dict[str, np.ndarray], models: list[str]) -> dict[str, Any]:
     """The table row of one scenario: the models' median final J, its ratio to Lloyd's and their
-    paired win rates (one value per model), and the baselines' medians."""
+    paired win rates (one value per model), the ratio's bootstrap interval over episodes
+    (`ratio_interval`, of the seeds' mean), and the baselines' medians."""
     lloyd = float(np.median(costs["lloyd"]))
     row: dict[str, Any] = {f"{b}_median": float(np.median(costs[b])) for b in BASELINES}
     row |= {f"{b}_over_lloyd": row[f"{b}_median"] / lloyd for b in ("qp", "qp-hidden")}
     row["model_median"] = [float(np.median(costs[m])) for m in models]
     row["model_over_lloyd"] = [v / lloyd for v in row["model_median"]]
+    row["model_over_lloyd_interval"] = ratio_interval(costs, models)
     for b in BASELINES:
         row[f"wins_vs_{b}"] = [paired_win_rate(costs[m], costs[b]) for m in models]
     return row
@@ -134,16 +155,19 @@ def write_table(out_dir: Path, rows: dict[str, dict[str, Any]], selected: list[t
         "Median final J over the held-out episodes; the model columns are the mean ± sd over the "
         f"{len(selected)} training run{'s' if len(selected) != 1 else ''} of each run's median (selected checkpoints: "
         + ", ".join(f"{run} at {t}" for run, t, _ in selected)
-        + ").",
+        + "). The interval is a 90 % bootstrap interval of the seeds' mean model / Lloyd over the "
+        "draw of episodes (`ratio_interval`).",
         "",
-        "| scenario | model | model / Lloyd | Lloyd | QP / Lloyd | QP-hidden / Lloyd | model wins vs Lloyd | vs QP | vs QP-hidden |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| scenario | model | model / Lloyd | 90 % interval, episodes | Lloyd | QP / Lloyd | QP-hidden / Lloyd "
+        "| model wins vs Lloyd | vs QP | vs QP-hidden |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for name, r in rows.items():
         cells = [
             name,
             _mean_sd(r["model_median"]),
             _mean_sd(r["model_over_lloyd"]),
+            "{:.3g}-{:.3g}".format(*r["model_over_lloyd_interval"]),
             f"{r['lloyd_median']:.3g}",
             f"{r['qp_over_lloyd']:.3g}",
             f"{r['qp-hidden_over_lloyd']:.3g}",
@@ -163,7 +187,8 @@ def write_table(out_dir: Path, rows: dict[str, dict[str, Any]], selected: list[t
 
 
 def plot(out_dir: Path, rows: dict[str, dict[str, Any]], runs: list[str]) -> Path:
-    """held_out.png: per scenario, each seed's median final J over Lloyd's beside QP's and QP-hidden's."""
+    """held_out.png: per scenario, each seed's median final J over Lloyd's and their mean with its
+    bootstrap interval over episodes (`ratio_interval`), beside QP's and QP-hidden's."""
     import matplotlib
     import matplotlib.ticker
 
@@ -175,6 +200,10 @@ def plot(out_dir: Path, rows: dict[str, dict[str, Any]], runs: list[str]) -> Pat
     fig, ax = plt.subplots(figsize=(max(6.0, 1.3 * len(names) + 2.0) + 2.0, 4.2), constrained_layout=True)
     for k, run in enumerate(runs):
         ax.plot(x - 0.15 + 0.1 * k, [rows[n]["model_over_lloyd"][k] for n in names], "o", ms=6, label=f"model: {run}")
+    mean = np.array([np.mean(rows[n]["model_over_lloyd"]) for n in names])
+    low, high = np.array([rows[n]["model_over_lloyd_interval"] for n in names]).T
+    ax.errorbar(x - 0.15 + 0.1 * len(runs), mean, yerr=[mean - low, high - mean], fmt="_", color="k", ms=10,
+                capsize=3, label="mean of the seeds,\n90 % interval over episodes")  # fmt: skip
     ax.plot(x + 0.25, [rows[n]["qp_over_lloyd"] for n in names], "s", color="0.35", label="QP")
     ax.plot(x + 0.35, [rows[n]["qp-hidden_over_lloyd"] for n in names], "^", color="0.6", label="QP-hidden")
     ax.axhline(1.0, color="k", lw=1.0, label="Lloyd")
