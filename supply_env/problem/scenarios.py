@@ -40,7 +40,8 @@ MIXED_MAX_ROBOTS = 32
 MIXED_MAX_DEMANDS = 4
 
 #: `mixed_wide`'s demand-to-supply factor: log-uniform between these bounds. Paper scenario 1's
-#: fixed demands over its N = 5..15 robots span about 1.3 to 3.8 times `mixed`'s mean ratio.
+#: fixed demands over its N = 5..15 robots are 0.8 to 3.8 times `mixed`'s mean demand of a type
+#: at M = 2 (25 N / 10 per demand).
 MIXED_WIDE_DEMAND_FACTOR = (0.5, 4.0)
 
 #: `mixed_wide`'s chance that a demand asks for one resource type only (as paper scenario 1's
@@ -206,8 +207,9 @@ def mixed_wide(seed: int | np.random.Generator = 0) -> Scenario:
     As `mixed`, then every demand is multiplied by one factor per episode, log-uniform in
     `MIXED_WIDE_DEMAND_FACTOR` (so some teams are short of supply and others have plenty), and
     each demand asks for one resource type only with probability `MIXED_WIDE_SINGLE_TYPE` (the
-    other type's entry set to 0). `mixed` keeps a fixed demand-to-supply ratio in expectation and
-    never draws a 0, which paper scenario 1 has.
+    other type's entry set to 0). `mixed` scales its demands with the team, so its
+    demand-to-supply ratio depends on M alone in expectation, and it never draws a 0; paper
+    scenario 1 keeps its demands fixed over 5-15 robots and has a 0.
 
     Args:
         seed: an int seed or a ``np.random.Generator`` to draw from (the generator is advanced).
