@@ -70,7 +70,7 @@ class TrainConfig:
 
     # --- environment ------------------------------------------------------------------------
     scenario: str = "paper1"
-    """Environment: a supply_env scenario (paper1, paper2, hardware1, hardware2, or a scenario file .yaml/.json, docs/scenario_files.md) or mpe2_simple_spread (plumbing check)."""
+    """Environment: a supply_env scenario (paper1, paper2, mixed, mixed-wide (mixed with wider demands, some of one type only), hardware1, hardware2, or a scenario file .yaml/.json, docs/scenario_files.md) or mpe2_simple_spread (plumbing check)."""
     max_cycles: int = 500
     """Episode length in env steps (truncation, bootstrapped by PPO); the paper's horizon is 500 steps of dt = 0.1 s."""
     reward: str = "individual"
