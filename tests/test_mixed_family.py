@@ -11,11 +11,14 @@ from supply_env.problem.scenarios import (
     MIXED_HELD_OUT,
     MIXED_MAX_DEMANDS,
     MIXED_MAX_ROBOTS,
+    MIXED_PAPERS_SHARE,
     MIXED_WIDE_DEMAND_FACTOR,
     MIXED_WIDE_SINGLE_TYPE,
     mixed,
     mixed_held_out,
+    mixed_papers,
     mixed_wide,
+    paper,
 )
 
 
@@ -84,6 +87,37 @@ def test_the_env_takes_the_wide_family():
     assert len(env.possible_agents) == MIXED_MAX_ROBOTS
     env.reset(seed=2)
     assert env.scenario.name == "mixed-wide"
+
+
+def test_the_papers_family_draws_each_part_as_its_own_function():
+    counts = {"mixed": 0, "paper1": 0, "paper2": 0}
+    draws = 600
+    for seed in range(draws):
+        s = mixed_papers(seed)
+        counts[s.name] += 1
+        # the same generator, advanced past the choice, gives the part's own draw
+        rng = np.random.default_rng(seed)
+        if rng.random() < MIXED_PAPERS_SHARE:
+            twin = paper(1 if rng.random() < 0.5 else 2, rng)
+        else:
+            twin = mixed(rng)
+        assert twin.name == s.name
+        for field in ("region", "positions", "supplies", "demand_locations", "demands"):
+            assert np.array_equal(getattr(s, field), getattr(twin, field))
+    # the shares of paper episodes and of scenario 1 among them, within 4 standard errors
+    p, papers = MIXED_PAPERS_SHARE, counts["paper1"] + counts["paper2"]
+    assert abs(papers / draws - p) < 4 * np.sqrt(p * (1 - p) / draws)
+    assert abs(counts["paper1"] / papers - 0.5) < 4 * np.sqrt(0.25 / papers)
+
+
+def test_the_env_pads_the_papers_family_to_mixed():
+    env = parallel_env(scenario="mixed-papers")
+    assert len(env.possible_agents) == MIXED_MAX_ROBOTS
+    names = set()
+    for seed in range(12):
+        env.reset(seed=seed)
+        names.add(env.scenario.name)
+    assert names == {"mixed", "paper1", "paper2"}
 
 
 def _convex_counter_clockwise(region: np.ndarray) -> bool:

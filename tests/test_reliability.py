@@ -517,7 +517,7 @@ BAD_INPUTS = [
         "env scenario name",
         lambda: supply_env.parallel_env(scenario="paper3"),
         ValueError,
-        r"scenario must be one of \('paper1', 'paper2', 'mixed', 'mixed-wide', 'hardware1', 'hardware2', 'mixed-n64'.*got 'paper3'",
+        r"scenario must be one of \('paper1', 'paper2', 'mixed', 'mixed-wide', 'mixed-papers', 'hardware1', 'hardware2', 'mixed-n64'.*got 'paper3'",
     ),
     ("env scenario type", lambda: supply_env.parallel_env(scenario=3), TypeError, r"scenario must be one of .*got 3"),
     (

@@ -70,7 +70,7 @@ class TrainConfig:
 
     # --- environment ------------------------------------------------------------------------
     scenario: str = "paper1"
-    """Environment: a supply_env scenario (paper1, paper2, mixed, mixed-wide (mixed with wider demands, some of one type only), hardware1, hardware2, or a scenario file .yaml/.json, docs/scenario_files.md) or mpe2_simple_spread (plumbing check)."""
+    """Environment: a supply_env scenario (paper1, paper2, mixed, mixed-wide (mixed with wider demands, some of one type only), mixed-papers (mixed, paper1 and paper2 episodes), hardware1, hardware2, or a scenario file .yaml/.json, docs/scenario_files.md) or mpe2_simple_spread (plumbing check)."""
     max_cycles: int = 500
     """Episode length in env steps (truncation, bootstrapped by PPO); the paper's horizon is 500 steps of dt = 0.1 s."""
     reward: str = "individual"
@@ -206,7 +206,7 @@ class EvalConfig:
     policies: list[str] = field(default_factory=lambda: ["default", "qp", "qp-hidden", "lloyd", "stationary", "random"])
     """Policies: a trained model .zip path, "default" (the committed model trained on the scenario: "scratch" on paper1, "scratch-paper2" on paper2; left out with a note on other scenarios), "scratch" (the committed PPO-from-scratch model), "imitation" (the committed imitation + PPO model), "scratch-paper2" (PPO from scratch on paper2), "any-team" (the residual set policy for any team of K = 2, trained on "mixed"), "any-team-hidden" (the same under hidden capacities), qp, qp-hidden, lloyd, random, stationary."""
     scenario: str = "paper1"
-    """Scenario of every episode: paper1, paper2, mixed, mixed-wide (mixed with wider demands, some of one type only), a held-out variant of mixed (mixed-n64, mixed-n128, mixed-m6, mixed-triangle, mixed-irregular), hardware1, hardware2 or a scenario file .yaml/.json (docs/scenario_files.md); a model must have been trained on a scenario with the same observation layout."""
+    """Scenario of every episode: paper1, paper2, mixed, mixed-wide (mixed with wider demands, some of one type only), mixed-papers (mixed, paper1 and paper2 episodes), a held-out variant of mixed (mixed-n64, mixed-n128, mixed-m6, mixed-triangle, mixed-irregular), hardware1, hardware2 or a scenario file .yaml/.json (docs/scenario_files.md); a model must have been trained on a scenario with the same observation layout."""
     episodes: int = 50
     """Number of episodes (one scenario draw each)."""
     seed: int = 10_000

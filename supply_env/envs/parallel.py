@@ -166,7 +166,8 @@ class SupplyCoverageParallelEnv(ParallelEnv):
 
     - ``scenario``: ``"paper1"`` (default), ``"paper2"``, ``"mixed"`` (`scenarios.mixed`: N 4-32,
       M 1-4, varied regions), ``"mixed-wide"`` (`scenarios.mixed_wide`: `mixed` with demands
-      from short to ample supply, some asking for one type only), ``"hardware1"``, ``"hardware2"``, a
+      from short to ample supply, some asking for one type only), ``"mixed-papers"``
+      (`scenarios.mixed_papers`: half `mixed`, half paper scenarios 1 and 2), ``"hardware1"``, ``"hardware2"``, a
       `Scenario` (used every episode) or a callable ``rng -> Scenario`` drawn at every reset
       with the env's ``np_random``. A callable is called once at construction with
       ``default_rng(0)`` to size the spaces; pass ``max_robots``/``max_demands`` if it can

@@ -13,12 +13,14 @@ __all__ = [
     "hardware",
     "mixed",
     "mixed_wide",
+    "mixed_papers",
     "mixed_held_out",
     "MIXED_HELD_OUT",
     "MIXED_MAX_ROBOTS",
     "MIXED_MAX_DEMANDS",
     "MIXED_WIDE_DEMAND_FACTOR",
     "MIXED_WIDE_SINGLE_TYPE",
+    "MIXED_PAPERS_SHARE",
     "SQUARE",
     "HARDWARE_ARENA",
     "PAPER_MAX_ROBOTS",
@@ -47,6 +49,10 @@ MIXED_WIDE_DEMAND_FACTOR = (0.5, 4.0)
 #: `mixed_wide`'s chance that a demand asks for one resource type only (as paper scenario 1's
 #: first demand, d = (75, 0)).
 MIXED_WIDE_SINGLE_TYPE = 0.25
+
+#: `mixed_papers`'s chance that an episode is a draw of paper scenario 1 or 2 (half each);
+#: the other episodes are `mixed`'s.
+MIXED_PAPERS_SHARE = 0.5
 
 #: The held-out variants of `mixed` (`mixed_held_out`): each takes one thing outside the family's
 #: range, and gives the team and demand counts it pads to.
@@ -224,6 +230,25 @@ def mixed_wide(seed: int | np.random.Generator = 0) -> Scenario:
     demands = base.demands * factor
     demands[single, dropped[single]] = 0.0
     return base.replace(demands=demands, name="mixed-wide")
+
+
+def mixed_papers(seed: int | np.random.Generator = 0) -> Scenario:
+    """A draw of `mixed`, or of one of the paper's two simulation scenarios (`paper`).
+
+    With probability `MIXED_PAPERS_SHARE` the episode is a draw of paper scenario 1 or 2 (each
+    equally likely), otherwise a draw of `mixed`. Both paper scenarios lie inside `mixed`'s
+    padding (at most 15 robots and 4 demands, K = 2), so one observation layout serves all three.
+    A model trained on `mixed` alone sees paper scenario 1's fixed demands only as a rare
+    corner of the family; this family trains on them directly, with `mixed` kept so that what
+    was learnt about other teams is not forgotten.
+
+    Args:
+        seed: an int seed or a ``np.random.Generator`` to draw from (the generator is advanced).
+    """
+    rng = _rng(seed)
+    if rng.random() < MIXED_PAPERS_SHARE:
+        return paper(1 if rng.random() < 0.5 else 2, rng)
+    return mixed(rng)
 
 
 def mixed_held_out(variant: str, seed: int | np.random.Generator = 0) -> Scenario:

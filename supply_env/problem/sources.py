@@ -23,12 +23,15 @@ from supply_env.problem.scenario_files import draws_positions, is_scenario_file,
 __all__ = ["SCENARIO_NAMES", "HELD_OUT_NAMES", "ScenarioSource", "resolve_source"]
 
 #: Names accepted by the environments' ``scenario=`` argument.
-SCENARIO_NAMES = ("paper1", "paper2", "mixed", "mixed-wide", "hardware1", "hardware2")
+SCENARIO_NAMES = ("paper1", "paper2", "mixed", "mixed-wide", "mixed-papers", "hardware1", "hardware2")
 
 #: Also accepted: the held-out variants of ``mixed`` (`scenarios.mixed_held_out`), for evaluation.
 HELD_OUT_NAMES = tuple(scenarios.MIXED_HELD_OUT)
 
 _NAMES = SCENARIO_NAMES + HELD_OUT_NAMES  # every name `resolve_source` takes
+
+# The families padded to `mixed`'s largest team and demand count.
+_MIXED_DRAWS = {"mixed": scenarios.mixed, "mixed-wide": scenarios.mixed_wide, "mixed-papers": scenarios.mixed_papers}
 
 
 @dataclass(frozen=True)
@@ -71,8 +74,8 @@ def _named_source(name: str) -> ScenarioSource:
             max_demands=scenarios.PAPER_MAX_DEMANDS[which],
             num_resources=scenarios.paper(which, seed=0).num_resources,  # one draw, to read K (fixed)
         )
-    if name in ("mixed", "mixed-wide"):
-        draw = scenarios.mixed if name == "mixed" else scenarios.mixed_wide
+    if name in _MIXED_DRAWS:
+        draw = _MIXED_DRAWS[name]
         return ScenarioSource(name, draw, scenarios.MIXED_MAX_ROBOTS, scenarios.MIXED_MAX_DEMANDS, 2)
     if name in HELD_OUT_NAMES:
         draw = functools.partial(scenarios.mixed_held_out, name)
