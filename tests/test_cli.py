@@ -6,6 +6,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import inspect
+import re
 import textwrap
 
 import pytest
@@ -13,10 +14,12 @@ from supply_env.baselines import reproduce
 
 import supply_env
 from supply_env import cli
+from supply_env.problem.sources import HELD_OUT_NAMES, SCENARIO_NAMES
 
 pytest.importorskip("yaml")  # training.config reads the hyperparameter YAML (the train extra)
 
 from supply_env.training import config, evaluate, train  # noqa: E402
+from supply_env.training.render import RenderConfig  # noqa: E402
 
 
 def one_error_line(capsys, command: str) -> str:
@@ -190,3 +193,18 @@ def test_every_field_is_a_flag_with_its_docstring_in_the_help(capsys, monkeypatc
     text = " ".join(capsys.readouterr().out.replace("│", " ").split())
     for name, doc in docs.items():
         assert f"--{name.replace('_', '-')}" in text and doc in text, name
+
+
+@pytest.mark.parametrize(
+    "cls, names",
+    [
+        (config.TrainConfig, SCENARIO_NAMES),
+        (config.EvalConfig, SCENARIO_NAMES + HELD_OUT_NAMES),
+        (RenderConfig, SCENARIO_NAMES + HELD_OUT_NAMES),
+    ],
+)
+def test_the_scenario_help_names_every_scenario(cls, names):
+    """tyro prints the docstrings as written, so they list the names by hand: none may be missing."""
+    doc = _field_docs(cls)["scenario"]
+    missing = [name for name in names if not re.search(rf"(?<![\w-]){re.escape(name)}(?![\w-])", doc)]
+    assert not missing, f"{cls.__name__}.scenario's docstring does not name {missing}"

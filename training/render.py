@@ -45,7 +45,7 @@ class RenderConfig:
     policy: str = "qp"
     """The policy: qp, qp-hidden, lloyd, stationary, random, a committed model (default, scratch, imitation, scratch-paper2, any-team, any-team-hidden), a model .zip, or a run folder of supply-env train (its final model)."""
     scenario: str = "paper1"
-    """Scenario of the episode: paper1, paper2, hardware1, hardware2 or a scenario file .yaml/.json (docs/scenario_files.md); a model must have been trained on a scenario with the same observation layout."""
+    """Scenario of the episode: paper1, paper2, mixed, mixed-wide, mixed-papers, a held-out variant of mixed (mixed-n64, mixed-n128, mixed-m6, mixed-triangle, mixed-irregular), hardware1, hardware2 or a scenario file .yaml/.json (docs/scenario_files.md); a model must have been trained on a scenario with the same observation layout."""
     seed: int = 10_000
     """Reset seed of the episode (10000: evaluate's first episode)."""
     max_cycles: int = 500
