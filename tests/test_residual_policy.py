@@ -8,6 +8,7 @@ path (no pickle) and act as the trained model; the config refuses it without the
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -225,3 +226,31 @@ def test_config_refuses_the_residual_without_what_it_reads(changes, field):
     with pytest.raises(ConfigError) as error:
         validate_train(config(**changes))
     assert str(error.value).startswith(f"TrainConfig.{field} ")
+
+
+def test_a_hand_set_schedule_is_the_descent_benchmarks_policy():
+    """benchmarks/descent_schedule.py claims its policy is this structure before PPO: the
+    read-outs at zero and the schedule's columns from clock 0.6 on at (alpha, beta)."""
+    import importlib.util
+
+    from supply_env.envs.layouts import STEP_ELAPSED
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "descent_schedule.py"
+    spec = importlib.util.spec_from_file_location("descent_schedule", path)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    alpha, beta, bins = -0.8, 0.2, 11
+    model = build(residual_gain_bins=bins)
+    policy = model.policy
+    with torch.no_grad():
+        for k in range(6, bins):  # the columns at clock 0.6, 0.7, ..., 1: the hat basis ramps from 0.5
+            policy.schedule.weight[:, k] = torch.tensor([alpha, beta]) / policy.gain_scale
+    x, layout = observations()
+    act = bench.schedule_policy(layout.steps_start, 0.5, 0.6, alpha, beta)
+    for clock in (0.2, 0.5, 0.55, 0.6, 0.93):
+        x[:, layout.steps_start + STEP_ELAPSED] = clock
+        want = act.fn(x)
+        got, _ = model.predict(x, deterministic=True)
+        # float32 torch against float64 numpy on O(1) steps: a few float32 roundings apart
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)

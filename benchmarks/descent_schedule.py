@@ -1,0 +1,94 @@
+"""Lloyd, then the local descent of J: the residual policy's mean action with a hand-set schedule.
+
+`training.residual_policy.ResidualActorCriticPolicy` acts with the mean
+
+    (1 + alpha) lloyd + beta coupling + r
+
+on the observation's step features (`supply_env.envs.layouts.step_block`: Lloyd's step and the
+rest of the local descent direction of J, both over ``v_max``, and the episode's clock). Here
+``r = 0`` and the gains follow a fixed schedule of the clock instead of a network: 0 (Lloyd's
+controller) until ``--ramp``, then linearly to ``(--alpha, --beta)`` at ``--switch`` and held.
+``alpha = -0.8, beta = 0.2`` is the local descent of J at gain 2/s on the paper's ``dt = 0.1``
+(docs/maths.md §5.4): `benchmarks/beyond_lloyd.py`'s ``lloyd+local``, computed from what each
+robot observes. Nothing is trained; the action is clipped to the action box as SB3 clips a
+model's. It is what the residual policy's structure gives before PPO changes anything, so a
+trained model's gain over it is what PPO learnt.
+
+    python benchmarks/descent_schedule.py --scenario paper1 --episodes 50 --out-dir runs/descent_paper1
+
+Prints the table of `supply-env evaluate` (the schedule and Lloyd on the same seeded episodes,
+seeds 10000 + e, 500 steps, ``tau = 16``), the ratio of the median final J to Lloyd's and the
+paired wins.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+from supply_env.training.config import EvalConfig
+from supply_env.training.evaluate import BatchedPolicy, evaluate, read_episodes
+
+import supply_env
+from supply_env.envs.layouts import STEP_COUPLING, STEP_ELAPSED, STEP_LLOYD
+
+ENV_KWARGS = {"tau": 16.0, "demand_slots": 4, "step_features": True}
+
+
+def schedule_policy(steps_start: int, ramp: float, switch: float, alpha: float, beta: float) -> BatchedPolicy:
+    """The mean action ``(1 + a(t)) lloyd + b(t) coupling``, clipped to [-1, 1], with the gains
+    ``(a, b)`` 0 before clock ``ramp``, ``(alpha, beta)`` after ``switch``, linear between."""
+    lloyd = slice(steps_start + STEP_LLOYD.start, steps_start + STEP_LLOYD.stop)
+    coupling = slice(steps_start + STEP_COUPLING.start, steps_start + STEP_COUPLING.stop)
+    clock = steps_start + STEP_ELAPSED
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        x = obs.astype(np.float64)
+        weight = np.interp(x[:, clock], [ramp, switch], [0.0, 1.0])[:, None]
+        mean = (1.0 + weight * alpha) * x[:, lloyd] + weight * beta * x[:, coupling]
+        return np.clip(mean, -1.0, 1.0).astype(np.float32)
+
+    return BatchedPolicy(act)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
+    parser.add_argument("--scenario", default="paper1")
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=10_000)
+    parser.add_argument("--max-cycles", type=int, default=500)
+    parser.add_argument("--ramp", type=float, default=0.5, help="clock where the gains start to move from 0")
+    parser.add_argument("--switch", type=float, default=0.6, help="clock where they reach (alpha, beta)")
+    parser.add_argument("--alpha", type=float, default=-0.8)
+    parser.add_argument("--beta", type=float, default=0.2)
+    parser.add_argument("--out-dir", default="runs/descent_schedule")
+    args = parser.parse_args(argv)
+    if not 0.0 <= args.ramp < args.switch <= 1.0:
+        parser.error(f"--ramp and --switch must satisfy 0 <= ramp < switch <= 1, got {args.ramp} and {args.switch}")
+    probe = supply_env.parallel_env(scenario=args.scenario, **ENV_KWARGS)
+    policy = schedule_policy(probe.observation_layout.steps_start, args.ramp, args.switch, args.alpha, args.beta)
+    probe.close()
+    cfg = EvalConfig(
+        policies=["lloyd"],
+        scenario=args.scenario,
+        episodes=args.episodes,
+        seed=args.seed,
+        max_cycles=args.max_cycles,
+        env_kwargs=dict(ENV_KWARGS),
+        out_dir=args.out_dir,
+        progress_bar=False,
+    )
+    _, table = evaluate(cfg, policies={"lloyd-then-descent": policy})
+    print(table)
+    rows = sorted(read_episodes(Path(args.out_dir) / "episodes.csv"), key=lambda r: r["seed"])
+    final = {p: np.array([r["J_final"] for r in rows if r["policy"] == p]) for p in ("lloyd-then-descent", "lloyd")}
+    ratio = np.median(final["lloyd-then-descent"]) / np.median(final["lloyd"])
+    wins = np.mean(final["lloyd-then-descent"] < final["lloyd"])
+    print(f"median final J over Lloyd's: {ratio:.3f}; below Lloyd on {wins:.0%} of the episodes")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
