@@ -49,14 +49,19 @@ def test_a_seed_gives_one_draw():
         assert np.array_equal(getattr(a, field), getattr(b, field))
 
 
-def test_the_env_pads_to_the_family_and_varies_the_team():
-    env = parallel_env(scenario="mixed")
+def _padded_draws(scenario: str, seeds: int) -> list:
+    """The scenarios an env of ``scenario`` draws at resets 0..seeds-1; it pads to `mixed`'s team."""
+    env = parallel_env(scenario=scenario)
     assert len(env.possible_agents) == MIXED_MAX_ROBOTS
-    teams = set()
-    for seed in range(6):
+    draws = []
+    for seed in range(seeds):
         env.reset(seed=seed)
-        teams.add(env.scenario.num_robots)
-    assert len(teams) > 1
+        draws.append(env.scenario)
+    return draws
+
+
+def test_the_env_pads_to_the_family_and_varies_the_team():
+    assert len({s.num_robots for s in _padded_draws("mixed", 6)}) > 1
 
 
 def test_the_wide_family_widens_only_the_demands():
@@ -111,13 +116,7 @@ def test_the_papers_family_draws_each_part_as_its_own_function():
 
 
 def test_the_env_pads_the_papers_family_to_mixed():
-    env = parallel_env(scenario="mixed-papers")
-    assert len(env.possible_agents) == MIXED_MAX_ROBOTS
-    names = set()
-    for seed in range(12):
-        env.reset(seed=seed)
-        names.add(env.scenario.name)
-    assert names == {"mixed", "paper1", "paper2"}
+    assert {s.name for s in _padded_draws("mixed-papers", 12)} == {"mixed", "paper1", "paper2"}
 
 
 def _convex_counter_clockwise(region: np.ndarray) -> bool:
