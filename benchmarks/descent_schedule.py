@@ -28,7 +28,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from supply_env.training.config import EvalConfig
+from supply_env.training.config import ConfigError, EvalConfig
 from supply_env.training.evaluate import BatchedPolicy, evaluate, read_episodes
 
 import supply_env
@@ -64,10 +64,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--alpha", type=float, default=-0.8)
     parser.add_argument("--beta", type=float, default=0.2)
     parser.add_argument("--out-dir", default="runs/descent_schedule")
+    parser.add_argument("--overwrite", action="store_true", help="replace the results in --out-dir")
     args = parser.parse_args(argv)
     if not 0.0 <= args.ramp < args.switch <= 1.0:
         parser.error(f"--ramp and --switch must satisfy 0 <= ramp < switch <= 1, got {args.ramp} and {args.switch}")
-    probe = supply_env.parallel_env(scenario=args.scenario, **ENV_KWARGS)
+    try:
+        probe = supply_env.parallel_env(scenario=args.scenario, **ENV_KWARGS)
+    except (ValueError, TypeError) as error:  # an unknown scenario name or file: one line, no traceback
+        parser.error(f"--scenario: {error}")
     policy = schedule_policy(probe.observation_layout.steps_start, args.ramp, args.switch, args.alpha, args.beta)
     probe.close()
     cfg = EvalConfig(
@@ -78,9 +82,13 @@ def main(argv: list[str] | None = None) -> int:
         max_cycles=args.max_cycles,
         env_kwargs=dict(ENV_KWARGS),
         out_dir=args.out_dir,
+        overwrite=args.overwrite,
         progress_bar=False,
     )
-    _, table = evaluate(cfg, policies={"lloyd-then-descent": policy})
+    try:
+        _, table = evaluate(cfg, policies={"lloyd-then-descent": policy})
+    except ConfigError as error:  # e.g. --out-dir holds results already
+        parser.error(str(error))
     print(table)
     rows = sorted(read_episodes(Path(args.out_dir) / "episodes.csv"), key=lambda r: r["seed"])
     final = {p: np.array([r["J_final"] for r in rows if r["policy"] == p]) for p in ("lloyd-then-descent", "lloyd")}
