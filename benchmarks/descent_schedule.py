@@ -15,6 +15,7 @@ model's. It is what the residual policy's structure gives before PPO changes any
 trained model's gain over it is what PPO learnt.
 
     python benchmarks/descent_schedule.py --scenario paper1 --episodes 50 --out-dir runs/descent_paper1
+    python benchmarks/descent_schedule.py --write-start-model runs/descent_start.zip   # for --init-from
 
 Prints the table of `supply-env evaluate` (the schedule and Lloyd on the same seeded episodes,
 seeds 10000 + e, 500 steps, ``tau = 16``), the ratio of the median final J to Lloyd's and the
@@ -53,6 +54,44 @@ def schedule_policy(steps_start: int, ramp: float, switch: float, alpha: float, 
     return BatchedPolicy(act)
 
 
+def write_start_model(out: Path, switch: float, alpha: float, beta: float) -> None:
+    """``out`` (.zip, .json, .vecnormalize.*): the committed ``any-team`` with its read-outs
+    (``action_net``, ``gain_net``, ``schedule``) zeroed and its schedule's columns at clock
+    ``switch`` and later set to ``(alpha, beta)``: this script's policy as a model, the start of
+    a PPO run from it (``supply-env train --init-from out.zip``). The schedule's hat basis ramps
+    from the column before ``switch``, so the ramp is ``switch - 1 / (bins - 1)``."""
+    import json
+    import shutil
+
+    import torch
+    from stable_baselines3 import PPO
+    from supply_env.training.evaluate import default_model_path
+    from supply_env.training.model_files import policy_spec, sha256_file
+
+    source = default_model_path("any-team")
+    model = PPO.load(str(source), device="cpu")  # the committed file, trusted
+    policy = model.policy
+    bins = policy.gain_bins
+    with torch.no_grad():
+        for layer in (policy.action_net, policy.gain_net, policy.schedule):
+            layer.weight.zero_()
+            if layer.bias is not None:
+                layer.bias.zero_()
+        for k in range(bins):
+            if k >= round(switch * (bins - 1)):
+                policy.schedule.weight[:, k] = torch.tensor([alpha, beta]) / policy.gain_scale
+    out = out.with_suffix("")
+    model.save(str(out) + ".zip")
+    suffixes = (".zip", ".vecnormalize.npz", ".vecnormalize.pkl")
+    for suffix in suffixes[1:]:  # the reward statistics, unchanged
+        shutil.copy(source.with_suffix(suffix), str(out) + suffix)
+    meta = json.loads(source.with_suffix(".json").read_text())
+    meta["warm_start"] = f"any-team with its read-outs zeroed and the schedule at ({alpha}, {beta}) from clock {switch}"
+    meta["policy"] = policy_spec(model)
+    meta["files_sha256"] = {suffix: sha256_file(str(out) + suffix) for suffix in suffixes}
+    Path(str(out) + ".json").write_text(json.dumps(meta, indent=2) + "\n")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     parser.add_argument("--scenario", default="paper1")
@@ -64,10 +103,33 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--alpha", type=float, default=-0.8)
     parser.add_argument("--beta", type=float, default=0.2)
     parser.add_argument("--out-dir", default="runs/descent_schedule")
-    parser.add_argument("--overwrite", action="store_true", help="replace the results in --out-dir")
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace the results in --out-dir (or the --write-start-model files)"
+    )
+    parser.add_argument(
+        "--write-start-model",
+        metavar="PATH",
+        help="only write this policy as a model file (PATH.zip, for train --init-from) and exit",
+    )
     args = parser.parse_args(argv)
     if not 0.0 <= args.ramp < args.switch <= 1.0:
         parser.error(f"--ramp and --switch must satisfy 0 <= ramp < switch <= 1, got {args.ramp} and {args.switch}")
+    if args.write_start_model:
+        bins = 11  # ppo_set_residual.yml's residual_gain_bins: columns at clock 0, 0.1, ..., 1
+        if (
+            abs(args.switch * (bins - 1) - round(args.switch * (bins - 1))) > 1e-9
+            or abs(args.switch - args.ramp - 1 / (bins - 1)) > 1e-9
+        ):
+            parser.error(
+                f"--write-start-model needs --switch on a multiple of 0.1 and --ramp = switch - 0.1, got {args.ramp}, {args.switch}"
+            )
+        target = Path(args.write_start_model).with_suffix(".zip")
+        if target.exists() and not args.overwrite:
+            parser.error(f"--write-start-model: {str(target)!r} exists; add --overwrite to replace it")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        write_start_model(target, args.switch, args.alpha, args.beta)
+        print(f"wrote {Path(args.write_start_model).with_suffix('.zip')}")
+        return 0
     try:
         probe = supply_env.parallel_env(scenario=args.scenario, **ENV_KWARGS)
     except (ValueError, TypeError) as error:  # an unknown scenario name or file: one line, no traceback
