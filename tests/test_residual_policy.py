@@ -228,18 +228,23 @@ def test_config_refuses_the_residual_without_what_it_reads(changes, field):
     assert str(error.value).startswith(f"TrainConfig.{field} ")
 
 
-def test_a_hand_set_schedule_is_the_descent_benchmarks_policy():
-    """benchmarks/descent_schedule.py claims its policy is this structure before PPO: the
-    read-outs at zero and the schedule's columns from clock 0.6 on at (alpha, beta)."""
+def _descent_benchmark():
     import importlib.util
-
-    from supply_env.envs.layouts import STEP_ELAPSED
 
     path = Path(__file__).resolve().parents[1] / "benchmarks" / "descent_schedule.py"
     spec = importlib.util.spec_from_file_location("descent_schedule", path)
     assert spec is not None and spec.loader is not None
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
+    return bench
+
+
+def test_a_hand_set_schedule_is_the_descent_benchmarks_policy():
+    """benchmarks/descent_schedule.py claims its policy is this structure before PPO: the
+    read-outs at zero and the schedule's columns from clock 0.6 on at (alpha, beta)."""
+    from supply_env.envs.layouts import STEP_ELAPSED
+
+    bench = _descent_benchmark()
     alpha, beta, bins = -0.8, 0.2, 11
     model = build(residual_gain_bins=bins)
     policy = model.policy
@@ -254,3 +259,18 @@ def test_a_hand_set_schedule_is_the_descent_benchmarks_policy():
         got, _ = model.predict(x, deterministic=True)
         # float32 torch against float64 numpy on O(1) steps: a few float32 roundings apart
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
+
+
+def test_the_descent_start_model_acts_as_the_benchmarks_policy(tmp_path):
+    """--write-start-model's file (what `train --init-from` starts from) acts as the script's policy."""
+    from supply_env.envs.layouts import STEP_ELAPSED
+
+    bench = _descent_benchmark()
+    bench.write_start_model(tmp_path / "start.zip", 0.6, -0.8, 0.2)
+    model = ModelPolicy(tmp_path / "start.zip")  # digests checked, no pickle
+    x, layout = observations()
+    act = bench.schedule_policy(layout.steps_start, 0.5, 0.6, -0.8, 0.2)
+    for clock in (0.3, 0.55, 0.8):
+        x[:, layout.steps_start + STEP_ELAPSED] = clock
+        got = model.act(x)
+        np.testing.assert_allclose(got, act.fn(x), rtol=0, atol=1e-6)  # float32 against float64 roundings
