@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 from supply_env.training.config import ConfigError, EvalConfig
-from supply_env.training.evaluate import BatchedPolicy, evaluate, read_episodes
+from supply_env.training.evaluate import BatchedPolicy, evaluate
 
 import supply_env
 from supply_env.envs.layouts import STEP_COUPLING, STEP_ELAPSED, STEP_LLOYD
@@ -54,12 +54,13 @@ def schedule_policy(steps_start: int, ramp: float, switch: float, alpha: float, 
     return BatchedPolicy(act)
 
 
-def write_start_model(out: Path, switch: float, alpha: float, beta: float) -> None:
+def write_start_model(out: Path, ramp: float, switch: float, alpha: float, beta: float) -> None:
     """``out`` (.zip, .json, .vecnormalize.*): the committed ``any-team`` with its read-outs
     (``action_net``, ``gain_net``, ``schedule``) zeroed and its schedule's columns at clock
     ``switch`` and later set to ``(alpha, beta)``: this script's policy as a model, the start of
     a PPO run from it (``supply-env train --init-from out.zip``). The schedule's hat basis ramps
-    from the column before ``switch``, so the ramp is ``switch - 1 / (bins - 1)``."""
+    from the column before ``switch``: ``switch`` must be a column's clock and ``ramp`` the one
+    before it (ValueError otherwise, before anything is written)."""
     import json
     import shutil
 
@@ -72,14 +73,15 @@ def write_start_model(out: Path, switch: float, alpha: float, beta: float) -> No
     model = PPO.load(str(source), device="cpu")  # the committed file, trusted
     policy = model.policy
     bins = policy.gain_bins
+    first = round(switch * (bins - 1))  # the first column the gains are held at
+    if abs(switch * (bins - 1) - first) > 1e-9 or abs((switch - ramp) * (bins - 1) - 1) > 1e-9:
+        raise ValueError(
+            f"the schedule's columns are 1/{bins - 1} apart: --switch must be on one and --ramp on the one "
+            f"before it, got {ramp} and {switch}"
+        )
+    policy.zero_read_outs()
     with torch.no_grad():
-        for layer in (policy.action_net, policy.gain_net, policy.schedule):
-            layer.weight.zero_()
-            if layer.bias is not None:
-                layer.bias.zero_()
-        for k in range(bins):
-            if k >= round(switch * (bins - 1)):
-                policy.schedule.weight[:, k] = torch.tensor([alpha, beta]) / policy.gain_scale
+        policy.schedule.weight[:, first:] = (torch.tensor([alpha, beta]) / policy.gain_scale)[:, None]
     out = out.with_suffix("")
     model.save(str(out) + ".zip")
     suffixes = (".zip", ".vecnormalize.npz", ".vecnormalize.pkl")
@@ -115,20 +117,15 @@ def main(argv: list[str] | None = None) -> int:
     if not 0.0 <= args.ramp < args.switch <= 1.0:
         parser.error(f"--ramp and --switch must satisfy 0 <= ramp < switch <= 1, got {args.ramp} and {args.switch}")
     if args.write_start_model:
-        bins = 11  # ppo_set_residual.yml's residual_gain_bins: columns at clock 0, 0.1, ..., 1
-        if (
-            abs(args.switch * (bins - 1) - round(args.switch * (bins - 1))) > 1e-9
-            or abs(args.switch - args.ramp - 1 / (bins - 1)) > 1e-9
-        ):
-            parser.error(
-                f"--write-start-model needs --switch on a multiple of 0.1 and --ramp = switch - 0.1, got {args.ramp}, {args.switch}"
-            )
         target = Path(args.write_start_model).with_suffix(".zip")
         if target.exists() and not args.overwrite:
             parser.error(f"--write-start-model: {str(target)!r} exists; add --overwrite to replace it")
         target.parent.mkdir(parents=True, exist_ok=True)
-        write_start_model(target, args.switch, args.alpha, args.beta)
-        print(f"wrote {Path(args.write_start_model).with_suffix('.zip')}")
+        try:
+            write_start_model(target, args.ramp, args.switch, args.alpha, args.beta)
+        except ValueError as error:
+            parser.error(f"--write-start-model: {error}")
+        print(f"wrote {target}")
         return 0
     try:
         probe = supply_env.parallel_env(scenario=args.scenario, **ENV_KWARGS)
@@ -148,15 +145,14 @@ def main(argv: list[str] | None = None) -> int:
         progress_bar=False,
     )
     try:
-        _, table = evaluate(cfg, policies={"lloyd-then-descent": policy})
+        summary, table = evaluate(cfg, policies={"lloyd-then-descent": policy})
     except ConfigError as error:  # e.g. --out-dir holds results already
         parser.error(str(error))
     print(table)
-    rows = sorted(read_episodes(Path(args.out_dir) / "episodes.csv"), key=lambda r: r["seed"])
-    final = {p: np.array([r["J_final"] for r in rows if r["policy"] == p]) for p in ("lloyd-then-descent", "lloyd")}
-    ratio = np.median(final["lloyd-then-descent"]) / np.median(final["lloyd"])
-    wins = np.mean(final["lloyd-then-descent"] < final["lloyd"])
-    print(f"median final J over Lloyd's: {ratio:.3f}; below Lloyd on {wins:.0%} of the episodes")
+    rows = {row["policy"]: row for row in summary}
+    ratio = rows["lloyd-then-descent"]["final_J_median"] / rows["lloyd"]["final_J_median"]
+    wins = rows["lloyd-then-descent"]["win_rate_vs_lloyd"]
+    print(f"median final J over Lloyd's: {ratio:.3f}; paired wins against Lloyd {wins:.0%} (ties count 1/2)")
     return 0
 
 

@@ -266,7 +266,7 @@ def test_the_descent_start_model_acts_as_the_benchmarks_policy(tmp_path):
     from supply_env.envs.layouts import STEP_ELAPSED
 
     bench = _descent_benchmark()
-    bench.write_start_model(tmp_path / "start.zip", 0.6, -0.8, 0.2)
+    bench.write_start_model(tmp_path / "start.zip", 0.5, 0.6, -0.8, 0.2)
     model = ModelPolicy(tmp_path / "start.zip")  # digests checked, no pickle
     x, layout = observations()
     act = bench.schedule_policy(layout.steps_start, 0.5, 0.6, -0.8, 0.2)

@@ -154,17 +154,22 @@ class ResidualActorCriticPolicy(ActorCriticPolicy):
         assert isinstance(self.action_net, nn.Linear)
         self.gain_net = nn.Linear(self.action_net.in_features, 2)  # (alpha, beta) / gain_scale
         self.register_buffer("gain_scale", torch.tensor(GAIN_SCALE))
-        layers: list[nn.Linear] = [self.action_net, self.gain_net]
         if self.gain_bins:
             self.schedule = nn.Linear(self.gain_bins, 2, bias=False)  # the gains at each basis centre
-            layers.append(self.schedule)
-        for layer in layers:
-            nn.init.zeros_(layer.weight)
-            if layer.bias is not None:
-                nn.init.zeros_(layer.bias)
+        self.zero_read_outs()
         if self.gain_noise:  # log standard deviations of the gains' noise (alpha, beta)
             self.gain_log_std = nn.Parameter(torch.full((2,), math.log(self.gain_noise)))
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # pyright: ignore[reportCallIssue]
+
+    def zero_read_outs(self) -> None:
+        """Set the read-outs (``r``, the gains and their schedule) to zero: the policy then acts as
+        Lloyd's controller, whatever its features extractor and latent networks hold."""
+        layers = [self.action_net, self.gain_net] + ([self.schedule] if self.gain_bins else [])
+        with torch.no_grad():
+            for layer in layers:
+                nn.init.zeros_(layer.weight)
+                if layer.bias is not None:
+                    nn.init.zeros_(layer.bias)
 
     def _distribution(self, latent_pi: torch.Tensor, obs: torch.Tensor) -> Distribution:
         gains = self.gain_net(latent_pi)
