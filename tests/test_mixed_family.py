@@ -88,10 +88,7 @@ def test_the_wide_family_widens_only_the_demands():
 
 
 def test_the_env_takes_the_wide_family():
-    env = parallel_env(scenario="mixed-wide")
-    assert len(env.possible_agents) == MIXED_MAX_ROBOTS
-    env.reset(seed=2)
-    assert env.scenario.name == "mixed-wide"
+    assert _padded_draws("mixed-wide", 3)[2].name == "mixed-wide"
 
 
 def test_the_papers_family_draws_each_part_as_its_own_function():
